@@ -1,0 +1,170 @@
+"""One controller tick: measurement (t, x, y, psi, u, v, r) -> (tau_u, tau_r).
+
+Composes the laws, each in its own module:
+
+1. observer (8)-(10) over the last interval, with the command that was
+   actually applied (saturated) -> d_hat;
+2. surge law (36)-(40) -> tau_u (saturated, anti-windup inside);
+3. LOS guidance (4), (12), (13), theta update -> psi_d, psi_d_dot (the
+   latter using u_dot, v_dot from (2) with this tau_u and d_hat);
+4. heading law (16), (20)-(28) -> tau_r, saturated.
+
+Kinds: "ft" (the paper), "dsc" and "pid" (:mod:`autopilot.baselines`).
+
+Time: the step h is the difference of measurement times. A repeated or
+older timestamp returns the last command unchanged (a duplicated or
+reordered datagram must not step the laws); a gap longer than
+``max_gap_s`` restarts the observer's momentum estimate (keeping d_hat)
+and steps the laws with the nominal h. Diagnostics of the last tick are in
+``self.diag``, an object updated in place (no allocation per tick).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from autopilot.baselines import DSCHeading, PIDHeading, PISurge
+from autopilot.guidance import LOSGuidance
+from autopilot.heading import FiniteTimeHeading
+from autopilot.observer import DisturbanceObserver
+from autopilot.surge import ITSMSurge
+from mission.schema import CONTROLLER_KINDS, Mission
+
+
+@dataclass(slots=True)
+class Diagnostics:
+    """What the last tick computed; SI units, angles in rad."""
+
+    t: float = 0.0
+    h: float = 0.0
+    theta: float = 0.0
+    x_e: float = 0.0
+    y_e: float = 0.0
+    psi_F: float = 0.0
+    psi_d: float = 0.0
+    psi_d_dot: float = 0.0
+    u_tar: float = 0.0
+    z1: float = 0.0
+    z2: float = 0.0
+    alpha: float = 0.0
+    beta1: float = 0.0
+    beta1_dot: float = 0.0
+    zeta1: float = 0.0
+    zeta2: float = 0.0
+    u_d: float = 0.0
+    z_u: float = 0.0
+    S_u: float = 0.0
+    d_hat_u: float = 0.0
+    d_hat_v: float = 0.0
+    d_hat_r: float = 0.0
+    tau_u: float = 0.0
+    tau_r: float = 0.0
+    saturated: bool = False
+
+
+class PathFollowingController:
+    """The autopilot's control math for one mission; owns every law's state."""
+
+    def __init__(
+        self,
+        mission: Mission,
+        *,
+        kind: str | None = None,
+        rate_hz: float | None = None,
+        discretization: str | None = None,
+        max_gap_s: float = 0.5,
+    ) -> None:
+        cfg = mission.controller
+        self.kind = kind or cfg.kind
+        if self.kind not in CONTROLLER_KINDS:
+            raise ValueError(f"controller kind must be one of {', '.join(CONTROLLER_KINDS)}, got {self.kind!r}")
+        disc = discretization or cfg.discretization
+        if disc not in ("implicit", "explicit"):
+            raise ValueError(f"discretization must be 'implicit' or 'explicit', got {disc!r}")
+        implicit = disc == "implicit"
+        self.discretization = disc
+        self.rate_hz = rate_hz or mission.run.rate_hz
+        if not self.rate_hz > 0:
+            raise ValueError(f"rate_hz must be > 0, got {self.rate_hz!r}")
+        self.h_nominal = 1.0 / self.rate_hz
+        self.max_gap_s = max(max_gap_s, 2.0 * self.h_nominal)
+        p = mission.vessel
+        self.vessel = p
+        self.u_d = mission.u_d
+        m = (p.m11, p.m22, p.m33)
+        self.observer = DisturbanceObserver(m, (p.d11, p.d22, p.d33), cfg.observer.mu1, cfg.observer.mu2, implicit)
+        self.guidance = LOSGuidance(mission.path.path.eval, cfg.guidance.Delta, cfg.guidance.k0, mission.theta_start())
+        self.heading: FiniteTimeHeading | DSCHeading | PIDHeading
+        self.surge: ITSMSurge | PISurge
+        if self.kind == "ft":
+            g = cfg.ft
+            self.heading = FiniteTimeHeading(
+                m, p.d33, k1=g.k1, k2=g.k2, s1=g.s1, s2=g.s2, gamma=g.gamma,
+                rho1=g.rho1, rho2=g.rho2, l1=g.l1, l2=g.l2, implicit=implicit,
+            )
+            self.surge = ITSMSurge(
+                p.m11, p.m22, p.d11, c=g.c, gamma1=g.gamma1, eps1=g.eps1, eps2=g.eps2, gamma2=g.gamma2,
+                tau_u_max=p.tau_u_max,
+            )
+        elif self.kind == "dsc":
+            g2 = cfg.dsc
+            self.heading = DSCHeading(m, p.d33, k1=g2.k1, k2=g2.k2, s1=g2.s1, s2=g2.s2, T_f=g2.T_f)
+            self.surge = ITSMSurge(
+                p.m11, p.m22, p.d11, c=g2.c, gamma1=1.0, eps1=g2.eps1, eps2=g2.eps2, gamma2=1.0,
+                tau_u_max=p.tau_u_max,
+            )
+        else:
+            g3 = cfg.pid
+            self.heading = PIDHeading(Kp=g3.Kp, Ki=g3.Ki, Kd=g3.Kd, tau_r_max=p.tau_r_max)
+            self.surge = PISurge(Kp=g3.Kp_u, Ki=g3.Ki_u, tau_u_max=p.tau_u_max)
+        self.diag = Diagnostics(u_d=self.u_d, theta=self.guidance.theta)
+        self._t_prev: float | None = None
+        self._tau = (0.0, 0.0)
+
+    @property
+    def theta(self) -> float:
+        return self.guidance.theta
+
+    def step(self, t: float, x: float, y: float, psi: float, u: float, v: float, r: float) -> tuple[float, float]:
+        """One tick at measurement time t [s]; returns the saturated (tau_u [N], tau_r [N m])."""
+        t_prev = self._t_prev
+        if t_prev is None:
+            h = self.h_nominal
+        else:
+            h = t - t_prev
+            if h <= 0.0:
+                return self._tau  # duplicate or reordered measurement
+            if h > self.max_gap_s:
+                self.observer.reset(u, v, r)
+                h = self.h_nominal
+        self._t_prev = t
+        p = self.vessel
+        tau_u_prev, tau_r_prev = self._tau
+        d_hat = self.observer.step(u, v, r, tau_u_prev, tau_r_prev, h)
+        d_hat_u, d_hat_v, d_hat_r = d_hat
+        u_d = self.u_d
+        tau_u, z_u, S_u = self.surge.step(u, v, r, u_d, 0.0, d_hat_u, h)
+        u_dot = (p.m22 * v * r - p.d11 * u + tau_u + d_hat_u) / p.m11
+        v_dot = (-p.m11 * u * r - p.d22 * v + d_hat_v) / p.m22
+        psi_d, psi_d_dot, x_e, y_e, psi_F, theta, u_tar = self.guidance.step(x, y, psi, u, v, u_dot, v_dot, h)
+        tau_r, z1, z2, alpha, beta1, beta1_dot = self.heading.step(psi, r, psi_d, psi_d_dot, u, v, d_hat_r, h)
+        limit = p.tau_r_max
+        saturated = False
+        if tau_r > limit:
+            tau_r, saturated = limit, True
+        elif tau_r < -limit:
+            tau_r, saturated = -limit, True
+        self._tau = (tau_u, tau_r)
+        dg = self.diag
+        dg.t, dg.h, dg.theta, dg.x_e, dg.y_e, dg.psi_F, dg.psi_d, dg.psi_d_dot, dg.u_tar = (
+            t, h, theta, x_e, y_e, psi_F, psi_d, psi_d_dot, u_tar,
+        )
+        dg.z1, dg.z2, dg.alpha, dg.beta1, dg.beta1_dot = z1, z2, alpha, beta1, beta1_dot
+        heading = self.heading
+        if isinstance(heading, FiniteTimeHeading):
+            dg.zeta1, dg.zeta2 = heading.zeta1, heading.zeta2
+        dg.z_u, dg.S_u = z_u, S_u
+        dg.d_hat_u, dg.d_hat_v, dg.d_hat_r = d_hat_u, d_hat_v, d_hat_r
+        dg.tau_u, dg.tau_r = tau_u, tau_r
+        dg.saturated = saturated or abs(tau_u) >= p.tau_u_max
+        return tau_u, tau_r

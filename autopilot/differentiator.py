@@ -1,0 +1,64 @@
+"""First-order Levant differentiator used as a command filter, paper eq. (16).
+
+With the typo fixed (DESIGN.md §2.1: the first line is a derivative):
+
+    beta1_dot = z
+    z = -l1 |beta1 - alpha|^(1/2) sign(beta1 - alpha) + beta2        (16)
+    beta2_dot = -l2 sign(beta2 - z)
+
+Since beta2 - z = l1 sig^(1/2)(beta1 - alpha), sign(beta2 - z) =
+sign(beta1 - alpha): this is a super-twisting loop on e = beta1 - alpha.
+beta1 tracks alpha and z = beta1_dot tracks alpha_dot in finite time
+(Levant 2003). Units follow alpha: here alpha is a yaw-rate command
+[rad/s], so z is in rad/s^2; l1 [rad^(1/2)/s^(1/2) ...], l2 [rad/s^3].
+
+Sampled implementation, input alpha_k at each tick, step h:
+
+- implicit (default): backward Euler in e with the set-valued sign solved
+  exactly (:func:`autopilot.discrete.super_twisting_implicit`), w =
+  beta1_k + h beta2_k - alpha_k; beta1_dot is the step's own slope
+  (beta1_{k+1} - beta1_k) / h, which equals z_{k+1} exactly.
+- explicit: forward Euler, z from the current error; shown to chatter
+  (tens of rad/s^2 at 1 kHz, divergence at 50 Hz; DESIGN.md §3).
+"""
+
+from __future__ import annotations
+
+from autopilot.discrete import sig, sign, super_twisting_implicit
+
+
+class LevantDifferentiator:
+    """Eq. (16); owns beta1 (estimate of alpha) and beta2 (of alpha_dot)."""
+
+    __slots__ = ("_started", "beta1", "beta2", "implicit", "l1", "l2")
+
+    def __init__(self, l1: float, l2: float, implicit: bool = True) -> None:
+        self.l1 = l1
+        self.l2 = l2
+        self.implicit = implicit
+        self.beta1 = 0.0
+        self.beta2 = 0.0
+        self._started = False
+
+    def reset(self, alpha: float, alpha_dot: float = 0.0) -> None:
+        self.beta1 = alpha
+        self.beta2 = alpha_dot
+        self._started = True
+
+    def step(self, alpha: float, h: float) -> tuple[float, float]:
+        """Feed alpha at this tick; returns (beta1, beta1_dot) for this tick."""
+        if not self._started:
+            self.reset(alpha)
+            return alpha, 0.0
+        l1, l2 = self.l1, self.l2
+        if self.implicit:
+            b1 = self.beta1
+            e, s = super_twisting_implicit(b1 + h * self.beta2 - alpha, h, l1, l2)
+            self.beta2 -= h * l2 * s
+            self.beta1 = alpha + e
+            return self.beta1, (self.beta1 - b1) / h
+        e = self.beta1 - alpha
+        z = -l1 * sig(e, 0.5) + self.beta2
+        self.beta2 -= h * l2 * sign(e)
+        self.beta1 += h * z
+        return self.beta1, z

@@ -1,0 +1,115 @@
+"""Finite-time disturbance observer, paper eq. (8)-(11).
+
+Per body axis i in (u, v, r), with mass m_i and velocity nu_i:
+
+    Pi = M nu - M X                                                  (8)
+    X_dot = M^-1 [f(nu) + tau + mu1 sig^(1/2)(Pi) + d_hat]            (9)
+    d_hat = integral of mu2 sign(Pi) dt                               (10)
+
+so that Pi_dot = -mu1 sig^(1/2)(Pi) + (d - d_hat), a super-twisting pair
+(11) that reaches Pi = 0, d_hat = d in finite time when |d_dot| is bounded
+(mu1 = 20, mu2 = 6 satisfy the standard conditions for |d_dot| <= 1 N/s,
+DESIGN.md §2.6). Units: d_hat in N (u, v) and N m (r); mu2 in N/s.
+
+Sampled implementation. The state is the momentum estimate MX and d_hat.
+Over one sample interval of length h the applied command tau is held (it
+is what the controller sent at the previous tick, after saturation).
+
+- implicit (default): backward Euler with the set-valued sign solved in
+  closed form (:func:`autopilot.discrete.super_twisting_implicit`); f(nu)
+  integrated by the trapezoid rule between the two measured velocities.
+- explicit: forward Euler of (9)-(10) at the left end of the interval,
+  kept so the difference can be shown (DESIGN.md §3).
+"""
+
+from __future__ import annotations
+
+from autopilot.discrete import sig, sign, super_twisting_implicit
+
+
+class DisturbanceObserver:
+    """Observer (8)-(10) for the 3-DOF model (2); owns MX and d_hat per axis."""
+
+    __slots__ = (
+        "MX",
+        "Pi",
+        "_f_prev",
+        "_started",
+        "d11",
+        "d22",
+        "d33",
+        "d_hat",
+        "implicit",
+        "m11",
+        "m22",
+        "m33",
+        "mu1",
+        "mu2",
+    )
+
+    def __init__(
+        self,
+        m: tuple[float, float, float],
+        d: tuple[float, float, float],
+        mu1: float,
+        mu2: float,
+        implicit: bool = True,
+    ) -> None:
+        self.m11, self.m22, self.m33 = m
+        self.d11, self.d22, self.d33 = d
+        self.mu1 = mu1
+        self.mu2 = mu2
+        self.implicit = implicit
+        self.MX = [0.0, 0.0, 0.0]
+        self.d_hat = [0.0, 0.0, 0.0]
+        self.Pi = [0.0, 0.0, 0.0]
+        self._f_prev = (0.0, 0.0, 0.0)
+        self._started = False
+
+    def f(self, u: float, v: float, r: float) -> tuple[float, float, float]:
+        """f(nu) of (2): the model's Coriolis and damping forces [N, N, N m]."""
+        return (
+            self.m22 * v * r - self.d11 * u,
+            -self.m11 * u * r - self.d22 * v,
+            (self.m11 - self.m22) * u * v - self.d33 * r,
+        )
+
+    def reset(self, u: float, v: float, r: float, d_hat: tuple[float, float, float] | None = None) -> None:
+        """Start (or restart after a gap) at Pi = 0, keeping d_hat unless given."""
+        self.MX = [self.m11 * u, self.m22 * v, self.m33 * r]
+        if d_hat is not None:
+            self.d_hat = list(d_hat)
+        self.Pi = [0.0, 0.0, 0.0]
+        self._f_prev = self.f(u, v, r)
+        self._started = True
+
+    def step(self, u: float, v: float, r: float, tau_u: float, tau_r: float, h: float) -> list[float]:
+        """Advance over an interval of h [s] with (tau_u, 0, tau_r) held; returns d_hat.
+
+        (u, v, r) is the velocity measured at the end of the interval.
+        """
+        if not self._started:
+            self.reset(u, v, r)
+            return self.d_hat
+        f_new = self.f(u, v, r)
+        f_old = self._f_prev
+        P = (self.m11 * u, self.m22 * v, self.m33 * r)
+        tau = (tau_u, 0.0, tau_r)
+        MX, d_hat, Pi = self.MX, self.d_hat, self.Pi
+        mu1, mu2 = self.mu1, self.mu2
+        if self.implicit:
+            for i in range(3):
+                f_mean = 0.5 * (f_old[i] + f_new[i])
+                w = P[i] - MX[i] - h * (f_mean + tau[i] + d_hat[i])
+                e, s = super_twisting_implicit(w, h, mu1, mu2)
+                d_hat[i] += h * mu2 * s
+                MX[i] = P[i] - e
+                Pi[i] = e
+        else:
+            for i in range(3):
+                p_old = Pi[i]
+                MX[i] += h * (f_old[i] + tau[i] + mu1 * sig(p_old, 0.5) + d_hat[i])
+                d_hat[i] += h * mu2 * sign(p_old)
+                Pi[i] = P[i] - MX[i]
+        self._f_prev = f_new
+        return d_hat

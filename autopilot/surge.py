@@ -1,0 +1,95 @@
+"""Integral terminal sliding-mode surge control, paper eq. (36)-(40).
+
+With the typos fixed (DESIGN.md §2.3: z_u^gamma1 is sig^gamma1(z_u), and
+-c z_u in (40) is -c sig^gamma1(z_u)), u, u_d [m/s], tau_u [N]:
+
+    z_u = u - u_d                                                    (36)
+    S_u = z_u - z_u(0) + c * integral of sig^gamma1(z_u) dt           (37)
+    S_u_dot = -eps1 S_u - eps2 sig^gamma2(S_u)                        (39)
+    tau_u = m11 (-eps1 S_u - eps2 sig^gamma2(S_u) + u_d_dot
+                 - c sig^gamma1(z_u)) - m22 v r + d11 u - d_hat_u     (40)
+
+With gamma1 = gamma2 = 1 this is the linear integral sliding-mode law of
+the DSC baseline.
+
+Sampled implementation: the integral in (37) is a forward-Euler sum, with
+conditional-integration anti-windup: while tau_u is saturated, the integral
+is not moved in the direction that drives tau_u further into the limit
+(tau_u decreases as the integral grows, so: frozen while saturated high and
+the integrand is negative, or saturated low and it is positive). The
+reaching law (39) is a static function of S_u; eps1 h << 1 and eps2 is
+small, so no implicit step is needed (measured: no chattering at 20 Hz).
+"""
+
+from __future__ import annotations
+
+from autopilot.discrete import sig
+
+
+class ITSMSurge:
+    """Eq. (36)-(40); owns the integral of (37) and z_u(0)."""
+
+    __slots__ = (
+        "_started",
+        "c",
+        "d11",
+        "eps1",
+        "eps2",
+        "gamma1",
+        "gamma2",
+        "integral",
+        "m11",
+        "m22",
+        "tau_u_max",
+        "z_u0",
+    )
+
+    def __init__(
+        self,
+        m11: float,
+        m22: float,
+        d11: float,
+        *,
+        c: float,
+        gamma1: float,
+        eps1: float,
+        eps2: float,
+        gamma2: float,
+        tau_u_max: float,
+    ) -> None:
+        self.m11, self.m22, self.d11 = m11, m22, d11
+        self.c, self.gamma1, self.eps1, self.eps2, self.gamma2 = c, gamma1, eps1, eps2, gamma2
+        self.tau_u_max = tau_u_max
+        self.integral = 0.0
+        self.z_u0 = 0.0
+        self._started = False
+
+    def step(
+        self, u: float, v: float, r: float, u_d: float, u_d_dot: float, d_hat_u: float, h: float
+    ) -> tuple[float, float, float]:
+        """One tick: (tau_u saturated [N], z_u, S_u); then the integral advances."""
+        z_u = u - u_d  # (36)
+        if not self._started:
+            self.z_u0 = z_u
+            self._started = True
+        g1 = sig(z_u, self.gamma1) if self.gamma1 != 1.0 else z_u
+        S_u = z_u - self.z_u0 + self.c * self.integral  # (37)
+        g2 = sig(S_u, self.gamma2) if self.gamma2 != 1.0 else S_u
+        tau_u = (
+            self.m11 * (-self.eps1 * S_u - self.eps2 * g2 + u_d_dot - self.c * g1)
+            - self.m22 * v * r
+            + self.d11 * u
+            - d_hat_u
+        )  # (40)
+        limit = self.tau_u_max
+        if tau_u > limit:
+            tau_u = limit
+            if g1 >= 0.0:
+                self.integral += h * g1
+        elif tau_u < -limit:
+            tau_u = -limit
+            if g1 <= 0.0:
+                self.integral += h * g1
+        else:
+            self.integral += h * g1
+        return tau_u, z_u, S_u

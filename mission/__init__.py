@@ -1,0 +1,1 @@
+"""What both processes read: mission files, paths, vessel and run settings."""

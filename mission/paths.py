@@ -1,0 +1,97 @@
+"""Curve-parametrized paths p(theta) = (x_d, y_d) in local NED [m].
+
+x is north, y is east. Every path gives, at a path parameter theta, the point
+and its exact first and second derivatives with respect to theta; from these
+follow the path angle psi_F = atan2(y_d', x_d') (paper eq. (3) with the
+derivatives taken in theta, DESIGN.md §2.4) and the signed curvature.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from mission.expr import Formula
+
+
+class PathError(ValueError):
+    """A path that cannot be evaluated where it is used."""
+
+
+@dataclass(frozen=True)
+class FormulaPath:
+    """A path given by formulas x(theta), y(theta); derivatives are symbolic."""
+
+    x: Formula
+    y: Formula
+
+    def __post_init__(self) -> None:
+        dx = self.x.derivative()
+        dy = self.y.derivative()
+        object.__setattr__(self, "_fns", (
+            self.x.f, self.y.f, dx.f, dy.f, dx.derivative().f, dy.derivative().f,
+        ))
+
+    @classmethod
+    def from_text(cls, x: str, y: str) -> FormulaPath:
+        return cls(Formula.parse(x, "theta"), Formula.parse(y, "theta"))
+
+    def eval(self, theta: float) -> tuple[float, float, float, float, float, float]:
+        """(x_d, y_d, x_d', y_d', x_d'', y_d'') at theta; ' is d/dtheta.
+
+        Raises PathError on a domain error (e.g. log of a negative number).
+        """
+        fx, fy, fdx, fdy, fddx, fddy = self._fns  # type: ignore[attr-defined]
+        try:
+            return fx(theta), fy(theta), fdx(theta), fdy(theta), fddx(theta), fddy(theta)
+        except (ValueError, OverflowError, ZeroDivisionError) as exc:
+            raise PathError(f"path cannot be evaluated at theta={theta:g}: {exc}") from exc
+
+    def point(self, theta: float) -> tuple[float, float]:
+        x, y, *_ = self.eval(theta)
+        return x, y
+
+    def psi_F(self, theta: float) -> float:
+        """Path angle [rad], eq. (3): atan2(y_d', x_d')."""
+        _, _, dx, dy, _, _ = self.eval(theta)
+        return math.atan2(dy, dx)
+
+    def curvature(self, theta: float) -> float:
+        """Signed curvature [1/m]: (x'y'' - y'x'') / |p'|^3."""
+        _, _, dx, dy, ddx, ddy = self.eval(theta)
+        speed = math.hypot(dx, dy)
+        if speed == 0.0:
+            raise PathError(f"path is degenerate (|p'(theta)| = 0) at theta={theta:g}")
+        return (dx * ddy - dy * ddx) / speed**3
+
+    def closest_theta(self, x: float, y: float, lo: float, hi: float, samples: int = 2001) -> float:
+        """The theta in [lo, hi] whose point is closest to (x, y).
+
+        A grid search followed by golden-section refinement around the best
+        grid point: robust for paths that come back near themselves.
+        """
+        if not hi > lo:
+            raise PathError(f"search range is empty: [{lo:g}, {hi:g}]")
+        step = (hi - lo) / (samples - 1)
+        best_k, best_d = 0, math.inf
+        for k in range(samples):
+            px, py = self.point(lo + k * step)
+            d = (px - x) ** 2 + (py - y) ** 2
+            if d < best_d:
+                best_k, best_d = k, d
+        a = max(lo, lo + (best_k - 1) * step)
+        b = min(hi, lo + (best_k + 1) * step)
+        g = (math.sqrt(5.0) - 1.0) / 2.0
+
+        def dist(th: float) -> float:
+            px, py = self.point(th)
+            return (px - x) ** 2 + (py - y) ** 2
+
+        c, d_ = b - g * (b - a), a + g * (b - a)
+        for _ in range(60):
+            if dist(c) < dist(d_):
+                b = d_
+            else:
+                a = c
+            c, d_ = b - g * (b - a), a + g * (b - a)
+        return 0.5 * (a + b)

@@ -1,0 +1,226 @@
+"""What a mission is: the typed, validated form of a mission file.
+
+Every field carries its unit in the docs below; defaults are the paper's
+Section 5 values where the paper gives them, and documented choices where it
+does not (README, "Values the paper leaves out"). The loader
+(:mod:`mission.load`) builds these from TOML and is the only place that
+validates; everything downstream can trust them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from mission.expr import Formula
+from mission.paths import FormulaPath
+
+
+@dataclass(frozen=True)
+class Vessel:
+    """3-DOF model parameters, eq. (1)-(2); Section 5 values.
+
+    m11, m22 [kg], m33 [kg m^2]; d11, d22 [kg/s], d33 [kg m^2/s];
+    tau_u_max [N] and tau_r_max [N m] are the actuator limits (symmetric).
+    """
+
+    m11: float = 25.8
+    m22: float = 33.8
+    m33: float = 2.76
+    d11: float = 0.72
+    d22: float = 0.86
+    d33: float = 1.9
+    tau_u_max: float = 200.0
+    tau_r_max: float = 100.0
+
+
+@dataclass(frozen=True)
+class Start:
+    """Initial state: x, y [m] NED, psi [rad], u, v [m/s], r [rad/s]."""
+
+    x: float = 0.0
+    y: float = 25.0
+    psi: float = 0.0
+    u: float = 2.0
+    v: float = 0.0
+    r: float = 0.0
+
+
+@dataclass(frozen=True)
+class Current:
+    """Constant water current over ground, NED [m/s]."""
+
+    north: float = 0.0
+    east: float = 0.0
+
+
+@dataclass(frozen=True)
+class Gust:
+    """First-order Gauss-Markov force gusts, per body axis.
+
+    sigma_u, sigma_v [N], sigma_r [N m] are the stationary standard deviations,
+    tau_s [s] the correlation time, seed the generator's seed.
+    """
+
+    sigma_u: float = 0.0
+    sigma_v: float = 0.0
+    sigma_r: float = 0.0
+    tau_s: float = 5.0
+    seed: int = 0
+
+
+def _zero() -> Formula:
+    return Formula.parse("0", "t")
+
+
+@dataclass(frozen=True)
+class Disturbance:
+    """Body-frame disturbance forces d_u, d_v [N], d_r [N m] as formulas in t [s]."""
+
+    d_u: Formula = field(default_factory=_zero)
+    d_v: Formula = field(default_factory=_zero)
+    d_r: Formula = field(default_factory=_zero)
+    current: Current = field(default_factory=Current)
+    gust: Gust = field(default_factory=Gust)
+
+
+@dataclass(frozen=True)
+class Guidance:
+    """LOS guidance, eq. (12)-(13): Delta [m] look-ahead, k0 [1/s]."""
+
+    Delta: float = 10.0
+    k0: float = 1.0
+
+
+@dataclass(frozen=True)
+class ObserverGains:
+    """Finite-time disturbance observer, eq. (8)-(10): mu1 [sqrt(N)/s^0.5 units], mu2 [N/s]."""
+
+    mu1: float = 20.0
+    mu2: float = 6.0
+
+
+@dataclass(frozen=True)
+class FTGains:
+    """The paper's finite-time heading (16)-(28) and surge (36)-(40) laws.
+
+    l1, l2: Levant differentiator (16). k1 [1/s], k2 [1/s], s1, s2, gamma:
+    backstepping (22), (28). rho1, rho2 [rad/s, rad/s^2]: compensators
+    (23)-(24). c, gamma1, eps1 [1/s], eps2, gamma2: surge (37)-(40).
+    s1, s2, gamma, gamma1, gamma2 are not given by the paper (README).
+    """
+
+    l1: float = 200.0
+    l2: float = 4000.0
+    k1: float = 0.05
+    k2: float = 120.0
+    s1: float = 0.5
+    s2: float = 1.0
+    gamma: float = 0.8
+    rho1: float = 10.0
+    rho2: float = 10.0
+    c: float = 0.05
+    gamma1: float = 0.8
+    eps1: float = 2.5
+    eps2: float = 0.01
+    gamma2: float = 0.8
+
+
+@dataclass(frozen=True)
+class DSCGains:
+    """Dynamic-surface baseline: (22) and (28) with exponents 1, no compensation,
+    a first-order filter of time constant T_f [s] instead of (16); linear
+    integral sliding surge law."""
+
+    k1: float = 0.05
+    k2: float = 120.0
+    s1: float = 0.5
+    s2: float = 1.0
+    T_f: float = 0.05
+    c: float = 0.05
+    eps1: float = 2.5
+    eps2: float = 0.01
+
+
+@dataclass(frozen=True)
+class PIDGains:
+    """PID heading (on psi - psi_d) and PI surge, same LOS guidance.
+
+    Kp [N m/rad], Ki [N m/(rad s)], Kd [N m s/rad]; Kp_u [N s/m], Ki_u [N/m].
+    The paper's vessel is directionally unstable (m22 > m11), so Kp must be large.
+    """
+
+    Kp: float = 800.0
+    Ki: float = 40.0
+    Kd: float = 100.0
+    Kp_u: float = 300.0
+    Ki_u: float = 50.0
+
+
+CONTROLLER_KINDS = ("ft", "dsc", "pid")
+DISCRETIZATIONS = ("implicit", "explicit")
+
+
+@dataclass(frozen=True)
+class Controller:
+    """Which law steers, and the gains of all of them.
+
+    kind: "ft" (the paper), "dsc" or "pid" (baselines). discretization of the
+    sign()-based blocks: "implicit" (default; README, "Sampled-data") or
+    "explicit" (forward Euler, kept to show why it is not the default).
+    """
+
+    kind: str = "ft"
+    discretization: str = "implicit"
+    guidance: Guidance = field(default_factory=Guidance)
+    observer: ObserverGains = field(default_factory=ObserverGains)
+    ft: FTGains = field(default_factory=FTGains)
+    dsc: DSCGains = field(default_factory=DSCGains)
+    pid: PIDGains = field(default_factory=PIDGains)
+
+
+@dataclass(frozen=True)
+class Run:
+    """rate_hz [Hz] controller rate; duration_s [s]; max_substep_s [s] RK4 step
+    bound (<= 0.002); max_cross_track_m [m]: a run is declared diverged past it."""
+
+    rate_hz: float = 50.0
+    duration_s: float = 160.0
+    max_substep_s: float = 0.002
+    max_cross_track_m: float = 200.0
+
+
+@dataclass(frozen=True)
+class PathSpec:
+    """The path and where on it to start.
+
+    theta0: start parameter (default: the path point closest to the start
+    position, searched over [theta_min, theta_max]). theta_max also ends the
+    run when the virtual target reaches it (the end of the path).
+    """
+
+    path: FormulaPath
+    theta0: float | None = None
+    theta_min: float = 0.0
+    theta_max: float | None = None
+
+
+@dataclass(frozen=True)
+class Mission:
+    name: str
+    source: str  # the file it came from, for messages
+    path: PathSpec
+    u_d: float  # desired surge speed [m/s]
+    vessel: Vessel
+    start: Start
+    disturbance: Disturbance
+    controller: Controller
+    run: Run
+
+    def theta_start(self) -> float:
+        """theta(0): given, or the path point closest to the start position."""
+        if self.path.theta0 is not None:
+            return self.path.theta0
+        hi = self.path.theta_max
+        if hi is None:
+            hi = self.path.theta_min + max(100.0, 4.0 * self.u_d * self.run.duration_s)
+        return self.path.path.closest_theta(self.start.x, self.start.y, self.path.theta_min, hi)

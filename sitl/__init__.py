@@ -1,0 +1,2 @@
+"""The vessel side: the paper's 3-DOF boat, its environment, and (later) the
+process that speaks MAVLink as a vehicle. Never imports :mod:`autopilot`."""

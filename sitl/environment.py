@@ -1,0 +1,105 @@
+"""The disturbance the water and wind put on the hull: d = [d_u, d_v, d_r].
+
+Body frame; d_u, d_v [N], d_r [N m]. Three parts, summed:
+
+- formulas in t from the mission (the paper's Section 5 uses sinusoids);
+- a constant current (north, east) [m/s] over ground. The 3-DOF model (2) has
+  no relative velocity, so the current enters as the linear damping of the
+  water moving past the hull: d_current = [d11 u_c, d22 v_c, 0] with
+  [u_c, v_c] = R(psi)^T [V_n, V_e]. A boat at rest drifts until its
+  over-ground velocity matches the current, the behaviour users expect;
+  Coriolis terms of the relative motion are neglected (documented choice);
+- first-order Gauss-Markov gusts b_dot = -b / tau_s + w per axis, generated
+  exactly on a fixed knot grid from a seeded generator and interpolated
+  linearly between knots, so a run repeats for a given seed whatever the
+  controller rate.
+
+Time is passed in; nothing here reads a clock.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from mission.schema import Disturbance, Vessel
+
+GUST_KNOT_S = 0.01  # gust knot spacing [s]; independent of the controller rate
+
+
+class GaussMarkovGust:
+    """Seeded first-order Gauss-Markov process on three axes.
+
+    Exact discretization on knots t_k = k * GUST_KNOT_S:
+    b_{k+1} = a b_k + sigma sqrt(1 - a^2) n_k, a = exp(-dt / tau_s),
+    n_k ~ N(0, 1); b_0 ~ N(0, sigma^2) (stationary start).
+    """
+
+    def __init__(self, sigma: tuple[float, float, float], tau_s: float, seed: int) -> None:
+        self.sigma = np.asarray(sigma, dtype=float)
+        self.a = math.exp(-GUST_KNOT_S / tau_s)
+        self._rng = np.random.default_rng(seed)
+        self._knots = np.empty((0, 3))
+        self._extend(1024)
+
+    def _extend(self, n_new: int) -> None:
+        noise = self._rng.standard_normal((n_new, 3))
+        out = np.empty((n_new, 3))
+        prev = self._knots[-1] if len(self._knots) else self.sigma * noise[0]
+        scale = self.sigma * math.sqrt(1.0 - self.a * self.a)
+        start = 0
+        if not len(self._knots):
+            out[0] = prev
+            start = 1
+        for k in range(start, n_new):
+            prev = self.a * prev + scale * noise[k]
+            out[k] = prev
+        self._knots = np.vstack([self._knots, out])
+        self._list = self._knots.tolist()
+
+    def __call__(self, t: float) -> tuple[float, float, float]:
+        s = t / GUST_KNOT_S
+        k = int(s)
+        if k + 1 >= len(self._list):
+            self._extend(max(1024, k + 2 - len(self._list)))
+        f = s - k
+        a, b = self._list[k], self._list[k + 1]
+        return (a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1]), a[2] + f * (b[2] - a[2]))
+
+
+class Environment:
+    """d(t, psi) = formulas(t) + current(psi) + gust(t), body frame."""
+
+    def __init__(self, disturbance: Disturbance, vessel: Vessel) -> None:
+        self._fu = disturbance.d_u.f
+        self._fv = disturbance.d_v.f
+        self._fr = disturbance.d_r.f
+        self._cn = disturbance.current.north
+        self._ce = disturbance.current.east
+        self._has_current = self._cn != 0.0 or self._ce != 0.0
+        self._d11 = vessel.d11
+        self._d22 = vessel.d22
+        g = disturbance.gust
+        self._gust = (
+            GaussMarkovGust((g.sigma_u, g.sigma_v, g.sigma_r), g.tau_s, g.seed)
+            if (g.sigma_u or g.sigma_v or g.sigma_r)
+            else None
+        )
+
+    def __call__(self, t: float, psi: float) -> tuple[float, float, float]:
+        du, dv, dr = self._fu(t), self._fv(t), self._fr(t)
+        if self._has_current:
+            c, s = math.cos(psi), math.sin(psi)
+            du += self._d11 * (c * self._cn + s * self._ce)
+            dv += self._d22 * (-s * self._cn + c * self._ce)
+        if self._gust is not None:
+            gu, gv, gr = self._gust(t)
+            du += gu
+            dv += gv
+            dr += gr
+        return du, dv, dr
+
+    @property
+    def depends_on_heading(self) -> bool:
+        return self._has_current

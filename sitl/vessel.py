@@ -1,0 +1,153 @@
+"""The paper's underactuated 3-DOF surface vessel, eq. (1)-(2), and its integrator.
+
+State (x, y, psi, u, v, r): position [m] in local NED (x north, y east),
+heading psi [rad] from north, clockwise positive; body-frame surge u and sway
+v [m/s] and yaw rate r [rad/s]. Inputs tau_u [N] and tau_r [N m]; no sway
+force (underactuated).
+
+    x_dot   = u cos psi - v sin psi                          (1)
+    y_dot   = u sin psi + v cos psi
+    psi_dot = r
+    m11 u_dot = m22 v r - d11 u + tau_u + d_u                (2)
+    m22 v_dot = -m11 u r - d22 v + d_v
+    m33 r_dot = (m11 - m22) u v - d33 r + tau_r + d_r
+
+:class:`VesselSim` advances the state by a controller period with the
+command held (zero-order hold), in fixed RK4 sub-steps of at most
+``max_substep_s``. Simulated time advances only by the dt passed in: no wall
+clock, so runs repeat exactly.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from mission.schema import Vessel
+from sitl.environment import Environment
+
+
+@dataclass(slots=True)
+class VesselState:
+    x: float
+    y: float
+    psi: float
+    u: float
+    v: float
+    r: float
+
+    def as_tuple(self) -> tuple[float, float, float, float, float, float]:
+        return (self.x, self.y, self.psi, self.u, self.v, self.r)
+
+    def is_finite(self) -> bool:
+        return all(math.isfinite(s) for s in self.as_tuple())
+
+
+def derivatives(
+    p: Vessel, s: tuple[float, ...], tau_u: float, tau_r: float, d: tuple[float, float, float]
+) -> tuple[float, float, float, float, float, float]:
+    """The right-hand side of (1)-(2); reference form, used by tests."""
+    _x, _y, psi, u, v, r = s
+    c, sn = math.cos(psi), math.sin(psi)
+    return (
+        u * c - v * sn,
+        u * sn + v * c,
+        r,
+        (p.m22 * v * r - p.d11 * u + tau_u + d[0]) / p.m11,
+        (-p.m11 * u * r - p.d22 * v + d[1]) / p.m22,
+        ((p.m11 - p.m22) * u * v - p.d33 * r + tau_r + d[2]) / p.m33,
+    )
+
+
+class VesselSim:
+    """Fixed-step RK4 of (1)-(2) with the command held between controller samples."""
+
+    def __init__(
+        self, vessel: Vessel, environment: Environment, start: VesselState, max_substep_s: float = 0.002
+    ) -> None:
+        if not 0.0 < max_substep_s <= 0.002:
+            raise ValueError(f"max_substep_s must be in (0, 0.002] s, got {max_substep_s!r}")
+        self.p = vessel
+        self.env = environment
+        self.state = start
+        self.max_substep_s = max_substep_s
+        self.t = 0.0
+        self.tau_applied = (0.0, 0.0)
+
+    def disturbance(self) -> tuple[float, float, float]:
+        """The true disturbance at the current time and state (for evaluation)."""
+        return self.env(self.t, self.state.psi)
+
+    def saturate(self, tau_u: float, tau_r: float) -> tuple[float, float]:
+        """Physical actuator limits: |tau_u| <= tau_u_max, |tau_r| <= tau_r_max."""
+        um, rm = self.p.tau_u_max, self.p.tau_r_max
+        return (min(max(tau_u, -um), um), min(max(tau_r, -rm), rm))
+
+    def advance(self, tau_u: float, tau_r: float, dt: float) -> None:
+        """Integrate over dt [s] with (tau_u, tau_r) held; t becomes t + dt."""
+        if not dt > 0.0:
+            raise ValueError(f"dt must be > 0, got {dt!r}")
+        tau_u, tau_r = self.saturate(tau_u, tau_r)
+        self.tau_applied = (tau_u, tau_r)
+        n = max(1, math.ceil(dt / self.max_substep_s - 1e-9))
+        h = dt / n
+        p, env = self.p, self.env
+        m11, m22, m33 = p.m11, p.m22, p.m33
+        d11, d22, d33 = p.d11, p.d22, p.d33
+        m12 = m11 - m22
+        cos, sin = math.cos, math.sin
+        x, y, psi, u, v, r = self.state.as_tuple()
+        t0 = self.t
+        heading_dependent = env.depends_on_heading
+        for k in range(n):
+            t = t0 + k * h
+            th = t + 0.5 * h
+            if heading_dependent:
+                d1 = env(t, psi)
+            else:
+                d1 = env(t, 0.0)
+                dm = env(th, 0.0)
+                d4 = env(t + h, 0.0)
+            # k1
+            c, s = cos(psi), sin(psi)
+            k1x, k1y, k1p = u * c - v * s, u * s + v * c, r
+            k1u = (m22 * v * r - d11 * u + tau_u + d1[0]) / m11
+            k1v = (-m11 * u * r - d22 * v + d1[1]) / m22
+            k1r = (m12 * u * v - d33 * r + tau_r + d1[2]) / m33
+            # k2
+            hh = 0.5 * h
+            p2, u2, v2, r2 = psi + hh * k1p, u + hh * k1u, v + hh * k1v, r + hh * k1r
+            if heading_dependent:
+                dm = env(th, p2)
+            c, s = cos(p2), sin(p2)
+            k2x, k2y, k2p = u2 * c - v2 * s, u2 * s + v2 * c, r2
+            k2u = (m22 * v2 * r2 - d11 * u2 + tau_u + dm[0]) / m11
+            k2v = (-m11 * u2 * r2 - d22 * v2 + dm[1]) / m22
+            k2r = (m12 * u2 * v2 - d33 * r2 + tau_r + dm[2]) / m33
+            # k3
+            p3, u3, v3, r3 = psi + hh * k2p, u + hh * k2u, v + hh * k2v, r + hh * k2r
+            if heading_dependent:
+                dm = env(th, p3)
+            c, s = cos(p3), sin(p3)
+            k3x, k3y, k3p = u3 * c - v3 * s, u3 * s + v3 * c, r3
+            k3u = (m22 * v3 * r3 - d11 * u3 + tau_u + dm[0]) / m11
+            k3v = (-m11 * u3 * r3 - d22 * v3 + dm[1]) / m22
+            k3r = (m12 * u3 * v3 - d33 * r3 + tau_r + dm[2]) / m33
+            # k4
+            p4, u4, v4, r4 = psi + h * k3p, u + h * k3u, v + h * k3v, r + h * k3r
+            if heading_dependent:
+                d4 = env(t + h, p4)
+            c, s = cos(p4), sin(p4)
+            k4x, k4y, k4p = u4 * c - v4 * s, u4 * s + v4 * c, r4
+            k4u = (m22 * v4 * r4 - d11 * u4 + tau_u + d4[0]) / m11
+            k4v = (-m11 * u4 * r4 - d22 * v4 + d4[1]) / m22
+            k4r = (m12 * u4 * v4 - d33 * r4 + tau_r + d4[2]) / m33
+            h6 = h / 6.0
+            x += h6 * (k1x + 2.0 * k2x + 2.0 * k3x + k4x)
+            y += h6 * (k1y + 2.0 * k2y + 2.0 * k3y + k4y)
+            psi += h6 * (k1p + 2.0 * k2p + 2.0 * k3p + k4p)
+            u += h6 * (k1u + 2.0 * k2u + 2.0 * k3u + k4u)
+            v += h6 * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
+            r += h6 * (k1r + 2.0 * k2r + 2.0 * k3r + k4r)
+        self.state = VesselState(x, y, psi, u, v, r)
+        self.t = t0 + dt

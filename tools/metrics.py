@@ -1,0 +1,124 @@
+"""Closed-loop metrics, with the definitions of DESIGN.md §7 so runs compare.
+
+For a run of duration T (SI units; ``None`` where something never converged):
+
+- t_conv_ye: the earliest time after which |y_e| < 0.1 m until the end.
+- rms_xe, rms_ye, rms_heading (wrap(psi - psi_d)): RMS over the last half.
+- peak_tau_u, peak_tau_r: max |.| over the whole run.
+- chatter_tau_r: RMS over the last half of tau_r minus its centred 0.2 s
+  moving average.
+- rms_d_err_u/v/r: RMS of d - d_hat over the last half.
+- t_conv_d: the earliest time after which |d - d_hat| < 0.1 N (N m) on all
+  three axes until the end.
+- sim_time [s], wall_time [s], steps.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+METRIC_KEYS = (
+    "t_conv_ye", "rms_xe", "rms_ye", "rms_heading", "peak_tau_u", "peak_tau_r", "chatter_tau_r",
+    "rms_d_err_u", "rms_d_err_v", "rms_d_err_r", "t_conv_d", "sim_time", "wall_time", "steps",
+)
+YE_BAND_M = 0.1
+D_BAND = 0.1
+CHATTER_WINDOW_S = 0.2
+
+
+def _t_conv(t: np.ndarray, inside: np.ndarray) -> float | None:
+    """Earliest time after which ``inside`` holds until the end; None if it ends outside."""
+    if len(inside) == 0 or not inside[-1]:
+        return None
+    outside = np.flatnonzero(~inside)
+    if len(outside) == 0:
+        return float(t[0])
+    last = outside[-1]
+    return float(t[last + 1])
+
+
+def _rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.square(x)))) if len(x) else math.nan
+
+
+def centred_moving_average(x: np.ndarray, n: int) -> np.ndarray:
+    """Centred moving average over n (odd) samples; edges use what is there."""
+    if n <= 1:
+        return x.astype(float)
+    c = np.cumsum(np.concatenate([[0.0], x]))
+    half = n // 2
+    idx = np.arange(len(x))
+    lo = np.clip(idx - half, 0, len(x))
+    hi = np.clip(idx + half + 1, 0, len(x))
+    return (c[hi] - c[lo]) / (hi - lo)
+
+
+def compute(
+    t: Sequence[float],
+    x_e: Sequence[float],
+    y_e: Sequence[float],
+    heading_err: Sequence[float],
+    tau_u: Sequence[float],
+    tau_r: Sequence[float],
+    d: np.ndarray | None,
+    d_hat: np.ndarray | None,
+    wall_time: float,
+) -> dict[str, float | int | None]:
+    """Metrics of one run. d and d_hat are (n, 3) arrays (or None without truth)."""
+    ta = np.asarray(t, dtype=float)
+    n = len(ta)
+    if n < 2:
+        raise ValueError(f"a run needs at least 2 samples for metrics, got {n}")
+    T = ta[-1]
+    half = ta >= ta[0] + 0.5 * (T - ta[0])
+    xe, ye, he = (np.asarray(a, dtype=float) for a in (x_e, y_e, heading_err))
+    tu, tr = np.asarray(tau_u, dtype=float), np.asarray(tau_r, dtype=float)
+    h = float(np.median(np.diff(ta)))
+    win = max(1, round(CHATTER_WINDOW_S / h))
+    if win % 2 == 0:
+        win += 1
+    chatter = tr - centred_moving_average(tr, win)
+    out: dict[str, float | int | None] = {
+        "t_conv_ye": _t_conv(ta, np.abs(ye) < YE_BAND_M),
+        "rms_xe": _rms(xe[half]),
+        "rms_ye": _rms(ye[half]),
+        "rms_heading": _rms(he[half]),
+        "peak_tau_u": float(np.max(np.abs(tu))),
+        "peak_tau_r": float(np.max(np.abs(tr))),
+        "chatter_tau_r": _rms(chatter[half]),
+    }
+    if d is not None and d_hat is not None:
+        err = np.asarray(d, dtype=float) - np.asarray(d_hat, dtype=float)
+        out["rms_d_err_u"] = _rms(err[half, 0])
+        out["rms_d_err_v"] = _rms(err[half, 1])
+        out["rms_d_err_r"] = _rms(err[half, 2])
+        out["t_conv_d"] = _t_conv(ta, np.all(np.abs(err) < D_BAND, axis=1))
+    else:
+        for key in ("rms_d_err_u", "rms_d_err_v", "rms_d_err_r", "t_conv_d"):
+            out[key] = None
+    out["sim_time"] = float(T - ta[0] + h)
+    out["wall_time"] = float(wall_time)
+    out["steps"] = int(n)
+    return {key: out[key] for key in METRIC_KEYS}
+
+
+def format_table(metrics: dict[str, float | int | None], title: str = "") -> str:
+    """A plain two-column table for the terminal."""
+    units = {
+        "t_conv_ye": "s", "rms_xe": "m", "rms_ye": "m", "rms_heading": "rad", "peak_tau_u": "N",
+        "peak_tau_r": "N m", "chatter_tau_r": "N m", "rms_d_err_u": "N", "rms_d_err_v": "N",
+        "rms_d_err_r": "N m", "t_conv_d": "s", "sim_time": "s", "wall_time": "s", "steps": "",
+    }
+    lines = [title] if title else []
+    for key, value in metrics.items():
+        if value is None:
+            text = "never"
+        elif isinstance(value, int):
+            text = str(value)
+        else:
+            text = f"{value:.6g}"
+        lines.append(f"  {key:<14} {text:>14} {units.get(key, '')}")
+    return "\n".join(lines)

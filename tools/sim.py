@@ -1,0 +1,206 @@
+"""asv-sim: the closed loop in one process, no network.
+
+The vessel (:mod:`sitl.vessel`) is integrated in RK4 sub-steps with the
+command held; the controller (:mod:`autopilot.controller`) runs at the
+fixed rate on the exact state. Prints a metrics table; writes the metrics
+as JSON and the time series as CSV on request.
+
+Exit codes: 0 ran to the end (duration or end of path); 2 bad input
+(mission file or flags); 3 the run diverged (non-finite state, u <= 0
+under LOS, or cross-track error past ``[run] max_cross_track_m``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from autopilot.controller import PathFollowingController
+from mission.load import MissionError, load
+from mission.paths import PathError
+from mission.schema import CONTROLLER_KINDS, DISCRETIZATIONS, Mission
+from sitl.environment import Environment
+from sitl.vessel import VesselSim, VesselState
+from tools import metrics
+
+EXIT_OK, EXIT_USAGE, EXIT_DIVERGED = 0, 2, 3
+
+CSV_COLUMNS = (
+    "t", "x", "y", "psi", "u", "v", "r", "theta", "x_e", "y_e", "psi_d", "psi_F", "alpha", "beta1",
+    "tau_u", "tau_r", "d_u", "d_v", "d_r", "d_hat_u", "d_hat_v", "d_hat_r",
+)
+
+
+class DivergedError(RuntimeError):
+    """The closed loop left the region where the run means anything."""
+
+
+@dataclass
+class RunResult:
+    rows: list[tuple[float, ...]] = field(default_factory=list)
+    wall_time: float = 0.0
+    ended_by: str = "duration"
+
+    def column(self, name: str) -> np.ndarray:
+        return np.array([row[CSV_COLUMNS.index(name)] for row in self.rows])
+
+    def array(self) -> np.ndarray:
+        return np.asarray(self.rows, dtype=float)
+
+    def metrics(self) -> dict[str, float | int | None]:
+        a = self.array()
+        col = {name: a[:, i] for i, name in enumerate(CSV_COLUMNS)}
+        heading_err = (col["psi"] - col["psi_d"] + math.pi) % (2 * math.pi) - math.pi
+        return metrics.compute(
+            col["t"], col["x_e"], col["y_e"], heading_err, col["tau_u"], col["tau_r"],
+            a[:, 16:19], a[:, 19:22], self.wall_time,
+        )
+
+
+def simulate(
+    mission: Mission,
+    *,
+    rate_hz: float | None = None,
+    duration_s: float | None = None,
+    kind: str | None = None,
+    discretization: str | None = None,
+    record: bool = True,
+) -> RunResult:
+    """Run the closed loop; raises DivergedError with a message when it fails."""
+    rate = rate_hz or mission.run.rate_hz
+    duration = duration_s or mission.run.duration_s
+    dt = 1.0 / rate
+    steps = round(duration * rate)
+    s0 = mission.start
+    sim = VesselSim(
+        mission.vessel, Environment(mission.disturbance, mission.vessel),
+        VesselState(s0.x, s0.y, s0.psi, s0.u, s0.v, s0.r), mission.run.max_substep_s,
+    )
+    ctrl = PathFollowingController(mission, kind=kind, rate_hz=rate, discretization=discretization)
+    dg = ctrl.diag
+    theta_max = mission.path.theta_max
+    bound = mission.run.max_cross_track_m
+    result = RunResult()
+    rows = result.rows
+    wall0 = time.perf_counter()
+    for k in range(steps):
+        t = k * dt
+        st = sim.state
+        x, y, psi, u, v, r = st.x, st.y, st.psi, st.u, st.v, st.r
+        if not st.is_finite():
+            raise DivergedError(f"state is not finite at t={t:.3f} s: {st}")
+        if u <= 0.0:
+            raise DivergedError(f"surge speed u={u:.3g} m/s <= 0 at t={t:.3f} s: LOS guidance (12) needs u > 0")
+        try:
+            tau_u, tau_r = ctrl.step(t, x, y, psi, u, v, r)
+        except PathError as exc:
+            raise DivergedError(f"at t={t:.3f} s: {exc}") from None
+        if abs(dg.y_e) > bound or abs(dg.x_e) > bound:
+            raise DivergedError(
+                f"path error (x_e, y_e) = ({dg.x_e:.1f}, {dg.y_e:.1f}) m past {bound:g} m at t={t:.3f} s"
+            )
+        if not (math.isfinite(tau_u) and math.isfinite(tau_r)):
+            raise DivergedError(f"command is not finite at t={t:.3f} s: tau=({tau_u}, {tau_r})")
+        if record:
+            d = sim.disturbance()
+            rows.append((
+                t, x, y, psi, u, v, r, dg.theta, dg.x_e, dg.y_e, dg.psi_d, dg.psi_F, dg.alpha, dg.beta1,
+                tau_u, tau_r, d[0], d[1], d[2], dg.d_hat_u, dg.d_hat_v, dg.d_hat_r,
+            ))
+        sim.advance(tau_u, tau_r, dt)
+        if theta_max is not None and ctrl.theta >= theta_max:
+            result.ended_by = "end of path"
+            break
+    result.wall_time = time.perf_counter() - wall0
+    return result
+
+
+def write_csv(result: RunResult, path: Path) -> None:
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(CSV_COLUMNS)
+        for row in result.rows:
+            w.writerow(f"{v:.9g}" for v in row)
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="asv-sim",
+        description=(
+            "Run a mission's closed loop in one process (no network): the paper's vessel model "
+            "integrated with RK4 sub-steps <= 2 ms, the controller at a fixed rate with the command "
+            "held between samples. Prints the metrics (definitions in tools/metrics.py)."
+        ),
+        epilog="Exit codes: 0 done, 2 bad mission or flags, 3 the run diverged.",
+    )
+    p.add_argument("mission", type=Path, help="mission file (TOML), e.g. mission/examples/paper.toml")
+    p.add_argument("--rate", type=_positive_float, metavar="HZ", help="controller rate [Hz] (default: [run] rate_hz)")
+    p.add_argument(
+        "--duration", type=_positive_float, metavar="S", help="simulated time [s] (default: [run] duration_s)"
+    )
+    p.add_argument("--controller", choices=CONTROLLER_KINDS, help="control law (default: [controller] kind)")
+    p.add_argument(
+        "--discretization", choices=DISCRETIZATIONS,
+        help="how the sign()-based blocks are sampled (default: [controller] discretization, normally implicit)",
+    )
+    p.add_argument("--metrics-json", type=Path, metavar="PATH", help="write the metrics here as JSON")
+    p.add_argument("--csv", type=Path, metavar="PATH", help="write the time series here as CSV")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        mission = load(args.mission)
+    except MissionError as exc:
+        print(f"asv-sim: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    if args.rate is not None and args.rate > 2000:
+        print(f"asv-sim: --rate must be <= 2000 Hz, got {args.rate:g}", file=sys.stderr)
+        return EXIT_USAGE
+    kind = args.controller or mission.controller.kind
+    try:
+        result = simulate(
+            mission, rate_hz=args.rate, duration_s=args.duration, kind=kind, discretization=args.discretization
+        )
+    except DivergedError as exc:
+        print(f"asv-sim: run diverged: {exc}", file=sys.stderr)
+        return EXIT_DIVERGED
+    rate = args.rate or mission.run.rate_hz
+    m = result.metrics()
+    disc = args.discretization or mission.controller.discretization
+    print(metrics.format_table(m, f"{mission.name}: {kind} at {rate:g} Hz ({disc}), ended by {result.ended_by}"))
+    for path, writer in ((args.metrics_json, "json"), (args.csv, "csv")):
+        if path is None:
+            continue
+        try:
+            if writer == "json":
+                path.write_text(json.dumps(m, indent=2) + "\n")
+            else:
+                write_csv(result, path)
+        except OSError as exc:
+            print(f"asv-sim: cannot write {path}: {exc}", file=sys.stderr)
+            return EXIT_USAGE
+    return EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())
