@@ -128,6 +128,7 @@ class PathFollowingController:
     def step(self, t: float, x: float, y: float, psi: float, u: float, v: float, r: float) -> tuple[float, float]:
         """One tick at measurement time t [s]; returns the saturated (tau_u [N], tau_r [N m])."""
         t_prev = self._t_prev
+        restart = False
         if t_prev is None:
             h = self.h_nominal
         else:
@@ -135,12 +136,17 @@ class PathFollowingController:
             if h <= 0.0:
                 return self._tau  # duplicate or reordered measurement
             if h > self.max_gap_s:
-                self.observer.reset(u, v, r)
+                restart = True
                 h = self.h_nominal
         self._t_prev = t
         p = self.vessel
-        tau_u_prev, tau_r_prev = self._tau
-        d_hat = self.observer.step(u, v, r, tau_u_prev, tau_r_prev, h)
+        if restart:
+            # nothing is known of the unmeasured interval: restart on this measurement, keep d_hat
+            self.observer.reset(u, v, r)
+            d_hat = self.observer.d_hat
+        else:
+            tau_u_prev, tau_r_prev = self._tau
+            d_hat = self.observer.step(u, v, r, tau_u_prev, tau_r_prev, h)
         d_hat_u, d_hat_v, d_hat_r = d_hat
         u_d = self.u_d
         tau_u, z_u, S_u = self.surge.step(u, v, r, u_d, 0.0, d_hat_u, h)

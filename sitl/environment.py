@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.signal import lfilter
 
 from mission.schema import Disturbance, Vessel
 
@@ -40,29 +41,22 @@ class GaussMarkovGust:
         self.sigma = np.asarray(sigma, dtype=float)
         self.a = math.exp(-GUST_KNOT_S / tau_s)
         self._rng = np.random.default_rng(seed)
-        self._knots = np.empty((0, 3))
-        self._extend(1024)
+        first = self.sigma * self._rng.standard_normal(3)
+        self._list: list[list[float]] = [first.tolist()]
+        self._extend(4096)
 
     def _extend(self, n_new: int) -> None:
-        noise = self._rng.standard_normal((n_new, 3))
-        out = np.empty((n_new, 3))
-        prev = self._knots[-1] if len(self._knots) else self.sigma * noise[0]
-        scale = self.sigma * math.sqrt(1.0 - self.a * self.a)
-        start = 0
-        if not len(self._knots):
-            out[0] = prev
-            start = 1
-        for k in range(start, n_new):
-            prev = self.a * prev + scale * noise[k]
-            out[k] = prev
-        self._knots = np.vstack([self._knots, out])
-        self._list = self._knots.tolist()
+        """Append n_new knots: the AR(1) recursion run as a linear filter, in one go."""
+        noise = self._rng.standard_normal((n_new, 3)) * (self.sigma * math.sqrt(1.0 - self.a * self.a))
+        prev = np.asarray(self._list[-1])
+        out, _ = lfilter([1.0], [1.0, -self.a], noise, axis=0, zi=(self.a * prev)[None, :])
+        self._list.extend(out.tolist())
 
     def __call__(self, t: float) -> tuple[float, float, float]:
         s = t / GUST_KNOT_S
         k = int(s)
         if k + 1 >= len(self._list):
-            self._extend(max(1024, k + 2 - len(self._list)))
+            self._extend(max(len(self._list), k + 2 - len(self._list)))
         f = s - k
         a, b = self._list[k], self._list[k + 1]
         return (a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1]), a[2] + f * (b[2] - a[2]))

@@ -6,7 +6,8 @@ For a run of duration T (SI units; ``None`` where something never converged):
 - rms_xe, rms_ye, rms_heading (wrap(psi - psi_d)): RMS over the last half.
 - peak_tau_u, peak_tau_r: max |.| over the whole run.
 - chatter_tau_r: RMS over the last half of tau_r minus its centred 0.2 s
-  moving average.
+  moving average (samples within 0.1 s of the end, where the window does
+  not fit, are left out).
 - rms_d_err_u/v/r: RMS of d - d_hat over the last half.
 - t_conv_d: the earliest time after which |d - d_hat| < 0.1 N (N m) on all
   three axes until the end.
@@ -81,6 +82,9 @@ def compute(
     if win % 2 == 0:
         win += 1
     chatter = tr - centred_moving_average(tr, win)
+    # only where the whole centred window fits: a cut window at the ends sees the slope
+    full = np.zeros(n, dtype=bool)
+    full[win // 2 : n - win // 2] = True
     out: dict[str, float | int | None] = {
         "t_conv_ye": _t_conv(ta, np.abs(ye) < YE_BAND_M),
         "rms_xe": _rms(xe[half]),
@@ -88,7 +92,7 @@ def compute(
         "rms_heading": _rms(he[half]),
         "peak_tau_u": float(np.max(np.abs(tu))),
         "peak_tau_r": float(np.max(np.abs(tr))),
-        "chatter_tau_r": _rms(chatter[half]),
+        "chatter_tau_r": _rms(chatter[half & full]),
     }
     if d is not None and d_hat is not None:
         err = np.asarray(d, dtype=float) - np.asarray(d_hat, dtype=float)

@@ -1,0 +1,120 @@
+"""Mission files: the example loads with the paper's values; bad input names the file, key and problem."""
+
+from __future__ import annotations
+
+import math
+import re
+from pathlib import Path
+
+import pytest
+
+from mission.load import MissionError, load, loads
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "mission" / "examples"
+
+MINIMAL = """
+[path]
+x = "theta"
+y = "0"
+"""
+
+
+def test_paper_example_has_the_papers_values() -> None:
+    m = load(EXAMPLES / "paper.toml")
+    v = m.vessel
+    assert (v.m11, v.m22, v.m33, v.d11, v.d22, v.d33) == (25.8, 33.8, 2.76, 0.72, 0.86, 1.9)
+    c = m.controller
+    assert (c.observer.mu1, c.observer.mu2) == (20.0, 6.0)
+    assert (c.ft.l1, c.ft.l2, c.ft.k1, c.ft.k2, c.ft.rho1, c.ft.rho2) == (200.0, 4000.0, 0.05, 120.0, 10.0, 10.0)
+    assert (c.ft.c, c.ft.eps1, c.ft.eps2, c.guidance.Delta, c.guidance.k0) == (0.05, 2.5, 0.01, 10.0, 1.0)
+    assert (m.start.x, m.start.y, m.start.psi) == (0.0, 25.0, 0.0)
+    assert m.disturbance.d_u(0.0) == pytest.approx(2 * math.sin(0.3 * math.pi))
+    assert m.disturbance.d_v(2.0) == pytest.approx(2 * math.cos(1.0 + 0.1 * math.pi))
+    assert m.disturbance.d_r(4.0) == pytest.approx(2 * math.cos(2.0 + 0.2 * math.pi))
+    assert (m.run.rate_hz, m.run.duration_s) == (50.0, 160.0)
+
+
+def test_theta0_defaults_to_the_closest_path_point() -> None:
+    m = load(EXAMPLES / "paper.toml")
+    theta0 = m.theta_start()
+    path = m.path.path
+
+    def dist(th: float) -> float:
+        px, py = path.point(th)
+        return math.hypot(px - m.start.x, py - m.start.y)
+
+    best = min(dist(th * 0.001) for th in range(0, 60000))
+    assert dist(theta0) == pytest.approx(best, abs=1e-6)
+    # the closest point makes the along-track error zero: the offset is normal to the path
+    _, _, dx, dy, _, _ = path.eval(theta0)
+    px, py = path.point(theta0)
+    assert abs((m.start.x - px) * dx + (m.start.y - py) * dy) < 1e-6
+
+
+def test_minimal_mission_takes_defaults() -> None:
+    m = loads(MINIMAL, "min.toml")
+    assert m.u_d == 2.0 and m.controller.kind == "ft" and m.controller.discretization == "implicit"
+    assert m.disturbance.d_u(5.0) == 0.0
+    assert m.name == "min"
+
+
+def test_theta0_given_is_used() -> None:
+    m = loads(MINIMAL + "theta0 = 7.5\n", "m.toml")
+    assert m.theta_start() == 7.5
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("[path]\nx = 'thetta'\ny = '0'\n", "m.toml: [path].x: unknown name 'thetta' (the variable here is 'theta') at column 1"),
+        ("[path]\nx = 'theta'\ny = 'sin(t)'\n", "m.toml: [path].y: unknown name 't'"),
+        ("[path]\nx = 'theta'\n", "m.toml: [path].y: missing"),
+        ("name = 'a'\n", "m.toml: [path]: missing"),
+        (MINIMAL + "[speed]\nud = 2\n", "m.toml: [speed]: unknown key 'ud' (known: u_d)"),
+        (MINIMAL + "[speed]\nu_d = -1\n", "m.toml: [speed].u_d: must be > 0"),
+        (MINIMAL + "[speed]\nu_d = 'fast'\n", "m.toml: [speed].u_d: must be a number, got str 'fast'"),
+        (MINIMAL + "[speed]\nu_d = true\n", "m.toml: [speed].u_d: must be a number, got bool"),
+        (MINIMAL + "[speed]\nu_d = nan\n", "m.toml: [speed].u_d: must be finite, got nan"),
+        (MINIMAL + "[vessel]\nm11 = inf\n", "m.toml: [vessel].m11: must be finite, got inf"),
+        (MINIMAL + "[vessel]\nm11 = -1.0\n", "m.toml: [vessel].m11: must be > 0, got -1.0"),
+        (MINIMAL + "[vessel]\nmass = 3\n", "m.toml: [vessel]: unknown key 'mass'"),
+        (MINIMAL + "[start]\nu = 0\n", "m.toml: [start].u: must be > 0"),
+        (MINIMAL + "[disturbance]\nd_u = 'sin(theta)'\n", "m.toml: [disturbance].d_u: unknown name 'theta' (the variable here is 't')"),
+        (MINIMAL + "[disturbance]\nd_x = '1'\n", "m.toml: [disturbance]: unknown key 'd_x'"),
+        (MINIMAL + "[disturbance.gust]\nsigma_u = -1.0\n", "m.toml: [disturbance.gust].sigma_u: must be >= 0"),
+        (MINIMAL + "[disturbance.gust]\nseed = 1.5\n", "m.toml: [disturbance.gust].seed: must be an integer"),
+        (MINIMAL + "[controller]\nkind = 'lqr'\n", "m.toml: [controller].kind: must be one of ft, dsc, pid, got 'lqr'"),
+        (MINIMAL + "[controller]\ndiscretization = 'rk4'\n", "m.toml: [controller].discretization: must be one of"),
+        (MINIMAL + "[controller.ft]\ngamma = 1.5\n", "m.toml: [controller.ft].gamma: must be in (0, 1), got 1.5"),
+        (MINIMAL + "[controller.ft]\nk2 = 0\n", "m.toml: [controller.ft].k2: must be > 0"),
+        (MINIMAL + "[controller.ft]\nk3 = 1\n", "m.toml: [controller.ft]: unknown key 'k3'"),
+        (MINIMAL + "[run]\nrate_hz = 0\n", "m.toml: [run].rate_hz: must be > 0"),
+        (MINIMAL + "[run]\nrate_hz = 1e6\n", "m.toml: [run].rate_hz: must be <= 2000 Hz"),
+        (MINIMAL + "[run]\nmax_substep_s = 0.01\n", "m.toml: [run].max_substep_s: must be <= 0.002 s"),
+        (MINIMAL + "speed = 3\n", "m.toml: [path]: unknown key 'speed'"),
+        ("wind = 3\n" + MINIMAL, "m.toml: unknown section or key 'wind'"),
+        ("[path\nx=1", "m.toml: not valid TOML"),
+        ("[path]\nx = '0'\ny = '0'\n", "m.toml: [path]: path is degenerate"),
+        ("[path]\nx = 'log(theta - 10)'\ny = 'theta'\ntheta0 = 1\n", "m.toml: [path]: path cannot be evaluated at theta=1"),
+        (MINIMAL + "theta_max = -1\n", "m.toml: [path].theta_max: must be > theta_min"),
+        ("[path]\nx = 'theta'\ny = 3\n[speed]\nu_d = 1\n", None),  # a number is a constant formula
+    ],
+)
+def test_bad_input_names_file_key_and_value(text: str, message: str | None) -> None:
+    if message is None:
+        assert loads(text, "m.toml").path.path.point(2.0) == (2.0, 3.0)
+        return
+    with pytest.raises(MissionError, match=re.escape(message)):
+        loads(text, "m.toml")
+
+
+def test_missing_file(tmp_path: Path) -> None:
+    with pytest.raises(MissionError, match="no such mission file"):
+        load(tmp_path / "nope.toml")
+
+
+def test_binary_file(tmp_path: Path) -> None:
+    p = tmp_path / "b.toml"
+    p.write_bytes(b"\xff\xfe\x00garbage")
+    with pytest.raises(MissionError, match=r"b\.toml: cannot read"):
+        load(p)
