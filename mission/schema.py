@@ -30,7 +30,7 @@ class Vessel:
     d22: float = 0.86
     d33: float = 1.9
     tau_u_max: float = 200.0
-    tau_r_max: float = 100.0
+    tau_r_max: float = 150.0
 
 
 @dataclass(frozen=True)

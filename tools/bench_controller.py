@@ -1,0 +1,63 @@
+"""Benchmark: the cost of one controller step, per controller kind, in microseconds.
+
+    python -m tools.bench_controller [--mission PATH] [--repeats N]
+
+The input is the state sequence of a recorded paper run at 50 Hz (so the
+laws take the branches they take in flight), replayed into a fresh
+controller; each repeat times the whole sequence. Prints the median and
+the spread over repeats, and each kind's cost relative to the FT
+controller measured in the same run. Asserts nothing: this machine is
+shared and noisy (target: FT step <= 10 us).
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import statistics
+import time
+from pathlib import Path
+
+from autopilot.controller import PathFollowingController
+from mission.load import load
+from mission.schema import CONTROLLER_KINDS
+from tools.sim import simulate
+
+PAPER = Path(__file__).resolve().parent.parent / "mission" / "examples" / "paper.toml"
+
+
+def time_kind(mission, kind: str, states: list[tuple[float, ...]], rate: float) -> float:
+    """Seconds per step over one replay of ``states``."""
+    ctrl = PathFollowingController(mission, kind=kind, rate_hz=rate)
+    step = ctrl.step
+    t0 = time.perf_counter()
+    for s in states:
+        step(*s)
+    return (time.perf_counter() - t0) / len(states)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="bench_controller", description=__doc__.split("\n\n")[0])
+    p.add_argument("--mission", type=Path, default=PAPER)
+    p.add_argument("--repeats", type=int, default=15)
+    args = p.parse_args(argv)
+    mission = load(args.mission)
+    rate = 50.0
+    rec = simulate(mission, rate_hz=rate)
+    states = [row[:7] for row in rec.rows]  # t, x, y, psi, u, v, r
+    results: dict[str, list[float]] = {k: [] for k in CONTROLLER_KINDS}
+    for _ in range(args.repeats):  # interleave kinds so drift in machine load hits all alike
+        for kind in CONTROLLER_KINDS:
+            results[kind].append(time_kind(mission, kind, states, rate) * 1e6)
+    ft = statistics.median(results["ft"])
+    print(f"controller step cost, {len(states)} recorded states x {args.repeats} repeats")
+    print(f"machine: {platform.processor() or platform.machine()}, python {platform.python_version()}")
+    print(f"{'kind':<6}{'median us':>11}{'min us':>9}{'max us':>9}{'vs ft':>8}")
+    for kind, runs in results.items():
+        med = statistics.median(runs)
+        print(f"{kind:<6}{med:>11.2f}{min(runs):>9.2f}{max(runs):>9.2f}{med / ft:>8.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
