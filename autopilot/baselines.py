@@ -24,6 +24,7 @@ import math
 
 from autopilot.angles import wrap
 from autopilot.discrete import pole_matched_gain
+from autopilot.heading import model_terms_28
 
 
 class DSCHeading:
@@ -63,11 +64,7 @@ class DSCHeading:
         z2 = r - self.beta1
         m33 = self.m33
         tau_r = (
-            -(self.m11 - self.m22) * u * v
-            + self.d33 * r
-            - d_hat_r
-            + m33 * beta1_dot
-            - m33 * z1
+            model_terms_28(self.m11, self.m22, m33, self.d33, u, v, r, d_hat_r, beta1_dot, z1)
             - m33 * self._kin * z2
         )  # (28), exponents 1
         return tau_r, z1, z2, alpha, self.beta1, beta1_dot

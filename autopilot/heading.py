@@ -41,6 +41,18 @@ from autopilot.differentiator import LevantDifferentiator
 from autopilot.discrete import pole_matched_gain, sig, sign, soft_threshold
 
 
+def model_terms_28(
+    m11: float, m22: float, m33: float, d33: float, u: float, v: float, r: float, d_hat_r: float,
+    beta1_dot: float, z1: float,
+) -> float:
+    """The model-cancelling part of (28) [N m], shared by the FT and DSC laws:
+
+    -(m11 - m22) u v + d33 r - d_hat_r + m33 beta1_dot - m33 z1.
+    The feedback on z2 (and varpi2) is added by each law.
+    """
+    return -(m11 - m22) * u * v + d33 * r - d_hat_r + m33 * (beta1_dot - z1)
+
+
 class FiniteTimeHeading:
     """Eq. (20)-(28); owns the differentiator (16) and the compensators zeta1, zeta2."""
 
@@ -111,11 +123,7 @@ class FiniteTimeHeading:
         varpi2 = z2 - self.zeta2  # (21)
         k2 = self.k2_effective(h)
         tau_r = (
-            -(self.m11 - self.m22) * u * v
-            + self.d33 * r
-            - d_hat_r
-            + m33 * beta1_dot
-            - m33 * z1
+            model_terms_28(self.m11, self.m22, m33, self.d33, u, v, r, d_hat_r, beta1_dot, z1)
             - m33 * k2 * z2
             - m33 * self.s2 * sig(varpi2, gamma)
         )  # (28)

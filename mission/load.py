@@ -220,7 +220,9 @@ def _disturbance(ctx: _Ctx, table: dict[str, Any]) -> Disturbance:
 
 
 def _controller(ctx: _Ctx, table: dict[str, Any]) -> Controller:
-    subtables = {"guidance": Guidance, "observer": ObserverGains, "ft": FTGains, "dsc": DSCGains, "pid": PIDGains}
+    subtables: dict[str, type[Any]] = {
+        "guidance": Guidance, "observer": ObserverGains, "ft": FTGains, "dsc": DSCGains, "pid": PIDGains,
+    }
     _known(ctx, "controller", table, ["kind", "discretization", *subtables])
     kind = table.get("kind", "ft")
     if kind not in CONTROLLER_KINDS:

@@ -17,9 +17,9 @@ For a run of duration T (SI units; ``None`` where something never converged):
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 METRIC_KEYS = (
     "t_conv_ye", "rms_xe", "rms_ye", "rms_heading", "peak_tau_u", "peak_tau_r", "chatter_tau_r",
@@ -58,14 +58,14 @@ def centred_moving_average(x: np.ndarray, n: int) -> np.ndarray:
 
 
 def compute(
-    t: Sequence[float],
-    x_e: Sequence[float],
-    y_e: Sequence[float],
-    heading_err: Sequence[float],
-    tau_u: Sequence[float],
-    tau_r: Sequence[float],
-    d: np.ndarray | None,
-    d_hat: np.ndarray | None,
+    t: ArrayLike,
+    x_e: ArrayLike,
+    y_e: ArrayLike,
+    heading_err: ArrayLike,
+    tau_u: ArrayLike,
+    tau_r: ArrayLike,
+    d: ArrayLike | None,
+    d_hat: ArrayLike | None,
     wall_time: float,
 ) -> dict[str, float | int | None]:
     """Metrics of one run. d and d_hat are (n, 3) arrays (or None without truth)."""
