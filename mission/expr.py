@@ -499,8 +499,24 @@ def diff(n: Node, var: str) -> Node:
 # --------------------------------------------------------------------------
 
 
+def _affine(n: Node) -> tuple[float, float] | None:
+    """(k, b) if n is k*x + b in the variable x (x, k*x, x + b, k*x + b, k*x - b), else None."""
+    if isinstance(n, Var):
+        return 1.0, 0.0
+    if isinstance(n, Bin) and n.op == "*" and isinstance(n.a, Num) and isinstance(n.b, Var):
+        return n.a.value, 0.0
+    if isinstance(n, Bin) and n.op in ("+", "-") and isinstance(n.b, Num):
+        inner = _affine(n.a)
+        if inner is not None:
+            return inner[0], inner[1] + (n.b.value if n.op == "+" else -n.b.value)
+    return None
+
+
 def compile_expr(n: Node) -> Callable[[float], float]:
     """A function ``f(value_of_the_variable) -> float``.
+
+    Common shapes are fused into one closure (``c*f(k*x + b)``, ``f(k*x + b)``,
+    ``k*x + b``) so the paper's formulas cost one call each.
 
     Raises ``ValueError``/``OverflowError``/``ZeroDivisionError`` at evaluation
     on a domain error (``log(-1)``, ``sqrt(-1)``, ``1/0``, overflow); callers
@@ -511,6 +527,16 @@ def compile_expr(n: Node) -> Callable[[float], float]:
         return lambda x: c
     if isinstance(n, Var):
         return lambda x: x
+    aff = _affine(n)
+    if aff is not None:
+        k, b = aff
+        return lambda x: k * x + b
+    if (isinstance(n, Bin) and n.op == "*" and isinstance(n.a, Num) and isinstance(n.b, Call)
+            and n.b.func != "atan2" and _affine(n.b.args[0]) is not None):
+        c = n.a.value
+        func = {**FUNCTIONS, **_INTERNAL}[n.b.func]
+        k, b = _affine(n.b.args[0])  # type: ignore[misc]
+        return lambda x: c * func(k * x + b)
     if isinstance(n, Neg):
         fa = compile_expr(n.a)
         return lambda x: -fa(x)
@@ -523,9 +549,10 @@ def compile_expr(n: Node) -> Callable[[float], float]:
         arg = n.args[0]
         if isinstance(arg, Var):
             return func
-        if isinstance(arg, Bin) and arg.op == "*" and isinstance(arg.a, Num) and isinstance(arg.b, Var):
-            k = arg.a.value
-            return lambda x: func(k * x)
+        aff = _affine(arg)
+        if aff is not None:
+            k, b = aff
+            return lambda x: func(k * x + b)
         fa = compile_expr(arg)
         return lambda x: func(fa(x))
     op = n.op

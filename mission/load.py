@@ -33,6 +33,7 @@ from mission.schema import (
     Gust,
     Mission,
     ObserverGains,
+    Origin,
     PathSpec,
     PIDGains,
     Run,
@@ -127,7 +128,7 @@ def _exponent(ctx: _Ctx, section: str, obj: Any, names: tuple[str, ...]) -> None
             raise ctx.fail(_where(section, name), f"must be in (0, 1), got {value!r}")
 
 
-SECTIONS = ["name", "path", "speed", "vessel", "start", "disturbance", "controller", "run"]
+SECTIONS = ["name", "path", "speed", "vessel", "start", "disturbance", "controller", "run", "origin"]
 
 
 def loads(text: str, source: str = "<mission>") -> Mission:
@@ -170,7 +171,12 @@ def loads(text: str, source: str = "<mission>") -> Mission:
     if run.max_substep_s > 0.002:
         raise ctx.fail(_where("run", "max_substep_s"), f"must be <= 0.002 s, got {run.max_substep_s!r}")
 
-    mission = Mission(name, source, path, u_d, vessel, start, disturbance, controller, run)
+    origin = _scalars(ctx, Origin, "origin", _table(ctx, "origin", doc.get("origin", {})))
+    if not -90.0 <= origin.lat <= 90.0:
+        raise ctx.fail(_where("origin", "lat"), f"must be in [-90, 90] deg, got {origin.lat!r}")
+    if not -180.0 <= origin.lon <= 180.0:
+        raise ctx.fail(_where("origin", "lon"), f"must be in [-180, 180] deg, got {origin.lon!r}")
+    mission = Mission(name, source, path, u_d, vessel, start, disturbance, controller, run, origin)
     try:
         theta0 = mission.theta_start()
         path.path.eval(theta0)

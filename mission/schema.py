@@ -46,6 +46,19 @@ class Start:
 
 
 @dataclass(frozen=True)
+class Origin:
+    """Geodetic origin of the local NED frame: lat, lon [deg] WGS-84, alt [m].
+
+    Default: open water in the middle of Lake Geneva, so a ground station
+    shows the SITL boat afloat.
+    """
+
+    lat: float = 46.45
+    lon: float = 6.55
+    alt: float = 372.0
+
+
+@dataclass(frozen=True)
 class Current:
     """Constant water current over ground, NED [m/s]."""
 
@@ -215,6 +228,7 @@ class Mission:
     disturbance: Disturbance
     controller: Controller
     run: Run
+    origin: Origin = field(default_factory=Origin)
 
     def theta_start(self) -> float:
         """theta(0): given, or the path point closest to the start position."""

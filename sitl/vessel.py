@@ -72,6 +72,8 @@ class VesselSim:
         self.state = start
         self.max_substep_s = max_substep_s
         self.t = 0.0
+        self.d_start = (0.0, 0.0, 0.0)  # the true disturbance at the start of the last advance()
+        self._prepared: tuple[float, float, list[tuple[float, float, float]]] | None = None
         self.tau_applied = (0.0, 0.0)
 
     def disturbance(self) -> tuple[float, float, float]:
@@ -83,14 +85,31 @@ class VesselSim:
         um, rm = self.p.tau_u_max, self.p.tau_r_max
         return (min(max(tau_u, -um), um), min(max(tau_r, -rm), rm))
 
+    def _substeps(self, dt: float) -> tuple[int, float]:
+        n = max(1, math.ceil(dt / self.max_substep_s - 1e-9))
+        return n, dt / n
+
+    def prepare(self, dt: float) -> None:
+        """Evaluate the next advance(dt)'s disturbance samples now, off the critical path.
+
+        A vehicle process calls this while it waits for the command. It applies
+        only where the disturbance is a function of time alone (no current);
+        advance() uses the samples if they match its t and dt, and computes
+        them itself otherwise. Same numbers either way.
+        """
+        if self.env.depends_on_heading:
+            return
+        n, h = self._substeps(dt)
+        t0, env = self.t, self.env
+        self._prepared = (t0, dt, [env(t0 + 0.5 * k * h, 0.0) for k in range(2 * n + 1)])
+
     def advance(self, tau_u: float, tau_r: float, dt: float) -> None:
         """Integrate over dt [s] with (tau_u, tau_r) held; t becomes t + dt."""
         if not dt > 0.0:
             raise ValueError(f"dt must be > 0, got {dt!r}")
         tau_u, tau_r = self.saturate(tau_u, tau_r)
         self.tau_applied = (tau_u, tau_r)
-        n = max(1, math.ceil(dt / self.max_substep_s - 1e-9))
-        h = dt / n
+        n, h = self._substeps(dt)
         p, env = self.p, self.env
         m11, m22, m33 = p.m11, p.m22, p.m33
         d11, d22, d33 = p.d11, p.d22, p.d33
@@ -99,15 +118,25 @@ class VesselSim:
         x, y, psi, u, v, r = self.state.as_tuple()
         t0 = self.t
         heading_dependent = env.depends_on_heading
+        prepared = self._prepared
+        self._prepared = None
+        if prepared is not None and prepared[0] == t0 and prepared[1] == dt:
+            samples = prepared[2]  # d at t0 + j h / 2, j = 0 .. 2n
+        elif heading_dependent:
+            samples = None
+        else:
+            samples = [env(t0 + 0.5 * j * h, 0.0) for j in range(2 * n + 1)]
+        d4 = samples[0] if samples is not None else env(t0, psi)
+        self.d_start = d4
         for k in range(n):
             t = t0 + k * h
             th = t + 0.5 * h
-            if heading_dependent:
-                d1 = env(t, psi)
+            if samples is None:
+                d1 = env(t, psi) if k else d4
             else:
-                d1 = env(t, 0.0)
-                dm = env(th, 0.0)
-                d4 = env(t + h, 0.0)
+                d1 = samples[2 * k]
+                dm = samples[2 * k + 1]
+                d4 = samples[2 * k + 2]
             # k1
             c, s = cos(psi), sin(psi)
             k1x, k1y, k1p = u * c - v * s, u * s + v * c, r

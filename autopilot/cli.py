@@ -1,0 +1,113 @@
+"""asv-autopilot: the path-following autopilot as its own process, over MAVLink."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+from pathlib import Path
+from types import FrameType
+
+from autopilot.controller import PathFollowingController
+from autopilot.link import AutopilotLink
+from autopilot.loop import EXIT_INTERRUPTED, AutopilotLoop, LoopConfig, Recorder
+from mission.flags import add_mode_flags, link_url, positive_float
+from mission.link import LinkError
+from mission.load import MissionError, load
+from mission.schema import CONTROLLER_KINDS
+from mission.wire import TlogWriter
+
+EXIT_USAGE = 2
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="asv-autopilot",
+        description=(
+            "Steer a MAVLink boat along the mission's path with the finite-time LOS controller of "
+            "Jin et al. (2024). Takes ODOMETRY, sends HIL_ACTUATOR_CONTROLS (normalized thrust and yaw "
+            "moment). Waits for the vehicle's heartbeat, arms it, steers, and disarms at the end."
+        ),
+        epilog=(
+            "Failsafe: no vehicle state for --stale-timeout s -> zero thrust until states return; none for "
+            "--lost-timeout s -> disarm and exit 5. Exit codes: 0 mission done, 1 failed, 2 bad mission or "
+            "flags, 4 no vehicle, 5 vehicle lost, 130 interrupted."
+        ),
+    )
+    p.add_argument("mission", type=Path, help="mission file (TOML)")
+    p.add_argument("--link", type=link_url, default="udpin:127.0.0.1:14540", metavar="URL",
+                   help="link to the vehicle (default udpin:127.0.0.1:14540: listen, the vehicle speaks first)")
+    p.add_argument("--rate", type=positive_float, metavar="HZ", help="controller rate (default: [run] rate_hz)")
+    p.add_argument("--controller", choices=CONTROLLER_KINDS, help="control law (default: [controller] kind)")
+    add_mode_flags(p)
+    p.add_argument("--duration", type=positive_float, metavar="S",
+                   help="stop at this vehicle time [s] (default: [run] duration_s)")
+    p.add_argument("--stale-timeout", type=positive_float, default=0.25, metavar="S",
+                   help="zero thrust when no state arrived for S wall seconds (default 0.25)")
+    p.add_argument("--lost-timeout", type=positive_float, default=3.0, metavar="S",
+                   help="give up when no state arrived for S wall seconds (default 3)")
+    p.add_argument("--connect-timeout", type=positive_float, default=30.0, metavar="S",
+                   help="wait this long for the vehicle's heartbeat (default 30)")
+    p.add_argument("--tlog", type=Path, metavar="PATH", help="write all MAVLink traffic, both directions (.tlog)")
+    p.add_argument("--record", type=Path, metavar="PATH", help="write the controller's diagnostics per tick (CSV)")
+    p.add_argument("--stats-json", type=Path, metavar="PATH",
+                   help="write loop statistics at exit (ticks, overruns, period p50/p99/max) as JSON")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        mission = load(args.mission)
+    except MissionError as exc:
+        print(f"asv-autopilot: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    rate = args.rate or mission.run.rate_hz
+    if rate > 2000:
+        print(f"asv-autopilot: --rate must be <= 2000 Hz, got {rate:g}", file=sys.stderr)
+        return EXIT_USAGE
+    cfg = LoopConfig(
+        rate_hz=rate, lockstep=args.lockstep, speedup=args.speedup,
+        duration_s=args.duration or mission.run.duration_s, connect_timeout_s=args.connect_timeout,
+        stale_s=args.stale_timeout, lost_s=max(args.lost_timeout, args.stale_timeout),
+    )
+    tlog = recorder = link = None
+    try:
+        tlog = TlogWriter(args.tlog) if args.tlog else None
+        recorder = Recorder(args.record) if args.record else None
+        link = AutopilotLink(args.link, tlog)
+    except (LinkError, OSError) as exc:
+        print(f"asv-autopilot: {exc}", file=sys.stderr)
+        for c in (tlog, recorder):
+            if c is not None:
+                c.close()
+        return EXIT_USAGE
+    ctrl = PathFollowingController(mission, kind=args.controller, rate_hz=rate)
+    loop = AutopilotLoop(mission, ctrl, link, cfg, recorder, log=lambda s: print(s, flush=True))
+
+    def stop(signum: int, _frame: FrameType | None) -> None:
+        loop.stop_requested = signum
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+    try:
+        code = loop.run()
+    finally:
+        link.close()
+        for c in (tlog, recorder):
+            if c is not None:
+                c.close()
+    if args.stats_json is not None:
+        stats = {"exit_code": code, "ticks": loop.ticks, "lockstep": cfg.lockstep, **loop.loop_stats()}
+        try:
+            args.stats_json.write_text(json.dumps(stats, indent=2) + "\n")
+        except OSError as exc:
+            print(f"asv-autopilot: cannot write {args.stats_json}: {exc}", file=sys.stderr)
+    if code == EXIT_INTERRUPTED and loop.stop_requested == 0:
+        return EXIT_INTERRUPTED
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

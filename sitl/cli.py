@@ -1,0 +1,111 @@
+"""asv-sitl: the simulated vessel as a MAVLink vehicle process."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+from pathlib import Path
+from types import FrameType
+
+from mission.flags import add_mode_flags, link_url, optional_link_url, positive_float
+from mission.link import LinkError
+from mission.load import MissionError, load
+from mission.wire import TlogWriter
+from sitl.link import VehicleLink
+from sitl.runner import TruthWriter, Vehicle, VehicleConfig
+
+EXIT_OK, EXIT_USAGE, EXIT_FAILED, EXIT_INTERRUPTED = 0, 2, 1, 130
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="asv-sitl",
+        description=(
+            "The paper's 3-DOF vessel as a MAVLink 2 vehicle: streams ODOMETRY to the autopilot every "
+            "step, takes HIL_ACTUATOR_CONTROLS (normalized thrust and yaw moment), arms on "
+            "MAV_CMD_COMPONENT_ARM_DISARM, and shows itself to ground stations (MAVProxy, QGroundControl, "
+            "MAVSDK) as a surface boat."
+        ),
+        epilog="Exit codes: 0 stopped cleanly, 1 failed, 2 bad mission or flags, 130 interrupted.",
+    )
+    p.add_argument("mission", type=Path, help="mission file (TOML)")
+    p.add_argument("--link", type=link_url, default="udpout:127.0.0.1:14540", metavar="URL",
+                   help="link to the autopilot (default udpout:127.0.0.1:14540; the vehicle speaks first)")
+    p.add_argument("--gcs", type=optional_link_url, default="udpout:127.0.0.1:14550", metavar="URL",
+                   help="link to a ground station (default udpout:127.0.0.1:14550; 'none' disables it)")
+    add_mode_flags(p)
+    p.add_argument("--rate", type=positive_float, metavar="HZ", help="physics step rate (default: [run] rate_hz)")
+    p.add_argument("--seed", type=int, metavar="N", help="seed of the gust model (default: [disturbance.gust] seed)")
+    p.add_argument("--command-timeout", type=positive_float, default=0.5, metavar="S",
+                   help="zero thrust when the last command is older than S wall seconds (default 0.5)")
+    p.add_argument("--duration", type=positive_float, metavar="S", help="stop at this vehicle time [s]")
+    p.add_argument("--exit-on-disarm", action="store_true", help="exit when disarmed after having been armed")
+    p.add_argument("--truth", type=Path, metavar="PATH",
+                   help="write the true state, applied command and disturbance per step (CSV)")
+    p.add_argument("--tlog", type=Path, metavar="PATH", help="write all MAVLink traffic of the autopilot link")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        mission = load(args.mission)
+    except MissionError as exc:
+        print(f"asv-sitl: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    if args.seed is not None:
+        import dataclasses
+
+        gust = dataclasses.replace(mission.disturbance.gust, seed=args.seed)
+        mission = dataclasses.replace(mission, disturbance=dataclasses.replace(mission.disturbance, gust=gust))
+    rate = args.rate or mission.run.rate_hz
+    cfg = VehicleConfig(
+        rate_hz=rate, lockstep=args.lockstep, speedup=args.speedup, command_timeout_s=args.command_timeout,
+        exit_on_disarm=args.exit_on_disarm, duration_s=args.duration,
+    )
+    tlog = truth = None
+    links: list[VehicleLink] = []
+    try:
+        tlog = TlogWriter(args.tlog) if args.tlog else None
+        truth = TruthWriter(args.truth) if args.truth else None
+        ap = VehicleLink(args.link, tlog)
+        links.append(ap)
+        gcs = VehicleLink(args.gcs) if args.gcs else None
+        if gcs is not None:
+            links.append(gcs)
+    except (LinkError, OSError) as exc:
+        print(f"asv-sitl: {exc}", file=sys.stderr)
+        for c in (tlog, truth, *links):
+            if c is not None:
+                c.close()
+        return EXIT_USAGE
+
+    vehicle = Vehicle(mission, cfg, ap, gcs, truth, log=lambda s: print(s, flush=True))
+    interrupted = {"sig": 0}
+
+    def stop(signum: int, _frame: FrameType | None) -> None:
+        interrupted["sig"] = signum
+        vehicle.stop_requested = True
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+    code = EXIT_OK
+    try:
+        steps = vehicle.run()
+        print(f"asv-sitl: stopped after {steps} steps at t={vehicle.k * vehicle.dt:.3f} s, "
+              f"{sum(link.rejected for link in links)} malformed datagrams dropped", flush=True)
+    except FloatingPointError as exc:
+        print(f"asv-sitl: {exc}", file=sys.stderr)
+        code = EXIT_FAILED
+    finally:
+        for c in (tlog, truth, *links):
+            if c is not None:
+                c.close()
+    if interrupted["sig"] == signal.SIGINT:
+        return EXIT_INTERRUPTED
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

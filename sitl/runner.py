@@ -1,0 +1,359 @@
+"""The vehicle process: the simulated boat behind a MAVLink face.
+
+Lockstep: the boat steps by dt = 1 / rate only when the command answering
+its current state (HIL_ACTUATOR_CONTROLS stamped with that state's
+time_usec) arrives, so a run is deterministic and as fast as the wire
+allows. An unanswered state is sent again every ``resend_s``. If no
+command arrives for ``command_timeout_s`` while armed, the boat goes on
+without the autopilot, in real time and with zero thrust, until commands
+come back.
+
+Real time: the boat steps against absolute wall-clock deadlines
+(dt / speedup apart) and holds the last command. A command older than
+``command_timeout_s`` of wall time, or a disarmed vehicle, means zero
+thrust.
+
+Both: HEARTBEAT at 1 Hz on every link; ODOMETRY every step to the
+autopilot; GLOBAL_POSITION_INT, ATTITUDE, LOCAL_POSITION_NED (10 Hz) and
+SYS_STATUS (1 Hz) to the ground station, each changeable with
+MAV_CMD_SET_MESSAGE_INTERVAL on its link. Arming follows
+MAV_CMD_COMPONENT_ARM_DISARM, answered with COMMAND_ACK. Events go out as
+STATUSTEXT and to the process log. The truth (state, applied command,
+true disturbance) can be written per step for evaluation.
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from mission.geodesy import ned_to_geodetic
+from mission.record import Record
+from mission.schema import Mission
+from mission.wire import denormalize, to_usec
+from sitl.environment import Environment
+from sitl.link import (
+    MAV_CMD_COMPONENT_ARM_DISARM,
+    MAV_CMD_SET_MESSAGE_INTERVAL,
+    MAV_RESULT_ACCEPTED,
+    MAV_RESULT_DENIED,
+    MAV_RESULT_UNSUPPORTED,
+    MSG_ID,
+    CommandIn,
+    ControlsIn,
+    HeartbeatIn,
+    VehicleLink,
+)
+from sitl.vessel import VesselSim, VesselState
+
+MAV_CMD_REQUEST_MESSAGE = 512
+TRUTH_COLUMNS = (
+    "time_usec", "t", "wall", "x", "y", "psi", "u", "v", "r",
+    "tau_u", "tau_r", "d_u", "d_v", "d_r", "armed", "commanded",
+)
+GCS_DEFAULT_INTERVALS = {"GLOBAL_POSITION_INT": 0.1, "ATTITUDE": 0.1, "LOCAL_POSITION_NED": 0.1, "SYS_STATUS": 1.0}
+HEARTBEAT_S = 1.0
+
+
+@dataclass
+class VehicleConfig:
+    """rate_hz [Hz] physics step; speedup (real time only); timeouts in wall seconds."""
+
+    rate_hz: float
+    lockstep: bool = True
+    speedup: float = 1.0
+    command_timeout_s: float = 0.5
+    resend_s: float = 0.05
+    exit_on_disarm: bool = False
+    duration_s: float | None = None  # stop at this vehicle time; None: run until stopped
+
+
+def TruthWriter(path: str | Path) -> Record:
+    """The per-step truth record (TRUTH_COLUMNS), written as CSV at close."""
+    return Record(path, TRUTH_COLUMNS)
+
+
+@dataclass
+class _Streams:
+    """Per-link message intervals [s] and next due times (wall clock)."""
+
+    interval: dict[str, float]
+    due: dict[str, float] = field(default_factory=dict)
+
+
+class Vehicle:
+    """Runs the boat; ``run()`` returns when stopped, disarmed (if asked) or at the duration."""
+
+    def __init__(
+        self,
+        mission: Mission,
+        cfg: VehicleConfig,
+        autopilot: VehicleLink,
+        gcs: VehicleLink | None = None,
+        truth: Record | None = None,
+        log: Callable[[str], None] = print,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.mission = mission
+        self.cfg = cfg
+        self.links = [autopilot] + ([gcs] if gcs is not None else [])
+        self.autopilot = autopilot
+        self.gcs = gcs
+        self.truth = truth
+        self.log = log
+        self.clock = clock
+        s0 = mission.start
+        self.sim = VesselSim(
+            mission.vessel, Environment(mission.disturbance, mission.vessel),
+            VesselState(s0.x, s0.y, s0.psi, s0.u, s0.v, s0.r), mission.run.max_substep_s,
+        )
+        self.dt = 1.0 / cfg.rate_hz
+        self.k = 0
+        self.armed = False
+        self.was_armed = False
+        self.cmd = (0.0, 0.0)  # normalized surge, yaw of the last command
+        self.cmd_armed = False
+        self.last_cmd_wall = -math.inf
+        self.timed_out = False
+        self.streams = {id(autopilot): _Streams({})}
+        if gcs is not None:
+            self.streams[id(gcs)] = _Streams(dict(GCS_DEFAULT_INTERVALS))
+        self.next_heartbeat = -math.inf
+        self.stop_requested = False
+        self.steps = 0
+
+    # ------------------------------------------------------------ the boat
+
+    @property
+    def time_usec(self) -> int:
+        return to_usec(self.k * self.dt)
+
+    def _applied(self, now: float) -> tuple[float, float, bool]:
+        """(tau_u, tau_r, commanded): zero when disarmed or when the command is stale."""
+        fresh = now - self.last_cmd_wall <= self.cfg.command_timeout_s
+        if self.armed and self.cmd_armed and fresh:
+            v = self.mission.vessel
+            return denormalize(self.cmd[0], v.tau_u_max), denormalize(self.cmd[1], v.tau_r_max), True
+        return 0.0, 0.0, False
+
+    def _step(self, now: float) -> None:
+        """Advance one step, send the new state, then record the truth of the step (off the critical path)."""
+        tau_u, tau_r, commanded = self._applied(now)
+        s = self.sim.state
+        usec, t = self.time_usec, self.k * self.dt
+        self.sim.advance(tau_u, tau_r, self.dt)
+        self.k += 1
+        self.steps += 1
+        if not self.sim.state.is_finite():
+            raise FloatingPointError(f"vessel state is not finite at t={self.k * self.dt:.3f} s")
+        self._send_state()
+        self.sim.prepare(self.dt)  # while the autopilot computes, not after its answer arrives
+        if self.truth is not None:
+            d = self.sim.d_start  # the true disturbance at the start of the step, as integrated
+            self.truth.write((
+                usec, t, now, s.x, s.y, s.psi, s.u, s.v, s.r,
+                tau_u, tau_r, d[0], d[1], d[2], self.armed, commanded,
+            ))
+
+    def _send_state(self) -> None:
+        s = self.sim.state
+        self.autopilot.send_odometry(self.time_usec, s.x, s.y, s.psi, s.u, s.v, s.r)
+
+    # ------------------------------------------------------------ the face
+
+    def _event(self, text: str) -> None:
+        self.log(f"asv-sitl: {text}")
+        for link in self.links:
+            link.send_statustext(text)
+
+    def _handle(self, link: VehicleLink, rec: object, now: float) -> bool:
+        """Handle one inbound record; True if it answers the current state (lockstep)."""
+        if isinstance(rec, ControlsIn):
+            self.last_cmd_wall = now
+            self.cmd = (rec.surge, rec.yaw)
+            self.cmd_armed = rec.armed
+            if self.timed_out:
+                self.timed_out = False
+                self._event("commands resumed")
+            return rec.time_usec == self.time_usec
+        if isinstance(rec, CommandIn):
+            self._command(link, rec, now)
+        elif isinstance(rec, HeartbeatIn):
+            pass
+        return False
+
+    def _command(self, link: VehicleLink, c: CommandIn, now: float) -> None:
+        if c.command == MAV_CMD_COMPONENT_ARM_DISARM:
+            arm = c.params[0] >= 0.5
+            if arm != self.armed:
+                self.armed = arm
+                self.was_armed |= arm
+                if arm:
+                    self.last_cmd_wall = now  # the command timeout counts from arming
+                self._event("armed" if arm else "disarmed")
+            link.send_ack(c.command, MAV_RESULT_ACCEPTED, c.source_system, c.source_component)
+            link.send_heartbeat(self.armed)
+        elif c.command == MAV_CMD_SET_MESSAGE_INTERVAL:
+            name = _name_of(c.params[0])
+            interval_us = c.params[1]
+            streams = self.streams[id(link)]
+            if name is None or name == "HEARTBEAT" or not math.isfinite(interval_us):
+                link.send_ack(c.command, MAV_RESULT_DENIED, c.source_system, c.source_component)
+                return
+            if interval_us < 0:
+                streams.interval.pop(name, None)
+            elif interval_us == 0:
+                default = GCS_DEFAULT_INTERVALS.get(name) if link is self.gcs else None
+                if default is None:
+                    streams.interval.pop(name, None)
+                else:
+                    streams.interval[name] = default
+            else:
+                streams.interval[name] = max(interval_us * 1e-6, 0.001)
+            streams.due[name] = now
+            link.send_ack(c.command, MAV_RESULT_ACCEPTED, c.source_system, c.source_component)
+        elif c.command == MAV_CMD_REQUEST_MESSAGE:
+            name = _name_of(c.params[0])
+            if name is None:
+                link.send_ack(c.command, MAV_RESULT_DENIED, c.source_system, c.source_component)
+                return
+            link.send_ack(c.command, MAV_RESULT_ACCEPTED, c.source_system, c.source_component)
+            self._send_named(link, name)
+        else:
+            link.send_ack(c.command, MAV_RESULT_UNSUPPORTED, c.source_system, c.source_component)
+
+    def _send_named(self, link: VehicleLink, name: str) -> None:
+        s = self.sim.state
+        ms = int(self.k * self.dt * 1000) & 0xFFFFFFFF
+        c, sn = math.cos(s.psi), math.sin(s.psi)
+        vn, ve = s.u * c - s.v * sn, s.u * sn + s.v * c
+        if name == "GLOBAL_POSITION_INT":
+            o = self.mission.origin
+            lat, lon = ned_to_geodetic(s.x, s.y, o.lat, o.lon, o.alt)
+            link.send_global_position(ms, lat, lon, o.alt, vn, ve, s.psi)
+        elif name == "ATTITUDE":
+            link.send_attitude(ms, s.psi, s.r)
+        elif name == "LOCAL_POSITION_NED":
+            link.send_local_position(ms, s.x, s.y, vn, ve)
+        elif name == "SYS_STATUS":
+            link.send_sys_status()
+        elif name == "ODOMETRY":
+            link.send_odometry(self.time_usec, s.x, s.y, s.psi, s.u, s.v, s.r)
+        elif name == "HEARTBEAT":
+            link.send_heartbeat(self.armed)
+
+    def _periodic(self, now: float) -> float:
+        """Heartbeats and streams due by now; returns the next due time."""
+        if now >= self.next_heartbeat:
+            for link in self.links:
+                link.send_heartbeat(self.armed)
+            self.next_heartbeat = now + HEARTBEAT_S
+        nxt = self.next_heartbeat
+        for link in self.links:
+            st = self.streams[id(link)]
+            for name, interval in st.interval.items():
+                due = st.due.get(name, now)
+                if now >= due:
+                    self._send_named(link, name)
+                    due = max(due + interval, now)
+                    st.due[name] = due
+                nxt = min(nxt, due)
+        return nxt
+
+    def _poll(self, timeout: float, now_fn: Callable[[], float]) -> tuple[bool, float]:
+        """Wait up to timeout for input on any link, handle it; (answered, now)."""
+        if len(self.links) == 1:
+            self.autopilot.wait(timeout)
+        else:
+            select.select(self.links, [], [], max(0.0, timeout))
+        now = now_fn()
+        answered = False
+        for link in self.links:
+            for rec in link.poll():
+                answered |= self._handle(link, rec, now)
+        return answered, now
+
+    def _done(self) -> bool:
+        if self.stop_requested:
+            return True
+        if self.cfg.exit_on_disarm and self.was_armed and not self.armed:
+            return True
+        d = self.cfg.duration_s
+        return d is not None and self.k * self.dt >= d - 1e-9
+
+    # ------------------------------------------------------------ loops
+
+    def run(self) -> int:
+        """Run until done; returns the number of steps taken."""
+        self._event(f"vehicle up: {self.mission.name}, {'lockstep' if self.cfg.lockstep else 'real time'}, "
+                    f"{self.cfg.rate_hz:g} Hz")
+        if self.cfg.lockstep:
+            self._run_lockstep()
+        else:
+            self._run_realtime()
+        return self.steps
+
+    def _run_lockstep(self) -> None:
+        clock = self.clock
+        now = clock()
+        self._send_state()
+        self.sim.prepare(self.dt)
+        last_sent = now
+        next_due = self._periodic(now)
+        free_run_next = math.inf
+        while not self._done():
+            timeout = min(self.cfg.resend_s - (now - last_sent), next_due - now, free_run_next - now)
+            answered, now = self._poll(timeout, clock)
+            if answered:
+                self._step(now)
+                last_sent = now
+                free_run_next = math.inf
+            else:
+                stale = self.armed and now - self.last_cmd_wall > self.cfg.command_timeout_s
+                if stale and not self.timed_out:
+                    self.timed_out = True
+                    self._event(f"no command for {self.cfg.command_timeout_s:g} s: zero thrust")
+                    free_run_next = now
+                if self.timed_out and now >= free_run_next:
+                    # the autopilot is gone: the boat goes on in real time with zero thrust
+                    self._step(now)
+                    last_sent = now
+                    free_run_next = now + self.dt
+                elif now - last_sent >= self.cfg.resend_s:
+                    self._send_state()
+                    last_sent = now
+            if now >= next_due:
+                next_due = self._periodic(now)
+
+    def _run_realtime(self) -> None:
+        clock = self.clock
+        period = self.dt / self.cfg.speedup
+        now = clock()
+        next_step = now
+        next_due = self._periodic(now)
+        while not self._done():
+            _, now = self._poll(min(next_step, next_due) - now, clock)
+            if now >= next_step:
+                stale = now - self.last_cmd_wall > self.cfg.command_timeout_s
+                if stale and self.armed and not self.timed_out:
+                    self.timed_out = True
+                    self._event(f"no command for {self.cfg.command_timeout_s:g} s: zero thrust")
+                self._step(now)
+                next_step += period
+                if now > next_step + period:  # fell behind by more than a step: do not try to catch up
+                    next_step = now + period
+            if now >= next_due:
+                next_due = self._periodic(now)
+
+
+def _name_of(msg_id: float) -> str | None:
+    if not math.isfinite(msg_id):
+        return None
+    for name, mid in MSG_ID.items():
+        if mid == int(msg_id):
+            return name
+    return None

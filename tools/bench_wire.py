@@ -1,0 +1,177 @@
+"""Benchmark: the SITL pair over MAVLink/UDP, against the ceiling the wire sets.
+
+    python -m tools.bench_wire lockstep [--steps N] [--repeats R]
+    python -m tools.bench_wire realtime [--seconds S] [--rates 50 100 200]
+
+lockstep: the paper mission at 50 Hz through ``asv-run --lockstep``
+(steps per wall second, simulated over wall time), beside a bare pymavlink
+ping-pong of the same two messages (ODOMETRY out, HIL_ACTUATOR_CONTROLS
+back, through the same :class:`mission.link.Endpoint`, no physics, no
+control) between two processes, measured in the same run. Each is repeated
+and the medians are compared: their ratio is the share of the wire's
+ceiling the pair reaches.
+
+realtime: ``asv-run --realtime`` for S seconds at each rate; the
+autopilot's tick periods (from its record) give the period error |period -
+1/rate| at p50, p99 and max, and the overrun count.
+
+Prints a table, asserts nothing (targets: >= 5,000 steps/s and >= 80% of the
+ping-pong in lockstep; p99 period error <= 1 ms and zero overruns at
+100 Hz).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from mission.link import Endpoint
+from tools.run import free_udp_port
+
+PAPER = Path(__file__).resolve().parent.parent / "mission" / "examples" / "paper.toml"
+NAN = float("nan")
+COV = [NAN] + [0.0] * 20
+
+
+WARMUP_USEC = 1 << 40  # a time_usec no real step uses
+
+
+def pong(port: int) -> None:
+    """The answering side: HIL_ACTUATOR_CONTROLS for every ODOMETRY, same time_usec; ends after 2 s of silence."""
+    ep = Endpoint(f"udpin:127.0.0.1:{port}", 255, 191)
+    controls = [0.1, -0.1] + [0.0] * 14
+    while ep.wait(2.0):
+        for msg in ep.receive():
+            if msg.get_type() == "ODOMETRY":
+                ep.send(ep.mav.hil_actuator_controls_encode(msg.time_usec, controls, 128, 1))
+    ep.close()
+
+
+def ping(port: int, steps: int) -> float:
+    """The vehicle side: ODOMETRY k, wait for its answer, k + 1. Returns steps per second."""
+    ep = Endpoint(f"udpout:127.0.0.1:{port}", 1, 1)
+    q = (1.0, 0.0, 0.0, 0.0)
+
+    def send(k: int) -> None:
+        usec = WARMUP_USEC if k < 0 else k * 20000
+        msg = ep.mav.odometry_encode(usec, 1, 12, 1.0, 2.0, 0.0, q, 2.0, 0.1, 0.0, 0.0, 0.0, 0.01, COV, COV, 0, 0, 100)
+        ep.send(msg)
+
+    # warm up until the answering side is there
+    send(-1)
+    while not any(m.get_type() == "HIL_ACTUATOR_CONTROLS" for m in ep.receive()):
+        ep.wait(0.05)
+        send(-1)
+    t0 = time.perf_counter()
+    for k in range(steps):
+        send(k)
+        want = k * 20000
+        got = False
+        while not got:
+            if not ep.wait(1.0):
+                send(k)  # lost: resend, as the vehicle does
+            for m in ep.receive():
+                if m.get_type() == "HIL_ACTUATOR_CONTROLS" and m.time_usec == want:
+                    got = True
+    rate = steps / (time.perf_counter() - t0)
+    ep.close()
+    return rate
+
+
+def pingpong(steps: int, cpu: int | None) -> float:
+    """Ping-pong between this process and a child; both on ``cpu`` when given (as asv-run pins them)."""
+    port = free_udp_port()
+    child = subprocess.Popen([sys.executable, "-m", "tools.bench_wire", "_pong", str(port)])
+    before = os.sched_getaffinity(0)
+    try:
+        if cpu is not None:
+            os.sched_setaffinity(child.pid, {cpu})
+            os.sched_setaffinity(0, {cpu})
+        time.sleep(0.3)
+        return ping(port, steps)
+    finally:
+        os.sched_setaffinity(0, before)
+        try:
+            child.wait(10)
+        except subprocess.TimeoutExpired:
+            child.kill()
+            child.wait()
+
+
+def pair(duration: float, rate: float, lockstep: bool, out: Path, cpu: str = "auto") -> dict:
+    mode = ["--lockstep"] if lockstep else ["--realtime"]
+    cmd = [sys.executable, "-m", "tools.run", str(PAPER), *mode, "--duration", repr(duration),
+           "--rate", repr(rate), "--out", str(out), "--metrics-json", str(out / "m.json"), "--cpu", cpu]
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+    return json.loads((out / "m.json").read_text())
+
+
+def bench_lockstep(steps: int, repeats: int) -> None:
+    rate = 50.0
+    duration = steps / rate
+    cpu = max(os.sched_getaffinity(0))
+    print(f"lockstep, paper mission at {rate:g} Hz, {steps} steps x {repeats} repeats (medians)")
+    print(f"machine: {os.cpu_count()} cores, {platform.machine()}, python {platform.python_version()}")
+    print(f"{'placement':<24}{'ping-pong /s':>14}{'pair /s':>10}{'sim/wall':>10}{'pair/ping-pong':>16}")
+    with tempfile.TemporaryDirectory() as tmp:
+        for label, pin, flag in ((f"both on CPU {cpu}", cpu, str(cpu)), ("not pinned", None, "none")):
+            pp, pr, sw = [], [], []
+            for i in range(repeats):  # interleaved so machine load hits both alike
+                pp.append(pingpong(steps, pin))
+                m = pair(duration, rate, True, Path(tmp) / f"r{flag}{i}", flag)
+                pr.append(m["steps"] / m["wall_time"])
+                sw.append(m["sim_time"] / m["wall_time"])
+            p_med, r_med = statistics.median(pp), statistics.median(pr)
+            print(f"{label:<24}{p_med:>14.0f}{r_med:>10.0f}{statistics.median(sw):>9.1f}x{r_med / p_med:>16.1%}")
+
+
+def bench_realtime(seconds: float, rates: list[float]) -> None:
+    print(f"real time, paper mission, {seconds:g} s per rate")
+    print(f"machine: {os.cpu_count()} cores, {platform.machine()}, python {platform.python_version()}")
+    print(f"{'rate Hz':>8}{'err p50 ms':>12}{'err p99 ms':>12}{'err max ms':>12}{'overruns':>10}{'ticks':>8}")
+    with tempfile.TemporaryDirectory() as tmp:
+        for rate in rates:
+            out = Path(tmp) / f"rt{rate:g}"
+            m = pair(seconds, rate, False, out)
+            with (out / "autopilot.csv").open() as fh:
+                rows = list(csv.DictReader(fh))
+            nominal = 1.0 / rate
+            errs = sorted(abs(float(r["period"]) - nominal) for r in rows[1:] if float(r["period"]) > 0)
+            p50 = errs[len(errs) // 2]
+            p99 = errs[min(len(errs) - 1, int(0.99 * len(errs)))]
+            print(f"{rate:>8g}{p50 * 1e3:>12.3f}{p99 * 1e3:>12.3f}{errs[-1] * 1e3:>12.3f}"
+                  f"{int(m.get('overruns') or 0):>10}{len(rows):>8}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["_pong"]:
+        pong(int(argv[1]))
+        return 0
+    p = argparse.ArgumentParser(prog="bench_wire", description=__doc__.split("\n\n")[0])
+    sub = p.add_subparsers(dest="what", required=True)
+    lk = sub.add_parser("lockstep")
+    lk.add_argument("--steps", type=int, default=8000)
+    lk.add_argument("--repeats", type=int, default=3)
+    rt = sub.add_parser("realtime")
+    rt.add_argument("--seconds", type=float, default=30.0)
+    rt.add_argument("--rates", type=float, nargs="+", default=[50.0, 100.0, 200.0])
+    args = p.parse_args(argv)
+    if args.what == "lockstep":
+        bench_lockstep(args.steps, args.repeats)
+    else:
+        bench_realtime(args.seconds, args.rates)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,263 @@
+"""asv-run: the SITL pair as two real OS processes over MAVLink/UDP on loopback.
+
+Starts ``asv-autopilot`` (it listens) and then ``asv-sitl`` (it speaks
+first) with ``python -m``, on a free UDP port of 127.0.0.1. It waits for
+both and prints the metrics. These are those of ``asv-sim``, with the
+disturbance errors taken from the vessel's truth, joined on time_usec. In
+real time it adds the autopilot's loop statistics: period_p50, period_p99,
+period_max [s] and overruns.
+
+Everything a run produces is kept in its run folder (``--out``, default
+``asv-runs/<time>-<mission>/``): the autopilot's record, the vehicle's
+truth, the tlog, both logs, and the metrics.
+
+CPU placement (``--cpu``): in lockstep the two processes strictly
+alternate (the vehicle waits for the command, the autopilot for the state),
+so by default both are pinned to one CPU. A wake-up on the same core is a
+plain context switch; across cores it costs an inter-processor wake-up.
+Measured on this 2-core machine, a bare ping-pong runs about 1.9x faster
+pinned (tools/bench_wire.py). In real time they run concurrently and are
+not pinned.
+
+On Ctrl-C, or when either process fails, both are stopped (SIGTERM, then
+SIGKILL after a grace period), by the pids this command started.
+Exit codes: 0 both succeeded; 1 a process failed; 2 bad input; 130
+interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+from types import FrameType
+
+import numpy as np
+
+from mission.flags import add_mode_flags, optional_link_url, positive_float
+from mission.load import MissionError, load
+from mission.schema import CONTROLLER_KINDS
+from tools import metrics
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+GRACE_S = 3.0
+
+
+def cpu_choice(text: str) -> str | int:
+    """--cpu: 'auto', 'none' or a CPU number this process may run on."""
+    if text in ("auto", "none"):
+        return text
+    if not text.isdigit():
+        raise argparse.ArgumentTypeError(f"expected auto, none or a CPU number, got {text!r}")
+    cpu = int(text)
+    allowed = sorted(os.sched_getaffinity(0))
+    if cpu not in allowed:
+        raise argparse.ArgumentTypeError(f"CPU {cpu} is not available here (allowed: {allowed})")
+    return cpu
+
+
+def pin_cpu(choice: str | int, lockstep: bool) -> int | None:
+    """The CPU to pin both processes to, or None."""
+    if choice == "none" or (choice == "auto" and not lockstep):
+        return None
+    if choice == "auto":
+        return max(os.sched_getaffinity(0))
+    return int(choice)
+
+
+def free_udp_port(host: str = "127.0.0.1") -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+def _read_csv(path: Path) -> tuple[list[str], np.ndarray]:
+    with path.open(newline="") as fh:
+        rows = list(csv.reader(fh))
+    if len(rows) < 2:
+        raise ValueError(f"{path}: no data rows")
+    return rows[0], np.array(rows[1:], dtype=float)
+
+
+def pair_metrics(record: Path, truth: Path, stats: dict | None) -> dict[str, float | int | None]:
+    """Metrics of a pair run: the autopilot's record joined with the vehicle's truth on time_usec."""
+    rh, rec = _read_csv(record)
+    th, tru = _read_csv(truth)
+    r = {name: rec[:, i] for i, name in enumerate(rh)}
+    t = {name: tru[:, i] for i, name in enumerate(th)}
+    index = {int(us): i for i, us in enumerate(t["time_usec"])}
+    rows = [index.get(int(us), -1) for us in r["time_usec"]]
+    if any(i < 0 for i in rows):
+        missing = sum(i < 0 for i in rows)
+        raise ValueError(f"{missing} autopilot ticks have no matching vehicle state in {truth}")
+    d = np.column_stack([t["d_u"][rows], t["d_v"][rows], t["d_r"][rows]])
+    d_hat = np.column_stack([r["d_hat_u"], r["d_hat_v"], r["d_hat_r"]])
+    heading_err = (r["psi"] - r["psi_d"] + math.pi) % (2 * math.pi) - math.pi
+    wall = float(r["wall"][-1] - r["wall"][0]) if len(r["wall"]) > 1 else 0.0
+    out = metrics.compute(r["t"], r["x_e"], r["y_e"], heading_err, r["tau_u"], r["tau_r"], d, d_hat, wall)
+    if stats is not None and not stats.get("lockstep", True):
+        for key in ("period_p50", "period_p99", "period_max", "overruns"):
+            out[key] = stats.get(key)
+    return out
+
+
+def _stop(proc: subprocess.Popen, name: str) -> None:
+    """SIGTERM, then SIGKILL after GRACE_S; only this process (by its pid)."""
+    if proc.poll() is not None:
+        return
+    proc.send_signal(signal.SIGTERM)
+    try:
+        proc.wait(GRACE_S)
+    except subprocess.TimeoutExpired:
+        print(f"asv-run: {name} (pid {proc.pid}) ignored SIGTERM; killing it", file=sys.stderr)
+        proc.kill()
+        proc.wait()
+
+
+def _tail(path: Path, n: int = 5) -> str:
+    try:
+        lines = path.read_text(errors="replace").splitlines()
+    except OSError:
+        return ""
+    return "\n".join("    " + line for line in lines[-n:])
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="asv-run",
+        description="Run the SITL pair (asv-sitl + asv-autopilot) as two processes over MAVLink/UDP on loopback.",
+        epilog="Exit codes: 0 done, 1 a process failed, 2 bad mission or flags, 130 interrupted.",
+    )
+    p.add_argument("mission", type=Path, help="mission file (TOML)")
+    add_mode_flags(p)
+    p.add_argument("--duration", type=positive_float, metavar="S", help="vehicle time [s] (default: [run] duration_s)")
+    p.add_argument("--rate", type=positive_float, metavar="HZ",
+                   help="controller and physics rate (default: [run] rate_hz)")
+    p.add_argument("--controller", choices=CONTROLLER_KINDS, help="control law (default: [controller] kind)")
+    p.add_argument("--gcs", type=optional_link_url, default="none", metavar="URL",
+                   help="also stream to a ground station at URL, e.g. udpout:127.0.0.1:14550 (default: none)")
+    p.add_argument("--out", type=Path, metavar="DIR", help="run folder (default: asv-runs/<time>-<mission>/)")
+    p.add_argument("--metrics-json", type=Path, metavar="PATH", help="also write the metrics here")
+    p.add_argument("--cpu", type=cpu_choice, default="auto", metavar="auto|none|N",
+                   help="pin both processes to one CPU (auto: in lockstep only, the last allowed CPU)")
+    p.add_argument("--timeout", type=positive_float, metavar="S",
+                   help="give up after S wall seconds (default: 60 + the run's real-time length)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        mission = load(args.mission)
+    except MissionError as exc:
+        print(f"asv-run: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    duration = args.duration or mission.run.duration_s
+    out = args.out or Path("asv-runs") / f"{time.strftime('%Y%m%d-%H%M%S')}-{mission.name}"
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        print(f"asv-run: cannot create {out}: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    port = free_udp_port()
+    mode = ["--lockstep"] if args.lockstep else ["--realtime", "--speedup", repr(args.speedup)]
+    common = [str(args.mission), *mode]
+    if args.rate:
+        common += ["--rate", repr(args.rate)]
+    ap_cmd = [sys.executable, "-m", "autopilot.cli", *common, "--link", f"udpin:127.0.0.1:{port}",
+              "--duration", repr(duration), "--record", str(out / "autopilot.csv"),
+              "--tlog", str(out / "autopilot.tlog"), "--stats-json", str(out / "loop.json")]
+    if args.controller:
+        ap_cmd += ["--controller", args.controller]
+    sitl_cmd = [sys.executable, "-m", "sitl.cli", *common, "--link", f"udpout:127.0.0.1:{port}",
+                "--gcs", args.gcs or "none", "--exit-on-disarm", "--truth", str(out / "truth.csv")]
+    timeout = args.timeout or 60.0 + (0.0 if args.lockstep else duration / args.speedup)
+
+    interrupted = {"sig": 0}
+
+    def on_signal(signum: int, _frame: FrameType | None) -> None:
+        interrupted["sig"] = signum
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    procs: dict[str, subprocess.Popen] = {}
+    logs = {name: (out / f"{name}.log").open("w") for name in ("autopilot", "sitl")}
+    failed: list[str] = []
+    try:
+        cpu = pin_cpu(args.cpu, args.lockstep)
+        procs["autopilot"] = subprocess.Popen(ap_cmd, stdout=logs["autopilot"], stderr=subprocess.STDOUT)
+        if cpu is not None:
+            os.sched_setaffinity(procs["autopilot"].pid, {cpu})
+        time.sleep(0.3)  # let the autopilot bind its port before the vehicle speaks
+        procs["sitl"] = subprocess.Popen(sitl_cmd, stdout=logs["sitl"], stderr=subprocess.STDOUT)
+        if cpu is not None:
+            os.sched_setaffinity(procs["sitl"].pid, {cpu})
+        where = f", both on CPU {cpu}" if cpu is not None else ""
+        print(f"asv-run: autopilot pid {procs['autopilot'].pid}, sitl pid {procs['sitl'].pid}, "
+              f"udp 127.0.0.1:{port}{where}, run folder {out}", flush=True)
+        deadline = time.monotonic() + timeout
+        while any(p.poll() is None for p in procs.values()):
+            if interrupted["sig"]:
+                break
+            if time.monotonic() > deadline:
+                failed.append(f"timed out after {timeout:g} s")
+                break
+            for name, p in procs.items():
+                code = p.poll()
+                if code is not None and code != 0 and name not in failed:
+                    failed.append(name)
+            if failed:
+                break
+            time.sleep(0.05)
+    finally:
+        for name, p in procs.items():
+            _stop(p, name)
+        for fh in logs.values():
+            fh.close()
+        for s, h in old.items():
+            signal.signal(s, h)
+    for name, p in procs.items():
+        if p.returncode not in (0, None) and name not in failed and not interrupted["sig"]:
+            failed.append(name)
+    if interrupted["sig"]:
+        print("asv-run: interrupted; both processes stopped", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    if failed:
+        for name in failed:
+            if name in procs:
+                print(f"asv-run: {name} failed (exit {procs[name].returncode}); last lines of {out / (name + '.log')}:",
+                      file=sys.stderr)
+                print(_tail(out / f"{name}.log"), file=sys.stderr)
+            else:
+                print(f"asv-run: {name}", file=sys.stderr)
+        return EXIT_FAILED
+    stats = None
+    if (out / "loop.json").exists():
+        stats = json.loads((out / "loop.json").read_text())
+    try:
+        m = pair_metrics(out / "autopilot.csv", out / "truth.csv", stats)
+    except (OSError, ValueError) as exc:
+        print(f"asv-run: cannot compute metrics: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    mode_text = "lockstep" if args.lockstep else f"real time x{args.speedup:g}"
+    print(metrics.format_table(m, f"{mission.name}: pair over MAVLink/UDP, {mode_text}"))
+    text = json.dumps(m, indent=2) + "\n"
+    (out / "metrics.json").write_text(text)
+    if args.metrics_json:
+        try:
+            args.metrics_json.write_text(text)
+        except OSError as exc:
+            print(f"asv-run: cannot write {args.metrics_json}: {exc}", file=sys.stderr)
+            return EXIT_USAGE
+    return EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())
