@@ -93,6 +93,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, stop)
     try:
         code = loop.run()
+        print(f"asv-autopilot: {loop.ticks} ticks, {link.rejected} malformed datagrams dropped", flush=True)
     finally:
         link.close()
         for c in (tlog, recorder):

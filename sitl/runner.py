@@ -123,6 +123,7 @@ class Vehicle:
         if gcs is not None:
             self.streams[id(gcs)] = _Streams(dict(GCS_DEFAULT_INTERVALS))
         self.next_heartbeat = -math.inf
+        self.next_due = -math.inf  # the earliest wall time a heartbeat or stream is due
         self.stop_requested = False
         self.steps = 0
 
@@ -215,6 +216,7 @@ class Vehicle:
             else:
                 streams.interval[name] = max(interval_us * 1e-6, 0.001)
             streams.due[name] = now
+            self.next_due = now  # the loops look at the new interval at once
             link.send_ack(c.command, MAV_RESULT_ACCEPTED, c.source_system, c.source_component)
         elif c.command == MAV_CMD_REQUEST_MESSAGE:
             name = _name_of(c.params[0])
@@ -246,8 +248,8 @@ class Vehicle:
         elif name == "HEARTBEAT":
             link.send_heartbeat(self.armed)
 
-    def _periodic(self, now: float) -> float:
-        """Heartbeats and streams due by now; returns the next due time."""
+    def _periodic(self, now: float) -> None:
+        """Send the heartbeats and streams due by now; set self.next_due."""
         if now >= self.next_heartbeat:
             for link in self.links:
                 link.send_heartbeat(self.armed)
@@ -262,7 +264,7 @@ class Vehicle:
                     due = max(due + interval, now)
                     st.due[name] = due
                 nxt = min(nxt, due)
-        return nxt
+        self.next_due = nxt
 
     def _poll(self, timeout: float, now_fn: Callable[[], float]) -> tuple[bool, float]:
         """Wait up to timeout for input on any link, handle it; (answered, now)."""
@@ -303,10 +305,10 @@ class Vehicle:
         self._send_state()
         self.sim.prepare(self.dt)
         last_sent = now
-        next_due = self._periodic(now)
+        self._periodic(now)
         free_run_next = math.inf
         while not self._done():
-            timeout = min(self.cfg.resend_s - (now - last_sent), next_due - now, free_run_next - now)
+            timeout = min(self.cfg.resend_s - (now - last_sent), self.next_due - now, free_run_next - now)
             answered, now = self._poll(timeout, clock)
             if answered:
                 self._step(now)
@@ -326,17 +328,17 @@ class Vehicle:
                 elif now - last_sent >= self.cfg.resend_s:
                     self._send_state()
                     last_sent = now
-            if now >= next_due:
-                next_due = self._periodic(now)
+            if now >= self.next_due:
+                self._periodic(now)
 
     def _run_realtime(self) -> None:
         clock = self.clock
         period = self.dt / self.cfg.speedup
         now = clock()
         next_step = now
-        next_due = self._periodic(now)
+        self._periodic(now)
         while not self._done():
-            _, now = self._poll(min(next_step, next_due) - now, clock)
+            _, now = self._poll(min(next_step, self.next_due) - now, clock)
             if now >= next_step:
                 stale = now - self.last_cmd_wall > self.cfg.command_timeout_s
                 if stale and self.armed and not self.timed_out:
@@ -346,8 +348,8 @@ class Vehicle:
                 next_step += period
                 if now > next_step + period:  # fell behind by more than a step: do not try to catch up
                     next_step = now + period
-            if now >= next_due:
-                next_due = self._periodic(now)
+            if now >= self.next_due:
+                self._periodic(now)
 
 
 def _name_of(msg_id: float) -> str | None:

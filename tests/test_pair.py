@@ -1,0 +1,308 @@
+"""The SITL pair end to end: real processes on 127.0.0.1, stopped by the pids the tests started."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import random
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from conftest import NEAR, PAPER, log_of
+
+from mission.link import Endpoint
+from mission.load import load
+from tools.run import free_udp_port
+from tools.run import main as run_main
+from tools.sim import simulate
+
+pytestmark = pytest.mark.slow
+
+
+def _close(a: float | None, b: float | None, rel: float = 0.01, abs_: float = 1e-4) -> bool:
+    if a is None or b is None:
+        return a is b
+    return abs(a - b) <= max(rel * abs(b), abs_)
+
+
+@pytest.fixture(scope="module")
+def lockstep_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("lockstep")
+    assert run_main([str(PAPER), "--lockstep", "--out", str(out)]) == 0
+    return out
+
+
+def test_lockstep_pair_matches_the_in_process_simulation(lockstep_run: Path) -> None:
+    """Over the wire (float32 fields) every metric is within 1% (or 0.1 mm) of asv-sim's."""
+    pair = json.loads((lockstep_run / "metrics.json").read_text())
+    sim = simulate(load(PAPER), rate_hz=50.0).metrics()
+    assert pair["steps"] == sim["steps"] == 8000
+    for key, value in sim.items():
+        if key == "wall_time":
+            continue
+        assert _close(pair[key], value), f"{key}: pair {pair[key]} vs asv-sim {value}"
+
+
+def test_tlog_is_readable_by_mavlogdump_both_directions(lockstep_run: Path) -> None:
+    tlog = lockstep_run / "autopilot.tlog"
+    counts = {}
+    for mtype in ("ODOMETRY", "HIL_ACTUATOR_CONTROLS", "COMMAND_ACK", "HEARTBEAT"):
+        out = subprocess.run([sys.executable, "-m", "pymavlink.tools.mavlogdump", "--types", mtype, str(tlog)],
+                             capture_output=True, text=True, check=True).stdout
+        counts[mtype] = sum(1 for line in out.splitlines() if f": {mtype} {{" in line)
+    assert counts["ODOMETRY"] >= 8000  # received from the vehicle
+    assert counts["HIL_ACTUATOR_CONTROLS"] >= 8000  # sent by the autopilot
+    assert counts["COMMAND_ACK"] >= 2  # arm and disarm answered
+    assert counts["HEARTBEAT"] >= 2  # both sides' heartbeats
+
+
+def test_short_realtime_run_converges(tmp_path: Path) -> None:
+    out = tmp_path / "rt"
+    assert run_main([str(NEAR), "--realtime", "--speedup", "2", "--out", str(out)]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["t_conv_ye"] is not None and m["t_conv_ye"] < 11.0
+    assert m["rms_ye"] < 0.2
+    for key in ("period_p50", "period_p99", "period_max", "overruns"):
+        assert key in m
+    assert m["period_p50"] == pytest.approx(0.01, rel=0.2)  # 50 Hz at speedup 2
+
+
+class GroundStation:
+    """A bare listener on the vehicle's GCS port: collects STATUSTEXT with arrival times."""
+
+    def __init__(self, port: int) -> None:
+        self.ep = Endpoint(f"udpin:127.0.0.1:{port}", 250, 190)
+        self.texts: list[tuple[float, str]] = []
+        self.types: set[str] = set()
+        self._stop = threading.Event()
+        self._t = threading.Thread(target=self._run, daemon=True)
+        self._t.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self.ep.wait(0.05)
+            for m in self.ep.receive():
+                self.types.add(m.get_type())
+                if m.get_type() == "STATUSTEXT":
+                    self.texts.append((time.monotonic(), m.text))
+
+    def wait_for(self, text: str, timeout: float) -> float:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            for t, s in self.texts:
+                if text in s:
+                    return t
+            time.sleep(0.01)
+        raise AssertionError(f"no STATUSTEXT containing {text!r} within {timeout} s; got {self.texts}")
+
+    def close(self) -> None:
+        self._stop.set()
+        self._t.join(1)
+        self.ep.close()
+
+
+def _pair_realtime(spawn, tmp_path: Path, gcs_port: int, *ap_extra: str) -> tuple[subprocess.Popen, subprocess.Popen]:
+    port = free_udp_port()
+    ap = spawn("autopilot.cli", str(PAPER), "--realtime", "--link", f"udpin:127.0.0.1:{port}", *ap_extra,
+               name="autopilot")
+    time.sleep(0.3)
+    sitl = spawn("sitl.cli", str(PAPER), "--realtime", "--link", f"udpout:127.0.0.1:{port}",
+                 "--gcs", f"udpout:127.0.0.1:{gcs_port}", "--truth", str(tmp_path / "truth.csv"), name="sitl")
+    return ap, sitl
+
+
+def test_killing_the_autopilot_zeroes_thrust_within_the_timeout(spawn, tmp_path: Path) -> None:
+    gcs_port = free_udp_port()
+    gcs = GroundStation(gcs_port)
+    try:
+        ap, sitl = _pair_realtime(spawn, tmp_path, gcs_port)
+        gcs.wait_for("armed", 10.0)
+        time.sleep(1.0)  # steering for a while
+        ap.send_signal(signal.SIGKILL)  # dead, no hand-back
+        killed = time.monotonic()
+        ap.wait(5)
+        said = gcs.wait_for("zero thrust", 3.0)
+        assert said - killed <= 0.5 + 0.15  # the 0.5 s command timeout, plus one poll
+        time.sleep(0.3)
+        sitl.send_signal(signal.SIGTERM)
+        assert sitl.wait(5) == 0
+    finally:
+        gcs.close()
+    with (tmp_path / "truth.csv").open() as fh:
+        rows = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(fh)]
+    before = [r for r in rows if r["wall"] < killed - 0.1]
+    after = [r for r in rows if r["wall"] > killed + 0.5 + 0.05]
+    assert any(r["commanded"] == 1.0 and r["tau_u"] != 0.0 for r in before)
+    assert after and all(r["tau_u"] == 0.0 and r["tau_r"] == 0.0 and r["commanded"] == 0.0 for r in after)
+
+
+def test_killing_sitl_makes_the_autopilot_fail_safe_and_exit(spawn, tmp_path: Path) -> None:
+    ap, sitl = _pair_realtime(spawn, tmp_path, free_udp_port(), "--lost-timeout", "1.5")
+    deadline = time.monotonic() + 10
+    while "armed" not in log_of(ap) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.5)
+    sitl.send_signal(signal.SIGKILL)
+    code = ap.wait(10)
+    text = log_of(ap)
+    assert code == 5, text
+    assert "failsafe: no vehicle state for 0.25 s, commanding zero thrust" in text
+    assert "vehicle lost: no state for" in text
+
+
+def _garbage(rng: random.Random, valid: bytes) -> list[bytes]:
+    out = [bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300))) for _ in range(5)]
+    out += [valid[: rng.randrange(1, len(valid))] for _ in range(5)]  # truncated
+    flipped = bytearray(valid)
+    flipped[rng.randrange(10, len(valid))] ^= 0xFF  # bad CRC
+    out.append(bytes(flipped))
+    out.append(b"\xfd" + bytes(8))  # a header with nothing after it
+    out.append(b"")
+    return out
+
+
+def test_garbage_to_the_autopilot_crashes_nothing(spawn, tmp_path: Path) -> None:
+    port = free_udp_port()
+    ap = spawn("autopilot.cli", str(PAPER), "--lockstep", "--link", f"udpin:127.0.0.1:{port}", "--duration", "40",
+               "--record", str(tmp_path / "ap.csv"), name="autopilot")
+    time.sleep(0.3)
+    sitl = spawn("sitl.cli", str(PAPER), "--lockstep", "--link", f"udpout:127.0.0.1:{port}", "--gcs", "none",
+                 "--exit-on-disarm", name="sitl")
+    # a stranger on the same port: random bytes, truncated and corrupted packets, and
+    # well-formed ODOMETRY from another system with absurd values
+    stranger = Endpoint(f"udpout:127.0.0.1:{port}", 77, 1)
+    cov = [math.nan] + [0.0] * 20
+    rng = random.Random(1)
+    sent = 0
+    while sitl.poll() is None and sent < 3000:
+        msg = stranger.mav.odometry_encode(10**12, 1, 12, 1e9, -1e9, 0, (1, 0, 0, 0), math.nan, 0, 0, 0, 0, 0,
+                                           cov, cov, 0, 0, 0)
+        valid = bytes(msg.pack(stranger.mav))
+        for g in [*_garbage(rng, valid), valid]:
+            stranger.conn.write(g)
+            sent += 1
+        time.sleep(0.002)
+    stranger.close()
+    assert sitl.wait(30) == 0, log_of(sitl)
+    assert ap.wait(30) == 0, log_of(ap)
+    assert sent > 100
+    assert "malformed datagrams dropped" in log_of(ap)
+    with (tmp_path / "ap.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 2000  # every state of 40 s at 50 Hz answered, none from the stranger
+    assert max(abs(float(r["x"])) for r in rows) < 1000
+
+
+class FakeAutopilot:
+    """Plays the autopilot against a real asv-sitl: listens where the vehicle sends."""
+
+    def __init__(self, port: int) -> None:
+        self.ep = Endpoint(f"udpin:127.0.0.1:{port}", 255, 191)
+
+    def collect(self, seconds: float) -> list:
+        out, deadline = [], time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.ep.wait(0.02)
+            out += self.ep.receive()
+        return out
+
+    def command(self, cmd: int, *params: float) -> None:
+        p = list(params) + [0.0] * (7 - len(params))
+        self.ep.send(self.ep.mav.command_long_encode(1, 1, cmd, 0, *p))
+
+
+def test_garbage_to_sitl_crashes_nothing_and_it_still_steers(spawn, tmp_path: Path) -> None:
+    port = free_udp_port()
+    ap = FakeAutopilot(port)
+    sitl = spawn("sitl.cli", str(PAPER), "--realtime", "--link", f"udpout:127.0.0.1:{port}", "--gcs", "none",
+                 "--truth", str(tmp_path / "truth.csv"), name="sitl")
+    try:
+        assert any(m.get_type() == "HEARTBEAT" for m in ap.collect(1.5))
+        mav = ap.ep.mav
+        valid = bytes(mav.hil_actuator_controls_encode(0, [0.5, 0.1] + [0.0] * 14, 128, 0).pack(mav))
+        rng = random.Random(2)
+        for _ in range(200):
+            for g in _garbage(rng, valid):
+                ap.ep.conn.write(g)
+        # well-formed but wrong: NaN controls, a NaN message interval, an unknown command
+        ap.ep.send(mav.hil_actuator_controls_encode(0, [math.nan, math.inf] + [0.0] * 14, 128, 0))
+        ap.command(511, math.nan, 1000.0)
+        ap.command(31999, 1.0)
+        acks = [m for m in ap.collect(0.5) if m.get_type() == "COMMAND_ACK"]
+        assert {(a.command, a.result) for a in acks} >= {(511, 2), (31999, 3)}  # DENIED, UNSUPPORTED
+        assert sitl.poll() is None
+        # and it still arms and steers
+        ap.command(400, 1.0)
+        msgs = ap.collect(0.3)
+        assert any(m.get_type() == "COMMAND_ACK" and m.command == 400 and m.result == 0 for m in msgs)
+        for _ in range(50):
+            ap.ep.send(mav.hil_actuator_controls_encode(0, [0.5, 0.0] + [0.0] * 14, 128, 0))
+            time.sleep(0.02)
+    finally:
+        sitl.send_signal(signal.SIGTERM)
+        assert sitl.wait(5) == 0, log_of(sitl)
+        ap.ep.close()
+    assert "malformed datagrams dropped" in log_of(sitl)
+    with (tmp_path / "truth.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert any(float(r["tau_u"]) == pytest.approx(0.5 * 200.0, rel=1e-6) for r in rows)
+
+
+def test_sitl_honours_message_intervals(spawn) -> None:
+    port = free_udp_port()
+    ap = FakeAutopilot(port)
+    sitl = spawn("sitl.cli", str(PAPER), "--realtime", "--link", f"udpout:127.0.0.1:{port}", "--gcs", "none",
+                 name="sitl")
+    try:
+        ap.collect(1.2)
+        ap.command(511, 33, 50000.0)  # GLOBAL_POSITION_INT every 50 ms on this link
+        msgs = ap.collect(1.0)
+        n = sum(m.get_type() == "GLOBAL_POSITION_INT" for m in msgs)
+        assert 15 <= n <= 25
+        gp = next(m for m in msgs if m.get_type() == "GLOBAL_POSITION_INT")
+        assert gp.lat == pytest.approx(46.45e7, abs=1e4) and gp.lon == pytest.approx(6.55e7 + 3275, abs=100)
+        ap.command(511, 33, -1.0)  # off again
+        ap.collect(0.2)
+        assert not any(m.get_type() == "GLOBAL_POSITION_INT" for m in ap.collect(0.5))
+        odo = [m for m in msgs if m.get_type() == "ODOMETRY"]
+        assert len(odo) >= 40  # every step at 50 Hz
+    finally:
+        sitl.send_signal(signal.SIGTERM)
+        sitl.wait(5)
+        ap.ep.close()
+
+
+def test_autopilot_without_a_vehicle_says_so(spawn) -> None:
+    ap = spawn("autopilot.cli", str(PAPER), "--link", f"udpin:127.0.0.1:{free_udp_port()}",
+               "--connect-timeout", "0.5", name="autopilot")
+    assert ap.wait(10) == 4
+    assert "no vehicle heartbeat within 0.5 s" in log_of(ap)
+
+
+@pytest.mark.parametrize(
+    ("module", "args", "message"),
+    [
+        ("sitl.cli", ["--link", "udpout:127.0.0.1:99999"], "port must be in 1..65535"),
+        ("sitl.cli", ["--link", "http://x"], "expected udpin:HOST:PORT"),
+        ("autopilot.cli", ["--link", "udpin:nohost"], "expected udpin:HOST:PORT"),
+        ("autopilot.cli", ["--speedup", "-2"], "must be a finite number > 0"),
+        ("tools.run", ["--cpu", "x"], "expected auto, none or a CPU number"),
+    ],
+)
+def test_bad_flags_are_named(module: str, args: list[str], message: str) -> None:
+    r = subprocess.run([sys.executable, "-m", module, str(PAPER), *args], capture_output=True, text=True)
+    assert r.returncode == 2
+    assert message in r.stderr
+
+
+def test_pinning_puts_both_processes_on_one_cpu(tmp_path: Path, capsys) -> None:
+    cpu = max(os.sched_getaffinity(0))
+    assert run_main([str(NEAR), "--lockstep", "--duration", "2", "--cpu", str(cpu), "--out", str(tmp_path)]) == 0
+    assert f"both on CPU {cpu}" in capsys.readouterr().out
