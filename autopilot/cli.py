@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 from pathlib import Path
@@ -19,6 +20,19 @@ from mission.schema import CONTROLLER_KINDS
 from mission.wire import TlogWriter
 
 EXIT_USAGE = 2
+PR_SET_TIMERSLACK = 29
+
+
+def reduce_timer_slack() -> None:
+    """Ask Linux for 1 us timer slack (default 50 us) so that sleeps end when asked; elsewhere a no-op."""
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_TIMERSLACK, 1, 0, 0, 0)
+    except (OSError, AttributeError):
+        pass
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -49,6 +63,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="give up when no state arrived for S wall seconds (default 3)")
     p.add_argument("--connect-timeout", type=positive_float, default=30.0, metavar="S",
                    help="wait this long for the vehicle's heartbeat (default 30)")
+    p.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                   help="real time only: run the loop with SCHED_FIFO priority N (1-99; needs CAP_SYS_NICE; "
+                        "default 0 = normal scheduling). Refused: a warning, and the run goes on")
     p.add_argument("--tlog", type=Path, metavar="PATH", help="write all MAVLink traffic, both directions (.tlog)")
     p.add_argument("--record", type=Path, metavar="PATH", help="write the controller's diagnostics per tick (CSV)")
     p.add_argument("--stats-json", type=Path, metavar="PATH",
@@ -83,6 +100,17 @@ def main(argv: list[str] | None = None) -> int:
             if c is not None:
                 c.close()
         return EXIT_USAGE
+    if not 0 <= args.rt_priority <= 99:
+        print(f"asv-autopilot: --rt-priority must be in 0..99, got {args.rt_priority}", file=sys.stderr)
+        return EXIT_USAGE
+    if not cfg.lockstep:
+        reduce_timer_slack()
+        if args.rt_priority:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.rt_priority))
+            except (OSError, AttributeError) as exc:
+                print(f"asv-autopilot: warning: SCHED_FIFO priority {args.rt_priority} refused ({exc}); "
+                      "running with normal scheduling", flush=True)
     ctrl = PathFollowingController(mission, kind=args.controller, rate_hz=rate)
     loop = AutopilotLoop(mission, ctrl, link, cfg, recorder, log=lambda s: print(s, flush=True))
 

@@ -68,6 +68,7 @@ class LoopConfig:
     arm_retries: int = 5
     arm_timeout_s: float = 1.0
     heartbeat_s: float = 1.0
+    spin_s: float = 0.0002  # real time: spin this long before each tick instead of sleeping (timer precision)
 
 
 class Stop(Exception):  # noqa: N818 - control flow that ends the run, not always an error
@@ -257,10 +258,14 @@ class AutopilotLoop:
         self.latest_wall = clock()
         next_tick = clock()
         last_tick = math.nan
+        spin = self.cfg.spin_s
         while True:
             now = clock()
-            while now < next_tick:
-                self._pump(next_tick - now)
+            while now < next_tick - spin:  # sleep in select, handling input, until just before the tick
+                self._pump(next_tick - spin - now)
+                now = clock()
+            while now < next_tick:  # then spin: select's wake-up is late by up to the timer slack
+                self._pump(0.0)
                 now = clock()
             if now > next_tick + period:  # missed at least one whole tick
                 self.overruns += 1

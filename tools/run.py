@@ -177,6 +177,8 @@ def main(argv: list[str] | None = None) -> int:
               "--tlog", str(out / "autopilot.tlog"), "--stats-json", str(out / "loop.json")]
     if args.controller:
         ap_cmd += ["--controller", args.controller]
+    if not args.lockstep:
+        ap_cmd += ["--rt-priority", "10"]  # refused without CAP_SYS_NICE: the autopilot warns and goes on
     sitl_cmd = [sys.executable, "-m", "sitl.cli", *common, "--link", f"udpout:127.0.0.1:{port}",
                 "--gcs", args.gcs or "none", "--exit-on-disarm", "--truth", str(out / "truth.csv")]
     timeout = args.timeout or 60.0 + (0.0 if args.lockstep else duration / args.speedup)
