@@ -7,13 +7,14 @@ import json
 import os
 import signal
 import sys
+import time
 from pathlib import Path
 from types import FrameType
 
 from autopilot.controller import PathFollowingController
 from autopilot.link import AutopilotLink
 from autopilot.loop import EXIT_INTERRUPTED, AutopilotLoop, LoopConfig, Recorder
-from mission.flags import add_mode_flags, link_url, positive_float
+from mission.flags import add_mode_flags, add_view_flags, link_url, positive_float, resolve_view
 from mission.link import LinkError
 from mission.load import MissionError, load
 from mission.schema import CONTROLLER_KINDS
@@ -68,6 +69,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "default 0 = normal scheduling). Refused: a warning, and the run goes on")
     p.add_argument("--tlog", type=Path, metavar="PATH", help="write all MAVLink traffic, both directions (.tlog)")
     p.add_argument("--record", type=Path, metavar="PATH", help="write the controller's diagnostics per tick (CSV)")
+    add_view_flags(p)
     p.add_argument("--stats-json", type=Path, metavar="PATH",
                    help="write loop statistics at exit (ticks, overruns, period p50/p99/max) as JSON")
     return p
@@ -112,7 +114,13 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"asv-autopilot: warning: SCHED_FIFO priority {args.rt_priority} refused ({exc}); "
                       "running with normal scheduling", flush=True)
     ctrl = PathFollowingController(mission, kind=args.controller, rate_hz=rate)
-    loop = AutopilotLoop(mission, ctrl, link, cfg, recorder, log=lambda s: print(s, flush=True))
+    spec = resolve_view(args.rerun, f"asv-runs/{time.strftime('%Y%m%d-%H%M%S')}-{mission.name}-autopilot")
+    view = None
+    if spec.mode != "off":
+        from mission.view import RunView
+
+        view = RunView(spec, mission, "autopilot", args.rerun_recording_id)
+    loop = AutopilotLoop(mission, ctrl, link, cfg, recorder, log=lambda s: print(s, flush=True), view=view)
 
     def stop(signum: int, _frame: FrameType | None) -> None:
         loop.stop_requested = signum
@@ -124,6 +132,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"asv-autopilot: {loop.ticks} ticks, {link.rejected} malformed datagrams dropped", flush=True)
     finally:
         link.close()
+        if view is not None:
+            from mission.view import cost_text
+
+            view.close()
+            print(f"asv-autopilot: {cost_text(view, loop.ticks)}", flush=True)
         for c in (tlog, recorder):
             if c is not None:
                 c.close()

@@ -95,8 +95,10 @@ class AutopilotLoop:
         recorder: Record | None = None,
         log: Callable[[str], None] = print,
         clock: Callable[[], float] = time.monotonic,
+        view: object | None = None,
     ) -> None:
         self.mission = mission
+        self.view = view  # anything with autopilot_tick(row) and event(t, text, level); see mission/view.py
         self.ctrl = controller
         self.link = link
         self.cfg = cfg
@@ -117,8 +119,11 @@ class AutopilotLoop:
 
     # ------------------------------------------------------------ plumbing
 
-    def _say(self, text: str) -> None:
+    def _say(self, text: str, level: str = "INFO") -> None:
         self.log(f"asv-autopilot: {text}")
+        if self.view is not None:
+            t = from_usec(self.latest.time_usec) if self.latest is not None else 0.0
+            self.view.event(t, text, level)  # type: ignore[attr-defined]
 
     def _heartbeat(self, now: float) -> None:
         if now >= self.next_heartbeat:
@@ -200,8 +205,13 @@ class AutopilotLoop:
         self.tau = (tau_u, tau_r)
         self.last_used_usec = s.time_usec
         self.ticks += 1
+        dg = self.ctrl.diag
+        if self.view is not None:
+            self.view.autopilot_tick((  # type: ignore[attr-defined]
+                from_usec(s.time_usec), s.x, s.y, s.psi, s.u, s.v, s.r, dg.theta, dg.x_e, dg.y_e, dg.psi_d,
+                dg.psi_F, dg.beta1, tau_u, tau_r, dg.d_hat_u, dg.d_hat_v, dg.d_hat_r, period, compute,
+            ))
         if self.recorder is not None:
-            dg = self.ctrl.diag
             self.recorder.write((
                 s.time_usec, from_usec(s.time_usec), now, s.x, s.y, s.psi, s.u, s.v, s.r, dg.theta, dg.x_e, dg.y_e,
                 dg.psi_d, dg.psi_F, dg.alpha, dg.beta1, tau_u, tau_r, dg.d_hat_u, dg.d_hat_v, dg.d_hat_r,
@@ -219,7 +229,7 @@ class AutopilotLoop:
         if age > self.cfg.stale_s:
             if not self.failsafe:
                 self.failsafe = True
-                self._say(f"failsafe: no vehicle state for {self.cfg.stale_s:g} s, commanding zero thrust")
+                self._say(f"failsafe: no vehicle state for {self.cfg.stale_s:g} s, commanding zero thrust", "WARN")
             self._zero()
 
     def _resume_if_failsafe(self) -> None:

@@ -9,6 +9,13 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
+import sys
+import time
+import uuid
+from dataclasses import dataclass
+
+VIEW_MODES = ("spawn", "connect", "serve", "save", "off")
 
 
 def link_url(text: str) -> str:
@@ -56,3 +63,58 @@ def add_mode_flags(p: argparse.ArgumentParser) -> None:
                    help="run against the wall clock and hold the last command")
     p.add_argument("--speedup", type=positive_float, default=1.0, metavar="X",
                    help="real time only: run X times faster than the wall clock (default 1)")
+
+
+@dataclass(frozen=True)
+class ViewSpec:
+    """--rerun: a mode and its argument (a URL for connect, a path for save)."""
+
+    mode: str
+    arg: str | None = None
+
+    def __str__(self) -> str:
+        return self.mode if self.arg is None else f"{self.mode}={self.arg}"
+
+
+def has_display() -> bool:
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) or sys.platform == "darwin"
+
+
+def default_view(stem: str = "asv") -> ViewSpec:
+    """Spawn the viewer where there is a display; else save a timestamped .rrd here."""
+    if has_display():
+        return ViewSpec("spawn")
+    return ViewSpec("save", f"{stem}-{time.strftime('%Y%m%d-%H%M%S')}.rrd")
+
+
+def view_spec(text: str) -> ViewSpec:
+    """spawn | connect[=URL] | serve | save=PATH | off | auto."""
+    mode, sep, arg = text.partition("=")
+    if mode == "auto" and not sep:
+        return ViewSpec("auto")
+    if mode not in VIEW_MODES:
+        raise argparse.ArgumentTypeError(f"expected auto, spawn, connect[=URL], serve, save=PATH or off, got {text!r}")
+    if mode == "save" and not arg:
+        raise argparse.ArgumentTypeError(f"save needs a path (save=PATH), got {text!r}")
+    if mode in ("spawn", "serve", "off") and sep:
+        raise argparse.ArgumentTypeError(f"{mode} takes no argument, got {text!r}")
+    return ViewSpec(mode, arg or None)
+
+
+def new_recording_id() -> str:
+    return str(uuid.uuid4())
+
+
+def add_view_flags(p: argparse.ArgumentParser) -> None:
+    """--rerun SPEC and --rerun-recording-id ID, the same on every command."""
+    p.add_argument(
+        "--rerun", type=view_spec, default=ViewSpec("auto"), metavar="SPEC",
+        help="live view in Rerun: spawn (open a viewer), connect[=URL] (a running viewer), serve (gRPC server), "
+             "save=PATH (.rrd), off; default auto: spawn where a display exists, else save a timestamped .rrd",
+    )
+    p.add_argument("--rerun-recording-id", metavar="ID",
+                   help="join this recording (processes of one run share it; default: a new one)")
+
+
+def resolve_view(spec: ViewSpec, stem: str) -> ViewSpec:
+    return default_view(stem) if spec.mode == "auto" else spec

@@ -96,3 +96,63 @@ class Endpoint:
         self.mav.send(msg)
         if self.tlog is not None:
             self.tlog.write(msg.get_msgbuf())
+
+
+class TlogError(ValueError):
+    """A .tlog that cannot be read (missing, or not a tlog)."""
+
+
+def read_tlog(path: str) -> list[tuple[float, dict]]:
+    """The packets of a .tlog as (wall time [s since the epoch], record), in file order.
+
+    A record is the message's fields as a plain dict, plus ``type`` (the
+    message name) and ``src`` ((system, component)), so readers need no
+    pymavlink.
+
+    Framing is done here (8-byte big-endian microseconds, then one MAVLink 1
+    or 2 packet whose length its header gives), and each packet is decoded
+    on its own with the MAVLink 2 common dialect: mavutil's tlog reader
+    would switch protocol versions by writing os.environ. Undecodable
+    packets are skipped; a file that is not a tlog at all is an error.
+    """
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read()
+    except OSError as exc:
+        raise TlogError(f"{path}: cannot read: {exc}") from None
+    mav = mavlink2.MAVLink(None)
+    mav.robust_parsing = True
+    out: list[tuple[float, dict]] = []
+    i, n, bad = 0, len(data), 0
+    while i + 8 + 8 <= n:
+        stamp = int.from_bytes(data[i : i + 8], "big") * 1e-6
+        j = i + 8
+        magic = data[j]
+        if magic == mavlink2.PROTOCOL_MARKER_V2:
+            length = 10 + data[j + 1] + 2 + (13 if data[j + 2] & mavlink2.MAVLINK_IFLAG_SIGNED else 0)
+        elif magic == mavlink2.PROTOCOL_MARKER_V1:
+            length = 6 + data[j + 1] + 2
+        else:
+            bad += 1
+            if bad > 100 and not out:
+                raise TlogError(f"{path}: not a MAVLink telemetry log (no packet found)")
+            i += 1  # resynchronise
+            continue
+        packet = data[j : j + length]
+        i = j + length
+        try:
+            msgs = mav.parse_buffer(packet) or []
+        except (mavlink2.MAVError, ValueError, TypeError, IndexError):
+            msgs = []
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
+        for m in msgs:
+            if m.get_type() != "BAD_DATA":
+                rec = m.to_dict()
+                rec["type"] = rec.pop("mavpackettype")
+                rec["src"] = (m.get_srcSystem(), m.get_srcComponent())
+                out.append((stamp, rec))
+    if not out and n:
+        raise TlogError(f"{path}: not a MAVLink telemetry log (no packet found)")
+    return out

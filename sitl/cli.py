@@ -5,10 +5,11 @@ from __future__ import annotations
 import argparse
 import signal
 import sys
+import time
 from pathlib import Path
 from types import FrameType
 
-from mission.flags import add_mode_flags, link_url, optional_link_url, positive_float
+from mission.flags import add_mode_flags, add_view_flags, link_url, optional_link_url, positive_float, resolve_view
 from mission.link import LinkError
 from mission.load import MissionError, load
 from mission.wire import TlogWriter
@@ -44,6 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--truth", type=Path, metavar="PATH",
                    help="write the true state, applied command and disturbance per step (CSV)")
     p.add_argument("--tlog", type=Path, metavar="PATH", help="write all MAVLink traffic of the autopilot link")
+    add_view_flags(p)
     return p
 
 
@@ -81,7 +83,13 @@ def main(argv: list[str] | None = None) -> int:
                 c.close()
         return EXIT_USAGE
 
-    vehicle = Vehicle(mission, cfg, ap, gcs, truth, log=lambda s: print(s, flush=True))
+    spec = resolve_view(args.rerun, f"asv-runs/{time.strftime('%Y%m%d-%H%M%S')}-{mission.name}-sitl")
+    view = None
+    if spec.mode != "off":
+        from mission.view import RunView
+
+        view = RunView(spec, mission, "vehicle", args.rerun_recording_id)
+    vehicle = Vehicle(mission, cfg, ap, gcs, truth, log=lambda s: print(s, flush=True), view=view)
     interrupted = {"sig": 0}
 
     def stop(signum: int, _frame: FrameType | None) -> None:
@@ -102,6 +110,8 @@ def main(argv: list[str] | None = None) -> int:
         for c in (tlog, truth, *links):
             if c is not None:
                 c.close()
+        if view is not None:
+            view.close()
     if interrupted["sig"] == signal.SIGINT:
         return EXIT_INTERRUPTED
     return code

@@ -97,8 +97,10 @@ class Vehicle:
         truth: Record | None = None,
         log: Callable[[str], None] = print,
         clock: Callable[[], float] = time.monotonic,
+        view: object | None = None,
     ) -> None:
         self.mission = mission
+        self.view = view  # anything with vessel_tick(t, d_u, d_v, d_r) and event(t, text, level)
         self.cfg = cfg
         self.links = [autopilot] + ([gcs] if gcs is not None else [])
         self.autopilot = autopilot
@@ -153,8 +155,10 @@ class Vehicle:
             raise FloatingPointError(f"vessel state is not finite at t={self.k * self.dt:.3f} s")
         self._send_state()
         self.sim.prepare(self.dt)  # while the autopilot computes, not after its answer arrives
+        d = self.sim.d_start  # the true disturbance at the start of the step, as integrated
+        if self.view is not None:
+            self.view.vessel_tick(t, d[0], d[1], d[2])  # type: ignore[attr-defined]
         if self.truth is not None:
-            d = self.sim.d_start  # the true disturbance at the start of the step, as integrated
             self.truth.write((
                 usec, t, now, s.x, s.y, s.psi, s.u, s.v, s.r,
                 tau_u, tau_r, d[0], d[1], d[2], self.armed, commanded,
@@ -168,6 +172,8 @@ class Vehicle:
 
     def _event(self, text: str) -> None:
         self.log(f"asv-sitl: {text}")
+        if self.view is not None:
+            self.view.event(self.k * self.dt, f"vehicle: {text}", "WARN" if "zero thrust" in text else "INFO")  # type: ignore[attr-defined]
         for link in self.links:
             link.send_statustext(text)
 

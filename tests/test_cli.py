@@ -18,7 +18,7 @@ PAPER = Path(__file__).resolve().parent.parent / "mission" / "examples" / "paper
 
 def test_metrics_json_has_exactly_the_keys_and_csv_the_series(tmp_path: Path, capsys) -> None:
     js, cs = tmp_path / "m.json", tmp_path / "s.csv"
-    code = main([str(PAPER), "--rate", "20", "--duration", "10", "--metrics-json", str(js), "--csv", str(cs)])
+    code = main([str(PAPER), "--rerun", "off", "--rate", "20", "--duration", "10", "--metrics-json", str(js), "--csv", str(cs)])
     assert code == 0
     m = json.loads(js.read_text())
     assert tuple(m) == METRIC_KEYS
@@ -31,22 +31,22 @@ def test_metrics_json_has_exactly_the_keys_and_csv_the_series(tmp_path: Path, ca
 
 
 def test_controller_flag_selects_the_law(tmp_path: Path, capsys) -> None:
-    assert main([str(PAPER), "--controller", "dsc", "--duration", "2"]) == 0
+    assert main([str(PAPER), "--rerun", "off", "--controller", "dsc", "--duration", "2"]) == 0
     assert "dsc at 50 Hz" in capsys.readouterr().out
 
 
 def test_bad_mission_exits_2_with_the_place(tmp_path: Path, capsys) -> None:
     bad = tmp_path / "bad.toml"
     bad.write_text(PAPER.read_text().replace('y = "theta"', 'y = "thetaa"'))
-    assert main([str(bad)]) == 2
+    assert main([str(bad), "--rerun", "off"]) == 2
     err = capsys.readouterr().err
     assert "bad.toml: [path].y: unknown name 'thetaa'" in err
-    assert main([str(tmp_path / "missing.toml")]) == 2
+    assert main([str(tmp_path / "missing.toml"), "--rerun", "off"]) == 2
     assert "no such mission file" in capsys.readouterr().err
 
 
 def test_divergence_exits_3(capsys) -> None:
-    assert main([str(PAPER), "--discretization", "explicit", "--duration", "20"]) == 3
+    assert main([str(PAPER), "--rerun", "off", "--discretization", "explicit", "--duration", "20"]) == 3
     assert "run diverged" in capsys.readouterr().err
 
 
@@ -54,18 +54,18 @@ def test_divergence_exits_3(capsys) -> None:
                                   ["--controller", "lqr"]])
 def test_bad_flags_exit_2(flag: list[str], capsys) -> None:
     with pytest.raises(SystemExit) as info:
-        main([str(PAPER), *flag])
+        main([str(PAPER), "--rerun", "off", *flag])
     assert info.value.code == 2
     assert "asv-sim: error:" in capsys.readouterr().err
 
 
 def test_rate_above_limit(capsys) -> None:
-    assert main([str(PAPER), "--rate", "5000"]) == 2
+    assert main([str(PAPER), "--rerun", "off", "--rate", "5000"]) == 2
     assert "--rate must be <= 2000 Hz" in capsys.readouterr().err
 
 
 def test_unwritable_output(tmp_path: Path, capsys) -> None:
-    assert main([str(PAPER), "--duration", "1", "--metrics-json", str(tmp_path / "no" / "m.json")]) == 2
+    assert main([str(PAPER), "--rerun", "off", "--duration", "1", "--metrics-json", str(tmp_path / "no" / "m.json")]) == 2
     assert "cannot write" in capsys.readouterr().err
 
 

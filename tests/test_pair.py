@@ -35,7 +35,7 @@ def _close(a: float | None, b: float | None, rel: float = 0.01, abs_: float = 1e
 @pytest.fixture(scope="module")
 def lockstep_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("lockstep")
-    assert run_main([str(PAPER), "--lockstep", "--out", str(out)]) == 0
+    assert run_main([str(PAPER), "--lockstep", "--out", str(out), "--rerun", f"save={out / 'run.rrd'}"]) == 0
     return out
 
 
@@ -65,7 +65,7 @@ def test_tlog_is_readable_by_mavlogdump_both_directions(lockstep_run: Path) -> N
 
 def test_short_realtime_run_converges(tmp_path: Path) -> None:
     out = tmp_path / "rt"
-    assert run_main([str(NEAR), "--realtime", "--speedup", "2", "--out", str(out)]) == 0
+    assert run_main([str(NEAR), "--realtime", "--speedup", "2", "--out", str(out), "--rerun", "off"]) == 0
     m = json.loads((out / "metrics.json").read_text())
     assert m["t_conv_ye"] is not None and m["t_conv_ye"] < 11.0
     assert m["rms_ye"] < 0.2
@@ -110,10 +110,10 @@ class GroundStation:
 
 def _pair_realtime(spawn, tmp_path: Path, gcs_port: int, *ap_extra: str) -> tuple[subprocess.Popen, subprocess.Popen]:
     port = free_udp_port()
-    ap = spawn("autopilot.cli", str(PAPER), "--realtime", "--link", f"udpin:127.0.0.1:{port}", *ap_extra,
+    ap = spawn("autopilot.cli", str(PAPER), "--rerun", "off", "--realtime", "--link", f"udpin:127.0.0.1:{port}", *ap_extra,
                name="autopilot")
     time.sleep(0.3)
-    sitl = spawn("sitl.cli", str(PAPER), "--realtime", "--link", f"udpout:127.0.0.1:{port}",
+    sitl = spawn("sitl.cli", str(PAPER), "--rerun", "off", "--realtime", "--link", f"udpout:127.0.0.1:{port}",
                  "--gcs", f"udpout:127.0.0.1:{gcs_port}", "--truth", str(tmp_path / "truth.csv"), name="sitl")
     return ap, sitl
 
@@ -170,10 +170,10 @@ def _garbage(rng: random.Random, valid: bytes) -> list[bytes]:
 
 def test_garbage_to_the_autopilot_crashes_nothing(spawn, tmp_path: Path) -> None:
     port = free_udp_port()
-    ap = spawn("autopilot.cli", str(PAPER), "--lockstep", "--link", f"udpin:127.0.0.1:{port}", "--duration", "40",
+    ap = spawn("autopilot.cli", str(PAPER), "--rerun", "off", "--lockstep", "--link", f"udpin:127.0.0.1:{port}", "--duration", "40",
                "--record", str(tmp_path / "ap.csv"), name="autopilot")
     time.sleep(0.3)
-    sitl = spawn("sitl.cli", str(PAPER), "--lockstep", "--link", f"udpout:127.0.0.1:{port}", "--gcs", "none",
+    sitl = spawn("sitl.cli", str(PAPER), "--rerun", "off", "--lockstep", "--link", f"udpout:127.0.0.1:{port}", "--gcs", "none",
                  "--exit-on-disarm", name="sitl")
     # a stranger on the same port: random bytes, truncated and corrupted packets, and
     # well-formed ODOMETRY from another system with absurd values
@@ -221,7 +221,7 @@ class FakeAutopilot:
 def test_garbage_to_sitl_crashes_nothing_and_it_still_steers(spawn, tmp_path: Path) -> None:
     port = free_udp_port()
     ap = FakeAutopilot(port)
-    sitl = spawn("sitl.cli", str(PAPER), "--realtime", "--link", f"udpout:127.0.0.1:{port}", "--gcs", "none",
+    sitl = spawn("sitl.cli", str(PAPER), "--rerun", "off", "--realtime", "--link", f"udpout:127.0.0.1:{port}", "--gcs", "none",
                  "--truth", str(tmp_path / "truth.csv"), name="sitl")
     try:
         assert any(m.get_type() == "HEARTBEAT" for m in ap.collect(1.5))
@@ -258,7 +258,7 @@ def test_garbage_to_sitl_crashes_nothing_and_it_still_steers(spawn, tmp_path: Pa
 def test_sitl_honours_message_intervals(spawn) -> None:
     port = free_udp_port()
     ap = FakeAutopilot(port)
-    sitl = spawn("sitl.cli", str(PAPER), "--realtime", "--link", f"udpout:127.0.0.1:{port}", "--gcs", "none",
+    sitl = spawn("sitl.cli", str(PAPER), "--rerun", "off", "--realtime", "--link", f"udpout:127.0.0.1:{port}", "--gcs", "none",
                  name="sitl")
     try:
         ap.collect(1.2)
@@ -280,7 +280,7 @@ def test_sitl_honours_message_intervals(spawn) -> None:
 
 
 def test_autopilot_without_a_vehicle_says_so(spawn) -> None:
-    ap = spawn("autopilot.cli", str(PAPER), "--link", f"udpin:127.0.0.1:{free_udp_port()}",
+    ap = spawn("autopilot.cli", str(PAPER), "--rerun", "off", "--link", f"udpin:127.0.0.1:{free_udp_port()}",
                "--connect-timeout", "0.5", name="autopilot")
     assert ap.wait(10) == 4
     assert "no vehicle heartbeat within 0.5 s" in log_of(ap)
@@ -304,5 +304,6 @@ def test_bad_flags_are_named(module: str, args: list[str], message: str) -> None
 
 def test_pinning_puts_both_processes_on_one_cpu(tmp_path: Path, capsys) -> None:
     cpu = max(os.sched_getaffinity(0))
-    assert run_main([str(NEAR), "--lockstep", "--duration", "2", "--cpu", str(cpu), "--out", str(tmp_path)]) == 0
+    assert run_main([str(NEAR), "--lockstep", "--duration", "2", "--cpu", str(cpu), "--out", str(tmp_path),
+                     "--rerun", "off"]) == 0
     assert f"both on CPU {cpu}" in capsys.readouterr().out

@@ -23,7 +23,7 @@ pytestmark = pytest.mark.slow
 def test_mavproxy_sees_the_vehicle_and_its_position(spawn, tmp_path: Path) -> None:
     gcs, fwd = free_udp_port(), free_udp_port()
     listener = Endpoint(f"udpin:127.0.0.1:{fwd}", 250, 1)
-    sitl = spawn("sitl.cli", str(PAPER), "--realtime", "--link", f"udpout:127.0.0.1:{free_udp_port()}",
+    sitl = spawn("sitl.cli", str(PAPER), "--rerun", "off", "--realtime", "--link", f"udpout:127.0.0.1:{free_udp_port()}",
                  "--gcs", f"udpout:127.0.0.1:{gcs}", name="sitl")
     log = (tmp_path / "mavproxy.log").open("w")
     mp = subprocess.Popen(
@@ -59,7 +59,7 @@ def test_mavproxy_sees_the_vehicle_and_its_position(spawn, tmp_path: Path) -> No
 
 def test_mavsdk_reads_position_and_attitude(spawn) -> None:
     gcs = free_udp_port()
-    spawn("sitl.cli", str(PAPER), "--realtime", "--link", f"udpout:127.0.0.1:{free_udp_port()}",
+    spawn("sitl.cli", str(PAPER), "--rerun", "off", "--realtime", "--link", f"udpout:127.0.0.1:{free_udp_port()}",
           "--gcs", f"udpout:127.0.0.1:{gcs}", name="sitl")
     probe = subprocess.run([sys.executable, str(ROOT / "tests" / "mavsdk_probe.py"), str(gcs)],
                            capture_output=True, text=True, timeout=60)

@@ -107,10 +107,11 @@ def pingpong(steps: int, cpu: int | None) -> float:
             child.wait()
 
 
-def pair(duration: float, rate: float, lockstep: bool, out: Path, cpu: str = "auto") -> dict:
+def pair(duration: float, rate: float, lockstep: bool, out: Path, cpu: str = "auto", view: bool = False) -> dict:
     mode = ["--lockstep"] if lockstep else ["--realtime"]
+    rerun = ["--rerun", f"save={out / 'run.rrd'}"] if view else ["--rerun", "off"]
     cmd = [sys.executable, "-m", "tools.run", str(PAPER), *mode, "--duration", repr(duration),
-           "--rate", repr(rate), "--out", str(out), "--metrics-json", str(out / "m.json"), "--cpu", cpu]
+           "--rate", repr(rate), "--out", str(out), "--metrics-json", str(out / "m.json"), "--cpu", cpu, *rerun]
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
     return json.loads((out / "m.json").read_text())
 
@@ -134,14 +135,18 @@ def bench_lockstep(steps: int, repeats: int) -> None:
             print(f"{label:<24}{p_med:>14.0f}{r_med:>10.0f}{statistics.median(sw):>9.1f}x{r_med / p_med:>16.1%}")
 
 
-def bench_realtime(seconds: float, rates: list[float]) -> None:
-    print(f"real time, paper mission, {seconds:g} s per rate")
+def bench_realtime(seconds: float, rates: list[float], view: bool = False) -> None:
+    print(f"real time, paper mission, {seconds:g} s per rate, Rerun view {'on (saving .rrd)' if view else 'off'}")
     print(f"machine: {os.cpu_count()} cores, {platform.machine()}, python {platform.python_version()}")
     print(f"{'rate Hz':>8}{'err p50 ms':>12}{'err p99 ms':>12}{'err max ms':>12}{'overruns':>10}{'ticks':>8}")
     with tempfile.TemporaryDirectory() as tmp:
         for rate in rates:
             out = Path(tmp) / f"rt{rate:g}"
-            m = pair(seconds, rate, False, out)
+            m = pair(seconds, rate, False, out, view=view)
+            if view:
+                for line in (out / "autopilot.log").read_text().splitlines():
+                    if "sender thread" in line:
+                        print(f"{'':>8}{line.split('rerun: ', 1)[-1]}")
             with (out / "autopilot.csv").open() as fh:
                 rows = list(csv.DictReader(fh))
             nominal = 1.0 / rate
@@ -165,11 +170,12 @@ def main(argv: list[str] | None = None) -> int:
     rt = sub.add_parser("realtime")
     rt.add_argument("--seconds", type=float, default=30.0)
     rt.add_argument("--rates", type=float, nargs="+", default=[50.0, 100.0, 200.0])
+    rt.add_argument("--view", action="store_true", help="with the Rerun view on (saving a recording)")
     args = p.parse_args(argv)
     if args.what == "lockstep":
         bench_lockstep(args.steps, args.repeats)
     else:
-        bench_realtime(args.seconds, args.rates)
+        bench_realtime(args.seconds, args.rates, args.view)
     return 0
 
 

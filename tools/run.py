@@ -42,7 +42,15 @@ from types import FrameType
 
 import numpy as np
 
-from mission.flags import add_mode_flags, optional_link_url, positive_float
+from mission.flags import (
+    ViewSpec,
+    add_mode_flags,
+    add_view_flags,
+    has_display,
+    new_recording_id,
+    optional_link_url,
+    positive_float,
+)
 from mission.load import MissionError, load
 from mission.schema import CONTROLLER_KINDS
 from tools import metrics
@@ -71,6 +79,28 @@ def pin_cpu(choice: str | int, lockstep: bool) -> int | None:
     if choice == "auto":
         return max(os.sched_getaffinity(0))
     return int(choice)
+
+
+def free_tcp_port(host: str = "127.0.0.1") -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+def merge_recordings(parts: list[Path], target: Path) -> bool:
+    """One .rrd from the processes' parts (same recording id), with `rerun rrd merge`."""
+    present = [p for p in parts if p.exists()]
+    if not present:
+        return False
+    with target.open("wb") as fh:
+        r = subprocess.run(["rerun", "rrd", "merge", *map(str, present)], stdout=fh, stderr=subprocess.PIPE)
+    if r.returncode != 0:
+        print(f"asv-run: could not merge {present} into {target}: {r.stderr.decode(errors='replace')[-300:]}",
+              file=sys.stderr)
+        return False
+    for p in present:
+        p.unlink()
+    return True
 
 
 def free_udp_port(host: str = "127.0.0.1") -> int:
@@ -146,6 +176,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also stream to a ground station at URL, e.g. udpout:127.0.0.1:14550 (default: none)")
     p.add_argument("--out", type=Path, metavar="DIR", help="run folder (default: asv-runs/<time>-<mission>/)")
     p.add_argument("--metrics-json", type=Path, metavar="PATH", help="also write the metrics here")
+    add_view_flags(p)
     p.add_argument("--cpu", type=cpu_choice, default="auto", metavar="auto|none|N",
                    help="pin both processes to one CPU (auto: in lockstep only, the last allowed CPU)")
     p.add_argument("--timeout", type=positive_float, metavar="S",
@@ -183,6 +214,36 @@ def main(argv: list[str] | None = None) -> int:
                 "--gcs", args.gcs or "none", "--exit-on-disarm", "--truth", str(out / "truth.csv")]
     timeout = args.timeout or 60.0 + (0.0 if args.lockstep else duration / args.speedup)
 
+    # the live view: one recording, shared by both processes
+    spec: ViewSpec = args.rerun
+    if spec.mode == "auto":
+        spec = ViewSpec("spawn") if has_display() else ViewSpec("save", str(out / "run.rrd"))
+    recording_id = args.rerun_recording_id or new_recording_id()
+    view_args: dict[str, list[str]] = {"autopilot": ["--rerun", "off"], "sitl": ["--rerun", "off"]}
+    viewer_server: subprocess.Popen | None = None
+    if spec.mode == "save":
+        for name in view_args:
+            view_args[name] = ["--rerun", f"save={out / (name + '.rrd')}"]
+    elif spec.mode in ("spawn", "connect", "serve"):
+        if spec.mode == "spawn":
+            from mission.view import spawn_viewer
+
+            url = spawn_viewer()
+        elif spec.mode == "serve":
+            grpc_port = free_tcp_port()
+            viewer_server = subprocess.Popen(["rerun", "--serve-grpc", "--port", str(grpc_port)],
+                                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            url = f"rerun+http://127.0.0.1:{grpc_port}/proxy"
+            print(f"asv-run: serving the run's recording at {url} (open it with: rerun --connect {url})")
+        else:
+            url = spec.arg or "rerun+http://127.0.0.1:9876/proxy"
+        for name in view_args:
+            view_args[name] = ["--rerun", f"connect={url}"]
+    for name in view_args:
+        view_args[name] += ["--rerun-recording-id", recording_id]
+    ap_cmd += view_args["autopilot"]
+    sitl_cmd += view_args["sitl"]
+
     interrupted = {"sig": 0}
 
     def on_signal(signum: int, _frame: FrameType | None) -> None:
@@ -218,13 +279,24 @@ def main(argv: list[str] | None = None) -> int:
             if failed:
                 break
             time.sleep(0.05)
+        if viewer_server is not None and not interrupted["sig"] and not failed:
+            print("asv-run: the run is over; still serving its recording, Ctrl-C to stop", flush=True)
+            while not interrupted["sig"] and viewer_server.poll() is None:
+                time.sleep(0.2)
+            interrupted["sig"] = 0
     finally:
         for name, p in procs.items():
             _stop(p, name)
+        if viewer_server is not None:
+            _stop(viewer_server, "rerun server")
         for fh in logs.values():
             fh.close()
         for s, h in old.items():
             signal.signal(s, h)
+    if spec.mode == "save" and spec.arg:
+        target = Path(spec.arg)
+        if merge_recordings([out / "autopilot.rrd", out / "sitl.rrd"], target):
+            print(f"asv-run: recording saved to {target} (open it with: rerun {target})")
     for name, p in procs.items():
         if p.returncode not in (0, None) and name not in failed and not interrupted["sig"]:
             failed.append(name)

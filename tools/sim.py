@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from autopilot.controller import PathFollowingController
+from mission.flags import add_view_flags, resolve_view
 from mission.load import MissionError, load
 from mission.paths import PathError
 from mission.schema import CONTROLLER_KINDS, DISCRETIZATIONS, Mission
@@ -73,6 +74,7 @@ def simulate(
     kind: str | None = None,
     discretization: str | None = None,
     record: bool = True,
+    view: object | None = None,
 ) -> RunResult:
     """Run the closed loop; raises DivergedError with a message when it fails."""
     rate = rate_hz or mission.run.rate_hz
@@ -109,6 +111,13 @@ def simulate(
             )
         if not (math.isfinite(tau_u) and math.isfinite(tau_r)):
             raise DivergedError(f"command is not finite at t={t:.3f} s: tau=({tau_u}, {tau_r})")
+        if view is not None:
+            d = sim.disturbance()
+            view.autopilot_tick((  # type: ignore[attr-defined]
+                t, x, y, psi, u, v, r, dg.theta, dg.x_e, dg.y_e, dg.psi_d, dg.psi_F, dg.beta1,
+                tau_u, tau_r, dg.d_hat_u, dg.d_hat_v, dg.d_hat_r, dt, 0.0,
+            ))
+            view.vessel_tick(t, d[0], d[1], d[2])  # type: ignore[attr-defined]
         if record:
             d = sim.disturbance()
             rows.append((
@@ -118,6 +127,8 @@ def simulate(
         sim.advance(tau_u, tau_r, dt)
         if theta_max is not None and ctrl.theta >= theta_max:
             result.ended_by = "end of path"
+            if view is not None:
+                view.event(t, f"end of path (theta = {ctrl.theta:.2f})")  # type: ignore[attr-defined]
             break
     result.wall_time = time.perf_counter() - wall0
     return result
@@ -163,6 +174,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--metrics-json", type=Path, metavar="PATH", help="write the metrics here as JSON")
     p.add_argument("--csv", type=Path, metavar="PATH", help="write the time series here as CSV")
+    add_view_flags(p)
     return p
 
 
@@ -177,13 +189,26 @@ def main(argv: list[str] | None = None) -> int:
         print(f"asv-sim: --rate must be <= 2000 Hz, got {args.rate:g}", file=sys.stderr)
         return EXIT_USAGE
     kind = args.controller or mission.controller.kind
+    spec = resolve_view(args.rerun, f"asv-runs/{time.strftime('%Y%m%d-%H%M%S')}-{mission.name}")
+    view = None
+    if spec.mode != "off":
+        from mission.view import RunView
+
+        view = RunView(spec, mission, "sim", args.rerun_recording_id)
+        view.event(0.0, f"asv-sim: {mission.name}, {kind} at {args.rate or mission.run.rate_hz:g} Hz")
     try:
         result = simulate(
-            mission, rate_hz=args.rate, duration_s=args.duration, kind=kind, discretization=args.discretization
+            mission, rate_hz=args.rate, duration_s=args.duration, kind=kind, discretization=args.discretization,
+            view=view,
         )
     except DivergedError as exc:
         print(f"asv-sim: run diverged: {exc}", file=sys.stderr)
+        if view is not None:
+            view.event(0.0, f"diverged: {exc}", "ERROR")
+            view.close()
         return EXIT_DIVERGED
+    if view is not None:
+        view.close()
     rate = args.rate or mission.run.rate_hz
     m = result.metrics()
     disc = args.discretization or mission.controller.discretization

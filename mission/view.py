@@ -1,0 +1,438 @@
+"""The live view in Rerun: the only module that imports rerun.
+
+One recording per run: every process of a run logs with the same
+application id and recording id, so the viewer merges them. The timeline
+is ``sim_time`` (vehicle time from MAVLink time_usec).
+
+Entities (NED is drawn as (east, -north), so north is up in the 2-D view):
+
+- ``map/path`` the desired path (static); ``map/track`` the boat's
+  position, one point per tick; ``map/track_line`` the track so far as one
+  line (points every 0.2 s of sim time, re-logged once a second of sim
+  time, so the map shows the growing track); ``map/hull`` the hull
+  outline rotated by psi; ``map/target`` the virtual target p(theta);
+  ``map/los`` the line of sight to the look-ahead point; ``map/psi_d`` the
+  desired heading;
+- ``series/errors/{x_e, y_e, heading}``, ``series/speed/{u, u_d}``,
+  ``series/yaw_rate/{r, r_cmd}``, ``series/tau_u/{tau_u, max, min}``,
+  ``series/tau_r/{...}``, ``series/disturbance/{d_u, d_v, d_r}/{true, estimate}``,
+  ``series/theta``, ``series/loop/{period_ms, compute_us}``;
+- ``events``: armed, failsafe, mode changes, path end.
+
+The view cannot hurt control: a tick only appends one tuple to a buffer
+(well under a microsecond). All Rerun work, opening the sink included, runs
+in a background thread: connecting to a viewer that is not there blocks for
+5 s in rerun's gRPC client, and the loop must not wait for that. The thread
+sends the buffers in columns (``send_columns``) every ``batch_s`` of wall
+time. The map's decorations are decimated to ``decoration_hz`` of simulated
+time. Any failure of Rerun (a viewer that goes away, a full disk) becomes
+one warning and the view switches itself off. One cost remains outside our
+control: with a viewer that went away, rerun's gRPC client may hold the
+process for up to 5 s at exit (DESIGN.md §6). The loop is never stalled.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import threading
+import time
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from mission.flags import ViewSpec, new_recording_id
+from mission.schema import Mission
+
+APPLICATION_ID = "asv-autopilot"
+TIMELINE = "sim_time"
+HULL_LENGTH_M = 1.255  # CyberShip II, whose parameters the paper's Section 5 uses
+HULL_BEAM_M = 0.29
+def blueprint() -> rrb.Blueprint:
+    """The default layout: the map large on the left, the series grouped on the right."""
+    history = rr.VisibleTimeRange(  # series show the run from its start up to the time cursor
+        TIMELINE, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative()
+    )
+    disturbance = rrb.Horizontal(*(
+        rrb.TimeSeriesView(time_ranges=[history], origin=f"series/disturbance/{axis}",
+                           name=f"{axis} true vs estimate [{unit}]")
+        for axis, unit in (("d_u", "N"), ("d_v", "N"), ("d_r", "N m"))
+    ))
+    series = rrb.Vertical(
+        rrb.TimeSeriesView(time_ranges=[history], origin="series/errors", name="path errors x_e, y_e, psi - psi_d"),
+        rrb.TimeSeriesView(time_ranges=[history], origin="series/speed", name="u vs u_d [m/s]"),
+        rrb.TimeSeriesView(time_ranges=[history], origin="series/yaw_rate", name="r vs command [rad/s]"),
+        rrb.TimeSeriesView(time_ranges=[history], origin="series/tau_u", name="tau_u and limits [N]"),
+        rrb.TimeSeriesView(time_ranges=[history], origin="series/tau_r", name="tau_r and limits [N m]"),
+        disturbance,
+        rrb.TimeSeriesView(time_ranges=[history], origin="series/theta", name="theta"),
+        rrb.TimeSeriesView(time_ranges=[history], origin="series/loop", name="loop period [ms], compute [us]"),
+    )
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(
+                rrb.Spatial2DView(origin="map", name="map (north up; east to the right) [m]"),
+                rrb.TextLogView(origin="events", name="events"),
+                row_shares=[5, 1],
+            ),
+            series,
+            column_shares=[3, 2],
+        ),
+        collapse_panels=True,
+    )
+
+
+def _path_points(mission: Mission, n: int = 2000) -> np.ndarray:
+    """(north, east) points of the path over what the run can cover: to theta_max, or 1.1 u_d T of arc length."""
+    spec = mission.path
+    lo = mission.theta_start()
+    if spec.theta_max is not None:
+        thetas = np.linspace(lo, spec.theta_max, n)
+        return np.array([spec.path.point(float(th)) for th in thetas])
+    want = 1.1 * mission.u_d * mission.run.duration_s
+    pts, th, length = [spec.path.point(lo)], lo, 0.0
+    step = max(want / n, 1e-3)
+    while length < want and len(pts) < 20 * n:
+        _, _, dx, dy, _, _ = spec.path.eval(th)
+        th += step / max(math.hypot(dx, dy), 1e-9)
+        pts.append(spec.path.point(th))
+        length += math.dist(pts[-1], pts[-2])
+    return np.array(pts)
+
+
+def _ne(x: np.ndarray | float, y: np.ndarray | float) -> np.ndarray:
+    """NED (north x, east y) -> view coordinates (east, -north)."""
+    return np.column_stack([np.atleast_1d(y), -np.atleast_1d(x)])
+
+
+MAX_PENDING = 1_000_000  # ticks buffered while the sender cannot keep up
+TRACK_DT = 0.2  # [s] sim time between points of map/track_line
+TRACK_SEND_DT = 1.0  # [s] sim time between re-sends of map/track_line
+
+AUTOPILOT_ROW = (
+    "t", "x", "y", "psi", "u", "v", "r", "theta", "x_e", "y_e", "psi_d", "psi_F", "r_cmd",
+    "tau_u", "tau_r", "d_hat_u", "d_hat_v", "d_hat_r", "period", "compute",
+)
+VESSEL_ROW = ("t", "d_u", "d_v", "d_r")
+
+
+class RunView:
+    """A process's view of the run.
+
+    ``role``: "autopilot", "vehicle", "sim" (both) or "replay". ``mission``
+    may be None (a replayed tlog without one): then there is no path, limit,
+    target or look-ahead to draw.
+    """
+
+    def __init__(
+        self,
+        spec: ViewSpec,
+        mission: Mission | None,
+        role: str,
+        recording_id: str | None = None,
+        batch_s: float = 0.25,
+        decoration_hz: float = 10.0,
+        log: Callable[[str], None] | None = None,
+    ) -> None:
+        self.spec = spec
+        self.mission = mission
+        self.role = role
+        self.batch_s = batch_s
+        self.decoration_dt = 1.0 / decoration_hz
+        self._log = log or (lambda s: print(s, file=sys.stderr, flush=True))
+        self.enabled = spec.mode != "off"
+        self.recording_id = recording_id or new_recording_id()
+        self._rows: list[tuple[float, ...]] = []
+        self._vessel_rows: list[tuple[float, ...]] = []
+        self._events: list[tuple[float, str, str]] = []
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.url: str | None = None
+        self.dropped = 0
+        self._close_timeout = 2.0
+        self.sent_rows = 0
+        self.send_seconds = 0.0  # wall time the sender thread spent in Rerun calls
+        self._last_decoration = -math.inf  # the last decoration slot sent
+        self._track_line: list[list[float]] = []  # decimated track, view coordinates
+        self._last_track_t = -math.inf
+        self._last_track_sent = -math.inf
+        self.rec: rr.RecordingStream | None = None
+        if not self.enabled:
+            return
+        if spec.mode == "save":
+            # fail early and plainly on a path that cannot be written
+            try:
+                Path(spec.arg).parent.mkdir(parents=True, exist_ok=True)  # type: ignore[arg-type]
+            except OSError as exc:
+                self._disable(f"cannot write {spec.arg}: {exc}")
+                return
+        self._thread = threading.Thread(target=self._sender, name="rerun-view", daemon=True)
+        self._thread.start()
+
+    # ------------------------------------------------------------- sinks
+
+    def _open_sink(self) -> None:
+        self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=self.recording_id)
+        bp = blueprint()
+        mode, arg = self.spec.mode, self.spec.arg
+        if mode == "save":
+            self.rec.save(arg, default_blueprint=bp)  # type: ignore[arg-type]
+            self.url = arg
+        elif mode == "spawn":
+            self.rec.spawn(default_blueprint=bp)
+        elif mode == "connect":
+            self.rec.connect_grpc(arg, default_blueprint=bp)
+            self.url = arg
+        elif mode == "serve":
+            self.url = self.rec.serve_grpc(default_blueprint=bp)
+            self._log(f"rerun: serving this run at {self.url} (open it with: rerun --connect {self.url})")
+
+    def _disable(self, why: str) -> None:
+        if self.enabled:
+            self.enabled = False
+            warnings.warn(f"rerun view off: {why}", RuntimeWarning, stacklevel=2)
+            self._log(f"warning: rerun view off: {why}")
+
+    # ------------------------------------------------------------- static
+
+    def _static(self) -> None:
+        pts = _path_points(self.mission)
+        self.rec.log("map/path", rr.LineStrips2D([_ne(pts[:, 0], pts[:, 1])], colors=[[120, 120, 120]],
+                                                 radii=[0.4], draw_order=[0.0]), static=True)
+        # colours of the moving parts: static components beside their temporal geometry
+        # colours and drawing order of the moving parts (static components beside the temporal geometry):
+        # the path underneath, the track above it, the boat on top
+        self.rec.log("map/hull", rr.LineStrips2D.from_fields(colors=[[30, 110, 220]], draw_order=[30.0]), static=True)
+        self.rec.log("map/los", rr.LineStrips2D.from_fields(colors=[[240, 160, 0]], draw_order=[20.0]), static=True)
+        self.rec.log("map/target", rr.Points2D.from_fields(colors=[[240, 160, 0]], radii=[0.8], draw_order=[20.0]),
+                     static=True)
+        self.rec.log("map/psi_d", rr.Arrows2D.from_fields(colors=[[40, 180, 80]], draw_order=[25.0]), static=True)
+        self.rec.log("map/track", rr.Points2D.from_fields(colors=[[255, 255, 255]], radii=[0.5], draw_order=[30.0]),
+                     static=True)
+        self.rec.log("map/track_line", rr.LineStrips2D.from_fields(radii=[0.25], draw_order=[10.0]), static=True)
+        for name in ("tau_u", "tau_r"):
+            self.rec.log(f"series/{name}/max", rr.SeriesLines(colors=[[200, 60, 60]], names=["limit"]), static=True)
+            self.rec.log(f"series/{name}/min", rr.SeriesLines(colors=[[200, 60, 60]], names=["-limit"]), static=True)
+            self.rec.log(f"series/{name}/{name}", rr.SeriesLines(names=[name]), static=True)
+        for axis in ("d_u", "d_v", "d_r"):
+            self.rec.log(f"series/disturbance/{axis}/true", rr.SeriesLines(names=[f"{axis} true"]), static=True)
+            self.rec.log(f"series/disturbance/{axis}/estimate", rr.SeriesLines(names=[f"{axis} estimate"]), static=True)
+
+    # ------------------------------------------------------------- ticks (cheap)
+
+    def autopilot_tick(self, row: tuple[float, ...]) -> None:
+        """One controller tick; ``row`` in AUTOPILOT_ROW order. An append, nothing else."""
+        if self.enabled:
+            self._rows.append(row)
+            if len(self._rows) > MAX_PENDING:  # the sender is stuck: keep memory bounded
+                self._rows = self._rows[-MAX_PENDING // 2 :]
+                self.dropped += MAX_PENDING // 2
+
+    def vessel_tick(self, t: float, d_u: float, d_v: float, d_r: float) -> None:
+        if self.enabled:
+            self._vessel_rows.append((t, d_u, d_v, d_r))
+
+    def event(self, t: float, text: str, level: str = "INFO") -> None:
+        if self.enabled:
+            self._events.append((t, text, level))
+
+    # ------------------------------------------------------------- sending (off the tick)
+
+    def _sender(self) -> None:
+        try:
+            self._open_sink()
+            if self.role in ("autopilot", "sim", "replay") and self.mission is not None:
+                self._static()
+        except Exception as exc:  # the view must never take the run down
+            self._disable(f"cannot start the Rerun view ({self.spec}): {exc}")
+            return
+        while not self._stop.wait(self.batch_s):
+            self._send_pending()
+        self._send_pending()
+        try:
+            self._final_track()
+            self.rec.flush(timeout_sec=self._close_timeout)  # type: ignore[union-attr]
+        except Exception as exc:
+            self._disable(f"flushing to Rerun failed: {exc}")
+        try:
+            self.rec.disconnect()  # type: ignore[union-attr]
+        except Exception as exc:  # closing a dead sink
+            self._log(f"rerun: closing the sink: {exc}")
+
+    def _send_pending(self) -> None:
+        with self._lock:
+            rows, self._rows = self._rows, []
+            vrows, self._vessel_rows = self._vessel_rows, []
+            events, self._events = self._events, []
+        if not self.enabled or not (rows or vrows or events):
+            return
+        t0 = time.perf_counter()
+        try:
+            if rows:
+                self._send_autopilot(np.asarray(rows, dtype=float))
+            if vrows:
+                self._send_vessel(np.asarray(vrows, dtype=float))
+            for t, text, level in events:
+                self.rec.set_time(TIMELINE, duration=t)
+                self.rec.log("events", rr.TextLog(text, level=level))
+        except Exception as exc:
+            self._disable(f"sending to Rerun failed: {exc}")
+        self.send_seconds += time.perf_counter() - t0
+        self.sent_rows += len(rows)
+
+    def _scalars(self, path: str, times: rr.TimeColumn, values: np.ndarray) -> None:
+        self.rec.send_columns(path, indexes=[times], columns=rr.Scalars.columns(scalars=values))
+
+    def _send_autopilot(self, a: np.ndarray) -> None:
+        col = {name: a[:, i] for i, name in enumerate(AUTOPILOT_ROW)}
+        times = rr.TimeColumn(TIMELINE, duration=col["t"])
+        self.rec.send_columns("map/track", indexes=[times],
+                              columns=rr.Points2D.columns(positions=_ne(col["x"], col["y"]), radii=[0.15] * len(a)))
+        heading = (col["psi"] - col["psi_d"] + math.pi) % (2 * math.pi) - math.pi
+        for path, values in (
+            ("series/errors/x_e", col["x_e"]), ("series/errors/y_e", col["y_e"]), ("series/errors/heading", heading),
+            ("series/speed/u", col["u"]), ("series/yaw_rate/r", col["r"]), ("series/yaw_rate/r_cmd", col["r_cmd"]),
+            ("series/tau_u/tau_u", col["tau_u"]), ("series/tau_r/tau_r", col["tau_r"]),
+            ("series/disturbance/d_u/estimate", col["d_hat_u"]), ("series/disturbance/d_v/estimate", col["d_hat_v"]),
+            ("series/disturbance/d_r/estimate", col["d_hat_r"]), ("series/theta", col["theta"]),
+            ("series/loop/period_ms", col["period"] * 1e3), ("series/loop/compute_us", col["compute"] * 1e6),
+        ):
+            self._scalars(path, times, values)
+        n = len(a)
+        if self.mission is not None:
+            v = self.mission.vessel
+            self._scalars("series/speed/u_d", times, np.full(n, self.mission.u_d))
+            for name, limit in (("tau_u", v.tau_u_max), ("tau_r", v.tau_r_max)):
+                self._scalars(f"series/{name}/max", times, np.full(n, limit))
+                self._scalars(f"series/{name}/min", times, np.full(n, -limit))
+        self._decorations(a)
+        self._track(col["t"], col["x"], col["y"])
+
+    def _track(self, t: np.ndarray, x: np.ndarray, y: np.ndarray) -> None:
+        """The growing track as one line, decimated: a point per TRACK_DT, the line re-sent per TRACK_SEND_DT."""
+        for ti, xi, yi in zip(t, x, y, strict=True):
+            if ti - self._last_track_t >= TRACK_DT:
+                self._last_track_t = ti
+                self._track_line.append([yi, -xi])
+        last_t = float(t[-1])
+        if last_t - self._last_track_sent >= TRACK_SEND_DT and len(self._track_line) > 1:
+            self._last_track_sent = last_t
+            self.rec.set_time(TIMELINE, duration=last_t)
+            self.rec.log("map/track_line", rr.LineStrips2D([self._track_line], colors=[[30, 110, 220]]))
+
+    def _decorations(self, a: np.ndarray) -> None:
+        """Hull, target, LOS and psi_d at decoration_hz of simulated time, as columns."""
+        t = a[:, 0]
+        slot = np.floor(t / self.decoration_dt)
+        keep = np.ones(len(a), dtype=bool)
+        keep[1:] = slot[1:] != slot[:-1]
+        keep &= slot > self._last_decoration
+        if not keep.any():
+            return
+        self._last_decoration = float(slot[keep][-1])
+        d = a[keep]
+        times = rr.TimeColumn(TIMELINE, duration=d[:, 0])
+        x, y, psi, theta, psi_d, psi_F = d[:, 1], d[:, 2], d[:, 3], d[:, 7], d[:, 10], d[:, 11]
+        # hull outline: body points rotated by psi, in view coordinates (east, -north)
+        half_l, half_b = 0.5 * HULL_LENGTH_M, 0.5 * HULL_BEAM_M
+        bx = np.array([half_l, 0.25 * half_l, -half_l, -half_l, 0.25 * half_l, half_l])
+        by = np.array([0.0, half_b, half_b, -half_b, -half_b, 0.0])
+        c, s = np.cos(psi)[:, None], np.sin(psi)[:, None]
+        north = x[:, None] + c * bx - s * by
+        east = y[:, None] + s * bx + c * by
+        hulls = np.stack([east, -north], axis=-1)  # (n, 6, 2)
+        self.rec.send_columns("map/hull", indexes=[times],
+                              columns=rr.LineStrips2D.columns(strips=list(hulls)).partition([1] * len(d)))
+        if self.mission is None or not np.all(np.isfinite(theta)):
+            return  # no path: no target, look-ahead or desired heading to draw
+        path = self.mission.path.path
+        targets = np.array([path.point(float(th)) for th in theta])
+        self.rec.send_columns("map/target", indexes=[times],
+                              columns=rr.Points2D.columns(positions=_ne(targets[:, 0], targets[:, 1])))
+        Delta = self.mission.controller.guidance.Delta
+        lx, ly = targets[:, 0] + Delta * np.cos(psi_F), targets[:, 1] + Delta * np.sin(psi_F)
+        los = np.stack([np.column_stack([y, -x]), np.column_stack([ly, -lx])], axis=1)  # (n, 2, 2)
+        self.rec.send_columns("map/los", indexes=[times],
+                              columns=rr.LineStrips2D.columns(strips=list(los)).partition([1] * len(d)))
+        self.rec.send_columns("map/psi_d", indexes=[times], columns=rr.Arrows2D.columns(
+            origins=np.column_stack([y, -x]), vectors=np.column_stack([5.0 * np.sin(psi_d), -5.0 * np.cos(psi_d)])))
+
+    def _send_vessel(self, a: np.ndarray) -> None:
+        times = rr.TimeColumn(TIMELINE, duration=a[:, 0])
+        for i, axis in enumerate(("d_u", "d_v", "d_r"), start=1):
+            self._scalars(f"series/disturbance/{axis}/true", times, a[:, i])
+
+    # ------------------------------------------------------------- end
+
+    def _final_track(self) -> None:
+        if self._track_line and self.rec is not None and math.isfinite(self._last_track_t):
+            self.rec.set_time(TIMELINE, duration=self._last_track_t)
+            self.rec.log("map/track_line", rr.LineStrips2D([self._track_line], colors=[[30, 110, 220]]))
+
+    def close(self, timeout_s: float = 2.0) -> None:
+        """Send what is left and close the sink; returns within about 2 * timeout_s whatever Rerun does."""
+        self._close_timeout = timeout_s
+        if self._thread is not None:
+            self._stop.set()
+            self._thread.join(2.0 * timeout_s + 0.5)
+            if self._thread.is_alive():
+                self._disable(f"Rerun did not finish within {2 * timeout_s:g} s (viewer unreachable?); "
+                              "the rest of the view is dropped")
+            self._thread = None
+        if self.dropped:
+            self._log(f"warning: rerun view dropped {self.dropped} ticks it could not send in time")
+        if self.enabled and self.spec.mode == "save" and self.spec.arg:
+            self._log(f"rerun: recording saved to {self.spec.arg} (open it with: rerun {self.spec.arg})")
+
+
+def spawn_viewer(port: int = 9876) -> str:
+    """Start a native viewer listening on port; returns the URL processes connect to."""
+    rr.spawn(port=port, connect=False)
+    return f"rerun+http://127.0.0.1:{port}/proxy"
+
+
+def cost_text(view: RunView, ticks: int) -> str:
+    """The view's measured cost: per tick on the loop (an append), and in the sender thread."""
+    per = view.send_seconds / max(1, view.sent_rows) * 1e6
+    return (f"rerun: {view.sent_rows} ticks sent; the sender thread spent {view.send_seconds:.3f} s "
+            f"({per:.1f} us per tick, off the loop); {ticks} ticks on the loop")
+
+
+def recording_end(rrd: str | Path) -> float:
+    """The last sim_time [s] in a recording (needs rerun-sdk[catalog])."""
+    with rr.server.Server(datasets={"run": [str(rrd)]}) as server:
+        client = server.client()
+        df = client.get_dataset("run").reader(index=TIMELINE).to_pandas()
+        del client
+    return float(df[TIMELINE].max().total_seconds())
+
+
+def render_png(rrd: str | Path, png: str | Path, at_s: float | None = None, settle_s: float = 12.0) -> float:
+    """Open rrd in a headless viewer, put the cursor at at_s (default: the end), save the window as PNG.
+
+    Needs a Vulkan driver (Mesa lavapipe works; WGPU_BACKEND=vulkan). Returns the time shown.
+    """
+    import socket
+
+    import rerun.experimental as rre
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = int(s.getsockname()[1])
+    t = recording_end(rrd) if at_s is None else at_s
+    viewer = rre.ViewerClient.spawn(headless=True, port=port)
+    try:
+        viewer.open(str(rrd))
+        time.sleep(settle_s)  # loading is asynchronous; the software rasterizer is slow
+        viewer.set_time(TIMELINE, duration=t, play_state="paused")
+        time.sleep(2.0)
+        Path(png).parent.mkdir(parents=True, exist_ok=True)
+        viewer.save_screenshot(str(png))
+    finally:
+        viewer.quit()
+    return t

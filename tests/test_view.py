@@ -1,0 +1,182 @@
+"""The Rerun view: recordings read back hold the expected entities and values; no viewer is no problem."""
+
+from __future__ import annotations
+
+import csv
+import math
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rerun as rr
+from conftest import NEAR, PAPER
+
+from mission.flags import ViewSpec, default_view, view_spec
+from mission.load import load
+from mission.view import RunView
+from tools.sim import CSV_COLUMNS
+from tools.sim import main as sim_main
+
+
+def read_rrd(path: Path) -> dict[str, list]:
+    """Entity/component columns of a recording on the sim_time timeline, with its times."""
+    with rr.server.Server(datasets={"run": [str(path)]}) as server:
+        client = server.client()  # must outlive the query: the reader runs through it
+        df = client.get_dataset("run").reader(index="sim_time").to_pandas()
+        del client
+    out: dict[str, list] = {"sim_time": list(df["sim_time"])}
+    for col in df.columns:
+        if col.startswith("/"):
+            out[col] = list(df[col])
+    return out
+
+
+def _present(values: list) -> list:
+    return [v for v in values if v is not None and not (isinstance(v, float) and math.isnan(v))]
+
+
+def _point(v: object) -> np.ndarray:
+    """One logged Points2D position (an array of one 2-vector) as a flat float array."""
+    return np.concatenate([np.asarray(p, dtype=float).ravel() for p in v])  # type: ignore[attr-defined]
+
+
+def test_asv_sim_recording_holds_the_track_and_the_series(tmp_path: Path) -> None:
+    rrd, series = tmp_path / "sim.rrd", tmp_path / "sim.csv"
+    assert sim_main([str(NEAR), "--rerun", f"save={rrd}", "--csv", str(series)]) == 0
+    data = read_rrd(rrd)
+    track = _present(data["/map/track:Points2D:positions"])
+    with series.open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(track) == len(rows) == 600  # one track point per tick: 12 s at 50 Hz
+    last = rows[-1]
+    # the last track point is the last state, drawn as (east, -north)
+    assert np.allclose(_point(track[-1]), [float(last["y"]), -float(last["x"])], atol=1e-4)
+    for entity in ("/series/errors/y_e:Scalars:scalars", "/series/disturbance/d_r/true:Scalars:scalars",
+                   "/series/disturbance/d_r/estimate:Scalars:scalars", "/series/tau_r/max:Scalars:scalars",
+                   "/map/hull:LineStrips2D:strips", "/map/psi_d:Arrows2D:vectors", "/series/theta:Scalars:scalars"):
+        assert _present(data[entity]), entity
+    # decorations are decimated to 10 Hz of simulated time
+    assert 110 <= len(_present(data["/map/hull:LineStrips2D:strips"])) <= 121
+    y_e = [float(np.asarray(v).ravel()[0]) for v in _present(data["/series/errors/y_e:Scalars:scalars"])]
+    assert y_e[-1] == pytest.approx(float(rows[-1]["y_e"]), abs=1e-6)
+    assert set(CSV_COLUMNS) >= {"x", "y", "y_e"}
+
+
+def test_pair_recording_merges_both_processes(tmp_path_factory: pytest.TempPathFactory) -> None:
+    from tools.run import main as run_main
+
+    out = tmp_path_factory.mktemp("pairview")
+    assert run_main([str(NEAR), "--lockstep", "--out", str(out), "--rerun", f"save={out / 'run.rrd'}",
+                     "--duration", "6"]) == 0
+    assert not (out / "autopilot.rrd").exists() and not (out / "sitl.rrd").exists()  # merged into run.rrd
+    data = read_rrd(out / "run.rrd")
+    track = _present(data["/map/track:Points2D:positions"])
+    true_d = _present(data["/series/disturbance/d_u/true:Scalars:scalars"])  # from the vehicle process
+    est_d = _present(data["/series/disturbance/d_u/estimate:Scalars:scalars"])  # from the autopilot process
+    assert len(track) == 300 and len(est_d) == 300 and len(true_d) >= 300
+    with (out / "truth.csv").open() as fh:
+        truth = {int(float(r["time_usec"])): r for r in csv.DictReader(fh)}
+    last = truth[round(5.98 * 1e6)]  # the last state the vehicle sent and the autopilot answered
+    assert np.allclose(_point(track[-1]), [float(last["y"]), -float(last["x"])], atol=1e-4)
+
+
+def test_view_without_a_viewer_warns_and_never_stalls() -> None:
+    mission = load(PAPER)
+    t0 = time.monotonic()
+    with warnings.catch_warnings(record=True):
+        warnings.simplefilter("always")
+        view = RunView(ViewSpec("connect", "rerun+http://127.0.0.1:9/proxy"), mission, "autopilot", log=lambda s: None)
+        for k in range(2000):
+            view.autopilot_tick((k * 0.02, 0, 25, 0, 2, 0, 0, 5.4, 0, 22, -0.6, 0.5, 0, 1, 1, 0, 0, 0, 0.02, 1e-5))
+        view.close(timeout_s=1.0)
+    assert time.monotonic() - t0 < 6.0  # a dead viewer costs at most the flush timeout, not a hang
+
+
+def test_unwritable_recording_turns_the_view_off_with_a_warning(tmp_path: Path) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    said: list[str] = []
+    with pytest.warns(RuntimeWarning, match="rerun view off"):
+        view = RunView(ViewSpec("save", str(blocker / "sub" / "x.rrd")), load(PAPER), "autopilot", log=said.append)
+    assert not view.enabled and said
+    view.autopilot_tick(tuple(range(20)))  # still callable, does nothing
+    view.close()
+
+
+def test_tick_cost_is_an_append() -> None:
+    """The loop-side cost of the view: appends only (measured, not asserted against a time)."""
+    view = RunView(ViewSpec("off"), load(PAPER), "autopilot")
+    view.autopilot_tick(tuple(range(20)))
+    assert not view.enabled and view._rows == []
+
+
+def test_view_flags() -> None:
+    assert view_spec("save=a.rrd") == ViewSpec("save", "a.rrd")
+    assert view_spec("connect") == ViewSpec("connect")
+    assert view_spec("connect=rerun+http://h:1/proxy") == ViewSpec("connect", "rerun+http://h:1/proxy")
+    for bad, msg in (("save", "save needs a path"), ("spawn=1", "takes no argument"), ("web", "expected auto")):
+        with pytest.raises(Exception, match=msg):
+            view_spec(bad)
+    spec = default_view("stem")
+    assert spec.mode in ("spawn", "save")
+    if spec.mode == "save":
+        assert spec.arg and spec.arg.startswith("stem-") and spec.arg.endswith(".rrd")
+
+
+def test_replay_turns_a_tlog_into_the_same_entities(tmp_path: Path) -> None:
+    from tools.replay import main as replay_main
+    from tools.run import main as run_main
+
+    out = tmp_path / "run"
+    assert run_main([str(NEAR), "--lockstep", "--out", str(out), "--duration", "4", "--rerun", "off"]) == 0
+    with_mission, bare = tmp_path / "with.rrd", tmp_path / "bare.rrd"
+    assert replay_main([str(out / "autopilot.tlog"), "--mission", str(NEAR), "-o", str(with_mission)]) == 0
+    assert replay_main([str(out / "autopilot.tlog"), "-o", str(bare)]) == 0
+    data = read_rrd(with_mission)
+    with (out / "autopilot.csv").open() as fh:
+        rec = list(csv.DictReader(fh))
+    track = _present(data["/map/track:Points2D:positions"])
+    assert len(track) >= len(rec) == 200  # every state the autopilot answered (and the last ones it did not)
+    # the controller replayed on the logged states regenerates what the autopilot computed
+    y_e = [float(np.asarray(v).ravel()[0]) for v in _present(data["/series/errors/y_e:Scalars:scalars"])]
+    assert y_e[len(rec) - 1] == pytest.approx(float(rec[-1]["y_e"]), abs=1e-9)
+    assert _present(data["/map/path:LineStrips2D:strips"])
+    assert any("armed" in str(v) for v in _present(data["/events:TextLog:text"]))
+    bare_data = read_rrd(bare)
+    assert len(_present(bare_data["/map/track:Points2D:positions"])) == len(track)
+    assert "/map/path:LineStrips2D:strips" not in bare_data  # no mission, no path: nothing invented
+
+
+def test_replay_rejects_what_is_not_a_tlog(tmp_path: Path, capsys) -> None:
+    from tools.replay import main as replay_main
+
+    junk = tmp_path / "x.tlog"
+    junk.write_bytes(bytes(range(256)) * 10)
+    assert replay_main([str(junk)]) == 2
+    assert "not a MAVLink telemetry log" in capsys.readouterr().err
+    assert replay_main([str(tmp_path / "missing.tlog")]) == 2
+
+
+def _vulkan_available() -> bool:
+    import shutil
+
+    return Path("/usr/share/vulkan/icd.d/lvp_icd.x86_64.json").exists() or shutil.which("vulkaninfo") is not None
+
+
+@pytest.mark.skipif(not _vulkan_available(), reason="no Vulkan driver (apt-get install mesa-vulkan-drivers)")
+def test_render_a_saved_run_to_png(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    rrd = tmp_path / "sim.rrd"
+    assert sim_main([str(NEAR), "--rerun", f"save={rrd}", "--duration", "4"]) == 0
+    png = tmp_path / "run.png"
+    r = subprocess.run([sys.executable, "-m", "tools.render", str(rrd), "-o", str(png)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    head = png.read_bytes()[:24]
+    assert head[:8] == b"\x89PNG\r\n\x1a\n"
+    width, height = int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+    assert (width, height) == (1920, 1080)

@@ -1,0 +1,38 @@
+"""Render a saved run (.rrd) to PNG with Rerun's headless viewer.
+
+    python -m tools.render RUN.rrd -o picture.png [--time S]
+
+Needs a Vulkan driver; without a GPU, Mesa's lavapipe (Debian:
+``apt-get install mesa-vulkan-drivers``) works, with WGPU_BACKEND=vulkan
+(set here for the viewer it starts). The viewer opens the recording with its
+default blueprint, the time cursor goes to --time (default: the end of the
+run), and the whole window is saved. This made the screenshot in README.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="render", description=__doc__.split("\n\n")[0])
+    p.add_argument("rrd", type=Path)
+    p.add_argument("-o", "--output", type=Path, required=True)
+    p.add_argument("--time", type=float, metavar="S", help="sim_time to show [s] (default: the end)")
+    args = p.parse_args(argv)
+    if not args.rrd.exists():
+        print(f"render: no such recording: {args.rrd}", file=sys.stderr)
+        return 2
+    os.environ.setdefault("WGPU_BACKEND", "vulkan")  # for the viewer process this command starts
+    from mission.view import render_png
+
+    t = render_png(args.rrd, args.output, args.time)
+    print(f"render: {args.output} at sim_time {t:.2f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

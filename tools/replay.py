@@ -1,0 +1,141 @@
+"""asv-replay: turn a .tlog (this project's, or a real boat's) into a Rerun recording.
+
+    asv-replay RUN.tlog [--mission MISSION] [-o OUT.rrd | --rerun SPEC]
+
+The vehicle's state comes from ODOMETRY (this SITL, PX4) or from
+LOCAL_POSITION_NED + ATTITUDE (ArduPilot). Body velocities are rotated out
+of NED. Commands come from HIL_ACTUATOR_CONTROLS, events from STATUSTEXT
+and from the vehicle's armed bit. With ``--mission`` the path is drawn, and
+the controller is run again on the logged states. The laws are
+deterministic, so for a run of this autopilot it regenerates exactly what
+the autopilot computed (x_e, y_e, psi_d, theta, d_hat). Without a mission,
+those series are absent and the map shows the track, the hull and the
+commands. The true disturbance is not in a tlog; it lives in a SITL run's
+truth.csv.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+from mission.flags import ViewSpec, view_spec
+from mission.link import TlogError, read_tlog
+from mission.load import MissionError, load
+from mission.schema import Mission
+from mission.wire import quaternion_to_yaw
+
+NAN = math.nan
+
+
+def states(records: list[tuple[float, dict]]) -> list[tuple[float, float, float, float, float, float, float]]:
+    """(t, x, y, psi, u, v, r) per vehicle state in the log, in order, from ODOMETRY or LOCAL_POSITION_NED."""
+    odometry = [r for _, r in records if r["type"] == "ODOMETRY" and r["src"][1] == 1]
+    out = []
+    if odometry:
+        last = -1
+        for r in odometry:
+            if r["time_usec"] <= last:
+                continue  # a re-sent state (lockstep) or an old one
+            last = r["time_usec"]
+            psi = quaternion_to_yaw(r["q"])
+            if r["child_frame_id"] == 1:  # velocities in NED
+                c, s = math.cos(psi), math.sin(psi)
+                u, v = c * r["vx"] + s * r["vy"], -s * r["vx"] + c * r["vy"]
+            else:
+                u, v = r["vx"], r["vy"]
+            out.append((r["time_usec"] * 1e-6, r["x"], r["y"], psi, u, v, r["yawspeed"]))
+        return out
+    psi = r_rate = NAN
+    last_ms = -1
+    for _, r in records:
+        if r["type"] == "ATTITUDE":
+            psi, r_rate = r["yaw"], r["yawspeed"]
+        elif r["type"] == "LOCAL_POSITION_NED" and math.isfinite(psi) and r["time_boot_ms"] > last_ms:
+            last_ms = r["time_boot_ms"]
+            c, s = math.cos(psi), math.sin(psi)
+            u, v = c * r["vx"] + s * r["vy"], -s * r["vx"] + c * r["vy"]
+            out.append((r["time_boot_ms"] * 1e-3, r["x"], r["y"], psi, u, v, r_rate))
+    return out
+
+
+def replay(records: list[tuple[float, dict]], mission: Mission | None, view: object) -> int:
+    """Feed the view; returns the number of states replayed."""
+    sts = states(records)
+    commands = {}
+    for _, r in records:
+        if r["type"] == "HIL_ACTUATOR_CONTROLS":
+            commands[r["time_usec"]] = (r["controls"][0], r["controls"][1])
+    ctrl = None
+    if mission is not None:
+        from autopilot.controller import PathFollowingController
+
+        ctrl = PathFollowingController(mission)
+    tau_u_max = mission.vessel.tau_u_max if mission else 1.0
+    tau_r_max = mission.vessel.tau_r_max if mission else 1.0
+    prev_t = NAN
+    for t, x, y, psi, u, v, r in sts:
+        diag = (NAN,) * 5
+        d_hat = (NAN,) * 3
+        r_cmd = NAN
+        if ctrl is not None:
+            ctrl.step(t, x, y, psi, u, v, r)
+            dg = ctrl.diag
+            diag = (dg.theta, dg.x_e, dg.y_e, dg.psi_d, dg.psi_F)
+            d_hat = (dg.d_hat_u, dg.d_hat_v, dg.d_hat_r)
+            r_cmd = dg.beta1
+        cmd = commands.get(round(t * 1e6))
+        tau_u, tau_r = (cmd[0] * tau_u_max, cmd[1] * tau_r_max) if cmd else (NAN, NAN)
+        period = t - prev_t if math.isfinite(prev_t) else NAN
+        prev_t = t
+        view.autopilot_tick((t, x, y, psi, u, v, r, *diag[:3], diag[3], diag[4], r_cmd,  # type: ignore[attr-defined]
+                             tau_u, tau_r, *d_hat, period, NAN))
+    t0 = sts[0][0] if sts else 0.0
+    wall0 = records[0][0] if records else 0.0
+    armed = None
+    for wall, rec in records:
+        t = t0 + (wall - wall0)  # wall time mapped onto the run's clock: good enough for events
+        if rec["type"] == "STATUSTEXT":
+            view.event(t, f"vehicle: {rec['text']}")  # type: ignore[attr-defined]
+        elif rec["type"] == "HEARTBEAT" and rec["src"] == (1, 1):
+            now = bool(rec["base_mode"] & 128)
+            if armed is not None and now != armed:
+                view.event(t, "armed" if now else "disarmed")  # type: ignore[attr-defined]
+            armed = now
+    return len(sts)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="asv-replay", description=__doc__.split("\n\n")[0])
+    p.add_argument("tlog", type=Path, help="a MAVLink telemetry log (.tlog)")
+    p.add_argument("--mission", type=Path, help="the mission flown: draws the path and regenerates the diagnostics")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("-o", "--output", type=Path, metavar="OUT.rrd", help="where to save (default: the tlog with .rrd)")
+    g.add_argument("--rerun", type=view_spec, metavar="SPEC", help="or send it elsewhere: spawn, connect[=URL], ...")
+    args = p.parse_args(argv)
+    mission = None
+    if args.mission:
+        try:
+            mission = load(args.mission)
+        except MissionError as exc:
+            print(f"asv-replay: {exc}", file=sys.stderr)
+            return 2
+    try:
+        records = read_tlog(str(args.tlog))
+    except TlogError as exc:
+        print(f"asv-replay: {exc}", file=sys.stderr)
+        return 2
+    spec = args.rerun or ViewSpec("save", str(args.output or args.tlog.with_suffix(".rrd")))
+    from mission.view import RunView
+
+    view = RunView(spec, mission, "replay")
+    n = replay(records, mission, view)
+    view.close()
+    print(f"asv-replay: {len(records)} packets, {n} vehicle states replayed")
+    return 0 if n else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
