@@ -93,7 +93,8 @@ def merge_recordings(parts: list[Path], target: Path) -> bool:
     if not present:
         return False
     with target.open("wb") as fh:
-        r = subprocess.run(["rerun", "rrd", "merge", *map(str, present)], stdout=fh, stderr=subprocess.PIPE)
+        r = subprocess.run([sys.executable, "-m", "rerun", "rrd", "merge", *map(str, present)],
+                           stdout=fh, stderr=subprocess.PIPE)
     if r.returncode != 0:
         print(f"asv-run: could not merge {present} into {target}: {r.stderr.decode(errors='replace')[-300:]}",
               file=sys.stderr)
@@ -231,7 +232,7 @@ def main(argv: list[str] | None = None) -> int:
             url = spawn_viewer()
         elif spec.mode == "serve":
             grpc_port = free_tcp_port()
-            viewer_server = subprocess.Popen(["rerun", "--serve-grpc", "--port", str(grpc_port)],
+            viewer_server = subprocess.Popen([sys.executable, "-m", "rerun", "--serve-grpc", "--port", str(grpc_port)],
                                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
             url = f"rerun+http://127.0.0.1:{grpc_port}/proxy"
             print(f"asv-run: serving the run's recording at {url} (open it with: rerun --connect {url})")
