@@ -16,7 +16,7 @@ from autopilot.link import AutopilotLink
 from autopilot.loop import EXIT_INTERRUPTED, AutopilotLoop, LoopConfig, Recorder
 from mission.flags import add_mode_flags, add_view_flags, link_url, positive_float, resolve_view
 from mission.link import LinkError
-from mission.load import MissionError, load
+from mission.load import load_for_cli
 from mission.schema import CONTROLLER_KINDS
 from mission.wire import TlogWriter
 
@@ -77,10 +77,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    try:
-        mission = load(args.mission)
-    except MissionError as exc:
-        print(f"asv-autopilot: {exc}", file=sys.stderr)
+    mission = load_for_cli(args.mission, "asv-autopilot")
+    if mission is None:
         return EXIT_USAGE
     rate = args.rate or mission.run.rate_hz
     if rate > 2000:

@@ -81,14 +81,6 @@ class AutopilotLink(Endpoint):
         super().__init__(url, sysid, compid, tlog)
         self.vehicle: tuple[int, int] | None = None  # (sysid, compid) of the vehicle, from its heartbeat
 
-    def poll(self) -> list[Inbound]:
-        out: list[Inbound] = []
-        for msg in self.receive():
-            rec = self._translate(msg)
-            if rec is not None:
-                out.append(rec)
-        return out
-
     def _translate(self, msg: mavlink2.MAVLink_message) -> Inbound | None:
         mtype = msg.get_type()
         src = msg.get_srcSystem()

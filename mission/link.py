@@ -92,6 +92,19 @@ class Endpoint:
                 out.append(msg)
         return out
 
+    def poll(self) -> list:
+        """Drain the socket and translate: the side's records, in order (see ``_translate``)."""
+        out = []
+        for msg in self.receive():
+            rec = self._translate(msg)
+            if rec is not None:
+                out.append(rec)
+        return out
+
+    def _translate(self, msg: mavlink2.MAVLink_message) -> object | None:
+        """A side's record for msg, or None to ignore it; the sides' links override this."""
+        return msg
+
     def send(self, msg: mavlink2.MAVLink_message) -> None:
         self.mav.send(msg)
         if self.tlog is not None:

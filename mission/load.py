@@ -258,3 +258,14 @@ def load(path: str | Path) -> Mission:
     except (OSError, UnicodeDecodeError) as exc:
         raise MissionError(f"{p}: cannot read: {exc}") from None
     return loads(text, source=p.name)
+
+
+def load_for_cli(path: str | Path, prog: str) -> Mission | None:
+    """load(), or None after printing ``PROG: file: [key]: what`` to stderr (the caller exits 2)."""
+    try:
+        return load(path)
+    except MissionError as exc:
+        import sys
+
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return None

@@ -161,7 +161,8 @@ class RunView:
         self._track_line: list[list[float]] = []  # decimated track, view coordinates
         self._last_track_t = -math.inf
         self._last_track_sent = -math.inf
-        self.rec: rr.RecordingStream | None = None
+        # set by the sender thread before anything is sent; the loop thread never touches it
+        self.rec: rr.RecordingStream = None  # type: ignore[assignment]
         if not self.enabled:
             return
         if spec.mode == "save":
@@ -201,20 +202,24 @@ class RunView:
     # ------------------------------------------------------------- static
 
     def _static(self) -> None:
-        pts = _path_points(self.mission)
+        """The path and the series' styles; called only with a mission."""
+        mission = self.mission
+        if mission is None:
+            return
+        pts = _path_points(mission)
         self.rec.log("map/path", rr.LineStrips2D([_ne(pts[:, 0], pts[:, 1])], colors=[[120, 120, 120]],
-                                                 radii=[0.4], draw_order=[0.0]), static=True)
+                                                 radii=[0.4], draw_order=0.0), static=True)
         # colours of the moving parts: static components beside their temporal geometry
         # colours and drawing order of the moving parts (static components beside the temporal geometry):
         # the path underneath, the track above it, the boat on top
-        self.rec.log("map/hull", rr.LineStrips2D.from_fields(colors=[[30, 110, 220]], draw_order=[30.0]), static=True)
-        self.rec.log("map/los", rr.LineStrips2D.from_fields(colors=[[240, 160, 0]], draw_order=[20.0]), static=True)
-        self.rec.log("map/target", rr.Points2D.from_fields(colors=[[240, 160, 0]], radii=[0.8], draw_order=[20.0]),
+        self.rec.log("map/hull", rr.LineStrips2D.from_fields(colors=[[30, 110, 220]], draw_order=30.0), static=True)
+        self.rec.log("map/los", rr.LineStrips2D.from_fields(colors=[[240, 160, 0]], draw_order=20.0), static=True)
+        self.rec.log("map/target", rr.Points2D.from_fields(colors=[[240, 160, 0]], radii=[0.8], draw_order=20.0),
                      static=True)
-        self.rec.log("map/psi_d", rr.Arrows2D.from_fields(colors=[[40, 180, 80]], draw_order=[25.0]), static=True)
-        self.rec.log("map/track", rr.Points2D.from_fields(colors=[[255, 255, 255]], radii=[0.5], draw_order=[30.0]),
+        self.rec.log("map/psi_d", rr.Arrows2D.from_fields(colors=[[40, 180, 80]], draw_order=25.0), static=True)
+        self.rec.log("map/track", rr.Points2D.from_fields(colors=[[255, 255, 255]], radii=[0.5], draw_order=30.0),
                      static=True)
-        self.rec.log("map/track_line", rr.LineStrips2D.from_fields(radii=[0.25], draw_order=[10.0]), static=True)
+        self.rec.log("map/track_line", rr.LineStrips2D.from_fields(radii=[0.25], draw_order=10.0), static=True)
         for name in ("tau_u", "tau_r"):
             self.rec.log(f"series/{name}/max", rr.SeriesLines(colors=[[200, 60, 60]], names=["limit"]), static=True)
             self.rec.log(f"series/{name}/min", rr.SeriesLines(colors=[[200, 60, 60]], names=["-limit"]), static=True)
@@ -256,11 +261,11 @@ class RunView:
         self._send_pending()
         try:
             self._final_track()
-            self.rec.flush(timeout_sec=self._close_timeout)  # type: ignore[union-attr]
+            self.rec.flush(timeout_sec=self._close_timeout)
         except Exception as exc:
             self._disable(f"flushing to Rerun failed: {exc}")
         try:
-            self.rec.disconnect()  # type: ignore[union-attr]
+            self.rec.disconnect()
         except Exception as exc:  # closing a dead sink
             self._log(f"rerun: closing the sink: {exc}")
 

@@ -11,7 +11,7 @@ from types import FrameType
 
 from mission.flags import add_mode_flags, add_view_flags, link_url, optional_link_url, positive_float, resolve_view
 from mission.link import LinkError
-from mission.load import MissionError, load
+from mission.load import load_for_cli
 from mission.wire import TlogWriter
 from sitl.link import VehicleLink
 from sitl.runner import TruthWriter, Vehicle, VehicleConfig
@@ -51,10 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    try:
-        mission = load(args.mission)
-    except MissionError as exc:
-        print(f"asv-sitl: {exc}", file=sys.stderr)
+    mission = load_for_cli(args.mission, "asv-sitl")
+    if mission is None:
         return EXIT_USAGE
     if args.seed is not None:
         import dataclasses

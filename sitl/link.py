@@ -81,15 +81,6 @@ class VehicleLink(Endpoint):
         super().__init__(url, sysid, compid, tlog)
         self.sysid = sysid
 
-    def poll(self) -> list[Inbound]:
-        """Drain the socket; returns the valid inbound records, in order."""
-        out: list[Inbound] = []
-        for msg in self.receive():
-            rec = self._translate(msg)
-            if rec is not None:
-                out.append(rec)
-        return out
-
     def _translate(self, msg: mavlink2.MAVLink_message) -> Inbound | None:
         mtype = msg.get_type()
         if mtype == "HIL_ACTUATOR_CONTROLS":

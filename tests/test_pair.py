@@ -145,9 +145,10 @@ def test_killing_the_autopilot_zeroes_thrust_within_the_timeout(spawn, tmp_path:
 
 def test_killing_sitl_makes_the_autopilot_fail_safe_and_exit(spawn, tmp_path: Path) -> None:
     ap, sitl = _pair_realtime(spawn, tmp_path, free_udp_port(), "--lost-timeout", "1.5")
-    deadline = time.monotonic() + 10
+    deadline = time.monotonic() + 20
     while "armed" not in log_of(ap) and time.monotonic() < deadline:
         time.sleep(0.05)
+    assert "armed" in log_of(ap), log_of(ap)
     time.sleep(0.5)
     sitl.send_signal(signal.SIGKILL)
     code = ap.wait(10)
@@ -206,6 +207,14 @@ class FakeAutopilot:
     def __init__(self, port: int) -> None:
         self.ep = Endpoint(f"udpin:127.0.0.1:{port}", 255, 191)
 
+    def wait_for_vehicle(self, timeout: float = 20.0) -> None:
+        """Until the vehicle's first heartbeat: udpin can answer only a peer it has heard from."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if any(m.get_type() == "HEARTBEAT" for m in self.collect(0.1)):
+                return
+        raise AssertionError(f"no vehicle heartbeat within {timeout} s")
+
     def collect(self, seconds: float) -> list:
         out, deadline = [], time.monotonic() + seconds
         while time.monotonic() < deadline:
@@ -224,7 +233,7 @@ def test_garbage_to_sitl_crashes_nothing_and_it_still_steers(spawn, tmp_path: Pa
     sitl = spawn("sitl.cli", str(PAPER), "--rerun", "off", "--realtime", "--link", f"udpout:127.0.0.1:{port}", "--gcs", "none",
                  "--truth", str(tmp_path / "truth.csv"), name="sitl")
     try:
-        assert any(m.get_type() == "HEARTBEAT" for m in ap.collect(1.5))
+        ap.wait_for_vehicle()
         mav = ap.ep.mav
         valid = bytes(mav.hil_actuator_controls_encode(0, [0.5, 0.1] + [0.0] * 14, 128, 0).pack(mav))
         rng = random.Random(2)
@@ -261,7 +270,7 @@ def test_sitl_honours_message_intervals(spawn) -> None:
     sitl = spawn("sitl.cli", str(PAPER), "--rerun", "off", "--realtime", "--link", f"udpout:127.0.0.1:{port}", "--gcs", "none",
                  name="sitl")
     try:
-        ap.collect(1.2)
+        ap.wait_for_vehicle()
         ap.command(511, 33, 50000.0)  # GLOBAL_POSITION_INT every 50 ms on this link
         msgs = ap.collect(1.0)
         n = sum(m.get_type() == "GLOBAL_POSITION_INT" for m in msgs)

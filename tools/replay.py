@@ -65,9 +65,9 @@ def replay(records: list[tuple[float, dict]], mission: Mission | None, view: obj
     """Feed the view; returns the number of states replayed."""
     sts = states(records)
     commands = {}
-    for _, r in records:
-        if r["type"] == "HIL_ACTUATOR_CONTROLS":
-            commands[r["time_usec"]] = (r["controls"][0], r["controls"][1])
+    for _, rec in records:
+        if rec["type"] == "HIL_ACTUATOR_CONTROLS":
+            commands[rec["time_usec"]] = (rec["controls"][0], rec["controls"][1])
     ctrl = None
     if mission is not None:
         from autopilot.controller import PathFollowingController
@@ -76,12 +76,12 @@ def replay(records: list[tuple[float, dict]], mission: Mission | None, view: obj
     tau_u_max = mission.vessel.tau_u_max if mission else 1.0
     tau_r_max = mission.vessel.tau_r_max if mission else 1.0
     prev_t = NAN
-    for t, x, y, psi, u, v, r in sts:
+    for t, x, y, psi, u, v, yaw_rate in sts:
         diag = (NAN,) * 5
         d_hat = (NAN,) * 3
         r_cmd = NAN
         if ctrl is not None:
-            ctrl.step(t, x, y, psi, u, v, r)
+            ctrl.step(t, x, y, psi, u, v, yaw_rate)
             dg = ctrl.diag
             diag = (dg.theta, dg.x_e, dg.y_e, dg.psi_d, dg.psi_F)
             d_hat = (dg.d_hat_u, dg.d_hat_v, dg.d_hat_r)
@@ -90,7 +90,7 @@ def replay(records: list[tuple[float, dict]], mission: Mission | None, view: obj
         tau_u, tau_r = (cmd[0] * tau_u_max, cmd[1] * tau_r_max) if cmd else (NAN, NAN)
         period = t - prev_t if math.isfinite(prev_t) else NAN
         prev_t = t
-        view.autopilot_tick((t, x, y, psi, u, v, r, *diag[:3], diag[3], diag[4], r_cmd,  # type: ignore[attr-defined]
+        view.autopilot_tick((t, x, y, psi, u, v, yaw_rate, *diag[:3], diag[3], diag[4], r_cmd,  # type: ignore[attr-defined]
                              tau_u, tau_r, *d_hat, period, NAN))
     t0 = sts[0][0] if sts else 0.0
     wall0 = records[0][0] if records else 0.0

@@ -51,7 +51,7 @@ from mission.flags import (
     optional_link_url,
     positive_float,
 )
-from mission.load import MissionError, load
+from mission.load import load_for_cli
 from mission.schema import CONTROLLER_KINDS
 from tools import metrics
 
@@ -187,10 +187,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    try:
-        mission = load(args.mission)
-    except MissionError as exc:
-        print(f"asv-run: {exc}", file=sys.stderr)
+    mission = load_for_cli(args.mission, "asv-run")
+    if mission is None:
         return EXIT_USAGE
     duration = args.duration or mission.run.duration_s
     out = args.out or Path("asv-runs") / f"{time.strftime('%Y%m%d-%H%M%S')}-{mission.name}"

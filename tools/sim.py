@@ -24,8 +24,8 @@ from pathlib import Path
 import numpy as np
 
 from autopilot.controller import PathFollowingController
-from mission.flags import add_view_flags, resolve_view
-from mission.load import MissionError, load
+from mission.flags import add_view_flags, positive_float, resolve_view
+from mission.load import load_for_cli
 from mission.paths import PathError
 from mission.schema import CONTROLLER_KINDS, DISCRETIZATIONS, Mission
 from sitl.environment import Environment
@@ -142,16 +142,6 @@ def write_csv(result: RunResult, path: Path) -> None:
             w.writerow(f"{v:.9g}" for v in row)
 
 
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
-    return value
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="asv-sim",
@@ -163,9 +153,9 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Exit codes: 0 done, 2 bad mission or flags, 3 the run diverged.",
     )
     p.add_argument("mission", type=Path, help="mission file (TOML), e.g. mission/examples/paper.toml")
-    p.add_argument("--rate", type=_positive_float, metavar="HZ", help="controller rate [Hz] (default: [run] rate_hz)")
+    p.add_argument("--rate", type=positive_float, metavar="HZ", help="controller rate [Hz] (default: [run] rate_hz)")
     p.add_argument(
-        "--duration", type=_positive_float, metavar="S", help="simulated time [s] (default: [run] duration_s)"
+        "--duration", type=positive_float, metavar="S", help="simulated time [s] (default: [run] duration_s)"
     )
     p.add_argument("--controller", choices=CONTROLLER_KINDS, help="control law (default: [controller] kind)")
     p.add_argument(
@@ -180,10 +170,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    try:
-        mission = load(args.mission)
-    except MissionError as exc:
-        print(f"asv-sim: {exc}", file=sys.stderr)
+    mission = load_for_cli(args.mission, "asv-sim")
+    if mission is None:
         return EXIT_USAGE
     if args.rate is not None and args.rate > 2000:
         print(f"asv-sim: --rate must be <= 2000 Hz, got {args.rate:g}", file=sys.stderr)
