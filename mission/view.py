@@ -396,8 +396,13 @@ class RunView:
 
 
 def spawn_viewer(port: int = 9876) -> str:
-    """Start a native viewer listening on port; returns the URL processes connect to."""
-    rr.spawn(port=port, connect=False)
+    """Start a native viewer listening on port; returns the URL processes connect to.
+
+    Through a recording stream: the global rr.spawn() is silently ignored
+    unless rr.init() ran first ("Rerun is disabled - spawn() call ignored").
+    """
+    rec = rr.RecordingStream(APPLICATION_ID)
+    rec.spawn(port=port, connect=False)
     return f"rerun+http://127.0.0.1:{port}/proxy"
 
 
