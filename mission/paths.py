@@ -3,7 +3,11 @@
 x is north, y is east. Every path gives, at a path parameter theta, the point
 and its exact first and second derivatives with respect to theta; from these
 follow the path angle psi_F = atan2(y_d', x_d') (paper eq. (3) with the
-derivatives taken in theta, DESIGN.md §2.4) and the signed curvature.
+derivatives taken in theta, DESIGN.md §2.4), the signed curvature, the
+length over a range and the closest point. :class:`Path` holds what every
+path shares; :class:`FormulaPath` is the mission formula kind, and
+:mod:`mission.shapes` the standard shapes. ``theta_range`` is the path's own
+range (lo, hi), or None where the path goes on (formulas, closed curves).
 """
 
 from __future__ import annotations
@@ -18,34 +22,14 @@ class PathError(ValueError):
     """A path that cannot be evaluated where it is used."""
 
 
-@dataclass(frozen=True)
-class FormulaPath:
-    """A path given by formulas x(theta), y(theta); derivatives are symbolic."""
+class Path:
+    """What every path gives; subclasses define ``eval`` and ``theta_range``."""
 
-    x: Formula
-    y: Formula
-
-    def __post_init__(self) -> None:
-        dx = self.x.derivative()
-        dy = self.y.derivative()
-        object.__setattr__(self, "_fns", (
-            self.x.f, self.y.f, dx.f, dy.f, dx.derivative().f, dy.derivative().f,
-        ))
-
-    @classmethod
-    def from_text(cls, x: str, y: str) -> FormulaPath:
-        return cls(Formula.parse(x, "theta"), Formula.parse(y, "theta"))
+    theta_range: tuple[float, float] | None = None
 
     def eval(self, theta: float) -> tuple[float, float, float, float, float, float]:
-        """(x_d, y_d, x_d', y_d', x_d'', y_d'') at theta; ' is d/dtheta.
-
-        Raises PathError on a domain error (e.g. log of a negative number).
-        """
-        fx, fy, fdx, fdy, fddx, fddy = self._fns  # type: ignore[attr-defined]
-        try:
-            return fx(theta), fy(theta), fdx(theta), fdy(theta), fddx(theta), fddy(theta)
-        except (ValueError, OverflowError, ZeroDivisionError) as exc:
-            raise PathError(f"path cannot be evaluated at theta={theta:g}: {exc}") from exc
+        """(x_d, y_d, x_d', y_d', x_d'', y_d'') at theta; ' is d/dtheta."""
+        raise NotImplementedError
 
     def point(self, theta: float) -> tuple[float, float]:
         x, y, *_ = self.eval(theta)
@@ -63,6 +47,36 @@ class FormulaPath:
         if speed == 0.0:
             raise PathError(f"path is degenerate (|p'(theta)| = 0) at theta={theta:g}")
         return (dx * ddy - dy * ddx) / speed**3
+
+    def length(self, lo: float, hi: float, samples: int = 4001) -> float:
+        """Arc length [m] from lo to hi (Simpson's rule on |p'|)."""
+        n = samples if samples % 2 else samples + 1
+        h = (hi - lo) / (n - 1)
+        total = 0.0
+        for k in range(n):
+            _, _, dx, dy, _, _ = self.eval(lo + k * h)
+            w = 1 if k in (0, n - 1) else (4 if k % 2 else 2)
+            total += w * math.hypot(dx, dy)
+        return total * h / 3.0
+
+    def survey(self, lo: float, hi: float, samples: int = 4001) -> tuple[float, float, float]:
+        """(min |p'|, theta of the largest |curvature|, that curvature) over [lo, hi].
+
+        Raises PathError where |p'| vanishes (a degenerate path) or the path
+        cannot be evaluated.
+        """
+        min_speed, worst_theta, worst_k = math.inf, lo, 0.0
+        for k in range(samples):
+            th = lo + (hi - lo) * k / (samples - 1)
+            _, _, dx, dy, ddx, ddy = self.eval(th)
+            speed = math.hypot(dx, dy)
+            if not math.isfinite(speed) or speed < 1e-9:
+                raise PathError(f"path is degenerate (|p'(theta)| = {speed:.3g}) at theta={th:g}")
+            min_speed = min(min_speed, speed)
+            kappa = (dx * ddy - dy * ddx) / speed**3
+            if abs(kappa) > abs(worst_k):
+                worst_theta, worst_k = th, kappa
+        return min_speed, worst_theta, worst_k
 
     def closest_theta(self, x: float, y: float, lo: float, hi: float, samples: int = 2001) -> float:
         """The theta in [lo, hi] whose point is closest to (x, y).
@@ -95,3 +109,33 @@ class FormulaPath:
                 a = c
             c, d_ = b - g * (b - a), a + g * (b - a)
         return 0.5 * (a + b)
+
+
+@dataclass(frozen=True)
+class FormulaPath(Path):
+    """A path given by formulas x(theta), y(theta); derivatives are symbolic."""
+
+    x: Formula
+    y: Formula
+
+    def __post_init__(self) -> None:
+        dx = self.x.derivative()
+        dy = self.y.derivative()
+        object.__setattr__(self, "_fns", (
+            self.x.f, self.y.f, dx.f, dy.f, dx.derivative().f, dy.derivative().f,
+        ))
+
+    @classmethod
+    def from_text(cls, x: str, y: str) -> FormulaPath:
+        return cls(Formula.parse(x, "theta"), Formula.parse(y, "theta"))
+
+    def eval(self, theta: float) -> tuple[float, float, float, float, float, float]:
+        """(x_d, y_d, x_d', y_d', x_d'', y_d'') at theta; ' is d/dtheta.
+
+        Raises PathError on a domain error (e.g. log of a negative number).
+        """
+        fx, fy, fdx, fdy, fddx, fddy = self._fns  # type: ignore[attr-defined]
+        try:
+            return fx(theta), fy(theta), fdx(theta), fdy(theta), fddx(theta), fddy(theta)
+        except (ValueError, OverflowError, ZeroDivisionError) as exc:
+            raise PathError(f"path cannot be evaluated at theta={theta:g}: {exc}") from exc
