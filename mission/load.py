@@ -19,8 +19,10 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+from mission import paths
 from mission.expr import Formula, FormulaError
 from mission.paths import FormulaPath, PathError
+from mission.plan import Plan, PlanError
 from mission.schema import (
     CONTROLLER_KINDS,
     DISCRETIZATIONS,
@@ -131,8 +133,8 @@ def _exponent(ctx: _Ctx, section: str, obj: Any, names: tuple[str, ...]) -> None
 SECTIONS = ["name", "path", "speed", "vessel", "start", "disturbance", "controller", "run", "origin"]
 
 
-def loads(text: str, source: str = "<mission>") -> Mission:
-    """Parse mission text; ``source`` names it in messages."""
+def loads(text: str, source: str = "<mission>", base_dir: Path | None = None) -> Mission:
+    """Parse mission text; ``source`` names it in messages; ``base_dir`` resolves relative plan files."""
     ctx = _Ctx(source)
     try:
         doc = tomllib.loads(text)
@@ -146,7 +148,16 @@ def loads(text: str, source: str = "<mission>") -> Mission:
     if not isinstance(name, str):
         raise ctx.fail("name", f"must be a string, got {type(name).__name__}")
 
-    path = _path(ctx, doc.get("path"))
+    origin_table = _table(ctx, "origin", doc.get("origin", {}))
+    origin = _scalars(ctx, Origin, "origin", origin_table)
+    if not -90.0 <= origin.lat <= 90.0:
+        raise ctx.fail(_where("origin", "lat"), f"must be in [-90, 90] deg, got {origin.lat!r}")
+    if not -180.0 <= origin.lon <= 180.0:
+        raise ctx.fail(_where("origin", "lon"), f"must be in [-180, 180] deg, got {origin.lon!r}")
+    try:
+        path, origin = _path(ctx, doc.get("path"), origin, bool(origin_table), base_dir)
+    except PlanError as exc:
+        raise ctx.fail("[path].file", str(exc)) from None
 
     speed = _table(ctx, "speed", doc.get("speed", {}))
     _known(ctx, "speed", speed, ["u_d"])
@@ -171,43 +182,165 @@ def loads(text: str, source: str = "<mission>") -> Mission:
     if run.max_substep_s > 0.002:
         raise ctx.fail(_where("run", "max_substep_s"), f"must be <= 0.002 s, got {run.max_substep_s!r}")
 
-    origin = _scalars(ctx, Origin, "origin", _table(ctx, "origin", doc.get("origin", {})))
-    if not -90.0 <= origin.lat <= 90.0:
-        raise ctx.fail(_where("origin", "lat"), f"must be in [-90, 90] deg, got {origin.lat!r}")
-    if not -180.0 <= origin.lon <= 180.0:
-        raise ctx.fail(_where("origin", "lon"), f"must be in [-180, 180] deg, got {origin.lon!r}")
     mission = Mission(name, source, path, u_d, vessel, start, disturbance, controller, run, origin)
     try:
         theta0 = mission.theta_start()
         path.path.eval(theta0)
     except PathError as exc:
         raise ctx.fail("[path]", str(exc)) from None
-    if math.hypot(*path.path.eval(theta0)[2:4]) == 0.0:
-        raise ctx.fail("[path]", f"path is degenerate (|p'(theta)| = 0) at theta0={theta0:g}")
+    try:
+        theta_end = mission.theta_end()
+        path.path.survey(theta0, theta_end) if theta_end > theta0 else path.path.survey(theta0, theta0 + 1e-6, 2)
+    except PathError as exc:
+        raise ctx.fail("[path]", f"{exc} (on the range the run uses, theta {theta0:g} to {theta_end:g})") from None
     return mission
 
 
-def _path(ctx: _Ctx, table: Any) -> PathSpec:
-    if table is None:
-        raise ctx.fail("[path]", "missing: a mission needs [path] x = \"...\", y = \"...\"")
-    table = _table(ctx, "path", table)
-    known = ["x", "y", "theta0", "theta_min", "theta_max"]
-    _known(ctx, "path", table, known)
-    for key in ("x", "y"):
+PATH_KINDS = ("formula", "line", "arc", "circle", "lemniscate", "lissajous", "spline", "segments", "plan")
+_COMMON = ["kind", "theta0", "theta_min", "theta_max"]
+_KIND_KEYS = {
+    "formula": ["x", "y"],
+    "line": ["start", "heading_deg", "length"],
+    "arc": ["center", "radius", "start_deg", "sweep_deg"],
+    "circle": ["center", "radius", "start_deg", "direction"],
+    "lemniscate": ["center", "a"],
+    "lissajous": ["center", "A", "B", "a", "b", "delta_deg"],
+    "spline": ["waypoints"],
+    "segments": ["segments"],
+    "plan": ["file"],
+}
+MAX_WAYPOINTS = 10_000
+
+
+def _pair(ctx: _Ctx, where: str, value: Any) -> tuple[float, float]:
+    """[north, east] [m]: two finite numbers; ``where`` names the key in messages."""
+    ok = (isinstance(value, list) and len(value) == 2
+          and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value))
+    if not ok:
+        raise ctx.fail(where, f"must be [north, east] in m (two numbers), got {value!r}")
+    n, e = float(value[0]), float(value[1])
+    if not (math.isfinite(n) and math.isfinite(e)):
+        raise ctx.fail(where, f"must be finite, got {value!r}")
+    return n, e
+
+
+def _shape(
+    ctx: _Ctx, section: str, table: dict[str, Any], kind: str, base_dir: Path | None
+) -> tuple[paths.Path | None, Plan | None]:
+    """Build one shape of the given kind from its table; returns (path, plan or None)."""
+    from mission import shapes
+
+    _known(ctx, section, table, _COMMON + _KIND_KEYS[kind])
+
+    def need(key: str) -> Any:
         if key not in table:
-            raise ctx.fail(_where("path", key), "missing (a formula in theta)")
-    x = _formula(ctx, "path", "x", table["x"], "theta")
-    y = _formula(ctx, "path", "y", table["y"], "theta")
+            raise ctx.fail(_where(section, key), f"missing (needed by kind = {kind!r})")
+        return table[key]
+
+    def num(key: str, default: float | None = None) -> float:
+        if key not in table and default is not None:
+            return default
+        return _number(ctx, section, key, need(key))
+
+    def center() -> tuple[float, float]:
+        return _pair(ctx, _where(section, "center"), table.get("center", [0.0, 0.0]))
+
     try:
-        fpath = FormulaPath(x, y)
-    except FormulaError as exc:
-        raise ctx.fail("[path]", str(exc)) from None
+        if kind == "formula":
+            x = _formula(ctx, section, "x", need("x"), "theta")
+            y = _formula(ctx, section, "y", need("y"), "theta")
+            try:
+                return FormulaPath(x, y), None
+            except FormulaError as exc:
+                raise ctx.fail(_where(section), str(exc)) from None
+        if kind == "line":
+            n, e = _pair(ctx, _where(section, "start"), table.get("start", [0.0, 0.0]))
+            return shapes.LinePath(n, e, math.radians(num("heading_deg")), num("length")), None
+        if kind == "arc":
+            cn, ce = center()
+            return shapes.ArcPath(cn, ce, num("radius"), math.radians(num("start_deg", 0.0)),
+                                  math.radians(num("sweep_deg"))), None
+        if kind == "circle":
+            cn, ce = center()
+            direction = table.get("direction", "cw")
+            if direction not in ("cw", "ccw"):
+                raise ctx.fail(_where(section, "direction"), f"must be 'cw' or 'ccw', got {direction!r}")
+            sweep = 2 * math.pi if direction == "cw" else -2 * math.pi
+            return shapes.ArcPath(cn, ce, num("radius"), math.radians(num("start_deg", 0.0)), sweep), None
+        if kind == "lemniscate":
+            cn, ce = center()
+            return shapes.LemniscatePath(cn, ce, num("a")), None
+        if kind == "lissajous":
+            cn, ce = center()
+            return shapes.LissajousPath(cn, ce, num("A"), num("B"), num("a"), num("b"),
+                                        math.radians(num("delta_deg", 0.0))), None
+        if kind == "spline":
+            wps = need("waypoints")
+            if not isinstance(wps, list):
+                raise ctx.fail(_where(section, "waypoints"), f"must be a list of [north, east], got {wps!r}")
+            if len(wps) > MAX_WAYPOINTS:
+                raise ctx.fail(_where(section, "waypoints"), f"more than {MAX_WAYPOINTS} waypoints")
+            pts = [_pair(ctx, f"[{section}].waypoints[{i}]", w) for i, w in enumerate(wps)]
+            return shapes.SplinePath(pts), None
+        if kind == "segments":
+            segs = need("segments")
+            if not (isinstance(segs, list) and segs):
+                raise ctx.fail(_where(section, "segments"), "must be a non-empty array of tables ([[path.segments]])")
+            built = []
+            for i, seg in enumerate(segs):
+                where = f"{section}.segments[{i}]"
+                seg = _table(ctx, where, seg)
+                skind = seg.get("kind")
+                if skind not in ("line", "arc", "spline"):
+                    raise ctx.fail(_where(where, "kind"), f"a segment is 'line', 'arc' or 'spline', got {skind!r}")
+                path_, _ = _shape(ctx, where, dict(seg), skind, base_dir)
+                if path_ is not None:  # line, arc and spline always build a shape
+                    built.append(path_)
+            return shapes.SegmentsPath(built), None
+        # plan
+        from mission.plan import read_plan
+
+        f = need("file")
+        if not isinstance(f, str):
+            raise ctx.fail(_where(section, "file"), f"must be a path (a string), got {f!r}")
+        plan_path = Path(f) if Path(f).is_absolute() or base_dir is None else base_dir / f
+        return None, read_plan(plan_path)
+    except PathError as exc:
+        raise ctx.fail(_where(section), str(exc)) from None
+
+
+def _path(ctx: _Ctx, table: Any, origin: Origin, origin_given: bool, base_dir: Path | None) -> tuple[PathSpec, Origin]:
+    """The [path] table -> (PathSpec, origin). A plan may set the origin (when [origin] is absent)."""
+    if table is None:
+        raise ctx.fail("[path]", "missing: a mission needs [path] (x = \"...\", y = \"...\", or kind = ...)")
+    table = _table(ctx, "path", table)
+    kind = table.get("kind", "formula")
+    if kind not in PATH_KINDS:
+        raise ctx.fail(_where("path", "kind"), f"must be one of {', '.join(PATH_KINDS)}, got {kind!r}")
+    shape, plan = _shape(ctx, "path", table, kind, base_dir)
+    if plan is not None:
+        from mission import shapes
+        from mission.geodesy import geodetic_to_ned
+        from mission.schema import Origin as _Origin
+
+        if not origin_given:
+            lat, lon, alt = plan.origin()
+            origin = _Origin(lat, lon, alt)
+        pts = [geodetic_to_ned(la, lo, origin.lat, origin.lon) for la, lo, _ in plan.waypoints]
+        try:
+            shape = shapes.SplinePath(pts)
+        except PathError as exc:
+            raise ctx.fail("[path].file", f"{plan.source}: {exc}") from None
+    assert shape is not None  # a kind builds a shape, or a plan that became one above
+    rng = shape.theta_range
     theta0 = _number(ctx, "path", "theta0", table["theta0"]) if "theta0" in table else None
-    theta_min = _number(ctx, "path", "theta_min", table.get("theta_min", 0.0))
-    theta_max = _number(ctx, "path", "theta_max", table["theta_max"]) if "theta_max" in table else None
+    theta_min = _number(ctx, "path", "theta_min", table["theta_min"]) if "theta_min" in table else (
+        rng[0] if rng else 0.0)
+    theta_max = _number(ctx, "path", "theta_max", table["theta_max"]) if "theta_max" in table else (
+        rng[1] if rng else None)
     if theta_max is not None and theta_max <= theta_min:
         raise ctx.fail(_where("path", "theta_max"), f"must be > theta_min = {theta_min:g}, got {theta_max:g}")
-    return PathSpec(fpath, theta0, theta_min, theta_max)
+    return PathSpec(shape, theta0, theta_min, theta_max), origin
 
 
 def _disturbance(ctx: _Ctx, table: dict[str, Any]) -> Disturbance:
@@ -257,7 +390,7 @@ def load(path: str | Path) -> Mission:
         raise MissionError(f"{p}: no such mission file") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise MissionError(f"{p}: cannot read: {exc}") from None
-    return loads(text, source=p.name)
+    return loads(text, source=p.name, base_dir=p.parent)
 
 
 def load_for_cli(path: str | Path, prog: str) -> Mission | None:

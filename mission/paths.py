@@ -26,6 +26,7 @@ class Path:
     """What every path gives; subclasses define ``eval`` and ``theta_range``."""
 
     theta_range: tuple[float, float] | None = None
+    period: float | None = None  # for closed curves: theta per lap
 
     def eval(self, theta: float) -> tuple[float, float, float, float, float, float]:
         """(x_d, y_d, x_d', y_d', x_d'', y_d'') at theta; ' is d/dtheta."""
@@ -66,12 +67,17 @@ class Path:
         cannot be evaluated.
         """
         min_speed, worst_theta, worst_k = math.inf, lo, 0.0
+        prev: tuple[float, float] | None = None
         for k in range(samples):
             th = lo + (hi - lo) * k / (samples - 1)
             _, _, dx, dy, ddx, ddy = self.eval(th)
             speed = math.hypot(dx, dy)
             if not math.isfinite(speed) or speed < 1e-9:
                 raise PathError(f"path is degenerate (|p'(theta)| = {speed:.3g}) at theta={th:g}")
+            # a cusp (p' passing through 0 between samples) shows as the tangent turning back
+            if prev is not None and prev[0] * dx + prev[1] * dy < 0.0:
+                raise PathError(f"path is degenerate (|p'(theta)| = 0, a cusp) near theta={th:g}")
+            prev = (dx, dy)
             min_speed = min(min_speed, speed)
             kappa = (dx * ddy - dy * ddx) / speed**3
             if abs(kappa) > abs(worst_k):

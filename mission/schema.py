@@ -9,10 +9,11 @@ validates; everything downstream can trust them.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from mission.expr import Formula
-from mission.paths import FormulaPath
+from mission.paths import Path
 
 
 @dataclass(frozen=True)
@@ -211,7 +212,7 @@ class PathSpec:
     run when the virtual target reaches it (the end of the path).
     """
 
-    path: FormulaPath
+    path: Path
     theta0: float | None = None
     theta_min: float = 0.0
     theta_max: float | None = None
@@ -230,11 +231,29 @@ class Mission:
     run: Run
     origin: Origin = field(default_factory=Origin)
 
+    def theta_end(self) -> float:
+        """The last theta the run can reach: theta_max, or where 1.2 u_d T of arc length from theta(0) ends."""
+        if self.path.theta_max is not None:
+            return self.path.theta_max
+        th = lo = self.theta_start()
+        want = 1.2 * self.u_d * self.run.duration_s
+        step = max(want / 4000.0, 1e-3)
+        length = 0.0
+        while length < want and th - lo < 1e7:
+            _, _, dx, dy, _, _ = self.path.path.eval(th)
+            speed = math.hypot(dx, dy)
+            if speed < 1e-9:
+                break  # degenerate: survey() will name it
+            th += step / speed
+            length += step
+        return th
+
     def theta_start(self) -> float:
         """theta(0): given, or the path point closest to the start position."""
         if self.path.theta0 is not None:
             return self.path.theta0
         hi = self.path.theta_max
         if hi is None:
-            hi = self.path.theta_min + max(100.0, 4.0 * self.u_d * self.run.duration_s)
+            period = self.path.path.period
+            hi = self.path.theta_min + (period if period else max(100.0, 4.0 * self.u_d * self.run.duration_s))
         return self.path.path.closest_theta(self.start.x, self.start.y, self.path.theta_min, hi)

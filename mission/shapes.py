@@ -21,6 +21,7 @@ from __future__ import annotations
 import bisect
 import math
 from collections.abc import Sequence
+from fractions import Fraction
 
 import numpy as np
 from scipy.interpolate import CubicSpline
@@ -60,6 +61,7 @@ class ArcPath(Path):
         self.sgn = 1.0 if sweep > 0 else -1.0
         self.periodic = abs(sweep) >= 2 * math.pi - 1e-12
         self.theta_range = (0.0, radius * abs(sweep)) if not self.periodic else None
+        self.period = 2 * math.pi * radius if self.periodic else None
 
     def eval(self, theta: float) -> Eval:
         R, sg = self.R, self.sgn
@@ -75,7 +77,8 @@ class LemniscatePath(Path):
         if not a > 0:
             raise PathError(f"a lemniscate needs a > 0, got {a!r}")
         self.xc, self.yc, self.a = xc, yc, a
-        self.theta_range = None  # periodic in t with period 2 pi
+        self.theta_range = None
+        self.period = 2 * math.pi
 
     def eval(self, t: float) -> Eval:
         a = self.a
@@ -92,6 +95,9 @@ class LissajousPath(Path):
             raise PathError(f"a Lissajous curve needs A, B, a, b > 0, got {(A, B, a, b)!r}")
         self.xc, self.yc, self.A, self.B, self.a, self.b, self.delta = xc, yc, A, B, a, b, delta
         self.theta_range = None
+        ratio = a / b  # closed when a / b is rational; the period is then 2 pi q / a for ratio p / q
+        frac = Fraction(ratio).limit_denominator(64)
+        self.period = 2 * math.pi * frac.numerator / a if abs(float(frac) - ratio) < 1e-9 else None
 
     def eval(self, t: float) -> Eval:
         A, B, a, b = self.A, self.B, self.a, self.b

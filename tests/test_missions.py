@@ -1,0 +1,234 @@
+"""Missions from the real world: shapes in mission files, planner imports, checks, safe input."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import shutil
+from pathlib import Path
+
+import pytest
+from conftest import ROOT
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from mission.geodesy import geodetic_to_ned
+from mission.load import MissionError, load, loads
+from mission.plan import PlanError, read_plan
+from mission.shapes import ArcPath, LemniscatePath, SegmentsPath, SplinePath
+from tools.mission_cli import main as mission_main
+from tools.sim import simulate
+
+EXAMPLES = ROOT / "mission" / "examples"
+BASE = """
+[start]
+x = 0.0
+y = 0.0
+psi = 0.0
+u = 2.0
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["paper", "circle", "lemniscate", "harbour"])
+def test_every_example_runs_and_converges(name: str) -> None:
+    m = simulate(load(EXAMPLES / f"{name}.toml"), rate_hz=50.0).metrics()
+    assert m["t_conv_ye"] is not None and m["t_conv_ye"] < 40.0
+    assert m["rms_ye"] < 0.01
+
+
+def test_shape_kinds_load() -> None:
+    circle = loads(BASE + '[path]\nkind = "circle"\ncenter = [10.0, 0.0]\nradius = 80\ndirection = "ccw"\n', "c.toml")
+    assert isinstance(circle.path.path, ArcPath) and circle.path.path.sgn == -1.0
+    assert circle.path.theta_max is None and circle.theta_start() < circle.path.path.period
+    lem = loads(BASE + '[path]\nkind = "lemniscate"\na = 60\n', "l.toml")
+    assert isinstance(lem.path.path, LemniscatePath)
+    spline = loads(BASE + '[path]\nkind = "spline"\nwaypoints = [[0, 0], [50, 10], [100, 0]]\n', "s.toml")
+    assert isinstance(spline.path.path, SplinePath)
+    assert (spline.path.theta_min, spline.path.theta_max) == spline.path.path.theta_range  # the run ends at the end
+    segs = loads(BASE + """
+[path]
+kind = "segments"
+[[path.segments]]
+kind = "line"
+start = [0, 0]
+heading_deg = 0
+length = 30
+[[path.segments]]
+kind = "arc"
+center = [30, 70]
+radius = 70
+start_deg = -90
+sweep_deg = 90
+""", "g.toml")
+    assert isinstance(segs.path.path, SegmentsPath)
+
+
+@pytest.mark.parametrize(
+    ("path_table", "message"),
+    [
+        ('kind = "spiral"', "[path].kind: must be one of formula, line, arc"),
+        ('kind = "circle"\ncenter = [0, 0]', "[path].radius: missing (needed by kind = 'circle')"),
+        ('kind = "circle"\nradius = 70\ncenter = [0]', "[path].center: must be [north, east] in m (two numbers), got [0]"),
+        ('kind = "circle"\nradius = 70\ndirection = "left"', "[path].direction: must be 'cw' or 'ccw', got 'left'"),
+        ('kind = "circle"\nradius = -1', "[path]: an arc needs radius > 0"),
+        ('kind = "spline"\nwaypoints = [[0, 0]]', "[path]: a spline needs at least 2 waypoints"),
+        ('kind = "spline"\nwaypoints = [[0, 0], [0, nan]]', "[path].waypoints[1]: must be finite"),
+        ('kind = "spline"\nwaypoints = [[0, 0], [1, 1], [1, 1]]', "[path]: waypoints 1 and 2 coincide"),
+        ('kind = "line"\nheading_deg = 0\nlength = 10\nradius = 3', "[path]: unknown key 'radius'"),
+        ('kind = "segments"\n[[path.segments]]\nkind = "circle"\nradius = 3',
+         "[path.segments[0]].kind: a segment is 'line', 'arc' or 'spline', got 'circle'"),
+        ('kind = "segments"\n[[path.segments]]\nkind = "line"\nheading_deg = 0\nlength = 30\n'
+         '[[path.segments]]\nkind = "line"\nstart = [30, 0]\nheading_deg = 90\nlength = 10',
+         "[path]: segment 2: the tangent jumps by 90 deg at the joint with segment 1"),
+        ('kind = "lissajous"\nA = 10\nB = 10\na = 1\nb = 1\ntheta0 = 0.5',
+         "[path]: path is degenerate"),  # x = y = 10 sin t: p' = 0 at t = pi/2, on the range
+        ('kind = "plan"\nfile = "nope.plan"', "[path].file: "),
+    ],
+)
+def test_path_errors_name_the_key(path_table: str, message: str) -> None:
+    with pytest.raises(MissionError, match=re.escape(message)):
+        loads(BASE + "[path]\n" + path_table + "\n", "m.toml")
+
+
+def test_plan_import_uses_the_planned_home_and_skips_other_commands() -> None:
+    plan = read_plan(EXAMPLES / "harbour.plan")
+    assert len(plan.waypoints) == 8 and plan.skipped == 1  # a DO_CHANGE_SPEED item
+    m = load(EXAMPLES / "harbour.toml")
+    assert (m.origin.lat, m.origin.lon) == pytest.approx(plan.home[:2])
+    first = geodetic_to_ned(*plan.waypoints[0][:2], *plan.home[:2])
+    assert m.path.path.point(0.0) == (pytest.approx(first[0]), pytest.approx(first[1]))
+    assert first == (pytest.approx(10.0, abs=0.01), pytest.approx(5.0, abs=0.01))  # the file's home is 10 m S, 5 m W
+
+
+def test_a_given_origin_wins_over_the_plans(tmp_path: Path) -> None:
+    shutil.copy(EXAMPLES / "harbour.plan", tmp_path / "h.plan")
+    text = BASE + '[origin]\nlat = 46.449\nlon = 6.55\n[path]\nkind = "plan"\nfile = "h.plan"\n'
+    (tmp_path / "m.toml").write_text(text)
+    m = load(tmp_path / "m.toml")
+    assert m.origin.lat == 46.449
+    assert m.path.path.point(0.0)[0] == pytest.approx(111.2 + 0.0, abs=1.0)  # the first waypoint is 0.001 deg N
+
+
+def _plan(items: list, home: list | None = None) -> str:
+    mission: dict = {"items": items, "version": 2}
+    if home is not None:
+        mission["plannedHomePosition"] = home
+    return json.dumps({"fileType": "Plan", "mission": mission})
+
+
+def _wp(lat: float | None, lon: float) -> dict:
+    return {"type": "SimpleItem", "command": 16, "params": [0, 0, 0, 0, lat, lon, 0]}
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("{ not json", "h.plan: not valid JSON: "),
+        ('{"fileType": "Mission"}', "h.plan: not a QGroundControl plan"),
+        (_plan([_wp(46.45, 6.55)]), "h.plan: 1 NAV_WAYPOINT item(s); a path needs at least 2"),
+        (_plan([_wp(46.45, 6.55), {"type": "ComplexItem", "complexItemType": "survey"}]),
+         "h.plan: mission.items[1]: complex item 'survey' is not supported"),
+        (_plan([_wp(46.45, 6.55), _wp(None, 6.55)]), "h.plan: mission.items[1]: position must be numbers"),
+        (_plan([_wp(46.45, 6.55), _wp(95.0, 6.55)]), "h.plan: mission.items[1]: latitude/longitude out of range"),
+        (_plan([_wp(46.45, 6.55), _wp(0.0, 0.0)]), "h.plan: mission.items[1]: position (0, 0) is not a real position"),
+        (_plan([_wp(46.45, 6.55), _wp(46.46, 6.55)], home=[1, 2]), "h.plan: mission.plannedHomePosition: expected"),
+        ("QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\t0\t46.45\t6.55\t0\t1\n1\t0\t3\t16\t0\t0\t0\t0\t46.45\t6.56\n",
+         "h.plan: line 3: expected 12 fields, got 10"),
+        ("QGC WPL 110\nx\t0\t3\t16\t0\t0\t0\t0\t46.45\t6.55\t0\t1\n", "h.plan: line 2: index and command must be integers"),
+        ("QGC WPL 100\n", "h.plan: line 1: expected the header 'QGC WPL 110'"),
+    ],
+)
+def test_bad_waypoint_files_name_the_place(tmp_path: Path, text: str, message: str) -> None:
+    p = tmp_path / "h.plan"
+    p.write_text(text)
+    with pytest.raises(PlanError, match=re.escape(message)):
+        read_plan(p)
+
+
+def test_wpl_file_with_home_as_item_zero(tmp_path: Path) -> None:
+    p = tmp_path / "r.waypoints"
+    p.write_text("QGC WPL 110\n"
+                 "0\t1\t0\t16\t0\t0\t0\t0\t46.4500000\t6.5500000\t372\t1\n"
+                 "1\t0\t3\t16\t0\t0\t0\t0\t46.4504500\t6.5500000\t0\t1\n"
+                 "2\t0\t3\t178\t1\t2\t-1\t0\t0\t0\t0\t1\n"
+                 "3\t0\t3\t16\t0\t0\t0\t0\t46.4504500\t6.5506500\t0\t1\n")
+    plan = read_plan(p)
+    assert plan.home == (46.45, 6.55, 372.0) and len(plan.waypoints) == 2 and plan.skipped == 1
+    n, e = geodetic_to_ned(*plan.waypoints[1][:2], *plan.home[:2])
+    assert (n, e) == (pytest.approx(50.0, abs=0.1), pytest.approx(49.8, abs=0.2))
+
+
+def test_convert_writes_a_mission_that_loads_and_runs(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "harbour_run.toml"
+    assert mission_main(["convert", str(EXAMPLES / "harbour.plan"), "-o", str(out)]) == 0
+    m = load(out)
+    plan = read_plan(EXAMPLES / "harbour.plan")
+    for (la, lo, _), k in zip(plan.waypoints, m.path.path.knots, strict=True):
+        n, e = geodetic_to_ned(la, lo, *plan.home[:2])
+        assert m.path.path.point(k) == (pytest.approx(n, abs=2e-3), pytest.approx(e, abs=2e-3))
+    metrics = simulate(m, rate_hz=50.0).metrics()
+    assert metrics["rms_ye"] < 0.01
+    assert mission_main(["convert", str(EXAMPLES / "harbour.plan"), "-o", str(out)]) == 2  # no silent overwrite
+    assert "exists; --force overwrites it" in capsys.readouterr().err
+
+
+def test_check_reports_and_warns(tmp_path: Path, capsys) -> None:
+    assert mission_main(["check", str(EXAMPLES / "paper.toml")]) == 0
+    out = capsys.readouterr().out
+    assert "valid" in out and "R_min = m11 u_d / d22 = 60.0 m" in out and "0 warnings" in out
+    tight = tmp_path / "tight.toml"
+    tight.write_text((EXAMPLES / "circle.toml").read_text().replace("radius = 80.0", "radius = 40.0"))
+    assert mission_main(["check", str(tight)]) == 0
+    assert "the hull cannot hold that turn" in capsys.readouterr().out
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[path]\nx = "theta.__class__"\ny = "0"\n')
+    assert mission_main(["check", str(bad)]) == 2
+    assert "bad.toml: [path].x: attribute access is not allowed at column 6" in capsys.readouterr().err
+
+
+def test_show_draws_a_png(tmp_path: Path) -> None:
+    png = tmp_path / "p.png"
+    assert mission_main(["show", str(EXAMPLES / "lemniscate.toml"), "-o", str(png)]) == 0
+    head = png.read_bytes()[:24]
+    assert head[:8] == b"\x89PNG\r\n\x1a\n" and int.from_bytes(head[16:20], "big") == 800
+
+
+def test_hostile_formulas_are_refused_quickly() -> None:
+    for text, message in (
+        ("(" * 500 + "theta" + ")" * 500, "nested deeper than"),
+        ("theta+" * 2000 + "1", "longer than"),
+        ("9**9**9**9", "too large"),
+        ("__import__(1)", "calling '__import__' is not allowed"),
+        ("exp(exp(exp(theta)))", "path cannot be evaluated"),  # overflows on the range: an error, not a hang
+    ):
+        with pytest.raises(MissionError, match=re.escape(message)):
+            loads(f'[path]\nx = "{text}"\ny = "theta"\n', "h.toml")
+
+
+SEEDS = [(EXAMPLES / f).read_text() for f in ("paper.toml", "circle.toml", "lemniscate.toml")]
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.sampled_from(SEEDS), edits=st.lists(
+    st.tuples(st.floats(0, 1), st.sampled_from(["delete", "insert", "replace"]),
+              st.text(alphabet='abcxyz0123456789.-+*/()[]="\n#_ e', min_size=1, max_size=4)),
+    min_size=1, max_size=6))
+def test_mutated_mission_texts_give_a_mission_or_a_mission_error(seed: str, edits: list) -> None:
+    """Random edits of real missions: the loader answers with a Mission or a MissionError, nothing else."""
+    text = seed
+    for where, op, chunk in edits:
+        i = int(where * len(text))
+        if op == "delete":
+            text = text[:i] + text[i + len(chunk):]
+        elif op == "insert":
+            text = text[:i] + chunk + text[i:]
+        else:
+            text = text[:i] + chunk + text[i + len(chunk):]
+    try:
+        m = loads(text, "fuzz.toml")
+    except MissionError as exc:
+        assert str(exc).startswith("fuzz.toml")
+        return
+    assert math.isfinite(m.theta_start())
