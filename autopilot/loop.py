@@ -33,6 +33,7 @@ from typing import Protocol
 
 from autopilot.controller import PathFollowingController
 from autopilot.link import AckIn, HeartbeatIn, Inbound, StateIn, TextIn
+from mission.flags import ViewSink
 from mission.record import Record
 from mission.schema import Mission
 from mission.wire import from_usec, normalize
@@ -95,10 +96,10 @@ class AutopilotLoop:
         recorder: Record | None = None,
         log: Callable[[str], None] = print,
         clock: Callable[[], float] = time.monotonic,
-        view: object | None = None,
+        view: ViewSink | None = None,
     ) -> None:
         self.mission = mission
-        self.view = view  # anything with autopilot_tick(row) and event(t, text, level); see mission/view.py
+        self.view = view  # see mission/view.py
         self.ctrl = controller
         self.link = link
         self.cfg = cfg
@@ -123,7 +124,7 @@ class AutopilotLoop:
         self.log(f"asv-autopilot: {text}")
         if self.view is not None:
             t = from_usec(self.latest.time_usec) if self.latest is not None else 0.0
-            self.view.event(t, text, level)  # type: ignore[attr-defined]
+            self.view.event(t, text, level)
 
     def _heartbeat(self, now: float) -> None:
         if now >= self.next_heartbeat:
@@ -207,7 +208,7 @@ class AutopilotLoop:
         self.ticks += 1
         dg = self.ctrl.diag
         if self.view is not None:
-            self.view.autopilot_tick((  # type: ignore[attr-defined]
+            self.view.autopilot_tick((
                 from_usec(s.time_usec), s.x, s.y, s.psi, s.u, s.v, s.r, dg.theta, dg.x_e, dg.y_e, dg.psi_d,
                 dg.psi_F, dg.beta1, tau_u, tau_r, dg.d_hat_u, dg.d_hat_v, dg.d_hat_r, period, compute,
             ))

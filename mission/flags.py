@@ -14,6 +14,7 @@ import sys
 import time
 import uuid
 from dataclasses import dataclass
+from typing import Protocol
 
 VIEW_MODES = ("spawn", "connect", "serve", "save", "off")
 
@@ -63,6 +64,14 @@ def add_mode_flags(p: argparse.ArgumentParser) -> None:
                    help="run against the wall clock and hold the last command")
     p.add_argument("--speedup", type=positive_float, default=1.0, metavar="X",
                    help="real time only: run X times faster than the wall clock (default 1)")
+
+
+class ViewSink(Protocol):
+    """What the loops call on a view (mission.view.RunView), so they need not import rerun."""
+
+    def autopilot_tick(self, row: tuple[float, ...]) -> None: ...
+    def vessel_tick(self, t: float, d_u: float, d_v: float, d_r: float) -> None: ...
+    def event(self, t: float, text: str, level: str = "INFO") -> None: ...
 
 
 @dataclass(frozen=True)

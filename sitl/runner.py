@@ -31,6 +31,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from mission.flags import ViewSink
 from mission.geodesy import ned_to_geodetic
 from mission.record import Record
 from mission.schema import Mission
@@ -97,10 +98,10 @@ class Vehicle:
         truth: Record | None = None,
         log: Callable[[str], None] = print,
         clock: Callable[[], float] = time.monotonic,
-        view: object | None = None,
+        view: ViewSink | None = None,
     ) -> None:
         self.mission = mission
-        self.view = view  # anything with vessel_tick(t, d_u, d_v, d_r) and event(t, text, level)
+        self.view = view  # see mission/view.py
         self.cfg = cfg
         self.links = [autopilot] + ([gcs] if gcs is not None else [])
         self.autopilot = autopilot
@@ -157,7 +158,7 @@ class Vehicle:
         self.sim.prepare(self.dt)  # while the autopilot computes, not after its answer arrives
         d = self.sim.d_start  # the true disturbance at the start of the step, as integrated
         if self.view is not None:
-            self.view.vessel_tick(t, d[0], d[1], d[2])  # type: ignore[attr-defined]
+            self.view.vessel_tick(t, d[0], d[1], d[2])
         if self.truth is not None:
             self.truth.write((
                 usec, t, now, s.x, s.y, s.psi, s.u, s.v, s.r,
@@ -173,7 +174,7 @@ class Vehicle:
     def _event(self, text: str) -> None:
         self.log(f"asv-sitl: {text}")
         if self.view is not None:
-            self.view.event(self.k * self.dt, f"vehicle: {text}", "WARN" if "zero thrust" in text else "INFO")  # type: ignore[attr-defined]
+            self.view.event(self.k * self.dt, f"vehicle: {text}", "WARN" if "zero thrust" in text else "INFO")
         for link in self.links:
             link.send_statustext(text)
 

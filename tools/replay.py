@@ -21,7 +21,7 @@ import math
 import sys
 from pathlib import Path
 
-from mission.flags import ViewSpec, view_spec
+from mission.flags import ViewSink, ViewSpec, view_spec
 from mission.link import TlogError, read_tlog
 from mission.load import MissionError, load
 from mission.schema import Mission
@@ -61,7 +61,7 @@ def states(records: list[tuple[float, dict]]) -> list[tuple[float, float, float,
     return out
 
 
-def replay(records: list[tuple[float, dict]], mission: Mission | None, view: object) -> int:
+def replay(records: list[tuple[float, dict]], mission: Mission | None, view: ViewSink) -> int:
     """Feed the view; returns the number of states replayed."""
     sts = states(records)
     commands = {}
@@ -90,7 +90,7 @@ def replay(records: list[tuple[float, dict]], mission: Mission | None, view: obj
         tau_u, tau_r = (cmd[0] * tau_u_max, cmd[1] * tau_r_max) if cmd else (NAN, NAN)
         period = t - prev_t if math.isfinite(prev_t) else NAN
         prev_t = t
-        view.autopilot_tick((t, x, y, psi, u, v, yaw_rate, *diag[:3], diag[3], diag[4], r_cmd,  # type: ignore[attr-defined]
+        view.autopilot_tick((t, x, y, psi, u, v, yaw_rate, *diag[:3], diag[3], diag[4], r_cmd,
                              tau_u, tau_r, *d_hat, period, NAN))
     t0 = sts[0][0] if sts else 0.0
     wall0 = records[0][0] if records else 0.0
@@ -98,11 +98,11 @@ def replay(records: list[tuple[float, dict]], mission: Mission | None, view: obj
     for wall, rec in records:
         t = t0 + (wall - wall0)  # wall time mapped onto the run's clock: good enough for events
         if rec["type"] == "STATUSTEXT":
-            view.event(t, f"vehicle: {rec['text']}")  # type: ignore[attr-defined]
+            view.event(t, f"vehicle: {rec['text']}")
         elif rec["type"] == "HEARTBEAT" and rec["src"] == (1, 1):
             now = bool(rec["base_mode"] & 128)
             if armed is not None and now != armed:
-                view.event(t, "armed" if now else "disarmed")  # type: ignore[attr-defined]
+                view.event(t, "armed" if now else "disarmed")
             armed = now
     return len(sts)
 

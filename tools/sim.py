@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from autopilot.controller import PathFollowingController
-from mission.flags import add_view_flags, positive_float, resolve_view
+from mission.flags import ViewSink, add_view_flags, positive_float, resolve_view
 from mission.load import load_for_cli
 from mission.paths import PathError
 from mission.schema import CONTROLLER_KINDS, DISCRETIZATIONS, Mission
@@ -74,7 +74,7 @@ def simulate(
     kind: str | None = None,
     discretization: str | None = None,
     record: bool = True,
-    view: object | None = None,
+    view: ViewSink | None = None,
 ) -> RunResult:
     """Run the closed loop; raises DivergedError with a message when it fails."""
     rate = rate_hz or mission.run.rate_hz
@@ -113,11 +113,11 @@ def simulate(
             raise DivergedError(f"command is not finite at t={t:.3f} s: tau=({tau_u}, {tau_r})")
         if view is not None:
             d = sim.disturbance()
-            view.autopilot_tick((  # type: ignore[attr-defined]
+            view.autopilot_tick((
                 t, x, y, psi, u, v, r, dg.theta, dg.x_e, dg.y_e, dg.psi_d, dg.psi_F, dg.beta1,
                 tau_u, tau_r, dg.d_hat_u, dg.d_hat_v, dg.d_hat_r, dt, 0.0,
             ))
-            view.vessel_tick(t, d[0], d[1], d[2])  # type: ignore[attr-defined]
+            view.vessel_tick(t, d[0], d[1], d[2])
         if record:
             d = sim.disturbance()
             rows.append((
@@ -128,7 +128,7 @@ def simulate(
         if theta_max is not None and ctrl.theta >= theta_max:
             result.ended_by = "end of path"
             if view is not None:
-                view.event(t, f"end of path (theta = {ctrl.theta:.2f})")  # type: ignore[attr-defined]
+                view.event(t, f"end of path (theta = {ctrl.theta:.2f})")
             break
     result.wall_time = time.perf_counter() - wall0
     return result
