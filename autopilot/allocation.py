@@ -1,0 +1,115 @@
+"""Thrust allocation: (tau_u [N], tau_r [N m]) -> (throttle, steering), both in [-1, 1].
+
+For boats that take throttle and steering, as ArduPilot Rover does
+(DESIGN.md §4). Rover's skid-steer mixer drives left = throttle + steering
+and right = throttle - steering, and rescales both when |throttle| +
+|steering| > 1. Every allocation here hands back commands with
+|throttle| + |steering| <= 1, so the mixer never has to rescale, and the
+saturation is shared out on purpose rather than by the mixer:
+
+- steering (yaw) has priority: it is kept as long as it fits, and throttle
+  gets what is left (1 - |steering|). An underactuated boat that loses yaw
+  authority loses its heading, and so the path; one that loses some surge
+  only slows down.
+
+Positive steering turns clockwise seen from above (to starboard), as
+positive tau_r and positive r do in NED. Pure functions and small frozen
+classes: no I/O.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+
+def share(throttle: float, steering: float) -> tuple[float, float]:
+    """Clip to |throttle| + |steering| <= 1, steering first."""
+    s = max(-1.0, min(1.0, steering))
+    room = 1.0 - abs(s)
+    t = max(-room, min(room, throttle))
+    return t, s
+
+
+@dataclass(frozen=True)
+class ThrustCurve:
+    """One thruster's static thrust [N] against its command c in [-1, 1].
+
+    T(c) = forward_max_N c^k for c >= 0, and -reverse_max_N |c|^k for c < 0:
+    reverse is usually weaker than forward (a propeller designed to push).
+    k = 1 is linear; ESC and propeller curves are often nearer k = 1.5-2.
+    """
+
+    forward_max_N: float
+    reverse_max_N: float
+    exponent: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not (self.forward_max_N > 0 and self.reverse_max_N > 0 and self.exponent > 0):
+            raise ValueError(f"a thrust curve needs positive maxima and exponent, got {self!r}")
+
+    def thrust(self, c: float) -> float:
+        if c >= 0.0:
+            return self.forward_max_N * c**self.exponent
+        return -self.reverse_max_N * (-c) ** self.exponent
+
+    def command(self, thrust_N: float) -> float:
+        """The command that gives thrust_N [N]; beyond the maxima, proportionally beyond +/-1 (the caller clips)."""
+        if thrust_N >= 0.0:
+            return (thrust_N / self.forward_max_N) ** (1.0 / self.exponent)
+        return -((-thrust_N / self.reverse_max_N) ** (1.0 / self.exponent))
+
+
+@dataclass(frozen=True)
+class ScaleAllocation:
+    """A plain thrust/moment scale: throttle = tau_u / tau_u_full, steering = tau_r / tau_r_full.
+
+    tau_u_full [N] is the surge force at full throttle, tau_r_full [N m] the
+    yaw moment at full steering.
+    """
+
+    tau_u_full: float
+    tau_r_full: float
+
+    def __call__(self, tau_u: float, tau_r: float) -> tuple[float, float]:
+        return share(tau_u / self.tau_u_full, tau_r / self.tau_r_full)
+
+    def forces(self, throttle: float, steering: float) -> tuple[float, float]:
+        """What a (throttle, steering) pair delivers: (tau_u [N], tau_r [N m])."""
+        return throttle * self.tau_u_full, steering * self.tau_r_full
+
+
+@dataclass(frozen=True)
+class SkidSteerAllocation:
+    """Two thrusters at +/- half_beam_m [m] from the centre line, each with ``curve``.
+
+    tau_u = T_left + T_right and tau_r = half_beam (T_left - T_right), so
+    T_left/right = tau_u / 2 +/- tau_r / (2 half_beam). Each thrust becomes a
+    thruster command through the inverse curve (so weaker reverse thrust is
+    accounted for), and the commands become throttle = (c_l + c_r) / 2 and
+    steering = (c_l - c_r) / 2, which Rover's mixer turns back into
+    c_l, c_r. Where the demand is beyond the thrusters, steering is kept
+    first (see :func:`share`).
+    """
+
+    half_beam_m: float
+    curve: ThrustCurve
+
+    def __post_init__(self) -> None:
+        if not self.half_beam_m > 0:
+            raise ValueError(f"half_beam_m must be > 0, got {self.half_beam_m!r}")
+
+    def __call__(self, tau_u: float, tau_r: float) -> tuple[float, float]:
+        diff = tau_r / (2.0 * self.half_beam_m)
+        c_l = self.curve.command(0.5 * tau_u + diff)
+        c_r = self.curve.command(0.5 * tau_u - diff)
+        throttle, steering = 0.5 * (c_l + c_r), 0.5 * (c_l - c_r)
+        if not (math.isfinite(throttle) and math.isfinite(steering)):
+            return 0.0, 0.0
+        return share(throttle, steering)
+
+    def forces(self, throttle: float, steering: float) -> tuple[float, float]:
+        """What Rover's mixer and the thrusters make of (throttle, steering): (tau_u [N], tau_r [N m])."""
+        t_l = self.curve.thrust(max(-1.0, min(1.0, throttle + steering)))
+        t_r = self.curve.thrust(max(-1.0, min(1.0, throttle - steering)))
+        return t_l + t_r, self.half_beam_m * (t_l - t_r)
