@@ -19,7 +19,11 @@ records; nothing else imports pymavlink.
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import select
+import time
+from pathlib import Path
 
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
@@ -33,6 +37,70 @@ class LinkError(OSError):
     """A link that cannot be opened (bad URL, port in use, no such device)."""
 
 
+class SigningError(ValueError):
+    """A signing key that cannot be used; the message names the file."""
+
+
+SIGNING_EPOCH_S = 1420070400  # 2015-01-01T00:00:00Z: MAVLink 2 signing timestamps count 10 us from here
+NEW_STREAM_SLACK = 6000 * 1000  # a new stream may start up to a minute behind our time (10 us units)
+
+
+def signing_key(passphrase: str | None = None, key_file: str | Path | None = None) -> bytes:
+    """The 32-byte MAVLink 2 signing key: from a file (32 raw bytes, or 64 hex digits), or
+    from a passphrase hashed with SHA-256, as MAVProxy's ``signing setup PASSPHRASE`` does."""
+    if (passphrase is None) == (key_file is None):
+        raise SigningError("give either a passphrase or a key file")
+    if passphrase is not None:
+        if not passphrase:
+            raise SigningError("the passphrase is empty")
+        return hashlib.sha256(passphrase.encode("utf-8")).digest()
+    p = Path(key_file)  # type: ignore[arg-type]
+    try:
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise SigningError(f"{p}: cannot read the key: {exc}") from None
+    if len(raw) == 32:
+        return raw
+    text = raw.decode("ascii", errors="replace").strip()
+    if len(text) == 64 and all(c in "0123456789abcdefABCDEF" for c in text):
+        return bytes.fromhex(text)
+    raise SigningError(f"{p}: a key file holds 32 raw bytes or 64 hex digits, got {len(raw)} bytes")
+
+
+class DefendedMAVLink(mavlink2.MAVLink):
+    """pymavlink's MAVLink 2, with the signature checked before any timestamp is taken.
+
+    pymavlink 2.4.50's check_signature stores a stream's timestamp *before* it
+    checks the HMAC (DESIGN.md §5), so one forged packet with a far-future
+    timestamp makes every genuine packet after it look old: the real sender
+    is locked out for good. Here the HMAC is verified first; only a genuine
+    packet can move a stream's timestamp. The replay rules are the
+    protocol's: a stream's timestamps must increase, and a new stream may
+    start at most a minute behind our time.
+    """
+
+    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
+        key = self.signing.secret_key
+        if key is None:
+            return False
+        h = hashlib.new("sha256")
+        h.update(key)
+        h.update(msgbuf[:-6])
+        if not hmac.compare_digest(h.digest()[:6], bytes(msgbuf[-6:])):
+            return False  # forged or corrupted: it changes nothing
+        tlow, thigh = self.mav_sign_unpacker.unpack(msgbuf[-12:-6])
+        timestamp = tlow + (thigh << 32)
+        stream_key = (msgbuf[-13], srcSystem, srcComponent)
+        last = self.signing.stream_timestamps.get(stream_key)
+        if last is not None and timestamp <= last:
+            return False  # a replay
+        if last is None and timestamp + NEW_STREAM_SLACK < self.signing.timestamp:
+            return False  # a new stream from the past
+        self.signing.stream_timestamps[stream_key] = timestamp
+        self.signing.timestamp = max(self.signing.timestamp, timestamp)
+        return True
+
+
 class Endpoint:
     """One MAVLink 2 connection with per-datagram parsing and optional tlog."""
 
@@ -43,7 +111,7 @@ class Endpoint:
             conn = mavutil.mavlink_connection(url, source_system=sysid, source_component=compid)
         except (OSError, ValueError, IndexError) as exc:
             raise LinkError(f"cannot open link {url!r}: {exc}") from None
-        conn.mav = mavlink2.MAVLink(conn, srcSystem=sysid, srcComponent=compid)
+        conn.mav = DefendedMAVLink(conn, srcSystem=sysid, srcComponent=compid)
         conn.mav.robust_parsing = True
         conn.first_byte = False
         self.url = url
@@ -51,6 +119,17 @@ class Endpoint:
         self.mav = conn.mav
         self.tlog = tlog
         self.rejected = 0
+
+    def enable_signing(self, key: bytes, link_id: int = 0, allow_unsigned: bool = False) -> None:
+        """Sign what this link sends and accept only correctly signed packets (unless allow_unsigned)."""
+        if len(key) != 32:
+            raise SigningError(f"a signing key has 32 bytes, got {len(key)}")
+        s = self.mav.signing
+        s.secret_key = key
+        s.sign_outgoing = True
+        s.link_id = link_id
+        s.timestamp = max(s.timestamp, int((time.time() - SIGNING_EPOCH_S) * 1e5))
+        s.allow_unsigned_callback = (lambda _mav, _msg_id: True) if allow_unsigned else None
 
     def fileno(self) -> int:
         return self.conn.port.fileno()

@@ -1,0 +1,129 @@
+"""MAVLink 2 signing on the link, and the pymavlink 2.4.50 timestamp lockout defended against."""
+
+from __future__ import annotations
+
+import hashlib
+import struct
+import time
+from pathlib import Path
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink2
+
+from mission.link import DefendedMAVLink, Endpoint, SigningError, signing_key
+from tools.run import free_udp_port
+
+KEY = signing_key(passphrase="harbour boat")
+
+
+def _sender(key: bytes | None, sysid: int = 1) -> mavlink2.MAVLink:
+    mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=1)
+    if key is not None:
+        mav.signing.secret_key = key
+        mav.signing.sign_outgoing = True
+        mav.signing.timestamp = int((time.time() - 1420070400) * 1e5)
+    return mav
+
+
+def _receiver(cls: type, key: bytes) -> mavlink2.MAVLink:
+    mav = cls(None, srcSystem=255, srcComponent=191)
+    mav.robust_parsing = True
+    mav.signing.secret_key = key
+    mav.signing.timestamp = int((time.time() - 1420070400) * 1e5)
+    return mav
+
+
+def _heartbeat(mav: mavlink2.MAVLink) -> bytes:
+    return bytes(mav.heartbeat_encode(11, 0, 0, 0, 4).pack(mav))
+
+
+def _accepted(rx: mavlink2.MAVLink, packet: bytes) -> bool:
+    msgs = rx.parse_buffer(packet) or []
+    return any(m.get_type() == "HEARTBEAT" for m in msgs)
+
+
+def _forged_future(genuine: bytes) -> bytes:
+    """A copy of a genuine signed packet with its timestamp set far ahead and a garbage signature."""
+    forged = bytearray(genuine)
+    forged[-12:-6] = struct.pack("<IH", 0xFFFFFFFF, 0x7FFF)  # timestamp ~ 2^47 (10 us units)
+    forged[-6:] = b"\x00" * 6
+    return bytes(forged)
+
+
+def test_key_from_passphrase_is_sha256_as_mavproxy_does() -> None:
+    assert KEY == hashlib.sha256(b"harbour boat").digest() and len(KEY) == 32
+
+
+def test_key_from_a_file(tmp_path: Path) -> None:
+    raw, hexed, bad = tmp_path / "raw.key", tmp_path / "hex.key", tmp_path / "bad.key"
+    raw.write_bytes(KEY)
+    hexed.write_text(KEY.hex() + "\n")
+    bad.write_text("not a key")
+    assert signing_key(key_file=raw) == KEY == signing_key(key_file=hexed)
+    with pytest.raises(SigningError, match=r"bad\.key: a key file holds 32 raw bytes or 64 hex digits"):
+        signing_key(key_file=bad)
+    with pytest.raises(SigningError, match="cannot read the key"):
+        signing_key(key_file=tmp_path / "missing.key")
+    with pytest.raises(SigningError, match="either a passphrase or a key file"):
+        signing_key()
+
+
+def test_signed_accepted_unsigned_and_wrongly_signed_rejected() -> None:
+    rx = _receiver(DefendedMAVLink, KEY)
+    assert _accepted(rx, _heartbeat(_sender(KEY)))
+    assert not _accepted(rx, _heartbeat(_sender(None, sysid=2)))  # unsigned
+    assert not _accepted(rx, _heartbeat(_sender(signing_key(passphrase="wrong"), sysid=3)))  # wrong key
+
+
+def test_replayed_packet_is_rejected() -> None:
+    rx = _receiver(DefendedMAVLink, KEY)
+    packet = _heartbeat(_sender(KEY))
+    assert _accepted(rx, packet)
+    assert not _accepted(rx, packet)  # the same timestamp again
+
+
+def test_the_lockout_attack_works_on_stock_pymavlink() -> None:
+    """The defect being defended against (pymavlink 2.4.50): one forged packet locks out the sender."""
+    tx = _sender(KEY)
+    rx = _receiver(mavlink2.MAVLink, KEY)
+    first = _heartbeat(tx)
+    assert _accepted(rx, first)
+    assert not _accepted(rx, _forged_future(_heartbeat(tx)))  # the forgery itself is rejected...
+    assert not _accepted(rx, _heartbeat(tx))  # ...but the genuine sender is now locked out
+
+
+def test_the_lockout_attack_fails_on_the_defended_link() -> None:
+    tx = _sender(KEY)
+    rx = _receiver(DefendedMAVLink, KEY)
+    assert _accepted(rx, _heartbeat(tx))
+    for _ in range(5):
+        assert not _accepted(rx, _forged_future(_heartbeat(tx)))
+    assert all(_accepted(rx, _heartbeat(tx)) for _ in range(5))  # the genuine sender goes on
+
+
+def test_signing_over_udp_between_endpoints() -> None:
+    port = free_udp_port()
+    rx = Endpoint(f"udpin:127.0.0.1:{port}", 255, 191)
+    tx = Endpoint(f"udpout:127.0.0.1:{port}", 1, 1)
+    stranger = Endpoint(f"udpout:127.0.0.1:{port}", 7, 1)
+    try:
+        rx.enable_signing(KEY)
+        tx.enable_signing(KEY)
+
+        def received(seconds: float = 0.3) -> list:
+            out, deadline = [], time.monotonic() + seconds
+            while time.monotonic() < deadline:
+                rx.wait(0.05)
+                out += rx.receive()
+            return out
+
+        tx.send(tx.mav.heartbeat_encode(11, 0, 0, 0, 4))
+        stranger.send(stranger.mav.heartbeat_encode(11, 0, 0, 0, 4))  # unsigned
+        got = received()
+        assert {m.get_srcSystem() for m in got} == {1}
+        assert rx.rejected >= 1
+        with pytest.raises(SigningError, match="32 bytes"):
+            rx.enable_signing(b"short")
+    finally:
+        for e in (rx, tx, stranger):
+            e.close()
