@@ -7,14 +7,13 @@ import json
 import os
 import signal
 import sys
-import time
 from pathlib import Path
 from types import FrameType
 
 from autopilot.controller import PathFollowingController
 from autopilot.link import AutopilotLink
 from autopilot.loop import EXIT_INTERRUPTED, AutopilotLoop, LoopConfig, Recorder
-from mission.flags import add_mode_flags, add_view_flags, link_url, positive_float, resolve_view
+from mission.flags import add_mode_flags, add_view_flags, link_url, open_view, positive_float
 from mission.link import LinkError
 from mission.load import load_for_cli
 from mission.schema import CONTROLLER_KINDS
@@ -112,12 +111,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"asv-autopilot: warning: SCHED_FIFO priority {args.rt_priority} refused ({exc}); "
                       "running with normal scheduling", flush=True)
     ctrl = PathFollowingController(mission, kind=args.controller, rate_hz=rate)
-    spec = resolve_view(args.rerun, f"asv-runs/{time.strftime('%Y%m%d-%H%M%S')}-{mission.name}-autopilot")
-    view = None
-    if spec.mode != "off":
-        from mission.view import RunView
-
-        view = RunView(spec, mission, "autopilot", args.rerun_recording_id)
+    view = open_view(args, mission, "autopilot", "-autopilot")
     loop = AutopilotLoop(mission, ctrl, link, cfg, recorder, log=lambda s: print(s, flush=True), view=view)
 
     def stop(signum: int, _frame: FrameType | None) -> None:

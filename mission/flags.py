@@ -14,7 +14,7 @@ import sys
 import time
 import uuid
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 VIEW_MODES = ("spawn", "connect", "serve", "save", "off")
 
@@ -127,3 +127,18 @@ def add_view_flags(p: argparse.ArgumentParser) -> None:
 
 def resolve_view(spec: ViewSpec, stem: str) -> ViewSpec:
     return default_view(stem) if spec.mode == "auto" else spec
+
+
+def open_view(args: argparse.Namespace, mission: Any, role: str, suffix: str = "") -> Any:
+    """The view a command's --rerun flags ask for (a mission.view.RunView), or None for off.
+
+    The default recording goes to asv-runs/<time>-<mission><suffix>.rrd.
+    rerun is imported only when the view is on.
+    """
+    stem = f"asv-runs/{time.strftime('%Y%m%d-%H%M%S')}-{mission.name}{suffix}"
+    spec = resolve_view(args.rerun, stem)
+    if spec.mode == "off":
+        return None
+    from mission.view import RunView
+
+    return RunView(spec, mission, role, args.rerun_recording_id)

@@ -5,11 +5,10 @@ from __future__ import annotations
 import argparse
 import signal
 import sys
-import time
 from pathlib import Path
 from types import FrameType
 
-from mission.flags import add_mode_flags, add_view_flags, link_url, optional_link_url, positive_float, resolve_view
+from mission.flags import add_mode_flags, add_view_flags, link_url, open_view, optional_link_url, positive_float
 from mission.link import LinkError
 from mission.load import load_for_cli
 from mission.wire import TlogWriter
@@ -81,12 +80,7 @@ def main(argv: list[str] | None = None) -> int:
                 c.close()
         return EXIT_USAGE
 
-    spec = resolve_view(args.rerun, f"asv-runs/{time.strftime('%Y%m%d-%H%M%S')}-{mission.name}-sitl")
-    view = None
-    if spec.mode != "off":
-        from mission.view import RunView
-
-        view = RunView(spec, mission, "vehicle", args.rerun_recording_id)
+    view = open_view(args, mission, "vehicle", "-sitl")
     vehicle = Vehicle(mission, cfg, ap, gcs, truth, log=lambda s: print(s, flush=True), view=view)
     interrupted = {"sig": 0}
 

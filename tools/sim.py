@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from autopilot.controller import PathFollowingController
-from mission.flags import ViewSink, add_view_flags, positive_float, resolve_view
+from mission.flags import ViewSink, add_view_flags, open_view, positive_float
 from mission.load import load_for_cli
 from mission.paths import PathError
 from mission.schema import CONTROLLER_KINDS, DISCRETIZATIONS, Mission
@@ -177,12 +177,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"asv-sim: --rate must be <= 2000 Hz, got {args.rate:g}", file=sys.stderr)
         return EXIT_USAGE
     kind = args.controller or mission.controller.kind
-    spec = resolve_view(args.rerun, f"asv-runs/{time.strftime('%Y%m%d-%H%M%S')}-{mission.name}")
-    view = None
-    if spec.mode != "off":
-        from mission.view import RunView
-
-        view = RunView(spec, mission, "sim", args.rerun_recording_id)
+    view = open_view(args, mission, "sim")
+    if view is not None:
         view.event(0.0, f"asv-sim: {mission.name}, {kind} at {args.rate or mission.run.rate_hz:g} Hz")
     try:
         result = simulate(
