@@ -559,18 +559,16 @@ def compile_expr(n: Node) -> Callable[[float], float]:
     if isinstance(n.a, Num):
         c = n.a.value
         fb = compile_expr(n.b)
-        if isinstance(n.b, Var):
-            fb = None  # type: ignore[assignment]
+        bare = isinstance(n.b, Var)  # c op x: no inner call
         if op == "*":
-            return (lambda x: c * x) if fb is None else (lambda x: c * fb(x))
+            return (lambda x: c * x) if bare else (lambda x: c * fb(x))
         if op == "+":
-            return (lambda x: c + x) if fb is None else (lambda x: c + fb(x))
+            return (lambda x: c + x) if bare else (lambda x: c + fb(x))
         if op == "-":
-            return (lambda x: c - x) if fb is None else (lambda x: c - fb(x))
+            return (lambda x: c - x) if bare else (lambda x: c - fb(x))
         if op == "/":
-            return (lambda x: c / x) if fb is None else (lambda x: c / fb(x))
-        fb2 = compile_expr(n.b)
-        return lambda x: _pow(c, fb2(x))
+            return (lambda x: c / x) if bare else (lambda x: c / fb(x))
+        return lambda x: _pow(c, fb(x))
     fa = compile_expr(n.a)
     if isinstance(n.b, Num):
         c = n.b.value

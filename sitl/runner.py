@@ -46,7 +46,6 @@ from sitl.link import (
     MSG_ID,
     CommandIn,
     ControlsIn,
-    HeartbeatIn,
     VehicleLink,
 )
 from sitl.vessel import VesselSim, VesselState
@@ -128,7 +127,6 @@ class Vehicle:
         self.next_heartbeat = -math.inf
         self.next_due = -math.inf  # the earliest wall time a heartbeat or stream is due
         self.stop_requested = False
-        self.steps = 0
 
     # ------------------------------------------------------------ the boat
 
@@ -151,7 +149,6 @@ class Vehicle:
         usec, t = self.time_usec, self.k * self.dt
         self.sim.advance(tau_u, tau_r, self.dt)
         self.k += 1
-        self.steps += 1
         if not self.sim.state.is_finite():
             raise FloatingPointError(f"vessel state is not finite at t={self.k * self.dt:.3f} s")
         self._send_state()
@@ -190,8 +187,6 @@ class Vehicle:
             return rec.time_usec == self.time_usec
         if isinstance(rec, CommandIn):
             self._command(link, rec, now)
-        elif isinstance(rec, HeartbeatIn):
-            pass
         return False
 
     def _command(self, link: VehicleLink, c: CommandIn, now: float) -> None:
@@ -297,14 +292,14 @@ class Vehicle:
     # ------------------------------------------------------------ loops
 
     def run(self) -> int:
-        """Run until done; returns the number of steps taken."""
+        """Run until done; returns the number of steps taken (k)."""
         self._event(f"vehicle up: {self.mission.name}, {'lockstep' if self.cfg.lockstep else 'real time'}, "
                     f"{self.cfg.rate_hz:g} Hz")
         if self.cfg.lockstep:
             self._run_lockstep()
         else:
             self._run_realtime()
-        return self.steps
+        return self.k
 
     def _run_lockstep(self) -> None:
         clock = self.clock

@@ -50,9 +50,6 @@ class RunResult:
     wall_time: float = 0.0
     ended_by: str = "duration"
 
-    def column(self, name: str) -> np.ndarray:
-        return np.array([row[CSV_COLUMNS.index(name)] for row in self.rows])
-
     def array(self) -> np.ndarray:
         return np.asarray(self.rows, dtype=float)
 
@@ -111,15 +108,15 @@ def simulate(
             )
         if not (math.isfinite(tau_u) and math.isfinite(tau_r)):
             raise DivergedError(f"command is not finite at t={t:.3f} s: tau=({tau_u}, {tau_r})")
+        if view is not None or record:
+            d = sim.disturbance()  # the truth at this tick, once for both consumers
         if view is not None:
-            d = sim.disturbance()
             view.autopilot_tick((
                 t, x, y, psi, u, v, r, dg.theta, dg.x_e, dg.y_e, dg.psi_d, dg.psi_F, dg.beta1,
                 tau_u, tau_r, dg.d_hat_u, dg.d_hat_v, dg.d_hat_r, dt, 0.0,
             ))
             view.vessel_tick(t, d[0], d[1], d[2])
         if record:
-            d = sim.disturbance()
             rows.append((
                 t, x, y, psi, u, v, r, dg.theta, dg.x_e, dg.y_e, dg.psi_d, dg.psi_F, dg.alpha, dg.beta1,
                 tau_u, tau_r, d[0], d[1], d[2], dg.d_hat_u, dg.d_hat_v, dg.d_hat_r,
