@@ -22,6 +22,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from mission.schema import Actuator, RcChannel
+
 
 def share(throttle: float, steering: float) -> tuple[float, float]:
     """Clip to |throttle| + |steering| <= 1, steering first."""
@@ -113,3 +115,24 @@ class SkidSteerAllocation:
         t_l = self.curve.thrust(max(-1.0, min(1.0, throttle + steering)))
         t_r = self.curve.thrust(max(-1.0, min(1.0, throttle - steering)))
         return t_l + t_r, self.half_beam_m * (t_l - t_r)
+
+
+Allocation = ScaleAllocation | SkidSteerAllocation
+
+
+def allocation_for(actuator: Actuator) -> Allocation:
+    """The allocation a mission's [actuator] table describes (mission/schema.py, Actuator)."""
+    if actuator.kind == "skid-steer":
+        curve = ThrustCurve(actuator.forward_max_N, actuator.reverse_max_N, actuator.exponent)
+        return SkidSteerAllocation(actuator.half_beam_m, curve)
+    assert actuator.tau_u_full_N is not None and actuator.tau_r_full_Nm is not None  # the loader fills them
+    return ScaleAllocation(actuator.tau_u_full_N, actuator.tau_r_full_Nm)
+
+
+def pwm(channel: RcChannel, x: float) -> int:
+    """A command x in [-1, 1] -> the channel's PWM [us]: trim at 0, max at +1, min at -1 (mirrored if reversed)."""
+    x = 0.0 if not math.isfinite(x) else max(-1.0, min(1.0, x))
+    if channel.reversed:
+        x = -x
+    span = (channel.max - channel.trim) if x >= 0.0 else (channel.trim - channel.min)
+    return round(channel.trim + x * span)

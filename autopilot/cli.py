@@ -13,8 +13,17 @@ from types import FrameType
 from autopilot.controller import PathFollowingController
 from autopilot.link import AutopilotLink
 from autopilot.loop import EXIT_INTERRUPTED, AutopilotLoop, LoopConfig, Recorder
-from mission.flags import add_mode_flags, add_view_flags, link_url, open_view, positive_float
-from mission.link import LinkError
+from autopilot.vehicle import PROFILES, VEHICLES
+from mission.flags import (
+    add_mode_flags,
+    add_signing_flags,
+    add_view_flags,
+    link_url,
+    open_view,
+    positive_float,
+    signing_args,
+)
+from mission.link import LinkError, SigningError, signing_key
 from mission.load import load_for_cli
 from mission.schema import CONTROLLER_KINDS
 from mission.wire import TlogWriter
@@ -40,18 +49,38 @@ def build_parser() -> argparse.ArgumentParser:
         prog="asv-autopilot",
         description=(
             "Steer a MAVLink boat along the mission's path with the finite-time LOS controller of "
-            "Jin et al. (2024). Takes ODOMETRY, sends HIL_ACTUATOR_CONTROLS (normalized thrust and yaw "
-            "moment). Waits for the vehicle's heartbeat, arms it, steers, and disarms at the end."
+            "Jin et al. (2024). --vehicle sitl (default): this project's SITL, ODOMETRY in, "
+            "HIL_ACTUATOR_CONTROLS out. --vehicle ardupilot-rover: an ArduPilot Rover boat in MANUAL, "
+            "LOCAL_POSITION_NED/GLOBAL_POSITION_INT + ATTITUDE in, RC_CHANNELS_OVERRIDE (or MANUAL_CONTROL) "
+            "out through the mission's [actuator] allocation. --vehicle ardupilot-rover-guided: the same boat "
+            "in GUIDED, velocity + yaw-rate targets out. Waits for the vehicle's heartbeat, sets the mode, "
+            "arms, steers, and hands back (HOLD, disarm) at the end. See docs/real-boat.md."
         ),
         epilog=(
             "Failsafe: no vehicle state for --stale-timeout s -> zero thrust until states return; none for "
-            "--lost-timeout s -> disarm and exit 5. Exit codes: 0 mission done, 1 failed, 2 bad mission or "
-            "flags, 4 no vehicle, 5 vehicle lost, 130 interrupted."
+            "--lost-timeout s -> hand back and exit 5. Fence ([safety]) -> hand back and exit 6. Someone "
+            "else changes the mode or disarms -> stop commanding at once and exit 7. Exit codes: 0 mission "
+            "done, 1 failed, 2 bad mission or flags, 4 no vehicle, 5 vehicle lost, 6 fence, 7 taken over, "
+            "130 interrupted."
         ),
     )
     p.add_argument("mission", type=Path, help="mission file (TOML)")
     p.add_argument("--link", type=link_url, default="udpin:127.0.0.1:14540", metavar="URL",
                    help="link to the vehicle (default udpin:127.0.0.1:14540: listen, the vehicle speaks first)")
+    p.add_argument("--vehicle", choices=VEHICLES, default="sitl",
+                   help="what is at the other end (default sitl); the ArduPilot profiles run in real time")
+    p.add_argument("--position", choices=("local", "global"), default="local",
+                   help="ArduPilot: position from LOCAL_POSITION_NED (default) or GLOBAL_POSITION_INT")
+    p.add_argument("--origin", choices=("auto", "mission", "ekf", "home"), default="auto",
+                   help="ArduPilot: where the path's NED frame is anchored: the mission's [origin], the boat's "
+                        "EKF origin (GPS_GLOBAL_ORIGIN) or HOME_POSITION (default auto: the mission's [origin] "
+                        "if the file has one, else the EKF origin)")
+    p.add_argument("--command", choices=("rc", "manual-control"), default="rc",
+                   help="ArduPilot MANUAL: RC_CHANNELS_OVERRIDE ch1/ch3 PWM (default) or MANUAL_CONTROL y/z")
+    p.add_argument("--max-yaw-rate", type=positive_float, default=1.0, metavar="RAD_S",
+                   help="ArduPilot GUIDED: bound of the yaw-rate target [rad/s] (default 1)")
+    p.add_argument("--sysid", type=int, default=255, metavar="N",
+                   help="our MAVLink system id (default 255; ArduPilot takes overrides only from SYSID_MYGCS)")
     p.add_argument("--rate", type=positive_float, metavar="HZ", help="controller rate (default: [run] rate_hz)")
     p.add_argument("--controller", choices=CONTROLLER_KINDS, help="control law (default: [controller] kind)")
     add_mode_flags(p)
@@ -68,6 +97,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "default 0 = normal scheduling). Refused: a warning, and the run goes on")
     p.add_argument("--tlog", type=Path, metavar="PATH", help="write all MAVLink traffic, both directions (.tlog)")
     p.add_argument("--record", type=Path, metavar="PATH", help="write the controller's diagnostics per tick (CSV)")
+    add_signing_flags(p)
     add_view_flags(p)
     p.add_argument("--stats-json", type=Path, metavar="PATH",
                    help="write loop statistics at exit (ticks, overruns, period p50/p99/max) as JSON")
@@ -83,16 +113,37 @@ def main(argv: list[str] | None = None) -> int:
     if rate > 2000:
         print(f"asv-autopilot: --rate must be <= 2000 Hz, got {rate:g}", file=sys.stderr)
         return EXIT_USAGE
+    profile = PROFILES[args.vehicle]
+    if args.lockstep is None:
+        args.lockstep = profile.lockstep
+    if args.lockstep and not profile.lockstep:
+        print(f"asv-autopilot: --lockstep: --vehicle {args.vehicle} runs in real time only", file=sys.stderr)
+        return EXIT_USAGE
+    if not 1 <= args.sysid <= 255:
+        print(f"asv-autopilot: --sysid must be in 1..255, got {args.sysid}", file=sys.stderr)
+        return EXIT_USAGE
+    if profile.drive_mode is not None and rate < 10.0:
+        print(f"asv-autopilot: --rate: ArduPilot needs commands at >= 10 Hz, got {rate:g}", file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        passphrase, key_file = signing_args(args)
+        key = signing_key(passphrase, key_file) if (passphrase or key_file) else None
+    except (SigningError, ValueError) as exc:
+        print(f"asv-autopilot: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     cfg = LoopConfig(
         rate_hz=rate, lockstep=args.lockstep, speedup=args.speedup,
         duration_s=args.duration or mission.run.duration_s, connect_timeout_s=args.connect_timeout,
         stale_s=args.stale_timeout, lost_s=max(args.lost_timeout, args.stale_timeout),
+        position=args.position, origin=args.origin, command=args.command, max_yaw_rate=args.max_yaw_rate,
     )
     tlog = recorder = link = None
     try:
         tlog = TlogWriter(args.tlog) if args.tlog else None
         recorder = Recorder(args.record) if args.record else None
-        link = AutopilotLink(args.link, tlog)
+        link = AutopilotLink(args.link, tlog, sysid=args.sysid)
+        if key is not None:
+            link.enable_signing(key)
     except (LinkError, OSError) as exc:
         print(f"asv-autopilot: {exc}", file=sys.stderr)
         for c in (tlog, recorder):
@@ -110,9 +161,11 @@ def main(argv: list[str] | None = None) -> int:
             except (OSError, AttributeError) as exc:
                 print(f"asv-autopilot: warning: SCHED_FIFO priority {args.rt_priority} refused ({exc}); "
                       "running with normal scheduling", flush=True)
-    ctrl = PathFollowingController(mission, kind=args.controller, rate_hz=rate)
+    ctrl = PathFollowingController(mission, kind=args.controller, rate_hz=rate,
+                                   vehicle_inner_loops=profile.vehicle_inner_loops)
     view = open_view(args, mission, "autopilot", "-autopilot")
-    loop = AutopilotLoop(mission, ctrl, link, cfg, recorder, log=lambda s: print(s, flush=True), view=view)
+    loop = AutopilotLoop(mission, ctrl, link, cfg, recorder, log=lambda s: print(s, flush=True), view=view,
+                         profile=profile)
 
     def stop(signum: int, _frame: FrameType | None) -> None:
         loop.stop_requested = signum
@@ -133,7 +186,8 @@ def main(argv: list[str] | None = None) -> int:
             if c is not None:
                 c.close()
     if args.stats_json is not None:
-        stats = {"exit_code": code, "ticks": loop.ticks, "lockstep": cfg.lockstep, **loop.loop_stats()}
+        stats = {"exit_code": code, "ticks": loop.ticks, "lockstep": cfg.lockstep, "vehicle": profile.name,
+                 "rejected": link.rejected, **loop.loop_stats()}
         try:
             args.stats_json.write_text(json.dumps(stats, indent=2) + "\n")
         except OSError as exc:

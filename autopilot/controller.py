@@ -11,6 +11,15 @@ Composes the laws, each in its own module:
 
 Kinds: "ft" (the paper), "dsc" and "pid" (:mod:`autopilot.baselines`).
 
+The command the observer sees is the one actually applied: the output stage
+may cut it further (thrust allocation, a speed limit) and says so with
+:meth:`set_applied`. With ``vehicle_inner_loops=True`` (ArduPilot GUIDED:
+the boat runs its own speed and turn-rate loops) nothing this controller
+computes is applied: the observer is fed zero, so d_hat is the lumped
+force on the hull (the boat's own thrust plus the disturbance), the model
+terms of psi_d_dot use that lumped force alone, and the output is the
+heading loop's filtered virtual control beta1 (a yaw-rate target) and u_d.
+
 Time: the step h is the difference of measurement times. A repeated or
 older timestamp returns the last command unchanged (a duplicated or
 reordered datagram must not step the laws); a gap longer than
@@ -73,6 +82,7 @@ class PathFollowingController:
         rate_hz: float | None = None,
         discretization: str | None = None,
         max_gap_s: float = 0.5,
+        vehicle_inner_loops: bool = False,
     ) -> None:
         cfg = mission.controller
         self.kind = kind or cfg.kind
@@ -117,6 +127,7 @@ class PathFollowingController:
             g3 = cfg.pid
             self.heading = PIDHeading(Kp=g3.Kp, Ki=g3.Ki, Kd=g3.Kd, tau_r_max=p.tau_r_max)
             self.surge = PISurge(Kp=g3.Kp_u, Ki=g3.Ki_u, tau_u_max=p.tau_u_max)
+        self.vehicle_inner_loops = vehicle_inner_loops
         self.diag = Diagnostics(u_d=self.u_d, theta=self.guidance.theta)
         self._t_prev: float | None = None
         self._tau = (0.0, 0.0)
@@ -124,6 +135,11 @@ class PathFollowingController:
     @property
     def theta(self) -> float:
         return self.guidance.theta
+
+    def set_applied(self, tau_u: float, tau_r: float) -> None:
+        """What the boat was actually given after the last step [N, N m]; the observer's next input."""
+        if not self.vehicle_inner_loops:
+            self._tau = (tau_u, tau_r)
 
     def step(self, t: float, x: float, y: float, psi: float, u: float, v: float, r: float) -> tuple[float, float]:
         """One tick at measurement time t [s]; returns the saturated (tau_u [N], tau_r [N m])."""
@@ -150,7 +166,8 @@ class PathFollowingController:
         d_hat_u, d_hat_v, d_hat_r = d_hat
         u_d = self.u_d
         tau_u, z_u, S_u = self.surge.step(u, v, r, u_d, 0.0, d_hat_u, h)
-        u_dot = (p.m22 * v * r - p.d11 * u + tau_u + d_hat_u) / p.m11
+        tau_u_model = 0.0 if self.vehicle_inner_loops else tau_u  # GUIDED: d_hat_u already holds the thrust
+        u_dot = (p.m22 * v * r - p.d11 * u + tau_u_model + d_hat_u) / p.m11
         v_dot = (-p.m11 * u * r - p.d22 * v + d_hat_v) / p.m22
         psi_d, psi_d_dot, x_e, y_e, psi_F, theta, u_tar = self.guidance.step(x, y, psi, u, v, u_dot, v_dot, h)
         tau_r, z1, z2, alpha, beta1, beta1_dot = self.heading.step(psi, r, psi_d, psi_d_dot, u, v, d_hat_r, h)
@@ -160,7 +177,7 @@ class PathFollowingController:
             tau_r, saturated = limit, True
         elif tau_r < -limit:
             tau_r, saturated = -limit, True
-        self._tau = (tau_u, tau_r)
+        self._tau = (0.0, 0.0) if self.vehicle_inner_loops else (tau_u, tau_r)
         dg = self.diag
         dg.t, dg.h, dg.theta, dg.x_e, dg.y_e, dg.psi_F, dg.psi_d, dg.psi_d_dot, dg.u_tar = (
             t, h, theta, x_e, y_e, psi_F, psi_d, psi_d_dot, u_tar,

@@ -1,10 +1,14 @@
 """The autopilot's MAVLink link: the only module on the steering side that imports pymavlink.
 
-It turns the vehicle's messages into plain records (:class:`StateIn`,
-:class:`HeartbeatIn`, :class:`AckIn`, :class:`TextIn`) and the
-controller's commands into HIL_ACTUATOR_CONTROLS and COMMAND_LONG. Input
-that is malformed, non-finite or from another system is counted and
-dropped: a stray datagram cannot reach the controller.
+It turns the vehicle's messages into plain records (:class:`StateIn` from
+ODOMETRY; :class:`LocalPositionIn`, :class:`GlobalPositionIn`,
+:class:`AttitudeIn`, :class:`OriginIn` from an ArduPilot boat;
+:class:`HeartbeatIn`, :class:`AckIn`, :class:`TextIn`) and the autopilot's
+outputs into MAVLink: HIL_ACTUATOR_CONTROLS (SITL), RC_CHANNELS_OVERRIDE or
+MANUAL_CONTROL (ArduPilot MANUAL), SET_POSITION_TARGET_LOCAL_NED (GUIDED)
+and COMMAND_LONG. Input that is malformed, non-finite or from another
+system is counted and dropped: a stray datagram cannot reach the
+controller.
 
 The plumbing (MAVLink 2, per-datagram parsing, tlog) is
 :class:`mission.link.Endpoint`.
@@ -29,8 +33,23 @@ from mission.wire import (
 )
 
 MAV_CMD_COMPONENT_ARM_DISARM = mavlink2.MAV_CMD_COMPONENT_ARM_DISARM
+MAV_CMD_DO_SET_MODE = mavlink2.MAV_CMD_DO_SET_MODE
+MAV_CMD_SET_MESSAGE_INTERVAL = mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL
+MAV_CMD_REQUEST_MESSAGE = mavlink2.MAV_CMD_REQUEST_MESSAGE
 MAV_RESULT_ACCEPTED = mavlink2.MAV_RESULT_ACCEPTED
 MAV_MODE_FLAG_SAFETY_ARMED = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
+MAV_AUTOPILOT_ARDUPILOTMEGA = mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA
+MSG_ID = {
+    "LOCAL_POSITION_NED": mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+    "ATTITUDE": mavlink2.MAVLINK_MSG_ID_ATTITUDE,
+    "GLOBAL_POSITION_INT": mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+    "GPS_GLOBAL_ORIGIN": mavlink2.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN,
+    "HOME_POSITION": mavlink2.MAVLINK_MSG_ID_HOME_POSITION,
+    "ODOMETRY": mavlink2.MAVLINK_MSG_ID_ODOMETRY,
+}
+RC_IGNORE = 65535  # RC_CHANNELS_OVERRIDE chan1..8: leave this channel as it is
+RC_RELEASE = 0  # chan1..8: hand the channel back to the RC receiver
+TYPE_MASK_VELOCITY_YAW_RATE = 1511  # SET_POSITION_TARGET_LOCAL_NED: use vx, vy and yaw_rate only
 _ZEROS14 = [0.0] * 14
 
 
@@ -59,6 +78,43 @@ class HeartbeatIn(NamedTuple):
         return bool(self.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
 
 
+class LocalPositionIn(NamedTuple):
+    """LOCAL_POSITION_NED: position [m] and velocity [m/s] north-east, about the vehicle's EKF origin."""
+
+    time_usec: int  # time_boot_ms * 1000
+    x: float
+    y: float
+    vn: float
+    ve: float
+
+
+class GlobalPositionIn(NamedTuple):
+    """GLOBAL_POSITION_INT: lat, lon [deg], velocity north, east [m/s]."""
+
+    time_usec: int
+    lat: float
+    lon: float
+    vn: float
+    ve: float
+
+
+class AttitudeIn(NamedTuple):
+    """ATTITUDE: yaw [rad] and yaw rate [rad/s]."""
+
+    time_usec: int
+    yaw: float
+    yawspeed: float
+
+
+class OriginIn(NamedTuple):
+    """GPS_GLOBAL_ORIGIN ("ekf") or HOME_POSITION ("home"): lat, lon [deg], alt [m]."""
+
+    kind: str
+    lat: float
+    lon: float
+    alt: float
+
+
 class AckIn(NamedTuple):
     command: int
     result: int
@@ -69,7 +125,11 @@ class TextIn(NamedTuple):
     text: str
 
 
-Inbound = StateIn | HeartbeatIn | AckIn | TextIn
+Inbound = StateIn | LocalPositionIn | GlobalPositionIn | AttitudeIn | OriginIn | HeartbeatIn | AckIn | TextIn
+
+
+def _finite(*values: float) -> bool:
+    return all(math.isfinite(v) for v in values)
 
 
 class AutopilotLink(Endpoint):
@@ -91,11 +151,33 @@ class AutopilotLink(Endpoint):
                              int(msg.base_mode), int(msg.custom_mode))
             if self.vehicle is None:
                 self.vehicle = (hb.source_system, hb.source_component)
-            return hb if src == self.vehicle[0] else None
+            return hb if (src, hb.source_component) == self.vehicle else None  # not a camera's, not a gimbal's
         if self.vehicle is None or src != self.vehicle[0]:
             return None  # nothing counts before the vehicle is known, nor from anyone else
         if mtype == "ODOMETRY":
             return self._state(msg)
+        if mtype == "LOCAL_POSITION_NED":
+            if not _finite(msg.x, msg.y, msg.vx, msg.vy):
+                self.rejected += 1
+                return None
+            return LocalPositionIn(int(msg.time_boot_ms) * 1000, msg.x, msg.y, msg.vx, msg.vy)
+        if mtype == "ATTITUDE":
+            if not (_finite(msg.yaw, msg.yawspeed) and abs(msg.yaw) <= 7.0):
+                self.rejected += 1
+                return None
+            return AttitudeIn(int(msg.time_boot_ms) * 1000, msg.yaw, msg.yawspeed)
+        if mtype == "GLOBAL_POSITION_INT":
+            lat, lon = msg.lat * 1e-7, msg.lon * 1e-7
+            if not (abs(lat) <= 90.0 and abs(lon) <= 180.0) or (msg.lat == 0 and msg.lon == 0):
+                self.rejected += 1  # (0, 0) is what a boat without a fix sends
+                return None
+            return GlobalPositionIn(int(msg.time_boot_ms) * 1000, lat, lon, msg.vx * 0.01, msg.vy * 0.01)
+        if mtype in ("GPS_GLOBAL_ORIGIN", "HOME_POSITION"):
+            lat, lon = msg.latitude * 1e-7, msg.longitude * 1e-7
+            if not (abs(lat) <= 90.0 and abs(lon) <= 180.0):
+                self.rejected += 1
+                return None
+            return OriginIn("ekf" if mtype == "GPS_GLOBAL_ORIGIN" else "home", lat, lon, msg.altitude * 1e-3)
         if mtype == "COMMAND_ACK":
             return AckIn(int(msg.command), int(msg.result))
         if mtype == "STATUSTEXT":
@@ -139,8 +221,48 @@ class AutopilotLink(Endpoint):
             time_usec, controls, MAV_MODE_FLAG_SAFETY_ARMED if armed else 0, FLAG_LOCKSTEP if lockstep else 0,
         ))
 
+    def _target(self) -> tuple[int, int]:
+        return self.vehicle or (1, 1)
+
+    def send_command(self, command: int, *params: float) -> None:
+        """COMMAND_LONG to the vehicle with up to seven parameters (the rest 0)."""
+        p = [*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0][:7]
+        self.send(self.mav.command_long_encode(*self._target(), command, 0, *p))
+
     def send_arm(self, arm: bool) -> None:
-        sysid, compid = self.vehicle or (1, 1)
-        self.send(self.mav.command_long_encode(
-            sysid, compid, MAV_CMD_COMPONENT_ARM_DISARM, 0, 1.0 if arm else 0.0, 0, 0, 0, 0, 0, 0,
+        self.send_command(MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0)
+
+    def send_set_mode(self, custom_mode: int) -> None:
+        """MAV_CMD_DO_SET_MODE with MAV_MODE_FLAG_CUSTOM_MODE_ENABLED: ArduPilot's mode numbers."""
+        self.send_command(MAV_CMD_DO_SET_MODE, mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode)
+
+    def send_message_interval(self, name: str, interval_us: float) -> None:
+        self.send_command(MAV_CMD_SET_MESSAGE_INTERVAL, MSG_ID[name], interval_us)
+
+    def send_request_message(self, name: str) -> None:
+        self.send_command(MAV_CMD_REQUEST_MESSAGE, MSG_ID[name])
+
+    def send_rc_override(self, steering_pwm: int, throttle_pwm: int) -> None:
+        """RC_CHANNELS_OVERRIDE: ch1 steering, ch3 throttle [us]; every other channel left alone."""
+        i = RC_IGNORE
+        self.send(self.mav.rc_channels_override_encode(
+            *self._target(), steering_pwm, i, throttle_pwm, i, i, i, i, i, *([0] * 10),
+        ))
+
+    def send_rc_release(self) -> None:
+        """Hand ch1 and ch3 back to the boat's RC receiver."""
+        i, r = RC_IGNORE, RC_RELEASE
+        self.send(self.mav.rc_channels_override_encode(*self._target(), r, i, r, i, i, i, i, i, *([0] * 10)))
+
+    def send_manual_control(self, steering: float, throttle: float) -> None:
+        """MANUAL_CONTROL as Rover reads it: y steering, z throttle, both in [-1000, 1000]."""
+        y = round(max(-1.0, min(1.0, steering)) * 1000)
+        z = round(max(-1.0, min(1.0, throttle)) * 1000)
+        self.send(self.mav.manual_control_encode(self._target()[0], 0, y, z, 0, 0))
+
+    def send_velocity_yaw_rate(self, time_usec: int, vn: float, ve: float, yaw_rate: float) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED, type_mask 1511: velocity north, east [m/s] and yaw rate [rad/s]."""
+        self.send(self.mav.set_position_target_local_ned_encode(
+            (time_usec // 1000) & 0xFFFFFFFF, *self._target(), mavlink2.MAV_FRAME_LOCAL_NED,
+            TYPE_MASK_VELOCITY_YAW_RATE, 0.0, 0.0, 0.0, vn, ve, 0.0, 0.0, 0.0, 0.0, 0.0, yaw_rate,
         ))

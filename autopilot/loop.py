@@ -1,7 +1,12 @@
-"""The autopilot's run loop: connect, arm, steer at a fixed rate, fail safe, hand back.
+"""The autopilot's run loop: connect, prepare, arm, steer at a fixed rate, fail safe, hand back.
 
-Sequence: wait for the vehicle's HEARTBEAT; arm it (MAV_CMD_COMPONENT_ARM_DISARM,
-checked by COMMAND_ACK, retried); then steer:
+Sequence: wait for the vehicle's HEARTBEAT; on an ArduPilot boat (the
+profile, autopilot/vehicle.py) request the telemetry streams
+(MAV_CMD_SET_MESSAGE_INTERVAL, since Rover's default is 1 Hz), wait for a
+first state, and switch to the profile's mode (MAV_CMD_DO_SET_MODE, checked
+by COMMAND_ACK and then by the heartbeat's custom_mode); arm
+(MAV_CMD_COMPONENT_ARM_DISARM, checked by COMMAND_ACK and, on ArduPilot, by
+the heartbeat's armed bit; retried); then steer:
 
 - lockstep: answer every new state (ODOMETRY) with the command computed on
   it, stamped with that state's time_usec;
@@ -15,8 +20,17 @@ path (the controller restarts its observer across the gap). If no state
 arrives for ``lost_s``, the vehicle is declared lost: zero command, disarm
 request, exit code EXIT_LINK_LOST.
 
+Safety (autopilot/safety.py): outside the fence, the run ends
+(EXIT_FENCE); above the speed limit, forward thrust is withheld. Operator
+takeover: once steering, a heartbeat with another mode than the profile's,
+or disarmed, means someone else is in charge: the autopilot stops
+commanding at once (it only hands the RC channels back), says so, and
+exits EXIT_TAKEN_OVER without touching mode or arming.
+
 End: at the end of the path (theta >= [path] theta_max) or of the
-duration (vehicle time), the loop commands zero, disarms and returns 0.
+duration (vehicle time), and on a fence breach, a lost link or Ctrl-C, the
+loop hands back: zero command, RC channels released, HOLD (ArduPilot),
+disarm.
 
 The link is passed in (anything with the :class:`autopilot.link.AutopilotLink`
 methods), and so is the clock, so tests can drive the loop directly.
@@ -32,15 +46,21 @@ from pathlib import Path
 from typing import Protocol
 
 from autopilot.controller import PathFollowingController
-from autopilot.link import AckIn, HeartbeatIn, Inbound, StateIn, TextIn
+from autopilot.link import MAV_AUTOPILOT_ARDUPILOTMEGA, AckIn, HeartbeatIn, Inbound, StateIn, TextIn
+from autopilot.safety import Safety
+from autopilot.vehicle import PROFILES, Output, Profile, StateAssembler, mode_name, output_for
 from mission.flags import ViewSink
 from mission.record import Record
 from mission.schema import Mission
-from mission.wire import from_usec, normalize
+from mission.wire import from_usec
 
-EXIT_OK, EXIT_FAILED, EXIT_NO_VEHICLE, EXIT_LINK_LOST, EXIT_INTERRUPTED = 0, 1, 4, 5, 130
+EXIT_OK, EXIT_FAILED, EXIT_NO_VEHICLE, EXIT_LINK_LOST, EXIT_FENCE, EXIT_TAKEN_OVER = 0, 1, 4, 5, 6, 7
+EXIT_INTERRUPTED = 130
 MAV_RESULT_ACCEPTED = 0
 MAV_CMD_COMPONENT_ARM_DISARM = 400
+MAV_CMD_DO_SET_MODE = 176
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MAV_CMD_REQUEST_MESSAGE = 512
 RECORD_COLUMNS = (
     "time_usec", "t", "wall", "x", "y", "psi", "u", "v", "r", "theta", "x_e", "y_e", "psi_d", "psi_F",
     "alpha", "beta1", "tau_u", "tau_r", "d_hat_u", "d_hat_v", "d_hat_r", "period", "compute", "failsafe",
@@ -53,6 +73,13 @@ class Link(Protocol):
     def send_heartbeat(self) -> None: ...
     def send_controls(self, time_usec: int, surge: float, yaw: float, armed: bool, lockstep: bool) -> None: ...
     def send_arm(self, arm: bool) -> None: ...
+    def send_set_mode(self, custom_mode: int) -> None: ...
+    def send_message_interval(self, name: str, interval_us: float) -> None: ...
+    def send_request_message(self, name: str) -> None: ...
+    def send_rc_override(self, steering_pwm: int, throttle_pwm: int) -> None: ...
+    def send_rc_release(self) -> None: ...
+    def send_manual_control(self, steering: float, throttle: float) -> None: ...
+    def send_velocity_yaw_rate(self, time_usec: int, vn: float, ve: float, yaw_rate: float) -> None: ...
 
 
 @dataclass
@@ -70,6 +97,10 @@ class LoopConfig:
     arm_timeout_s: float = 1.0
     heartbeat_s: float = 1.0
     spin_s: float = 0.0002  # real time: spin this long before each tick instead of sleeping (timer precision)
+    position: str = "local"  # ArduPilot: "local" (LOCAL_POSITION_NED) or "global" (GLOBAL_POSITION_INT)
+    origin: str = "auto"  # ArduPilot: the path frame's origin, "auto", "mission", "ekf" or "home"
+    command: str = "rc"  # ArduPilot MANUAL: "rc" (RC_CHANNELS_OVERRIDE) or "manual-control" (MANUAL_CONTROL)
+    max_yaw_rate: float = 1.0  # ArduPilot GUIDED: the yaw-rate target's bound [rad/s]
 
 
 class Stop(Exception):  # noqa: N818 - control flow that ends the run, not always an error
@@ -97,8 +128,21 @@ class AutopilotLoop:
         log: Callable[[str], None] = print,
         clock: Callable[[], float] = time.monotonic,
         view: ViewSink | None = None,
+        profile: Profile = PROFILES["sitl"],
     ) -> None:
         self.mission = mission
+        self.profile = profile
+        self.output: Output = output_for(profile, mission.vessel, mission.actuator, mission.u_d, cfg.lockstep,
+                                         cfg.command, cfg.max_yaw_rate)
+        self.assembler: StateAssembler | None = None
+        if profile.telemetry == "ardupilot":
+            origin = cfg.origin
+            if origin == "auto":
+                origin = "mission" if mission.origin_given else "ekf"
+            self.assembler = StateAssembler(cfg.position, origin, (mission.origin.lat, mission.origin.lon))
+        self.safety = Safety(mission)
+        self.steering = False  # True from the first command on: the heartbeat is then watched for takeover
+        self.vehicle_hb: HeartbeatIn | None = None
         self.view = view  # see mission/view.py
         self.ctrl = controller
         self.link = link
@@ -127,9 +171,10 @@ class AutopilotLoop:
             self.view.event(t, text, level)
 
     def _heartbeat(self, now: float) -> None:
+        """1 Hz of vehicle time (a sped-up SITL's GCS failsafe counts vehicle time)."""
         if now >= self.next_heartbeat:
             self.link.send_heartbeat()
-            self.next_heartbeat = now + self.cfg.heartbeat_s
+            self.next_heartbeat = now + self.cfg.heartbeat_s / (1.0 if self.cfg.lockstep else self.cfg.speedup)
 
     def _pump(self, timeout: float) -> list[Inbound]:
         """Wait up to timeout for input; keep the newest state; return the other records."""
@@ -138,16 +183,36 @@ class AutopilotLoop:
         self.link.wait(timeout)
         others: list[Inbound] = []
         now = self.clock()
-        for rec in self.link.poll():
+        assembler = self.assembler
+        for raw in self.link.poll():
+            rec: Inbound | None = raw
+            if assembler is not None and not isinstance(raw, (HeartbeatIn, AckIn, TextIn)):
+                rec = assembler.feed(raw)
+                if rec is None:
+                    continue
             if isinstance(rec, StateIn):
                 if self.latest is None or rec.time_usec > self.latest.time_usec:
                     self.latest = rec
                     self.latest_wall = now
             elif isinstance(rec, TextIn):
                 self._say(f"vehicle says: {rec.text}")
-            else:
+            elif isinstance(rec, HeartbeatIn):
+                self.vehicle_hb = rec
+                if self.steering:
+                    self._watch(rec)
+                others.append(rec)
+            elif rec is not None:
                 others.append(rec)
         return others
+
+    def _watch(self, hb: HeartbeatIn) -> None:
+        """Operator takeover: another mode, or disarmed, while the autopilot steers."""
+        mode = self.profile.drive_mode
+        if mode is not None and hb.custom_mode != mode:
+            raise Stop(EXIT_TAKEN_OVER, f"operator took over: the boat is now in {mode_name(hb.custom_mode)}; "
+                                        "stopped commanding, staying out (restart to steer again)")
+        if not hb.armed:
+            raise Stop(EXIT_TAKEN_OVER, "the vehicle was disarmed by someone else; stopped commanding, staying out")
 
     # ------------------------------------------------------------ phases
 
@@ -164,26 +229,105 @@ class AutopilotLoop:
                     self._say(f"vehicle {rec.source_system}:{rec.source_component} found (MAV_TYPE {rec.mav_type})")
                     return
 
-    def arm(self, arm: bool = True) -> bool:
-        what = "arm" if arm else "disarm"
-        for _attempt in range(self.cfg.arm_retries if arm else 2):
-            self.link.send_arm(arm)
+    def _command_ack(self, send: Callable[[], None], command: int, tries: int) -> int | None:
+        """Send (COMMAND_LONG) until its COMMAND_ACK arrives; the MAV_RESULT, or None after tries."""
+        for _attempt in range(tries):
+            send()
             deadline = self.clock() + self.cfg.arm_timeout_s
             while self.clock() < deadline:
                 self._heartbeat(self.clock())
                 for rec in self._pump(deadline - self.clock()):
-                    if isinstance(rec, AckIn) and rec.command == MAV_CMD_COMPONENT_ARM_DISARM:
-                        if rec.result == MAV_RESULT_ACCEPTED:
-                            self.armed = arm
-                            self._say("armed" if arm else "disarmed")
-                            return True
-                        if arm:
-                            raise Stop(EXIT_FAILED, f"the vehicle refused to arm (MAV_RESULT {rec.result})")
-                        return False
-        if arm:
-            raise Stop(EXIT_NO_VEHICLE, f"no answer to {what} after {self.cfg.arm_retries} tries")
-        self._say("no answer to disarm")
+                    if isinstance(rec, AckIn) and rec.command == command:
+                        return rec.result
+        return None
+
+    def _await_heartbeat(self, ok: Callable[[HeartbeatIn], bool], timeout: float) -> bool:
+        """Wait until a vehicle heartbeat satisfies ok (the boat's own word on its mode and arming)."""
+        deadline = self.clock() + timeout
+        hb = self.vehicle_hb
+        if hb is not None and ok(hb):
+            return True
+        self.vehicle_hb = None  # only a heartbeat that arrives from now on counts
+        while self.clock() < deadline:
+            self._heartbeat(self.clock())
+            self._pump(min(0.1, deadline - self.clock()))
+            hb = self.vehicle_hb
+            if hb is not None and ok(hb):
+                return True
         return False
+
+    def prepare(self) -> None:
+        """ArduPilot: telemetry streams at the control rate, the origins the state needs, a first state."""
+        if self.assembler is None:
+            return
+        hb = self.vehicle_hb
+        if hb is not None and hb.autopilot != MAV_AUTOPILOT_ARDUPILOTMEGA:
+            self._say(f"warning: the vehicle's autopilot is MAV_AUTOPILOT {hb.autopilot}, not ArduPilot; "
+                      f"--vehicle {self.profile.name} expects ArduPilot Rover", "WARN")
+        rate = min(self.cfg.rate_hz * self.cfg.speedup, 50.0 * self.cfg.speedup)
+        names = ["LOCAL_POSITION_NED" if self.assembler.position == "local" else "GLOBAL_POSITION_INT", "ATTITUDE"]
+        for name in names:
+            def request(n: str = name) -> None:
+                self.link.send_message_interval(n, 1e6 / rate)
+
+            result = self._command_ack(request, MAV_CMD_SET_MESSAGE_INTERVAL, self.cfg.arm_retries)
+            if result != MAV_RESULT_ACCEPTED:
+                self._say(f"warning: the vehicle did not accept {name} at {rate:g} Hz "
+                          f"({'no answer' if result is None else f'MAV_RESULT {result}'})", "WARN")
+        deadline = self.clock() + self.cfg.connect_timeout_s
+        next_request = -math.inf
+        while self.latest is None:
+            now = self.clock()
+            if now > deadline:
+                missing = self.assembler.needs() or [*names]
+                raise Stop(EXIT_NO_VEHICLE, f"no usable state within {self.cfg.connect_timeout_s:g} s: "
+                                            f"waiting for {', '.join(missing)}")
+            if now >= next_request:
+                for name in self.assembler.needs():
+                    self.link.send_request_message(name)
+                next_request = now + 1.0
+            self._heartbeat(now)
+            self._pump(min(0.1, deadline - now))
+        self._say(f"state from the vehicle ({self.assembler.position} position, "
+                  f"path frame origin: {self.assembler.origin})")
+
+    def set_mode(self, mode: int, tries: int | None = None) -> bool:
+        """MAV_CMD_DO_SET_MODE, then the heartbeat must show the mode."""
+        tries = tries or self.cfg.arm_retries
+        result = self._command_ack(lambda: self.link.send_set_mode(mode), MAV_CMD_DO_SET_MODE, tries)
+        if result != MAV_RESULT_ACCEPTED:
+            self._say(f"the vehicle refused {mode_name(mode)} "
+                      f"({'no answer' if result is None else f'MAV_RESULT {result}'})", "WARN")
+            return False
+        if not self._await_heartbeat(lambda hb: hb.custom_mode == mode, 3.0 * self.cfg.heartbeat_s):
+            self._say(f"the vehicle acknowledged {mode_name(mode)} but its heartbeat does not show it", "WARN")
+            return False
+        self._say(f"mode {mode_name(mode)}")
+        return True
+
+    def arm(self, arm: bool = True) -> bool:
+        what = "arm" if arm else "disarm"
+        tries = self.cfg.arm_retries if arm else 2
+        result = self._command_ack(lambda: self.link.send_arm(arm), MAV_CMD_COMPONENT_ARM_DISARM, tries)
+        if result is None:
+            if arm:
+                raise Stop(EXIT_NO_VEHICLE, f"no answer to {what} after {tries} tries")
+            self._say("no answer to disarm")
+            return False
+        if result != MAV_RESULT_ACCEPTED:
+            if arm:
+                raise Stop(EXIT_FAILED, f"the vehicle refused to arm (MAV_RESULT {result})")
+            self._say(f"the vehicle refused to disarm (MAV_RESULT {result})", "WARN")
+            return False
+        if self.profile.drive_mode is not None and not self._await_heartbeat(
+                lambda hb: hb.armed == arm, 3.0 * self.cfg.heartbeat_s):
+            if arm:
+                raise Stop(EXIT_FAILED, "the vehicle acknowledged arming but its heartbeat does not show armed")
+            self._say("the vehicle acknowledged disarming but its heartbeat still shows armed", "WARN")
+            return False
+        self.armed = arm
+        self._say("armed" if arm else "disarmed")
+        return True
 
     def _end_reason(self, s: StateIn) -> str | None:
         d = self.cfg.duration_s
@@ -197,16 +341,24 @@ class AutopilotLoop:
     def _command(self, s: StateIn, now: float, period: float) -> None:
         """Run the controller on s and send the command stamped with s.time_usec."""
         t0 = self.clock()
-        tau_u, tau_r = self.ctrl.step(from_usec(s.time_usec), s.x, s.y, s.psi, s.u, s.v, s.r)
-        v = self.mission.vessel
-        self.link.send_controls(
-            s.time_usec, normalize(tau_u, v.tau_u_max), normalize(tau_r, v.tau_r_max), True, self.cfg.lockstep,
-        )
+        ctrl = self.ctrl
+        tau_u, tau_r = ctrl.step(from_usec(s.time_usec), s.x, s.y, s.psi, s.u, s.v, s.r)
+        dg = ctrl.diag
+        breach = self.safety.fence(s.x, s.y, dg.y_e)
+        if breach is not None:
+            raise Stop(EXIT_FENCE, f"{breach}: stopping and handing back")
+        was_over = self.safety.overspeed
+        over = self.safety.speed(s.u)
+        if over != was_over:
+            self._say(f"speed limit {self.safety.max_speed_mps:g} m/s exceeded: no forward thrust" if over
+                      else "back under the speed limit", "WARN" if over else "INFO")
+        self.steering = True
+        applied = self.output.send(self.link, s, tau_u, tau_r, dg.beta1, over)
+        ctrl.set_applied(*applied)
         compute = self.clock() - t0
         self.tau = (tau_u, tau_r)
         self.last_used_usec = s.time_usec
         self.ticks += 1
-        dg = self.ctrl.diag
         if self.view is not None:
             self.view.autopilot_tick((
                 from_usec(s.time_usec), s.x, s.y, s.psi, s.u, s.v, s.r, dg.theta, dg.x_e, dg.y_e, dg.psi_d,
@@ -221,7 +373,7 @@ class AutopilotLoop:
 
     def _zero(self) -> None:
         usec = self.latest.time_usec if self.latest is not None else 0
-        self.link.send_controls(usec, 0.0, 0.0, self.armed, self.cfg.lockstep)
+        self.output.zero(self.link, usec, self.armed)
 
     def _check_stale(self, now: float) -> None:
         age = now - self.latest_wall
@@ -304,24 +456,40 @@ class AutopilotLoop:
         """Connect, arm, steer, disarm. Returns the exit code."""
         try:
             self.connect()
+            self.prepare()
+            mode = self.profile.drive_mode
+            if mode is not None and not self.set_mode(mode):
+                raise Stop(EXIT_FAILED, f"could not switch the vehicle to {mode_name(mode)}")
             self.arm(True)
             reason = self.steer()
             self._say(reason)
             code = EXIT_OK
         except Stop as stop:
             code = stop.code
-            self._say(stop.message if code != EXIT_INTERRUPTED else "interrupted: handing back")
-        # hand back: zero thrust and disarm, whatever happened
+            self._say(stop.message if code != EXIT_INTERRUPTED else "interrupted: handing back",
+                      "INFO" if code == EXIT_OK else "WARN")
+        self.hand_back(code)
+        if not self.cfg.lockstep and self.periods:
+            self._say(self.loop_stats_text())
+        return code
+
+    def hand_back(self, code: int) -> None:
+        """Zero, release the RC channels, HOLD, disarm; after a takeover only the release."""
+        self.steering = False
+        self.stop_requested = 0
         try:
-            self.stop_requested = 0
+            if code == EXIT_TAKEN_OVER:
+                self.output.release(self.link)  # the operator is in charge: mode and arming stay theirs
+                return
             self._zero()
+            self.output.release(self.link)
+            hold = self.profile.hold_mode
+            if hold is not None and self.vehicle_hb is not None:
+                self.set_mode(hold, tries=2)
             if self.armed:
                 self.arm(False)
         except (Stop, OSError) as exc:
             self._say(f"could not hand back cleanly: {exc}")
-        if not self.cfg.lockstep and self.periods:
-            self._say(self.loop_stats_text())
-        return code
 
     def loop_stats(self) -> dict[str, float | int]:
         ps = sorted(self.periods)

@@ -58,12 +58,45 @@ def positive_float(text: str) -> float:
 def add_mode_flags(p: argparse.ArgumentParser) -> None:
     """--lockstep | --realtime, and --speedup X (real time only)."""
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--lockstep", dest="lockstep", action="store_true", default=True,
-                   help="step only when the other side answers (deterministic, faster than real time; default)")
+    g.add_argument("--lockstep", dest="lockstep", action="store_true", default=None,
+                   help="step only when the other side answers (deterministic, faster than real time; the "
+                        "default with this project's SITL)")
     g.add_argument("--realtime", dest="lockstep", action="store_false",
                    help="run against the wall clock and hold the last command")
     p.add_argument("--speedup", type=positive_float, default=1.0, metavar="X",
                    help="real time only: run X times faster than the wall clock (default 1)")
+
+
+def add_signing_flags(p: argparse.ArgumentParser) -> None:
+    """--signing-key FILE | --signing-passphrase-env VAR | --signing-passphrase TEXT (MAVLink 2 signing)."""
+    g = p.add_argument_group(
+        "MAVLink 2 signing",
+        "Sign everything sent and drop every packet that is unsigned or wrongly signed. Both ends need the "
+        "same key. Default: no signing.",
+    )
+    m = g.add_mutually_exclusive_group()
+    m.add_argument("--signing-key", metavar="FILE",
+                   help="the 32-byte key: a file of 32 raw bytes or 64 hex digits")
+    m.add_argument("--signing-passphrase-env", metavar="VAR",
+                   help="the key is SHA-256 of the passphrase in environment variable VAR (as MAVProxy's "
+                        "'signing setup PASSPHRASE')")
+    m.add_argument("--signing-passphrase", metavar="TEXT",
+                   help="the same from the command line (visible to other users in ps: prefer the env form)")
+
+
+def signing_args(args: argparse.Namespace) -> tuple[str | None, str | None]:
+    """(passphrase, key_file) from the signing flags; (None, None) when signing is off.
+
+    Raises ValueError naming the flag when the environment variable is unset or empty."""
+    if args.signing_passphrase_env:
+        value = os.environ.get(args.signing_passphrase_env)
+        if not value:
+            raise ValueError(f"--signing-passphrase-env: environment variable {args.signing_passphrase_env} "
+                             "is not set or empty")
+        return value, None
+    if args.signing_passphrase is not None:
+        return args.signing_passphrase, None
+    return None, args.signing_key
 
 
 class ViewSink(Protocol):

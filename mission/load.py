@@ -24,8 +24,10 @@ from mission.expr import Formula, FormulaError
 from mission.paths import FormulaPath, PathError
 from mission.plan import Plan, PlanError
 from mission.schema import (
+    ACTUATOR_KINDS,
     CONTROLLER_KINDS,
     DISCRETIZATIONS,
+    Actuator,
     Controller,
     Current,
     Disturbance,
@@ -38,7 +40,9 @@ from mission.schema import (
     Origin,
     PathSpec,
     PIDGains,
+    RcChannel,
     Run,
+    Safety,
     Start,
     Vessel,
 )
@@ -130,7 +134,9 @@ def _exponent(ctx: _Ctx, section: str, obj: Any, names: tuple[str, ...]) -> None
             raise ctx.fail(_where(section, name), f"must be in (0, 1), got {value!r}")
 
 
-SECTIONS = ["name", "path", "speed", "vessel", "start", "disturbance", "controller", "run", "origin"]
+SECTIONS = [
+    "name", "path", "speed", "vessel", "start", "disturbance", "controller", "run", "origin", "actuator", "safety",
+]
 
 
 def loads(text: str, source: str = "<mission>", base_dir: Path | None = None) -> Mission:
@@ -158,6 +164,7 @@ def loads(text: str, source: str = "<mission>", base_dir: Path | None = None) ->
         path, origin = _path(ctx, doc.get("path"), origin, bool(origin_table), base_dir)
     except PlanError as exc:
         raise ctx.fail("[path].file", str(exc)) from None
+    origin_given = bool(origin_table) or origin != Origin()
 
     speed = _table(ctx, "speed", doc.get("speed", {}))
     _known(ctx, "speed", speed, ["u_d"])
@@ -182,7 +189,19 @@ def loads(text: str, source: str = "<mission>", base_dir: Path | None = None) ->
     if run.max_substep_s > 0.002:
         raise ctx.fail(_where("run", "max_substep_s"), f"must be <= 0.002 s, got {run.max_substep_s!r}")
 
-    mission = Mission(name, source, path, u_d, vessel, start, disturbance, controller, run, origin)
+    actuator = _actuator(ctx, _table(ctx, "actuator", doc.get("actuator", {})), vessel)
+    safety = _scalars(ctx, Safety, "safety", _table(ctx, "safety", doc.get("safety", {})))
+    _positive(ctx, "safety", safety, ("max_cross_track_m",))
+    for key in ("max_range_m", "max_speed_mps"):
+        value = getattr(safety, key)
+        if value is not None and value <= 0:
+            raise ctx.fail(_where("safety", key), f"must be > 0, got {value!r}")
+    if safety.max_speed_mps is not None and safety.max_speed_mps <= u_d:
+        raise ctx.fail(_where("safety", "max_speed_mps"),
+                       f"must be above [speed].u_d = {u_d:g} m/s, got {safety.max_speed_mps!r}")
+
+    mission = Mission(name, source, path, u_d, vessel, start, disturbance, controller, run, origin, origin_given,
+                      actuator, safety)
     try:
         theta0 = mission.theta_start()
         path.path.eval(theta0)
@@ -194,6 +213,62 @@ def loads(text: str, source: str = "<mission>", base_dir: Path | None = None) ->
     except PathError as exc:
         raise ctx.fail("[path]", f"{exc} (on the range the run uses, theta {theta0:g} to {theta_end:g})") from None
     return mission
+
+
+def _rc_channel(ctx: _Ctx, section: str, table: dict[str, Any]) -> RcChannel:
+    _known(ctx, section, table, ["min", "trim", "max", "reversed"])
+    kwargs: dict[str, Any] = {}
+    for key in ("min", "trim", "max"):
+        if key in table:
+            value = _integer(ctx, section, key, table[key])
+            if not 800 <= value <= 2200:
+                raise ctx.fail(_where(section, key), f"must be a PWM width in 800..2200 us, got {value!r}")
+            kwargs[key] = value
+    if "reversed" in table:
+        if not isinstance(table["reversed"], bool):
+            raise ctx.fail(_where(section, "reversed"), f"must be true or false, got {table['reversed']!r}")
+        kwargs["reversed"] = table["reversed"]
+    ch = RcChannel(**kwargs)
+    if not ch.min < ch.trim < ch.max:
+        raise ctx.fail(_where(section), f"needs min < trim < max, got {ch.min}, {ch.trim}, {ch.max}")
+    return ch
+
+
+_ACTUATOR_KEYS = {
+    "scale": ["tau_u_full_N", "tau_r_full_Nm"],
+    "skid-steer": ["half_beam_m", "forward_max_N", "reverse_max_N", "exponent"],
+}
+
+
+def _actuator(ctx: _Ctx, table: dict[str, Any], vessel: Vessel) -> Actuator:
+    kind = table.get("kind", "scale")
+    if kind not in ACTUATOR_KINDS:
+        raise ctx.fail(_where("actuator", "kind"), f"must be one of {', '.join(ACTUATOR_KINDS)}, got {kind!r}")
+    own = _ACTUATOR_KEYS[kind]
+    for key in table:
+        if key in ("kind", "slew_per_s", "steering", "throttle"):
+            continue
+        if key not in own:
+            other = [k for k, keys in _ACTUATOR_KEYS.items() if key in keys]
+            hint = f" (a key of kind {other[0]!r})" if other else f" (known for kind {kind!r}: {', '.join(own)})"
+            raise ctx.fail(_where("actuator"), f"unknown key {key!r}{hint}")
+    rc = {name: _rc_channel(ctx, f"actuator.{name}", _table(ctx, f"actuator.{name}", table.get(name, {})))
+          for name in ("steering", "throttle")}
+    nums = _scalars(ctx, Actuator, "actuator", table, skip=("kind", "steering", "throttle"))
+    if nums.slew_per_s < 0:
+        raise ctx.fail(_where("actuator", "slew_per_s"), f"must be >= 0 (0 = no limit), got {nums.slew_per_s!r}")
+    if kind == "scale":
+        u_full = nums.tau_u_full_N if nums.tau_u_full_N is not None else vessel.tau_u_max
+        r_full = nums.tau_r_full_Nm if nums.tau_r_full_Nm is not None else vessel.tau_r_max
+        for key, value in (("tau_u_full_N", u_full), ("tau_r_full_Nm", r_full)):
+            if value <= 0:
+                raise ctx.fail(_where("actuator", key), f"must be > 0, got {value!r}")
+        return dataclasses.replace(nums, kind=kind, tau_u_full_N=u_full, tau_r_full_Nm=r_full, **rc)
+    for key in own:
+        if key not in table and key != "exponent":
+            raise ctx.fail(_where("actuator"), f"kind 'skid-steer' needs {key!r}")
+    _positive(ctx, "actuator", nums, ("half_beam_m", "forward_max_N", "reverse_max_N", "exponent"))
+    return dataclasses.replace(nums, kind=kind, **rc)
 
 
 PATH_KINDS = ("formula", "line", "arc", "circle", "lemniscate", "lissajous", "spline", "segments", "plan")

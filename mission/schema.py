@@ -218,6 +218,61 @@ class PathSpec:
     theta_max: float | None = None
 
 
+ACTUATOR_KINDS = ("scale", "skid-steer")
+
+
+@dataclass(frozen=True)
+class RcChannel:
+    """One RC channel's PWM [us], as ArduPilot's RCn_MIN, RCn_TRIM, RCn_MAX, RCn_REVERSED."""
+
+    min: int = 1100
+    trim: int = 1500
+    max: int = 1900
+    reversed: bool = False
+
+
+@dataclass(frozen=True)
+class Actuator:
+    """How (tau_u, tau_r) become a boat's throttle and steering (autopilot/allocation.py).
+
+    kind "scale": throttle = tau_u / tau_u_full_N, steering = tau_r / tau_r_full_Nm
+    (defaults: the vessel's tau_u_max and tau_r_max). kind "skid-steer": two
+    thrusters half_beam_m [m] either side of the centre line, each giving
+    forward_max_N [N] ahead and reverse_max_N [N] astern at full command,
+    thrust = max * |c|^exponent. slew_per_s: the boat's throttle slew limit,
+    full range per second (ArduPilot MOT_SLEWRATE / 100; 0 = none), used by
+    SITL's ardupilot-rover personality. steering, throttle: the RC channels
+    (ch1, ch3) RC_CHANNELS_OVERRIDE writes.
+    """
+
+    kind: str = "scale"
+    tau_u_full_N: float | None = None
+    tau_r_full_Nm: float | None = None
+    half_beam_m: float = 0.0
+    forward_max_N: float = 0.0
+    reverse_max_N: float = 0.0
+    exponent: float = 1.0
+    slew_per_s: float = 1.0
+    steering: RcChannel = field(default_factory=RcChannel)
+    throttle: RcChannel = field(default_factory=RcChannel)
+
+
+@dataclass(frozen=True)
+class Safety:
+    """What the autopilot enforces on any vehicle (autopilot/safety.py).
+
+    max_cross_track_m [m]: |y_e| beyond it -> stop and hand back.
+    max_range_m [m]: distance from the NED origin beyond it -> stop and hand
+    back; absent: the farthest point of the path's used range plus
+    max_cross_track_m. max_speed_mps [m/s]: surge speed u above it -> no
+    forward thrust (GUIDED: a zero speed target); absent: 2 u_d.
+    """
+
+    max_cross_track_m: float = 50.0
+    max_range_m: float | None = None
+    max_speed_mps: float | None = None
+
+
 @dataclass(frozen=True)
 class Mission:
     name: str
@@ -230,6 +285,13 @@ class Mission:
     controller: Controller
     run: Run
     origin: Origin = field(default_factory=Origin)
+    origin_given: bool = False  # an [origin] table (or a plan's home) set it, rather than the default
+    actuator: Actuator = field(default_factory=Actuator)
+    safety: Safety = field(default_factory=Safety)
+
+    def max_speed(self) -> float:
+        """[safety] max_speed_mps, or 2 u_d [m/s]."""
+        return self.safety.max_speed_mps if self.safety.max_speed_mps is not None else 2.0 * self.u_d
 
     def theta_end(self) -> float:
         """The last theta the run can reach: theta_max, or where 1.2 u_d T of arc length from theta(0) ends."""

@@ -8,12 +8,24 @@ import sys
 from pathlib import Path
 from types import FrameType
 
-from mission.flags import add_mode_flags, add_view_flags, link_url, open_view, optional_link_url, positive_float
-from mission.link import LinkError
+from mission.flags import (
+    add_mode_flags,
+    add_signing_flags,
+    add_view_flags,
+    link_url,
+    open_view,
+    optional_link_url,
+    positive_float,
+    signing_args,
+)
+from mission.link import LinkError, SigningError, signing_key
 from mission.load import load_for_cli
 from mission.wire import TlogWriter
 from sitl.link import VehicleLink
+from sitl.rover import PARAM_DEFAULTS, RoverVehicle, parse_param
 from sitl.runner import TruthWriter, Vehicle, VehicleConfig
+
+PERSONALITIES = ("sitl", "ardupilot-rover")
 
 EXIT_OK, EXIT_USAGE, EXIT_FAILED, EXIT_INTERRUPTED = 0, 2, 1, 130
 
@@ -27,13 +39,24 @@ def build_parser() -> argparse.ArgumentParser:
             "MAV_CMD_COMPONENT_ARM_DISARM, and shows itself to ground stations (MAVProxy, QGroundControl, "
             "MAVSDK) as a surface boat."
         ),
-        epilog="Exit codes: 0 stopped cleanly, 1 failed, 2 bad mission or flags, 130 interrupted.",
+        epilog=(
+            "--personality ardupilot-rover: the same boat behind ArduPilot Rover's interface instead (modes, "
+            "1 Hz streams until asked, RC_CHANNELS_OVERRIDE / MANUAL_CONTROL from SYSID_MYGCS in MANUAL, "
+            "GUIDED velocity + yaw-rate targets, skid-steer mixer, throttle slew, GCS failsafe); real time "
+            "only; see sitl/rover.py. Exit codes: 0 stopped cleanly, 1 failed, 2 bad mission or flags, "
+            "130 interrupted."
+        ),
     )
     p.add_argument("mission", type=Path, help="mission file (TOML)")
     p.add_argument("--link", type=link_url, default="udpout:127.0.0.1:14540", metavar="URL",
                    help="link to the autopilot (default udpout:127.0.0.1:14540; the vehicle speaks first)")
     p.add_argument("--gcs", type=optional_link_url, default="udpout:127.0.0.1:14550", metavar="URL",
                    help="link to a ground station (default udpout:127.0.0.1:14550; 'none' disables it)")
+    p.add_argument("--personality", choices=PERSONALITIES, default="sitl",
+                   help="sitl (default: ODOMETRY out, HIL_ACTUATOR_CONTROLS in) or ardupilot-rover")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="ardupilot-rover: set a parameter, repeatable; "
+                        + ", ".join(f"{k} (default {v:g})" for k, v in PARAM_DEFAULTS.items()))
     add_mode_flags(p)
     p.add_argument("--rate", type=positive_float, metavar="HZ", help="physics step rate (default: [run] rate_hz)")
     p.add_argument("--seed", type=int, metavar="N", help="seed of the gust model (default: [disturbance.gust] seed)")
@@ -44,6 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--truth", type=Path, metavar="PATH",
                    help="write the true state, applied command and disturbance per step (CSV)")
     p.add_argument("--tlog", type=Path, metavar="PATH", help="write all MAVLink traffic of the autopilot link")
+    add_signing_flags(p)
     add_view_flags(p)
     return p
 
@@ -58,7 +82,32 @@ def main(argv: list[str] | None = None) -> int:
 
         gust = dataclasses.replace(mission.disturbance.gust, seed=args.seed)
         mission = dataclasses.replace(mission, disturbance=dataclasses.replace(mission.disturbance, gust=gust))
+    rover = args.personality == "ardupilot-rover"
+    if args.lockstep is None:
+        args.lockstep = not rover
+    if args.lockstep and rover:
+        print("asv-sitl: --lockstep: the ardupilot-rover personality runs in real time only", file=sys.stderr)
+        return EXIT_USAGE
+    params: dict[str, float] = {}
+    try:
+        for text in args.param:
+            if not rover:
+                raise ValueError("only the ardupilot-rover personality has parameters")
+            name, value = parse_param(text)
+            params[name] = value
+    except ValueError as exc:
+        print(f"asv-sitl: --param: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        passphrase, key_file = signing_args(args)
+        key = signing_key(passphrase, key_file) if (passphrase or key_file) else None
+    except (SigningError, ValueError) as exc:
+        print(f"asv-sitl: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     rate = args.rate or mission.run.rate_hz
+    if rover and rate > 50.0:
+        print(f"asv-sitl: --rate: Rover's main loop runs at 50 Hz; got {rate:g}", file=sys.stderr)
+        return EXIT_USAGE
     cfg = VehicleConfig(
         rate_hz=rate, lockstep=args.lockstep, speedup=args.speedup, command_timeout_s=args.command_timeout,
         exit_on_disarm=args.exit_on_disarm, duration_s=args.duration,
@@ -73,6 +122,9 @@ def main(argv: list[str] | None = None) -> int:
         gcs = VehicleLink(args.gcs) if args.gcs else None
         if gcs is not None:
             links.append(gcs)
+        if key is not None:
+            for link in links:
+                link.enable_signing(key)
     except (LinkError, OSError) as exc:
         print(f"asv-sitl: {exc}", file=sys.stderr)
         for c in (tlog, truth, *links):
@@ -81,7 +133,12 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
 
     view = open_view(args, mission, "vehicle", "-sitl")
-    vehicle = Vehicle(mission, cfg, ap, gcs, truth, log=lambda s: print(s, flush=True), view=view)
+    vehicle: Vehicle
+    if rover:
+        vehicle = RoverVehicle(mission, cfg, ap, gcs, truth, log=lambda s: print(s, flush=True), view=view,
+                               params=params)
+    else:
+        vehicle = Vehicle(mission, cfg, ap, gcs, truth, log=lambda s: print(s, flush=True), view=view)
     interrupted = {"sig": 0}
 
     def stop(signum: int, _frame: FrameType | None) -> None:

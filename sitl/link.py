@@ -2,7 +2,9 @@
 
 One :class:`VehicleLink` per connection (to the autopilot; to a ground
 station). It turns datagrams into plain inbound records (:class:`ControlsIn`,
-:class:`CommandIn`, :class:`HeartbeatIn`) and the vehicle's state into
+:class:`CommandIn`, :class:`HeartbeatIn`; for the ardupilot-rover
+personality :class:`RcOverrideIn`, :class:`ManualControlIn`,
+:class:`VelocityTargetIn`, :class:`SetModeIn`) and the vehicle's state into
 outbound messages, and writes every packet both ways to a .tlog when given
 one. Malformed, truncated or non-finite input is counted and dropped, never
 raised: a stray datagram must not stop the boat.
@@ -43,7 +45,14 @@ MSG_ID = {
     "SYS_STATUS": mavlink2.MAVLINK_MSG_ID_SYS_STATUS,
     "ODOMETRY": mavlink2.MAVLINK_MSG_ID_ODOMETRY,
     "HEARTBEAT": mavlink2.MAVLINK_MSG_ID_HEARTBEAT,
+    "GPS_GLOBAL_ORIGIN": mavlink2.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN,
+    "HOME_POSITION": mavlink2.MAVLINK_MSG_ID_HOME_POSITION,
 }
+MAV_CMD_DO_SET_MODE = mavlink2.MAV_CMD_DO_SET_MODE
+MAV_CMD_REQUEST_MESSAGE = mavlink2.MAV_CMD_REQUEST_MESSAGE
+MAV_RESULT_FAILED = mavlink2.MAV_RESULT_FAILED
+MAV_AUTOPILOT_GENERIC = mavlink2.MAV_AUTOPILOT_GENERIC
+MAV_AUTOPILOT_ARDUPILOTMEGA = mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA
 
 
 class ControlsIn(NamedTuple):
@@ -69,7 +78,42 @@ class HeartbeatIn(NamedTuple):
     mav_type: int
 
 
-Inbound = ControlsIn | CommandIn | HeartbeatIn
+class RcOverrideIn(NamedTuple):
+    """RC_CHANNELS_OVERRIDE: chan1..chan8 raw values (65535 = leave alone, 0 = release)."""
+
+    channels: tuple[int, ...]
+    source_system: int
+
+
+class ManualControlIn(NamedTuple):
+    """MANUAL_CONTROL: x, y, z, r in [-1000, 1000] (Rover: y steering, z throttle)."""
+
+    x: int
+    y: int
+    z: int
+    r: int
+    source_system: int
+
+
+class VelocityTargetIn(NamedTuple):
+    """SET_POSITION_TARGET_LOCAL_NED as Rover reads it: type_mask, frame, velocity [m/s], yaw rate [rad/s]."""
+
+    type_mask: int
+    frame: int
+    vx: float
+    vy: float
+    yaw_rate: float
+    source_system: int
+
+
+class SetModeIn(NamedTuple):
+    """SET_MODE (#11): custom_mode."""
+
+    custom_mode: int
+    source_system: int
+
+
+Inbound = ControlsIn | CommandIn | HeartbeatIn | RcOverrideIn | ManualControlIn | VelocityTargetIn | SetModeIn
 
 
 class VehicleLink(Endpoint):
@@ -100,16 +144,45 @@ class VehicleLink(Endpoint):
             return CommandIn(int(msg.command), params, msg.get_srcSystem(), msg.get_srcComponent())
         if mtype == "HEARTBEAT":
             return HeartbeatIn(msg.get_srcSystem(), msg.get_srcComponent(), int(msg.type))
+        if mtype == "RC_CHANNELS_OVERRIDE":
+            if msg.target_system != self.sysid:
+                return None
+            chans = (msg.chan1_raw, msg.chan2_raw, msg.chan3_raw, msg.chan4_raw,
+                     msg.chan5_raw, msg.chan6_raw, msg.chan7_raw, msg.chan8_raw)
+            return RcOverrideIn(tuple(int(c) for c in chans), msg.get_srcSystem())
+        if mtype == "MANUAL_CONTROL":
+            if msg.target != self.sysid:
+                return None
+            return ManualControlIn(int(msg.x), int(msg.y), int(msg.z), int(msg.r), msg.get_srcSystem())
+        if mtype == "SET_POSITION_TARGET_LOCAL_NED":
+            if msg.target_system != self.sysid:
+                return None
+            if not all(math.isfinite(v) for v in (msg.vx, msg.vy, msg.yaw_rate)):
+                self.rejected += 1
+                return None
+            return VelocityTargetIn(int(msg.type_mask), int(msg.coordinate_frame), msg.vx, msg.vy, msg.yaw_rate,
+                                    msg.get_srcSystem())
+        if mtype == "SET_MODE":
+            if msg.target_system != self.sysid:
+                return None
+            return SetModeIn(int(msg.custom_mode), msg.get_srcSystem())
         return None
 
     # --------------------------------------------------------------- outbound
 
-    def send_heartbeat(self, armed: bool) -> None:
+    def send_heartbeat(self, armed: bool, custom_mode: int = 0, autopilot: int = MAV_AUTOPILOT_GENERIC) -> None:
         base = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink2.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
         state = mavlink2.MAV_STATE_ACTIVE if armed else mavlink2.MAV_STATE_STANDBY
-        self.send(self.mav.heartbeat_encode(
-            mavlink2.MAV_TYPE_SURFACE_BOAT, mavlink2.MAV_AUTOPILOT_GENERIC, base, 0, state,
-        ))
+        self.send(self.mav.heartbeat_encode(mavlink2.MAV_TYPE_SURFACE_BOAT, autopilot, base, custom_mode, state))
+
+    def send_origin(self, kind: str, lat_deg: float, lon_deg: float, alt_m: float) -> None:
+        """GPS_GLOBAL_ORIGIN (kind "ekf") or HOME_POSITION (kind "home"): degE7, mm."""
+        lat, lon, alt = round(lat_deg * 1e7), round(lon_deg * 1e7), round(alt_m * 1000)
+        if kind == "ekf":
+            self.send(self.mav.gps_global_origin_encode(lat, lon, alt, 0))
+        else:
+            self.send(self.mav.home_position_encode(lat, lon, alt, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
+                                                    0.0, 0.0, 0.0, 0))
 
     def send_odometry(self, time_usec: int, x: float, y: float, psi: float, u: float, v: float, r: float) -> None:
         """ODOMETRY: NED position [m], attitude from yaw, body velocities [m/s], yaw rate [rad/s]."""

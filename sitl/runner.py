@@ -121,12 +121,28 @@ class Vehicle:
         self.cmd_armed = False
         self.last_cmd_wall = -math.inf
         self.timed_out = False
-        self.streams = {id(autopilot): _Streams({})}
-        if gcs is not None:
-            self.streams[id(gcs)] = _Streams(dict(GCS_DEFAULT_INTERVALS))
+        self.streams = {id(link): _Streams(dict(self._default_intervals(link))) for link in self.links}
         self.next_heartbeat = -math.inf
         self.next_due = -math.inf  # the earliest wall time a heartbeat or stream is due
         self.stop_requested = False
+
+    # ------------------------------------------------------------ personality hooks
+
+    min_interval_s = 0.001  # the fastest a stream may be asked for [s]
+
+    def _default_intervals(self, link: VehicleLink) -> dict[str, float]:
+        """The streams a link gets before anyone asks (name -> interval [s])."""
+        return dict(GCS_DEFAULT_INTERVALS) if link is self.gcs else {}
+
+    def _send_heartbeat(self, link: VehicleLink) -> None:
+        link.send_heartbeat(self.armed)
+
+    def _watchdog(self, now: float) -> None:
+        """Real time, before each step: the command timeout."""
+        stale = now - self.last_cmd_wall > self.cfg.command_timeout_s
+        if stale and self.armed and not self.timed_out:
+            self.timed_out = True
+            self._event(f"no command for {self.cfg.command_timeout_s:g} s: zero thrust")
 
     # ------------------------------------------------------------ the boat
 
@@ -199,7 +215,7 @@ class Vehicle:
                     self.last_cmd_wall = now  # the command timeout counts from arming
                 self._event("armed" if arm else "disarmed")
             link.send_ack(c.command, MAV_RESULT_ACCEPTED, c.source_system, c.source_component)
-            link.send_heartbeat(self.armed)
+            self._send_heartbeat(link)
         elif c.command == MAV_CMD_SET_MESSAGE_INTERVAL:
             name = _name_of(c.params[0])
             interval_us = c.params[1]
@@ -210,13 +226,13 @@ class Vehicle:
             if interval_us < 0:
                 streams.interval.pop(name, None)
             elif interval_us == 0:
-                default = GCS_DEFAULT_INTERVALS.get(name) if link is self.gcs else None
+                default = self._default_intervals(link).get(name)
                 if default is None:
                     streams.interval.pop(name, None)
                 else:
                     streams.interval[name] = default
             else:
-                streams.interval[name] = max(interval_us * 1e-6, 0.001)
+                streams.interval[name] = max(interval_us * 1e-6, self.min_interval_s)
             streams.due[name] = now
             self.next_due = now  # the loops look at the new interval at once
             link.send_ack(c.command, MAV_RESULT_ACCEPTED, c.source_system, c.source_component)
@@ -248,13 +264,16 @@ class Vehicle:
         elif name == "ODOMETRY":
             link.send_odometry(self.time_usec, s.x, s.y, s.psi, s.u, s.v, s.r)
         elif name == "HEARTBEAT":
-            link.send_heartbeat(self.armed)
+            self._send_heartbeat(link)
+        elif name in ("GPS_GLOBAL_ORIGIN", "HOME_POSITION"):
+            o = self.mission.origin
+            link.send_origin("ekf" if name == "GPS_GLOBAL_ORIGIN" else "home", o.lat, o.lon, o.alt)
 
     def _periodic(self, now: float) -> None:
         """Send the heartbeats and streams due by now; set self.next_due."""
         if now >= self.next_heartbeat:
             for link in self.links:
-                link.send_heartbeat(self.armed)
+                self._send_heartbeat(link)
             self.next_heartbeat = now + HEARTBEAT_S
         nxt = self.next_heartbeat
         for link in self.links:
@@ -342,10 +361,7 @@ class Vehicle:
         while not self._done():
             _, now = self._poll(min(next_step, self.next_due) - now, clock)
             if now >= next_step:
-                stale = now - self.last_cmd_wall > self.cfg.command_timeout_s
-                if stale and self.armed and not self.timed_out:
-                    self.timed_out = True
-                    self._event(f"no command for {self.cfg.command_timeout_s:g} s: zero thrust")
+                self._watchdog(now)
                 self._step(now)
                 next_step += period
                 if now > next_step + period:  # fell behind by more than a step: do not try to catch up

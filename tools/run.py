@@ -190,6 +190,8 @@ def main(argv: list[str] | None = None) -> int:
     mission = load_for_cli(args.mission, "asv-run")
     if mission is None:
         return EXIT_USAGE
+    if args.lockstep is None:
+        args.lockstep = True
     duration = args.duration or mission.run.duration_s
     out = args.out or Path("asv-runs") / f"{time.strftime('%Y%m%d-%H%M%S')}-{mission.name}"
     try:

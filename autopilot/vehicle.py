@@ -1,0 +1,264 @@
+"""Vehicle profiles: what kind of boat the autopilot is talking to, and how it is commanded.
+
+``--vehicle``:
+
+- ``sitl`` (default): this project's SITL. State from ODOMETRY; output
+  HIL_ACTUATOR_CONTROLS (normalized tau_u, tau_r); lockstep or real time.
+- ``ardupilot-rover``: ArduPilot Rover in boat frame (DESIGN.md §4), in
+  MANUAL mode. State from LOCAL_POSITION_NED (or GLOBAL_POSITION_INT) and
+  ATTITUDE; (tau_u, tau_r) go through the mission's thrust allocation
+  (autopilot/allocation.py) to throttle and steering, sent as
+  RC_CHANNELS_OVERRIDE (ch1 steering, ch3 throttle) or MANUAL_CONTROL.
+- ``ardupilot-rover-guided``: the same boat in GUIDED mode, for boats where
+  direct actuator control is not allowed. LOS guidance and the observer
+  run here; the output is a velocity along the current heading (u_d) and a
+  yaw-rate target (the heading loop's beta1) in SET_POSITION_TARGET_LOCAL_NED
+  (type_mask 1511); the speed and turn-rate loops are the boat's.
+
+This module is pure: the :class:`Output` classes call the link's
+``send_*`` methods (autopilot/link.py) and nothing else.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+from autopilot.allocation import Allocation, allocation_for, pwm
+from autopilot.link import AttitudeIn, GlobalPositionIn, LocalPositionIn, OriginIn, StateIn
+from mission.geodesy import geodetic_to_ned
+from mission.schema import Actuator, Vessel
+from mission.wire import normalize
+
+VEHICLES = ("sitl", "ardupilot-rover", "ardupilot-rover-guided")
+MANUAL, HOLD, GUIDED = 0, 4, 15
+ROVER_MODES = {
+    0: "MANUAL", 1: "ACRO", 3: "STEERING", 4: "HOLD", 5: "LOITER", 6: "FOLLOW", 7: "SIMPLE", 8: "DOCK",
+    9: "CIRCLE", 10: "AUTO", 11: "RTL", 12: "SMART_RTL", 15: "GUIDED",
+}
+ROVER_MAX_STREAM_HZ = 50.0  # Rover's main loop rate caps its streams
+ATTITUDE_MAX_AGE_S = 0.5  # a position newer than the last heading by more than this is not a state
+
+
+def mode_name(custom_mode: int) -> str:
+    return ROVER_MODES.get(custom_mode, f"mode {custom_mode}")
+
+
+@dataclass(frozen=True)
+class Profile:
+    """drive_mode: the custom_mode the autopilot drives in (None: no modes, SITL); hold_mode: the
+    one it hands back in; telemetry "odometry" or "ardupilot"; lockstep: whether it can step in lockstep."""
+
+    name: str
+    drive_mode: int | None
+    hold_mode: int | None
+    telemetry: str
+    lockstep: bool
+
+    @property
+    def vehicle_inner_loops(self) -> bool:
+        return self.drive_mode == GUIDED
+
+
+PROFILES = {
+    "sitl": Profile("sitl", None, None, "odometry", True),
+    "ardupilot-rover": Profile("ardupilot-rover", MANUAL, HOLD, "ardupilot", False),
+    "ardupilot-rover-guided": Profile("ardupilot-rover-guided", GUIDED, HOLD, "ardupilot", False),
+}
+
+
+# --------------------------------------------------------------------- state
+
+
+class StateAssembler:
+    """ArduPilot telemetry -> :class:`StateIn` in the path's NED frame.
+
+    position "local": LOCAL_POSITION_NED, about the boat's EKF origin; when
+    the path's frame has another origin, positions are shifted by the EKF
+    origin's offset (which needs GPS_GLOBAL_ORIGIN). position "global":
+    GLOBAL_POSITION_INT, projected about the path frame's origin.
+
+    origin (the path frame's origin): "mission" ([origin]), "ekf"
+    (GPS_GLOBAL_ORIGIN), or "home" (HOME_POSITION).
+
+    Heading psi and yaw rate r come from ATTITUDE; u, v are the NED velocity
+    rotated into the body frame by psi. A state is produced on each new
+    position, stamped with its time_boot_ms.
+    """
+
+    def __init__(self, position: str, origin: str, mission_origin: tuple[float, float]) -> None:
+        if position not in ("local", "global"):
+            raise ValueError(f"position must be 'local' or 'global', got {position!r}")
+        if origin not in ("mission", "ekf", "home"):
+            raise ValueError(f"origin must be 'mission', 'ekf' or 'home', got {origin!r}")
+        self.position = position
+        self.origin = origin
+        self.origins: dict[str, tuple[float, float]] = {"mission": mission_origin}
+        self.attitude: AttitudeIn | None = None
+        self.offset: tuple[float, float] | None = (0.0, 0.0) if (position, origin) == ("local", "ekf") else None
+
+    def needs(self) -> list[str]:
+        """The messages still missing before a state can be made (by name)."""
+        out = []
+        if self.frame_origin() is None:
+            out.append("GPS_GLOBAL_ORIGIN" if self.origin == "ekf" else "HOME_POSITION")
+        if self.position == "local" and self._offset() is None and "ekf" not in self.origins:
+            if "GPS_GLOBAL_ORIGIN" not in out:
+                out.append("GPS_GLOBAL_ORIGIN")
+        return out
+
+    def frame_origin(self) -> tuple[float, float] | None:
+        return self.origins.get(self.origin)
+
+    def _offset(self) -> tuple[float, float] | None:
+        if self.offset is None:
+            frame, ekf = self.frame_origin(), self.origins.get("ekf")
+            if frame is not None and ekf is not None:
+                self.offset = geodetic_to_ned(ekf[0], ekf[1], frame[0], frame[1])
+        return self.offset
+
+    def feed(self, rec: object) -> StateIn | None:
+        if isinstance(rec, AttitudeIn):
+            self.attitude = rec
+            return None
+        if isinstance(rec, OriginIn):
+            if rec.kind not in self.origins:  # the first one counts: an origin must not jump mid-run
+                self.origins[rec.kind] = (rec.lat, rec.lon)
+            return None
+        if isinstance(rec, LocalPositionIn) and self.position == "local":
+            off = self._offset()
+            if off is None:
+                return None
+            x, y = rec.x + off[0], rec.y + off[1]
+        elif isinstance(rec, GlobalPositionIn) and self.position == "global":
+            frame = self.frame_origin()
+            if frame is None:
+                return None
+            x, y = geodetic_to_ned(rec.lat, rec.lon, frame[0], frame[1])
+        else:
+            return None
+        att = self.attitude
+        if att is None or abs(rec.time_usec - att.time_usec) > ATTITUDE_MAX_AGE_S * 1e6:
+            return None
+        psi = att.yaw
+        c, s = math.cos(psi), math.sin(psi)
+        u, v = c * rec.vn + s * rec.ve, -s * rec.vn + c * rec.ve
+        return StateIn(rec.time_usec, x, y, psi, u, v, att.yawspeed)
+
+
+# --------------------------------------------------------------------- outputs
+
+
+class OutputLink(Protocol):
+    def send_controls(self, time_usec: int, surge: float, yaw: float, armed: bool, lockstep: bool) -> None: ...
+    def send_rc_override(self, steering_pwm: int, throttle_pwm: int) -> None: ...
+    def send_rc_release(self) -> None: ...
+    def send_manual_control(self, steering: float, throttle: float) -> None: ...
+    def send_velocity_yaw_rate(self, time_usec: int, vn: float, ve: float, yaw_rate: float) -> None: ...
+
+
+class Output:
+    """Turns one tick's (tau_u, tau_r) into the vehicle's command; returns what was applied [N, N m]."""
+
+    def send(self, link: OutputLink, s: StateIn, tau_u: float, tau_r: float, beta1: float,
+             overspeed: bool = False) -> tuple[float, float]:
+        """overspeed: above the speed limit, so no forward thrust (autopilot/safety.py)."""
+        raise NotImplementedError
+
+    def zero(self, link: OutputLink, time_usec: int, armed: bool = True) -> None:
+        """No thrust, no turn: sent while the state is stale and at the end."""
+        raise NotImplementedError
+
+    def release(self, link: OutputLink) -> None:
+        """Hand the outputs back (ArduPilot: RC channels to the receiver); the default sends nothing."""
+
+
+class HilOutput(Output):
+    """SITL: HIL_ACTUATOR_CONTROLS, controls = tau / tau_max in [-1, 1]."""
+
+    def __init__(self, vessel: Vessel, lockstep: bool) -> None:
+        self.vessel = vessel
+        self.lockstep = lockstep
+
+    def send(self, link: OutputLink, s: StateIn, tau_u: float, tau_r: float, beta1: float,
+             overspeed: bool = False) -> tuple[float, float]:
+        v = self.vessel
+        if overspeed:
+            tau_u = min(tau_u, 0.0)
+        su, sr = normalize(tau_u, v.tau_u_max), normalize(tau_r, v.tau_r_max)
+        link.send_controls(s.time_usec, su, sr, True, self.lockstep)
+        return su * v.tau_u_max, sr * v.tau_r_max
+
+    def zero(self, link: OutputLink, time_usec: int, armed: bool = True) -> None:
+        link.send_controls(time_usec, 0.0, 0.0, armed, self.lockstep)
+
+
+class ManualOutput(Output):
+    """ArduPilot MANUAL: thrust allocation, then RC_CHANNELS_OVERRIDE (PWM) or MANUAL_CONTROL."""
+
+    def __init__(self, actuator: Actuator, command: str = "rc") -> None:
+        if command not in ("rc", "manual-control"):
+            raise ValueError(f"command must be 'rc' or 'manual-control', got {command!r}")
+        self.actuator = actuator
+        self.allocation: Allocation = allocation_for(actuator)
+        self.command = command
+        self.last = (0.0, 0.0)  # (throttle, steering) of the last send, in [-1, 1]
+
+    def _write(self, link: OutputLink, throttle: float, steering: float) -> None:
+        self.last = (throttle, steering)
+        if self.command == "rc":
+            link.send_rc_override(pwm(self.actuator.steering, steering), pwm(self.actuator.throttle, throttle))
+        else:
+            link.send_manual_control(steering, throttle)
+
+    def send(self, link: OutputLink, s: StateIn, tau_u: float, tau_r: float, beta1: float,
+             overspeed: bool = False) -> tuple[float, float]:
+        if overspeed:
+            tau_u = min(tau_u, 0.0)
+        throttle, steering = self.allocation(tau_u, tau_r)
+        self._write(link, throttle, steering)
+        return self.allocation.forces(throttle, steering)
+
+    def zero(self, link: OutputLink, time_usec: int, armed: bool = True) -> None:
+        self._write(link, 0.0, 0.0)
+
+    def release(self, link: OutputLink) -> None:
+        if self.command == "rc":
+            link.send_rc_release()
+
+
+class GuidedOutput(Output):
+    """ArduPilot GUIDED: velocity u_d along the current heading and yaw rate beta1 (type_mask 1511).
+
+    The yaw-rate target is clipped to +/- max_yaw_rate [rad/s]. The boat's own
+    speed loop knows nothing of the hull's coupling m22 v r in (2), which at
+    high yaw rate brakes the boat; slowed, the sideslip angle atan2(v, u) in
+    the LOS law grows and asks for still more yaw rate. Measured against the
+    ardupilot-rover personality on the paper's path: unclipped, beta1 reached
+    17 rad/s and the boat spun out of the first bend; the paper's own
+    controller in MANUAL never needs more than 0.92 rad/s there.
+    """
+
+    def __init__(self, u_d: float, max_yaw_rate: float = 1.0) -> None:
+        self.u_d = u_d
+        self.max_yaw_rate = max_yaw_rate
+
+    def send(self, link: OutputLink, s: StateIn, tau_u: float, tau_r: float, beta1: float,
+             overspeed: bool = False) -> tuple[float, float]:
+        speed = 0.0 if overspeed else self.u_d
+        rate = max(-self.max_yaw_rate, min(self.max_yaw_rate, beta1))
+        link.send_velocity_yaw_rate(s.time_usec, speed * math.cos(s.psi), speed * math.sin(s.psi), rate)
+        return 0.0, 0.0
+
+    def zero(self, link: OutputLink, time_usec: int, armed: bool = True) -> None:
+        link.send_velocity_yaw_rate(time_usec, 0.0, 0.0, 0.0)
+
+
+def output_for(profile: Profile, vessel: Vessel, actuator: Actuator, u_d: float, lockstep: bool,
+               command: str = "rc", max_yaw_rate: float = 1.0) -> Output:
+    if profile.drive_mode is None:
+        return HilOutput(vessel, lockstep)
+    if profile.drive_mode == GUIDED:
+        return GuidedOutput(u_d, max_yaw_rate)
+    return ManualOutput(actuator, command)

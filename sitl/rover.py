@@ -1,0 +1,334 @@
+"""SITL personality ``ardupilot-rover``: the simulated boat behaves as ArduPilot Rover documents.
+
+What it does (DESIGN.md §4; ArduPilot Rover's documentation), and no more:
+
+- HEARTBEAT: MAV_TYPE_SURFACE_BOAT, autopilot ARDUPILOTMEGA, custom_mode the
+  Rover mode number (MANUAL 0, HOLD 4, GUIDED 15; it boots in HOLD), armed
+  bit in base_mode.
+- Modes by MAV_CMD_DO_SET_MODE (param2) or SET_MODE; arming by
+  MAV_CMD_COMPONENT_ARM_DISARM; each answered by COMMAND_ACK.
+- Streams: LOCAL_POSITION_NED, ATTITUDE, GLOBAL_POSITION_INT and SYS_STATUS
+  at 1 Hz on every link until MAV_CMD_SET_MESSAGE_INTERVAL asks otherwise;
+  no faster than the 50 Hz main loop. GPS_GLOBAL_ORIGIN and HOME_POSITION on
+  MAV_CMD_REQUEST_MESSAGE (both are the mission's [origin]). No ODOMETRY.
+- MANUAL: throttle and steering from the RC channels (ch3, ch1), which are
+  neutral (no transmitter) unless overridden. RC_CHANNELS_OVERRIDE and
+  MANUAL_CONTROL (y steering, z throttle, -1000..1000) count only from
+  SYSID_MYGCS, and an override lapses RC_OVERRIDE_TIME seconds after the
+  last one. Overrides are taken in any mode (as ArduPilot does) but only
+  MANUAL drives from them.
+- GUIDED: SET_POSITION_TARGET_LOCAL_NED with velocity + yaw rate
+  (type_mask 1511): the target speed is the velocity's component along
+  the heading, as Rover computes it; simple speed and turn-rate loops
+  (:class:`InnerLoops`) make throttle and steering. A target older than
+  3 s stops the boat, as Rover's guided mode does.
+- HOLD: throttle and steering zero (a boat in Rover's HOLD stops its motors).
+- Output: throttle slew-limited (MOT_SLEWRATE, the mission's [actuator]
+  slew_per_s); then, for a skid-steer [actuator], Rover's mixer
+  left = thr + str, right = thr - str, rescaled when |thr| + |str| > 1
+  (MOT_STR_THR_MIX 0.5: proportionally); the thrusters' curves give the
+  forces. For a "scale" [actuator], throttle and steering scale to tau_u,
+  tau_r directly.
+- GCS failsafe: with FS_GCS_ENABLE, once a heartbeat from SYSID_MYGCS has
+  been seen, none for FS_GCS_TIMEOUT seconds while armed -> HOLD.
+
+Timers (RC_OVERRIDE_TIME, the GUIDED timeout, FS_GCS_TIMEOUT) count in
+vehicle time, so they scale with --speedup. Real time only: ArduPilot has no
+lockstep with its ground station.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from mission.flags import ViewSink
+from mission.record import Record
+from mission.schema import Actuator, Mission, RcChannel
+from sitl.link import (
+    MAV_AUTOPILOT_ARDUPILOTMEGA,
+    MAV_CMD_COMPONENT_ARM_DISARM,
+    MAV_CMD_DO_SET_MODE,
+    MAV_RESULT_ACCEPTED,
+    MAV_RESULT_FAILED,
+    CommandIn,
+    ControlsIn,
+    HeartbeatIn,
+    ManualControlIn,
+    RcOverrideIn,
+    SetModeIn,
+    VehicleLink,
+    VelocityTargetIn,
+)
+from sitl.runner import Vehicle, VehicleConfig
+
+MANUAL, HOLD, GUIDED = 0, 4, 15
+MODE_NAMES = {0: "MANUAL", 4: "HOLD", 15: "GUIDED"}
+STREAMS_DEFAULT_S = 1.0  # Rover's streams default to 1 Hz
+MAIN_LOOP_HZ = 50.0
+GUIDED_TIMEOUT_S = 3.0
+TYPE_MASK_VELOCITY_YAW_RATE = 1511
+RC_IGNORE, RC_RELEASE = 65535, 0
+PARAM_DEFAULTS = {
+    "SYSID_MYGCS": 255.0,
+    "RC_OVERRIDE_TIME": 3.0,  # [s]
+    "FS_GCS_ENABLE": 1.0,  # ArduPilot ships 0; this SITL runs as a boat should be set up (docs/real-boat.md)
+    "FS_GCS_TIMEOUT": 5.0,  # [s]
+}
+
+
+def parse_param(text: str) -> tuple[str, float]:
+    """NAME=VALUE for --param; ValueError naming the problem."""
+    name, sep, value = text.partition("=")
+    name = name.strip().upper()
+    if not sep or name not in PARAM_DEFAULTS:
+        raise ValueError(f"expected NAME=VALUE with NAME one of {', '.join(PARAM_DEFAULTS)}, got {text!r}")
+    try:
+        x = float(value)
+    except ValueError:
+        raise ValueError(f"{name}: not a number: {value!r}") from None
+    if not math.isfinite(x) or x < 0:
+        raise ValueError(f"{name}: must be a finite number >= 0, got {value!r}")
+    if name == "SYSID_MYGCS" and not (1 <= x <= 255 and x == int(x)):
+        raise ValueError(f"SYSID_MYGCS: must be an integer in 1..255, got {value!r}")
+    return name, x
+
+
+def rc_to_unit(channel: RcChannel, pulse: int) -> float:
+    """A PWM width [us] -> [-1, 1] about trim, as Rover's RC input (mirrored if reversed)."""
+    if pulse >= channel.trim:
+        x = (pulse - channel.trim) / (channel.max - channel.trim)
+    else:
+        x = (pulse - channel.trim) / (channel.trim - channel.min)
+    x = max(-1.0, min(1.0, x))
+    return -x if channel.reversed else x
+
+
+def skid_steer_mix(throttle: float, steering: float) -> tuple[float, float]:
+    """Rover's skid-steer mixer (MOT_STR_THR_MIX 0.5): (left, right) in [-1, 1], rescaled when saturated."""
+    sat = abs(throttle) + abs(steering)
+    if sat > 1.0:
+        steering /= sat
+        throttle = math.copysign(1.0 - abs(steering), throttle)
+    return throttle + steering, throttle - steering
+
+
+def thrust(actuator: Actuator, c: float) -> float:
+    """One thruster's thrust [N] for its command c in [-1, 1]: the plant's own curve."""
+    c = max(-1.0, min(1.0, c))
+    if c >= 0.0:
+        return actuator.forward_max_N * c**actuator.exponent
+    return -actuator.reverse_max_N * (-c) ** actuator.exponent
+
+
+def forces(actuator: Actuator, throttle: float, steering: float) -> tuple[float, float]:
+    """What the boat's outputs make of (throttle, steering): (tau_u [N], tau_r [N m])."""
+    if actuator.kind == "skid-steer":
+        left, right = skid_steer_mix(throttle, steering)
+        t_l, t_r = thrust(actuator, left), thrust(actuator, right)
+        return t_l + t_r, actuator.half_beam_m * (t_l - t_r)
+    assert actuator.tau_u_full_N is not None and actuator.tau_r_full_Nm is not None
+    throttle, steering = max(-1.0, min(1.0, throttle)), max(-1.0, min(1.0, steering))
+    return throttle * actuator.tau_u_full_N, steering * actuator.tau_r_full_Nm
+
+
+@dataclass
+class InnerLoops:
+    """GUIDED's speed and turn-rate loops: feed-forward plus PI, outputs in [-1, 1].
+
+    throttle = ff_u * speed + kp_u e_u + ki_u int(e_u); steering = ff_r * rate +
+    kp_r e_r + ki_r int(e_r); the integrators stop while an output saturates.
+    Rover's are ATC_SPEED_* and ATC_STR_RAT_*; these gains suit the mission's
+    vessel ([vessel], [actuator]) and are set from it (:meth:`for_mission`).
+    """
+
+    ff_u: float
+    kp_u: float
+    ki_u: float
+    ff_r: float
+    kp_r: float
+    ki_r: float
+    i_u: float = 0.0
+    i_r: float = 0.0
+
+    @classmethod
+    def for_mission(cls, mission: Mission) -> InnerLoops:
+        v = mission.vessel
+        u_full, r_full = forces(mission.actuator, 1.0, 0.0)[0], forces(mission.actuator, 0.0, 1.0)[1]
+        # feed-forward: the damping at the target; P: 4 m11 N per m/s and 20 m33 N m per rad/s of error
+        # (closed-loop bandwidths about 4 and 20 rad/s, well inside the 50 Hz loop)
+        return cls(ff_u=v.d11 / u_full, kp_u=4.0 * v.m11 / u_full, ki_u=2.0 * v.m11 / u_full,
+                   ff_r=v.d33 / r_full, kp_r=20.0 * v.m33 / r_full, ki_r=20.0 * v.m33 / r_full)
+
+    def reset(self) -> None:
+        self.i_u = self.i_r = 0.0
+
+    def step(self, speed: float, rate: float, u: float, r: float, dt: float) -> tuple[float, float]:
+        e_u, e_r = speed - u, rate - r
+        thr = self.ff_u * speed + self.kp_u * e_u + self.ki_u * self.i_u
+        strg = self.ff_r * rate + self.kp_r * e_r + self.ki_r * self.i_r
+        if abs(thr) < 1.0:
+            self.i_u += e_u * dt
+        if abs(strg) < 1.0:
+            self.i_r += e_r * dt
+        return max(-1.0, min(1.0, thr)), max(-1.0, min(1.0, strg))
+
+
+class RoverVehicle(Vehicle):
+    """The boat with ArduPilot Rover's face (see the module docstring)."""
+
+    def __init__(
+        self,
+        mission: Mission,
+        cfg: VehicleConfig,
+        autopilot: VehicleLink,
+        gcs: VehicleLink | None = None,
+        truth: Record | None = None,
+        log: Callable[[str], None] = print,
+        clock: Callable[[], float] | None = None,
+        view: ViewSink | None = None,
+        params: dict[str, float] | None = None,
+    ) -> None:
+        if cfg.lockstep:
+            raise ValueError("the ardupilot-rover personality runs in real time only")
+        self.params = {**PARAM_DEFAULTS, **(params or {})}
+        self.min_interval_s = 1.0 / (MAIN_LOOP_HZ * cfg.speedup)
+        kwargs = {} if clock is None else {"clock": clock}
+        super().__init__(mission, cfg, autopilot, gcs, truth, log, view=view, **kwargs)
+        self.mode = HOLD
+        self.actuator = mission.actuator
+        self.rc = {1: 0, 3: 0}  # overridden PWM of ch1 (steering), ch3 (throttle); 0 = not overridden
+        self.rc_t = -math.inf  # vehicle time of the last accepted override [s]
+        self.guided = (0.0, 0.0)  # target speed [m/s], turn rate [rad/s]
+        self.guided_t = -math.inf
+        self.inner = InnerLoops.for_mission(mission)
+        self.throttle_out = 0.0  # after the slew limit
+        self.gcs_seen_t: float | None = None  # vehicle time of the last heartbeat from SYSID_MYGCS
+        self.ignored: dict[int, int] = {}  # overrides dropped, by sender sysid
+        self.override_lapsed = True
+
+    @property
+    def t(self) -> float:
+        return self.k * self.dt
+
+    # ------------------------------------------------------------ the face
+
+    def _default_intervals(self, link: VehicleLink) -> dict[str, float]:
+        s = STREAMS_DEFAULT_S / self.cfg.speedup
+        return {"LOCAL_POSITION_NED": s, "ATTITUDE": s, "GLOBAL_POSITION_INT": s, "SYS_STATUS": s}
+
+    def _send_heartbeat(self, link: VehicleLink) -> None:
+        link.send_heartbeat(self.armed, self.mode, MAV_AUTOPILOT_ARDUPILOTMEGA)
+
+    def _send_state(self) -> None:
+        """No ODOMETRY: the streams due now go out with the new state."""
+        self._periodic(self.clock())
+
+    def _set_mode(self, mode: int, why: str) -> bool:
+        if mode not in MODE_NAMES:
+            return False
+        if mode != self.mode:
+            self.mode = mode
+            self.inner.reset()
+            self._event(f"mode {MODE_NAMES[mode]} ({why})")
+            for link in self.links:
+                self._send_heartbeat(link)
+        return True
+
+    def _handle(self, link: VehicleLink, rec: object, now: float) -> bool:
+        mygcs = int(self.params["SYSID_MYGCS"])
+        if isinstance(rec, (RcOverrideIn, ManualControlIn)):
+            if rec.source_system != mygcs:
+                n = self.ignored.get(rec.source_system, 0)
+                self.ignored[rec.source_system] = n + 1
+                if n == 0:
+                    self._event(f"RC override from sysid {rec.source_system} ignored (SYSID_MYGCS {mygcs})")
+                return False
+            self._override(rec)
+        elif isinstance(rec, VelocityTargetIn):
+            if self.mode == GUIDED and rec.type_mask == TYPE_MASK_VELOCITY_YAW_RATE:
+                c, s = math.cos(self.sim.state.psi), math.sin(self.sim.state.psi)
+                self.guided = (c * rec.vx + s * rec.vy, rec.yaw_rate)  # the speed along the heading
+                self.guided_t = self.t
+        elif isinstance(rec, SetModeIn):
+            self._set_mode(rec.custom_mode, f"SET_MODE from sysid {rec.source_system}")
+        elif isinstance(rec, HeartbeatIn):
+            if rec.source_system == mygcs:
+                self.gcs_seen_t = self.t
+        elif isinstance(rec, ControlsIn):
+            return False  # HIL_ACTUATOR_CONTROLS means nothing to ArduPilot
+        elif isinstance(rec, CommandIn):
+            if rec.command == MAV_CMD_DO_SET_MODE:
+                ok = self._set_mode(int(rec.params[1]), f"command from sysid {rec.source_system}")
+                link.send_ack(rec.command, MAV_RESULT_ACCEPTED if ok else MAV_RESULT_FAILED,
+                              rec.source_system, rec.source_component)
+                return False
+            if rec.command == MAV_CMD_COMPONENT_ARM_DISARM:
+                self.throttle_out = 0.0
+            return super()._handle(link, rec, now)
+        return False
+
+    def _override(self, rec: RcOverrideIn | ManualControlIn) -> None:
+        if isinstance(rec, RcOverrideIn):
+            for ch in (1, 3):
+                value = rec.channels[ch - 1]
+                if value == RC_IGNORE:
+                    continue
+                self.rc[ch] = 0 if value == RC_RELEASE else value
+        else:  # MANUAL_CONTROL: y steering, z throttle, mapped onto the channels' ranges
+            self.rc[1] = _unit_to_pwm(self.actuator.steering, rec.y / 1000.0)
+            self.rc[3] = _unit_to_pwm(self.actuator.throttle, rec.z / 1000.0)
+        self.rc_t = self.t
+        if self.override_lapsed and (self.rc[1] or self.rc[3]):
+            self.override_lapsed = False
+
+    # ------------------------------------------------------------ watchdogs
+
+    def _watchdog(self, now: float) -> None:
+        t = self.t
+        if not self.override_lapsed and t - self.rc_t > self.params["RC_OVERRIDE_TIME"]:
+            self.override_lapsed = True
+            self.rc = {1: 0, 3: 0}
+            self._event(f"RC override lapsed after {self.params['RC_OVERRIDE_TIME']:g} s")
+        if self.mode == GUIDED and self.guided != (0.0, 0.0) and t - self.guided_t > GUIDED_TIMEOUT_S:
+            self.guided = (0.0, 0.0)
+            self._event("target not received last 3 s, stopping")
+        if (self.params["FS_GCS_ENABLE"] and self.armed and self.gcs_seen_t is not None
+                and self.mode != HOLD and t - self.gcs_seen_t > self.params["FS_GCS_TIMEOUT"]):
+            self._set_mode(HOLD, f"GCS failsafe: no heartbeat from SYSID_MYGCS for "
+                                 f"{self.params['FS_GCS_TIMEOUT']:g} s")
+
+    # ------------------------------------------------------------ the boat
+
+    def _applied(self, now: float) -> tuple[float, float, bool]:
+        """(tau_u, tau_r, commanded) from the mode, the slew limit and the outputs."""
+        throttle = steering = 0.0
+        commanded = False
+        if self.armed:
+            if self.mode == MANUAL:
+                a = self.actuator
+                if self.rc[3]:
+                    throttle = rc_to_unit(a.throttle, self.rc[3])
+                if self.rc[1]:
+                    steering = rc_to_unit(a.steering, self.rc[1])
+                commanded = bool(self.rc[1] or self.rc[3])
+            elif self.mode == GUIDED:
+                s = self.sim.state
+                speed, rate = self.guided
+                throttle, steering = self.inner.step(speed, rate, s.u, s.r, self.dt)
+                commanded = self.t - self.guided_t <= GUIDED_TIMEOUT_S
+        slew = self.actuator.slew_per_s
+        if slew > 0.0:
+            step = slew * self.dt
+            throttle = max(self.throttle_out - step, min(self.throttle_out + step, throttle))
+        self.throttle_out = throttle
+        tau_u, tau_r = forces(self.actuator, throttle, steering)
+        return tau_u, tau_r, commanded
+
+
+def _unit_to_pwm(channel: RcChannel, x: float) -> int:
+    x = max(-1.0, min(1.0, x))
+    if channel.reversed:
+        x = -x
+    return round(channel.trim + x * ((channel.max - channel.trim) if x >= 0 else (channel.trim - channel.min)))
