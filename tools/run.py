@@ -1,7 +1,10 @@
 """asv-run: the SITL pair as two real OS processes over MAVLink/UDP on loopback.
 
 Starts ``asv-autopilot`` (it listens) and then ``asv-sitl`` (it speaks
-first) with ``python -m``, on a free UDP port of 127.0.0.1. It waits for
+first) with ``python -m``, on a free UDP port of 127.0.0.1. With
+``--vehicle ardupilot-rover`` (or ``ardupilot-rover-guided``) the SITL runs
+its ArduPilot Rover personality and the autopilot the matching profile,
+in real time. It waits for
 both and prints the metrics. These are those of ``asv-sim``, with the
 disturbance errors taken from the vessel's truth, joined on time_usec. In
 real time it adds the autopilot's loop statistics: period_p50, period_p99,
@@ -126,9 +129,13 @@ def pair_metrics(record: Path, truth: Path, stats: dict | None) -> dict[str, flo
     t = {name: tru[:, i] for i, name in enumerate(th)}
     index = {int(us): i for i, us in enumerate(t["time_usec"])}
     rows = [index.get(int(us), -1) for us in r["time_usec"]]
-    if any(i < 0 for i in rows):
-        missing = sum(i < 0 for i in rows)
+    missing = sum(i < 0 for i in rows)
+    if missing > max(1, len(rows) // 100):
         raise ValueError(f"{missing} autopilot ticks have no matching vehicle state in {truth}")
+    if missing:  # the last state, stepped to after the truth's last row was written
+        keep = np.array([i >= 0 for i in rows])
+        r = {name: col[keep] for name, col in r.items()}
+        rows = [i for i in rows if i >= 0]
     d = np.column_stack([t["d_u"][rows], t["d_v"][rows], t["d_r"][rows]])
     d_hat = np.column_stack([r["d_hat_u"], r["d_hat_v"], r["d_hat_r"]])
     heading_err = (r["psi"] - r["psi_d"] + math.pi) % (2 * math.pi) - math.pi
@@ -168,6 +175,9 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Exit codes: 0 done, 1 a process failed, 2 bad mission or flags, 130 interrupted.",
     )
     p.add_argument("mission", type=Path, help="mission file (TOML)")
+    p.add_argument("--vehicle", choices=("sitl", "ardupilot-rover", "ardupilot-rover-guided"), default="sitl",
+                   help="sitl (default), or the ArduPilot Rover profiles against SITL's ardupilot-rover "
+                        "personality (real time only)")
     add_mode_flags(p)
     p.add_argument("--duration", type=positive_float, metavar="S", help="vehicle time [s] (default: [run] duration_s)")
     p.add_argument("--rate", type=positive_float, metavar="HZ",
@@ -190,8 +200,12 @@ def main(argv: list[str] | None = None) -> int:
     mission = load_for_cli(args.mission, "asv-run")
     if mission is None:
         return EXIT_USAGE
+    rover = args.vehicle != "sitl"
     if args.lockstep is None:
-        args.lockstep = True
+        args.lockstep = not rover
+    if args.lockstep and rover:
+        print(f"asv-run: --lockstep: --vehicle {args.vehicle} runs in real time only", file=sys.stderr)
+        return EXIT_USAGE
     duration = args.duration or mission.run.duration_s
     out = args.out or Path("asv-runs") / f"{time.strftime('%Y%m%d-%H%M%S')}-{mission.name}"
     try:
@@ -209,10 +223,14 @@ def main(argv: list[str] | None = None) -> int:
               "--tlog", str(out / "autopilot.tlog"), "--stats-json", str(out / "loop.json")]
     if args.controller:
         ap_cmd += ["--controller", args.controller]
+    if rover:
+        ap_cmd += ["--vehicle", args.vehicle]
     if not args.lockstep:
         ap_cmd += ["--rt-priority", "10"]  # refused without CAP_SYS_NICE: the autopilot warns and goes on
     sitl_cmd = [sys.executable, "-m", "sitl.cli", *common, "--link", f"udpout:127.0.0.1:{port}",
                 "--gcs", args.gcs or "none", "--exit-on-disarm", "--truth", str(out / "truth.csv")]
+    if rover:
+        sitl_cmd += ["--personality", "ardupilot-rover"]
     timeout = args.timeout or 60.0 + (0.0 if args.lockstep else duration / args.speedup)
 
     # the live view: one recording, shared by both processes
@@ -322,6 +340,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"asv-run: cannot compute metrics: {exc}", file=sys.stderr)
         return EXIT_FAILED
     mode_text = "lockstep" if args.lockstep else f"real time x{args.speedup:g}"
+    if rover:
+        mode_text += f", {args.vehicle}"
     print(metrics.format_table(m, f"{mission.name}: pair over MAVLink/UDP, {mode_text}"))
     text = json.dumps(m, indent=2) + "\n"
     (out / "metrics.json").write_text(text)

@@ -1,0 +1,182 @@
+"""The ArduPilot Rover pieces, in process: state assembly, outputs, safety, the personality's mixer and RC."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from autopilot.allocation import allocation_for, pwm
+from autopilot.link import AttitudeIn, GlobalPositionIn, LocalPositionIn, OriginIn, StateIn
+from autopilot.safety import Safety, default_range
+from autopilot.vehicle import GuidedOutput, ManualOutput, StateAssembler
+from mission.geodesy import geodetic_to_ned, ned_to_geodetic
+from mission.load import MissionError, load, loads
+from mission.schema import RcChannel
+from sitl.rover import forces, parse_param, rc_to_unit, skid_steer_mix
+
+ROOT = Path(__file__).resolve().parent.parent
+PAPER = ROOT / "mission" / "examples" / "paper.toml"
+BLUEBOAT = ROOT / "mission" / "examples" / "blueboat.toml"
+
+
+class Recorder:
+    """A link that keeps what was sent."""
+
+    def __init__(self) -> None:
+        self.sent: list[tuple] = []
+
+    def __getattr__(self, name: str):
+        if not name.startswith("send_"):
+            raise AttributeError(name)
+        return lambda *args: self.sent.append((name, *args))
+
+
+# ------------------------------------------------------------------ RC and mixer
+
+
+@given(st.floats(-1, 1), st.booleans())
+def test_pwm_and_rc_input_are_inverse(x: float, reversed_: bool) -> None:
+    ch = RcChannel(1000, 1520, 1900, reversed_)
+    assert rc_to_unit(ch, pwm(ch, x)) == pytest.approx(x, abs=1.5 / 380)
+
+
+def test_pwm_hand_values() -> None:
+    ch = RcChannel(1100, 1500, 1900)
+    assert (pwm(ch, -1.0), pwm(ch, 0.0), pwm(ch, 0.5), pwm(ch, 1.0), pwm(ch, 7.0)) == (1100, 1500, 1700, 1900, 1900)
+    assert pwm(RcChannel(1100, 1500, 1900, True), 1.0) == 1100
+    assert pwm(ch, math.nan) == 1500
+
+
+def test_mixer_rescales_only_beyond_the_diamond() -> None:
+    assert skid_steer_mix(0.3, 0.2) == pytest.approx((0.5, 0.1))
+    left, right = skid_steer_mix(0.8, 0.6)  # |thr| + |str| = 1.4: steering 0.6/1.4, throttle the rest
+    assert (left + right) / 2 == pytest.approx(1 - 0.6 / 1.4) and (left - right) / 2 == pytest.approx(0.6 / 1.4)
+    assert max(abs(left), abs(right)) <= 1.0 + 1e-12
+
+
+@given(st.floats(-150, 150), st.floats(-40, 40))
+def test_the_autopilots_allocation_is_what_the_boat_delivers(tau_u: float, tau_r: float) -> None:
+    """The autopilot's model of the outputs and the SITL plant agree, because |thr| + |str| <= 1."""
+    a = load(BLUEBOAT).actuator
+    alloc = allocation_for(a)
+    thr, strg = alloc(tau_u, tau_r)
+    assert alloc.forces(thr, strg) == pytest.approx(forces(a, thr, strg), abs=1e-9)
+
+
+def test_params_are_checked() -> None:
+    assert parse_param("rc_override_time=1.5") == ("RC_OVERRIDE_TIME", 1.5)
+    for bad, msg in [("FOO=1", "NAME one of"), ("SYSID_MYGCS=300", "1..255"), ("FS_GCS_TIMEOUT=x", "not a number"),
+                     ("RC_OVERRIDE_TIME", "NAME=VALUE"), ("FS_GCS_TIMEOUT=-1", ">= 0")]:
+        with pytest.raises(ValueError, match=msg):
+            parse_param(bad)
+
+
+# ------------------------------------------------------------------ state
+
+
+def test_state_from_local_position_rotates_the_velocity_into_the_body_frame() -> None:
+    sa = StateAssembler("local", "ekf", (46.45, 6.55))
+    assert sa.feed(LocalPositionIn(20_000, 1.0, 2.0, 1.0, 1.0)) is None  # no heading yet
+    sa.feed(AttitudeIn(20_000, math.pi / 4, 0.1))
+    s = sa.feed(LocalPositionIn(40_000, 1.0, 2.0, 1.0, 1.0))
+    assert isinstance(s, StateIn)
+    assert (s.x, s.y, s.psi, s.r, s.time_usec) == (1.0, 2.0, math.pi / 4, 0.1, 40_000)
+    assert s.u == pytest.approx(math.sqrt(2)) and s.v == pytest.approx(0.0, abs=1e-12)
+
+
+def test_a_stale_heading_makes_no_state() -> None:
+    sa = StateAssembler("local", "ekf", (0.0, 0.0))
+    sa.feed(AttitudeIn(0, 0.0, 0.0))
+    assert sa.feed(LocalPositionIn(400_000, 0, 0, 0, 0)) is not None
+    assert sa.feed(LocalPositionIn(600_000, 0, 0, 0, 0)) is None  # heading 0.6 s old
+
+
+def test_local_position_is_moved_into_the_missions_frame() -> None:
+    """EKF origin 100 m north, 50 m east of the mission's origin: positions shift by that much."""
+    lat0, lon0 = 46.45, 6.55
+    ekf = ned_to_geodetic(100.0, 50.0, lat0, lon0)
+    sa = StateAssembler("local", "mission", (lat0, lon0))
+    sa.feed(AttitudeIn(0, 0.0, 0.0))
+    assert sa.feed(LocalPositionIn(0, 1.0, 1.0, 0, 0)) is None
+    assert sa.needs() == ["GPS_GLOBAL_ORIGIN"]
+    sa.feed(OriginIn("ekf", ekf[0], ekf[1], 0.0))
+    s = sa.feed(LocalPositionIn(20_000, 1.0, 1.0, 0, 0))
+    assert s is not None and (s.x, s.y) == pytest.approx((101.0, 51.0), abs=1e-6)
+    sa.feed(OriginIn("ekf", 0.0, 0.0, 0.0))  # a later origin does not move the frame mid-run
+    assert sa.feed(LocalPositionIn(40_000, 1.0, 1.0, 0, 0)).x == pytest.approx(101.0)
+
+
+def test_global_position_about_home() -> None:
+    sa = StateAssembler("global", "home", (0.0, 0.0))
+    sa.feed(AttitudeIn(0, 0.0, 0.0))
+    lat, lon = ned_to_geodetic(-30.0, 12.0, 46.0, 7.0)
+    assert sa.feed(GlobalPositionIn(0, lat, lon, 0, 0)) is None and sa.needs() == ["HOME_POSITION"]
+    sa.feed(OriginIn("home", 46.0, 7.0, 400.0))
+    s = sa.feed(GlobalPositionIn(20_000, lat, lon, 0.5, 0.0))
+    assert s is not None and (s.x, s.y) == pytest.approx(geodetic_to_ned(lat, lon, 46.0, 7.0))
+    assert (s.x, s.y) == pytest.approx((-30.0, 12.0), abs=0.01)
+
+
+# ------------------------------------------------------------------ outputs and safety
+
+
+def test_manual_output_sends_the_allocated_pwm_and_reports_what_it_delivers() -> None:
+    m = load(PAPER)  # scale actuator: 200 N, 150 N m at full
+    out, link = ManualOutput(m.actuator), Recorder()
+    s = StateIn(0, 0, 0, 0, 2, 0, 0)
+    applied = out.send(link, s, 100.0, 75.0, 0.0)
+    assert link.sent[-1] == ("send_rc_override", 1700, 1700)  # ch1 steering 0.5, ch3 throttle 0.5
+    assert applied == pytest.approx((100.0, 75.0))
+    applied = out.send(link, s, 200.0, 120.0, 0.0)  # too much: steering kept, throttle gets the rest
+    assert applied == pytest.approx((40.0, 120.0))
+    assert out.send(link, s, 100.0, 0.0, 0.0, overspeed=True) == (0.0, 0.0)
+    out.release(link)
+    assert link.sent[-1] == ("send_rc_release",)
+    mc, link2 = ManualOutput(m.actuator, "manual-control"), Recorder()
+    mc.send(link2, s, 100.0, -75.0, 0.0)
+    assert link2.sent[-1] == ("send_manual_control", -0.5, 0.5)
+
+
+def test_guided_output_is_velocity_along_the_heading_and_a_bounded_yaw_rate() -> None:
+    out, link = GuidedOutput(2.0, max_yaw_rate=1.0), Recorder()
+    s = StateIn(1000, 0, 0, math.pi / 2, 1.9, 0.3, 0)
+    assert out.send(link, s, 50.0, 0.0, 3.0) == (0.0, 0.0)  # nothing of ours is applied
+    name, usec, vn, ve, rate = link.sent[-1]
+    assert name == "send_velocity_yaw_rate" and usec == 1000
+    assert (vn, ve, rate) == pytest.approx((0.0, 2.0, 1.0), abs=1e-12)
+    out.send(link, s, 50.0, 0.0, -0.2, overspeed=True)
+    assert link.sent[-1][2:] == pytest.approx((0.0, 0.0, -0.2))
+
+
+def test_fence_and_speed_limit() -> None:
+    m = load(PAPER)
+    safety = Safety(m)
+    assert safety.max_range_m == pytest.approx(default_range(m)) and safety.max_range_m > 300
+    assert safety.fence(0.0, 25.0, 22.0) is None
+    assert "from the path" in safety.fence(0.0, 25.0, 50.5)
+    assert "from the origin" in safety.fence(1000.0, 0.0, 0.0)
+    assert safety.max_speed_mps == 4.0
+    assert [safety.speed(u) for u in (3.9, 4.1, 3.9, 3.7)] == [False, True, True, False]
+
+
+def test_actuator_and_safety_tables_are_checked() -> None:
+    base = PAPER.read_text()
+    for extra, msg in [
+        ('[actuator]\nkind = "skid-steer"\nhalf_beam_m = 0.4\nforward_max_N = 50\n', "needs 'reverse_max_N'"),
+        ('[actuator]\nforward_max_N = 50\n', "a key of kind 'skid-steer'"),
+        ('[actuator]\nkind = "rudder"\n', "must be one of scale, skid-steer"),
+        ('[actuator.throttle]\nmin = 1600\n', "needs min < trim < max"),
+        ('[actuator.steering]\nmax = 3000\n', "PWM width in 800..2200"),
+        ('[actuator]\nslew_per_s = -1\n', "must be >= 0"),
+        ('[safety]\nmax_speed_mps = 1.5\n', "must be above [speed].u_d = 2"),
+        ('[safety]\nmax_cross_track_m = 0\n', "must be > 0"),
+        ('[safety]\ngeofence = 3\n', "unknown key 'geofence'"),
+    ]:
+        with pytest.raises(MissionError, match=msg.replace("[", r"\[").replace("]", r"\]")):
+            loads(base + extra, "x.toml")
+    a = loads(base + '[actuator]\ntau_u_full_N = 120\n', "x.toml").actuator
+    assert (a.tau_u_full_N, a.tau_r_full_Nm) == (120.0, 150.0)  # the other from [vessel]
