@@ -1,0 +1,300 @@
+"""The ArduPilot Rover profiles end to end against SITL's ardupilot-rover personality, on 127.0.0.1.
+
+Real processes, stopped by the pids these tests started (conftest.Spawner).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import signal
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from conftest import PAPER, ROOT, log_of
+from pymavlink.dialects.v20 import common as mavlink2
+
+from mission.link import Endpoint, read_tlog
+from tools.run import free_udp_port
+from tools.run import main as run_main
+
+pytestmark = pytest.mark.slow
+BLUEBOAT = ROOT / "mission" / "examples" / "blueboat.toml"
+MANUAL, HOLD = 0, 4
+
+
+class Station:
+    """A MAVLink peer on a port (udpin): keeps heartbeats and STATUSTEXT, sends what a test asks."""
+
+    def __init__(self, port: int, sysid: int) -> None:
+        self.ep = Endpoint(f"udpin:127.0.0.1:{port}", sysid, 190)
+        self.heartbeats: list[tuple[float, int, bool]] = []  # (time, custom_mode, armed)
+        self.texts: list[tuple[float, str]] = []
+        self.acks: list[tuple[int, int]] = []
+        self.lock = threading.Lock()
+        self._stop = threading.Event()
+        self._t = threading.Thread(target=self._run, daemon=True)
+        self._t.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self.ep.wait(0.02)
+            with self.lock:
+                msgs = self.ep.receive()
+            now = time.monotonic()
+            for m in msgs:
+                t = m.get_type()
+                if t == "HEARTBEAT" and m.type == mavlink2.MAV_TYPE_SURFACE_BOAT:
+                    self.heartbeats.append((now, int(m.custom_mode),
+                                            bool(m.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)))
+                elif t == "STATUSTEXT":
+                    self.texts.append((now, m.text))
+                elif t == "COMMAND_ACK":
+                    self.acks.append((int(m.command), int(m.result)))
+
+    def send(self, msg: mavlink2.MAVLink_message) -> None:
+        with self.lock:
+            self.ep.send(msg)
+
+    def command(self, command: int, *params: float) -> None:
+        p = [*params, 0, 0, 0, 0, 0, 0, 0][:7]
+        self.send(self.ep.mav.command_long_encode(1, 1, command, 0, *p))
+
+    def wait_heartbeat(self, mode: int, armed: bool, timeout: float) -> float:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            for t, m, a in list(self.heartbeats):
+                if m == mode and a == armed:
+                    return t
+            time.sleep(0.02)
+        raise AssertionError(f"no heartbeat with mode {mode}, armed {armed} in {timeout} s: {self.heartbeats[-3:]}")
+
+    def wait_text(self, text: str, timeout: float) -> float:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            for t, s in list(self.texts):
+                if text in s:
+                    return t
+            time.sleep(0.02)
+        raise AssertionError(f"no STATUSTEXT containing {text!r} in {timeout} s; got {self.texts}")
+
+    def close(self) -> None:
+        self._stop.set()
+        self._t.join(1)
+        self.ep.close()
+
+
+def _truth(path: Path) -> list[dict[str, float]]:
+    with path.open() as fh:
+        return [{k: float(v) for k, v in r.items()} for r in csv.DictReader(fh)]
+
+
+def _rover_pair(spawn, tmp_path: Path, mission: Path, gcs_port: int, ap_extra=(), sitl_extra=()):
+    port = free_udp_port()
+    ap = spawn("autopilot.cli", str(mission), "--vehicle", "ardupilot-rover", "--rerun", "off",
+               "--link", f"udpin:127.0.0.1:{port}", "--tlog", str(tmp_path / "autopilot.tlog"), *ap_extra,
+               name="autopilot")
+    time.sleep(0.3)
+    sitl = spawn("sitl.cli", str(mission), "--personality", "ardupilot-rover", "--rerun", "off",
+                 "--link", f"udpout:127.0.0.1:{port}", "--gcs", f"udpout:127.0.0.1:{gcs_port}",
+                 "--truth", str(tmp_path / "truth.csv"), *sitl_extra, name="sitl")
+    return ap, sitl
+
+
+# ------------------------------------------------------------------ it converges
+
+
+@pytest.mark.parametrize(
+    ("mission", "vehicle", "duration", "t_conv"),
+    [
+        (PAPER, "ardupilot-rover", 80.0, 40.0),  # the paper's controller through RC override
+        (BLUEBOAT, "ardupilot-rover", 60.0, 25.0),  # skid-steer allocation, mixer, slew
+        (BLUEBOAT, "ardupilot-rover-guided", 60.0, 25.0),  # the boat's own inner loops
+    ],
+)
+def test_mission_converges_against_the_rover_personality(
+    tmp_path: Path, mission: Path, vehicle: str, duration: float, t_conv: float
+) -> None:
+    out = tmp_path / "run"
+    assert run_main([str(mission), "--vehicle", vehicle, "--speedup", "5", "--duration", str(duration),
+                     "--out", str(out), "--rerun", "off"]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["t_conv_ye"] is not None and m["t_conv_ye"] < t_conv, m
+    assert m["rms_ye"] < 0.05, m
+    assert m["overruns"] == 0
+    log = (out / "sitl.log").read_text()
+    mode = "GUIDED" if vehicle.endswith("guided") else "MANUAL"
+    assert f"mode {mode} (command from sysid 255)" in log and "mode HOLD (command from sysid 255)" in log
+    assert "disarmed" in log  # handed back at the end
+
+
+# ------------------------------------------------------------------ who may drive
+
+
+def test_overrides_count_only_from_sysid_mygcs_in_manual_and_lapse(spawn, tmp_path: Path) -> None:
+    port = free_udp_port()
+    me = Station(port, sysid=42)
+    try:
+        sitl = spawn("sitl.cli", str(PAPER), "--personality", "ardupilot-rover", "--rerun", "off",
+                     "--link", f"udpout:127.0.0.1:{port}", "--gcs", "none", "--truth", str(tmp_path / "truth.csv"),
+                     "--param", "RC_OVERRIDE_TIME=1", name="sitl")
+        me.wait_heartbeat(HOLD, False, 10.0)
+        full = me.ep.mav.rc_channels_override_encode(1, 1, 1500, 65535, 1900, 65535, 65535, 65535, 65535, 65535,
+                                                    *([0] * 10))
+
+        def drive(seconds: float) -> tuple[float, float]:
+            t0 = time.monotonic()
+            while time.monotonic() < t0 + seconds:
+                me.send(full)
+                time.sleep(0.05)
+            return t0, time.monotonic()
+
+        me.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1)  # commands are taken from any ground station
+        me.wait_heartbeat(HOLD, True, 5.0)
+        me.ep.mav.srcSystem = 255
+        hold = drive(0.8)  # SYSID_MYGCS, but HOLD: no thrust
+        me.wait_text("RC override lapsed after 1 s", 3.0)  # (taken in HOLD, it would drive in MANUAL until then)
+        me.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, MANUAL)
+        me.wait_heartbeat(MANUAL, True, 5.0)
+        me.ep.mav.srcSystem = 42
+        stranger = drive(0.8)  # MANUAL, but not SYSID_MYGCS: ignored
+        me.ep.mav.srcSystem = 255
+        mine = drive(1.0)  # MANUAL from SYSID_MYGCS: full throttle
+        t_mine = time.monotonic()
+        while not any("lapsed" in text and t > t_mine for t, text in me.texts):
+            assert time.monotonic() < t_mine + 3.0, me.texts
+            time.sleep(0.02)
+        lapsed = time.monotonic()
+        time.sleep(1.5)
+        sitl.send_signal(signal.SIGTERM)
+        assert sitl.wait(5) == 0
+    finally:
+        me.close()
+    rows = _truth(tmp_path / "truth.csv")
+
+    def during(window: tuple[float, float], pad: float = 0.1) -> list[dict[str, float]]:
+        return [r for r in rows if window[0] + pad < r["wall"] < window[1]]
+
+    assert all(r["tau_u"] == 0.0 for r in during(hold) + during(stranger))
+    assert max(r["tau_u"] for r in during(mine)) > 100.0  # 1900 us = full: 200 N after the throttle slew
+    ramp = [r["tau_u"] for r in rows if lapsed < r["wall"] < lapsed + 1.0]
+    assert all(a >= b for a, b in zip(ramp, ramp[1:], strict=False))  # down at the slew rate (1 per s)
+    after = [r for r in rows if r["wall"] > lapsed + 1.05]
+    assert after and all(r["tau_u"] == 0.0 for r in after)
+    assert "RC override from sysid 42 ignored (SYSID_MYGCS 255)" in log_of(sitl)
+
+
+# ------------------------------------------------------------------ the operator is in charge
+
+
+def test_an_operators_mode_change_stops_the_autopilot(spawn, tmp_path: Path) -> None:
+    gcs_port = free_udp_port()
+    op = Station(gcs_port, sysid=250)  # another ground station on the boat's telemetry link
+    try:
+        ap, sitl = _rover_pair(spawn, tmp_path, PAPER, gcs_port)
+        op.wait_heartbeat(MANUAL, True, 15.0)
+        time.sleep(1.0)  # the autopilot steers
+        sent = time.monotonic()
+        op.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, HOLD)
+        assert ap.wait(5) == 7, log_of(ap)
+        exited = time.monotonic()
+        time.sleep(1.5)  # heartbeats after the autopilot is gone
+        after = [(m, a) for t, m, a in op.heartbeats if t > exited + 0.2]
+    finally:
+        op.close()
+    text = log_of(ap)
+    assert "operator took over: the boat is now in HOLD" in text
+    assert after and all(m == HOLD and a for m, a in after)  # mode and arming left as the operator set them
+    assert exited - sent < 2.0
+    sitl.send_signal(signal.SIGTERM)
+    sitl.wait(5)
+    assert log_of(sitl).count("mode MANUAL") == 1 and "disarmed" not in log_of(sitl)
+    overrides = [(t, r) for t, r in read_tlog(str(tmp_path / "autopilot.tlog"))
+                 if r["type"] == "RC_CHANNELS_OVERRIDE"]
+    assert len(overrides) > 20
+    *_, (_, last) = overrides
+    assert last["chan1_raw"] == 0 and last["chan3_raw"] == 0  # its last word: the channels handed back
+
+
+# ------------------------------------------------------------------ lost links
+
+
+def test_a_dead_autopilot_leaves_the_boat_to_its_own_failsafes(spawn, tmp_path: Path) -> None:
+    gcs_port = free_udp_port()
+    op = Station(gcs_port, sysid=250)
+    try:
+        ap, sitl = _rover_pair(spawn, tmp_path, PAPER, gcs_port,
+                               sitl_extra=("--param", "RC_OVERRIDE_TIME=1", "--param", "FS_GCS_TIMEOUT=2"))
+        op.wait_heartbeat(MANUAL, True, 15.0)
+        time.sleep(1.0)
+        ap.send_signal(signal.SIGKILL)  # no hand-back at all
+        killed = time.monotonic()
+        ap.wait(5)
+        lapsed = op.wait_text("RC override lapsed", 3.0)
+        failsafe = op.wait_text("GCS failsafe", 4.0)
+        op.wait_heartbeat(HOLD, True, 2.0)
+        time.sleep(max(0.3, lapsed + 1.3 - time.monotonic()))
+        sitl.send_signal(signal.SIGTERM)
+        assert sitl.wait(5) == 0
+    finally:
+        op.close()
+    assert 0.8 < lapsed - killed < 1.5  # RC_OVERRIDE_TIME = 1 s, heard by its STATUSTEXT
+    assert 0.9 < failsafe - killed < 2.3  # FS_GCS_TIMEOUT = 2 s after the last 1 Hz heartbeat from 255
+    rows = _truth(tmp_path / "truth.csv")
+    assert any(r["tau_u"] != 0.0 for r in rows if r["wall"] < killed)
+    after = [r for r in rows if r["wall"] > lapsed + 1.05]  # (+ 1 s: the throttle slews down)
+    assert after and all(r["tau_u"] == 0.0 and r["tau_r"] == 0.0 for r in after)
+
+
+def test_a_dead_boat_makes_the_autopilot_fail_safe_and_exit(spawn, tmp_path: Path) -> None:
+    ap, sitl = _rover_pair(spawn, tmp_path, PAPER, free_udp_port(), ap_extra=("--lost-timeout", "1.5"))
+    deadline = time.monotonic() + 20
+    while "armed" not in log_of(ap) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.5)
+    sitl.send_signal(signal.SIGKILL)
+    assert ap.wait(15) == 5, log_of(ap)
+    text = log_of(ap)
+    assert "failsafe: no vehicle state for 0.25 s, commanding zero thrust" in text
+    assert "vehicle lost: no state for" in text
+
+
+def test_leaving_the_fence_stops_and_hands_back(spawn, tmp_path: Path) -> None:
+    fenced = tmp_path / "fenced.toml"
+    fenced.write_text(PAPER.read_text() + "\n[safety]\nmax_cross_track_m = 15.0\n")  # the start is 22 m off
+    ap, sitl = _rover_pair(spawn, tmp_path, fenced, free_udp_port())
+    assert ap.wait(30) == 6, log_of(ap)
+    assert "fence: 22.2 m from the path (limit 15 m): stopping and handing back" in log_of(ap)
+    time.sleep(0.3)
+    sitl.send_signal(signal.SIGTERM)
+    sitl.wait(5)
+    text = log_of(sitl)
+    assert "mode HOLD (command from sysid 255)" in text and "disarmed" in text
+
+
+# ------------------------------------------------------------------ flags
+
+
+@pytest.mark.parametrize(
+    ("module", "args", "message"),
+    [
+        ("autopilot.cli", ["--vehicle", "ardupilot-rover", "--lockstep"], "runs in real time only"),
+        ("sitl.cli", ["--personality", "ardupilot-rover", "--lockstep"], "runs in real time only"),
+        ("sitl.cli", ["--personality", "ardupilot-rover", "--param", "SYSID_MYGCS=0"], "SYSID_MYGCS"),
+        ("sitl.cli", ["--param", "RC_OVERRIDE_TIME=1"], "only the ardupilot-rover personality has parameters"),
+        ("sitl.cli", ["--personality", "ardupilot-rover", "--rate", "100"], "Rover's main loop runs at 50 Hz"),
+        ("autopilot.cli", ["--sysid", "0"], "--sysid must be in 1..255"),
+        ("autopilot.cli", ["--vehicle", "ardupilot-rover", "--rate", "5"], ">= 10 Hz"),
+        ("autopilot.cli", ["--signing-passphrase-env", "ASV_NO_SUCH_VAR"], "ASV_NO_SUCH_VAR is not set"),
+        ("sitl.cli", ["--signing-key", "/nonexistent/key"], "cannot read the key"),
+    ],
+)
+def test_bad_rover_flags_are_named(module: str, args: list[str], message: str) -> None:
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", module, str(PAPER), *args], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 2, r.stderr
+    assert message in r.stderr
