@@ -127,3 +127,76 @@ def test_signing_over_udp_between_endpoints() -> None:
     finally:
         for e in (rx, tx, stranger):
             e.close()
+
+
+# ------------------------------------------------------------------ end to end: both processes signed
+
+
+def _signed_pair(spawn, tmp_path: Path, ap_signing: list[str], before_sitl=None):
+    from conftest import NEAR, log_of
+
+    port = free_udp_port()
+    ap = spawn("autopilot.cli", str(NEAR), "--rerun", "off", "--lockstep", "--duration", "3",
+               "--connect-timeout", "8", "--link", f"udpin:127.0.0.1:{port}", *ap_signing, name="autopilot")
+    deadline = time.monotonic() + 10
+    while "waiting for the vehicle's heartbeat" not in log_of(ap):  # its port is bound
+        assert time.monotonic() < deadline and ap.poll() is None, log_of(ap)
+        time.sleep(0.02)
+    if before_sitl is not None:
+        before_sitl(port)
+    sitl = spawn("sitl.cli", str(NEAR), "--rerun", "off", "--lockstep", "--gcs", "none", "--exit-on-disarm",
+                 "--link", f"udpout:127.0.0.1:{port}", "--signing-passphrase-env", "ASV_TEST_KEY", name="sitl")
+    return ap, sitl
+
+
+@pytest.mark.slow
+def test_a_signed_pair_runs(spawn, tmp_path: Path, monkeypatch) -> None:
+    from conftest import log_of
+
+    monkeypatch.setenv("ASV_TEST_KEY", "harbour boat")
+    ap, sitl = _signed_pair(spawn, tmp_path, ["--signing-passphrase-env", "ASV_TEST_KEY"])
+    assert ap.wait(30) == 0, log_of(ap)
+    assert sitl.wait(10) == 0, log_of(sitl)
+    assert "armed" in log_of(sitl) and "0 malformed datagrams dropped" in log_of(sitl)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("ap_signing", [[], ["--signing-passphrase", "wrong boat"]], ids=["unsigned", "wrong-key"])
+def test_the_signed_boat_ignores_an_autopilot_without_its_key(spawn, tmp_path: Path, monkeypatch, ap_signing) -> None:
+    from conftest import log_of
+
+    monkeypatch.setenv("ASV_TEST_KEY", "harbour boat")
+    ap, sitl = _signed_pair(spawn, tmp_path, ap_signing)
+    code = ap.wait(30)
+    text = log_of(ap)
+    if ap_signing:  # a wrong key: the boat's packets are rejected too, so not even its heartbeat is seen
+        assert code == 4 and "no vehicle heartbeat within" in text, text
+    else:  # a key-less receiver takes signed packets unchecked (DESIGN.md §5): it sees the boat, cannot arm it
+        assert code == 4 and "no answer to arm after 5 tries" in text, text
+    sitl.send_signal(15)
+    sitl.wait(5)
+    assert "armed" not in log_of(sitl).replace("disarmed", "")
+
+
+@pytest.mark.slow
+def test_a_forged_future_timestamp_does_not_lock_the_boat_out(spawn, tmp_path: Path, monkeypatch) -> None:
+    """Before the boat speaks, an attacker without the key sends the autopilot a packet in the boat's
+    name (sysid 1, component 1, link 0) stamped far in the future. On stock pymavlink 2.4.50 that
+    would lock the boat's genuine stream out for good (test_the_lockout_attack_works_on_stock_pymavlink)."""
+    import socket
+
+    from conftest import log_of
+
+    monkeypatch.setenv("ASV_TEST_KEY", "harbour boat")
+
+    def attack(port: int) -> None:
+        forger = _sender(signing_key(passphrase="not the key"))
+        packet = _forged_future(_heartbeat(forger))
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            for _ in range(3):
+                s.sendto(packet, ("127.0.0.1", port))
+
+    ap, sitl = _signed_pair(spawn, tmp_path, ["--signing-passphrase-env", "ASV_TEST_KEY"], before_sitl=attack)
+    assert ap.wait(30) == 0, log_of(ap)
+    assert sitl.wait(10) == 0
+    assert "3 malformed datagrams dropped" in log_of(ap)
