@@ -6,6 +6,7 @@ Real processes, stopped by the pids these tests started (conftest.Spawner).
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 import signal
 import threading
@@ -180,7 +181,7 @@ def test_overrides_count_only_from_sysid_mygcs_in_manual_and_lapse(spawn, tmp_pa
     assert all(r["tau_u"] == 0.0 for r in during(hold) + during(stranger))
     assert max(r["tau_u"] for r in during(mine)) > 100.0  # 1900 us = full: 200 N after the throttle slew
     ramp = [r["tau_u"] for r in rows if lapsed < r["wall"] < lapsed + 1.0]
-    assert all(a >= b for a, b in zip(ramp, ramp[1:], strict=False))  # down at the slew rate (1 per s)
+    assert all(a >= b for a, b in itertools.pairwise(ramp))  # down at the slew rate (1 per s)
     after = [r for r in rows if r["wall"] > lapsed + 1.05]
     assert after and all(r["tau_u"] == 0.0 for r in after)
     assert "RC override from sysid 42 ignored (SYSID_MYGCS 255)" in log_of(sitl)
