@@ -147,6 +147,8 @@ class AutopilotLink(Endpoint):
         if mtype == "HEARTBEAT":
             if msg.type in (mavlink2.MAV_TYPE_GCS, mavlink2.MAV_TYPE_ONBOARD_CONTROLLER):
                 return None  # a ground station or another companion on the same link
+            if msg.autopilot == mavlink2.MAV_AUTOPILOT_INVALID:
+                return None  # a component that is not a flight controller (camera, gimbal, router)
             hb = HeartbeatIn(src, msg.get_srcComponent(), int(msg.type), int(msg.autopilot),
                              int(msg.base_mode), int(msg.custom_mode))
             if self.vehicle is None:

@@ -70,6 +70,7 @@ MAIN_LOOP_HZ = 50.0
 GUIDED_TIMEOUT_S = 3.0
 TYPE_MASK_VELOCITY_YAW_RATE = 1511
 RC_IGNORE, RC_RELEASE = 65535, 0
+PWM_MIN_US, PWM_MAX_US = 800, 2200  # an override outside this is not a pulse width
 PARAM_DEFAULTS = {
     "SYSID_MYGCS": 255.0,
     "RC_OVERRIDE_TIME": 3.0,  # [s]
@@ -207,6 +208,7 @@ class RoverVehicle(Vehicle):
         self.gcs_seen_t: float | None = None  # vehicle time of the last heartbeat from SYSID_MYGCS
         self.ignored: dict[int, int] = {}  # overrides dropped, by sender sysid
         self.override_lapsed = True
+        self.bad_pwm = 0
 
     @property
     def t(self) -> float:
@@ -243,7 +245,7 @@ class RoverVehicle(Vehicle):
                 n = self.ignored.get(rec.source_system, 0)
                 self.ignored[rec.source_system] = n + 1
                 if n == 0:
-                    self._event(f"RC override from sysid {rec.source_system} ignored (SYSID_MYGCS {mygcs})")
+                    self._event(f"RC override from sysid {rec.source_system} ignored: not {mygcs}")
                 return False
             self._override(rec)
         elif isinstance(rec, VelocityTargetIn):
@@ -275,6 +277,11 @@ class RoverVehicle(Vehicle):
                 value = rec.channels[ch - 1]
                 if value == RC_IGNORE:
                     continue
+                if value != RC_RELEASE and not PWM_MIN_US <= value <= PWM_MAX_US:
+                    self.bad_pwm += 1
+                    if self.bad_pwm == 1:
+                        self._event(f"RC ch{ch} = {value} us ignored: not {PWM_MIN_US}-{PWM_MAX_US}")
+                    continue
                 self.rc[ch] = 0 if value == RC_RELEASE else value
         else:  # MANUAL_CONTROL: y steering, z throttle, mapped onto the channels' ranges
             self.rc[1] = _unit_to_pwm(self.actuator.steering, rec.y / 1000.0)
@@ -296,8 +303,7 @@ class RoverVehicle(Vehicle):
             self._event("target not received last 3 s, stopping")
         if (self.params["FS_GCS_ENABLE"] and self.armed and self.gcs_seen_t is not None
                 and self.mode != HOLD and t - self.gcs_seen_t > self.params["FS_GCS_TIMEOUT"]):
-            self._set_mode(HOLD, f"GCS failsafe: no heartbeat from SYSID_MYGCS for "
-                                 f"{self.params['FS_GCS_TIMEOUT']:g} s")
+            self._set_mode(HOLD, f"GCS failsafe, {self.params['FS_GCS_TIMEOUT']:g} s")
 
     # ------------------------------------------------------------ the boat
 

@@ -184,7 +184,7 @@ def test_overrides_count_only_from_sysid_mygcs_in_manual_and_lapse(spawn, tmp_pa
     assert all(a >= b for a, b in itertools.pairwise(ramp))  # down at the slew rate (1 per s)
     after = [r for r in rows if r["wall"] > lapsed + 1.05]
     assert after and all(r["tau_u"] == 0.0 for r in after)
-    assert "RC override from sysid 42 ignored (SYSID_MYGCS 255)" in log_of(sitl)
+    assert "RC override from sysid 42 ignored: not 255" in log_of(sitl)
 
 
 # ------------------------------------------------------------------ the operator is in charge
@@ -299,3 +299,102 @@ def test_bad_rover_flags_are_named(module: str, args: list[str], message: str) -
     r = subprocess.run([sys.executable, "-m", module, str(PAPER), *args], capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 2, r.stderr
     assert message in r.stderr
+
+
+# ------------------------------------------------------------------ more of the personality
+
+
+def test_rover_streams_are_1_hz_until_asked_and_capped_at_its_loop_rate(spawn, tmp_path: Path) -> None:
+    port = free_udp_port()
+    me = Station(port, sysid=255)
+    counts: dict[str, list[float]] = {}
+    orig = me.ep.receive
+
+    def counting() -> list:
+        msgs = orig()
+        for m in msgs:
+            counts.setdefault(m.get_type(), []).append(time.monotonic())
+        return msgs
+
+    me.ep.receive = counting  # type: ignore[method-assign]
+    try:
+        spawn("sitl.cli", str(PAPER), "--personality", "ardupilot-rover", "--rerun", "off",
+              "--link", f"udpout:127.0.0.1:{port}", "--gcs", "none", name="sitl")
+        me.wait_heartbeat(HOLD, False, 10.0)
+        t0 = time.monotonic()
+        time.sleep(3.0)
+        default = [t for t in counts.get("LOCAL_POSITION_NED", []) if t > t0]
+        assert "ODOMETRY" not in counts  # not ArduPilot's
+        me.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_ATTITUDE, 50_000)  # 20 Hz
+        me.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 1_000)
+        time.sleep(0.5)
+        t1 = time.monotonic()
+        time.sleep(2.0)
+        att = [t for t in counts.get("ATTITUDE", []) if t > t1]
+        lpn = [t for t in counts.get("LOCAL_POSITION_NED", []) if t > t1]
+        me.command(mavlink2.MAV_CMD_REQUEST_MESSAGE, mavlink2.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
+        time.sleep(0.5)
+    finally:
+        me.close()
+    assert 2 <= len(default) <= 4  # 1 Hz over 3 s
+    assert 36 <= len(att) <= 44  # 20 Hz over 2 s
+    assert 90 <= len(lpn) <= 104  # asked for 1 kHz, capped at the 50 Hz loop
+    assert counts.get("GPS_GLOBAL_ORIGIN")
+    assert (mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAV_RESULT_ACCEPTED) in me.acks
+
+
+def test_ctrl_c_hands_the_boat_back(spawn, tmp_path: Path) -> None:
+    gcs_port = free_udp_port()
+    op = Station(gcs_port, sysid=250)
+    try:
+        ap, _sitl = _rover_pair(spawn, tmp_path, PAPER, gcs_port)
+        op.wait_heartbeat(MANUAL, True, 15.0)
+        time.sleep(1.0)
+        ap.send_signal(signal.SIGINT)
+        assert ap.wait(10) == 130, log_of(ap)
+        op.wait_heartbeat(HOLD, False, 3.0)  # HOLD and disarmed, by the autopilot
+    finally:
+        op.close()
+    assert "interrupted: handing back" in log_of(ap)
+    overrides = [r for _, r in read_tlog(str(tmp_path / "autopilot.tlog")) if r["type"] == "RC_CHANNELS_OVERRIDE"]
+    assert (overrides[-1]["chan1_raw"], overrides[-1]["chan3_raw"]) == (0, 0)
+    assert (overrides[-2]["chan1_raw"], overrides[-2]["chan3_raw"]) == (1500, 1500)  # zero first, then release
+
+
+def test_manual_control_drives_the_paper_mission(spawn, tmp_path: Path) -> None:
+    ap, sitl = _rover_pair(spawn, tmp_path, PAPER, free_udp_port(),
+                           ap_extra=("--command", "manual-control", "--speedup", "5", "--duration", "60",
+                                     "--record", str(tmp_path / "ap.csv")),
+                           sitl_extra=("--speedup", "5"))
+    assert ap.wait(40) == 0, log_of(ap)
+    with (tmp_path / "ap.csv").open() as fh:
+        rows = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(fh)]
+    assert max(abs(r["y_e"]) for r in rows if r["t"] > 40.0) < 0.1  # on the path after the paper's 34 s
+    types = {r["type"] for _, r in read_tlog(str(tmp_path / "autopilot.tlog"))}
+    assert "MANUAL_CONTROL" in types and "RC_CHANNELS_OVERRIDE" not in types
+    sitl.send_signal(signal.SIGTERM)
+    sitl.wait(5)
+
+
+def test_a_pulse_width_that_is_not_one_is_ignored(spawn, tmp_path: Path) -> None:
+    port = free_udp_port()
+    me = Station(port, sysid=255)
+    try:
+        sitl = spawn("sitl.cli", str(PAPER), "--personality", "ardupilot-rover", "--rerun", "off",
+                     "--link", f"udpout:127.0.0.1:{port}", "--gcs", "none", "--truth", str(tmp_path / "truth.csv"),
+                     name="sitl")
+        me.wait_heartbeat(HOLD, False, 10.0)
+        me.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, MANUAL)
+        me.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        me.wait_heartbeat(MANUAL, True, 5.0)
+        for _ in range(10):  # ch3 = 100 us would read as full astern if it were clamped
+            me.send(me.ep.mav.rc_channels_override_encode(1, 1, 1500, 65535, 100, 65535, 65535, 65535, 65535,
+                                                          65535, *([0] * 10)))
+            time.sleep(0.05)
+        me.wait_text("RC ch3 = 100 us ignored: not 800-2200", 2.0)
+        time.sleep(0.2)
+        sitl.send_signal(signal.SIGTERM)
+        assert sitl.wait(5) == 0
+    finally:
+        me.close()
+    assert all(r["tau_u"] == 0.0 for r in _truth(tmp_path / "truth.csv"))
