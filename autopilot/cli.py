@@ -21,9 +21,9 @@ from mission.flags import (
     link_url,
     open_view,
     positive_float,
-    signing_args,
+    signing_key_from_args,
 )
-from mission.link import LinkError, SigningError, signing_key
+from mission.link import LinkError
 from mission.load import load_for_cli
 from mission.schema import CONTROLLER_KINDS
 from mission.wire import TlogWriter
@@ -126,9 +126,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"asv-autopilot: --rate: ArduPilot needs commands at >= 10 Hz, got {rate:g}", file=sys.stderr)
         return EXIT_USAGE
     try:
-        passphrase, key_file = signing_args(args)
-        key = signing_key(passphrase, key_file) if (passphrase or key_file) else None
-    except (SigningError, ValueError) as exc:
+        key = signing_key_from_args(args)
+    except ValueError as exc:
         print(f"asv-autopilot: {exc}", file=sys.stderr)
         return EXIT_USAGE
     cfg = LoopConfig(

@@ -84,6 +84,16 @@ def add_signing_flags(p: argparse.ArgumentParser) -> None:
                    help="the same from the command line (visible to other users in ps: prefer the env form)")
 
 
+def signing_key_from_args(args: argparse.Namespace) -> bytes | None:
+    """The 32-byte key the signing flags name, or None when signing is off.
+
+    Raises ValueError (mission.link.SigningError for a bad key file) naming the flag or file."""
+    from mission.link import signing_key
+
+    passphrase, key_file = signing_args(args)
+    return signing_key(passphrase, key_file) if (passphrase or key_file) else None
+
+
 def signing_args(args: argparse.Namespace) -> tuple[str | None, str | None]:
     """(passphrase, key_file) from the signing flags; (None, None) when signing is off.
 

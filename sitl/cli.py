@@ -16,9 +16,9 @@ from mission.flags import (
     open_view,
     optional_link_url,
     positive_float,
-    signing_args,
+    signing_key_from_args,
 )
-from mission.link import LinkError, SigningError, signing_key
+from mission.link import LinkError
 from mission.load import load_for_cli
 from mission.wire import TlogWriter
 from sitl.link import VehicleLink
@@ -99,9 +99,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"asv-sitl: --param: {exc}", file=sys.stderr)
         return EXIT_USAGE
     try:
-        passphrase, key_file = signing_args(args)
-        key = signing_key(passphrase, key_file) if (passphrase or key_file) else None
-    except (SigningError, ValueError) as exc:
+        key = signing_key_from_args(args)
+    except ValueError as exc:
         print(f"asv-sitl: {exc}", file=sys.stderr)
         return EXIT_USAGE
     rate = args.rate or mission.run.rate_hz
