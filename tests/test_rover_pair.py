@@ -361,17 +361,22 @@ def test_ctrl_c_hands_the_boat_back(spawn, tmp_path: Path) -> None:
     assert (overrides[-2]["chan1_raw"], overrides[-2]["chan3_raw"]) == (1500, 1500)  # zero first, then release
 
 
-def test_manual_control_drives_the_paper_mission(spawn, tmp_path: Path) -> None:
+def test_manual_control_and_global_position_drive_the_paper_mission(spawn, tmp_path: Path) -> None:
+    """MANUAL_CONTROL out; GLOBAL_POSITION_INT (degE7, cm/s) in, projected about HOME_POSITION."""
     ap, sitl = _rover_pair(spawn, tmp_path, PAPER, free_udp_port(),
-                           ap_extra=("--command", "manual-control", "--speedup", "5", "--duration", "60",
-                                     "--record", str(tmp_path / "ap.csv")),
+                           ap_extra=("--command", "manual-control", "--position", "global", "--origin", "home",
+                                     "--speedup", "5", "--duration", "60", "--record", str(tmp_path / "ap.csv")),
                            sitl_extra=("--speedup", "5"))
     assert ap.wait(40) == 0, log_of(ap)
     with (tmp_path / "ap.csv").open() as fh:
         rows = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(fh)]
-    assert max(abs(r["y_e"]) for r in rows if r["t"] > 40.0) < 0.1  # on the path after the paper's 34 s
+    # on the path after the paper's 34 s, but by decimetres: GLOBAL_POSITION_INT's 1 cm/s velocity steps
+    # alone give rms_ye 0.10 m over 40-80 s in process (0.0075 m unquantized; docs/real-boat.md)
+    assert max(abs(r["y_e"]) for r in rows if r["t"] > 40.0) < 0.4
     types = {r["type"] for _, r in read_tlog(str(tmp_path / "autopilot.tlog"))}
     assert "MANUAL_CONTROL" in types and "RC_CHANNELS_OVERRIDE" not in types
+    assert {"GLOBAL_POSITION_INT", "HOME_POSITION"} <= types
+    assert "state from the vehicle (global position, path frame origin: home)" in log_of(ap)
     sitl.send_signal(signal.SIGTERM)
     sitl.wait(5)
 
