@@ -129,6 +129,16 @@ def allocation_for(actuator: Actuator) -> Allocation:
     return ScaleAllocation(actuator.tau_u_full_N, actuator.tau_r_full_Nm)
 
 
+def unit(channel: RcChannel, pulse: int) -> float:
+    """A PWM [us] -> the command in [-1, 1] it stands for: the inverse of :func:`pwm`, as the boat reads it."""
+    if pulse >= channel.trim:
+        x = (pulse - channel.trim) / (channel.max - channel.trim)
+    else:
+        x = (pulse - channel.trim) / (channel.trim - channel.min)
+    x = max(-1.0, min(1.0, x))
+    return -x if channel.reversed else x
+
+
 def pwm(channel: RcChannel, x: float) -> int:
     """A command x in [-1, 1] -> the channel's PWM [us]: trim at 0, max at +1, min at -1 (mirrored if reversed)."""
     x = 0.0 if not math.isfinite(x) else max(-1.0, min(1.0, x))

@@ -25,7 +25,7 @@ import math
 from dataclasses import dataclass
 from typing import Protocol
 
-from autopilot.allocation import Allocation, allocation_for, pwm
+from autopilot.allocation import Allocation, allocation_for, pwm, unit
 from autopilot.link import AttitudeIn, GlobalPositionIn, LocalPositionIn, OriginIn, StateIn
 from mission.geodesy import geodetic_to_ned
 from mission.schema import Actuator, Vessel
@@ -203,22 +203,28 @@ class ManualOutput(Output):
         self.actuator = actuator
         self.allocation: Allocation = allocation_for(actuator)
         self.command = command
-        self.last = (0.0, 0.0)  # (throttle, steering) of the last send, in [-1, 1]
+        self.last = (0.0, 0.0)  # (throttle, steering) of the last send as the boat reads it, in [-1, 1]
 
-    def _write(self, link: OutputLink, throttle: float, steering: float) -> None:
-        self.last = (throttle, steering)
+    def _write(self, link: OutputLink, throttle: float, steering: float) -> tuple[float, float]:
+        """Send; returns (throttle, steering) as the boat will read them (whole microseconds, or 1/1000)."""
+        a = self.actuator
         if self.command == "rc":
-            link.send_rc_override(pwm(self.actuator.steering, steering), pwm(self.actuator.throttle, throttle))
+            p_str, p_thr = pwm(a.steering, steering), pwm(a.throttle, throttle)
+            link.send_rc_override(p_str, p_thr)
+            self.last = (unit(a.throttle, p_thr), unit(a.steering, p_str))
         else:
             link.send_manual_control(steering, throttle)
+            self.last = (round(throttle * 1000) / 1000, round(steering * 1000) / 1000)
+        return self.last
 
     def send(self, link: OutputLink, s: StateIn, tau_u: float, tau_r: float, beta1: float,
              overspeed: bool = False) -> tuple[float, float]:
+        """The observer is told the forces of the command as sent: a 1 us PWM step is 1/400 of full
+        steering here (0.375 N m on the paper's vessel), which it would otherwise count as disturbance."""
         if overspeed:
             tau_u = min(tau_u, 0.0)
         throttle, steering = self.allocation(tau_u, tau_r)
-        self._write(link, throttle, steering)
-        return self.allocation.forces(throttle, steering)
+        return self.allocation.forces(*self._write(link, throttle, steering))
 
     def zero(self, link: OutputLink, time_usec: int, armed: bool = True) -> None:
         self._write(link, 0.0, 0.0)

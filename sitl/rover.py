@@ -224,8 +224,14 @@ class RoverVehicle(Vehicle):
         link.send_heartbeat(self.armed, self.mode, MAV_AUTOPILOT_ARDUPILOTMEGA)
 
     def _send_state(self) -> None:
-        """No ODOMETRY: the streams due now go out with the new state."""
-        self._periodic(self.clock())
+        """No ODOMETRY. The streams go out here, right after a step, as Rover sends them from its main
+        loop: every message of one loop carries the same state, and a 50 Hz stream carries every step."""
+        self._streams(self.clock(), slack=0.5 * self.dt / self.cfg.speedup)
+
+    def _periodic(self, now: float) -> None:
+        """Between steps: heartbeats only (the streams go out with the steps)."""
+        self._heartbeats(now)
+        self.next_due = self.next_heartbeat
 
     def _set_mode(self, mode: int, why: str) -> bool:
         if mode not in MODE_NAMES:

@@ -248,7 +248,7 @@ class Vehicle:
 
     def _send_named(self, link: VehicleLink, name: str) -> None:
         s = self.sim.state
-        ms = int(self.k * self.dt * 1000) & 0xFFFFFFFF
+        ms = round(self.k * self.dt * 1000) & 0xFFFFFFFF
         c, sn = math.cos(s.psi), math.sin(s.psi)
         vn, ve = s.u * c - s.v * sn, s.u * sn + s.v * c
         if name == "GLOBAL_POSITION_INT":
@@ -271,21 +271,28 @@ class Vehicle:
 
     def _periodic(self, now: float) -> None:
         """Send the heartbeats and streams due by now; set self.next_due."""
+        self._heartbeats(now)
+        self.next_due = min(self.next_heartbeat, self._streams(now))
+
+    def _heartbeats(self, now: float) -> None:
         if now >= self.next_heartbeat:
             for link in self.links:
                 self._send_heartbeat(link)
             self.next_heartbeat = now + HEARTBEAT_S
-        nxt = self.next_heartbeat
+
+    def _streams(self, now: float, slack: float = 0.0) -> float:
+        """Send every stream due by now + slack; returns the earliest next due time."""
+        nxt = math.inf
         for link in self.links:
             st = self.streams[id(link)]
             for name, interval in st.interval.items():
                 due = st.due.get(name, now)
-                if now >= due:
+                if now + slack >= due:
                     self._send_named(link, name)
                     due = max(due + interval, now)
                     st.due[name] = due
                 nxt = min(nxt, due)
-        self.next_due = nxt
+        return nxt
 
     def _poll(self, timeout: float, now_fn: Callable[[], float]) -> tuple[bool, float]:
         """Wait up to timeout for input on any link, handle it; (answered, now)."""

@@ -136,6 +136,8 @@ def test_manual_output_sends_the_allocated_pwm_and_reports_what_it_delivers() ->
     assert out.send(link, s, 100.0, 0.0, 0.0, overspeed=True) == (0.0, 0.0)
     out.release(link)
     assert link.sent[-1] == ("send_rc_release",)
+    # the observer is told what the boat gets: 1 N m asks for 2.67 us of steering, the boat gets 3 us
+    assert out.send(link, s, 0.0, 1.0, 0.0) == pytest.approx((0.0, 150.0 * 3 / 400))
     mc, link2 = ManualOutput(m.actuator, "manual-control"), Recorder()
     mc.send(link2, s, 100.0, -75.0, 0.0)
     assert link2.sent[-1] == ("send_manual_control", -0.5, 0.5)
