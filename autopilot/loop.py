@@ -227,6 +227,9 @@ class AutopilotLoop:
             for rec in self._pump(min(0.1, deadline - now)):
                 if isinstance(rec, HeartbeatIn):
                     self._say(f"vehicle {rec.source_system}:{rec.source_component} found (MAV_TYPE {rec.mav_type})")
+                    if rec.autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA and self.profile.drive_mode is None:
+                        self._say("warning: the vehicle is ArduPilot, which sends no ODOMETRY and takes no "
+                                  "HIL_ACTUATOR_CONTROLS: did you mean --vehicle ardupilot-rover?", "WARN")
                     return
 
     def _command_ack(self, send: Callable[[], None], command: int, tries: int) -> int | None:
@@ -257,8 +260,17 @@ class AutopilotLoop:
         return False
 
     def prepare(self) -> None:
-        """ArduPilot: telemetry streams at the control rate, the origins the state needs, a first state."""
+        """A first state before anything is armed; on ArduPilot, first the telemetry streams at the control
+        rate and the origins the state needs."""
         if self.assembler is None:
+            deadline = self.clock() + self.cfg.connect_timeout_s
+            while self.latest is None:  # an armed boat the autopilot cannot see is a boat adrift
+                now = self.clock()
+                if now > deadline:
+                    raise Stop(EXIT_NO_VEHICLE, f"no state (ODOMETRY) from the vehicle within "
+                                                f"{self.cfg.connect_timeout_s:g} s; not arming it")
+                self._heartbeat(now)
+                self._pump(min(0.1, deadline - now))
             return
         hb = self.vehicle_hb
         if hb is not None and hb.autopilot != MAV_AUTOPILOT_ARDUPILOTMEGA:

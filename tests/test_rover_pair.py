@@ -403,3 +403,19 @@ def test_a_pulse_width_that_is_not_one_is_ignored(spawn, tmp_path: Path) -> None
     finally:
         me.close()
     assert all(r["tau_u"] == 0.0 for r in _truth(tmp_path / "truth.csv"))
+
+
+def test_the_wrong_profile_does_not_arm_the_boat(spawn, tmp_path: Path) -> None:
+    """The default (SITL) profile against an ArduPilot boat: no ODOMETRY comes, so it must not arm it."""
+    port = free_udp_port()
+    ap = spawn("autopilot.cli", str(PAPER), "--realtime", "--connect-timeout", "2", "--rerun", "off",
+               "--link", f"udpin:127.0.0.1:{port}", name="autopilot")
+    time.sleep(0.3)
+    sitl = spawn("sitl.cli", str(PAPER), "--personality", "ardupilot-rover", "--rerun", "off",
+                 "--link", f"udpout:127.0.0.1:{port}", "--gcs", "none", name="sitl")
+    assert ap.wait(15) == 4, log_of(ap)
+    text = log_of(ap)
+    assert "did you mean --vehicle ardupilot-rover?" in text and "not arming it" in text
+    sitl.send_signal(signal.SIGTERM)
+    sitl.wait(5)
+    assert "armed" not in log_of(sitl)
