@@ -2,8 +2,9 @@
 
 Sequence: wait for the vehicle's HEARTBEAT; on an ArduPilot boat (the
 profile, autopilot/vehicle.py) request the telemetry streams
-(MAV_CMD_SET_MESSAGE_INTERVAL, since Rover's default is 1 Hz), wait for a
-first state, and switch to the profile's mode (MAV_CMD_DO_SET_MODE, checked
+(MAV_CMD_SET_MESSAGE_INTERVAL, since Rover's default is 1 Hz); wait for a
+first state (nothing is armed that the autopilot cannot see); on ArduPilot
+switch to the profile's mode (MAV_CMD_DO_SET_MODE, checked
 by COMMAND_ACK and then by the heartbeat's custom_mode); arm
 (MAV_CMD_COMPONENT_ARM_DISARM, checked by COMMAND_ACK and, on ArduPilot, by
 the heartbeat's armed bit; retried); then steer:
