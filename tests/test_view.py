@@ -149,6 +149,25 @@ def test_replay_turns_a_tlog_into_the_same_entities(tmp_path: Path) -> None:
     assert "/map/path:LineStrips2D:strips" not in bare_data  # no mission, no path: nothing invented
 
 
+@pytest.mark.slow
+def test_replay_of_an_ardupilot_run_has_its_commands_and_modes(tmp_path: Path) -> None:
+    from tools.replay import main as replay_main
+    from tools.run import main as run_main
+
+    out = tmp_path / "run"
+    assert run_main([str(PAPER), "--vehicle", "ardupilot-rover", "--speedup", "5", "--duration", "10",
+                     "--out", str(out), "--rerun", "off"]) == 0
+    rrd = tmp_path / "rover.rrd"
+    assert replay_main([str(out / "autopilot.tlog"), "--mission", str(PAPER), "-o", str(rrd)]) == 0
+    data = read_rrd(rrd)
+    tau_r = [float(np.asarray(v).ravel()[0]) for v in _present(data["/series/tau_r/tau_r:Scalars:scalars"])]
+    with (out / "autopilot.csv").open() as fh:
+        rec = list(csv.DictReader(fh))
+    assert len(tau_r) >= 0.95 * len(rec) and max(abs(x) for x in tau_r) > 10.0  # from the PWM, via [actuator]
+    events = [str(v) for v in _present(data["/events:TextLog:text"])]
+    assert "['mode MANUAL']" in events and "['mode HOLD']" in events  # from the heartbeat, not the STATUSTEXT
+
+
 def test_replay_rejects_what_is_not_a_tlog(tmp_path: Path, capsys) -> None:
     from tools.replay import main as replay_main
 

@@ -4,8 +4,10 @@
 
 The vehicle's state comes from ODOMETRY (this SITL, PX4) or from
 LOCAL_POSITION_NED + ATTITUDE (ArduPilot). Body velocities are rotated out
-of NED. Commands come from HIL_ACTUATOR_CONTROLS, events from STATUSTEXT
-and from the vehicle's armed bit. With ``--mission`` the path is drawn, and
+of NED. Commands come from HIL_ACTUATOR_CONTROLS, or, with ``--mission``,
+from an ArduPilot run's RC_CHANNELS_OVERRIDE turned into forces through the
+mission's [actuator]. Events come from STATUSTEXT, the vehicle's armed bit
+and ArduPilot's mode changes. With ``--mission`` the path is drawn, and
 the controller is run again on the logged states. The laws are
 deterministic, so for a run of this autopilot it regenerates exactly what
 the autopilot computed (x_e, y_e, psi_d, theta, d_hat). Without a mission,
@@ -21,11 +23,15 @@ import math
 import sys
 from pathlib import Path
 
+from autopilot.allocation import allocation_for, unit
+from autopilot.vehicle import mode_name
 from mission.flags import ViewSink, ViewSpec, view_spec
 from mission.link import TlogError, read_tlog
 from mission.load import MissionError, load
 from mission.schema import Mission
 from mission.wire import quaternion_to_yaw
+
+MAV_AUTOPILOT_ARDUPILOTMEGA = 3  # HEARTBEAT.autopilot
 
 NAN = math.nan
 
@@ -64,37 +70,34 @@ def states(records: list[tuple[float, dict]]) -> list[tuple[float, float, float,
 def replay(records: list[tuple[float, dict]], mission: Mission | None, view: ViewSink) -> int:
     """Feed the view; returns the number of states replayed."""
     sts = states(records)
-    commands = {}
-    for _, rec in records:
-        if rec["type"] == "HIL_ACTUATOR_CONTROLS":
-            commands[rec["time_usec"]] = (rec["controls"][0], rec["controls"][1])
+    commands = commands_of(records, mission)
+    rc_commands = any(rec["type"] == "RC_CHANNELS_OVERRIDE" for _, rec in records)
     ctrl = None
     if mission is not None:
         from autopilot.controller import PathFollowingController
 
         ctrl = PathFollowingController(mission)
-    tau_u_max = mission.vessel.tau_u_max if mission else 1.0
-    tau_r_max = mission.vessel.tau_r_max if mission else 1.0
     prev_t = NAN
     for t, x, y, psi, u, v, yaw_rate in sts:
         diag = (NAN,) * 5
         d_hat = (NAN,) * 3
         r_cmd = NAN
+        tau_u, tau_r = commands.get(round(t * 1e6), (NAN, NAN))
         if ctrl is not None:
             ctrl.step(t, x, y, psi, u, v, yaw_rate)
+            if rc_commands and math.isfinite(tau_u):
+                ctrl.set_applied(tau_u, tau_r)  # as the autopilot told its observer (autopilot/vehicle.py)
             dg = ctrl.diag
             diag = (dg.theta, dg.x_e, dg.y_e, dg.psi_d, dg.psi_F)
             d_hat = (dg.d_hat_u, dg.d_hat_v, dg.d_hat_r)
             r_cmd = dg.beta1
-        cmd = commands.get(round(t * 1e6))
-        tau_u, tau_r = (cmd[0] * tau_u_max, cmd[1] * tau_r_max) if cmd else (NAN, NAN)
         period = t - prev_t if math.isfinite(prev_t) else NAN
         prev_t = t
         view.autopilot_tick((t, x, y, psi, u, v, yaw_rate, *diag[:3], diag[3], diag[4], r_cmd,
                              tau_u, tau_r, *d_hat, period, NAN))
     t0 = sts[0][0] if sts else 0.0
     wall0 = records[0][0] if records else 0.0
-    armed = None
+    armed = mode = None
     for wall, rec in records:
         t = t0 + (wall - wall0)  # wall time mapped onto the run's clock: good enough for events
         if rec["type"] == "STATUSTEXT":
@@ -104,7 +107,38 @@ def replay(records: list[tuple[float, dict]], mission: Mission | None, view: Vie
             if armed is not None and now != armed:
                 view.event(t, "armed" if now else "disarmed")
             armed = now
+            if rec["autopilot"] == MAV_AUTOPILOT_ARDUPILOTMEGA:
+                if mode is not None and rec["custom_mode"] != mode:
+                    view.event(t, f"mode {mode_name(rec['custom_mode'])}")
+                mode = rec["custom_mode"]
     return len(sts)
+
+
+def commands_of(records: list[tuple[float, dict]], mission: Mission | None) -> dict[int, tuple[float, float]]:
+    """(tau_u [N], tau_r [N m]) per answered state time [us].
+
+    HIL_ACTUATOR_CONTROLS carry the state's time_usec and tau / tau_max. An ArduPilot run's
+    RC_CHANNELS_OVERRIDE (ch1 steering, ch3 throttle) answers the state that arrived just before it;
+    its PWM becomes forces through the mission's [actuator], so it needs the mission.
+    """
+    tau_u_max = mission.vessel.tau_u_max if mission else 1.0
+    tau_r_max = mission.vessel.tau_r_max if mission else 1.0
+    out: dict[int, tuple[float, float]] = {}
+    alloc = allocation_for(mission.actuator) if mission is not None else None
+    pending: int | None = None
+    for _, rec in records:
+        typ = rec["type"]
+        if typ == "HIL_ACTUATOR_CONTROLS":
+            out[rec["time_usec"]] = (rec["controls"][0] * tau_u_max, rec["controls"][1] * tau_r_max)
+        elif typ == "LOCAL_POSITION_NED" and rec["src"][1] == 1:
+            pending = rec["time_boot_ms"] * 1000
+        elif typ == "RC_CHANNELS_OVERRIDE" and pending is not None and alloc is not None and mission is not None:
+            steer, thr = rec["chan1_raw"], rec["chan3_raw"]
+            if steer in (0, 65535) or thr in (0, 65535):
+                continue  # a release or a channel left alone: no command
+            a = mission.actuator
+            out.setdefault(pending, alloc.forces(unit(a.throttle, thr), unit(a.steering, steer)))
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
