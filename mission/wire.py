@@ -13,6 +13,10 @@ Messages (MAVLink 2, common dialect; DESIGN.md §4):
   [-1, 1], mode with MAV_MODE_FLAG_SAFETY_ARMED, flags = 1 in lockstep
   (PX4's simulator convention).
 
+That is the contract with this project's SITL. With an ArduPilot Rover boat
+(or ``asv-sitl --personality ardupilot-rover``) the autopilot speaks
+ArduPilot's own interface instead: autopilot/vehicle.py and sitl/rover.py.
+
 Also here: the .tlog format (what pymavlink's mavlogdump reads: for each
 packet an 8-byte big-endian timestamp in microseconds since the epoch, then
 the raw packet) and its writer, because mavutil's own logfile misses UDP
