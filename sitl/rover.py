@@ -268,7 +268,8 @@ class RoverVehicle(Vehicle):
             return False  # HIL_ACTUATOR_CONTROLS means nothing to ArduPilot
         elif isinstance(rec, CommandIn):
             if rec.command == MAV_CMD_DO_SET_MODE:
-                ok = self._set_mode(int(rec.params[1]), f"command from sysid {rec.source_system}")
+                mode = rec.params[1]
+                ok = math.isfinite(mode) and self._set_mode(int(mode), f"command from sysid {rec.source_system}")
                 link.send_ack(rec.command, MAV_RESULT_ACCEPTED if ok else MAV_RESULT_FAILED,
                               rec.source_system, rec.source_component)
                 return False

@@ -8,6 +8,7 @@ from __future__ import annotations
 import csv
 import itertools
 import json
+import math
 import signal
 import threading
 import time
@@ -419,3 +420,42 @@ def test_the_wrong_profile_does_not_arm_the_boat(spawn, tmp_path: Path) -> None:
     sitl.send_signal(signal.SIGTERM)
     sitl.wait(5)
     assert "armed" not in log_of(sitl)
+
+
+def test_hostile_field_values_crash_neither_the_boat_nor_its_rules(spawn, tmp_path: Path) -> None:
+    """Well-formed packets with NaN, infinite and out-of-range fields, from SYSID_MYGCS, to the personality."""
+    import random
+
+    rng = random.Random(7)
+    port = free_udp_port()
+    me = Station(port, sysid=255)
+    nasty = [math.nan, math.inf, -math.inf, 1e30, -1e30, 0.0, -1.0, 4.0, 15.0, 255.0, 1e9]
+    try:
+        sitl = spawn("sitl.cli", str(PAPER), "--personality", "ardupilot-rover", "--rerun", "off",
+                     "--link", f"udpout:127.0.0.1:{port}", "--gcs", "none", name="sitl")
+        me.wait_heartbeat(HOLD, False, 10.0)
+        mav = me.ep.mav
+        for _ in range(300):
+            kind = rng.randrange(5)
+            if kind == 0:
+                me.command(rng.choice([176, 400, 511, 512, 31000]), *(rng.choice(nasty) for _ in range(7)))
+            elif kind == 1:
+                me.send(mav.rc_channels_override_encode(1, 1, *(rng.randrange(65536) for _ in range(8)),
+                                                        *(rng.randrange(65536) for _ in range(10))))
+            elif kind == 2:
+                me.send(mav.manual_control_encode(1, *(rng.randrange(-32768, 32768) for _ in range(4)), 0))
+            elif kind == 3:
+                me.send(mav.set_position_target_local_ned_encode(
+                    0, 1, 1, 1, rng.choice([1511, 0, 65535]), *(rng.choice(nasty) for _ in range(11))))
+            else:
+                me.send(mav.set_mode_encode(1, 1, rng.randrange(2**32)))
+            time.sleep(0.002)
+        me.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, HOLD)
+        me.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0)
+        time.sleep(1.2)
+        assert sitl.poll() is None, log_of(sitl)  # still running
+        me.wait_heartbeat(HOLD, False, 3.0)  # and still answering: HOLD, disarmed on request
+        sitl.send_signal(signal.SIGTERM)
+        assert sitl.wait(5) == 0, log_of(sitl)
+    finally:
+        me.close()
