@@ -459,3 +459,47 @@ def test_hostile_field_values_crash_neither_the_boat_nor_its_rules(spawn, tmp_pa
         assert sitl.wait(5) == 0, log_of(sitl)
     finally:
         me.close()
+
+
+def test_hostile_ardupilot_telemetry_crashes_nothing(spawn) -> None:
+    """A fake ArduPilot boat that sends NaN, infinite and out-of-range telemetry: the autopilot drops it,
+    never arms, and gives up cleanly (exit 4) instead of steering on garbage."""
+    import random
+
+    rng = random.Random(11)
+    port = free_udp_port()
+    ap = spawn("autopilot.cli", str(PAPER), "--vehicle", "ardupilot-rover", "--connect-timeout", "3",
+               "--rerun", "off", "--link", f"udpin:127.0.0.1:{port}", name="autopilot")
+    time.sleep(0.5)
+    boat = Endpoint(f"udpout:127.0.0.1:{port}", 1, 1)
+    nasty = [math.nan, math.inf, -math.inf, 1e30, -1e30, 7.5, -100.0]
+    try:
+        mav = boat.mav
+        deadline = time.monotonic() + 4.0
+        while time.monotonic() < deadline and ap.poll() is None:
+            boat.send(mav.heartbeat_encode(11, 3, 1, HOLD, 3))
+            for _ in range(20):
+                kind = rng.randrange(5)
+                f = [rng.choice(nasty) for _ in range(6)]
+                if kind == 0:
+                    boat.send(mav.local_position_ned_encode(rng.randrange(2**32), *f))
+                elif kind == 1:
+                    boat.send(mav.attitude_encode(rng.randrange(2**32), *f))
+                elif kind == 2:
+                    boat.send(mav.global_position_int_encode(
+                        rng.randrange(2**32), rng.randrange(-2**31, 2**31), rng.randrange(-2**31, 2**31),
+                        0, 0, rng.randrange(-32768, 32768), rng.randrange(-32768, 32768), 0, 65535))
+                elif kind == 3:
+                    boat.send(mav.gps_global_origin_encode(rng.randrange(-2**31, 2**31),
+                                                           rng.randrange(-2**31, 2**31), 0, 0))
+                else:
+                    boat.send(mav.command_ack_encode(rng.choice([176, 400, 511, 512]), rng.randrange(256),
+                                                     0, 0, 255, 191))
+            time.sleep(0.05)
+        code = ap.wait(10)
+    finally:
+        boat.close()
+    text = log_of(ap)
+    assert code in (1, 4), text  # refused or gave up; never a crash
+    assert "Traceback" not in text and "armed" not in text
+    assert "malformed datagrams dropped" in text
