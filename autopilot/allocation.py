@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from mission.schema import Actuator, RcChannel
+from mission.schema import Actuator
 
 
 def share(throttle: float, steering: float) -> tuple[float, float]:
@@ -127,22 +127,3 @@ def allocation_for(actuator: Actuator) -> Allocation:
         return SkidSteerAllocation(actuator.half_beam_m, curve)
     assert actuator.tau_u_full_N is not None and actuator.tau_r_full_Nm is not None  # the loader fills them
     return ScaleAllocation(actuator.tau_u_full_N, actuator.tau_r_full_Nm)
-
-
-def unit(channel: RcChannel, pulse: int) -> float:
-    """A PWM [us] -> the command in [-1, 1] it stands for: the inverse of :func:`pwm`, as the boat reads it."""
-    if pulse >= channel.trim:
-        x = (pulse - channel.trim) / (channel.max - channel.trim)
-    else:
-        x = (pulse - channel.trim) / (channel.trim - channel.min)
-    x = max(-1.0, min(1.0, x))
-    return -x if channel.reversed else x
-
-
-def pwm(channel: RcChannel, x: float) -> int:
-    """A command x in [-1, 1] -> the channel's PWM [us]: trim at 0, max at +1, min at -1 (mirrored if reversed)."""
-    x = 0.0 if not math.isfinite(x) else max(-1.0, min(1.0, x))
-    if channel.reversed:
-        x = -x
-    span = (channel.max - channel.trim) if x >= 0.0 else (channel.trim - channel.min)
-    return round(channel.trim + x * span)

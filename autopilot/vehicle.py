@@ -25,7 +25,7 @@ import math
 from dataclasses import dataclass
 from typing import Protocol
 
-from autopilot.allocation import Allocation, allocation_for, pwm, unit
+from autopilot.allocation import Allocation, allocation_for
 from autopilot.link import AttitudeIn, GlobalPositionIn, LocalPositionIn, OriginIn, StateIn
 from mission.geodesy import geodetic_to_ned
 from mission.schema import Actuator, Vessel
@@ -203,19 +203,16 @@ class ManualOutput(Output):
         self.actuator = actuator
         self.allocation: Allocation = allocation_for(actuator)
         self.command = command
-        self.last = (0.0, 0.0)  # (throttle, steering) of the last send as the boat reads it, in [-1, 1]
 
     def _write(self, link: OutputLink, throttle: float, steering: float) -> tuple[float, float]:
         """Send; returns (throttle, steering) as the boat will read them (whole microseconds, or 1/1000)."""
         a = self.actuator
         if self.command == "rc":
-            p_str, p_thr = pwm(a.steering, steering), pwm(a.throttle, throttle)
+            p_str, p_thr = a.steering.pulse(steering), a.throttle.pulse(throttle)
             link.send_rc_override(p_str, p_thr)
-            self.last = (unit(a.throttle, p_thr), unit(a.steering, p_str))
-        else:
-            link.send_manual_control(steering, throttle)
-            self.last = (round(throttle * 1000) / 1000, round(steering * 1000) / 1000)
-        return self.last
+            return a.throttle.command(p_thr), a.steering.command(p_str)
+        link.send_manual_control(steering, throttle)
+        return round(throttle * 1000) / 1000, round(steering * 1000) / 1000
 
     def send(self, link: OutputLink, s: StateIn, tau_u: float, tau_r: float, beta1: float,
              overspeed: bool = False) -> tuple[float, float]:

@@ -223,12 +223,34 @@ ACTUATOR_KINDS = ("scale", "skid-steer")
 
 @dataclass(frozen=True)
 class RcChannel:
-    """One RC channel's PWM [us], as ArduPilot's RCn_MIN, RCn_TRIM, RCn_MAX, RCn_REVERSED."""
+    """One RC channel's PWM [us], as ArduPilot's RCn_MIN, RCn_TRIM, RCn_MAX, RCn_REVERSED.
+
+    The one mapping between a command in [-1, 1] and a pulse width that the
+    autopilot (which writes overrides) and SITL's Rover personality (which
+    reads them) share: trim at 0, max at +1, min at -1, mirrored if reversed.
+    """
 
     min: int = 1100
     trim: int = 1500
     max: int = 1900
     reversed: bool = False
+
+    def pulse(self, x: float) -> int:
+        """A command x in [-1, 1] -> PWM [us]; clipped, and trim for a non-finite x."""
+        x = 0.0 if not math.isfinite(x) else max(-1.0, min(1.0, x))
+        if self.reversed:
+            x = -x
+        span = (self.max - self.trim) if x >= 0.0 else (self.trim - self.min)
+        return round(self.trim + x * span)
+
+    def command(self, pulse: int) -> float:
+        """A PWM [us] -> the command in [-1, 1] it stands for (the inverse of :meth:`pulse`), clipped."""
+        if pulse >= self.trim:
+            x = (pulse - self.trim) / (self.max - self.trim)
+        else:
+            x = (pulse - self.trim) / (self.trim - self.min)
+        x = max(-1.0, min(1.0, x))
+        return -x if self.reversed else x
 
 
 @dataclass(frozen=True)

@@ -45,7 +45,7 @@ from dataclasses import dataclass
 
 from mission.flags import ViewSink
 from mission.record import Record
-from mission.schema import Actuator, Mission, RcChannel
+from mission.schema import Actuator, Mission
 from sitl.link import (
     MAV_AUTOPILOT_ARDUPILOTMEGA,
     MAV_CMD_COMPONENT_ARM_DISARM,
@@ -94,16 +94,6 @@ def parse_param(text: str) -> tuple[str, float]:
     if name == "SYSID_MYGCS" and not (1 <= x <= 255 and x == int(x)):
         raise ValueError(f"SYSID_MYGCS: must be an integer in 1..255, got {value!r}")
     return name, x
-
-
-def rc_to_unit(channel: RcChannel, pulse: int) -> float:
-    """A PWM width [us] -> [-1, 1] about trim, as Rover's RC input (mirrored if reversed)."""
-    if pulse >= channel.trim:
-        x = (pulse - channel.trim) / (channel.max - channel.trim)
-    else:
-        x = (pulse - channel.trim) / (channel.trim - channel.min)
-    x = max(-1.0, min(1.0, x))
-    return -x if channel.reversed else x
 
 
 def skid_steer_mix(throttle: float, steering: float) -> tuple[float, float]:
@@ -291,8 +281,8 @@ class RoverVehicle(Vehicle):
                     continue
                 self.rc[ch] = 0 if value == RC_RELEASE else value
         else:  # MANUAL_CONTROL: y steering, z throttle, mapped onto the channels' ranges
-            self.rc[1] = _unit_to_pwm(self.actuator.steering, rec.y / 1000.0)
-            self.rc[3] = _unit_to_pwm(self.actuator.throttle, rec.z / 1000.0)
+            self.rc[1] = self.actuator.steering.pulse(rec.y / 1000.0)
+            self.rc[3] = self.actuator.throttle.pulse(rec.z / 1000.0)
         self.rc_t = self.t
         if self.override_lapsed and (self.rc[1] or self.rc[3]):
             self.override_lapsed = False
@@ -322,9 +312,9 @@ class RoverVehicle(Vehicle):
             if self.mode == MANUAL:
                 a = self.actuator
                 if self.rc[3]:
-                    throttle = rc_to_unit(a.throttle, self.rc[3])
+                    throttle = a.throttle.command(self.rc[3])
                 if self.rc[1]:
-                    steering = rc_to_unit(a.steering, self.rc[1])
+                    steering = a.steering.command(self.rc[1])
                 commanded = bool(self.rc[1] or self.rc[3])
             elif self.mode == GUIDED:
                 s = self.sim.state
@@ -339,9 +329,3 @@ class RoverVehicle(Vehicle):
         tau_u, tau_r = forces(self.actuator, throttle, steering)
         return tau_u, tau_r, commanded
 
-
-def _unit_to_pwm(channel: RcChannel, x: float) -> int:
-    x = max(-1.0, min(1.0, x))
-    if channel.reversed:
-        x = -x
-    return round(channel.trim + x * ((channel.max - channel.trim) if x >= 0 else (channel.trim - channel.min)))

@@ -9,14 +9,14 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from autopilot.allocation import allocation_for, pwm
+from autopilot.allocation import allocation_for
 from autopilot.link import AttitudeIn, GlobalPositionIn, LocalPositionIn, OriginIn, StateIn
 from autopilot.safety import Safety, default_range
 from autopilot.vehicle import GuidedOutput, ManualOutput, StateAssembler
 from mission.geodesy import geodetic_to_ned, ned_to_geodetic
 from mission.load import MissionError, load, loads
 from mission.schema import RcChannel
-from sitl.rover import forces, parse_param, rc_to_unit, skid_steer_mix
+from sitl.rover import forces, parse_param, skid_steer_mix
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "mission" / "examples" / "paper.toml"
@@ -41,14 +41,15 @@ class Recorder:
 @given(st.floats(-1, 1), st.booleans())
 def test_pwm_and_rc_input_are_inverse(x: float, reversed_: bool) -> None:
     ch = RcChannel(1000, 1520, 1900, reversed_)
-    assert rc_to_unit(ch, pwm(ch, x)) == pytest.approx(x, abs=1.5 / 380)
+    assert ch.command(ch.pulse(x)) == pytest.approx(x, abs=1.5 / 380)
 
 
 def test_pwm_hand_values() -> None:
     ch = RcChannel(1100, 1500, 1900)
-    assert (pwm(ch, -1.0), pwm(ch, 0.0), pwm(ch, 0.5), pwm(ch, 1.0), pwm(ch, 7.0)) == (1100, 1500, 1700, 1900, 1900)
-    assert pwm(RcChannel(1100, 1500, 1900, True), 1.0) == 1100
-    assert pwm(ch, math.nan) == 1500
+    assert (ch.pulse(-1.0), ch.pulse(0.0), ch.pulse(0.5), ch.pulse(1.0), ch.pulse(7.0)) == (1100, 1500, 1700, 1900, 1900)
+    assert RcChannel(1100, 1500, 1900, True).pulse(1.0) == 1100
+    assert ch.pulse(math.nan) == 1500
+    assert (ch.command(1100), ch.command(1500), ch.command(1700), ch.command(2100)) == (-1.0, 0.0, 0.5, 1.0)
 
 
 def test_mixer_rescales_only_beyond_the_diamond() -> None:

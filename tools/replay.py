@@ -23,7 +23,7 @@ import math
 import sys
 from pathlib import Path
 
-from autopilot.allocation import allocation_for, unit
+from autopilot.allocation import allocation_for
 from autopilot.vehicle import mode_name
 from mission.flags import ViewSink, ViewSpec, view_spec
 from mission.link import TlogError, read_tlog
@@ -137,7 +137,7 @@ def commands_of(records: list[tuple[float, dict]], mission: Mission | None) -> d
             if steer in (0, 65535) or thr in (0, 65535):
                 continue  # a release or a channel left alone: no command
             a = mission.actuator
-            out.setdefault(pending, alloc.forces(unit(a.throttle, thr), unit(a.steering, steer)))
+            out.setdefault(pending, alloc.forces(a.throttle.command(thr), a.steering.command(steer)))
     return out
 
 
