@@ -28,6 +28,9 @@ from mission.wire import (
     CONTROL_SURGE,
     CONTROL_YAW,
     FLAG_LOCKSTEP,
+    RC_IGNORE,
+    RC_RELEASE,
+    TYPE_MASK_VELOCITY_YAW_RATE,
     TlogWriter,
     quaternion_to_yaw,
 )
@@ -47,9 +50,6 @@ MSG_ID = {
     "HOME_POSITION": mavlink2.MAVLINK_MSG_ID_HOME_POSITION,
     "ODOMETRY": mavlink2.MAVLINK_MSG_ID_ODOMETRY,
 }
-RC_IGNORE = 65535  # RC_CHANNELS_OVERRIDE chan1..8: leave this channel as it is
-RC_RELEASE = 0  # chan1..8: hand the channel back to the RC receiver
-TYPE_MASK_VELOCITY_YAW_RATE = 1511  # SET_POSITION_TARGET_LOCAL_NED: use vx, vy and yaw_rate only
 _ZEROS14 = [0.0] * 14
 
 

@@ -47,21 +47,27 @@ from pathlib import Path
 from typing import Protocol
 
 from autopilot.controller import PathFollowingController
-from autopilot.link import MAV_AUTOPILOT_ARDUPILOTMEGA, AckIn, HeartbeatIn, Inbound, StateIn, TextIn
+from autopilot.link import (
+    MAV_AUTOPILOT_ARDUPILOTMEGA,
+    MAV_CMD_COMPONENT_ARM_DISARM,
+    MAV_CMD_DO_SET_MODE,
+    MAV_CMD_SET_MESSAGE_INTERVAL,
+    MAV_RESULT_ACCEPTED,
+    AckIn,
+    HeartbeatIn,
+    Inbound,
+    StateIn,
+    TextIn,
+)
 from autopilot.safety import Safety
-from autopilot.vehicle import PROFILES, Output, Profile, StateAssembler, mode_name, output_for
+from autopilot.vehicle import PROFILES, Output, Profile, StateAssembler, output_for
 from mission.flags import ViewSink
 from mission.record import Record
 from mission.schema import Mission
-from mission.wire import from_usec
+from mission.wire import ROVER_LOOP_HZ, from_usec, rover_mode_name
 
 EXIT_OK, EXIT_FAILED, EXIT_NO_VEHICLE, EXIT_LINK_LOST, EXIT_FENCE, EXIT_TAKEN_OVER = 0, 1, 4, 5, 6, 7
 EXIT_INTERRUPTED = 130
-MAV_RESULT_ACCEPTED = 0
-MAV_CMD_COMPONENT_ARM_DISARM = 400
-MAV_CMD_DO_SET_MODE = 176
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
-MAV_CMD_REQUEST_MESSAGE = 512
 RECORD_COLUMNS = (
     "time_usec", "t", "wall", "x", "y", "psi", "u", "v", "r", "theta", "x_e", "y_e", "psi_d", "psi_F",
     "alpha", "beta1", "tau_u", "tau_r", "d_hat_u", "d_hat_v", "d_hat_r", "period", "compute", "failsafe",
@@ -210,7 +216,7 @@ class AutopilotLoop:
         """Operator takeover: another mode, or disarmed, while the autopilot steers."""
         mode = self.profile.drive_mode
         if mode is not None and hb.custom_mode != mode:
-            raise Stop(EXIT_TAKEN_OVER, f"operator took over: the boat is now in {mode_name(hb.custom_mode)}; "
+            raise Stop(EXIT_TAKEN_OVER, f"operator took over: the boat is now in {rover_mode_name(hb.custom_mode)}; "
                                         "stopped commanding, staying out (restart to steer again)")
         if not hb.armed:
             raise Stop(EXIT_TAKEN_OVER, "the vehicle was disarmed by someone else; stopped commanding, staying out")
@@ -277,7 +283,7 @@ class AutopilotLoop:
         if hb is not None and hb.autopilot != MAV_AUTOPILOT_ARDUPILOTMEGA:
             self._say(f"warning: the vehicle's autopilot is MAV_AUTOPILOT {hb.autopilot}, not ArduPilot; "
                       f"--vehicle {self.profile.name} expects ArduPilot Rover", "WARN")
-        rate = min(self.cfg.rate_hz * self.cfg.speedup, 50.0 * self.cfg.speedup)
+        rate = min(self.cfg.rate_hz, ROVER_LOOP_HZ) * self.cfg.speedup
         names = ["LOCAL_POSITION_NED" if self.assembler.position == "local" else "GLOBAL_POSITION_INT", "ATTITUDE"]
         for name in names:
             def request(n: str = name) -> None:
@@ -309,13 +315,13 @@ class AutopilotLoop:
         tries = tries or self.cfg.arm_retries
         result = self._command_ack(lambda: self.link.send_set_mode(mode), MAV_CMD_DO_SET_MODE, tries)
         if result != MAV_RESULT_ACCEPTED:
-            self._say(f"the vehicle refused {mode_name(mode)} "
+            self._say(f"the vehicle refused {rover_mode_name(mode)} "
                       f"({'no answer' if result is None else f'MAV_RESULT {result}'})", "WARN")
             return False
         if not self._await_heartbeat(lambda hb: hb.custom_mode == mode, 3.0 * self.cfg.heartbeat_s):
-            self._say(f"the vehicle acknowledged {mode_name(mode)} but its heartbeat does not show it", "WARN")
+            self._say(f"the vehicle acknowledged {rover_mode_name(mode)} but its heartbeat does not show it", "WARN")
             return False
-        self._say(f"mode {mode_name(mode)}")
+        self._say(f"mode {rover_mode_name(mode)}")
         return True
 
     def arm(self, arm: bool = True) -> bool:
@@ -472,7 +478,7 @@ class AutopilotLoop:
             self.prepare()
             mode = self.profile.drive_mode
             if mode is not None and not self.set_mode(mode):
-                raise Stop(EXIT_FAILED, f"could not switch the vehicle to {mode_name(mode)}")
+                raise Stop(EXIT_FAILED, f"could not switch the vehicle to {rover_mode_name(mode)}")
             self.arm(True)
             reason = self.steer()
             self._say(reason)

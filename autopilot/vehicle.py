@@ -29,20 +29,11 @@ from autopilot.allocation import Allocation, allocation_for
 from autopilot.link import AttitudeIn, GlobalPositionIn, LocalPositionIn, OriginIn, StateIn
 from mission.geodesy import geodetic_to_ned
 from mission.schema import Actuator, Vessel
-from mission.wire import normalize
+from mission.wire import ROVER_GUIDED, ROVER_HOLD, ROVER_MANUAL, normalize
 
 VEHICLES = ("sitl", "ardupilot-rover", "ardupilot-rover-guided")
-MANUAL, HOLD, GUIDED = 0, 4, 15
-ROVER_MODES = {
-    0: "MANUAL", 1: "ACRO", 3: "STEERING", 4: "HOLD", 5: "LOITER", 6: "FOLLOW", 7: "SIMPLE", 8: "DOCK",
-    9: "CIRCLE", 10: "AUTO", 11: "RTL", 12: "SMART_RTL", 15: "GUIDED",
-}
-ROVER_MAX_STREAM_HZ = 50.0  # Rover's main loop rate caps its streams
 ATTITUDE_MAX_AGE_S = 0.5  # a position newer than the last heading by more than this is not a state
-
-
-def mode_name(custom_mode: int) -> str:
-    return ROVER_MODES.get(custom_mode, f"mode {custom_mode}")
+MANUAL, HOLD, GUIDED = ROVER_MANUAL, ROVER_HOLD, ROVER_GUIDED
 
 
 @dataclass(frozen=True)

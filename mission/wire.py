@@ -40,6 +40,22 @@ VEHICLE_COMPID = 1
 AUTOPILOT_SYSID = 255
 AUTOPILOT_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 
+# ArduPilot Rover's interface (DESIGN.md §4): what --vehicle ardupilot-rover[-guided] sends and
+# SITL's ardupilot-rover personality reads
+ROVER_MODES = {  # HEARTBEAT.custom_mode, MAV_CMD_DO_SET_MODE param2
+    0: "MANUAL", 1: "ACRO", 3: "STEERING", 4: "HOLD", 5: "LOITER", 6: "FOLLOW", 7: "SIMPLE", 8: "DOCK",
+    9: "CIRCLE", 10: "AUTO", 11: "RTL", 12: "SMART_RTL", 15: "GUIDED",
+}
+ROVER_MANUAL, ROVER_HOLD, ROVER_GUIDED = 0, 4, 15
+ROVER_LOOP_HZ = 50.0  # Rover's main loop rate, which caps its streams
+RC_IGNORE = 65535  # RC_CHANNELS_OVERRIDE chan1..8: leave this channel as it is
+RC_RELEASE = 0  # chan1..8: hand the channel back to the RC receiver
+TYPE_MASK_VELOCITY_YAW_RATE = 1511  # SET_POSITION_TARGET_LOCAL_NED: use vx, vy and yaw_rate only
+
+
+def rover_mode_name(custom_mode: int) -> str:
+    return ROVER_MODES.get(custom_mode, f"mode {custom_mode}")
+
 
 def to_usec(t: float) -> int:
     """Seconds -> integer microseconds (vehicle time on the wire)."""

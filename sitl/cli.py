@@ -20,7 +20,7 @@ from mission.flags import (
 )
 from mission.link import LinkError
 from mission.load import load_for_cli
-from mission.wire import TlogWriter
+from mission.wire import ROVER_LOOP_HZ, TlogWriter
 from sitl.link import VehicleLink
 from sitl.rover import PARAM_DEFAULTS, RoverVehicle, parse_param
 from sitl.runner import TruthWriter, Vehicle, VehicleConfig
@@ -104,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"asv-sitl: {exc}", file=sys.stderr)
         return EXIT_USAGE
     rate = args.rate or mission.run.rate_hz
-    if rover and rate > 50.0:
+    if rover and rate > ROVER_LOOP_HZ:
         print(f"asv-sitl: --rate: Rover's main loop runs at 50 Hz; got {rate:g}", file=sys.stderr)
         return EXIT_USAGE
     cfg = VehicleConfig(

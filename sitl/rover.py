@@ -46,6 +46,16 @@ from dataclasses import dataclass
 from mission.flags import ViewSink
 from mission.record import Record
 from mission.schema import Actuator, Mission
+from mission.wire import (
+    RC_IGNORE,
+    RC_RELEASE,
+    ROVER_GUIDED,
+    ROVER_HOLD,
+    ROVER_LOOP_HZ,
+    ROVER_MANUAL,
+    TYPE_MASK_VELOCITY_YAW_RATE,
+    rover_mode_name,
+)
 from sitl.link import (
     MAV_AUTOPILOT_ARDUPILOTMEGA,
     MAV_CMD_COMPONENT_ARM_DISARM,
@@ -63,13 +73,10 @@ from sitl.link import (
 )
 from sitl.runner import Vehicle, VehicleConfig
 
-MANUAL, HOLD, GUIDED = 0, 4, 15
-MODE_NAMES = {0: "MANUAL", 4: "HOLD", 15: "GUIDED"}
+MANUAL, HOLD, GUIDED = ROVER_MANUAL, ROVER_HOLD, ROVER_GUIDED
+MODES = (MANUAL, HOLD, GUIDED)  # the ones this personality has
 STREAMS_DEFAULT_S = 1.0  # Rover's streams default to 1 Hz
-MAIN_LOOP_HZ = 50.0
 GUIDED_TIMEOUT_S = 3.0
-TYPE_MASK_VELOCITY_YAW_RATE = 1511
-RC_IGNORE, RC_RELEASE = 65535, 0
 PWM_MIN_US, PWM_MAX_US = 800, 2200  # an override outside this is not a pulse width
 PARAM_DEFAULTS = {
     "SYSID_MYGCS": 255.0,
@@ -184,7 +191,7 @@ class RoverVehicle(Vehicle):
         if cfg.lockstep:
             raise ValueError("the ardupilot-rover personality runs in real time only")
         self.params = {**PARAM_DEFAULTS, **(params or {})}
-        self.min_interval_s = 1.0 / (MAIN_LOOP_HZ * cfg.speedup)
+        self.min_interval_s = 1.0 / (ROVER_LOOP_HZ * cfg.speedup)
         kwargs = {} if clock is None else {"clock": clock}
         super().__init__(mission, cfg, autopilot, gcs, truth, log, view=view, **kwargs)
         self.mode = HOLD
@@ -224,12 +231,12 @@ class RoverVehicle(Vehicle):
         self.next_due = self.next_heartbeat
 
     def _set_mode(self, mode: int, why: str) -> bool:
-        if mode not in MODE_NAMES:
+        if mode not in MODES:
             return False
         if mode != self.mode:
             self.mode = mode
             self.inner.reset()
-            self._event(f"mode {MODE_NAMES[mode]} ({why})")
+            self._event(f"mode {rover_mode_name(mode)} ({why})")
             for link in self.links:
                 self._send_heartbeat(link)
         return True

@@ -39,6 +39,7 @@ from mission.wire import denormalize, to_usec
 from sitl.environment import Environment
 from sitl.link import (
     MAV_CMD_COMPONENT_ARM_DISARM,
+    MAV_CMD_REQUEST_MESSAGE,
     MAV_CMD_SET_MESSAGE_INTERVAL,
     MAV_RESULT_ACCEPTED,
     MAV_RESULT_DENIED,
@@ -50,7 +51,6 @@ from sitl.link import (
 )
 from sitl.vessel import VesselSim, VesselState
 
-MAV_CMD_REQUEST_MESSAGE = 512
 TRUTH_COLUMNS = (
     "time_usec", "t", "wall", "x", "y", "psi", "u", "v", "r",
     "tau_u", "tau_r", "d_u", "d_v", "d_r", "armed", "commanded",

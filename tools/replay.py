@@ -24,12 +24,11 @@ import sys
 from pathlib import Path
 
 from autopilot.allocation import allocation_for
-from autopilot.vehicle import mode_name
 from mission.flags import ViewSink, ViewSpec, view_spec
 from mission.link import TlogError, read_tlog
 from mission.load import MissionError, load
 from mission.schema import Mission
-from mission.wire import quaternion_to_yaw
+from mission.wire import quaternion_to_yaw, rover_mode_name
 
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3  # HEARTBEAT.autopilot
 
@@ -109,7 +108,7 @@ def replay(records: list[tuple[float, dict]], mission: Mission | None, view: Vie
             armed = now
             if rec["autopilot"] == MAV_AUTOPILOT_ARDUPILOTMEGA:
                 if mode is not None and rec["custom_mode"] != mode:
-                    view.event(t, f"mode {mode_name(rec['custom_mode'])}")
+                    view.event(t, f"mode {rover_mode_name(rec['custom_mode'])}")
                 mode = rec["custom_mode"]
     return len(sts)
 
