@@ -21,6 +21,7 @@ from mission.flags import (
     link_url,
     open_view,
     positive_float,
+    resolve_mode,
     signing_key_from_args,
 )
 from mission.link import LinkError
@@ -114,10 +115,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"asv-autopilot: --rate must be <= 2000 Hz, got {rate:g}", file=sys.stderr)
         return EXIT_USAGE
     profile = PROFILES[args.vehicle]
-    if args.lockstep is None:
-        args.lockstep = profile.lockstep
-    if args.lockstep and not profile.lockstep:
-        print(f"asv-autopilot: --lockstep: --vehicle {args.vehicle} runs in real time only", file=sys.stderr)
+    mode_error = resolve_mode(args, None if profile.lockstep else f"--vehicle {args.vehicle}")
+    if mode_error:
+        print(f"asv-autopilot: {mode_error}", file=sys.stderr)
         return EXIT_USAGE
     if not 1 <= args.sysid <= 255:
         print(f"asv-autopilot: --sysid must be in 1..255, got {args.sysid}", file=sys.stderr)

@@ -67,6 +67,19 @@ def add_mode_flags(p: argparse.ArgumentParser) -> None:
                    help="real time only: run X times faster than the wall clock (default 1)")
 
 
+def resolve_mode(args: argparse.Namespace, realtime_only: str | None = None) -> str | None:
+    """Settle the --lockstep / --realtime flags of :func:`add_mode_flags` in args.
+
+    Lockstep unless asked otherwise; with ``realtime_only`` (what runs in real time only, e.g.
+    "--vehicle ardupilot-rover"), real time, and an explicit --lockstep is the error returned.
+    """
+    if args.lockstep is None:
+        args.lockstep = realtime_only is None
+    if args.lockstep and realtime_only is not None:
+        return f"--lockstep: {realtime_only} runs in real time only"
+    return None
+
+
 def add_signing_flags(p: argparse.ArgumentParser) -> None:
     """--signing-key FILE | --signing-passphrase-env VAR | --signing-passphrase TEXT (MAVLink 2 signing)."""
     g = p.add_argument_group(

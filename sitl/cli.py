@@ -16,6 +16,7 @@ from mission.flags import (
     open_view,
     optional_link_url,
     positive_float,
+    resolve_mode,
     signing_key_from_args,
 )
 from mission.link import LinkError
@@ -83,10 +84,9 @@ def main(argv: list[str] | None = None) -> int:
         gust = dataclasses.replace(mission.disturbance.gust, seed=args.seed)
         mission = dataclasses.replace(mission, disturbance=dataclasses.replace(mission.disturbance, gust=gust))
     rover = args.personality == "ardupilot-rover"
-    if args.lockstep is None:
-        args.lockstep = not rover
-    if args.lockstep and rover:
-        print("asv-sitl: --lockstep: the ardupilot-rover personality runs in real time only", file=sys.stderr)
+    mode_error = resolve_mode(args, "the ardupilot-rover personality" if rover else None)
+    if mode_error:
+        print(f"asv-sitl: {mode_error}", file=sys.stderr)
         return EXIT_USAGE
     params: dict[str, float] = {}
     try:

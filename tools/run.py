@@ -53,6 +53,7 @@ from mission.flags import (
     new_recording_id,
     optional_link_url,
     positive_float,
+    resolve_mode,
 )
 from mission.load import load_for_cli
 from mission.schema import CONTROLLER_KINDS
@@ -201,10 +202,9 @@ def main(argv: list[str] | None = None) -> int:
     if mission is None:
         return EXIT_USAGE
     rover = args.vehicle != "sitl"
-    if args.lockstep is None:
-        args.lockstep = not rover
-    if args.lockstep and rover:
-        print(f"asv-run: --lockstep: --vehicle {args.vehicle} runs in real time only", file=sys.stderr)
+    mode_error = resolve_mode(args, f"--vehicle {args.vehicle}" if rover else None)
+    if mode_error:
+        print(f"asv-run: {mode_error}", file=sys.stderr)
         return EXIT_USAGE
     duration = args.duration or mission.run.duration_s
     out = args.out or Path("asv-runs") / f"{time.strftime('%Y%m%d-%H%M%S')}-{mission.name}"
