@@ -269,22 +269,17 @@ class AutopilotLoop:
     def prepare(self) -> None:
         """A first state before anything is armed; on ArduPilot, first the telemetry streams at the control
         rate and the origins the state needs."""
-        if self.assembler is None:
-            deadline = self.clock() + self.cfg.connect_timeout_s
-            while self.latest is None:  # an armed boat the autopilot cannot see is a boat adrift
-                now = self.clock()
-                if now > deadline:
-                    raise Stop(EXIT_NO_VEHICLE, f"no state (ODOMETRY) from the vehicle within "
-                                                f"{self.cfg.connect_timeout_s:g} s; not arming it")
-                self._heartbeat(now)
-                self._pump(min(0.1, deadline - now))
+        assembler = self.assembler
+        if assembler is None:
+            self._await_state(lambda: f"no state (ODOMETRY) from the vehicle within "
+                                      f"{self.cfg.connect_timeout_s:g} s; not arming it")
             return
         hb = self.vehicle_hb
         if hb is not None and hb.autopilot != MAV_AUTOPILOT_ARDUPILOTMEGA:
             self._say(f"warning: the vehicle's autopilot is MAV_AUTOPILOT {hb.autopilot}, not ArduPilot; "
                       f"--vehicle {self.profile.name} expects ArduPilot Rover", "WARN")
         rate = min(self.cfg.rate_hz, ROVER_LOOP_HZ) * self.cfg.speedup
-        names = ["LOCAL_POSITION_NED" if self.assembler.position == "local" else "GLOBAL_POSITION_INT", "ATTITUDE"]
+        names = ["LOCAL_POSITION_NED" if assembler.position == "local" else "GLOBAL_POSITION_INT", "ATTITUDE"]
         for name in names:
             def request(n: str = name) -> None:
                 self.link.send_message_interval(n, 1e6 / rate)
@@ -293,22 +288,29 @@ class AutopilotLoop:
             if result != MAV_RESULT_ACCEPTED:
                 self._say(f"warning: the vehicle did not accept {name} at {rate:g} Hz "
                           f"({'no answer' if result is None else f'MAV_RESULT {result}'})", "WARN")
+
+        def request_origins() -> None:
+            for name in assembler.needs():
+                self.link.send_request_message(name)
+
+        self._await_state(lambda: f"no usable state within {self.cfg.connect_timeout_s:g} s: "
+                                  f"waiting for {', '.join(assembler.needs() or names)}", request_origins)
+        self._say(f"state from the vehicle ({assembler.position} position, path frame origin: {assembler.origin})")
+
+    def _await_state(self, why_not: Callable[[], str], each_second: Callable[[], None] | None = None) -> None:
+        """Pump until a first state, calling each_second once a second; Stop(EXIT_NO_VEHICLE, why_not())
+        after connect_timeout_s: an armed boat the autopilot cannot see is a boat adrift."""
         deadline = self.clock() + self.cfg.connect_timeout_s
-        next_request = -math.inf
+        next_call = -math.inf
         while self.latest is None:
             now = self.clock()
             if now > deadline:
-                missing = self.assembler.needs() or [*names]
-                raise Stop(EXIT_NO_VEHICLE, f"no usable state within {self.cfg.connect_timeout_s:g} s: "
-                                            f"waiting for {', '.join(missing)}")
-            if now >= next_request:
-                for name in self.assembler.needs():
-                    self.link.send_request_message(name)
-                next_request = now + 1.0
+                raise Stop(EXIT_NO_VEHICLE, why_not())
+            if each_second is not None and now >= next_call:
+                each_second()
+                next_call = now + 1.0
             self._heartbeat(now)
             self._pump(min(0.1, deadline - now))
-        self._say(f"state from the vehicle ({self.assembler.position} position, "
-                  f"path frame origin: {self.assembler.origin})")
 
     def set_mode(self, mode: int, tries: int | None = None) -> bool:
         """MAV_CMD_DO_SET_MODE, then the heartbeat must show the mode."""
