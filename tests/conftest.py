@@ -4,10 +4,15 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from pymavlink.dialects.v20 import common as mavlink2
+
+from mission.link import Endpoint
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "mission" / "examples" / "paper.toml"
@@ -39,6 +44,67 @@ class Spawner:
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
+
+
+class Station:
+    """A MAVLink peer on a port (udpin): keeps heartbeats and STATUSTEXT, sends what a test asks."""
+
+    def __init__(self, port: int, sysid: int) -> None:
+        self.ep = Endpoint(f"udpin:127.0.0.1:{port}", sysid, 190)
+        self.heartbeats: list[tuple[float, int, bool]] = []  # (time, custom_mode, armed)
+        self.texts: list[tuple[float, str]] = []
+        self.acks: list[tuple[int, int]] = []
+        self.lock = threading.Lock()
+        self._stop = threading.Event()
+        self._t = threading.Thread(target=self._run, daemon=True)
+        self._t.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self.ep.wait(0.02)
+            with self.lock:
+                msgs = self.ep.receive()
+            now = time.monotonic()
+            for m in msgs:
+                t = m.get_type()
+                if t == "HEARTBEAT" and m.type == mavlink2.MAV_TYPE_SURFACE_BOAT:
+                    self.heartbeats.append((now, int(m.custom_mode),
+                                            bool(m.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)))
+                elif t == "STATUSTEXT":
+                    self.texts.append((now, m.text))
+                elif t == "COMMAND_ACK":
+                    self.acks.append((int(m.command), int(m.result)))
+
+    def send(self, msg: mavlink2.MAVLink_message) -> None:
+        with self.lock:
+            self.ep.send(msg)
+
+    def command(self, command: int, *params: float) -> None:
+        p = [*params, 0, 0, 0, 0, 0, 0, 0][:7]
+        self.send(self.ep.mav.command_long_encode(1, 1, command, 0, *p))
+
+    def wait_heartbeat(self, mode: int, armed: bool, timeout: float) -> float:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            for t, m, a in list(self.heartbeats):
+                if m == mode and a == armed:
+                    return t
+            time.sleep(0.02)
+        raise AssertionError(f"no heartbeat with mode {mode}, armed {armed} in {timeout} s: {self.heartbeats[-3:]}")
+
+    def wait_text(self, text: str, timeout: float) -> float:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            for t, s in list(self.texts):
+                if text in s:
+                    return t
+            time.sleep(0.02)
+        raise AssertionError(f"no STATUSTEXT containing {text!r} in {timeout} s; got {self.texts}")
+
+    def close(self) -> None:
+        self._stop.set()
+        self._t.join(1)
+        self.ep.close()
 
 
 def log_of(p: subprocess.Popen) -> str:

@@ -10,12 +10,11 @@ import random
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
 import pytest
-from conftest import NEAR, PAPER, log_of
+from conftest import NEAR, PAPER, Station, log_of
 
 from mission.link import Endpoint
 from mission.load import load
@@ -74,40 +73,6 @@ def test_short_realtime_run_converges(tmp_path: Path) -> None:
     assert m["period_p50"] == pytest.approx(0.01, rel=0.2)  # 50 Hz at speedup 2
 
 
-class GroundStation:
-    """A bare listener on the vehicle's GCS port: collects STATUSTEXT with arrival times."""
-
-    def __init__(self, port: int) -> None:
-        self.ep = Endpoint(f"udpin:127.0.0.1:{port}", 250, 190)
-        self.texts: list[tuple[float, str]] = []
-        self.types: set[str] = set()
-        self._stop = threading.Event()
-        self._t = threading.Thread(target=self._run, daemon=True)
-        self._t.start()
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            self.ep.wait(0.05)
-            for m in self.ep.receive():
-                self.types.add(m.get_type())
-                if m.get_type() == "STATUSTEXT":
-                    self.texts.append((time.monotonic(), m.text))
-
-    def wait_for(self, text: str, timeout: float) -> float:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            for t, s in self.texts:
-                if text in s:
-                    return t
-            time.sleep(0.01)
-        raise AssertionError(f"no STATUSTEXT containing {text!r} within {timeout} s; got {self.texts}")
-
-    def close(self) -> None:
-        self._stop.set()
-        self._t.join(1)
-        self.ep.close()
-
-
 def _pair_realtime(spawn, tmp_path: Path, gcs_port: int, *ap_extra: str) -> tuple[subprocess.Popen, subprocess.Popen]:
     port = free_udp_port()
     ap = spawn("autopilot.cli", str(PAPER), "--rerun", "off", "--realtime", "--link", f"udpin:127.0.0.1:{port}", *ap_extra,
@@ -120,15 +85,15 @@ def _pair_realtime(spawn, tmp_path: Path, gcs_port: int, *ap_extra: str) -> tupl
 
 def test_killing_the_autopilot_zeroes_thrust_within_the_timeout(spawn, tmp_path: Path) -> None:
     gcs_port = free_udp_port()
-    gcs = GroundStation(gcs_port)
+    gcs = Station(gcs_port, sysid=250)
     try:
         ap, sitl = _pair_realtime(spawn, tmp_path, gcs_port)
-        gcs.wait_for("armed", 10.0)
+        gcs.wait_text("armed", 10.0)
         time.sleep(1.0)  # steering for a while
         ap.send_signal(signal.SIGKILL)  # dead, no hand-back
         killed = time.monotonic()
         ap.wait(5)
-        said = gcs.wait_for("zero thrust", 3.0)
+        said = gcs.wait_text("zero thrust", 3.0)
         assert said - killed <= 0.5 + 0.15  # the 0.5 s command timeout, plus one poll
         time.sleep(0.3)
         sitl.send_signal(signal.SIGTERM)
