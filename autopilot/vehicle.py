@@ -186,7 +186,13 @@ class HilOutput(Output):
 
 
 class ManualOutput(Output):
-    """ArduPilot MANUAL: thrust allocation, then RC_CHANNELS_OVERRIDE (PWM) or MANUAL_CONTROL."""
+    """ArduPilot MANUAL: thrust allocation, then RC_CHANNELS_OVERRIDE (PWM) or MANUAL_CONTROL.
+
+    The throttle is slew-limited here, at the boat's own rate ([actuator] slew_per_s, MOT_SLEWRATE),
+    so that what the boat applies is what was sent, and what the observer is told; steering then
+    takes at most what the held throttle leaves (|thr| + |str| <= 1), or the boat's mixer would
+    rescale both.
+    """
 
     def __init__(self, actuator: Actuator, command: str = "rc") -> None:
         if command not in ("rc", "manual-control"):
@@ -194,6 +200,8 @@ class ManualOutput(Output):
         self.actuator = actuator
         self.allocation: Allocation = allocation_for(actuator)
         self.command = command
+        self.throttle = 0.0  # the last throttle sent, in [-1, 1]
+        self.t_usec: int | None = None  # the state time it was sent on
 
     def _write(self, link: OutputLink, throttle: float, steering: float) -> tuple[float, float]:
         """Send; returns (throttle, steering) as the boat will read them (whole microseconds, or 1/1000)."""
@@ -212,10 +220,20 @@ class ManualOutput(Output):
         if overspeed:
             tau_u = min(tau_u, 0.0)
         throttle, steering = self.allocation(tau_u, tau_r)
-        return self.allocation.forces(*self._write(link, throttle, steering))
+        slew = self.actuator.slew_per_s
+        if slew > 0.0:  # the first send after start or zero(): from the boat's 0, no time to move yet
+            step = 0.0 if self.t_usec is None else slew * max(0.0, (s.time_usec - self.t_usec) * 1e-6)
+            throttle = max(self.throttle - step, min(self.throttle + step, throttle))
+            room = 1.0 - abs(throttle)
+            steering = max(-room, min(room, steering))
+        self.t_usec = s.time_usec
+        applied = self._write(link, throttle, steering)
+        self.throttle = applied[0]
+        return self.allocation.forces(*applied)
 
     def zero(self, link: OutputLink, time_usec: int, armed: bool = True) -> None:
         self._write(link, 0.0, 0.0)
+        self.throttle, self.t_usec = 0.0, None  # the boat slews down on its own; start again from 0
 
     def release(self, link: OutputLink) -> None:
         if self.command == "rc":

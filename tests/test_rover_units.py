@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -126,8 +127,8 @@ def test_global_position_about_home() -> None:
 
 
 def test_manual_output_sends_the_allocated_pwm_and_reports_what_it_delivers() -> None:
-    m = load(PAPER)  # scale actuator: 200 N, 150 N m at full
-    out, link = ManualOutput(m.actuator), Recorder()
+    m = load(PAPER)  # scale actuator: 200 N, 150 N m at full; no slew limit here (the next test)
+    out, link = ManualOutput(dataclasses.replace(m.actuator, slew_per_s=0.0)), Recorder()
     s = StateIn(0, 0, 0, 0, 2, 0, 0)
     applied = out.send(link, s, 100.0, 75.0, 0.0)
     assert link.sent[-1] == ("send_rc_override", 1700, 1700)  # ch1 steering 0.5, ch3 throttle 0.5
@@ -139,9 +140,26 @@ def test_manual_output_sends_the_allocated_pwm_and_reports_what_it_delivers() ->
     assert link.sent[-1] == ("send_rc_release",)
     # the observer is told what the boat gets: 1 N m asks for 2.67 us of steering, the boat gets 3 us
     assert out.send(link, s, 0.0, 1.0, 0.0) == pytest.approx((0.0, 150.0 * 3 / 400))
-    mc, link2 = ManualOutput(m.actuator, "manual-control"), Recorder()
+    mc, link2 = ManualOutput(out.actuator, "manual-control"), Recorder()
     mc.send(link2, s, 100.0, -75.0, 0.0)
     assert link2.sent[-1] == ("send_manual_control", -0.5, 0.5)
+
+
+def test_manual_output_slews_the_throttle_as_the_boat_does() -> None:
+    """At the boat's 1 per s, throttle moves 0.02 per 20 ms state; steering gets what that leaves."""
+    m = load(PAPER)
+    out, link = ManualOutput(m.actuator), Recorder()
+    assert out.send(link, StateIn(0, 0, 0, 0, 2, 0, 0), 200.0, 0.0, 0.0) == (0.0, 0.0)  # from the boat's 0
+    assert out.send(link, StateIn(20_000, 0, 0, 0, 2, 0, 0), 200.0, 0.0, 0.0) == pytest.approx((4.0, 0.0))
+    assert link.sent[-1] == ("send_rc_override", 1500, 1508)  # throttle 0.02
+    assert out.send(link, StateIn(20_000, 0, 0, 0, 2, 0, 0), 200.0, 0.0, 0.0) == pytest.approx((4.0, 0.0))
+    for k in range(2, 60):
+        out.send(link, StateIn(k * 20_000, 0, 0, 0, 2, 0, 0), 200.0, 0.0, 0.0)
+    assert out.throttle == 1.0
+    tau_u, tau_r = out.send(link, StateIn(60 * 20_000, 0, 0, 0, 2, 0, 0), 0.0, 150.0, 0.0)
+    assert (tau_u, tau_r) == pytest.approx((196.0, 150.0 * 0.02))  # throttle 0.98 held, steering 0.02
+    out.zero(link, 0)
+    assert out.send(link, StateIn(61 * 20_000, 0, 0, 0, 2, 0, 0), 200.0, 0.0, 0.0) == (0.0, 0.0)
 
 
 def test_guided_output_is_velocity_along_the_heading_and_a_bounded_yaw_rate() -> None:
