@@ -50,6 +50,7 @@ from mission.schema import Mission
 
 APPLICATION_ID = "asv-autopilot"
 TIMELINE = "sim_time"
+EVENT_TIMELINE = "event"  # the events' own sequence number
 HULL_LENGTH_M = 1.255  # CyberShip II, whose parameters the paper's Section 5 uses
 HULL_BEAM_M = 0.29
 def blueprint() -> rrb.Blueprint:
@@ -158,6 +159,7 @@ class RunView:
         self.sent_rows = 0
         self.send_seconds = 0.0  # wall time the sender thread spent in Rerun calls
         self._last_decoration = -math.inf  # the last decoration slot sent
+        self._events_sent = 0
         self._track_line: list[list[float]] = []  # decimated track, view coordinates
         self._last_track_t = -math.inf
         self._last_track_sent = -math.inf
@@ -282,13 +284,22 @@ class RunView:
                 self._send_autopilot(np.asarray(rows, dtype=float))
             if vrows:
                 self._send_vessel(np.asarray(vrows, dtype=float))
-            for t, text, level in events:
-                self.rec.set_time(TIMELINE, duration=t)
-                self.rec.log("events", rr.TextLog(text, level=level))
+            if events:
+                self._send_events(events)
         except Exception as exc:
             self._disable(f"sending to Rerun failed: {exc}")
         self.send_seconds += time.perf_counter() - t0
         self.sent_rows += len(rows)
+
+    def _send_events(self, events: list[tuple[float, str, str]]) -> None:
+        """Events in one column call, on sim_time and on their own sequence (EVENT_TIMELINE): events at the same
+        sim_time (armed and the mode change in one tick) stay separate rows on that timeline."""
+        n0 = self._events_sent
+        self._events_sent += len(events)
+        self.rec.send_columns("events", indexes=[
+            rr.TimeColumn(TIMELINE, duration=[t for t, _, _ in events]),
+            rr.TimeColumn(EVENT_TIMELINE, sequence=range(n0, n0 + len(events))),
+        ], columns=rr.TextLog.columns(text=[e[1] for e in events], level=[e[2] for e in events]))
 
     def _scalars(self, path: str, times: rr.TimeColumn, values: np.ndarray) -> None:
         self.rec.send_columns(path, indexes=[times], columns=rr.Scalars.columns(scalars=values))

@@ -33,6 +33,18 @@ def read_rrd(path: Path) -> dict[str, list]:
     return out
 
 
+def read_events(path: Path) -> list[tuple[float, str]]:
+    """(sim_time [s], text) of every event, in order (on the events' own timeline, so none at the same
+    sim_time is merged away)."""
+    with rr.server.Server(datasets={"run": [str(path)]}) as server:
+        client = server.client()
+        df = client.get_dataset("run").reader(index="event").to_pandas()
+        del client
+    col = "/events:TextLog:text"
+    rows = df[df[col].notna()].sort_values("event")
+    return [(t.total_seconds(), str(np.asarray(v).ravel()[0])) for t, v in zip(rows["sim_time"], rows[col], strict=True)]
+
+
 def _present(values: list) -> list:
     return [v for v in values if v is not None and not (isinstance(v, float) and math.isnan(v))]
 
@@ -143,7 +155,10 @@ def test_replay_turns_a_tlog_into_the_same_entities(tmp_path: Path) -> None:
     y_e = [float(np.asarray(v).ravel()[0]) for v in _present(data["/series/errors/y_e:Scalars:scalars"])]
     assert y_e[len(rec) - 1] == pytest.approx(float(rec[-1]["y_e"]), abs=1e-9)
     assert _present(data["/map/path:LineStrips2D:strips"])
-    assert any("armed" in str(v) for v in _present(data["/events:TextLog:text"]))
+    # events on the vehicle's clock: in lockstep 4 s of vehicle time pass in a fraction of a wall second
+    events = read_events(with_mission)
+    disarmed = [t for t, text in events if "disarmed" in text]
+    assert disarmed and disarmed[0] >= 3.9, events  # the hand-back at the end of the 4 s run
     bare_data = read_rrd(bare)
     assert len(_present(bare_data["/map/track:Points2D:positions"])) == len(track)
     assert "/map/path:LineStrips2D:strips" not in bare_data  # no mission, no path: nothing invented
@@ -164,8 +179,12 @@ def test_replay_of_an_ardupilot_run_has_its_commands_and_modes(tmp_path: Path) -
     with (out / "autopilot.csv").open() as fh:
         rec = list(csv.DictReader(fh))
     assert len(tau_r) >= 0.95 * len(rec) and max(abs(x) for x in tau_r) > 10.0  # from the PWM, via [actuator]
-    events = [str(v) for v in _present(data["/events:TextLog:text"])]
-    assert "['mode MANUAL']" in events and "['mode HOLD']" in events  # from the heartbeat, not the STATUSTEXT
+    assert all(math.isfinite(x) for x in tau_r)  # before the first command none (0), between commands the last
+    events = read_events(rrd)
+    texts = [text for _, text in events]
+    assert "mode MANUAL" in texts and "mode HOLD" in texts, events  # from the heartbeat, not the STATUSTEXT
+    # on the vehicle's clock: the hand-back (HOLD) comes at the end of the 10 s run, not seconds into it
+    assert [t for t, text in events if text == "mode HOLD"][-1] >= 9.5, events
 
 
 def test_replay_rejects_what_is_not_a_tlog(tmp_path: Path, capsys) -> None:

@@ -77,14 +77,15 @@ def replay(records: list[tuple[float, dict]], mission: Mission | None, view: Vie
 
         ctrl = PathFollowingController(mission)
     prev_t = NAN
+    held = (0.0, 0.0)  # before its first command the vehicle applies none; between commands it holds the last
     for t, x, y, psi, u, v, yaw_rate in sts:
         diag = (NAN,) * 5
         d_hat = (NAN,) * 3
         r_cmd = NAN
-        tau_u, tau_r = commands.get(round(t * 1e6), (NAN, NAN))
+        tau_u, tau_r = held = commands.get(round(t * 1e6), held)
         if ctrl is not None:
             ctrl.step(t, x, y, psi, u, v, yaw_rate)
-            if rc_commands and math.isfinite(tau_u):
+            if rc_commands:
                 ctrl.set_applied(tau_u, tau_r)  # as the autopilot told its observer (autopilot/vehicle.py)
             dg = ctrl.diag
             diag = (dg.theta, dg.x_e, dg.y_e, dg.psi_d, dg.psi_F)
@@ -94,11 +95,10 @@ def replay(records: list[tuple[float, dict]], mission: Mission | None, view: Vie
         prev_t = t
         view.autopilot_tick((t, x, y, psi, u, v, yaw_rate, *diag[:3], diag[3], diag[4], r_cmd,
                              tau_u, tau_r, *d_hat, period, NAN))
-    t0 = sts[0][0] if sts else 0.0
-    wall0 = records[0][0] if records else 0.0
     armed = mode = None
-    for wall, rec in records:
-        t = t0 + (wall - wall0)  # wall time mapped onto the run's clock: good enough for events
+    t = sts[0][0] if sts else 0.0
+    for _, rec in records:
+        t = vehicle_time(rec, t)  # events go on the vehicle's clock (lockstep runs far faster than the wall)
         if rec["type"] == "STATUSTEXT":
             view.event(t, f"vehicle: {rec['text']}")
         elif rec["type"] == "HEARTBEAT" and rec["src"] == (1, 1):
@@ -111,6 +111,17 @@ def replay(records: list[tuple[float, dict]], mission: Mission | None, view: Vie
                     view.event(t, f"mode {rover_mode_name(rec['custom_mode'])}")
                 mode = rec["custom_mode"]
     return len(sts)
+
+
+def vehicle_time(rec: dict, last: float) -> float:
+    """The vehicle time [s] a record stamps, from the vehicle's own state messages; else the last one seen."""
+    if rec["src"][1] != 1:
+        return last
+    if rec["type"] == "ODOMETRY":
+        return max(last, rec["time_usec"] * 1e-6)
+    if rec["type"] in ("LOCAL_POSITION_NED", "ATTITUDE", "GLOBAL_POSITION_INT"):
+        return max(last, rec["time_boot_ms"] * 1e-3)
+    return last
 
 
 def commands_of(records: list[tuple[float, dict]], mission: Mission | None) -> dict[int, tuple[float, float]]:
