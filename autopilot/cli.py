@@ -7,6 +7,7 @@ import json
 import os
 import signal
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
 
@@ -45,6 +46,23 @@ def reduce_timer_slack() -> None:
         pass
 
 
+def status_writer(path: Path) -> Callable[[dict[str, object]], None]:
+    """Writes each status atomically (a reader never sees half a file); a failing disk costs one warning."""
+    tmp = path.with_name(path.name + ".part")
+    failed = []
+
+    def write(status: dict[str, object]) -> None:
+        try:
+            tmp.write_text(json.dumps(status, allow_nan=False, default=str))
+            os.replace(tmp, path)
+        except (OSError, ValueError) as exc:
+            if not failed:
+                failed.append(exc)
+                print(f"asv-autopilot: warning: cannot write the status file {path}: {exc}", flush=True)
+
+    return write
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="asv-autopilot",
@@ -61,8 +79,8 @@ def build_parser() -> argparse.ArgumentParser:
             "Failsafe: no vehicle state for --stale-timeout s -> zero thrust until states return; none for "
             "--lost-timeout s -> hand back and exit 5. Fence ([safety]) -> hand back and exit 6. Someone "
             "else changes the mode or disarms -> stop commanding at once and exit 7. Exit codes: 0 mission "
-            "done, 1 failed, 2 bad mission or flags, 4 no vehicle, 5 vehicle lost, 6 fence, 7 taken over, "
-            "130 interrupted."
+            "done, 1 failed, 2 bad mission or flags, 3 the run diverged (as asv-sim), 4 no vehicle, "
+            "5 vehicle lost, 6 fence, 7 taken over, 130 interrupted."
         ),
     )
     p.add_argument("mission", type=Path, help="mission file (TOML)")
@@ -100,6 +118,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--record", type=Path, metavar="PATH", help="write the controller's diagnostics per tick (CSV)")
     add_signing_flags(p)
     add_view_flags(p)
+    p.add_argument("--status-file", type=Path, metavar="PATH",
+                   help="rewrite a one-line JSON status (vehicle time, y_e, u, phase, state age) here twice a "
+                        "second; asv-run shows it as a live status line")
     p.add_argument("--stats-json", type=Path, metavar="PATH",
                    help="write loop statistics at exit (ticks, overruns, period p50/p99/max) as JSON")
     return p
@@ -164,7 +185,7 @@ def main(argv: list[str] | None = None) -> int:
                                    vehicle_inner_loops=profile.vehicle_inner_loops)
     view = open_view(args, mission, "autopilot", "-autopilot")
     loop = AutopilotLoop(mission, ctrl, link, cfg, recorder, log=lambda s: print(s, flush=True), view=view,
-                         profile=profile)
+                         profile=profile, status=status_writer(args.status_file) if args.status_file else None)
 
     def stop(signum: int, _frame: FrameType | None) -> None:
         loop.stop_requested = signum
@@ -185,10 +206,10 @@ def main(argv: list[str] | None = None) -> int:
             if c is not None:
                 c.close()
     if args.stats_json is not None:
-        stats = {"exit_code": code, "ticks": loop.ticks, "lockstep": cfg.lockstep, "vehicle": profile.name,
-                 "rejected": link.rejected, **loop.loop_stats()}
+        stats = {"exit_code": code, "ended_by": loop.ended_by, "ticks": loop.ticks, "lockstep": cfg.lockstep,
+                 "vehicle": profile.name, "rejected": link.rejected, **loop.loop_stats()}
         try:
-            args.stats_json.write_text(json.dumps(stats, indent=2) + "\n")
+            args.stats_json.write_text(json.dumps(stats, indent=2, allow_nan=False) + "\n")
         except OSError as exc:
             print(f"asv-autopilot: cannot write {args.stats_json}: {exc}", file=sys.stderr)
     if code == EXIT_INTERRUPTED and loop.stop_requested == 0:

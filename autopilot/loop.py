@@ -21,7 +21,10 @@ path (the controller restarts its observer across the gap). If no state
 arrives for ``lost_s``, the vehicle is declared lost: zero command, disarm
 request, exit code EXIT_LINK_LOST.
 
-Safety (autopilot/safety.py): outside the fence, the run ends
+Divergence (autopilot/divergence.py, the same rules as asv-sim): a
+non-finite state or command, u <= 0 once under way, or a path error past
+``[run] max_cross_track_m`` ends the run with EXIT_DIVERGED (3), handing
+back. Safety (autopilot/safety.py): outside the fence, the run ends
 (EXIT_FENCE); above the speed limit, forward thrust is withheld. Operator
 takeover: once steering, a heartbeat with another mode than the profile's,
 or disarmed, means someone else is in charge: the autopilot stops
@@ -47,6 +50,7 @@ from pathlib import Path
 from typing import Protocol
 
 from autopilot.controller import PathFollowingController
+from autopilot.divergence import Divergence
 from autopilot.link import (
     MAV_AUTOPILOT_ARDUPILOTMEGA,
     MAV_CMD_COMPONENT_ARM_DISARM,
@@ -62,12 +66,14 @@ from autopilot.link import (
 from autopilot.safety import Safety
 from autopilot.vehicle import PROFILES, Output, Profile, StateAssembler, output_for
 from mission.flags import ViewSink
+from mission.paths import PathError
 from mission.record import Record
 from mission.schema import Mission
 from mission.wire import ROVER_LOOP_HZ, from_usec, rover_mode_name
 
-EXIT_OK, EXIT_FAILED, EXIT_NO_VEHICLE, EXIT_LINK_LOST, EXIT_FENCE, EXIT_TAKEN_OVER = 0, 1, 4, 5, 6, 7
+EXIT_OK, EXIT_FAILED, EXIT_DIVERGED, EXIT_NO_VEHICLE, EXIT_LINK_LOST, EXIT_FENCE, EXIT_TAKEN_OVER = 0, 1, 3, 4, 5, 6, 7
 EXIT_INTERRUPTED = 130
+STATUS_S = 0.5  # [s] wall time between status reports (asv-run's live status line)
 RECORD_COLUMNS = (
     "time_usec", "t", "wall", "x", "y", "psi", "u", "v", "r", "theta", "x_e", "y_e", "psi_d", "psi_F",
     "alpha", "beta1", "tau_u", "tau_r", "d_hat_u", "d_hat_v", "d_hat_r", "period", "compute", "failsafe",
@@ -136,6 +142,7 @@ class AutopilotLoop:
         clock: Callable[[], float] = time.monotonic,
         view: ViewSink | None = None,
         profile: Profile = PROFILES["sitl"],
+        status: Callable[[dict[str, object]], None] | None = None,
     ) -> None:
         self.mission = mission
         self.profile = profile
@@ -148,6 +155,8 @@ class AutopilotLoop:
                 origin = "mission" if mission.origin_given else "ekf"
             self.assembler = StateAssembler(cfg.position, origin, (mission.origin.lat, mission.origin.lon))
         self.safety = Safety(mission)
+        self.divergence = Divergence(mission.run.max_cross_track_m)
+        self.ended_by = ""  # why the run ended, in words (loop.json, asv-run's summary)
         self.steering = False  # True from the first command on: the heartbeat is then watched for takeover
         self.vehicle_hb: HeartbeatIn | None = None
         self.view = view  # see mission/view.py
@@ -168,6 +177,8 @@ class AutopilotLoop:
         self.periods: list[float] = []
         self.next_heartbeat = -math.inf
         self.tau = (0.0, 0.0)
+        self.status_hook = status  # called with status() every STATUS_S of wall time while steering
+        self.next_status = -math.inf
 
     # ------------------------------------------------------------ plumbing
 
@@ -363,7 +374,17 @@ class AutopilotLoop:
         """Run the controller on s and send the command stamped with s.time_usec."""
         t0 = self.clock()
         ctrl = self.ctrl
-        tau_u, tau_r = ctrl.step(from_usec(s.time_usec), s.x, s.y, s.psi, s.u, s.v, s.r)
+        t = from_usec(s.time_usec)
+        why = self.divergence.state(t, s.x, s.y, s.psi, s.u, s.v, s.r)
+        if why is None:
+            try:
+                tau_u, tau_r = ctrl.step(t, s.x, s.y, s.psi, s.u, s.v, s.r)
+            except PathError as exc:
+                why = f"at t={t:.3f} s: {exc}"
+            else:
+                why = self.divergence.step(t, ctrl.diag.x_e, ctrl.diag.y_e, tau_u, tau_r)
+        if why is not None:
+            raise Stop(EXIT_DIVERGED, f"run diverged: {why}")
         dg = ctrl.diag
         breach = self.safety.fence(s.x, s.y, dg.y_e)
         if breach is not None:
@@ -406,6 +427,24 @@ class AutopilotLoop:
                 self._say(f"failsafe: no vehicle state for {self.cfg.stale_s:g} s, commanding zero thrust", "WARN")
             self._zero()
 
+    def status(self, now: float) -> dict[str, object]:
+        """What a live status line shows: vehicle time [s], y_e [m], u [m/s], phase, state age [s], counts."""
+        s, dg = self.latest, self.ctrl.diag
+        mode = self.vehicle_hb.custom_mode if self.vehicle_hb is not None else None
+        return {
+            "t": from_usec(s.time_usec) if s is not None else None,
+            "y_e": dg.y_e if self.ticks else None, "u": s.u if s is not None else None, "theta": dg.theta,
+            "phase": "failsafe" if self.failsafe else ("steering" if self.steering else "starting"),
+            "mode": rover_mode_name(mode) if mode is not None and self.profile.drive_mode is not None else None,
+            "state_age": now - self.latest_wall if math.isfinite(self.latest_wall) else None,
+            "ticks": self.ticks, "overruns": self.overruns,
+        }
+
+    def _report(self, now: float) -> None:
+        if self.status_hook is not None and now >= self.next_status:
+            self.next_status = now + STATUS_S
+            self.status_hook(self.status(now))
+
     def _resume_if_failsafe(self) -> None:
         if self.failsafe:
             self.failsafe = False
@@ -426,6 +465,7 @@ class AutopilotLoop:
             self._pump(timeout)
             now = clock()
             self._heartbeat(now)
+            self._report(now)
             s = self.latest
             if s is not None and s.time_usec > self.last_used_usec:
                 self._resume_if_failsafe()
@@ -461,6 +501,7 @@ class AutopilotLoop:
             last_tick = tick
             next_tick += period
             self._heartbeat(tick)
+            self._report(tick)
             s = self.latest
             if s is not None and tick - self.latest_wall <= self.cfg.stale_s:
                 self._resume_if_failsafe()
@@ -487,8 +528,10 @@ class AutopilotLoop:
             code = EXIT_OK
         except Stop as stop:
             code = stop.code
+            reason = stop.message
             self._say(stop.message if code != EXIT_INTERRUPTED else "interrupted: handing back",
                       "INFO" if code == EXIT_OK else "WARN")
+        self.ended_by = reason
         self.hand_back(code)
         if not self.cfg.lockstep and self.periods:
             self._say(self.loop_stats_text())
@@ -512,10 +555,11 @@ class AutopilotLoop:
         except (Stop, OSError) as exc:
             self._say(f"could not hand back cleanly: {exc}")
 
-    def loop_stats(self) -> dict[str, float | int]:
+    def loop_stats(self) -> dict[str, float | int | None]:
+        """Period percentiles [s] (None in lockstep, where there is no period) and the overrun count."""
         ps = sorted(self.periods)
         if not ps:
-            return {"period_p50": math.nan, "period_p99": math.nan, "period_max": math.nan, "overruns": self.overruns}
+            return {"period_p50": None, "period_p99": None, "period_max": None, "overruns": self.overruns}
         return {
             "period_p50": ps[len(ps) // 2],
             "period_p99": ps[min(len(ps) - 1, int(0.99 * len(ps)))],

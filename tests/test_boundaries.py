@@ -26,7 +26,8 @@ EDGE = {"pymavlink": {"link.py"}, "rerun": {"view.py"}}
 # pure math must not touch the world
 PURE = {
     "autopilot": {"angles.py", "discrete.py", "guidance.py", "observer.py", "differentiator.py", "heading.py",
-                  "surge.py", "baselines.py", "controller.py", "allocation.py", "safety.py", "vehicle.py"},
+                  "surge.py", "baselines.py", "controller.py", "allocation.py", "safety.py", "vehicle.py",
+                  "divergence.py"},
     "sitl": {"vessel.py", "environment.py", "rover.py"},
 }
 IMPURE = {"socket", "time", "logging", "pymavlink", "rerun", "threading", "asyncio"}

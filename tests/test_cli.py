@@ -21,7 +21,8 @@ def test_metrics_json_has_exactly_the_keys_and_csv_the_series(tmp_path: Path, ca
     code = main([str(PAPER), "--rerun", "off", "--rate", "20", "--duration", "10", "--metrics-json", str(js), "--csv", str(cs)])
     assert code == 0
     m = json.loads(js.read_text())
-    assert tuple(m) == METRIC_KEYS
+    assert tuple(m) == (*METRIC_KEYS, "ended_by")
+    assert m["ended_by"] == "duration"
     assert m["steps"] == 200 and m["sim_time"] == pytest.approx(10.0)
     with cs.open() as fh:
         rows = list(csv.reader(fh))
@@ -45,9 +46,18 @@ def test_bad_mission_exits_2_with_the_place(tmp_path: Path, capsys) -> None:
     assert "no such mission file" in capsys.readouterr().err
 
 
-def test_divergence_exits_3(capsys) -> None:
-    assert main([str(PAPER), "--rerun", "off", "--discretization", "explicit", "--duration", "20"]) == 3
+def test_divergence_exits_3_and_keeps_what_ran(tmp_path: Path, capsys) -> None:
+    js, cs = tmp_path / "m.json", tmp_path / "s.csv"
+    assert main([str(PAPER), "--rerun", "off", "--discretization", "explicit", "--duration", "20",
+                 "--metrics-json", str(js), "--csv", str(cs)]) == 3
     assert "run diverged" in capsys.readouterr().err
+    # the diverged run is the one a user wants to look at: its series and metrics up to the end are written
+    with cs.open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert 10 < len(rows) < 1000  # diverges at about t = 1 s (50 Hz)
+    m = json.loads(js.read_text())  # strict JSON: NaN would not parse with parse_constant
+    assert m["steps"] == len(rows) and m["ended_by"].startswith("run diverged: ")
+    json.loads(js.read_text(), parse_constant=lambda c: pytest.fail(f"{c} in the metrics JSON"))
 
 
 @pytest.mark.parametrize("flag", [["--rate", "0"], ["--rate", "nan"], ["--rate", "fast"], ["--duration", "-1"],

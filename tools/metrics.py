@@ -16,6 +16,7 @@ For a run of duration T (SI units; ``None`` where something never converged):
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -109,20 +110,50 @@ def compute(
     return {key: out[key] for key in METRIC_KEYS}
 
 
-def format_table(metrics: dict[str, float | int | None], title: str = "") -> str:
-    """A plain two-column table for the terminal."""
-    units = {
-        "t_conv_ye": "s", "rms_xe": "m", "rms_ye": "m", "rms_heading": "rad", "peak_tau_u": "N",
-        "peak_tau_r": "N m", "chatter_tau_r": "N m", "rms_d_err_u": "N", "rms_d_err_v": "N",
-        "rms_d_err_r": "N m", "t_conv_d": "s", "sim_time": "s", "wall_time": "s", "steps": "",
-    }
+UNITS = {
+    "t_conv_ye": "s", "rms_xe": "m", "rms_ye": "m", "rms_heading": "rad", "peak_tau_u": "N",
+    "peak_tau_r": "N m", "chatter_tau_r": "N m", "rms_d_err_u": "N", "rms_d_err_v": "N",
+    "rms_d_err_r": "N m", "t_conv_d": "s", "sim_time": "s", "wall_time": "s", "steps": "ticks",
+    "period_p50": "ms", "period_p99": "ms", "period_max": "ms", "overruns": "ticks",
+}
+SHOWN_IN_MS = ("period_p50", "period_p99", "period_max")  # stored in s, like every other time
+
+
+def _text(key: str, value: float | int | str | None) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "never" if key.startswith("t_conv") else "n/a"
+    if isinstance(value, str):
+        return value
+    if isinstance(value, int) and not isinstance(value, bool):
+        return f"{value:,}"
+    if key in SHOWN_IN_MS:
+        return f"{value * 1e3:.3f}"
+    return f"{value:.4g}"
+
+
+def format_table(metrics: dict[str, float | int | str | None], title: str = "") -> str:
+    """A two-column table for the terminal, every value with its unit; ``ended_by`` (text) last."""
     lines = [title] if title else []
     for key, value in metrics.items():
-        if value is None:
-            text = "never"
-        elif isinstance(value, int):
-            text = str(value)
-        else:
-            text = f"{value:.6g}"
-        lines.append(f"  {key:<14} {text:>14} {units.get(key, '')}")
+        if key == "ended_by":
+            continue
+        lines.append(f"  {key:<14} {_text(key, value):>14} {UNITS.get(key, '')}".rstrip())
+    if metrics.get("ended_by"):
+        lines.append(f"  ended by: {metrics['ended_by']}")
     return "\n".join(lines)
+
+
+def json_safe(value: object) -> object:
+    """value with every non-finite float as None: JSON has no NaN (json.dumps would write NaN)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    return value
+
+
+def to_json(metrics: dict[str, object]) -> str:
+    """The metrics as strict JSON (null for what never converged or was never measured)."""
+    return json.dumps(json_safe(metrics), indent=2, allow_nan=False) + "\n"

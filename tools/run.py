@@ -22,10 +22,16 @@ Measured on this 2-core machine, a bare ping-pong runs about 1.9x faster
 pinned (tools/bench_wire.py). In real time they run concurrently and are
 not pinned.
 
-On Ctrl-C, or when either process fails, both are stopped (SIGTERM, then
-SIGKILL after a grace period), by the pids this command started.
-Exit codes: 0 both succeeded; 1 a process failed; 2 bad input; 130
-interrupted.
+Both processes run in sessions of their own, so a Ctrl-C in the terminal
+reaches only asv-run. It then stops them in the safe order: the autopilot
+first (SIGINT: it commands zero, disarms and exits), then the vehicle
+(SIGTERM), each by the pid this command started, SIGKILL after a grace
+period. A run that ends early (diverged, fence, interrupted) still writes
+its metrics over what it ran.
+
+Exit codes: the autopilot's own (0 done, 3 the run diverged, as asv-sim;
+4 no vehicle, 5 vehicle lost, 6 fence, 7 taken over); 1 the vehicle
+process failed or the run timed out; 2 bad input; 130 interrupted.
 """
 
 from __future__ import annotations
@@ -58,9 +64,24 @@ from mission.flags import (
 from mission.load import load_for_cli
 from mission.schema import CONTROLLER_KINDS
 from tools import metrics
+from tools.status import StatusLine
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 GRACE_S = 3.0
+HAND_BACK_S = 10.0  # how long the autopilot may take to hand back (zero, HOLD, disarm: a few ACK round trips)
+
+
+def new_run_folder(root: Path, name: str) -> Path:
+    """asv-runs/<time>-<mission>[-N]: created here and now, so two runs started in one second never share one."""
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    for n in range(1, 1000):
+        folder = root / (f"{stamp}-{name}" if n == 1 else f"{stamp}-{name}-{n}")
+        try:
+            folder.mkdir(parents=True, exist_ok=False)
+            return folder
+        except FileExistsError:
+            continue
+    raise OSError(f"no free run folder name under {root} for {stamp}-{name}")
 
 
 def cpu_choice(text: str) -> str | int:
@@ -118,7 +139,7 @@ def _read_csv(path: Path) -> tuple[list[str], np.ndarray]:
     with path.open(newline="") as fh:
         rows = list(csv.reader(fh))
     if len(rows) < 2:
-        raise ValueError(f"{path}: no data rows")
+        raise ValueError(f"{path}: no data rows (the run ended before its first step)")
     return rows[0], np.array(rows[1:], dtype=float)
 
 
@@ -148,15 +169,16 @@ def pair_metrics(record: Path, truth: Path, stats: dict | None) -> dict[str, flo
     return out
 
 
-def _stop(proc: subprocess.Popen, name: str) -> None:
-    """SIGTERM, then SIGKILL after GRACE_S; only this process (by its pid)."""
+def _stop(proc: subprocess.Popen, name: str, sig: int = signal.SIGTERM, grace: float = GRACE_S) -> None:
+    """sig (SIGTERM; SIGINT asks the autopilot to hand back), then SIGKILL after grace; this pid only."""
     if proc.poll() is not None:
         return
-    proc.send_signal(signal.SIGTERM)
+    proc.send_signal(sig)
     try:
-        proc.wait(GRACE_S)
+        proc.wait(grace)
     except subprocess.TimeoutExpired:
-        print(f"asv-run: {name} (pid {proc.pid}) ignored SIGTERM; killing it", file=sys.stderr)
+        print(f"asv-run: {name} (pid {proc.pid}) did not stop within {grace:g} s of {signal.Signals(sig).name}; "
+              "killing it", file=sys.stderr)
         proc.kill()
         proc.wait()
 
@@ -173,7 +195,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="asv-run",
         description="Run the SITL pair (asv-sitl + asv-autopilot) as two processes over MAVLink/UDP on loopback.",
-        epilog="Exit codes: 0 done, 1 a process failed, 2 bad mission or flags, 130 interrupted.",
+        epilog="Exit codes: the autopilot's (0 done, 3 the run diverged, 4 no vehicle, 5 vehicle lost, 6 fence, "
+               "7 taken over); 1 the vehicle process failed or the run timed out; 2 bad mission or flags; "
+               "130 interrupted. Ctrl-C: the autopilot hands back first, then the vehicle stops; the metrics "
+               "of what ran are printed.",
     )
     p.add_argument("mission", type=Path, help="mission file (TOML)")
     p.add_argument("--vehicle", choices=("sitl", "ardupilot-rover", "ardupilot-rover-guided"), default="sitl",
@@ -207,9 +232,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"asv-run: {mode_error}", file=sys.stderr)
         return EXIT_USAGE
     duration = args.duration or mission.run.duration_s
-    out = args.out or Path("asv-runs") / f"{time.strftime('%Y%m%d-%H%M%S')}-{mission.name}"
     try:
-        out.mkdir(parents=True, exist_ok=True)
+        if args.out is not None:
+            out = args.out
+            out.mkdir(parents=True, exist_ok=True)
+        else:
+            out = new_run_folder(Path("asv-runs"), mission.name)
     except OSError as exc:
         print(f"asv-run: cannot create {out}: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -271,39 +299,52 @@ def main(argv: list[str] | None = None) -> int:
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     procs: dict[str, subprocess.Popen] = {}
     logs = {name: (out / f"{name}.log").open("w") for name in ("autopilot", "sitl")}
-    failed: list[str] = []
+    problem = ""  # what went wrong outside the autopilot (the vehicle failed, a time-out)
+    status = StatusLine(out / "status.json", enabled=sys.stdout.isatty())
     try:
         cpu = pin_cpu(args.cpu, args.lockstep)
-        procs["autopilot"] = subprocess.Popen(ap_cmd, stdout=logs["autopilot"], stderr=subprocess.STDOUT)
+        # sessions of their own: a terminal's Ctrl-C reaches asv-run only, which stops them in order
+        procs["autopilot"] = subprocess.Popen([*ap_cmd, "--status-file", str(out / "status.json")],
+                                              stdout=logs["autopilot"], stderr=subprocess.STDOUT,
+                                              start_new_session=True)
         if cpu is not None:
             os.sched_setaffinity(procs["autopilot"].pid, {cpu})
         time.sleep(0.3)  # let the autopilot bind its port before the vehicle speaks
-        procs["sitl"] = subprocess.Popen(sitl_cmd, stdout=logs["sitl"], stderr=subprocess.STDOUT)
+        procs["sitl"] = subprocess.Popen(sitl_cmd, stdout=logs["sitl"], stderr=subprocess.STDOUT,
+                                         start_new_session=True)
         if cpu is not None:
             os.sched_setaffinity(procs["sitl"].pid, {cpu})
         where = f", both on CPU {cpu}" if cpu is not None else ""
         print(f"asv-run: autopilot pid {procs['autopilot'].pid}, sitl pid {procs['sitl'].pid}, "
               f"udp 127.0.0.1:{port}{where}, run folder {out}", flush=True)
         deadline = time.monotonic() + timeout
-        while any(p.poll() is None for p in procs.values()):
+        ap, sitl = procs["autopilot"], procs["sitl"]
+        while ap.poll() is None:
             if interrupted["sig"]:
                 break
             if time.monotonic() > deadline:
-                failed.append(f"timed out after {timeout:g} s")
+                problem = f"timed out after {timeout:g} s (--timeout)"
                 break
-            for name, p in procs.items():
-                code = p.poll()
-                if code is not None and code != 0 and name not in failed:
-                    failed.append(name)
-            if failed:
+            code = sitl.poll()
+            if code is not None and code != 0:
+                problem = f"sitl failed (exit {code})"
                 break
+            status.update()
             time.sleep(0.05)
-        if viewer_server is not None and not interrupted["sig"] and not failed:
+        status.close()
+        # the autopilot first: it hands back (zero, disarm) while the vehicle still listens
+        _stop(ap, "autopilot", signal.SIGINT, HAND_BACK_S)
+        try:
+            sitl.wait(GRACE_S)  # with --exit-on-disarm it ends by itself once disarmed
+        except subprocess.TimeoutExpired:
+            _stop(sitl, "sitl")
+        if viewer_server is not None and not interrupted["sig"] and not problem:
             print("asv-run: the run is over; still serving its recording, Ctrl-C to stop", flush=True)
             while not interrupted["sig"] and viewer_server.poll() is None:
                 time.sleep(0.2)
             interrupted["sig"] = 0
     finally:
+        status.close()
         for name, p in procs.items():
             _stop(p, name)
         if viewer_server is not None:
@@ -316,42 +357,55 @@ def main(argv: list[str] | None = None) -> int:
         target = Path(spec.arg)
         if merge_recordings([out / "autopilot.rrd", out / "sitl.rrd"], target):
             print(f"asv-run: recording saved to {target} (open it with: rerun {target})")
-    for name, p in procs.items():
-        if p.returncode not in (0, None) and name not in failed and not interrupted["sig"]:
-            failed.append(name)
+    stats = _read_stats(out / "loop.json")
+    ap_code = procs["autopilot"].returncode if "autopilot" in procs else None
+    ended_by = (stats or {}).get("ended_by") or problem or "?"
     if interrupted["sig"]:
-        print("asv-run: interrupted; both processes stopped", file=sys.stderr)
-        return EXIT_INTERRUPTED
-    if failed:
-        for name in failed:
-            if name in procs:
-                print(f"asv-run: {name} failed (exit {procs[name].returncode}); last lines of {out / (name + '.log')}:",
-                      file=sys.stderr)
-                print(_tail(out / f"{name}.log"), file=sys.stderr)
-            else:
-                print(f"asv-run: {name}", file=sys.stderr)
-        return EXIT_FAILED
-    stats = None
-    if (out / "loop.json").exists():
-        stats = json.loads((out / "loop.json").read_text())
-    try:
-        m = pair_metrics(out / "autopilot.csv", out / "truth.csv", stats)
-    except (OSError, ValueError) as exc:
-        print(f"asv-run: cannot compute metrics: {exc}", file=sys.stderr)
-        return EXIT_FAILED
+        ended_by = "interrupted (Ctrl-C): the autopilot handed back, then the vehicle was stopped"
+    sitl_code = procs["sitl"].returncode if "sitl" in procs else None
+    if sitl_code not in (0, None, -signal.SIGTERM) and not problem:
+        problem = f"sitl failed (exit {sitl_code})"
+    if problem:
+        print(f"asv-run: {problem}; last lines of {out / 'sitl.log'}:", file=sys.stderr)
+        print(_tail(out / "sitl.log"), file=sys.stderr)
     mode_text = "lockstep" if args.lockstep else f"real time x{args.speedup:g}"
     if rover:
         mode_text += f", {args.vehicle}"
-    print(metrics.format_table(m, f"{mission.name}: pair over MAVLink/UDP, {mode_text}"))
-    text = json.dumps(m, indent=2) + "\n"
-    (out / "metrics.json").write_text(text)
-    if args.metrics_json:
-        try:
-            args.metrics_json.write_text(text)
-        except OSError as exc:
-            print(f"asv-run: cannot write {args.metrics_json}: {exc}", file=sys.stderr)
-            return EXIT_USAGE
+    try:
+        m: dict[str, object] = {**pair_metrics(out / "autopilot.csv", out / "truth.csv", stats),
+                                "ended_by": ended_by}
+    except (OSError, ValueError) as exc:
+        m = {}
+        print(f"asv-run: no metrics: {exc}", file=sys.stderr)
+    if m:
+        print(metrics.format_table(m, f"{mission.name}: pair over MAVLink/UDP, {mode_text}"))  # type: ignore[arg-type]
+        text = metrics.to_json(m)
+        (out / "metrics.json").write_text(text)
+        if args.metrics_json:
+            try:
+                args.metrics_json.write_text(text)
+            except OSError as exc:
+                print(f"asv-run: cannot write {args.metrics_json}: {exc}", file=sys.stderr)
+                return EXIT_USAGE
+    if interrupted["sig"]:
+        print("asv-run: interrupted; the autopilot handed back and both processes stopped", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    if problem:
+        return EXIT_FAILED
+    if ap_code != 0:
+        print(f"asv-run: the autopilot ended the run: {ended_by} (exit {ap_code}); "
+              f"its log: {out / 'autopilot.log'}", file=sys.stderr)
+        return ap_code if ap_code is not None and ap_code > 0 else EXIT_FAILED
+    if not m:
+        return EXIT_FAILED
     return EXIT_OK
+
+
+def _read_stats(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
 
 
 if __name__ == "__main__":

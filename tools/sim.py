@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import math
 import sys
 import time
@@ -24,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from autopilot.controller import PathFollowingController
+from autopilot.divergence import Divergence
 from mission.flags import ViewSink, add_view_flags, open_view, positive_float
 from mission.load import load_for_cli
 from mission.paths import PathError
@@ -41,7 +41,13 @@ CSV_COLUMNS = (
 
 
 class DivergedError(RuntimeError):
-    """The closed loop left the region where the run means anything."""
+    """The closed loop left the region where the run means anything (rules: autopilot/divergence.py).
+
+    ``result`` holds the run up to the tick before, so a diverged run can still be written and looked at."""
+
+    def __init__(self, message: str, result: RunResult | None = None) -> None:
+        super().__init__(message)
+        self.result = result
 
 
 @dataclass
@@ -86,7 +92,7 @@ def simulate(
     ctrl = PathFollowingController(mission, kind=kind, rate_hz=rate, discretization=discretization)
     dg = ctrl.diag
     theta_max = mission.path.theta_max
-    bound = mission.run.max_cross_track_m
+    divergence = Divergence(mission.run.max_cross_track_m)
     result = RunResult()
     rows = result.rows
     wall0 = time.perf_counter()
@@ -94,20 +100,18 @@ def simulate(
         t = k * dt
         st = sim.state
         x, y, psi, u, v, r = st.x, st.y, st.psi, st.u, st.v, st.r
-        if not st.is_finite():
-            raise DivergedError(f"state is not finite at t={t:.3f} s: {st}")
-        if u <= 0.0:
-            raise DivergedError(f"surge speed u={u:.3g} m/s <= 0 at t={t:.3f} s: LOS guidance (12) needs u > 0")
-        try:
-            tau_u, tau_r = ctrl.step(t, x, y, psi, u, v, r)
-        except PathError as exc:
-            raise DivergedError(f"at t={t:.3f} s: {exc}") from None
-        if abs(dg.y_e) > bound or abs(dg.x_e) > bound:
-            raise DivergedError(
-                f"path error (x_e, y_e) = ({dg.x_e:.1f}, {dg.y_e:.1f}) m past {bound:g} m at t={t:.3f} s"
-            )
-        if not (math.isfinite(tau_u) and math.isfinite(tau_r)):
-            raise DivergedError(f"command is not finite at t={t:.3f} s: tau=({tau_u}, {tau_r})")
+        why = divergence.state(t, x, y, psi, u, v, r)
+        if why is None:
+            try:
+                tau_u, tau_r = ctrl.step(t, x, y, psi, u, v, r)
+            except PathError as exc:
+                why = f"at t={t:.3f} s: {exc}"
+            else:
+                why = divergence.step(t, dg.x_e, dg.y_e, tau_u, tau_r)
+        if why is not None:
+            result.wall_time = time.perf_counter() - wall0
+            result.ended_by = f"run diverged: {why}"
+            raise DivergedError(why, result)
         if view is not None or record:
             d = sim.disturbance()  # the truth at this tick, once for both consumers
         if view is not None:
@@ -177,6 +181,7 @@ def main(argv: list[str] | None = None) -> int:
     view = open_view(args, mission, "sim")
     if view is not None:
         view.event(0.0, f"asv-sim: {mission.name}, {kind} at {args.rate or mission.run.rate_hz:g} Hz")
+    code = EXIT_OK
     try:
         result = simulate(
             mission, rate_hz=args.rate, duration_s=args.duration, kind=kind, discretization=args.discretization,
@@ -185,27 +190,30 @@ def main(argv: list[str] | None = None) -> int:
     except DivergedError as exc:
         print(f"asv-sim: run diverged: {exc}", file=sys.stderr)
         if view is not None:
-            view.event(0.0, f"diverged: {exc}", "ERROR")
-            view.close()
-        return EXIT_DIVERGED
+            t_end = exc.result.rows[-1][0] if exc.result and exc.result.rows else 0.0
+            view.event(t_end, f"diverged: {exc}", "ERROR")
+        result = exc.result or RunResult(ended_by=f"diverged: {exc}")
+        code = EXIT_DIVERGED
     if view is not None:
         view.close()
     rate = args.rate or mission.run.rate_hz
-    m = result.metrics()
     disc = args.discretization or mission.controller.discretization
-    print(metrics.format_table(m, f"{mission.name}: {kind} at {rate:g} Hz ({disc}), ended by {result.ended_by}"))
+    m: dict[str, float | int | str | None] | None = None
+    if len(result.rows) >= 2:  # a diverged run is the one a user wants to look at: keep what it has
+        m = {**result.metrics(), "ended_by": result.ended_by}
+        print(metrics.format_table(m, f"{mission.name}: {kind} at {rate:g} Hz ({disc})"))
     for path, writer in ((args.metrics_json, "json"), (args.csv, "csv")):
-        if path is None:
+        if path is None or (writer == "json" and m is None):
             continue
         try:
             if writer == "json":
-                path.write_text(json.dumps(m, indent=2) + "\n")
+                path.write_text(metrics.to_json(m))  # type: ignore[arg-type]
             else:
                 write_csv(result, path)
         except OSError as exc:
             print(f"asv-sim: cannot write {path}: {exc}", file=sys.stderr)
             return EXIT_USAGE
-    return EXIT_OK
+    return code
 
 
 if __name__ == "__main__":
