@@ -1,7 +1,7 @@
 """Thrust allocation: (tau_u [N], tau_r [N m]) -> (throttle, steering), both in [-1, 1].
 
 For boats that take throttle and steering, as ArduPilot Rover does
-(DESIGN.md §4). Rover's skid-steer mixer drives left = throttle + steering
+(docs/design.md §4). Rover's skid-steer mixer drives left = throttle + steering
 and right = throttle - steering, and rescales both when |throttle| +
 |steering| > 1. Every allocation here hands back commands with
 |throttle| + |steering| <= 1, so the mixer never has to rescale, and the

@@ -1,6 +1,6 @@
 """First-order Levant differentiator used as a command filter, paper eq. (16).
 
-With the typo fixed (DESIGN.md §2.1: the first line is a derivative):
+With the typo fixed (docs/design.md §2.1: the first line is a derivative):
 
     beta1_dot = z
     z = -l1 |beta1 - alpha|^(1/2) sign(beta1 - alpha) + beta2        (16)
@@ -19,7 +19,7 @@ Sampled implementation, input alpha_k at each tick, step h:
   beta1_k + h beta2_k - alpha_k; beta1_dot is the step's own slope
   (beta1_{k+1} - beta1_k) / h, which equals z_{k+1} exactly.
 - explicit: forward Euler, z from the current error; shown to chatter
-  (tens of rad/s^2 at 1 kHz, divergence at 50 Hz; DESIGN.md §3).
+  (tens of rad/s^2 at 1 kHz, divergence at 50 Hz; docs/design.md §3).
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Sampled-data building blocks for the paper's sign()-based laws.
 
 The paper is continuous-time. Forward (explicit) Euler of its set-valued
-sign() terms chatters numerically and, at 50 Hz, diverges (DESIGN.md §3).
+sign() terms chatters numerically and, at 50 Hz, diverges (docs/design.md §3).
 The implicit (backward) Euler scheme keeps sign() set-valued,
 sign(0) = [-1, 1], and solves the one-step equation exactly in closed form
 (Acary & Brogliato, Syst. Control Lett. 59, 2010; Brogliato, Polyakov &
@@ -10,7 +10,7 @@ zero and the sign() term takes the value in [-1, 1] that keeps it there, so
 there is no numerical chattering at any step size.
 
 Functions here are pure and scalar (plain floats; the per-tick path stays
-in the math module, DESIGN.md §3).
+in the math module, docs/design.md §3).
 """
 
 from __future__ import annotations
@@ -69,6 +69,6 @@ def pole_matched_gain(k: float, h: float) -> float:
 
     (1 - exp(-k h)) / h: with it, x_{k+1} = exp(-k h) x_k, whereas the plain
     gain gives 1 - k h, which is unstable once k h > 2 (k2 = 120 at 50 Hz
-    gives 2.4; DESIGN.md §3). Tends to k as h -> 0.
+    gives 2.4; docs/design.md §3). Tends to k as h -> 0.
     """
     return -math.expm1(-k * h) / h

@@ -7,17 +7,17 @@ virtual target sits at p(theta) on the path; theta is this law's state.
     [x_e, y_e] = R(-psi_F) [x - x_d, y - y_d]                          (4)
     psi_d = psi_F - atan(tan(beta) + y_e / Delta),  tan(beta) = v / u   (12)
     u_tar = k0 x_e + U_r cos(psi - psi_F + beta)                        (13)
-    theta_dot = u_tar / |p'(theta)|     (DESIGN.md §2.4: u_tar is a speed)
+    theta_dot = u_tar / |p'(theta)|     (docs/design.md §2.4: u_tar is a speed)
 
 Deviations and choices:
 
 - U_r cos(psi - psi_F + beta) is computed as u cos(psi - psi_F) - v sin(psi -
   psi_F), which is the same for u > 0 and needs no atan.
-- (12) needs u > 0 (DESIGN.md §2.7): tan(beta) uses max(u, u_min).
+- (12) needs u > 0 (docs/design.md §2.7): tan(beta) uses max(u, u_min).
 - theta is integrated by forward Euler at the controller step; k0 h << 1
   at 20-200 Hz, so this is accurate and stable.
 - psi_d_dot, needed by (22), is the exact time derivative of (12) along the
-  model (DESIGN.md §2.5): with q = v/u + y_e/Delta,
+  model (docs/design.md §2.5): with q = v/u + y_e/Delta,
   psi_d_dot = psi_F_dot - q_dot / (1 + q^2),
   psi_F_dot = kappa_theta theta_dot, kappa_theta = (x'y'' - y'x'')/|p'|^2,
   q_dot = (v_dot u - v u_dot)/u^2 + y_e_dot/Delta,

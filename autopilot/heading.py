@@ -16,7 +16,7 @@ Filter-error compensators (23)-(24):
     zeta2_dot = -k2 zeta2 - zeta1 - rho2 sign(zeta2)                    (24)
 
 Yaw moment (28) [N m], with the estimate d_hat_r in place of the printed
-d_r (DESIGN.md §2.2):
+d_r (docs/design.md §2.2):
 
     tau_r = -(m11 - m22) u v + d33 r - d_hat_r + m33 beta1_dot
             - m33 z1 - m33 k2 z2 - m33 s2 sig^gamma(varpi2)             (28)
@@ -26,7 +26,7 @@ Sampled-data deviations (README, "Sampled-data implementation"):
 - The inner loop gain k2 in (28) is replaced by its pole-matched value
   (1 - exp(-k2 h)) / h: with the command held, z2 then decays by exp(-k2 h)
   per step as in continuous time. The printed gain gives 1 - k2 h = -1.4 at
-  50 Hz, an unstable loop (DESIGN.md §3). Same limit as h -> 0.
+  50 Hz, an unstable loop (docs/design.md §3). Same limit as h -> 0.
 - The compensators are stepped by backward Euler, the coupling taken
   Gauss-Seidel (zeta2_k in (23), zeta1_{k+1} in (24)), each sign() solved
   exactly by soft thresholding. In explicit mode: forward Euler.

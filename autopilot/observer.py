@@ -9,7 +9,7 @@ Per body axis i in (u, v, r), with mass m_i and velocity nu_i:
 so that Pi_dot = -mu1 sig^(1/2)(Pi) + (d - d_hat), a super-twisting pair
 (11) that reaches Pi = 0, d_hat = d in finite time when |d_dot| is bounded
 (mu1 = 20, mu2 = 6 satisfy the standard conditions for |d_dot| <= 1 N/s,
-DESIGN.md §2.6). Units: d_hat in N (u, v) and N m (r); mu2 in N/s.
+docs/design.md §2.6). Units: d_hat in N (u, v) and N m (r); mu2 in N/s.
 
 Sampled implementation. The state is the momentum estimate MX and d_hat.
 Over one sample interval of length h the applied command tau is held (it
@@ -19,7 +19,7 @@ is what the controller sent at the previous tick, after saturation).
   closed form (:func:`autopilot.discrete.super_twisting_implicit`); f(nu)
   integrated by the trapezoid rule between the two measured velocities.
 - explicit: forward Euler of (9)-(10) at the left end of the interval,
-  kept so the difference can be shown (DESIGN.md §3).
+  kept so the difference can be shown (docs/design.md §3).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Integral terminal sliding-mode surge control, paper eq. (36)-(40).
 
-With the typos fixed (DESIGN.md §2.3: z_u^gamma1 is sig^gamma1(z_u), and
+With the typos fixed (docs/design.md §2.3: z_u^gamma1 is sig^gamma1(z_u), and
 -c z_u in (40) is -c sig^gamma1(z_u)), u, u_d [m/s], tau_u [N]:
 
     z_u = u - u_d                                                    (36)

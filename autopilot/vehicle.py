@@ -4,7 +4,7 @@
 
 - ``sitl`` (default): this project's SITL. State from ODOMETRY; output
   HIL_ACTUATOR_CONTROLS (normalized tau_u, tau_r); lockstep or real time.
-- ``ardupilot-rover``: ArduPilot Rover in boat frame (DESIGN.md §4), in
+- ``ardupilot-rover``: ArduPilot Rover in boat frame (docs/design.md §4), in
   MANUAL mode. State from LOCAL_POSITION_NED (or GLOBAL_POSITION_INT) and
   ATTITUDE; (tau_u, tau_r) go through the mission's thrust allocation
   (autopilot/allocation.py) to throttle and steering, sent as

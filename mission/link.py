@@ -6,7 +6,7 @@
   the connection's parser and packer are replaced by a
   ``pymavlink.dialects.v20.common.MAVLink`` object, and mavutil's receive
   path (which switches protocol versions by writing os.environ,
-  DESIGN.md §5) is never used;
+  docs/design.md §5) is never used;
 - each UDP datagram is parsed on its own: a truncated packet is dropped and
   cannot corrupt the next datagram;
 - malformed input is counted (``rejected``), never raised;
@@ -71,7 +71,7 @@ class DefendedMAVLink(mavlink2.MAVLink):
     """pymavlink's MAVLink 2, with the signature checked before any timestamp is taken.
 
     pymavlink 2.4.50's check_signature stores a stream's timestamp *before* it
-    checks the HMAC (DESIGN.md §5), so one forged packet with a far-future
+    checks the HMAC (docs/design.md §5), so one forged packet with a far-future
     timestamp makes every genuine packet after it look old: the real sender
     is locked out for good. Here the HMAC is verified first; only a genuine
     packet can move a stream's timestamp. The replay rules are the

@@ -456,13 +456,37 @@ def _controller(ctx: _Ctx, table: dict[str, Any]) -> Controller:
     return Controller(kind=kind, discretization=disc, **built)
 
 
+EXAMPLES = Path(__file__).resolve().parent / "examples"  # shipped with the package (pyproject package-data)
+WAYPOINT_SUFFIXES = (".plan", ".waypoints", ".txt")
+
+
+def example_names() -> list[str]:
+    return sorted(f.stem for f in EXAMPLES.glob("*.toml"))
+
+
+def resolve(path: str | Path) -> Path:
+    """A mission file's path; a bare example name ('paper', 'harbour.toml') that is not a file here is
+    the shipped example of that name, so the examples work from any folder and a non-editable install."""
+    p = Path(path)
+    if not p.exists() and p.parent == Path("."):
+        shipped = EXAMPLES / (p.name if p.suffix == ".toml" else f"{p.name}.toml")
+        if shipped.is_file():
+            return shipped
+    return p
+
+
 def load(path: str | Path) -> Mission:
     """Load a mission file; MissionError names the file on any problem."""
-    p = Path(path)
+    p = resolve(path)
+    if p.suffix.lower() in WAYPOINT_SUFFIXES:
+        raise MissionError(
+            f"{p}: a waypoint file, not a mission: make one with 'asv-mission convert {p} -o MISSION.toml', "
+            f"or name it in a mission's [path] (kind = \"plan\", file = \"{p.name}\")")
     try:
         text = p.read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise MissionError(f"{p}: no such mission file") from None
+        raise MissionError(f"{p}: no such mission file (shipped examples, usable by name: "
+                           f"{', '.join(example_names())})") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise MissionError(f"{p}: cannot read: {exc}") from None
     return loads(text, source=p.name, base_dir=p.parent)

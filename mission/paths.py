@@ -3,7 +3,7 @@
 x is north, y is east. Every path gives, at a path parameter theta, the point
 and its exact first and second derivatives with respect to theta; from these
 follow the path angle psi_F = atan2(y_d', x_d') (paper eq. (3) with the
-derivatives taken in theta, DESIGN.md §2.4), the signed curvature, the
+derivatives taken in theta, docs/design.md §2.4), the signed curvature, the
 length over a range and the closest point. :class:`Path` holds what every
 path shares; :class:`FormulaPath` is the mission formula kind, and
 :mod:`mission.shapes` the standard shapes. ``theta_range`` is the path's own

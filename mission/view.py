@@ -28,7 +28,7 @@ time. The map's decorations are decimated to ``decoration_hz`` of simulated
 time. Any failure of Rerun (a viewer that goes away, a full disk) becomes
 one warning and the view switches itself off. One cost remains outside our
 control: with a viewer that went away, rerun's gRPC client may hold the
-process for up to 5 s at exit (DESIGN.md §6). The loop is never stalled.
+process for up to 5 s at exit (docs/design.md §6). The loop is never stalled.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """The wire contract both processes agree on, in plain Python (no pymavlink here).
 
-Messages (MAVLink 2, common dialect; DESIGN.md §4):
+Messages (MAVLink 2, common dialect; docs/design.md §4):
 
 - vehicle -> autopilot: HEARTBEAT (MAV_TYPE_SURFACE_BOAT, component 1, 1 Hz)
   and ODOMETRY every step: time_usec = vehicle time, frame MAV_FRAME_LOCAL_NED,
@@ -20,7 +20,7 @@ ArduPilot's own interface instead: autopilot/vehicle.py and sitl/rover.py.
 Also here: the .tlog format (what pymavlink's mavlogdump reads: for each
 packet an 8-byte big-endian timestamp in microseconds since the epoch, then
 the raw packet) and its writer, because mavutil's own logfile misses UDP
-reception (DESIGN.md §5).
+reception (docs/design.md §5).
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ VEHICLE_COMPID = 1
 AUTOPILOT_SYSID = 255
 AUTOPILOT_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 
-# ArduPilot Rover's interface (DESIGN.md §4): what --vehicle ardupilot-rover[-guided] sends and
+# ArduPilot Rover's interface (docs/design.md §4): what --vehicle ardupilot-rover[-guided] sends and
 # SITL's ardupilot-rover personality reads
 ROVER_MODES = {  # HEARTBEAT.custom_mode, MAV_CMD_DO_SET_MODE param2
     0: "MANUAL", 1: "ACRO", 3: "STEERING", 4: "HOLD", 5: "LOITER", 6: "FOLLOW", 7: "SIMPLE", 8: "DOCK",

@@ -1,6 +1,6 @@
 """SITL personality ``ardupilot-rover``: the simulated boat behaves as ArduPilot Rover documents.
 
-What it does (DESIGN.md §4; ArduPilot Rover's documentation), and no more:
+What it does (docs/design.md §4; ArduPilot Rover's documentation), and no more:
 
 - HEARTBEAT: MAV_TYPE_SURFACE_BOAT, autopilot ARDUPILOTMEGA, custom_mode the
   Rover mode number (MANUAL 0, HOLD 4, GUIDED 15; it boots in HOLD), armed

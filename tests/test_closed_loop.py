@@ -64,7 +64,7 @@ def test_pid_baseline_stays_bounded(paper) -> None:
 @pytest.mark.slow
 @pytest.mark.parametrize("rate", [50.0, 100.0])
 def test_explicit_euler_fails_where_implicit_works(paper, ft_runs, rate: float) -> None:
-    """DESIGN.md §3: forward Euler of the sign()-based blocks diverges at 50 and 100 Hz."""
+    """docs/design.md §3: forward Euler of the sign()-based blocks diverges at 50 and 100 Hz."""
     with pytest.raises(DivergedError):
         simulate(paper, rate_hz=rate, discretization="explicit")
     assert ft_runs[rate]["rms_ye"] <= 0.002
@@ -106,7 +106,7 @@ def _yaw_loop(rate_hz: float, printed_gain: bool) -> list[float]:
 
 
 def test_printed_k2_is_unstable_at_50hz_and_the_pole_matched_one_is_not() -> None:
-    """k2 h = 2.4 at 50 Hz: the printed inner-loop gain diverges on the bare yaw loop (DESIGN.md §3)."""
+    """k2 h = 2.4 at 50 Hz: the printed inner-loop gain diverges on the bare yaw loop (docs/design.md §3)."""
     printed = _yaw_loop(50.0, printed_gain=True)
     matched = _yaw_loop(50.0, printed_gain=False)
     assert printed[-1] > 1e3 * printed[1]

@@ -1,4 +1,4 @@
-"""Metric definitions (DESIGN.md §7) on signals whose answers are known by hand."""
+"""Metric definitions (docs/design.md §7) on signals whose answers are known by hand."""
 
 from __future__ import annotations
 

@@ -59,7 +59,7 @@ def test_explicit_observer_is_much_worse_at_50hz() -> None:
     late = slice(len(err_imp) // 2, None)
     rms_imp = np.sqrt(np.mean(err_imp[late] ** 2))
     rms_exp = np.sqrt(np.mean(err_exp[late] ** 2))
-    assert rms_exp > 20 * rms_imp  # measured ratio is far larger; DESIGN.md §3
+    assert rms_exp > 20 * rms_imp  # measured ratio is far larger; docs/design.md §3
 
 
 def _undisturbed_residual(rate_hz: float) -> float:

@@ -171,7 +171,7 @@ def test_the_signed_boat_ignores_an_autopilot_without_its_key(spawn, tmp_path: P
     text = log_of(ap)
     if ap_signing:  # a wrong key: the boat's packets are rejected too, so not even its heartbeat is seen
         assert code == 4 and "no vehicle heartbeat within" in text, text
-    else:  # a key-less receiver takes signed packets unchecked (DESIGN.md §5): it sees the boat, cannot arm it
+    else:  # a key-less receiver takes signed packets unchecked (docs/design.md §5): it sees the boat, cannot arm it
         assert code == 4 and "no answer to arm after 5 tries" in text, text
     sitl.send_signal(15)
     sitl.wait(5)

@@ -1,4 +1,4 @@
-"""Closed-loop metrics, with the definitions of DESIGN.md §7 so runs compare.
+"""Closed-loop metrics, with the definitions of docs/design.md §7 so runs compare.
 
 For a run of duration T (SI units; ``None`` where something never converged):
 
