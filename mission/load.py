@@ -161,14 +161,19 @@ def loads(text: str, source: str = "<mission>", base_dir: Path | None = None) ->
     if not -180.0 <= origin.lon <= 180.0:
         raise ctx.fail(_where("origin", "lon"), f"must be in [-180, 180] deg, got {origin.lon!r}")
     try:
-        path, origin = _path(ctx, doc.get("path"), origin, bool(origin_table), base_dir)
+        path, origin, plan = _path(ctx, doc.get("path"), origin, bool(origin_table), base_dir)
     except PlanError as exc:
         raise ctx.fail("[path].file", str(exc)) from None
     origin_given = bool(origin_table) or origin != Origin()
 
     speed = _table(ctx, "speed", doc.get("speed", {}))
     _known(ctx, "speed", speed, ["u_d"])
-    u_d = _number(ctx, "speed", "u_d", speed.get("u_d", 2.0))
+    notes: list[str] = list(plan.notes) if plan is not None else []
+    taken: list[str] = []
+    plan_speed = plan.speed if plan is not None and "u_d" not in speed else None
+    if plan_speed is not None:
+        taken.append(f"{plan.source}: u_d = {plan_speed:g} m/s from its DO_CHANGE_SPEED")  # type: ignore[union-attr]
+    u_d = _number(ctx, "speed", "u_d", speed.get("u_d", plan_speed or 2.0))
     if u_d <= 0:
         raise ctx.fail(_where("speed", "u_d"), f"must be > 0 (LOS guidance needs forward speed), got {u_d!r}")
 
@@ -199,9 +204,15 @@ def loads(text: str, source: str = "<mission>", base_dir: Path | None = None) ->
     if safety.max_speed_mps is not None and safety.max_speed_mps <= u_d:
         raise ctx.fail(_where("safety", "max_speed_mps"),
                        f"must be above [speed].u_d = {u_d:g} m/s, got {safety.max_speed_mps!r}")
+    if plan is not None and plan.fence:
+        fence_range, fence_notes = plan.fence.range_about(origin.lat, origin.lon)
+        notes += [f"{plan.source}: {n}" for n in fence_notes]
+        if fence_range is not None and safety.max_range_m is None:
+            safety = dataclasses.replace(safety, max_range_m=fence_range)
+            taken.append(f"{plan.source}: [safety] max_range_m = {fence_range:.1f} m from its geofence")
 
     mission = Mission(name, source, path, u_d, vessel, start, disturbance, controller, run, origin, origin_given,
-                      actuator, safety)
+                      actuator, safety, tuple(notes), tuple(taken))
     try:
         theta0 = mission.theta_start()
         path.path.eval(theta0)
@@ -384,8 +395,10 @@ def _shape(
         raise ctx.fail(_where(section), str(exc)) from None
 
 
-def _path(ctx: _Ctx, table: Any, origin: Origin, origin_given: bool, base_dir: Path | None) -> tuple[PathSpec, Origin]:
-    """The [path] table -> (PathSpec, origin). A plan may set the origin (when [origin] is absent)."""
+def _path(ctx: _Ctx, table: Any, origin: Origin, origin_given: bool,
+          base_dir: Path | None) -> tuple[PathSpec, Origin, Plan | None]:
+    """The [path] table -> (PathSpec, origin, the plan if the path is one). A plan may set the origin (when
+    [origin] is absent)."""
     if table is None:
         raise ctx.fail("[path]", "missing: a mission needs [path] (x = \"...\", y = \"...\", or kind = ...)")
     table = _table(ctx, "path", table)
@@ -415,7 +428,7 @@ def _path(ctx: _Ctx, table: Any, origin: Origin, origin_given: bool, base_dir: P
         rng[1] if rng else None)
     if theta_max is not None and theta_max <= theta_min:
         raise ctx.fail(_where("path", "theta_max"), f"must be > theta_min = {theta_min:g}, got {theta_max:g}")
-    return PathSpec(shape, theta0, theta_min, theta_max), origin
+    return PathSpec(shape, theta0, theta_min, theta_max), origin, plan
 
 
 def _disturbance(ctx: _Ctx, table: dict[str, Any]) -> Disturbance:

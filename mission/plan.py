@@ -1,10 +1,17 @@
 """Mission-planner waypoint files: QGroundControl .plan (JSON) and QGC WPL 110 (ArduPilot .waypoints).
 
-Only NAV_WAYPOINT items (MAV_CMD 16) with a position become waypoints; other
-commands (speed changes, delays, ...) are skipped and counted. Complex items
-(QGC surveys, corridor scans) are refused by name, because their waypoints
-are not in the file. Every problem is a :class:`PlanError` naming the file,
-the item or line, and the value.
+NAV_WAYPOINT (MAV_CMD 16) and NAV_SPLINE_WAYPOINT (82) items become
+waypoints (the path is a C2 spline through them either way). DO_CHANGE_SPEED
+(178) gives the desired speed u_d: a mission has one, so the first positive
+speed is used and any other is named in a note. Every other item is
+skipped, and each skipped item is named in :attr:`Plan.notes` by its index
+and command, so that ``asv-mission check`` and ``convert`` can say so.
+Complex items that store their generated items (QGroundControl surveys and
+corridor scans keep them under ``TransectStyleComplexItem.Items``) are read
+item by item; other complex items are refused by name. The plan's
+geofence (QGroundControl's ``geoFence`` circles and polygons) is kept, for
+the mission's ``[safety]``. Every problem is a :class:`PlanError` naming
+the file, the item or line, and the value.
 
 The origin of the local NED frame is the mission's ``[origin]`` when it
 gives one, else the plan's planned home (``plannedHomePosition`` in .plan,
@@ -19,7 +26,85 @@ from dataclasses import dataclass
 from pathlib import Path
 
 MAV_CMD_NAV_WAYPOINT = 16
+MAV_CMD_NAV_SPLINE_WAYPOINT = 82
+MAV_CMD_DO_CHANGE_SPEED = 178
+WAYPOINT_COMMANDS = (MAV_CMD_NAV_WAYPOINT, MAV_CMD_NAV_SPLINE_WAYPOINT)
 MAX_ITEMS = 10_000
+# names of the commands a plan commonly holds, for the notes (MAVLink common.xml MAV_CMD)
+COMMAND_NAMES = {
+    16: "NAV_WAYPOINT", 17: "NAV_LOITER_UNLIM", 18: "NAV_LOITER_TURNS", 19: "NAV_LOITER_TIME",
+    20: "NAV_RETURN_TO_LAUNCH", 21: "NAV_LAND", 22: "NAV_TAKEOFF", 82: "NAV_SPLINE_WAYPOINT", 93: "NAV_DELAY",
+    112: "CONDITION_DELAY", 114: "CONDITION_DISTANCE", 177: "DO_JUMP", 178: "DO_CHANGE_SPEED",
+    179: "DO_SET_HOME", 181: "DO_SET_RELAY", 183: "DO_SET_SERVO", 189: "DO_LAND_START", 195: "DO_SET_ROI_LOCATION",
+    201: "DO_SET_ROI", 203: "DO_DIGICAM_CONTROL", 205: "DO_MOUNT_CONTROL", 206: "DO_SET_CAM_TRIGG_DIST",
+    530: "SET_CAMERA_MODE", 2000: "IMAGE_START_CAPTURE", 2001: "IMAGE_STOP_CAPTURE", 2500: "VIDEO_START_CAPTURE",
+    2501: "VIDEO_STOP_CAPTURE", 3000: "DO_VTOL_TRANSITION",
+}
+
+
+def command_name(command: object) -> str:
+    return f"MAV_CMD {command} ({COMMAND_NAMES[command]})" if command in COMMAND_NAMES else f"MAV_CMD {command}"
+
+
+@dataclass(frozen=True)
+class Fence:
+    """The plan's geofence: inclusion/exclusion circles (lat, lon [deg], radius [m]) and polygons."""
+
+    circles: tuple[tuple[float, float, float, bool], ...] = ()  # (lat, lon, radius_m, inclusion)
+    polygons: tuple[tuple[tuple[tuple[float, float], ...], bool], ...] = ()  # (((lat, lon), ...), inclusion)
+
+    def __bool__(self) -> bool:
+        return bool(self.circles or self.polygons)
+
+    def range_about(self, lat0: float, lon0: float) -> tuple[float | None, list[str]]:
+        """The largest distance [m] from (lat0, lon0) that stays inside every inclusion zone, for [safety]
+        max_range_m (a disc about the NED origin: conservative where a zone is not centred on it), and notes
+        on what of the fence that cannot express."""
+        from mission.geodesy import geodetic_to_ned
+
+        ranges: list[float] = []
+        notes: list[str] = []
+        for i, (lat, lon, radius, inclusion) in enumerate(self.circles):
+            where = f"geoFence.circles[{i}]"
+            if not inclusion:
+                notes.append(f"{where}: exclusion circle not enforced ([safety] has a range, no exclusion zones)")
+                continue
+            n, e = geodetic_to_ned(lat, lon, lat0, lon0)
+            off = math.hypot(n, e)
+            if off >= radius:
+                notes.append(f"{where}: the origin is outside this inclusion circle ({off:.0f} m from its centre, "
+                             f"radius {radius:g} m); not used")
+                continue
+            ranges.append(radius - off)
+        for i, (verts, inclusion) in enumerate(self.polygons):
+            where = f"geoFence.polygons[{i}]"
+            if not inclusion:
+                notes.append(f"{where}: exclusion polygon not enforced ([safety] has a range, no exclusion zones)")
+                continue
+            pts = [geodetic_to_ned(la, lo, lat0, lon0) for la, lo in verts]
+            if not _inside(pts):
+                notes.append(f"{where}: the origin is outside this inclusion polygon; not used")
+                continue
+            ranges.append(min(_segment_distance(a, b) for a, b in zip(pts, pts[1:] + pts[:1], strict=True)))
+        return (min(ranges) if ranges else None), notes
+
+
+def _inside(pts: list[tuple[float, float]]) -> bool:
+    """Is (0, 0) inside the polygon (even-odd rule)?"""
+    inside = False
+    for (x1, y1), (x2, y2) in zip(pts, pts[1:] + pts[:1], strict=True):
+        if (y1 > 0.0) != (y2 > 0.0) and 0.0 < x1 + (x2 - x1) * (0.0 - y1) / (y2 - y1):
+            inside = not inside
+    return inside
+
+
+def _segment_distance(a: tuple[float, float], b: tuple[float, float]) -> float:
+    """Distance [m] from (0, 0) to the segment a-b."""
+    (ax, ay), (bx, by) = a, b
+    dx, dy = bx - ax, by - ay
+    length2 = dx * dx + dy * dy
+    t = 0.0 if length2 == 0.0 else max(0.0, min(1.0, -(ax * dx + ay * dy) / length2))
+    return math.hypot(ax + t * dx, ay + t * dy)
 
 
 class PlanError(ValueError):
@@ -34,6 +119,9 @@ class Plan:
     waypoints: list[tuple[float, float, float]]
     home: tuple[float, float, float] | None
     skipped: int = 0
+    notes: tuple[str, ...] = ()  # one per skipped or partly used item: where, which command, why
+    speed: float | None = None  # [m/s] the first DO_CHANGE_SPEED
+    fence: Fence = Fence()
 
     def origin(self) -> tuple[float, float, float]:
         return self.home if self.home is not None else self.waypoints[0]
@@ -72,22 +160,97 @@ def _from_plan_json(text: str, name: str) -> Plan:
     items = mission["items"]
     if len(items) > MAX_ITEMS:
         raise PlanError(f"{name}: mission.items: more than {MAX_ITEMS} items")
-    waypoints, skipped = [], 0
+    reader = _Items(name)
     for i, item in enumerate(items):
         where = f"{name}: mission.items[{i}]"
         if not isinstance(item, dict):
             raise PlanError(f"{where}: expected an object, got {type(item).__name__}")
         if item.get("type") == "ComplexItem":
-            raise PlanError(f"{where}: complex item {item.get('complexItemType', '?')!r} is not supported "
-                            "(its waypoints are generated by QGroundControl, not stored)")
-        if item.get("command") != MAV_CMD_NAV_WAYPOINT:
-            skipped += 1
+            kind = item.get("complexItemType", "?")
+            generated = item.get("TransectStyleComplexItem", {})
+            inner = generated.get("Items") if isinstance(generated, dict) else None
+            if not isinstance(inner, list):
+                raise PlanError(f"{where}: complex item {kind!r} is not supported: it stores no generated items "
+                                "(only surveys and corridor scans keep them, under TransectStyleComplexItem.Items)")
+            if len(inner) > MAX_ITEMS:
+                raise PlanError(f"{where}: complex item {kind!r}: more than {MAX_ITEMS} items")
+            for j, sub in enumerate(inner):
+                sub_where = f"{where} ({kind}).TransectStyleComplexItem.Items[{j}]"
+                if not isinstance(sub, dict):
+                    raise PlanError(f"{sub_where}: expected an object, got {type(sub).__name__}")
+                reader.item(sub_where, sub.get("command"), sub.get("params"))
             continue
-        params = item.get("params")
-        if not (isinstance(params, list) and len(params) == 7):
-            raise PlanError(f"{where}.params: expected 7 numbers, got {params!r}")
-        waypoints.append(_coord(where, params[4], params[5], params[6]))
-    return Plan(name, waypoints, home, skipped)
+        reader.item(where, item.get("command"), item.get("params"))
+    fence = _fence(name, doc.get("geoFence"))
+    return Plan(name, reader.waypoints, home, len(reader.notes), tuple(reader.notes), reader.speed, fence)
+
+
+class _Items:
+    """Mission items in order -> waypoints, the speed, and a note for each item not used as it stands."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.waypoints: list[tuple[float, float, float]] = []
+        self.speed: float | None = None
+        self.notes: list[str] = []
+
+    def item(self, where: str, command: object, params: object) -> None:
+        if command in WAYPOINT_COMMANDS or command == MAV_CMD_DO_CHANGE_SPEED:
+            if not (isinstance(params, list) and len(params) == 7):
+                raise PlanError(f"{where}.params: expected 7 numbers, got {params!r}")
+        if command in WAYPOINT_COMMANDS:
+            self.waypoints.append(_coord(where, params[4], params[5], params[6]))  # type: ignore[index]
+        elif command == MAV_CMD_DO_CHANGE_SPEED:
+            self.change_speed(where, params[1])  # type: ignore[index]
+        else:
+            self.notes.append(f"{where}: {command_name(command)} skipped: only waypoints and speed changes "
+                              "shape a path to follow")
+
+    def change_speed(self, where: str, value: object) -> None:
+        try:
+            speed = float(value)  # type: ignore[arg-type]
+        except (TypeError, ValueError):
+            raise PlanError(f"{where}: DO_CHANGE_SPEED speed must be a number, got {value!r}") from None
+        if not (math.isfinite(speed) and speed > 0):
+            self.notes.append(f"{where}: {command_name(MAV_CMD_DO_CHANGE_SPEED)} with speed {speed!r} "
+                              "skipped: not a speed > 0 (-1 means 'no change')")
+        elif self.speed is None:
+            self.speed = speed
+        elif speed != self.speed:
+            self.notes.append(f"{where}: {command_name(MAV_CMD_DO_CHANGE_SPEED)} to {speed:g} m/s skipped: a "
+                              f"mission has one desired speed, the first ({self.speed:g} m/s)")
+
+
+def _fence(name: str, fence: object) -> Fence:
+    """QGroundControl's geoFence (version 2: circles and polygons, each with inclusion)."""
+    if fence is None:
+        return Fence()
+    where = f"{name}: geoFence"
+    if not isinstance(fence, dict):
+        raise PlanError(f"{where}: expected an object, got {type(fence).__name__}")
+    circles, polygons = [], []
+    for i, c in enumerate(fence.get("circles", []) or []):
+        w = f"{where}.circles[{i}]"
+        circle = c.get("circle") if isinstance(c, dict) else None
+        if not (isinstance(circle, dict) and isinstance(circle.get("center"), list) and len(circle["center"]) == 2):
+            raise PlanError(f"{w}: expected {{\"circle\": {{\"center\": [lat, lon], \"radius\": R}}}}, got {c!r}")
+        lat, lon, _ = _coord(w, circle["center"][0], circle["center"][1], 0.0)
+        radius = circle.get("radius")
+        if not (isinstance(radius, (int, float)) and math.isfinite(radius) and radius > 0):
+            raise PlanError(f"{w}.circle.radius: must be a number > 0 [m], got {radius!r}")
+        circles.append((lat, lon, float(radius), bool(c.get("inclusion", True))))
+    for i, p in enumerate(fence.get("polygons", []) or []):
+        w = f"{where}.polygons[{i}]"
+        pts = p.get("polygon") if isinstance(p, dict) else None
+        if not (isinstance(pts, list) and len(pts) >= 3 and len(pts) <= MAX_ITEMS):
+            raise PlanError(f"{w}.polygon: expected at least 3 [lat, lon] vertices, got {pts!r}"[:200])
+        verts = []
+        for j, v in enumerate(pts):
+            if not (isinstance(v, list) and len(v) == 2):
+                raise PlanError(f"{w}.polygon[{j}]: expected [lat, lon], got {v!r}")
+            verts.append(_coord(f"{w}.polygon[{j}]", v[0], v[1], 0.0)[:2])
+        polygons.append((tuple(verts), bool(p.get("inclusion", True))))
+    return Fence(tuple(circles), tuple(polygons))
 
 
 def _from_wpl(text: str, name: str) -> Plan:
@@ -97,7 +260,8 @@ def _from_wpl(text: str, name: str) -> Plan:
                         else f"{name}: empty file")
     if len(lines) > MAX_ITEMS:
         raise PlanError(f"{name}: more than {MAX_ITEMS} lines")
-    waypoints, home, skipped = [], None, 0
+    home = None
+    reader = _Items(name)
     for n, line in enumerate(lines[1:], start=2):
         if not line.strip():
             continue
@@ -111,11 +275,8 @@ def _from_wpl(text: str, name: str) -> Plan:
         if seq == 0:  # ArduPilot writes home as item 0
             home = _coord(f"{name}: line {n} (home)", fields[8], fields[9], fields[10])
             continue
-        if command != MAV_CMD_NAV_WAYPOINT:
-            skipped += 1
-            continue
-        waypoints.append(_coord(f"{name}: line {n}", fields[8], fields[9], fields[10]))
-    return Plan(name, waypoints, home, skipped)
+        reader.item(f"{name}: line {n}", command, fields[4:11])
+    return Plan(name, reader.waypoints, home, len(reader.notes), tuple(reader.notes), reader.speed)
 
 
 def read_plan(path: str | Path, min_waypoints: int = 2) -> Plan:
@@ -130,5 +291,6 @@ def read_plan(path: str | Path, min_waypoints: int = 2) -> Plan:
     name = p.name
     plan = _from_wpl(text, name) if text.lstrip().startswith("QGC WPL") else _from_plan_json(text, name)
     if len(plan.waypoints) < min_waypoints:
-        raise PlanError(f"{name}: {len(plan.waypoints)} NAV_WAYPOINT item(s); a path needs at least {min_waypoints}")
+        raise PlanError(f"{name}: {len(plan.waypoints)} waypoint item(s) (NAV_WAYPOINT, NAV_SPLINE_WAYPOINT); "
+                        f"a path needs at least {min_waypoints}")
     return plan

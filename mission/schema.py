@@ -310,6 +310,8 @@ class Mission:
     origin_given: bool = False  # an [origin] table (or a plan's home) set it, rather than the default
     actuator: Actuator = field(default_factory=Actuator)
     safety: Safety = field(default_factory=Safety)
+    notes: tuple[str, ...] = ()  # what loading left out of a plan file (warnings: asv-mission check shows them)
+    taken: tuple[str, ...] = ()  # what loading took from a plan file besides the path (u_d, the fence's range)
 
     def max_speed(self) -> float:
         """[safety] max_speed_mps, or 2 u_d [m/s]."""

@@ -95,7 +95,7 @@ def test_path_errors_name_the_key(path_table: str, message: str) -> None:
 
 def test_plan_import_uses_the_planned_home_and_skips_other_commands() -> None:
     plan = read_plan(EXAMPLES / "harbour.plan")
-    assert len(plan.waypoints) == 8 and plan.skipped == 1  # a DO_CHANGE_SPEED item
+    assert len(plan.waypoints) == 8 and plan.skipped == 0 and plan.speed == 2.0  # its DO_CHANGE_SPEED is u_d
     m = load(EXAMPLES / "harbour.toml")
     assert (m.origin.lat, m.origin.lon) == pytest.approx(plan.home[:2])
     first = geodetic_to_ned(*plan.waypoints[0][:2], *plan.home[:2])
@@ -128,7 +128,7 @@ def _wp(lat: float | None, lon: float) -> dict:
     [
         ("{ not json", "h.plan: not valid JSON: "),
         ('{"fileType": "Mission"}', "h.plan: not a QGroundControl plan"),
-        (_plan([_wp(46.45, 6.55)]), "h.plan: 1 NAV_WAYPOINT item(s); a path needs at least 2"),
+        (_plan([_wp(46.45, 6.55)]), "h.plan: 1 waypoint item(s) (NAV_WAYPOINT, NAV_SPLINE_WAYPOINT); a path needs at least 2"),
         (_plan([_wp(46.45, 6.55), {"type": "ComplexItem", "complexItemType": "survey"}]),
          "h.plan: mission.items[1]: complex item 'survey' is not supported"),
         (_plan([_wp(46.45, 6.55), _wp(None, 6.55)]), "h.plan: mission.items[1]: position must be numbers"),
@@ -156,7 +156,7 @@ def test_wpl_file_with_home_as_item_zero(tmp_path: Path) -> None:
                  "2\t0\t3\t178\t1\t2\t-1\t0\t0\t0\t0\t1\n"
                  "3\t0\t3\t16\t0\t0\t0\t0\t46.4504500\t6.5506500\t0\t1\n")
     plan = read_plan(p)
-    assert plan.home == (46.45, 6.55, 372.0) and len(plan.waypoints) == 2 and plan.skipped == 1
+    assert plan.home == (46.45, 6.55, 372.0) and len(plan.waypoints) == 2 and plan.speed == 2.0
     n, e = geodetic_to_ned(*plan.waypoints[1][:2], *plan.home[:2])
     assert (n, e) == (pytest.approx(50.0, abs=0.1), pytest.approx(49.8, abs=0.2))
 
@@ -181,19 +181,25 @@ def test_check_reports_and_warns(tmp_path: Path, capsys) -> None:
     assert "valid" in out and "R_min = m11 u_d / d22 = 60.0 m" in out and "0 warnings" in out
     tight = tmp_path / "tight.toml"
     tight.write_text((EXAMPLES / "circle.toml").read_text().replace("radius = 80.0", "radius = 40.0"))
-    assert mission_main(["check", str(tight)]) == 0
-    assert "the hull cannot hold that turn" in capsys.readouterr().out
+    assert mission_main(["check", str(tight)]) == 3  # the warning came true: its dry run diverges
+    out = capsys.readouterr().out
+    assert "the hull cannot hold that turn" in out and "cannot run" in out and "diverges" in out
     bad = tmp_path / "bad.toml"
     bad.write_text('[path]\nx = "theta.__class__"\ny = "0"\n')
     assert mission_main(["check", str(bad)]) == 2
     assert "bad.toml: [path].x: attribute access is not allowed at column 6" in capsys.readouterr().err
 
 
-def test_show_draws_a_png(tmp_path: Path) -> None:
+def test_show_draws_a_png(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     png = tmp_path / "p.png"
     assert mission_main(["show", str(EXAMPLES / "lemniscate.toml"), "-o", str(png)]) == 0
     head = png.read_bytes()[:24]
     assert head[:8] == b"\x89PNG\r\n\x1a\n" and int.from_bytes(head[16:20], "big") == 800
+    # without -o: NAME.png in the current folder, never beside the shipped example
+    before = set(EXAMPLES.iterdir())
+    monkeypatch.chdir(tmp_path)
+    assert mission_main(["show", str(EXAMPLES / "lemniscate.toml")]) == 0
+    assert (tmp_path / "lemniscate.png").is_file() and set(EXAMPLES.iterdir()) == before
 
 
 def test_hostile_formulas_are_refused_quickly() -> None:
@@ -233,3 +239,57 @@ def test_mutated_mission_texts_give_a_mission_or_a_mission_error(seed: str, edit
         assert str(exc).startswith("fuzz.toml")
         return
     assert math.isfinite(m.theta_start())
+
+
+def _qgc_plan_with_everything() -> str:
+    """Waypoints of both kinds, a speed change, a loiter, a survey with its generated items, a geofence."""
+    def item(cmd: int, lat: float = 0.0, lon: float = 0.0, p2: float = 0.0) -> dict:
+        return {"type": "SimpleItem", "command": cmd, "params": [1, p2, -1, 0, lat, lon, 0]}
+
+    survey = {"type": "ComplexItem", "complexItemType": "survey",
+              "TransectStyleComplexItem": {"Items": [item(16, 46.4510, 6.5510), item(206), item(16, 46.4515, 6.5510)]}}
+    items = [item(16, 46.4500, 6.5500), item(178, p2=1.5), item(82, 46.4505, 6.5505), item(19, 46.4505, 6.5505),
+             survey, item(178, p2=3.0)]
+    doc = {"fileType": "Plan", "mission": {"items": items, "plannedHomePosition": [46.4499, 6.5499, 0]},
+           "geoFence": {"version": 2, "circles": [
+               {"circle": {"center": [46.4499, 6.5499], "radius": 400.0}, "inclusion": True, "version": 1},
+               {"circle": {"center": [46.4520, 6.5520], "radius": 5.0}, "inclusion": False, "version": 1}]}}
+    return json.dumps(doc)
+
+
+def test_qgc_import_names_every_item_it_skips_and_uses_speed_and_fence(tmp_path: Path, capsys) -> None:
+    (tmp_path / "q.plan").write_text(_qgc_plan_with_everything())
+    plan = read_plan(tmp_path / "q.plan")
+    assert len(plan.waypoints) == 4  # NAV_WAYPOINT, NAV_SPLINE_WAYPOINT, and the survey's two generated ones
+    assert plan.speed == 1.5
+    text = "\n".join(plan.notes)
+    assert "q.plan: mission.items[3]: MAV_CMD 19 (NAV_LOITER_TIME) skipped" in text
+    assert "mission.items[4] (survey).TransectStyleComplexItem.Items[1]: MAV_CMD 206 (DO_SET_CAM_TRIGG_DIST)" in text
+    assert "mission.items[5]: MAV_CMD 178 (DO_CHANGE_SPEED) to 3 m/s skipped: a mission has one desired speed" in text
+    # a mission on the plan takes its speed and its fence
+    (tmp_path / "m.toml").write_text('[path]\nkind = "plan"\nfile = "q.plan"\n[start]\nx = -10.0\ny = -10.0\n')
+    m = load(tmp_path / "m.toml")
+    assert m.u_d == 1.5 and m.safety.max_range_m == pytest.approx(400.0, abs=0.01)
+    assert any("exclusion circle not enforced" in n for n in m.notes)
+    assert mission_main(["check", str(tmp_path / "m.toml")]) in (0, 3)
+    out = capsys.readouterr().out
+    assert "warning: q.plan: mission.items[3]: MAV_CMD 19 (NAV_LOITER_TIME) skipped" in out
+    assert "from the plan: q.plan: u_d = 1.5 m/s from its DO_CHANGE_SPEED" in out
+    # convert says the same and writes the speed and the fence's range
+    assert mission_main(["convert", str(tmp_path / "q.plan"), "-o", str(tmp_path / "c.toml")]) == 0
+    err = capsys.readouterr().err
+    assert "warning: q.plan: mission.items[3]: MAV_CMD 19 (NAV_LOITER_TIME) skipped" in err
+    c = load(tmp_path / "c.toml")
+    assert c.u_d == 1.5 and c.safety.max_range_m == pytest.approx(400.0, abs=0.1)
+
+
+def test_check_refuses_a_mission_that_cannot_run(tmp_path: Path, capsys) -> None:
+    far = tmp_path / "far.toml"
+    far.write_text('[path]\nkind = "line"\nstart = [0.0, 0.0]\nheading_deg = 0\nlength = 100\n'
+                   "[start]\nx = 600.0\ny = 0.0\n")
+    assert mission_main(["check", str(far)]) == 3
+    out = capsys.readouterr().out
+    assert "far: cannot run" in out and "nothing to follow" in out and "past [run] max_cross_track_m" in out
+    assert mission_main(["check", str(EXAMPLES / "paper.toml")]) == 0
+    out = capsys.readouterr().out
+    assert "paper: valid" in out and "Path" not in out and "e-1" not in out  # no class names, no float dust

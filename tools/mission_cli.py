@@ -25,10 +25,20 @@ convert writes an editable mission: [origin] from the plan's home (or first
 waypoint), the waypoints in local NED [m] as a spline, the start at the
 first waypoint heading for the second, and a duration from the length.
 
-show draws the path (grey), the start (blue), theta(0) (orange) and the end
-(red) north up, as a PNG, or logs it to Rerun.
+show draws the path north up in metres with matplotlib: the path (grey),
+the start and its heading (blue), theta(0) (orange) and the end (red), with
+a grid, a legend and a north arrow, as NAME.png in the current folder (or
+-o), or logs it to Rerun.
 
-Exit codes: 0 fine (check: warnings may be printed), 2 a bad file or flags.
+check also flies the mission in process (asv-sim, at most 300 s): a mission
+whose run diverges, or that has nothing to follow, is reported as "cannot
+run" (exit 3), and a dry run that would leave the autopilot's ``[safety]``
+fence is a warning. Whatever loading a plan file used or left out (each
+skipped item by index and command, the speed from DO_CHANGE_SPEED, the
+range from its geofence) is printed as a warning too.
+
+Exit codes: 0 fine (check: warnings may be printed), 2 a bad file or flags,
+3 (check) the mission cannot run.
 """
 
 from __future__ import annotations
@@ -36,9 +46,7 @@ from __future__ import annotations
 import argparse
 import itertools
 import math
-import struct
 import sys
-import zlib
 from pathlib import Path
 
 import numpy as np
@@ -49,7 +57,7 @@ from mission.load import load_for_cli
 from mission.plan import PlanError, read_plan
 from mission.schema import Mission, Vessel
 
-EXIT_OK, EXIT_USAGE = 0, 2
+EXIT_OK, EXIT_USAGE, EXIT_CANNOT_RUN = 0, 2, 3
 SUSTAINED_TURN_DEG = 360.0  # measured: 246 deg lobes are followed, 40 m circles are not
 
 
@@ -85,31 +93,91 @@ def survey(mission: Mission, samples: int = 8001) -> dict[str, float]:
     }
 
 
+PATH_NAMES = {  # the file's words for the shapes, not the class names
+    "FormulaPath": "formula", "LinePath": "line", "ArcPath": "arc", "CirclePath": "circle",
+    "LemniscatePath": "lemniscate", "LissajousPath": "Lissajous curve", "SplinePath": "spline through waypoints",
+    "SegmentsPath": "segments",
+}
+DRY_RUN_MAX_S = 300.0  # [s] of simulated time the check's dry run covers at most
+
+
+def _num(x: float) -> str:
+    """A number for people: 4 significant digits, and 0 for float dust such as 3e-14."""
+    return "0" if abs(x) < 1e-9 else f"{x:.4g}"
+
+
+def dry_run(mission: Mission) -> tuple[str | None, list[str]]:
+    """Fly the mission in process (asv-sim, up to DRY_RUN_MAX_S): why it cannot run (or None), and warnings
+    for what the autopilot's [safety] fence would do to it."""
+    from autopilot.safety import Safety
+    from tools.sim import CSV_COLUMNS, DivergedError, simulate
+
+    duration = min(mission.run.duration_s, DRY_RUN_MAX_S)
+    try:
+        result = simulate(mission, duration_s=duration)
+    except DivergedError as exc:
+        return f"a dry run (asv-sim) diverges: {exc}", []
+    a = result.array()
+    col = {name: a[:, i] for i, name in enumerate(CSV_COLUMNS)}
+    safety = Safety(mission)
+    warnings = []
+    for k in range(len(a)):
+        breach = safety.fence(float(col["x"][k]), float(col["y"][k]), float(col["y_e"][k]))
+        if breach is not None:
+            warnings.append(f"a dry run (asv-sim) leaves the autopilot's [safety] fence at t = {col['t'][k]:.1f} s "
+                            f"({breach.removeprefix('fence: ')}): the autopilot would stop there")
+            break
+    return None, warnings
+
+
 def cmd_check(args: argparse.Namespace) -> int:
     mission = load_for_cli(args.file, "asv-mission")
     if mission is None:
         return EXIT_USAGE
     s = survey(mission)
     k = s["max_curvature"]
-    print(f"{mission.source}: {mission.name}: valid")
-    print(f"  path: {type(mission.path.path).__name__}, theta {s['theta0']:.6g} to {s['theta_end']:.6g}"
-          f"{' (theta_max)' if mission.path.theta_max is not None else ' (what 1.2 u_d T reaches)'}")
-    print(f"  length: {s['length_m']:.1f} m; at u_d = {mission.u_d:g} m/s: {s['length_m'] / mission.u_d:.0f} s "
-          f"(duration_s = {mission.run.duration_s:g})")
-    radius = math.inf if k == 0 else 1.0 / abs(k)
-    print(f"  largest curvature: {abs(k):.4g} 1/m (radius {radius:.1f} m) at theta = {s['max_curvature_theta']:.4g}")
-    print(f"  turning ability: no steady turn tighter than R_min = m11 u_d / d22 = {s['r_min_m']:.1f} m")
-    warnings = 0
+    warnings = [f"{n}" for n in mission.notes]
+    shape = PATH_NAMES.get(type(mission.path.path).__name__, type(mission.path.path).__name__)
+    lines = [f"  path: {shape}, theta {_num(s['theta0'])} to {_num(s['theta_end'])}"
+             f"{' (theta_max)' if mission.path.theta_max is not None else ' (what 1.2 u_d T reaches)'}",
+             f"  length: {s['length_m']:.1f} m; at u_d = {mission.u_d:g} m/s: {s['length_m'] / mission.u_d:.0f} s "
+             f"(duration_s = {mission.run.duration_s:g})"]
+    radius = "a straight line" if k == 0 else f"radius {1.0 / abs(k):.1f} m"
+    lines.append(f"  largest curvature: {_num(abs(k))} 1/m ({radius}) at theta = {_num(s['max_curvature_theta'])}")
+    lines.append(f"  turning ability: no steady turn tighter than R_min = m11 u_d / d22 = {s['r_min_m']:.1f} m")
+    x0, y0 = mission.path.path.point(s["theta0"])
+    off = math.hypot(mission.start.x - x0, mission.start.y - y0)
+    lines.append(f"  start: {off:.1f} m from the path")
+    lines += [f"  from the plan: {t}" for t in mission.taken]
+    errors = []
+    if s["length_m"] < 1e-6:
+        errors.append("nothing to follow: the run starts at the end of the path (theta(0) = theta_max); "
+                      "move [start] or set [path] theta0")
+    if off > mission.run.max_cross_track_m:
+        errors.append(f"the start is {off:.1f} m from the path, past [run] max_cross_track_m = "
+                      f"{mission.run.max_cross_track_m:g} m: the run would be declared diverged at t = 0")
     if s["worst_sustained_turn_deg"] > SUSTAINED_TURN_DEG:
-        warnings += 1
-        print(f"  warning: the path turns {s['worst_sustained_turn_deg']:.0f} deg in one sense tighter than R_min: "
-              "the hull cannot hold that turn (sway builds until the actuators saturate); widen it or slow down")
+        warnings.append(f"the path turns {s['worst_sustained_turn_deg']:.0f} deg in one sense tighter than R_min: "
+                        "the hull cannot hold that turn (sway builds until the actuators saturate); widen it or "
+                        "slow down")
     if mission.path.theta_max is not None and s["length_m"] / mission.u_d > mission.run.duration_s:
-        warnings += 1
-        print(f"  warning: the path is {s['length_m'] / mission.u_d:.0f} s long at u_d; the run stops after "
-              f"{mission.run.duration_s:g} s")
-    print(f"  {warnings} warning{'s' if warnings != 1 else ''}")
-    return EXIT_OK
+        warnings.append(f"the path is {s['length_m'] / mission.u_d:.0f} s long at u_d; the run stops after "
+                        f"{mission.run.duration_s:g} s")
+    if not errors:
+        why, fence = dry_run(mission)
+        if why is not None:
+            errors.append(why)
+        warnings += fence
+    verdict = "valid" if not errors else "cannot run"
+    print(f"{mission.source}: {mission.name}: {verdict}")
+    print("\n".join(lines))
+    for w in warnings:
+        print(f"  warning: {w}")
+    for e in errors:
+        print(f"  error: {e}")
+    print(f"  {len(warnings)} warning{'s' if len(warnings) != 1 else ''}"
+          + (f", {len(errors)} error{'s' if len(errors) != 1 else ''}" if errors else ""))
+    return EXIT_OK if not errors else EXIT_CANNOT_RUN
 
 
 def cmd_convert(args: argparse.Namespace) -> int:
@@ -122,14 +190,27 @@ def cmd_convert(args: argparse.Namespace) -> int:
         print(f"asv-mission: {args.output} exists; --force overwrites it", file=sys.stderr)
         return EXIT_USAGE
     lat0, lon0, alt0 = plan.origin()
+    speed = args.speed if args.speed is not None else (plan.speed or 2.0)
+    speed_note = ("from --speed" if args.speed is not None else
+                  "from the plan's DO_CHANGE_SPEED" if plan.speed is not None else "the default")
+    fence_range, fence_notes = plan.fence.range_about(lat0, lon0)
+    notes = [*plan.notes, *(f"{plan.source}: {n}" for n in fence_notes)]
+    for n in notes:
+        print(f"asv-mission: warning: {n}", file=sys.stderr)
+    safety = ""
+    if fence_range is not None:
+        safety = (f"\n[safety]                 # from the plan's geofence: the largest distance from [origin] that "
+                  f"stays inside it\nmax_range_m = {fence_range:.1f}\n")
     pts = [geodetic_to_ned(la, lo, lat0, lon0) for la, lo, _ in plan.waypoints]
     length = sum(math.dist(a, b) for a, b in itertools.pairwise(pts))
     (n0, e0), (n1, e1) = pts[0], pts[1]
     psi0 = math.atan2(e1 - e0, n1 - n0)
-    duration = math.ceil(1.1 * length / args.speed / 10.0) * 10.0
+    duration = math.ceil(1.1 * length / speed / 10.0) * 10.0
     wps = ",\n".join(f"    [{n:.3f}, {e:.3f}]" for n, e in pts)
-    text = f'''# Converted by asv-mission from {plan.source}: {len(pts)} waypoints ({plan.skipped} other items skipped).
-# The waypoints are in local NED [m] (north, east) about [origin], joined by a C2 spline.
+    skipped = "".join(f"#   {n}\n" for n in notes)
+    used = f"{len(notes)} items not used{':' if notes else '.'}"
+    text = f'''# Converted by asv-mission from {plan.source}: {len(pts)} waypoints ({used})
+{skipped}# The waypoints are in local NED [m] (north, east) about [origin], joined by a C2 spline.
 name = "{Path(args.output).stem}"
 
 [origin]
@@ -144,18 +225,18 @@ waypoints = [
 ]
 
 [speed]
-u_d = {args.speed:g}              # [m/s]
+u_d = {speed:g}              # [m/s], {speed_note}
 
 [start]                  # at the first waypoint, heading for the second
 x = {n0:.3f}
 y = {e0:.3f}
 psi = {psi0:.4f}         # [rad]
-u = {args.speed:g}
+u = {speed:g}
 
 [run]
 rate_hz = 50.0
 duration_s = {duration:g}     # 1.1 x the spline's chord length at u_d
-'''
+{safety}'''
     try:
         args.output.write_text(text)
     except OSError as exc:
@@ -169,45 +250,40 @@ duration_s = {duration:g}     # 1.1 x the spline's chord length at u_d
     return EXIT_OK
 
 
-def _png(path: Path, rgb: np.ndarray) -> None:
-    """Write an (h, w, 3) uint8 array as PNG (zlib only)."""
-    h, w, _ = rgb.shape
-    raw = b"".join(b"\x00" + rgb[i].tobytes() for i in range(h))
+def figure(mission: Mission, png: Path) -> None:
+    """The path north up in metres (east to the right), with the start, theta(0), the end, a grid, a legend and a
+    north arrow, as a PNG (matplotlib, off screen)."""
+    import matplotlib
 
-    def chunk(tag: bytes, data: bytes) -> bytes:
-        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
 
-    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
-                     + chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b""))
-
-
-def draw(mission: Mission, size: int = 800) -> np.ndarray:
-    """The path north up (east to the right) on a white square, with start, theta(0) and end marked."""
     path = mission.path.path
     lo, hi = mission.theta_start(), mission.theta_end()
     pts = np.array([path.point(float(t)) for t in np.linspace(lo, hi, 4000)])
-    start = np.array([mission.start.x, mission.start.y])
-    allp = np.vstack([pts, start])
-    n_lo, e_lo = allp.min(axis=0)
-    n_hi, e_hi = allp.max(axis=0)
-    span = max(n_hi - n_lo, e_hi - e_lo, 1.0) * 1.1
-    cn, ce = (n_lo + n_hi) / 2, (e_lo + e_hi) / 2
-    img = np.full((size, size, 3), 255, dtype=np.uint8)
-
-    def px(n: float, e: float) -> tuple[int, int]:
-        return int((cn + span / 2 - n) / span * (size - 1)), int((e - (ce - span / 2)) / span * (size - 1))
-
-    def dot(n: float, e: float, color: tuple[int, int, int], r: int) -> None:
-        i, j = px(n, e)
-        img[max(0, i - r): i + r + 1, max(0, j - r): j + r + 1] = color
-
-    dense = np.array([path.point(float(t)) for t in np.linspace(lo, hi, 20 * size)])
-    for n, e in dense:
-        dot(n, e, (110, 110, 110), 1)
-    dot(float(start[0]), float(start[1]), (30, 110, 220), 5)
-    dot(float(pts[0, 0]), float(pts[0, 1]), (240, 160, 0), 4)
-    dot(float(pts[-1, 0]), float(pts[-1, 1]), (200, 40, 40), 4)
-    return img
+    fig, ax = plt.subplots(figsize=(8, 8), dpi=100)
+    try:
+        ax.plot(pts[:, 1], pts[:, 0], color="0.45", lw=1.5, label="path")
+        ax.plot(mission.start.y, mission.start.x, "o", color="tab:blue", ms=8, label="start")
+        hx, hy = math.cos(mission.start.psi), math.sin(mission.start.psi)
+        span = float(np.ptp(np.vstack([pts, [[mission.start.x, mission.start.y]]]), axis=0).max()) or 1.0
+        ax.annotate("", xy=(mission.start.y + 0.06 * span * hy, mission.start.x + 0.06 * span * hx),
+                    xytext=(mission.start.y, mission.start.x), arrowprops={"arrowstyle": "->", "color": "tab:blue"})
+        ax.plot(pts[0, 1], pts[0, 0], "s", color="tab:orange", ms=7, label=f"theta(0) = {_num(lo)}")
+        ax.plot(pts[-1, 1], pts[-1, 0], "s", color="tab:red", ms=7, label=f"end, theta = {_num(hi)}")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(True, color="0.9")
+        ax.set_xlabel("east [m]")
+        ax.set_ylabel("north [m]")
+        ax.set_title(f"{mission.name}: {PATH_NAMES.get(type(path).__name__, 'path')}, "
+                     f"{survey(mission)['length_m']:.0f} m at u_d = {mission.u_d:g} m/s")
+        ax.legend(loc="best", framealpha=0.9)
+        ax.annotate("N", xy=(0.96, 0.97), xytext=(0.96, 0.87), xycoords="axes fraction", ha="center", va="center",
+                    fontsize=12, fontweight="bold", arrowprops={"arrowstyle": "-|>", "color": "k"})
+        fig.tight_layout()
+        fig.savefig(png)
+    finally:
+        plt.close(fig)
 
 
 def cmd_show(args: argparse.Namespace) -> int:
@@ -221,9 +297,9 @@ def cmd_show(args: argparse.Namespace) -> int:
         view.event(0.0, f"mission {mission.name}: the path")
         view.close()
         return EXIT_OK
-    out = args.output or Path(args.file).with_suffix(".png")
+    out = args.output or Path(f"{mission.name}.png")  # the current folder, never beside a shipped example
     try:
-        _png(out, draw(mission))
+        figure(mission, out)
     except OSError as exc:
         print(f"asv-mission: cannot write {out}: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -234,7 +310,7 @@ def cmd_show(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="asv-mission", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
-                                epilog="Exit codes: 0 fine, 2 a bad file or flags.")
+                                epilog="Exit codes: 0 fine, 2 a bad file or flags, 3 (check) the mission cannot run.")
     sub = p.add_subparsers(dest="command", required=True)
     c = sub.add_parser("check", help="validate a mission and report its path")
     c.add_argument("file", type=Path)
@@ -242,13 +318,15 @@ def build_parser() -> argparse.ArgumentParser:
     v = sub.add_parser("convert", help="a QGroundControl .plan or QGC WPL 110 file -> an editable mission")
     v.add_argument("file", type=Path)
     v.add_argument("-o", "--output", type=Path, required=True)
-    v.add_argument("--speed", type=float, default=2.0, help="desired surge speed u_d [m/s] (default 2)")
+    v.add_argument("--speed", type=float, help="desired surge speed u_d [m/s] (default: the plan's first "
+                                               "DO_CHANGE_SPEED, else 2)")
     v.add_argument("--force", action="store_true", help="overwrite the output")
     v.set_defaults(func=cmd_convert)
     s = sub.add_parser("show", help="a picture of the path (PNG), or the Rerun view")
     s.add_argument("file", type=Path)
     g = s.add_mutually_exclusive_group()
-    g.add_argument("-o", "--output", type=Path, help="PNG to write (default: the mission's name .png)")
+    g.add_argument("-o", "--output", type=Path,
+                   help="PNG to write (default: NAME.png in the current folder, NAME the mission's name)")
     g.add_argument("--rerun", type=view_spec, metavar="SPEC", help="log the path to Rerun instead")
     s.set_defaults(func=cmd_show)
     return p
@@ -256,7 +334,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if args.command == "convert" and not (math.isfinite(args.speed) and args.speed > 0):
+    if args.command == "convert" and args.speed is not None and not (math.isfinite(args.speed) and args.speed > 0):
         print(f"asv-mission: --speed must be > 0, got {args.speed!r}", file=sys.stderr)
         return EXIT_USAGE
     return int(args.func(args))
