@@ -214,6 +214,19 @@ class AutopilotLink(Endpoint):
             mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, mavlink2.MAV_STATE_ACTIVE,
         ))
 
+    def send_nav_report(self, psi_d: float, psi_F: float, dist_m: float, y_e: float, speed_error: float,
+                        seq: int, total: int) -> None:
+        """NAV_CONTROLLER_OUTPUT (desired heading psi_d and path direction psi_F [rad] as bearings [deg],
+        distance to the path's end [m], cross-track error y_e [m], u_d - u [m/s]) and MISSION_CURRENT (the next
+        waypoint of a waypoint path, of total), for the vehicle to show ground stations."""
+        def bearing(a: float) -> int:
+            return round(math.degrees(a)) % 360
+
+        self.send(self.mav.nav_controller_output_encode(0.0, 0.0, bearing(psi_d), bearing(psi_F),
+                                                        max(0, min(65535, round(dist_m))), 0.0, speed_error, y_e))
+        self.send(self.mav.mission_current_encode(max(0, min(65535, seq)), max(0, min(65535, total)),
+                                                  mavlink2.MISSION_STATE_ACTIVE))
+
     def send_controls(self, time_usec: int, surge: float, yaw: float, armed: bool, lockstep: bool) -> None:
         """HIL_ACTUATOR_CONTROLS answering the state stamped time_usec; surge, yaw in [-1, 1]."""
         controls = [0.0, 0.0, *_ZEROS14]

@@ -74,6 +74,7 @@ from mission.wire import ROVER_LOOP_HZ, from_usec, rover_mode_name
 EXIT_OK, EXIT_FAILED, EXIT_DIVERGED, EXIT_NO_VEHICLE, EXIT_LINK_LOST, EXIT_FENCE, EXIT_TAKEN_OVER = 0, 1, 3, 4, 5, 6, 7
 EXIT_INTERRUPTED = 130
 STATUS_S = 0.5  # [s] wall time between status reports (asv-run's live status line)
+NAV_REPORT_S = 0.25  # [s] vehicle time between navigation reports to this project's SITL (for ground stations)
 RECORD_COLUMNS = (
     "time_usec", "t", "wall", "x", "y", "psi", "u", "v", "r", "theta", "x_e", "y_e", "psi_d", "psi_F",
     "alpha", "beta1", "tau_u", "tau_r", "d_hat_u", "d_hat_v", "d_hat_r", "period", "compute", "failsafe",
@@ -84,6 +85,8 @@ class Link(Protocol):
     def wait(self, timeout: float) -> bool: ...
     def poll(self) -> list[Inbound]: ...
     def send_heartbeat(self) -> None: ...
+    def send_nav_report(self, psi_d: float, psi_F: float, dist_m: float, y_e: float, speed_error: float,
+                        seq: int, total: int) -> None: ...
     def send_controls(self, time_usec: int, surge: float, yaw: float, armed: bool, lockstep: bool) -> None: ...
     def send_arm(self, arm: bool) -> None: ...
     def send_set_mode(self, custom_mode: int) -> None: ...
@@ -179,6 +182,10 @@ class AutopilotLoop:
         self.tau = (0.0, 0.0)
         self.status_hook = status  # called with status() every STATUS_S of wall time while steering
         self.next_status = -math.inf
+        self.next_nav_report = -math.inf  # vehicle time [s]
+        path = mission.path
+        self._path_end = path.path.point(path.theta_max) if path.theta_max is not None else None
+        self._knots: list[float] = list(getattr(path.path, "knots", []))  # a waypoint path's waypoints
 
     # ------------------------------------------------------------ plumbing
 
@@ -396,6 +403,9 @@ class AutopilotLoop:
                       else "back under the speed limit", "WARN" if over else "INFO")
         self.steering = True
         applied = self.output.send(self.link, s, tau_u, tau_r, dg.beta1, over)
+        if self.profile.name == "sitl" and t >= self.next_nav_report:
+            self.next_nav_report = t + NAV_REPORT_S
+            self._nav_report(s, dg.theta, dg.psi_d, dg.psi_F, dg.y_e)
         ctrl.set_applied(*applied)
         compute = self.clock() - t0
         self.tau = (tau_u, tau_r)
@@ -412,6 +422,13 @@ class AutopilotLoop:
                 dg.psi_d, dg.psi_F, dg.alpha, dg.beta1, tau_u, tau_r, dg.d_hat_u, dg.d_hat_v, dg.d_hat_r,
                 period, compute, 0,
             ))
+
+    def _nav_report(self, s: StateIn, theta: float, psi_d: float, psi_F: float, y_e: float) -> None:
+        end = self._path_end
+        dist = math.hypot(end[0] - s.x, end[1] - s.y) if end is not None else 0.0
+        knots = self._knots
+        seq = sum(1 for k in knots if k <= theta) if knots else 0
+        self.link.send_nav_report(psi_d, psi_F, dist, y_e, self.mission.u_d - s.u, seq, len(knots))
 
     def _zero(self) -> None:
         usec = self.latest.time_usec if self.latest is not None else 0

@@ -47,7 +47,21 @@ MSG_ID = {
     "HEARTBEAT": mavlink2.MAVLINK_MSG_ID_HEARTBEAT,
     "GPS_GLOBAL_ORIGIN": mavlink2.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN,
     "HOME_POSITION": mavlink2.MAVLINK_MSG_ID_HOME_POSITION,
+    "GPS_RAW_INT": mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT,
+    "VFR_HUD": mavlink2.MAVLINK_MSG_ID_VFR_HUD,
+    "NAV_CONTROLLER_OUTPUT": mavlink2.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT,
+    "MISSION_CURRENT": mavlink2.MAVLINK_MSG_ID_MISSION_CURRENT,
 }
+SEVERITY = {"CRITICAL": mavlink2.MAV_SEVERITY_CRITICAL, "ERROR": mavlink2.MAV_SEVERITY_ERROR,
+            "WARNING": mavlink2.MAV_SEVERITY_WARNING, "NOTICE": mavlink2.MAV_SEVERITY_NOTICE,
+            "INFO": mavlink2.MAV_SEVERITY_INFO}
+# SYS_STATUS: what this boat has (all healthy); the geofence bit is healthy and not present, so a ground
+# station sees no breach (the fence is the autopilot's, [safety])
+SENSORS_PRESENT = (mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink2.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+                   | mavlink2.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink2.MAV_SYS_STATUS_SENSOR_GPS
+                   | mavlink2.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mavlink2.MAV_SYS_STATUS_AHRS)
+SENSORS_HEALTHY = SENSORS_PRESENT | mavlink2.MAV_SYS_STATUS_GEOFENCE
+PARAM_TYPE_REAL32 = mavlink2.MAV_PARAM_TYPE_REAL32
 MAV_CMD_DO_SET_MODE = mavlink2.MAV_CMD_DO_SET_MODE
 MAV_CMD_REQUEST_MESSAGE = mavlink2.MAV_CMD_REQUEST_MESSAGE
 MAV_RESULT_FAILED = mavlink2.MAV_RESULT_FAILED
@@ -113,7 +127,29 @@ class SetModeIn(NamedTuple):
     source_system: int
 
 
-Inbound = ControlsIn | CommandIn | HeartbeatIn | RcOverrideIn | ManualControlIn | VelocityTargetIn | SetModeIn
+class NavReportIn(NamedTuple):
+    """The autopilot's navigation report (NAV_CONTROLLER_OUTPUT, MISSION_CURRENT), relayed to ground stations."""
+
+    nav_bearing_deg: int
+    target_bearing_deg: int
+    wp_dist_m: int
+    xtrack_error_m: float
+    aspd_error_mps: float
+    seq: int
+    total: int
+
+
+class ParamRequestIn(NamedTuple):
+    """PARAM_REQUEST_LIST (name None, index -1), PARAM_REQUEST_READ (a name or an index) or PARAM_SET (value)."""
+
+    name: str | None
+    index: int
+    value: float | None
+    source_system: int
+
+
+Inbound = (ControlsIn | CommandIn | HeartbeatIn | RcOverrideIn | ManualControlIn | VelocityTargetIn | SetModeIn
+           | NavReportIn | ParamRequestIn)
 
 
 class VehicleLink(Endpoint):
@@ -124,6 +160,7 @@ class VehicleLink(Endpoint):
     ) -> None:
         super().__init__(url, sysid, compid, tlog)
         self.sysid = sysid
+        self._nav: tuple[int, int, int, float, float] | None = None  # the last NAV_CONTROLLER_OUTPUT heard
 
     def _translate(self, msg: mavlink2.MAVLink_message) -> Inbound | None:
         mtype = msg.get_type()
@@ -166,6 +203,29 @@ class VehicleLink(Endpoint):
             if msg.target_system != self.sysid:
                 return None
             return SetModeIn(int(msg.custom_mode), msg.get_srcSystem())
+        if mtype == "NAV_CONTROLLER_OUTPUT":
+            if not all(math.isfinite(v) for v in (msg.xtrack_error, msg.aspd_error)):
+                self.rejected += 1
+                return None
+            self._nav = (int(msg.nav_bearing), int(msg.target_bearing), int(msg.wp_dist), msg.xtrack_error,
+                         msg.aspd_error)
+            return None
+        if mtype == "MISSION_CURRENT":
+            if self._nav is None:
+                return None
+            return NavReportIn(*self._nav, int(msg.seq), int(msg.total))
+        if mtype in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
+            if msg.target_system not in (0, self.sysid):
+                return None
+            if mtype == "PARAM_REQUEST_LIST":
+                return ParamRequestIn(None, -1, None, msg.get_srcSystem())
+            name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else None
+            if mtype == "PARAM_SET":
+                if not (name and math.isfinite(msg.param_value)):
+                    self.rejected += 1
+                    return None
+                return ParamRequestIn(name, -1, float(msg.param_value), msg.get_srcSystem())
+            return ParamRequestIn(name or None, int(msg.param_index), None, msg.get_srcSystem())
         return None
 
     # --------------------------------------------------------------- outbound
@@ -210,11 +270,35 @@ class VehicleLink(Endpoint):
         self.send(self.mav.local_position_ned_encode(time_boot_ms, x, y, 0.0, vn, ve, 0.0))
 
     def send_sys_status(self) -> None:
-        sensors = 0
-        self.send(self.mav.sys_status_encode(sensors, sensors, sensors, 0, 12000, -1, -1, 0, 0, 0, 0, 0, 0))
+        self.send(self.mav.sys_status_encode(SENSORS_PRESENT, SENSORS_PRESENT, SENSORS_HEALTHY, 0, 12000, -1, -1,
+                                             0, 0, 0, 0, 0, 0))
 
-    def send_statustext(self, text: str, severity: int = mavlink2.MAV_SEVERITY_WARNING) -> None:
+    def send_statustext(self, text: str, level: str = "INFO") -> None:
+        """level: CRITICAL, ERROR, WARNING, NOTICE or INFO (MAV_SEVERITY)."""
+        severity = SEVERITY.get(level, mavlink2.MAV_SEVERITY_INFO)
         self.send(self.mav.statustext_encode(severity, text[:50].encode("ascii", "replace")))
+
+    def send_gps_raw(self, time_usec: int, lat_deg: float, lon_deg: float, alt_m: float, speed: float,
+                     course: float) -> None:
+        """GPS_RAW_INT: a 3-D fix of 12 satellites, HDOP 0.8; speed [m/s] and course over ground [rad]."""
+        cog = round(math.degrees(course) * 100.0) % 36000
+        self.send(self.mav.gps_raw_int_encode(time_usec, mavlink2.GPS_FIX_TYPE_3D_FIX, round(lat_deg * 1e7),
+                                              round(lon_deg * 1e7), round(alt_m * 1000), 80, 120,
+                                              min(65534, round(speed * 100.0)), cog, 12))
+
+    def send_vfr_hud(self, speed: float, psi: float, throttle_pct: float) -> None:
+        """VFR_HUD: speed over ground [m/s] as both speeds, heading [deg 0..359], throttle [%]."""
+        self.send(self.mav.vfr_hud_encode(speed, speed, round(math.degrees(psi)) % 360,
+                                          max(-100, min(100, round(throttle_pct))), 0.0, 0.0))
+
+    def send_nav_report(self, nav: NavReportIn) -> None:
+        """The autopilot's NAV_CONTROLLER_OUTPUT and MISSION_CURRENT, as this vehicle's own."""
+        self.send(self.mav.nav_controller_output_encode(0.0, 0.0, nav.nav_bearing_deg, nav.target_bearing_deg,
+                                                        nav.wp_dist_m, 0.0, nav.aspd_error_mps, nav.xtrack_error_m))
+        self.send(self.mav.mission_current_encode(nav.seq, nav.total, mavlink2.MISSION_STATE_ACTIVE))
+
+    def send_param(self, name: str, value: float, count: int, index: int) -> None:
+        self.send(self.mav.param_value_encode(name.encode("ascii")[:16], value, PARAM_TYPE_REAL32, count, index))
 
     def send_ack(self, command: int, result: int, target_system: int, target_component: int) -> None:
         self.send(self.mav.command_ack_encode(command, result, 0, 0, target_system, target_component))

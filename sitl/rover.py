@@ -206,6 +206,20 @@ class RoverVehicle(Vehicle):
         self.ignored: dict[int, int] = {}  # overrides dropped, by sender sysid
         self.override_lapsed = True
         self.bad_pwm = 0
+        self.param_table = {**self.params, **self.param_table}  # Rover's own first, settable; then the mission's
+        self.param_names = list(self.param_table)
+
+    def _settable(self, name: str) -> bool:
+        return name in PARAM_DEFAULTS
+
+    def _set_param(self, name: str, value: float) -> None:
+        """PARAM_SET of one of Rover's parameters, with --param's checks; a bad value is refused and said."""
+        try:
+            _, x = parse_param(f"{name}={value!r}")
+        except ValueError as exc:
+            self._event(f"PARAM_SET refused: {exc}"[:50], "WARNING")
+            return
+        self.params[name] = self.param_table[name] = x
 
     @property
     def t(self) -> float:
@@ -215,7 +229,8 @@ class RoverVehicle(Vehicle):
 
     def _default_intervals(self, link: VehicleLink) -> dict[str, float]:
         s = STREAMS_DEFAULT_S / self.cfg.speedup
-        return {"LOCAL_POSITION_NED": s, "ATTITUDE": s, "GLOBAL_POSITION_INT": s, "SYS_STATUS": s}
+        return {"LOCAL_POSITION_NED": s, "ATTITUDE": s, "GLOBAL_POSITION_INT": s, "SYS_STATUS": s, "GPS_RAW_INT": s,
+                "VFR_HUD": s}
 
     def _send_heartbeat(self, link: VehicleLink) -> None:
         link.send_heartbeat(self.armed, self.mode, MAV_AUTOPILOT_ARDUPILOTMEGA)
@@ -248,7 +263,7 @@ class RoverVehicle(Vehicle):
                 n = self.ignored.get(rec.source_system, 0)
                 self.ignored[rec.source_system] = n + 1
                 if n == 0:
-                    self._event(f"RC override from sysid {rec.source_system} ignored: not {mygcs}")
+                    self._event(f"RC override from sysid {rec.source_system} ignored: not {mygcs}", "WARNING")
                 return False
             self._override(rec)
         elif isinstance(rec, VelocityTargetIn):
@@ -284,7 +299,7 @@ class RoverVehicle(Vehicle):
                 if value != RC_RELEASE and not PWM_MIN_US <= value <= PWM_MAX_US:
                     self.bad_pwm += 1
                     if self.bad_pwm == 1:
-                        self._event(f"RC ch{ch} = {value} us ignored: not {PWM_MIN_US}-{PWM_MAX_US}")
+                        self._event(f"RC ch{ch} = {value} us ignored: not {PWM_MIN_US}-{PWM_MAX_US}", "WARNING")
                     continue
                 self.rc[ch] = 0 if value == RC_RELEASE else value
         else:  # MANUAL_CONTROL: y steering, z throttle, mapped onto the channels' ranges
@@ -301,10 +316,10 @@ class RoverVehicle(Vehicle):
         if not self.override_lapsed and t - self.rc_t > self.params["RC_OVERRIDE_TIME"]:
             self.override_lapsed = True
             self.rc = {1: 0, 3: 0}
-            self._event(f"RC override lapsed after {self.params['RC_OVERRIDE_TIME']:g} s")
+            self._event(f"RC override lapsed after {self.params['RC_OVERRIDE_TIME']:g} s", "WARNING")
         if self.mode == GUIDED and self.guided != (0.0, 0.0) and t - self.guided_t > GUIDED_TIMEOUT_S:
             self.guided = (0.0, 0.0)
-            self._event("target not received last 3 s, stopping")
+            self._event("target not received last 3 s, stopping", "WARNING")
         if (self.params["FS_GCS_ENABLE"] and self.armed and self.gcs_seen_t is not None
                 and self.mode != HOLD and t - self.gcs_seen_t > self.params["FS_GCS_TIMEOUT"]):
             self._set_mode(HOLD, f"GCS failsafe, {self.params['FS_GCS_TIMEOUT']:g} s")

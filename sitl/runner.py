@@ -14,9 +14,13 @@ Real time: the boat steps against absolute wall-clock deadlines
 thrust.
 
 Both: HEARTBEAT at 1 Hz on every link; ODOMETRY every step to the
-autopilot; GLOBAL_POSITION_INT, ATTITUDE, LOCAL_POSITION_NED (10 Hz) and
-SYS_STATUS (1 Hz) to the ground station, each changeable with
-MAV_CMD_SET_MESSAGE_INTERVAL on its link. Arming follows
+autopilot; GLOBAL_POSITION_INT, ATTITUDE, LOCAL_POSITION_NED (10 Hz),
+GPS_RAW_INT, VFR_HUD, the autopilot's NAV_CONTROLLER_OUTPUT and
+MISSION_CURRENT (5 Hz, relayed as the vehicle's own) and SYS_STATUS (1 Hz)
+to the ground station, each changeable with MAV_CMD_SET_MESSAGE_INTERVAL on
+its link. A parameter list (PARAM_REQUEST_LIST / _READ / _SET) shows the
+mission's hull and gains, read-only (the mission file sets them), and a
+personality's own parameters. Arming follows
 MAV_CMD_COMPONENT_ARM_DISARM, answered with COMMAND_ACK. Events go out as
 STATUSTEXT and to the process log. The truth (state, applied command,
 true disturbance) can be written per step for evaluation.
@@ -24,6 +28,7 @@ true disturbance) can be written per step for evaluation.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import select
 import time
@@ -47,6 +52,8 @@ from sitl.link import (
     MSG_ID,
     CommandIn,
     ControlsIn,
+    NavReportIn,
+    ParamRequestIn,
     VehicleLink,
 )
 from sitl.vessel import VesselSim, VesselState
@@ -55,7 +62,8 @@ TRUTH_COLUMNS = (
     "time_usec", "t", "wall", "x", "y", "psi", "u", "v", "r",
     "tau_u", "tau_r", "d_u", "d_v", "d_r", "armed", "commanded",
 )
-GCS_DEFAULT_INTERVALS = {"GLOBAL_POSITION_INT": 0.1, "ATTITUDE": 0.1, "LOCAL_POSITION_NED": 0.1, "SYS_STATUS": 1.0}
+GCS_DEFAULT_INTERVALS = {"GLOBAL_POSITION_INT": 0.1, "ATTITUDE": 0.1, "LOCAL_POSITION_NED": 0.1, "SYS_STATUS": 1.0,
+                         "GPS_RAW_INT": 0.2, "VFR_HUD": 0.2, "NAV_CONTROLLER_OUTPUT": 0.2}
 HEARTBEAT_S = 1.0
 
 
@@ -125,8 +133,18 @@ class Vehicle:
         self.next_heartbeat = -math.inf
         self.next_due = -math.inf  # the earliest wall time a heartbeat or stream is due
         self.stop_requested = False
+        self.nav: NavReportIn | None = None  # the autopilot's last navigation report
+        self.param_table = mission_params(mission)
+        self.param_names = list(self.param_table)
 
     # ------------------------------------------------------------ personality hooks
+
+    def _settable(self, name: str) -> bool:
+        """Parameters a ground station may change (none here: the mission file sets them)."""
+        return False
+
+    def _set_param(self, name: str, value: float) -> None:
+        self.param_table[name] = value
 
     min_interval_s = 0.001  # the fastest a stream may be asked for [s]
 
@@ -142,7 +160,7 @@ class Vehicle:
         stale = now - self.last_cmd_wall > self.cfg.command_timeout_s
         if stale and self.armed and not self.timed_out:
             self.timed_out = True
-            self._event(f"no command for {self.cfg.command_timeout_s:g} s: zero thrust")
+            self._event(f"no command for {self.cfg.command_timeout_s:g} s: zero thrust", "WARNING")
 
     # ------------------------------------------------------------ the boat
 
@@ -184,12 +202,13 @@ class Vehicle:
 
     # ------------------------------------------------------------ the face
 
-    def _event(self, text: str) -> None:
+    def _event(self, text: str, level: str = "INFO") -> None:
+        """One event: the log, the view, and a STATUSTEXT of that severity (INFO, NOTICE, WARNING, ...)."""
         self.log(f"asv-sitl: {text}")
         if self.view is not None:
-            self.view.event(self.k * self.dt, f"vehicle: {text}", "WARN" if "zero thrust" in text else "INFO")
+            self.view.event(self.k * self.dt, f"vehicle: {text}", "WARN" if level == "WARNING" else level)
         for link in self.links:
-            link.send_statustext(text)
+            link.send_statustext(text, level)
 
     def _handle(self, link: VehicleLink, rec: object, now: float) -> bool:
         """Handle one inbound record; True if it answers the current state (lockstep)."""
@@ -203,7 +222,35 @@ class Vehicle:
             return rec.time_usec == self.time_usec
         if isinstance(rec, CommandIn):
             self._command(link, rec, now)
+        elif isinstance(rec, NavReportIn):
+            if link is self.autopilot:
+                self.nav = rec
+        elif isinstance(rec, ParamRequestIn):
+            self._param(link, rec)
         return False
+
+    def _param(self, link: VehicleLink, rec: ParamRequestIn) -> None:
+        """PARAM_REQUEST_LIST: every parameter; _READ: one by name or index; _SET: set if settable, then echo."""
+        names, table = self.param_names, self.param_table
+        if rec.name is None and rec.index < 0:
+            for i, name in enumerate(names):
+                link.send_param(name, table[name], len(names), i)
+            return
+        if rec.name is None:
+            if rec.index < len(names):
+                link.send_param(names[rec.index], table[names[rec.index]], len(names), rec.index)
+            return
+        if rec.name not in table:
+            if rec.value is not None:
+                self._event(f"PARAM_SET {rec.name[:16]}: no such parameter", "WARNING")
+            return
+        if rec.value is not None:
+            if self._settable(rec.name):
+                self._set_param(rec.name, rec.value)
+                self._event(f"{rec.name} is {table[rec.name]:g}", "NOTICE")
+            else:
+                self._event(f"{rec.name} is read-only: the mission file sets it", "WARNING")
+        link.send_param(rec.name, table[rec.name], len(names), names.index(rec.name))
 
     def _command(self, link: VehicleLink, c: CommandIn, now: float) -> None:
         if c.command == MAV_CMD_COMPONENT_ARM_DISARM:
@@ -265,6 +312,16 @@ class Vehicle:
             link.send_odometry(self.time_usec, s.x, s.y, s.psi, s.u, s.v, s.r)
         elif name == "HEARTBEAT":
             self._send_heartbeat(link)
+        elif name == "GPS_RAW_INT":
+            o = self.mission.origin
+            lat, lon = ned_to_geodetic(s.x, s.y, o.lat, o.lon, o.alt)
+            link.send_gps_raw(self.time_usec, lat, lon, o.alt, math.hypot(vn, ve), math.atan2(ve, vn))
+        elif name == "VFR_HUD":
+            tau_u = self._applied(self.clock())[0]
+            link.send_vfr_hud(math.hypot(vn, ve), s.psi, 100.0 * tau_u / self.mission.vessel.tau_u_max)
+        elif name in ("NAV_CONTROLLER_OUTPUT", "MISSION_CURRENT"):
+            if self.nav is not None:
+                link.send_nav_report(self.nav)
         elif name in ("GPS_GLOBAL_ORIGIN", "HOME_POSITION"):
             o = self.mission.origin
             link.send_origin("ekf" if name == "GPS_GLOBAL_ORIGIN" else "home", o.lat, o.lon, o.alt)
@@ -346,7 +403,7 @@ class Vehicle:
                 stale = self.armed and now - self.last_cmd_wall > self.cfg.command_timeout_s
                 if stale and not self.timed_out:
                     self.timed_out = True
-                    self._event(f"no command for {self.cfg.command_timeout_s:g} s: zero thrust")
+                    self._event(f"no command for {self.cfg.command_timeout_s:g} s: zero thrust", "WARNING")
                     free_run_next = now
                 if self.timed_out and now >= free_run_next:
                     # the autopilot is gone: the boat goes on in real time with zero thrust
@@ -375,6 +432,20 @@ class Vehicle:
                     next_step = now + period
             if now >= self.next_due:
                 self._periodic(now)
+
+
+def mission_params(mission: Mission) -> dict[str, float]:
+    """The mission's hull, speed and gains as MAVLink parameters (names of at most 16 characters), e.g.
+    ASV_M11, ASV_U_D, FT_K2, OBS_MU1, LOS_DELTA."""
+    c = mission.controller
+    out: dict[str, float] = {"ASV_U_D": mission.u_d}
+    for prefix, obj in (("ASV", mission.vessel), ("LOS", c.guidance), ("OBS", c.observer), ("FT", c.ft),
+                        ("DSC", c.dsc), ("PID", c.pid)):
+        for f in dataclasses.fields(obj):
+            value = getattr(obj, f.name)
+            if isinstance(value, (int, float)) and not isinstance(value, bool):
+                out[f"{prefix}_{f.name.upper()}"[:16]] = float(value)
+    return out
 
 
 def _name_of(msg_id: float) -> str | None:

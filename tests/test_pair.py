@@ -356,3 +356,46 @@ def test_run_folders_started_in_one_second_are_distinct(tmp_path: Path) -> None:
 
     folders = {new_run_folder(tmp_path, "paper") for _ in range(5)}
     assert len(folders) == 5 and all(f.is_dir() for f in folders)
+
+
+# ------------------------------------------------------------------ what a ground station finds
+
+
+def test_a_ground_station_finds_what_mavproxy_and_qgc_look_for(tmp_path: Path) -> None:
+    gcs_port = free_udp_port()
+    got: dict[str, list] = {}
+    ep = Endpoint(f"udpin:127.0.0.1:{gcs_port}", 250, 190)
+    run = subprocess.Popen([sys.executable, "-m", "tools.run", str(PAPER), "--realtime", "--speedup", "2",
+                            "--duration", "8", "--gcs", f"udpout:127.0.0.1:{gcs_port}", "--out", str(tmp_path / "run"),
+                            "--rerun", "off"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    asked = False
+    try:
+        deadline = time.monotonic() + 60
+        while run.poll() is None and time.monotonic() < deadline:
+            ep.wait(0.05)
+            for m in ep.receive():
+                got.setdefault(m.get_type(), []).append(m)
+            if not asked and "HEARTBEAT" in got:
+                ep.send(ep.mav.param_request_list_encode(1, 1))
+                ep.send(ep.mav.param_set_encode(1, 1, b"FT_K2", 1.0, 9))  # read-only: refused, said
+                asked = True
+    finally:
+        if run.poll() is None:
+            run.terminate()
+        _, err = run.communicate(timeout=30)
+        ep.close()
+    assert run.returncode == 0, err
+    for mtype in ("MISSION_CURRENT", "NAV_CONTROLLER_OUTPUT", "GPS_RAW_INT", "VFR_HUD", "SYS_STATUS", "PARAM_VALUE"):
+        assert mtype in got, f"no {mtype}; got {sorted(got)}"
+    # the autopilot's cross-track error, relayed by the vehicle: the paper's run starts 22 m off the path
+    assert max(abs(m.xtrack_error) for m in got["NAV_CONTROLLER_OUTPUT"]) > 10.0
+    assert got["GPS_RAW_INT"][-1].fix_type == 3 and got["GPS_RAW_INT"][-1].satellites_visible > 0
+    params = {m.param_id: m.param_value for m in got["PARAM_VALUE"]}
+    assert params["ASV_M11"] == pytest.approx(25.8) and params["FT_K2"] == pytest.approx(120.0)
+    assert {m.param_count for m in got["PARAM_VALUE"]} == {len({m.param_index for m in got["PARAM_VALUE"]})}
+    st = got["SYS_STATUS"][-1]
+    geofence = 1 << 20  # MAV_SYS_STATUS_GEOFENCE: healthy, so MAVProxy does not announce a breach
+    assert st.onboard_control_sensors_health & geofence and st.onboard_control_sensors_present
+    severity = {m.text: m.severity for m in got.get("STATUSTEXT", [])}
+    assert severity.get("armed") == 6 and severity.get("disarmed") == 6  # INFO, not WARNING
+    assert severity.get("FT_K2 is read-only: the mission file sets it") == 4  # WARNING

@@ -15,6 +15,7 @@ from conftest import PAPER, ROOT, log_of
 from mission.geodesy import ned_to_geodetic
 from mission.link import Endpoint
 from mission.load import load
+from sitl.runner import mission_params
 from tools.run import free_udp_port
 
 pytestmark = pytest.mark.slow
@@ -28,13 +29,13 @@ def test_mavproxy_sees_the_vehicle_and_its_position(spawn, tmp_path: Path) -> No
     log = (tmp_path / "mavproxy.log").open("w")
     mp = subprocess.Popen(
         [sys.executable, "-m", "MAVProxy.mavproxy", f"--master=udpin:127.0.0.1:{gcs}", f"--out=udpout:127.0.0.1:{fwd}",
-         "--non-interactive", "--daemon", "--default-modules=", f"--state-basedir={tmp_path}"],
+         "--non-interactive", "--daemon", "--default-modules=param,fence", f"--state-basedir={tmp_path}"],
         cwd=tmp_path, stdout=log, stderr=subprocess.STDOUT,
     )
     try:
         positions = []
         deadline = time.monotonic() + 15
-        while time.monotonic() < deadline and len(positions) < 5:
+        while time.monotonic() < deadline and (len(positions) < 5 or "parameters" not in _read(tmp_path)):
             listener.wait(0.1)
             positions += [m for m in listener.receive()
                           if m.get_type() == "GLOBAL_POSITION_INT" and m.get_srcSystem() == 1]
@@ -49,12 +50,22 @@ def test_mavproxy_sees_the_vehicle_and_its_position(spawn, tmp_path: Path) -> No
         listener.close()
     text = (tmp_path / "mavproxy.log").read_text()
     assert "Detected vehicle 1:1" in text, text
+    n = len(mission_params(load(PAPER)))
+    assert f"Received {n} parameters" in text, text  # MAVProxy's parameter fetch completes
+    assert "fence breach" not in text, text  # SYS_STATUS: the geofence bit is healthy
     assert positions, "MAVProxy forwarded no GLOBAL_POSITION_INT of system 1"
     m = load(PAPER)
     lat, lon = ned_to_geodetic(m.start.x, m.start.y, m.origin.lat, m.origin.lon)
     assert positions[0].lat == pytest.approx(lat * 1e7, abs=2000)  # within ~0.2 m: the boat drifts a little
     assert positions[0].lon == pytest.approx(lon * 1e7, abs=2000)
     assert sitl.poll() is None, log_of(sitl)
+
+
+def _read(tmp_path: Path) -> str:
+    try:
+        return (tmp_path / "mavproxy.log").read_text()
+    except OSError:
+        return ""
 
 
 def test_mavsdk_reads_position_and_attitude(spawn) -> None:

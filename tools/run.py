@@ -209,8 +209,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rate", type=positive_float, metavar="HZ",
                    help="controller and physics rate (default: [run] rate_hz)")
     p.add_argument("--controller", choices=CONTROLLER_KINDS, help="control law (default: [controller] kind)")
-    p.add_argument("--gcs", type=optional_link_url, default="none", metavar="URL",
-                   help="also stream to a ground station at URL, e.g. udpout:127.0.0.1:14550 (default: none)")
+    p.add_argument("--gcs", type=optional_link_url, default="udpout:127.0.0.1:14550", metavar="URL",
+                   help="the vehicle also streams to a ground station at URL (default udpout:127.0.0.1:14550, "
+                        "where MAVProxy and QGroundControl listen, as with ArduPilot's and PX4's SITL; "
+                        "'none' turns it off)")
     p.add_argument("--out", type=Path, metavar="DIR", help="run folder (default: asv-runs/<time>-<mission>/)")
     p.add_argument("--metrics-json", type=Path, metavar="PATH", help="also write the metrics here")
     add_view_flags(p)
