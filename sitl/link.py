@@ -287,9 +287,10 @@ class VehicleLink(Endpoint):
                                               min(65534, round(speed * 100.0)), cog, 12))
 
     def send_vfr_hud(self, speed: float, psi: float, throttle_pct: float) -> None:
-        """VFR_HUD: speed over ground [m/s] as both speeds, heading [deg 0..359], throttle [%]."""
+        """VFR_HUD: speed over ground [m/s] as both speeds, heading [deg 0..359], throttle [%] (the field is
+        unsigned, 0..100: reverse thrust shows as 0)."""
         self.send(self.mav.vfr_hud_encode(speed, speed, round(math.degrees(psi)) % 360,
-                                          max(-100, min(100, round(throttle_pct))), 0.0, 0.0))
+                                          max(0, min(100, round(throttle_pct))), 0.0, 0.0))
 
     def send_nav_report(self, nav: NavReportIn) -> None:
         """The autopilot's NAV_CONTROLLER_OUTPUT and MISSION_CURRENT, as this vehicle's own."""
