@@ -194,7 +194,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, stop)
     try:
         code = loop.run()
-        print(f"asv-autopilot: {loop.ticks} ticks, {link.rejected} malformed datagrams dropped", flush=True)
+        print(f"asv-autopilot: {loop.ticks} ticks, {link.dropped_text()}", flush=True)
     finally:
         link.close()
         if view is not None:

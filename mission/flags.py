@@ -37,7 +37,29 @@ def link_url(text: str) -> str:
         raise argparse.ArgumentTypeError(f"expected {scheme}:HOST:PORT, got {text!r}")
     if not port.isdigit() or not 1 <= int(port) <= 65535:
         raise argparse.ArgumentTypeError(f"port must be in 1..65535, got {text!r}")
+    problem = host_problem(host)
+    if problem:
+        raise argparse.ArgumentTypeError(f"{problem}, in {text!r}")
     return text
+
+
+def host_problem(host: str) -> str | None:
+    """Why HOST cannot be an address to send to or listen on, or None: a dotted quad that is no IPv4 address
+    (999.1.1.1), or a name that does not resolve."""
+    import ipaddress
+    import socket
+
+    if all(c.isdigit() or c == "." for c in host):
+        try:
+            ipaddress.IPv4Address(host)
+        except ValueError:
+            return f"{host!r} is not an IPv4 address"
+        return None
+    try:
+        socket.getaddrinfo(host, None, socket.AF_INET, socket.SOCK_DGRAM)
+    except (socket.gaierror, UnicodeError) as exc:
+        return f"cannot resolve host {host!r} ({exc})"
+    return None
 
 
 def optional_link_url(text: str) -> str | None:
@@ -63,18 +85,23 @@ def add_mode_flags(p: argparse.ArgumentParser) -> None:
                         "default with this project's SITL)")
     g.add_argument("--realtime", dest="lockstep", action="store_false",
                    help="run against the wall clock and hold the last command")
-    p.add_argument("--speedup", type=positive_float, default=1.0, metavar="X",
-                   help="real time only: run X times faster than the wall clock (default 1)")
+    p.add_argument("--speedup", type=positive_float, default=None, metavar="X",
+                   help="run in real time, X times faster than the wall clock (default 1; implies --realtime)")
 
 
 def resolve_mode(args: argparse.Namespace, realtime_only: str | None = None) -> str | None:
     """Settle the --lockstep / --realtime flags of :func:`add_mode_flags` in args.
 
-    Lockstep unless asked otherwise; with ``realtime_only`` (what runs in real time only, e.g.
-    "--vehicle ardupilot-rover"), real time, and an explicit --lockstep is the error returned.
+    Lockstep unless asked otherwise (--realtime, or a --speedup); with ``realtime_only`` (what runs in
+    real time only, e.g. "--vehicle ardupilot-rover"), real time, and an explicit --lockstep is the error
+    returned, as is --speedup with --lockstep. Sets args.speedup (1 when not given).
     """
+    if args.lockstep and args.speedup is not None:
+        return f"--speedup {args.speedup:g}: a speed-up is for real time; lockstep already runs as fast as it can"
     if args.lockstep is None:
-        args.lockstep = realtime_only is None
+        args.lockstep = realtime_only is None and args.speedup is None  # --speedup alone means real time
+    if args.speedup is None:
+        args.speedup = 1.0
     if args.lockstep and realtime_only is not None:
         return f"--lockstep: {realtime_only} runs in real time only"
     return None

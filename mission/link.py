@@ -31,6 +31,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from mission.wire import TlogWriter
 
 URL_PREFIXES = ("udpin:", "udpout:", "udp:", "tcp:", "tcpin:", "/dev/")
+TCP_CONNECT_TRIES, TCP_RETRY_S = 5, 1.0  # a tcp: peer that is still starting gets this long
 
 
 class LinkError(OSError):
@@ -107,10 +108,19 @@ class Endpoint:
     def __init__(self, url: str, sysid: int, compid: int, tlog: TlogWriter | None = None) -> None:
         if not url.startswith(URL_PREFIXES):
             raise LinkError(f"unsupported link URL {url!r} (expected e.g. udpin:127.0.0.1:14540)")
-        try:
-            conn = mavutil.mavlink_connection(url, source_system=sysid, source_component=compid)
-        except (OSError, ValueError, IndexError) as exc:
-            raise LinkError(f"cannot open link {url!r}: {exc}") from None
+        conn = None
+        tries = TCP_CONNECT_TRIES if url.startswith("tcp:") else 1
+        for attempt in range(tries):
+            try:  # retries=0: one connect per call, without pymavlink's "[Errno 111] ... sleeping" prints
+                conn = mavutil.mavlink_connection(url, source_system=sysid, source_component=compid, retries=0)
+                break
+            except ConnectionRefusedError:
+                if attempt == tries - 1:
+                    raise LinkError(f"cannot open link {url!r}: connection refused {tries} times, "
+                                    f"{TCP_RETRY_S:g} s apart: nothing listens there") from None
+                time.sleep(TCP_RETRY_S)
+            except (OSError, ValueError, IndexError) as exc:
+                raise LinkError(f"cannot open link {url!r}: {exc}") from None
         conn.mav = DefendedMAVLink(conn, srcSystem=sysid, srcComponent=compid)
         conn.mav.robust_parsing = True
         conn.first_byte = False
@@ -118,7 +128,9 @@ class Endpoint:
         self.conn = conn
         self.mav = conn.mav
         self.tlog = tlog
-        self.rejected = 0
+        self.rejected = 0  # malformed, truncated, corrupted or non-finite
+        self.bad_signature = 0  # unsigned or wrongly signed, while signing is on
+        self.peer_signs = False  # signed packets arrived while this end has no key (so it cannot check them)
 
     def enable_signing(self, key: bytes, link_id: int = 0, allow_unsigned: bool = False) -> None:
         """Sign what this link sends and accept only correctly signed packets (unless allow_unsigned)."""
@@ -164,8 +176,14 @@ class Endpoint:
             mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
             for msg in msgs:
                 if msg.get_type() == "BAD_DATA":
-                    self.rejected += 1
+                    if "signature" in str(getattr(msg, "reason", "")):
+                        self.bad_signature += 1
+                    else:
+                        self.rejected += 1
                     continue
+                if mav.signing.secret_key is None and (msg.get_msgbuf()[2] & mavlink2.MAVLINK_IFLAG_SIGNED) \
+                        and msg.get_msgbuf()[0] == mavlink2.PROTOCOL_MARKER_V2:
+                    self.peer_signs = True
                 if self.tlog is not None:
                     self.tlog.write(msg.get_msgbuf())
                 out.append(msg)
@@ -183,6 +201,16 @@ class Endpoint:
     def _translate(self, msg: mavlink2.MAVLink_message) -> object | None:
         """A side's record for msg, or None to ignore it; the sides' links override this."""
         return msg
+
+    def dropped_text(self) -> str:
+        """What was dropped, in words, for the exit line; signing trouble is named as such."""
+        text = f"{self.rejected} malformed datagrams dropped"
+        if self.bad_signature:
+            text += (f", {self.bad_signature} packets with a missing or wrong signature dropped (signing is on: "
+                     "is the key the same at both ends?)")
+        if self.peer_signs:
+            text += "; the other end signs its packets but this one has no key: give both the same key"
+        return text
 
     def send(self, msg: mavlink2.MAVLink_message) -> None:
         self.mav.send(msg)

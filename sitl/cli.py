@@ -149,8 +149,9 @@ def main(argv: list[str] | None = None) -> int:
     code = EXIT_OK
     try:
         steps = vehicle.run()
-        print(f"asv-sitl: stopped after {steps} steps at t={vehicle.k * vehicle.dt:.3f} s, "
-              f"{sum(link.rejected for link in links)} malformed datagrams dropped", flush=True)
+        print(f"asv-sitl: stopped after {steps} steps at t={vehicle.k * vehicle.dt:.3f} s; "
+              + "; ".join(f"{name}: {link.dropped_text()}" for name, link in zip(("autopilot link", "gcs link"),
+                                                                                  links, strict=False)), flush=True)
     except FloatingPointError as exc:
         print(f"asv-sitl: {exc}", file=sys.stderr)
         code = EXIT_FAILED

@@ -121,7 +121,7 @@ def test_signing_over_udp_between_endpoints() -> None:
         stranger.send(stranger.mav.heartbeat_encode(11, 0, 0, 0, 4))  # unsigned
         got = received()
         assert {m.get_srcSystem() for m in got} == {1}
-        assert rx.rejected >= 1
+        assert rx.bad_signature >= 1 and rx.rejected == 0  # counted as what it is: a signing failure
         with pytest.raises(SigningError, match="32 bytes"):
             rx.enable_signing(b"short")
     finally:
@@ -171,8 +171,10 @@ def test_the_signed_boat_ignores_an_autopilot_without_its_key(spawn, tmp_path: P
     text = log_of(ap)
     if ap_signing:  # a wrong key: the boat's packets are rejected too, so not even its heartbeat is seen
         assert code == 4 and "no vehicle heartbeat within" in text, text
+        assert "packets with a missing or wrong signature dropped (signing is on: is the key the same" in text
     else:  # a key-less receiver takes signed packets unchecked (docs/design.md §5): it sees the boat, cannot arm it
         assert code == 4 and "no answer to arm after 5 tries" in text, text
+        assert "the other end signs its packets but this one has no key" in text, text
     sitl.send_signal(15)
     sitl.wait(5)
     assert "armed" not in log_of(sitl).replace("disarmed", "")
@@ -199,4 +201,4 @@ def test_a_forged_future_timestamp_does_not_lock_the_boat_out(spawn, tmp_path: P
     ap, sitl = _signed_pair(spawn, tmp_path, ["--signing-passphrase-env", "ASV_TEST_KEY"], before_sitl=attack)
     assert ap.wait(30) == 0, log_of(ap)
     assert sitl.wait(10) == 0
-    assert "3 malformed datagrams dropped" in log_of(ap)
+    assert "0 malformed datagrams dropped, 3 packets with a missing or wrong signature dropped" in log_of(ap)

@@ -1,0 +1,55 @@
+"""Flags that used to be taken without a word: bad hosts, a --speedup that did nothing, tcp retry noise."""
+
+from __future__ import annotations
+
+import argparse
+
+import pytest
+
+from mission.flags import add_mode_flags, link_url, resolve_mode
+from mission.link import Endpoint, LinkError
+from tools.run import free_tcp_port
+
+
+@pytest.mark.parametrize(
+    ("url", "message"),
+    [
+        ("udpout:999.1.1.1:14550", "'999.1.1.1' is not an IPv4 address, in 'udpout:999.1.1.1:14550'"),
+        ("udpin:1.2.3:14550", "'1.2.3' is not an IPv4 address"),
+        ("udpout:no-such-host.invalid:14550", "cannot resolve host 'no-such-host.invalid'"),
+    ],
+)
+def test_a_host_that_cannot_be_an_address_is_named(url: str, message: str) -> None:
+    with pytest.raises(argparse.ArgumentTypeError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        link_url(url)
+
+
+def test_good_hosts_pass() -> None:
+    for url in ("udpin:127.0.0.1:14540", "udpout:localhost:14550", "udpin:0.0.0.0:14550", "tcp:127.0.0.1:5760"):
+        assert link_url(url) == url
+
+
+def _mode(*argv: str, realtime_only: str | None = None) -> tuple[argparse.Namespace, str | None]:
+    p = argparse.ArgumentParser()
+    add_mode_flags(p)
+    args = p.parse_args(list(argv))
+    return args, resolve_mode(args, realtime_only)
+
+
+def test_speedup_means_real_time_and_is_refused_with_lockstep() -> None:
+    args, err = _mode("--speedup", "5")
+    assert err is None and args.lockstep is False and args.speedup == 5.0  # it used to run lockstep, ignoring it
+    args, err = _mode()
+    assert err is None and args.lockstep is True and args.speedup == 1.0
+    _, err = _mode("--lockstep", "--speedup", "5")
+    assert err is not None and "--speedup 5: a speed-up is for real time" in err
+    args, err = _mode(realtime_only="--vehicle ardupilot-rover")
+    assert err is None and args.lockstep is False
+
+
+def test_a_refused_tcp_link_is_one_clear_error_without_pymavlinks_noise(capfd: pytest.CaptureFixture) -> None:
+    port = free_tcp_port()  # nothing listens there
+    with pytest.raises(LinkError, match=rf"tcp:127.0.0.1:{port}'.*connection refused 5 times.*nothing listens"):
+        Endpoint(f"tcp:127.0.0.1:{port}", 255, 190)
+    out, err = capfd.readouterr()
+    assert "sleeping" not in out + err and "Errno" not in out + err
