@@ -6,17 +6,23 @@ is ``sim_time`` (vehicle time from MAVLink time_usec).
 
 Entities (NED is drawn as (east, -north), so north is up in the 2-D view):
 
-- ``map/path`` the desired path (static); ``map/track`` the boat's
-  position, one point per tick; ``map/track_line`` the track so far as one
-  line (points every 0.2 s of sim time, re-logged once a second of sim
-  time, so the map shows the growing track); ``map/hull`` the hull
-  outline rotated by psi; ``map/target`` the virtual target p(theta);
-  ``map/los`` the line of sight to the look-ahead point; ``map/psi_d`` the
-  desired heading;
-- ``series/errors/{x_e, y_e, heading}``, ``series/speed/{u, u_d}``,
+- ``map/path`` the desired path, ``map/grid`` and ``map/grid_labels`` a
+  metre grid, ``map/scale`` a scale bar (all static); ``map/track`` the
+  boat's position, one point per tick; ``map/track_line`` the track so
+  far as one line (points every 0.2 s of sim time, logged as it was once a
+  second of sim time, so the map shows the growing track); ``map/hull`` the
+  hull outline at its true size, rotated by psi, and ``map/boat`` the same
+  shape scaled to 1/40 of the map, to be seen; ``map/target`` the virtual
+  target p(theta); ``map/los`` the line of sight to the look-ahead point;
+  ``map/psi_d`` the desired heading. The default view fits the path and
+  the start;
+- one unit per panel: ``series/errors/{x_e, y_e}`` [m],
+  ``series/heading/error`` [rad], ``series/speed/{u, u_d}``,
   ``series/yaw_rate/{r, r_cmd}``, ``series/tau_u/{tau_u, max, min}``,
   ``series/tau_r/{...}``, ``series/disturbance/{d_u, d_v, d_r}/{true, estimate}``,
-  ``series/theta``, ``series/loop/{period_ms, compute_us}``;
+  ``series/theta``, ``series/period/period_ms``,
+  ``series/compute/compute_us``; each shows the run from its start up to
+  the time cursor;
 - ``events``: armed, failsafe, mode changes, path end.
 
 The view cannot hurt control: a tick only appends one tuple to a buffer
@@ -40,6 +46,7 @@ import time
 import warnings
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import rerun as rr
@@ -53,38 +60,65 @@ TIMELINE = "sim_time"
 EVENT_TIMELINE = "event"  # the events' own sequence number
 HULL_LENGTH_M = 1.255  # CyberShip II, whose parameters the paper's Section 5 uses
 HULL_BEAM_M = 0.29
-def blueprint() -> rrb.Blueprint:
-    """The default layout: the map large on the left, the series grouped on the right."""
-    history = rr.VisibleTimeRange(  # series show the run from its start up to the time cursor
-        TIMELINE, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative()
+def _series(origin: str, name: str) -> rrb.TimeSeriesView:
+    """A time series over the whole run up to the time cursor, on an axis of its own (one unit per panel)."""
+    whole_run = rr.TimeRange(start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative())
+    return rrb.TimeSeriesView(
+        origin=origin, name=name,
+        time_ranges=[rr.VisibleTimeRange(TIMELINE, start=rrb.TimeRangeBoundary.infinite(),
+                                         end=rrb.TimeRangeBoundary.cursor_relative())],
+        axis_x=rrb.TimeAxis(view_range=whole_run, link=rrb.components.LinkAxis.Independent),
     )
-    disturbance = rrb.Horizontal(*(
-        rrb.TimeSeriesView(time_ranges=[history], origin=f"series/disturbance/{axis}",
-                           name=f"{axis} true vs estimate [{unit}]")
-        for axis, unit in (("d_u", "N"), ("d_v", "N"), ("d_r", "N m"))
-    ))
-    series = rrb.Vertical(
-        rrb.TimeSeriesView(time_ranges=[history], origin="series/errors", name="path errors x_e, y_e, psi - psi_d"),
-        rrb.TimeSeriesView(time_ranges=[history], origin="series/speed", name="u vs u_d [m/s]"),
-        rrb.TimeSeriesView(time_ranges=[history], origin="series/yaw_rate", name="r vs command [rad/s]"),
-        rrb.TimeSeriesView(time_ranges=[history], origin="series/tau_u", name="tau_u and limits [N]"),
-        rrb.TimeSeriesView(time_ranges=[history], origin="series/tau_r", name="tau_r and limits [N m]"),
-        disturbance,
-        rrb.TimeSeriesView(time_ranges=[history], origin="series/theta", name="theta"),
-        rrb.TimeSeriesView(time_ranges=[history], origin="series/loop", name="loop period [ms], compute [us]"),
+
+
+SERIES_PANELS = (  # (origin, title with its one unit); the series under each origin share that unit
+    ("series/errors", "path errors x_e, y_e [m]"),
+    ("series/heading", "heading error psi - psi_d [rad]"),
+    ("series/speed", "surge speed u vs u_d [m/s]"),
+    ("series/yaw_rate", "yaw rate r vs command [rad/s]"),
+    ("series/tau_u", "thrust tau_u and limits [N]"),
+    ("series/tau_r", "yaw moment tau_r and limits [N m]"),
+    ("series/disturbance/d_u", "d_u true vs estimate [N]"),
+    ("series/disturbance/d_v", "d_v true vs estimate [N]"),
+    ("series/disturbance/d_r", "d_r true vs estimate [N m]"),
+    ("series/theta", "path parameter theta [1]"),
+    ("series/period", "loop period [ms]"),
+    ("series/compute", "controller compute time [us]"),
+)
+
+
+def blueprint(bounds: tuple[float, float, float, float] | None = None) -> rrb.Blueprint:
+    """The default layout: the map on the left (fitted to ``bounds``, view coordinates (east, -north):
+    x_min, x_max, y_min, y_max), the event log under it, the series in a two-column grid on the right, each
+    over the whole run."""
+    map_view = rrb.Spatial2DView(
+        origin="map", name="map, north up, east to the right [m]",
+        visual_bounds=rrb.VisualBounds2D(x_range=bounds[:2], y_range=bounds[2:]) if bounds else None,
     )
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Vertical(
-                rrb.Spatial2DView(origin="map", name="map (north up; east to the right) [m]"),
-                rrb.TextLogView(origin="events", name="events"),
-                row_shares=[5, 1],
-            ),
-            series,
-            column_shares=[3, 2],
+            rrb.Vertical(map_view, rrb.TextLogView(origin="events", name="events"), row_shares=[5, 1]),
+            rrb.Grid(*(_series(o, n) for o, n in SERIES_PANELS), grid_columns=2),
+            column_shares=[1, 1],
         ),
         collapse_panels=True,
     )
+
+
+def map_bounds(mission: Mission, margin: float = 0.12) -> tuple[float, float, float, float]:
+    """View-coordinate bounds (east, -north) that fit the path the run covers and the start, with a margin."""
+    pts = _path_points(mission, 800)
+    north = np.append(pts[:, 0], mission.start.x)
+    east = np.append(pts[:, 1], mission.start.y)
+    pad = margin * max(float(np.ptp(north)), float(np.ptp(east)), 10.0)
+    return (float(east.min() - pad), float(east.max() + pad), float(-north.max() - pad), float(-north.min() + pad))
+
+
+def nice_step(span: float) -> float:
+    """A round grid spacing [m] (1, 2 or 5 times a power of ten) giving about 8 lines over span."""
+    raw = max(span, 1e-3) / 8.0
+    mag = 10.0 ** math.floor(math.log10(raw))
+    return next(m * mag for m in (1.0, 2.0, 5.0, 10.0) if m * mag >= raw)
 
 
 def _path_points(mission: Mission, n: int = 2000) -> np.ndarray:
@@ -160,6 +194,7 @@ class RunView:
         self.send_seconds = 0.0  # wall time the sender thread spent in Rerun calls
         self._last_decoration = -math.inf  # the last decoration slot sent
         self._events_sent = 0
+        self.boat_marker_m = 4.0 * HULL_LENGTH_M  # [m] set from the map's size once the map is drawn
         self._track_line: list[list[float]] = []  # decimated track, view coordinates
         self._last_track_t = -math.inf
         self._last_track_sent = -math.inf
@@ -181,7 +216,7 @@ class RunView:
 
     def _open_sink(self) -> None:
         self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=self.recording_id)
-        bp = blueprint()
+        bp = blueprint(map_bounds(self.mission) if self.mission is not None else None)
         mode, arg = self.spec.mode, self.spec.arg
         if mode == "save":
             self.rec.save(arg, default_blueprint=bp)  # type: ignore[arg-type]
@@ -210,7 +245,9 @@ class RunView:
             return
         pts = _path_points(mission)
         self.rec.log("map/path", rr.LineStrips2D([_ne(pts[:, 0], pts[:, 1])], colors=[[120, 120, 120]],
-                                                 radii=[0.4], draw_order=0.0), static=True)
+                                                 radii=[rr.components.Radius.ui_points(1.5)], draw_order=0.0),
+                     static=True)
+        self._grid(map_bounds(mission))
         # colours of the moving parts: static components beside their temporal geometry
         # colours and drawing order of the moving parts (static components beside the temporal geometry):
         # the path underneath, the track above it, the boat on top
@@ -219,9 +256,12 @@ class RunView:
         self.rec.log("map/target", rr.Points2D.from_fields(colors=[[240, 160, 0]], radii=[0.8], draw_order=20.0),
                      static=True)
         self.rec.log("map/psi_d", rr.Arrows2D.from_fields(colors=[[40, 180, 80]], draw_order=25.0), static=True)
-        self.rec.log("map/track", rr.Points2D.from_fields(colors=[[255, 255, 255]], radii=[0.5], draw_order=30.0),
+        self.rec.log("map/track", rr.Points2D.from_fields(colors=[[255, 255, 255]], draw_order=30.0), static=True)
+        self.rec.log("map/track_line", rr.LineStrips2D.from_fields(radii=[rr.components.Radius.ui_points(1.5)],
+                                                                   draw_order=10.0), static=True)
+        self.rec.log("map/boat", rr.LineStrips2D.from_fields(colors=[[255, 220, 0]], draw_order=35.0,
+                                                             radii=[rr.components.Radius.ui_points(1.5)]),
                      static=True)
-        self.rec.log("map/track_line", rr.LineStrips2D.from_fields(radii=[0.25], draw_order=10.0), static=True)
         for name in ("tau_u", "tau_r"):
             self.rec.log(f"series/{name}/max", rr.SeriesLines(colors=[[200, 60, 60]], names=["limit"]), static=True)
             self.rec.log(f"series/{name}/min", rr.SeriesLines(colors=[[200, 60, 60]], names=["-limit"]), static=True)
@@ -229,6 +269,28 @@ class RunView:
         for axis in ("d_u", "d_v", "d_r"):
             self.rec.log(f"series/disturbance/{axis}/true", rr.SeriesLines(names=[f"{axis} true"]), static=True)
             self.rec.log(f"series/disturbance/{axis}/estimate", rr.SeriesLines(names=[f"{axis} estimate"]), static=True)
+
+    def _grid(self, bounds: tuple[float, float, float, float]) -> None:
+        """A metre grid (round spacing, labelled north and east) and a scale bar, static, under everything."""
+        x0, x1, y0, y1 = bounds
+        step = nice_step(max(x1 - x0, y1 - y0))
+        xs = np.arange(math.floor(x0 / step) * step, x1 + step, step)
+        ys = np.arange(math.floor(y0 / step) * step, y1 + step, step)
+        lines = [[[x, ys[0]], [x, ys[-1]]] for x in xs] + [[[xs[0], y], [xs[-1], y]] for y in ys]
+        self.rec.log("map/grid", rr.LineStrips2D(lines, colors=[[60, 60, 60]], radii=[rr.components.Radius.ui_points(
+            0.5)], draw_order=-10.0), static=True)
+        labels = [f"E {x + 0.0:g} m" for x in xs] + [f"N {0.0 - y:g} m" for y in ys]  # (+ 0.0: no "-0")
+        top, left = y0 + 0.03 * (y1 - y0), x0 + 0.03 * (x1 - x0)  # inside the default view: top edge, left edge
+        where = [[x, top] for x in xs] + [[left, y] for y in ys]
+        self.rec.log("map/grid_labels", rr.Points2D(where, labels=labels, radii=[rr.components.Radius.ui_points(1.0)],
+                                                    colors=[[140, 140, 140]], show_labels=True, draw_order=-9.0),
+                     static=True)
+        bar_x, bar_y = x0 + 0.05 * (x1 - x0), y1 - 0.04 * (y1 - y0)  # bottom left (the view's y points down)
+        self.rec.log("map/scale", rr.LineStrips2D([[[bar_x, bar_y], [bar_x + step, bar_y]]], colors=[[255, 255, 255]],
+                                                  radii=[rr.components.Radius.ui_points(3.0)],
+                                                  labels=[f"{step:g} m"], show_labels=True, draw_order=40.0),
+                     static=True)
+        self.boat_marker_m = max(HULL_LENGTH_M, (x1 - x0) / 40.0)
 
     # ------------------------------------------------------------- ticks (cheap)
 
@@ -307,16 +369,16 @@ class RunView:
     def _send_autopilot(self, a: np.ndarray) -> None:
         col = {name: a[:, i] for i, name in enumerate(AUTOPILOT_ROW)}
         times = rr.TimeColumn(TIMELINE, duration=col["t"])
-        self.rec.send_columns("map/track", indexes=[times],
-                              columns=rr.Points2D.columns(positions=_ne(col["x"], col["y"]), radii=[0.15] * len(a)))
+        self.rec.send_columns("map/track", indexes=[times], columns=rr.Points2D.columns(
+            positions=_ne(col["x"], col["y"]), radii=[rr.components.Radius.ui_points(1.0)] * len(a)))
         heading = (col["psi"] - col["psi_d"] + math.pi) % (2 * math.pi) - math.pi
         for path, values in (
-            ("series/errors/x_e", col["x_e"]), ("series/errors/y_e", col["y_e"]), ("series/errors/heading", heading),
+            ("series/errors/x_e", col["x_e"]), ("series/errors/y_e", col["y_e"]), ("series/heading/error", heading),
             ("series/speed/u", col["u"]), ("series/yaw_rate/r", col["r"]), ("series/yaw_rate/r_cmd", col["r_cmd"]),
             ("series/tau_u/tau_u", col["tau_u"]), ("series/tau_r/tau_r", col["tau_r"]),
             ("series/disturbance/d_u/estimate", col["d_hat_u"]), ("series/disturbance/d_v/estimate", col["d_hat_v"]),
             ("series/disturbance/d_r/estimate", col["d_hat_r"]), ("series/theta", col["theta"]),
-            ("series/loop/period_ms", col["period"] * 1e3), ("series/loop/compute_us", col["compute"] * 1e6),
+            ("series/period/period_ms", col["period"] * 1e3), ("series/compute/compute_us", col["compute"] * 1e6),
         ):
             self._scalars(path, times, values)
         n = len(a)
@@ -330,16 +392,16 @@ class RunView:
         self._track(col["t"], col["x"], col["y"])
 
     def _track(self, t: np.ndarray, x: np.ndarray, y: np.ndarray) -> None:
-        """The growing track as one line, decimated: a point per TRACK_DT, the line re-sent per TRACK_SEND_DT."""
+        """The growing track as one line, decimated: a point per TRACK_DT of sim time, and the line as it was
+        logged once per TRACK_SEND_DT of sim time, however many seconds one batch holds (lockstep: many)."""
         for ti, xi, yi in zip(t, x, y, strict=True):
             if ti - self._last_track_t >= TRACK_DT:
                 self._last_track_t = ti
                 self._track_line.append([yi, -xi])
-        last_t = float(t[-1])
-        if last_t - self._last_track_sent >= TRACK_SEND_DT and len(self._track_line) > 1:
-            self._last_track_sent = last_t
-            self.rec.set_time(TIMELINE, duration=last_t)
-            self.rec.log("map/track_line", rr.LineStrips2D([self._track_line], colors=[[30, 110, 220]]))
+            if ti - self._last_track_sent >= TRACK_SEND_DT and len(self._track_line) > 1:
+                self._last_track_sent = float(ti)
+                self.rec.set_time(TIMELINE, duration=float(ti))
+                self.rec.log("map/track_line", rr.LineStrips2D([list(self._track_line)], colors=[[30, 110, 220]]))
 
     def _decorations(self, a: np.ndarray) -> None:
         """Hull, target, LOS and psi_d at decoration_hz of simulated time, as columns."""
@@ -364,6 +426,11 @@ class RunView:
         hulls = np.stack([east, -north], axis=-1)  # (n, 6, 2)
         self.rec.send_columns("map/hull", indexes=[times],
                               columns=rr.LineStrips2D.columns(strips=list(hulls)).partition([1] * len(d)))
+        # the hull keeps its true size (above); a marker of the same shape, big enough to see on the map
+        k = self.boat_marker_m / HULL_LENGTH_M
+        marker = np.stack([y[:, None] + k * (s * bx + c * by), -(x[:, None] + k * (c * bx - s * by))], axis=-1)
+        self.rec.send_columns("map/boat", indexes=[times],
+                              columns=rr.LineStrips2D.columns(strips=list(marker)).partition([1] * len(d)))
         if self.mission is None or not np.all(np.isfinite(theta)):
             return  # no path: no target, look-ahead or desired heading to draw
         path = self.mission.path.path
@@ -433,12 +500,18 @@ def recording_end(rrd: str | Path) -> float:
     return float(df[TIMELINE].max().total_seconds())
 
 
-def render_png(rrd: str | Path, png: str | Path, at_s: float | None = None, settle_s: float = 12.0) -> float:
+def render_png(rrd: str | Path, png: str | Path, at_s: float | None = None, timeout_s: float = 90.0,
+               log_path: str | Path | None = None) -> float:
     """Open rrd in a headless viewer, put the cursor at at_s (default: the end), save the window as PNG.
 
-    Needs a Vulkan driver (Mesa lavapipe works; WGPU_BACKEND=vulkan). Returns the time shown.
+    The viewer listens on 127.0.0.1 only, its own log goes to ``log_path`` (default: discarded), and the
+    picture is taken once two screenshots a second apart agree (loading is asynchronous and the software
+    rasterizer is slow), or after timeout_s. Needs a Vulkan driver (Mesa lavapipe works; WGPU_BACKEND=vulkan).
+    Returns the time shown.
     """
+    import os
     import socket
+    import subprocess
 
     import rerun.experimental as rre
 
@@ -446,14 +519,42 @@ def render_png(rrd: str | Path, png: str | Path, at_s: float | None = None, sett
         s.bind(("127.0.0.1", 0))
         port = int(s.getsockname()[1])
     t = recording_end(rrd) if at_s is None else at_s
-    viewer = rre.ViewerClient.spawn(headless=True, port=port)
-    try:
-        viewer.open(str(rrd))
-        time.sleep(settle_s)  # loading is asynchronous; the software rasterizer is slow
-        viewer.set_time(TIMELINE, duration=t, play_state="paused")
-        time.sleep(2.0)
-        Path(png).parent.mkdir(parents=True, exist_ok=True)
-        viewer.save_screenshot(str(png))
-    finally:
-        viewer.quit()
+    with open(log_path or os.devnull, "w") as log:
+        proc = subprocess.Popen([sys.executable, "-m", "rerun", "--headless", "--bind", "127.0.0.1", "--port",
+                                 str(port), "--hide-welcome-screen"], stdout=log, stderr=subprocess.STDOUT)
+        try:
+            viewer = _open_when_up(rre, f"rerun+http://127.0.0.1:{port}/proxy", str(rrd), proc,
+                                   deadline=time.monotonic() + 30.0)
+            viewer.set_time(TIMELINE, duration=t, play_state="paused")
+            deadline = time.monotonic() + timeout_s
+            last = viewer.take_screenshot()
+            while time.monotonic() < deadline:
+                time.sleep(1.0)
+                shot = viewer.take_screenshot()
+                if shot == last:
+                    break
+                last = shot
+            Path(png).parent.mkdir(parents=True, exist_ok=True)
+            viewer.save_screenshot(str(png))
+        finally:
+            if proc.poll() is None:
+                proc.terminate()
+                try:
+                    proc.wait(5)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
     return t
+
+
+def _open_when_up(rre: Any, url: str, rrd: str, proc: Any, deadline: float) -> Any:
+    """Connect to the viewer we started once its server answers, and open rrd (waits for the initial load)."""
+    while True:
+        try:
+            viewer = rre.ViewerClient.connect(url)
+            viewer.open(rrd)
+            return viewer
+        except (ConnectionError, OSError, RuntimeError) as exc:  # not up yet
+            if time.monotonic() > deadline or proc.poll() is not None:
+                raise RuntimeError(f"the headless Rerun viewer at {url} did not open {rrd}: {exc}") from None
+            time.sleep(0.5)

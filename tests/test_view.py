@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import itertools
 import math
 import time
 import warnings
@@ -67,7 +68,9 @@ def test_asv_sim_recording_holds_the_track_and_the_series(tmp_path: Path) -> Non
     assert np.allclose(_point(track[-1]), [float(last["y"]), -float(last["x"])], atol=1e-4)
     for entity in ("/series/errors/y_e:Scalars:scalars", "/series/disturbance/d_r/true:Scalars:scalars",
                    "/series/disturbance/d_r/estimate:Scalars:scalars", "/series/tau_r/max:Scalars:scalars",
-                   "/map/hull:LineStrips2D:strips", "/map/psi_d:Arrows2D:vectors", "/series/theta:Scalars:scalars"):
+                   "/map/hull:LineStrips2D:strips", "/map/psi_d:Arrows2D:vectors", "/series/theta:Scalars:scalars",
+                   "/map/boat:LineStrips2D:strips", "/series/heading/error:Scalars:scalars",
+                   "/series/period/period_ms:Scalars:scalars", "/series/compute/compute_us:Scalars:scalars"):
         assert _present(data[entity]), entity
     # decorations are decimated to 10 Hz of simulated time
     assert 110 <= len(_present(data["/map/hull:LineStrips2D:strips"])) <= 121
@@ -88,6 +91,10 @@ def test_pair_recording_merges_both_processes(tmp_path_factory: pytest.TempPathF
     true_d = _present(data["/series/disturbance/d_u/true:Scalars:scalars"])  # from the vehicle process
     est_d = _present(data["/series/disturbance/d_u/estimate:Scalars:scalars"])  # from the autopilot process
     assert len(track) == 300 and len(est_d) == 300 and len(true_d) >= 300
+    # the track line is logged once a second of sim time, although lockstep sends the 6 s in one or two batches
+    line_times = [t.total_seconds() for t, v in zip(data["sim_time"], data["/map/track_line:LineStrips2D:strips"],
+                                                    strict=True) if v is not None and not isinstance(v, float)]
+    assert len(line_times) >= 5 and max(b - a for a, b in itertools.pairwise([0.0, *line_times])) <= 1.1, line_times
     with (out / "truth.csv").open() as fh:
         truth = {int(float(r["time_usec"])): r for r in csv.DictReader(fh)}
     last = truth[round(5.98 * 1e6)]  # the last state the vehicle sent and the autopilot answered
@@ -214,7 +221,29 @@ def test_render_a_saved_run_to_png(tmp_path: Path) -> None:
     r = subprocess.run([sys.executable, "-m", "tools.render", str(rrd), "-o", str(png)],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr[-2000:]
+    assert len(r.stderr.splitlines()) < 5, r.stderr[-2000:]  # the viewer's own log does not flood the terminal
     head = png.read_bytes()[:24]
     assert head[:8] == b"\x89PNG\r\n\x1a\n"
     width, height = int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
     assert (width, height) == (1920, 1080)
+
+
+def test_the_default_layout_fits_the_run_and_shows_it_whole() -> None:
+    from mission.view import SERIES_PANELS, blueprint, map_bounds, nice_step
+
+    m = load(PAPER)
+    x0, x1, y0, y1 = map_bounds(m)
+    # the start (22 m off the path, where the old view cut the track) and the path's far end are inside
+    assert x0 < m.start.y < x1 and y0 < -m.start.x < y1
+    end = m.path.path.point(m.theta_end())
+    assert x0 < end[1] < x1 and y0 < -end[0] < y1
+    assert nice_step(265.0) == 50.0 and nice_step(12.0) == 2.0 and nice_step(0.7) == 0.1
+    for origin, title in SERIES_PANELS:  # one unit per panel: radians apart from metres, ms apart from us
+        assert title.count("[") == 1, title
+    bp = blueprint((x0, x1, y0, y1))
+    def walk(node: object) -> list:
+        return [node] + [x for c in getattr(node, "contents", []) for x in walk(c)]
+
+    series = [v for v in walk(bp.root_container) if type(v).__name__ == "TimeSeriesView"]
+    assert len(series) == len(SERIES_PANELS)
+    assert all("TimeAxis" in v.properties for v in series)  # the whole run on the x axis, not a 30 s window

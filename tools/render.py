@@ -6,7 +6,10 @@ Needs a Vulkan driver; without a GPU, Mesa's lavapipe (Debian:
 ``apt-get install mesa-vulkan-drivers``) works, with WGPU_BACKEND=vulkan
 (set here for the viewer it starts). The viewer opens the recording with its
 default blueprint, the time cursor goes to --time (default: the end of the
-run), and the whole window is saved. This made the screenshot in README.md.
+run), and the whole window is saved once the picture stops changing
+(--timeout bounds the wait). The viewer listens on 127.0.0.1 only; its own
+log goes to --viewer-log (default: discarded). This made the screenshot in
+README.md.
 """
 
 from __future__ import annotations
@@ -22,6 +25,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("rrd", type=Path)
     p.add_argument("-o", "--output", type=Path, required=True)
     p.add_argument("--time", type=float, metavar="S", help="sim_time to show [s] (default: the end)")
+    p.add_argument("--timeout", type=float, default=90.0, metavar="S",
+                   help="wait at most this long for the picture to settle [s] (default 90)")
+    p.add_argument("--viewer-log", type=Path, metavar="PATH", help="keep the headless viewer's own log here")
     args = p.parse_args(argv)
     if not args.rrd.exists():
         print(f"render: no such recording: {args.rrd}", file=sys.stderr)
@@ -29,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("WGPU_BACKEND", "vulkan")  # for the viewer process this command starts
     from mission.view import render_png
 
-    t = render_png(args.rrd, args.output, args.time)
+    t = render_png(args.rrd, args.output, args.time, args.timeout, args.viewer_log)
     print(f"render: {args.output} at sim_time {t:.2f} s")
     return 0
 
