@@ -184,8 +184,12 @@ def main(argv: list[str] | None = None) -> int:
     ctrl = PathFollowingController(mission, kind=args.controller, rate_hz=rate,
                                    vehicle_inner_loops=profile.vehicle_inner_loops)
     view = open_view(args, mission, "autopilot", "-autopilot")
+    from mission.status import StatusLine
+
+    line = StatusLine(None, enabled=sys.stdout.isatty() and args.status_file is None)  # a person watches
+    status = status_writer(args.status_file) if args.status_file else (line.show if line.live else None)
     loop = AutopilotLoop(mission, ctrl, link, cfg, recorder, log=lambda s: print(s, flush=True), view=view,
-                         profile=profile, status=status_writer(args.status_file) if args.status_file else None)
+                         profile=profile, status=status)
 
     def stop(signum: int, _frame: FrameType | None) -> None:
         loop.stop_requested = signum
@@ -194,8 +198,10 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, stop)
     try:
         code = loop.run()
+        line.close()
         print(f"asv-autopilot: {loop.ticks} ticks, {link.dropped_text()}", flush=True)
     finally:
+        line.close()
         link.close()
         if view is not None:
             from mission.view import cost_text

@@ -451,7 +451,8 @@ class AutopilotLoop:
         return {
             "t": from_usec(s.time_usec) if s is not None else None,
             "y_e": dg.y_e if self.ticks else None, "u": s.u if s is not None else None, "theta": dg.theta,
-            "phase": "failsafe" if self.failsafe else ("steering" if self.steering else "starting"),
+            "phase": "ended" if self.ended_by else (
+                "failsafe" if self.failsafe else ("steering" if self.steering else "starting")),
             "mode": rover_mode_name(mode) if mode is not None and self.profile.drive_mode is not None else None,
             "state_age": now - self.latest_wall if math.isfinite(self.latest_wall) else None,
             "ticks": self.ticks, "overruns": self.overruns,
@@ -550,6 +551,8 @@ class AutopilotLoop:
                       "INFO" if code == EXIT_OK else "WARN")
         self.ended_by = reason
         self.hand_back(code)
+        if self.status_hook is not None:  # the last word, whatever the reporting interval
+            self.status_hook(self.status(self.clock()))
         if not self.cfg.lockstep and self.periods:
             self._say(self.loop_stats_text())
         return code

@@ -238,7 +238,7 @@ def test_the_default_layout_fits_the_run_and_shows_it_whole() -> None:
     end = m.path.path.point(m.theta_end())
     assert x0 < end[1] < x1 and y0 < -end[0] < y1
     assert nice_step(265.0) == 50.0 and nice_step(12.0) == 2.0 and nice_step(0.7) == 0.1
-    for origin, title in SERIES_PANELS:  # one unit per panel: radians apart from metres, ms apart from us
+    for _origin, title in SERIES_PANELS:  # one unit per panel: radians apart from metres, ms apart from us
         assert title.count("[") == 1, title
     bp = blueprint((x0, x1, y0, y1))
     def walk(node: object) -> list:

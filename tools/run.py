@@ -63,8 +63,8 @@ from mission.flags import (
 )
 from mission.load import load_for_cli
 from mission.schema import CONTROLLER_KINDS
+from mission.status import StatusLine
 from tools import metrics
-from tools.status import StatusLine
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 GRACE_S = 3.0

@@ -1,8 +1,9 @@
-"""asv-run's live status line: the autopilot's status file (``--status-file``) shown with rich.
+"""The live status line of a run, shown with rich: asv-autopilot's own (on its terminal) and asv-run's (from
+the autopilot's ``--status-file``).
 
 Only where stdout is a terminal: in a log or a pipe there is nothing to redraw, and the run's end
 summary says it all. The autopilot rewrites the file atomically twice a second; a missing or
-half-written file is simply not shown.
+half-written file is simply not shown. Log lines printed while the line is up appear above it.
 """
 
 from __future__ import annotations
@@ -32,9 +33,10 @@ def status_text(st: dict[str, object]) -> str:
 
 
 class StatusLine:
-    """Polls a status file and redraws one terminal line; does nothing when not enabled."""
+    """Redraws one terminal line from a status (``show``) or by polling a status file (``update``); does
+    nothing when not enabled."""
 
-    def __init__(self, path: Path, enabled: bool) -> None:
+    def __init__(self, path: Path | None, enabled: bool) -> None:
         self.path = path
         self.live: Live | None = None
         self.last = ""
@@ -44,11 +46,17 @@ class StatusLine:
             self.live.start()
 
     def update(self) -> None:
-        if self.live is None:
+        """Show what the status file says now."""
+        if self.live is None or self.path is None:
             return
         try:
             st = json.loads(self.path.read_text())
         except (OSError, ValueError):
+            return
+        self.show(st)
+
+    def show(self, st: dict[str, object]) -> None:
+        if self.live is None:
             return
         line = status_text(st)
         if line != self.last:
