@@ -151,14 +151,18 @@ def commands_of(records: list[tuple[float, dict]], mission: Mission | None) -> d
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="asv-replay", description=__doc__.split("\n\n")[0])
     p.add_argument("tlog", type=Path, help="a MAVLink telemetry log (.tlog)")
     p.add_argument("--mission", type=Path, help="the mission flown: draws the path and regenerates the diagnostics")
     g = p.add_mutually_exclusive_group()
     g.add_argument("-o", "--output", type=Path, metavar="OUT.rrd", help="where to save (default: the tlog with .rrd)")
     g.add_argument("--rerun", type=view_spec, metavar="SPEC", help="or send it elsewhere: spawn, connect[=URL], ...")
-    args = p.parse_args(argv)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     mission = None
     if args.mission:
         try:
