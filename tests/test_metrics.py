@@ -68,3 +68,20 @@ def test_centred_moving_average() -> None:
     x = np.array([0.0, 0.0, 3.0, 0.0, 0.0])
     assert np.allclose(centred_moving_average(x, 3), [0.0, 1.0, 1.0, 1.0, 0.0])
     assert math.isclose(centred_moving_average(np.arange(7.0), 5)[3], 3.0)
+
+
+def test_the_terminal_table_has_units_and_the_reason_and_json_has_no_nan() -> None:
+    import json
+    import math
+
+    from tools.metrics import format_table, to_json
+
+    m = {"t_conv_ye": None, "rms_ye": 0.0012, "steps": 8000, "period_p50": 0.02, "overruns": 0,
+         "ended_by": "duration reached (t = 160.00 s)"}
+    table = format_table(m, "paper")
+    assert "t_conv_ye               never\n" in table + "\n"  # no unit after "never"
+    assert "rms_ye                 0.0012 m" in table
+    assert "steps                   8,000 ticks" in table
+    assert "period_p50             20.000 ms" in table  # stored in s, shown in ms
+    assert table.endswith("ended by: duration reached (t = 160.00 s)")
+    assert json.loads(to_json({"rms_ye": math.nan, "peak": math.inf})) == {"rms_ye": None, "peak": None}

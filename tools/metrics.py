@@ -137,7 +137,9 @@ def format_table(metrics: dict[str, float | int | str | None], title: str = "") 
     for key, value in metrics.items():
         if key == "ended_by":
             continue
-        lines.append(f"  {key:<14} {_text(key, value):>14} {UNITS.get(key, '')}".rstrip())
+        text = _text(key, value)
+        unit = UNITS.get(key, "") if text not in ("never", "n/a") else ""  # "never", not "never s"
+        lines.append(f"  {key:<14} {text:>14} {unit}".rstrip())
     if metrics.get("ended_by"):
         lines.append(f"  ended by: {metrics['ended_by']}")
     return "\n".join(lines)
