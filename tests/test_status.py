@@ -23,4 +23,5 @@ def test_asv_run_leaves_the_autopilots_last_status(tmp_path: Path) -> None:
     out = tmp_path / "run"
     assert run_main([str(NEAR), "--out", str(out), "--duration", "4", "--rerun", "off", "--gcs", "none"]) == 0
     st = json.loads((out / "status.json").read_text())
-    assert st["phase"] == "ended" and 3.9 < st["t"] <= 4.0 and st["ticks"] == 200  # its last word, at the end
+    # its last word, at the end (the hand-back's zero command may step the boat once more: 4.02 s)
+    assert st["phase"] == "ended" and 3.9 < st["t"] <= 4.1 and st["ticks"] == 200
