@@ -2,13 +2,16 @@
 
 :class:`Endpoint` wraps a mavutil connection so that:
 
-- it speaks MAVLink 2 (common dialect) without touching the environment:
-  the connection's parser and packer are replaced by a
-  ``pymavlink.dialects.v20.common.MAVLink`` object, and mavutil's receive
+- it speaks MAVLink 2 without touching the environment: the connection's
+  parser and packer are replaced by a
+  ``pymavlink.dialects.v20.ardupilotmega.MAVLink`` object (ArduPilot's
+  dialect, which includes common: ArduPilot's own messages decode instead
+  of counting as malformed), and mavutil's receive
   path (which switches protocol versions by writing os.environ,
   docs/design.md §5) is never used;
 - each UDP datagram is parsed on its own: a truncated packet is dropped and
-  cannot corrupt the next datagram;
+  cannot corrupt the next datagram; on a stream (serial, TCP), where reads
+  cut packets anywhere, the parser carries a partial packet to the next read;
 - malformed input is counted (``rejected``), never raised;
 - every packet both ways goes to a .tlog when one is given (mavutil's own
   logfile misses UDP reception).
@@ -26,12 +29,13 @@ import time
 from pathlib import Path
 
 from pymavlink import mavutil
-from pymavlink.dialects.v20 import common as mavlink2
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from mission.wire import TlogWriter
 
 URL_PREFIXES = ("udpin:", "udpout:", "udp:", "tcp:", "tcpin:", "/dev/")
 TCP_CONNECT_TRIES, TCP_RETRY_S = 5, 1.0  # a tcp: peer that is still starting gets this long
+MAGIC = (mavlink2.PROTOCOL_MARKER_V2, mavlink2.PROTOCOL_MARKER_V1)
 
 
 class LinkError(OSError):
@@ -128,7 +132,9 @@ class Endpoint:
         self.conn = conn
         self.mav = conn.mav
         self.tlog = tlog
+        self.datagrams = isinstance(conn, mavutil.mavudp)  # UDP: each read is one whole datagram
         self.rejected = 0  # malformed, truncated, corrupted or non-finite
+        self.not_mavlink = 0  # datagrams that do not start as a MAVLink packet (ArduPilot SITL's boot text)
         self.bad_signature = 0  # unsigned or wrongly signed, while signing is on
         self.peer_signs = False  # signed packets arrived while this end has no key (so it cannot check them)
 
@@ -144,14 +150,16 @@ class Endpoint:
         s.allow_unsigned_callback = (lambda _mav, _msg_id: True) if allow_unsigned else None
 
     def fileno(self) -> int:
-        return self.conn.port.fileno()
+        """The socket to wait on: a tcpin: link listens until its peer connects (pymavlink's port is None)."""
+        port = self.conn.port if self.conn.port is not None else getattr(self.conn, "listen", None)
+        return port.fileno()
 
     def close(self) -> None:
         self.conn.close()
 
     def wait(self, timeout: float) -> bool:
         """Block up to timeout [s] for input; True if something arrived."""
-        r, _, _ = select.select([self.conn.port], [], [], max(0.0, timeout))
+        r, _, _ = select.select([self], [], [], max(0.0, timeout))
         return bool(r)
 
     def receive(self) -> list[mavlink2.MAVLink_message]:
@@ -165,15 +173,20 @@ class Endpoint:
                 break
             if not data:
                 break
+            if self.datagrams and data[0] not in MAGIC:
+                self.not_mavlink += 1  # text, or another protocol: not a corrupted packet
+                continue
             try:
                 msgs = mav.parse_buffer(data) or []
             except (mavlink2.MAVError, ValueError, TypeError, IndexError):
                 msgs = []
                 self.rejected += 1
-            # UDP carries whole packets: a truncated tail must not join the next datagram
-            mav.buf = bytearray()
-            mav.buf_index = 0
-            mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
+            if self.datagrams:
+                # UDP carries whole packets: a truncated tail must not join the next datagram. A stream
+                # (serial, TCP) is cut anywhere, so there the parser keeps the partial packet for the next read
+                mav.buf = bytearray()
+                mav.buf_index = 0
+                mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
             for msg in msgs:
                 if msg.get_type() == "BAD_DATA":
                     if "signature" in str(getattr(msg, "reason", "")):
@@ -205,6 +218,8 @@ class Endpoint:
     def dropped_text(self) -> str:
         """What was dropped, in words, for the exit line; signing trouble is named as such."""
         text = f"{self.rejected} malformed datagrams dropped"
+        if self.not_mavlink:
+            text += f", {self.not_mavlink} datagrams that were not MAVLink ignored (e.g. a boot console's text)"
         if self.bad_signature:
             text += (f", {self.bad_signature} packets with a missing or wrong signature dropped (signing is on: "
                      "is the key the same at both ends?)")
@@ -231,7 +246,7 @@ def read_tlog(path: str) -> list[tuple[float, dict]]:
 
     Framing is done here (8-byte big-endian microseconds, then one MAVLink 1
     or 2 packet whose length its header gives), and each packet is decoded
-    on its own with the MAVLink 2 common dialect: mavutil's tlog reader
+    on its own with the MAVLink 2 ardupilotmega dialect: mavutil's tlog reader
     would switch protocol versions by writing os.environ. Undecodable
     packets are skipped; a file that is not a tlog at all is an error.
     """
