@@ -40,6 +40,8 @@ MAV_CMD_DO_SET_MODE = mavlink2.MAV_CMD_DO_SET_MODE
 MAV_CMD_SET_MESSAGE_INTERVAL = mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL
 MAV_CMD_REQUEST_MESSAGE = mavlink2.MAV_CMD_REQUEST_MESSAGE
 MAV_RESULT_ACCEPTED = mavlink2.MAV_RESULT_ACCEPTED
+MAV_RESULT_TEMPORARILY_REJECTED = mavlink2.MAV_RESULT_TEMPORARILY_REJECTED
+MAV_RESULT_FAILED = mavlink2.MAV_RESULT_FAILED
 MAV_MODE_FLAG_SAFETY_ARMED = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
 MAV_AUTOPILOT_ARDUPILOTMEGA = mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA
 MSG_ID = {
@@ -125,7 +127,15 @@ class TextIn(NamedTuple):
     text: str
 
 
-Inbound = StateIn | LocalPositionIn | GlobalPositionIn | AttitudeIn | OriginIn | HeartbeatIn | AckIn | TextIn
+class ReadyIn(NamedTuple):
+    """SYS_STATUS as far as arming goes: does the vehicle report its pre-arm checks, and do they pass."""
+
+    reports_prearm: bool
+    prearm_ok: bool
+
+
+Inbound = (StateIn | LocalPositionIn | GlobalPositionIn | AttitudeIn | OriginIn | HeartbeatIn | AckIn | TextIn
+           | ReadyIn)
 
 
 def _finite(*values: float) -> bool:
@@ -182,6 +192,10 @@ class AutopilotLink(Endpoint):
             return OriginIn("ekf" if mtype == "GPS_GLOBAL_ORIGIN" else "home", lat, lon, msg.altitude * 1e-3)
         if mtype == "COMMAND_ACK":
             return AckIn(int(msg.command), int(msg.result))
+        if mtype == "SYS_STATUS":
+            bit = mavlink2.MAV_SYS_STATUS_PREARM_CHECK
+            return ReadyIn(bool(msg.onboard_control_sensors_present & bit),
+                           bool(msg.onboard_control_sensors_health & bit))
         if mtype == "STATUSTEXT":
             return TextIn(int(msg.severity), msg.text)
         return None

@@ -42,6 +42,7 @@ methods), and so is the clock, so tests can drive the loop directly.
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from collections.abc import Callable
@@ -57,9 +58,12 @@ from autopilot.link import (
     MAV_CMD_DO_SET_MODE,
     MAV_CMD_SET_MESSAGE_INTERVAL,
     MAV_RESULT_ACCEPTED,
+    MAV_RESULT_FAILED,
+    MAV_RESULT_TEMPORARILY_REJECTED,
     AckIn,
     HeartbeatIn,
     Inbound,
+    ReadyIn,
     StateIn,
     TextIn,
 )
@@ -74,6 +78,9 @@ from mission.wire import ROVER_LOOP_HZ, from_usec, rover_mode_name
 EXIT_OK, EXIT_FAILED, EXIT_DIVERGED, EXIT_NO_VEHICLE, EXIT_LINK_LOST, EXIT_FENCE, EXIT_TAKEN_OVER = 0, 1, 3, 4, 5, 6, 7
 EXIT_INTERRUPTED = 130
 STATUS_S = 0.5  # [s] wall time between status reports (asv-run's live status line)
+STREAM_STEPS = (1.0, 0.8, 0.5, 0.4, 0.25, 0.2)  # fractions of the control rate tried for a refused stream
+ARM_RETRY_S = 2.0  # [s] between arming attempts while the boat refuses
+RATE_SAMPLES = 6  # states whose timestamps give the delivered state rate
 NAV_REPORT_S = 0.25  # [s] vehicle time between navigation reports to this project's SITL (for ground stations)
 RECORD_COLUMNS = (
     "time_usec", "t", "wall", "x", "y", "psi", "u", "v", "r", "theta", "x_e", "y_e", "psi_d", "psi_F",
@@ -117,6 +124,8 @@ class LoopConfig:
     origin: str = "auto"  # ArduPilot: the path frame's origin, "auto", "mission", "ekf" or "home"
     command: str = "rc"  # ArduPilot MANUAL: "rc" (RC_CHANNELS_OVERRIDE) or "manual-control" (MANUAL_CONTROL)
     max_yaw_rate: float = 1.0  # ArduPilot GUIDED: the yaw-rate target's bound [rad/s]
+    ready_timeout_s: float = 120.0  # ArduPilot: wait this long for the pre-arm checks, retrying the arm [s]
+    min_state_hz: float = 10.0  # ArduPilot: below this state rate (vehicle time) the run does not start [Hz]
 
 
 class Stop(Exception):  # noqa: N818 - control flow that ends the run, not always an error
@@ -181,6 +190,11 @@ class AutopilotLoop:
         self.next_heartbeat = -math.inf
         self.tau = (0.0, 0.0)
         self.status_hook = status  # called with status() every STATUS_S of wall time while steering
+        self.ready: ReadyIn | None = None  # the vehicle's pre-arm report (SYS_STATUS), when it gives one
+        self.last_text = ""  # the vehicle's last STATUSTEXT (why it refused to arm, say)
+        self.states_seen = 0
+        self.state_hz: float | None = None  # the delivered state rate [Hz of vehicle time], ArduPilot
+        self.t0: float | None = None  # vehicle time of the first command [s]: the run's duration counts from it
         self.next_status = -math.inf
         self.next_nav_report = -math.inf  # vehicle time [s]
         path = mission.path
@@ -211,7 +225,7 @@ class AutopilotLoop:
         assembler = self.assembler
         for raw in self.link.poll():
             rec: Inbound | None = raw
-            if assembler is not None and not isinstance(raw, (HeartbeatIn, AckIn, TextIn)):
+            if assembler is not None and not isinstance(raw, (HeartbeatIn, AckIn, TextIn, ReadyIn)):
                 rec = assembler.feed(raw)
                 if rec is None:
                     continue
@@ -219,7 +233,11 @@ class AutopilotLoop:
                 if self.latest is None or rec.time_usec > self.latest.time_usec:
                     self.latest = rec
                     self.latest_wall = now
+                    self.states_seen += 1
+            elif isinstance(rec, ReadyIn):
+                self.ready = rec
             elif isinstance(rec, TextIn):
+                self.last_text = rec.text
                 self._say(f"vehicle says: {rec.text}")
             elif isinstance(rec, HeartbeatIn):
                 self.vehicle_hb = rec
@@ -296,16 +314,8 @@ class AutopilotLoop:
         if hb is not None and hb.autopilot != MAV_AUTOPILOT_ARDUPILOTMEGA:
             self._say(f"warning: the vehicle's autopilot is MAV_AUTOPILOT {hb.autopilot}, not ArduPilot; "
                       f"--vehicle {self.profile.name} expects ArduPilot Rover", "WARN")
-        rate = min(self.cfg.rate_hz, ROVER_LOOP_HZ) * self.cfg.speedup
         names = ["LOCAL_POSITION_NED" if assembler.position == "local" else "GLOBAL_POSITION_INT", "ATTITUDE"]
-        for name in names:
-            def request(n: str = name) -> None:
-                self.link.send_message_interval(n, 1e6 / rate)
-
-            result = self._command_ack(request, MAV_CMD_SET_MESSAGE_INTERVAL, self.cfg.arm_retries)
-            if result != MAV_RESULT_ACCEPTED:
-                self._say(f"warning: the vehicle did not accept {name} at {rate:g} Hz "
-                          f"({'no answer' if result is None else f'MAV_RESULT {result}'})", "WARN")
+        accepted = {name: self._negotiate(name) for name in names}
 
         def request_origins() -> None:
             for name in assembler.needs():
@@ -314,6 +324,92 @@ class AutopilotLoop:
         self._await_state(lambda: f"no usable state within {self.cfg.connect_timeout_s:g} s: "
                                   f"waiting for {', '.join(assembler.needs() or names)}", request_origins)
         self._say(f"state from the vehicle ({assembler.position} position, path frame origin: {assembler.origin})")
+        self._measure_state_rate(accepted)
+        self._await_ready()
+
+    def _negotiate(self, name: str) -> float | None:
+        """Ask for a stream at the control rate; where the boat refuses, the fastest rate it takes (it does not
+        cap a request, it refuses it: MAV_RESULT_DENIED, "Increase SCHED_LOOP_RATE"). The rate [Hz of vehicle
+        time] accepted, or None."""
+        want = min(self.cfg.rate_hz, ROVER_LOOP_HZ)
+        for hz in [want * k for k in STREAM_STEPS if want * k >= self.cfg.min_state_hz]:
+            wall_hz = hz * self.cfg.speedup
+
+            def request(n: str = name, h: float = wall_hz) -> None:
+                self.link.send_message_interval(n, 1e6 / h)
+
+            result = self._command_ack(request, MAV_CMD_SET_MESSAGE_INTERVAL, self.cfg.arm_retries)
+            if result == MAV_RESULT_ACCEPTED:
+                if hz < want:
+                    self._say(f"warning: the vehicle refused {name} at {want:g} Hz and took {hz:g} Hz: for the "
+                              f"full rate raise its SCHED_LOOP_RATE (to {4 * want * self.cfg.speedup:g})", "WARN")
+                return hz
+            if result is None:
+                self._say(f"warning: no answer to SET_MESSAGE_INTERVAL for {name}; its default rate "
+                          "(SRn_* parameters) will do or not", "WARN")
+                return None
+        self._say(f"warning: the vehicle refused {name} at every rate down to {self.cfg.min_state_hz:g} Hz "
+                  f"(last: MAV_RESULT {result})", "WARN")
+        return None
+
+    def _measure_state_rate(self, accepted: dict[str, float | None]) -> None:
+        """The delivered state rate, from the vehicle's own timestamps of RATE_SAMPLES new states (a few state
+        periods: the boat coasts meanwhile, and the paper's hull is sensitive to a late start). A 50 Hz loop
+        must never steer on 1 Hz state: fewer than RATE_SAMPLES states within RATE_SAMPLES periods at
+        min_state_hz, or a slower rate, is a Stop naming the parameter to change. The stale-state timeout
+        follows the measured rate."""
+        window = RATE_SAMPLES / (self.cfg.min_state_hz * self.cfg.speedup)  # [s] wall
+        stamps: list[int] = []
+        seen, t0 = self.states_seen, self.clock()
+        while len(stamps) < RATE_SAMPLES and self.clock() - t0 < window:
+            self._heartbeat(self.clock())
+            self._pump(0.005)
+            if self.states_seen != seen and self.latest is not None:
+                seen = self.states_seen
+                stamps.append(self.latest.time_usec)
+        gaps = sorted(b - a for a, b in itertools.pairwise(stamps))
+        hz = 1e6 / gaps[len(gaps) // 2] if gaps and gaps[len(gaps) // 2] > 0 else 0.0
+        if len(stamps) < RATE_SAMPLES:
+            hz = min(hz, len(stamps) / max(window * self.cfg.speedup, 1e-9))
+        self.state_hz = hz
+        asked = ", ".join(f"{n} {'refused' if a is None else f'{a:g} Hz'}" for n, a in accepted.items())
+        self._say(f"telemetry: state at {hz:.1f} Hz of vehicle time ({asked}); control at {self.cfg.rate_hz:g} Hz")
+        if hz < self.cfg.min_state_hz:
+            raise Stop(EXIT_FAILED, f"the vehicle's state comes at {hz:.1f} Hz, below the {self.cfg.min_state_hz:g} "
+                                    "Hz the laws need: raise its SCHED_LOOP_RATE (e.g. 200) so that it accepts "
+                                    "SET_MESSAGE_INTERVAL at the control rate, or its SRn_POSITION and SRn_EXTRA1 "
+                                    "stream rates; not arming it")
+        stale = 3.0 / (hz * self.cfg.speedup)  # three state periods of wall time
+        if stale > self.cfg.stale_s:
+            self._say(f"stale-state timeout {stale:.2f} s (three state periods), not {self.cfg.stale_s:g} s")
+            self.cfg.stale_s = stale
+            self.cfg.lost_s = max(self.cfg.lost_s, stale)
+
+    def _await_ready(self) -> None:
+        """Wait for the boat's pre-arm checks (SYS_STATUS MAV_SYS_STATUS_PREARM_CHECK; ArduPilot's pass some
+        20-40 s after boot) with progress, up to ready_timeout_s. A vehicle that does not report them is armed
+        at once (arm() still retries a refusal)."""
+        deadline = self.clock() + min(3.0, self.cfg.ready_timeout_s)
+        while self.ready is None and self.clock() < deadline:  # SYS_STATUS comes at 1 Hz
+            self._heartbeat(self.clock())
+            self._pump(0.1)
+        if self.ready is None or not self.ready.reports_prearm or self.ready.prearm_ok:
+            return
+        start = self.clock()
+        deadline = start + self.cfg.ready_timeout_s
+        next_say = start
+        while not self.ready.prearm_ok:
+            now = self.clock()
+            if now > deadline:
+                raise Stop(EXIT_FAILED, f"the vehicle's pre-arm checks did not pass within "
+                                        f"{self.cfg.ready_timeout_s:g} s (last word: {self.last_text or 'none'})")
+            if now >= next_say:
+                self._say(f"waiting for the vehicle's pre-arm checks: {now - start:.0f} s of "
+                          f"{self.cfg.ready_timeout_s:g} s")
+                next_say = now + 5.0
+            self._heartbeat(now)
+            self._pump(0.1)
+        self._say(f"the vehicle's pre-arm checks pass (after {self.clock() - start:.1f} s)")
 
     def _await_state(self, why_not: Callable[[], str], each_second: Callable[[], None] | None = None) -> None:
         """Pump until a first state, calling each_second once a second; Stop(EXIT_NO_VEHICLE, why_not())
@@ -345,19 +441,34 @@ class AutopilotLoop:
         return True
 
     def arm(self, arm: bool = True) -> bool:
+        """MAV_CMD_COMPONENT_ARM_DISARM, checked by its ACK and, on ArduPilot, by the heartbeat. A boat that
+        refuses to arm (pre-arm checks still running: "Arm: Gyros inconsistent") is asked again every
+        ARM_RETRY_S until ready_timeout_s; each refusal and the boat's reason are said."""
         what = "arm" if arm else "disarm"
         tries = self.cfg.arm_retries if arm else 2
-        result = self._command_ack(lambda: self.link.send_arm(arm), MAV_CMD_COMPONENT_ARM_DISARM, tries)
-        if result is None:
-            if arm:
-                raise Stop(EXIT_NO_VEHICLE, f"no answer to {what} after {tries} tries")
-            self._say("no answer to disarm")
-            return False
-        if result != MAV_RESULT_ACCEPTED:
-            if arm:
-                raise Stop(EXIT_FAILED, f"the vehicle refused to arm (MAV_RESULT {result})")
-            self._say(f"the vehicle refused to disarm (MAV_RESULT {result})", "WARN")
-            return False
+        deadline = self.clock() + (self.cfg.ready_timeout_s if arm and self.profile.drive_mode is not None else 0.0)
+        while True:
+            result = self._command_ack(lambda: self.link.send_arm(arm), MAV_CMD_COMPONENT_ARM_DISARM, tries)
+            if result is None:
+                if arm:
+                    raise Stop(EXIT_NO_VEHICLE, f"no answer to {what} after {tries} tries")
+                self._say("no answer to disarm")
+                return False
+            if result == MAV_RESULT_ACCEPTED:
+                break
+            if not arm:
+                self._say(f"the vehicle refused to disarm (MAV_RESULT {result})", "WARN")
+                return False
+            retry = result in (MAV_RESULT_TEMPORARILY_REJECTED, MAV_RESULT_FAILED) and self.clock() < deadline
+            reason = f" ({self.last_text})" if self.last_text else ""
+            if not retry:
+                raise Stop(EXIT_FAILED, f"the vehicle refused to arm (MAV_RESULT {result}){reason}")
+            self._say(f"the vehicle refused to arm (MAV_RESULT {result}){reason}; asking again in "
+                      f"{ARM_RETRY_S:g} s, for up to {deadline - self.clock():.0f} s more", "WARN")
+            wait_until = self.clock() + ARM_RETRY_S
+            while self.clock() < wait_until:
+                self._heartbeat(self.clock())
+                self._pump(0.1)
         if self.profile.drive_mode is not None and not self._await_heartbeat(
                 lambda hb: hb.armed == arm, 3.0 * self.cfg.heartbeat_s):
             if arm:
@@ -369,9 +480,14 @@ class AutopilotLoop:
         return True
 
     def _end_reason(self, s: StateIn) -> str | None:
+        """The duration counts from the run's first command, not from the vehicle's boot (an ArduPilot boat's
+        clock starts at power-up)."""
         d = self.cfg.duration_s
-        if d is not None and from_usec(s.time_usec) >= d - 1e-9:
-            return f"duration reached (t = {from_usec(s.time_usec):.2f} s)"
+        t = from_usec(s.time_usec)
+        t0 = self.t0 if self.t0 is not None else t
+        if d is not None and t - t0 >= d - 1e-9:
+            since = f", {t - t0:.2f} s after the first command" if t0 > 0.0 else ""
+            return f"duration reached (t = {t:.2f} s{since})"
         theta_max = self.mission.path.theta_max
         if theta_max is not None and self.ctrl.theta >= theta_max:
             return f"end of path (theta = {self.ctrl.theta:.2f})"
@@ -382,6 +498,8 @@ class AutopilotLoop:
         t0 = self.clock()
         ctrl = self.ctrl
         t = from_usec(s.time_usec)
+        if self.t0 is None:
+            self.t0 = t
         why = self.divergence.state(t, s.x, s.y, s.psi, s.u, s.v, s.r)
         if why is None:
             try:

@@ -9,6 +9,7 @@ import csv
 import itertools
 import json
 import math
+import re
 import signal
 import time
 from pathlib import Path
@@ -210,7 +211,8 @@ def test_leaving_the_fence_stops_and_hands_back(spawn, tmp_path: Path) -> None:
     fenced.write_text(PAPER.read_text() + "\n[safety]\nmax_cross_track_m = 15.0\n")  # the start is 22 m off
     ap, sitl = _rover_pair(spawn, tmp_path, fenced, free_udp_port())
     assert ap.wait(30) == 6, log_of(ap)
-    assert "fence: 22.2 m from the path (limit 15 m): stopping and handing back" in log_of(ap)
+    # (about 22 m: the boat coasts while the autopilot checks its telemetry rate and arms it)
+    assert re.search(r"fence: 2\d\.\d m from the path \(limit 15 m\): stopping and handing back", log_of(ap))
     time.sleep(0.3)
     sitl.send_signal(signal.SIGTERM)
     sitl.wait(5)
@@ -315,7 +317,8 @@ def test_manual_control_and_global_position_drive_the_paper_mission(spawn, tmp_p
         rows = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(fh)]
     # on the path after the paper's 34 s, but by decimetres: GLOBAL_POSITION_INT's 1 cm/s velocity steps
     # alone give rms_ye 0.10 m over 40-80 s in process (0.0075 m unquantized; docs/real-boat.md)
-    assert max(abs(r["y_e"]) for r in rows if r["t"] > 40.0) < 0.4
+    t0 = rows[0]["t"]  # the boat's clock counts from its boot; the run from its first command
+    assert max(abs(r["y_e"]) for r in rows if r["t"] - t0 > 40.0) < 0.4
     types = {r["type"] for _, r in read_tlog(str(tmp_path / "autopilot.tlog"))}
     assert "MANUAL_CONTROL" in types and "RC_CHANNELS_OVERRIDE" not in types
     assert {"GLOBAL_POSITION_INT", "HOME_POSITION"} <= types

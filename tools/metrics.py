@@ -2,7 +2,8 @@
 
 For a run of duration T (SI units; ``None`` where something never converged):
 
-- t_conv_ye: the earliest time after which |y_e| < 0.1 m until the end.
+- t_conv_ye: the earliest time after which |y_e| < 0.1 m until the end,
+  counted from the run's first sample.
 - rms_xe, rms_ye, rms_heading (wrap(psi - psi_d)): RMS over the last half.
 - peak_tau_u, peak_tau_r: max |.| over the whole run.
 - chatter_tau_r: RMS over the last half of tau_r minus its centred 0.2 s
@@ -32,14 +33,15 @@ CHATTER_WINDOW_S = 0.2
 
 
 def _t_conv(t: np.ndarray, inside: np.ndarray) -> float | None:
-    """Earliest time after which ``inside`` holds until the end; None if it ends outside."""
+    """Earliest time after which ``inside`` holds until the end, counted from the run's first sample (a boat's
+    clock may start long before the run: ArduPilot counts from boot); None if it ends outside."""
     if len(inside) == 0 or not inside[-1]:
         return None
     outside = np.flatnonzero(~inside)
     if len(outside) == 0:
-        return float(t[0])
+        return 0.0
     last = outside[-1]
-    return float(t[last + 1])
+    return float(t[last + 1] - t[0])
 
 
 def _rms(x: np.ndarray) -> float:
