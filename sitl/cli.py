@@ -21,12 +21,14 @@ from mission.flags import (
 )
 from mission.link import LinkError
 from mission.load import load_for_cli
+from mission.schema import Mission
 from mission.wire import ROVER_LOOP_HZ, TlogWriter
 from sitl.link import VehicleLink
 from sitl.rover import PARAM_DEFAULTS, RoverVehicle, parse_param
 from sitl.runner import TruthWriter, Vehicle, VehicleConfig
 
-PERSONALITIES = ("sitl", "ardupilot-rover")
+PERSONALITIES = ("sitl", "ardupilot-rover", "ardupilot-json")
+JSON_PORT = 9002  # ArduPilot SITL's JSON physics port (+ 10 per -I instance)
 
 EXIT_OK, EXIT_USAGE, EXIT_FAILED, EXIT_INTERRUPTED = 0, 2, 1, 130
 
@@ -44,7 +46,10 @@ def build_parser() -> argparse.ArgumentParser:
             "--personality ardupilot-rover: the same boat behind ArduPilot Rover's interface instead (modes, "
             "1 Hz streams until asked, RC_CHANNELS_OVERRIDE / MANUAL_CONTROL from SYSID_MYGCS in MANUAL, "
             "GUIDED velocity + yaw-rate targets, skid-steer mixer, throttle slew, GCS failsafe); real time "
-            "only; see sitl/rover.py. Exit codes: 0 stopped cleanly, 1 failed, 2 bad mission or flags, "
+            "only; see sitl/rover.py. --personality ardupilot-json: the physics of real ArduPilot SITL "
+            "(ardurover --model JSON:127.0.0.1 -S): servo packets in on --json-port, the vessel's state out as "
+            "JSON, stepped with ArduPilot's frames; ArduPilot itself speaks MAVLink (sitl/ardupilot_json.py). "
+            "Exit codes: 0 stopped cleanly, 1 failed, 2 bad mission or flags, "
             "130 interrupted."
         ),
     )
@@ -55,6 +60,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="link to a ground station (default udpout:127.0.0.1:14550; 'none' disables it)")
     p.add_argument("--personality", choices=PERSONALITIES, default="sitl",
                    help="sitl (default: ODOMETRY out, HIL_ACTUATOR_CONTROLS in) or ardupilot-rover")
+    p.add_argument("--json-port", type=int, default=JSON_PORT, metavar="PORT",
+                   help="ardupilot-json: the UDP port ArduPilot sends its servo packets to (default 9002, "
+                        "+ 10 per ardurover -I instance)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="ardupilot-rover: set a parameter, repeatable; "
                         + ", ".join(f"{k} (default {v:g})" for k, v in PARAM_DEFAULTS.items()))
@@ -83,6 +91,8 @@ def main(argv: list[str] | None = None) -> int:
 
         gust = dataclasses.replace(mission.disturbance.gust, seed=args.seed)
         mission = dataclasses.replace(mission, disturbance=dataclasses.replace(mission.disturbance, gust=gust))
+    if args.personality == "ardupilot-json":
+        return run_json_physics(args, mission)
     rover = args.personality == "ardupilot-rover"
     mode_error = resolve_mode(args, "the ardupilot-rover personality" if rover else None)
     if mode_error:
@@ -163,6 +173,51 @@ def main(argv: list[str] | None = None) -> int:
             view.close()
     if interrupted["sig"] == signal.SIGINT:
         return EXIT_INTERRUPTED
+    return code
+
+
+def run_json_physics(args: argparse.Namespace, mission: Mission) -> int:
+    """--personality ardupilot-json: answer ArduPilot's servo packets until stopped."""
+    import socket
+
+    from sitl.ardupilot_json import JsonPhysics
+
+    if not 1 <= args.json_port <= 65535:
+        print(f"asv-sitl: --json-port must be in 1..65535, got {args.json_port}", file=sys.stderr)
+        return EXIT_USAGE
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.bind(("127.0.0.1", args.json_port))
+    except OSError as exc:
+        print(f"asv-sitl: cannot listen on udp 127.0.0.1:{args.json_port} for ArduPilot's servo packets: {exc}",
+              file=sys.stderr)
+        sock.close()
+        return EXIT_USAGE
+    truth = TruthWriter(args.truth) if args.truth else None
+    view = open_view(args, mission, "vehicle", "-sitl")
+    physics = JsonPhysics(mission, truth, view, log=lambda s: print(s, flush=True))
+
+    def stop(_signum: int, _frame: FrameType | None) -> None:
+        physics.stop_requested = True
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+    print(f"asv-sitl: ardupilot-json physics for {mission.name} on udp 127.0.0.1:{args.json_port}", flush=True)
+    code = EXIT_OK
+    try:
+        frames = physics.run(sock, args.duration)
+        bad = ", ".join(f"{n} with a bad {k}" for k, n in physics.bad.items()) or "none bad"
+        print(f"asv-sitl: stopped after {frames} frames at t={physics.t:.3f} s; datagrams: {bad}; "
+              f"{physics.resets} restarts of ArduPilot", flush=True)
+    except FloatingPointError as exc:
+        print(f"asv-sitl: {exc}", file=sys.stderr)
+        code = EXIT_FAILED
+    finally:
+        sock.close()
+        if truth is not None:
+            truth.close()
+        if view is not None:
+            view.close()
     return code
 
 

@@ -62,13 +62,57 @@ from mission.flags import (
     resolve_mode,
 )
 from mission.load import load_for_cli
-from mission.schema import CONTROLLER_KINDS
+from mission.schema import CONTROLLER_KINDS, Mission
 from mission.status import StatusLine
 from tools import metrics
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 GRACE_S = 3.0
 HAND_BACK_S = 10.0  # how long the autopilot may take to hand back (zero, HOLD, disarm: a few ACK round trips)
+
+
+ARDUPILOT_PARAMS = Path(__file__).resolve().parent.parent / "mission" / "ardupilot" / "asv-boat.parm"
+JSON_PORT = 9002  # ArduPilot SITL's JSON physics port, + 10 per instance (-I)
+
+
+def ardupilot_binary(given: str) -> str:
+    """The ardurover binary: --ardupilot PATH, else $ARDUPILOT_SITL; ValueError naming what is wrong."""
+    path = given or os.environ.get("ARDUPILOT_SITL", "")
+    if not path:
+        raise ValueError("--ardupilot: give the ardurover binary's path, or name it in $ARDUPILOT_SITL "
+                         "(built with ./waf configure --board sitl && ./waf rover: build/sitl/bin/ardurover)")
+    if not Path(path).is_file():
+        raise ValueError(f"--ardupilot: no such file: {path!r}")
+    if not os.access(path, os.X_OK):
+        raise ValueError(f"--ardupilot: {path!r} is not executable (chmod +x?)")
+    return str(Path(path).resolve())
+
+
+def free_ardupilot_instance(max_instance: int = 100) -> int:
+    """An ardurover -I instance whose ports are free here: UDP 9002 + 10 N (JSON physics), TCP 5762/5763 + 10 N
+    (its SERIAL1/2)."""
+    for n in range(max_instance):
+        try:
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as u:
+                u.bind(("127.0.0.1", JSON_PORT + 10 * n))
+            for port in (5760, 5762, 5763):
+                with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as t:
+                    t.bind(("0.0.0.0", port + 10 * n))
+        except OSError:
+            continue
+        return n
+    raise ValueError(f"--ardupilot: no free ArduPilot SITL instance (ports 9002/5760 + 10 N, N < {max_instance})")
+
+
+def ardupilot_params(mission: Mission) -> str:
+    """The run's own ArduPilot parameters on top of asv-boat.parm: the servo functions of the mission's
+    [actuator] (skid-steer: SERVO1 and SERVO3 are the left and right thrusters)."""
+    lines = [f"# {mission.name}: written by asv-run for this run"]
+    if mission.actuator.kind == "skid-steer":
+        lines += ["SERVO1_FUNCTION 73    # throttle left", "SERVO3_FUNCTION 74    # throttle right"]
+    else:
+        lines += ["SERVO1_FUNCTION 26    # ground steering", "SERVO3_FUNCTION 70    # throttle"]
+    return "\n".join(lines) + "\n"
 
 
 def new_run_folder(root: Path, name: str) -> Path:
@@ -143,14 +187,21 @@ def _read_csv(path: Path) -> tuple[list[str], np.ndarray]:
     return rows[0], np.array(rows[1:], dtype=float)
 
 
-def pair_metrics(record: Path, truth: Path, stats: dict | None) -> dict[str, float | int | None]:
-    """Metrics of a pair run: the autopilot's record joined with the vehicle's truth on time_usec."""
+def pair_metrics(record: Path, truth: Path, stats: dict | None, nearest_us: int = 0) -> dict[str, float | int | None]:
+    """Metrics of a pair run: the autopilot's record joined with the vehicle's truth on time_usec (exactly, or,
+    with nearest_us, the nearest truth row within that: ArduPilot stamps states in whole ms)."""
     rh, rec = _read_csv(record)
     th, tru = _read_csv(truth)
     r = {name: rec[:, i] for i, name in enumerate(rh)}
     t = {name: tru[:, i] for i, name in enumerate(th)}
-    index = {int(us): i for i, us in enumerate(t["time_usec"])}
-    rows = [index.get(int(us), -1) for us in r["time_usec"]]
+    if nearest_us:
+        tt = t["time_usec"]
+        j = np.clip(np.searchsorted(tt, r["time_usec"]), 1, len(tt) - 1)
+        j = np.where(np.abs(tt[j - 1] - r["time_usec"]) < np.abs(tt[j] - r["time_usec"]), j - 1, j)
+        rows = [int(i) if abs(tt[i] - us) <= nearest_us else -1 for i, us in zip(j, r["time_usec"], strict=True)]
+    else:
+        index = {int(us): i for i, us in enumerate(t["time_usec"])}
+        rows = [index.get(int(us), -1) for us in r["time_usec"]]
     missing = sum(i < 0 for i in rows)
     if missing > max(1, len(rows) // 100):
         raise ValueError(f"{missing} autopilot ticks have no matching vehicle state in {truth}")
@@ -218,6 +269,10 @@ def build_parser() -> argparse.ArgumentParser:
     add_view_flags(p)
     p.add_argument("--cpu", type=cpu_choice, default="auto", metavar="auto|none|N",
                    help="pin both processes to one CPU (auto: in lockstep only, the last allowed CPU)")
+    p.add_argument("--ardupilot", nargs="?", const="", metavar="ARDUROVER",
+                   help="with --vehicle ardupilot-rover[-guided]: fly real ArduPilot Rover SITL (the ardurover binary "
+                        "at ARDUROVER, or named by $ARDUPILOT_SITL) on this project's vessel as its JSON physics, "
+                        "with the parameters of mission/ardupilot/asv-boat.parm, instead of the personality")
     p.add_argument("--timeout", type=positive_float, metavar="S",
                    help="give up after S wall seconds (default: 60 + the run's real-time length)")
     return p
@@ -262,6 +317,30 @@ def main(argv: list[str] | None = None) -> int:
     if rover:
         sitl_cmd += ["--personality", "ardupilot-rover"]
     timeout = args.timeout or 60.0 + (0.0 if args.lockstep else duration / args.speedup)
+    ardu_cmd: list[str] | None = None
+    if args.ardupilot is not None:
+        if not rover:
+            print("asv-run: --ardupilot needs --vehicle ardupilot-rover or ardupilot-rover-guided", file=sys.stderr)
+            return EXIT_USAGE
+        try:
+            binary = ardupilot_binary(args.ardupilot)
+            instance = free_ardupilot_instance()
+        except ValueError as exc:
+            print(f"asv-run: {exc}", file=sys.stderr)
+            return EXIT_USAGE
+        (out / "ardupilot").mkdir(exist_ok=True)
+        (out / "ardupilot" / "run.parm").write_text(ardupilot_params(mission))
+        o = mission.origin
+        ardu_cmd = [binary, "-S", "-w", "--model", "JSON:127.0.0.1", "--speedup", f"{args.speedup:g}", "-I",
+                    str(instance), "--home", f"{o.lat:.8f},{o.lon:.8f},{o.alt:g},{math.degrees(mission.start.psi):g}",
+                    "--defaults", f"{ARDUPILOT_PARAMS},{out / 'ardupilot' / 'run.parm'}",
+                    "--serial0", f"udpclient:127.0.0.1:{port}"]
+        if args.gcs and args.gcs.startswith("udpout:"):
+            ardu_cmd += ["--serial1", "udpclient:" + args.gcs.removeprefix("udpout:")]
+        sitl_cmd = [sys.executable, "-m", "sitl.cli", str(args.mission), "--personality", "ardupilot-json",
+                    "--json-port", str(JSON_PORT + 10 * instance), "--truth", str(out / "truth.csv")]
+        ap_cmd += ["--origin", "mission", "--connect-timeout", "90"]  # the path about --home; ArduPilot boots
+        timeout = args.timeout or 180.0 + duration / args.speedup
 
     # the live view: one recording, shared by both processes
     spec: ViewSpec = args.rerun
@@ -316,6 +395,12 @@ def main(argv: list[str] | None = None) -> int:
                                          start_new_session=True)
         if cpu is not None:
             os.sched_setaffinity(procs["sitl"].pid, {cpu})
+        if ardu_cmd is not None:
+            logs["ardupilot"] = (out / "ardupilot.log").open("w")
+            procs["ardupilot"] = subprocess.Popen(ardu_cmd, cwd=out / "ardupilot", stdout=logs["ardupilot"],
+                                                  stderr=subprocess.STDOUT, start_new_session=True)
+            print(f"asv-run: ArduPilot SITL pid {procs['ardupilot'].pid} ({ardu_cmd[0]}, instance {ardu_cmd[8]})",
+                  flush=True)
         where = f", both on CPU {cpu}" if cpu is not None else ""
         print(f"asv-run: autopilot pid {procs['autopilot'].pid}, sitl pid {procs['sitl'].pid}, "
               f"udp 127.0.0.1:{port}{where}, run folder {out}", flush=True)
@@ -331,11 +416,17 @@ def main(argv: list[str] | None = None) -> int:
             if code is not None and code != 0:
                 problem = f"sitl failed (exit {code})"
                 break
+            if "ardupilot" in procs and procs["ardupilot"].poll() is not None:
+                problem = f"ArduPilot SITL exited (code {procs['ardupilot'].returncode}) before the autopilot"
+                break
             status.update()
             time.sleep(0.05)
         status.close()
         # the autopilot first: it hands back (zero, disarm) while the vehicle still listens
         _stop(ap, "autopilot", signal.SIGINT, HAND_BACK_S)
+        if "ardupilot" in procs:
+            _stop(procs["ardupilot"], "ArduPilot SITL")  # then the flight controller, then its physics
+            _stop(sitl, "sitl")
         try:
             sitl.wait(GRACE_S)  # with --exit-on-disarm it ends by itself once disarmed
         except subprocess.TimeoutExpired:
@@ -365,17 +456,17 @@ def main(argv: list[str] | None = None) -> int:
     if interrupted["sig"]:
         ended_by = "interrupted (Ctrl-C): the autopilot handed back, then the vehicle was stopped"
     sitl_code = procs["sitl"].returncode if "sitl" in procs else None
-    if sitl_code not in (0, None, -signal.SIGTERM) and not problem:
+    if sitl_code not in (0, None, -signal.SIGTERM) and not problem and ardu_cmd is None:
         problem = f"sitl failed (exit {sitl_code})"
     if problem:
         print(f"asv-run: {problem}; last lines of {out / 'sitl.log'}:", file=sys.stderr)
         print(_tail(out / "sitl.log"), file=sys.stderr)
     mode_text = "lockstep" if args.lockstep else f"real time x{args.speedup:g}"
     if rover:
-        mode_text += f", {args.vehicle}"
+        mode_text += f", {args.vehicle}" + (", real ArduPilot SITL on this vessel" if ardu_cmd else "")
     try:
-        m: dict[str, object] = {**pair_metrics(out / "autopilot.csv", out / "truth.csv", stats),
-                                "ended_by": ended_by}
+        m: dict[str, object] = {**pair_metrics(out / "autopilot.csv", out / "truth.csv", stats,
+                                               nearest_us=10_000 if ardu_cmd else 0), "ended_by": ended_by}
     except (OSError, ValueError) as exc:
         m = {}
         print(f"asv-run: no metrics: {exc}", file=sys.stderr)
