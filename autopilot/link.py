@@ -180,8 +180,10 @@ class AutopilotLink(Endpoint):
             return AttitudeIn(int(msg.time_boot_ms) * 1000, msg.yaw, msg.yawspeed)
         if mtype == "GLOBAL_POSITION_INT":
             lat, lon = msg.lat * 1e-7, msg.lon * 1e-7
-            if not (abs(lat) <= 90.0 and abs(lon) <= 180.0) or (msg.lat == 0 and msg.lon == 0):
-                self.rejected += 1  # (0, 0) is what a boat without a fix sends
+            if msg.lat == 0 and msg.lon == 0:
+                return None  # what a boat without a fix yet sends: well formed, nothing to use
+            if not (abs(lat) <= 90.0 and abs(lon) <= 180.0):
+                self.rejected += 1
                 return None
             return GlobalPositionIn(int(msg.time_boot_ms) * 1000, lat, lon, msg.vx * 0.01, msg.vy * 0.01)
         if mtype in ("GPS_GLOBAL_ORIGIN", "HOME_POSITION"):

@@ -53,3 +53,19 @@ def test_a_refused_tcp_link_is_one_clear_error_without_pymavlinks_noise(capfd: p
         Endpoint(f"tcp:127.0.0.1:{port}", 255, 190)
     out, err = capfd.readouterr()
     assert "sleeping" not in out + err and "Errno" not in out + err
+
+
+def test_a_bad_ardupilot_binary_is_named_and_nothing_starts(tmp_path, capsys) -> None:
+    from tools.run import main as run_main
+
+    mission = str(tmp_path.parent)  # never reached: the flag is checked first
+    not_exec = tmp_path / "ardurover"
+    not_exec.write_text("#!/bin/sh\n")
+    for path, message in ((str(tmp_path / "missing"), "--ardupilot: no such file"),
+                          (str(not_exec), "is not executable")):
+        assert run_main(["paper", "--vehicle", "ardupilot-rover", "--ardupilot", path, "--out",
+                         str(tmp_path / "run"), "--rerun", "off"]) == 2
+        assert message in capsys.readouterr().err
+    assert run_main(["paper", "--ardupilot", path, "--out", str(tmp_path / "run2"), "--rerun", "off"]) == 2
+    assert "--ardupilot needs --vehicle ardupilot-rover" in capsys.readouterr().err
+    del mission

@@ -1,0 +1,81 @@
+"""The JSON physics under ArduPilot SITL: the packet contract (ArduPilot's libraries/SITL/examples/JSON), the
+servo mapping through [actuator], frames resent and restarted, and bad datagrams."""
+
+from __future__ import annotations
+
+import json
+import struct
+
+import pytest
+
+from mission.load import load
+from sitl.ardupilot_json import (
+    MAGIC_16,
+    MAGIC_32,
+    JsonPhysics,
+    ServoPacketError,
+    parse_servo_packet,
+    servo_forces,
+)
+from sitl.rover import forces
+
+
+def _packet(count: int, pwm: list[int], rate: int = 400, magic: int = MAGIC_16) -> bytes:
+    n = 16 if magic == MAGIC_16 else 32
+    return struct.pack(f"<HHI{n}H", magic, rate, count, *(pwm + [0] * (n - len(pwm))))
+
+
+def test_both_packet_forms_parse_and_bad_ones_are_named() -> None:
+    f = parse_servo_packet(_packet(7, [1500, 0, 1600]))
+    assert (f.frame_rate, f.frame_count, f.pwm[:3], len(f.pwm)) == (400, 7, (1500, 0, 1600), 16)
+    assert len(parse_servo_packet(_packet(1, [1500], magic=MAGIC_32)).pwm) == 32
+    for data, kind, text in ((b"\x1a\x48\x90\x01", "size", "4 bytes, shorter than the 8-byte header"),
+                             (_packet(1, [1500])[:-2], "size", "38 bytes with magic 18458; that packet has 40"),
+                             (struct.pack("<HHI16H", 1234, 400, 1, *[0] * 16), "magic", "magic 1234, not 18458"),
+                             (_packet(1, [1500], rate=0), "frame_rate", "frame_rate 0 Hz")):
+        with pytest.raises(ServoPacketError, match=text) as info:
+            parse_servo_packet(data)
+        assert info.value.kind == kind
+
+
+def test_servos_map_through_the_actuator() -> None:
+    paper, blueboat = load("paper"), load("blueboat")
+    a = paper.actuator
+    # scale: SERVO1 steering, SERVO3 throttle, by the channels' min/trim/max
+    expect = forces(a, a.throttle.command(1700), a.steering.command(1300))
+    assert servo_forces(a, tuple([1300, 0, 1700] + [0] * 13)) == pytest.approx(expect)
+    assert servo_forces(a, tuple([0] * 16)) == (0.0, 0.0)  # no output: no force
+    # skid-steer: SERVO1 and SERVO3 are the left and right thrusters
+    b = blueboat.actuator
+    left, right = b.throttle.command(1800), b.throttle.command(1600)
+    tau_u, tau_r = servo_forces(b, tuple([1800, 0, 1600] + [0] * 13))
+    assert tau_u > 0 and tau_r > 0  # the left one pushes harder: a turn to starboard, positive yaw (NED)
+    assert (tau_u, tau_r) == pytest.approx(forces(b, 0.5 * (left + right), 0.5 * (left - right)))
+
+
+def test_frames_step_resent_ones_do_not_and_a_restart_starts_over() -> None:
+    said: list[str] = []
+    ph = JsonPhysics(load("blueboat"), log=said.append)
+    start = ph.sim.state
+    neutral = [1500, 0, 1500]
+    reply = json.loads(ph.handle(_packet(1, neutral)))
+    assert set(reply) == {"timestamp", "imu", "position", "attitude", "velocity"}
+    assert reply["position"][:2] == pytest.approx([start.x, start.y]) and reply["imu"]["accel_body"][2] < -9.8
+    assert ph.moored  # no force yet: the boat stays at the dock
+    again = ph.handle(_packet(1, neutral))
+    assert json.loads(again)["timestamp"] == reply["timestamp"]  # a resent frame: answered again, not stepped
+    for k in range(2, 402):  # one second at 400 Hz, both thrusters ahead
+        ph.handle(_packet(k, [1800, 0, 1800]))
+    assert not ph.moored and ph.t == pytest.approx(1.0 + 1 / 400) and ph.sim.state.u > 0.1
+    text = ph.handle(_packet(1, neutral)).decode()  # ArduPilot restarted
+    assert ph.resets == 1 and ph.moored and any("restarted" in s for s in said)
+    assert text.startswith("\n") and ": " not in text and ", " not in text  # compact: ArduPilot's parser wants it
+
+
+def test_bad_datagrams_are_counted_and_said_once_per_kind() -> None:
+    said: list[str] = []
+    ph = JsonPhysics(load("paper"), log=said.append)
+    for _ in range(5):
+        assert ph.handle(b"not a servo packet at all, longer than eight") is None
+    assert ph.handle(_packet(1, [1500])[:20]) is None
+    assert ph.bad == {"magic": 5, "size": 1} and len(said) == 2 and ph.frames == 0
