@@ -53,6 +53,7 @@ MSG_ID = {
     "ODOMETRY": mavlink2.MAVLINK_MSG_ID_ODOMETRY,
 }
 _ZEROS14 = [0.0] * 14
+STATUSTEXT_CHUNK, MAX_CHUNKS = 50, 8  # STATUSTEXT.text holds 50 characters; a text of more comes in chunks
 
 
 class StateIn(NamedTuple):
@@ -150,6 +151,7 @@ class AutopilotLink(Endpoint):
     ) -> None:
         super().__init__(url, sysid, compid, tlog)
         self.vehicle: tuple[int, int] | None = None  # (sysid, compid) of the vehicle, from its heartbeat
+        self._chunks: dict[int, list[str]] = {}  # STATUSTEXT chunks by id, until the text is whole
 
     def _translate(self, msg: mavlink2.MAVLink_message) -> Inbound | None:
         mtype = msg.get_type()
@@ -199,8 +201,21 @@ class AutopilotLink(Endpoint):
             return ReadyIn(bool(msg.onboard_control_sensors_present & bit),
                            bool(msg.onboard_control_sensors_health & bit))
         if mtype == "STATUSTEXT":
-            return TextIn(int(msg.severity), msg.text)
+            return self._text(msg)
         return None
+
+    def _text(self, msg: mavlink2.MAVLink_message) -> TextIn | None:
+        """STATUSTEXT, with a long text's chunks (MAVLink 2: the same id, chunk_seq 0, 1, ...; ArduPilot splits
+        at 50 characters) joined again; a chunk of under 50 characters ends the text."""
+        text, text_id = msg.text, int(getattr(msg, "id", 0))
+        if text_id == 0:
+            return TextIn(int(msg.severity), text)
+        parts = self._chunks.setdefault(text_id, [])
+        parts.append(text)
+        if len(text) >= STATUSTEXT_CHUNK and len(parts) < MAX_CHUNKS:
+            return None
+        del self._chunks[text_id]
+        return TextIn(int(msg.severity), "".join(parts))
 
     def _state(self, msg: mavlink2.MAVLink_message) -> StateIn | None:
         q = msg.q

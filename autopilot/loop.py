@@ -42,7 +42,6 @@ methods), and so is the clock, so tests can drive the loop directly.
 
 from __future__ import annotations
 
-import itertools
 import math
 import time
 from collections.abc import Callable
@@ -80,7 +79,7 @@ EXIT_INTERRUPTED = 130
 STATUS_S = 0.5  # [s] wall time between status reports (asv-run's live status line)
 STREAM_STEPS = (1.0, 0.8, 0.5, 0.4, 0.25, 0.2)  # fractions of the control rate tried for a refused stream
 ARM_RETRY_S = 2.0  # [s] between arming attempts while the boat refuses
-RATE_SAMPLES = 6  # states whose timestamps give the delivered state rate
+RATE_SAMPLES = 11  # states whose timestamps give the delivered state rate (their mean rate)
 NAV_REPORT_S = 0.25  # [s] vehicle time between navigation reports to this project's SITL (for ground stations)
 RECORD_COLUMNS = (
     "time_usec", "t", "wall", "x", "y", "psi", "u", "v", "r", "theta", "x_e", "y_e", "psi_d", "psi_F",
@@ -348,9 +347,9 @@ class AutopilotLoop:
                 self._say(f"warning: no answer to SET_MESSAGE_INTERVAL for {name}; its default rate "
                           "(SRn_* parameters) will do or not", "WARN")
                 return None
-        self._say(f"warning: the vehicle refused {name} at every rate down to {self.cfg.min_state_hz:g} Hz "
-                  f"(last: MAV_RESULT {result})", "WARN")
-        return None
+        raise Stop(EXIT_FAILED, f"the vehicle refused {name} at every rate down to {self.cfg.min_state_hz:g} Hz "
+                                f"(MAV_RESULT {result}), below which the laws cannot steer: raise its "
+                                "SCHED_LOOP_RATE (e.g. 200); not arming it")
 
     def _measure_state_rate(self, accepted: dict[str, float | None]) -> None:
         """The delivered state rate, from the vehicle's own timestamps of RATE_SAMPLES new states (a few state
@@ -367,8 +366,8 @@ class AutopilotLoop:
             if self.states_seen != seen and self.latest is not None:
                 seen = self.states_seen
                 stamps.append(self.latest.time_usec)
-        gaps = sorted(b - a for a, b in itertools.pairwise(stamps))
-        hz = 1e6 / gaps[len(gaps) // 2] if gaps and gaps[len(gaps) // 2] > 0 else 0.0
+        span = stamps[-1] - stamps[0] if len(stamps) > 1 else 0
+        hz = 1e6 * (len(stamps) - 1) / span if span > 0 else 0.0  # the mean rate: streams skip a step now and then
         if len(stamps) < RATE_SAMPLES:
             hz = min(hz, len(stamps) / max(window * self.cfg.speedup, 1e-9))
         self.state_hz = hz

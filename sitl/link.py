@@ -161,6 +161,7 @@ class VehicleLink(Endpoint):
         super().__init__(url, sysid, compid, tlog)
         self.sysid = sysid
         self._nav: tuple[int, int, int, float, float] | None = None  # the last NAV_CONTROLLER_OUTPUT heard
+        self._text_id = 0  # the id of the last chunked STATUSTEXT
 
     def _translate(self, msg: mavlink2.MAVLink_message) -> Inbound | None:
         mtype = msg.get_type()
@@ -269,14 +270,25 @@ class VehicleLink(Endpoint):
     def send_local_position(self, time_boot_ms: int, x: float, y: float, vn: float, ve: float) -> None:
         self.send(self.mav.local_position_ned_encode(time_boot_ms, x, y, 0.0, vn, ve, 0.0))
 
-    def send_sys_status(self) -> None:
-        self.send(self.mav.sys_status_encode(SENSORS_PRESENT, SENSORS_PRESENT, SENSORS_HEALTHY, 0, 12000, -1, -1,
-                                             0, 0, 0, 0, 0, 0))
+    def send_sys_status(self, prearm: bool = False) -> None:
+        """SYS_STATUS; prearm: report the pre-arm check as present and passing (ArduPilot reports it)."""
+        bit = mavlink2.MAV_SYS_STATUS_PREARM_CHECK if prearm else 0
+        self.send(self.mav.sys_status_encode(SENSORS_PRESENT | bit, SENSORS_PRESENT | bit, SENSORS_HEALTHY | bit,
+                                             0, 12000, -1, -1, 0, 0, 0, 0, 0, 0))
 
     def send_statustext(self, text: str, level: str = "INFO") -> None:
-        """level: CRITICAL, ERROR, WARNING, NOTICE or INFO (MAV_SEVERITY)."""
+        """level: CRITICAL, ERROR, WARNING, NOTICE or INFO (MAV_SEVERITY). A text of over 50 characters goes in
+        chunks of 50 with one id and chunk_seq 0, 1, ... (MAVLink 2, as ArduPilot sends them)."""
         severity = SEVERITY.get(level, mavlink2.MAV_SEVERITY_INFO)
-        self.send(self.mav.statustext_encode(severity, text[:50].encode("ascii", "replace")))
+        raw = text.encode("ascii", "replace")[:200]
+        if len(raw) <= 50:
+            self.send(self.mav.statustext_encode(severity, raw))
+            return
+        self._text_id = self._text_id % 65535 + 1
+        for seq, i in enumerate(range(0, len(raw), 50)):
+            self.send(self.mav.statustext_encode(severity, raw[i:i + 50], self._text_id, seq))
+        if len(raw) % 50 == 0:
+            self.send(self.mav.statustext_encode(severity, b"", self._text_id, seq + 1))  # ends the text
 
     def send_gps_raw(self, time_usec: int, lat_deg: float, lon_deg: float, alt_m: float, speed: float,
                      course: float) -> None:

@@ -7,9 +7,15 @@ What it does (docs/design.md §4; ArduPilot Rover's documentation), and no more:
   bit in base_mode.
 - Modes by MAV_CMD_DO_SET_MODE (param2) or SET_MODE; arming by
   MAV_CMD_COMPONENT_ARM_DISARM; each answered by COMMAND_ACK.
-- Streams: LOCAL_POSITION_NED, ATTITUDE, GLOBAL_POSITION_INT and SYS_STATUS
-  at 1 Hz on every link until MAV_CMD_SET_MESSAGE_INTERVAL asks otherwise;
-  no faster than the 50 Hz main loop. GPS_GLOBAL_ORIGIN and HOME_POSITION on
+- Streams: LOCAL_POSITION_NED, ATTITUDE, GLOBAL_POSITION_INT, SYS_STATUS,
+  GPS_RAW_INT and VFR_HUD at 1 Hz on every link until
+  MAV_CMD_SET_MESSAGE_INTERVAL asks otherwise. A rate at or above
+  SCHED_LOOP_RATE (default 50 Hz, as ArduPilot's) is refused, not capped:
+  MAV_RESULT_DENIED and "Requested rate for message ID N too fast. Increase
+  SCHED_LOOP_RATE", as measured on ArduRover 4.6.2 (which took 40 Hz and
+  refused 50 at its default loop rate). No stream goes faster than the
+  physics steps (the mission's rate, at most 50 Hz). SYS_STATUS reports
+  the pre-arm check present and passing. GPS_GLOBAL_ORIGIN and HOME_POSITION on
   MAV_CMD_REQUEST_MESSAGE (both are the mission's [origin]). No ODOMETRY.
 - MANUAL: throttle and steering from the RC channels (ch3, ch1), which are
   neutral (no transmitter) unless overridden. RC_CHANNELS_OVERRIDE and
@@ -83,6 +89,7 @@ PARAM_DEFAULTS = {
     "RC_OVERRIDE_TIME": 3.0,  # [s]
     "FS_GCS_ENABLE": 1.0,  # ArduPilot ships 0; this SITL runs as a boat should be set up (docs/real-boat.md)
     "FS_GCS_TIMEOUT": 5.0,  # [s]
+    "SCHED_LOOP_RATE": 50.0,  # [Hz] Rover's main loop (ArduPilot's default): streams at or above it are refused
 }
 
 
@@ -100,6 +107,8 @@ def parse_param(text: str) -> tuple[str, float]:
         raise ValueError(f"{name}: must be a finite number >= 0, got {value!r}")
     if name == "SYSID_MYGCS" and not (1 <= x <= 255 and x == int(x)):
         raise ValueError(f"SYSID_MYGCS: must be an integer in 1..255, got {value!r}")
+    if name == "SCHED_LOOP_RATE" and not 1 <= x <= 2000:
+        raise ValueError(f"SCHED_LOOP_RATE: must be in 1..2000 Hz, got {value!r}")
     return name, x
 
 
@@ -209,8 +218,17 @@ class RoverVehicle(Vehicle):
         self.param_table = {**self.params, **self.param_table}  # Rover's own first, settable; then the mission's
         self.param_names = list(self.param_table)
 
+    reports_prearm = True
+
     def _settable(self, name: str) -> bool:
         return name in PARAM_DEFAULTS
+
+    def _too_fast(self, msg_id: float, interval_us: float) -> bool:
+        """ArduPilot refuses a stream at or above its main loop rate (in vehicle time), and says why."""
+        if interval_us <= 0 or 1e6 / interval_us / self.cfg.speedup < self.params["SCHED_LOOP_RATE"] - 1e-9:
+            return False
+        self._event(f"Requested rate for message ID {int(msg_id)} too fast. Increase SCHED_LOOP_RATE", "WARNING")
+        return True
 
     def _set_param(self, name: str, value: float) -> None:
         """PARAM_SET of one of Rover's parameters, with --param's checks; a bad value is refused and said."""

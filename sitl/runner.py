@@ -139,6 +139,10 @@ class Vehicle:
 
     # ------------------------------------------------------------ personality hooks
 
+    def _too_fast(self, msg_id: float, interval_us: float) -> bool:
+        """A stream request this vehicle refuses for its rate (none here: it caps at min_interval_s)."""
+        return False
+
     def _settable(self, name: str) -> bool:
         """Parameters a ground station may change (none here: the mission file sets them)."""
         return False
@@ -147,6 +151,7 @@ class Vehicle:
         self.param_table[name] = value
 
     min_interval_s = 0.001  # the fastest a stream may be asked for [s]
+    reports_prearm = False  # SYS_STATUS: a pre-arm check (ArduPilot has one)
 
     def _default_intervals(self, link: VehicleLink) -> dict[str, float]:
         """The streams a link gets before anyone asks (name -> interval [s])."""
@@ -267,7 +272,8 @@ class Vehicle:
             name = _name_of(c.params[0])
             interval_us = c.params[1]
             streams = self.streams[id(link)]
-            if name is None or name == "HEARTBEAT" or not math.isfinite(interval_us):
+            if name is None or name == "HEARTBEAT" or not math.isfinite(interval_us) or self._too_fast(
+                    c.params[0], interval_us):
                 link.send_ack(c.command, MAV_RESULT_DENIED, c.source_system, c.source_component)
                 return
             if interval_us < 0:
@@ -307,7 +313,7 @@ class Vehicle:
         elif name == "LOCAL_POSITION_NED":
             link.send_local_position(ms, s.x, s.y, vn, ve)
         elif name == "SYS_STATUS":
-            link.send_sys_status()
+            link.send_sys_status(self.reports_prearm)
         elif name == "ODOMETRY":
             link.send_odometry(self.time_usec, s.x, s.y, s.psi, s.u, s.v, s.r)
         elif name == "HEARTBEAT":

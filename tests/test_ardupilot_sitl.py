@@ -1,5 +1,5 @@
 """The autopilot against real ArduPilot Rover SITL (the ardurover binary) flying this project's vessel as its JSON
-physics, over MAVLink on 127.0.0.1. The binary is found through $ARDUPILOT_SITL or ../shared/ardupilot/ardurover
+physics, over MAVLink on 127.0.0.1. The binary is found through $ARDUPILOT_SITL or shared/ardupilot/ardurover
 beside the repository; without it these tests are skipped, and say why. Processes are stopped by their pids."""
 
 from __future__ import annotations

@@ -249,7 +249,8 @@ def test_bad_rover_flags_are_named(module: str, args: list[str], message: str) -
 # ------------------------------------------------------------------ more of the personality
 
 
-def test_rover_streams_are_1_hz_until_asked_and_capped_at_its_loop_rate(spawn, tmp_path: Path) -> None:
+def test_rover_streams_are_1_hz_until_asked_and_too_fast_a_request_is_refused(spawn, tmp_path: Path) -> None:
+    """As ArduRover 4.6.2 does (measured): a rate at or above SCHED_LOOP_RATE is refused, not capped."""
     port = free_udp_port()
     me = Station(port, sysid=255)
     counts: dict[str, list[float]] = {}
@@ -283,9 +284,11 @@ def test_rover_streams_are_1_hz_until_asked_and_capped_at_its_loop_rate(spawn, t
         me.close()
     assert 2 <= len(default) <= 4  # 1 Hz over 3 s
     assert 36 <= len(att) <= 44  # 20 Hz over 2 s
-    assert 90 <= len(lpn) <= 104  # asked for 1 kHz, capped at the 50 Hz loop
+    assert 1 <= len(lpn) <= 3  # asked for 1 kHz: refused, so still 1 Hz
     assert counts.get("GPS_GLOBAL_ORIGIN")
-    assert (mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAV_RESULT_ACCEPTED) in me.acks
+    assert (mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAV_RESULT_ACCEPTED) in me.acks  # the 20 Hz one
+    assert (mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAV_RESULT_DENIED) in me.acks  # the 1 kHz one
+    assert any("ID 32 too fast. Increas" in text for _, text in me.texts)  # in chunks of 50, as ArduPilot sends
 
 
 def test_ctrl_c_hands_the_boat_back(spawn, tmp_path: Path) -> None:
@@ -448,3 +451,29 @@ def test_hostile_ardupilot_telemetry_crashes_nothing(spawn) -> None:
     assert code in (1, 4), text  # refused or gave up; never a crash
     assert "Traceback" not in text and "armed" not in text
     assert "malformed datagrams dropped" in text
+
+
+# ------------------------------------------------------------------ stream rates, as the real firmware answers
+
+
+@pytest.mark.parametrize(("loop_rate", "expect"), [("50", "fallback"), ("2", "refused")])
+def test_stream_rates_are_negotiated_and_too_slow_a_state_is_refused(spawn, tmp_path: Path, loop_rate: str,
+                                                                    expect: str) -> None:
+    """ArduRover 4.6.2 at its default SCHED_LOOP_RATE (50) refuses 50 Hz streams and takes 40 Hz; with a loop too
+    slow for any useful rate the streams stay at 1 Hz, and the autopilot must not steer on that."""
+    ap, sitl = _rover_pair(spawn, tmp_path, BLUEBOAT, free_udp_port(), ap_extra=("--duration", "8"),
+                           sitl_extra=("--param", f"SCHED_LOOP_RATE={loop_rate}"))
+    code = ap.wait(60)
+    text = log_of(ap)
+    sitl.send_signal(signal.SIGTERM)
+    sitl.wait(5)
+    assert "vehicle says: Requested rate for message ID 32 too fast. Increase SCHED_LOOP_RATE" in text, text
+    if expect == "fallback":
+        assert code == 0, text
+        assert "refused LOCAL_POSITION_NED at 50 Hz and took 40 Hz: for the full rate raise its SCHED_LOOP_RATE" in text
+        assert re.search(r"telemetry: state at (3[5-9]|4[0-5])\.\d Hz", text), text  # 40 Hz streams on 50 Hz steps
+    else:
+        assert code == 1, text
+        assert "the vehicle refused LOCAL_POSITION_NED at every rate down to 10 Hz" in text, text
+        assert "raise its SCHED_LOOP_RATE (e.g. 200); not arming it" in text
+        assert "asv-autopilot: armed" not in text and "armed" not in log_of(sitl).replace("disarmed", "")

@@ -314,8 +314,8 @@ def main(argv: list[str] | None = None) -> int:
         ap_cmd += ["--rt-priority", "10"]  # refused without CAP_SYS_NICE: the autopilot warns and goes on
     sitl_cmd = [sys.executable, "-m", "sitl.cli", *common, "--link", f"udpout:127.0.0.1:{port}",
                 "--gcs", args.gcs or "none", "--exit-on-disarm", "--truth", str(out / "truth.csv")]
-    if rover:
-        sitl_cmd += ["--personality", "ardupilot-rover"]
+    if rover:  # set up as mission/ardupilot/asv-boat.parm sets a real boat up
+        sitl_cmd += ["--personality", "ardupilot-rover", "--param", "SCHED_LOOP_RATE=200"]
     timeout = args.timeout or 60.0 + (0.0 if args.lockstep else duration / args.speedup)
     ardu_cmd: list[str] | None = None
     if args.ardupilot is not None:
