@@ -1,0 +1,134 @@
+"""The autopilot against the Rover personality and against real ArduPilot SITL on this vessel: a table.
+
+    python -m tools.bench_ardupilot [--ardupilot ARDUROVER] [--cases paper-manual,blueboat-manual,...]
+
+Each case is one ``asv-run`` (real time; the personality at x5, ArduPilot at x2) and prints, beside the
+metrics (t_conv_ye, rms_ye, chatter_tau_r, rms observer error), what the link adds:
+
+- cmd->servo: the lag [ms] at which the physics' applied tau_r best matches the autopilot's commanded
+  tau_r (cross-correlation over 0-150 ms, 2.5 ms steps), i.e. from the command's state time to the force;
+- state age: the lag [ms] at which the autopilot's yaw rate best matches the true one;
+- telemetry: the state rate the autopilot measured before arming [Hz of vehicle time];
+- stale: how many times the stale-state failsafe fired; arm wait: wall seconds from the boat's pre-arm
+  checks passing (SYS_STATUS) to its arming ACK, from the tlog.
+
+It prints figures and asserts nothing. Without a binary ($ARDUPILOT_SITL, --ardupilot) the ArduPilot rows are
+left out, and it says so.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import re
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from mission.link import read_tlog
+from tools.run import main as run_main
+
+ROOT = Path(__file__).resolve().parent.parent
+CASES = {  # name: (mission, vehicle, duration [s])
+    "paper-manual": ("paper", "ardupilot-rover", 160.0),
+    "blueboat-manual": ("blueboat", "ardupilot-rover", 60.0),
+    "blueboat-guided": ("blueboat", "ardupilot-rover-guided", 60.0),
+}
+PREARM = 1 << 28  # MAV_SYS_STATUS_PREARM_CHECK
+
+
+def _columns(path: Path, names: tuple[str, ...]) -> dict[str, np.ndarray]:
+    with path.open() as fh:
+        rows = list(csv.DictReader(fh))
+    return {n: np.array([float(r[n]) for r in rows]) for n in names}
+
+
+def best_lag(t: np.ndarray, a: np.ndarray, tt: np.ndarray, b: np.ndarray, sign: float) -> float:
+    """The lag [s] in 0-150 ms maximizing corr(a(t), b(t + sign * lag)), b interpolated at those times."""
+    keep = slice(len(t) // 10, None)  # past the start's transient
+    lags = np.arange(0.0, 0.1501, 0.0025)
+    corr = [np.corrcoef(a[keep], np.interp(t[keep] + sign * lag, tt, b))[0, 1] for lag in lags]
+    return float(lags[int(np.nanargmax(corr))])
+
+
+def arm_wait(tlog: Path) -> float | None:
+    """Wall seconds from the first SYS_STATUS with the pre-arm check passing to the accepted arming ACK."""
+    ready = armed = None
+    for wall, r in read_tlog(str(tlog)):
+        if ready is None and r["type"] == "SYS_STATUS" and r["src"][0] == 1:
+            if r["onboard_control_sensors_present"] & PREARM and r["onboard_control_sensors_health"] & PREARM:
+                ready = wall
+        if r["type"] == "COMMAND_ACK" and r["command"] == 400 and r["result"] == 0 and armed is None:
+            armed = wall
+    return None if ready is None or armed is None else armed - ready
+
+
+def run_case(name: str, binary: str | None, out: Path) -> dict[str, object]:
+    mission, vehicle, duration = CASES[name]
+    argv = [mission, "--vehicle", vehicle, "--duration", f"{duration:g}", "--out", str(out), "--rerun", "off",
+            "--gcs", "none", "--speedup", "2" if binary else "5"]
+    if binary:
+        argv += ["--ardupilot", binary]
+    code = run_main(argv)
+    row: dict[str, object] = {"case": name, "world": "ArduPilot SITL" if binary else "personality", "exit": code}
+    try:
+        row.update(json.loads((out / "metrics.json").read_text()))
+    except (OSError, ValueError):
+        return row
+    rec = _columns(out / "autopilot.csv", ("t", "tau_r", "r"))
+    tru = _columns(out / "truth.csv", ("t", "tau_r", "r"))
+    row["cmd_servo_ms"] = 1e3 * best_lag(rec["t"], rec["tau_r"], tru["t"], tru["tau_r"], +1.0)
+    row["state_age_ms"] = 1e3 * best_lag(rec["t"], rec["r"], tru["t"], tru["r"], -1.0)
+    log = (out / "autopilot.log").read_text()
+    m = re.search(r"telemetry: state at ([0-9.]+) Hz", log)
+    row["telemetry_hz"] = float(m.group(1)) if m else None
+    row["stale"] = log.count("failsafe: no vehicle state")
+    row["arm_wait_s"] = arm_wait(out / "autopilot.tlog")
+    return row
+
+
+def _fmt(v: object, spec: str) -> str:
+    return "-" if v is None else (format(v, spec) if isinstance(v, (int, float)) else str(v))
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m tools.bench_ardupilot", description=__doc__.split("\n\n")[0])
+    p.add_argument("--ardupilot", metavar="ARDUROVER", default=os.environ.get("ARDUPILOT_SITL"),
+                   help="the ardurover SITL binary (default: $ARDUPILOT_SITL)")
+    p.add_argument("--cases", default=",".join(CASES), help=f"comma-separated, of {', '.join(CASES)}")
+    args = p.parse_args(argv)
+    cases = [c for c in args.cases.split(",") if c]
+    unknown = [c for c in cases if c not in CASES]
+    if unknown:
+        print(f"bench_ardupilot: unknown case(s) {unknown}; known: {', '.join(CASES)}", file=sys.stderr)
+        return 2
+    worlds: list[str | None] = [None]
+    if args.ardupilot:
+        worlds.append(args.ardupilot)
+    else:
+        print("bench_ardupilot: no ArduPilot binary ($ARDUPILOT_SITL or --ardupilot): personality rows only")
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="bench-ardupilot-") as tmp:
+        for binary in worlds:
+            for case in cases:
+                rows.append(run_case(case, binary, Path(tmp) / f"{case}-{'ap' if binary else 'pers'}"))
+    print(f"\n{os.cpu_count()} CPUs; real time (personality x5, ArduPilot x2); metrics from the physics' truth")
+    print("| case | world | exit | t_conv_ye [s] | rms_ye [m] | chatter_tau_r [N m] | rms d_err u/v/r | "
+          "cmd->servo [ms] | state age [ms] | telemetry [Hz] | stale | arm wait [s] |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        d_err = "/".join(_fmt(r.get(k), ".3g") for k in ("rms_d_err_u", "rms_d_err_v", "rms_d_err_r"))
+        print(f"| {r['case']} | {r['world']} | {r['exit']} | {_fmt(r.get('t_conv_ye'), '.1f')} | "
+              f"{_fmt(r.get('rms_ye'), '.3g')} | {_fmt(r.get('chatter_tau_r'), '.3g')} | {d_err} | "
+              f"{_fmt(r.get('cmd_servo_ms'), '.1f')} | {_fmt(r.get('state_age_ms'), '.1f')} | "
+              f"{_fmt(r.get('telemetry_hz'), '.1f')} | {_fmt(r.get('stale'), 'd')} | "
+              f"{_fmt(r.get('arm_wait_s'), '.2f')} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
