@@ -332,16 +332,14 @@ class AutopilotLoop:
         time] accepted, or None."""
         want = min(self.cfg.rate_hz, ROVER_LOOP_HZ)
         for hz in [want * k for k in STREAM_STEPS if want * k >= self.cfg.min_state_hz]:
-            wall_hz = hz * self.cfg.speedup
-
-            def request(n: str = name, h: float = wall_hz) -> None:
-                self.link.send_message_interval(n, 1e6 / h)
+            def request(n: str = name, h: float = hz) -> None:
+                self.link.send_message_interval(n, 1e6 / h)  # in the vehicle's clock, as ArduPilot reads it
 
             result = self._command_ack(request, MAV_CMD_SET_MESSAGE_INTERVAL, self.cfg.arm_retries)
             if result == MAV_RESULT_ACCEPTED:
                 if hz < want:
                     self._say(f"warning: the vehicle refused {name} at {want:g} Hz and took {hz:g} Hz: for the "
-                              f"full rate raise its SCHED_LOOP_RATE (to {4 * want * self.cfg.speedup:g})", "WARN")
+                              f"full rate raise its SCHED_LOOP_RATE (to {4 * want:g})", "WARN")
                 return hz
             if result is None:
                 self._say(f"warning: no answer to SET_MESSAGE_INTERVAL for {name}; its default rate "

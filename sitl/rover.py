@@ -225,7 +225,7 @@ class RoverVehicle(Vehicle):
 
     def _too_fast(self, msg_id: float, interval_us: float) -> bool:
         """ArduPilot refuses a stream at or above its main loop rate (in vehicle time), and says why."""
-        if interval_us <= 0 or 1e6 / interval_us / self.cfg.speedup < self.params["SCHED_LOOP_RATE"] - 1e-9:
+        if interval_us <= 0 or 1e6 / interval_us < self.params["SCHED_LOOP_RATE"] - 1e-9:  # vehicle time
             return False
         self._event(f"Requested rate for message ID {int(msg_id)} too fast. Increase SCHED_LOOP_RATE", "WARNING")
         return True

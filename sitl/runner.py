@@ -285,7 +285,8 @@ class Vehicle:
                 else:
                     streams.interval[name] = default
             else:
-                streams.interval[name] = max(interval_us * 1e-6, self.min_interval_s)
+                # the interval is in vehicle time (as ArduPilot reads it); streams are scheduled in wall time
+                streams.interval[name] = max(interval_us * 1e-6 / self.cfg.speedup, self.min_interval_s)
             streams.due[name] = now
             self.next_due = now  # the loops look at the new interval at once
             link.send_ack(c.command, MAV_RESULT_ACCEPTED, c.source_system, c.source_component)

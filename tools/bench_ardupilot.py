@@ -81,7 +81,10 @@ def run_case(name: str, binary: str | None, out: Path) -> dict[str, object]:
         return row
     rec = _columns(out / "autopilot.csv", ("t", "tau_r", "r"))
     tru = _columns(out / "truth.csv", ("t", "tau_r", "r"))
-    row["cmd_servo_ms"] = 1e3 * best_lag(rec["t"], rec["tau_r"], tru["t"], tru["tau_r"], +1.0)
+    if vehicle.endswith("guided"):  # the boat's own loops make the servo outputs: no command to match them to
+        row["cmd_servo_ms"] = None
+    else:
+        row["cmd_servo_ms"] = 1e3 * best_lag(rec["t"], rec["tau_r"], tru["t"], tru["tau_r"], +1.0)
     row["state_age_ms"] = 1e3 * best_lag(rec["t"], rec["r"], tru["t"], tru["r"], -1.0)
     log = (out / "autopilot.log").read_text()
     m = re.search(r"telemetry: state at ([0-9.]+) Hz", log)
