@@ -22,13 +22,12 @@ from mission.flags import (
 from mission.link import LinkError
 from mission.load import load_for_cli
 from mission.schema import Mission
-from mission.wire import ROVER_LOOP_HZ, TlogWriter
+from mission.wire import ARDUPILOT_JSON_PORT, ROVER_LOOP_HZ, TlogWriter
 from sitl.link import VehicleLink
 from sitl.rover import PARAM_DEFAULTS, RoverVehicle, parse_param
 from sitl.runner import TruthWriter, Vehicle, VehicleConfig
 
 PERSONALITIES = ("sitl", "ardupilot-rover", "ardupilot-json")
-JSON_PORT = 9002  # ArduPilot SITL's JSON physics port (+ 10 per -I instance)
 
 EXIT_OK, EXIT_USAGE, EXIT_FAILED, EXIT_INTERRUPTED = 0, 2, 1, 130
 
@@ -60,7 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="link to a ground station (default udpout:127.0.0.1:14550; 'none' disables it)")
     p.add_argument("--personality", choices=PERSONALITIES, default="sitl",
                    help="sitl (default: ODOMETRY out, HIL_ACTUATOR_CONTROLS in) or ardupilot-rover")
-    p.add_argument("--json-port", type=int, default=JSON_PORT, metavar="PORT",
+    p.add_argument("--json-port", type=int, default=ARDUPILOT_JSON_PORT, metavar="PORT",
                    help="ardupilot-json: the UDP port ArduPilot sends its servo packets to (default 9002, "
                         "+ 10 per ardurover -I instance)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",

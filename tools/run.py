@@ -62,57 +62,15 @@ from mission.flags import (
     resolve_mode,
 )
 from mission.load import load_for_cli
-from mission.schema import CONTROLLER_KINDS, Mission
+from mission.schema import CONTROLLER_KINDS
 from mission.status import StatusLine
+from mission.wire import ARDUPILOT_JSON_PORT
 from tools import metrics
+from tools.ardupilot_sitl import ARDUPILOT_PARAMS, ardupilot_binary, ardupilot_params, free_ardupilot_instance
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 GRACE_S = 3.0
 HAND_BACK_S = 10.0  # how long the autopilot may take to hand back (zero, HOLD, disarm: a few ACK round trips)
-
-
-ARDUPILOT_PARAMS = Path(__file__).resolve().parent.parent / "mission" / "ardupilot" / "asv-boat.parm"
-JSON_PORT = 9002  # ArduPilot SITL's JSON physics port, + 10 per instance (-I)
-
-
-def ardupilot_binary(given: str) -> str:
-    """The ardurover binary: --ardupilot PATH, else $ARDUPILOT_SITL; ValueError naming what is wrong."""
-    path = given or os.environ.get("ARDUPILOT_SITL", "")
-    if not path:
-        raise ValueError("--ardupilot: give the ardurover binary's path, or name it in $ARDUPILOT_SITL "
-                         "(built with ./waf configure --board sitl && ./waf rover: build/sitl/bin/ardurover)")
-    if not Path(path).is_file():
-        raise ValueError(f"--ardupilot: no such file: {path!r}")
-    if not os.access(path, os.X_OK):
-        raise ValueError(f"--ardupilot: {path!r} is not executable (chmod +x?)")
-    return str(Path(path).resolve())
-
-
-def free_ardupilot_instance(max_instance: int = 100) -> int:
-    """An ardurover -I instance whose ports are free here: UDP 9002 + 10 N (JSON physics), TCP 5762/5763 + 10 N
-    (its SERIAL1/2)."""
-    for n in range(max_instance):
-        try:
-            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as u:
-                u.bind(("127.0.0.1", JSON_PORT + 10 * n))
-            for port in (5760, 5762, 5763):
-                with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as t:
-                    t.bind(("0.0.0.0", port + 10 * n))
-        except OSError:
-            continue
-        return n
-    raise ValueError(f"--ardupilot: no free ArduPilot SITL instance (ports 9002/5760 + 10 N, N < {max_instance})")
-
-
-def ardupilot_params(mission: Mission) -> str:
-    """The run's own ArduPilot parameters on top of asv-boat.parm: the servo functions of the mission's
-    [actuator] (skid-steer: SERVO1 and SERVO3 are the left and right thrusters)."""
-    lines = [f"# {mission.name}: written by asv-run for this run"]
-    if mission.actuator.kind == "skid-steer":
-        lines += ["SERVO1_FUNCTION 73    # throttle left", "SERVO3_FUNCTION 74    # throttle right"]
-    else:
-        lines += ["SERVO1_FUNCTION 26    # ground steering", "SERVO3_FUNCTION 70    # throttle"]
-    return "\n".join(lines) + "\n"
 
 
 def new_run_folder(root: Path, name: str) -> Path:
@@ -338,7 +296,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.gcs and args.gcs.startswith("udpout:"):
             ardu_cmd += ["--serial1", "udpclient:" + args.gcs.removeprefix("udpout:")]
         sitl_cmd = [sys.executable, "-m", "sitl.cli", str(args.mission), "--personality", "ardupilot-json",
-                    "--json-port", str(JSON_PORT + 10 * instance), "--truth", str(out / "truth.csv")]
+                    "--json-port", str(ARDUPILOT_JSON_PORT + 10 * instance), "--truth", str(out / "truth.csv")]
         ap_cmd += ["--origin", "mission", "--connect-timeout", "90"]  # the path about --home; ArduPilot boots
         timeout = args.timeout or 180.0 + duration / args.speedup
 

@@ -1,0 +1,58 @@
+"""Starting real ArduPilot Rover SITL for ``asv-run --ardupilot``: the binary, a free instance, the parameters.
+
+The firmware is a test peer, never shipped: the user builds it (``./waf configure --board sitl && ./waf rover``)
+and names it with ``--ardupilot PATH`` or ``$ARDUPILOT_SITL``. ``mission/ardupilot/asv-boat.parm`` holds the
+parameters a boat needs (docs/real-boat.md says why each); the run adds the servo functions of its
+``[actuator]``.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+from pathlib import Path
+
+from mission.schema import Mission
+from mission.wire import ARDUPILOT_JSON_PORT
+
+ARDUPILOT_PARAMS = Path(__file__).resolve().parent.parent / "mission" / "ardupilot" / "asv-boat.parm"
+
+
+def ardupilot_binary(given: str) -> str:
+    """The ardurover binary: --ardupilot PATH, else $ARDUPILOT_SITL; ValueError naming what is wrong."""
+    path = given or os.environ.get("ARDUPILOT_SITL", "")
+    if not path:
+        raise ValueError("--ardupilot: give the ardurover binary's path, or name it in $ARDUPILOT_SITL "
+                         "(built with ./waf configure --board sitl && ./waf rover: build/sitl/bin/ardurover)")
+    if not Path(path).is_file():
+        raise ValueError(f"--ardupilot: no such file: {path!r}")
+    if not os.access(path, os.X_OK):
+        raise ValueError(f"--ardupilot: {path!r} is not executable (chmod +x?)")
+    return str(Path(path).resolve())
+
+
+def free_ardupilot_instance(max_instance: int = 100) -> int:
+    """An ardurover -I instance whose ports are free here: UDP 9002 + 10 N (JSON physics), TCP 5762/5763 + 10 N
+    (its SERIAL1/2)."""
+    for n in range(max_instance):
+        try:
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as u:
+                u.bind(("127.0.0.1", ARDUPILOT_JSON_PORT + 10 * n))
+            for port in (5760, 5762, 5763):
+                with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as t:
+                    t.bind(("0.0.0.0", port + 10 * n))
+        except OSError:
+            continue
+        return n
+    raise ValueError(f"--ardupilot: no free ArduPilot SITL instance (ports 9002/5760 + 10 N, N < {max_instance})")
+
+
+def ardupilot_params(mission: Mission) -> str:
+    """The run's own ArduPilot parameters on top of asv-boat.parm: the servo functions of the mission's
+    [actuator] (skid-steer: SERVO1 and SERVO3 are the left and right thrusters)."""
+    lines = [f"# {mission.name}: written by asv-run for this run"]
+    if mission.actuator.kind == "skid-steer":
+        lines += ["SERVO1_FUNCTION 73    # throttle left", "SERVO3_FUNCTION 74    # throttle right"]
+    else:
+        lines += ["SERVO1_FUNCTION 26    # ground steering", "SERVO3_FUNCTION 70    # throttle"]
+    return "\n".join(lines) + "\n"
