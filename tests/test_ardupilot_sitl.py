@@ -84,3 +84,64 @@ def _read(path: Path) -> str:
         return path.read_text()
     except OSError:
         return ""
+
+
+def test_a_dead_autopilot_leaves_real_ardupilot_to_its_failsafe_and_mavproxy_sees_it(spawn, tmp_path: Path) -> None:
+    """The three processes by hand (asv-run would stop ArduPilot with the autopilot): the physics, ArduPilot with
+    the project's parameters, the autopilot; MAVProxy on ArduPilot's second port as the operator's station, which
+    forwards to a listener here. SIGKILL the autopilot: the override lapses (RC_OVERRIDE_TIME 3 s) and ArduPilot
+    itself fails safe to HOLD."""
+    from mission.load import load
+    from tools.ardupilot_sitl import ARDUPILOT_PARAMS, ardupilot_params, free_ardupilot_instance
+
+    mission = load(BLUEBOAT)
+    instance = free_ardupilot_instance()
+    ap_port, mp_port, fwd_port = free_udp_port(), free_udp_port(), free_udp_port()
+    (tmp_path / "run.parm").write_text(ardupilot_params(mission))
+    spawn("sitl.cli", str(BLUEBOAT), "--personality", "ardupilot-json", "--json-port", str(9002 + 10 * instance),
+          "--rerun", "off", name="physics")
+    ap = spawn("autopilot.cli", str(BLUEBOAT), "--vehicle", "ardupilot-rover", "--origin", "mission", "--link",
+               f"udpin:127.0.0.1:{ap_port}", "--connect-timeout", "120", "--rerun", "off", name="autopilot")
+    fwd = Station(fwd_port, sysid=250)
+    mp_log = (tmp_path / "mavproxy.log").open("w")
+    mavproxy = subprocess.Popen(
+        # --source-system 250: MAVProxy's default 255 is SYSID_MYGCS, and its heartbeat would keep ArduPilot's
+        # GCS failsafe from ever firing when the autopilot dies (measured: 30 s in MANUAL, armed, after the kill)
+        [sys.executable, "-m", "MAVProxy.mavproxy", f"--master=udpin:127.0.0.1:{mp_port}", "--source-system", "250",
+         f"--out=udpout:127.0.0.1:{fwd_port}", "--non-interactive", "--daemon", "--default-modules=",
+         f"--state-basedir={tmp_path}"], cwd=tmp_path, stdout=mp_log, stderr=subprocess.STDOUT)
+    o = mission.origin
+    ardu_dir = tmp_path / "ardupilot"
+    ardu_dir.mkdir()
+    ardu_log = (tmp_path / "ardupilot.log").open("w")
+    ardu = subprocess.Popen(
+        [str(ARDUROVER), "-S", "-w", "--model", "JSON:127.0.0.1", "--speedup", "1", "-I", str(instance), "--home",
+         f"{o.lat},{o.lon},{o.alt},{mission.start.psi * 57.29578:.1f}",
+         "--defaults", f"{ARDUPILOT_PARAMS},{tmp_path / 'run.parm'}",
+         "--serial0", f"udpclient:127.0.0.1:{ap_port}", "--serial1", f"udpclient:127.0.0.1:{mp_port}"],
+        cwd=ardu_dir, stdout=ardu_log, stderr=subprocess.STDOUT)
+    try:
+        fwd.wait_heartbeat(0, True, 150.0)  # MANUAL and armed, seen through MAVProxy
+        time.sleep(2.0)  # steering
+        ap.send_signal(signal.SIGKILL)  # no hand-back at all
+        killed = time.monotonic()
+        held = fwd.wait_heartbeat(HOLD, True, 30.0)  # ArduPilot's own GCS failsafe
+        said = [text for t, text in fwd.texts if t > killed]
+    finally:
+        fwd.close()
+        for p in (ardu, mavproxy):
+            if p.poll() is None:
+                p.terminate()
+                try:
+                    p.wait(10)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+        ardu_log.close()
+        mp_log.close()
+    # RC_OVERRIDE_TIME 3 s, then the failsafe: a few seconds after the kill, with room for a busy machine
+    assert 2.0 < held - killed < 20.0, (held - killed, fwd.texts[-5:])
+    # measured: ArduPilot says "Radio Failsafe" (SITL has no transmitter: once the override lapses there is no RC
+    # input at all), and HOLD follows; on a boat with a transmitter the GCS failsafe is the one that acts
+    assert any("Failsafe" in text for text in said), said
+    assert "Detected vehicle 1:1" in (tmp_path / "mavproxy.log").read_text()
