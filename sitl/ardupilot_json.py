@@ -26,8 +26,12 @@ libraries/SITL/examples/JSON/readme.md):
   (roll, pitch, yaw) and ``velocity`` [m/s] NED.
 
 The boat waits moored at ``[start]`` (x, y, psi), at rest, until the first
-frame whose servos make a force: ArduPilot boots, calibrates and aligns
-its EKF for 20-40 s, and a boat at the dock does not drift off meanwhile.
+frame whose servos make a force after they have once been neutral:
+ArduPilot boots, calibrates and aligns its EKF for 20-40 s, and a boat at
+the dock does not drift off meanwhile. (Measured with ArduRover 4.6.2: at
+1.86 s of boot, before its parameters apply, it outputs 1000 us on every
+servo for a few frames, then the trims; taken as a force, that cast the
+boat off 20 s before the run.)
 It then starts from rest, not at ``[start]``'s speed: a real boat starts
 from rest, and an EKF takes a jump in velocity for a GPS glitch.
 
@@ -139,7 +143,8 @@ class JsonPhysics:
         s0 = self.mission.start
         self.sim = VesselSim(self.mission.vessel, Environment(self.mission.disturbance, self.mission.vessel),
                              VesselState(s0.x, s0.y, s0.psi, 0.0, 0.0, 0.0), self.mission.run.max_substep_s)
-        self.moored = True  # until the first force
+        self.moored = True  # until the first force after a neutral output
+        self.seen_neutral = False
         self.t = 0.0
         self.last_count: int | None = None
         self.last_reply = state_json(0.0, self.sim.state, 0.0, 0.0)
@@ -170,9 +175,15 @@ class JsonPhysics:
         s0 = self.sim.state
         tau_u, tau_r = servo_forces(self.mission.actuator, frame.pwm)
         self.tau = (tau_u, tau_r)
-        if self.moored and (tau_u or tau_r):
+        if self.moored and not (tau_u or tau_r) and any(frame.pwm):
+            self.seen_neutral = True
+        if self.moored and self.seen_neutral and (tau_u or tau_r):
             self.moored = False
-            self.log(f"asv-sitl: first force from ArduPilot at t={self.t:.2f} s: the boat casts off")
+            self.log(f"asv-sitl: first force from ArduPilot at t={self.t:.2f} s (SERVO1 {frame.pwm[0]} us, SERVO3 "
+                     f"{frame.pwm[2]} us): the boat casts off")
+        if self.moored:
+            tau_u = tau_r = 0.0  # a moored boat is not driven, whatever the boot outputs
+            self.tau = (0.0, 0.0)
         if self.t + 1e-12 >= self.next_record:
             self._record(s0, tau_u, tau_r)
         if self.moored:

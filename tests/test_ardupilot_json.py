@@ -79,3 +79,18 @@ def test_bad_datagrams_are_counted_and_said_once_per_kind() -> None:
         assert ph.handle(b"not a servo packet at all, longer than eight") is None
     assert ph.handle(_packet(1, [1500])[:20]) is None
     assert ph.bad == {"magic": 5, "size": 1} and len(said) == 2 and ph.frames == 0
+
+
+def test_the_boot_outputs_do_not_cast_the_boat_off() -> None:
+    """ArduRover 4.6.2 outputs 1000 us on its servos for a few frames at boot, before its trims apply (measured):
+    the boat stays moored until a force follows a neutral output."""
+    ph = JsonPhysics(load("blueboat"), log=lambda _s: None)
+    start = ph.sim.state
+    for k in range(1, 50):
+        ph.handle(_packet(k, [1000, 0, 1000]))  # boot transient: full reverse on both thrusters
+    assert ph.moored and ph.sim.state == start and ph.tau == (0.0, 0.0)
+    for k in range(50, 100):
+        ph.handle(_packet(k, [1500, 0, 1500]))  # the trims: neutral
+    assert ph.moored
+    ph.handle(_packet(100, [1700, 0, 1700]))  # the autopilot's first command
+    assert not ph.moored
