@@ -9,9 +9,12 @@
   of counting as malformed), and mavutil's receive
   path (which switches protocol versions by writing os.environ,
   docs/design.md §5) is never used;
-- each UDP datagram is parsed on its own: a truncated packet is dropped and
-  cannot corrupt the next datagram; on a stream (serial, TCP), where reads
-  cut packets anywhere, the parser carries a partial packet to the next read;
+- a UDP datagram that starts a packet is parsed on its own (a truncated
+  packet before it is dropped and cannot corrupt it); one that does not
+  start a packet continues the last one's tail, as a sender whose port is
+  a byte stream may cut a packet across datagrams; on a stream (serial,
+  TCP), where reads cut packets anywhere, the parser always carries a
+  partial packet to the next read;
 - malformed input is counted (``rejected``), never raised;
 - every packet both ways goes to a .tlog when one is given (mavutil's own
   logfile misses UDP reception).
@@ -173,17 +176,27 @@ class Endpoint:
                 break
             if not data:
                 break
-            if self.datagrams and data[0] not in MAGIC:
-                self.not_mavlink += 1  # text, or another protocol: not a corrupted packet
-                continue
+            if self.datagrams:
+                # A datagram that starts a packet drops any tail left by the last one (a truncated packet must
+                # not corrupt the next); one that does not start a packet continues that tail, if there is one
+                # (a sender whose serial port is a byte stream, as ArduPilot SITL's UDP port, may cut a packet
+                # across two datagrams), and is otherwise not MAVLink at all. A stream (serial, TCP) is cut
+                # anywhere, so there the parser always keeps the partial packet for the next read.
+                partial = len(mav.buf) - mav.buf_index > 0
+                if data[0] in MAGIC:
+                    if partial:
+                        self.rejected += 1  # the tail before was a truncated packet
+                        mav.buf = bytearray()
+                        mav.buf_index = 0
+                        mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
+                elif not partial:
+                    self.not_mavlink += 1  # text, or another protocol: not a corrupted packet
+                    continue
             try:
                 msgs = mav.parse_buffer(data) or []
             except (mavlink2.MAVError, ValueError, TypeError, IndexError):
                 msgs = []
                 self.rejected += 1
-            if self.datagrams:
-                # UDP carries whole packets: a truncated tail must not join the next datagram. A stream
-                # (serial, TCP) is cut anywhere, so there the parser keeps the partial packet for the next read
                 mav.buf = bytearray()
                 mav.buf_index = 0
                 mav.expected_length = mavlink2.HEADER_LEN_V1 + 2

@@ -55,3 +55,27 @@ def test_text_datagrams_are_not_counted_as_corrupted_and_ardupilot_messages_deco
     finally:
         tx.close()
         rx.close()
+
+
+def test_a_packet_cut_across_two_datagrams_is_kept_and_a_truncated_one_dropped() -> None:
+    """ArduPilot SITL's UDP port is a byte stream: a packet may be cut across two datagrams. A continuation is
+    joined; a datagram that starts a new packet drops a truncated tail instead of gluing it on."""
+    port = free_udp_port()
+    rx = Endpoint(f"udpin:127.0.0.1:{port}", 255, 190)
+    tx = Endpoint(f"udpout:127.0.0.1:{port}", 1, 1)
+    try:
+        packet = bytes(tx.mav.heartbeat_encode(11, 3, 129, 0, 4).pack(tx.mav))
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.sendto(packet[:9], ("127.0.0.1", port))
+            got = _collect(rx, 0.1)
+            s.sendto(packet[9:], ("127.0.0.1", port))  # the rest: joined
+            got += _collect(rx, 0.1)
+            s.sendto(packet[:9], ("127.0.0.1", port))  # truncated, then a whole packet: the tail is dropped
+            got += _collect(rx, 0.1)
+            s.sendto(packet, ("127.0.0.1", port))
+            got += _collect(rx, 0.2)
+        assert [m.get_type() for m in got] == ["HEARTBEAT", "HEARTBEAT"], got
+        assert rx.rejected == 1 and rx.not_mavlink == 0
+    finally:
+        tx.close()
+        rx.close()
