@@ -109,6 +109,13 @@ class DefendedMAVLink(mavlink2.MAVLink):
         return True
 
 
+def reset_parser(mav: mavlink2.MAVLink) -> None:
+    """Drop whatever partial packet the parser holds: the next byte starts a packet."""
+    mav.buf = bytearray()
+    mav.buf_index = 0
+    mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
+
+
 class Endpoint:
     """One MAVLink 2 connection with per-datagram parsing and optional tlog."""
 
@@ -186,9 +193,7 @@ class Endpoint:
                 if data[0] in MAGIC:
                     if partial:
                         self.rejected += 1  # the tail before was a truncated packet
-                        mav.buf = bytearray()
-                        mav.buf_index = 0
-                        mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
+                        reset_parser(mav)
                 elif not partial:
                     self.not_mavlink += 1  # text, or another protocol: not a corrupted packet
                     continue
@@ -197,9 +202,7 @@ class Endpoint:
             except (mavlink2.MAVError, ValueError, TypeError, IndexError):
                 msgs = []
                 self.rejected += 1
-                mav.buf = bytearray()
-                mav.buf_index = 0
-                mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
+                reset_parser(mav)
             for msg in msgs:
                 if msg.get_type() == "BAD_DATA":
                     if "signature" in str(getattr(msg, "reason", "")):
@@ -292,9 +295,7 @@ def read_tlog(path: str) -> list[tuple[float, dict]]:
             msgs = mav.parse_buffer(packet) or []
         except (mavlink2.MAVError, ValueError, TypeError, IndexError):
             msgs = []
-        mav.buf = bytearray()
-        mav.buf_index = 0
-        mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
+        reset_parser(mav)
         for m in msgs:
             if m.get_type() != "BAD_DATA":
                 rec = m.to_dict()

@@ -107,6 +107,14 @@ class Station:
         self.ep.close()
 
 
+def read_or_empty(path: Path) -> str:
+    """A file a process is still writing, or "" before it exists."""
+    try:
+        return path.read_text()
+    except OSError:
+        return ""
+
+
 def log_of(p: subprocess.Popen) -> str:
     return p.log_path.read_text()  # type: ignore[attr-defined]
 

@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import ROOT, Station
+from conftest import ROOT, Station, read_or_empty
 from pymavlink.dialects.v20 import common as mavlink2
 
 from tools.run import free_udp_port
@@ -64,7 +64,7 @@ def test_an_operators_hold_stops_the_autopilot_under_real_ardupilot(tmp_path: Pa
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT, start_new_session=True)
     try:
         deadline = time.monotonic() + 150
-        while time.monotonic() < deadline and "asv-autopilot: armed" not in _read(out / "autopilot.log"):
+        while time.monotonic() < deadline and "asv-autopilot: armed" not in read_or_empty(out / "autopilot.log"):
             assert run.poll() is None, run.communicate()
             time.sleep(0.2)
         time.sleep(2.0)  # steering
@@ -76,14 +76,7 @@ def test_an_operators_hold_stops_the_autopilot_under_real_ardupilot(tmp_path: Pa
             run.wait(30)
         op.close()
     assert run.returncode == 7, err
-    assert "operator took over: the boat is now in HOLD" in _read(out / "autopilot.log")
-
-
-def _read(path: Path) -> str:
-    try:
-        return path.read_text()
-    except OSError:
-        return ""
+    assert "operator took over: the boat is now in HOLD" in read_or_empty(out / "autopilot.log")
 
 
 def test_a_dead_autopilot_leaves_real_ardupilot_to_its_failsafe_and_mavproxy_sees_it(spawn, tmp_path: Path) -> None:

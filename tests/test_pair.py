@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import NEAR, PAPER, Station, log_of
+from conftest import NEAR, PAPER, Station, log_of, read_or_empty
 
 from mission.link import Endpoint
 from mission.load import load
@@ -328,7 +328,7 @@ def test_ctrl_c_hands_back_before_the_vehicle_stops_and_prints_what_ran(tmp_path
                            text=True, start_new_session=True)
     try:
         deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and "asv-autopilot: armed" not in _read(out / "autopilot.log"):
+        while time.monotonic() < deadline and "asv-autopilot: armed" not in read_or_empty(out / "autopilot.log"):
             time.sleep(0.1)
         time.sleep(1.0)
         os.killpg(run.pid, signal.SIGINT)
@@ -338,17 +338,10 @@ def test_ctrl_c_hands_back_before_the_vehicle_stops_and_prints_what_ran(tmp_path
             run.kill()
             run.wait()
     assert run.returncode == 130, stderr
-    ap_log = _read(out / "autopilot.log")
+    ap_log = read_or_empty(out / "autopilot.log")
     assert "interrupted: handing back" in ap_log and "asv-autopilot: disarmed" in ap_log, ap_log
     assert "could not hand back" not in ap_log
     assert "ended by: interrupted" in stdout and "rms_ye" in stdout, stdout  # the partial metrics
-
-
-def _read(path: Path) -> str:
-    try:
-        return path.read_text()
-    except OSError:
-        return ""
 
 
 def test_run_folders_started_in_one_second_are_distinct(tmp_path: Path) -> None:

@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import PAPER, ROOT, log_of
+from conftest import PAPER, ROOT, log_of, read_or_empty
 
 from mission.geodesy import ned_to_geodetic
 from mission.link import Endpoint
@@ -35,7 +35,7 @@ def test_mavproxy_sees_the_vehicle_and_its_position(spawn, tmp_path: Path) -> No
     try:
         positions = []
         deadline = time.monotonic() + 15
-        while time.monotonic() < deadline and (len(positions) < 5 or "parameters" not in _read(tmp_path)):
+        while time.monotonic() < deadline and (len(positions) < 5 or "parameters" not in read_or_empty(tmp_path / "mavproxy.log")):
             listener.wait(0.1)
             positions += [m for m in listener.receive()
                           if m.get_type() == "GLOBAL_POSITION_INT" and m.get_srcSystem() == 1]
@@ -59,13 +59,6 @@ def test_mavproxy_sees_the_vehicle_and_its_position(spawn, tmp_path: Path) -> No
     assert positions[0].lat == pytest.approx(lat * 1e7, abs=2000)  # within ~0.2 m: the boat drifts a little
     assert positions[0].lon == pytest.approx(lon * 1e7, abs=2000)
     assert sitl.poll() is None, log_of(sitl)
-
-
-def _read(tmp_path: Path) -> str:
-    try:
-        return (tmp_path / "mavproxy.log").read_text()
-    except OSError:
-        return ""
 
 
 def test_mavsdk_reads_position_and_attitude(spawn) -> None:
