@@ -77,6 +77,17 @@ def positive_float(text: str) -> float:
     return value
 
 
+def sysid(text: str) -> int:
+    """A MAVLink system id, 1..255."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if not 1 <= value <= 255:
+        raise argparse.ArgumentTypeError(f"a MAVLink system id is in 1..255, got {text!r}")
+    return value
+
+
 def add_mode_flags(p: argparse.ArgumentParser) -> None:
     """--lockstep | --realtime, and --speedup X (real time only)."""
     g = p.add_mutually_exclusive_group()

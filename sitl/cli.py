@@ -18,11 +18,12 @@ from mission.flags import (
     positive_float,
     resolve_mode,
     signing_key_from_args,
+    sysid,
 )
 from mission.link import LinkError
 from mission.load import load_for_cli
 from mission.schema import Mission
-from mission.wire import ARDUPILOT_JSON_PORT, ROVER_LOOP_HZ, TlogWriter
+from mission.wire import ARDUPILOT_JSON_PORT, AUTOPILOT_SYSID, ROVER_LOOP_HZ, TlogWriter
 from sitl.link import VehicleLink
 from sitl.rover import PARAM_DEFAULTS, RoverVehicle, parse_param
 from sitl.runner import TruthWriter, Vehicle, VehicleConfig
@@ -70,6 +71,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, metavar="N", help="seed of the gust model (default: [disturbance.gust] seed)")
     p.add_argument("--command-timeout", type=positive_float, default=0.5, metavar="S",
                    help="zero thrust when the last command is older than S wall seconds (default 0.5)")
+    p.add_argument("--autopilot-sysid", type=sysid, default=AUTOPILOT_SYSID, metavar="N",
+                   help="the system that may arm and drive the boat, on --link only (default 255, asv-autopilot's "
+                        "--sysid); anyone may disarm it, and ground stations on --gcs watch")
     p.add_argument("--duration", type=positive_float, metavar="S", help="stop at this vehicle time [s]")
     p.add_argument("--exit-on-disarm", action="store_true", help="exit when disarmed after having been armed")
     p.add_argument("--truth", type=Path, metavar="PATH",
@@ -118,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     cfg = VehicleConfig(
         rate_hz=rate, lockstep=args.lockstep, speedup=args.speedup, command_timeout_s=args.command_timeout,
-        exit_on_disarm=args.exit_on_disarm, duration_s=args.duration,
+        exit_on_disarm=args.exit_on_disarm, duration_s=args.duration, autopilot_sysid=args.autopilot_sysid,
     )
     tlog = truth = None
     links: list[VehicleLink] = []
@@ -159,6 +163,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         steps = vehicle.run()
         print(f"asv-sitl: stopped after {steps} steps at t={vehicle.k * vehicle.dt:.3f} s; "
+              f"{vehicle.refused_text()}; "
               + "; ".join(f"{name}: {link.dropped_text()}" for name, link in zip(("autopilot link", "gcs link"),
                                                                                   links, strict=False)), flush=True)
     except FloatingPointError as exc:

@@ -77,6 +77,8 @@ class ControlsIn(NamedTuple):
     yaw: float
     armed: bool
     lockstep: bool
+    source_system: int
+    source_component: int
 
 
 class CommandIn(NamedTuple):
@@ -156,10 +158,12 @@ class VehicleLink(Endpoint):
     """One MAVLink connection of the vehicle (sysid 1, component 1 by default)."""
 
     def __init__(
-        self, url: str, tlog: TlogWriter | None = None, sysid: int = VEHICLE_SYSID, compid: int = VEHICLE_COMPID
+        self, url: str, tlog: TlogWriter | None = None, sysid: int = VEHICLE_SYSID, compid: int = VEHICLE_COMPID,
+        name: str = "autopilot link",
     ) -> None:
         super().__init__(url, sysid, compid, tlog)
         self.sysid = sysid
+        self.name = name  # in the vehicle's words: "autopilot link", "gcs link"
         self._nav: tuple[int, int, int, float, float] | None = None  # the last NAV_CONTROLLER_OUTPUT heard
         self._text_id = 0  # the id of the last chunked STATUSTEXT
 
@@ -174,6 +178,7 @@ class VehicleLink(Endpoint):
             return ControlsIn(
                 int(msg.time_usec), surge, yaw,
                 bool(msg.mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED), bool(msg.flags & FLAG_LOCKSTEP),
+                msg.get_srcSystem(), msg.get_srcComponent(),
             )
         if mtype == "COMMAND_LONG":
             if msg.target_system not in (0, self.sysid):

@@ -220,6 +220,11 @@ class RoverVehicle(Vehicle):
 
     reports_prearm = True
 
+    def _may_arm(self, link: VehicleLink, c: CommandIn) -> bool:
+        """ArduPilot arms on a command from any ground station (RC overrides count only from SYSID_MYGCS)."""
+        self.commander = (c.source_system, c.source_component)
+        return True
+
     def _settable(self, name: str) -> bool:
         return name in PARAM_DEFAULTS
 

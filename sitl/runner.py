@@ -40,7 +40,7 @@ from mission.flags import ViewSink
 from mission.geodesy import ned_to_geodetic
 from mission.record import Record
 from mission.schema import Mission
-from mission.wire import denormalize, to_usec
+from mission.wire import AUTOPILOT_SYSID, denormalize, to_usec
 from sitl.environment import Environment
 from sitl.link import (
     MAV_CMD_COMPONENT_ARM_DISARM,
@@ -78,6 +78,7 @@ class VehicleConfig:
     resend_s: float = 0.05
     exit_on_disarm: bool = False
     duration_s: float | None = None  # stop at this vehicle time; None: run until stopped
+    autopilot_sysid: int = AUTOPILOT_SYSID  # the only system that may arm and drive (on the autopilot link)
 
 
 def TruthWriter(path: str | Path) -> Record:
@@ -113,6 +114,11 @@ class Vehicle:
         self.links = [autopilot] + ([gcs] if gcs is not None else [])
         self.autopilot = autopilot
         self.gcs = gcs
+        autopilot.name = "autopilot link"
+        if gcs is not None:
+            gcs.name = "gcs link"
+        self.commander: tuple[int, int] | None = None  # (sysid, compid) that armed the boat: it alone drives
+        self.refused: dict[tuple[str, str, int, int], int] = {}  # (what, link, sysid, compid) -> count
         self.truth = truth
         self.log = log
         self.clock = clock
@@ -218,6 +224,11 @@ class Vehicle:
     def _handle(self, link: VehicleLink, rec: object, now: float) -> bool:
         """Handle one inbound record; True if it answers the current state (lockstep)."""
         if isinstance(rec, ControlsIn):
+            who = (rec.source_system, rec.source_component)
+            if link is not self.autopilot or rec.source_system != self.cfg.autopilot_sysid or (
+                    self.commander is not None and who != self.commander):
+                self._refuse("actuator commands", link, who)
+                return False
             self.last_cmd_wall = now
             self.cmd = (rec.surge, rec.yaw)
             self.cmd_armed = rec.armed
@@ -257,15 +268,48 @@ class Vehicle:
                 self._event(f"{rec.name} is read-only: the mission file sets it", "WARNING")
         link.send_param(rec.name, table[rec.name], len(names), names.index(rec.name))
 
+    def _refuse(self, what: str, link: VehicleLink, who: tuple[int, int]) -> None:
+        """Count a refused input; say it once per (what, link, sender) in the event log."""
+        key = (what, link.name, *who)
+        n = self.refused.get(key, 0)
+        self.refused[key] = n + 1
+        if n == 0:
+            armer = f"{self.commander[0]}:{self.commander[1]}" if self.commander else f"{self.cfg.autopilot_sysid}:*"
+            self._event(f"{what} from {who[0]}:{who[1]} on the {link.name} refused: only the autopilot "
+                        f"({armer} on the autopilot link) drives this boat", "WARNING")
+
+    def refused_text(self) -> str:
+        """The refusals, in words, for the exit line."""
+        if not self.refused:
+            return "no input refused"
+        return ", ".join(f"{n} {what} from {sysid}:{compid} on the {name} refused"
+                         for (what, name, sysid, compid), n in self.refused.items())
+
+    def _may_arm(self, link: VehicleLink, c: CommandIn) -> bool:
+        """The trust model (README, "Whom the vehicle obeys"): only the autopilot's system, on the autopilot
+        link, arms; once armed, only the (sysid, compid) that armed it. Anyone may disarm."""
+        who = (c.source_system, c.source_component)
+        if link is not self.autopilot or c.source_system != self.cfg.autopilot_sysid or (
+                self.armed and self.commander is not None and who != self.commander):
+            self._refuse("arming", link, who)
+            return False
+        self.commander = who
+        return True
+
     def _command(self, link: VehicleLink, c: CommandIn, now: float) -> None:
         if c.command == MAV_CMD_COMPONENT_ARM_DISARM:
             arm = c.params[0] >= 0.5
+            if arm and not self._may_arm(link, c):
+                link.send_ack(c.command, MAV_RESULT_DENIED, c.source_system, c.source_component)
+                return
             if arm != self.armed:
                 self.armed = arm
                 self.was_armed |= arm
                 if arm:
                     self.last_cmd_wall = now  # the command timeout counts from arming
-                self._event("armed" if arm else "disarmed")
+                by = "" if (c.source_system, c.source_component) == self.commander else \
+                    f" by {c.source_system}:{c.source_component} on the {link.name}"
+                self._event(("armed" if arm else "disarmed") + by)
             link.send_ack(c.command, MAV_RESULT_ACCEPTED, c.source_system, c.source_component)
             self._send_heartbeat(link)
         elif c.command == MAV_CMD_SET_MESSAGE_INTERVAL:

@@ -54,6 +54,7 @@ class Station:
         self.heartbeats: list[tuple[float, int, bool]] = []  # (time, custom_mode, armed)
         self.texts: list[tuple[float, str]] = []
         self.acks: list[tuple[int, int]] = []
+        self._chunks: dict[int, list[str]] = {}
         self.lock = threading.Lock()
         self._stop = threading.Event()
         self._t = threading.Thread(target=self._run, daemon=True)
@@ -70,8 +71,15 @@ class Station:
                 if t == "HEARTBEAT" and m.type == mavlink2.MAV_TYPE_SURFACE_BOAT:
                     self.heartbeats.append((now, int(m.custom_mode),
                                             bool(m.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)))
-                elif t == "STATUSTEXT":
-                    self.texts.append((now, m.text))
+                elif t == "STATUSTEXT":  # a long text comes in chunks of 50 with one id (MAVLink 2)
+                    text_id = int(getattr(m, "id", 0))
+                    if text_id == 0:
+                        self.texts.append((now, m.text))
+                        continue
+                    parts = self._chunks.setdefault(text_id, [])
+                    parts.append(m.text)
+                    if len(m.text) < 50:
+                        self.texts.append((now, "".join(self._chunks.pop(text_id))))
                 elif t == "COMMAND_ACK":
                     self.acks.append((int(m.command), int(m.result)))
 

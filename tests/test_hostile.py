@@ -1,0 +1,108 @@
+"""Hostile and faulty links (the attacks themselves, as real processes on 127.0.0.1): whom the vehicle
+obeys, whom the autopilot believes, replays, floods."""
+
+from __future__ import annotations
+
+import csv
+import signal
+import time
+from pathlib import Path
+
+import pytest
+from conftest import PAPER, Station, log_of
+
+from mission.link import Endpoint
+from tools.run import free_udp_port
+
+pytestmark = pytest.mark.slow
+
+ARM = 400
+
+
+class Peer:
+    """A MAVLink peer listening where asv-sitl sends (udpin), as the autopilot does."""
+
+    def __init__(self, port: int, sysid: int = 255, compid: int = 191) -> None:
+        self.ep = Endpoint(f"udpin:127.0.0.1:{port}", sysid, compid)
+        self.got: list = []
+
+    def collect(self, seconds: float) -> list:
+        out, deadline = [], time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.ep.wait(0.02)
+            out += self.ep.receive()
+        self.got += out
+        return out
+
+    def wait_for_vehicle(self, timeout: float = 20.0) -> tuple[str, int]:
+        """The vehicle's address (host, port), from its first heartbeat."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if any(m.get_type() == "HEARTBEAT" for m in self.collect(0.1)):
+                return next(iter(self.ep.conn.clients))
+        raise AssertionError(f"no vehicle heartbeat within {timeout} s")
+
+    def command(self, cmd: int, *params: float) -> None:
+        p = list(params) + [0.0] * (7 - len(params))
+        self.ep.send(self.ep.mav.command_long_encode(1, 1, cmd, 0, *p))
+
+    def controls(self, surge: float, yaw: float, time_usec: int = 0) -> None:
+        self.ep.send(self.ep.mav.hil_actuator_controls_encode(time_usec, [surge, yaw] + [0.0] * 14, 128, 0))
+
+    def acks(self, cmd: int) -> list[int]:
+        return [m.result for m in self.got if m.get_type() == "COMMAND_ACK" and m.command == cmd]
+
+
+def _truth(path: Path) -> list[dict[str, float]]:
+    with path.open() as fh:
+        return [{k: float(v) for k, v in r.items()} for r in csv.DictReader(fh)]
+
+
+def test_sitl_obeys_only_the_autopilot_on_its_own_link(spawn, tmp_path: Path) -> None:
+    """A stranger (sysid 42) on the autopilot link, and the autopilot's own sysid:compid on the GCS link (as a
+    replay would be), can neither arm the boat nor drive it; the autopilot then can; a stranger may disarm."""
+    port, gcs_port = free_udp_port(), free_udp_port()
+    ap = Peer(port)
+    replayer = Endpoint(f"udpout:127.0.0.1:{free_udp_port()}", 255, 191)  # the autopilot's own ids
+    gcs = Station(gcs_port, sysid=250)
+    sitl = spawn("sitl.cli", str(PAPER), "--rerun", "off", "--realtime", "--link", f"udpout:127.0.0.1:{port}",
+                 "--gcs", f"udpout:127.0.0.1:{gcs_port}", "--truth", str(tmp_path / "truth.csv"), name="sitl")
+    try:
+        stranger = Peer(free_udp_port(), sysid=42, compid=1)
+        vehicle = ap.wait_for_vehicle()
+        gcs.wait_text("vehicle up", 10.0)
+        stranger.ep.conn.clients.add(vehicle)  # it sends where the autopilot's replies go
+        replayer.conn.destination_addr = next(iter(gcs.ep.conn.clients))  # the vehicle's GCS link
+        stranger.command(ARM, 1.0)
+        replayer.send(replayer.mav.command_long_encode(1, 1, ARM, 0, 1.0, 0, 0, 0, 0, 0, 0))
+        for _ in range(60):  # 1.2 s of driving attempts from both
+            stranger.controls(-1.0, 0.75)
+            replayer.send(replayer.mav.hil_actuator_controls_encode(0, [1.0, -1.0] + [0.0] * 14, 128, 0))
+            time.sleep(0.02)
+        ap.collect(0.3)
+        assert ap.acks(ARM) == [2]  # MAV_RESULT_DENIED, sent where the vehicle's link sends
+        gcs.wait_text("arming from 42:1 on the autopilot link refused", 3.0)
+        gcs.wait_text("arming from 255:191 on the gcs link refused", 3.0)
+        gcs.wait_text("actuator commands from 255:191 on the gcs link refused", 3.0)
+        # the autopilot arms and drives; the stranger goes on trying
+        ap.command(ARM, 1.0)
+        for _ in range(50):
+            ap.controls(0.5, 0.0)
+            stranger.controls(-1.0, 0.75)
+            time.sleep(0.02)
+        ap.collect(0.1)
+        assert ap.acks(ARM) == [2, 0]
+        stranger.command(ARM, 0.0)  # a disarm is anyone's to give: it is the safe state
+        gcs.wait_text("disarmed by 42:1 on the autopilot link", 3.0)
+    finally:
+        sitl.send_signal(signal.SIGTERM)
+        assert sitl.wait(5) == 0, log_of(sitl)
+        for ep in (ap.ep, stranger.ep, replayer):
+            ep.close()
+        gcs.close()
+    rows = _truth(tmp_path / "truth.csv")
+    applied = {(r["tau_u"], r["tau_r"]) for r in rows if r["commanded"] == 1.0}
+    assert applied == {(100.0, 0.0)}, applied  # only the autopilot's 0.5 of 200 N, never a stranger's
+    log = log_of(sitl)
+    assert "actuator commands from 42:1 on the autopilot link refused" in log
+    assert "arming from 42:1 on the autopilot link refused" in log.split("stopped after")[1]  # counted at exit
