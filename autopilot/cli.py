@@ -199,7 +199,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         code = loop.run()
         line.close()
-        print(f"asv-autopilot: {loop.ticks} ticks, {link.dropped_text()}", flush=True)
+        print(f"asv-autopilot: {loop.ticks} ticks, {loop.implausible} implausible states ignored, "
+              f"{loop.resent} resent states answered again, {link.dropped_text()}", flush=True)
     finally:
         line.close()
         link.close()
@@ -213,7 +214,8 @@ def main(argv: list[str] | None = None) -> int:
                 c.close()
     if args.stats_json is not None:
         stats = {"exit_code": code, "ended_by": loop.ended_by, "ticks": loop.ticks, "lockstep": cfg.lockstep,
-                 "vehicle": profile.name, "rejected": link.rejected, **loop.loop_stats()}
+                 "vehicle": profile.name, "rejected": link.rejected, "implausible_states": loop.implausible,
+                 "resent_states": loop.resent, "foreign": sum(link.foreign.values()), **loop.loop_stats()}
         try:
             args.stats_json.write_text(json.dumps(stats, indent=2, allow_nan=False) + "\n")
         except OSError as exc:

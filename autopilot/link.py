@@ -53,6 +53,8 @@ MSG_ID = {
     "ODOMETRY": mavlink2.MAVLINK_MSG_ID_ODOMETRY,
 }
 _ZEROS14 = [0.0] * 14
+BELIEVED = ("ODOMETRY", "LOCAL_POSITION_NED", "ATTITUDE", "GLOBAL_POSITION_INT", "GPS_GLOBAL_ORIGIN",
+            "HOME_POSITION", "COMMAND_ACK", "SYS_STATUS", "STATUSTEXT")  # taken from the vehicle only
 STATUSTEXT_CHUNK, MAX_CHUNKS = 50, 8  # STATUSTEXT.text holds 50 characters; a text of more comes in chunks
 
 
@@ -151,6 +153,7 @@ class AutopilotLink(Endpoint):
     ) -> None:
         super().__init__(url, sysid, compid, tlog)
         self.vehicle: tuple[int, int] | None = None  # (sysid, compid) of the vehicle, from its heartbeat
+        self.foreign: dict[tuple[int, int], int] = {}  # state, acks and texts dropped, by (sysid, compid)
         self._chunks: dict[int, list[str]] = {}  # STATUSTEXT chunks by id, until the text is whole
 
     def _translate(self, msg: mavlink2.MAVLink_message) -> Inbound | None:
@@ -166,8 +169,13 @@ class AutopilotLink(Endpoint):
             if self.vehicle is None:
                 self.vehicle = (hb.source_system, hb.source_component)
             return hb if (src, hb.source_component) == self.vehicle else None  # not a camera's, not a gimbal's
-        if self.vehicle is None or src != self.vehicle[0]:
-            return None  # nothing counts before the vehicle is known, nor from anyone else
+        if self.vehicle is None or (src, msg.get_srcComponent()) != self.vehicle:
+            # nothing counts before the vehicle is known, nor from anyone else: not another component of its
+            # system (a companion, a camera, a spoofer), whose timestamps and positions are not the vehicle's
+            if self.vehicle is not None and mtype in BELIEVED:
+                who = (src, msg.get_srcComponent())
+                self.foreign[who] = self.foreign.get(who, 0) + 1
+            return None
         if mtype == "ODOMETRY":
             return self._state(msg)
         if mtype == "LOCAL_POSITION_NED":
@@ -203,6 +211,12 @@ class AutopilotLink(Endpoint):
         if mtype == "STATUSTEXT":
             return self._text(msg)
         return None
+
+    def dropped_text(self) -> str:
+        text = super().dropped_text()
+        if self.foreign:
+            text += ", " + ", ".join(f"{n} from {s}:{c} (not the vehicle) ignored" for (s, c), n in self.foreign.items())
+        return text
 
     def _text(self, msg: mavlink2.MAVLink_message) -> TextIn | None:
         """STATUSTEXT, with a long text's chunks (MAVLink 2: the same id, chunk_seq 0, 1, ...; ArduPilot splits

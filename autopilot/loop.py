@@ -80,6 +80,11 @@ STATUS_S = 0.5  # [s] wall time between status reports (asv-run's live status li
 STREAM_STEPS = (1.0, 0.8, 0.5, 0.4, 0.25, 0.2)  # fractions of the control rate tried for a refused stream
 ARM_RETRY_S = 2.0  # [s] between arming attempts while the boat refuses
 RATE_SAMPLES = 11  # states whose timestamps give the delivered state rate (their mean rate)
+# A state is believed only if it could be the vehicle's next one (issue: a forged ODOMETRY stamped far ahead
+# made every genuine state look old; one 20 m off moved the path error). Against the last state believed:
+CLOCK_SLACK_S = 0.5  # [s] its stamp may run this far ahead of twice the wall time since (times the speedup)
+MAX_SPEED_MPS = 20.0  # [m/s] no boat this autopilot steers moves faster: a farther jump is not a state
+POSITION_SLACK_M = 2.0  # [m] plus this, for position noise and a GNSS fix's jumps
 NAV_REPORT_S = 0.25  # [s] vehicle time between navigation reports to this project's SITL (for ground stations)
 RECORD_COLUMNS = (
     "time_usec", "t", "wall", "x", "y", "psi", "u", "v", "r", "theta", "x_e", "y_e", "psi_d", "psi_F",
@@ -181,6 +186,10 @@ class AutopilotLoop:
         self.latest: StateIn | None = None
         self.latest_wall = -math.inf
         self.last_used_usec = -1
+        self.implausible = 0  # states ignored as not the vehicle's next one (see CLOCK_SLACK_S)
+        self.foreign_said: set[tuple[int, int]] = set()
+        self.resent = 0  # lockstep: states the vehicle sent again (our answer was lost), answered again
+        self._last_out: tuple | None = None  # the last command's Output.send arguments, to answer a resend
         self.failsafe = False
         self.armed = False
         self.ticks = 0
@@ -229,10 +238,23 @@ class AutopilotLoop:
                 if rec is None:
                     continue
             if isinstance(rec, StateIn):
-                if self.latest is None or rec.time_usec > self.latest.time_usec:
+                latest = self.latest
+                if latest is None or rec.time_usec > latest.time_usec:
+                    why = self._implausible(rec, now)
+                    if why is not None:
+                        self.implausible += 1
+                        if self.implausible == 1:
+                            self._say(f"state ignored: {why}; such states are counted, not believed", "WARN")
+                        continue
                     self.latest = rec
                     self.latest_wall = now
                     self.states_seen += 1
+                elif (self.cfg.lockstep and rec.time_usec == latest.time_usec == self.last_used_usec
+                      and rec == latest and self._last_out is not None):
+                    # the vehicle sent this state again: our answer to it was lost; answer it again at once
+                    # rather than stall until the stale-state failsafe
+                    self.resent += 1
+                    self.output.send(self.link, *self._last_out)
             elif isinstance(rec, ReadyIn):
                 self.ready = rec
             elif isinstance(rec, TextIn):
@@ -245,7 +267,31 @@ class AutopilotLoop:
                 others.append(rec)
             elif rec is not None:
                 others.append(rec)
+        foreign = getattr(self.link, "foreign", None)
+        if foreign and len(foreign) > len(self.foreign_said):
+            for who in foreign:
+                if who not in self.foreign_said:
+                    self.foreign_said.add(who)
+                    vid = getattr(self.link, "vehicle", None) or ("?", "?")
+                    self._say(f"ignoring {who[0]}:{who[1]}: state and acks are believed from the vehicle "
+                              f"({vid[0]}:{vid[1]}) only", "WARN")
         return others
+
+    def _implausible(self, rec: StateIn, now: float) -> str | None:
+        """Why rec cannot be the vehicle's next state after the last one believed, or None if it can."""
+        last = self.latest
+        if last is None:
+            return None
+        dt = (rec.time_usec - last.time_usec) * 1e-6
+        wall = max(0.0, now - self.latest_wall)
+        ahead = 2.0 * wall * max(1.0, self.cfg.speedup) + CLOCK_SLACK_S
+        if dt > ahead:
+            return (f"stamped {dt:.3f} s after the last state, {wall:.3f} s of wall time later (more than "
+                    f"{ahead:.3f} s: not the vehicle's clock)")
+        jump = math.hypot(rec.x - last.x, rec.y - last.y)
+        if not jump <= MAX_SPEED_MPS * dt + POSITION_SLACK_M:
+            return f"{jump:.1f} m from the last state in {dt:.3f} s (faster than {MAX_SPEED_MPS:g} m/s)"
+        return None
 
     def _watch(self, hb: HeartbeatIn) -> None:
         """Operator takeover: another mode, or disarmed, while the autopilot steers."""
@@ -518,6 +564,7 @@ class AutopilotLoop:
                       else "back under the speed limit", "WARN" if over else "INFO")
         self.steering = True
         applied = self.output.send(self.link, s, tau_u, tau_r, dg.beta1, over)
+        self._last_out = (s, tau_u, tau_r, dg.beta1, over)
         if self.profile.name == "sitl" and t >= self.next_nav_report:
             self.next_nav_report = t + NAV_REPORT_S
             self._nav_report(s, dg.theta, dg.psi_d, dg.psi_F, dg.y_e)
@@ -546,6 +593,7 @@ class AutopilotLoop:
         self.link.send_nav_report(psi_d, psi_F, dist, y_e, self.mission.u_d - s.u, seq, len(knots))
 
     def _zero(self) -> None:
+        self._last_out = None  # a resent state is answered by zero too
         usec = self.latest.time_usec if self.latest is not None else 0
         self.output.zero(self.link, usec, self.armed)
 

@@ -55,6 +55,7 @@ class Station:
         self.texts: list[tuple[float, str]] = []
         self.acks: list[tuple[int, int]] = []
         self._chunks: dict[int, list[str]] = {}
+        self.vehicle_ms = 0
         self.lock = threading.Lock()
         self._stop = threading.Event()
         self._t = threading.Thread(target=self._run, daemon=True)
@@ -80,6 +81,8 @@ class Station:
                     parts.append(m.text)
                     if len(m.text) < 50:
                         self.texts.append((now, "".join(self._chunks.pop(text_id))))
+                elif t == "ATTITUDE":
+                    self.vehicle_ms = int(m.time_boot_ms)  # the vehicle's clock, as its telemetry shows it
                 elif t == "COMMAND_ACK":
                     self.acks.append((int(m.command), int(m.result)))
 

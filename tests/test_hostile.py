@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import PAPER, Station, log_of
+from conftest import NEAR, PAPER, Station, log_of
 
 from mission.link import Endpoint
 from tools.run import free_udp_port
@@ -106,3 +106,84 @@ def test_sitl_obeys_only_the_autopilot_on_its_own_link(spawn, tmp_path: Path) ->
     log = log_of(sitl)
     assert "actuator commands from 42:1 on the autopilot link refused" in log
     assert "arming from 42:1 on the autopilot link refused" in log.split("stopped after")[1]  # counted at exit
+
+
+def _odometry(ep: Endpoint, time_usec: int, x: float, y: float) -> None:
+    cov = [float("nan")] + [0.0] * 20
+    ep.send(ep.mav.odometry_encode(time_usec, 1, 12, x, y, 0.0, [1.0, 0.0, 0.0, 0.0], 2.0, 0.0, 0.0, 0.0, 0.0,
+                                   0.0, cov, cov, 0, 0, 100))
+
+
+def test_the_autopilot_believes_only_the_vehicle_and_its_clock(spawn, tmp_path: Path) -> None:
+    """Forged ODOMETRY while a real-time pair runs, its stamps sniffed from the vehicle's telemetry: from
+    another component of the vehicle's system (10^15 us, 30 s ahead), and with the vehicle's own ids (10^15 us,
+    30 s ahead, and 25 states 30 ms ahead and 20 m off). The run goes on to its duration on genuine states."""
+    port, gcs_port = free_udp_port(), free_udp_port()
+    sniffer = Station(gcs_port, sysid=250)
+    ap = spawn("autopilot.cli", str(NEAR), "--rerun", "off", "--realtime", "--link", f"udpin:127.0.0.1:{port}",
+               "--duration", "8", "--record", str(tmp_path / "ap.csv"), name="autopilot")
+    time.sleep(0.3)
+    sitl = spawn("sitl.cli", str(NEAR), "--rerun", "off", "--realtime", "--link", f"udpout:127.0.0.1:{port}",
+                 "--gcs", f"udpout:127.0.0.1:{gcs_port}", "--exit-on-disarm", name="sitl")
+    camera = Endpoint(f"udpout:127.0.0.1:{port}", 1, 197)
+    spoof = Endpoint(f"udpout:127.0.0.1:{port}", 1, 1)
+    try:
+        sniffer.wait_text("armed", 20.0)
+        time.sleep(1.0)
+
+        def now_usec() -> int:  # the vehicle's clock, from its own ATTITUDE on the telemetry link
+            return sniffer.vehicle_ms * 1000
+
+        assert now_usec() > 0
+        for ep in (camera, spoof):
+            _odometry(ep, 10**15, 500.0, 500.0)
+            _odometry(ep, now_usec() + 30_000_000, 0.0, 0.0)
+            time.sleep(0.2)
+        for _ in range(25):
+            _odometry(spoof, now_usec() + 30_000, 60.0, 60.0)
+            time.sleep(0.04)
+        assert ap.wait(30) == 0, log_of(ap)
+    finally:
+        for ep in (camera, spoof):
+            ep.close()
+        sniffer.close()
+    sitl.wait(10)
+    log = log_of(ap)
+    assert "duration reached" in log, log
+    assert "ignoring 1:197: state and acks are believed from the vehicle (1:1) only" in log
+    assert "state ignored: stamped" in log and "implausible states ignored" in log
+    assert "failsafe" not in log, log
+    with (tmp_path / "ap.csv").open() as fh:
+        rows = [(float(r["x"]), float(r["y"])) for r in csv.DictReader(fh)]
+    assert len(rows) > 300  # 8 s at 50 Hz, give or take a busy machine's ticks
+    jumps = [abs(b[0] - a[0]) + abs(b[1] - a[1]) for a, b in zip(rows, rows[1:])]
+    assert max(jumps) < 0.5, max(jumps)  # the controller saw only the boat's own track
+
+
+def test_a_lost_answer_in_lockstep_costs_a_resend_not_a_failsafe(spawn, tmp_path: Path) -> None:
+    """3 % of datagrams lost both ways in lockstep: the vehicle resends an unanswered state after 50 ms, and the
+    autopilot answers a resent state again with the same command (the state it answered is the same), so no
+    step runs on the zero-thrust failsafe."""
+    from tools.faults import Relay
+
+    ap_port, relay_port = free_udp_port(), free_udp_port()
+    relay = Relay(relay_port, ap_port, loss=0.03, seed=7)
+    try:
+        ap = spawn("autopilot.cli", str(NEAR), "--rerun", "off", "--lockstep", "--link", f"udpin:127.0.0.1:{ap_port}",
+                   "--record", str(tmp_path / "ap.csv"), name="autopilot")
+        time.sleep(0.3)
+        sitl = spawn("sitl.cli", str(NEAR), "--rerun", "off", "--lockstep", "--link",
+                     f"udpout:127.0.0.1:{relay_port}", "--gcs", "none", "--exit-on-disarm",
+                     "--truth", str(tmp_path / "truth.csv"), name="sitl")
+        assert ap.wait(120) == 0, log_of(ap)
+        assert sitl.wait(30) == 0, log_of(sitl)
+    finally:
+        relay.close()
+    assert relay.lost > 10, relay.lost  # the fault was there
+    log = log_of(ap)
+    assert "failsafe" not in log, log
+    resent = int(log.split(" resent states answered again")[0].rsplit(", ", 1)[1])
+    assert resent > 0, log
+    rows = _truth(tmp_path / "truth.csv")
+    armed = [r for r in rows if r["armed"] == 1.0]
+    assert len(armed) >= 599 and all(r["commanded"] == 1.0 for r in armed[:-1])  # every armed step driven
