@@ -156,14 +156,26 @@ class AutopilotLink(Endpoint):
         self.foreign: dict[tuple[int, int], int] = {}  # state, acks and texts dropped, by (sysid, compid)
         self._chunks: dict[int, list[str]] = {}  # STATUSTEXT chunks by id, until the text is whole
 
+    @staticmethod
+    def _vehicle_heartbeat(msg: mavlink2.MAVLink_message) -> bool:
+        """A flight controller's heartbeat: not a ground station's, another companion's, a camera's or a
+        router's."""
+        return (msg.get_type() == "HEARTBEAT"
+                and msg.type not in (mavlink2.MAV_TYPE_GCS, mavlink2.MAV_TYPE_ONBOARD_CONTROLLER)
+                and msg.autopilot != mavlink2.MAV_AUTOPILOT_INVALID)
+
+    def _is_peer(self, msg: mavlink2.MAVLink_message) -> bool:
+        """udpin: replies go to the vehicle only (before it is known, to the first vehicle heartbeat's sender)."""
+        if self.vehicle is None:
+            return self._vehicle_heartbeat(msg)
+        return (msg.get_srcSystem(), msg.get_srcComponent()) == self.vehicle
+
     def _translate(self, msg: mavlink2.MAVLink_message) -> Inbound | None:
         mtype = msg.get_type()
         src = msg.get_srcSystem()
         if mtype == "HEARTBEAT":
-            if msg.type in (mavlink2.MAV_TYPE_GCS, mavlink2.MAV_TYPE_ONBOARD_CONTROLLER):
-                return None  # a ground station or another companion on the same link
-            if msg.autopilot == mavlink2.MAV_AUTOPILOT_INVALID:
-                return None  # a component that is not a flight controller (camera, gimbal, router)
+            if not self._vehicle_heartbeat(msg):
+                return None
             hb = HeartbeatIn(src, msg.get_srcComponent(), int(msg.type), int(msg.autopilot),
                              int(msg.base_mode), int(msg.custom_mode))
             if self.vehicle is None:

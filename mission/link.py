@@ -16,6 +16,15 @@
   TCP), where reads cut packets anywhere, the parser always carries a
   partial packet to the next read;
 - malformed input is counted (``rejected``), never raised;
+- the work is bounded: one ``receive`` parses for at most ``budget_s`` (the
+  rest waits in the socket for the next call, so a flood cannot freeze the
+  caller's loop and its failsafes), and a UDP datagram longer than
+  ``MAX_DATAGRAM`` bytes is dropped unparsed (``oversize``);
+- a listening UDP socket (udpin) replies to one peer only, not to every
+  address it ever heard from (pymavlink's udpin adds each sender to its
+  reply list for good: one stray heartbeat and the sender got every command):
+  by default the sender of the last valid packet, and where a side knows
+  whom it talks to (the autopilot: its vehicle), only that one;
 - every packet both ways goes to a .tlog when one is given (mavutil's own
   logfile misses UDP reception).
 
@@ -25,6 +34,7 @@ records; nothing else imports pymavlink.
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import hmac
 import select
@@ -39,6 +49,9 @@ from mission.wire import TlogWriter
 URL_PREFIXES = ("udpin:", "udpout:", "udp:", "tcp:", "tcpin:", "/dev/")
 TCP_CONNECT_TRIES, TCP_RETRY_S = 5, 1.0  # a tcp: peer that is still starting gets this long
 MAGIC = (mavlink2.PROTOCOL_MARKER_V2, mavlink2.PROTOCOL_MARKER_V1)
+MAX_DATAGRAM = 8192  # [bytes] a MAVLink packet has at most 280; a byte-stream sender packs a few dozen at most
+RECEIVE_BUDGET_S = 0.002  # [s] parsing work per receive() call; the rest waits in the socket
+UDP_MAX = 65535
 
 
 class LinkError(OSError):
@@ -143,6 +156,10 @@ class Endpoint:
         self.mav = conn.mav
         self.tlog = tlog
         self.datagrams = isinstance(conn, mavutil.mavudp)  # UDP: each read is one whole datagram
+        self.listening = self.datagrams and conn.udp_server  # udpin: the reply address is learnt
+        self.peer: tuple[str, int] | None = None  # udpin: the one address replies go to
+        self.budget_s = RECEIVE_BUDGET_S
+        self.oversize = 0  # datagrams over MAX_DATAGRAM bytes, dropped unparsed
         self.rejected = 0  # malformed, truncated, corrupted or non-finite
         self.not_mavlink = 0  # datagrams that do not start as a MAVLink packet (ArduPilot SITL's boot text)
         self.bad_signature = 0  # unsigned or wrongly signed, while signing is on
@@ -172,18 +189,50 @@ class Endpoint:
         r, _, _ = select.select([self], [], [], max(0.0, timeout))
         return bool(r)
 
-    def receive(self) -> list[mavlink2.MAVLink_message]:
-        """Drain the socket: the valid messages, in order (bad data counted and dropped)."""
-        out: list[mavlink2.MAVLink_message] = []
-        conn, mav = self.conn, self.mav
-        while True:
+    def _is_peer(self, msg: mavlink2.MAVLink_message) -> bool:
+        """udpin: may replies go to msg's sender? By default, to whoever sent the last valid packet."""
+        return True
+
+    def _adopt(self, addr: tuple[str, int]) -> None:
+        """Replies go to addr, and to nobody else."""
+        if addr != self.peer:
+            self.peer = addr
+        self.conn.clients = {addr}
+        self.conn.clients_last_alive = {addr: time.time()}
+
+    def _read(self) -> tuple[bytes, tuple[str, int] | None] | None:
+        """One datagram (or stream chunk) and its sender; None when there is nothing more to read."""
+        if not self.listening:
             try:
-                data = conn.recv()
+                data = self.conn.recv()
             except OSError:
+                return None
+            return (data, None) if data else None
+        try:  # not mavudp.recv, which adds every sender to the reply list
+            data, addr = self.conn.port.recvfrom(UDP_MAX)
+        except (BlockingIOError, InterruptedError):
+            return None
+        except OSError as exc:
+            if exc.errno in (errno.EAGAIN, errno.EWOULDBLOCK, errno.ECONNREFUSED):
+                return None
+            return None
+        return (data, addr) if data else None
+
+    def receive(self) -> list[mavlink2.MAVLink_message]:
+        """Drain the socket for up to budget_s of work: the valid messages, in order (bad data counted and
+        dropped); what is left waits in the socket for the next call."""
+        out: list[mavlink2.MAVLink_message] = []
+        mav = self.mav
+        deadline = time.perf_counter() + self.budget_s
+        while time.perf_counter() < deadline:
+            got = self._read()
+            if got is None:
                 break
-            if not data:
-                break
+            data, addr = got
             if self.datagrams:
+                if len(data) > MAX_DATAGRAM:
+                    self.oversize += 1
+                    continue
                 # A datagram that starts a packet drops any tail left by the last one (a truncated packet must
                 # not corrupt the next); one that does not start a packet continues that tail, if there is one
                 # (a sender whose serial port is a byte stream, as ArduPilot SITL's UDP port, may cut a packet
@@ -215,6 +264,8 @@ class Endpoint:
                     self.peer_signs = True
                 if self.tlog is not None:
                     self.tlog.write(msg.get_msgbuf())
+                if addr is not None and self._is_peer(msg):
+                    self._adopt(addr)
                 out.append(msg)
         return out
 
@@ -234,6 +285,8 @@ class Endpoint:
     def dropped_text(self) -> str:
         """What was dropped, in words, for the exit line; signing trouble is named as such."""
         text = f"{self.rejected} malformed datagrams dropped"
+        if self.oversize:
+            text += f", {self.oversize} datagrams over {MAX_DATAGRAM} bytes dropped unparsed"
         if self.not_mavlink:
             text += f", {self.not_mavlink} datagrams that were not MAVLink ignored (e.g. a boot console's text)"
         if self.bad_signature:

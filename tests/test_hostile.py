@@ -187,3 +187,59 @@ def test_a_lost_answer_in_lockstep_costs_a_resend_not_a_failsafe(spawn, tmp_path
     rows = _truth(tmp_path / "truth.csv")
     armed = [r for r in rows if r["armed"] == 1.0]
     assert len(armed) >= 599 and all(r["commanded"] == 1.0 for r in armed[:-1])  # every armed step driven
+
+
+def test_a_port_spray_gets_no_replies_and_a_flood_does_not_freeze_the_loop(spawn, tmp_path: Path) -> None:
+    """While a real-time pair runs: 200 strangers (one socket each, as a spoofed port spray) send the autopilot's
+    listening port a heartbeat each, and then 65 kB random datagrams come at 400 a second for 3 s (26 MB/s).
+    No stranger gets a reply (the reply list holds the vehicle only), and the loop runs on time to the end."""
+    import os
+    import socket
+
+    port = free_udp_port()
+    ap = spawn("autopilot.cli", str(NEAR), "--rerun", "off", "--realtime", "--link", f"udpin:127.0.0.1:{port}",
+               "--duration", "7", name="autopilot")
+    time.sleep(0.3)
+    sitl = spawn("sitl.cli", str(NEAR), "--rerun", "off", "--realtime", "--link", f"udpout:127.0.0.1:{port}",
+                 "--gcs", "none", "--exit-on-disarm", name="sitl")
+    strangers: list[socket.socket] = []
+    try:
+        deadline = time.monotonic() + 20
+        while "armed" not in log_of(ap) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        mav = Endpoint(f"udpout:127.0.0.1:{port}", 250, 190)
+        hb = bytes(mav.mav.heartbeat_encode(6, 8, 0, 0, 4).pack(mav.mav))  # a ground station's heartbeat
+        mav.close()
+        for _ in range(200):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.bind(("127.0.0.1", 0))
+            s.setblocking(False)
+            s.sendto(hb, ("127.0.0.1", port))
+            strangers.append(s)
+        flood = strangers[0]
+        blob = os.urandom(65000)
+        t_end = time.monotonic() + 3.0
+        while time.monotonic() < t_end:
+            for _ in range(4):
+                try:
+                    flood.sendto(blob, ("127.0.0.1", port))
+                except BlockingIOError:
+                    pass
+            time.sleep(0.01)
+        assert ap.wait(30) == 0, log_of(ap)
+        replies = 0
+        for s in strangers:
+            while True:
+                try:
+                    s.recvfrom(65535)
+                except BlockingIOError:
+                    break
+                replies += 1
+    finally:
+        for s in strangers:
+            s.close()
+    sitl.wait(10)
+    log = log_of(ap)
+    assert replies == 0, replies
+    assert "duration reached" in log and "failsafe" not in log, log
+    assert "datagrams over 8192 bytes dropped unparsed" in log, log
