@@ -163,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
         recorder = Recorder(args.record) if args.record else None
         link = AutopilotLink(args.link, tlog, sysid=args.sysid)
         if key is not None:
-            link.enable_signing(key)
+            link.enable_signing(key, state=args.signing_state)
     except (LinkError, OSError) as exc:
         print(f"asv-autopilot: {exc}", file=sys.stderr)
         for c in (tlog, recorder):

@@ -227,7 +227,8 @@ class AutopilotLink(Endpoint):
     def dropped_text(self) -> str:
         text = super().dropped_text()
         if self.foreign:
-            text += ", " + ", ".join(f"{n} from {s}:{c} (not the vehicle) ignored" for (s, c), n in self.foreign.items())
+            text += ", " + ", ".join(f"{n} from {s}:{c} (not the vehicle) ignored"
+                                     for (s, c), n in self.foreign.items())
         return text
 
     def _text(self, msg: mavlink2.MAVLink_message) -> TextIn | None:

@@ -14,6 +14,7 @@ import sys
 import time
 import uuid
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Protocol
 
 VIEW_MODES = ("spawn", "connect", "serve", "save", "off")
@@ -133,6 +134,10 @@ def add_signing_flags(p: argparse.ArgumentParser) -> None:
                         "'signing setup PASSPHRASE')")
     m.add_argument("--signing-passphrase", metavar="TEXT",
                    help="the same from the command line (visible to other users in ps: prefer the env form)")
+    g.add_argument("--signing-state", type=Path, metavar="FILE",
+                   help="where the newest accepted signing timestamps are kept between runs, so that a packet "
+                        "captured before a restart is refused after it (default: $XDG_STATE_HOME, or "
+                        "~/.local/state, /asv/signing-<key id>.json)")
 
 
 def signing_key_from_args(args: argparse.Namespace) -> bytes | None:

@@ -40,6 +40,7 @@ import hmac
 import select
 import time
 from pathlib import Path
+from typing import ClassVar
 
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -64,6 +65,85 @@ class SigningError(ValueError):
 
 SIGNING_EPOCH_S = 1420070400  # 2015-01-01T00:00:00Z: MAVLink 2 signing timestamps count 10 us from here
 NEW_STREAM_SLACK = 6000 * 1000  # a new stream may start up to a minute behind our time (10 us units)
+SIGNING_SAVE_S = 1.0  # [s] wall time between saves of the newest accepted timestamps
+
+
+def signing_now() -> int:
+    """The wall clock as a MAVLink 2 signing timestamp: 10 us units since 2015-01-01."""
+    return int((time.time() - SIGNING_EPOCH_S) * 1e5)
+
+
+def signing_state_path(key: bytes) -> Path:
+    """Where the newest accepted timestamps of a key are kept between runs: $XDG_STATE_HOME (default
+    ~/.local/state)/asv/signing-<first 16 hex digits of SHA-256 of the key>.json (the key itself is not in it)."""
+    import os
+
+    base = os.environ.get("XDG_STATE_HOME") or str(Path.home() / ".local" / "state")
+    return Path(base) / "asv" / f"signing-{hashlib.sha256(key).hexdigest()[:16]}.json"
+
+
+class SigningStore:
+    """The newest accepted timestamp of every signed stream (link id, sysid, compid), per key and per process:
+    shared by every link of the process, so a packet accepted on one link is a replay on any other, and kept
+    in a file (:func:`signing_state_path`) so that it survives a restart, as ArduPilot keeps its signing
+    timestamp beside the key. A capture replayed into a freshly started process is then as old as it is.
+    Saves merge with the file (the newest of each stream wins), so processes sharing a key may share it."""
+
+    _by_key: ClassVar[dict[bytes, SigningStore]] = {}
+
+    def __init__(self, path: Path | None) -> None:
+        self.path = path
+        self.streams: dict[tuple[int, int, int], int] = {}
+        self.problem = ""  # why the file could not be read or written, once
+        self.next_save = 0.0
+        if path is not None:
+            self.streams.update(self._read())
+
+    @classmethod
+    def for_key(cls, key: bytes, path: Path | None = None) -> SigningStore:
+        store = cls._by_key.get(key)
+        if store is None:
+            store = cls._by_key[key] = cls(path if path is not None else signing_state_path(key))
+        return store
+
+    def _read(self) -> dict[tuple[int, int, int], int]:
+        import json
+
+        assert self.path is not None
+        try:
+            raw = json.loads(self.path.read_text())
+            return {tuple(int(p) for p in k.split(":")): int(v)  # type: ignore[misc]
+                    for k, v in raw.get("streams", {}).items() if len(k.split(":")) == 3}
+        except FileNotFoundError:
+            return {}
+        except (OSError, ValueError, TypeError, AttributeError) as exc:
+            self.problem = f"{self.path}: cannot read the signing timestamps ({exc}); starting without them"
+            return {}
+
+    def accepted(self, stream: tuple[int, int, int], timestamp: int) -> None:
+        self.streams[stream] = timestamp
+        now = time.monotonic()
+        if now >= self.next_save:
+            self.next_save = now + SIGNING_SAVE_S
+            self.save()
+
+    def save(self) -> None:
+        import json
+        import os
+
+        if self.path is None:
+            return
+        merged = self._read() if self.path.exists() else {}
+        for k, v in self.streams.items():
+            merged[k] = max(v, merged.get(k, v))
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = self.path.with_name(f"{self.path.name}.{os.getpid()}.tmp")
+            tmp.write_text(json.dumps({"streams": {f"{a}:{b}:{c}": v for (a, b, c), v in sorted(merged.items())}},
+                                      indent=1) + "\n")
+            os.replace(tmp, self.path)
+        except OSError as exc:
+            self.problem = f"{self.path}: cannot keep the signing timestamps ({exc})"
 
 
 def signing_key(passphrase: str | None = None, key_file: str | Path | None = None) -> bytes:
@@ -89,7 +169,8 @@ def signing_key(passphrase: str | None = None, key_file: str | Path | None = Non
 
 
 class DefendedMAVLink(mavlink2.MAVLink):
-    """pymavlink's MAVLink 2, with the signature checked before any timestamp is taken.
+    """pymavlink's MAVLink 2, with the signature checked before any timestamp is taken, and the streams'
+    timestamps kept per key for the whole process and across restarts (:class:`SigningStore`).
 
     pymavlink 2.4.50's check_signature stores a stream's timestamp *before* it
     checks the HMAC (docs/design.md §5), so one forged packet with a far-future
@@ -119,6 +200,9 @@ class DefendedMAVLink(mavlink2.MAVLink):
             return False  # a new stream from the past
         self.signing.stream_timestamps[stream_key] = timestamp
         self.signing.timestamp = max(self.signing.timestamp, timestamp)
+        store = getattr(self, "signing_store", None)
+        if store is not None:
+            store.accepted(stream_key, timestamp)
         return True
 
 
@@ -165,15 +249,21 @@ class Endpoint:
         self.bad_signature = 0  # unsigned or wrongly signed, while signing is on
         self.peer_signs = False  # signed packets arrived while this end has no key (so it cannot check them)
 
-    def enable_signing(self, key: bytes, link_id: int = 0, allow_unsigned: bool = False) -> None:
-        """Sign what this link sends and accept only correctly signed packets (unless allow_unsigned)."""
+    def enable_signing(self, key: bytes, link_id: int = 0, allow_unsigned: bool = False,
+                       state: Path | None = None) -> None:
+        """Sign what this link sends and accept only correctly signed packets (unless allow_unsigned).
+        link_id tells this process's links apart in their signatures (one per link, as ArduPilot's channels);
+        state: where the newest accepted timestamps are kept (default :func:`signing_state_path`)."""
         if len(key) != 32:
             raise SigningError(f"a signing key has 32 bytes, got {len(key)}")
         s = self.mav.signing
         s.secret_key = key
         s.sign_outgoing = True
         s.link_id = link_id
-        s.timestamp = max(s.timestamp, int((time.time() - SIGNING_EPOCH_S) * 1e5))
+        s.timestamp = max(s.timestamp, signing_now())
+        store = SigningStore.for_key(key, state)
+        s.stream_timestamps = store.streams  # one table for every link of the process
+        self.mav.signing_store = store
         s.allow_unsigned_callback = (lambda _mav, _msg_id: True) if allow_unsigned else None
 
     def fileno(self) -> int:
@@ -182,6 +272,9 @@ class Endpoint:
         return port.fileno()
 
     def close(self) -> None:
+        store = getattr(self.mav, "signing_store", None)
+        if store is not None:
+            store.save()
         self.conn.close()
 
     def wait(self, timeout: float) -> bool:
@@ -292,11 +385,17 @@ class Endpoint:
         if self.bad_signature:
             text += (f", {self.bad_signature} packets with a missing or wrong signature dropped (signing is on: "
                      "is the key the same at both ends?)")
+        store = getattr(self.mav, "signing_store", None)
+        if store is not None and store.problem:
+            text += f"; {store.problem}"
         if self.peer_signs:
             text += "; the other end signs its packets but this one has no key: give both the same key"
         return text
 
     def send(self, msg: mavlink2.MAVLink_message) -> None:
+        s = self.mav.signing
+        if s.sign_outgoing:  # the wall clock, not pymavlink's count of packets since the start
+            s.timestamp = max(s.timestamp, signing_now())
         self.mav.send(msg)
         if self.tlog is not None:
             self.tlog.write(msg.get_msgbuf())

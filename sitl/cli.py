@@ -135,8 +135,8 @@ def main(argv: list[str] | None = None) -> int:
         if gcs is not None:
             links.append(gcs)
         if key is not None:
-            for link in links:
-                link.enable_signing(key)
+            for link_id, link in enumerate(links):  # each link its own id in the signatures
+                link.enable_signing(key, link_id, state=args.signing_state)
     except (LinkError, OSError) as exc:
         print(f"asv-sitl: {exc}", file=sys.stderr)
         for c in (tlog, truth, *links):

@@ -130,6 +130,20 @@ def log_of(p: subprocess.Popen) -> str:
     return p.log_path.read_text()  # type: ignore[attr-defined]
 
 
+@pytest.fixture(autouse=True, scope="session")
+def _signing_state_home(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
+    """Signing timestamps (mission.link.SigningStore) go to a folder of the test session, not the user's."""
+    import os
+
+    old = os.environ.get("XDG_STATE_HOME")
+    os.environ["XDG_STATE_HOME"] = str(tmp_path_factory.mktemp("state"))
+    yield
+    if old is None:
+        os.environ.pop("XDG_STATE_HOME", None)
+    else:
+        os.environ["XDG_STATE_HOME"] = old
+
+
 @pytest.fixture
 def spawn(tmp_path: Path) -> Iterator[Spawner]:
     s = Spawner(tmp_path)

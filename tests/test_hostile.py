@@ -4,6 +4,7 @@ obeys, whom the autopilot believes, replays, floods."""
 from __future__ import annotations
 
 import csv
+import itertools
 import signal
 import time
 from pathlib import Path
@@ -156,7 +157,7 @@ def test_the_autopilot_believes_only_the_vehicle_and_its_clock(spawn, tmp_path: 
     with (tmp_path / "ap.csv").open() as fh:
         rows = [(float(r["x"]), float(r["y"])) for r in csv.DictReader(fh)]
     assert len(rows) > 300  # 8 s at 50 Hz, give or take a busy machine's ticks
-    jumps = [abs(b[0] - a[0]) + abs(b[1] - a[1]) for a, b in zip(rows, rows[1:])]
+    jumps = [abs(b[0] - a[0]) + abs(b[1] - a[1]) for a, b in itertools.pairwise(rows)]
     assert max(jumps) < 0.5, max(jumps)  # the controller saw only the boat's own track
 
 

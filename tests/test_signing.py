@@ -157,7 +157,7 @@ def test_a_signed_pair_runs(spawn, tmp_path: Path, monkeypatch) -> None:
     ap, sitl = _signed_pair(spawn, tmp_path, ["--signing-passphrase-env", "ASV_TEST_KEY"])
     assert ap.wait(30) == 0, log_of(ap)
     assert sitl.wait(10) == 0, log_of(sitl)
-    assert "armed" in log_of(sitl) and "0 malformed datagrams dropped" in log_of(sitl)
+    assert "asv-sitl: armed" in log_of(sitl) and "0 malformed datagrams dropped" in log_of(sitl)
 
 
 @pytest.mark.slow
@@ -202,3 +202,101 @@ def test_a_forged_future_timestamp_does_not_lock_the_boat_out(spawn, tmp_path: P
     assert ap.wait(30) == 0, log_of(ap)
     assert sitl.wait(10) == 0
     assert "0 malformed datagrams dropped, 3 packets with a missing or wrong signature dropped" in log_of(ap)
+
+
+# ------------------------------------------------------------------ signing per vehicle, on the wall clock
+
+
+def _stamp(packet: bytes) -> int:
+    lo, hi = struct.unpack("<IH", packet[-12:-6])
+    return lo + (hi << 32)
+
+
+def test_signing_timestamps_follow_the_wall_clock() -> None:
+    """pymavlink counts one per packet from the start, so a sender's stamps fell 40 s behind in a run and a
+    restarted sender's first packets looked like replays; here each packet is stamped with the wall clock."""
+    port = free_udp_port()
+    rx = Endpoint(f"udpin:127.0.0.1:{port}", 255, 191)
+    tx = Endpoint(f"udpout:127.0.0.1:{port}", 1, 1)
+    try:
+        tx.enable_signing(KEY)
+        tx.send(tx.mav.heartbeat_encode(11, 0, 0, 0, 4))
+        time.sleep(0.5)
+        tx.send(tx.mav.heartbeat_encode(11, 0, 0, 0, 4))
+        deadline, got = time.monotonic() + 2.0, []
+        while len(got) < 2 and time.monotonic() < deadline:
+            rx.wait(0.05)
+            got += [m for m in rx.receive() if m.get_type() == "HEARTBEAT"]
+        first, second = (_stamp(bytes(m.get_msgbuf())) for m in got[:2])
+        assert second - first >= 0.4e5  # 10 us units: the half second between them
+        assert abs(second - (time.time() - 1420070400) * 1e5) < 2e5  # within 2 s of the wall clock
+    finally:
+        rx.close()
+        tx.close()
+
+
+def test_a_packet_accepted_on_one_link_is_a_replay_on_another(tmp_path: Path) -> None:
+    """Signing state is the process's, not the link's: the autopilot's packets to the vehicle, replayed into
+    the vehicle's ground-station link, are refused there."""
+    from mission.link import SigningStore
+
+    SigningStore._by_key.pop(KEY, None)
+    a, b = (Endpoint(f"udpin:127.0.0.1:{free_udp_port()}", 1, 1) for _ in range(2))
+    try:
+        a.enable_signing(KEY, 0, state=tmp_path / "state.json")
+        b.enable_signing(KEY, 1, state=tmp_path / "state.json")
+        packet = _heartbeat(_sender(KEY, sysid=255))
+        assert _accepted(a.mav, packet)
+        assert not _accepted(b.mav, packet)
+    finally:
+        a.close()
+        b.close()
+        SigningStore._by_key.pop(KEY, None)
+
+
+@pytest.mark.slow
+def test_a_capture_replayed_into_a_restarted_vehicle_is_refused(spawn, tmp_path: Path, monkeypatch) -> None:
+    """A signed lockstep run is captured (everything the autopilot sent); the vehicle is started again with the
+    same key and the capture replayed into it seconds later. Before, a capture under a minute old armed it
+    (a new stream may start a minute behind); the newest accepted timestamps now survive the restart."""
+    from conftest import NEAR, log_of
+
+    from tools.faults import Relay
+
+    monkeypatch.setenv("ASV_TEST_KEY", "harbour boat")
+    signed = ["--signing-passphrase-env", "ASV_TEST_KEY"]
+    ap_port, relay_port = free_udp_port(), free_udp_port()
+    relay = Relay(relay_port, ap_port, capture=True)
+    try:
+        ap = spawn("autopilot.cli", str(NEAR), "--rerun", "off", "--lockstep", "--duration", "3", "--link",
+                   f"udpin:127.0.0.1:{ap_port}", *signed, name="autopilot")
+        time.sleep(0.3)
+        sitl = spawn("sitl.cli", str(NEAR), "--rerun", "off", "--lockstep", "--gcs", "none", "--exit-on-disarm",
+                     "--link", f"udpout:127.0.0.1:{relay_port}", *signed, name="sitl")
+        assert ap.wait(30) == 0, log_of(ap)
+        assert sitl.wait(10) == 0, log_of(sitl)
+    finally:
+        relay.close()
+    capture = relay.captured or []
+    assert len(capture) > 100 and "asv-sitl: armed" in log_of(sitl)
+    port = free_udp_port()
+    listener = Endpoint(f"udpin:127.0.0.1:{port}", 255, 191)
+    again = spawn("sitl.cli", str(NEAR), "--rerun", "off", "--realtime", "--gcs", "none", "--link",
+                  f"udpout:127.0.0.1:{port}", "--truth", str(tmp_path / "truth.csv"), *signed, name="sitl-again")
+    try:
+        deadline = time.monotonic() + 20
+        while listener.peer is None and time.monotonic() < deadline:
+            listener.wait(0.05)
+            listener.receive()
+        assert listener.peer is not None, log_of(again)
+        for packet in capture:
+            listener.conn.port.sendto(packet, listener.peer)
+            time.sleep(0.001)
+        time.sleep(0.5)
+    finally:
+        again.send_signal(15)
+        again.wait(10)
+        listener.close()
+    log = log_of(again)
+    assert "asv-sitl: armed" not in log, log
+    assert "packets with a missing or wrong signature dropped" in log, log

@@ -6,7 +6,8 @@
 The relay listens where the vehicle sends, forwards each datagram to the autopilot from a socket of its
 own (so the autopilot's replies come back to it), and sends those replies on to the vehicle's address.
 Each datagram, either way, is lost with probability ``loss`` and otherwise delivered ``delay_s`` later.
-Seeded: the same seed loses the same datagrams of the same stream.
+Seeded: the same seed loses the same datagrams of the same stream. With ``capture``, it keeps what the
+autopilot sent (a replay attack's material).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ import time
 
 class Relay:
     def __init__(self, listen_port: int, target_port: int, loss: float = 0.0, delay_s: float = 0.0,
-                 seed: int = 0, host: str = "127.0.0.1") -> None:
+                 seed: int = 0, host: str = "127.0.0.1", capture: bool = False) -> None:
         if not 0.0 <= loss < 1.0:
             raise ValueError(f"loss must be in [0, 1), got {loss}")
         if delay_s < 0.0:
@@ -35,6 +36,7 @@ class Relay:
         self.target = (host, target_port)
         self.vehicle: tuple[str, int] | None = None
         self.passed = self.lost = 0
+        self.captured: list[bytes] | None = [] if capture else None  # what the autopilot sent, for a replay
         self._queue: list[tuple[float, int, socket.socket, bytes, tuple[str, int]]] = []
         self._n = 0
         self._stop = threading.Event()
@@ -67,6 +69,8 @@ class Relay:
                     self.vehicle = addr
                     self._offer(self.back, data, self.target)
                 elif self.vehicle is not None:
+                    if self.captured is not None:
+                        self.captured.append(data)
                     self._offer(self.front, data, self.vehicle)
             now = time.monotonic()
             while self._queue and self._queue[0][0] <= now:
