@@ -32,6 +32,7 @@ from dataclasses import dataclass
 
 MAX_TEXT = 2000  # characters in one formula
 MAX_DEPTH = 60  # nesting depth of the parse tree
+MAX_TREE_DEPTH = 200  # depth of the tree itself: a chain theta+1+1+... of N operators is N deep
 MAX_NODES = 20000  # nodes in a tree, derivatives included
 MAX_CONST_EXPONENT = 1000.0  # |exponent| allowed in a constant power
 
@@ -116,6 +117,21 @@ def count_nodes(n: Node) -> int:
     if isinstance(n, Bin):
         return 1 + count_nodes(n.a) + count_nodes(n.b)
     return 1 + sum(count_nodes(a) for a in n.args)
+
+
+def tree_depth(n: Node) -> int:
+    """The tree's depth, without recursion (a hostile chain may be deeper than Python's stack)."""
+    deepest, stack = 0, [(n, 1)]
+    while stack:
+        node, d = stack.pop()
+        deepest = max(deepest, d)
+        if isinstance(node, Neg):
+            stack.append((node.a, d + 1))
+        elif isinstance(node, Bin):
+            stack += [(node.a, d + 1), (node.b, d + 1)]
+        elif isinstance(node, Call):
+            stack += [(a, d + 1) for a in node.args]
+    return deepest
 
 
 def to_text(n: Node) -> str:
@@ -299,7 +315,12 @@ def parse(text: str, variable: str) -> Node:
                 raise FormulaError("attribute access is not allowed", i + 1)
     if not text.strip():
         raise FormulaError("empty formula", 1)
-    return simplify(_Parser(text, variable).parse())
+    tree = _Parser(text, variable).parse()
+    depth = tree_depth(tree)
+    if depth > MAX_TREE_DEPTH:
+        raise FormulaError(f"nests {depth} operations deep (limit {MAX_TREE_DEPTH}): a chain like theta+1+1+... "
+                           "of that length is one; write it shorter")
+    return simplify(tree)
 
 
 # --------------------------------------------------------------------------
@@ -610,12 +631,18 @@ class Formula:
 
     @classmethod
     def parse(cls, text: str, variable: str) -> Formula:
-        tree = parse(text, variable)
-        return cls(text, variable, tree, compile_expr(tree))
+        try:
+            tree = parse(text, variable)
+            return cls(text, variable, tree, compile_expr(tree))
+        except RecursionError:  # a safety net under MAX_TREE_DEPTH, when called from a deep stack
+            raise FormulaError("nested too deeply to handle: write it shorter") from None
 
     def derivative(self) -> Formula:
-        tree = diff(self.tree, self.variable)
-        return Formula(f"d/d{self.variable}({self.text})", self.variable, tree, compile_expr(tree))
+        try:
+            tree = diff(self.tree, self.variable)
+            return Formula(f"d/d{self.variable}({self.text})", self.variable, tree, compile_expr(tree))
+        except RecursionError:
+            raise FormulaError("its derivative nests too deeply to handle: write it shorter") from None
 
     def __call__(self, value: float) -> float:
         return self.f(value)

@@ -47,6 +47,9 @@ from mission.schema import (
     Vessel,
 )
 
+MAX_MAGNITUDE = 1e12  # no number a boat's mission needs is larger (a position, a mass, a time)
+MAX_MISSION_CHARS = 1_000_000
+
 
 class MissionError(ValueError):
     """A mission file that cannot be used; the message says where and why."""
@@ -66,16 +69,28 @@ def _where(section: str, key: str | None = None) -> str:
 
 def _number(ctx: _Ctx, section: str, key: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ctx.fail(_where(section, key), f"must be a number, got {type(value).__name__} {value!r}")
-    out = float(value)
+        raise ctx.fail(_where(section, key), f"must be a number, got {type(value).__name__} {_short(value)}")
+    try:
+        out = float(value)
+    except OverflowError:  # an integer past the float range
+        out = math.inf
     if not math.isfinite(out):
-        raise ctx.fail(_where(section, key), f"must be finite, got {value!r}")
+        raise ctx.fail(_where(section, key), f"must be finite, got {_short(value)}")
+    if abs(out) > MAX_MAGNITUDE:
+        raise ctx.fail(_where(section, key), f"must be at most {MAX_MAGNITUDE:g} in size, got {_short(value)}")
     return out
+
+
+def _short(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else f"{text[:37]}..."
 
 
 def _integer(ctx: _Ctx, section: str, key: str, value: Any) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
-        raise ctx.fail(_where(section, key), f"must be an integer, got {type(value).__name__} {value!r}")
+        raise ctx.fail(_where(section, key), f"must be an integer, got {type(value).__name__} {_short(value)}")
+    if not 0 <= value < 2**32:
+        raise ctx.fail(_where(section, key), f"must be an integer in 0..{2**32 - 1}, got {_short(value)}")
     return value
 
 
@@ -142,10 +157,14 @@ SECTIONS = [
 def loads(text: str, source: str = "<mission>", base_dir: Path | None = None) -> Mission:
     """Parse mission text; ``source`` names it in messages; ``base_dir`` resolves relative plan files."""
     ctx = _Ctx(source)
+    if len(text) > MAX_MISSION_CHARS:
+        raise ctx.fail("", f"{len(text)} characters: a mission file has at most {MAX_MISSION_CHARS}")
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ctx.fail("", f"not valid TOML: {exc}") from None
+    except RecursionError:  # tomllib recurses once per level of nested arrays or inline tables
+        raise ctx.fail("", "not valid TOML for a mission: arrays or tables nested too deeply") from None
     for key in doc:
         if key not in SECTIONS:
             raise ctx.fail("", f"unknown section or key {key!r} (known: {', '.join(SECTIONS)})")
@@ -213,6 +232,7 @@ def loads(text: str, source: str = "<mission>", base_dir: Path | None = None) ->
 
     mission = Mission(name, source, path, u_d, vessel, start, disturbance, controller, run, origin, origin_given,
                       actuator, safety, tuple(notes), tuple(taken))
+    _disturbance_range(ctx, disturbance, run.duration_s)
     try:
         theta0 = mission.theta_start()
         path.path.eval(theta0)
@@ -220,6 +240,9 @@ def loads(text: str, source: str = "<mission>", base_dir: Path | None = None) ->
         raise ctx.fail("[path]", str(exc)) from None
     try:
         theta_end = mission.theta_end()
+    except PathError as exc:
+        raise ctx.fail("[path]", str(exc)) from None
+    try:
         path.path.survey(theta0, theta_end) if theta_end > theta0 else path.path.survey(theta0, theta0 + 1e-6, 2)
     except PathError as exc:
         raise ctx.fail("[path]", f"{exc} (on the range the run uses, theta {theta0:g} to {theta_end:g})") from None
@@ -389,6 +412,8 @@ def _shape(
         f = need("file")
         if not isinstance(f, str):
             raise ctx.fail(_where(section, "file"), f"must be a path (a string), got {f!r}")
+        if not f or any(ord(c) < 32 for c in f):
+            raise ctx.fail(_where(section, "file"), f"must be a file name without control characters, got {f!r}")
         plan_path = Path(f) if Path(f).is_absolute() or base_dir is None else base_dir / f
         return None, read_plan(plan_path)
     except PathError as exc:
@@ -444,6 +469,28 @@ def _disturbance(ctx: _Ctx, table: dict[str, Any]) -> Disturbance:
     _positive(ctx, "disturbance.gust", gust, ("sigma_u", "sigma_v", "sigma_r"), allow_zero=True)
     _positive(ctx, "disturbance.gust", gust, ("tau_s",))
     return Disturbance(**formulas, current=current, gust=gust)
+
+
+DISTURBANCE_SAMPLES = 1001
+
+
+def _disturbance_range(ctx: _Ctx, disturbance: Disturbance, duration_s: float) -> None:
+    """Each disturbance formula, at DISTURBANCE_SAMPLES times over the run: finite and at most MAX_MAGNITUDE
+    (the loop copes with a formula that fails between samples: the run then ends as diverged)."""
+    for key in ("d_u", "d_v", "d_r"):
+        f = getattr(disturbance, key)
+        for k in range(DISTURBANCE_SAMPLES):
+            t = duration_s * k / (DISTURBANCE_SAMPLES - 1)
+            try:
+                value = f(t)
+            except (ValueError, OverflowError, ZeroDivisionError) as exc:
+                raise ctx.fail(_where("disturbance", key), f"{f.text!r} cannot be evaluated at t = {t:g} s "
+                                                           f"({exc})") from None
+            if not (math.isfinite(value) and abs(value) <= MAX_MAGNITUDE):
+                raise ctx.fail(_where("disturbance", key), f"{f.text!r} is {value:g} at t = {t:g} s: a disturbance "
+                                                           f"must be finite and at most {MAX_MAGNITUDE:g} in size")
+            if f.is_constant:
+                break
 
 
 def _controller(ctx: _Ctx, table: dict[str, Any]) -> Controller:

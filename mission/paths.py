@@ -15,7 +15,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from mission.expr import Formula
+from mission.expr import Formula, count_nodes
+
+MAX_PATH_NODES = 1500  # terms of x, y and their first two derivatives together (0.1 us each per evaluation)
 
 
 class PathError(ValueError):
@@ -27,6 +29,26 @@ class Path:
 
     theta_range: tuple[float, float] | None = None
     period: float | None = None  # for closed curves: theta per lap
+
+    def __init_subclass__(cls, **kwargs: object) -> None:
+        """Every subclass's eval raises PathError, never a bare math error (cos of an infinite angle on an arc
+        of radius 1e-300): the loader and the loops turn a PathError into a clean message or a divergence."""
+        super().__init_subclass__(**kwargs)
+        raw = cls.__dict__.get("eval")
+        if raw is None or getattr(raw, "guarded", False):
+            return
+
+        def eval(self: Path, theta: float) -> tuple[float, float, float, float, float, float]:
+            try:
+                return raw(self, theta)
+            except PathError:
+                raise
+            except (ValueError, OverflowError, ZeroDivisionError) as exc:
+                raise PathError(f"path cannot be evaluated at theta={theta:g}: {exc}") from exc
+
+        eval.guarded = True  # type: ignore[attr-defined]
+        eval.__doc__ = raw.__doc__
+        cls.eval = eval  # type: ignore[method-assign]
 
     def eval(self, theta: float) -> tuple[float, float, float, float, float, float]:
         """(x_d, y_d, x_d', y_d', x_d'', y_d'') at theta; ' is d/dtheta."""
@@ -47,7 +69,7 @@ class Path:
         speed = math.hypot(dx, dy)
         if speed == 0.0:
             raise PathError(f"path is degenerate (|p'(theta)| = 0) at theta={theta:g}")
-        return (dx * ddy - dy * ddx) / speed**3
+        return (dx * ddy - dy * ddx) / (speed * speed * speed)
 
     def length(self, lo: float, hi: float, samples: int = 4001) -> float:
         """Arc length [m] from lo to hi (Simpson's rule on |p'|)."""
@@ -79,7 +101,7 @@ class Path:
                 raise PathError(f"path is degenerate (|p'(theta)| = 0, a cusp) near theta={th:g}")
             prev = (dx, dy)
             min_speed = min(min_speed, speed)
-            kappa = (dx * ddy - dy * ddx) / speed**3
+            kappa = (dx * ddy - dy * ddx) / (speed * speed * speed)  # not **3: OverflowError
             if abs(kappa) > abs(worst_k):
                 worst_theta, worst_k = th, kappa
         return min_speed, worst_theta, worst_k
@@ -96,7 +118,8 @@ class Path:
         best_k, best_d = 0, math.inf
         for k in range(samples):
             px, py = self.point(lo + k * step)
-            d = (px - x) ** 2 + (py - y) ** 2
+            ex, ey = px - x, py - y
+            d = ex * ex + ey * ey  # (not **2, which raises OverflowError where this is inf)
             if d < best_d:
                 best_k, best_d = k, d
         a = max(lo, lo + (best_k - 1) * step)
@@ -105,7 +128,8 @@ class Path:
 
         def dist(th: float) -> float:
             px, py = self.point(th)
-            return (px - x) ** 2 + (py - y) ** 2
+            ex, ey = px - x, py - y
+            return ex * ex + ey * ey
 
         c, d_ = b - g * (b - a), a + g * (b - a)
         for _ in range(60):
@@ -127,9 +151,12 @@ class FormulaPath(Path):
     def __post_init__(self) -> None:
         dx = self.x.derivative()
         dy = self.y.derivative()
-        object.__setattr__(self, "_fns", (
-            self.x.f, self.y.f, dx.f, dy.f, dx.derivative().f, dy.derivative().f,
-        ))
+        ddx, ddy = dx.derivative(), dy.derivative()
+        nodes = sum(count_nodes(f.tree) for f in (self.x, self.y, dx, dy, ddx, ddy))
+        if nodes > MAX_PATH_NODES:  # each tick evaluates all six; checking a path evaluates them ~10^4 times
+            raise PathError(f"the path's formulas and their first two derivatives come to {nodes} terms (limit "
+                            f"{MAX_PATH_NODES}, about {MAX_PATH_NODES * 0.1e-3:g} ms a tick): simplify the formula")
+        object.__setattr__(self, "_fns", (self.x.f, self.y.f, dx.f, dy.f, ddx.f, ddy.f))
 
     @classmethod
     def from_text(cls, x: str, y: str) -> FormulaPath:

@@ -82,6 +82,14 @@ class Environment:
         )
 
     def __call__(self, t: float, psi: float) -> tuple[float, float, float]:
+        """NaN where the formulas cannot be evaluated (1/0 at that t, cos of an infinite heading): the state
+        then goes non-finite and the run ends as diverged, not with a traceback."""
+        try:
+            return self._evaluate(t, psi)
+        except (ValueError, OverflowError, ZeroDivisionError):
+            return math.nan, math.nan, math.nan
+
+    def _evaluate(self, t: float, psi: float) -> tuple[float, float, float]:
         du, dv, dr = self._fu(t), self._fv(t), self._fr(t)
         if self._has_current:
             c, s = math.cos(psi), math.sin(psi)

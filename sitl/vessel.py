@@ -110,11 +110,7 @@ class VesselSim:
         tau_u, tau_r = self.saturate(tau_u, tau_r)
         self.tau_applied = (tau_u, tau_r)
         n, h = self._substeps(dt)
-        p, env = self.p, self.env
-        m11, m22, m33 = p.m11, p.m22, p.m33
-        d11, d22, d33 = p.d11, p.d22, p.d33
-        m12 = m11 - m22
-        cos, sin = math.cos, math.sin
+        env = self.env
         x, y, psi, u, v, r = self.state.as_tuple()
         t0 = self.t
         heading_dependent = env.depends_on_heading
@@ -128,6 +124,23 @@ class VesselSim:
             samples = [env(t0 + 0.5 * j * h, 0.0) for j in range(2 * n + 1)]
         d4 = samples[0] if samples is not None else env(t0, psi)
         self.d_start = d4
+        try:
+            x, y, psi, u, v, r = self._rk4(n, h, t0, samples, d4, x, y, psi, u, v, r, tau_u, tau_r)
+        except (ValueError, OverflowError):  # cos() of an infinite heading: the state is no longer a state
+            x = y = psi = u = v = r = math.nan
+        self.state = VesselState(x, y, psi, u, v, r)
+        self.t = t0 + dt
+
+    def _rk4(self, n: int, h: float, t0: float, samples: list | None, d4: tuple[float, float, float],
+             x: float, y: float, psi: float, u: float, v: float, r: float, tau_u: float,
+             tau_r: float) -> tuple[float, float, float, float, float, float]:
+        """n classical Runge-Kutta steps of h [s] (the paper's eq. (1)), disturbance samples as prepared."""
+        p, env = self.p, self.env
+        m11, m22, m33 = p.m11, p.m22, p.m33
+        d11, d22, d33 = p.d11, p.d22, p.d33
+        m12 = m11 - m22
+        cos, sin = math.cos, math.sin
+        heading_dependent = env.depends_on_heading
         for k in range(n):
             t = t0 + k * h
             th = t + 0.5 * h
@@ -178,5 +191,4 @@ class VesselSim:
             u += h6 * (k1u + 2.0 * k2u + 2.0 * k3u + k4u)
             v += h6 * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
             r += h6 * (k1r + 2.0 * k2r + 2.0 * k3r + k4r)
-        self.state = VesselState(x, y, psi, u, v, r)
-        self.t = t0 + dt
+        return x, y, psi, u, v, r
