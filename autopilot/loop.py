@@ -42,6 +42,7 @@ methods), and so is the clock, so tests can drive the loop directly.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -85,6 +86,7 @@ RATE_SAMPLES = 11  # states whose timestamps give the delivered state rate (thei
 CLOCK_SLACK_S = 0.5  # [s] its stamp may run this far ahead of twice the wall time since (times the speedup)
 MAX_SPEED_MPS = 20.0  # [m/s] no boat this autopilot steers moves faster: a farther jump is not a state
 POSITION_SLACK_M = 2.0  # [m] plus this, for position noise and a GNSS fix's jumps
+RESUME_M = 5.0  # [m] a first state farther than this from the mission's [start] resumes at the nearest path point
 NAV_REPORT_S = 0.25  # [s] vehicle time between navigation reports to this project's SITL (for ground stations)
 RECORD_COLUMNS = (
     "time_usec", "t", "wall", "x", "y", "psi", "u", "v", "r", "theta", "x_e", "y_e", "psi_d", "psi_F",
@@ -543,6 +545,7 @@ class AutopilotLoop:
         t = from_usec(s.time_usec)
         if self.t0 is None:
             self.t0 = t
+            self._place_on_path(s)
         why = self.divergence.state(t, s.x, s.y, s.psi, s.u, s.v, s.r)
         if why is None:
             try:
@@ -584,6 +587,30 @@ class AutopilotLoop:
                 dg.psi_d, dg.psi_F, dg.alpha, dg.beta1, tau_u, tau_r, dg.d_hat_u, dg.d_hat_v, dg.d_hat_r,
                 period, compute, 0,
             ))
+
+    def _place_on_path(self, s: StateIn) -> None:
+        """Where on the path the run starts. A boat at the mission's [start] starts where the mission says
+        (theta0, or the point nearest the start). A boat elsewhere (an autopilot restarted mid-run, a real boat
+        that is where it is) resumes at the path point nearest it (Mission.theta_search_range), and the fence's
+        default range is drawn about that part of the path: restarting from the mission's start would put the
+        boat tens of metres off the path and trip the fence on the first tick."""
+        m = self.mission
+        off = math.hypot(s.x - m.start.x, s.y - m.start.y)
+        if off <= RESUME_M:
+            return
+        try:
+            theta = m.path.path.closest_theta(s.x, s.y, *m.theta_search_range())
+            px, py = m.path.path.point(theta)
+        except PathError as exc:
+            self._say(f"warning: the boat is {off:.1f} m from the mission's start, and no nearer path point was "
+                      f"found ({exc}); starting from the mission's start", "WARN")
+            return
+        self.ctrl.guidance.theta = theta
+        moved = dataclasses.replace(m, path=dataclasses.replace(m.path, theta0=theta),
+                                    start=dataclasses.replace(m.start, x=s.x, y=s.y, psi=s.psi))
+        self.safety = Safety(moved)
+        self._say(f"the boat is {off:.1f} m from the mission's start: resuming at the path point nearest it "
+                  f"(theta = {theta:.2f}, {math.hypot(px - s.x, py - s.y):.1f} m away)")
 
     def _nav_report(self, s: StateIn, theta: float, psi_d: float, psi_F: float, y_e: float) -> None:
         end = self._path_end

@@ -338,8 +338,13 @@ class Mission:
         """theta(0): given, or the path point closest to the start position."""
         if self.path.theta0 is not None:
             return self.path.theta0
+        return self.path.path.closest_theta(self.start.x, self.start.y, *self.theta_search_range())
+
+    def theta_search_range(self) -> tuple[float, float]:
+        """Where the path point nearest a position is looked for: theta_min to theta_max, one lap of a closed
+        path, or theta_min + max(100, 4 u_d T) of an open one."""
         hi = self.path.theta_max
         if hi is None:
             period = self.path.path.period
             hi = self.path.theta_min + (period if period else max(100.0, 4.0 * self.u_d * self.run.duration_s))
-        return self.path.path.closest_theta(self.start.x, self.start.y, self.path.theta_min, hi)
+        return self.path.theta_min, hi

@@ -244,3 +244,41 @@ def test_a_port_spray_gets_no_replies_and_a_flood_does_not_freeze_the_loop(spawn
     assert replies == 0, replies
     assert "duration reached" in log and "failsafe" not in log, log
     assert "datagrams over 8192 bytes dropped unparsed" in log, log
+
+
+def test_the_fence_follows_the_runs_duration(tmp_path: Path) -> None:
+    """asv-run paper --duration 200: the fence's default range is drawn about the path the run can reach in
+    200 s, not the file's 160 s (which fence-stopped it at 185.8 s, 420.3 m from the origin, limit 420 m)."""
+    import json
+
+    from tools.run import main as run_main
+
+    out = tmp_path / "run"
+    assert run_main([str(PAPER), "--lockstep", "--duration", "200", "--out", str(out), "--rerun", "off"]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["steps"] == 10000 and "duration reached" in m["ended_by"], m
+
+
+def test_a_restarted_autopilot_resumes_at_the_nearest_path_point(spawn, tmp_path: Path) -> None:
+    """The boat is 50 m along the path from the mission's start when the autopilot starts (as after a restart
+    mid-run): it resumes there. Before, it restarted the path from the mission's start, far behind the boat,
+    and tripped the fence on its first tick."""
+    text = NEAR.read_text()
+    moved = tmp_path / "moved.toml"  # the vessel's world: the boat by the path point theta = 70, on course
+    moved.write_text(text.replace("x = 29.0930", "x = 76.5699").replace("y = 21.0", "y = 70.5")
+                     .replace("psi = 1.0", "psi = 0.52"))
+    assert moved.read_text() != text
+    port = free_udp_port()
+    ap = spawn("autopilot.cli", str(NEAR), "--rerun", "off", "--lockstep", "--link", f"udpin:127.0.0.1:{port}",
+               "--record", str(tmp_path / "ap.csv"), name="autopilot")
+    time.sleep(0.3)
+    sitl = spawn("sitl.cli", str(moved), "--rerun", "off", "--lockstep", "--link", f"udpout:127.0.0.1:{port}",
+                 "--gcs", "none", "--exit-on-disarm", name="sitl")
+    assert ap.wait(60) == 0, log_of(ap)
+    sitl.wait(10)
+    log = log_of(ap)
+    assert "from the mission's start: resuming at the path point nearest it (theta = 70." in log, log
+    with (tmp_path / "ap.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert abs(float(rows[0]["y_e"])) < 1.0 and abs(float(rows[-1]["y_e"])) < 0.2
+    assert 70.0 < float(rows[0]["theta"]) < 71.0
