@@ -131,10 +131,6 @@ def main(argv: list[str] | None = None) -> int:
     mission = load_for_cli(args.mission, "asv-autopilot")
     if mission is None:
         return EXIT_USAGE
-    if args.duration is not None:  # the run's duration everywhere it counts: the path's range, the fence's
-        import dataclasses
-
-        mission = dataclasses.replace(mission, run=dataclasses.replace(mission.run, duration_s=args.duration))
     rate = args.rate or mission.run.rate_hz
     if rate > 2000:
         print(f"asv-autopilot: --rate must be <= 2000 Hz, got {rate:g}", file=sys.stderr)
@@ -157,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     cfg = LoopConfig(
         rate_hz=rate, lockstep=args.lockstep, speedup=args.speedup,
-        duration_s=mission.run.duration_s, connect_timeout_s=args.connect_timeout,
+        duration_s=args.duration or mission.run.duration_s, connect_timeout_s=args.connect_timeout,
         stale_s=args.stale_timeout, lost_s=max(args.lost_timeout, args.stale_timeout),
         position=args.position, origin=args.origin, command=args.command, max_yaw_rate=args.max_yaw_rate,
     )

@@ -172,7 +172,7 @@ class AutopilotLoop:
             if origin == "auto":
                 origin = "mission" if mission.origin_given else "ekf"
             self.assembler = StateAssembler(cfg.position, origin, (mission.origin.lat, mission.origin.lon))
-        self.safety = Safety(mission)
+        self.safety = Safety(mission, cfg.duration_s)
         self.divergence = Divergence(mission.run.max_cross_track_m)
         self.ended_by = ""  # why the run ended, in words (loop.json, asv-run's summary)
         self.steering = False  # True from the first command on: the heartbeat is then watched for takeover
@@ -608,7 +608,7 @@ class AutopilotLoop:
         self.ctrl.guidance.theta = theta
         moved = dataclasses.replace(m, path=dataclasses.replace(m.path, theta0=theta),
                                     start=dataclasses.replace(m.start, x=s.x, y=s.y, psi=s.psi))
-        self.safety = Safety(moved)
+        self.safety = Safety(moved, self.cfg.duration_s)
         self._say(f"the boat is {off:.1f} m from the mission's start: resuming at the path point nearest it "
                   f"(theta = {theta:.2f}, {math.hypot(px - s.x, py - s.y):.1f} m away)")
 
@@ -757,6 +757,13 @@ class AutopilotLoop:
                 return
             self._zero()
             self.output.release(self.link)
+            if code == EXIT_LINK_LOST:  # nobody answers: say it once each, without waiting for an answer
+                hold = self.profile.hold_mode
+                if hold is not None:
+                    self.link.send_set_mode(hold)
+                self.link.send_arm(False)
+                self._say("vehicle lost: zero thrust, HOLD and disarm sent once, unanswered")
+                return
             hold = self.profile.hold_mode
             if hold is not None and self.vehicle_hb is not None:
                 self.set_mode(hold, tries=2)

@@ -22,9 +22,10 @@ import math
 from mission.schema import Mission
 
 
-def default_range(mission: Mission, samples: int = 400) -> float:
-    """The farthest point of the path's used range from the origin, plus max_cross_track_m [m]."""
-    lo, hi = mission.theta_start(), mission.theta_end()
+def default_range(mission: Mission, duration_s: float | None = None, samples: int = 400) -> float:
+    """The farthest point of the path's used range (in duration_s, default [run] duration_s) from the origin,
+    plus max_cross_track_m [m]."""
+    lo, hi = mission.theta_start(), mission.theta_end(duration_s)
     far = math.hypot(mission.start.x, mission.start.y)
     ev = mission.path.path.point
     for i in range(samples + 1):
@@ -34,10 +35,11 @@ def default_range(mission: Mission, samples: int = 400) -> float:
 
 
 class Safety:
-    def __init__(self, mission: Mission) -> None:
+    def __init__(self, mission: Mission, duration_s: float | None = None) -> None:
+        """duration_s: the run's (--duration), which draws the default fence; default [run] duration_s."""
         s = mission.safety
         self.max_cross_track_m = s.max_cross_track_m
-        self.max_range_m = s.max_range_m if s.max_range_m is not None else default_range(mission)
+        self.max_range_m = s.max_range_m if s.max_range_m is not None else default_range(mission, duration_s)
         self.max_speed_mps = mission.max_speed()
         self.overspeed = False
 

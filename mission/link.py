@@ -288,8 +288,7 @@ class Endpoint:
 
     def _adopt(self, addr: tuple[str, int]) -> None:
         """Replies go to addr, and to nobody else."""
-        if addr != self.peer:
-            self.peer = addr
+        self.peer = addr
         self.conn.clients = {addr}
         self.conn.clients_last_alive = {addr: time.time()}
 
@@ -357,7 +356,7 @@ class Endpoint:
                     self.peer_signs = True
                 if self.tlog is not None:
                     self.tlog.write(msg.get_msgbuf())
-                if addr is not None and self._is_peer(msg):
+                if addr is not None and addr != self.peer and self._is_peer(msg):
                     self._adopt(addr)
                 out.append(msg)
         return out

@@ -317,12 +317,13 @@ class Mission:
         """[safety] max_speed_mps, or 2 u_d [m/s]."""
         return self.safety.max_speed_mps if self.safety.max_speed_mps is not None else 2.0 * self.u_d
 
-    def theta_end(self) -> float:
-        """The last theta the run can reach: theta_max, or where 1.2 u_d T of arc length from theta(0) ends."""
+    def theta_end(self, duration_s: float | None = None) -> float:
+        """The last theta the run can reach: theta_max, or where 1.2 u_d T of arc length from theta(0) ends;
+        T is duration_s (a run's --duration) or [run] duration_s."""
         if self.path.theta_max is not None:
             return self.path.theta_max
         th = lo = self.theta_start()
-        want = 1.2 * self.u_d * self.run.duration_s
+        want = 1.2 * self.u_d * (duration_s if duration_s is not None else self.run.duration_s)
         step = max(want / 4000.0, 1e-3)
         length = 0.0
         while length < want and th - lo < 1e7:

@@ -126,6 +126,16 @@ def read_or_empty(path: Path) -> str:
         return ""
 
 
+def malformed(log: str, prog: str) -> int:
+    """The count in PROG's exit line "N malformed datagrams dropped" (every exit line has one, so a test
+    that only looks for the words checks nothing)."""
+    import re
+
+    counts = [int(m.group(1)) for m in re.finditer(rf"{prog}: .*?(\d+) malformed datagrams dropped", log)]
+    assert counts, f"no exit line of {prog} with a malformed count in:\n{log}"
+    return counts[-1]
+
+
 def log_of(p: subprocess.Popen) -> str:
     return p.log_path.read_text()  # type: ignore[attr-defined]
 

@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import NEAR, PAPER, Station, log_of, read_or_empty
+from conftest import NEAR, PAPER, Station, log_of, malformed, read_or_empty
 
 from mission.link import Endpoint
 from mission.load import load
@@ -118,9 +118,15 @@ def test_killing_sitl_makes_the_autopilot_fail_safe_and_exit(spawn, tmp_path: Pa
     assert "armed" in log_of(ap), log_of(ap)
     time.sleep(0.5)
     sitl.send_signal(signal.SIGKILL)
+    killed = time.monotonic()
     code = ap.wait(10)
+    gone = time.monotonic() - killed
     text = log_of(ap)
     assert code == 5, text
+    # the 1.5 s lost-link timer, then a hand-back that waits for nobody (it waited 2 s for unanswered ACKs);
+    # the room above absorbs a busy machine and still tells the two apart
+    assert 1.4 <= gone <= 1.5 + 1.4, gone
+    assert "zero thrust, HOLD and disarm sent once, unanswered" in text
     assert "failsafe: no vehicle state for 0.25 s, commanding zero thrust" in text
     assert "vehicle lost: no state for" in text
 
@@ -149,6 +155,9 @@ def test_garbage_to_the_autopilot_crashes_nothing(spawn, tmp_path: Path) -> None
     cov = [math.nan] + [0.0] * 20
     rng = random.Random(1)
     sent = 0
+    deadline = time.monotonic() + 20
+    while "asv-autopilot: armed" not in read_or_empty(ap.log_path) and time.monotonic() < deadline:
+        time.sleep(0.01)  # the attack while it steers (before, most of it came before the vehicle was up)
     while sitl.poll() is None and sent < 3000:
         msg = stranger.mav.odometry_encode(10**12, 1, 12, 1e9, -1e9, 0, (1, 0, 0, 0), math.nan, 0, 0, 0, 0, 0,
                                            cov, cov, 0, 0, 0)
@@ -160,8 +169,8 @@ def test_garbage_to_the_autopilot_crashes_nothing(spawn, tmp_path: Path) -> None
     stranger.close()
     assert sitl.wait(30) == 0, log_of(sitl)
     assert ap.wait(30) == 0, log_of(ap)
-    assert sent > 100
-    assert "malformed datagrams dropped" in log_of(ap)
+    assert malformed(log_of(ap), "asv-autopilot") >= 50  # the truncated and corrupted ones, counted
+    assert "from 77:1 (not the vehicle) ignored" in log_of(ap)  # the stranger's well-formed ODOMETRY
     with (tmp_path / "ap.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     assert len(rows) == 2000  # every state of 40 s at 50 Hz answered, none from the stranger
@@ -225,7 +234,7 @@ def test_garbage_to_sitl_crashes_nothing_and_it_still_steers(spawn, tmp_path: Pa
         sitl.send_signal(signal.SIGTERM)
         assert sitl.wait(5) == 0, log_of(sitl)
         ap.ep.close()
-    assert "malformed datagrams dropped" in log_of(sitl)
+    assert malformed(log_of(sitl), "asv-sitl") >= 1000  # 200 rounds of 13 kinds of garbage
     with (tmp_path / "truth.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     assert any(float(r["tau_u"]) == pytest.approx(0.5 * 200.0, rel=1e-6) for r in rows)

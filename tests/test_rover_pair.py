@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import PAPER, ROOT, Station, log_of
+from conftest import PAPER, ROOT, Station, log_of, malformed
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mission.link import Endpoint, read_tlog
@@ -450,7 +450,7 @@ def test_hostile_ardupilot_telemetry_crashes_nothing(spawn) -> None:
     text = log_of(ap)
     assert code in (1, 4), text  # refused or gave up; never a crash
     assert "Traceback" not in text and "armed" not in text
-    assert "malformed datagrams dropped" in text
+    assert malformed(text, "asv-autopilot") > 0  # the non-finite fields among the nasty values
 
 
 # ------------------------------------------------------------------ stream rates, as the real firmware answers
