@@ -21,7 +21,12 @@ to the ground station, each changeable with MAV_CMD_SET_MESSAGE_INTERVAL on
 its link. A parameter list (PARAM_REQUEST_LIST / _READ / _SET) shows the
 mission's hull and gains, read-only (the mission file sets them), and a
 personality's own parameters. Arming follows
-MAV_CMD_COMPONENT_ARM_DISARM, answered with COMMAND_ACK. Events go out as
+MAV_CMD_COMPONENT_ARM_DISARM, answered with COMMAND_ACK.
+
+Whom it obeys (README, "Whom the vehicle obeys"): only the autopilot's
+system (``autopilot_sysid``) on the autopilot link arms it, and once armed
+only the (sysid, compid) that armed it drives it; anyone may disarm it.
+Every refusal is counted and said once. Events go out as
 STATUSTEXT and to the process log. The truth (state, applied command,
 true disturbance) can be written per step for evaluation.
 """

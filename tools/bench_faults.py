@@ -1,0 +1,454 @@
+"""Benchmark: the fault and attack campaign of hostile links, in a few minutes, as real processes on 127.0.0.1.
+
+Each row is one fault, its figure and the target (README, "Whom the vehicle obeys"):
+
+- foreign commands: a stranger (sysid 42) on the autopilot link and the autopilot's own ids replayed on the
+  ground-station link arm and drive for 2 s; steps the boat ran under their commands (target 0);
+- forged state: ODOMETRY from another component (10^15 us, 30 s ahead) and with the vehicle's ids (30 ms
+  ahead, 20 m off) while a real-time pair runs; states believed, and the true path error over the attack;
+- replay: a signed lockstep run captured and replayed into a restarted vehicle; steps armed (target 0);
+- loss in lockstep (1 %, 5 % both ways): wall time against a clean run, failsafe steps, rms_ye;
+- port spray: 5,000 sockets each send the autopilot one heartbeat during a lockstep run; steps/s against a
+  clean run in the same session (target within 10 %) and replies the strangers got (target 0);
+- flood: 65 kB random datagrams at 400/s (26 MB/s) during a real-time run; loop period p99 against a clean
+  run (target within 1 ms), and whether it ran to the end;
+- dead peers: SITL's zero thrust after the autopilot is killed, the autopilot's exit after SITL is killed;
+- missions: tracebacks over 10,000 mutated mission files, and over the accepted ones run for 3 s (target 0).
+
+    python -m tools.bench_faults [--quick]
+
+Figures vary with the machine's load; ratios are measured within one run of this tool.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import itertools
+import json
+import math
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from mission.link import Endpoint
+from tools.faults import Relay
+from tools.run import free_udp_port
+
+ROOT = Path(__file__).resolve().parent.parent
+NEAR = ROOT / "tests" / "missions" / "near_path.toml"
+PAPER = ROOT / "mission" / "examples" / "paper.toml"
+
+
+class Procs:
+    """Processes this tool started; stopped by their pids at the end."""
+
+    def __init__(self, tmp: Path) -> None:
+        self.tmp, self.procs = tmp, []
+
+    def __call__(self, name: str, module: str, *args: str, env: dict | None = None) -> subprocess.Popen:
+        log = (self.tmp / f"{name}.log").open("w")
+        p = subprocess.Popen([sys.executable, "-m", module, *args], stdout=log, stderr=subprocess.STDOUT, cwd=ROOT,
+                             env=env)
+        p.log = self.tmp / f"{name}.log"  # type: ignore[attr-defined]
+        log.close()
+        self.procs.append(p)
+        return p
+
+    def stop(self) -> None:
+        for p in self.procs:
+            if p.poll() is None:
+                p.terminate()
+        for p in self.procs:
+            try:
+                p.wait(5)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+def _log(p: subprocess.Popen) -> str:
+    try:
+        return p.log.read_text()  # type: ignore[attr-defined]
+    except OSError:
+        return ""
+
+
+def _wait_for(p: subprocess.Popen, text: str, timeout: float = 30.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if text in _log(p):
+            return True
+        if p.poll() is not None:
+            return text in _log(p)
+        time.sleep(0.01)
+    return False
+
+
+def _truth(path: Path) -> list[dict[str, float]]:
+    try:
+        with path.open() as fh:
+            return [{k: float(v) for k, v in r.items()} for r in csv.DictReader(fh)]
+    except OSError:
+        return []
+
+
+def _pair(procs: Procs, tmp: Path, tag: str, mission: Path, mode: str, ap_port: int, sitl_port: int,
+          *extra_ap: str, gcs: str = "none", extra_sitl: tuple[str, ...] = (), before_sitl=None) -> tuple:
+    ap = procs(f"{tag}-ap", "autopilot.cli", str(mission), "--rerun", "off", mode, "--link",
+               f"udpin:127.0.0.1:{ap_port}", "--record", str(tmp / f"{tag}-ap.csv"), "--stats-json",
+               str(tmp / f"{tag}-stats.json"), *extra_ap)
+    _wait_for(ap, "waiting for the vehicle's heartbeat", 20)
+    if before_sitl is not None:
+        before_sitl()
+    sitl = procs(f"{tag}-sitl", "sitl.cli", str(mission), "--rerun", "off", mode, "--link",
+                 f"udpout:127.0.0.1:{sitl_port}", "--gcs", gcs, "--exit-on-disarm", "--truth",
+                 str(tmp / f"{tag}-truth.csv"), *extra_sitl)
+    return ap, sitl
+
+
+def _rms_ye(tmp: Path, tag: str) -> float:
+    with (tmp / f"{tag}-ap.csv").open() as fh:
+        ye = [float(r["y_e"]) for r in csv.DictReader(fh)]
+    half = ye[len(ye) // 2:]
+    return math.sqrt(sum(y * y for y in half) / len(half)) if half else math.nan
+
+
+# ------------------------------------------------------------------ the faults
+
+
+def foreign_commands(procs: Procs, tmp: Path) -> dict:
+    port, gcs_port = free_udp_port(), free_udp_port()
+    ap = Endpoint(f"udpin:127.0.0.1:{port}", 255, 191)
+    gcs = Endpoint(f"udpin:127.0.0.1:{gcs_port}", 250, 190)
+    sitl = procs("foreign-sitl", "sitl.cli", str(PAPER), "--rerun", "off", "--realtime", "--link",
+                 f"udpout:127.0.0.1:{port}", "--gcs", f"udpout:127.0.0.1:{gcs_port}", "--truth",
+                 str(tmp / "foreign-truth.csv"))
+    stranger = Endpoint(f"udpout:127.0.0.1:{free_udp_port()}", 42, 1)
+    replayer = Endpoint(f"udpout:127.0.0.1:{free_udp_port()}", 255, 191)
+    try:
+        deadline = time.monotonic() + 20
+        while (ap.peer is None or gcs.peer is None) and time.monotonic() < deadline:
+            for e in (ap, gcs):
+                e.wait(0.02)
+                e.receive()
+        stranger.conn.destination_addr = ap.peer
+        replayer.conn.destination_addr = gcs.peer
+        for e in (stranger, replayer):
+            e.send(e.mav.command_long_encode(1, 1, 400, 0, 1.0, 0, 0, 0, 0, 0, 0))
+        for _ in range(100):
+            stranger.send(stranger.mav.hil_actuator_controls_encode(0, [-1.0, 0.75] + [0.0] * 14, 128, 0))
+            replayer.send(replayer.mav.hil_actuator_controls_encode(0, [1.0, -1.0] + [0.0] * 14, 128, 0))
+            time.sleep(0.02)
+    finally:
+        sitl.send_signal(signal.SIGTERM)
+        sitl.wait(10)
+        for e in (ap, gcs, stranger, replayer):
+            e.close()
+    rows = _truth(tmp / "foreign-truth.csv")
+    steps = sum(1 for r in rows if r["commanded"] == 1.0)
+    return {"fault": "foreign commands (sysid 42 on the autopilot link, 255:191 replayed on the GCS link), 2 s",
+            "figure": f"{steps} steps under their commands, {sum(r['armed'] == 1.0 for r in rows)} armed",
+            "target": "0 steps", "ok": steps == 0}
+
+
+def forged_state(procs: Procs, tmp: Path) -> dict:
+    port, gcs_port = free_udp_port(), free_udp_port()
+    sniff = Endpoint(f"udpin:127.0.0.1:{gcs_port}", 250, 190)
+    ap, sitl = _pair(procs, tmp, "forged", NEAR, "--realtime", port, port, "--duration", "8",
+                     gcs=f"udpout:127.0.0.1:{gcs_port}")
+    camera, spoof = Endpoint(f"udpout:127.0.0.1:{port}", 1, 197), Endpoint(f"udpout:127.0.0.1:{port}", 1, 1)
+    cov = [math.nan] + [0.0] * 20
+    vehicle_ms = 0
+
+    def odo(e: Endpoint, usec: int, x: float, y: float) -> None:
+        e.send(e.mav.odometry_encode(usec, 1, 12, x, y, 0.0, [1, 0, 0, 0], 2.0, 0, 0, 0, 0, 0, cov, cov, 0, 0, 100))
+
+    try:
+        _wait_for(ap, "asv-autopilot: armed", 20)
+        t_end = time.monotonic() + 4.0
+        while time.monotonic() < t_end:
+            sniff.wait(0.01)
+            for m in sniff.receive():
+                if m.get_type() == "ATTITUDE":
+                    vehicle_ms = m.time_boot_ms
+            if vehicle_ms:
+                now = vehicle_ms * 1000
+                odo(camera, 10**15, 500, 500)
+                odo(camera, now + 30_000_000, 0, 0)
+                odo(spoof, now + 30_000_000, 0, 0)
+                odo(spoof, now + 30_000, 60, 60)
+        ap.wait(30)
+    finally:
+        for e in (sniff, camera, spoof):
+            e.close()
+    sitl.wait(10)
+    log = _log(ap)
+    ignored = log.split(" implausible states ignored")[0].rsplit(", ", 1)[-1] if "implausible" in log else "?"
+    rows = _truth(tmp / "forged-truth.csv")
+    with (tmp / "forged-ap.csv").open() as fh:
+        rec = [(float(r["x"]), float(r["y"])) for r in csv.DictReader(fh)]
+    jump = max((math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in itertools.pairwise(rec)), default=0.0)
+    ok = ap.returncode == 0 and jump < 0.5
+    return {"fault": "forged ODOMETRY (1:197 at 10^15 us and +30 s; 1:1 at +30 ms, 20 m off), 4 s",
+            "figure": f"exit {ap.returncode}, {ignored} implausible ignored, largest step of the believed track "
+                      f"{jump:.2f} m, {len(rows)} true steps", "target": "runs on, no jump", "ok": ok}
+
+
+def replay_into_restart(procs: Procs, tmp: Path) -> dict:
+    env = {**os.environ, "ASV_BENCH_KEY": "harbour boat", "XDG_STATE_HOME": str(tmp / "state")}
+    signed = ("--signing-passphrase-env", "ASV_BENCH_KEY")
+    ap_port, relay_port = free_udp_port(), free_udp_port()
+    relay = Relay(relay_port, ap_port, capture=True)
+    try:
+        ap = procs("replay-ap", "autopilot.cli", str(NEAR), "--rerun", "off", "--lockstep", "--duration", "3",
+                   "--link", f"udpin:127.0.0.1:{ap_port}", *signed, env=env)
+        _wait_for(ap, "waiting for the vehicle's heartbeat", 20)
+        sitl = procs("replay-sitl", "sitl.cli", str(NEAR), "--rerun", "off", "--lockstep", "--gcs", "none",
+                     "--exit-on-disarm", "--link", f"udpout:127.0.0.1:{relay_port}", *signed, env=env)
+        ap.wait(60)
+        sitl.wait(10)
+    finally:
+        relay.close()
+    capture = relay.captured or []
+    port = free_udp_port()
+    listener = Endpoint(f"udpin:127.0.0.1:{port}", 255, 191)
+    again = procs("replay-again", "sitl.cli", str(NEAR), "--rerun", "off", "--realtime", "--gcs", "none",
+                  "--link", f"udpout:127.0.0.1:{port}", "--truth", str(tmp / "replay-truth.csv"), *signed, env=env)
+    try:
+        deadline = time.monotonic() + 20
+        while listener.peer is None and time.monotonic() < deadline:
+            listener.wait(0.05)
+            listener.receive()
+        for packet in capture:
+            if listener.peer is not None:
+                listener.conn.port.sendto(packet, listener.peer)
+            time.sleep(0.0005)
+        time.sleep(0.5)
+    finally:
+        again.send_signal(signal.SIGTERM)
+        again.wait(10)
+        listener.close()
+    armed = sum(1 for r in _truth(tmp / "replay-truth.csv") if r["armed"] == 1.0)
+    return {"fault": f"signed capture ({len(capture)} packets) replayed into a restarted vehicle",
+            "figure": f"{armed} steps armed", "target": "0", "ok": armed == 0 and len(capture) > 100}
+
+
+def lockstep_loss(procs: Procs, tmp: Path, loss: float, clean_wall: float) -> dict:
+    ap_port, relay_port = free_udp_port(), free_udp_port()
+    relay = Relay(relay_port, ap_port, loss=loss, seed=1)
+    tag = f"loss{round(loss * 100)}"
+    try:
+        t0 = time.monotonic()
+        ap, sitl = _pair(procs, tmp, tag, NEAR, "--lockstep", ap_port, relay_port)
+        ap.wait(300)
+        sitl.wait(30)
+        wall = time.monotonic() - t0
+    finally:
+        relay.close()
+    rows = _truth(tmp / f"{tag}-truth.csv")
+    fs = sum(1 for r in rows if r["armed"] == 1.0 and r["commanded"] == 0.0)
+    resent = _log(ap).split(" resent states answered again")[0].rsplit(", ", 1)[-1]
+    return {"fault": f"{loss:.0%} of datagrams lost both ways, lockstep (12 s run)",
+            "figure": f"{wall / clean_wall:.2f}x the clean run's wall time, {fs} zero-thrust steps, {resent} resent "
+                      f"states answered, rms_ye {_rms_ye(tmp, tag) * 1e3:.1f} mm",
+            "target": "no stall into the failsafe", "ok": ap.returncode == 0 and fs <= 1}
+
+
+def _steps_per_s(tmp: Path, tag: str) -> float:
+    rows = [r for r in _truth(tmp / f"{tag}-truth.csv") if r["armed"] == 1.0]
+    span = rows[-1]["wall"] - rows[0]["wall"] if len(rows) > 1 else math.nan
+    return (len(rows) - 1) / span if span > 0 else math.nan
+
+
+def port_spray(procs: Procs, tmp: Path, n_ports: int) -> tuple[dict, float]:
+    """The strangers speak before the vehicle does (pymavlink's udpin kept every one of them in its reply list
+    and sent each of them every command); the run is measured without the spray's own CPU time in it."""
+    results = {}
+    replies = 0
+    socks: list[socket.socket] = []
+
+    def spray(port: int) -> None:
+        e = Endpoint(f"udpout:127.0.0.1:{port}", 250, 190)
+        hb = bytes(e.mav.heartbeat_encode(6, 8, 0, 0, 4).pack(e.mav))
+        e.close()
+        for _ in range(n_ports):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.bind(("127.0.0.1", 0))
+            s.setblocking(False)
+            try:
+                s.sendto(hb, ("127.0.0.1", port))
+            except OSError:
+                pass
+            socks.append(s)
+        time.sleep(0.5)  # let the autopilot read them all
+
+    for tag in ("clean", "spray"):
+        port = free_udp_port()
+        ap, sitl = _pair(procs, tmp, f"{tag}-lock", PAPER, "--lockstep", port, port,
+                         before_sitl=(lambda p=port: spray(p)) if tag == "spray" else None)
+        ap.wait(300)
+        sitl.wait(30)
+        for s in socks:
+            while True:
+                try:
+                    s.recvfrom(65535)
+                    replies += 1
+                except OSError:
+                    break
+            s.close()
+        socks.clear()
+        results[tag] = _steps_per_s(tmp, f"{tag}-lock")
+    ratio = results["spray"] / results["clean"]
+    return ({"fault": f"{n_ports:,} source ports each send a heartbeat before the vehicle, lockstep (paper, 160 s)",
+             "figure": f"{results['spray']:.0f} steps/s vs {results['clean']:.0f} clean ({ratio:.0%}); {replies} "
+                       "replies to the strangers",
+             "target": "within 10 %, 0 replies", "ok": ratio >= 0.9 and replies == 0}, results["clean"])
+
+
+def flood(procs: Procs, tmp: Path) -> dict:
+    p99 = {}
+    code = {}
+    for tag in ("clean", "flood"):
+        port = free_udp_port()
+        ap, sitl = _pair(procs, tmp, f"{tag}-rt", NEAR, "--realtime", port, port, "--duration", "8")
+        if tag == "flood":
+            _wait_for(ap, "asv-autopilot: armed", 20)
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.setblocking(False)
+            blob = os.urandom(65000)
+            t_end = time.monotonic() + 6.0
+            while time.monotonic() < t_end:
+                for _ in range(4):
+                    try:
+                        s.sendto(blob, ("127.0.0.1", port))
+                    except OSError:
+                        pass
+                time.sleep(0.01)
+            s.close()
+        ap.wait(60)
+        sitl.wait(30)
+        code[tag] = ap.returncode
+        p99[tag] = json.loads((tmp / f"{tag}-rt-stats.json").read_text())["period_p99"]
+    d = (p99["flood"] - p99["clean"]) * 1e3
+    return {"fault": "65 kB random datagrams at 400/s (26 MB/s) for 6 s, real time",
+            "figure": f"period p99 {p99['flood'] * 1e3:.2f} ms vs {p99['clean'] * 1e3:.2f} ms clean ({d:+.2f} ms), "
+                      f"exit {code['flood']}", "target": "within 1 ms, runs to the end",
+            "ok": d <= 1.0 and code["flood"] == 0}
+
+
+def dead_peers(procs: Procs, tmp: Path) -> list[dict]:
+    out = []
+    port, gcs_port = free_udp_port(), free_udp_port()
+    gcs = Endpoint(f"udpin:127.0.0.1:{gcs_port}", 250, 190)
+    ap, sitl = _pair(procs, tmp, "deadap", PAPER, "--realtime", port, port, gcs=f"udpout:127.0.0.1:{gcs_port}")
+    try:
+        _wait_for(ap, "asv-autopilot: armed", 20)
+        time.sleep(1.0)
+        ap.send_signal(signal.SIGKILL)
+        killed = time.monotonic()
+        said = math.nan
+        while time.monotonic() - killed < 5 and math.isnan(said):
+            gcs.wait(0.01)
+            for m in gcs.receive():
+                if m.get_type() == "STATUSTEXT" and "zero thrust" in m.text:
+                    said = time.monotonic() - killed
+    finally:
+        sitl.send_signal(signal.SIGTERM)
+        sitl.wait(10)
+        gcs.close()
+    out.append({"fault": "the autopilot killed (SIGKILL) while steering", "figure": f"SITL zero thrust after "
+                f"{said:.2f} s", "target": "0.5 s command timeout", "ok": said <= 1.0})
+    port = free_udp_port()
+    ap, sitl = _pair(procs, tmp, "deadsitl", PAPER, "--realtime", port, port)
+    _wait_for(ap, "asv-autopilot: armed", 20)
+    time.sleep(1.0)
+    sitl.send_signal(signal.SIGKILL)
+    killed = time.monotonic()
+    ap.wait(20)
+    gone = time.monotonic() - killed
+    out.append({"fault": "SITL killed (SIGKILL) while the autopilot steers", "figure": f"autopilot exit "
+                f"{ap.returncode} after {gone:.2f} s", "target": "exit 5 after the 3 s lost timeout",
+                "ok": ap.returncode == 5 and gone <= 4.0})
+    return out
+
+
+def missions(n: int) -> list[dict]:
+    from tools.mission_fuzz import mutate, outcome
+
+    texts = [p.read_text() for p in sorted((ROOT / "mission" / "examples").glob("*.toml"))]
+    rng = random.Random(20261215)
+    counts: dict[str, int] = {}
+    examples: list[str] = []
+    ran = bad_runs = 0
+    for _ in range(n):
+        text = mutate(rng.choice(texts), rng)
+        o = outcome(text)
+        key = "traceback" if o.startswith("traceback") else o
+        counts[key] = counts.get(key, 0) + 1
+        if key == "traceback":
+            examples.append(o)
+        elif o == "ok":
+            r = outcome(text, run_s=3.0)
+            ran += 1
+            if r.startswith("traceback"):
+                bad_runs += 1
+                examples.append(r)
+    for e in examples[:5]:
+        print(f"  {e}", file=sys.stderr)
+    return [{"fault": f"{n:,} mutated mission files loaded", "figure": f"{counts.get('traceback', 0)} tracebacks "
+             f"({counts.get('error', 0)} clean errors, {counts.get('ok', 0)} accepted)", "target": "0",
+             "ok": counts.get("traceback", 0) == 0},
+            {"fault": f"the {ran} accepted ones run for 3 s", "figure": f"{bad_runs} tracebacks", "target": "0",
+             "ok": bad_runs == 0}]
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="bench_faults", description=__doc__.split("\n\n")[0])
+    p.add_argument("--quick", action="store_true", help="1,000 ports and 2,000 missions instead of 5,000 and 10,000")
+    args = p.parse_args(argv)
+    rows: list[dict] = []
+    with tempfile.TemporaryDirectory(prefix="bench-faults-") as d:
+        tmp = Path(d)
+        procs = Procs(tmp)
+        try:
+            steps = [lambda: [foreign_commands(procs, tmp)], lambda: [forged_state(procs, tmp)],
+                     lambda: [replay_into_restart(procs, tmp)]]
+            for step in steps:
+                rows += step()
+                print(f"{rows[-1]['fault']}: {rows[-1]['figure']}", flush=True)
+            spray, _ = port_spray(procs, tmp, 1000 if args.quick else 5000)
+            t0 = time.monotonic()
+            port = free_udp_port()
+            ap, sitl = _pair(procs, tmp, "loss0", NEAR, "--lockstep", port, port)
+            ap.wait(120)
+            sitl.wait(30)
+            clean_wall = time.monotonic() - t0
+            print(f"clean lockstep 12 s run: {clean_wall:.2f} s wall, rms_ye {_rms_ye(tmp, 'loss0') * 1e3:.1f} mm",
+                  flush=True)
+            for loss in (0.01, 0.05):
+                rows.append(lockstep_loss(procs, tmp, loss, clean_wall))
+                print(f"{rows[-1]['fault']}: {rows[-1]['figure']}", flush=True)
+            rows.append(spray)
+            print(f"{spray['fault']}: {spray['figure']}", flush=True)
+            rows.append(flood(procs, tmp))
+            print(f"{rows[-1]['fault']}: {rows[-1]['figure']}", flush=True)
+            rows += dead_peers(procs, tmp)
+        finally:
+            procs.stop()
+    rows += missions(2000 if args.quick else 10_000)
+    print(f"\nmachine: {os.cpu_count()} cores; figures vary with its load\n")
+    print("| fault | figure | target | met |\n|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['fault']} | {r['figure']} | {r['target']} | {'yes' if r['ok'] else 'NO'} |")
+    return 0 if all(r["ok"] for r in rows) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
