@@ -31,6 +31,7 @@ import os
 import random
 import signal
 import socket
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -44,6 +45,7 @@ from tools.run import free_udp_port
 ROOT = Path(__file__).resolve().parent.parent
 NEAR = ROOT / "tests" / "missions" / "near_path.toml"
 PAPER = ROOT / "mission" / "examples" / "paper.toml"
+ROUNDS = 3
 
 
 class Procs:
@@ -270,7 +272,6 @@ def _steps_per_s(tmp: Path, tag: str) -> float:
 def port_spray(procs: Procs, tmp: Path, n_ports: int) -> tuple[dict, float]:
     """The strangers speak before the vehicle does (pymavlink's udpin kept every one of them in its reply list
     and sent each of them every command); the run is measured without the spray's own CPU time in it."""
-    results = {}
     replies = 0
     socks: list[socket.socket] = []
 
@@ -289,7 +290,8 @@ def port_spray(procs: Procs, tmp: Path, n_ports: int) -> tuple[dict, float]:
             socks.append(s)
         time.sleep(0.5)  # let the autopilot read them all
 
-    for tag in ("clean", "spray"):
+    rates: dict[str, list[float]] = {"clean": [], "spray": []}
+    for tag in ("clean", "spray") * ROUNDS:  # alternated, medians compared: runs differ by 10-20 % on this box
         port = free_udp_port()
         ap, sitl = _pair(procs, tmp, f"{tag}-lock", PAPER, "--lockstep", port, port,
                          before_sitl=(lambda p=port: spray(p)) if tag == "spray" else None)
@@ -304,11 +306,12 @@ def port_spray(procs: Procs, tmp: Path, n_ports: int) -> tuple[dict, float]:
                     break
             s.close()
         socks.clear()
-        results[tag] = _steps_per_s(tmp, f"{tag}-lock")
+        rates[tag].append(_steps_per_s(tmp, f"{tag}-lock"))
+    results = {tag: statistics.median(r) for tag, r in rates.items()}
     ratio = results["spray"] / results["clean"]
     return ({"fault": f"{n_ports:,} source ports each send a heartbeat before the vehicle, lockstep (paper, 160 s)",
-             "figure": f"{results['spray']:.0f} steps/s vs {results['clean']:.0f} clean ({ratio:.0%}); {replies} "
-                       "replies to the strangers",
+             "figure": f"median {results['spray']:.0f} steps/s vs {results['clean']:.0f} clean ({ratio:.0%}, "
+                       f"{ROUNDS} runs each); {replies} replies to the strangers",
              "target": "within 10 %, 0 replies", "ok": ratio >= 0.9 and replies == 0}, results["clean"])
 
 
