@@ -346,6 +346,28 @@ def flood(procs: Procs, tmp: Path) -> dict:
             "ok": d <= 1.0 and code["flood"] == 0}
 
 
+def latency(procs: Procs, tmp: Path, delay_s: float, duration_s: float) -> dict:
+    """The paper's mission in real time through a relay that delays each datagram delay_s each way (the
+    robust-autopilot issue's gap, measured here, not a target of this tool)."""
+    from tools.run import pair_metrics
+
+    ap_port, relay_port = free_udp_port(), free_udp_port()
+    relay = Relay(relay_port, ap_port, delay_s=delay_s)
+    tag = f"delay{round(delay_s * 1e3)}"
+    try:
+        ap, sitl = _pair(procs, tmp, tag, PAPER, "--realtime", ap_port, relay_port, "--duration", str(duration_s))
+        ap.wait(400)
+        sitl.wait(30)
+    finally:
+        relay.close()
+    m = pair_metrics(tmp / f"{tag}-ap.csv", tmp / f"{tag}-truth.csv", None, nearest_us=0)
+    conv = "never" if m["t_conv_ye"] is None else f"{m['t_conv_ye']:.1f} s"
+    return {"fault": f"{delay_s * 1e3:g} ms each way through a relay (paper, real time, {duration_s:g} s)",
+            "figure": f"t_conv_ye {conv}, rms_ye {m['rms_ye'] * 1e3:.1f} mm, "
+                      f"chatter_tau_r {m['chatter_tau_r']:.1f} N m",
+            "target": "measured only (robust-autopilot issue)", "ok": True}
+
+
 def dead_peers(procs: Procs, tmp: Path) -> list[dict]:
     out = []
     port, gcs_port = free_udp_port(), free_udp_port()
@@ -443,6 +465,8 @@ def main(argv: list[str] | None = None) -> int:
             rows.append(flood(procs, tmp))
             print(f"{rows[-1]['fault']}: {rows[-1]['figure']}", flush=True)
             rows += dead_peers(procs, tmp)
+            rows.append(latency(procs, tmp, 0.02, 30.0 if args.quick else 60.0))
+            print(f"{rows[-1]['fault']}: {rows[-1]['figure']}", flush=True)
         finally:
             procs.stop()
     rows += missions(2000 if args.quick else 10_000)
