@@ -17,6 +17,7 @@ from autopilot.loop import EXIT_INTERRUPTED, AutopilotLoop, LoopConfig, Recorder
 from autopilot.vehicle import PROFILES, VEHICLES
 from mission.flags import (
     add_mode_flags,
+    add_set_flag,
     add_signing_flags,
     add_view_flags,
     link_url,
@@ -117,6 +118,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tlog", type=Path, metavar="PATH", help="write all MAVLink traffic, both directions (.tlog)")
     p.add_argument("--record", type=Path, metavar="PATH", help="write the controller's diagnostics per tick (CSV)")
     add_signing_flags(p)
+    add_set_flag(p)
     add_view_flags(p)
     p.add_argument("--status-file", type=Path, metavar="PATH",
                    help="rewrite a one-line JSON status (vehicle time, y_e, u, phase, state age) here twice a "
@@ -128,7 +130,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    mission = load_for_cli(args.mission, "asv-autopilot")
+    mission = load_for_cli(args.mission, "asv-autopilot", args.set)
     if mission is None:
         return EXIT_USAGE
     rate = args.rate or mission.run.rate_hz

@@ -119,6 +119,13 @@ def resolve_mode(args: argparse.Namespace, realtime_only: str | None = None) -> 
     return None
 
 
+def add_set_flag(p: argparse.ArgumentParser) -> None:
+    """--set SECTION.KEY=VALUE (repeatable): override a mission key, validated as the file would be."""
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override a mission key, with the file's own checks (repeatable; e.g. "
+                        "sensors.latency_s=0.04, plant.m11=33.5, controller.ft.k2=20, sensors.preset=rtk)")
+
+
 def add_signing_flags(p: argparse.ArgumentParser) -> None:
     """--signing-key FILE | --signing-passphrase-env VAR | --signing-passphrase TEXT (MAVLink 2 signing)."""
     g = p.add_argument_group(

@@ -27,6 +27,7 @@ from mission.schema import (
     ACTUATOR_KINDS,
     CONTROLLER_KINDS,
     DISCRETIZATIONS,
+    SENSOR_PRESETS,
     Actuator,
     Controller,
     Current,
@@ -40,9 +41,11 @@ from mission.schema import (
     Origin,
     PathSpec,
     PIDGains,
+    Plant,
     RcChannel,
     Run,
     Safety,
+    Sensors,
     Start,
     Vessel,
 )
@@ -151,11 +154,39 @@ def _exponent(ctx: _Ctx, section: str, obj: Any, names: tuple[str, ...]) -> None
 
 SECTIONS = [
     "name", "path", "speed", "vessel", "start", "disturbance", "controller", "run", "origin", "actuator", "safety",
+    "plant", "sensors",
 ]
 
 
-def loads(text: str, source: str = "<mission>", base_dir: Path | None = None) -> Mission:
-    """Parse mission text; ``source`` names it in messages; ``base_dir`` resolves relative plan files."""
+def apply_sets(doc: dict[str, Any], sets: tuple[str, ...] | list[str]) -> dict[str, Any]:
+    """doc with each ``SECTION.KEY=VALUE`` of ``--set`` applied (VALUE is a TOML value: 0.04, "rtk", true; a
+    bare word is taken as a string). The result is validated as a file would be."""
+    import copy
+
+    doc = copy.deepcopy(doc)
+    for item in sets:
+        name, sep, raw = item.partition("=")
+        keys = name.strip().split(".")
+        if not sep or not all(k.strip() for k in keys) or (len(keys) < 2 and keys[0] != "name"):
+            raise MissionError(f"--set {item!r}: expected SECTION.KEY=VALUE, e.g. sensors.latency_s=0.04")
+        try:
+            value = tomllib.loads(f"v = {raw.strip()}")["v"]
+        except (tomllib.TOMLDecodeError, RecursionError):
+            value = raw.strip()
+        table = doc
+        for i, k in enumerate(keys[:-1]):
+            sub = table.setdefault(k.strip(), {})
+            if not isinstance(sub, dict):
+                raise MissionError(f"--set {item!r}: {'.'.join(keys[:i + 1])} is a value, not a table")
+            table = sub
+        table[keys[-1].strip()] = value
+    return doc
+
+
+def loads(text: str, source: str = "<mission>", base_dir: Path | None = None,
+          sets: tuple[str, ...] | list[str] = ()) -> Mission:
+    """Parse mission text; ``source`` names it in messages; ``base_dir`` resolves relative plan files; ``sets``
+    are ``--set SECTION.KEY=VALUE`` overrides, validated with the file's own rules."""
     ctx = _Ctx(source)
     if len(text) > MAX_MISSION_CHARS:
         raise ctx.fail("", f"{len(text)} characters: a mission file has at most {MAX_MISSION_CHARS}")
@@ -165,6 +196,27 @@ def loads(text: str, source: str = "<mission>", base_dir: Path | None = None) ->
         raise ctx.fail("", f"not valid TOML: {exc}") from None
     except RecursionError:  # tomllib recurses once per level of nested arrays or inline tables
         raise ctx.fail("", "not valid TOML for a mission: arrays or tables nested too deeply") from None
+    if sets:
+        doc = apply_sets(doc, sets)
+        try:
+            return _from_doc(ctx, doc, source, base_dir)
+        except MissionError as exc:
+            raise MissionError(f"{exc} (with --set {' '.join(sets)})") from None
+    return _from_doc(ctx, doc, source, base_dir)
+
+
+def effective_toml(path: str | Path, sets: tuple[str, ...] | list[str] = ()) -> str:
+    """The mission file's TOML with --set applied: what a run folder keeps (the file itself when no --set)."""
+    text = resolve(path).read_text(encoding="utf-8")
+    if not sets:
+        return text
+    import tomli_w
+
+    return f"# {resolve(path).name} with --set {' '.join(sets)}\n" + tomli_w.dumps(
+        apply_sets(tomllib.loads(text), sets))
+
+
+def _from_doc(ctx: _Ctx, doc: dict[str, Any], source: str, base_dir: Path | None) -> Mission:
     for key in doc:
         if key not in SECTIONS:
             raise ctx.fail("", f"unknown section or key {key!r} (known: {', '.join(SECTIONS)})")
@@ -230,8 +282,10 @@ def loads(text: str, source: str = "<mission>", base_dir: Path | None = None) ->
             safety = dataclasses.replace(safety, max_range_m=fence_range)
             taken.append(f"{plan.source}: [safety] max_range_m = {fence_range:.1f} m from its geofence")
 
+    plant = _plant(ctx, _table(ctx, "plant", doc.get("plant", {})), vessel)
+    sensors = _sensors(ctx, _table(ctx, "sensors", doc.get("sensors", {})), run)
     mission = Mission(name, source, path, u_d, vessel, start, disturbance, controller, run, origin, origin_given,
-                      actuator, safety, tuple(notes), tuple(taken))
+                      actuator, safety, tuple(notes), tuple(taken), plant, sensors)
     _disturbance_range(ctx, disturbance, run.duration_s)
     try:
         theta0 = mission.theta_start()
@@ -471,6 +525,53 @@ def _disturbance(ctx: _Ctx, table: dict[str, Any]) -> Disturbance:
     return Disturbance(**formulas, current=current, gust=gust)
 
 
+def _plant(ctx: _Ctx, table: dict[str, Any], vessel: Vessel) -> Plant:
+    """[plant]: the true hull; [vessel]'s values where absent, and always its actuator limits."""
+    keys = [f.name for f in dataclasses.fields(Plant) if f.name not in ("tau_u_max", "tau_r_max")]
+    _known(ctx, "plant", table, keys)
+    values: dict[str, float] = {f.name: getattr(vessel, f.name) for f in dataclasses.fields(Vessel)}
+    for key in keys:
+        if key in table:
+            values[key] = _number(ctx, "plant", key, table[key])
+    plant = Plant(**values)
+    _positive(ctx, "plant", plant, ("m11", "m22", "m33", "d11", "d22", "d33"))
+    _positive(ctx, "plant", plant, ("d11_q", "d22_q", "d33_q", "tau_u_lag_s", "tau_r_lag_s"), allow_zero=True)
+    for key in ("tau_u_lag_s", "tau_r_lag_s"):
+        if getattr(plant, key) > 10.0:
+            raise ctx.fail(_where("plant", key), f"must be at most 10 s, got {getattr(plant, key)!r}")
+    return plant
+
+
+def _sensors(ctx: _Ctx, table: dict[str, Any], run: Run) -> Sensors:
+    """[sensors]: a preset, each key overridable."""
+    keys = [f.name for f in dataclasses.fields(Sensors)]
+    _known(ctx, "sensors", table, keys)
+    preset = table.get("preset", "ideal")
+    if preset not in SENSOR_PRESETS:
+        raise ctx.fail(_where("sensors", "preset"),
+                       f"must be one of {', '.join(SENSOR_PRESETS)}, got {_short(preset)}")
+    values: dict[str, Any] = {"preset": preset, **SENSOR_PRESETS[preset]}
+    for key in keys:
+        if key == "preset" or key not in table:
+            continue
+        values[key] = (_integer(ctx, "sensors", key, table[key]) if key == "seed"
+                       else _number(ctx, "sensors", key, table[key]))
+    sensors = Sensors(**values)
+    _positive(ctx, "sensors", sensors, ("position_sigma_m", "heading_sigma_rad", "velocity_sigma_mps",
+                                        "yaw_rate_sigma_radps", "position_wander_sigma_m", "latency_s"),
+              allow_zero=True)
+    _positive(ctx, "sensors", sensors, ("position_wander_tau_s",))
+    if sensors.latency_s >= run.duration_s:
+        raise ctx.fail(_where("sensors", "latency_s"),
+                       f"must be below the run's {run.duration_s:g} s, got {sensors.latency_s!r}")
+    if sensors.rate_hz is not None and not 0.0 < sensors.rate_hz <= run.rate_hz:
+        raise ctx.fail(_where("sensors", "rate_hz"),
+                       f"must be > 0 and at most [run] rate_hz = {run.rate_hz:g} Hz, got {sensors.rate_hz!r}")
+    if not 0.0 <= sensors.dropout < 1.0:
+        raise ctx.fail(_where("sensors", "dropout"), f"must be in [0, 1), got {sensors.dropout!r}")
+    return sensors
+
+
 DISTURBANCE_SAMPLES = 1001
 
 
@@ -535,8 +636,8 @@ def resolve(path: str | Path) -> Path:
     return p
 
 
-def load(path: str | Path) -> Mission:
-    """Load a mission file; MissionError names the file on any problem."""
+def load(path: str | Path, sets: tuple[str, ...] | list[str] = ()) -> Mission:
+    """Load a mission file (with --set overrides); MissionError names the file on any problem."""
     p = resolve(path)
     if p.suffix.lower() in WAYPOINT_SUFFIXES:
         raise MissionError(
@@ -549,13 +650,13 @@ def load(path: str | Path) -> Mission:
                            f"{', '.join(example_names())})") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise MissionError(f"{p}: cannot read: {exc}") from None
-    return loads(text, source=p.name, base_dir=p.parent)
+    return loads(text, source=p.name, base_dir=p.parent, sets=sets)
 
 
-def load_for_cli(path: str | Path, prog: str) -> Mission | None:
+def load_for_cli(path: str | Path, prog: str, sets: tuple[str, ...] | list[str] = ()) -> Mission | None:
     """load(), or None after printing ``PROG: file: [key]: what`` to stderr (the caller exits 2)."""
     try:
-        return load(path)
+        return load(path, sets)
     except MissionError as exc:
         import sys
 

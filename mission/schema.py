@@ -35,6 +35,80 @@ class Vessel:
 
 
 @dataclass(frozen=True)
+class Plant:
+    """The true hull, where it differs from [vessel] (the controller's model; the autopilot never reads this).
+
+    m11, m22 [kg], m33 [kg m^2], d11, d22 [kg/s], d33 [kg m^2/s]: as in [vessel] (default: its values);
+    d11_q, d22_q [kg/m], d33_q [kg m^2]: quadratic damping (Fossen's |u|u, |v|v, |r|r terms), default 0;
+    tau_u_lag_s, tau_r_lag_s [s]: first-order thruster lags, default 0 (the force follows the command at once);
+    tau_u_max, tau_r_max: the actuator limits, always [vessel]'s.
+    """
+
+    m11: float = 25.8
+    m22: float = 33.8
+    m33: float = 2.76
+    d11: float = 0.72
+    d22: float = 0.86
+    d33: float = 1.9
+    tau_u_max: float = 200.0
+    tau_r_max: float = 150.0
+    d11_q: float = 0.0
+    d22_q: float = 0.0
+    d33_q: float = 0.0
+    tau_u_lag_s: float = 0.0
+    tau_r_lag_s: float = 0.0
+
+    @property
+    def nonlinear(self) -> bool:
+        """Quadratic damping or thruster lags: the plain RK4 of eq. (1)-(2) no longer does."""
+        return bool(self.d11_q or self.d22_q or self.d33_q or self.tau_u_lag_s or self.tau_r_lag_s)
+
+
+@dataclass(frozen=True)
+class Sensors:
+    """What the vessel reports of its state (sitl/sensors.py); seeded and repeatable.
+
+    White noise: position_sigma_m (each axis), heading_sigma_rad, velocity_sigma_mps (u and v),
+    yaw_rate_sigma_radps. position_wander_sigma_m, position_wander_tau_s: a first-order Gauss-Markov
+    offset of the position (each axis), as a GNSS receiver's error wanders. latency_s: the age of each
+    measurement when it leaves the vessel (its stamp stays its sample time). rate_hz: the state output
+    rate (None: every physics step). dropout: the fraction of measurements lost. seed: the generator's.
+    """
+
+    preset: str = "ideal"
+    position_sigma_m: float = 0.0
+    heading_sigma_rad: float = 0.0
+    velocity_sigma_mps: float = 0.0
+    yaw_rate_sigma_radps: float = 0.0
+    position_wander_sigma_m: float = 0.0
+    position_wander_tau_s: float = 60.0
+    latency_s: float = 0.0
+    rate_hz: float | None = None
+    dropout: float = 0.0
+    seed: int = 0
+
+    @property
+    def ideal(self) -> bool:
+        return not (self.position_sigma_m or self.heading_sigma_rad or self.velocity_sigma_mps
+                    or self.yaw_rate_sigma_radps or self.position_wander_sigma_m or self.latency_s
+                    or self.rate_hz is not None or self.dropout)
+
+
+# [sensors] presets (mission/README.md says where each number comes from); every key may be overridden
+SENSOR_PRESETS: dict[str, dict[str, float]] = {
+    "ideal": {},
+    # RTK fix (u-blox ZED-F9P: 0.01 m + 1 ppm CEP horizontal; 0.05 m/s velocity, 0.2-0.4 deg dual-antenna
+    # heading), an IMU's yaw rate (0.005 rad/s rms at 50 Hz): the issue's "RTK-grade" white noise
+    "rtk": {"position_sigma_m": 0.02, "heading_sigma_rad": 0.0035, "velocity_sigma_mps": 0.02,
+            "yaw_rate_sigma_radps": 0.005},
+    # a plain GNSS fix (u-blox M8N: 2.5 m CEP, 0.05 m/s velocity) through a compass heading (1 deg): the fix
+    # wanders (Gauss-Markov, 1.5 m over a minute) on top of 0.3 m of white noise
+    "gnss": {"position_sigma_m": 0.3, "heading_sigma_rad": 0.0175, "velocity_sigma_mps": 0.05,
+             "yaw_rate_sigma_radps": 0.005, "position_wander_sigma_m": 1.5, "position_wander_tau_s": 60.0},
+}
+
+
+@dataclass(frozen=True)
 class Start:
     """Initial state: x, y [m] NED, psi [rad], u, v [m/s], r [rad/s]."""
 
@@ -312,18 +386,21 @@ class Mission:
     safety: Safety = field(default_factory=Safety)
     notes: tuple[str, ...] = ()  # what loading left out of a plan file (warnings: asv-mission check shows them)
     taken: tuple[str, ...] = ()  # what loading took from a plan file besides the path (u_d, the fence's range)
+    plant: Plant = field(default_factory=Plant)  # the true hull ([plant]; default [vessel]'s). Vessel side only
+    sensors: Sensors = field(default_factory=Sensors)  # what the vessel reports ([sensors]). Vessel side only
 
     def max_speed(self) -> float:
         """[safety] max_speed_mps, or 2 u_d [m/s]."""
         return self.safety.max_speed_mps if self.safety.max_speed_mps is not None else 2.0 * self.u_d
 
     def theta_end(self, duration_s: float | None = None) -> float:
-        """The last theta the run can reach: theta_max, or where 1.2 u_d T of arc length from theta(0) ends;
+        """The last theta the run can reach: theta_max, or where max_speed() T of arc length from theta(0) ends
+        (at the speed limit: u_d T fell short, as the paper's hull sideslips and makes more than u over ground);
         T is duration_s (a run's --duration) or [run] duration_s."""
         if self.path.theta_max is not None:
             return self.path.theta_max
         th = lo = self.theta_start()
-        want = 1.2 * self.u_d * (duration_s if duration_s is not None else self.run.duration_s)
+        want = self.max_speed() * (duration_s if duration_s is not None else self.run.duration_s)
         step = max(want / 4000.0, 1e-3)
         length = 0.0
         while length < want and th - lo < 1e7:

@@ -141,7 +141,7 @@ class JsonPhysics:
 
     def _start(self) -> None:
         s0 = self.mission.start
-        self.sim = VesselSim(self.mission.vessel, Environment(self.mission.disturbance, self.mission.vessel),
+        self.sim = VesselSim(self.mission.plant, Environment(self.mission.disturbance, self.mission.plant),
                              VesselState(s0.x, s0.y, s0.psi, 0.0, 0.0, 0.0), self.mission.run.max_substep_s)
         self.moored = True  # until the first force after a neutral output
         self.seen_neutral = False

@@ -10,6 +10,7 @@ from types import FrameType
 
 from mission.flags import (
     add_mode_flags,
+    add_set_flag,
     add_signing_flags,
     add_view_flags,
     link_url,
@@ -80,13 +81,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write the true state, applied command and disturbance per step (CSV)")
     p.add_argument("--tlog", type=Path, metavar="PATH", help="write all MAVLink traffic of the autopilot link")
     add_signing_flags(p)
+    add_set_flag(p)
     add_view_flags(p)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    mission = load_for_cli(args.mission, "asv-sitl")
+    mission = load_for_cli(args.mission, "asv-sitl", args.set)
     if mission is None:
         return EXIT_USAGE
     if args.seed is not None:

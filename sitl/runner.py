@@ -61,6 +61,7 @@ from sitl.link import (
     ParamRequestIn,
     VehicleLink,
 )
+from sitl.sensors import Measurement, SensorModel
 from sitl.vessel import VesselSim, VesselState
 
 TRUTH_COLUMNS = (
@@ -129,10 +130,13 @@ class Vehicle:
         self.clock = clock
         s0 = mission.start
         self.sim = VesselSim(
-            mission.vessel, Environment(mission.disturbance, mission.vessel),
+            mission.plant, Environment(mission.disturbance, mission.plant),
             VesselState(s0.x, s0.y, s0.psi, s0.u, s0.v, s0.r), mission.run.max_substep_s,
         )
         self.dt = 1.0 / cfg.rate_hz
+        self.sensors = SensorModel(mission.sensors)  # [sensors]: what ODOMETRY reports (sitl/sensors.py)
+        self.measured: Measurement | None = None  # the last measurement sent to the autopilot
+        self.awaiting: int | None = None  # lockstep: the stamp of the state whose answer steps the boat
         self.k = 0
         self.armed = False
         self.was_armed = False
@@ -213,8 +217,23 @@ class Vehicle:
             ))
 
     def _send_state(self) -> None:
-        s = self.sim.state
-        self.autopilot.send_odometry(self.time_usec, s.x, s.y, s.psi, s.u, s.v, s.r)
+        """ODOMETRY of the measurement released now ([sensors]; the true state with ideal sensors), stamped
+        with its sample time. None released (the output rate, a dropout, latency at the start): nothing is
+        sent, and in lockstep the boat steps on with the command held."""
+        self.sensors.sample(self.k * self.dt, self.sim.state.as_tuple())
+        m = self.sensors.released(self.k * self.dt)
+        if m is None:
+            self.awaiting = None
+            return
+        self.measured = m
+        self.awaiting = to_usec(m.t)
+        self.autopilot.send_odometry(self.awaiting, m.x, m.y, m.psi, m.u, m.v, m.r)
+
+    def _resend_state(self) -> None:
+        """The unanswered measurement again (lockstep), or the state as it is if none was sent yet."""
+        m = self.measured
+        if m is not None and self.awaiting is not None:
+            self.autopilot.send_odometry(self.awaiting, m.x, m.y, m.psi, m.u, m.v, m.r)
 
     # ------------------------------------------------------------ the face
 
@@ -240,7 +259,7 @@ class Vehicle:
             if self.timed_out:
                 self.timed_out = False
                 self._event("commands resumed")
-            return rec.time_usec == self.time_usec
+            return self.awaiting is not None and rec.time_usec == self.awaiting
         if isinstance(rec, CommandIn):
             self._command(link, rec, now)
         elif isinstance(rec, NavReportIn):
@@ -449,6 +468,10 @@ class Vehicle:
         self._periodic(now)
         free_run_next = math.inf
         while not self._done():
+            if self.awaiting is None and not self.timed_out:  # nothing to answer: step on, command held
+                self._step(now)
+                last_sent = now
+                continue
             timeout = min(self.cfg.resend_s - (now - last_sent), self.next_due - now, free_run_next - now)
             answered, now = self._poll(timeout, clock)
             if answered:
@@ -467,7 +490,7 @@ class Vehicle:
                     last_sent = now
                     free_run_next = now + self.dt
                 elif now - last_sent >= self.cfg.resend_s:
-                    self._send_state()
+                    self._resend_state()
                     last_sent = now
             if now >= self.next_due:
                 self._periodic(now)

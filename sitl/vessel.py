@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from mission.schema import Vessel
+from mission.schema import Plant, Vessel
 from sitl.environment import Environment
 
 
@@ -60,10 +60,16 @@ def derivatives(
 
 
 class VesselSim:
-    """Fixed-step RK4 of (1)-(2) with the command held between controller samples."""
+    """Fixed-step RK4 of (1)-(2) with the command held between controller samples.
+
+    ``vessel`` is the hull integrated: a :class:`mission.schema.Plant` (the mission's ``[plant]``, the true
+    hull) or a :class:`mission.schema.Vessel`. A plant with quadratic damping (Fossen's -d_q |u| u terms
+    added to (2)) or thruster lags (tau_dot = (tau_cmd - tau) / T, states of their own) is integrated with
+    the same RK4 over the extended state; without them, with exactly the code of (1)-(2).
+    """
 
     def __init__(
-        self, vessel: Vessel, environment: Environment, start: VesselState, max_substep_s: float = 0.002
+        self, vessel: Vessel | Plant, environment: Environment, start: VesselState, max_substep_s: float = 0.002
     ) -> None:
         if not 0.0 < max_substep_s <= 0.002:
             raise ValueError(f"max_substep_s must be in (0, 0.002] s, got {max_substep_s!r}")
@@ -75,6 +81,8 @@ class VesselSim:
         self.d_start = (0.0, 0.0, 0.0)  # the true disturbance at the start of the last advance()
         self._prepared: tuple[float, float, list[tuple[float, float, float]]] | None = None
         self.tau_applied = (0.0, 0.0)
+        self.nonlinear = bool(getattr(vessel, "nonlinear", False))
+        self.tau_act = (0.0, 0.0)  # the thrusters' actual force [N, N m] (with lags; else the command)
 
     def disturbance(self) -> tuple[float, float, float]:
         """The true disturbance at the current time and state (for evaluation)."""
@@ -125,11 +133,66 @@ class VesselSim:
         d4 = samples[0] if samples is not None else env(t0, psi)
         self.d_start = d4
         try:
-            x, y, psi, u, v, r = self._rk4(n, h, t0, samples, d4, x, y, psi, u, v, r, tau_u, tau_r)
+            if self.nonlinear:
+                x, y, psi, u, v, r = self._rk4_plant(n, h, t0, samples, d4, x, y, psi, u, v, r, tau_u, tau_r)
+            else:
+                x, y, psi, u, v, r = self._rk4(n, h, t0, samples, d4, x, y, psi, u, v, r, tau_u, tau_r)
+                self.tau_act = (tau_u, tau_r)
         except (ValueError, OverflowError):  # cos() of an infinite heading: the state is no longer a state
             x = y = psi = u = v = r = math.nan
         self.state = VesselState(x, y, psi, u, v, r)
         self.t = t0 + dt
+
+    def _rk4_plant(self, n: int, h: float, t0: float, samples: list | None, d4: tuple[float, float, float],
+                   x: float, y: float, psi: float, u: float, v: float, r: float, tau_u: float,
+                   tau_r: float) -> tuple[float, float, float, float, float, float]:
+        """RK4 of (1)-(2) with quadratic damping and thruster lags; the lag states persist in tau_act."""
+        p, env = self.p, self.env
+        m11, m22, m33 = p.m11, p.m22, p.m33
+        d11, d22, d33 = p.d11, p.d22, p.d33
+        q11, q22, q33 = p.d11_q, p.d22_q, p.d33_q  # type: ignore[union-attr]
+        lag_u, lag_r = p.tau_u_lag_s, p.tau_r_lag_s  # type: ignore[union-attr]
+        m12 = m11 - m22
+        cos, sin = math.cos, math.sin
+        heading_dependent = env.depends_on_heading
+        fu, fr = self.tau_act
+
+        def rhs(t: float, s: tuple[float, ...], d: tuple[float, float, float]) -> tuple[float, ...]:
+            _, _, ps, uu, vv, rr, a_u, a_r = s
+            c, sn = cos(ps), sin(ps)
+            force_u = a_u if lag_u > 0.0 else tau_u
+            force_r = a_r if lag_r > 0.0 else tau_r
+            return (uu * c - vv * sn, uu * sn + vv * c, rr,
+                    (m22 * vv * rr - d11 * uu - q11 * abs(uu) * uu + force_u + d[0]) / m11,
+                    (-m11 * uu * rr - d22 * vv - q22 * abs(vv) * vv + d[1]) / m22,
+                    (m12 * uu * vv - d33 * rr - q33 * abs(rr) * rr + force_r + d[2]) / m33,
+                    (tau_u - a_u) / lag_u if lag_u > 0.0 else 0.0,
+                    (tau_r - a_r) / lag_r if lag_r > 0.0 else 0.0)
+
+        st = (x, y, psi, u, v, r, fu, fr)
+        for k in range(n):
+            t = t0 + k * h
+            if samples is not None:
+                da, dm, db = samples[2 * k], samples[2 * k + 1], samples[2 * k + 2]
+            else:
+                da = env(t, st[2])
+            k1 = rhs(t, st, da)
+            s2 = tuple(a + 0.5 * h * b for a, b in zip(st, k1, strict=True))
+            if samples is None:
+                dm = env(t + 0.5 * h, s2[2])
+            k2 = rhs(t + 0.5 * h, s2, dm)
+            s3 = tuple(a + 0.5 * h * b for a, b in zip(st, k2, strict=True))
+            if samples is None:
+                dm = env(t + 0.5 * h, s3[2]) if heading_dependent else dm
+            k3 = rhs(t + 0.5 * h, s3, dm)
+            s4 = tuple(a + h * b for a, b in zip(st, k3, strict=True))
+            if samples is None:
+                db = env(t + h, s4[2])
+            k4 = rhs(t + h, s4, db)
+            st = tuple(a + h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+                       for a, b1, b2, b3, b4 in zip(st, k1, k2, k3, k4, strict=True))
+        self.tau_act = (st[6] if lag_u > 0.0 else tau_u, st[7] if lag_r > 0.0 else tau_r)
+        return st[0], st[1], st[2], st[3], st[4], st[5]
 
     def _rk4(self, n: int, h: float, t0: float, samples: list | None, d4: tuple[float, float, float],
              x: float, y: float, psi: float, u: float, v: float, r: float, tau_u: float,

@@ -31,7 +31,7 @@ def split(mission, rate: float) -> tuple[float, float]:
     """(controller seconds, vessel seconds) for one run, timed part by part."""
     dt = 1.0 / rate
     s0 = mission.start
-    sim = VesselSim(mission.vessel, Environment(mission.disturbance, mission.vessel),
+    sim = VesselSim(mission.plant, Environment(mission.disturbance, mission.plant),
                     VesselState(s0.x, s0.y, s0.psi, s0.u, s0.v, s0.r))
     ctrl = PathFollowingController(mission, rate_hz=rate)
     t_ctrl = t_sim = 0.0

@@ -12,6 +12,12 @@ For a run of duration T (SI units; ``None`` where something never converged):
 - rms_d_err_u/v/r: RMS of d - d_hat over the last half.
 - t_conv_d: the earliest time after which |d - d_hat| < 0.1 N (N m) on all
   three axes until the end.
+- rms_ye_measured: rms_ye of what the autopilot believed (its measured
+  y_e); equal to rms_ye where the sensors are ideal. x_e, y_e and the
+  heading above are the truth: the true position at the measurement's
+  sample time, against the path point at the controller's theta.
+- sat_frac: the fraction of last-half ticks with a command at its limit
+  (|tau_u| = tau_u_max or |tau_r| = tau_r_max).
 - sim_time [s], wall_time [s], steps.
 """
 
@@ -26,6 +32,7 @@ from numpy.typing import ArrayLike
 METRIC_KEYS = (
     "t_conv_ye", "rms_xe", "rms_ye", "rms_heading", "peak_tau_u", "peak_tau_r", "chatter_tau_r",
     "rms_d_err_u", "rms_d_err_v", "rms_d_err_r", "t_conv_d", "sim_time", "wall_time", "steps",
+    "rms_ye_measured", "sat_frac",
 )
 YE_BAND_M = 0.1
 D_BAND = 0.1
@@ -70,8 +77,12 @@ def compute(
     d: ArrayLike | None,
     d_hat: ArrayLike | None,
     wall_time: float,
+    y_e_measured: ArrayLike | None = None,
+    tau_max: tuple[float, float] | None = None,
 ) -> dict[str, float | int | None]:
-    """Metrics of one run. d and d_hat are (n, 3) arrays (or None without truth)."""
+    """Metrics of one run. x_e, y_e, heading_err: from the true state; y_e_measured: what the autopilot
+    believed (default: y_e); d and d_hat are (n, 3) arrays (or None without truth); tau_max: the actuator
+    limits (tau_u_max, tau_r_max) for sat_frac (None: not computed)."""
     ta = np.asarray(t, dtype=float)
     n = len(ta)
     if n < 2:
@@ -96,6 +107,11 @@ def compute(
         "peak_tau_u": float(np.max(np.abs(tu))),
         "peak_tau_r": float(np.max(np.abs(tr))),
         "chatter_tau_r": _rms(chatter[half & full]),
+        "rms_ye_measured": _rms(np.asarray(y_e_measured, dtype=float)[half]) if y_e_measured is not None
+        else _rms(ye[half]),
+        "sat_frac": (float(np.mean((np.abs(tu[half]) >= tau_max[0] * (1 - 1e-6))
+                                   | (np.abs(tr[half]) >= tau_max[1] * (1 - 1e-6))))
+                     if tau_max is not None else None),
     }
     if d is not None and d_hat is not None:
         err = np.asarray(d, dtype=float) - np.asarray(d_hat, dtype=float)
@@ -116,6 +132,7 @@ UNITS = {
     "t_conv_ye": "s", "rms_xe": "m", "rms_ye": "m", "rms_heading": "rad", "peak_tau_u": "N",
     "peak_tau_r": "N m", "chatter_tau_r": "N m", "rms_d_err_u": "N", "rms_d_err_v": "N",
     "rms_d_err_r": "N m", "t_conv_d": "s", "sim_time": "s", "wall_time": "s", "steps": "ticks",
+    "rms_ye_measured": "m", "sat_frac": "",
     "period_p50": "ms", "period_p99": "ms", "period_max": "ms", "overruns": "ticks",
 }
 SHOWN_IN_MS = ("period_p50", "period_p99", "period_max")  # stored in s, like every other time

@@ -139,7 +139,7 @@ def cmd_check(args: argparse.Namespace) -> int:
     warnings = [f"{n}" for n in mission.notes]
     shape = PATH_NAMES.get(type(mission.path.path).__name__, type(mission.path.path).__name__)
     lines = [f"  path: {shape}, theta {_num(s['theta0'])} to {_num(s['theta_end'])}"
-             f"{' (theta_max)' if mission.path.theta_max is not None else ' (what 1.2 u_d T reaches)'}",
+             f"{' (theta_max)' if mission.path.theta_max is not None else ' (what the speed limit reaches in T)'}",
              f"  length: {s['length_m']:.1f} m; at u_d = {mission.u_d:g} m/s: {s['length_m'] / mission.u_d:.0f} s "
              f"(duration_s = {mission.run.duration_s:g})"]
     radius = "a straight line" if k == 0 else f"radius {1.0 / abs(k):.1f} m"

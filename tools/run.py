@@ -54,6 +54,7 @@ import numpy as np
 from mission.flags import (
     ViewSpec,
     add_mode_flags,
+    add_set_flag,
     add_view_flags,
     has_display,
     new_recording_id,
@@ -61,8 +62,8 @@ from mission.flags import (
     positive_float,
     resolve_mode,
 )
-from mission.load import load_for_cli
-from mission.schema import CONTROLLER_KINDS
+from mission.load import effective_toml, load_for_cli
+from mission.schema import CONTROLLER_KINDS, Mission
 from mission.status import StatusLine
 from mission.wire import ARDUPILOT_JSON_PORT
 from tools import metrics
@@ -145,7 +146,8 @@ def _read_csv(path: Path) -> tuple[list[str], np.ndarray]:
     return rows[0], np.array(rows[1:], dtype=float)
 
 
-def pair_metrics(record: Path, truth: Path, stats: dict | None, nearest_us: int = 0) -> dict[str, float | int | None]:
+def pair_metrics(record: Path, truth: Path, stats: dict | None, nearest_us: int = 0,
+                 mission: Mission | None = None) -> dict[str, float | int | None]:
     """Metrics of a pair run: the autopilot's record joined with the vehicle's truth on time_usec (exactly, or,
     with nearest_us, the nearest truth row within that: ArduPilot stamps states in whole ms)."""
     rh, rec = _read_csv(record)
@@ -171,7 +173,22 @@ def pair_metrics(record: Path, truth: Path, stats: dict | None, nearest_us: int 
     d_hat = np.column_stack([r["d_hat_u"], r["d_hat_v"], r["d_hat_r"]])
     heading_err = (r["psi"] - r["psi_d"] + math.pi) % (2 * math.pi) - math.pi
     wall = float(r["wall"][-1] - r["wall"][0]) if len(r["wall"]) > 1 else 0.0
-    out = metrics.compute(r["t"], r["x_e"], r["y_e"], heading_err, r["tau_u"], r["tau_r"], d, d_hat, wall)
+    x_e, y_e = r["x_e"], r["y_e"]
+    if mission is not None and not mission.sensors.ideal:  # metrics from truth: the true position then
+        from mission.paths import Path as _Path
+
+        path: _Path = mission.path.path
+        xs, ys = t["x"][rows], t["y"][rows]
+        x_e, y_e = np.empty(len(rows)), np.empty(len(rows))
+        for i, (xt, yt, th) in enumerate(zip(xs, ys, r["theta"], strict=True)):
+            xd, yd, dx, dy, _, _ = path.eval(float(th))
+            pf = math.atan2(dy, dx)
+            c, sn = math.cos(pf), math.sin(pf)
+            x_e[i], y_e[i] = c * (xt - xd) + sn * (yt - yd), -sn * (xt - xd) + c * (yt - yd)
+        heading_err = (t["psi"][rows] - r["psi_d"] + math.pi) % (2 * math.pi) - math.pi
+    tau_max = (mission.vessel.tau_u_max, mission.vessel.tau_r_max) if mission is not None else None
+    out = metrics.compute(r["t"], x_e, y_e, heading_err, r["tau_u"], r["tau_r"], d, d_hat, wall,
+                          y_e_measured=r["y_e"], tau_max=tau_max)
     if stats is not None and not stats.get("lockstep", True):
         for key in ("period_p50", "period_p99", "period_max", "overruns"):
             out[key] = stats.get(key)
@@ -224,6 +241,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "'none' turns it off)")
     p.add_argument("--out", type=Path, metavar="DIR", help="run folder (default: asv-runs/<time>-<mission>/)")
     p.add_argument("--metrics-json", type=Path, metavar="PATH", help="also write the metrics here")
+    add_set_flag(p)
     add_view_flags(p)
     p.add_argument("--cpu", type=cpu_choice, default="auto", metavar="auto|none|N",
                    help="pin both processes to one CPU (auto: in lockstep only, the last allowed CPU)")
@@ -238,7 +256,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    mission = load_for_cli(args.mission, "asv-run")
+    mission = load_for_cli(args.mission, "asv-run", args.set)
     if mission is None:
         return EXIT_USAGE
     rover = args.vehicle != "sitl"
@@ -256,9 +274,13 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as exc:
         print(f"asv-run: cannot create {out}: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    try:  # the effective mission (the file, with --set applied), kept with the run
+        (out / "mission.toml").write_text(effective_toml(args.mission, args.set))
+    except OSError as exc:
+        print(f"asv-run: cannot write {out / 'mission.toml'}: {exc}", file=sys.stderr)
     port = free_udp_port()
     mode = ["--lockstep"] if args.lockstep else ["--realtime", "--speedup", repr(args.speedup)]
-    common = [str(args.mission), *mode]
+    common = [str(args.mission), *mode, *(f"--set={item}" for item in args.set)]
     if args.rate:
         common += ["--rate", repr(args.rate)]
     ap_cmd = [sys.executable, "-m", "autopilot.cli", *common, "--link", f"udpin:127.0.0.1:{port}",
@@ -424,7 +446,8 @@ def main(argv: list[str] | None = None) -> int:
         mode_text += f", {args.vehicle}" + (", real ArduPilot SITL on this vessel" if ardu_cmd else "")
     try:
         m: dict[str, object] = {**pair_metrics(out / "autopilot.csv", out / "truth.csv", stats,
-                                               nearest_us=10_000 if ardu_cmd else 0), "ended_by": ended_by}
+                                               nearest_us=10_000 if ardu_cmd else 0, mission=mission),
+                                  "ended_by": ended_by}
     except (OSError, ValueError) as exc:
         m = {}
         print(f"asv-run: no metrics: {exc}", file=sys.stderr)

@@ -24,11 +24,12 @@ import numpy as np
 
 from autopilot.controller import PathFollowingController
 from autopilot.divergence import Divergence
-from mission.flags import ViewSink, add_view_flags, open_view, positive_float
+from mission.flags import ViewSink, add_set_flag, add_view_flags, open_view, positive_float
 from mission.load import load_for_cli
 from mission.paths import PathError
 from mission.schema import CONTROLLER_KINDS, DISCRETIZATIONS, Mission
 from sitl.environment import Environment
+from sitl.sensors import SensorModel
 from sitl.vessel import VesselSim, VesselState
 from tools import metrics
 
@@ -36,8 +37,8 @@ EXIT_OK, EXIT_USAGE, EXIT_DIVERGED = 0, 2, 3
 
 CSV_COLUMNS = (
     "t", "x", "y", "psi", "u", "v", "r", "theta", "x_e", "y_e", "psi_d", "psi_F", "alpha", "beta1",
-    "tau_u", "tau_r", "d_u", "d_v", "d_r", "d_hat_u", "d_hat_v", "d_hat_r",
-)
+    "tau_u", "tau_r", "d_u", "d_v", "d_r", "d_hat_u", "d_hat_v", "d_hat_r", "y_e_measured",
+)  # one row per controller tick; the state and x_e, y_e are the truth at the measurement's sample time
 
 
 class DivergedError(RuntimeError):
@@ -55,6 +56,7 @@ class RunResult:
     rows: list[tuple[float, ...]] = field(default_factory=list)
     wall_time: float = 0.0
     ended_by: str = "duration"
+    tau_max: tuple[float, float] | None = None  # the actuator limits [N, N m], for sat_frac
 
     def array(self) -> np.ndarray:
         return np.asarray(self.rows, dtype=float)
@@ -65,7 +67,8 @@ class RunResult:
         heading_err = (col["psi"] - col["psi_d"] + math.pi) % (2 * math.pi) - math.pi
         return metrics.compute(
             col["t"], col["x_e"], col["y_e"], heading_err, col["tau_u"], col["tau_r"],
-            a[:, 16:19], a[:, 19:22], self.wall_time,
+            a[:, 16:19], a[:, 19:22], self.wall_time, y_e_measured=col["y_e_measured"],
+            tau_max=self.tau_max,
         )
 
 
@@ -86,45 +89,53 @@ def simulate(
     steps = round(duration * rate)
     s0 = mission.start
     sim = VesselSim(
-        mission.vessel, Environment(mission.disturbance, mission.vessel),
+        mission.plant, Environment(mission.disturbance, mission.plant),
         VesselState(s0.x, s0.y, s0.psi, s0.u, s0.v, s0.r), mission.run.max_substep_s,
     )
     ctrl = PathFollowingController(mission, kind=kind, rate_hz=rate, discretization=discretization)
     dg = ctrl.diag
     theta_max = mission.path.theta_max
     divergence = Divergence(mission.run.max_cross_track_m)
-    result = RunResult()
+    result = RunResult(tau_max=(mission.vessel.tau_u_max, mission.vessel.tau_r_max))
     rows = result.rows
+    sensors = SensorModel(mission.sensors)
+    errors = ctrl.guidance.errors
+    tau_u = tau_r = 0.0  # held between measurements (none yet: no thrust)
     wall0 = time.perf_counter()
     for k in range(steps):
         t = k * dt
         st = sim.state
-        x, y, psi, u, v, r = st.x, st.y, st.psi, st.u, st.v, st.r
-        why = divergence.state(t, x, y, psi, u, v, r)
+        why = divergence.state(t, st.x, st.y, st.psi, st.u, st.v, st.r)  # the true state
+        m = None
         if why is None:
+            sensors.sample(t, st.as_tuple())
+            m = sensors.released(t)
+        if m is not None:  # the controller runs on what the vessel reports, when it reports it
             try:
-                tau_u, tau_r = ctrl.step(t, x, y, psi, u, v, r)
+                tau_u, tau_r = ctrl.step(m.t, m.x, m.y, m.psi, m.u, m.v, m.r)
             except PathError as exc:
-                why = f"at t={t:.3f} s: {exc}"
+                why = f"at t={m.t:.3f} s: {exc}"
             else:
-                why = divergence.step(t, dg.x_e, dg.y_e, tau_u, tau_r)
+                why = divergence.step(m.t, dg.x_e, dg.y_e, tau_u, tau_r)
         if why is not None:
             result.wall_time = time.perf_counter() - wall0
             result.ended_by = f"run diverged: {why}"
             raise DivergedError(why, result)
-        if view is not None or record:
-            d = sim.disturbance()  # the truth at this tick, once for both consumers
-        if view is not None:
-            view.autopilot_tick((
-                t, x, y, psi, u, v, r, dg.theta, dg.x_e, dg.y_e, dg.psi_d, dg.psi_F, dg.beta1,
-                tau_u, tau_r, dg.d_hat_u, dg.d_hat_v, dg.d_hat_r, dt, 0.0,
-            ))
-            view.vessel_tick(t, d[0], d[1], d[2])
-        if record:
-            rows.append((
-                t, x, y, psi, u, v, r, dg.theta, dg.x_e, dg.y_e, dg.psi_d, dg.psi_F, dg.alpha, dg.beta1,
-                tau_u, tau_r, d[0], d[1], d[2], dg.d_hat_u, dg.d_hat_v, dg.d_hat_r,
-            ))
+        if m is not None and (view is not None or record):
+            x, y, psi, u, v, r = m.truth  # metrics from truth: the true state at the sample time
+            x_e, y_e, _ = errors(x, y, dg.theta) if not sensors.ideal else (dg.x_e, dg.y_e, 0.0)
+            d = sim.env(m.t, psi) if m.t != t else sim.disturbance()
+            if view is not None:
+                view.autopilot_tick((
+                    m.t, m.x, m.y, m.psi, m.u, m.v, m.r, dg.theta, dg.x_e, dg.y_e, dg.psi_d, dg.psi_F, dg.beta1,
+                    tau_u, tau_r, dg.d_hat_u, dg.d_hat_v, dg.d_hat_r, dt, 0.0,
+                ))
+                view.vessel_tick(m.t, d[0], d[1], d[2])
+            if record:
+                rows.append((
+                    m.t, x, y, psi, u, v, r, dg.theta, x_e, y_e, dg.psi_d, dg.psi_F, dg.alpha, dg.beta1,
+                    tau_u, tau_r, d[0], d[1], d[2], dg.d_hat_u, dg.d_hat_v, dg.d_hat_r, dg.y_e,
+                ))
         sim.advance(tau_u, tau_r, dt)
         if theta_max is not None and ctrl.theta >= theta_max:
             result.ended_by = "end of path"
@@ -165,13 +176,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--metrics-json", type=Path, metavar="PATH", help="write the metrics here as JSON")
     p.add_argument("--csv", type=Path, metavar="PATH", help="write the time series here as CSV")
+    add_set_flag(p)
     add_view_flags(p)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    mission = load_for_cli(args.mission, "asv-sim")
+    mission = load_for_cli(args.mission, "asv-sim", args.set)
     if mission is None:
         return EXIT_USAGE
     if args.rate is not None and args.rate > 2000:

@@ -1,0 +1,98 @@
+"""What the vessel reports of its state: the mission's ``[sensors]`` applied to the true state, seeded.
+
+One model for both harnesses: asv-sim (in process) and asv-sitl (over the wire) sample the same true
+states through the same :class:`SensorModel` with the same seed, so they measure the same.
+
+Per physics step the true state at vehicle time t is offered (:meth:`SensorModel.sample`). It is taken
+at the output rate (``rate_hz``; every step without one), lost with probability ``dropout``, and
+otherwise measured:
+
+- position: true + white noise (``position_sigma_m`` per axis) + a first-order Gauss-Markov wander
+  (``position_wander_sigma_m`` stationary, ``position_wander_tau_s`` correlation time), discretized
+  exactly over the time between samples: w <- a w + sigma sqrt(1 - a^2) n, a = exp(-dt / tau);
+- heading, u and v, r: true + white noise (``heading_sigma_rad``, ``velocity_sigma_mps``,
+  ``yaw_rate_sigma_radps``); the heading is wrapped to (-pi, pi].
+
+A measurement keeps its sample time t as its stamp and is released ``latency_s`` later
+(:meth:`SensorModel.released`): the state that leaves the vessel at time t is the one sampled at
+t - latency_s. The noise is drawn for every sample, lost or not, so changing ``dropout`` does not
+change the noise of the samples that get through. With an ideal ``[sensors]`` the measurement is the
+true state, released at once.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from collections import deque
+from typing import NamedTuple
+
+from mission.schema import Sensors
+
+EPS_S = 1e-9
+
+
+class Measurement(NamedTuple):
+    """A measured state, stamped with its sample time t [s]; ``truth`` is the true state then (evaluation)."""
+
+    t: float
+    x: float
+    y: float
+    psi: float
+    u: float
+    v: float
+    r: float
+    truth: tuple[float, float, float, float, float, float]
+
+
+class SensorModel:
+    def __init__(self, sensors: Sensors, seed: int | None = None) -> None:
+        self.cfg = sensors
+        self.ideal = sensors.ideal
+        self.rng = random.Random(sensors.seed if seed is None else seed)
+        self.period = 1.0 / sensors.rate_hz if sensors.rate_hz else 0.0
+        self.next_t = 0.0
+        self.wander = [0.0, 0.0]
+        self.last_t: float | None = None
+        self.queue: deque[tuple[float, Measurement]] = deque()
+        self.sampled = self.dropped = 0
+
+    def sample(self, t: float, state: tuple[float, float, float, float, float, float]) -> None:
+        """Offer the true state (x, y, psi, u, v, r) at vehicle time t [s]."""
+        x, y, psi, u, v, r = state
+        if self.ideal:
+            self.queue.append((t, Measurement(t, x, y, psi, u, v, r, state)))
+            return
+        if self.period:
+            if t < self.next_t - EPS_S:
+                return
+            self.next_t += self.period * max(1, math.floor((t - self.next_t) / self.period + EPS_S) + 1)
+        c, g = self.cfg, self.rng.gauss
+        self.sampled += 1
+        if c.position_wander_sigma_m:
+            dt = t - self.last_t if self.last_t is not None else math.inf
+            a = math.exp(-dt / c.position_wander_tau_s) if math.isfinite(dt) else 0.0
+            k = c.position_wander_sigma_m * math.sqrt(max(0.0, 1.0 - a * a))
+            self.wander = [a * w + k * g(0.0, 1.0) for w in self.wander]
+        self.last_t = t
+        nx, ny = g(0.0, 1.0), g(0.0, 1.0)
+        npsi, nu, nv, nr = g(0.0, 1.0), g(0.0, 1.0), g(0.0, 1.0), g(0.0, 1.0)
+        lost = bool(c.dropout) and self.rng.random() < c.dropout
+        if lost:
+            self.dropped += 1
+            return
+        sp, sv = c.position_sigma_m, c.velocity_sigma_mps
+        psi_m = psi + c.heading_sigma_rad * npsi
+        psi_m = math.atan2(math.sin(psi_m), math.cos(psi_m)) if c.heading_sigma_rad else psi
+        m = Measurement(t, x + sp * nx + self.wander[0], y + sp * ny + self.wander[1], psi_m,
+                        u + sv * nu, v + sv * nv, r + c.yaw_rate_sigma_radps * nr, state)
+        self.queue.append((t + c.latency_s, m))
+
+    def released(self, t: float) -> Measurement | None:
+        """The newest measurement released by vehicle time t (older ones released with it are superseded),
+        or None if none is."""
+        out = None
+        q = self.queue
+        while q and q[0][0] <= t + EPS_S:
+            out = q.popleft()[1]
+        return out
