@@ -3,6 +3,7 @@ and one world for asv-sim and the SITL pair."""
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import statistics
@@ -94,7 +95,7 @@ def test_sensor_noise_wander_latency_rate_and_dropout_are_what_they_say() -> Non
     assert len(taken) == pytest.approx(20_000, abs=2)  # 10 Hz over 2,000 s of 50 Hz steps
     xs = [m.x for m in taken]
     assert statistics.pstdev(xs) == pytest.approx(1.0, rel=0.15)
-    lag1 = sum(a * b for a, b in zip(xs, xs[1:], strict=False)) / sum(a * a for a in xs)
+    lag1 = sum(a * b for a, b in itertools.pairwise(xs)) / sum(a * a for a in xs)
     assert lag1 == pytest.approx(math.exp(-0.1 / 5.0), abs=0.01)  # correlated over tau, sample to sample
 
 
