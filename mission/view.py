@@ -84,6 +84,8 @@ SERIES_PANELS = (  # (origin, title with its one unit); the series under each or
     ("series/theta", "path parameter theta [1]"),
     ("series/period", "loop period [ms]"),
     ("series/compute", "controller compute time [us]"),
+    ("series/state_age", "age of the state sent, sensors latency [ms]"),
+    ("series/states_lost", "states lost so far, sensors dropout [1]"),
 )
 
 
@@ -302,9 +304,13 @@ class RunView:
                 self._rows = self._rows[-MAX_PENDING // 2 :]
                 self.dropped += MAX_PENDING // 2
 
-    def vessel_tick(self, t: float, d_u: float, d_v: float, d_r: float) -> None:
+    def vessel_tick(self, t: float, d_u: float, d_v: float, d_r: float,
+                    truth: tuple[float, float, float, int] | None = None) -> None:
+        """The true disturbance at t; truth: (true x, y [m], the age of the state sent [s], states lost so
+        far) where [sensors] is not ideal, for the true track and the sensors' series."""
         if self.enabled:
-            self._vessel_rows.append((t, d_u, d_v, d_r))
+            nan = math.nan
+            self._vessel_rows.append((t, d_u, d_v, d_r, *(truth if truth is not None else (nan, nan, nan, nan))))
 
     def event(self, t: float, text: str, level: str = "INFO") -> None:
         if self.enabled:
@@ -449,6 +455,14 @@ class RunView:
         times = rr.TimeColumn(TIMELINE, duration=a[:, 0])
         for i, axis in enumerate(("d_u", "d_v", "d_r"), start=1):
             self._scalars(f"series/disturbance/{axis}/true", times, a[:, i])
+        real = np.isfinite(a[:, 4])  # a truthful world: the true track beside what the autopilot believed
+        if real.any():
+            tt = rr.TimeColumn(TIMELINE, duration=a[real, 0])
+            self.rec.send_columns("map/true_track", indexes=[tt], columns=rr.Points2D.columns(
+                positions=_ne(a[real, 4], a[real, 5]), colors=[[40, 170, 80]] * int(real.sum()),
+                radii=[rr.components.Radius.ui_points(1.0)] * int(real.sum())))
+            self._scalars("series/state_age/age_ms", tt, a[real, 6] * 1e3)
+            self._scalars("series/states_lost/count", tt, a[real, 7])
 
     # ------------------------------------------------------------- end
 

@@ -209,7 +209,9 @@ class Vehicle:
         self.sim.prepare(self.dt)  # while the autopilot computes, not after its answer arrives
         d = self.sim.d_start  # the true disturbance at the start of the step, as integrated
         if self.view is not None:
-            self.view.vessel_tick(t, d[0], d[1], d[2])
+            m = self.measured
+            self.view.vessel_tick(t, d[0], d[1], d[2], None if self.sensors.ideal or m is None else
+                                  (s.x, s.y, t + self.dt - m.t, self.sensors.dropped))
         if self.truth is not None:
             self.truth.write((
                 usec, t, now, s.x, s.y, s.psi, s.u, s.v, s.r,

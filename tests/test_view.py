@@ -79,6 +79,25 @@ def test_asv_sim_recording_holds_the_track_and_the_series(tmp_path: Path) -> Non
     assert set(CSV_COLUMNS) >= {"x", "y", "y_e"}
 
 
+def test_a_truthful_world_shows_the_true_track_beside_the_believed_one(tmp_path: Path) -> None:
+    rrd, series = tmp_path / "gnss.rrd", tmp_path / "gnss.csv"
+    assert sim_main([str(NEAR), "--rerun", f"save={rrd}", "--csv", str(series), "--set", "sensors.preset=gnss",
+                     "--set", "sensors.latency_s=0.04", "--set", "sensors.dropout=0.1"]) == 0
+    data = read_rrd(rrd)
+    with series.open() as fh:
+        rows = list(csv.DictReader(fh))
+    truth = _present(data["/map/true_track:Points2D:positions"])
+    believed = _present(data["/map/track:Points2D:positions"])
+    assert len(truth) == len(believed) == len(rows)  # one of each per controller tick (10 % of states lost)
+    assert len(rows) < 0.95 * 600
+    assert np.allclose(_point(truth[-1]), [float(rows[-1]["y"]), -float(rows[-1]["x"])], atol=1e-4)
+    assert not np.allclose(_point(believed[-1]), _point(truth[-1]), atol=0.05)  # the fix is metres off
+    age = [float(np.asarray(v).ravel()[0]) for v in _present(data["/series/state_age/age_ms:Scalars:scalars"])]
+    assert age and all(a == pytest.approx(40.0, abs=1e-6) for a in age)
+    lost = [float(np.asarray(v).ravel()[0]) for v in _present(data["/series/states_lost/count:Scalars:scalars"])]
+    assert lost[-1] > 30
+
+
 def test_pair_recording_merges_both_processes(tmp_path_factory: pytest.TempPathFactory) -> None:
     from tools.run import main as run_main
 
@@ -235,8 +254,10 @@ def test_the_default_layout_fits_the_run_and_shows_it_whole() -> None:
     x0, x1, y0, y1 = map_bounds(m)
     # the start (22 m off the path, where the old view cut the track) and the path's far end are inside
     assert x0 < m.start.y < x1 and y0 < -m.start.x < y1
-    end = m.path.path.point(m.theta_end())
-    assert x0 < end[1] < x1 and y0 < -end[0] < y1
+    from tools.sim import simulate
+
+    track = simulate(m, record=True).array()  # where the boat really goes, to the end of the run
+    assert all(x0 < e < x1 and y0 < -n < y1 for n, e in track[:, 1:3])
     assert nice_step(265.0) == 50.0 and nice_step(12.0) == 2.0 and nice_step(0.7) == 0.1
     for _origin, title in SERIES_PANELS:  # one unit per panel: radians apart from metres, ms apart from us
         assert title.count("[") == 1, title

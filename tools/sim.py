@@ -130,7 +130,8 @@ def simulate(
                     m.t, m.x, m.y, m.psi, m.u, m.v, m.r, dg.theta, dg.x_e, dg.y_e, dg.psi_d, dg.psi_F, dg.beta1,
                     tau_u, tau_r, dg.d_hat_u, dg.d_hat_v, dg.d_hat_r, dt, 0.0,
                 ))
-                view.vessel_tick(m.t, d[0], d[1], d[2])
+                view.vessel_tick(m.t, d[0], d[1], d[2], None if sensors.ideal else
+                                 (x, y, t - m.t, sensors.dropped))
             if record:
                 rows.append((
                     m.t, x, y, psi, u, v, r, dg.theta, x_e, y_e, dg.psi_d, dg.psi_F, dg.alpha, dg.beta1,
