@@ -260,7 +260,12 @@ class RoverVehicle(Vehicle):
 
     def _send_state(self) -> None:
         """No ODOMETRY. The streams go out here, right after a step, as Rover sends them from its main
-        loop: every message of one loop carries the same state, and a 50 Hz stream carries every step."""
+        loop: every message of one loop carries the same state, and a 50 Hz stream carries every step. The
+        state is what [sensors] reports (sitl/sensors.py)."""
+        self.sensors.sample(self.t, self.sim.state.as_tuple())
+        m = self.sensors.released(self.t)
+        if m is not None:
+            self.measured = m
         self._streams(self.clock(), slack=0.5 * self.dt / self.cfg.speedup)
 
     def _periodic(self, now: float) -> None:

@@ -371,8 +371,13 @@ class Vehicle:
             link.send_ack(c.command, MAV_RESULT_UNSUPPORTED, c.source_system, c.source_component)
 
     def _send_named(self, link: VehicleLink, name: str) -> None:
-        s = self.sim.state
+        """One named message; the state in it is what the vessel reports ([sensors]: the last measurement,
+        stamped with its sample time), the true state with ideal sensors."""
+        s: VesselState | Measurement = self.sim.state
         ms = round(self.k * self.dt * 1000) & 0xFFFFFFFF
+        if not self.sensors.ideal and self.measured is not None:
+            s = self.measured
+            ms = round(self.measured.t * 1000) & 0xFFFFFFFF
         c, sn = math.cos(s.psi), math.sin(s.psi)
         vn, ve = s.u * c - s.v * sn, s.u * sn + s.v * c
         if name == "GLOBAL_POSITION_INT":
@@ -386,7 +391,8 @@ class Vehicle:
         elif name == "SYS_STATUS":
             link.send_sys_status(self.reports_prearm)
         elif name == "ODOMETRY":
-            link.send_odometry(self.time_usec, s.x, s.y, s.psi, s.u, s.v, s.r)
+            usec = to_usec(s.t) if isinstance(s, Measurement) else self.time_usec
+            link.send_odometry(usec, s.x, s.y, s.psi, s.u, s.v, s.r)
         elif name == "HEARTBEAT":
             self._send_heartbeat(link)
         elif name == "GPS_RAW_INT":
