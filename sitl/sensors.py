@@ -16,7 +16,8 @@ otherwise measured:
 A measurement keeps its sample time t as its stamp and is released ``latency_s`` later
 (:meth:`SensorModel.released`): the state that leaves the vessel at time t is the one sampled at
 t - latency_s. The noise is drawn for every sample, lost or not, so changing ``dropout`` does not
-change the noise of the samples that get through. With an ideal ``[sensors]`` the measurement is the
+change the noise of the samples that get through. A measurement is rounded to float32, as ODOMETRY
+carries it, so that asv-sim's controller sees the very numbers the pair's does. With an ideal ``[sensors]`` the measurement is the
 true state, released at once.
 """
 
@@ -24,12 +25,22 @@ from __future__ import annotations
 
 import math
 import random
+import struct
 from collections import deque
 from typing import NamedTuple
 
 from mission.schema import Sensors
 
 EPS_S = 1e-9
+_F32 = struct.Struct("<f")
+
+
+def f32(x: float) -> float:
+    """x rounded to float32, as a MAVLink float field carries it."""
+    try:
+        return _F32.unpack(_F32.pack(x))[0]
+    except (OverflowError, struct.error):
+        return math.copysign(math.inf, x) if not math.isnan(x) else x
 
 
 class Measurement(NamedTuple):
@@ -84,8 +95,9 @@ class SensorModel:
         sp, sv = c.position_sigma_m, c.velocity_sigma_mps
         psi_m = psi + c.heading_sigma_rad * npsi
         psi_m = math.atan2(math.sin(psi_m), math.cos(psi_m)) if c.heading_sigma_rad else psi
-        m = Measurement(t, x + sp * nx + self.wander[0], y + sp * ny + self.wander[1], psi_m,
-                        u + sv * nu, v + sv * nv, r + c.yaw_rate_sigma_radps * nr, state)
+        f = f32  # what leaves the vessel is float32 (ODOMETRY's fields): both harnesses use the same numbers
+        m = Measurement(t, f(x + sp * nx + self.wander[0]), f(y + sp * ny + self.wander[1]), f(psi_m),
+                        f(u + sv * nu), f(v + sv * nv), f(r + c.yaw_rate_sigma_radps * nr), state)
         self.queue.append((t + c.latency_s, m))
 
     def released(self, t: float) -> Measurement | None:

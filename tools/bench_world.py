@@ -10,6 +10,8 @@ t_conv_ye, rms_ye (from truth), chatter_tau_r and sat_frac per row, as a Markdow
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import json
 import sys
 import tempfile
@@ -55,7 +57,8 @@ def over_the_wire(sets: list[str]) -> str:
     with tempfile.TemporaryDirectory(prefix="bench-world-") as d:
         out = Path(d) / "run"
         args = ["paper", "--lockstep", "--out", str(out), "--rerun", "off", *(f"--set={s}" for s in sets)]
-        code = run_main(args)
+        with contextlib.redirect_stdout(io.StringIO()):  # its own metrics table: the row below says it
+            code = run_main(args)
         try:
             m = json.loads((out / "metrics.json").read_text())
         except OSError:
