@@ -17,8 +17,8 @@ A measurement keeps its sample time t as its stamp and is released ``latency_s``
 (:meth:`SensorModel.released`): the state that leaves the vessel at time t is the one sampled at
 t - latency_s. The noise is drawn for every sample, lost or not, so changing ``dropout`` does not
 change the noise of the samples that get through. A measurement is rounded to float32, as ODOMETRY
-carries it, so that asv-sim's controller sees the very numbers the pair's does. With an ideal ``[sensors]`` the measurement is the
-true state, released at once.
+carries it, so that asv-sim's controller sees the very numbers the pair's does. With an ideal
+``[sensors]`` the measurement is the true state, released at once.
 """
 
 from __future__ import annotations
