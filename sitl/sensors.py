@@ -17,8 +17,11 @@ A measurement keeps its sample time t as its stamp and is released ``latency_s``
 (:meth:`SensorModel.released`): the state that leaves the vessel at time t is the one sampled at
 t - latency_s. The noise is drawn for every sample, lost or not, so changing ``dropout`` does not
 change the noise of the samples that get through. A measurement is rounded to float32, as ODOMETRY
-carries it, so that asv-sim's controller sees the very numbers the pair's does. With an ideal
-``[sensors]`` the measurement is the true state, released at once.
+carries it (the heading through its float32 quaternion), so that asv-sim's controller sees the very
+numbers the pair's does. With an ideal ``[sensors]`` the measurement is the true state, released at
+once. (Where the loop is near its stability edge, at 20-40 ms of latency or in noise, a run is
+sensitive to the last bit: the pair's float32 commands and microsecond stamps still move rms_ye by 1-3 %
+against asv-sim; the statistics agree, single runs differ that much.)
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ from collections import deque
 from typing import NamedTuple
 
 from mission.schema import Sensors
+from mission.wire import quaternion_to_yaw, yaw_to_quaternion
 
 EPS_S = 1e-9
 _F32 = struct.Struct("<f")
@@ -41,6 +45,11 @@ def f32(x: float) -> float:
         return _F32.unpack(_F32.pack(x))[0]
     except (OverflowError, struct.error):
         return math.copysign(math.inf, x) if not math.isnan(x) else x
+
+
+def wire_yaw(psi: float) -> float:
+    """psi as the autopilot reads it back from ODOMETRY: through a float32 quaternion."""
+    return quaternion_to_yaw([f32(c) for c in yaw_to_quaternion(psi)])
 
 
 class Measurement(NamedTuple):
@@ -94,9 +103,8 @@ class SensorModel:
             return
         sp, sv = c.position_sigma_m, c.velocity_sigma_mps
         psi_m = psi + c.heading_sigma_rad * npsi
-        psi_m = math.atan2(math.sin(psi_m), math.cos(psi_m)) if c.heading_sigma_rad else psi
         f = f32  # what leaves the vessel is float32 (ODOMETRY's fields): both harnesses use the same numbers
-        m = Measurement(t, f(x + sp * nx + self.wander[0]), f(y + sp * ny + self.wander[1]), f(psi_m),
+        m = Measurement(t, f(x + sp * nx + self.wander[0]), f(y + sp * ny + self.wander[1]), wire_yaw(psi_m),
                         f(u + sv * nu), f(v + sv * nv), f(r + c.yaw_rate_sigma_radps * nr), state)
         self.queue.append((t + c.latency_s, m))
 
