@@ -35,15 +35,9 @@ class Spawner:
         return p
 
     def stop(self) -> None:
-        for p in self.procs:
-            if p.poll() is None:
-                p.terminate()
-        for p in self.procs:
-            try:
-                p.wait(5)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        from tools.faults import stop_processes
+
+        stop_processes(self.procs)
 
 
 class Station:

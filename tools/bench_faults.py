@@ -39,7 +39,7 @@ import time
 from pathlib import Path
 
 from mission.link import Endpoint
-from tools.faults import Relay
+from tools.faults import Relay, stop_processes
 from tools.run import free_udp_port
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -64,15 +64,7 @@ class Procs:
         return p
 
     def stop(self) -> None:
-        for p in self.procs:
-            if p.poll() is None:
-                p.terminate()
-        for p in self.procs:
-            try:
-                p.wait(5)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        stop_processes(self.procs)
 
 
 def _log(p: subprocess.Popen) -> str:

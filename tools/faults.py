@@ -16,8 +16,23 @@ import heapq
 import random
 import select
 import socket
+import subprocess
 import threading
 import time
+
+
+def stop_processes(procs: list[subprocess.Popen], grace_s: float = 5.0) -> None:
+    """Stop exactly these processes, by their pids: SIGTERM to all, then SIGKILL to any still up after
+    grace_s (tests and benchmarks clean up what they started, and nothing else)."""
+    for p in procs:
+        if p.poll() is None:
+            p.terminate()
+    for p in procs:
+        try:
+            p.wait(grace_s)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
 
 
 class Relay:
