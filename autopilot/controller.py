@@ -36,6 +36,7 @@ from autopilot.baselines import DSCHeading, PIDHeading, PISurge
 from autopilot.guidance import LOSGuidance
 from autopilot.heading import FiniteTimeHeading
 from autopilot.observer import DisturbanceObserver
+from autopilot.predictor import Predictor
 from autopilot.surge import ITSMSurge
 from mission.schema import CONTROLLER_KINDS, Mission
 
@@ -128,6 +129,8 @@ class PathFollowingController:
             self.heading = PIDHeading(Kp=g3.Kp, Ki=g3.Ki, Kd=g3.Kd, tau_r_max=p.tau_r_max)
             self.surge = PISurge(Kp=g3.Kp_u, Ki=g3.Ki_u, tau_u_max=p.tau_u_max)
         self.vehicle_inner_loops = vehicle_inner_loops
+        self.latency_s = mission.estimator.latency_s
+        self.predictor = Predictor(p) if self.latency_s > 0.0 else None  # [estimator] latency compensation
         self.diag = Diagnostics(u_d=self.u_d, theta=self.guidance.theta)
         self._t_prev: float | None = None
         self._tau = (0.0, 0.0)
@@ -140,8 +143,27 @@ class PathFollowingController:
         """What the boat was actually given after the last step [N, N m]; the observer's next input."""
         if not self.vehicle_inner_loops:
             self._tau = (tau_u, tau_r)
+            if self.predictor is not None and self.predictor.commands:
+                t_act, _, _ = self.predictor.commands.pop()
+                self.predictor.sent(t_act, tau_u, tau_r)
 
     def step(self, t: float, x: float, y: float, psi: float, u: float, v: float, r: float) -> tuple[float, float]:
+        """One tick on the measurement stamped t [s]; returns the saturated (tau_u [N], tau_r [N m]).
+
+        With [estimator] latency_s > 0 the state is first carried forward to t + latency_s, when the command
+        will act (autopilot/predictor.py), and the laws run at that time: ``diag.t`` is then t + latency_s."""
+        pred = self.predictor
+        if pred is None:
+            return self._step(t, x, y, psi, u, v, r)
+        t_a = t + self.latency_s
+        if self._t_prev is not None and t_a <= self._t_prev:
+            return self._tau  # duplicate or reordered measurement
+        x, y, psi, u, v, r = pred.predict(t, (x, y, psi, u, v, r), t_a, tuple(self.observer.d_hat))
+        tau_u, tau_r = self._step(t_a, x, y, psi, u, v, r)
+        pred.sent(t_a, *self._tau)
+        return tau_u, tau_r
+
+    def _step(self, t: float, x: float, y: float, psi: float, u: float, v: float, r: float) -> tuple[float, float]:
         """One tick at measurement time t [s]; returns the saturated (tau_u [N], tau_r [N m])."""
         t_prev = self._t_prev
         restart = False

@@ -33,6 +33,7 @@ from mission.schema import (
     Current,
     Disturbance,
     DSCGains,
+    Estimator,
     FTGains,
     Guidance,
     Gust,
@@ -154,7 +155,7 @@ def _exponent(ctx: _Ctx, section: str, obj: Any, names: tuple[str, ...]) -> None
 
 SECTIONS = [
     "name", "path", "speed", "vessel", "start", "disturbance", "controller", "run", "origin", "actuator", "safety",
-    "plant", "sensors",
+    "plant", "sensors", "estimator",
 ]
 
 
@@ -284,8 +285,11 @@ def _from_doc(ctx: _Ctx, doc: dict[str, Any], source: str, base_dir: Path | None
 
     plant = _plant(ctx, _table(ctx, "plant", doc.get("plant", {})), vessel)
     sensors = _sensors(ctx, _table(ctx, "sensors", doc.get("sensors", {})), run)
+    estimator = _scalars(ctx, Estimator, "estimator", _table(ctx, "estimator", doc.get("estimator", {})))
+    if not 0.0 <= estimator.latency_s <= 1.0:
+        raise ctx.fail(_where("estimator", "latency_s"), f"must be in [0, 1] s, got {estimator.latency_s!r}")
     mission = Mission(name, source, path, u_d, vessel, start, disturbance, controller, run, origin, origin_given,
-                      actuator, safety, tuple(notes), tuple(taken), plant, sensors)
+                      actuator, safety, tuple(notes), tuple(taken), plant, sensors, estimator)
     _disturbance_range(ctx, disturbance, run.duration_s)
     try:
         theta0 = mission.theta_start()

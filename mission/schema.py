@@ -267,6 +267,18 @@ class Controller:
 
 
 @dataclass(frozen=True)
+class Estimator:
+    """The autopilot's own view of its measurements (it never reads the vessel's [sensors]).
+
+    latency_s [s]: how old a state is when the command computed on it starts to act (the state's age on
+    arrival plus the output delay, as measured on the boat); > 0 switches on the predictor
+    (autopilot/predictor.py): the laws run on the state carried forward by that much. Default 0: off.
+    """
+
+    latency_s: float = 0.0
+
+
+@dataclass(frozen=True)
 class Run:
     """rate_hz [Hz] controller rate; duration_s [s]; max_substep_s [s] RK4 step
     bound (<= 0.002); max_cross_track_m [m]: a run is declared diverged past it."""
@@ -388,6 +400,7 @@ class Mission:
     taken: tuple[str, ...] = ()  # what loading took from a plan file besides the path (u_d, the fence's range)
     plant: Plant = field(default_factory=Plant)  # the true hull ([plant]; default [vessel]'s). Vessel side only
     sensors: Sensors = field(default_factory=Sensors)  # what the vessel reports ([sensors]). Vessel side only
+    estimator: Estimator = field(default_factory=Estimator)  # the autopilot's own ([estimator])
 
     def max_speed(self) -> float:
         """[safety] max_speed_mps, or 2 u_d [m/s]."""

@@ -34,6 +34,7 @@ from sitl.vessel import VesselSim, VesselState
 from tools import metrics
 
 EXIT_OK, EXIT_USAGE, EXIT_DIVERGED = 0, 2, 3
+TRUTH_KEEP = 200  # steps of true states kept for the metrics of a predicted tick
 
 CSV_COLUMNS = (
     "t", "x", "y", "psi", "u", "v", "r", "theta", "x_e", "y_e", "psi_d", "psi_F", "alpha", "beta1",
@@ -100,12 +101,16 @@ def simulate(
     rows = result.rows
     sensors = SensorModel(mission.sensors)
     errors = ctrl.guidance.errors
+    truth_at: dict[int, tuple[float, ...]] = {}  # step -> true state, while the predictor may refer back
     tau_u = tau_r = 0.0  # held between measurements (none yet: no thrust)
     wall0 = time.perf_counter()
     for k in range(steps):
         t = k * dt
         st = sim.state
         why = divergence.state(t, st.x, st.y, st.psi, st.u, st.v, st.r)  # the true state
+        if ctrl.predictor is not None:
+            truth_at[k] = st.as_tuple()
+            truth_at.pop(k - TRUTH_KEEP, None)
         m = None
         if why is None:
             sensors.sample(t, st.as_tuple())
@@ -122,8 +127,11 @@ def simulate(
             result.ended_by = f"run diverged: {why}"
             raise DivergedError(why, result)
         if m is not None and (view is not None or record):
-            x, y, psi, u, v, r = m.truth  # metrics from truth: the true state at the sample time
-            x_e, y_e, _ = errors(x, y, dg.theta) if not sensors.ideal else (dg.x_e, dg.y_e, 0.0)
+            # metrics from truth: the true state at the time the laws' state refers to (the sample time; with
+            # the predictor, the time the command acts)
+            x, y, psi, u, v, r = m.truth if dg.t == m.t else truth_at.get(round(dg.t / dt), st.as_tuple())
+            x_e, y_e, _ = (errors(x, y, dg.theta) if not (sensors.ideal and ctrl.predictor is None)
+                           else (dg.x_e, dg.y_e, 0.0))
             d = sim.env(m.t, psi) if m.t != t else sim.disturbance()
             if view is not None:
                 view.autopilot_tick((
@@ -134,7 +142,7 @@ def simulate(
                                  (x, y, t - m.t, sensors.dropped))
             if record:
                 rows.append((
-                    m.t, x, y, psi, u, v, r, dg.theta, x_e, y_e, dg.psi_d, dg.psi_F, dg.alpha, dg.beta1,
+                    dg.t, x, y, psi, u, v, r, dg.theta, x_e, y_e, dg.psi_d, dg.psi_F, dg.alpha, dg.beta1,
                     tau_u, tau_r, d[0], d[1], d[2], dg.d_hat_u, dg.d_hat_v, dg.d_hat_r, dg.y_e,
                 ))
         sim.advance(tau_u, tau_r, dt)
