@@ -35,7 +35,7 @@ class Vessel:
 
 
 @dataclass(frozen=True)
-class Plant:
+class Plant(Vessel):
     """The true hull, where it differs from [vessel] (the controller's model; the autopilot never reads this).
 
     m11, m22 [kg], m33 [kg m^2], d11, d22 [kg/s], d33 [kg m^2/s]: as in [vessel] (default: its values);
@@ -44,14 +44,6 @@ class Plant:
     tau_u_max, tau_r_max: the actuator limits, always [vessel]'s.
     """
 
-    m11: float = 25.8
-    m22: float = 33.8
-    m33: float = 2.76
-    d11: float = 0.72
-    d22: float = 0.86
-    d33: float = 1.9
-    tau_u_max: float = 200.0
-    tau_r_max: float = 150.0
     d11_q: float = 0.0
     d22_q: float = 0.0
     d33_q: float = 0.0

@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from mission.schema import Plant, Vessel
+from mission.schema import Vessel
 from sitl.environment import Environment
 
 
@@ -63,13 +63,14 @@ class VesselSim:
     """Fixed-step RK4 of (1)-(2) with the command held between controller samples.
 
     ``vessel`` is the hull integrated: a :class:`mission.schema.Plant` (the mission's ``[plant]``, the true
-    hull) or a :class:`mission.schema.Vessel`. A plant with quadratic damping (Fossen's -d_q |u| u terms
-    added to (2)) or thruster lags (tau_dot = (tau_cmd - tau) / T, states of their own) is integrated with
-    the same RK4 over the extended state; without them, with exactly the code of (1)-(2).
+    hull; a Vessel with more) or a :class:`mission.schema.Vessel`. A plant with quadratic damping
+    (Fossen's -d_q |u| u terms added to (2)) or thruster lags (tau_dot = (tau_cmd - tau) / T, states of
+    their own) is integrated with the same RK4 over the extended state; without them, with exactly the
+    code of (1)-(2).
     """
 
     def __init__(
-        self, vessel: Vessel | Plant, environment: Environment, start: VesselState, max_substep_s: float = 0.002
+        self, vessel: Vessel, environment: Environment, start: VesselState, max_substep_s: float = 0.002
     ) -> None:
         if not 0.0 < max_substep_s <= 0.002:
             raise ValueError(f"max_substep_s must be in (0, 0.002] s, got {max_substep_s!r}")
