@@ -119,6 +119,10 @@ def test_a_dead_autopilot_leaves_real_ardupilot_to_its_failsafe_and_mavproxy_see
         ap.send_signal(signal.SIGKILL)  # no hand-back at all
         killed = time.monotonic()
         held = fwd.wait_heartbeat(HOLD, True, 30.0)  # ArduPilot's own GCS failsafe
+        try:  # its words may come a moment after the heartbeat that shows HOLD (measured on a loaded box)
+            fwd.wait_text("Failsafe", 5.0)
+        except AssertionError:
+            pass  # the assertion below says what was said instead
         said = [text for t, text in fwd.texts if t > killed]
     finally:
         fwd.close()
