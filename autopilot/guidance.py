@@ -37,6 +37,15 @@ from mission.paths import PathError
 PathEval = Callable[[float], tuple[float, float, float, float, float, float]]
 
 
+def path_errors(path: PathEval, x: float, y: float, theta: float) -> tuple[float, float, float]:
+    """(x_e, y_e, psi_F) of the position (x, y) against the path point at theta, eq. (3)-(4)."""
+    xd, yd, dx, dy, _, _ = path(theta)
+    psi_F = math.atan2(dy, dx)
+    c, s = math.cos(psi_F), math.sin(psi_F)
+    ex, ey = x - xd, y - yd
+    return c * ex + s * ey, -s * ex + c * ey, psi_F
+
+
 class LOSGuidance:
     """Eq. (4), (12), (13) and the theta update; owns theta.
 
@@ -55,11 +64,7 @@ class LOSGuidance:
 
     def errors(self, x: float, y: float, theta: float) -> tuple[float, float, float]:
         """(x_e, y_e, psi_F) at theta, eq. (3)-(4)."""
-        xd, yd, dx, dy, _, _ = self.path(theta)
-        psi_F = math.atan2(dy, dx)
-        c, s = math.cos(psi_F), math.sin(psi_F)
-        ex, ey = x - xd, y - yd
-        return c * ex + s * ey, -s * ex + c * ey, psi_F
+        return path_errors(self.path, x, y, theta)
 
     def step(
         self, x: float, y: float, psi: float, u: float, v: float, u_dot: float, v_dot: float, h: float

@@ -13,13 +13,12 @@ Pure: no I/O. The loop (or asv-sim) records each command with the time it starts
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections import deque
 
 from mission.schema import Vessel
 
-HISTORY_S = 5.0  # [s] commands older than this before the newest measurement are forgotten
+EPS_S = 1e-9  # [s] a command starting this close to a time counts as acting at it
 
 
 class Predictor:
@@ -32,25 +31,14 @@ class Predictor:
         """A command that acts from t_act [s] (vehicle time) until the next one."""
         self.commands.append((t_act, tau_u, tau_r))
 
-    def _tau_at(self, t: float) -> tuple[float, float]:
-        tau = (0.0, 0.0)
-        for t0, tu, tr in self.commands:
-            if t0 > t + 1e-9:
-                break
-            tau = (tu, tr)
-        return tau
-
     def predict(self, t_m: float, state: tuple[float, float, float, float, float, float], t_a: float,
                 d_hat: tuple[float, float, float]) -> tuple[float, float, float, float, float, float]:
         """The state (x, y, psi, u, v, r) at t_a [s], from the one measured at t_m, under the commands sent."""
-        while len(self.commands) > 1 and self.commands[1][0] <= t_m - HISTORY_S:
-            self.commands.popleft()
-        span = t_a - t_m
-        if not span > 0.0:
+        cmds = self.commands
+        while len(cmds) > 1 and cmds[1][0] <= t_m + EPS_S:
+            cmds.popleft()  # superseded before this measurement: stamps only grow, so never needed again
+        if not t_a > t_m:
             return state
-        # the interval splits where a command starts; each piece in RK4 steps of at most max_step_s
-        cuts = sorted({t_m, t_a, *(t0 for t0, _, _ in self.commands if t_m < t0 < t_a)})
-        x, y, psi, u, v, r = state
         p = self.p
         m11, m22, m33, d11, d22, d33 = p.m11, p.m22, p.m33, p.d11, p.d22, p.d33
         du, dv, dr = d_hat
@@ -64,9 +52,7 @@ class Predictor:
                     (-m11 * uu * rr - d22 * vv + dv) / m22,
                     ((m11 - m22) * uu * vv - d33 * rr + tr + dr) / m33)
 
-        s: tuple[float, ...] = (x, y, psi, u, v, r)
-        for a, b in itertools.pairwise(cuts):
-            tu, tr = self._tau_at(a)
+        def integrate(s: tuple[float, ...], a: float, b: float, tu: float, tr: float) -> tuple[float, ...]:
             n = max(1, math.ceil((b - a) / self.max_step_s - 1e-9))
             h = (b - a) / n
             for _ in range(n):
@@ -76,4 +62,17 @@ class Predictor:
                 k4 = f(tuple(q + h * k for q, k in zip(s, k3, strict=True)), tu, tr)
                 s = tuple(q + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
                           for q, a1, a2, a3, a4 in zip(s, k1, k2, k3, k4, strict=True))
+            return s
+
+        # piece by piece, each under the command acting then (zero thrust before the first one)
+        s: tuple[float, ...] = state
+        start, tau = t_m, (0.0, 0.0)
+        for t0, tu, tr in cmds:
+            if t0 >= t_a:
+                break
+            if t0 > start + EPS_S:
+                s = integrate(s, start, t0, *tau)
+                start = t0
+            tau = (tu, tr)
+        s = integrate(s, start, t_a, *tau)
         return s  # type: ignore[return-value]

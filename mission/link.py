@@ -34,9 +34,10 @@ records; nothing else imports pymavlink.
 
 from __future__ import annotations
 
-import errno
 import hashlib
 import hmac
+import json
+import os
 import select
 import time
 from pathlib import Path
@@ -76,8 +77,6 @@ def signing_now() -> int:
 def signing_state_path(key: bytes) -> Path:
     """Where the newest accepted timestamps of a key are kept between runs: $XDG_STATE_HOME (default
     ~/.local/state)/asv/signing-<first 16 hex digits of SHA-256 of the key>.json (the key itself is not in it)."""
-    import os
-
     base = os.environ.get("XDG_STATE_HOME") or str(Path.home() / ".local" / "state")
     return Path(base) / "asv" / f"signing-{hashlib.sha256(key).hexdigest()[:16]}.json"
 
@@ -107,8 +106,6 @@ class SigningStore:
         return store
 
     def _read(self) -> dict[tuple[int, int, int], int]:
-        import json
-
         assert self.path is not None
         try:
             raw = json.loads(self.path.read_text())
@@ -128,9 +125,6 @@ class SigningStore:
             self.save()
 
     def save(self) -> None:
-        import json
-        import os
-
         if self.path is None:
             return
         merged = self._read() if self.path.exists() else {}
@@ -302,11 +296,7 @@ class Endpoint:
             return (data, None) if data else None
         try:  # not mavudp.recv, which adds every sender to the reply list
             data, addr = self.conn.port.recvfrom(UDP_MAX)
-        except (BlockingIOError, InterruptedError):
-            return None
-        except OSError as exc:
-            if exc.errno in (errno.EAGAIN, errno.EWOULDBLOCK, errno.ECONNREFUSED):
-                return None
+        except OSError:  # nothing waiting (EAGAIN), or a refused earlier send: nothing to read now
             return None
         return (data, addr) if data else None
 

@@ -199,11 +199,12 @@ def loads(text: str, source: str = "<mission>", base_dir: Path | None = None,
         raise ctx.fail("", "not valid TOML for a mission: arrays or tables nested too deeply") from None
     if sets:
         doc = apply_sets(doc, sets)
-        try:
-            return _from_doc(ctx, doc, source, base_dir)
-        except MissionError as exc:
-            raise MissionError(f"{exc} (with --set {' '.join(sets)})") from None
-    return _from_doc(ctx, doc, source, base_dir)
+    try:
+        return _from_doc(ctx, doc, source, base_dir)
+    except MissionError as exc:
+        if not sets:
+            raise
+        raise MissionError(f"{exc} (with --set {' '.join(sets)})") from None
 
 
 def effective_toml(path: str | Path, sets: tuple[str, ...] | list[str] = ()) -> str:

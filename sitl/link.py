@@ -158,12 +158,11 @@ class VehicleLink(Endpoint):
     """One MAVLink connection of the vehicle (sysid 1, component 1 by default)."""
 
     def __init__(
-        self, url: str, tlog: TlogWriter | None = None, sysid: int = VEHICLE_SYSID, compid: int = VEHICLE_COMPID,
-        name: str = "autopilot link",
+        self, url: str, tlog: TlogWriter | None = None, sysid: int = VEHICLE_SYSID, compid: int = VEHICLE_COMPID
     ) -> None:
         super().__init__(url, sysid, compid, tlog)
         self.sysid = sysid
-        self.name = name  # in the vehicle's words: "autopilot link", "gcs link"
+        self.name = "autopilot link"  # in the vehicle's words; the Vehicle names its GCS link "gcs link"
         self._nav: tuple[int, int, int, float, float] | None = None  # the last NAV_CONTROLLER_OUTPUT heard
         self._text_id = 0  # the id of the last chunked STATUSTEXT
 

@@ -262,10 +262,7 @@ class RoverVehicle(Vehicle):
         """No ODOMETRY. The streams go out here, right after a step, as Rover sends them from its main
         loop: every message of one loop carries the same state, and a 50 Hz stream carries every step. The
         state is what [sensors] reports (sitl/sensors.py)."""
-        self.sensors.sample(self.t, self.sim.state.as_tuple())
-        m = self.sensors.released(self.t)
-        if m is not None:
-            self.measured = m
+        self._measure()
         self._streams(self.clock(), slack=0.5 * self.dt / self.cfg.speedup)
 
     def _periodic(self, now: float) -> None:

@@ -222,17 +222,23 @@ class Vehicle:
         """ODOMETRY of the measurement released now ([sensors]; the true state with ideal sensors), stamped
         with its sample time. None released (the output rate, a dropout, latency at the start): nothing is
         sent, and in lockstep the boat steps on with the command held."""
-        self.sensors.sample(self.k * self.dt, self.sim.state.as_tuple())
-        m = self.sensors.released(self.k * self.dt)
+        m = self._measure()
         if m is None:
             self.awaiting = None
             return
-        self.measured = m
         self.awaiting = to_usec(m.t)
         self.autopilot.send_odometry(self.awaiting, m.x, m.y, m.psi, m.u, m.v, m.r)
 
+    def _measure(self) -> Measurement | None:
+        """Offer the true state now to [sensors]; the measurement released now (kept as ``measured``), if any."""
+        self.sensors.sample(self.k * self.dt, self.sim.state.as_tuple())
+        m = self.sensors.released(self.k * self.dt)
+        if m is not None:
+            self.measured = m
+        return m
+
     def _resend_state(self) -> None:
-        """The unanswered measurement again (lockstep), or the state as it is if none was sent yet."""
+        """The unanswered measurement again (lockstep); nothing if none is awaiting an answer."""
         m = self.measured
         if m is not None and self.awaiting is not None:
             self.autopilot.send_odometry(self.awaiting, m.x, m.y, m.psi, m.u, m.v, m.r)

@@ -66,16 +66,16 @@ class Measurement(NamedTuple):
 
 
 class SensorModel:
-    def __init__(self, sensors: Sensors, seed: int | None = None) -> None:
+    def __init__(self, sensors: Sensors) -> None:
         self.cfg = sensors
         self.ideal = sensors.ideal
-        self.rng = random.Random(sensors.seed if seed is None else seed)
+        self.rng = random.Random(sensors.seed)
         self.period = 1.0 / sensors.rate_hz if sensors.rate_hz else 0.0
         self.next_t = 0.0
         self.wander = [0.0, 0.0]
         self.last_t: float | None = None
         self.queue: deque[tuple[float, Measurement]] = deque()
-        self.sampled = self.dropped = 0
+        self.dropped = 0  # samples lost (dropout), for the view
 
     def sample(self, t: float, state: tuple[float, float, float, float, float, float]) -> None:
         """Offer the true state (x, y, psi, u, v, r) at vehicle time t [s]."""
@@ -88,7 +88,6 @@ class SensorModel:
                 return
             self.next_t += self.period * max(1, math.floor((t - self.next_t) / self.period + EPS_S) + 1)
         c, g = self.cfg, self.rng.gauss
-        self.sampled += 1
         if c.position_wander_sigma_m:
             dt = t - self.last_t if self.last_t is not None else math.inf
             a = math.exp(-dt / c.position_wander_tau_s) if math.isfinite(dt) else 0.0

@@ -176,7 +176,7 @@ class VesselSim:
             if samples is not None:
                 da, dm, db = samples[2 * k], samples[2 * k + 1], samples[2 * k + 2]
             else:
-                da = env(t, st[2])
+                da = env(t, st[2]) if k else d4
             k1 = rhs(t, st, da)
             s2 = tuple(a + 0.5 * h * b for a, b in zip(st, k1, strict=True))
             if samples is None:

@@ -51,6 +51,7 @@ from types import FrameType
 
 import numpy as np
 
+from autopilot.guidance import path_errors
 from mission.flags import (
     ViewSpec,
     add_mode_flags,
@@ -174,17 +175,12 @@ def pair_metrics(record: Path, truth: Path, stats: dict | None, nearest_us: int 
     heading_err = (r["psi"] - r["psi_d"] + math.pi) % (2 * math.pi) - math.pi
     wall = float(r["wall"][-1] - r["wall"][0]) if len(r["wall"]) > 1 else 0.0
     x_e, y_e = r["x_e"], r["y_e"]
-    if mission is not None and not mission.sensors.ideal:  # metrics from truth: the true position then
-        from mission.paths import Path as _Path
-
-        path: _Path = mission.path.path
-        xs, ys = t["x"][rows], t["y"][rows]
-        x_e, y_e = np.empty(len(rows)), np.empty(len(rows))
-        for i, (xt, yt, th) in enumerate(zip(xs, ys, r["theta"], strict=True)):
-            xd, yd, dx, dy, _, _ = path.eval(float(th))
-            pf = math.atan2(dy, dx)
-            c, sn = math.cos(pf), math.sin(pf)
-            x_e[i], y_e[i] = c * (xt - xd) + sn * (yt - yd), -sn * (xt - xd) + c * (yt - yd)
+    if mission is not None and not (mission.sensors.ideal and mission.estimator.latency_s == 0.0):
+        # metrics from truth: the true position at the row's time (noisy, late or predicted states are not it)
+        ev = mission.path.path.eval
+        errs = np.array([path_errors(ev, float(xt), float(yt), float(th))[:2]
+                         for xt, yt, th in zip(t["x"][rows], t["y"][rows], r["theta"], strict=True)])
+        x_e, y_e = errs[:, 0], errs[:, 1]
         heading_err = (t["psi"][rows] - r["psi_d"] + math.pi) % (2 * math.pi) - math.pi
     tau_max = (mission.vessel.tau_u_max, mission.vessel.tau_r_max) if mission is not None else None
     out = metrics.compute(r["t"], x_e, y_e, heading_err, r["tau_u"], r["tau_r"], d, d_hat, wall,

@@ -132,7 +132,7 @@ def simulate(
             x, y, psi, u, v, r = m.truth if dg.t == m.t else truth_at.get(round(dg.t / dt), st.as_tuple())
             x_e, y_e, _ = (errors(x, y, dg.theta) if not (sensors.ideal and ctrl.predictor is None)
                            else (dg.x_e, dg.y_e, 0.0))
-            d = sim.env(m.t, psi) if m.t != t else sim.disturbance()
+            d = sim.env(dg.t, psi) if dg.t != t else sim.disturbance()  # the truth at the row's time
             if view is not None:
                 view.autopilot_tick((
                     m.t, m.x, m.y, m.psi, m.u, m.v, m.r, dg.theta, dg.x_e, dg.y_e, dg.psi_d, dg.psi_F, dg.beta1,
