@@ -622,7 +622,7 @@ class AutopilotLoop:
         self.link.send_nav_report(psi_d, psi_F, dist, y_e, self.mission.u_d - s.u, seq, len(knots))
 
     def _zero(self) -> None:
-        self._last_out = None  # a resent state is answered by zero too
+        self._last_out = None  # after a zero, a resent state gets no older command again
         usec = self.latest.time_usec if self.latest is not None else 0
         self.output.zero(self.link, usec, self.armed)
 
@@ -759,14 +759,13 @@ class AutopilotLoop:
                 return
             self._zero()
             self.output.release(self.link)
+            hold = self.profile.hold_mode
             if code == EXIT_LINK_LOST:  # nobody answers: say it once each, without waiting for an answer
-                hold = self.profile.hold_mode
                 if hold is not None:
                     self.link.send_set_mode(hold)
                 self.link.send_arm(False)
                 self._say("vehicle lost: zero thrust, HOLD and disarm sent once, unanswered")
                 return
-            hold = self.profile.hold_mode
             if hold is not None and self.vehicle_hb is not None:
                 self.set_mode(hold, tries=2)
             if self.armed:
