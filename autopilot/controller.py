@@ -33,6 +33,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from autopilot.baselines import DSCHeading, PIDHeading, PISurge
+from autopilot.estimator import StateEstimator
 from autopilot.guidance import LOSGuidance
 from autopilot.heading import FiniteTimeHeading
 from autopilot.observer import DisturbanceObserver
@@ -70,6 +71,7 @@ class Diagnostics:
     tau_u: float = 0.0
     tau_r: float = 0.0
     saturated: bool = False
+    age: float = 0.0  # [s] t - the measurement's stamp: how far the state was carried forward
 
 
 class PathFollowingController:
@@ -129,62 +131,88 @@ class PathFollowingController:
             self.heading = PIDHeading(Kp=g3.Kp, Ki=g3.Ki, Kd=g3.Kd, tau_r_max=p.tau_r_max)
             self.surge = PISurge(Kp=g3.Kp_u, Ki=g3.Ki_u, tau_u_max=p.tau_u_max)
         self.vehicle_inner_loops = vehicle_inner_loops
-        self.latency_s = mission.estimator.latency_s
-        self.predictor = Predictor(p) if self.latency_s > 0.0 else None  # [estimator] latency compensation
+        est = mission.estimator
+        self.state_age_s = est.state_age_s  # None: the caller's measured age
+        self.output_delay_s = est.output_delay_s
+        # the commands and when each acts: the observer's input and the prediction's
+        self.history = Predictor(p, tau_u_lag_s=est.tau_u_lag_s, tau_r_lag_s=est.tau_r_lag_s)
+        self.estimator = StateEstimator(est, p)
         self.diag = Diagnostics(u_d=self.u_d, theta=self.guidance.theta)
-        self._t_prev: float | None = None
+        self._t_prev: float | None = None  # the laws' last time (the time their command acts)
+        self._t_meas: float | None = None  # the last measurement's stamp
+        self._estimate: tuple[float, float, float, float, float, float] | None = None
         self._tau = (0.0, 0.0)
 
     @property
     def theta(self) -> float:
         return self.guidance.theta
 
+    @property
+    def estimate(self) -> tuple[float, float, float, float, float, float] | None:
+        """The filtered state (x, y, psi, u, v, r) at the last measurement's time (autopilot/estimator.py)."""
+        return self._estimate
+
     def set_applied(self, tau_u: float, tau_r: float) -> None:
         """What the boat was actually given after the last step [N, N m]; the observer's next input."""
         if not self.vehicle_inner_loops:
             self._tau = (tau_u, tau_r)
-            if self.predictor is not None and self.predictor.commands:
-                t_act, _, _ = self.predictor.commands.pop()
-                self.predictor.sent(t_act, tau_u, tau_r)
+            cmds = self.history.commands
+            if cmds:
+                t_act, _, _ = cmds.pop()
+                cmds.append((t_act, tau_u, tau_r))
 
-    def step(self, t: float, x: float, y: float, psi: float, u: float, v: float, r: float) -> tuple[float, float]:
-        """One tick on the measurement stamped t [s]; returns the saturated (tau_u [N], tau_r [N m]).
+    def step(self, t: float, x: float, y: float, psi: float, u: float, v: float, r: float,
+             age_s: float = 0.0) -> tuple[float, float]:
+        """One tick on the measurement stamped t [s], age_s [s] old now (its receiver's best knowledge);
+        returns the saturated (tau_u [N], tau_r [N m]).
 
-        With [estimator] latency_s > 0 the state is first carried forward to t + latency_s, when the command
-        will act (autopilot/predictor.py), and the laws run at that time: ``diag.t`` is then t + latency_s."""
-        pred = self.predictor
-        if pred is None:
-            return self._step(t, x, y, psi, u, v, r)
-        t_a = t + self.latency_s
-        if self._t_prev is not None and t_a <= self._t_prev:
+        1. The measurement is filtered (autopilot/estimator.py) and the observer (8)-(10) steps to t, with
+           the commands that acted over the interval: both at the measurement's own time.
+        2. The estimate is carried forward (autopilot/predictor.py) to t_a = t + age + output_delay_s, when
+           this command will act, through the nominal model, d_hat and the commands already sent.
+        3. The laws run at t_a on that state: ``diag.t`` is t_a. With an exact, fresh state (ideal sensors,
+           no delay) steps 1-2 change nothing."""
+        t_prev = self._t_meas
+        if t_prev is not None and t <= t_prev:
             return self._tau  # duplicate or reordered measurement
-        x, y, psi, u, v, r = pred.predict(t, (x, y, psi, u, v, r), t_a, tuple(self.observer.d_hat))
-        tau_u, tau_r = self._step(t_a, x, y, psi, u, v, r)
-        pred.sent(t_a, *self._tau)
-        return tau_u, tau_r
-
-    def _step(self, t: float, x: float, y: float, psi: float, u: float, v: float, r: float) -> tuple[float, float]:
-        """One tick at measurement time t [s]; returns the saturated (tau_u [N], tau_r [N m])."""
-        t_prev = self._t_prev
-        restart = False
-        if t_prev is None:
-            h = self.h_nominal
+        age = self.state_age_s if self.state_age_s is not None else max(0.0, age_s)
+        t_a = t + age + self.output_delay_s
+        if self._t_prev is not None and t_a <= self._t_prev:
+            return self._tau  # its command would act before the last one's: nothing to add
+        meas = (x, y, psi, u, v, r)
+        hist, obs = self.history, self.observer
+        restart = t_prev is not None and t - t_prev > self.max_gap_s
+        if t_prev is None or restart:
+            # nothing is known of the unmeasured interval: start (again) on this measurement, keep d_hat
+            s = meas
+            obs.reset(u, v, r)
+            hist.mean_command(t, t)  # forget the commands before
         else:
-            h = t - t_prev
-            if h <= 0.0:
-                return self._tau  # duplicate or reordered measurement
-            if h > self.max_gap_s:
-                restart = True
-                h = self.h_nominal
+            h_m = t - t_prev
+            if self.estimator.active:
+                est = self.estimator  # its prediction runs on its own disturbance estimate, not d_hat
+                s = est.correct(hist.predict(t_prev, self._estimate, t, tuple(est.a)), meas, h_m)
+            else:
+                s = meas
+            tau_u_prev, tau_r_prev = hist.mean_command(t_prev, t)
+            obs.step(s[3], s[4], s[5], tau_u_prev, tau_r_prev, h_m)
+        self._t_meas, self._estimate = t, s
+        d_hat = obs.d_hat
+        if t_a > t:
+            s = hist.predict(t, s, t_a, tuple(d_hat))
+        out = self._step(t_a, *s, d_hat, restart)
+        hist.sent(t_a, *self._tau)
+        self.diag.age = t_a - t
+        return out
+
+    def _step(self, t: float, x: float, y: float, psi: float, u: float, v: float, r: float,
+              d_hat: list[float], restart: bool) -> tuple[float, float]:
+        """The laws at time t [s] on the state given, with the observer's d_hat; returns the saturated
+        (tau_u [N], tau_r [N m])."""
+        t_prev = self._t_prev
+        h = self.h_nominal if t_prev is None or restart else t - t_prev
         self._t_prev = t
         p = self.vessel
-        if restart:
-            # nothing is known of the unmeasured interval: restart on this measurement, keep d_hat
-            self.observer.reset(u, v, r)
-            d_hat = self.observer.d_hat
-        else:
-            tau_u_prev, tau_r_prev = self._tau
-            d_hat = self.observer.step(u, v, r, tau_u_prev, tau_r_prev, h)
         d_hat_u, d_hat_v, d_hat_r = d_hat
         u_d = self.u_d
         tau_u, z_u, S_u = self.surge.step(u, v, r, u_d, 0.0, d_hat_u, h)

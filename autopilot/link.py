@@ -130,6 +130,13 @@ class TextIn(NamedTuple):
     text: str
 
 
+class TimesyncIn(NamedTuple):
+    """A TIMESYNC answer from the vehicle: tc1 its clock [ns], ts1 our request's time echoed [ns]."""
+
+    tc1: int
+    ts1: int
+
+
 class ReadyIn(NamedTuple):
     """SYS_STATUS as far as arming goes: does the vehicle report its pre-arm checks, and do they pass."""
 
@@ -138,7 +145,7 @@ class ReadyIn(NamedTuple):
 
 
 Inbound = (StateIn | LocalPositionIn | GlobalPositionIn | AttitudeIn | OriginIn | HeartbeatIn | AckIn | TextIn
-           | ReadyIn)
+           | ReadyIn | TimesyncIn)
 
 
 def _finite(*values: float) -> bool:
@@ -222,6 +229,8 @@ class AutopilotLink(Endpoint):
                            bool(msg.onboard_control_sensors_health & bit))
         if mtype == "STATUSTEXT":
             return self._text(msg)
+        if mtype == "TIMESYNC":
+            return TimesyncIn(int(msg.tc1), int(msg.ts1)) if msg.tc1 != 0 else None  # an answer, not a request
         return None
 
     def dropped_text(self) -> str:
@@ -266,6 +275,10 @@ class AutopilotLink(Endpoint):
         return StateIn(int(msg.time_usec), msg.x, msg.y, psi, u, v, msg.yawspeed)
 
     # --------------------------------------------------------------- outbound
+
+    def send_timesync(self, ts1_ns: int) -> None:
+        """A TIMESYNC request (tc1 = 0): the vehicle answers with its clock (autopilot/clock.py)."""
+        self.send(self.mav.timesync_encode(0, ts1_ns))
 
     def send_heartbeat(self) -> None:
         self.send(self.mav.heartbeat_encode(

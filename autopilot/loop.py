@@ -50,6 +50,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
+from autopilot.clock import VehicleClock
 from autopilot.controller import PathFollowingController
 from autopilot.divergence import Divergence
 from autopilot.link import (
@@ -66,6 +67,7 @@ from autopilot.link import (
     ReadyIn,
     StateIn,
     TextIn,
+    TimesyncIn,
 )
 from autopilot.safety import Safety
 from autopilot.vehicle import PROFILES, Output, Profile, StateAssembler, output_for
@@ -87,17 +89,21 @@ CLOCK_SLACK_S = 0.5  # [s] its stamp may run this far ahead of twice the wall ti
 MAX_SPEED_MPS = 20.0  # [m/s] no boat this autopilot steers moves faster: a farther jump is not a state
 POSITION_SLACK_M = 2.0  # [m] plus this, for position noise and a GNSS fix's jumps
 RESUME_M = 5.0  # [m] a first state farther than this from the mission's [start] resumes at the nearest path point
+TIMESYNC_S = 1.0  # [s] between TIMESYNC requests (wall time; lockstep: vehicle time)
+TIMESYNC_FAST_S, TIMESYNC_FIRST = 0.05, 5  # the first few answers come quicker
 NAV_REPORT_S = 0.25  # [s] vehicle time between navigation reports to this project's SITL (for ground stations)
 RECORD_COLUMNS = (
     "time_usec", "t", "wall", "x", "y", "psi", "u", "v", "r", "theta", "x_e", "y_e", "psi_d", "psi_F",
     "alpha", "beta1", "tau_u", "tau_r", "d_hat_u", "d_hat_v", "d_hat_r", "period", "compute", "failsafe",
-)
+    "age",
+)  # age [s]: how far the state was carried forward (its measured age plus the output delay)
 
 
 class Link(Protocol):
     def wait(self, timeout: float) -> bool: ...
     def poll(self) -> list[Inbound]: ...
     def send_heartbeat(self) -> None: ...
+    def send_timesync(self, ts1_ns: int) -> None: ...
     def send_nav_report(self, psi_d: float, psi_F: float, dist_m: float, y_e: float, speed_error: float,
                         seq: int, total: int) -> None: ...
     def send_controls(self, time_usec: int, surge: float, yaw: float, armed: bool, lockstep: bool) -> None: ...
@@ -192,6 +198,10 @@ class AutopilotLoop:
         self.foreign_said: set[tuple[int, int]] = set()
         self.resent = 0  # lockstep: states the vehicle sent again (our answer was lost), answered again
         self._last_out: tuple | None = None  # the last command's Output.send arguments, to answer a resend
+        self.vclock = VehicleClock(cfg.lockstep, cfg.speedup)  # each state's age (TIMESYNC)
+        self.next_timesync = -math.inf  # wall time (real time) or vehicle time (lockstep) of the next request
+        self.timesyncs_sent = 0
+        self.age_said = False
         self.failsafe = False
         self.armed = False
         self.ticks = 0
@@ -251,6 +261,9 @@ class AutopilotLoop:
                     self.latest = rec
                     self.latest_wall = now
                     self.states_seen += 1
+                    if self.states_seen == 1:  # ask for the vehicle's clock before the first command needs it
+                        self.link.send_timesync(self.vclock.request(now, rec.time_usec))
+                        self.timesyncs_sent += 1
                 elif (self.cfg.lockstep and rec.time_usec == latest.time_usec == self.last_used_usec
                       and rec == latest and self._last_out is not None):
                     # the vehicle sent this state again: our answer to it was lost; answer it again at once
@@ -259,6 +272,8 @@ class AutopilotLoop:
                     self.output.send(self.link, *self._last_out)
             elif isinstance(rec, ReadyIn):
                 self.ready = rec
+            elif isinstance(rec, TimesyncIn):
+                self.vclock.reply(rec.tc1, rec.ts1, now)
             elif isinstance(rec, TextIn):
                 self.last_text = rec.text
                 self._say(f"vehicle says: {rec.text}")
@@ -547,9 +562,10 @@ class AutopilotLoop:
             self.t0 = t
             self._place_on_path(s)
         why = self.divergence.state(t, s.x, s.y, s.psi, s.u, s.v, s.r)
+        age = self._age(s, t, now)
         if why is None:
             try:
-                tau_u, tau_r = ctrl.step(t, s.x, s.y, s.psi, s.u, s.v, s.r)
+                tau_u, tau_r = ctrl.step(t, s.x, s.y, s.psi, s.u, s.v, s.r, age)
             except PathError as exc:
                 why = f"at t={t:.3f} s: {exc}"
             else:
@@ -582,13 +598,34 @@ class AutopilotLoop:
                 dg.psi_F, dg.beta1, tau_u, tau_r, dg.d_hat_u, dg.d_hat_v, dg.d_hat_r, period, compute,
             ))
         if self.recorder is not None:
-            # with the predictor ([estimator]) the laws' time is when the command acts: the row is stamped so
-            usec = s.time_usec if ctrl.predictor is None else to_usec(dg.t)
+            # the laws' time is when the command acts (autopilot/predictor.py): the row is stamped so
+            usec = to_usec(dg.t)
             self.recorder.write((
                 usec, from_usec(usec), now, s.x, s.y, s.psi, s.u, s.v, s.r, dg.theta, dg.x_e, dg.y_e,
                 dg.psi_d, dg.psi_F, dg.alpha, dg.beta1, tau_u, tau_r, dg.d_hat_u, dg.d_hat_v, dg.d_hat_r,
-                period, compute, 0,
+                period, compute, 0, dg.age,
             ))
+
+    def _age(self, s: StateIn, t: float, now: float) -> float:
+        """How old s is now [s], by the vehicle's clock (autopilot/clock.py); asks for the clock on the way: in
+        lockstep before the answer to s, so the vehicle, frozen until it, answers with the time s waits at.
+        Unknown (no answer yet, or a vehicle that gives none): 0, said once after 5 requests."""
+        vc = self.vclock
+        due_at = t if self.cfg.lockstep else now
+        if due_at >= self.next_timesync:
+            self.link.send_timesync(vc.request(now, s.time_usec))
+            self.timesyncs_sent += 1
+            fast = vc.answers < TIMESYNC_FIRST  # a few at once first: the shortest round trip wins
+            self.next_timesync = due_at + (TIMESYNC_FAST_S if fast and not self.cfg.lockstep else TIMESYNC_S)
+        age = vc.age(s.time_usec, now)
+        if age is None:
+            unknown = self.mission.estimator.state_age_s is None  # [estimator] state_age_s replaces it
+            if self.timesyncs_sent > TIMESYNC_FIRST and not self.age_said and unknown:
+                self.age_said = True
+                self._say(f"the vehicle answers no TIMESYNC ({self.timesyncs_sent} asked): the age of its states is "
+                          "taken as 0; set [estimator] state_age_s if it is known", "WARN")
+            return 0.0
+        return age
 
     def _place_on_path(self, s: StateIn) -> None:
         """Where on the path the run starts. A boat at the mission's [start] starts where the mission says

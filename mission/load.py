@@ -53,6 +53,11 @@ from mission.schema import (
 
 MAX_MAGNITUDE = 1e12  # no number a boat's mission needs is larger (a position, a mass, a time)
 MAX_MISSION_CHARS = 1_000_000
+# [estimator] noise levels: past these the number is a typo, not a sensor (10 m, 1 rad, 10 m/s, ...)
+MAX_NOISE = {"position_sigma_m": 10.0, "heading_sigma_rad": 1.0, "velocity_sigma_mps": 10.0,
+             "yaw_rate_sigma_radps": 10.0, "accel_sigma_mps2": 100.0, "yaw_accel_sigma_radps2": 100.0,
+             "jerk_sigma_mps3": 1000.0, "yaw_jerk_sigma_radps3": 1000.0,
+             "drift_sigma_mps": 10.0, "yaw_drift_sigma_radps": 10.0}
 
 
 class MissionError(ValueError):
@@ -287,8 +292,16 @@ def _from_doc(ctx: _Ctx, doc: dict[str, Any], source: str, base_dir: Path | None
     plant = _plant(ctx, _table(ctx, "plant", doc.get("plant", {})), vessel)
     sensors = _sensors(ctx, _table(ctx, "sensors", doc.get("sensors", {})), run)
     estimator = _scalars(ctx, Estimator, "estimator", _table(ctx, "estimator", doc.get("estimator", {})))
-    if not 0.0 <= estimator.latency_s <= 1.0:
-        raise ctx.fail(_where("estimator", "latency_s"), f"must be in [0, 1] s, got {estimator.latency_s!r}")
+    for key in ("state_age_s", "output_delay_s", "tau_u_lag_s", "tau_r_lag_s"):
+        value = getattr(estimator, key)
+        if value is not None and not 0.0 <= value <= 1.0:
+            raise ctx.fail(_where("estimator", key), f"must be in [0, 1] s, got {value!r}")
+    for key in ("position_sigma_m", "heading_sigma_rad", "velocity_sigma_mps", "yaw_rate_sigma_radps",
+                "accel_sigma_mps2", "yaw_accel_sigma_radps2", "jerk_sigma_mps3", "yaw_jerk_sigma_radps3",
+                "drift_sigma_mps", "yaw_drift_sigma_radps"):
+        value = getattr(estimator, key)
+        if not 0.0 <= value <= MAX_NOISE[key]:
+            raise ctx.fail(_where("estimator", key), f"must be in [0, {MAX_NOISE[key]:g}], got {value!r}")
     mission = Mission(name, source, path, u_d, vessel, start, disturbance, controller, run, origin, origin_given,
                       actuator, safety, tuple(notes), tuple(taken), plant, sensors, estimator)
     _disturbance_range(ctx, disturbance, run.duration_s)

@@ -260,14 +260,39 @@ class Controller:
 
 @dataclass(frozen=True)
 class Estimator:
-    """The autopilot's own view of its measurements (it never reads the vessel's [sensors]).
+    """The autopilot's own view of its measurements (it never reads the vessel's [sensors]: on a real boat
+    nobody knows them exactly).
 
-    latency_s [s]: how old a state is when the command computed on it starts to act (the state's age on
-    arrival plus the output delay, as measured on the boat); > 0 switches on the predictor
-    (autopilot/predictor.py): the laws run on the state carried forward by that much. Default 0: off.
+    Latency (autopilot/predictor.py): the laws run on the state carried forward to the time the command
+    will act, its measured age on arrival (asv-sim: exact; over the wire: the vehicle's clock read by
+    TIMESYNC) plus ``output_delay_s`` [s], the time from sending a command to it acting on the hull.
+    ``state_age_s`` [s], if given, replaces the measured age (a boat whose clock cannot be read).
+
+    Filter (autopilot/estimator.py): the noise levels the autopilot assumes of its measurements
+    (position_sigma_m, heading_sigma_rad, velocity_sigma_mps, yaw_rate_sigma_radps; 0: passed through
+    unchanged) and of its model: accel_sigma_mps2 [m/s^2] and yaw_accel_sigma_radps2 [rad/s^2], the
+    accelerations the nominal model gets wrong; drift_sigma_mps [m/s] and yaw_drift_sigma_radps [rad/s],
+    what moves position and heading beyond the estimated velocities (a current, a gyro bias).
+
+    Actuators: tau_u_lag_s, tau_r_lag_s [s], the first-order lag the autopilot assumes from a command to
+    its force on the hull (measured at bring-up). The observer is given the force that acted and the
+    prediction integrates it (0: the force is the command, at once).
     """
 
-    latency_s: float = 0.0
+    state_age_s: float | None = None
+    output_delay_s: float = 0.0
+    position_sigma_m: float = 0.0
+    heading_sigma_rad: float = 0.0
+    velocity_sigma_mps: float = 0.0
+    yaw_rate_sigma_radps: float = 0.0
+    accel_sigma_mps2: float = 0.05
+    yaw_accel_sigma_radps2: float = 0.05
+    jerk_sigma_mps3: float = 0.5
+    yaw_jerk_sigma_radps3: float = 0.5
+    drift_sigma_mps: float = 0.05
+    yaw_drift_sigma_radps: float = 0.01
+    tau_u_lag_s: float = 0.0
+    tau_r_lag_s: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -141,6 +141,13 @@ class NavReportIn(NamedTuple):
     total: int
 
 
+class TimesyncIn(NamedTuple):
+    """A TIMESYNC request (tc1 = 0) or answer: tc1, ts1 [ns]."""
+
+    tc1: int
+    ts1: int
+
+
 class ParamRequestIn(NamedTuple):
     """PARAM_REQUEST_LIST (name None, index -1), PARAM_REQUEST_READ (a name or an index) or PARAM_SET (value)."""
 
@@ -150,8 +157,8 @@ class ParamRequestIn(NamedTuple):
     source_system: int
 
 
-Inbound = (ControlsIn | CommandIn | HeartbeatIn | RcOverrideIn | ManualControlIn | VelocityTargetIn | SetModeIn
-           | NavReportIn | ParamRequestIn)
+Inbound = (ControlsIn | CommandIn | TimesyncIn | HeartbeatIn | RcOverrideIn | ManualControlIn | VelocityTargetIn
+           | SetModeIn | NavReportIn | ParamRequestIn)
 
 
 class VehicleLink(Endpoint):
@@ -184,6 +191,8 @@ class VehicleLink(Endpoint):
                 return None
             params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
             return CommandIn(int(msg.command), params, msg.get_srcSystem(), msg.get_srcComponent())
+        if mtype == "TIMESYNC":
+            return TimesyncIn(int(msg.tc1), int(msg.ts1))
         if mtype == "HEARTBEAT":
             return HeartbeatIn(msg.get_srcSystem(), msg.get_srcComponent(), int(msg.type))
         if mtype == "RC_CHANNELS_OVERRIDE":
@@ -279,6 +288,10 @@ class VehicleLink(Endpoint):
         bit = mavlink2.MAV_SYS_STATUS_PREARM_CHECK if prearm else 0
         self.send(self.mav.sys_status_encode(SENSORS_PRESENT | bit, SENSORS_PRESENT | bit, SENSORS_HEALTHY | bit,
                                              0, 12000, -1, -1, 0, 0, 0, 0, 0, 0))
+
+    def send_timesync(self, tc1_ns: int, ts1_ns: int) -> None:
+        """TIMESYNC: the answer to a request (tc1 = our clock [ns], ts1 = the request's, echoed)."""
+        self.send(self.mav.timesync_encode(tc1_ns, ts1_ns))
 
     def send_statustext(self, text: str, level: str = "INFO") -> None:
         """level: CRITICAL, ERROR, WARNING, NOTICE or INFO (MAV_SEVERITY). A text of over 50 characters goes in

@@ -74,6 +74,7 @@ from sitl.link import (
     ManualControlIn,
     RcOverrideIn,
     SetModeIn,
+    TimesyncIn,
     VehicleLink,
     VelocityTargetIn,
 )
@@ -303,6 +304,8 @@ class RoverVehicle(Vehicle):
                 self.gcs_seen_t = self.t
         elif isinstance(rec, ControlsIn):
             return False  # HIL_ACTUATOR_CONTROLS means nothing to ArduPilot
+        elif isinstance(rec, TimesyncIn):
+            return super()._handle(link, rec, now)  # ArduPilot answers TIMESYNC requests with its boot time
         elif isinstance(rec, CommandIn):
             if rec.command == MAV_CMD_DO_SET_MODE:
                 mode = rec.params[1]

@@ -59,6 +59,7 @@ from sitl.link import (
     ControlsIn,
     NavReportIn,
     ParamRequestIn,
+    TimesyncIn,
     VehicleLink,
 )
 from sitl.sensors import Measurement, SensorModel
@@ -136,6 +137,7 @@ class Vehicle:
         self.dt = 1.0 / cfg.rate_hz
         self.sensors = SensorModel(mission.sensors)  # [sensors]: what ODOMETRY reports (sitl/sensors.py)
         self.measured: Measurement | None = None  # the last measurement sent to the autopilot
+        self.step_wall: float | None = None  # wall time of the last step (TIMESYNC answers)
         self.awaiting: int | None = None  # lockstep: the stamp of the state whose answer steps the boat
         self.k = 0
         self.armed = False
@@ -188,6 +190,14 @@ class Vehicle:
     def time_usec(self) -> int:
         return to_usec(self.k * self.dt)
 
+    def _clock_ns(self, now: float) -> int:
+        """The vehicle's time now [ns], for TIMESYNC: the last step's time, plus (in real time) the vehicle time
+        since it was taken, up to one step."""
+        t = self.k * self.dt
+        if not self.cfg.lockstep and self.step_wall is not None:
+            t += min(self.dt, max(0.0, (now - self.step_wall) * self.cfg.speedup))
+        return round(t * 1e9)
+
     def _applied(self, now: float) -> tuple[float, float, bool]:
         """(tau_u, tau_r, commanded): zero when disarmed or when the command is stale."""
         fresh = now - self.last_cmd_wall <= self.cfg.command_timeout_s
@@ -203,6 +213,7 @@ class Vehicle:
         usec, t = self.time_usec, self.k * self.dt
         self.sim.advance(tau_u, tau_r, self.dt)
         self.k += 1
+        self.step_wall = now
         if not self.sim.state.is_finite():
             raise FloatingPointError(f"vessel state is not finite at t={self.k * self.dt:.3f} s")
         self._send_state()
@@ -268,6 +279,10 @@ class Vehicle:
                 self.timed_out = False
                 self._event("commands resumed")
             return self.awaiting is not None and rec.time_usec == self.awaiting
+        if isinstance(rec, TimesyncIn):
+            if rec.tc1 == 0 and rec.ts1 >= 0:  # a request: our clock now (frozen in lockstep while awaiting)
+                link.send_timesync(self._clock_ns(now), rec.ts1)
+            return False
         if isinstance(rec, CommandIn):
             self._command(link, rec, now)
         elif isinstance(rec, NavReportIn):

@@ -1,14 +1,16 @@
-"""Latency compensation ([estimator] latency_s, autopilot/predictor.py): the state carried forward to when the
-command acts, through the nominal model and the commands in flight."""
+"""Latency compensation (autopilot/predictor.py, autopilot/clock.py): the state carried forward by its measured
+age to when the command acts, through the nominal model and the commands in flight."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 from conftest import PAPER
 
+from autopilot.loop import RECORD_COLUMNS
 from autopilot.predictor import Predictor
 from mission.load import MissionError, load
 from mission.schema import Disturbance
@@ -18,7 +20,7 @@ from tools.run import main as run_main
 from tools.sim import simulate
 
 LATE = ["sensors.latency_s=0.04"]
-COMPENSATED = [*LATE, "estimator.latency_s=0.04"]
+UNCOMPENSATED = [*LATE, "estimator.state_age_s=0"]  # the autopilot told the states are fresh
 
 
 def test_the_prediction_is_the_nominal_model_under_the_commands_in_flight() -> None:
@@ -42,36 +44,52 @@ def test_the_prediction_is_the_nominal_model_under_the_commands_in_flight() -> N
 
 
 def test_compensating_40_and_100_ms_of_latency_ends_the_limit_cycle() -> None:
-    """The issue's reference point: a plain forward prediction turned 522 mm / 42 N m into 4 mm / 1.5 N m
-    at 40 ms, and 17 mm / 0.65 N m at 100 ms. Measured here: 4.07 mm / 1.38 N m and 17.0 mm / 0.66 N m."""
-    late = simulate(load(PAPER, LATE)).metrics()
-    fixed = simulate(load(PAPER, COMPENSATED)).metrics()
+    """Run on the late state as if it were fresh, the paper's laws fall into a limit cycle at the torque limit;
+    carried forward by its age (exact in process), the run converges. Measured: 2.10 mm / 0.005 N m at 40 ms,
+    4.39 mm / 0.005 N m at 100 ms (uncompensated: never converges)."""
+    late = simulate(load(PAPER, UNCOMPENSATED)).metrics()
+    fixed = simulate(load(PAPER, LATE)).metrics()
     assert late["t_conv_ye"] is None and late["sat_frac"] > 0.1
     assert fixed["t_conv_ye"] is not None and fixed["t_conv_ye"] < 40.0
-    assert fixed["rms_ye"] < 0.005 and fixed["chatter_tau_r"] < 1.5 and fixed["sat_frac"] == 0.0, fixed
-    slow = simulate(load(PAPER, ["sensors.latency_s=0.1", "estimator.latency_s=0.1"])).metrics()
-    assert slow["rms_ye"] < 0.02 and slow["chatter_tau_r"] < 1.0 and slow["sat_frac"] == 0.0, slow
+    assert fixed["rms_ye"] < 0.004 and fixed["chatter_tau_r"] < 0.1 and fixed["sat_frac"] == 0.0, fixed
+    slow = simulate(load(PAPER, ["sensors.latency_s=0.1"])).metrics()
+    assert slow["rms_ye"] < 0.01 and slow["chatter_tau_r"] < 0.1 and slow["sat_frac"] == 0.0, slow
 
 
-def test_without_an_estimator_nothing_changes() -> None:
+def test_a_known_output_delay_is_added_to_the_age() -> None:
+    """The same 40 ms, once as the state's age and once as the delay from command to hull, give the same run."""
+    a = simulate(load(PAPER, LATE), duration_s=40.0).metrics()
+    b = simulate(load(PAPER, [*LATE, "estimator.state_age_s=0", "estimator.output_delay_s=0.04"]),
+                 duration_s=40.0).metrics()
+    a.pop("wall_time"), b.pop("wall_time")
+    assert b == pytest.approx(a, rel=1e-3)  # t + age + 0 against t + 0 + delay: the last bits differ
+
+
+def test_without_latency_nothing_changes() -> None:
     a = simulate(load(PAPER), duration_s=30.0).metrics()
-    b = simulate(load(PAPER, ["estimator.latency_s=0"]), duration_s=30.0).metrics()
+    b = simulate(load(PAPER, ["estimator.state_age_s=0", "estimator.output_delay_s=0"]), duration_s=30.0).metrics()
     a.pop("wall_time"), b.pop("wall_time")
     assert a == b
+    # bit for bit the run before the estimator and the measured age existed (commit abdfafb)
+    assert a["rms_ye"] == pytest.approx(1.523418874787917, rel=1e-12)
 
 
-@pytest.mark.parametrize("value", ["-0.1", "2", '"fast"'])
-def test_a_bad_estimator_latency_is_named(value: str) -> None:
-    with pytest.raises(MissionError, match=r"\[estimator\]\.latency_s: must be"):
-        load(PAPER, [f"estimator.latency_s={value}"])
+@pytest.mark.parametrize(("key", "value"), [("state_age_s", "-0.1"), ("output_delay_s", "2"),
+                                            ("state_age_s", '"fast"'), ("tau_r_lag_s", "-1")])
+def test_a_bad_estimator_time_is_named(key: str, value: str) -> None:
+    with pytest.raises(MissionError, match=rf"\[estimator\]\.{key}: must be"):
+        load(PAPER, [f"estimator.{key}={value}"])
 
 
 @pytest.mark.slow
 def test_the_pair_compensates_as_asv_sim_does(tmp_path: Path) -> None:
     out = tmp_path / "run"
     assert run_main([str(PAPER), "--lockstep", "--duration", "60", "--out", str(out), "--rerun", "off",
-                     *(f"--set={s}" for s in COMPENSATED)]) == 0
+                     *(f"--set={s}" for s in LATE)]) == 0
     pair = json.loads((out / "metrics.json").read_text())
-    sim = simulate(load(PAPER, COMPENSATED), duration_s=60.0).metrics()
+    sim = simulate(load(PAPER, LATE), duration_s=60.0).metrics()
     for key in ("t_conv_ye", "rms_ye", "rms_xe", "chatter_tau_r", "peak_tau_r"):
         assert pair[key] == pytest.approx(sim[key], rel=0.01), key
+    ages = np.loadtxt(out / "autopilot.csv", delimiter=",", skiprows=1,
+                      usecols=RECORD_COLUMNS.index("age"))
+    assert np.all(ages == pytest.approx(0.04, abs=1e-6))  # TIMESYNC, asked on the first state: known at once

@@ -42,7 +42,7 @@ def test_a_mission_that_names_the_ideal_world_runs_exactly_as_one_that_does_not(
 def test_latency_is_the_issues_limit_cycle_and_the_metrics_come_from_truth() -> None:
     """40 ms of state latency: the paper's controller falls into its torque-limit cycle (the issue measured
     522 mm and 42 N m); white noise alone leaves the true error below the believed one."""
-    late = simulate(load(PAPER, ["sensors.latency_s=0.04"])).metrics()
+    late = simulate(load(PAPER, ["sensors.latency_s=0.04", "estimator.state_age_s=0"])).metrics()  # taken as fresh
     assert late["rms_ye"] > 0.3 and late["chatter_tau_r"] > 20.0 and late["sat_frac"] > 0.05, late
     noisy = simulate(load(PAPER, ["sensors.preset=rtk"])).metrics()
     assert noisy["rms_ye"] != noisy["rms_ye_measured"]  # the truth is not what the autopilot believed

@@ -175,7 +175,8 @@ def pair_metrics(record: Path, truth: Path, stats: dict | None, nearest_us: int 
     heading_err = (r["psi"] - r["psi_d"] + math.pi) % (2 * math.pi) - math.pi
     wall = float(r["wall"][-1] - r["wall"][0]) if len(r["wall"]) > 1 else 0.0
     x_e, y_e = r["x_e"], r["y_e"]
-    if mission is not None and not (mission.sensors.ideal and mission.estimator.latency_s == 0.0):
+    carried = "age" in r and float(np.max(r["age"], initial=0.0)) > 0.0  # states carried forward (predictor)
+    if mission is not None and not (mission.sensors.ideal and not carried):
         # metrics from truth: the true position at the row's time (noisy, late or predicted states are not it)
         ev = mission.path.path.eval
         errs = np.array([path_errors(ev, float(xt), float(yt), float(th))[:2]

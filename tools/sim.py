@@ -108,16 +108,15 @@ def simulate(
         t = k * dt
         st = sim.state
         why = divergence.state(t, st.x, st.y, st.psi, st.u, st.v, st.r)  # the true state
-        if ctrl.predictor is not None:
-            truth_at[k] = st.as_tuple()
-            truth_at.pop(k - TRUTH_KEEP, None)
+        truth_at[k] = st.as_tuple()
+        truth_at.pop(k - TRUTH_KEEP, None)
         m = None
         if why is None:
             sensors.sample(t, st.as_tuple())
             m = sensors.released(t)
         if m is not None:  # the controller runs on what the vessel reports, when it reports it
             try:
-                tau_u, tau_r = ctrl.step(m.t, m.x, m.y, m.psi, m.u, m.v, m.r)
+                tau_u, tau_r = ctrl.step(m.t, m.x, m.y, m.psi, m.u, m.v, m.r, t - m.t)  # its age: exact
             except PathError as exc:
                 why = f"at t={m.t:.3f} s: {exc}"
             else:
@@ -130,7 +129,7 @@ def simulate(
             # metrics from truth: the true state at the time the laws' state refers to (the sample time; with
             # the predictor, the time the command acts)
             x, y, psi, u, v, r = m.truth if dg.t == m.t else truth_at.get(round(dg.t / dt), st.as_tuple())
-            x_e, y_e, _ = (errors(x, y, dg.theta) if not (sensors.ideal and ctrl.predictor is None)
+            x_e, y_e, _ = (errors(x, y, dg.theta) if not (sensors.ideal and dg.t == m.t)
                            else (dg.x_e, dg.y_e, 0.0))
             d = sim.env(dg.t, psi) if dg.t != t else sim.disturbance()  # the truth at the row's time
             if view is not None:

@@ -1,0 +1,63 @@
+"""The vehicle's clock as the autopilot knows it, from MAVLink's TIMESYNC exchange: how old each state is.
+
+A state is stamped with its sample time on the vehicle's clock (ODOMETRY time_usec from this project's
+SITL; time_boot_ms from ArduPilot). Its age when the command computed on it is sent is the vehicle's time
+now minus that stamp; the latency compensation (autopilot/predictor.py) carries the state forward by it.
+The vehicle's time now is learnt by TIMESYNC (MAVLink common set): the autopilot sends tc1 = 0 with its
+own time ts1; the vehicle answers with tc1 = its time, ts1 echoed.
+
+- Real time: offset = tc1 - speedup (ts1 + rtt / 2), the vehicle's clock against the autopilot's wall clock
+  (a SITL sped up by ``speedup`` runs that much faster). Of the last ``window`` answers the one with the
+  shortest round trip is used: its half round trip bounds its error. The vehicle's time now is then
+  speedup * wall + offset.
+- Lockstep: the vehicle waits for the answer to the state it sent, so its time is frozen; the request's ts1
+  is that state's stamp and the answer's tc1 - ts1 is the age itself, exactly.
+
+Pure: no I/O. Times in s, MAVLink's in ns.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+MAX_RTT_S = 1.0  # [s] an answer slower than this (or from the future) says nothing about the clock
+
+
+class VehicleClock:
+    def __init__(self, lockstep: bool, speedup: float = 1.0, window: int = 8) -> None:
+        self.lockstep = lockstep
+        self.speedup = speedup
+        self.samples: deque[tuple[float, float]] = deque(maxlen=window)  # (rtt [s], offset [s])
+        self.offset_s: float | None = None
+        self.answers = 0
+        self.rtt_s: float | None = None  # the round trip of the answer in use [s]
+
+    def request(self, wall_s: float, answering_usec: int) -> int:
+        """ts1 [ns] for a TIMESYNC request sent now (wall_s), while answering the state stamped answering_usec."""
+        return answering_usec * 1000 if self.lockstep else round(wall_s * 1e9)
+
+    def reply(self, tc1_ns: int, ts1_ns: int, wall_s: float) -> bool:
+        """An answer arrived at wall_s; False if it says nothing (a stray or a too slow one)."""
+        if tc1_ns <= 0 or ts1_ns < 0:
+            return False
+        if self.lockstep:
+            age = (tc1_ns - ts1_ns) * 1e-9
+            if not 0.0 <= age <= MAX_RTT_S:
+                return False
+            self.offset_s, self.rtt_s = age, 0.0
+        else:
+            rtt = wall_s - ts1_ns * 1e-9
+            if not 0.0 <= rtt <= MAX_RTT_S:
+                return False
+            self.samples.append((rtt, tc1_ns * 1e-9 - self.speedup * (ts1_ns * 1e-9 + 0.5 * rtt)))
+            self.rtt_s, self.offset_s = min(self.samples)
+        self.answers += 1
+        return True
+
+    def age(self, stamp_usec: int, wall_s: float) -> float | None:
+        """How old [s] the state stamped stamp_usec is now (never below 0), or None before any answer."""
+        if self.offset_s is None:
+            return None
+        if self.lockstep:
+            return self.offset_s
+        return max(0.0, self.speedup * wall_s + self.offset_s - stamp_usec * 1e-6)
