@@ -285,10 +285,10 @@ class Estimator:
     heading_sigma_rad: float = 0.0
     velocity_sigma_mps: float = 0.0
     yaw_rate_sigma_radps: float = 0.0
-    accel_sigma_mps2: float = 0.05
-    yaw_accel_sigma_radps2: float = 0.05
-    jerk_sigma_mps3: float = 0.5
-    yaw_jerk_sigma_radps3: float = 0.5
+    accel_sigma_mps2: float = 0.003
+    yaw_accel_sigma_radps2: float = 0.01
+    jerk_sigma_mps3: float = 0.1
+    yaw_jerk_sigma_radps3: float = 3.0
     drift_sigma_mps: float = 0.05
     yaw_drift_sigma_radps: float = 0.01
     tau_u_lag_s: float = 0.0

@@ -31,9 +31,10 @@ u = 2.0
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["paper", "circle", "lemniscate", "harbour", "blueboat"])
+@pytest.mark.parametrize("name", ["paper", "paper-robust", "circle", "lemniscate", "harbour", "blueboat"])
 def test_every_example_runs_and_converges(name: str) -> None:
-    assert {p.stem for p in EXAMPLES.glob("*.toml")} == {"paper", "circle", "lemniscate", "harbour", "blueboat"}
+    assert {p.stem for p in EXAMPLES.glob("*.toml")} == {"paper", "paper-robust", "circle", "lemniscate", "harbour",
+                                                          "blueboat"}
     m = simulate(load(EXAMPLES / f"{name}.toml"), rate_hz=50.0).metrics()
     assert m["t_conv_ye"] is not None and m["t_conv_ye"] < 40.0
     assert m["rms_ye"] < 0.01

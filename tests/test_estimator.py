@@ -1,0 +1,110 @@
+"""The state estimator (autopilot/estimator.py), the actuator lags of the history (autopilot/predictor.py) and
+the vehicle's clock (autopilot/clock.py): what the robust autopilot is built on."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from conftest import PAPER
+
+from autopilot.clock import VehicleClock
+from autopilot.estimator import StateEstimator, steady_state_gain, velocity_gains
+from autopilot.predictor import Predictor
+from mission.load import MissionError, load
+from mission.schema import Disturbance, Estimator
+from sitl.environment import Environment
+from sitl.vessel import VesselSim, VesselState
+from tools.sim import simulate
+
+RTK_FILTER = ["estimator.position_sigma_m=0.02", "estimator.heading_sigma_rad=0.0035",
+              "estimator.velocity_sigma_mps=0.02", "estimator.yaw_rate_sigma_radps=0.005"]
+
+
+def test_the_steady_state_gains_are_the_riccati_fixed_point() -> None:
+    K, P = steady_state_gain(1e-4, 4e-4)
+    p_minus = P + 1e-4  # one more predict-correct cycle returns the same P
+    assert K == pytest.approx(p_minus / (p_minus + 4e-4)) and P == pytest.approx((1 - K) * p_minus)
+    assert steady_state_gain(1.0, 0.0) == (1.0, 0.0)  # a perfect measurement passes through
+    K_nu, K_a, _ = velocity_gains(0.02, 25.8, 0.72, 1e-8, 1e-6, 4e-4)
+    assert 0.0 < K_nu < 1.0 and K_a > 0.0
+    assert velocity_gains(0.02, 25.8, 0.72, 1e-8, 1e-6, 0.0) == (1.0, 0.0, 0.0)
+
+
+def test_an_ideal_input_passes_through_and_a_noisy_one_is_smoothed() -> None:
+    v = load(PAPER).vessel
+    ideal = StateEstimator(Estimator(), v)
+    assert not ideal.active and ideal.gains(0.02) == (1.0,) * 6 + (0.0,) * 3
+    noisy = StateEstimator(Estimator(position_sigma_m=0.02, velocity_sigma_mps=0.02), v)
+    K = noisy.gains(0.02)
+    assert noisy.active and 0.0 < K[0] < 1.0 and 0.0 < K[3] < 1.0 and K[2] == 1.0 and K[5] == 1.0
+    pred, meas = (0.0, 0.0, 3.1, 2.0, 0.0, 0.0), (0.1, -0.1, -3.1, 2.1, 0.0, 0.0)
+    x = noisy.correct(pred, meas, 0.02)
+    assert 0.0 < x[0] < 0.1 and x[2] == pytest.approx(-3.1)  # heading: the wrapped difference, taken whole
+    assert noisy.a[0] > 0.0  # the surge innovation moved the filter's disturbance
+
+
+def test_with_rtk_noise_the_filter_lowers_the_true_error_and_the_chatter() -> None:
+    """Measured: 58.6 mm / 4.17 N m on the raw measurements, 21.0 mm / 0.99 N m through the filter (paper
+    gains); the run converges in both. Lenient bounds: the targets live in tools/bench_robust.py."""
+    raw = simulate(load(PAPER, ["sensors.preset=rtk"])).metrics()
+    filt = simulate(load(PAPER, ["sensors.preset=rtk", *RTK_FILTER])).metrics()
+    assert filt["t_conv_ye"] is not None and filt["t_conv_ye"] < 40.0 and filt["sat_frac"] == 0.0, filt
+    assert filt["rms_ye"] < 0.6 * raw["rms_ye"] and filt["chatter_tau_r"] < 0.5 * raw["chatter_tau_r"], (raw, filt)
+
+
+def test_the_history_lags_the_force_as_the_vessel_does() -> None:
+    """With the thrusters' lag known, the predicted state and the mean force match the vessel's own RK4 of the
+    lag (a hull equal to the model, a constant disturbance)."""
+    base = load(PAPER, ["plant.tau_u_lag_s=0.1", "plant.tau_r_lag_s=0.05"])
+    d = (1.0, -0.5, 0.2)
+    env = Environment(Disturbance(), base.plant)
+    env._evaluate = lambda t, psi: d  # type: ignore[method-assign]
+    start = (0.0, 0.0, 0.3, 2.0, 0.0, 0.0)
+    sim = VesselSim(base.plant, env, VesselState(*start), max_substep_s=0.0005)
+    pred = Predictor(base.vessel, max_step_s=0.0005, tau_u_lag_s=0.1, tau_r_lag_s=0.05)
+    plan = [(0.0, 40.0, -20.0), (0.02, 60.0, 10.0), (0.04, -5.0, 30.0)]
+    for t0, tu, tr in plan:
+        pred.sent(t0, tu, tr)
+        sim.advance(tu, tr, 0.02)
+    assert pred.predict(0.0, start, 0.06, d) == pytest.approx(sim.state.as_tuple(), abs=1e-6)
+    mu, _ = pred.mean_command(0.0, 0.02)  # from 0 towards 40 N with T = 0.1 s
+    assert mu == pytest.approx(40.0 * (1.0 - 0.1 / 0.02 * -math.expm1(-0.2)), rel=1e-9)
+    assert pred.mean_command(0.0, 0.0) == (0.0, 0.0)
+
+
+def test_the_observer_given_the_lagged_force_sees_no_false_disturbance() -> None:
+    """0.1 s thruster lags: the observer fed the commands believes the lag is a disturbance (measured: 1.1 N m
+    rms error in yaw, 3.4 N m of chatter); told the lag, it is not fooled."""
+    lag = ["plant.tau_u_lag_s=0.1", "plant.tau_r_lag_s=0.1"]
+    blind = simulate(load(PAPER, lag)).metrics()
+    told = simulate(load(PAPER, [*lag, "estimator.tau_u_lag_s=0.1", "estimator.tau_r_lag_s=0.1"])).metrics()
+    assert told["rms_d_err_r"] < 0.1 < blind["rms_d_err_r"], (blind, told)
+    assert told["chatter_tau_r"] < 0.1 * blind["chatter_tau_r"] and told["t_conv_ye"] is not None
+
+
+def test_the_clock_in_real_time_uses_the_shortest_round_trip() -> None:
+    vc = VehicleClock(lockstep=False)
+    assert vc.age(1_000_000, 10.0) is None
+    # the vehicle's clock is 5 s behind ours; answers with 40 ms and 4 ms round trips
+    for sent, rtt in ((10.0, 0.04), (11.0, 0.004), (12.0, 0.03)):
+        tc1 = round((sent + rtt / 2 - 5.0) * 1e9)
+        assert vc.reply(tc1, vc.request(sent, 0), sent + rtt)
+    assert vc.rtt_s == pytest.approx(0.004) and vc.offset_s == pytest.approx(-5.0, abs=1e-9)
+    assert vc.age(round((13.0 - 5.0 - 0.04) * 1e6), 13.0) == pytest.approx(0.04, abs=1e-6)
+    assert not vc.reply(round(8e9), round(20e9), 12.0)  # ts1 from the future: not ours
+    assert not vc.reply(0, round(12e9), 12.1)  # a request, not an answer
+
+
+def test_the_clock_in_lockstep_reads_the_age_itself() -> None:
+    vc = VehicleClock(lockstep=True)
+    ts1 = vc.request(123.0, 2_000_000)  # answering the state stamped 2 s
+    assert ts1 == 2_000_000_000 and vc.reply(2_040_000_000, ts1, 0.0)
+    assert vc.age(2_020_000, 0.0) == pytest.approx(0.04)
+
+
+@pytest.mark.parametrize(("key", "value"), [("position_sigma_m", "-1"), ("yaw_jerk_sigma_radps3", "1e9"),
+                                            ("velocity_sigma_mps", '"low"')])
+def test_a_bad_noise_level_is_named(key: str, value: str) -> None:
+    with pytest.raises(MissionError, match=rf"\[estimator\]\.{key}"):
+        load(PAPER, [f"estimator.{key}={value}"])
