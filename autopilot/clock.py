@@ -21,6 +21,7 @@ from __future__ import annotations
 from collections import deque
 
 MAX_RTT_S = 1.0  # [s] an answer slower than this (or from the future) says nothing about the clock
+MAX_AGE_S = 0.5  # [s] a state measured older than this is not believed to be: a clock at another rate, or a bad one
 
 
 class VehicleClock:
@@ -31,6 +32,7 @@ class VehicleClock:
         self.offset_s: float | None = None
         self.answers = 0
         self.rtt_s: float | None = None  # the round trip of the answer in use [s]
+        self.unbelieved = 0  # ages over MAX_AGE_S given as unknown
 
     def request(self, wall_s: float, answering_usec: int) -> int:
         """ts1 [ns] for a TIMESYNC request sent now (wall_s), while answering the state stamped answering_usec."""
@@ -55,9 +57,13 @@ class VehicleClock:
         return True
 
     def age(self, stamp_usec: int, wall_s: float) -> float | None:
-        """How old [s] the state stamped stamp_usec is now (never below 0), or None before any answer."""
+        """How old [s] the state stamped stamp_usec is now (never below 0), or None before any answer, or if the
+        clock says more than MAX_AGE_S (then counted in ``unbelieved``: carried that far, a state would be
+        a guess; the loop's stale-state failsafe deals with truly old states)."""
         if self.offset_s is None:
             return None
-        if self.lockstep:
-            return self.offset_s
-        return max(0.0, self.speedup * wall_s + self.offset_s - stamp_usec * 1e-6)
+        age = self.offset_s if self.lockstep else max(0.0, self.speedup * wall_s + self.offset_s - stamp_usec * 1e-6)
+        if age > MAX_AGE_S:
+            self.unbelieved += 1
+            return None
+        return age

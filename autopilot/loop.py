@@ -50,7 +50,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
-from autopilot.clock import VehicleClock
+from autopilot.clock import MAX_AGE_S, VehicleClock
 from autopilot.controller import PathFollowingController
 from autopilot.divergence import Divergence
 from autopilot.link import (
@@ -618,6 +618,11 @@ class AutopilotLoop:
             fast = vc.answers < TIMESYNC_FIRST  # a few at once first: the shortest round trip wins
             self.next_timesync = due_at + (TIMESYNC_FAST_S if fast and not self.cfg.lockstep else TIMESYNC_S)
         age = vc.age(s.time_usec, now)
+        if age is None and vc.unbelieved and not self.age_said:
+            self.age_said = True
+            self._say(f"the vehicle's clock gives states over {MAX_AGE_S:g} s old (a clock at another rate than "
+                      "ours?): not believed, the age is taken as 0; set [estimator] state_age_s if it is known",
+                      "WARN")
         if age is None:
             unknown = self.mission.estimator.state_age_s is None  # [estimator] state_age_s replaces it
             if self.timesyncs_sent > TIMESYNC_FIRST and not self.age_said and unknown:

@@ -96,6 +96,15 @@ def test_the_clock_in_real_time_uses_the_shortest_round_trip() -> None:
     assert not vc.reply(0, round(12e9), 12.1)  # a request, not an answer
 
 
+def test_a_clock_at_another_rate_is_not_believed() -> None:
+    """A vehicle clock slower than ours (a SITL not in real time): a second later its states look a second old.
+    Carried forward a second, they would be a guess: the age is unknown instead."""
+    vc = VehicleClock(lockstep=False)
+    assert vc.reply(round(10.0 * 1e9), vc.request(10.0, 0), 10.0)  # both clocks at 10 s
+    assert vc.age(round(10.0 * 1e6), 11.0) is None and vc.unbelieved == 1  # 1 s old: not believed
+    assert vc.age(round(10.9 * 1e6), 11.0) == pytest.approx(0.1)
+
+
 def test_the_clock_in_lockstep_reads_the_age_itself() -> None:
     vc = VehicleClock(lockstep=True)
     ts1 = vc.request(123.0, 2_000_000)  # answering the state stamped 2 s
