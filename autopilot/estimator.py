@@ -6,73 +6,64 @@ yaw law (28) multiplies r by m33 k2; with RTK-grade noise and the paper's gains 
 by several N m (README, "How real the simulated boat is"). So the laws, the differentiator and every
 sign() term run on this filter's estimate, never on a raw measurement.
 
-The filter is a Kalman filter on the nominal model (1)-(2) of ``[vessel]``, with the observer's d_hat
-and the commands that acted as its input (the prediction is :class:`autopilot.predictor.Predictor`'s),
-and the steady-state gain of each channel (x, y, psi, u, v, r) taken on its own:
+The filter is a Kalman filter on the nominal model (1)-(2) of ``[vessel]``, with the commands that acted
+(through the actuator lags, :class:`autopilot.predictor.Predictor`, which also makes the prediction) and a
+disturbance estimate of its own per axis as its input. It is not fed the observer's d_hat: that put the
+observer's sign() behind a second integrator (its loop through the filter has relative degree two) and
+d_hat chattered at 0.5 N (README, "The robust autopilot"). Per axis (along the hull: x_al, u, a_u;
+across it: x_ac, v, a_v; yaw: psi, r, a_r), with the position's innovation turned into the hull's axes:
 
-    prediction  s- = the nominal model from the last estimate over the interval h
-    correction  s  = s- + K_i (measured_i - s-_i)      (psi: the wrapped difference)
+    prediction  s- = the nominal model from the last estimate over the interval h (a held)
+    correction  s  = s- + K (z - s-),   z = (position or heading, velocity or yaw rate)
 
-K_i is the steady-state gain of a random walk with per-step process variance q_i and measurement
-variance R_i = sigma_i^2 (the ``[estimator]`` noise levels, the autopilot's own: it never reads the
-vessel's ``[sensors]``): P- = q/2 + sqrt(q^2/4 + q R), K = P- / (P- + R). The process noise of the
-velocities is the model's acceleration error (``accel_sigma_mps2``, ``yaw_accel_sigma_radps2``) over h;
-that of the position and heading is the velocity estimate's own error plus an unmodelled drift
-(``drift_sigma_mps``, ``yaw_drift_sigma_radps``: a current, a gyro bias) over h. A noise level of 0 gives
-K = 1: that channel passes through unchanged, so an ideal input reaches the laws exactly as measured.
+K is the steady-state gain of the linearized axis (:func:`channel_gains`: a discrete Riccati equation),
+with the measurement noise of the ``[estimator]`` (the autopilot's own: it never reads the vessel's
+``[sensors]``) and the process noise of its model: drift_sigma (what moves position or heading beyond the
+estimated velocity: a current, a gyro bias), accel_sigma (the accelerations the model gets wrong) and
+jerk_sigma (how fast the disturbance acceleration moves), each over h. With every noise level 0 (the
+default) the filter is off: an ideal input reaches the observer and the laws exactly as measured.
 
-Pure: no I/O, scalar floats.
+Pure: no I/O. Scalar floats per tick; numpy and scipy only for the gains, once per interval length.
 """
 
 from __future__ import annotations
 
 import math
 
+import numpy as np
+from scipy.linalg import solve_discrete_are
+
 from autopilot.angles import wrap
 from mission.schema import Estimator, Vessel
 
 State = tuple[float, float, float, float, float, float]  # (x, y [m], psi [rad], u, v [m/s], r [rad/s])
+GAIN_CACHE = 64  # interval lengths whose gains are kept
 
 
-def steady_state_gain(q: float, R: float) -> tuple[float, float]:
-    """(K, P+) of the scalar random walk x_k+1 = x_k + w (var q), z = x + n (var R), in steady state."""
-    if R <= 0.0:
-        return 1.0, 0.0
-    if q <= 0.0:
-        return 0.0, 0.0
-    p_minus = 0.5 * q + math.sqrt(0.25 * q * q + q * R)
-    K = p_minus / (p_minus + R)
-    return K, (1.0 - K) * p_minus
+def channel_gains(h: float, f: float, q: tuple[float, float, float], R: tuple[float, float],
+                  ) -> tuple[tuple[float, float], tuple[float, float], tuple[float, float]]:
+    """Steady-state Kalman gains of one axis: a position-like p, its rate nu and the rate's disturbance
+    acceleration a, with p and nu measured:
 
+        p_k+1 = p + h nu + h^2/2 a,   nu_k+1 = f nu + h a,   a_k+1 = a      (+ white process noise q)
+        z = (p, nu) + white noise R
 
-def velocity_gains(h: float, m: float, d: float, q_nu: float, q_a: float, R: float) -> tuple[float, float, float]:
-    """(K_nu, K_a, P+_nu) of one velocity channel nu with its disturbance acceleration a = d_i / m_i as a
-    second state, in steady state: nu_k+1 = (1 - h d/m) nu_k + h a_k + w_nu, a_k+1 = a_k + w_a, z = nu + n,
-    with var w_nu = q_nu, var w_a = q_a, var n = R. The Riccati recursion, iterated to its fixed point."""
-    if R <= 0.0:
-        return 1.0, 0.0, 0.0
-    f = 1.0 - h * d / m
-    p11, p12, p22 = R, 0.0, R
-    K1 = K2 = 0.0
-    for _ in range(20000):
-        # predict: P- = A P A' + Q, A = [[f, h], [0, 1]]
-        m11 = f * f * p11 + 2.0 * f * h * p12 + h * h * p22 + q_nu
-        m12 = f * p12 + h * p22
-        m22 = p22 + q_a
-        s = m11 + R
-        K1n, K2n = m11 / s, m12 / s
-        p11, p12, p22 = (1.0 - K1n) * m11, (1.0 - K1n) * m12, m22 - K2n * m12
-        if abs(K1n - K1) < 1e-12 and abs(K2n - K2) < 1e-12:
-            K1, K2 = K1n, K2n
-            break
-        K1, K2 = K1n, K2n
-    return K1, K2, p11
+    f = 1 - h d/m (the axis's linear damping). Returns K as rows (p, nu, a) of (gain on the p innovation,
+    gain on the nu innovation). A noise level of 0 is taken as 1e-14: that measurement is all but exact."""
+    A = np.array([[1.0, h, 0.5 * h * h], [0.0, f, h], [0.0, 0.0, 1.0]])
+    H = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    Rm = np.diag([max(r, 1e-14) for r in R])
+    Q = np.diag([max(v, 1e-30) for v in q])
+    P = solve_discrete_are(A.T, H.T, Q, Rm)  # the prior covariance of the filter's steady state
+    K = P @ H.T @ np.linalg.inv(H @ P @ H.T + Rm)
+    return tuple((float(K[i, 0]), float(K[i, 1])) for i in range(3))  # type: ignore[return-value]
 
 
 class StateEstimator:
-    """Fixed-gain Kalman correction per channel; the caller supplies the model's prediction."""
+    """Fixed-gain Kalman correction, axis by axis (along the hull, across it, yaw); the caller supplies the
+    model's prediction."""
 
-    __slots__ = ("_K", "_h", "a", "active", "cfg", "d", "m")
+    __slots__ = ("_cache", "a", "active", "cfg", "d", "m")
 
     def __init__(self, est: Estimator, vessel: Vessel) -> None:
         self.cfg = est
@@ -81,38 +72,49 @@ class StateEstimator:
         self.active = bool(est.position_sigma_m or est.heading_sigma_rad or est.velocity_sigma_mps
                            or est.yaw_rate_sigma_radps)
         self.a = [0.0, 0.0, 0.0]  # the filter's own disturbance estimate per axis, as a force [N, N, N m]
-        self._h = -1.0
-        self._K: tuple[float, ...] = (1.0,) * 9
+        self._cache: dict[float, tuple] = {}
 
-    def gains(self, h: float) -> tuple[float, ...]:
-        """Nine gains for an interval of h [s] (cached while h repeats): x, y, psi, u, v, r, then the
-        disturbance gains of u, v, r."""
-        if h == self._h:
-            return self._K
+    def gains(self, h: float) -> tuple:
+        """The gains of the three axes (surge, sway, yaw) for an interval of h [s], each as
+        :func:`channel_gains` gives them; computed once per interval to the microsecond (a jittery link
+        gives a few dozen)."""
+        key = round(h, 6)
+        got = self._cache.get(key)
+        if got is not None:
+            return got
+        if len(self._cache) >= GAIN_CACHE:
+            self._cache.pop(next(iter(self._cache)))
+        h = key
         c = self.cfg
-        out_nu, out_a, P = [], [], []
-        for i, (sig, acc, jerk) in enumerate((
-            (c.velocity_sigma_mps, c.accel_sigma_mps2, c.jerk_sigma_mps3),
-            (c.velocity_sigma_mps, c.accel_sigma_mps2, c.jerk_sigma_mps3),
-            (c.yaw_rate_sigma_radps, c.yaw_accel_sigma_radps2, c.yaw_jerk_sigma_radps3),
-        )):
-            K_nu, K_a, P_nu = velocity_gains(h, self.m[i], self.d[i], (acc * h) ** 2, (jerk * h) ** 2, sig ** 2)
-            out_nu.append(K_nu)
-            out_a.append(K_a * self.m[i])  # as a force: a = d / m
-            P.append(P_nu)
-        K_p, _ = steady_state_gain(h * h * (P[0] + c.drift_sigma_mps ** 2), c.position_sigma_m ** 2)
-        K_psi, _ = steady_state_gain(h * h * (P[2] + c.yaw_drift_sigma_radps ** 2), c.heading_sigma_rad ** 2)
-        self._h, self._K = h, (K_p, K_p, K_psi, *out_nu, *out_a)
-        return self._K
+        axes = (
+            (c.drift_sigma_mps, c.accel_sigma_mps2, c.jerk_sigma_mps3, c.position_sigma_m, c.velocity_sigma_mps),
+            (c.drift_sigma_mps, c.accel_sigma_mps2, c.jerk_sigma_mps3, c.position_sigma_m, c.velocity_sigma_mps),
+            (c.yaw_drift_sigma_radps, c.yaw_accel_sigma_radps2, c.yaw_jerk_sigma_radps3, c.heading_sigma_rad,
+             c.yaw_rate_sigma_radps),
+        )
+        K = tuple(channel_gains(h, 1.0 - h * self.d[i] / self.m[i],
+                                ((drift * h) ** 2, (acc * h) ** 2, (jerk * h) ** 2), (sp ** 2, sv ** 2))
+                  for i, (drift, acc, jerk, sp, sv) in enumerate(axes))
+        self._cache[key] = K
+        return K
 
     def correct(self, predicted: State, measured: State, h: float) -> State:
-        """The estimate at the measurement's time: the prediction corrected towards the measurement; the
-        filter's disturbance estimate moves with the velocity innovations."""
-        K = self.gains(h)
-        innov = [m - p for p, m in zip(predicted, measured, strict=True)]
-        innov[2] = wrap(innov[2])
-        a = self.a
-        for i in range(3):
-            a[i] += K[6 + i] * innov[3 + i]
-        x = [p + k * e for p, k, e in zip(predicted, K, innov, strict=False)]
-        return (x[0], x[1], wrap(x[2]), x[3], x[4], x[5])
+        """The estimate at the measurement's time: the prediction corrected towards the measurement. The
+        position's innovation is taken in the hull's axes (along, across), so that it corrects u and v; the
+        heading's corrects r; the filter's disturbance estimate moves with both."""
+        Ku, Kv, Kr = self.gains(h)
+        px, py, ppsi, pu, pv, pr = predicted
+        ex, ey = measured[0] - px, measured[1] - py
+        c, s = math.cos(ppsi), math.sin(ppsi)
+        e_al, e_ac = c * ex + s * ey, -s * ex + c * ey  # along and across the hull
+        e_u, e_v, e_r = measured[3] - pu, measured[4] - pv, measured[5] - pr
+        e_psi = wrap(measured[2] - ppsi)
+        d_al = Ku[0][0] * e_al + Ku[0][1] * e_u
+        d_ac = Kv[0][0] * e_ac + Kv[0][1] * e_v
+        a, m = self.a, self.m
+        a[0] += m[0] * (Ku[2][0] * e_al + Ku[2][1] * e_u)
+        a[1] += m[1] * (Kv[2][0] * e_ac + Kv[2][1] * e_v)
+        a[2] += m[2] * (Kr[2][0] * e_psi + Kr[2][1] * e_r)
+        return (px + c * d_al - s * d_ac, py + s * d_al + c * d_ac, wrap(ppsi + Kr[0][0] * e_psi + Kr[0][1] * e_r),
+                pu + Ku[1][0] * e_al + Ku[1][1] * e_u, pv + Kv[1][0] * e_ac + Kv[1][1] * e_v,
+                pr + Kr[1][0] * e_psi + Kr[1][1] * e_r)

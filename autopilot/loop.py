@@ -75,7 +75,7 @@ from mission.flags import ViewSink
 from mission.paths import PathError
 from mission.record import Record
 from mission.schema import Mission
-from mission.wire import ROVER_LOOP_HZ, from_usec, rover_mode_name, to_usec
+from mission.wire import ROVER_LOOP_HZ, from_usec, rover_mode_name
 
 EXIT_OK, EXIT_FAILED, EXIT_DIVERGED, EXIT_NO_VEHICLE, EXIT_LINK_LOST, EXIT_FENCE, EXIT_TAKEN_OVER = 0, 1, 3, 4, 5, 6, 7
 EXIT_INTERRUPTED = 130
@@ -598,10 +598,10 @@ class AutopilotLoop:
                 dg.psi_F, dg.beta1, tau_u, tau_r, dg.d_hat_u, dg.d_hat_v, dg.d_hat_r, period, compute,
             ))
         if self.recorder is not None:
-            # the laws' time is when the command acts (autopilot/predictor.py): the row is stamped so
-            usec = to_usec(dg.t)
+            # time_usec: the state's stamp (it joins the vehicle's truth); t: the laws' time, when the command acts
+            # (autopilot/predictor.py), the stamp plus the age column
             self.recorder.write((
-                usec, from_usec(usec), now, s.x, s.y, s.psi, s.u, s.v, s.r, dg.theta, dg.x_e, dg.y_e,
+                s.time_usec, dg.t, now, s.x, s.y, s.psi, s.u, s.v, s.r, dg.theta, dg.x_e, dg.y_e,
                 dg.psi_d, dg.psi_F, dg.alpha, dg.beta1, tau_u, tau_r, dg.d_hat_u, dg.d_hat_v, dg.d_hat_r,
                 period, compute, 0, dg.age,
             ))

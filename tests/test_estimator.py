@@ -5,11 +5,12 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 from conftest import PAPER
 
 from autopilot.clock import VehicleClock
-from autopilot.estimator import StateEstimator, steady_state_gain, velocity_gains
+from autopilot.estimator import StateEstimator, channel_gains
 from autopilot.predictor import Predictor
 from mission.load import MissionError, load
 from mission.schema import Disturbance, Estimator
@@ -21,31 +22,38 @@ RTK_FILTER = ["estimator.position_sigma_m=0.02", "estimator.heading_sigma_rad=0.
               "estimator.velocity_sigma_mps=0.02", "estimator.yaw_rate_sigma_radps=0.005"]
 
 
-def test_the_steady_state_gains_are_the_riccati_fixed_point() -> None:
-    K, P = steady_state_gain(1e-4, 4e-4)
-    p_minus = P + 1e-4  # one more predict-correct cycle returns the same P
-    assert K == pytest.approx(p_minus / (p_minus + 4e-4)) and P == pytest.approx((1 - K) * p_minus)
-    assert steady_state_gain(1.0, 0.0) == (1.0, 0.0)  # a perfect measurement passes through
-    K_nu, K_a, _ = velocity_gains(0.02, 25.8, 0.72, 1e-8, 1e-6, 4e-4)
-    assert 0.0 < K_nu < 1.0 and K_a > 0.0
-    assert velocity_gains(0.02, 25.8, 0.72, 1e-8, 1e-6, 0.0) == (1.0, 0.0, 0.0)
+def test_the_gains_are_the_riccati_fixed_point() -> None:
+    """One more predict-correct cycle of the covariance under the gain returned gives that gain again."""
+    h, f, q, R = 0.02, 1.0 - 0.02 * 0.86 / 33.8, (1e-6, 4e-8, 4e-6), (4e-4, 4e-4)
+    K = np.array(channel_gains(h, f, q, R))
+    A = np.array([[1.0, h, 0.5 * h * h], [0.0, f, h], [0.0, 0.0, 1.0]])
+    H = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    P = np.eye(3)
+    for _ in range(20000):  # the plain Riccati recursion, from anywhere
+        S = H @ P @ H.T + np.diag(R)
+        Kk = P @ H.T @ np.linalg.inv(S)
+        P = A @ ((np.eye(3) - Kk @ H) @ P) @ A.T + np.diag(q)
+    assert K == pytest.approx(Kk, rel=1e-6, abs=1e-12)
+    assert 0.0 < K[0, 0] < 1.0 and 0.0 < K[1, 1] < 1.0 and K[2, 1] > 0.0
+    exact = np.array(channel_gains(h, f, q, (0.0, 0.0)))  # noise-free measurements: taken as they are
+    assert exact[0] == pytest.approx([1.0, 0.0], abs=1e-6) and exact[1] == pytest.approx([0.0, 1.0], abs=1e-6)
 
 
 def test_an_ideal_input_passes_through_and_a_noisy_one_is_smoothed() -> None:
     v = load(PAPER).vessel
-    ideal = StateEstimator(Estimator(), v)
-    assert not ideal.active and ideal.gains(0.02) == (1.0,) * 6 + (0.0,) * 3
+    assert not StateEstimator(Estimator(), v).active  # nothing said of the sensors: no filter at all
     noisy = StateEstimator(Estimator(position_sigma_m=0.02, velocity_sigma_mps=0.02), v)
-    K = noisy.gains(0.02)
-    assert noisy.active and 0.0 < K[0] < 1.0 and 0.0 < K[3] < 1.0 and K[2] == 1.0 and K[5] == 1.0
+    assert noisy.active
     pred, meas = (0.0, 0.0, 3.1, 2.0, 0.0, 0.0), (0.1, -0.1, -3.1, 2.1, 0.0, 0.0)
     x = noisy.correct(pred, meas, 0.02)
-    assert 0.0 < x[0] < 0.1 and x[2] == pytest.approx(-3.1)  # heading: the wrapped difference, taken whole
+    assert 0.0 < x[0] < 0.1 and -0.1 < x[1] < 0.0 and 2.0 < x[3] < 2.1
+    assert x[2] == pytest.approx(-3.1)  # heading measured exactly: the wrapped difference, taken whole
     assert noisy.a[0] > 0.0  # the surge innovation moved the filter's disturbance
+    assert len(noisy._cache) == 1 and noisy.gains(0.02 + 1e-12) is noisy.gains(0.02)  # once per interval
 
 
 def test_with_rtk_noise_the_filter_lowers_the_true_error_and_the_chatter() -> None:
-    """Measured: 58.6 mm / 4.17 N m on the raw measurements, 21.0 mm / 0.99 N m through the filter (paper
+    """Measured: 58.6 mm / 4.17 N m on the raw measurements, 19.2 mm / 1.01 N m through the filter (paper
     gains); the run converges in both. Lenient bounds: the targets live in tools/bench_robust.py."""
     raw = simulate(load(PAPER, ["sensors.preset=rtk"])).metrics()
     filt = simulate(load(PAPER, ["sensors.preset=rtk", *RTK_FILTER])).metrics()

@@ -155,14 +155,20 @@ def pair_metrics(record: Path, truth: Path, stats: dict | None, nearest_us: int 
     th, tru = _read_csv(truth)
     r = {name: rec[:, i] for i, name in enumerate(rh)}
     t = {name: tru[:, i] for i, name in enumerate(th)}
+    carried = "age" in r and float(np.max(r["age"], initial=0.0)) > 0.0  # states carried forward (predictor)
+    key = r["time_usec"]
+    if carried:  # the truth at the laws' time (the stamp plus the age), at the nearest vehicle step
+        key = key + np.round(r["age"] * 1e6)
+        steps = np.diff(t["time_usec"])
+        nearest_us = max(nearest_us, int(np.median(steps)) // 2 if len(steps) else 0)
     if nearest_us:
         tt = t["time_usec"]
-        j = np.clip(np.searchsorted(tt, r["time_usec"]), 1, len(tt) - 1)
-        j = np.where(np.abs(tt[j - 1] - r["time_usec"]) < np.abs(tt[j] - r["time_usec"]), j - 1, j)
-        rows = [int(i) if abs(tt[i] - us) <= nearest_us else -1 for i, us in zip(j, r["time_usec"], strict=True)]
+        j = np.clip(np.searchsorted(tt, key), 1, len(tt) - 1)
+        j = np.where(np.abs(tt[j - 1] - key) < np.abs(tt[j] - key), j - 1, j)
+        rows = [int(i) if abs(tt[i] - us) <= nearest_us else -1 for i, us in zip(j, key, strict=True)]
     else:
         index = {int(us): i for i, us in enumerate(t["time_usec"])}
-        rows = [index.get(int(us), -1) for us in r["time_usec"]]
+        rows = [index.get(int(us), -1) for us in key]
     missing = sum(i < 0 for i in rows)
     if missing > max(1, len(rows) // 100):
         raise ValueError(f"{missing} autopilot ticks have no matching vehicle state in {truth}")
@@ -175,7 +181,6 @@ def pair_metrics(record: Path, truth: Path, stats: dict | None, nearest_us: int 
     heading_err = (r["psi"] - r["psi_d"] + math.pi) % (2 * math.pi) - math.pi
     wall = float(r["wall"][-1] - r["wall"][0]) if len(r["wall"]) > 1 else 0.0
     x_e, y_e = r["x_e"], r["y_e"]
-    carried = "age" in r and float(np.max(r["age"], initial=0.0)) > 0.0  # states carried forward (predictor)
     if mission is not None and not (mission.sensors.ideal and not carried):
         # metrics from truth: the true position at the row's time (noisy, late or predicted states are not it)
         ev = mission.path.path.eval
