@@ -105,7 +105,8 @@ class PathFollowingController:
         self.vessel = p
         self.u_d = mission.u_d
         m = (p.m11, p.m22, p.m33)
-        self.observer = DisturbanceObserver(m, (p.d11, p.d22, p.d33), cfg.observer.mu1, cfg.observer.mu2, implicit)
+        self.observer = DisturbanceObserver(m, (p.d11, p.d22, p.d33), cfg.observer.mu1, cfg.observer.mu2, implicit,
+                                            cfg.observer.phi)
         self.guidance = LOSGuidance(mission.path.path.eval, cfg.guidance.Delta, cfg.guidance.k0, mission.theta_start())
         self.heading: FiniteTimeHeading | DSCHeading | PIDHeading
         self.surge: ITSMSurge | PISurge
@@ -113,7 +114,7 @@ class PathFollowingController:
             g = cfg.ft
             self.heading = FiniteTimeHeading(
                 m, p.d33, k1=g.k1, k2=g.k2, s1=g.s1, s2=g.s2, gamma=g.gamma,
-                rho1=g.rho1, rho2=g.rho2, l1=g.l1, l2=g.l2, implicit=implicit,
+                rho1=g.rho1, rho2=g.rho2, l1=g.l1, l2=g.l2, implicit=implicit, phi=g.phi,
             )
             self.surge = ITSMSurge(
                 p.m11, p.m22, p.d11, c=g.c, gamma1=g.gamma1, eps1=g.eps1, eps2=g.eps2, gamma2=g.gamma2,

@@ -20,22 +20,35 @@ Sampled implementation, input alpha_k at each tick, step h:
   (beta1_{k+1} - beta1_k) / h, which equals z_{k+1} exactly.
 - explicit: forward Euler, z from the current error; shown to chatter
   (tens of rad/s^2 at 1 kHz, divergence at 50 Hz; docs/design.md §3).
+
+Boundary layer (``phi`` > 0; a deviation from (16) for noisy states, README
+"The robust autopilot"). Implicit (16) sits on its sliding set, beta1 =
+alpha exactly, whenever alpha moves less than h^2 l2 per step: beta1_dot is
+then the finite difference of alpha, and any noise in alpha reaches tau_r
+through m33 beta1_dot amplified by 1/h (measured: l1, l2 from 25/150 to
+200/4000 change nothing). Within |e| <= phi [rad/s] the two nonlinear terms
+are replaced by their secants at phi, l1 sig^(1/2)(e) -> l1 e / sqrt(phi)
+and l2 sign(e) -> l2 e / phi (continuous at |e| = phi): there (16) is a
+linear second-order filter with natural frequency sqrt(l2 / phi) and damping
+l1 / (2 sqrt(l2)), whose lag the compensators (23)-(24) take up as filter
+error, as they are meant to. phi = 0 is the paper's (16).
 """
 
 from __future__ import annotations
 
-from autopilot.discrete import sig, sign, super_twisting_implicit
+from autopilot.discrete import sig, sign, super_twisting_layered
 
 
 class LevantDifferentiator:
     """Eq. (16); owns beta1 (estimate of alpha) and beta2 (of alpha_dot)."""
 
-    __slots__ = ("_started", "beta1", "beta2", "implicit", "l1", "l2")
+    __slots__ = ("_started", "beta1", "beta2", "implicit", "l1", "l2", "phi")
 
-    def __init__(self, l1: float, l2: float, implicit: bool = True) -> None:
+    def __init__(self, l1: float, l2: float, implicit: bool = True, phi: float = 0.0) -> None:
         self.l1 = l1
         self.l2 = l2
         self.implicit = implicit
+        self.phi = phi
         self.beta1 = 0.0
         self.beta2 = 0.0
         self._started = False
@@ -53,7 +66,7 @@ class LevantDifferentiator:
         l1, l2 = self.l1, self.l2
         if self.implicit:
             b1 = self.beta1
-            e, s = super_twisting_implicit(b1 + h * self.beta2 - alpha, h, l1, l2)
+            e, s = super_twisting_layered(b1 + h * self.beta2 - alpha, h, l1, l2, self.phi)
             self.beta2 -= h * l2 * s
             self.beta1 = alpha + e
             return self.beta1, (self.beta1 - b1) / h

@@ -52,6 +52,18 @@ def super_twisting_implicit(w: float, h: float, k1: float, k2: float) -> tuple[f
     return s * m * m, s
 
 
+def super_twisting_layered(w: float, h: float, k1: float, k2: float, phi: float) -> tuple[float, float]:
+    """:func:`super_twisting_implicit` with a boundary layer of half-width phi > 0: within |e| <= phi,
+    k1 sig^(1/2)(e) and k2 sign(e) are replaced by their secants at phi, k1 e / sqrt(phi) and k2 e / phi
+    (continuous at |e| = phi), so the step is linear there, e (1 + h k1 / sqrt(phi) + h^2 k2 / phi) = w,
+    and s = e / phi. Outside it, the exact set-valued step. phi <= 0: the exact step everywhere."""
+    if phi > 0.0:
+        e = w / (1.0 + h * k1 / math.sqrt(phi) + h * h * k2 / phi)
+        if abs(e) <= phi:
+            return e, e / phi
+    return super_twisting_implicit(w, h, k1, k2)
+
+
 def soft_threshold(w: float, a: float) -> tuple[float, float]:
     """Solve x + a s = w with s in sign(x), a >= 0; returns (x, s).
 

@@ -91,13 +91,14 @@ class FiniteTimeHeading:
         l1: float,
         l2: float,
         implicit: bool = True,
+        phi: float = 0.0,
     ) -> None:
         self.m11, self.m22, self.m33 = m
         self.d33 = d33
         self.k1, self.k2, self.s1, self.s2, self.gamma = k1, k2, s1, s2, gamma
         self.rho1, self.rho2 = rho1, rho2
         self.implicit = implicit
-        self.filter = LevantDifferentiator(l1, l2, implicit)
+        self.filter = LevantDifferentiator(l1, l2, implicit, phi)
         self.zeta1 = 0.0
         self.zeta2 = 0.0
         self._h = -1.0

@@ -20,11 +20,15 @@ is what the controller sent at the previous tick, after saturation).
   integrated by the trapezoid rule between the two measured velocities.
 - explicit: forward Euler of (9)-(10) at the left end of the interval,
   kept so the difference can be shown (docs/design.md §3).
+- phi > 0 (``[controller.observer] phi`` [m/s, rad/s], a deviation from
+  (9)-(10) for noisy states): within |Pi| <= m_i phi the sig^(1/2) and sign terms are
+  their secants at phi, so noise that keeps Pi small moves d_hat linearly
+  (by h mu2 Pi / phi) instead of by a full h mu2 step of either sign.
 """
 
 from __future__ import annotations
 
-from autopilot.discrete import sig, sign, super_twisting_implicit
+from autopilot.discrete import sig, sign, super_twisting_layered
 
 
 class DisturbanceObserver:
@@ -45,6 +49,7 @@ class DisturbanceObserver:
         "m33",
         "mu1",
         "mu2",
+        "phi",
     )
 
     def __init__(
@@ -54,12 +59,15 @@ class DisturbanceObserver:
         mu1: float,
         mu2: float,
         implicit: bool = True,
+        phi: float = 0.0,
     ) -> None:
         self.m11, self.m22, self.m33 = m
         self.d11, self.d22, self.d33 = d
         self.mu1 = mu1
         self.mu2 = mu2
         self.implicit = implicit
+        # boundary layer per axis [N s, N m s]: phi [m/s, rad/s] as a velocity error, times each axis's mass
+        self.phi = (self.m11 * phi, self.m22 * phi, self.m33 * phi)
         self.MX = [0.0, 0.0, 0.0]
         self.d_hat = [0.0, 0.0, 0.0]
         self.Pi = [0.0, 0.0, 0.0]
@@ -101,7 +109,7 @@ class DisturbanceObserver:
             for i in range(3):
                 f_mean = 0.5 * (f_old[i] + f_new[i])
                 w = P[i] - MX[i] - h * (f_mean + tau[i] + d_hat[i])
-                e, s = super_twisting_implicit(w, h, mu1, mu2)
+                e, s = super_twisting_layered(w, h, mu1, mu2, self.phi[i])
                 d_hat[i] += h * mu2 * s
                 MX[i] = P[i] - e
                 Pi[i] = e

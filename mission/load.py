@@ -629,7 +629,10 @@ def _controller(ctx: _Ctx, table: dict[str, Any]) -> Controller:
     for key, cls in subtables.items():
         section = f"controller.{key}"
         obj = _scalars(ctx, cls, section, _table(ctx, section, table.get(key, {})))
-        _positive(ctx, section, obj, tuple(f.name for f in dataclasses.fields(cls) if not f.name.startswith("gamma")))
+        _positive(ctx, section, obj, tuple(f.name for f in dataclasses.fields(cls)
+                                           if not f.name.startswith("gamma") and f.name != "phi"))
+        if key in ("ft", "observer"):
+            _positive(ctx, section, obj, ("phi",), allow_zero=True)
         built[key] = obj
     _exponent(ctx, "controller.ft", built["ft"], ("gamma", "gamma1", "gamma2"))
     return Controller(kind=kind, discretization=disc, **built)

@@ -173,17 +173,20 @@ class Guidance:
 
 @dataclass(frozen=True)
 class ObserverGains:
-    """Finite-time disturbance observer, eq. (8)-(10): mu1 [sqrt(N)/s^0.5 units], mu2 [N/s]."""
+    """Finite-time disturbance observer, eq. (8)-(10): mu1 [sqrt(N)/s^0.5 units], mu2 [N/s]; phi [m/s,
+    rad/s]: its boundary layer as a velocity error (0: the paper's (10); autopilot/observer.py)."""
 
     mu1: float = 20.0
     mu2: float = 6.0
+    phi: float = 0.0
 
 
 @dataclass(frozen=True)
 class FTGains:
     """The paper's finite-time heading (16)-(28) and surge (36)-(40) laws.
 
-    l1, l2: Levant differentiator (16). k1 [1/s], k2 [1/s], s1, s2, gamma:
+    l1, l2: Levant differentiator (16); phi [rad/s]: its boundary layer (0: the paper's (16); see
+    autopilot/differentiator.py). k1 [1/s], k2 [1/s], s1, s2, gamma:
     backstepping (22), (28). rho1, rho2 [rad/s, rad/s^2]: compensators
     (23)-(24). c, gamma1, eps1 [1/s], eps2, gamma2: surge (37)-(40).
     s1, s2, gamma, gamma1, gamma2 are not given by the paper (README).
@@ -191,6 +194,7 @@ class FTGains:
 
     l1: float = 200.0
     l2: float = 4000.0
+    phi: float = 0.0
     k1: float = 0.05
     k2: float = 120.0
     s1: float = 0.5
@@ -287,8 +291,8 @@ class Estimator:
     yaw_rate_sigma_radps: float = 0.0
     accel_sigma_mps2: float = 0.003
     yaw_accel_sigma_radps2: float = 0.01
-    jerk_sigma_mps3: float = 0.1
-    yaw_jerk_sigma_radps3: float = 3.0
+    jerk_sigma_mps3: float = 0.4
+    yaw_jerk_sigma_radps3: float = 1.0
     drift_sigma_mps: float = 0.05
     yaw_drift_sigma_radps: float = 0.01
     tau_u_lag_s: float = 0.0

@@ -4,18 +4,23 @@ the vehicle's clock (autopilot/clock.py): what the robust autopilot is built on.
 from __future__ import annotations
 
 import math
+import random
+import statistics
 
 import numpy as np
 import pytest
 from conftest import PAPER
 
 from autopilot.clock import VehicleClock
+from autopilot.differentiator import LevantDifferentiator
+from autopilot.discrete import super_twisting_implicit, super_twisting_layered
 from autopilot.estimator import StateEstimator, channel_gains
 from autopilot.predictor import Predictor
-from mission.load import MissionError, load
+from mission.load import EXAMPLES, MissionError, load
 from mission.schema import Disturbance, Estimator
 from sitl.environment import Environment
 from sitl.vessel import VesselSim, VesselState
+from tools.bench_world import REALISTIC
 from tools.sim import simulate
 
 RTK_FILTER = ["estimator.position_sigma_m=0.02", "estimator.heading_sigma_rad=0.0035",
@@ -53,7 +58,7 @@ def test_an_ideal_input_passes_through_and_a_noisy_one_is_smoothed() -> None:
 
 
 def test_with_rtk_noise_the_filter_lowers_the_true_error_and_the_chatter() -> None:
-    """Measured: 58.6 mm / 4.17 N m on the raw measurements, 19.2 mm / 1.01 N m through the filter (paper
+    """Measured: 58.6 mm / 4.17 N m on the raw measurements, 22.6 mm / 1.20 N m through the filter (paper
     gains); the run converges in both. Lenient bounds: the targets live in tools/bench_robust.py."""
     raw = simulate(load(PAPER, ["sensors.preset=rtk"])).metrics()
     filt = simulate(load(PAPER, ["sensors.preset=rtk", *RTK_FILTER])).metrics()
@@ -125,3 +130,44 @@ def test_the_clock_in_lockstep_reads_the_age_itself() -> None:
 def test_a_bad_noise_level_is_named(key: str, value: str) -> None:
     with pytest.raises(MissionError, match=rf"\[estimator\]\.{key}"):
         load(PAPER, [f"estimator.{key}={value}"])
+
+
+def test_the_boundary_layer_is_the_exact_step_outside_it_and_linear_inside() -> None:
+    h, k1, k2 = 0.02, 200.0, 4000.0
+    for w in (-3.0, -0.5, 0.0, 1e-4, 0.7, 5.0):
+        assert super_twisting_layered(w, h, k1, k2, 0.0) == super_twisting_implicit(w, h, k1, k2)
+    phi = 2.0
+    e, s = super_twisting_layered(0.5, h, k1, k2, phi)  # lands inside: linear, s = e / phi
+    assert e == pytest.approx(0.5 / (1 + h * k1 / math.sqrt(phi) + h * h * k2 / phi)) and s == pytest.approx(e / phi)
+    big = super_twisting_layered(50.0, h, k1, k2, phi)
+    assert big == super_twisting_implicit(50.0, h, k1, k2) and abs(big[0]) > phi  # outside: the exact step
+    # continuous across the layer's edge: the secants meet the nonlinear terms at |e| = phi
+    w_edge = phi * (1 + h * k1 / math.sqrt(phi) + h * h * k2 / phi)
+    inside, outside = super_twisting_layered(w_edge * (1 - 1e-9), h, k1, k2, phi), super_twisting_implicit(
+        w_edge * (1 + 1e-9), h, k1, k2)
+    assert inside[0] == pytest.approx(outside[0], rel=1e-6) and inside[1] == pytest.approx(outside[1], rel=1e-6)
+
+
+def test_with_the_command_filter_layer_beta1_dot_is_no_longer_the_raw_difference() -> None:
+    """Implicit (16) on its sliding set returns beta1 = alpha: beta1_dot is alpha's finite difference, noise and
+    all. With the layer it is a filtered one (measured on the paper under rtk noise: chatter 1.02 -> 0.35 N m
+    at phi = 40 rad/s)."""
+    rng = random.Random(1)
+    alphas = [0.1 + 0.002 * rng.gauss(0.0, 1.0) for _ in range(500)]
+    raw, layered = LevantDifferentiator(200.0, 4000.0), LevantDifferentiator(200.0, 4000.0, phi=640.0)
+    d_raw = [raw.step(a, 0.02)[1] for a in alphas][100:]
+    d_lay = [layered.step(a, 0.02)[1] for a in alphas][100:]
+    assert statistics.pstdev(d_lay) < 0.2 * statistics.pstdev(d_raw)  # measured: 0.014 against 0.138 rad/s^2
+    assert statistics.pstdev(d_raw) == pytest.approx(0.002 * math.sqrt(2) / 0.02, rel=0.2)  # the raw difference
+
+
+def test_paper_robust_meets_the_rtk_rows_rms_target_and_converges_in_the_realistic_world() -> None:
+    """The gains for real boats (mission/examples/paper-robust.toml); measured: rtk 9.75 mm / 0.33 N m, realistic
+    (with the thrusters' lag told) 33.1 s / 23.3 mm / 0.48 N m. Lenient bounds here."""
+    robust = EXAMPLES / "paper-robust.toml"
+    rtk = simulate(load(robust, ["sensors.preset=rtk"])).metrics()
+    assert rtk["t_conv_ye"] is not None and rtk["t_conv_ye"] < 40.0 and rtk["rms_ye"] < 0.015, rtk
+    assert rtk["chatter_tau_r"] < 0.5 and rtk["sat_frac"] == 0.0, rtk
+    real = simulate(load(robust, [*REALISTIC, "estimator.tau_u_lag_s=0.1", "estimator.tau_r_lag_s=0.1"])).metrics()
+    assert real["t_conv_ye"] is not None and real["t_conv_ye"] < 45.0 and real["rms_ye"] < 0.035, real
+    assert real["chatter_tau_r"] < 0.8 and real["sat_frac"] == 0.0, real
