@@ -7,9 +7,12 @@ The vehicle's time now is learnt by TIMESYNC (MAVLink common set): the autopilot
 own time ts1; the vehicle answers with tc1 = its time, ts1 echoed.
 
 - Real time: offset = tc1 - speedup (ts1 + rtt / 2), the vehicle's clock against the autopilot's wall clock
-  (a SITL sped up by ``speedup`` runs that much faster). Of the last ``window`` answers the one with the
-  shortest round trip is used: its half round trip bounds its error. The vehicle's time now is then
-  speedup * wall + offset.
+  (a SITL sped up by ``speedup`` runs that much faster). Of the answers of the last ``window_s`` seconds
+  the one with the shortest round trip is used: its half round trip bounds its error (a clock that drifts,
+  a SITL falling behind on a busy machine, is followed within that window). The vehicle's time now is
+  speedup * wall + offset, and the age is taken at the low end of its error, less speedup * rtt / 2:
+  carried forward too far, the paper's laws fall back into their limit cycle (an age 20 ms long does it at
+  40 ms), while one 20 ms short costs a few mm.
 - Lockstep: the vehicle waits for the answer to the state it sent, so its time is frozen; the request's ts1
   is that state's stamp and the answer's tc1 - ts1 is the age itself, exactly.
 
@@ -25,10 +28,11 @@ MAX_AGE_S = 0.5  # [s] a state measured older than this is not believed to be: a
 
 
 class VehicleClock:
-    def __init__(self, lockstep: bool, speedup: float = 1.0, window: int = 8) -> None:
+    def __init__(self, lockstep: bool, speedup: float = 1.0, window_s: float = 5.0) -> None:
         self.lockstep = lockstep
         self.speedup = speedup
-        self.samples: deque[tuple[float, float]] = deque(maxlen=window)  # (rtt [s], offset [s])
+        self.window_s = window_s
+        self.samples: deque[tuple[float, float, float]] = deque()  # (wall [s], rtt [s], offset [s])
         self.offset_s: float | None = None
         self.answers = 0
         self.rtt_s: float | None = None  # the round trip of the answer in use [s]
@@ -51,8 +55,11 @@ class VehicleClock:
             rtt = wall_s - ts1_ns * 1e-9
             if not 0.0 <= rtt <= MAX_RTT_S:
                 return False
-            self.samples.append((rtt, tc1_ns * 1e-9 - self.speedup * (ts1_ns * 1e-9 + 0.5 * rtt)))
-            self.rtt_s, self.offset_s = min(self.samples)
+            samples = self.samples
+            samples.append((wall_s, rtt, tc1_ns * 1e-9 - self.speedup * (ts1_ns * 1e-9 + 0.5 * rtt)))
+            while len(samples) > 1 and samples[0][0] < wall_s - self.window_s:
+                samples.popleft()
+            _, self.rtt_s, self.offset_s = min(samples, key=lambda s: s[1])
         self.answers += 1
         return True
 
@@ -62,7 +69,11 @@ class VehicleClock:
         a guess; the loop's stale-state failsafe deals with truly old states)."""
         if self.offset_s is None:
             return None
-        age = self.offset_s if self.lockstep else max(0.0, self.speedup * wall_s + self.offset_s - stamp_usec * 1e-6)
+        if self.lockstep:
+            age = self.offset_s
+        else:
+            late = self.speedup * (0.5 * (self.rtt_s or 0.0))  # the low end of what the answer allows
+            age = max(0.0, self.speedup * wall_s + self.offset_s - stamp_usec * 1e-6 - late)
         if age > MAX_AGE_S:
             self.unbelieved += 1
             return None

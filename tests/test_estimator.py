@@ -104,9 +104,13 @@ def test_the_clock_in_real_time_uses_the_shortest_round_trip() -> None:
         tc1 = round((sent + rtt / 2 - 5.0) * 1e9)
         assert vc.reply(tc1, vc.request(sent, 0), sent + rtt)
     assert vc.rtt_s == pytest.approx(0.004) and vc.offset_s == pytest.approx(-5.0, abs=1e-9)
-    assert vc.age(round((13.0 - 5.0 - 0.04) * 1e6), 13.0) == pytest.approx(0.04, abs=1e-6)
+    # 40 ms old, taken at the low end of the answer's error: less half its 4 ms round trip
+    assert vc.age(round((13.0 - 5.0 - 0.04) * 1e6), 13.0) == pytest.approx(0.038, abs=1e-6)
     assert not vc.reply(round(8e9), round(20e9), 12.0)  # ts1 from the future: not ours
     assert not vc.reply(0, round(12e9), 12.1)  # a request, not an answer
+    # answers older than the window are forgotten: a clock that drifted is followed
+    tc1 = round((20.0 + 0.01 - 5.1) * 1e9)
+    assert vc.reply(tc1, vc.request(20.0, 0), 20.02) and vc.offset_s == pytest.approx(-5.1, abs=1e-9)
 
 
 def test_a_clock_at_another_rate_is_not_believed() -> None:

@@ -169,6 +169,12 @@ def pair_metrics(record: Path, truth: Path, stats: dict | None, nearest_us: int 
     else:
         index = {int(us): i for i, us in enumerate(t["time_usec"])}
         rows = [index.get(int(us), -1) for us in key]
+    if carried:  # the last ticks' action times may lie past the truth's last row (the vehicle stopped first)
+        past = key > t["time_usec"][-1] + nearest_us
+        if past.any():
+            keep_rows = ~past
+            r = {name: col[keep_rows] for name, col in r.items()}
+            rows = [i for i, p in zip(rows, past, strict=True) if not p]
     missing = sum(i < 0 for i in rows)
     if missing > max(1, len(rows) // 100):
         raise ValueError(f"{missing} autopilot ticks have no matching vehicle state in {truth}")

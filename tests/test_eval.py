@@ -1,0 +1,142 @@
+"""asv-eval (tools/eval.py) and campaign files (tools/campaign.py): runs on a local Ray, a table with one row
+per run, a resume that computes nothing twice, and clear errors for bad campaigns."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from tools import campaign as cp
+
+HERE = Path(__file__).resolve().parent
+SMALL = HERE / "campaigns" / "small.toml"
+VOLATILE = ("wall_time", "run_wall_s")  # the only columns allowed to differ between two runs of a campaign
+
+
+def _campaign(tmp_path: Path, body: str) -> Path:
+    p = tmp_path / "c.toml"
+    p.write_text('missions = ["paper"]\n' + body)
+    return p
+
+
+@pytest.mark.parametrize(("body", "named"), [
+    ('colour = "red"\n', "colour: unknown key"),
+    ('[[factor]]\nkey = "sensors.latency_s"\ngrid = []\n', "sensors.latency_s.grid: must be a non-empty list"),
+    ('[[factor]]\nkey = "plant.m11"\ndist = "gaussian"\nmean = 1\nsd = 1\n', "plant.m11.dist: must be one of"),
+    ('[[factor]]\nkey = "plant.m11"\ndist = "uniform"\nlow = 5\nhigh = 1\n', "plant.m11.high: must be above low"),
+    ('[[factor]]\nkey = "plant.m11"\ndist = "normal"\nmean = 1\n', "needs mean, sd; 'sd' is missing"),
+    ('[[factor]]\nkey = "plant.m11"\ndist = "loguniform"\nlow = 0\nhigh = 1\n', "plant.m11.low: must be > 0"),
+    ('[[factor]]\nkey = "plant.wings"\ngrid = [1, 2]\n', "[plant]: unknown key 'wings'"),
+    ('[[factor]]\nkey = "sensors.latency_s"\ngrid = [0.0, -3.0]\n', "latency_s"),
+    ('runs = 0\n', "runs: must be an integer in [1"),
+    ('controllers = ["lqr"]\n', "controllers: must be a non-empty list of ft, dsc, pid"),
+])
+def test_a_bad_campaign_is_named_by_file_key_and_value(tmp_path: Path, body: str, named: str) -> None:
+    path = _campaign(tmp_path, body)
+    with pytest.raises(cp.CampaignError) as err:
+        cp.read(path)
+    assert str(err.value).startswith(str(path)) and named in str(err.value), str(err.value)
+
+
+def test_grids_cross_and_draws_repeat_with_the_seed() -> None:
+    a, b = cp.read(SMALL), cp.read(SMALL)
+    assert len(a.specs) == 2 * 1 * 2 * 5  # controllers x grid points x runs
+    assert [s.sets for s in a.specs] == [s.sets for s in b.specs]  # the same seed, the same campaign
+    masses = [s.factors["plant.m11"] for s in a.specs]
+    assert len(set(masses)) == len(masses) and all(23.0 <= m <= 29.0 for m in masses)
+    seeds = [next(x for x in s.sets if x.startswith("sensors.seed=")) for s in a.specs]
+    assert len(set(seeds)) == len(seeds)  # every run its own noise
+    assert {s.factors["sensors.latency_s"] for s in a.specs} == {0.0, 0.04}
+    assert a.specs[3].replay().startswith("asv-sim ") and "--controller ft" in a.specs[3].replay()
+
+
+def _eval(out: Path, *extra: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "tools.eval", str(SMALL), "--out", str(out), "--workers", "2",
+                             "--no-progress", *extra], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True)  # its own process group: Ray's processes go with it
+
+
+def _finish(proc: subprocess.Popen, timeout: float = 600.0) -> str:
+    try:
+        out, _ = proc.communicate(timeout=timeout)
+    finally:
+        _kill_group(proc)
+    return out
+
+
+def _kill_group(proc: subprocess.Popen) -> None:
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)  # the group is the process's own pid (start_new_session)
+    except ProcessLookupError:
+        pass
+    proc.wait()
+    if proc.stdout is not None:
+        proc.stdout.close()
+
+
+def _table(out: Path) -> list[dict]:
+    import pyarrow.parquet as pq
+
+    rows = pq.read_table(out / "results.parquet").to_pylist()
+    return [{k: (None if v != v else v) for k, v in r.items() if k not in VOLATILE} for r in rows]  # NaN: None
+
+
+@pytest.mark.slow
+def test_a_small_campaign_on_ray_and_a_killed_one_resumed_give_the_same_table(tmp_path: Path) -> None:
+    whole = tmp_path / "whole"
+    text = _finish(_eval(whole))
+    rows = _table(whole)
+    assert len(rows) == 20 and [r["run"] for r in rows] == list(range(20)), text
+    assert {r["controller"] for r in rows} == {"ft", "dsc"}
+    late_ft = [r for r in rows if r["controller"] == "ft" and r["factor:sensors.latency_s"] == 0.04]
+    assert all(r["ok"] and r["error"] == "" for r in late_ft), late_ft  # measured age: converges
+    assert all(r["rms_ye"] is not None for r in rows)  # a number in every row
+    for name in ("results.csv", "summary.md", "cdf-rms_ye.png", "success-map.png"):
+        assert (whole / name).stat().st_size > 0, name
+    summary = (whole / "summary.md").read_text()
+    assert "| ft | 10 |" in summary and "asv-sim " in summary
+
+    # the same campaign, killed (its whole process group) after some runs were stored, then started again
+    cut = tmp_path / "cut"
+    proc = _eval(cut)
+    deadline = time.monotonic() + 300
+    runs = cut / "runs.jsonl"
+    while time.monotonic() < deadline and proc.poll() is None:
+        if runs.exists() and len(runs.read_text().splitlines()) >= 3:
+            break
+        time.sleep(0.05)
+    _kill_group(proc)
+    stored = len(runs.read_text().splitlines()) if runs.exists() else 0
+    with runs.open("a") as fh:
+        fh.write('{"digest": "cut short by the kil')  # what a kill during a write leaves
+    text = _finish(_eval(cut))
+    assert _table(cut) == rows, text
+    lines = [json.loads(x) for x in runs.read_text().splitlines() if x.endswith("}")]
+    assert (len({r["row"]["run"] for r in lines}) == 20 and len(lines) == 20) or stored == 20, (stored, len(lines))
+
+
+def test_an_out_folder_of_another_campaign_is_refused(tmp_path: Path) -> None:
+    from tools.eval import main
+
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "campaign.json").write_text(json.dumps({"name": "other", "runs": 3, "digests": ["a", "b", "c"]}))
+    assert main([str(SMALL), "--out", str(out), "--no-progress"]) == 2
+
+
+def test_a_monte_carlo_names_a_bad_mission_or_flag(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from tools.eval import main
+
+    assert main(["no-such-mission", "--runs", "3", "--out", str(tmp_path / "o")]) == 2
+    assert "no-such-mission" in capsys.readouterr().err
+    assert main(["paper", "--runs", "3", "--set", "plant.wings=2", "--out", str(tmp_path / "o")]) == 2
+    assert "wings" in capsys.readouterr().err
+    assert main([str(SMALL), "--runs", "3", "--out", str(tmp_path / "o")]) == 2
+    assert "--runs, --set and --controller are for a Monte-Carlo" in capsys.readouterr().err
