@@ -1,0 +1,81 @@
+"""Benchmark: what campaigns cost. Prints the serial time of one run, campaign throughput through Ray, Ray's
+overhead against a plain loop over the same runs, and lockstep steps/s beside the bare ping-pong ceiling,
+each measured in this run (medians where repeated).
+
+    python -m tools.bench_eval [--runs 100] [--workers N] [--lockstep-steps 8000]
+
+Targets (issue "Campaigns at scale"): 1,000 paper runs in at most 60 s through Ray on this 2-core machine
+(so >= 16.7 runs/s), a single run at least 1,500x real time, lockstep at least 80 % of the ping-pong ceiling.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from tools import campaign as cp
+from tools.eval import _spec_dict, run_campaign, run_one
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="bench_eval", description=__doc__.split("\n\n")[0])
+    p.add_argument("--runs", type=int, default=100, help="runs of the paper Monte-Carlo (default 100)")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="Ray workers (default: cores)")
+    p.add_argument("--lockstep-steps", type=int, default=8000, help="steps of the lockstep measurement (0: skip)")
+    args = p.parse_args(argv)
+    print(f"machine: {os.cpu_count()} cores, {platform.machine()}, python {platform.python_version()}")
+    c = cp.monte_carlo("paper", args.runs, 1, [])
+    specs = [_spec_dict(s) for s in c.specs]
+
+    serial = [run_one(specs[i % len(specs)])["run_wall_s"] for i in range(5)]
+    one = statistics.median(serial)
+    print(f"one run (paper, 160 s at 50 Hz, FT, in process): median {one:.3f} s of 5 = "
+          f"{160.0 / one:,.0f}x real time (target 1,500x)")
+
+    t0 = time.perf_counter()
+    for s in specs:
+        run_one(s)
+    plain = time.perf_counter() - t0
+    print(f"plain loop, {args.runs} runs, one process: {plain:.1f} s = {args.runs / plain:.2f} runs/s")
+
+    import ray
+
+    t0 = time.perf_counter()
+    ray.init(num_cpus=args.workers, include_dashboard=False, log_to_driver=False, logging_level="ERROR")
+    ray.get(ray.remote(lambda: 0).remote())
+    start = time.perf_counter() - t0
+    with tempfile.TemporaryDirectory(prefix="bench-eval-") as d:
+        t0 = time.perf_counter()
+        rows = run_campaign(c, Path(d) / "out", progress=False)
+        on_ray = time.perf_counter() - t0
+    ray.shutdown()
+    ideal = plain / args.workers
+    print(f"Ray, {args.workers} workers, {len(rows)} runs: {on_ray:.1f} s = {len(rows) / on_ray:.2f} runs/s "
+          f"(+ {start:.1f} s to start Ray); 1,000 runs would take {1000 / (len(rows) / on_ray):.0f} s (target 60 s)")
+    print(f"Ray against a plain loop split over {args.workers} workers: {ideal:.1f} s ideal, {on_ray:.1f} s "
+          f"measured: {ideal / on_ray:.0%} efficiency, {on_ray - ideal:+.1f} s overhead")
+
+    if args.lockstep_steps:
+        from tools.bench_wire import pair, pingpong
+
+        cpu = max(os.sched_getaffinity(0))
+        pp, pr = [], []
+        with tempfile.TemporaryDirectory() as tmp:
+            for i in range(3):  # interleaved so machine load hits both alike
+                pp.append(pingpong(args.lockstep_steps, cpu))
+                m = pair(args.lockstep_steps / 50.0, 50.0, True, Path(tmp) / f"r{i}", str(cpu))
+                pr.append(m["steps"] / m["wall_time"])
+        p_med, r_med = statistics.median(pp), statistics.median(pr)
+        print(f"lockstep pair, both on CPU {cpu}: {r_med:,.0f} steps/s against a bare ping-pong of {p_med:,.0f}: "
+              f"{r_med / p_med:.0%} of the ceiling (target 80 %)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
