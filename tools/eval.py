@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mission.flags import add_set_flag
+from mission.flags import add_set_flag, positive_int
 from mission.load import MissionError, load
 from mission.schema import CONTROLLER_KINDS
 from tools import campaign as cp
@@ -306,16 +306,6 @@ def _is_campaign(path: str) -> bool:
         return False
 
 
-def _workers(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {n}")
-    return n
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="asv-eval",
@@ -327,13 +317,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("target", help="a campaign file (TOML with 'missions'), or a mission for a Monte-Carlo")
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="the run folder (resumed if it exists)")
-    p.add_argument("--runs", type=_workers, metavar="N", help="Monte-Carlo: the number of runs (default 20)")
+    p.add_argument("--runs", type=positive_int, metavar="N", help="Monte-Carlo: the number of runs (default 20)")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="Monte-Carlo: the seed of the seeds (default 0)")
     p.add_argument("--controller", choices=CONTROLLER_KINDS, help="Monte-Carlo: the control law (default: the "
                                                                    "mission's)")
     p.add_argument("--address", metavar="ADDR", help="an existing Ray cluster: auto, or ray://HOST:PORT "
                                                      "(default: a local Ray with one worker per core)")
-    p.add_argument("--workers", type=_workers, metavar="N", help="local Ray: this many workers (default: cores)")
+    p.add_argument("--workers", type=positive_int, metavar="N", help="local Ray: this many workers (default: cores)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_set_flag(p)
     return p
