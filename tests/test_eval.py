@@ -140,3 +140,22 @@ def test_a_monte_carlo_names_a_bad_mission_or_flag(tmp_path: Path, capsys: pytes
     assert "wings" in capsys.readouterr().err
     assert main([str(SMALL), "--runs", "3", "--out", str(tmp_path / "o")]) == 2
     assert "--runs, --set and --controller are for a Monte-Carlo" in capsys.readouterr().err
+
+
+def test_the_papers_section_5_is_reproduced_as_figures_and_a_report(tmp_path: Path) -> None:
+    from tools.eval import main
+
+    out = tmp_path / "paper"
+    assert main(["--paper", "--out", str(out)]) == 0
+    figures = sorted(p.name for p in out.glob("fig*.png"))
+    assert figures == ["fig02-path.png", "fig03-x_e.png", "fig04-y_e.png", "fig05-heading-error.png",
+                       "fig06-tau_u.png", "fig07-tau_r.png", "fig08-d_u.png", "fig09-d_v.png", "fig10-d_r.png"]
+    report = (out / "report.md").read_text()
+    # the measured verdicts (docs/paper.md): precision and the observer reproduce; speed and smoothness do not
+    assert '"Higher tracking precision": reproduced.** rms_ye 1.17 mm for FT against 32.4 mm for DSC (28x)' in report
+    assert '"Faster convergence rate" / "better transient": not seen' in report
+    assert "smoother variation\" (Figures 6-7): not seen" in report
+    assert "(Figures 8-10): reproduced" in report
+    with pytest.raises(SystemExit) as err:
+        main(["paper", "--paper", "--out", str(out)])
+    assert err.value.code == 2

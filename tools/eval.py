@@ -2,6 +2,7 @@
 
     asv-eval CAMPAIGN.toml --out DIR            # factors over missions and controllers (tools/campaign.py)
     asv-eval MISSION --runs N [--seed S] [--set KEY=VALUE ...] --out DIR   # a quick Monte-Carlo
+    asv-eval --paper --out DIR                   # the paper's Figures 2-10 and report (tools/paper_report.py)
 
 Each run is an in-process closed loop (tools/sim.py's simulate) in a Ray task: ``ray.init()`` on this machine
 by default, with as many workers as cores; ``--address auto`` or ``ray://HOST:PORT`` joins a running cluster.
@@ -315,7 +316,9 @@ def build_parser() -> argparse.ArgumentParser:
                      "resumes where it was."),
         epilog="Exit codes: 0 done (failed runs are rows of the table), 1 Ray did not start, 2 bad input.",
     )
-    p.add_argument("target", help="a campaign file (TOML with 'missions'), or a mission for a Monte-Carlo")
+    p.add_argument("target", nargs="?", help="a campaign file (TOML with 'missions'), or a mission for a Monte-Carlo")
+    p.add_argument("--paper", action="store_true", help="reproduce the paper's Section 5 instead: Figures 2-10 "
+                                                        "(FT beside DSC and PID) and report.md in --out")
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="the run folder (resumed if it exists)")
     p.add_argument("--runs", type=positive_int, metavar="N", help="Monte-Carlo: the number of runs (default 20)")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="Monte-Carlo: the seed of the seeds (default 0)")
@@ -330,7 +333,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.paper:
+        if args.target or args.runs is not None or args.set or args.controller:
+            parser.error("--paper runs the paper's own scenario: give it --out only")
+        from tools.paper_report import write
+
+        text, paths = write(args.out)
+        print(text.split("\n## Figures")[0].rstrip())
+        print(f"\nasv-eval: {args.out}/report.md and {len(paths)} figures")
+        return EXIT_OK
+    if not args.target:
+        parser.error("give a campaign file or a mission (or --paper)")
     try:
         if _is_campaign(args.target):
             if args.runs is not None or args.set or args.controller:
