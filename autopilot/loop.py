@@ -245,7 +245,7 @@ class AutopilotLoop:
         assembler = self.assembler
         for raw in self.link.poll():
             rec: Inbound | None = raw
-            if assembler is not None and not isinstance(raw, (HeartbeatIn, AckIn, TextIn, ReadyIn)):
+            if assembler is not None and not isinstance(raw, (HeartbeatIn, AckIn, TextIn, ReadyIn, TimesyncIn)):
                 rec = assembler.feed(raw)
                 if rec is None:
                     continue
