@@ -148,11 +148,6 @@ class PathFollowingController:
     def theta(self) -> float:
         return self.guidance.theta
 
-    @property
-    def estimate(self) -> tuple[float, float, float, float, float, float] | None:
-        """The filtered state (x, y, psi, u, v, r) at the last measurement's time (autopilot/estimator.py)."""
-        return self._estimate
-
     def set_applied(self, tau_u: float, tau_r: float) -> None:
         """What the boat was actually given after the last step [N, N m]; the observer's next input."""
         if not self.vehicle_inner_loops:

@@ -262,8 +262,7 @@ class AutopilotLoop:
                     self.latest_wall = now
                     self.states_seen += 1
                     if self.states_seen == 1:  # ask for the vehicle's clock before the first command needs it
-                        self.link.send_timesync(self.vclock.request(now, rec.time_usec))
-                        self.timesyncs_sent += 1
+                        self._ask_clock(now, rec.time_usec)
                 elif (self.cfg.lockstep and rec.time_usec == latest.time_usec == self.last_used_usec
                       and rec == latest and self._last_out is not None):
                     # the vehicle sent this state again: our answer to it was lost; answer it again at once
@@ -606,6 +605,11 @@ class AutopilotLoop:
                 period, compute, 0, dg.age,
             ))
 
+    def _ask_clock(self, now: float, answering_usec: int) -> None:
+        """A TIMESYNC request (autopilot/clock.py), sent while answering the state stamped answering_usec."""
+        self.link.send_timesync(self.vclock.request(now, answering_usec))
+        self.timesyncs_sent += 1
+
     def _age(self, s: StateIn, t: float, now: float) -> float:
         """How old s is now [s], by the vehicle's clock (autopilot/clock.py); asks for the clock on the way: in
         lockstep before the answer to s, so the vehicle, frozen until it, answers with the time s waits at.
@@ -613,8 +617,7 @@ class AutopilotLoop:
         vc = self.vclock
         due_at = t if self.cfg.lockstep else now
         if due_at >= self.next_timesync:
-            self.link.send_timesync(vc.request(now, s.time_usec))
-            self.timesyncs_sent += 1
+            self._ask_clock(now, s.time_usec)
             fast = vc.answers < TIMESYNC_FIRST  # a few at once first: the shortest round trip wins
             self.next_timesync = due_at + (TIMESYNC_FAST_S if fast and not self.cfg.lockstep else TIMESYNC_S)
         age = vc.age(s.time_usec, now)

@@ -14,18 +14,12 @@ issue's target beside each figure, in process on every mission and over the wire
 from __future__ import annotations
 
 import argparse
-import contextlib
-import io
-import json
 import math
 import sys
-import tempfile
-from pathlib import Path
 
 from mission.load import MissionError, load
 from mission.schema import SENSOR_PRESETS
-from tools.bench_world import REALISTIC
-from tools.sim import DivergedError, simulate
+from tools.bench_world import REALISTIC, sim_metrics, wire_metrics
 
 
 def _filter_for(preset: str) -> list[str]:
@@ -52,9 +46,9 @@ WORLDS: list[tuple[str, list[str], list[str], tuple[float | None, float | None, 
 GNSS_RMS_M = math.hypot(SENSOR_PRESETS["gnss"]["position_sigma_m"], SENSOR_PRESETS["gnss"]["position_wander_sigma_m"])
 
 
-def _cells(m: dict | None, targets: tuple, gnss: bool, why: str = "") -> str:
-    if m is None:
-        return f"diverged ({why[:50]}) | | | |"
+def _cells(m: dict | str, targets: tuple, gnss: bool) -> str:
+    if isinstance(m, str):  # why the run did not end at its duration
+        return f"{m} | | | |"
     t_t, ye_t, ch_t = targets
     if gnss:
         ye_t = 0.25 * GNSS_RMS_M * 1e3
@@ -70,28 +64,6 @@ def _cells(m: dict | None, targets: tuple, gnss: bool, why: str = "") -> str:
     c = "never" if conv is None else f"{conv:.1f}"
     return (f"{c}{mark(ok_c)} | {m['rms_ye'] * 1e3:.2f}{mark(ok_y)} | {m['chatter_tau_r']:.3f}{mark(ok_ch)} | "
             f"{m['sat_frac']:.3f}{mark(ok_s)} |")
-
-
-def in_process(mission: str, kind: str, sets: list[str]) -> dict | None:
-    try:
-        return simulate(load(mission, sets), rate_hz=50.0, kind=kind, record=True).metrics()
-    except DivergedError:
-        return None
-
-
-def over_the_wire(mission: str, sets: list[str]) -> dict | str:
-    from tools.run import main as run_main
-
-    with tempfile.TemporaryDirectory(prefix="bench-robust-") as d:
-        out = Path(d) / "run"
-        args = [mission, "--lockstep", "--out", str(out), "--rerun", "off", *(f"--set={s}" for s in sets)]
-        with contextlib.redirect_stdout(io.StringIO()):
-            code = run_main(args)
-        try:
-            m = json.loads((out / "metrics.json").read_text())
-        except OSError:
-            return f"exit {code}"
-        return m if code == 0 else f"exit {code}: {m.get('ended_by', '')[:50]}"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -120,14 +92,13 @@ def main(argv: list[str] | None = None) -> int:
     for name in missions:
         for kind in kinds:
             for label, world, autopilot, targets in WORLDS:
-                m = in_process(name, kind, world + autopilot)
+                m = sim_metrics(name, kind, world + autopilot)
                 print(f"| {name} | {kind} | {label} | {_cells(m, targets, label == 'gnss')}", flush=True)
     if not args.no_wire:
         for name in [n for n in missions if n.startswith("paper")]:
             for label, world, autopilot, targets in WORLDS:
-                m = over_the_wire(name, world + autopilot)
-                cells = _cells(m, targets, label == "gnss") if isinstance(m, dict) else f"{m} | | | |"
-                print(f"| {name}, lockstep pair | ft | {label} | {cells}", flush=True)
+                m = wire_metrics(name, world + autopilot)
+                print(f"| {name}, lockstep pair | ft | {label} | {_cells(m, targets, label == 'gnss')}", flush=True)
     return 0
 
 

@@ -37,35 +37,45 @@ WORLDS: list[tuple[str, list[str]]] = [
 MISSIONS = {"paper": "paper", "circle": "circle", "harbour": "harbour"}
 
 
-def _fmt(m: dict | None, why: str = "") -> str:
-    if m is None:
-        return f"diverged ({why[:60]}) | | | |"
+def _fmt(m: dict) -> str:
     conv = "never" if m["t_conv_ye"] is None else f"{m['t_conv_ye']:.1f}"
     return f"{conv} | {m['rms_ye'] * 1e3:.2f} | {m['chatter_tau_r']:.3f} | {m['sat_frac']:.3f} |"
 
 
-def in_process(mission: str, kind: str, sets: list[str]) -> str:
+def sim_metrics(mission: str, kind: str, sets: list[str]) -> dict | str:
+    """One in-process run at 50 Hz: its metrics, or why it diverged."""
     try:
-        return _fmt(simulate(load(MISSIONS[mission], sets), rate_hz=50.0, kind=kind, record=True).metrics())
+        return simulate(load(mission, sets), rate_hz=50.0, kind=kind, record=True).metrics()
     except DivergedError as exc:
-        return _fmt(None, str(exc))
+        return f"diverged ({str(exc)[:60]})"
 
 
-def over_the_wire(sets: list[str]) -> str:
+def wire_metrics(mission: str, sets: list[str]) -> dict | str:
+    """One lockstep pair run (asv-run): its metrics, or how it ended if not at its duration."""
     from tools.run import main as run_main
 
     with tempfile.TemporaryDirectory(prefix="bench-world-") as d:
         out = Path(d) / "run"
-        args = ["paper", "--lockstep", "--out", str(out), "--rerun", "off", *(f"--set={s}" for s in sets)]
-        with contextlib.redirect_stdout(io.StringIO()):  # its own metrics table: the row below says it
+        args = [mission, "--lockstep", "--out", str(out), "--rerun", "off", *(f"--set={s}" for s in sets)]
+        with contextlib.redirect_stdout(io.StringIO()):  # its own metrics table: the row says it
             code = run_main(args)
         try:
             m = json.loads((out / "metrics.json").read_text())
         except OSError:
-            return f"exit {code} | | | |"
-        if code != 0:
-            return f"exit {code}: {m.get('ended_by', '')[:60]} | | | |"
-        return _fmt(m)
+            return f"exit {code}"
+        return m if code == 0 else f"exit {code}: {m.get('ended_by', '')[:60]}"
+
+
+def _row(m: dict | str) -> str:
+    return _fmt(m) if isinstance(m, dict) else f"{m} | | | |"
+
+
+def in_process(mission: str, kind: str, sets: list[str]) -> str:
+    return _row(sim_metrics(MISSIONS[mission], kind, sets))
+
+
+def over_the_wire(sets: list[str]) -> str:
+    return _row(wire_metrics("paper", sets))
 
 
 def main(argv: list[str] | None = None) -> int:
