@@ -245,7 +245,9 @@ class AutopilotLoop:
         assembler = self.assembler
         for raw in self.link.poll():
             rec: Inbound | None = raw
-            if assembler is not None and not isinstance(raw, (HeartbeatIn, AckIn, TextIn, ReadyIn, TimesyncIn)):
+            # TimesyncIn still goes into the ArduPilot assembler, which drops it: the ArduPilot profile takes its
+            # states' ages as 0 (reading them made a rover-personality run diverge under load, 1 of 3)
+            if assembler is not None and not isinstance(raw, (HeartbeatIn, AckIn, TextIn, ReadyIn)):
                 rec = assembler.feed(raw)
                 if rec is None:
                     continue
