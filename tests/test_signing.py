@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import json
 import struct
 import time
 from pathlib import Path
@@ -300,3 +301,29 @@ def test_a_capture_replayed_into_a_restarted_vehicle_is_refused(spawn, tmp_path:
     log = log_of(again)
     assert "asv-sitl: armed" not in log, log
     assert "packets with a missing or wrong signature dropped" in log, log
+
+
+def _save_often(path: str, sysid: int, n: int) -> None:
+    from mission.link import SigningStore
+
+    store = SigningStore(Path(path))
+    for k in range(1, n + 1):
+        store.streams[(0, sysid, 1)] = k
+        store.save()
+
+
+def test_two_processes_saving_one_keys_timestamps_lose_none(tmp_path: Path) -> None:
+    """The autopilot and its SITL share a key, so a file: saved at once, unlocked, the later write dropped the
+    other's newest stamps (5 of 5 trials of this lost some), and a replayed capture of that stretch armed a
+    restarted vehicle (seen in the clean-clone suite under load)."""
+    import multiprocessing
+
+    path = tmp_path / "signing.json"
+    workers = [multiprocessing.get_context("fork").Process(target=_save_often, args=(str(path), sysid, 300))
+               for sysid in (1, 2)]
+    for w in workers:
+        w.start()
+    for w in workers:
+        w.join(60)
+    assert [w.exitcode for w in workers] == [0, 0]
+    assert json.loads(path.read_text())["streams"] == {"0:1:1": 300, "0:2:1": 300}
