@@ -3,16 +3,20 @@
 A state is stamped with its sample time on the vehicle's clock (ODOMETRY time_usec from this project's
 SITL; time_boot_ms from ArduPilot). Its age when the command computed on it is sent is the vehicle's time
 now minus that stamp; the latency compensation (autopilot/predictor.py) carries the state forward by it.
-The vehicle's time now is learnt by TIMESYNC (MAVLink common set): the autopilot sends tc1 = 0 with its
-own time ts1; the vehicle answers with tc1 = its time, ts1 echoed.
+The vehicle's time is learnt by TIMESYNC (MAVLink common set): the autopilot sends tc1 = 0 with its own
+time ts1; the vehicle answers with tc1 = its time, ts1 echoed.
 
-- Real time: offset = tc1 - speedup (ts1 + rtt / 2), the vehicle's clock against the autopilot's wall clock
-  (a SITL sped up by ``speedup`` runs that much faster). Of the answers of the last ``window_s`` seconds
-  the one with the shortest round trip is used: its half round trip bounds its error (a clock that drifts,
-  a SITL falling behind on a busy machine, is followed within that window). The vehicle's time now is
-  speedup * wall + offset, and the age is taken at the low end of its error, less speedup * rtt / 2:
-  carried forward too far, the paper's laws fall back into their limit cycle (an age 20 ms long does it at
-  40 ms), while one 20 ms short costs a few mm.
+- Real time: what is learnt is the delivery latency L, how old a state already is when it arrives, and not
+  the offset between the two clocks. An answer received at wall time w, whose request left at ts1 (round
+  trip rtt = w - ts1), says the vehicle's time at w was at least tc1; the newest state then known arrived at
+  w_a and is stamped s, so L >= tc1 - speedup (w - w_a) - s, and at most speedup * rtt more. Of the answers
+  of the last ``window_s`` seconds, the one with the shortest round trip is used, at the low end of its
+  error: carried forward too far, the paper's laws fall back into their limit cycle (an age 20 ms long does
+  it at 40 ms), while one 20 ms short costs a few mm. A state's age is then L plus the vehicle time since it
+  arrived, speedup (now - its arrival). Only these short intervals are scaled by the speed-up: a clock
+  offset, learnt seconds earlier and carried forward at speedup x wall time, was wrong by every step a
+  sped-up SITL had dropped since on a busy machine (measured: at x5 under two CPU hogs the ages so made
+  grew by tenths of a second, and the paper's run diverged).
 - Lockstep: the vehicle waits for the answer to the state it sent, so its time is frozen; the request's ts1
   is that state's stamp and the answer's tc1 - ts1 is the age itself, exactly.
 
@@ -32,8 +36,8 @@ class VehicleClock:
         self.lockstep = lockstep
         self.speedup = speedup
         self.window_s = window_s
-        self.samples: deque[tuple[float, float, float]] = deque()  # (wall [s], rtt [s], offset [s])
-        self.offset_s: float | None = None
+        self.samples: deque[tuple[float, float, float]] = deque()  # (wall [s], rtt [s], latency L [s])
+        self.latency_s: float | None = None  # L of the answer in use (lockstep: the age itself) [s]
         self.answers = 0
         self.rtt_s: float | None = None  # the round trip of the answer in use [s]
         self.unbelieved = 0  # ages over MAX_AGE_S given as unknown
@@ -42,38 +46,41 @@ class VehicleClock:
         """ts1 [ns] for a TIMESYNC request sent now (wall_s), while answering the state stamped answering_usec."""
         return answering_usec * 1000 if self.lockstep else round(wall_s * 1e9)
 
-    def reply(self, tc1_ns: int, ts1_ns: int, wall_s: float) -> bool:
-        """An answer arrived at wall_s; False if it says nothing (a stray or a too slow one)."""
+    def reply(self, tc1_ns: int, ts1_ns: int, wall_s: float, stamp_usec: int | None = None,
+              arrival_s: float | None = None) -> bool:
+        """An answer arrived at wall_s, when the newest state known was stamped stamp_usec and had arrived at
+        arrival_s (real time: without a state the answer says nothing yet). False if it says nothing (a stray,
+        a too slow one)."""
         if tc1_ns <= 0 or ts1_ns < 0:
             return False
         if self.lockstep:
             age = (tc1_ns - ts1_ns) * 1e-9
             if not 0.0 <= age <= MAX_RTT_S:
                 return False
-            self.offset_s, self.rtt_s = age, 0.0
+            self.latency_s, self.rtt_s = age, 0.0
         else:
             rtt = wall_s - ts1_ns * 1e-9
-            if not 0.0 <= rtt <= MAX_RTT_S:
+            if not 0.0 <= rtt <= MAX_RTT_S or stamp_usec is None or arrival_s is None:
                 return False
+            latency = tc1_ns * 1e-9 - self.speedup * max(0.0, wall_s - arrival_s) - stamp_usec * 1e-6
             samples = self.samples
-            samples.append((wall_s, rtt, tc1_ns * 1e-9 - self.speedup * (ts1_ns * 1e-9 + 0.5 * rtt)))
+            samples.append((wall_s, rtt, max(0.0, latency)))
             while len(samples) > 1 and samples[0][0] < wall_s - self.window_s:
                 samples.popleft()
-            _, self.rtt_s, self.offset_s = min(samples, key=lambda s: s[1])
+            _, self.rtt_s, self.latency_s = min(samples, key=lambda s: s[1])
         self.answers += 1
         return True
 
-    def age(self, stamp_usec: int, wall_s: float) -> float | None:
-        """How old [s] the state stamped stamp_usec is now (never below 0), or None before any answer, or if the
-        clock says more than MAX_AGE_S (then counted in ``unbelieved``: carried that far, a state would be
-        a guess; the loop's stale-state failsafe deals with truly old states)."""
-        if self.offset_s is None:
+    def age(self, stamp_usec: int, arrival_s: float, wall_s: float) -> float | None:
+        """How old [s] the state stamped stamp_usec, which arrived at arrival_s, is at wall_s (never below 0); None
+        before any answer, or if that is more than MAX_AGE_S (then counted in ``unbelieved``: carried that far, a
+        state would be a guess; the loop's stale-state failsafe deals with truly old states)."""
+        if self.latency_s is None:
             return None
         if self.lockstep:
-            age = self.offset_s
+            age = self.latency_s
         else:
-            late = self.speedup * (0.5 * (self.rtt_s or 0.0))  # the low end of what the answer allows
-            age = max(0.0, self.speedup * wall_s + self.offset_s - stamp_usec * 1e-6 - late)
+            age = self.latency_s + self.speedup * max(0.0, wall_s - arrival_s)
         if age > MAX_AGE_S:
             self.unbelieved += 1
             return None

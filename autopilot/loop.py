@@ -245,9 +245,7 @@ class AutopilotLoop:
         assembler = self.assembler
         for raw in self.link.poll():
             rec: Inbound | None = raw
-            # TimesyncIn still goes into the ArduPilot assembler, which drops it: the ArduPilot profile takes its
-            # states' ages as 0 (reading them made a rover-personality run diverge under load, 1 of 3)
-            if assembler is not None and not isinstance(raw, (HeartbeatIn, AckIn, TextIn, ReadyIn)):
+            if assembler is not None and not isinstance(raw, (HeartbeatIn, AckIn, TextIn, ReadyIn, TimesyncIn)):
                 rec = assembler.feed(raw)
                 if rec is None:
                     continue
@@ -274,7 +272,9 @@ class AutopilotLoop:
             elif isinstance(rec, ReadyIn):
                 self.ready = rec
             elif isinstance(rec, TimesyncIn):
-                self.vclock.reply(rec.tc1, rec.ts1, now)
+                latest = self.latest
+                self.vclock.reply(rec.tc1, rec.ts1, now, latest.time_usec if latest is not None else None,
+                                  self.latest_wall)
             elif isinstance(rec, TextIn):
                 self.last_text = rec.text
                 self._say(f"vehicle says: {rec.text}")
@@ -622,7 +622,7 @@ class AutopilotLoop:
             self._ask_clock(now, s.time_usec)
             fast = vc.answers < TIMESYNC_FIRST  # a few at once first: the shortest round trip wins
             self.next_timesync = due_at + (TIMESYNC_FAST_S if fast and not self.cfg.lockstep else TIMESYNC_S)
-        age = vc.age(s.time_usec, now)
+        age = vc.age(s.time_usec, self.latest_wall if s is self.latest else now, now)
         if age is None and vc.unbelieved and not self.age_said:
             self.age_said = True
             self._say(f"the vehicle's clock gives states over {MAX_AGE_S:g} s old (a clock at another rate than "

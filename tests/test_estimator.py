@@ -98,35 +98,59 @@ def test_the_observer_given_the_lagged_force_sees_no_false_disturbance() -> None
 
 def test_the_clock_in_real_time_uses_the_shortest_round_trip() -> None:
     vc = VehicleClock(lockstep=False)
-    assert vc.age(1_000_000, 10.0) is None
-    # the vehicle's clock is 5 s behind ours; answers with 40 ms and 4 ms round trips
+    assert vc.age(1_000_000, 10.0, 10.0) is None
+    assert not vc.reply(round(5e9), vc.request(10.0, 0), 10.01)  # no state known yet: says nothing
+    # the vehicle's clock is 5 s behind ours; its states arrive 30 ms after their stamps; answers with 40 ms and
+    # 4 ms round trips, each 10 ms after a state arrived
     for sent, rtt in ((10.0, 0.04), (11.0, 0.004), (12.0, 0.03)):
+        arrival = sent + rtt - 0.01
         tc1 = round((sent + rtt / 2 - 5.0) * 1e9)
-        assert vc.reply(tc1, vc.request(sent, 0), sent + rtt)
-    assert vc.rtt_s == pytest.approx(0.004) and vc.offset_s == pytest.approx(-5.0, abs=1e-9)
-    # 40 ms old, taken at the low end of the answer's error: less half its 4 ms round trip
-    assert vc.age(round((13.0 - 5.0 - 0.04) * 1e6), 13.0) == pytest.approx(0.038, abs=1e-6)
-    assert not vc.reply(round(8e9), round(20e9), 12.0)  # ts1 from the future: not ours
-    assert not vc.reply(0, round(12e9), 12.1)  # a request, not an answer
-    # answers older than the window are forgotten: a clock that drifted is followed
-    tc1 = round((20.0 + 0.01 - 5.1) * 1e9)
-    assert vc.reply(tc1, vc.request(20.0, 0), 20.02) and vc.offset_s == pytest.approx(-5.1, abs=1e-9)
+        assert vc.reply(tc1, vc.request(sent, 0), sent + rtt, round((arrival - 5.0 - 0.03) * 1e6), arrival)
+    # the shortest round trip's latency, at the low end of its error (less half its 4 ms round trip)
+    assert vc.rtt_s == pytest.approx(0.004) and vc.latency_s == pytest.approx(0.028, abs=1e-6)
+    # a state 10 ms after its arrival: 28 + 10 ms old
+    assert vc.age(round((13.0 - 5.0 - 0.03) * 1e6), 13.0, 13.01) == pytest.approx(0.038, abs=1e-6)
+    assert not vc.reply(round(8e9), round(20e9), 12.0, 0, 11.0)  # ts1 from the future: not ours
+    assert not vc.reply(0, round(12e9), 12.1, 0, 12.0)  # a request, not an answer
+    # answers older than the window are forgotten: a latency that changed is followed
+    tc1 = round((20.0 + 0.01 - 5.0) * 1e9)
+    assert vc.reply(tc1, vc.request(20.0, 0), 20.02, round((20.02 - 5.0 - 0.06) * 1e6), 20.02)
+    assert vc.latency_s == pytest.approx(0.05, abs=1e-6)
+
+
+def test_a_sped_up_vehicle_that_falls_behind_does_not_age_its_states() -> None:
+    """A SITL at x5 on a busy machine drops steps: its clock falls behind 5 x wall time. Its states are as fresh
+    as ever when they arrive, and the ages say so (an offset learnt before the drop made them 0.25 s older)."""
+    vc = VehicleClock(lockstep=False, speedup=5.0)
+    behind = 0.0  # [s] vehicle time lost so far
+    for k in range(200):  # 20 s of wall time, a state every 0.1 s, a 1 ms answer every 0.5 s
+        wall = 10.0 + 0.1 * k
+        if k == 50:
+            behind = 0.25  # it stalled for 50 ms of wall time
+        stamp = round((5.0 * wall - behind) * 1e6)
+        assert vc.age(stamp, wall, wall + 0.002) is None or vc.age(stamp, wall, wall + 0.002) == pytest.approx(
+            0.01, abs=0.0051), (k, vc.age(stamp, wall, wall + 0.002))
+        if k % 5 == 0:
+            tc1 = round((5.0 * (wall + 0.0005) - behind) * 1e9)
+            assert vc.reply(tc1, vc.request(wall, 0), wall + 0.001, stamp, wall)
 
 
 def test_a_clock_at_another_rate_is_not_believed() -> None:
-    """A vehicle clock slower than ours (a SITL not in real time): a second later its states look a second old.
-    Carried forward a second, they would be a guess: the age is unknown instead."""
+    """A vehicle whose clock runs at another rate than its states' stamps (or a bad one): states that look older
+    than MAX_AGE_S on arrival. Carried forward that far, they would be a guess: the age is unknown instead."""
     vc = VehicleClock(lockstep=False)
-    assert vc.reply(round(10.0 * 1e9), vc.request(10.0, 0), 10.0)  # both clocks at 10 s
-    assert vc.age(round(10.0 * 1e6), 11.0) is None and vc.unbelieved == 1  # 1 s old: not believed
-    assert vc.age(round(10.9 * 1e6), 11.0) == pytest.approx(0.1)
+    assert vc.reply(round(11.0 * 1e9), vc.request(11.0, 0), 11.0, round(10.0 * 1e6), 11.0)  # 1 s old on arrival
+    assert vc.age(round(10.0 * 1e6), 11.0, 11.0) is None and vc.unbelieved == 1
+    vc = VehicleClock(lockstep=False)
+    assert vc.reply(round(11.0 * 1e9), vc.request(11.0, 0), 11.0, round(10.9 * 1e6), 11.0)
+    assert vc.age(round(10.9 * 1e6), 11.0, 11.0) == pytest.approx(0.1)
 
 
 def test_the_clock_in_lockstep_reads_the_age_itself() -> None:
     vc = VehicleClock(lockstep=True)
     ts1 = vc.request(123.0, 2_000_000)  # answering the state stamped 2 s
     assert ts1 == 2_000_000_000 and vc.reply(2_040_000_000, ts1, 0.0)
-    assert vc.age(2_020_000, 0.0) == pytest.approx(0.04)
+    assert vc.age(2_020_000, 0.0, 0.0) == pytest.approx(0.04)
 
 
 @pytest.mark.parametrize(("key", "value"), [("position_sigma_m", "-1"), ("yaw_jerk_sigma_radps3", "1e9"),

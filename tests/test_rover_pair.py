@@ -14,10 +14,12 @@ import signal
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from conftest import PAPER, ROOT, Station, log_of, malformed
 from pymavlink.dialects.v20 import common as mavlink2
 
+from autopilot.loop import RECORD_COLUMNS
 from mission.link import Endpoint, read_tlog
 from tools.run import free_udp_port
 from tools.run import main as run_main
@@ -70,6 +72,10 @@ def test_mission_converges_against_the_rover_personality(
     mode = "GUIDED" if vehicle.endswith("guided") else "MANUAL"
     assert f"mode {mode} (command from sysid 255)" in log and "mode HOLD (command from sysid 255)" in log
     assert "disarmed" in log  # handed back at the end
+    # the boat's clock is read (TIMESYNC, through the ArduPilot profile's state assembly) and each state's age with it
+    assert "answers no TIMESYNC" not in (out / "autopilot.log").read_text()
+    ages = np.loadtxt(out / "autopilot.csv", delimiter=",", skiprows=1, usecols=RECORD_COLUMNS.index("age"))
+    assert ages.max() > 0.0
 
 
 # ------------------------------------------------------------------ who may drive
