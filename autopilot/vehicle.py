@@ -28,8 +28,15 @@ from typing import Protocol
 from autopilot.allocation import Allocation, allocation_for
 from autopilot.link import AttitudeIn, GlobalPositionIn, LocalPositionIn, OriginIn, StateIn
 from mission.geodesy import geodetic_to_ned
-from mission.schema import Actuator, Vessel
-from mission.wire import ROVER_GUIDED, ROVER_HOLD, ROVER_MANUAL, normalize
+from mission.schema import Actuator, RcChannel, Vessel
+from mission.wire import (
+    ROVER_GUIDED,
+    ROVER_HOLD,
+    ROVER_MANUAL,
+    ROVER_STEERING_HIGH,
+    ROVER_THROTTLE_HIGH,
+    normalize,
+)
 
 VEHICLES = ("sitl", "ardupilot-rover", "ardupilot-rover-guided")
 ATTITUDE_MAX_AGE_S = 0.5  # a position newer than the last heading by more than this is not a state
@@ -201,17 +208,33 @@ class ManualOutput(Output):
         self.allocation: Allocation = allocation_for(actuator)
         self.command = command
         self.throttle = 0.0  # the last throttle sent, in [-1, 1]
+        self.residual = 0.0  # the throttle asked for and not sent, carried to the next send (_write)
         self.t_usec: int | None = None  # the state time it was sent on
 
     def _write(self, link: OutputLink, throttle: float, steering: float) -> tuple[float, float]:
-        """Send; returns (throttle, steering) as the boat will read them (whole microseconds, or 1/1000)."""
+        """Send; returns (throttle, steering) as the boat will read them. Rover reads its throttle in whole
+        percent, truncated toward zero (mission.schema.RcChannel.read): measured against the real firmware,
+        every throttle it was sent then reached the hull 1 N short (paper hull), a bias the observer took for
+        a disturbance. So the nearest whole percent is sent, as the pulse (or MANUAL_CONTROL axis) the firmware
+        reads as exactly that (its rounding error carried to the next send), and the observer is told it."""
         a = self.actuator
+        # error feedback (first-order sigma-delta): the percent left out this time is added to the next, so
+        # the mean throttle is the one asked for; the hull filters the 1 % ripple
+        wanted = max(-1.0, min(1.0, throttle))
+        percent = max(-ROVER_THROTTLE_HIGH, min(ROVER_THROTTLE_HIGH,
+                                                round((wanted + self.residual) * ROVER_THROTTLE_HIGH)))
+        self.residual = max(-0.01, min(0.01, wanted + self.residual - percent / ROVER_THROTTLE_HIGH))
         if self.command == "rc":
-            p_str, p_thr = a.steering.pulse(steering), a.throttle.pulse(throttle)
+            p_str, p_thr = a.steering.pulse(steering), a.throttle.pulse_read_as(percent, ROVER_THROTTLE_HIGH)
             link.send_rc_override(p_str, p_thr)
-            return a.throttle.command(p_thr), a.steering.command(p_str)
-        link.send_manual_control(steering, throttle)
-        return round(throttle * 1000) / 1000, round(steering * 1000) / 1000
+        else:
+            y = _axis(a.steering, a.steering.read(a.steering.pulse(steering), ROVER_STEERING_HIGH),
+                      ROVER_STEERING_HIGH)
+            z = _axis(a.throttle, percent, ROVER_THROTTLE_HIGH)
+            link.send_manual_control(y / 1000, z / 1000)
+            p_str, p_thr = a.steering.manual_control_pulse(y), a.throttle.manual_control_pulse(z)
+        return (a.throttle.read(p_thr, ROVER_THROTTLE_HIGH) / ROVER_THROTTLE_HIGH,
+                a.steering.read(p_str, ROVER_STEERING_HIGH) / ROVER_STEERING_HIGH)
 
     def send(self, link: OutputLink, s: StateIn, tau_u: float, tau_r: float, beta1: float,
              overspeed: bool = False) -> tuple[float, float]:
@@ -232,12 +255,26 @@ class ManualOutput(Output):
         return self.allocation.forces(*applied)
 
     def zero(self, link: OutputLink, time_usec: int, armed: bool = True) -> None:
+        self.residual = 0.0
         self._write(link, 0.0, 0.0)
-        self.throttle, self.t_usec = 0.0, None  # the boat slews down on its own; start again from 0
+        self.throttle, self.t_usec, self.residual = 0.0, None, 0.0  # the boat slews down on its own; start again from 0
 
     def release(self, link: OutputLink) -> None:
         if self.command == "rc":
             link.send_rc_release()
+
+
+def _axis(ch: RcChannel, value: int, high: int) -> int:
+    """The MANUAL_CONTROL axis in [-1000, 1000] that ArduPilot turns into a pulse it reads as value (or the
+    nearest such axis)."""
+    target = ch.pulse_read_as(value, high)
+    z0 = round((target - ch.min) * 2000 / (ch.max - ch.min)) - 1000
+    best = max(-1000, min(1000, z0))
+    for dz in range(8):
+        for z in (z0 + dz, z0 - dz):
+            if -1000 <= z <= 1000 and ch.read(ch.manual_control_pulse(z), high) == value:
+                return z
+    return best
 
 
 class GuidedOutput(Output):

@@ -359,6 +359,38 @@ class RcChannel:
         x = max(-1.0, min(1.0, x))
         return -x if self.reversed else x
 
+    def read(self, pulse: int, high: int) -> int:
+        """The integer in [-high, high] ArduPilot reads from this pulse (RC_Channel::pwm_to_angle_dz_trim with
+        RCn_DZ 0): clipped to [min, max], scaled about trim, truncated toward zero, mirrored if reversed. Rover
+        reads its throttle channel with high = 100 (whole percent: on the paper's 200 N hull a 2 N step, which
+        the firmware truncates toward zero) and its steering with 4500 (centidegrees)."""
+        r = max(self.min, min(self.max, pulse))
+        if r > self.trim:
+            num, den = high * (r - self.trim), self.max - self.trim
+        elif r < self.trim:
+            num, den = high * (r - self.trim), self.trim - self.min
+        else:
+            return 0
+        q = abs(num) // den  # C's integer division truncates toward zero
+        q = q if num > 0 else -q
+        return -q if self.reversed else q
+
+    def pulse_read_as(self, value: int, high: int) -> int:
+        """The pulse nearest trim that ArduPilot reads (:meth:`read`) as value, or the nearest one if none does."""
+        p = self.pulse(value / high)
+        away = 1 if (value > 0) != self.reversed else -1
+        for _ in range(max(self.max - self.trim, self.trim - self.min) // high + 2):
+            if value == 0 or self.read(p, high) == value:
+                return p
+            p += away
+        return self.pulse(value / high)
+
+    def manual_control_pulse(self, axis: int) -> int:
+        """The pulse ArduPilot makes of a MANUAL_CONTROL axis in [-1000, 1000] (GCS_MAVLINK::manual_override):
+        min + (max - min) (axis + 1000) / 2000 in floating point, truncated; min at -1000, max at +1000,
+        whatever the trim."""
+        return int(self.min + (self.max - self.min) * (axis + 1000) / 2000.0)
+
 
 @dataclass(frozen=True)
 class Actuator:

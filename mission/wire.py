@@ -48,6 +48,8 @@ ROVER_MODES = {  # HEARTBEAT.custom_mode, MAV_CMD_DO_SET_MODE param2
 }
 ROVER_MANUAL, ROVER_HOLD, ROVER_GUIDED = 0, 4, 15
 ROVER_LOOP_HZ = 50.0  # Rover's main loop rate, which caps its streams
+ROVER_THROTTLE_HIGH = 100  # Rover reads its throttle RC channel in whole percent, truncated toward zero
+ROVER_STEERING_HIGH = 4500  # and its steering channel in centidegrees (SERVO_MAX)
 ARDUPILOT_JSON_PORT = 9002  # ArduPilot SITL sends its servo packets here (JSON physics), + 10 per -I instance
 RC_IGNORE = 65535  # RC_CHANNELS_OVERRIDE chan1..8: leave this channel as it is
 RC_RELEASE = 0  # chan1..8: hand the channel back to the RC receiver

@@ -22,7 +22,11 @@ What it does (docs/design.md §4; ArduPilot Rover's documentation), and no more:
   MANUAL_CONTROL (y steering, z throttle, -1000..1000) count only from
   SYSID_MYGCS, and an override lapses RC_OVERRIDE_TIME seconds after the
   last one. Overrides are taken in any mode (as ArduPilot does) but only
-  MANUAL drives from them.
+  MANUAL drives from them. They are read as the firmware reads them: the
+  throttle in whole percent and the steering in centidegrees, truncated
+  toward zero (RC_Channel::pwm_to_angle_dz_trim); a MANUAL_CONTROL axis
+  becomes the pulse min + (max - min) (axis + 1000) / 2000, as
+  GCS_MAVLINK::manual_override makes it.
 - GUIDED: SET_POSITION_TARGET_LOCAL_NED with velocity + yaw rate
   (type_mask 1511): the target speed is the velocity's component along
   the heading, as Rover computes it; simple speed and turn-rate loops
@@ -59,6 +63,8 @@ from mission.wire import (
     ROVER_HOLD,
     ROVER_LOOP_HZ,
     ROVER_MANUAL,
+    ROVER_STEERING_HIGH,
+    ROVER_THROTTLE_HIGH,
     TYPE_MASK_VELOCITY_YAW_RATE,
     rover_mode_name,
 )
@@ -331,8 +337,8 @@ class RoverVehicle(Vehicle):
                     continue
                 self.rc[ch] = 0 if value == RC_RELEASE else value
         else:  # MANUAL_CONTROL: y steering, z throttle, mapped onto the channels' ranges
-            self.rc[1] = self.actuator.steering.pulse(rec.y / 1000.0)
-            self.rc[3] = self.actuator.throttle.pulse(rec.z / 1000.0)
+            self.rc[1] = self.actuator.steering.manual_control_pulse(max(-1000, min(1000, rec.y)))
+            self.rc[3] = self.actuator.throttle.manual_control_pulse(max(-1000, min(1000, rec.z)))
         self.rc_t = self.t
         if self.override_lapsed and (self.rc[1] or self.rc[3]):
             self.override_lapsed = False
@@ -361,10 +367,10 @@ class RoverVehicle(Vehicle):
         if self.armed:
             if self.mode == MANUAL:
                 a = self.actuator
-                if self.rc[3]:
-                    throttle = a.throttle.command(self.rc[3])
+                if self.rc[3]:  # as the firmware reads them: whole percent, centidegrees, truncated
+                    throttle = a.throttle.read(self.rc[3], ROVER_THROTTLE_HIGH) / ROVER_THROTTLE_HIGH
                 if self.rc[1]:
-                    steering = a.steering.command(self.rc[1])
+                    steering = a.steering.read(self.rc[1], ROVER_STEERING_HIGH) / ROVER_STEERING_HIGH
                 commanded = bool(self.rc[1] or self.rc[3])
             elif self.mode == GUIDED:
                 s = self.sim.state

@@ -53,6 +53,48 @@ def test_pwm_hand_values() -> None:
     assert (ch.command(1100), ch.command(1500), ch.command(1700), ch.command(2100)) == (-1.0, 0.0, 0.5, 1.0)
 
 
+def test_rc_input_as_the_firmware_reads_it() -> None:
+    """RC_Channel::pwm_to_angle_dz_trim (RCn_DZ 0): integer, truncated toward zero, mirrored if reversed; and
+    GCS_MAVLINK::manual_override's axis -> pulse, linear over [min, max]."""
+    ch = RcChannel(1100, 1500, 1900)
+    assert [ch.read(p, 100) for p in (1100, 1495, 1497, 1500, 1503, 1505, 1900, 2100)] == [-100, -1, 0, 0, 0, 1, 100, 100]
+    assert (ch.read(1300, 4500), ch.read(1503, 4500), RcChannel(1100, 1500, 1900, True).read(1505, 100)) == (-2250, 33, -1)
+    assert [ch.manual_control_pulse(z) for z in (-1000, 0, 1, 999, 1000)] == [1100, 1500, 1500, 1899, 1900]
+    for value in range(-100, 101):
+        assert ch.read(ch.pulse_read_as(value, 100), 100) == value
+
+
+@given(st.floats(-200, 200), st.floats(-150, 150), st.integers(1000, 1200), st.integers(1450, 1550),
+       st.integers(1800, 2000), st.booleans(), st.sampled_from(["rc", "manual-control"]))
+def test_the_observer_is_told_the_throttle_the_firmware_reads(tau_u: float, tau_r: float, lo: int, trim: int, hi: int,
+                                                             reversed_: bool, command: str) -> None:
+    """Rover reads its throttle in whole percent, truncated toward zero: the autopilot sends the nearest whole
+    percent as a pulse (or axis) that reads exactly so, and returns those forces (before: the pulse's own
+    value, up to 1 % of full thrust more than the firmware applies: measured 1 N on the paper hull)."""
+    ch = RcChannel(lo, trim, hi, reversed_)
+    a = dataclasses.replace(load(PAPER).actuator, slew_per_s=0.0, throttle=ch, steering=ch)
+    out, link = ManualOutput(a, command), Recorder()
+    applied = out.send(link, StateIn(0, 0, 0, 0, 2, 0, 0), tau_u, tau_r, 0.0)
+    if command == "rc":
+        _, p_str, p_thr = link.sent[-1]
+    else:
+        _, y, z = link.sent[-1]
+        p_str, p_thr = ch.manual_control_pulse(round(y * 1000)), ch.manual_control_pulse(round(z * 1000))
+    thr, strg = ch.read(p_thr, 100) / 100, ch.read(p_str, 4500) / 4500
+    assert applied == pytest.approx(allocation_for(a).forces(thr, strg), abs=1e-9)
+    wanted = allocation_for(a)(tau_u, tau_r)[0]
+    assert abs(thr - wanted) <= 0.005 + 1e-9  # the nearest whole percent, not the one truncated toward zero
+
+
+def test_the_throttle_in_whole_percent_has_the_mean_asked_for() -> None:
+    """2.7 N on the paper hull is 1.35 % throttle: sent as 1 % and 2 % in turn (the error carried on), the mean
+    is 2.7 N (nearest-only, it would be 2 N for ever)."""
+    a = dataclasses.replace(load(PAPER).actuator, slew_per_s=0.0)
+    out, link = ManualOutput(a), Recorder()
+    applied = [out.send(link, StateIn(20_000 * k, 0, 0, 0, 2, 0, 0), 2.7, 0.0, 0.0)[0] for k in range(200)]
+    assert set(applied) == {2.0, 4.0} and sum(applied) / len(applied) == pytest.approx(2.7, abs=0.02)
+
+
 def test_mixer_rescales_only_beyond_the_diamond() -> None:
     assert skid_steer_mix(0.3, 0.2) == pytest.approx((0.5, 0.1))
     left, right = skid_steer_mix(0.8, 0.6)  # |thr| + |str| = 1.4: steering 0.6/1.4, throttle the rest
@@ -138,8 +180,9 @@ def test_manual_output_sends_the_allocated_pwm_and_reports_what_it_delivers() ->
     assert out.send(link, s, 100.0, 0.0, 0.0, overspeed=True) == (0.0, 0.0)
     out.release(link)
     assert link.sent[-1] == ("send_rc_release",)
-    # the observer is told what the boat gets: 1 N m asks for 2.67 us of steering, the boat gets 3 us
-    assert out.send(link, s, 0.0, 1.0, 0.0) == pytest.approx((0.0, 150.0 * 3 / 400))
+    # the observer is told what the boat gets: 1 N m asks for 2.67 us of steering, the boat gets 3 us, which
+    # Rover reads as 33 centidegrees (4500 * 3 / 400 = 33.75, truncated)
+    assert out.send(link, s, 0.0, 1.0, 0.0) == pytest.approx((0.0, 150.0 * 33 / 4500))
     mc, link2 = ManualOutput(out.actuator, "manual-control"), Recorder()
     mc.send(link2, s, 100.0, -75.0, 0.0)
     assert link2.sent[-1] == ("send_manual_control", -0.5, 0.5)

@@ -49,10 +49,19 @@ def free_ardupilot_instance(max_instance: int = 100) -> int:
 
 def ardupilot_params(mission: Mission) -> str:
     """The run's own ArduPilot parameters on top of asv-boat.parm: the servo functions of the mission's
-    [actuator] (skid-steer: SERVO1 and SERVO3 are the left and right thrusters)."""
+    [actuator] (skid-steer: SERVO1 and SERVO3 are the left and right thrusters), and its channels' pulse
+    ranges for the RC inputs the autopilot overrides and for the servos the physics reads. (asv-boat.parm's
+    fixed 1000-2000 us against the missions' 1100-1900 made the firmware read each throttle percent as 5 us
+    of a 400 us half range: a 1.25 % step, truncated toward zero.)"""
+    a = mission.actuator
     lines = [f"# {mission.name}: written by asv-run for this run"]
-    if mission.actuator.kind == "skid-steer":
+    if a.kind == "skid-steer":
         lines += ["SERVO1_FUNCTION 73    # throttle left", "SERVO3_FUNCTION 74    # throttle right"]
+        servos = (a.throttle, a.throttle)
     else:
         lines += ["SERVO1_FUNCTION 26    # ground steering", "SERVO3_FUNCTION 70    # throttle"]
+        servos = (a.steering, a.throttle)
+    for prefix, ch in (("RC1", a.steering), ("RC3", a.throttle), ("SERVO1", servos[0]), ("SERVO3", servos[1])):
+        lines += [f"{prefix}_MIN {ch.min}", f"{prefix}_TRIM {ch.trim}", f"{prefix}_MAX {ch.max}",
+                  f"{prefix}_REVERSED {int(ch.reversed)}"]
     return "\n".join(lines) + "\n"
