@@ -36,6 +36,7 @@ from autopilot.baselines import DSCHeading, PIDHeading, PISurge
 from autopilot.estimator import StateEstimator
 from autopilot.guidance import LOSGuidance
 from autopilot.heading import FiniteTimeHeading
+from autopilot.maneuver import ManeuverProgram
 from autopilot.observer import DisturbanceObserver
 from autopilot.predictor import Predictor
 from autopilot.surge import ITSMSurge
@@ -132,6 +133,11 @@ class PathFollowingController:
             self.heading = PIDHeading(Kp=g3.Kp, Ki=g3.Ki, Kd=g3.Kd, tau_r_max=p.tau_r_max)
             self.surge = PISurge(Kp=g3.Kp_u, Ki=g3.Ki_u, tau_u_max=p.tau_u_max)
         self.vehicle_inner_loops = vehicle_inner_loops
+        # [[maneuver]]: flown open loop (autopilot/maneuver.py); the laws run beside it for the record
+        self.program = ManeuverProgram(mission.maneuvers) if mission.maneuvers else None
+        if self.program is not None and vehicle_inner_loops:
+            raise ValueError("a [[maneuver]] is flown open loop, in thrust and moment: use the MANUAL profile "
+                             "(--vehicle ardupilot-rover), not GUIDED, whose speed and turn-rate loops are the boat's")
         est = mission.estimator
         self.state_age_s = est.state_age_s  # None: the caller's measured age
         self.output_delay_s = est.output_delay_s
@@ -223,6 +229,9 @@ class PathFollowingController:
             tau_r, saturated = limit, True
         elif tau_r < -limit:
             tau_r, saturated = -limit, True
+        if self.program is not None:
+            tau_u, tau_r = self.program(t, psi)
+            saturated = False
         self._tau = (0.0, 0.0) if self.vehicle_inner_loops else (tau_u, tau_r)
         dg = self.diag
         dg.t, dg.h, dg.theta, dg.x_e, dg.y_e, dg.psi_F, dg.psi_d, dg.psi_d_dot, dg.u_tar = (

@@ -9,6 +9,9 @@ A run has diverged, and stops with exit code 3, when
 - the path error |x_e| or |y_e| (4) is past ``[run] max_cross_track_m``;
 - or the command is not finite.
 
+Flying ``[[maneuver]]`` (open loop, autopilot/maneuver.py) only the first and the last apply: the laws beside
+the program steer nothing, and a hull braking in a turning circle or drifting off the line is the point.
+
 Pure: the caller decides what to do (asv-sim raises, the autopilot hands
 back). Units: m, m/s, s, N, N m.
 """
@@ -23,8 +26,9 @@ U_MOVING = 0.1  # [m/s] the boat counts as under way above this surge speed (gui
 class Divergence:
     """The divergence rules with the one piece of memory they need (whether the boat has got under way)."""
 
-    def __init__(self, max_cross_track_m: float) -> None:
+    def __init__(self, max_cross_track_m: float, open_loop: bool = False) -> None:
         self.bound = max_cross_track_m
+        self.open_loop = open_loop
         self.moving = False
 
     def state(self, t: float, x: float, y: float, psi: float, u: float, v: float, r: float) -> str | None:
@@ -32,6 +36,8 @@ class Divergence:
         if not all(math.isfinite(q) for q in (x, y, psi, u, v, r)):
             return (f"state is not finite at t={t:.3f} s: x={x:g}, y={y:g}, psi={psi:g}, "
                     f"u={u:g}, v={v:g}, r={r:g}")
+        if self.open_loop:
+            return None
         if u > U_MOVING:
             self.moving = True
         elif u <= 0.0 and self.moving:
@@ -40,6 +46,9 @@ class Divergence:
 
     def step(self, t: float, x_e: float, y_e: float, tau_u: float, tau_r: float) -> str | None:
         """Why the controller's path errors or command at t mean the run diverged, or None."""
+        if self.open_loop:
+            return None if math.isfinite(tau_u) and math.isfinite(tau_r) else (
+                f"command is not finite at t={t:.3f} s: tau=({tau_u}, {tau_r})")
         if abs(y_e) > self.bound or abs(x_e) > self.bound or not (math.isfinite(x_e) and math.isfinite(y_e)):
             return f"path error (x_e, y_e) = ({x_e:.1f}, {y_e:.1f}) m past {self.bound:g} m at t={t:.3f} s"
         if not (math.isfinite(tau_u) and math.isfinite(tau_r)):

@@ -179,7 +179,7 @@ class AutopilotLoop:
                 origin = "mission" if mission.origin_given else "ekf"
             self.assembler = StateAssembler(cfg.position, origin, (mission.origin.lat, mission.origin.lon))
         self.safety = Safety(mission, cfg.duration_s)
-        self.divergence = Divergence(mission.run.max_cross_track_m)
+        self.divergence = Divergence(mission.run.max_cross_track_m, open_loop=bool(mission.maneuvers))
         self.ended_by = ""  # why the run ended, in words (loop.json, asv-run's summary)
         self.steering = False  # True from the first command on: the heartbeat is then watched for takeover
         self.vehicle_hb: HeartbeatIn | None = None

@@ -27,6 +27,7 @@ from mission.schema import (
     ACTUATOR_KINDS,
     CONTROLLER_KINDS,
     DISCRETIZATIONS,
+    MANEUVER_KINDS,
     SENSOR_PRESETS,
     Actuator,
     Controller,
@@ -37,6 +38,7 @@ from mission.schema import (
     FTGains,
     Guidance,
     Gust,
+    Maneuver,
     Mission,
     ObserverGains,
     Origin,
@@ -160,7 +162,7 @@ def _exponent(ctx: _Ctx, section: str, obj: Any, names: tuple[str, ...]) -> None
 
 SECTIONS = [
     "name", "path", "speed", "vessel", "start", "disturbance", "controller", "run", "origin", "actuator", "safety",
-    "plant", "sensors", "estimator",
+    "plant", "sensors", "estimator", "maneuver",
 ]
 
 
@@ -302,8 +304,9 @@ def _from_doc(ctx: _Ctx, doc: dict[str, Any], source: str, base_dir: Path | None
         value = getattr(estimator, key)
         if not 0.0 <= value <= MAX_NOISE[key]:
             raise ctx.fail(_where("estimator", key), f"must be in [0, {MAX_NOISE[key]:g}], got {value!r}")
+    maneuvers = _maneuvers(ctx, doc.get("maneuver", []), vessel)
     mission = Mission(name, source, path, u_d, vessel, start, disturbance, controller, run, origin, origin_given,
-                      actuator, safety, tuple(notes), tuple(taken), plant, sensors, estimator)
+                      actuator, safety, tuple(notes), tuple(taken), plant, sensors, estimator, maneuvers)
     _disturbance_range(ctx, disturbance, run.duration_s)
     try:
         theta0 = mission.theta_start()
@@ -319,6 +322,62 @@ def _from_doc(ctx: _Ctx, doc: dict[str, Any], source: str, base_dir: Path | None
     except PathError as exc:
         raise ctx.fail("[path]", f"{exc} (on the range the run uses, theta {theta0:g} to {theta_end:g})") from None
     return mission
+
+
+_MANEUVER_KEYS = {
+    "zigzag": ["surge_N", "moment_Nm", "switch_deg"],
+    "turning_circle": ["surge_N", "moment_Nm"],
+    "speed_steps": ["steps_N", "step_s"],
+    "prbs": ["surge_N", "moment_Nm", "bit_s", "seed"],
+}
+
+
+def _maneuvers(ctx: _Ctx, value: Any, vessel: Vessel) -> tuple[Maneuver, ...]:
+    """[[maneuver]]: an array of tables, each a kind and its keys (mission.schema.Maneuver)."""
+    if isinstance(value, dict):
+        value = [value]  # a single [maneuver] table
+    if not isinstance(value, list):
+        raise ctx.fail("[[maneuver]]", f"must be an array of tables, got {type(value).__name__} {_short(value)}")
+    out = []
+    for i, table in enumerate(value):
+        section = f"maneuver.{i}"
+        table = _table(ctx, section, table)
+        kind = table.get("kind")
+        if kind not in MANEUVER_KINDS:
+            raise ctx.fail(_where(section, "kind"), f"must be one of {', '.join(MANEUVER_KINDS)}, got {_short(kind)}")
+        _known(ctx, section, table, ["kind", "duration_s", *_MANEUVER_KEYS[kind]])
+        kwargs: dict[str, Any] = {"kind": kind}
+        for key in ("duration_s", "surge_N", "moment_Nm", "switch_deg", "step_s", "bit_s"):
+            if key in table:
+                kwargs[key] = _number(ctx, section, key, table[key])
+        if "seed" in table:
+            kwargs["seed"] = _integer(ctx, section, "seed", table["seed"])
+        if kind == "speed_steps":
+            steps = table.get("steps_N")
+            if not isinstance(steps, list) or not steps:
+                raise ctx.fail(_where(section, "steps_N"),
+                               f"must be a non-empty list of forces [N], got {_short(steps)}")
+            kwargs["steps_N"] = tuple(_number(ctx, section, "steps_N", x) for x in steps)
+            kwargs.setdefault("duration_s", len(steps) * kwargs.get("step_s", 20.0))
+        if "duration_s" not in kwargs:
+            raise ctx.fail(_where(section, "duration_s"), "missing: how long the maneuver lasts [s]")
+        m = Maneuver(**kwargs)
+        if not 0.0 < m.duration_s <= 3600.0:
+            raise ctx.fail(_where(section, "duration_s"), f"must be in (0, 3600] s, got {m.duration_s!r}")
+        for key, limit in (("surge_N", vessel.tau_u_max), ("moment_Nm", vessel.tau_r_max)):
+            if not abs(getattr(m, key)) <= limit:
+                raise ctx.fail(_where(section, key),
+                               f"must be within +-{limit:g} ([vessel] limit), got {getattr(m, key)!r}")
+        for x in m.steps_N:
+            if not abs(x) <= vessel.tau_u_max:
+                raise ctx.fail(_where(section, "steps_N"), f"each within +-{vessel.tau_u_max:g} N, got {x!r}")
+        if not 0.0 < m.switch_deg < 180.0:
+            raise ctx.fail(_where(section, "switch_deg"), f"must be in (0, 180) deg, got {m.switch_deg!r}")
+        for key in ("step_s", "bit_s"):
+            if not getattr(m, key) > 0.0:
+                raise ctx.fail(_where(section, key), f"must be > 0 s, got {getattr(m, key)!r}")
+        out.append(m)
+    return tuple(out)
 
 
 def _rc_channel(ctx: _Ctx, section: str, table: dict[str, Any]) -> RcChannel:

@@ -434,6 +434,29 @@ class Safety:
     max_speed_mps: float | None = None
 
 
+MANEUVER_KINDS = ("zigzag", "turning_circle", "speed_steps", "prbs")
+
+
+@dataclass(frozen=True)
+class Maneuver:
+    """One open-loop maneuver of a ``[[maneuver]]`` sequence (autopilot/maneuver.py), for identification.
+
+    kind: zigzag (moment +-moment_Nm reversed each time the heading has turned switch_deg [deg] from the
+    maneuver's initial heading), turning_circle (surge_N [N] and moment_Nm [N m] held), speed_steps (each of
+    steps_N [N] held step_s [s], no moment), prbs (moment +-moment_Nm, its sign drawn every bit_s [s] from
+    seed). duration_s [s]: how long it lasts (speed_steps: len(steps_N) x step_s unless given)."""
+
+    kind: str
+    duration_s: float
+    surge_N: float = 0.0
+    moment_Nm: float = 0.0
+    switch_deg: float = 20.0
+    steps_N: tuple[float, ...] = ()
+    step_s: float = 20.0
+    bit_s: float = 2.0
+    seed: int = 0
+
+
 @dataclass(frozen=True)
 class Mission:
     name: str
@@ -454,6 +477,7 @@ class Mission:
     plant: Plant = field(default_factory=Plant)  # the true hull ([plant]; default [vessel]'s). Vessel side only
     sensors: Sensors = field(default_factory=Sensors)  # what the vessel reports ([sensors]). Vessel side only
     estimator: Estimator = field(default_factory=Estimator)  # the autopilot's own ([estimator])
+    maneuvers: tuple[Maneuver, ...] = ()  # [[maneuver]]: flown open loop instead of the laws' commands
 
     def max_speed(self) -> float:
         """[safety] max_speed_mps, or 2 u_d [m/s]."""

@@ -96,7 +96,7 @@ def simulate(
     ctrl = PathFollowingController(mission, kind=kind, rate_hz=rate, discretization=discretization)
     dg = ctrl.diag
     theta_max = mission.path.theta_max
-    divergence = Divergence(mission.run.max_cross_track_m)
+    divergence = Divergence(mission.run.max_cross_track_m, open_loop=bool(mission.maneuvers))
     result = RunResult(tau_max=(mission.vessel.tau_u_max, mission.vessel.tau_r_max))
     rows = result.rows
     sensors = SensorModel(mission.sensors)
