@@ -8,6 +8,8 @@ metrics (t_conv_ye, rms_ye, chatter_tau_r, rms observer error), what the link ad
 - cmd->servo: the lag [ms] at which the physics' applied tau_r best matches the autopilot's commanded
   tau_r (cross-correlation over 0-150 ms, 2.5 ms steps), i.e. from the command's state time to the force;
 - state age: the lag [ms] at which the autopilot's yaw rate best matches the true one;
+- nav err: the rms distance [m] from the reported position to the true one at its stamp, and the heading
+  bias [rad], over the second half: what the boat's own navigation (ArduPilot's EKF) adds;
 - telemetry: the state rate the autopilot measured before arming [Hz of vehicle time];
 - stale: how many times the stale-state failsafe fired; arm wait: wall seconds from the boat's pre-arm
   checks passing (SYS_STATUS) to its arming ACK, from the tlog.
@@ -55,6 +57,19 @@ def best_lag(t: np.ndarray, a: np.ndarray, tt: np.ndarray, b: np.ndarray, sign: 
     return float(lags[int(np.nanargmax(corr))])
 
 
+def nav_error(out: Path) -> tuple[float, float]:
+    """What the boat reports against the truth, over the run's second half: the rms distance [m] between the
+    state's position and the true one at the state's stamp, and the mean heading error [rad] (a bias there
+    steers the boat off the path by the lookahead times it)."""
+    rec = _columns(out / "autopilot.csv", ("time_usec", "x", "y", "psi"))
+    tru = _columns(out / "truth.csv", ("time_usec", "x", "y", "psi"))
+    t, tt = rec["time_usec"] * 1e-6, tru["time_usec"] * 1e-6
+    keep = t > t[0] + 0.5 * (t[-1] - t[0])
+    ex, ey = (rec[k][keep] - np.interp(t[keep], tt, tru[k]) for k in ("x", "y"))
+    ep = np.angle(np.exp(1j * (rec["psi"][keep] - np.interp(t[keep], tt, np.unwrap(tru["psi"])))))
+    return float(np.sqrt(np.mean(ex**2 + ey**2))), float(np.mean(ep))
+
+
 def arm_wait(tlog: Path) -> float | None:
     """Wall seconds from the first SYS_STATUS with the pre-arm check passing to the accepted arming ACK."""
     ready = armed = None
@@ -86,6 +101,7 @@ def run_case(name: str, binary: str | None, out: Path) -> dict[str, object]:
     else:
         row["cmd_servo_ms"] = 1e3 * best_lag(rec["t"], rec["tau_r"], tru["t"], tru["tau_r"], +1.0)
     row["state_age_ms"] = 1e3 * best_lag(rec["t"], rec["r"], tru["t"], tru["r"], -1.0)
+    row["nav_err_m"], row["heading_err_rad"] = nav_error(out)
     log = (out / "autopilot.log").read_text()
     m = re.search(r"telemetry: state at ([0-9.]+) Hz", log)
     row["telemetry_hz"] = float(m.group(1)) if m else None
@@ -121,13 +137,15 @@ def main(argv: list[str] | None = None) -> int:
                 rows.append(run_case(case, binary, Path(tmp) / f"{case}-{'ap' if binary else 'pers'}"))
     print(f"\n{os.cpu_count()} CPUs; real time (personality x5, ArduPilot x2); metrics from the physics' truth")
     print("| case | world | exit | t_conv_ye [s] | rms_ye [m] | chatter_tau_r [N m] | rms d_err u/v/r | "
-          "cmd->servo [ms] | state age [ms] | telemetry [Hz] | stale | arm wait [s] |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "cmd->servo [ms] | state age [ms] | nav err [m] | heading bias [rad] | telemetry [Hz] | stale | "
+          "arm wait [s] |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         d_err = "/".join(_fmt(r.get(k), ".3g") for k in ("rms_d_err_u", "rms_d_err_v", "rms_d_err_r"))
         print(f"| {r['case']} | {r['world']} | {r['exit']} | {_fmt(r.get('t_conv_ye'), '.1f')} | "
               f"{_fmt(r.get('rms_ye'), '.3g')} | {_fmt(r.get('chatter_tau_r'), '.3g')} | {d_err} | "
               f"{_fmt(r.get('cmd_servo_ms'), '.1f')} | {_fmt(r.get('state_age_ms'), '.1f')} | "
+              f"{_fmt(r.get('nav_err_m'), '.3g')} | {_fmt(r.get('heading_err_rad'), '.2g')} | "
               f"{_fmt(r.get('telemetry_hz'), '.1f')} | {_fmt(r.get('stale'), 'd')} | "
               f"{_fmt(r.get('arm_wait_s'), '.2f')} |")
     return 0
