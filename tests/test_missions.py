@@ -34,10 +34,17 @@ u = 2.0
 @pytest.mark.parametrize("name", ["paper", "paper-robust", "circle", "lemniscate", "harbour", "blueboat"])
 def test_every_example_runs_and_converges(name: str) -> None:
     assert {p.stem for p in EXAMPLES.glob("*.toml")} == {"paper", "paper-robust", "circle", "lemniscate", "harbour",
-                                                          "blueboat"}
+                                                          "blueboat", "maneuvers"}  # maneuvers: the next test
     m = simulate(load(EXAMPLES / f"{name}.toml"), rate_hz=50.0).metrics()
     assert m["t_conv_ye"] is not None and m["t_conv_ye"] < 40.0
     assert m["rms_ye"] < 0.01
+
+
+@pytest.mark.slow
+def test_the_maneuvers_example_flies_its_program_to_the_end() -> None:
+    """Open loop: it follows no path, so the run is only asked to last, braking and turning included."""
+    m = simulate(load(EXAMPLES / "maneuvers.toml"), rate_hz=50.0).metrics()
+    assert m["steps"] == 15000 and m["sim_time"] == pytest.approx(300.0), m
 
 
 def test_shape_kinds_load() -> None:
