@@ -534,8 +534,11 @@ def render_png(rrd: str | Path, png: str | Path, at_s: float | None = None, time
         port = int(s.getsockname()[1])
     t = recording_end(rrd) if at_s is None else at_s
     with open(log_path or os.devnull, "w") as log:
+        # its own process group: `python -m rerun` runs the native viewer as a child, which outlived a
+        # terminate() of the wrapper (found: headless viewers left running after the suite)
         proc = subprocess.Popen([sys.executable, "-m", "rerun", "--headless", "--bind", "127.0.0.1", "--port",
-                                 str(port), "--hide-welcome-screen"], stdout=log, stderr=subprocess.STDOUT)
+                                 str(port), "--hide-welcome-screen"], stdout=log, stderr=subprocess.STDOUT,
+                                start_new_session=True)
         try:
             viewer = _open_when_up(rre, f"rerun+http://127.0.0.1:{port}/proxy", str(rrd), proc,
                                    deadline=time.monotonic() + 30.0)
@@ -551,14 +554,31 @@ def render_png(rrd: str | Path, png: str | Path, at_s: float | None = None, time
             Path(png).parent.mkdir(parents=True, exist_ok=True)
             viewer.save_screenshot(str(png))
         finally:
-            if proc.poll() is None:
-                proc.terminate()
-                try:
-                    proc.wait(5)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait()
+            _stop_group(proc)
     return t
+
+
+def _stop_group(proc: Any) -> None:
+    """SIGTERM to the process group proc leads (the viewer and its children), then SIGKILL after 5 s."""
+    import os
+    import signal
+    import subprocess
+
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            break
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            continue
+        try:  # the wrapper is gone; its children may linger a moment
+            for _ in range(50):
+                os.killpg(proc.pid, 0)
+                time.sleep(0.1)
+        except ProcessLookupError:
+            break
 
 
 def _open_when_up(rre: Any, url: str, rrd: str, proc: Any, deadline: float) -> Any:

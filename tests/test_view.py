@@ -234,12 +234,25 @@ def test_render_a_saved_run_to_png(tmp_path: Path) -> None:
     import subprocess
     import sys
 
+    def headless_viewers() -> set[int]:
+        out = set()
+        for proc in Path("/proc").glob("[0-9]*"):
+            try:
+                if b"--headless" in (proc / "cmdline").read_bytes() and b"rerun" in (proc / "cmdline").read_bytes():
+                    out.add(int(proc.name))
+            except OSError:
+                pass
+        return out
+
     rrd = tmp_path / "sim.rrd"
     assert sim_main([str(NEAR), "--rerun", f"save={rrd}", "--duration", "4"]) == 0
     png = tmp_path / "run.png"
+    before = headless_viewers()
     r = subprocess.run([sys.executable, "-m", "tools.render", str(rrd), "-o", str(png)],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr[-2000:]
+    # the viewer it started is gone with it (the native viewer under `python -m rerun` used to stay behind)
+    assert headless_viewers() - before == set()
     assert len(r.stderr.splitlines()) < 5, r.stderr[-2000:]  # the viewer's own log does not flood the terminal
     head = png.read_bytes()[:24]
     assert head[:8] == b"\x89PNG\r\n\x1a\n"
