@@ -257,7 +257,7 @@ class ManualOutput(Output):
     def zero(self, link: OutputLink, time_usec: int, armed: bool = True) -> None:
         self.residual = 0.0
         self._write(link, 0.0, 0.0)
-        self.throttle, self.t_usec, self.residual = 0.0, None, 0.0  # the boat slews down on its own; start again from 0
+        self.throttle, self.t_usec = 0.0, None  # the boat slews down on its own; start again from 0
 
     def release(self, link: OutputLink) -> None:
         if self.command == "rc":

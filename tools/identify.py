@@ -5,19 +5,21 @@
     m33 r_dot = (m11 - m22) u v - d33 r + tau_r + b_r
 
 b_u, b_v, b_r are constant biases (a steady current or wind, a thrust offset): fitted, and reported, so that
-they are not taken for damping. Two stages, as in Fossen's handbook (ch. 14):
+they are not taken for damping. As in Fossen's handbook (ch. 14), in stages:
 
-1. Equation error: u_dot, v_dot, r_dot from the logged speeds by a Savitzky-Golay filter; the three
-   equations are linear in theta = (m11, m22, m33, d11, d22, d33, b_u, b_v, b_r) and are solved together
-   by linear least squares (each equation scaled by its residual's spread).
-2. Output error: from that start, scipy.optimize.least_squares fits theta so that (2), integrated from the
-   log's first state with the logged commands held between samples, reproduces the logged u, v, r. The
-   standard errors come from the Jacobian at the optimum, sigma^2 (J^T J)^-1.
+1. Equation error, for a start: u_dot, v_dot, r_dot from the logged speeds by a Savitzky-Golay filter, and
+   each equation of (2) solved by linear least squares (surge, then sway with that m11, then yaw).
+2. Output error: (2) integrated with the logged commands held between samples, and theta fitted by
+   scipy.optimize.least_squares (Levenberg-Marquardt) so that it reproduces the logged u, v, r, first over
+   2 s pieces started from the smoothed logged states, then over 5 s pieces whose first states are fitted
+   too. The paper's hull is directionally unstable (the Munk moment): over longer pieces a start 10 % off
+   ends far from the log and the fit gets lost. The standard errors come from the Jacobian at the optimum,
+   sigma^2 (J^T J)^-1.
 
 A parameter whose standard error is over ``POOR`` of its value is reported as poorly identified: the
 maneuvers did not excite it (m22 and d22 need sway, which only turning gives an underactuated hull).
 
-Pure numpy/scipy: no I/O here but :func:`load_record`.
+numpy and scipy; no I/O but :func:`load_record` and the command, :func:`main` (asv-identify).
 """
 
 from __future__ import annotations
@@ -131,11 +133,6 @@ def equation_error(rec: Record, window_s: float = 2.0) -> np.ndarray:
     m22, d22, bv = solve(np.column_stack([v_dot, v, -one]), -m11 * u * r)
     m33, d33, br, _ = solve(np.column_stack([r_dot, r, -one, u * v]), rec.tau_r)
     return np.array([m11, m22, m33, d11, d22, d33, bu, bv, br])
-
-
-def simulate(theta: np.ndarray, rec: Record) -> np.ndarray:
-    """u, v, r of (2) with parameters theta from the record's first state, its commands held (RK4)."""
-    return simulate_batch(theta[None, :], _Batch.of([rec]))[0, 0]
 
 
 @dataclass(frozen=True)
