@@ -233,8 +233,7 @@ class ManualOutput(Output):
             z = _axis(a.throttle, percent, ROVER_THROTTLE_HIGH)
             link.send_manual_control(y / 1000, z / 1000)
             p_str, p_thr = a.steering.manual_control_pulse(y), a.throttle.manual_control_pulse(z)
-        return (a.throttle.read(p_thr, ROVER_THROTTLE_HIGH) / ROVER_THROTTLE_HIGH,
-                a.steering.read(p_str, ROVER_STEERING_HIGH) / ROVER_STEERING_HIGH)
+        return a.rover_reads(p_thr, p_str)
 
     def send(self, link: OutputLink, s: StateIn, tau_u: float, tau_r: float, beta1: float,
              overspeed: bool = False) -> tuple[float, float]:

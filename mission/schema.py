@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 from mission.expr import Formula
 from mission.paths import Path
+from mission.wire import ROVER_STEERING_HIGH, ROVER_THROTTLE_HIGH
 
 
 @dataclass(frozen=True)
@@ -416,6 +417,12 @@ class Actuator:
     slew_per_s: float = 1.0
     steering: RcChannel = field(default_factory=RcChannel)
     throttle: RcChannel = field(default_factory=RcChannel)
+
+    def rover_reads(self, throttle_pulse: int, steering_pulse: int) -> tuple[float, float]:
+        """(throttle, steering) in [-1, 1] as ArduPilot Rover reads these RC pulses (RcChannel.read): the
+        throttle in whole percent, the steering in centidegrees, both truncated toward zero."""
+        return (self.throttle.read(throttle_pulse, ROVER_THROTTLE_HIGH) / ROVER_THROTTLE_HIGH,
+                self.steering.read(steering_pulse, ROVER_STEERING_HIGH) / ROVER_STEERING_HIGH)
 
 
 @dataclass(frozen=True)

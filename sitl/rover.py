@@ -63,8 +63,6 @@ from mission.wire import (
     ROVER_HOLD,
     ROVER_LOOP_HZ,
     ROVER_MANUAL,
-    ROVER_STEERING_HIGH,
-    ROVER_THROTTLE_HIGH,
     TYPE_MASK_VELOCITY_YAW_RATE,
     rover_mode_name,
 )
@@ -367,10 +365,8 @@ class RoverVehicle(Vehicle):
         if self.armed:
             if self.mode == MANUAL:
                 a = self.actuator
-                if self.rc[3]:  # as the firmware reads them: whole percent, centidegrees, truncated
-                    throttle = a.throttle.read(self.rc[3], ROVER_THROTTLE_HIGH) / ROVER_THROTTLE_HIGH
-                if self.rc[1]:
-                    steering = a.steering.read(self.rc[1], ROVER_STEERING_HIGH) / ROVER_STEERING_HIGH
+                # as the firmware reads them (a channel not overridden is at its trim: 0)
+                throttle, steering = a.rover_reads(self.rc[3] or a.throttle.trim, self.rc[1] or a.steering.trim)
                 commanded = bool(self.rc[1] or self.rc[3])
             elif self.mode == GUIDED:
                 s = self.sim.state

@@ -28,7 +28,7 @@ from mission.flags import ViewSink, ViewSpec, view_spec
 from mission.link import TlogError, read_tlog
 from mission.load import MissionError, load
 from mission.schema import Mission
-from mission.wire import ROVER_STEERING_HIGH, ROVER_THROTTLE_HIGH, quaternion_to_yaw, rover_mode_name
+from mission.wire import quaternion_to_yaw, rover_mode_name
 
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3  # HEARTBEAT.autopilot
 
@@ -147,8 +147,7 @@ def commands_of(records: list[tuple[float, dict]], mission: Mission | None) -> d
             if steer in (0, 65535) or thr in (0, 65535):
                 continue  # a release or a channel left alone: no command
             a = mission.actuator
-            out.setdefault(pending, alloc.forces(a.throttle.read(thr, ROVER_THROTTLE_HIGH) / ROVER_THROTTLE_HIGH,
-                                                a.steering.read(steer, ROVER_STEERING_HIGH) / ROVER_STEERING_HIGH))
+            out.setdefault(pending, alloc.forces(*a.rover_reads(thr, steer)))
     return out
 
 
