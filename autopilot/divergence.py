@@ -46,10 +46,8 @@ class Divergence:
 
     def step(self, t: float, x_e: float, y_e: float, tau_u: float, tau_r: float) -> str | None:
         """Why the controller's path errors or command at t mean the run diverged, or None."""
-        if self.open_loop:
-            return None if math.isfinite(tau_u) and math.isfinite(tau_r) else (
-                f"command is not finite at t={t:.3f} s: tau=({tau_u}, {tau_r})")
-        if abs(y_e) > self.bound or abs(x_e) > self.bound or not (math.isfinite(x_e) and math.isfinite(y_e)):
+        off_path = abs(y_e) > self.bound or abs(x_e) > self.bound or not (math.isfinite(x_e) and math.isfinite(y_e))
+        if off_path and not self.open_loop:
             return f"path error (x_e, y_e) = ({x_e:.1f}, {y_e:.1f}) m past {self.bound:g} m at t={t:.3f} s"
         if not (math.isfinite(tau_u) and math.isfinite(tau_r)):
             return f"command is not finite at t={t:.3f} s: tau=({tau_u}, {tau_r})"
