@@ -457,3 +457,33 @@ def read_tlog(path: str) -> list[tuple[float, dict]]:
     if not out and n:
         raise TlogError(f"{path}: not a MAVLink telemetry log (no packet found)")
     return out
+
+
+def read_dataflash(path: str, types: tuple[str, ...]) -> dict[str, list[dict]]:
+    """The messages of these types in an ArduPilot DataFlash log (.bin), as plain dicts by type, in file order
+    (pymavlink's DFReader; its field names: TimeUS, VN, C1, ...). TlogError for a file that is not one."""
+    from pymavlink import DFReader
+
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(3)
+    except OSError as exc:
+        raise TlogError(f"{path}: cannot read: {exc}") from None
+    if head[:2] != bytes([0xA3, 0x95]):  # every DataFlash message starts with these two bytes
+        raise TlogError(f"{path}: not an ArduPilot DataFlash log (it does not start with 0xA3 0x95)")
+    try:
+        log = DFReader.DFReader_binary(path, zero_time_base=True)
+    except Exception as exc:  # DFReader raises what it meets: a clear message instead
+        raise TlogError(f"{path}: not a readable DataFlash log: {exc}") from None
+    out: dict[str, list[dict]] = {t: [] for t in types}
+    while True:
+        try:
+            m = log.recv_match(type=list(types))
+        except Exception:  # a log cut short (power lost mid-write): what was read so far
+            break
+        if m is None:
+            break
+        d = m.to_dict()
+        d.pop("mavpackettype", None)
+        out[m.get_type()].append(d)
+    return out

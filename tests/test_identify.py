@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -12,9 +14,18 @@ import pytest
 
 from autopilot.maneuver import ManeuverProgram
 from mission.load import load
-from mission.schema import Maneuver, Vessel
+from mission.schema import Actuator, Maneuver, RcChannel, Vessel
 from sitl.vessel import VesselSim, VesselState
-from tools.identify import NAMES, IdentifyError, Record, identify, load_record
+from tools.identify import (
+    NAMES,
+    IdentifyError,
+    Record,
+    heading_nrmse,
+    identify,
+    load_log,
+    load_record,
+    vessel_toml,
+)
 
 MANEUVERS = Path(__file__).resolve().parent.parent / "mission" / "examples" / "maneuvers.toml"
 PAPER_HULL = Vessel()  # Section 5: m11 25.8, m22 33.8, m33 2.76, d11 0.72, d22 0.86, d33 1.9
@@ -140,3 +151,96 @@ def test_a_weakly_excited_log_is_reported_poorly_identified_not_fitted_silently(
     a = np.array(rows)
     fit = identify(Record(np.arange(9000) * 0.02, *a.T))
     assert {"m22", "m33", "d22", "d33"} <= set(fit.poor()), (fit.theta, fit.stderr)
+
+
+# ------------------------------------------------------------------ a boat's own logs: tlog, duplicates
+
+FINE = Actuator(kind="scale", tau_u_full_N=5.0, tau_r_full_Nm=2.0,  # 1 us of pulse: 0.0125 N, 0.005 N m
+                steering=RcChannel(1100, 1500, 1900), throttle=RcChannel(1100, 1500, 1900))
+
+
+def _boat_tlog(path: Path, rec: Record, commands: str = "servo", skip: tuple[str, ...] = ()) -> None:
+    """rec as an ArduPilot boat's tlog at 50 Hz: LOCAL_POSITION_NED and ATTITUDE from system 1, the commands
+    as SERVO_OUTPUT_RAW from the boat or as RC_CHANNELS_OVERRIDE from a ground station (system 255). The log's
+    wall clock runs 1000 s ahead of the boat's."""
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+    from mission.wire import TlogWriter
+
+    boat, gcs = mavlink2.MAVLink(None, 1, 1), mavlink2.MAVLink(None, 255, 190)
+    h = np.diff(rec.t, prepend=rec.t[0])
+    psi = np.cumsum(h * rec.r)
+    wall = [0.0]
+    with TlogWriter(path, clock=lambda: wall[0]) as log:
+        for k, t in enumerate(rec.t):
+            wall[0] = 1000.0 + t
+            ms = round(t * 1e3)
+            c, s = math.cos(psi[k]), math.sin(psi[k])
+            vn, ve = rec.u[k] * c - rec.v[k] * s, rec.u[k] * s + rec.v[k] * c
+            thr, ste = FINE.throttle.pulse(rec.tau_u[k] / 5.0), FINE.steering.pulse(rec.tau_r[k] / 2.0)
+            if commands == "servo" and "SERVO_OUTPUT_RAW" not in skip:
+                log.write(boat.servo_output_raw_encode(ms * 1000, 0, ste, 0, thr, 0, 0, 0, 0, 0).pack(boat))
+            elif commands == "override":
+                log.write(gcs.rc_channels_override_encode(1, 1, ste, 65535, thr, *([65535] * 5), *([0] * 10))
+                          .pack(gcs))
+            if "LOCAL_POSITION_NED" not in skip:
+                log.write(boat.local_position_ned_encode(ms, 0.0, 0.0, 0.0, vn, ve, 0.0).pack(boat))
+            if "ATTITUDE" not in skip:
+                log.write(boat.attitude_encode(ms, 0.0, 0.0, math.atan2(s, c), 0.0, 0.0, rec.r[k]).pack(boat))
+
+
+@pytest.mark.parametrize("commands", ["servo", "override"])
+def test_the_hull_is_recovered_from_a_boats_tlog(tmp_path: Path, commands: str) -> None:
+    """The servo outputs the boat logged (or the overrides a station sent), turned into forces by [actuator]."""
+    rec = maneuvers(PAPER_HULL, (0.3, 0.2, 0.1), seconds=150.0)
+    _boat_tlog(tmp_path / "boat.tlog", rec, commands)
+    got = load_log(tmp_path / "boat.tlog", FINE)
+    assert got.psi is not None and len(got.t) > 0.95 * len(rec.t)
+    fit = identify(got)
+    for name, value, true in zip(NAMES, fit.theta, dataclasses.astuple(PAPER_HULL)[:6], strict=False):
+        assert value == pytest.approx(true, rel=0.05), (name, value, true)
+    assert heading_nrmse(fit.theta, got) < 0.02
+
+
+def test_a_tlog_without_what_the_fit_needs_is_named(tmp_path: Path) -> None:
+    rec = maneuvers(PAPER_HULL, (0.0, 0.0, 0.0), seconds=10.0)
+    for skip, named in ((("ATTITUDE",), "no ATTITUDE messages (the heading and yaw rate)"),
+                        (("LOCAL_POSITION_NED",), "no LOCAL_POSITION_NED messages (the velocity)"),
+                        (("SERVO_OUTPUT_RAW",), "no SERVO_OUTPUT_RAW or RC_CHANNELS_OVERRIDE messages")):
+        _boat_tlog(tmp_path / "boat.tlog", rec, "servo", skip)
+        with pytest.raises(IdentifyError, match=re.escape(named)):
+            load_log(tmp_path / "boat.tlog", FINE)
+    with pytest.raises(IdentifyError, match="give --mission with the boat's"):
+        load_log(tmp_path / "boat.tlog", None)
+    (tmp_path / "junk.bin").write_bytes(b"not a log at all" * 10)
+    with pytest.raises(IdentifyError, match="not an ArduPilot DataFlash log"):
+        load_log(tmp_path / "junk.bin", FINE)
+    idle = dataclasses.replace(rec, tau_u=np.zeros_like(rec.tau_u), tau_r=np.zeros_like(rec.tau_r))
+    _boat_tlog(tmp_path / "idle.tlog", idle)
+    with pytest.raises(IdentifyError, match="never driven"):
+        load_log(tmp_path / "idle.tlog", FINE)
+
+
+def test_a_record_with_a_state_used_twice_keeps_each_state_once(tmp_path: Path) -> None:
+    """Over the wire a tick may run on the last tick's state: its row repeats the stamp (with a larger age)."""
+    lines = ["time_usec,u,v,r,psi,tau_u,tau_r,age"]
+    rows = [(0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.01), (20000, 1.1, 0.0, 0.0, 0.0, 2.0, 0.0, 0.01),
+            (20000, 1.1, 0.0, 0.0, 0.0, 3.0, 0.0, 0.03), (60000, 1.2, 0.0, 0.0, 0.0, 4.0, 0.0, 0.01)]
+    lines += [",".join(str(x) for x in row) for row in rows]
+    (tmp_path / "autopilot.csv").write_text("\n".join(lines) + "\n")
+    rec = load_record(tmp_path)
+    assert list(rec.t) == [0.0, 0.02, 0.06]
+    # in force at each state's stamp: the command acting from stamp + age (the repeated tick's, from 0.05 s)
+    assert list(rec.tau_u) == [1.0, 1.0, 3.0]
+
+
+def test_a_parameter_the_log_does_not_determine_keeps_the_missions_value() -> None:
+    theta = np.array([25.0, 30.0, 2.7, 0.7, 0.9, 1.9, 0.0, 0.0, 0.0])
+    theta[4] = -0.2  # d22: not even positive
+    stderr = np.array([0.1, 45.0, 0.5, 0.01, 0.5, 0.01, 0.0, 0.0, 0.0])  # m22 +- 150 %, m33 +- 19 %
+    prior = np.array([25.8, 33.8, 2.76, 0.72, 0.86, 1.9])
+    text = vessel_toml(theta, stderr, ["m22", "m33", "d22"], "log", (200.0, 150.0), prior)
+    v = tomllib.loads(text)["vessel"]
+    assert (v["m22"], v["d22"], v["m11"]) == (33.8, 0.86, 25.0)  # undetermined: the mission's
+    assert v["m33"] == 2.7 and "POORLY IDENTIFIED" in text  # poorly: the fit's, flagged
+    assert text.count("NOT IDENTIFIED") == 2

@@ -34,10 +34,14 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.signal import savgol_filter
 
+from mission.schema import Actuator
+
 NAMES = ("m11", "m22", "m33", "d11", "d22", "d33", "b_u", "b_v", "b_r")
 UNITS = ("kg", "kg", "kg m^2", "kg/s", "kg/s", "kg m^2/s", "N", "N", "N m")
 POOR = 0.1  # a standard error over this fraction of the value: poorly identified
 MIN_SAMPLES = 200
+GRID_S = 0.02  # [s] the sample spacing a boat's log is brought to, at most
+SWAY_FLOOR = 0.25  # the sway residuals are scaled by at least this fraction of the surge speed's range
 SHORT_SEGMENT_S = 2.0  # [s] the first output-error pass's segments
 MAX_EVALUATIONS = 200  # output-error iterations: from a start 25 % off, 30 stopped far from the optimum (measured)
 
@@ -58,10 +62,12 @@ class Record:
     tau_u: np.ndarray
     tau_r: np.ndarray
     source: str = ""
+    psi: np.ndarray | None = None  # [rad] the heading, where the log has it (for the held-out prediction)
 
     def slice(self, start: int, stop: int) -> Record:
         return Record(self.t[start:stop], self.u[start:stop], self.v[start:stop], self.r[start:stop],
-                      self.tau_u[start:stop], self.tau_r[start:stop], self.source)
+                      self.tau_u[start:stop], self.tau_r[start:stop], self.source,
+                      None if self.psi is None else self.psi[start:stop])
 
 
 @dataclass(frozen=True)
@@ -75,6 +81,18 @@ class Fit:
         """The mass and damping terms not identified (standard error over POOR of the value)."""
         return [n for n, th, se in zip(NAMES[:6], self.theta[:6], self.stderr[:6], strict=True)
                 if not (np.isfinite(se) and se <= POOR * abs(th))]
+
+
+def load_log(path: Path, actuator: Actuator | None = None) -> Record:
+    """A run folder (its autopilot.csv), an autopilot record (.csv), a MAVLink telemetry log (.tlog) or an
+    ArduPilot DataFlash log (.bin); the boat's logs need the mission's [actuator] to turn pulses into forces."""
+    suffix = path.suffix.lower()
+    if suffix in (".tlog", ".bin"):
+        if actuator is None:
+            raise IdentifyError(f"{path}: a boat's log holds servo pulses; give --mission with the boat's "
+                                "[actuator] (pulse ranges, full thrust and moment) to turn them into forces")
+        return load_tlog(path, actuator) if suffix == ".tlog" else load_dataflash(path, actuator)
+    return load_record(path)
 
 
 def load_record(path: Path) -> Record:
@@ -91,13 +109,157 @@ def load_record(path: Path) -> Record:
         have = ", ".join(rows[0]) if rows else "no rows"
         raise IdentifyError(f"{path}: a record needs the columns {', '.join(need)} (has {have})")
     a = {k: np.array([float(r[k]) for r in rows]) for k in need}
-    t = a["time_usec"] * 1e-6
+    if "age" in rows[0]:
+        a["age"] = np.array([float(r["age"] or 0.0) for r in rows])
+    if "psi" in rows[0]:
+        a["psi"] = np.array([float(r["psi"]) for r in rows])
+    t_all = a["time_usec"] * 1e-6
     tau_u, tau_r = a["tau_u"], a["tau_r"]
-    if "age" in rows[0]:  # the command made on the state stamped t acts from t + age: the one in force at each t
-        acts = t + np.array([float(r["age"] or 0.0) for r in rows])
-        k = np.clip(np.searchsorted(acts, t + 1e-9, side="right") - 1, 0, len(t) - 1)
-        tau_u, tau_r = tau_u[k], tau_r[k]
-    return Record(t, a["u"], a["v"], a["r"], tau_u, tau_r, str(path))
+    # over the wire a tick can run on the state of the tick before (it came late): each state once
+    _, first = np.unique(a["time_usec"], return_index=True)
+    t = t_all[first]
+    if "age" in a:  # the command made on the state stamped t acts from t + age: the one in force at each t
+        acts = t_all + a["age"]
+        order = np.argsort(acts, kind="stable")
+        k = np.clip(np.searchsorted(acts[order], t + 1e-9, side="right") - 1, 0, len(acts) - 1)
+        tau_u, tau_r = tau_u[order][k], tau_r[order][k]
+    else:
+        tau_u, tau_r = tau_u[first], tau_r[first]
+    psi = a["psi"][first] if "psi" in a else None
+    return Record(t, a["u"][first], a["v"][first], a["r"][first], tau_u, tau_r, str(path), psi)
+
+
+def _pulses_to_forces(actuator: Actuator, servo1: np.ndarray, servo3: np.ndarray, servo_layout: bool
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """(tau_u, tau_r) [N, N m] of SERVO1/SERVO3 pulses (servo_layout: the servo outputs, which for a skid-steer
+    boat are the left and right thrusters) or of RC ch1/ch3 (steering, throttle) pulses."""
+    from sitl.ardupilot_json import servo_forces
+    from sitl.rover import forces
+
+    out = []
+    for a, b in zip(servo1.astype(int), servo3.astype(int), strict=True):
+        if servo_layout:
+            out.append(servo_forces(actuator, (int(a), 0, int(b))))
+        else:
+            out.append(forces(actuator, actuator.throttle.command(int(b)) if b else 0.0,
+                              actuator.steering.command(int(a)) if a else 0.0))
+    f = np.array(out, dtype=float).reshape(-1, 2)
+    return f[:, 0], f[:, 1]
+
+
+def _boat_record(source: str, t: np.ndarray, vn: np.ndarray, ve: np.ndarray, yaw_t: np.ndarray, yaw: np.ndarray,
+                 rate: np.ndarray, cmd_t: np.ndarray, tau_u: np.ndarray, tau_r: np.ndarray) -> Record:
+    """A record at the velocity samples t [s]: u, v from the NED velocity turned by the heading, r and psi
+    interpolated from the attitude samples, the commands held from each command sample to the next; cut to
+    the span where the boat was driven (first to last command that is not neutral). Velocities logged at
+    another rate are interpolated onto a GRID_S grid: the fit's RK4 steps are the samples, a boat that hardly
+    slips has a stiff sway mode (d22 / m22 near 100 1/s) that a 25 Hz step does not hold, and a DataFlash
+    log's 200 Hz would only make the fit four times slower."""
+    if len(t) > 1 and abs(float(np.median(np.diff(t))) - GRID_S) > 0.01 * GRID_S:
+        grid = np.arange(t[0], t[-1], GRID_S)
+        vn, ve, t = np.interp(grid, t, vn), np.interp(grid, t, ve), grid
+    psi_u = np.unwrap(yaw)
+    psi = np.interp(t, yaw_t, psi_u)
+    c, sn = np.cos(psi), np.sin(psi)
+    u, v = vn * c + ve * sn, -vn * sn + ve * c
+    r = np.interp(t, yaw_t, rate)
+    driven = np.flatnonzero((np.abs(tau_u) > 1e-9) | (np.abs(tau_r) > 1e-9))
+    if len(driven) == 0:
+        raise IdentifyError(f"{source}: the boat was never driven (every servo output neutral): fly the "
+                            "maneuvers (mission/examples/maneuvers.toml) with the tlog on")
+    lo, hi = cmd_t[driven[0]], cmd_t[driven[-1]]
+    keep = (t >= lo) & (t <= hi)
+    k = np.clip(np.searchsorted(cmd_t, t[keep], side="right") - 1, 0, len(cmd_t) - 1)
+    return Record(t[keep], u[keep], v[keep], r[keep], tau_u[k], tau_r[k], source, psi[keep])
+
+
+def _need(source: str, have: dict[str, list], names: tuple[str, ...], what: str) -> None:
+    """IdentifyError unless the log has messages of one of names (alternatives)."""
+    if not any(have.get(n) for n in names):
+        raise IdentifyError(f"{source}: no {' or '.join(names)} messages ({what}); has "
+                            f"{', '.join(sorted(k for k, v in have.items() if v)) or 'none of the needed'}")
+
+
+def load_tlog(path: Path, actuator: Actuator) -> Record:
+    """A boat's MAVLink telemetry log: LOCAL_POSITION_NED (velocity) and ATTITUDE (heading, yaw rate), and
+    the commands as the servos got them (SERVO_OUTPUT_RAW; asv-autopilot asks for it while it flies
+    maneuvers), or else as the RC overrides sent (RC_CHANNELS_OVERRIDE, stamped on the boat's clock through
+    the log's arrival times; they reach the servos some 20-40 ms later on ArduPilot Rover)."""
+    from mission.link import TlogError, read_tlog
+
+    try:
+        packets = read_tlog(str(path))
+    except TlogError as exc:
+        raise IdentifyError(str(exc)) from None
+    want = ("LOCAL_POSITION_NED", "ATTITUDE", "SERVO_OUTPUT_RAW", "RC_CHANNELS_OVERRIDE")
+    have: dict[str, list] = {n: [] for n in want}
+    for wall, rec in packets:
+        if rec["type"] in have:
+            have[rec["type"]].append((wall, rec))
+    src = str(path)
+    _need(src, have, ("LOCAL_POSITION_NED",), "the velocity")
+    _need(src, have, ("ATTITUDE",), "the heading and yaw rate")
+    vehicle = have["LOCAL_POSITION_NED"][0][1]["src"][0]
+    pos = [r for _, r in have["LOCAL_POSITION_NED"] if r["src"][0] == vehicle]
+    att = [(w, r) for w, r in have["ATTITUDE"] if r["src"][0] == vehicle]
+    t = np.array([r["time_boot_ms"] * 1e-3 for r in pos])
+    t, first = np.unique(t, return_index=True)
+    vn, ve = (np.array([pos[i][k] for i in first]) for k in ("vx", "vy"))
+    at = np.array([r["time_boot_ms"] * 1e-3 for _, r in att])
+    at, afirst = np.unique(at, return_index=True)
+    yaw = np.array([att[i][1]["yaw"] for i in afirst])
+    rate = np.array([att[i][1]["yawspeed"] for i in afirst])
+    servo = [r for _, r in have["SERVO_OUTPUT_RAW"] if r["src"][0] == vehicle]
+    if servo:
+        ct = np.array([r["time_usec"] * 1e-6 for r in servo])
+        ct, cfirst = np.unique(ct, return_index=True)
+        s1, s3 = (np.array([servo[i][k] for i in cfirst]) for k in ("servo1_raw", "servo3_raw"))
+        tau_u, tau_r = _pulses_to_forces(actuator, s1, s3, servo_layout=True)
+    else:
+        _need(src, have, ("SERVO_OUTPUT_RAW", "RC_CHANNELS_OVERRIDE"), "the commands")
+        walls = np.array([w for w, _ in att])[afirst]
+        slope, offset = np.polyfit(walls, at, 1)  # the boat's clock against the log's: speedup and offset
+        over = [(w, r) for w, r in have["RC_CHANNELS_OVERRIDE"] if r["src"][0] != vehicle]
+        ct = slope * np.array([w for w, _ in over]) + offset
+        order = np.argsort(ct, kind="stable")
+        ct = ct[order]
+        s1, s3 = (np.array([over[i][1][k] for i in order]) for k in ("chan1_raw", "chan3_raw"))
+        s1 = np.where(s1 == 65535, 0, s1)  # UINT16_MAX: "ignore this channel"
+        s3 = np.where(s3 == 65535, 0, s3)
+        tau_u, tau_r = _pulses_to_forces(actuator, s1, s3, servo_layout=False)
+    return _boat_record(src, t, vn, ve, at, yaw, rate, ct, tau_u, tau_r)
+
+
+def load_dataflash(path: Path, actuator: Actuator) -> Record:
+    """An ArduPilot DataFlash log (.bin, read with pymavlink's DFReader): the EKF's velocity (XKF1 VN, VE of
+    the primary core), the attitude's yaw (ATT), the yaw rate (the primary gyro, IMU GyrZ) and the servo
+    outputs (RCOU C1, C3), all on the boat's clock (TimeUS)."""
+    from mission.link import TlogError, read_dataflash
+
+    try:
+        msgs = read_dataflash(str(path), ("XKF1", "ATT", "IMU", "RCOU"))
+    except TlogError as exc:
+        raise IdentifyError(str(exc)) from None
+    src = str(path)
+    for name, what in (("XKF1", "the EKF's velocity"), ("ATT", "the heading"), ("IMU", "the yaw rate"),
+                       ("RCOU", "the servo outputs")):
+        _need(src, msgs, (name,), what)
+    ekf = [m for m in msgs["XKF1"] if m.get("C", 0) == 0]
+    imu = [m for m in msgs["IMU"] if m.get("I", 0) == 0]
+
+    def col(rows: list[dict], key: str) -> np.ndarray:
+        return np.array([float(m[key]) for m in rows])
+
+    t, first = np.unique(col(ekf, "TimeUS") * 1e-6, return_index=True)
+    vn, ve = col(ekf, "VN")[first], col(ekf, "VE")[first]
+    at, afirst = np.unique(col(msgs["ATT"], "TimeUS") * 1e-6, return_index=True)
+    yaw = np.radians(col(msgs["ATT"], "Yaw")[afirst])
+    gt, gfirst = np.unique(col(imu, "TimeUS") * 1e-6, return_index=True)
+    rate = np.interp(at, gt, col(imu, "GyrZ")[gfirst])
+    ct, cfirst = np.unique(col(msgs["RCOU"], "TimeUS") * 1e-6, return_index=True)
+    tau_u, tau_r = _pulses_to_forces(actuator, col(msgs["RCOU"], "C1")[cfirst], col(msgs["RCOU"], "C3")[cfirst],
+                                     servo_layout=True)
+    return _boat_record(src, t, vn, ve, at, yaw, rate, ct, tau_u, tau_r)
 
 
 def _check(rec: Record) -> None:
@@ -215,6 +377,28 @@ def predict(theta: np.ndarray, rec: Record, segment_s: float = 20.0) -> tuple[np
     return simulate_batch(theta[None, :], b)[0].reshape(-1, 3), b.logged.reshape(-1, 3)
 
 
+def heading_nrmse(theta: np.ndarray, rec: Record, segment_s: float = 20.0) -> float | None:
+    """The NRMSE of the heading the model predicts over rec (its yaw rate integrated from the logged heading at
+    each segment's start, as :func:`predict` restarts), against the logged heading; None without one."""
+    if rec.psi is None:
+        return None
+    sim, _ = predict(theta, rec, segment_s)
+    h = float(np.median(np.diff(rec.t)))
+    per = max(20, round(segment_s / h)) + 1
+    r_sim = sim[:, 2].reshape(-1, per)
+    firsts = range(0, len(rec.t) - per + 1, per - 1)
+    psi_log = np.unwrap(rec.psi)
+    err = []
+    for k, i in enumerate(firsts):
+        seg_t = rec.t[i:i + per]
+        steps = np.diff(seg_t) * 0.5 * (r_sim[k, 1:] + r_sim[k, :-1])
+        psi_sim = psi_log[i] + np.concatenate([[0.0], np.cumsum(steps)])
+        err.append(psi_sim - psi_log[i:i + per])
+    e = np.concatenate(err)
+    span = float(np.ptp(psi_log)) or 1.0
+    return float(np.sqrt(np.mean(e**2)) / span)
+
+
 def output_error(recs: list[Record], start: np.ndarray, segment_s: float = 20.0, fit_starts: bool = True) -> Fit:
     """theta fitting the simulated u, v, r to the logged ones. Each log is cut into segments of segment_s, each
     integrated from a first state of its own that is fitted too (a nuisance parameter: restarted from the
@@ -225,6 +409,7 @@ def output_error(recs: list[Record], start: np.ndarray, segment_s: float = 20.0,
     logged = np.concatenate([b.logged.reshape(-1, 3) for b in batches])
     spans = np.ptp(logged, axis=0)
     spans = np.where(spans > 0, spans, 1.0)
+    spans[1] = max(spans[1], SWAY_FLOOR * spans[0])  # a boat that never slips: v is noise, not a signal to fit
     # masses and damping in units of their start; the biases in N and N m (scaled by a start near 0, a bias's
     # step was a millionth of a newton and the fit wandered off: measured)
     scale = np.concatenate([np.where(np.abs(start[:6]) > 1e-6, np.abs(start[:6]), 1.0), np.ones(len(start) - 6)])
@@ -328,11 +513,18 @@ def _stacked_start(recs: list[Record]) -> np.ndarray:
 # ------------------------------------------------------------------ asv-identify
 
 
-def vessel_toml(theta: np.ndarray, stderr: np.ndarray, poor: list[str], source: str, limits: tuple[float, float]
-                ) -> str:
-    """A [vessel] table to paste into a mission, each value with its standard error and the biases as notes."""
+def vessel_toml(theta: np.ndarray, stderr: np.ndarray, poor: list[str], source: str, limits: tuple[float, float],
+                prior: np.ndarray | None = None) -> str:
+    """A [vessel] table to paste into a mission, each value with its standard error and the biases as notes. A
+    poorly identified parameter is flagged; one the log does not determine at all (not positive, or a standard
+    error over its value) keeps the mission's value (prior) where there is one, and says so: a number the log
+    does not determine is not written as if it were measured."""
     lines = [f"# identified by asv-identify from {source}", "[vessel]"]
-    for name, unit, th, se in zip(NAMES[:6], UNITS[:6], theta[:6], stderr[:6], strict=True):
+    for j, (name, unit, th, se) in enumerate(zip(NAMES[:6], UNITS[:6], theta[:6], stderr[:6], strict=True)):
+        if name in poor and prior is not None and not (th > 0 and np.isfinite(se) and se < th):
+            lines.append(f"{name} = {prior[j]:.4g}".ljust(22) + f"# [{unit}] NOT IDENTIFIED (fit {th:.4g} +- "
+                                                                 f"{se:.2g}): the mission's value")
+            continue
         flag = "  POORLY IDENTIFIED: excite it more" if name in poor else ""
         lines.append(f"{name} = {th:.4g}".ljust(22) + f"# [{unit}] +- {se:.2g}{flag}")
     lines.append(f"tau_u_max = {limits[0]:g}".ljust(22) + "# [N] (from the mission)")
@@ -349,15 +541,18 @@ def build_parser() -> argparse.ArgumentParser:
         description="Fit the paper's 3-DOF hull (m11 m22 m33 d11 d22 d33, eq. (2)) to logged maneuvers, and write "
                     "a [vessel] table. Fly mission/examples/maneuvers.toml first (asv-run, or the autopilot "
                     "against the boat); then give its run folder.")
-    p.add_argument("logs", nargs="+", type=Path, metavar="RUN_FOLDER_OR_CSV",
-                   help="a run folder (its autopilot.csv) or an autopilot record (--record) of maneuvers")
+    p.add_argument("logs", nargs="+", type=Path, metavar="LOG",
+                   help="a run folder (its autopilot.csv), an autopilot record (--record), a MAVLink tlog of the "
+                        "boat (LOCAL_POSITION_NED, ATTITUDE, SERVO_OUTPUT_RAW or RC_CHANNELS_OVERRIDE) or an "
+                        "ArduPilot DataFlash .bin (XKF1, ATT, IMU, RCOU) of maneuvers")
     p.add_argument("-o", "--output", type=Path, metavar="VESSEL.toml", help="write the [vessel] table here")
     p.add_argument("--holdout", type=float, default=60.0, metavar="S",
                    help="the last S seconds of the last log are left out of the fit and predicted (default 60; "
                         "0: none)")
     p.add_argument("--mission", type=Path, metavar="MISSION.toml",
-                   help="for the thrust limits written with the table, and the hull it was flown with as a "
-                        "second start (default: the run folder's mission.toml)")
+                   help="for the thrust limits written with the table, the hull it was flown with as a second "
+                        "start and the value kept for a parameter the log does not determine, and, for a tlog or "
+                        ".bin, the boat's [actuator] (default: the run folder's mission.toml)")
     return p
 
 
@@ -366,7 +561,11 @@ def main(argv: list[str] | None = None) -> int:
 
     args = build_parser().parse_args(argv)
     try:
-        recs = [load_record(path) for path in args.logs]
+        mission_path = args.mission or (args.logs[0] / "mission.toml" if args.logs[0].is_dir() else None)
+        mission = None
+        if mission_path is not None and (args.mission is not None or mission_path.exists()):
+            mission = load(mission_path)
+        recs = [load_log(path, mission.actuator if mission is not None else None) for path in args.logs]
         held: Record | None = None
         if args.holdout > 0:
             last = recs[-1]
@@ -375,10 +574,9 @@ def main(argv: list[str] | None = None) -> int:
                 raise IdentifyError(f"{last.source}: --holdout {args.holdout:g} s leaves {cut} samples to fit "
                                     f"(at least {MIN_SAMPLES}); give a longer log or a shorter --holdout")
             recs[-1], held = last.slice(0, cut), last.slice(cut, len(last.t))
-        mission_path = args.mission or (args.logs[0] / "mission.toml" if args.logs[0].is_dir() else None)
         limits, prior = (200.0, 150.0), None
-        if mission_path is not None and (args.mission is not None or mission_path.exists()):
-            v = load(mission_path).vessel
+        if mission is not None:
+            v = mission.vessel
             limits, prior = (v.tau_u_max, v.tau_r_max), np.array([v.m11, v.m22, v.m33, v.d11, v.d22, v.d33])
         fit = identify(recs, prior=prior)
     except (IdentifyError, MissionError) as exc:
@@ -393,12 +591,15 @@ def main(argv: list[str] | None = None) -> int:
     print("fit NRMSE: " + ", ".join(f"{k} {v:.3f}" for k, v in fit.nrmse.items()))
     if held is not None:
         score = nrmse(*predict(fit.theta, held))
+        psi = heading_nrmse(fit.theta, held)
+        if psi is not None:
+            score["psi"] = psi
         print(f"held-out last {args.holdout:g} s: NRMSE " + ", ".join(f"{k} {v:.3f}" for k, v in score.items()))
     if poor:
         print(f"asv-identify: {', '.join(poor)} poorly identified (standard error over {POOR:.0%} of the value): "
               "the maneuvers did not excite them; fly more turning (zigzag, turning circle) and fit again",
               file=sys.stderr)
-    text = vessel_toml(fit.theta, fit.stderr, poor, ", ".join(str(p) for p in args.logs), limits)
+    text = vessel_toml(fit.theta, fit.stderr, poor, ", ".join(str(p) for p in args.logs), limits, prior)
     if args.output is not None:
         args.output.write_text(text)
         print(f"wrote {args.output}")
