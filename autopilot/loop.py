@@ -388,6 +388,10 @@ class AutopilotLoop:
                                   f"waiting for {', '.join(assembler.needs() or names)}", request_origins)
         self._say(f"state from the vehicle ({assembler.position} position, path frame origin: {assembler.origin})")
         self._measure_state_rate(accepted)
+        if self.mission.maneuvers:  # for asv-identify from the tlog alone: the pulses the boat's servos got
+            hz = min(self.cfg.rate_hz, ROVER_LOOP_HZ)
+            self.link.send_message_interval("SERVO_OUTPUT_RAW", 1e6 / hz)
+            self._say(f"maneuvers: SERVO_OUTPUT_RAW asked for at {hz:g} Hz, for the tlog")
         self._await_ready()
 
     def _negotiate(self, name: str) -> float | None:
