@@ -34,17 +34,27 @@ u = 2.0
 @pytest.mark.parametrize("name", ["paper", "paper-robust", "circle", "lemniscate", "harbour", "blueboat"])
 def test_every_example_runs_and_converges(name: str) -> None:
     assert {p.stem for p in EXAMPLES.glob("*.toml")} == {"paper", "paper-robust", "circle", "lemniscate", "harbour",
-                                                          "blueboat", "maneuvers"}  # maneuvers: the next test
+                                                          "blueboat", "maneuvers", "motorboat-maneuvers",
+                                                          "motorboat"}  # the next tests
     m = simulate(load(EXAMPLES / f"{name}.toml"), rate_hz=50.0).metrics()
     assert m["t_conv_ye"] is not None and m["t_conv_ye"] < 40.0
     assert m["rms_ye"] < 0.01
 
 
 @pytest.mark.slow
-def test_the_maneuvers_example_flies_its_program_to_the_end() -> None:
+@pytest.mark.parametrize(("name", "seconds"), [("maneuvers", 300.0), ("motorboat-maneuvers", 240.0)])
+def test_the_maneuvers_examples_fly_their_program_to_the_end(name: str, seconds: float) -> None:
     """Open loop: it follows no path, so the run is only asked to last, braking and turning included."""
-    m = simulate(load(EXAMPLES / "maneuvers.toml"), rate_hz=50.0).metrics()
-    assert m["steps"] == 15000 and m["sim_time"] == pytest.approx(300.0), m
+    m = simulate(load(EXAMPLES / f"{name}.toml"), rate_hz=50.0).metrics()
+    assert m["steps"] == round(50 * seconds) and m["sim_time"] == pytest.approx(seconds), m
+
+
+@pytest.mark.slow
+def test_the_motorboat_example_runs_to_its_end_on_its_first_guess_hull() -> None:
+    """Its [vessel] is a guess for ArduPilot's motorboat, to be replaced by asv-identify's and asv-tune's; on
+    this project's vessel with that guess it must at least fly its path to the end, near it."""
+    m = simulate(load(EXAMPLES / "motorboat.toml"), rate_hz=50.0).metrics()
+    assert m["sim_time"] == pytest.approx(160.0) and m["rms_ye"] < 0.5, m
 
 
 def test_shape_kinds_load() -> None:

@@ -47,7 +47,12 @@ def free_ardupilot_instance(max_instance: int = 100) -> int:
     raise ValueError(f"--ardupilot: no free ArduPilot SITL instance (ports 9002/5760 + 10 N, N < {max_instance})")
 
 
-def ardupilot_params(mission: Mission) -> str:
+# ArduPilot's own motorboat defaults (its Tools/autotest/default_params/motorboat.parm): wind and waves
+MOTORBOAT_PARAMS = ("SIM_WIND_SPD 3          # [m/s] (ArduPilot's motorboat defaults)", "SIM_WIND_T 1",
+                    "SIM_WAVE_ENABLE 1")
+
+
+def ardupilot_params(mission: Mission, physics: str = "json") -> str:
     """The run's own ArduPilot parameters on top of asv-boat.parm: the servo functions of the mission's
     [actuator] (skid-steer: SERVO1 and SERVO3 are the left and right thrusters), and its channels' pulse
     ranges for the RC inputs the autopilot overrides and for the servos the physics reads. (asv-boat.parm's
@@ -64,4 +69,6 @@ def ardupilot_params(mission: Mission) -> str:
     for prefix, ch in (("RC1", a.steering), ("RC3", a.throttle), ("SERVO1", servos[0]), ("SERVO3", servos[1])):
         lines += [f"{prefix}_MIN {ch.min}", f"{prefix}_TRIM {ch.trim}", f"{prefix}_MAX {ch.max}",
                   f"{prefix}_REVERSED {int(ch.reversed)}"]
+    if physics == "motorboat":
+        lines += MOTORBOAT_PARAMS
     return "\n".join(lines) + "\n"

@@ -63,6 +63,7 @@ from mission.flags import (
     positive_float,
     resolve_mode,
 )
+from mission.geodesy import ned_to_geodetic
 from mission.load import effective_toml, load_for_cli
 from mission.schema import CONTROLLER_KINDS, Mission
 from mission.status import StatusLine
@@ -203,6 +204,24 @@ def pair_metrics(record: Path, truth: Path, stats: dict | None, nearest_us: int 
     return out
 
 
+def record_metrics(record: Path, stats: dict | None, mission: Mission) -> dict[str, float | int | None]:
+    """Metrics of a run with no truth (ArduPilot's own physics): of the state the boat reported, as the autopilot
+    recorded it. The disturbance is unknown: the observer-error metrics are None."""
+    rh, rec = _read_csv(record)
+    r = {name: rec[:, i] for i, name in enumerate(rh)}
+    heading_err = (r["psi"] - r["psi_d"] + math.pi) % (2 * math.pi) - math.pi
+    d_hat = np.column_stack([r["d_hat_u"], r["d_hat_v"], r["d_hat_r"]])
+    wall = float(r["wall"][-1] - r["wall"][0]) if len(r["wall"]) > 1 else 0.0
+    out = metrics.compute(r["t"], r["x_e"], r["y_e"], heading_err, r["tau_u"], r["tau_r"], d_hat, d_hat, wall,
+                          y_e_measured=r["y_e"], tau_max=(mission.vessel.tau_u_max, mission.vessel.tau_r_max))
+    for key in ("rms_d_err_u", "rms_d_err_v", "rms_d_err_r", "t_conv_d"):
+        out[key] = None
+    if stats is not None and not stats.get("lockstep", True):
+        for key in ("period_p50", "period_p99", "period_max", "overruns"):
+            out[key] = stats.get(key)
+    return out
+
+
 def _stop(proc: subprocess.Popen, name: str, sig: int = signal.SIGTERM, grace: float = GRACE_S) -> None:
     """sig (SIGTERM; SIGINT asks the autopilot to hand back), then SIGKILL after grace; this pid only."""
     if proc.poll() is not None:
@@ -257,6 +276,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --vehicle ardupilot-rover[-guided]: fly real ArduPilot Rover SITL (the ardurover binary "
                         "at ARDUROVER, or named by $ARDUPILOT_SITL) on this project's vessel as its JSON physics, "
                         "with the parameters of mission/ardupilot/asv-boat.parm, instead of the personality")
+    p.add_argument("--ardupilot-physics", choices=("json", "motorboat"), default="json",
+                   help="with --ardupilot: json (default: this project's vessel, the mission's hull, as ArduPilot's "
+                        "JSON physics, with a truth log) or motorboat (ArduPilot's own motorboat model, its wind and "
+                        "waves: a hull that is not the mission's; no truth, so the metrics are of the state "
+                        "ArduPilot reports)")
     p.add_argument("--timeout", type=positive_float, metavar="S",
                    help="give up after S wall seconds (default: 60 + the run's real-time length)")
     return p
@@ -300,7 +324,7 @@ def main(argv: list[str] | None = None) -> int:
         ap_cmd += ["--vehicle", args.vehicle]
     if not args.lockstep:
         ap_cmd += ["--rt-priority", "10"]  # refused without CAP_SYS_NICE: the autopilot warns and goes on
-    sitl_cmd = [sys.executable, "-m", "sitl.cli", *common, "--link", f"udpout:127.0.0.1:{port}",
+    sitl_cmd: list[str] | None = [sys.executable, "-m", "sitl.cli", *common, "--link", f"udpout:127.0.0.1:{port}",
                 "--gcs", args.gcs or "none", "--exit-on-disarm", "--truth", str(out / "truth.csv")]
     if rover:  # set up as mission/ardupilot/asv-boat.parm sets a real boat up
         sitl_cmd += ["--personality", "ardupilot-rover", "--param", "SCHED_LOOP_RATE=200"]
@@ -317,18 +341,27 @@ def main(argv: list[str] | None = None) -> int:
             print(f"asv-run: {exc}", file=sys.stderr)
             return EXIT_USAGE
         (out / "ardupilot").mkdir(exist_ok=True)
-        (out / "ardupilot" / "run.parm").write_text(ardupilot_params(mission))
+        (out / "ardupilot" / "run.parm").write_text(ardupilot_params(mission, args.ardupilot_physics))
         o = mission.origin
-        ardu_cmd = [binary, "-S", "-w", "--model", "JSON:127.0.0.1", "--speedup", f"{args.speedup:g}", "-I",
-                    str(instance), "--home", f"{o.lat:.8f},{o.lon:.8f},{o.alt:g},{math.degrees(mission.start.psi):g}",
+        model = "JSON:127.0.0.1" if args.ardupilot_physics == "json" else args.ardupilot_physics
+        lat, lon = o.lat, o.lon  # JSON: the physics puts the boat at [start] about the origin
+        if args.ardupilot_physics != "json":  # ArduPilot's own physics starts the boat at home: home is [start]
+            lat, lon = ned_to_geodetic(mission.start.x, mission.start.y, o.lat, o.lon)
+        ardu_cmd = [binary, "-S", "-w", "--model", model, "--speedup", f"{args.speedup:g}", "-I",
+                    str(instance), "--home", f"{lat:.8f},{lon:.8f},{o.alt:g},{math.degrees(mission.start.psi):g}",
                     "--defaults", f"{ARDUPILOT_PARAMS},{out / 'ardupilot' / 'run.parm'}",
                     "--serial0", f"udpclient:127.0.0.1:{port}"]
         if args.gcs and args.gcs.startswith("udpout:"):
             ardu_cmd += ["--serial1", "udpclient:" + args.gcs.removeprefix("udpout:")]
         sitl_cmd = [sys.executable, "-m", "sitl.cli", str(args.mission), "--personality", "ardupilot-json",
                     "--json-port", str(ARDUPILOT_JSON_PORT + 10 * instance), "--truth", str(out / "truth.csv")]
+        if args.ardupilot_physics != "json":
+            sitl_cmd = None  # ArduPilot simulates the boat itself
         ap_cmd += ["--origin", "mission", "--connect-timeout", "90"]  # the path about --home; ArduPilot boots
         timeout = args.timeout or 180.0 + duration / args.speedup
+    elif args.ardupilot_physics != "json":
+        print("asv-run: --ardupilot-physics needs --ardupilot", file=sys.stderr)
+        return EXIT_USAGE
 
     # the live view: one recording, shared by both processes
     spec: ViewSpec = args.rerun
@@ -358,7 +391,8 @@ def main(argv: list[str] | None = None) -> int:
     for name in view_args:
         view_args[name] += ["--rerun-recording-id", recording_id]
     ap_cmd += view_args["autopilot"]
-    sitl_cmd += view_args["sitl"]
+    if sitl_cmd is not None:
+        sitl_cmd += view_args["sitl"]
 
     interrupted = {"sig": 0}
 
@@ -367,7 +401,7 @@ def main(argv: list[str] | None = None) -> int:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     procs: dict[str, subprocess.Popen] = {}
-    logs = {name: (out / f"{name}.log").open("w") for name in ("autopilot", "sitl")}
+    logs = {name: (out / f"{name}.log").open("w") for name in ("autopilot", "sitl") if name == "autopilot" or sitl_cmd}
     problem = ""  # what went wrong outside the autopilot (the vehicle failed, a time-out)
     status = StatusLine(out / "status.json", enabled=sys.stdout.isatty())
     try:
@@ -379,10 +413,11 @@ def main(argv: list[str] | None = None) -> int:
         if cpu is not None:
             os.sched_setaffinity(procs["autopilot"].pid, {cpu})
         time.sleep(0.3)  # let the autopilot bind its port before the vehicle speaks
-        procs["sitl"] = subprocess.Popen(sitl_cmd, stdout=logs["sitl"], stderr=subprocess.STDOUT,
-                                         start_new_session=True)
-        if cpu is not None:
-            os.sched_setaffinity(procs["sitl"].pid, {cpu})
+        if sitl_cmd is not None:
+            procs["sitl"] = subprocess.Popen(sitl_cmd, stdout=logs["sitl"], stderr=subprocess.STDOUT,
+                                             start_new_session=True)
+            if cpu is not None:
+                os.sched_setaffinity(procs["sitl"].pid, {cpu})
         if ardu_cmd is not None:
             logs["ardupilot"] = (out / "ardupilot.log").open("w")
             procs["ardupilot"] = subprocess.Popen(ardu_cmd, cwd=out / "ardupilot", stdout=logs["ardupilot"],
@@ -390,17 +425,18 @@ def main(argv: list[str] | None = None) -> int:
             print(f"asv-run: ArduPilot SITL pid {procs['ardupilot'].pid} ({ardu_cmd[0]}, instance {ardu_cmd[8]})",
                   flush=True)
         where = f", both on CPU {cpu}" if cpu is not None else ""
-        print(f"asv-run: autopilot pid {procs['autopilot'].pid}, sitl pid {procs['sitl'].pid}, "
+        sitl_pid = f"sitl pid {procs['sitl'].pid}" if "sitl" in procs else "ArduPilot's own physics"
+        print(f"asv-run: autopilot pid {procs['autopilot'].pid}, {sitl_pid}, "
               f"udp 127.0.0.1:{port}{where}, run folder {out}", flush=True)
         deadline = time.monotonic() + timeout
-        ap, sitl = procs["autopilot"], procs["sitl"]
+        ap, sitl = procs["autopilot"], procs.get("sitl")
         while ap.poll() is None:
             if interrupted["sig"]:
                 break
             if time.monotonic() > deadline:
                 problem = f"timed out after {timeout:g} s (--timeout)"
                 break
-            code = sitl.poll()
+            code = sitl.poll() if sitl is not None else None
             if code is not None and code != 0:
                 problem = f"sitl failed (exit {code})"
                 break
@@ -414,11 +450,13 @@ def main(argv: list[str] | None = None) -> int:
         _stop(ap, "autopilot", signal.SIGINT, HAND_BACK_S)
         if "ardupilot" in procs:
             _stop(procs["ardupilot"], "ArduPilot SITL")  # then the flight controller, then its physics
-            _stop(sitl, "sitl")
-        try:
-            sitl.wait(GRACE_S)  # with --exit-on-disarm it ends by itself once disarmed
-        except subprocess.TimeoutExpired:
-            _stop(sitl, "sitl")
+            if sitl is not None:
+                _stop(sitl, "sitl")
+        if sitl is not None:
+            try:
+                sitl.wait(GRACE_S)  # with --exit-on-disarm it ends by itself once disarmed
+            except subprocess.TimeoutExpired:
+                _stop(sitl, "sitl")
         if viewer_server is not None and not interrupted["sig"] and not problem:
             print("asv-run: the run is over; still serving its recording, Ctrl-C to stop", flush=True)
             while not interrupted["sig"] and viewer_server.poll() is None:
@@ -447,15 +485,20 @@ def main(argv: list[str] | None = None) -> int:
     if sitl_code not in (0, None, -signal.SIGTERM) and not problem and ardu_cmd is None:
         problem = f"sitl failed (exit {sitl_code})"
     if problem:
-        print(f"asv-run: {problem}; last lines of {out / 'sitl.log'}:", file=sys.stderr)
-        print(_tail(out / "sitl.log"), file=sys.stderr)
+        log = out / ("sitl.log" if sitl_cmd is not None else "ardupilot.log")
+        print(f"asv-run: {problem}; last lines of {log}:", file=sys.stderr)
+        print(_tail(log), file=sys.stderr)
     mode_text = "lockstep" if args.lockstep else f"real time x{args.speedup:g}"
     if rover:
         mode_text += f", {args.vehicle}" + (", real ArduPilot SITL on this vessel" if ardu_cmd else "")
+    if sitl_cmd is None:
+        mode_text += f" ({args.ardupilot_physics}; metrics of ArduPilot's reported state, no truth)"
     try:
-        m: dict[str, object] = {**pair_metrics(out / "autopilot.csv", out / "truth.csv", stats,
-                                               nearest_us=10_000 if ardu_cmd else 0, mission=mission),
-                                  "ended_by": ended_by}
+        if sitl_cmd is None:
+            m: dict[str, object] = {**record_metrics(out / "autopilot.csv", stats, mission), "ended_by": ended_by}
+        else:
+            m = {**pair_metrics(out / "autopilot.csv", out / "truth.csv", stats,
+                                nearest_us=10_000 if ardu_cmd else 0, mission=mission), "ended_by": ended_by}
     except (OSError, ValueError) as exc:
         m = {}
         print(f"asv-run: no metrics: {exc}", file=sys.stderr)
