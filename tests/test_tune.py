@@ -1,0 +1,154 @@
+"""asv-tune (tools/tune.py): gains for an identified hull by a robust objective on Ray Tune; bad input named."""
+
+from __future__ import annotations
+
+import csv
+import os
+import re
+import signal
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from mission.load import MissionError, load
+from tools.tune import (
+    PENALTY,
+    TuneError,
+    gains_toml,
+    parse_space,
+    rounded,
+    score,
+    setup,
+    vessel_sets,
+    world_score,
+)
+
+VESSEL = """# identified by asv-identify from runs/maneuvers
+[vessel]
+m11 = 25.58
+m22 = 33.57
+m33 = 2.76
+d11 = 0.7204
+d22 = 0.8511
+d33 = 1.906
+tau_u_max = 200
+tau_r_max = 150
+"""
+
+
+def _vessel(tmp_path: Path, text: str = VESSEL) -> Path:
+    p = tmp_path / "vessel.toml"
+    p.write_text(text)
+    return p
+
+
+def test_the_worlds_fly_the_identified_hull_and_hulls_20_percent_off_it(tmp_path: Path) -> None:
+    s = setup("paper", _vessel(tmp_path), [], [], [], seed=3)
+    assert len(s.worlds) == 5
+    hulls = [load(s.mission, [*s.sets, *w]).plant for _, w in s.worlds]
+    assert hulls[0].m11 == pytest.approx(25.58) and hulls[0].d33 == pytest.approx(1.906)
+    assert {round(h.m22 / 33.57, 6) for h in hulls} == {1.0, 1.2, 0.8}
+    assert {(round(h.m11 / 25.58, 6), round(h.d11 / 0.7204, 6)) for h in hulls} == {
+        (1.0, 1.0), (1.2, 1.2), (0.8, 0.8), (1.2, 0.8), (0.8, 1.2)}
+    worlds = [load(s.mission, [*s.sets, *w]) for _, w in s.worlds]
+    assert all(m.vessel.m11 == pytest.approx(25.58) for m in worlds)  # the laws' model: the vessel file's
+    assert all(m.sensors.preset == "rtk" and m.sensors.latency_s == 0.04 for m in worlds)
+    # the paper's own FT gains are the start, inside every range
+    assert s.start["controller.ft.k1"] == 0.05 and s.start["controller.ft.k2"] == 120.0
+    assert all(lo <= s.start[k] <= hi for k, (lo, hi) in s.space.items())
+    assert s.space["controller.guidance.Delta"] == (5.0, 20.0)  # half to twice the mission's
+
+
+def test_space_and_world_flags_replace_the_defaults(tmp_path: Path) -> None:
+    s = setup("paper", _vessel(tmp_path), [], ["sensors.preset=gnss"], ["controller.ft.k1=1:2"], seed=0)
+    assert s.space["controller.ft.k1"] == (0.05, 2.0)  # widened to hold the mission's 0.05
+    assert all(load(s.mission, [*s.sets, *w]).sensors.preset == "gnss" for _, w in s.worlds)
+
+
+@pytest.mark.parametrize(("text", "named"), [
+    ("[plant]\nm11 = 3\n", "no [vessel] table"),
+    ("[vessel]\nm11 = 3\n[controller]\nkind = 'ft'\n", "[controller] is not a vessel's"),
+    ("[vessel\n", "not valid TOML"),
+])
+def test_a_bad_vessel_file_is_named(tmp_path: Path, text: str, named: str) -> None:
+    with pytest.raises(TuneError, match=re.escape(named)):
+        vessel_sets(_vessel(tmp_path, text))
+
+
+def test_a_missing_vessel_file_a_bad_value_and_a_bad_space_are_named(tmp_path: Path) -> None:
+    with pytest.raises(TuneError, match=r"nope\.toml: no such vessel file"):
+        setup("paper", tmp_path / "nope.toml", [], [], [], 0)
+    with pytest.raises(MissionError, match="m22"):
+        setup("paper", _vessel(tmp_path, VESSEL.replace("m22 = 33.57", "m22 = -1")), [], [], [], 0)
+    for item in ("controller.ft.k1=2:1", "controller.ft.k1=0:1", "k1=1:2", "controller.ft.k1=1", "controller.ft.k1=a:b"):
+        with pytest.raises(TuneError, match=re.escape(f"--space {item!r}")):
+            parse_space([item])
+    with pytest.raises(TuneError, match=r"--space controller\.ft\.nope"):
+        setup("paper", _vessel(tmp_path), [], [], ["controller.ft.nope=1:2"], 0)
+    with pytest.raises(MissionError, match="latency"):
+        setup("paper", _vessel(tmp_path), [], ["sensors.latency_s=-1"], [], 0)
+
+
+def test_the_score_is_the_worst_world_and_failures_rank_last() -> None:
+    ok = {"ok": True, "rms_ye": 0.02, "chatter_tau_r": 0.75}
+    assert world_score(ok, 150.0) == pytest.approx(2.0 + 0.5)
+    assert world_score({**ok, "ok": False}, 150.0) is None
+    assert score([1.0, 3.0, 2.0]) == 3.0
+    assert score([1.0, None, 2.0]) == PENALTY and score([None, None]) == 2 * PENALTY
+    assert score([900.0]) < score([0.1, None])
+
+
+def test_the_gains_file_pastes_into_a_mission() -> None:
+    gains = rounded({"controller.ft.k1": 3.14159265, "controller.ft.k2": 88.88888, "controller.guidance.Delta": 7.5})
+    doc = tomllib.loads(gains_toml(gains, "# header"))
+    assert doc == {"controller": {"ft": {"k1": 3.142, "k2": 88.89}, "guidance": {"Delta": 7.5}}}
+    m = load("paper", [f"{k}={v}" for k, v in gains.items()])
+    assert (m.controller.ft.k1, m.controller.ft.k2, m.controller.guidance.Delta) == (3.142, 88.89, 7.5)
+
+
+def _tune(out: Path, vessel: Path, *extra: str) -> str:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "tools.tune", "paper", "--vessel", str(vessel), "--out", str(out), "--trials", "6",
+         "--workers", "2", "--no-progress", "--set", "run.duration_s=60", *extra],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        text, _ = proc.communicate(timeout=900)
+    finally:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)  # Ray's processes are in its group
+        except ProcessLookupError:
+            pass
+        proc.wait()
+    assert proc.returncode == 0, text
+    return text
+
+
+@pytest.mark.slow
+def test_a_search_on_ray_beats_a_poor_start_and_writes_a_mission_that_flies(tmp_path: Path) -> None:
+    """A soft heading (k1 0.02, k2 10: sluggish on the noisy, late worlds) as the start, five more trials."""
+    vessel = _vessel(tmp_path)
+    out = tmp_path / "tune"
+    text = _tune(out, vessel, "--set", "controller.ft.k1=0.02", "--set", "controller.ft.k2=10",
+                 "--space", "controller.ft.k1=0.02:20", "--space", "controller.ft.k2=10:400")
+    with (out / "trials.csv").open() as fh:
+        trials = list(csv.DictReader(fh))
+    assert len(trials) == 6, text
+    start = next(r for r in trials if float(r["controller.ft.k2"]) == 10.0)
+    best = trials[0]  # sorted by score
+    assert float(best["score"]) < float(start["score"]), trials
+    gains = tomllib.loads((out / "gains.toml").read_text())["controller"]
+    assert gains["ft"]["k2"] == pytest.approx(float(best["controller.ft.k2"]), rel=1e-3)
+    tuned = load(out / "mission.toml")  # the vessel file and the gains, in a mission of its own
+    assert tuned.vessel.m11 == 25.58 and tuned.controller.ft.k2 == gains["ft"]["k2"]
+    report = (out / "report.md").read_text()
+    assert "## fresh seeds" in report and "heavier, less damped" in report
+    assert (out / "report.png").stat().st_size > 0
+    # started again with the same folder: Ray Tune's state is resumed, no trial is flown again
+    again = _tune(out, vessel, "--set", "controller.ft.k1=0.02", "--set", "controller.ft.k2=10",
+                  "--space", "controller.ft.k1=0.02:20", "--space", "controller.ft.k2=10:400")
+    with (out / "trials.csv").open() as fh:
+        assert [r["score"] for r in csv.DictReader(fh)] == [r["score"] for r in trials], again
+    assert "6 trials already flown" in again
