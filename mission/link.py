@@ -476,14 +476,17 @@ def read_dataflash(path: str, types: tuple[str, ...]) -> dict[str, list[dict]]:
     except Exception as exc:  # DFReader raises what it meets: a clear message instead
         raise TlogError(f"{path}: not a readable DataFlash log: {exc}") from None
     out: dict[str, list[dict]] = {t: [] for t in types}
-    while True:
-        try:
-            m = log.recv_match(type=list(types))
-        except Exception:  # a log cut short (power lost mid-write): what was read so far
-            break
-        if m is None:
-            break
-        d = m.to_dict()
-        d.pop("mavpackettype", None)
-        out[m.get_type()].append(d)
+    try:
+        while True:
+            try:
+                m = log.recv_match(type=list(types))
+            except Exception:  # a log cut short (power lost mid-write): what was read so far
+                break
+            if m is None:
+                break
+            d = m.to_dict()
+            d.pop("mavpackettype", None)
+            out[m.get_type()].append(d)
+    finally:
+        log.close()
     return out

@@ -142,3 +142,38 @@ def test_a_dead_autopilot_leaves_real_ardupilot_to_its_failsafe_and_mavproxy_see
     # input at all), and HOLD follows; on a boat with a transmitter the GCS failsafe is the one that acts
     assert any("Failsafe" in text for text in said), said
     assert "Detected vehicle 1:1" in (tmp_path / "mavproxy.log").read_text()
+
+
+def test_maneuvers_on_ardupilots_own_motorboat_identify_a_hull_that_predicts_a_held_out_zigzag(tmp_path: Path) -> None:
+    """Issue 13's bring-up on a hull that is not this project's: motorboat-maneuvers.toml flown open loop in
+    MANUAL on ArduPilot's motorboat model, the hull fitted from the tlog alone (the servo outputs the boat
+    logged), and its last minute, a zigzag the fit never saw, predicted in heading and yaw rate."""
+    import numpy as np
+
+    from mission.load import load
+    from tools.identify import heading_nrmse, identify, load_log, nrmse, predict
+
+    out = tmp_path / "run"
+    code = run_main(["motorboat-maneuvers", "--vehicle", "ardupilot-rover", "--ardupilot", str(ARDUROVER),
+                     "--ardupilot-physics", "motorboat", "--speedup", "2", "--out", str(out), "--rerun", "off",
+                     "--gcs", "none"])
+    log = (out / "autopilot.log").read_text()
+    assert code == 0, log[-3000:]
+    assert not (out / "truth.csv").exists() and "SERVO_OUTPUT_RAW asked for" in log
+    mission = load(out / "mission.toml")
+    rec = load_log(out / "autopilot.tlog", mission.actuator)
+    assert rec.t[-1] - rec.t[0] > 200.0, (rec.t[0], rec.t[-1])  # the program's four minutes, while driven
+    # ArduPilot's own DataFlash log of the run says the same of the yaw rate
+    bins = sorted((out / "ardupilot" / "logs").glob("*.BIN"))
+    assert bins, list((out / "ardupilot").iterdir())
+    df = load_log(bins[-1], mission.actuator)
+    both = (rec.t > df.t[0]) & (rec.t < df.t[-1])
+    assert np.sqrt(np.mean((np.interp(rec.t[both], df.t, df.r) - rec.r[both]) ** 2)) < 0.02
+    cut = int(np.searchsorted(rec.t, rec.t[-1] - 60.0))
+    v = mission.vessel
+    fit = identify(rec.slice(0, cut), prior=np.array([v.m11, v.m22, v.m33, v.d11, v.d22, v.d33]))
+    held = rec.slice(cut, len(rec.t))
+    score = nrmse(*predict(fit.theta, held))
+    psi = heading_nrmse(fit.theta, held)
+    assert psi is not None and psi <= 0.2 and score["r"] <= 0.2, (psi, score, fit)
+    assert "d33" not in fit.poor() and "m11" not in fit.poor(), fit

@@ -490,7 +490,8 @@ def main(argv: list[str] | None = None) -> int:
         print(_tail(log), file=sys.stderr)
     mode_text = "lockstep" if args.lockstep else f"real time x{args.speedup:g}"
     if rover:
-        mode_text += f", {args.vehicle}" + (", real ArduPilot SITL on this vessel" if ardu_cmd else "")
+        mode_text += f", {args.vehicle}" + ((", real ArduPilot SITL on this vessel" if sitl_cmd else
+                                             ", real ArduPilot SITL") if ardu_cmd else "")
     if sitl_cmd is None:
         mode_text += f" ({args.ardupilot_physics}; metrics of ArduPilot's reported state, no truth)"
     try:

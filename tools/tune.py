@@ -232,6 +232,10 @@ def _trainable(config: dict, setup: Setup) -> None:
 def search(s: Setup, trials: int, out: Path, address: str | None, workers: int | None,
            progress: bool) -> list[dict]:
     """Ray Tune over s.space; returns one dict per finished trial: its gains and fly()'s figures."""
+    import os
+
+    os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")  # with verbose=0: no tables of Ray Tune's own (rich's bar is)
+    import optuna
     import ray
     from ray import tune
     from ray.tune.search.optuna import OptunaSearch
@@ -244,6 +248,7 @@ def search(s: Setup, trials: int, out: Path, address: str | None, workers: int |
         elif workers:
             kwargs["num_cpus"] = workers
         ray.init(**kwargs)
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
     storage = (out / "tune").resolve()
     trainable = tune.with_resources(tune.with_parameters(_trainable, setup=s), {"cpu": 1})
 
@@ -323,6 +328,12 @@ def _cell(res: dict, i: int) -> str:
             f"conv {conv:.1f} s" if conv == conv else "never")
 
 
+def _score(res: dict, s: Setup) -> str:
+    if res["failed"]:
+        return f"{res['failed']} of {len(s.worlds)} worlds failed"
+    return f"{res['score']:.3g}"
+
+
 def write_report(s: Setup, vessel: Path, start: dict, best: dict, checks: dict[str, dict], trials: int,
                  wall: float, out: Path) -> str:
     lines = [f"# asv-tune: {Path(s.mission).name} with the hull of {vessel}", "",
@@ -337,7 +348,7 @@ def write_report(s: Setup, vessel: Path, start: dict, best: dict, checks: dict[s
               f"{' '.join(s.worlds[0][1][len(MASSES) + len(DAMPINGS):])}): rms_ye, chatter_tau_r over the "
               "last half, t_conv_ye.", ""]
     for label, (res_start, res_best) in checks.items():
-        lines += [f"## {label}", "", f"score: start {res_start['score']:.3g}, tuned {res_best['score']:.3g}", "",
+        lines += [f"## {label}", "", f"score: start {_score(res_start, s)}, tuned {_score(res_best, s)}", "",
                   "| world | start | tuned |", "|---|---|---|"]
         for i, (name, _) in enumerate(s.worlds):
             lines.append(f"| {name} | {_cell(res_start, i)} | {_cell(res_best, i)} |")
@@ -438,8 +449,8 @@ def main(argv: list[str] | None = None) -> int:
     start_row = next((r for r in rows if all(math.isclose(r[k], v) for k, v in s.start.items())), None)
     checks = {"the search's seeds": (start_row or fly(s, s.start), fly(s, best)),
               "fresh seeds": (fly(s, s.start, FRESH_SEED), fly(s, best, FRESH_SEED))}
-    header = (f"# asv-tune {Path(s.mission).name} --vessel {args.vessel}: score {checks['fresh seeds'][1]['score']:.3g}"
-              f" on fresh seeds (start {checks['fresh seeds'][0]['score']:.3g}); report.md")
+    header = (f"# asv-tune {Path(s.mission).name} --vessel {args.vessel}: score {_score(checks['fresh seeds'][1], s)}"
+              f" on fresh seeds (start {_score(checks['fresh seeds'][0], s)}); report.md")
     (args.out / "gains.toml").write_text(gains_toml(best, header))
     (args.out / "mission.toml").write_text(tuned_mission(s, best))
     text = write_report(s, args.vessel, s.start, best, checks, len(rows), wall, args.out)
