@@ -25,11 +25,11 @@ def _parsers() -> list[Callable[[], argparse.ArgumentParser]]:
     from sitl.cli import build_parser as sitl
     from tools.eval import build_parser as evaluate
     from tools.identify import build_parser as identify
-    from tools.tune import build_parser as tune
     from tools.mission_cli import build_parser as mission
     from tools.replay import build_parser as replay
     from tools.run import build_parser as run
     from tools.sim import build_parser as sim
+    from tools.tune import build_parser as tune
 
     return [run, sim, evaluate, identify, tune, mission, autopilot, sitl, replay]
 
