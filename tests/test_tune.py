@@ -88,6 +88,8 @@ def test_a_missing_vessel_file_a_bad_value_and_a_bad_space_are_named(tmp_path: P
             parse_space([item])
     with pytest.raises(TuneError, match=r"--space controller\.ft\.nope"):
         setup("paper", _vessel(tmp_path), [], [], ["controller.ft.nope=1:2"], 0)
+    with pytest.raises(TuneError, match=r"controller\.ft\.phi = 0\.0 in the mission: .* --set controller\.ft\.phi="):
+        setup("paper", _vessel(tmp_path), [], [], ["controller.ft.phi=1:1000"], 0)
     with pytest.raises(MissionError, match="latency"):
         setup("paper", _vessel(tmp_path), [], ["sensors.latency_s=-1"], [], 0)
 

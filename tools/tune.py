@@ -168,7 +168,8 @@ def setup(mission: str, vessel: Path, sets: list[str], world: list[str], space: 
                             "mission/README.md)") from None
         lo, hi = rng if rng is not None else (0.5 * value, 2.0 * value)
         if not value > 0:
-            raise TuneError(f"{key} = {value} in the mission: a log-uniform range needs a positive start")
+            raise TuneError(f"{key} = {value} in the mission: a log-uniform range needs a positive start (give "
+                            f"one with --set {key}=VALUE)")
         start[key] = value
         full[key] = (min(lo, value), max(hi, value))  # the start is always inside
     worlds = []
