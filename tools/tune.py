@@ -402,7 +402,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="asv-tune",
         description=("Pick controller gains for an identified hull: a Ray Tune search (Optuna TPE) whose "
-                     "objective is the worst of a few worlds (the hull, and hulls 20%% heavier, lighter and "
+                     "objective is the worst of a few worlds (the hull, and hulls 20 % heavier, lighter and "
                      "differently damped, with sensor noise and latency): true rms_ye and chatter. Writes "
                      "gains.toml, mission.toml, trials.csv, report.md and report.png to --out."),
         epilog=("Example: asv-tune paper --vessel vessel.toml --out runs/tune, then asv-run runs/tune/mission.toml. "
