@@ -14,7 +14,7 @@ import pytest
 
 from autopilot.maneuver import ManeuverProgram
 from mission.load import load
-from mission.schema import Actuator, Maneuver, RcChannel, Vessel
+from mission.schema import Actuator, Maneuver, Plant, RcChannel, Vessel
 from sitl.vessel import VesselSim, VesselState
 from tools.identify import (
     NAMES,
@@ -244,3 +244,18 @@ def test_a_parameter_the_log_does_not_determine_keeps_the_missions_value() -> No
     assert (v["m22"], v["d22"], v["m11"]) == (33.8, 0.86, 25.0)  # undetermined: the mission's
     assert v["m33"] == 2.7 and "POORLY IDENTIFIED" in text  # poorly: the fit's, flagged
     assert text.count("NOT IDENTIFIED") == 2
+
+
+def test_quadratic_damping_is_recovered_with_quadratic_and_folded_into_the_linear_terms_without() -> None:
+    """Fossen's -d|u|u terms (mission [plant] d11_q ...): fitted with quadratic=True (asv-identify --quadratic)."""
+    from tools.bench_identify import fly
+
+    hull = Plant(**dataclasses.asdict(PAPER_HULL), d11_q=1.0, d22_q=2.0, d33_q=0.5)
+    rec = fly(hull, noise=0.0)
+    fit = identify(rec, quadratic=True)
+    true = (*dataclasses.astuple(PAPER_HULL)[:6], 0.0, 0.0, 0.0, 1.0, 2.0, 0.5)
+    assert fit.theta == pytest.approx(true, rel=0.01, abs=0.01), fit.theta
+    linear = identify(rec)
+    assert linear.theta[3] > 1.5 * PAPER_HULL.d11  # without the terms, d11 takes the quadratic drag in
+    text = vessel_toml(fit.theta, fit.stderr, [], "log", (200.0, 150.0))
+    assert "d11_q 1" in text and "d33_q 0.5" in text and "d11_q" not in tomllib.loads(text)["vessel"]

@@ -11,7 +11,8 @@ turn rates), u and v logged with white noise of --noise [m/s] and r of a quarter
 - paper: Section 5 of the paper (m11 25.8 ... d33 1.9);
 - blueboat: mission/examples/blueboat.toml's [vessel];
 - quadratic-lag: the paper's hull with quadratic damping (d11_q 1.0, d22_q 2.0 kg/m, d33_q 0.5 kg m^2) and
-  0.1 s thruster lags, which eq. (2) has no terms for: its row says what a linear fit makes of them.
+  0.1 s thruster lags, fitted with ``--quadratic``; the lags have no terms in the fit: its row says what
+  the fit makes of them.
 
 The 5 % / 10 % targets (issue 13: every parameter within 5 %, m22 and d22 within 10 %) are marked beside each
 error. It prints figures and asserts nothing.
@@ -87,14 +88,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f"bench_identify: unknown hull(s) {[h for h in names if h not in known]}; known: {', '.join(known)}",
               file=sys.stderr)
         return 2
-    print("| hull | " + " | ".join(NAMES[:6]) + " | held-out NRMSE u / v / r / psi | poorly identified | fit [s] |")
-    print("|---|" + "---|" * 6 + "---|---|---|")
+    print("| hull | " + " | ".join(NAMES[:6]) + " | d11_q / d22_q / d33_q (--quadratic) | held-out NRMSE u / v / r / "
+          "psi | poorly identified | fit [s] |")
+    print("|---|" + "---|" * 6 + "---|---|---|---|")
     for name in names:
         hull = known[name]
         rec = fly(hull, args.noise)
         cut = int(np.searchsorted(rec.t, rec.t[-1] - 60.0))
         t0 = time.perf_counter()
-        fit = identify(rec.slice(0, cut))
+        quadratic = bool(hull.d11_q or hull.d22_q or hull.d33_q)  # asv-identify --quadratic
+        fit = identify(rec.slice(0, cut), quadratic=quadratic)
         wall = time.perf_counter() - t0
         held = rec.slice(cut, len(rec.t))
         score = nrmse(*predict(fit.theta, held))
@@ -105,8 +108,12 @@ def main(argv: list[str] | None = None) -> int:
             err = 100.0 * (fit.theta[j] - true) / true
             tol = 10.0 if key in ("m22", "d22") else 5.0
             cells.append(f"{fit.theta[j]:.4g} ({err:+.1f} %{'' if abs(err) <= tol else ' ✗'})")
-        print(f"| {name} | " + " | ".join(cells) + f" | {score['u']:.3f} / {score['v']:.3f} / {score['r']:.3f} / "
-              f"{psi:.3f} | {', '.join(fit.poor()) or '-'} | {wall:.0f} |", flush=True)
+        quad = "-"
+        if quadratic:
+            quad = " / ".join(f"{fit.theta[9 + j]:.3g} (true {getattr(hull, k):g})"
+                              for j, k in enumerate(("d11_q", "d22_q", "d33_q")))
+        print(f"| {name} | " + " | ".join(cells) + f" | {quad} | {score['u']:.3f} / {score['v']:.3f} / "
+              f"{score['r']:.3f} / {psi:.3f} | {', '.join(fit.poor()) or '-'} | {wall:.0f} |", flush=True)
     print(f"\n(true values: the hull's; noise {args.noise:g} m/s on u, v and {args.noise / 4:g} rad/s on r; the last "
           "60 s held out)")
     return 0

@@ -38,6 +38,9 @@ from mission.schema import Actuator
 
 NAMES = ("m11", "m22", "m33", "d11", "d22", "d33", "b_u", "b_v", "b_r")
 UNITS = ("kg", "kg", "kg m^2", "kg/s", "kg/s", "kg m^2/s", "N", "N", "N m")
+# --quadratic: Fossen's quadratic damping too, -d11_q |u| u, -d22_q |v| v, -d33_q |r| r in (2)
+NAMES_Q = (*NAMES, "d11_q", "d22_q", "d33_q")
+UNITS_Q = (*UNITS, "kg/m", "kg/m", "kg m^2")
 POOR = 0.1  # a standard error over this fraction of the value: poorly identified
 MIN_SAMPLES = 200
 GRID_S = 0.02  # [s] the sample spacing a boat's log is brought to, at most
@@ -276,7 +279,7 @@ def _check(rec: Record) -> None:
                             "speed steps before identifying")
 
 
-def equation_error(rec: Record, window_s: float = 2.0) -> np.ndarray:
+def equation_error(rec: Record, window_s: float = 2.0, quadratic: bool = False) -> np.ndarray:
     """theta from linear least squares, equation by equation: surge (m11, m22, d11, b_u), then sway with that
     m11 (m22, d22, b_v), then yaw (m33, d33, b_r, and m22 - m11 through the Munk term). (Solved together,
     each weighted by its spread, the sway equation, which has no input, pulled every mass toward 0.)"""
@@ -291,6 +294,11 @@ def equation_error(rec: Record, window_s: float = 2.0) -> np.ndarray:
     def solve(a: np.ndarray, y: np.ndarray) -> np.ndarray:
         return np.linalg.lstsq(a[keep], y[keep], rcond=None)[0]
 
+    if quadratic:
+        m11, _, d11, bu, q11 = solve(np.column_stack([u_dot, -v * r, u, -one, np.abs(u) * u]), rec.tau_u)
+        m22, d22, bv, q22 = solve(np.column_stack([v_dot, v, -one, np.abs(v) * v]), -m11 * u * r)
+        m33, d33, br, _, q33 = solve(np.column_stack([r_dot, r, -one, u * v, np.abs(r) * r]), rec.tau_r)
+        return np.array([m11, m22, m33, d11, d22, d33, bu, bv, br, q11, q22, q33])
     m11, _, d11, bu = solve(np.column_stack([u_dot, -v * r, u, -one]), rec.tau_u)  # m22 is weak here
     m22, d22, bv = solve(np.column_stack([v_dot, v, -one]), -m11 * u * r)
     m33, d33, br, _ = solve(np.column_stack([r_dot, r, -one, u * v]), rec.tau_r)
@@ -318,9 +326,10 @@ class _Batch:
 
 def simulate_batch(thetas: np.ndarray, b: _Batch, s0: np.ndarray | None = None) -> np.ndarray:
     """(P, S, L, 3): u, v, r of (2) for P parameter sets on S segments at once (RK4, commands held), from the
-    first states s0 (P, S, 3) (default: the batch's)."""
+    first states s0 (P, S, 3) (default: the batch's). A parameter set of NAMES_Q adds quadratic damping."""
     th = thetas[:, None, :]
     m11, m22, m33, d11, d22, d33, bu, bv, br = (th[..., j] for j in range(9))
+    q11, q22, q33 = (th[..., j] for j in range(9, 12)) if thetas.shape[1] > 9 else (0.0, 0.0, 0.0)
     n_s, n_l = b.tau_u.shape[0], b.tau_u.shape[1] + 1
     out = np.empty((len(thetas), n_s, n_l, 3))
     start = np.broadcast_to(b.s0, (len(thetas), n_s, 3)) if s0 is None else s0
@@ -330,8 +339,9 @@ def simulate_batch(thetas: np.ndarray, b: _Batch, s0: np.ndarray | None = None) 
 
     def f(u: np.ndarray, v: np.ndarray, r: np.ndarray, tu: np.ndarray, tr: np.ndarray
           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return ((m22 * v * r - d11 * u + tu + bu) / m11, (-m11 * u * r - d22 * v + bv) / m22,
-                a_ * u * v + (tr + br - d33 * r) / m33)
+        return ((m22 * v * r - (d11 + q11 * np.abs(u)) * u + tu + bu) / m11,
+                (-m11 * u * r - (d22 + q22 * np.abs(v)) * v + bv) / m22,
+                a_ * u * v + (tr + br - (d33 + q33 * np.abs(r)) * r) / m33)
 
     with np.errstate(over="ignore", invalid="ignore"):
         for k in range(n_l - 1):
@@ -481,22 +491,25 @@ def output_error(recs: list[Record], start: np.ndarray, segment_s: float = 20.0,
                float(sol.fun @ sol.fun))
 
 
-def identify(recs: Record | list[Record], segment_s: float = 5.0, prior: np.ndarray | None = None) -> Fit:
+def identify(recs: Record | list[Record], segment_s: float = 5.0, prior: np.ndarray | None = None,
+             quadratic: bool = False) -> Fit:
     """Both stages on one or more records (:class:`IdentifyError` for a log that cannot be fitted). prior: a
     second start for the output error (the hull the mission was flown with: m11..d33, biases 0); the fit with
     the lower cost is kept (noisy derivatives bias equation error toward zero masses, and from there the
-    output error can settle in a wrong minimum: measured on weakly excited logs)."""
+    output error can settle in a wrong minimum: measured on weakly excited logs). quadratic: fit NAMES_Q,
+    quadratic damping too."""
     recs = [recs] if isinstance(recs, Record) else list(recs)
     for rec in recs:
         _check(rec)
-    start = equation_error(recs[0]) if len(recs) == 1 else _stacked_start(recs)
+    start = equation_error(recs[0], quadratic=quadratic) if len(recs) == 1 else _stacked_start(recs, quadratic)
+    rest = np.zeros(6 if quadratic else 3)  # biases (and quadratic terms) from 0
     starts = []
     if np.all(start[:6] > 0) and np.all(np.isfinite(start)):
         starts.append(start)
     if prior is not None:
-        starts.append(np.concatenate([np.asarray(prior[:6], float), np.zeros(3)]))
+        starts.append(np.concatenate([np.asarray(prior[:6], float), rest]))
     if not starts:
-        starts.append(np.concatenate([np.ones(6), np.zeros(3)]))
+        starts.append(np.concatenate([np.ones(6), rest]))
     # short segments first: this hull is directionally unstable (the Munk moment), and over 20 s a start 10 %
     # off already ends 1.7 m/s away, where the long fit got lost (measured); 2 s pieces cannot run away, and
     # their result starts the long fit that pins the slow surge dynamics (m11 / d11 = 36 s here)
@@ -505,9 +518,9 @@ def identify(recs: Record | list[Record], segment_s: float = 5.0, prior: np.ndar
     return min(fits, key=lambda f: f.cost)
 
 
-def _stacked_start(recs: list[Record]) -> np.ndarray:
+def _stacked_start(recs: list[Record], quadratic: bool = False) -> np.ndarray:
     """The equation-error start over several records: their estimates' median."""
-    return np.median(np.array([equation_error(rec) for rec in recs]), axis=0)
+    return np.median(np.array([equation_error(rec, quadratic=quadratic) for rec in recs]), axis=0)
 
 
 # ------------------------------------------------------------------ asv-identify
@@ -530,8 +543,12 @@ def vessel_toml(theta: np.ndarray, stderr: np.ndarray, poor: list[str], source: 
     lines.append(f"tau_u_max = {limits[0]:g}".ljust(22) + "# [N] (from the mission)")
     lines.append(f"tau_r_max = {limits[1]:g}".ljust(22) + "# [N m] (from the mission)")
     lines.append("# constant biases over the logs (a current, wind or thrust offset; not part of [vessel]):")
-    lines.append("# " + ", ".join(f"{n} {th:+.3g} {u}" for n, u, th in zip(NAMES[6:], UNITS[6:], theta[6:],
+    lines.append("# " + ", ".join(f"{n} {th:+.3g} {u}" for n, u, th in zip(NAMES[6:9], UNITS[6:9], theta[6:9],
                                                                              strict=True)))
+    if len(theta) > 9:  # the laws' model has no quadratic damping: for a [plant] (asv-sim, asv-tune's worlds)
+        lines.append("# quadratic damping (not part of [vessel], which the laws use; a [plant] of this hull has it):")
+        lines.append("# " + ", ".join(f"{n} {th:.4g} +- {se:.2g} {u}" for n, u, th, se in
+                                     zip(NAMES_Q[9:], UNITS_Q[9:], theta[9:], stderr[9:], strict=True)))
     return "\n".join(lines) + "\n"
 
 
@@ -549,6 +566,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--holdout", type=float, default=60.0, metavar="S",
                    help="the last S seconds of the last log are left out of the fit and predicted (default 60; "
                         "0: none)")
+    p.add_argument("--quadratic", action="store_true",
+                   help="fit quadratic damping too (d11_q, d22_q, d33_q: Fossen's -d|u|u terms), reported beside "
+                        "the [vessel] table (the laws' model has none)")
     p.add_argument("--mission", type=Path, metavar="MISSION.toml",
                    help="for the thrust limits written with the table, the hull it was flown with as a second "
                         "start and the value kept for a parameter the log does not determine, and, for a tlog or "
@@ -578,13 +598,14 @@ def main(argv: list[str] | None = None) -> int:
         if mission is not None:
             v = mission.vessel
             limits, prior = (v.tau_u_max, v.tau_r_max), np.array([v.m11, v.m22, v.m33, v.d11, v.d22, v.d33])
-        fit = identify(recs, prior=prior)
+        fit = identify(recs, prior=prior, quadratic=args.quadratic)
     except (IdentifyError, MissionError) as exc:
         print(f"asv-identify: {exc}", file=sys.stderr)
         return 2
     poor = fit.poor()
     print(f"{'parameter':<10} {'value':>10} {'std err':>10} {'':>8}")
-    for name, unit, th, se in zip(NAMES, UNITS, fit.theta, fit.stderr, strict=True):
+    names, units = (NAMES_Q, UNITS_Q) if args.quadratic else (NAMES, UNITS)
+    for name, unit, th, se in zip(names, units, fit.theta, fit.stderr, strict=True):
         rel = f"{100 * se / abs(th):.1f} %" if th else ""
         note = "  poorly identified" if name in poor else ""
         print(f"{name:<10} {th:>10.4g} {se:>10.2g} {rel:>8}  [{unit}]{note}")
