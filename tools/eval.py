@@ -138,6 +138,28 @@ def run_campaign(c: cp.Campaign, out: Path, address: str | None = None, workers:
     return [store.done[i] for i in sorted(store.done)]
 
 
+def start_ray(address: str | None, workers: int | None) -> None:
+    """Ray, once per process: the cluster at address, or a local one with workers CPUs (default: all cores)."""
+    import ray
+
+    if ray.is_initialized():
+        return
+    kwargs: dict = {"include_dashboard": False, "log_to_driver": False, "logging_level": "ERROR"}
+    if address:
+        kwargs["address"] = address
+    elif workers:
+        kwargs["num_cpus"] = workers
+    ray.init(**kwargs)
+
+
+def add_ray_flags(p: argparse.ArgumentParser) -> None:
+    """--address, --workers and --no-progress: where the runs go, and the progress bar (asv-eval, asv-tune)."""
+    p.add_argument("--address", metavar="ADDR", help="an existing Ray cluster: auto, or ray://HOST:PORT "
+                                                     "(default: a local Ray with one worker per core)")
+    p.add_argument("--workers", type=positive_int, metavar="N", help="local Ray: this many workers (default: cores)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
 def _on_ray(todo: list[cp.RunSpec], store: Store, address: str | None, workers: int | None,
             progress: bool) -> None:
     import ray
@@ -150,13 +172,7 @@ def _on_ray(todo: list[cp.RunSpec], store: Store, address: str | None, workers: 
         TimeRemainingColumn,
     )
 
-    if not ray.is_initialized():
-        kwargs: dict = {"include_dashboard": False, "log_to_driver": False, "logging_level": "ERROR"}
-        if address:
-            kwargs["address"] = address
-        elif workers:
-            kwargs["num_cpus"] = workers
-        ray.init(**kwargs)
+    start_ray(address, workers)
     task = ray.remote(num_cpus=1, max_retries=0)(run_one)
     pending = [task.remote(_spec_dict(s)) for s in todo]
     failed = sum(not r["ok"] for r in store.done.values())
@@ -324,10 +340,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, metavar="S", help="Monte-Carlo: the seed of the seeds (default 0)")
     p.add_argument("--controller", choices=CONTROLLER_KINDS, help="Monte-Carlo: the control law (default: the "
                                                                    "mission's)")
-    p.add_argument("--address", metavar="ADDR", help="an existing Ray cluster: auto, or ray://HOST:PORT "
-                                                     "(default: a local Ray with one worker per core)")
-    p.add_argument("--workers", type=positive_int, metavar="N", help="local Ray: this many workers (default: cores)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_ray_flags(p)
     add_set_flag(p)
     return p
 

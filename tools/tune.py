@@ -40,6 +40,7 @@ from pathlib import Path
 
 from mission.flags import add_set_flag, positive_int
 from mission.load import MissionError, effective_toml, load, resolve
+from tools.eval import add_ray_flags, start_ray
 
 EXIT_OK, EXIT_RAY, EXIT_USAGE = 0, 1, 2
 YE_REF_M = 0.01  # [m] rms_ye worth one unit of score
@@ -237,18 +238,11 @@ def search(s: Setup, trials: int, out: Path, address: str | None, workers: int |
 
     os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")  # with verbose=0: no tables of Ray Tune's own (rich's bar is)
     import optuna
-    import ray
     from ray import tune
     from ray.tune.search.optuna import OptunaSearch
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    if not ray.is_initialized():
-        kwargs: dict = {"include_dashboard": False, "log_to_driver": False, "logging_level": "ERROR"}
-        if address:
-            kwargs["address"] = address
-        elif workers:
-            kwargs["num_cpus"] = workers
-        ray.init(**kwargs)
+    start_ray(address, workers)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     storage = (out / "tune").resolve()
     trainable = tune.with_resources(tune.with_parameters(_trainable, setup=s), {"cpu": 1})
@@ -421,10 +415,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--world", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="the worlds' sensors and environment, replacing the default "
                         f"({' '.join(DEFAULT_WORLD)}) (repeatable)")
-    p.add_argument("--address", metavar="ADDR", help="an existing Ray cluster: auto, or ray://HOST:PORT "
-                                                     "(default: a local Ray with one worker per core)")
-    p.add_argument("--workers", type=positive_int, metavar="N", help="local Ray: this many workers (default: cores)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_ray_flags(p)
     add_set_flag(p)
     return p
 
