@@ -105,13 +105,12 @@ def vessel_sets(path: Path) -> list[str]:
 
 
 def _toml(v: object) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    """v as a TOML value on one line (a --set item's VALUE): tomli-w's quoting and escaping, arrays inline."""
+    import tomli_w
+
     if isinstance(v, list):
         return "[" + ", ".join(_toml(x) for x in v) + "]"
-    return repr(v)
+    return tomli_w.dumps({"v": v}).removeprefix("v = ").rstrip("\n")
 
 
 def _get(mission: object, key: str) -> float:
@@ -306,12 +305,17 @@ def write_trials(rows: list[dict], s: Setup, path: Path) -> None:
 
 
 def gains_toml(gains: dict[str, float], header: str) -> str:
-    tables: dict[str, list[str]] = {}
+    """The gains ({dotted key: value}) as the mission's tables, under a comment header."""
+    import tomli_w
+
+    doc: dict = {}
     for key, v in gains.items():
-        table, _, name = key.rpartition(".")
-        tables.setdefault(table, []).append(f"{name} = {v:.4g}")
-    body = "\n\n".join(f"[{t}]\n" + "\n".join(lines) for t, lines in tables.items())
-    return f"{header}\n{body}\n"
+        *tables, name = key.split(".")
+        table = doc
+        for t in tables:
+            table = table.setdefault(t, {})
+        table[name] = float(f"{v:.4g}")
+    return f"{header}\n{tomli_w.dumps(doc)}"
 
 
 def _cell(res: dict, i: int) -> str:
