@@ -124,12 +124,17 @@ def load_record(path: Path) -> Record:
     if "age" in a:  # the command made on the state stamped t acts from t + age: the one in force at each t
         acts = t_all + a["age"]
         order = np.argsort(acts, kind="stable")
-        k = np.clip(np.searchsorted(acts[order], t + 1e-9, side="right") - 1, 0, len(acts) - 1)
+        k = _in_force(acts[order], t + 1e-9)
         tau_u, tau_r = tau_u[order][k], tau_r[order][k]
     else:
         tau_u, tau_r = tau_u[first], tau_r[first]
     psi = a["psi"][first] if "psi" in a else None
     return Record(t, a["u"][first], a["v"][first], a["r"][first], tau_u, tau_r, str(path), psi)
+
+
+def _in_force(cmd_t: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """The index of the command in force at each t: the last one at or before it (the first, before any)."""
+    return np.clip(np.searchsorted(cmd_t, t, side="right") - 1, 0, len(cmd_t) - 1)
 
 
 def _pulses_to_forces(actuator: Actuator, servo1: np.ndarray, servo3: np.ndarray, servo_layout: bool
@@ -172,7 +177,7 @@ def _boat_record(source: str, t: np.ndarray, vn: np.ndarray, ve: np.ndarray, yaw
                             "maneuvers (mission/examples/maneuvers.toml) with the tlog on")
     lo, hi = cmd_t[driven[0]], cmd_t[driven[-1]]
     keep = (t >= lo) & (t <= hi)
-    k = np.clip(np.searchsorted(cmd_t, t[keep], side="right") - 1, 0, len(cmd_t) - 1)
+    k = _in_force(cmd_t, t[keep])
     return Record(t[keep], u[keep], v[keep], r[keep], tau_u[k], tau_r[k], source, psi[keep])
 
 
@@ -294,15 +299,13 @@ def equation_error(rec: Record, window_s: float = 2.0, quadratic: bool = False) 
     def solve(a: np.ndarray, y: np.ndarray) -> np.ndarray:
         return np.linalg.lstsq(a[keep], y[keep], rcond=None)[0]
 
-    if quadratic:
-        m11, _, d11, bu, q11 = solve(np.column_stack([u_dot, -v * r, u, -one, np.abs(u) * u]), rec.tau_u)
-        m22, d22, bv, q22 = solve(np.column_stack([v_dot, v, -one, np.abs(v) * v]), -m11 * u * r)
-        m33, d33, br, _, q33 = solve(np.column_stack([r_dot, r, -one, u * v, np.abs(r) * r]), rec.tau_r)
-        return np.array([m11, m22, m33, d11, d22, d33, bu, bv, br, q11, q22, q33])
-    m11, _, d11, bu = solve(np.column_stack([u_dot, -v * r, u, -one]), rec.tau_u)  # m22 is weak here
-    m22, d22, bv = solve(np.column_stack([v_dot, v, -one]), -m11 * u * r)
-    m33, d33, br, _ = solve(np.column_stack([r_dot, r, -one, u * v]), rec.tau_r)
-    return np.array([m11, m22, m33, d11, d22, d33, bu, bv, br])
+    def quad(x: np.ndarray) -> list[np.ndarray]:  # the -d_q |x| x column, where fitted
+        return [np.abs(x) * x] if quadratic else []
+
+    m11, _, d11, bu, *q11 = solve(np.column_stack([u_dot, -v * r, u, -one, *quad(u)]), rec.tau_u)  # m22 weak here
+    m22, d22, bv, *q22 = solve(np.column_stack([v_dot, v, -one, *quad(v)]), -m11 * u * r)
+    m33, d33, br, _, *q33 = solve(np.column_stack([r_dot, r, -one, u * v, *quad(r)]), rec.tau_r)
+    return np.array([m11, m22, m33, d11, d22, d33, bu, bv, br, *q11, *q22, *q33])
 
 
 @dataclass(frozen=True)
