@@ -198,6 +198,11 @@ def pair_metrics(record: Path, truth: Path, stats: dict | None, nearest_us: int 
     tau_max = (mission.vessel.tau_u_max, mission.vessel.tau_r_max) if mission is not None else None
     out = metrics.compute(r["t"], x_e, y_e, heading_err, r["tau_u"], r["tau_r"], d, d_hat, wall,
                           y_e_measured=r["y_e"], tau_max=tau_max)
+    return _with_loop_stats(out, stats)
+
+
+def _with_loop_stats(out: dict, stats: dict | None) -> dict:
+    """out with the autopilot's loop statistics (real time only: in lockstep the period is the pair's)."""
     if stats is not None and not stats.get("lockstep", True):
         for key in ("period_p50", "period_p99", "period_max", "overruns"):
             out[key] = stats.get(key)
@@ -216,10 +221,7 @@ def record_metrics(record: Path, stats: dict | None, mission: Mission) -> dict[s
                           y_e_measured=r["y_e"], tau_max=(mission.vessel.tau_u_max, mission.vessel.tau_r_max))
     for key in ("rms_d_err_u", "rms_d_err_v", "rms_d_err_r", "t_conv_d"):
         out[key] = None
-    if stats is not None and not stats.get("lockstep", True):
-        for key in ("period_p50", "period_p99", "period_max", "overruns"):
-            out[key] = stats.get(key)
-    return out
+    return _with_loop_stats(out, stats)
 
 
 def _stop(proc: subprocess.Popen, name: str, sig: int = signal.SIGTERM, grace: float = GRACE_S) -> None:
