@@ -22,6 +22,7 @@ from tools.identify import (
     Record,
     heading_nrmse,
     identify,
+    lagged,
     load_log,
     load_record,
     vessel_toml,
@@ -259,3 +260,45 @@ def test_quadratic_damping_is_recovered_with_quadratic_and_folded_into_the_linea
     assert linear.theta[3] > 1.5 * PAPER_HULL.d11  # without the terms, d11 takes the quadratic drag in
     text = vessel_toml(fit.theta, fit.stderr, [], "log", (200.0, 150.0))
     assert "d11_q 1" in text and "d33_q 0.5" in text and "d11_q" not in tomllib.loads(text)["vessel"]
+
+
+def test_the_lagged_force_is_the_exact_response_of_a_first_order_lag_to_held_commands() -> None:
+    rng = np.random.default_rng(4)
+    cmd = rng.normal(size=60)
+    for h in (np.full(59, 0.02), rng.uniform(0.01, 0.05, 59)):  # evenly sampled (lfilter) and not (a loop)
+        got = lagged(cmd, h, np.array([0.0, 0.1, 0.4]))
+        for p, lag in ((1, 0.1), (2, 0.4)):
+            a = [cmd[0]]
+            for k in range(59):
+                a.append(cmd[k] + (a[-1] - cmd[k]) * math.exp(-h[k] / lag))
+            assert got[p] == pytest.approx(a, abs=1e-12)
+        assert got[0, 1:] == pytest.approx(cmd[:-1])  # no lag: the command held over the step before
+
+
+@pytest.mark.slow
+def test_thruster_lags_are_recovered_with_lag_and_bias_the_masses_without() -> None:
+    """A hull whose force lags the command (mission [plant] tau_u_lag_s, tau_r_lag_s): T_u and T_r fitted with
+    lag=True (asv-identify --lag) and written as the [estimator] the autopilot's predictor uses."""
+    from tools.bench_identify import fly
+
+    hull = Plant(**dataclasses.asdict(PAPER_HULL), tau_u_lag_s=0.3, tau_r_lag_s=0.2)
+    rec = fly(hull, noise=0.0)
+    fit = identify(rec, lag=True)
+    assert fit.theta[:6] == pytest.approx(dataclasses.astuple(PAPER_HULL)[:6], rel=0.01), fit.theta
+    assert fit.theta[-2:] == pytest.approx([0.3, 0.2], rel=0.02), fit.theta
+    assert not fit.poor()
+    plain = identify(rec)
+    assert plain.theta[2] > 1.05 * PAPER_HULL.m33  # unmodelled, the yaw lag reads as extra inertia (measured +7 %)
+    text = vessel_toml(fit.theta, fit.stderr, [], "log", (200.0, 150.0))
+    est = load(MANEUVERS.parent / "paper.toml",
+               [f"estimator.{k}={v}" for k, v in tomllib.loads(text)["estimator"].items()]).estimator
+    assert (est.tau_u_lag_s, est.tau_r_lag_s) == pytest.approx((0.3, 0.2), rel=0.02)
+
+
+def test_a_lag_the_log_does_not_determine_is_written_as_none() -> None:
+    theta = np.array([25.8, 33.8, 2.76, 0.72, 0.86, 1.9, 0.0, 0.0, 0.0, 0.004, 0.1])
+    stderr = np.array([0.1, 0.1, 0.01, 0.01, 0.01, 0.01, 0.0, 0.0, 0.0, 0.03, 0.002])  # T_u +- 750 %
+    text = vessel_toml(theta, stderr, ["T_u"], "log", (200.0, 150.0))
+    est = tomllib.loads(text)["estimator"]
+    assert est == {"tau_u_lag_s": 0.0, "tau_r_lag_s": 0.1}
+    assert "T_u NOT IDENTIFIED" in text

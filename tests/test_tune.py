@@ -154,3 +154,13 @@ def test_a_search_on_ray_beats_a_poor_start_and_writes_a_mission_that_flies(tmp_
     with (out / "trials.csv").open() as fh:
         assert [r["score"] for r in csv.DictReader(fh)] == [r["score"] for r in trials], again
     assert "6 trials already flown" in again
+
+
+def test_the_vessel_files_thruster_lags_go_to_the_autopilot_and_every_worlds_hull(tmp_path: Path) -> None:
+    text = VESSEL + "\n[estimator]\ntau_u_lag_s = 0.3\ntau_r_lag_s = 0.12\n"  # asv-identify --lag
+    s = setup("paper", _vessel(tmp_path, text), [], [], [], seed=0)
+    worlds = [load(s.mission, [*s.sets, *w]) for _, w in s.worlds]
+    assert all((m.plant.tau_u_lag_s, m.plant.tau_r_lag_s) == (0.3, 0.12) for m in worlds)
+    assert all((m.estimator.tau_u_lag_s, m.estimator.tau_r_lag_s) == (0.3, 0.12) for m in worlds)
+    plain = setup("paper", _vessel(tmp_path), [], [], [], seed=0)  # no lags: none in the worlds either
+    assert all(load(plain.mission, [*plain.sets, *w]).plant.tau_r_lag_s == 0.0 for _, w in plain.worlds)

@@ -16,6 +16,10 @@ they are not taken for damping. As in Fossen's handbook (ch. 14), in stages:
    ends far from the log and the fit gets lost. The standard errors come from the Jacobian at the optimum,
    sigma^2 (J^T J)^-1.
 
+Options: Fossen's quadratic damping (``quadratic``), and first-order thruster lags T_u, T_r (``lag``: the
+force (2) feels is the command through T tau_act' = tau - tau_act, exact for commands held between samples;
+:func:`lagged`). A lag has no equation-error start (it is set to LAG_START_S) and is held in the 2 s pass.
+
 A parameter whose standard error is over ``POOR`` of its value is reported as poorly identified: the
 maneuvers did not excite it (m22 and d22 need sway, which only turning gives an underactuated hull).
 
@@ -41,6 +45,9 @@ UNITS = ("kg", "kg", "kg m^2", "kg/s", "kg/s", "kg m^2/s", "N", "N", "N m")
 # --quadratic: Fossen's quadratic damping too, -d11_q |u| u, -d22_q |v| v, -d33_q |r| r in (2)
 NAMES_Q = (*NAMES, "d11_q", "d22_q", "d33_q")
 UNITS_Q = (*UNITS, "kg/m", "kg/m", "kg m^2")
+# --lag: first-order thruster lags, T_u tau_u_act' = tau_u - tau_u_act (and T_r), the force (2) feels; last
+NAMES_LAG, UNITS_LAG = ("T_u", "T_r"), ("s", "s")
+LAG_START_S = 0.05  # [s] the lags' start: a finite difference at T = 0 sees nothing (exp(-h / T) is flat there)
 POOR = 0.1  # a standard error over this fraction of the value: poorly identified
 MIN_SAMPLES = 200
 GRID_S = 0.02  # [s] the sample spacing a boat's log is brought to, at most
@@ -51,6 +58,43 @@ MAX_EVALUATIONS = 200  # output-error iterations: from a start 25 % off, 30 stop
 
 class IdentifyError(ValueError):
     """A log that cannot be fitted; the message says what is missing."""
+
+
+def names(quadratic: bool = False, lag: bool = False) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """The parameter vector's names and units: NAMES, then the quadratic damping, then the lags."""
+    n, u = (NAMES_Q, UNITS_Q) if quadratic else (NAMES, UNITS)
+    return (*n, *NAMES_LAG) if lag else n, (*u, *UNITS_LAG) if lag else u
+
+
+def layout(n: int) -> tuple[bool, bool]:
+    """(quadratic, lag) of a parameter vector of n entries (9, 11, 12 or 14)."""
+    try:
+        return {9: (False, False), 11: (False, True), 12: (True, False), 14: (True, True)}[n]
+    except KeyError:
+        raise ValueError(f"a parameter vector of {n} entries: expected 9, 11, 12 or 14") from None
+
+
+def lagged(cmd: np.ndarray, h: np.ndarray, lag_s: np.ndarray) -> np.ndarray:
+    """(P, N): the force of a first-order lag lag_s (P,) [s] driven by the commands cmd (N,) held over the steps
+    h (N - 1,), at each sample, from the first command at the first sample. Exact for held commands:
+    a[k + 1] = c[k] + (a[k] - c[k]) exp(-h[k] / T); a lag of 0 is the command itself."""
+    from scipy.signal import lfilter
+
+    lag_s = np.maximum(np.asarray(lag_s, float), 0.0)
+    out = np.empty((len(lag_s), len(cmd)))
+    out[:, 0] = cmd[0]
+    with np.errstate(divide="ignore", over="ignore"):
+        alpha = np.exp(-h[None, :] / lag_s[:, None])  # 0 where the lag is 0
+    if len(h) == 0:
+        return out
+    if np.ptp(h) <= 1e-6 * float(np.median(h)):  # evenly sampled: a recursive filter per lag, in C
+        for p, a in enumerate(alpha[:, 0]):
+            z, _ = lfilter([1.0 - a], [1.0, -a], cmd[:-1], zi=[a * cmd[0]])
+            out[p, 1:] = z
+        return out
+    for k in range(len(h)):
+        out[:, k + 1] = cmd[k] + (out[:, k] - cmd[k]) * alpha[:, k]
+    return out
 
 
 @dataclass(frozen=True)
@@ -81,8 +125,10 @@ class Fit:
     cost: float = 0.0  # the output error's sum of squared (scaled) residuals
 
     def poor(self) -> list[str]:
-        """The mass and damping terms not identified (standard error over POOR of the value)."""
-        return [n for n, th, se in zip(NAMES[:6], self.theta[:6], self.stderr[:6], strict=True)
+        """The mass and damping terms, and the lags where fitted, not identified (standard error over POOR of
+        the value)."""
+        named = list(zip(names(*layout(len(self.theta)))[0], self.theta, self.stderr, strict=True))
+        return [n for n, th, se in named[:6] + [x for x in named if x[0] in NAMES_LAG]
                 if not (np.isfinite(se) and se <= POOR * abs(th))]
 
 
@@ -284,10 +330,11 @@ def _check(rec: Record) -> None:
                             "speed steps before identifying")
 
 
-def equation_error(rec: Record, window_s: float = 2.0, quadratic: bool = False) -> np.ndarray:
+def equation_error(rec: Record, window_s: float = 2.0, quadratic: bool = False, lag_s: float = 0.0) -> np.ndarray:
     """theta from linear least squares, equation by equation: surge (m11, m22, d11, b_u), then sway with that
     m11 (m22, d22, b_v), then yaw (m33, d33, b_r, and m22 - m11 through the Munk term). (Solved together,
-    each weighted by its spread, the sway equation, which has no input, pulled every mass toward 0.)"""
+    each weighted by its spread, the sway equation, which has no input, pulled every mass toward 0.)
+    lag_s > 0: the forces are the commands through that lag, and the vector ends with it twice (T_u, T_r)."""
     h = float(np.median(np.diff(rec.t)))
     w = max(5, round(window_s / h) | 1)
     u_dot, v_dot, r_dot = (savgol_filter(x, w, 3, deriv=1, delta=h) for x in (rec.u, rec.v, rec.r))
@@ -295,6 +342,10 @@ def equation_error(rec: Record, window_s: float = 2.0, quadratic: bool = False) 
     edge = min(len(u) // 4, w)  # the filter's ends are poor
     keep = slice(edge, len(u) - edge)
     one = np.ones_like(u)
+    tau_u, tau_r = rec.tau_u, rec.tau_r
+    if lag_s > 0:
+        h_all = np.diff(rec.t)
+        tau_u, tau_r = (lagged(x, h_all, np.array([lag_s]))[0] for x in (tau_u, tau_r))
 
     def solve(a: np.ndarray, y: np.ndarray) -> np.ndarray:
         return np.linalg.lstsq(a[keep], y[keep], rcond=None)[0]
@@ -302,10 +353,11 @@ def equation_error(rec: Record, window_s: float = 2.0, quadratic: bool = False) 
     def quad(x: np.ndarray) -> list[np.ndarray]:  # the -d_q |x| x column, where fitted
         return [np.abs(x) * x] if quadratic else []
 
-    m11, _, d11, bu, *q11 = solve(np.column_stack([u_dot, -v * r, u, -one, *quad(u)]), rec.tau_u)  # m22 weak here
+    m11, _, d11, bu, *q11 = solve(np.column_stack([u_dot, -v * r, u, -one, *quad(u)]), tau_u)  # m22 weak here
     m22, d22, bv, *q22 = solve(np.column_stack([v_dot, v, -one, *quad(v)]), -m11 * u * r)
-    m33, d33, br, _, *q33 = solve(np.column_stack([r_dot, r, -one, u * v, *quad(r)]), rec.tau_r)
-    return np.array([m11, m22, m33, d11, d22, d33, bu, bv, br, *q11, *q22, *q33])
+    m33, d33, br, _, *q33 = solve(np.column_stack([r_dot, r, -one, u * v, *quad(r)]), tau_r)
+    lags = [lag_s, lag_s] if lag_s > 0 else []
+    return np.array([m11, m22, m33, d11, d22, d33, bu, bv, br, *q11, *q22, *q33, *lags])
 
 
 @dataclass(frozen=True)
@@ -317,23 +369,47 @@ class _Batch:
     tau_r: np.ndarray
     h: np.ndarray
     logged: np.ndarray  # (S, L, 3)
+    # for lagged forces: the record's samples each segment holds (S, L), and its t, tau_u, tau_r (N,)
+    idx: np.ndarray | None = None
+    full: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     @staticmethod
-    def of(segs: list[Record], starts: list[tuple[float, float, float]] | None = None) -> _Batch:
-        """starts: each segment's first state (default: its first sample)."""
+    def of(segs: list[Record], starts: list[tuple[float, float, float]] | None = None,
+           idx: np.ndarray | None = None, full: Record | None = None) -> _Batch:
+        """starts: each segment's first state (default: its first sample); idx and full: see the fields."""
         s0 = np.array(starts if starts is not None else [[seg.u[0], seg.v[0], seg.r[0]] for seg in segs])
         return _Batch(s0, np.array([seg.tau_u[:-1] for seg in segs]), np.array([seg.tau_r[:-1] for seg in segs]),
                       np.array([np.diff(seg.t) for seg in segs]),
-                      np.array([np.column_stack([seg.u, seg.v, seg.r]) for seg in segs]))
+                      np.array([np.column_stack([seg.u, seg.v, seg.r]) for seg in segs]),
+                      idx, None if full is None else (full.t, full.tau_u, full.tau_r))
+
+    def forces(self, lag_u: np.ndarray, lag_r: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The lagged forces on each step of each segment, at its start, middle and end (RK4's stages), for P
+        lags (P,) [s]: six arrays (P, S, L - 1), tau_u's three then tau_r's."""
+        if self.idx is None or self.full is None:
+            raise ValueError("lagged forces need the batch's record (_segments makes one)")
+        t, cmd_u, cmd_r = self.full
+        out = []
+        for cmd, seg_cmd, lag in ((cmd_u, self.tau_u, lag_u), (cmd_r, self.tau_r, lag_r)):
+            act = lagged(cmd, np.diff(t), lag)[:, self.idx]  # (P, S, L)
+            start, end = act[:, :, :-1], act[:, :, 1:]
+            with np.errstate(divide="ignore", over="ignore"):
+                half = np.exp(-0.5 * self.h[None] / np.maximum(lag, 0.0)[:, None, None])
+            out += [start, seg_cmd[None] + (start - seg_cmd[None]) * half, end]
+        return tuple(out)
 
 
 def simulate_batch(thetas: np.ndarray, b: _Batch, s0: np.ndarray | None = None) -> np.ndarray:
     """(P, S, L, 3): u, v, r of (2) for P parameter sets on S segments at once (RK4, commands held), from the
-    first states s0 (P, S, 3) (default: the batch's). A parameter set of NAMES_Q adds quadratic damping."""
+    first states s0 (P, S, 3) (default: the batch's). A parameter set of NAMES_Q adds quadratic damping; one
+    with the lags (see :func:`names`) feels the lagged forces (:meth:`_Batch.forces`)."""
+    quadratic, lag = layout(thetas.shape[1])
     th = thetas[:, None, :]
     m11, m22, m33, d11, d22, d33, bu, bv, br = (th[..., j] for j in range(9))
-    q11, q22, q33 = (th[..., j] for j in range(9, 12)) if thetas.shape[1] > 9 else (0.0, 0.0, 0.0)
+    q11, q22, q33 = (th[..., j] for j in range(9, 12)) if quadratic else (0.0, 0.0, 0.0)
     n_s, n_l = b.tau_u.shape[0], b.tau_u.shape[1] + 1
+    if lag:
+        fu0, fu1, fu2, fr0, fr1, fr2 = b.forces(thetas[:, -2], thetas[:, -1])
     out = np.empty((len(thetas), n_s, n_l, 3))
     start = np.broadcast_to(b.s0, (len(thetas), n_s, 3)) if s0 is None else s0
     u, v, r = (start[..., j].copy() for j in range(3))
@@ -348,11 +424,17 @@ def simulate_batch(thetas: np.ndarray, b: _Batch, s0: np.ndarray | None = None) 
 
     with np.errstate(over="ignore", invalid="ignore"):
         for k in range(n_l - 1):
-            tu, tr, h = b.tau_u[:, k], b.tau_r[:, k], b.h[:, k]
+            h = b.h[:, k]
+            if lag:  # the force at the step's start, middle and end
+                (tu, tu_mid, tu_end), (tr, tr_mid, tr_end) = ((x[:, :, k] for x in (fu0, fu1, fu2)),
+                                                              (x[:, :, k] for x in (fr0, fr1, fr2)))
+            else:
+                tu = tu_mid = tu_end = b.tau_u[:, k]
+                tr = tr_mid = tr_end = b.tau_r[:, k]
             k1 = f(u, v, r, tu, tr)
-            k2 = f(u + 0.5 * h * k1[0], v + 0.5 * h * k1[1], r + 0.5 * h * k1[2], tu, tr)
-            k3 = f(u + 0.5 * h * k2[0], v + 0.5 * h * k2[1], r + 0.5 * h * k2[2], tu, tr)
-            k4 = f(u + h * k3[0], v + h * k3[1], r + h * k3[2], tu, tr)
+            k2 = f(u + 0.5 * h * k1[0], v + 0.5 * h * k1[1], r + 0.5 * h * k1[2], tu_mid, tr_mid)
+            k3 = f(u + 0.5 * h * k2[0], v + 0.5 * h * k2[1], r + 0.5 * h * k2[2], tu_mid, tr_mid)
+            k4 = f(u + h * k3[0], v + h * k3[1], r + h * k3[2], tu_end, tr_end)
             u = u + h / 6.0 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
             v = v + h / 6.0 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
             r = r + h / 6.0 * (k1[2] + 2 * k2[2] + 2 * k3[2] + k4[2])
@@ -380,7 +462,8 @@ def _segments(rec: Record, segment_s: float) -> _Batch:
     if not firsts:
         raise IdentifyError(f"{rec.source or 'the log'}: shorter than one {segment_s:g} s segment")
     return _Batch.of([rec.slice(i, i + per + 1) for i in firsts],
-                     [(smooth[0][i], smooth[1][i], smooth[2][i]) for i in firsts])
+                     [(smooth[0][i], smooth[1][i], smooth[2][i]) for i in firsts],
+                     np.array(firsts)[:, None] + np.arange(per + 1), rec)
 
 
 def predict(theta: np.ndarray, rec: Record, segment_s: float = 20.0) -> tuple[np.ndarray, np.ndarray]:
@@ -412,12 +495,14 @@ def heading_nrmse(theta: np.ndarray, rec: Record, segment_s: float = 20.0) -> fl
     return float(np.sqrt(np.mean(e**2)) / span)
 
 
-def output_error(recs: list[Record], start: np.ndarray, segment_s: float = 20.0, fit_starts: bool = True) -> Fit:
+def output_error(recs: list[Record], start: np.ndarray, segment_s: float = 20.0, fit_starts: bool = True,
+                 hold_lags: bool = False) -> Fit:
     """theta fitting the simulated u, v, r to the logged ones. Each log is cut into segments of segment_s, each
     integrated from a first state of its own that is fitted too (a nuisance parameter: restarted from the
     noisy logged state instead, the fit's errors were 3-4 times its standard errors' claim, measured); so an
     unstable or drifting mode cannot run away, and the residuals are the sensor noise. All segments, and the
-    Jacobian's perturbed parameter sets, are integrated at once (numpy)."""
+    Jacobian's perturbed parameter sets, are integrated at once (numpy). hold_lags: the lags (if any) stay at
+    their start (their standard errors are nan)."""
     batches = [_segments(rec, segment_s) for rec in recs]
     logged = np.concatenate([b.logged.reshape(-1, 3) for b in batches])
     spans = np.ptp(logged, axis=0)
@@ -427,13 +512,16 @@ def output_error(recs: list[Record], start: np.ndarray, segment_s: float = 20.0,
     # step was a millionth of a newton and the fit wandered off: measured)
     scale = np.concatenate([np.where(np.abs(start[:6]) > 1e-6, np.abs(start[:6]), 1.0), np.ones(len(start) - 6)])
     counts = [len(b.s0) for b in batches]
-    n_th = len(start)
+    _, lag = layout(len(start))
+    free = np.arange(len(start) - (2 if lag and hold_lags else 0))  # the entries of theta fitted
+    n_th = len(free)
     # the column of each residual's segment's first state (u; v and r follow)
     first_col = np.concatenate([n_th + 3 * (sum(counts[:j]) + np.arange(len(b.s0)).repeat(b.logged.shape[1] * 3))
                                 for j, b in enumerate(batches)])
 
     def split(ps: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
-        thetas = ps[:, :n_th] * scale
+        thetas = np.repeat(start[None, :], len(ps), axis=0)
+        thetas[:, free] = ps[:, :n_th] * scale[free]
         if not fit_starts:  # from the smoothed logged states
             return thetas, [np.broadcast_to(b.s0, (len(ps), *b.s0.shape)) for b in batches]
         s0, at = [], n_th
@@ -448,6 +536,8 @@ def output_error(recs: list[Record], start: np.ndarray, segment_s: float = 20.0,
                  for b, x0 in zip(batches, s0, strict=True)]
         res = np.concatenate(parts, axis=1)
         res[np.any(thetas[:, :6] <= 0, axis=1)] = 1e3
+        if lag:  # a negative lag is no lag: not a hull
+            res[np.any(thetas[:, -2:] < 0, axis=1)] = 1e3
         return res
 
     def residuals(p: np.ndarray) -> np.ndarray:
@@ -477,35 +567,40 @@ def output_error(recs: list[Record], start: np.ndarray, segment_s: float = 20.0,
             jac[rows, cols] = (res[n_th + 1 + c] - res[0]) / step[cols]
         return jac
 
-    x0 = np.concatenate([start / scale, *[(b.s0 / spans).ravel() for b in batches if fit_starts]])
+    x0 = np.concatenate([start[free] / scale[free], *[(b.s0 / spans).ravel() for b in batches if fit_starts]])
     # Levenberg-Marquardt: from an equation-error start 10 % off, the bounded trust-region method stepped
     # into a hull whose segments blew up and settled there (cost 1e3 against 1e-14; measured)
     sol = least_squares(residuals, x0, jac=jacobian, x_scale="jac", method="lm", max_nfev=MAX_EVALUATIONS)
-    theta = sol.x[:n_th] * scale
+    theta = start.copy()
+    theta[free] = sol.x[:n_th] * scale[free]
     dof = max(1, len(sol.fun) - len(sol.x))
     sigma2 = float(sol.fun @ sol.fun) / dof
+    stderr = np.full(len(start), np.nan)
     try:
         cov = np.linalg.inv(sol.jac.T @ sol.jac) * sigma2
-        stderr = np.sqrt(np.clip(np.diag(cov)[:n_th], 0.0, None)) * np.abs(scale)
+        stderr[free] = np.sqrt(np.clip(np.diag(cov)[:n_th], 0.0, None)) * np.abs(scale[free])
     except np.linalg.LinAlgError:
-        stderr = np.full(n_th, np.inf)
+        stderr[free] = np.inf
     pred = [predict(theta, rec, segment_s) for rec in recs]
     return Fit(theta, stderr, nrmse(np.vstack([q for q, _ in pred]), np.vstack([lg for _, lg in pred])),
                float(sol.fun @ sol.fun))
 
 
 def identify(recs: Record | list[Record], segment_s: float = 5.0, prior: np.ndarray | None = None,
-             quadratic: bool = False) -> Fit:
+             quadratic: bool = False, lag: bool = False) -> Fit:
     """Both stages on one or more records (:class:`IdentifyError` for a log that cannot be fitted). prior: a
     second start for the output error (the hull the mission was flown with: m11..d33, biases 0); the fit with
     the lower cost is kept (noisy derivatives bias equation error toward zero masses, and from there the
     output error can settle in a wrong minimum: measured on weakly excited logs). quadratic: fit NAMES_Q,
-    quadratic damping too."""
+    quadratic damping too. lag: the thrusters' first-order lags too (T_u, T_r, from LAG_START_S; see
+    :func:`names`)."""
     recs = [recs] if isinstance(recs, Record) else list(recs)
     for rec in recs:
         _check(rec)
-    start = equation_error(recs[0], quadratic=quadratic) if len(recs) == 1 else _stacked_start(recs, quadratic)
-    rest = np.zeros(6 if quadratic else 3)  # biases (and quadratic terms) from 0
+    lag_s = LAG_START_S if lag else 0.0
+    start = (equation_error(recs[0], quadratic=quadratic, lag_s=lag_s) if len(recs) == 1
+             else _stacked_start(recs, quadratic, lag_s))
+    rest = np.concatenate([np.zeros(6 if quadratic else 3), [lag_s] * (2 if lag else 0)])  # biases (quadratic) 0
     starts = []
     if np.all(start[:6] > 0) and np.all(np.isfinite(start)):
         starts.append(start)
@@ -516,14 +611,16 @@ def identify(recs: Record | list[Record], segment_s: float = 5.0, prior: np.ndar
     # short segments first: this hull is directionally unstable (the Munk moment), and over 20 s a start 10 %
     # off already ends 1.7 m/s away, where the long fit got lost (measured); 2 s pieces cannot run away, and
     # their result starts the long fit that pins the slow surge dynamics (m11 / d11 = 36 s here)
-    fits = [output_error(recs, output_error(recs, s0, SHORT_SEGMENT_S, fit_starts=False).theta, segment_s)
-            for s0 in starts]
+    # the lags are held in the short pass: free there, on the paper's linear hull with rtk noise, T_u ran to
+    # 2 s and the masses to half (measured); the long pass, with its fitted first states, finds them
+    fits = [output_error(recs, output_error(recs, s0, SHORT_SEGMENT_S, fit_starts=False, hold_lags=True).theta,
+                         segment_s) for s0 in starts]
     return min(fits, key=lambda f: f.cost)
 
 
-def _stacked_start(recs: list[Record], quadratic: bool = False) -> np.ndarray:
+def _stacked_start(recs: list[Record], quadratic: bool = False, lag_s: float = 0.0) -> np.ndarray:
     """The equation-error start over several records: their estimates' median."""
-    return np.median(np.array([equation_error(rec, quadratic=quadratic) for rec in recs]), axis=0)
+    return np.median(np.array([equation_error(rec, quadratic=quadratic, lag_s=lag_s) for rec in recs]), axis=0)
 
 
 # ------------------------------------------------------------------ asv-identify
@@ -548,10 +645,22 @@ def vessel_toml(theta: np.ndarray, stderr: np.ndarray, poor: list[str], source: 
     lines.append("# constant biases over the logs (a current, wind or thrust offset; not part of [vessel]):")
     lines.append("# " + ", ".join(f"{n} {th:+.3g} {u}" for n, u, th in zip(NAMES[6:9], UNITS[6:9], theta[6:9],
                                                                              strict=True)))
-    if len(theta) > 9:  # the laws' model has no quadratic damping: for a [plant] (asv-sim, asv-tune's worlds)
+    quadratic, lag = layout(len(theta))
+    if quadratic:  # the laws' model has no quadratic damping: for a [plant] (asv-sim, asv-tune's worlds)
         lines.append("# quadratic damping (not part of [vessel], which the laws use; a [plant] of this hull has it):")
         lines.append("# " + ", ".join(f"{n} {th:.4g} +- {se:.2g} {u}" for n, u, th, se in
-                                     zip(NAMES_Q[9:], UNITS_Q[9:], theta[9:], stderr[9:], strict=True)))
+                                     zip(NAMES_Q[9:], UNITS_Q[9:], theta[9:12], stderr[9:12], strict=True)))
+    if lag:  # the autopilot's predictor and observer take the force through these lags
+        lines += ["", "# the thrusters' lags: merge into the mission's [estimator] (a [plant] of this hull has them)",
+                  "[estimator]"]
+        for name, key, th, se in zip(NAMES_LAG, ("tau_u_lag_s", "tau_r_lag_s"), theta[-2:], stderr[-2:],
+                                     strict=True):
+            if not (th > 0 and np.isfinite(se) and se < th):  # the log does not determine it: no lag assumed
+                lines.append(f"{key} = 0.0".ljust(22) + f"# [s] {name} NOT IDENTIFIED (fit {th:.3g} +- {se:.2g}): "
+                                                        "none assumed")
+                continue
+            flag = "  POORLY IDENTIFIED: excite it more" if name in poor else ""
+            lines.append(f"{key} = {th:.4g}".ljust(22) + f"# [s] {name} +- {se:.2g}{flag}")
     return "\n".join(lines) + "\n"
 
 
@@ -572,6 +681,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quadratic", action="store_true",
                    help="fit quadratic damping too (d11_q, d22_q, d33_q: Fossen's -d|u|u terms), reported beside "
                         "the [vessel] table (the laws' model has none)")
+    p.add_argument("--lag", action="store_true",
+                   help="fit the thrusters' first-order lags too (T_u, T_r [s]: a command's force builds up over "
+                        "them), written as [estimator] tau_u_lag_s, tau_r_lag_s for the autopilot")
     p.add_argument("--mission", type=Path, metavar="MISSION.toml",
                    help="for the thrust limits written with the table, the hull it was flown with as a second "
                         "start and the value kept for a parameter the log does not determine, and, for a tlog or "
@@ -601,14 +713,13 @@ def main(argv: list[str] | None = None) -> int:
         if mission is not None:
             v = mission.vessel
             limits, prior = (v.tau_u_max, v.tau_r_max), np.array([v.m11, v.m22, v.m33, v.d11, v.d22, v.d33])
-        fit = identify(recs, prior=prior, quadratic=args.quadratic)
+        fit = identify(recs, prior=prior, quadratic=args.quadratic, lag=args.lag)
     except (IdentifyError, MissionError) as exc:
         print(f"asv-identify: {exc}", file=sys.stderr)
         return 2
     poor = fit.poor()
     print(f"{'parameter':<10} {'value':>10} {'std err':>10} {'':>8}")
-    names, units = (NAMES_Q, UNITS_Q) if args.quadratic else (NAMES, UNITS)
-    for name, unit, th, se in zip(names, units, fit.theta, fit.stderr, strict=True):
+    for name, unit, th, se in zip(*names(args.quadratic, args.lag), fit.theta, fit.stderr, strict=True):
         rel = f"{100 * se / abs(th):.1f} %" if th else ""
         note = "  poorly identified" if name in poor else ""
         print(f"{name:<10} {th:>10.4g} {se:>10.2g} {rel:>8}  [{unit}]{note}")

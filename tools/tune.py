@@ -3,7 +3,8 @@
     asv-tune MISSION --vessel vessel.toml --out DIR [--trials 48] [--seed 0] [--space KEY=LOW:HIGH ...]
 
 The mission's ``[vessel]`` is replaced by the vessel file's (``asv-identify``'s output: the model the laws use
-and, in the worlds, the hull they are tried on). Each trial is one set of gains, flown in process
+and, in the worlds, the hull they are tried on); its ``[estimator]`` thruster lags (``asv-identify --lag``), if
+any, go to the autopilot and to every world's hull. Each trial is one set of gains, flown in process
 (tools/sim.py) through every world of :data:`WORLDS`: the identified hull, and hulls whose masses and damping
 are 20 % off it either way (the model error an identification leaves, and a load), each with the sensors of
 ``--world`` (default: rtk noise, 40 ms latency), the same seeds for every trial so that trials compare on the
@@ -56,6 +57,8 @@ WORLDS: tuple[tuple[str, float, float], ...] = (
 )
 DEFAULT_WORLD = ("sensors.preset=rtk", "sensors.latency_s=0.04")
 MASSES, DAMPINGS = ("m11", "m22", "m33"), ("d11", "d22", "d33")
+VESSEL_TABLES = ("vessel", "actuator", "estimator")  # what asv-identify writes
+LAGS = ("tau_u_lag_s", "tau_r_lag_s")  # [estimator] keys the worlds' hulls take too
 FRESH_SEED = 1000  # the validation's seeds: the search's plus this
 # the search's ranges per control law: key -> (low, high), log-uniform; None: half to twice the mission's value
 SPACES: dict[str, dict[str, tuple[float, float] | None]] = {
@@ -88,9 +91,10 @@ def vessel_sets(path: Path) -> list[str]:
         raise TuneError(f"{path}: not valid TOML: {exc}") from None
     if not isinstance(doc.get("vessel"), dict):
         raise TuneError(f"{path}: no [vessel] table (tables: {', '.join(doc) or 'none'}); asv-identify writes one")
-    unknown = [k for k in doc if k not in ("vessel", "actuator")]
+    unknown = [k for k in doc if k not in VESSEL_TABLES]
     if unknown:
-        raise TuneError(f"{path}: [{unknown[0]}] is not a vessel's: a vessel file holds [vessel] and [actuator]")
+        raise TuneError(f"{path}: [{unknown[0]}] is not a vessel's: a vessel file holds [vessel], [actuator] and "
+                        "[estimator] (the thrusters' lags)")
 
     def flat(prefix: str, table: dict) -> list[str]:
         out: list[str] = []
@@ -101,7 +105,7 @@ def vessel_sets(path: Path) -> list[str]:
                 out.append(f"{prefix}.{k}={_toml(v)}")
         return out
 
-    return [s for name in ("vessel", "actuator") if name in doc for s in flat(name, doc[name])]
+    return [s for name in VESSEL_TABLES if name in doc for s in flat(name, doc[name])]
 
 
 def _toml(v: object) -> str:
@@ -176,6 +180,7 @@ def setup(mission: str, vessel: Path, sets: list[str], world: list[str], space: 
     for name, fm, fd in WORLDS:
         hull = [f"plant.{k}={fm * getattr(m.vessel, k)!r}" for k in MASSES]
         hull += [f"plant.{k}={fd * getattr(m.vessel, k)!r}" for k in DAMPINGS]
+        hull += [f"plant.{k}={getattr(m.estimator, k)!r}" for k in LAGS if getattr(m.estimator, k) > 0]
         worlds.append((name, (*hull, *(world or DEFAULT_WORLD))))
     for _, wsets in worlds:  # every world loads, with every gain at its range's ends
         for end in (0, 1):
