@@ -730,10 +730,15 @@ def main(argv: list[str] | None = None) -> int:
         if psi is not None:
             score["psi"] = psi
         print(f"held-out last {args.holdout:g} s: NRMSE " + ", ".join(f"{k} {v:.3f}" for k, v in score.items()))
-    if poor:
-        print(f"asv-identify: {', '.join(poor)} poorly identified (standard error over {POOR:.0%} of the value): "
+    hull, lags = [n for n in poor if n not in NAMES_LAG], [n for n in poor if n in NAMES_LAG]
+    if hull:
+        print(f"asv-identify: {', '.join(hull)} poorly identified (standard error over {POOR:.0%} of the value): "
               "the maneuvers did not excite them; fly more turning (zigzag, turning circle) and fit again",
               file=sys.stderr)
+    if lags:
+        print(f"asv-identify: {', '.join(lags)} poorly identified (standard error over {POOR:.0%} of the value): "
+              "a lag this short the log cannot tell from none, or the commands seldom stepped (speed steps, prbs); "
+              "one the log does not determine is written as 0", file=sys.stderr)
     text = vessel_toml(fit.theta, fit.stderr, poor, ", ".join(str(p) for p in args.logs), limits, prior)
     if args.output is not None:
         args.output.write_text(text)
