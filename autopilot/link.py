@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+from pymavlink.dialects.v20 import ardupilotmega
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mission.link import Endpoint
@@ -55,7 +56,7 @@ MSG_ID = {
 }
 _ZEROS14 = [0.0] * 14
 BELIEVED = ("ODOMETRY", "LOCAL_POSITION_NED", "ATTITUDE", "GLOBAL_POSITION_INT", "GPS_GLOBAL_ORIGIN",
-            "HOME_POSITION", "COMMAND_ACK", "SYS_STATUS", "STATUSTEXT")  # taken from the vehicle only
+            "HOME_POSITION", "COMMAND_ACK", "SYS_STATUS", "STATUSTEXT", "EKF_STATUS_REPORT")  # from the vehicle only
 STATUSTEXT_CHUNK, MAX_CHUNKS = 50, 8  # STATUSTEXT.text holds 50 characters; a text of more comes in chunks
 
 
@@ -145,8 +146,32 @@ class ReadyIn(NamedTuple):
     prearm_ok: bool
 
 
+class NavIn(NamedTuple):
+    """EKF_STATUS_REPORT's flags (MAVLink EKF_STATUS_FLAGS): what the boat's navigation filter estimates."""
+
+    flags: int
+
+    # the state the laws need: attitude, horizontal velocity and an absolute horizontal position, and neither
+    # ArduPilot's constant-position mode (no GPS yet: its EKF holds the position still) nor uninitialized
+    NEED = (ardupilotmega.EKF_ATTITUDE | ardupilotmega.EKF_VELOCITY_HORIZ | ardupilotmega.EKF_POS_HORIZ_ABS)
+    NOT = (ardupilotmega.EKF_CONST_POS_MODE | ardupilotmega.EKF_UNINITIALIZED)
+
+    @property
+    def ok(self) -> bool:
+        return self.flags & self.NEED == self.NEED and not self.flags & self.NOT
+
+    def missing(self) -> str:
+        """What the flags lack, in words (for the wait's progress)."""
+        words = [w for bit, w in ((ardupilotmega.EKF_ATTITUDE, "no attitude"), (ardupilotmega.EKF_VELOCITY_HORIZ,
+                                  "no horizontal velocity"), (ardupilotmega.EKF_POS_HORIZ_ABS,
+                                  "no absolute horizontal position")) if not self.flags & bit]
+        words += [w for bit, w in ((ardupilotmega.EKF_CONST_POS_MODE, "constant-position mode"),
+                                   (ardupilotmega.EKF_UNINITIALIZED, "uninitialized")) if self.flags & bit]
+        return ", ".join(words) or "nothing"
+
+
 Inbound = (StateIn | LocalPositionIn | GlobalPositionIn | AttitudeIn | OriginIn | HeartbeatIn | AckIn | TextIn
-           | ReadyIn | TimesyncIn)
+           | ReadyIn | TimesyncIn | NavIn)
 
 
 def _finite(*values: float) -> bool:
@@ -228,6 +253,8 @@ class AutopilotLink(Endpoint):
             bit = mavlink2.MAV_SYS_STATUS_PREARM_CHECK
             return ReadyIn(bool(msg.onboard_control_sensors_present & bit),
                            bool(msg.onboard_control_sensors_health & bit))
+        if mtype == "EKF_STATUS_REPORT":
+            return NavIn(int(msg.flags))
         if mtype == "STATUSTEXT":
             return self._text(msg)
         if mtype == "TIMESYNC":

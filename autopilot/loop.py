@@ -64,6 +64,7 @@ from autopilot.link import (
     AckIn,
     HeartbeatIn,
     Inbound,
+    NavIn,
     ReadyIn,
     StateIn,
     TextIn,
@@ -211,6 +212,7 @@ class AutopilotLoop:
         self.tau = (0.0, 0.0)
         self.status_hook = status  # called with status() every STATUS_S of wall time while steering
         self.ready: ReadyIn | None = None  # the vehicle's pre-arm report (SYS_STATUS), when it gives one
+        self.nav: NavIn | None = None  # the vehicle's navigation filter's report (EKF_STATUS_REPORT), if any
         self.last_text = ""  # the vehicle's last STATUSTEXT (why it refused to arm, say)
         self.states_seen = 0
         self.state_hz: float | None = None  # the delivered state rate [Hz of vehicle time], ArduPilot
@@ -245,7 +247,8 @@ class AutopilotLoop:
         assembler = self.assembler
         for raw in self.link.poll():
             rec: Inbound | None = raw
-            if assembler is not None and not isinstance(raw, (HeartbeatIn, AckIn, TextIn, ReadyIn, TimesyncIn)):
+            if assembler is not None and not isinstance(raw, (HeartbeatIn, AckIn, TextIn, ReadyIn, TimesyncIn,
+                                                                    NavIn)):
                 rec = assembler.feed(raw)
                 if rec is None:
                     continue
@@ -271,6 +274,13 @@ class AutopilotLoop:
                     self.output.send(self.link, *self._last_out)
             elif isinstance(rec, ReadyIn):
                 self.ready = rec
+            elif isinstance(rec, NavIn):
+                if self.armed and self.nav is not None and self.nav.ok and not rec.ok:
+                    self._say(f"the vehicle's EKF lost its fix ({rec.missing()}; EKF_STATUS_REPORT flags "
+                              f"{rec.flags:#x}): the state may no longer be the boat's", "WARN")
+                elif self.armed and self.nav is not None and not self.nav.ok and rec.ok:
+                    self._say("the vehicle's EKF has its fix again")
+                self.nav = rec
             elif isinstance(rec, TimesyncIn):
                 latest = self.latest
                 self.vclock.reply(rec.tc1, rec.ts1, now, latest.time_usec if latest is not None else None,
@@ -451,30 +461,43 @@ class AutopilotLoop:
             self.cfg.lost_s = max(self.cfg.lost_s, stale)
 
     def _await_ready(self) -> None:
-        """Wait for the boat's pre-arm checks (SYS_STATUS MAV_SYS_STATUS_PREARM_CHECK; ArduPilot's pass some
-        20-40 s after boot) with progress, up to ready_timeout_s. A vehicle that does not report them is armed
-        at once (arm() still retries a refusal)."""
+        """Wait for the boat to be ready, with progress, up to ready_timeout_s: its pre-arm checks (SYS_STATUS
+        MAV_SYS_STATUS_PREARM_CHECK; ArduPilot's pass some 20-40 s after boot) and, where it reports one, its
+        navigation filter (EKF_STATUS_REPORT: an absolute horizontal position, not constant-position mode).
+        The two are separate: ArduPilot Rover's pre-arm checks pass, and MANUAL arms, while its EKF waits for
+        GPS and the AHRS is DCM (measured: 9 s of a run on that state, then the EKF took over). A vehicle that
+        reports neither is armed at once (arm() still retries a refusal)."""
         deadline = self.clock() + min(3.0, self.cfg.ready_timeout_s)
         while self.ready is None and self.clock() < deadline:  # SYS_STATUS comes at 1 Hz
             self._heartbeat(self.clock())
             self._pump(0.1)
-        if self.ready is None or not self.ready.reports_prearm or self.ready.prearm_ok:
+
+        def prearm_ok() -> bool:
+            return self.ready is None or not self.ready.reports_prearm or self.ready.prearm_ok
+
+        def nav_ok() -> bool:
+            return self.nav is None or self.nav.ok
+
+        if prearm_ok() and nav_ok():
             return
         start = self.clock()
         deadline = start + self.cfg.ready_timeout_s
         next_say = start
-        while not self.ready.prearm_ok:
+        while not (prearm_ok() and nav_ok()):
             now = self.clock()
+            waiting = ("the vehicle's pre-arm checks" if not prearm_ok() else
+                       f"the vehicle's EKF ({self.nav.missing()}; EKF_STATUS_REPORT flags "  # type: ignore[union-attr]
+                       f"{self.nav.flags:#x})")  # type: ignore[union-attr]
             if now > deadline:
-                raise Stop(EXIT_FAILED, f"the vehicle's pre-arm checks did not pass within "
-                                        f"{self.cfg.ready_timeout_s:g} s (last word: {self.last_text or 'none'})")
+                raise Stop(EXIT_FAILED, f"waited {self.cfg.ready_timeout_s:g} s for {waiting} "
+                                        f"(last word: {self.last_text or 'none'})")
             if now >= next_say:
-                self._say(f"waiting for the vehicle's pre-arm checks: {now - start:.0f} s of "
-                          f"{self.cfg.ready_timeout_s:g} s")
+                self._say(f"waiting for {waiting}: {now - start:.0f} s of {self.cfg.ready_timeout_s:g} s")
                 next_say = now + 5.0
             self._heartbeat(now)
             self._pump(0.1)
-        self._say(f"the vehicle's pre-arm checks pass (after {self.clock() - start:.1f} s)")
+        what = "pre-arm checks pass" if self.nav is None else "pre-arm checks pass and its EKF has a fix"
+        self._say(f"the vehicle's {what} (after {self.clock() - start:.1f} s)")
 
     def _await_state(self, why_not: Callable[[], str], each_second: Callable[[], None] | None = None) -> None:
         """Pump until a first state, calling each_second once a second; Stop(EXIT_NO_VEHICLE, why_not())

@@ -14,6 +14,7 @@ from mission.flags import (
     add_signing_flags,
     add_view_flags,
     link_url,
+    non_negative_float,
     open_view,
     optional_link_url,
     positive_float,
@@ -67,6 +68,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="ardupilot-rover: set a parameter, repeatable; "
                         + ", ".join(f"{k} (default {v:g})" for k, v in PARAM_DEFAULTS.items()))
+    p.add_argument("--ekf-fix-after", type=non_negative_float, default=0.0, metavar="S",
+                   help="ardupilot-rover: report no GPS fix (EKF_STATUS_REPORT constant-position mode; GUIDED "
+                        "refuses to arm) for the first S seconds of vehicle time, as ArduPilot's EKF does for "
+                        "10-20 s after boot (default 0)")
     add_mode_flags(p)
     p.add_argument("--rate", type=positive_float, metavar="HZ", help="physics step rate (default: [run] rate_hz)")
     p.add_argument("--seed", type=int, metavar="N", help="seed of the gust model (default: [disturbance.gust] seed)")
@@ -150,6 +155,7 @@ def main(argv: list[str] | None = None) -> int:
     vehicle: Vehicle
     if rover:
         vehicle = RoverVehicle(mission, cfg, ap, gcs, truth, log=lambda s: print(s, flush=True), view=view,
+                               ekf_fix_after_s=args.ekf_fix_after,
                                params=params)
     else:
         vehicle = Vehicle(mission, cfg, ap, gcs, truth, log=lambda s: print(s, flush=True), view=view)

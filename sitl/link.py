@@ -51,7 +51,11 @@ MSG_ID = {
     "VFR_HUD": mavlink2.MAVLINK_MSG_ID_VFR_HUD,
     "NAV_CONTROLLER_OUTPUT": mavlink2.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT,
     "MISSION_CURRENT": mavlink2.MAVLINK_MSG_ID_MISSION_CURRENT,
+    "EKF_STATUS_REPORT": 193,  # ardupilotmega's; the endpoint speaks that dialect (mission/link.py)
 }
+# EKF_STATUS_REPORT flags (ardupilotmega EKF_STATUS_FLAGS) as ArduPilot Rover reports them (measured, 4.6.2 SITL)
+EKF_FLAGS_FIX = 0x33F  # attitude, velocity, relative and absolute horizontal position, predicted too
+EKF_FLAGS_NO_GPS = 0xA7  # attitude, velocity, vertical position, constant-position mode: no GPS used yet
 SEVERITY = {"CRITICAL": mavlink2.MAV_SEVERITY_CRITICAL, "ERROR": mavlink2.MAV_SEVERITY_ERROR,
             "WARNING": mavlink2.MAV_SEVERITY_WARNING, "NOTICE": mavlink2.MAV_SEVERITY_NOTICE,
             "INFO": mavlink2.MAV_SEVERITY_INFO}
@@ -288,6 +292,10 @@ class VehicleLink(Endpoint):
         bit = mavlink2.MAV_SYS_STATUS_PREARM_CHECK if prearm else 0
         self.send(self.mav.sys_status_encode(SENSORS_PRESENT | bit, SENSORS_PRESENT | bit, SENSORS_HEALTHY | bit,
                                              0, 12000, -1, -1, 0, 0, 0, 0, 0, 0))
+
+    def send_ekf_status(self, flags: int) -> None:
+        """EKF_STATUS_REPORT (ArduPilot's): the navigation filter's flags, variances 0 (healthy)."""
+        self.send(self.mav.ekf_status_report_encode(flags, 0.0, 0.0, 0.0, 0.0, 0.0))
 
     def send_timesync(self, tc1_ns: int, ts1_ns: int) -> None:
         """TIMESYNC: the answer to a request (tc1 = our clock [ns], ts1 = the request's, echoed)."""

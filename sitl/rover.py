@@ -15,7 +15,10 @@ What it does (docs/design.md §4; ArduPilot Rover's documentation), and no more:
   SCHED_LOOP_RATE", as measured on ArduRover 4.6.2 (which took 40 Hz and
   refused 50 at its default loop rate). No stream goes faster than the
   physics steps (the mission's rate, at most 50 Hz). SYS_STATUS reports
-  the pre-arm check present and passing. GPS_GLOBAL_ORIGIN and HOME_POSITION on
+  the pre-arm check present and passing. EKF_STATUS_REPORT (1 Hz) reports a
+  fix, or, for the first ``--ekf-fix-after`` seconds, ArduPilot's flags before
+  its EKF uses GPS (constant-position mode, no absolute position), when
+  GUIDED refuses to arm and MANUAL arms. GPS_GLOBAL_ORIGIN and HOME_POSITION on
   MAV_CMD_REQUEST_MESSAGE (both are the mission's [origin]). No ODOMETRY.
 - MANUAL: throttle and steering from the RC channels (ch3, ch1), which are
   neutral (no transmitter) unless overridden. RC_CHANNELS_OVERRIDE and
@@ -67,6 +70,8 @@ from mission.wire import (
     rover_mode_name,
 )
 from sitl.link import (
+    EKF_FLAGS_FIX,
+    EKF_FLAGS_NO_GPS,
     MAV_AUTOPILOT_ARDUPILOTMEGA,
     MAV_CMD_COMPONENT_ARM_DISARM,
     MAV_CMD_DO_SET_MODE,
@@ -201,10 +206,15 @@ class RoverVehicle(Vehicle):
         clock: Callable[[], float] | None = None,
         view: ViewSink | None = None,
         params: dict[str, float] | None = None,
+        ekf_fix_after_s: float = 0.0,
     ) -> None:
+        """ekf_fix_after_s [s of vehicle time]: as ArduPilot's EKF does for its first 10-20 s, report no GPS
+        (EKF_STATUS_REPORT constant-position mode) until then, and refuse to arm in GUIDED ("Arm: AHRS: not
+        using configured AHRS type"); MANUAL arms all the same, as ArduPilot's does (measured, 4.6.2)."""
         if cfg.lockstep:
             raise ValueError("the ardupilot-rover personality runs in real time only")
         self.params = {**PARAM_DEFAULTS, **(params or {})}
+        self.ekf_fix_after_s = ekf_fix_after_s
         self.min_interval_s = 1.0 / (ROVER_LOOP_HZ * cfg.speedup)
         kwargs = {} if clock is None else {"clock": clock}
         super().__init__(mission, cfg, autopilot, gcs, truth, log, view=view, **kwargs)
@@ -224,6 +234,9 @@ class RoverVehicle(Vehicle):
         self.param_names = list(self.param_table)
 
     reports_prearm = True
+
+    def ekf_flags(self) -> int:
+        return EKF_FLAGS_FIX if self.t >= self.ekf_fix_after_s else EKF_FLAGS_NO_GPS
 
     def _may_arm(self, link: VehicleLink, c: CommandIn) -> bool:
         """ArduPilot arms on a command from any ground station (RC overrides count only from SYSID_MYGCS)."""
@@ -258,7 +271,7 @@ class RoverVehicle(Vehicle):
     def _default_intervals(self, link: VehicleLink) -> dict[str, float]:
         s = STREAMS_DEFAULT_S / self.cfg.speedup
         return {"LOCAL_POSITION_NED": s, "ATTITUDE": s, "GLOBAL_POSITION_INT": s, "SYS_STATUS": s, "GPS_RAW_INT": s,
-                "VFR_HUD": s}
+                "VFR_HUD": s, "EKF_STATUS_REPORT": s}
 
     def _send_heartbeat(self, link: VehicleLink) -> None:
         link.send_heartbeat(self.armed, self.mode, MAV_AUTOPILOT_ARDUPILOTMEGA)
@@ -318,6 +331,10 @@ class RoverVehicle(Vehicle):
                               rec.source_system, rec.source_component)
                 return False
             if rec.command == MAV_CMD_COMPONENT_ARM_DISARM:
+                if rec.params[0] >= 0.5 and self.mode == GUIDED and self.ekf_flags() != EKF_FLAGS_FIX:
+                    self._event("Arm: AHRS: not using configured AHRS type", "CRITICAL")
+                    link.send_ack(rec.command, MAV_RESULT_FAILED, rec.source_system, rec.source_component)
+                    return False
                 self.throttle_out = 0.0
             return super()._handle(link, rec, now)
         return False

@@ -48,6 +48,7 @@ from mission.schema import Mission
 from mission.wire import AUTOPILOT_SYSID, denormalize, to_usec
 from sitl.environment import Environment
 from sitl.link import (
+    EKF_FLAGS_FIX,
     MAV_CMD_COMPONENT_ARM_DISARM,
     MAV_CMD_REQUEST_MESSAGE,
     MAV_CMD_SET_MESSAGE_INTERVAL,
@@ -169,6 +170,10 @@ class Vehicle:
 
     min_interval_s = 0.001  # the fastest a stream may be asked for [s]
     reports_prearm = False  # SYS_STATUS: a pre-arm check (ArduPilot has one)
+
+    def ekf_flags(self) -> int:
+        """EKF_STATUS_REPORT's flags, where the vehicle sends it: a filter with its fix."""
+        return EKF_FLAGS_FIX
 
     def _default_intervals(self, link: VehicleLink) -> dict[str, float]:
         """The streams a link gets before anyone asks (name -> interval [s])."""
@@ -411,6 +416,8 @@ class Vehicle:
             link.send_local_position(ms, s.x, s.y, vn, ve)
         elif name == "SYS_STATUS":
             link.send_sys_status(self.reports_prearm)
+        elif name == "EKF_STATUS_REPORT":
+            link.send_ekf_status(self.ekf_flags())
         elif name == "ODOMETRY":
             usec = to_usec(s.t) if isinstance(s, Measurement) else self.time_usec
             link.send_odometry(usec, s.x, s.y, s.psi, s.u, s.v, s.r)

@@ -16,6 +16,7 @@ import pytest
 from conftest import ROOT, Station, read_or_empty
 from pymavlink.dialects.v20 import common as mavlink2
 
+from mission.link import read_tlog
 from tools.run import free_udp_port
 from tools.run import main as run_main
 
@@ -42,10 +43,22 @@ def test_the_blueboat_flies_under_real_ardupilot_and_its_tlog_replays(tmp_path: 
 
     out = tmp_path / "run"
     code = run_main([str(BLUEBOAT), "--vehicle", "ardupilot-rover", "--ardupilot", str(ARDUROVER), "--speedup", "2",
-                     "--duration", "40", "--out", str(out), "--rerun", "off", "--gcs", "none"])
+                     "--duration", "40", "--out", str(out), "--rerun", "off", "--gcs", "none",
+                     "--ardupilot-param", "SIM_DRIFT_TIME=5"])
+    assert "SIM_DRIFT_TIME 5.0    # --ardupilot-param" in (out / "ardupilot" / "run.parm").read_text()
     log = (out / "autopilot.log").read_text()
     assert code == 0, log[-3000:]
     assert "telemetry: state at" in log and "the vehicle's pre-arm checks pass" in log, log
+    # ArduPilot's pre-arm checks pass, and MANUAL would arm, while its EKF still waits for GPS (measured 9 s):
+    # the autopilot arms only once EKF_STATUS_REPORT shows an absolute position
+    assert "pre-arm checks pass and its EKF has a fix" in log, log
+    flags = None  # EKF_STATUS_REPORT's when the boat accepted the arm
+    for _, r in read_tlog(str(out / "autopilot.tlog")):
+        if r["type"] == "EKF_STATUS_REPORT":
+            flags = r["flags"]
+        elif r["type"] == "COMMAND_ACK" and r["command"] == 400 and r["result"] == 0:
+            break
+    assert flags is not None and flags & 0x10 and not flags & 0x80, flags  # absolute position, not const-pos
     assert "malformed datagrams dropped" in log and " 0 malformed datagrams dropped" in log  # ArduPilot's dialect
     m = json.loads((out / "metrics.json").read_text())
     assert m["steps"] > 1500 and m["rms_ye"] < 1.0, m  # bounded; the figures are the benchmark's (docs/real-boat.md)

@@ -69,3 +69,20 @@ def test_a_bad_ardupilot_binary_is_named_and_nothing_starts(tmp_path, capsys) ->
     assert run_main(["paper", "--ardupilot", path, "--out", str(tmp_path / "run2"), "--rerun", "off"]) == 2
     assert "--ardupilot needs --vehicle ardupilot-rover" in capsys.readouterr().err
     del mission
+
+
+def test_a_bad_ardupilot_param_is_named_and_nothing_starts(tmp_path, capsys) -> None:
+    from tools.ardupilot_sitl import ardupilot_param
+    from tools.run import main as run_main
+
+    for text, message in (("SIM_DRIFT_SPEED", "expected NAME=VALUE"), ("sim_drift=1", "expected NAME=VALUE"),
+                          ("A_NAME_LONGER_THAN_16=1", "expected NAME=VALUE"), ("SIM_DRIFT_SPEED=nan", "not a finite"),
+                          ("SIM_DRIFT_SPEED=fast", "SIM_DRIFT_SPEED: not a finite number: 'fast'")):
+        with pytest.raises(SystemExit):
+            run_main(["paper", "--ardupilot-param", text, "--rerun", "off"])
+        assert message in capsys.readouterr().err, text
+    assert run_main(["paper", "--ardupilot-param", "SIM_DRIFT_SPEED=0.05", "--out", str(tmp_path / "run"),
+                     "--rerun", "off"]) == 2
+    assert "--ardupilot-param sets a parameter of real ArduPilot SITL: give --ardupilot too" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()  # refused before anything was made
+    assert ardupilot_param(" SIM_DRIFT_SPEED=0.05") == ("SIM_DRIFT_SPEED", 0.05)

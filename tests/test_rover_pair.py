@@ -487,3 +487,32 @@ def test_stream_rates_are_negotiated_and_too_slow_a_state_is_refused(spawn, tmp_
         assert "the vehicle refused LOCAL_POSITION_NED at every rate down to 10 Hz" in text, text
         assert "raise its SCHED_LOOP_RATE (e.g. 200); not arming it" in text
         assert "asv-autopilot: armed" not in text and "armed" not in log_of(sitl).replace("disarmed", "")
+
+
+@pytest.mark.parametrize("vehicle", ["ardupilot-rover", "ardupilot-rover-guided"])
+def test_the_autopilot_waits_for_the_boats_ekf_before_it_arms(spawn, tmp_path: Path, vehicle: str) -> None:
+    """ArduPilot's pre-arm checks pass, and MANUAL arms, while its EKF waits for GPS (constant-position mode; 9 s
+    of a run driven on that state, measured on 4.6.2): the autopilot arms only once EKF_STATUS_REPORT shows an
+    absolute position, in GUIDED without a refused arm."""
+    ap, sitl = _rover_pair(spawn, tmp_path, BLUEBOAT, free_udp_port(),
+                           ap_extra=("--vehicle", vehicle, "--duration", "3"), sitl_extra=("--ekf-fix-after", "4"))
+    assert ap.wait(60) == 0, log_of(ap)
+    sitl.send_signal(signal.SIGTERM)
+    sitl.wait(10)
+    text = log_of(ap)
+    assert "waiting for the vehicle's EKF (no absolute horizontal position, constant-position mode" in text, text
+    assert "pre-arm checks pass and its EKF has a fix" in text and "refused to arm" not in text, text
+    armed = _armed_at(tmp_path / "autopilot.tlog")
+    assert armed and armed[0] >= 4.0, armed  # vehicle time of the accepted arm: after the fix came
+    assert "EKF lost its fix" not in text
+
+
+def _armed_at(tlog: Path) -> list[float]:
+    """The vehicle times [s] (its last ATTITUDE's stamp) at which the tlog shows an accepted arm."""
+    t, out = None, []
+    for _, r in read_tlog(str(tlog)):
+        if r["type"] == "ATTITUDE":
+            t = r["time_boot_ms"] * 1e-3
+        elif r["type"] == "COMMAND_ACK" and r["command"] == 400 and r["result"] == 0 and t is not None:
+            out.append(t)
+    return out

@@ -52,6 +52,27 @@ MOTORBOAT_PARAMS = ("SIM_WIND_SPD 3          # [m/s] (ArduPilot's motorboat defa
                     "SIM_WAVE_ENABLE 1")
 
 
+def ardupilot_param(text: str) -> tuple[str, float]:
+    """NAME=VALUE of asv-run --ardupilot-param: an ArduPilot parameter name (upper case letters, digits and _,
+    at most 16 characters, as ArduPilot's are) and a finite number; argparse's error naming the problem."""
+    import argparse
+    import math
+    import re
+
+    name, sep, value = text.partition("=")
+    name = name.strip()
+    if not sep or not re.fullmatch(r"[A-Z][A-Z0-9_]{0,15}", name):
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE with an ArduPilot parameter name (upper case, at most "
+                                         f"16 characters), e.g. SIM_DRIFT_SPEED=0.05; got {text!r}")
+    try:
+        x = float(value)
+    except ValueError:
+        x = math.nan
+    if not math.isfinite(x):
+        raise argparse.ArgumentTypeError(f"{name}: not a finite number: {value!r}")
+    return name, x
+
+
 def ardupilot_params(mission: Mission, physics: str = "json") -> str:
     """The run's own ArduPilot parameters on top of asv-boat.parm: the servo functions of the mission's
     [actuator] (skid-steer: SERVO1 and SERVO3 are the left and right thrusters), and its channels' pulse

@@ -11,8 +11,9 @@ metrics (t_conv_ye, rms_ye, chatter_tau_r, rms observer error), what the link ad
 - nav err: the rms distance [m] from the reported position to the true one at its stamp, and the heading
   bias [rad], over the second half: what the boat's own navigation (ArduPilot's EKF) adds;
 - telemetry: the state rate the autopilot measured before arming [Hz of vehicle time];
-- stale: how many times the stale-state failsafe fired; arm wait: wall seconds from the boat's pre-arm
-  checks passing (SYS_STATUS) to its arming ACK, from the tlog.
+- stale: how many times the stale-state failsafe fired; arm wait: wall seconds from the boat being ready
+  (its pre-arm checks passing in SYS_STATUS and its EKF_STATUS_REPORT showing an absolute position, for
+  good) to its arming ACK, from the tlog.
 
 It prints figures and asserts nothing. Without a binary ($ARDUPILOT_SITL, --ardupilot) the ArduPilot rows are
 left out, and it says so.
@@ -35,12 +36,15 @@ from mission.link import read_tlog
 from tools.run import main as run_main
 
 ROOT = Path(__file__).resolve().parent.parent
-CASES = {  # name: (mission, vehicle, duration [s])
-    "paper-manual": ("paper", "ardupilot-rover", 160.0),
-    "blueboat-manual": ("blueboat", "ardupilot-rover", 60.0),
-    "blueboat-guided": ("blueboat", "ardupilot-rover-guided", 60.0),
+CASES = {  # name: (mission, vehicle, duration [s], ArduPilot parameters beyond asv-boat.parm's)
+    "paper-manual": ("paper", "ardupilot-rover", 160.0, ()),
+    "blueboat-manual": ("blueboat", "ardupilot-rover", 60.0, ()),
+    "blueboat-guided": ("blueboat", "ardupilot-rover-guided", 60.0, ()),
+    # ArduPilot SITL's default simulated gyro drift, which asv-boat.parm turns off (the personality has none)
+    "paper-manual-drift": ("paper", "ardupilot-rover", 160.0, ("SIM_DRIFT_SPEED=0.05",)),
 }
 PREARM = 1 << 28  # MAV_SYS_STATUS_PREARM_CHECK
+EKF_NEED, EKF_NOT = 0x13, 0x480  # EKF_STATUS_FLAGS: attitude, velocity, absolute position; const-pos, uninitialized
 
 
 def _columns(path: Path, names: tuple[str, ...]) -> dict[str, np.ndarray]:
@@ -70,24 +74,33 @@ def nav_error(out: Path) -> tuple[float, float]:
     return float(np.sqrt(np.mean(ex**2 + ey**2))), float(np.mean(ep))
 
 
-def arm_wait(tlog: Path) -> float | None:
-    """Wall seconds from the first SYS_STATUS with the pre-arm check passing to the accepted arming ACK."""
-    ready = armed = None
+def arm_wait(tlog: Path) -> float | str | None:
+    """Wall seconds from the boat being ready to the accepted arming ACK. Ready: the pre-arm check passing
+    (SYS_STATUS) and, where it reports one, its EKF with an absolute position (EKF_STATUS_REPORT), since the
+    last time either was not so (ArduPilot's pre-arm bit passes, then fails again while its EKF waits for GPS:
+    counted from its first pass, a wait of 10 s was the EKF's, not the autopilot's)."""
+    prearm = False
+    nav: bool | None = None  # None: no EKF_STATUS_REPORT seen
+    ready = None
     for wall, r in read_tlog(str(tlog)):
-        if ready is None and r["type"] == "SYS_STATUS" and r["src"][0] == 1:
-            if r["onboard_control_sensors_present"] & PREARM and r["onboard_control_sensors_health"] & PREARM:
-                ready = wall
-        if r["type"] == "COMMAND_ACK" and r["command"] == 400 and r["result"] == 0 and armed is None:
-            armed = wall
-    return None if ready is None or armed is None else armed - ready
+        if r["src"][0] == 1 and r["type"] == "SYS_STATUS":
+            prearm = bool(r["onboard_control_sensors_present"] & PREARM and r["onboard_control_sensors_health"]
+                          & PREARM)
+        elif r["src"][0] == 1 and r["type"] == "EKF_STATUS_REPORT":
+            nav = r["flags"] & EKF_NEED == EKF_NEED and not r["flags"] & EKF_NOT
+        elif r["type"] == "COMMAND_ACK" and r["command"] == 400 and r["result"] == 0:
+            return "before ready" if ready is None else wall - ready
+        ok = prearm and nav is not False
+        ready = (ready if ready is not None else wall) if ok else None
+    return None
 
 
 def run_case(name: str, binary: str | None, out: Path) -> dict[str, object]:
-    mission, vehicle, duration = CASES[name]
+    mission, vehicle, duration, params = CASES[name]
     argv = [mission, "--vehicle", vehicle, "--duration", f"{duration:g}", "--out", str(out), "--rerun", "off",
             "--gcs", "none", "--speedup", "2" if binary else "5"]
     if binary:
-        argv += ["--ardupilot", binary]
+        argv += ["--ardupilot", binary, *(f"--ardupilot-param={x}" for x in params)]
     code = run_main(argv)
     row: dict[str, object] = {"case": name, "world": "ArduPilot SITL" if binary else "personality", "exit": code}
     try:
@@ -134,6 +147,8 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="bench-ardupilot-") as tmp:
         for binary in worlds:
             for case in cases:
+                if binary is None and CASES[case][3]:  # ArduPilot's parameters: no personality row
+                    continue
                 rows.append(run_case(case, binary, Path(tmp) / f"{case}-{'ap' if binary else 'pers'}"))
     print(f"\n{os.cpu_count()} CPUs; real time (personality x5, ArduPilot x2); metrics from the physics' truth")
     print("| case | world | exit | t_conv_ye [s] | rms_ye [m] | chatter_tau_r [N m] | rms d_err u/v/r | "

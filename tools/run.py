@@ -69,7 +69,13 @@ from mission.schema import CONTROLLER_KINDS, Mission
 from mission.status import StatusLine
 from mission.wire import ARDUPILOT_JSON_PORT
 from tools import metrics
-from tools.ardupilot_sitl import ARDUPILOT_PARAMS, ardupilot_binary, ardupilot_params, free_ardupilot_instance
+from tools.ardupilot_sitl import (
+    ARDUPILOT_PARAMS,
+    ardupilot_binary,
+    ardupilot_param,
+    ardupilot_params,
+    free_ardupilot_instance,
+)
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 GRACE_S = 3.0
@@ -283,6 +289,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "JSON physics, with a truth log) or motorboat (ArduPilot's own motorboat model, its wind and "
                         "waves: a hull that is not the mission's; no truth, so the metrics are of the state "
                         "ArduPilot reports)")
+    p.add_argument("--ardupilot-param", action="append", default=[], type=ardupilot_param, metavar="NAME=VALUE",
+                   help="with --ardupilot: one more ArduPilot parameter for this run, after asv-boat.parm's and the "
+                        "run's own (repeatable), e.g. SIM_DRIFT_SPEED=0.05 for ArduPilot's default simulated gyro "
+                        "drift")
     p.add_argument("--timeout", type=positive_float, metavar="S",
                    help="give up after S wall seconds (default: 60 + the run's real-time length)")
     return p
@@ -297,6 +307,10 @@ def main(argv: list[str] | None = None) -> int:
     mode_error = resolve_mode(args, f"--vehicle {args.vehicle}" if rover else None)
     if mode_error:
         print(f"asv-run: {mode_error}", file=sys.stderr)
+        return EXIT_USAGE
+    if args.ardupilot_param and args.ardupilot is None:
+        print("asv-run: --ardupilot-param sets a parameter of real ArduPilot SITL: give --ardupilot too",
+              file=sys.stderr)
         return EXIT_USAGE
     duration = args.duration or mission.run.duration_s
     try:
@@ -343,7 +357,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"asv-run: {exc}", file=sys.stderr)
             return EXIT_USAGE
         (out / "ardupilot").mkdir(exist_ok=True)
-        (out / "ardupilot" / "run.parm").write_text(ardupilot_params(mission, args.ardupilot_physics))
+        extra = "".join(f"{name} {value!r}    # --ardupilot-param\n" for name, value in args.ardupilot_param)
+        (out / "ardupilot" / "run.parm").write_text(ardupilot_params(mission, args.ardupilot_physics) + extra)
         o = mission.origin
         model = "JSON:127.0.0.1" if args.ardupilot_physics == "json" else args.ardupilot_physics
         lat, lon = o.lat, o.lon  # JSON: the physics puts the boat at [start] about the origin
