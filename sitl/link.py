@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+from pymavlink.dialects.v20 import ardupilotmega
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mission.link import Endpoint
@@ -51,7 +52,7 @@ MSG_ID = {
     "VFR_HUD": mavlink2.MAVLINK_MSG_ID_VFR_HUD,
     "NAV_CONTROLLER_OUTPUT": mavlink2.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT,
     "MISSION_CURRENT": mavlink2.MAVLINK_MSG_ID_MISSION_CURRENT,
-    "EKF_STATUS_REPORT": 193,  # ardupilotmega's; the endpoint speaks that dialect (mission/link.py)
+    "EKF_STATUS_REPORT": ardupilotmega.MAVLINK_MSG_ID_EKF_STATUS_REPORT,  # the endpoint speaks that dialect
 }
 # EKF_STATUS_REPORT flags (ardupilotmega EKF_STATUS_FLAGS) as ArduPilot Rover reports them (measured, 4.6.2 SITL)
 EKF_FLAGS_FIX = 0x33F  # attitude, velocity, relative and absolute horizontal position, predicted too

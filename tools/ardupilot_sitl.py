@@ -8,7 +8,10 @@ parameters a boat needs (docs/real-boat.md says why each); the run adds the serv
 
 from __future__ import annotations
 
+import argparse
+import math
 import os
+import re
 import socket
 from pathlib import Path
 
@@ -55,10 +58,6 @@ MOTORBOAT_PARAMS = ("SIM_WIND_SPD 3          # [m/s] (ArduPilot's motorboat defa
 def ardupilot_param(text: str) -> tuple[str, float]:
     """NAME=VALUE of asv-run --ardupilot-param: an ArduPilot parameter name (upper case letters, digits and _,
     at most 16 characters, as ArduPilot's are) and a finite number; argparse's error naming the problem."""
-    import argparse
-    import math
-    import re
-
     name, sep, value = text.partition("=")
     name = name.strip()
     if not sep or not re.fullmatch(r"[A-Z][A-Z0-9_]{0,15}", name):
