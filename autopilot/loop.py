@@ -214,6 +214,7 @@ class AutopilotLoop:
         self.ready: ReadyIn | None = None  # the vehicle's pre-arm report (SYS_STATUS), when it gives one
         self.nav: NavIn | None = None  # the vehicle's navigation filter's report (EKF_STATUS_REPORT), if any
         self.last_text = ""  # the vehicle's last STATUSTEXT (why it refused to arm, say)
+        self.text_repeats = 0  # how many times since it was said (a repeat is counted, not said again)
         self.states_seen = 0
         self.state_hz: float | None = None  # the delivered state rate [Hz of vehicle time], ArduPilot
         self.t0: float | None = None  # vehicle time of the first command [s]: the run's duration counts from it
@@ -286,6 +287,13 @@ class AutopilotLoop:
                 self.vclock.reply(rec.tc1, rec.ts1, now, latest.time_usec if latest is not None else None,
                                   self.latest_wall)
             elif isinstance(rec, TextIn):
+                if rec.text == self.last_text:  # ArduPilot repeats some twice a second ("Field Elevation Set")
+                    self.text_repeats += 1
+                    continue
+                if self.text_repeats:
+                    self._say(f"vehicle said that {self.text_repeats} more time"
+                              f"{'s' if self.text_repeats > 1 else ''}")
+                    self.text_repeats = 0
                 self.last_text = rec.text
                 self._say(f"vehicle says: {rec.text}")
             elif isinstance(rec, HeartbeatIn):

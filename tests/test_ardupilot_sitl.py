@@ -4,6 +4,7 @@ beside the repository; without it these tests are skipped, and say why. Processe
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import signal
@@ -52,6 +53,10 @@ def test_the_blueboat_flies_under_real_ardupilot_and_its_tlog_replays(tmp_path: 
     # ArduPilot's pre-arm checks pass, and MANUAL would arm, while its EKF still waits for GPS (measured 9 s):
     # the autopilot arms only once EKF_STATUS_REPORT shows an absolute position
     assert "pre-arm checks pass and its EKF has a fix" in log, log
+    # ArduPilot says some texts twice a second while it waits for GPS ("Field Elevation Set: 0m", measured):
+    # each is said once, its repeats counted
+    said = [line for line in log.splitlines() if "vehicle says: " in line]
+    assert all(a != b for a, b in itertools.pairwise(said)), said
     flags = None  # EKF_STATUS_REPORT's when the boat accepted the arm
     for _, r in read_tlog(str(out / "autopilot.tlog")):
         if r["type"] == "EKF_STATUS_REPORT":
