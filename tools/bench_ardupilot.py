@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from autopilot.link import NavIn
 from mission.link import read_tlog
 from tools.run import main as run_main
 
@@ -44,7 +45,6 @@ CASES = {  # name: (mission, vehicle, duration [s], ArduPilot parameters beyond 
     "paper-manual-drift": ("paper", "ardupilot-rover", 160.0, ("SIM_DRIFT_SPEED=0.05",)),
 }
 PREARM = 1 << 28  # MAV_SYS_STATUS_PREARM_CHECK
-EKF_NEED, EKF_NOT = 0x13, 0x480  # EKF_STATUS_FLAGS: attitude, velocity, absolute position; const-pos, uninitialized
 
 
 def _columns(path: Path, names: tuple[str, ...]) -> dict[str, np.ndarray]:
@@ -87,7 +87,7 @@ def arm_wait(tlog: Path) -> float | str | None:
             prearm = bool(r["onboard_control_sensors_present"] & PREARM and r["onboard_control_sensors_health"]
                           & PREARM)
         elif r["src"][0] == 1 and r["type"] == "EKF_STATUS_REPORT":
-            nav = r["flags"] & EKF_NEED == EKF_NEED and not r["flags"] & EKF_NOT
+            nav = NavIn(r["flags"]).ok  # the autopilot's own test of a fix
         elif r["type"] == "COMMAND_ACK" and r["command"] == 400 and r["result"] == 0:
             return "before ready" if ready is None else wall - ready
         ok = prearm and nav is not False
