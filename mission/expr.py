@@ -30,6 +30,8 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numpy as np
+
 MAX_TEXT = 2000  # characters in one formula
 MAX_DEPTH = 60  # nesting depth of the parse tree
 MAX_TREE_DEPTH = 200  # depth of the tree itself: a chain theta+1+1+... of N operators is N deep
@@ -618,6 +620,51 @@ def compile_expr(n: Node) -> Callable[[float], float]:
     if op == "/":
         return lambda x: fa(x) / fb(x)
     return lambda x: _pow(fa(x), fb(x))
+
+
+_ARRAY_FUNCTIONS = {
+    "sin": "sin", "cos": "cos", "tan": "tan", "asin": "arcsin", "acos": "arccos", "atan": "arctan",
+    "sinh": "sinh", "cosh": "cosh", "tanh": "tanh", "exp": "exp", "log": "log", "sqrt": "sqrt", "abs": "abs",
+    "sign": "sign",
+}
+
+
+def evaluate_array(n: Node, x: np.ndarray) -> np.ndarray:
+    """The formula at every element of x, with numpy: the same operations in the same order as
+    :func:`compile_expr`'s closures (sin, cos, exp, log and sqrt agree with ``math`` to the bit on x86-64;
+    tanh and powers to an ulp or so). Where ``math`` raises (``log(-1)``, ``1/0``, overflow) the element is
+    NaN or infinite instead; callers treat a non-finite element as the scalar code treats the exception.
+    Call it under ``np.errstate(all="ignore")``."""
+    if isinstance(n, Num):
+        return np.full(x.shape, n.value)
+    if isinstance(n, Var):
+        return x
+    aff = _affine(n)
+    if aff is not None:
+        return aff[0] * x + aff[1]
+    if (isinstance(n, Bin) and n.op == "*" and isinstance(n.a, Num) and isinstance(n.b, Call)
+            and n.b.func != "atan2" and _affine(n.b.args[0]) is not None):
+        k, b = _affine(n.b.args[0])  # type: ignore[misc]
+        return n.a.value * getattr(np, _ARRAY_FUNCTIONS[n.b.func])(k * x + b)
+    if isinstance(n, Neg):
+        return -evaluate_array(n.a, x)
+    if isinstance(n, Call):
+        if n.func == "atan2":
+            return np.arctan2(evaluate_array(n.args[0], x), evaluate_array(n.args[1], x))
+        return getattr(np, _ARRAY_FUNCTIONS[n.func])(evaluate_array(n.args[0], x))
+    a = n.a.value if isinstance(n.a, Num) else evaluate_array(n.a, x)
+    if n.op == "**" and isinstance(n.b, Num) and n.b.value == 2.0 and not isinstance(n.a, Num):
+        return a * a
+    b = n.b.value if isinstance(n.b, Num) else evaluate_array(n.b, x)
+    if n.op == "+":
+        return a + b
+    if n.op == "-":
+        return a - b
+    if n.op == "*":
+        return a * b
+    if n.op == "/":
+        return a / b
+    return np.power(a, b)
 
 
 @dataclass(frozen=True)

@@ -24,6 +24,7 @@ import math
 import numpy as np
 from scipy.signal import lfilter
 
+from mission.expr import evaluate_array
 from mission.schema import Disturbance, Vessel
 
 GUST_KNOT_S = 0.01  # gust knot spacing [s]; independent of the controller rate
@@ -43,6 +44,7 @@ class GaussMarkovGust:
         self._rng = np.random.default_rng(seed)
         first = self.sigma * self._rng.standard_normal(3)
         self._list: list[list[float]] = [first.tolist()]
+        self._knots = first[None, :]  # the same knots as an array, for at()
         self._extend(4096)
 
     def _extend(self, n_new: int) -> None:
@@ -51,6 +53,7 @@ class GaussMarkovGust:
         prev = np.asarray(self._list[-1])
         out, _ = lfilter([1.0], [1.0, -self.a], noise, axis=0, zi=(self.a * prev)[None, :])
         self._list.extend(out.tolist())
+        self._knots = np.concatenate([self._knots, out])
 
     def __call__(self, t: float) -> tuple[float, float, float]:
         s = t / GUST_KNOT_S
@@ -61,14 +64,25 @@ class GaussMarkovGust:
         a, b = self._list[k], self._list[k + 1]
         return (a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1]), a[2] + f * (b[2] - a[2]))
 
+    def at(self, ts: np.ndarray) -> np.ndarray:
+        """The gust at every time of ts (t >= 0), shape (len(ts), 3): the same numbers as calling it at each."""
+        s = ts / GUST_KNOT_S
+        k = s.astype(np.int64)
+        top = int(k.max(initial=0)) + 2
+        if top > len(self._list):
+            self._extend(max(len(self._list), top - len(self._list)))
+        f = (s - k)[:, None]
+        a, b = self._knots[k], self._knots[k + 1]
+        return a + f * (b - a)
+
 
 class Environment:
     """d(t, psi) = formulas(t) + current(psi) + gust(t), body frame."""
 
     def __init__(self, disturbance: Disturbance, vessel: Vessel) -> None:
-        self._fu = disturbance.d_u.f
-        self._fv = disturbance.d_v.f
-        self._fr = disturbance.d_r.f
+        self._fu = disturbance.d_u
+        self._fv = disturbance.d_v
+        self._fr = disturbance.d_r
         self._cn = disturbance.current.north
         self._ce = disturbance.current.east
         self._has_current = self._cn != 0.0 or self._ce != 0.0
@@ -90,7 +104,7 @@ class Environment:
             return math.nan, math.nan, math.nan
 
     def _evaluate(self, t: float, psi: float) -> tuple[float, float, float]:
-        du, dv, dr = self._fu(t), self._fv(t), self._fr(t)
+        du, dv, dr = self._fu.f(t), self._fv.f(t), self._fr.f(t)
         if self._has_current:
             c, s = math.cos(psi), math.sin(psi)
             du += self._d11 * (c * self._cn + s * self._ce)
@@ -101,6 +115,27 @@ class Environment:
             dv += gv
             dr += gr
         return du, dv, dr
+
+    def time_part(self, ts: np.ndarray) -> np.ndarray:
+        """formulas(t) + gust(t) at every time of ts, shape (len(ts), 3): d without the current, which
+        :func:`current_terms` gives for the integrator to add at each stage's heading. A time where a formula
+        cannot be evaluated is a row of NaN, as in __call__."""
+        with np.errstate(all="ignore"):
+            out = np.empty((len(ts), 3))
+            for i, f in enumerate((self._fu, self._fv, self._fr)):
+                out[:, i] = evaluate_array(f.tree, ts)
+            if self._gust is not None:
+                out += self._gust.at(ts)
+            bad = ~np.isfinite(out).all(axis=1)
+        if bad.any():
+            out[bad] = math.nan
+        return out
+
+    @property
+    def current_terms(self) -> tuple[float, float, float, float]:
+        """(d11, d22, V_n [m/s], V_e [m/s]): the current's part of d is
+        [d11 (cos psi V_n + sin psi V_e), d22 (-sin psi V_n + cos psi V_e), 0]."""
+        return (self._d11, self._d22, self._cn, self._ce) if self._has_current else (0.0, 0.0, 0.0, 0.0)
 
     @property
     def depends_on_heading(self) -> bool:

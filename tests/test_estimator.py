@@ -72,7 +72,7 @@ def test_the_history_lags_the_force_as_the_vessel_does() -> None:
     base = load(PAPER, ["plant.tau_u_lag_s=0.1", "plant.tau_r_lag_s=0.05"])
     d = (1.0, -0.5, 0.2)
     env = Environment(Disturbance(), base.plant)
-    env._evaluate = lambda t, psi: d  # type: ignore[method-assign]
+    env.time_part = lambda ts: np.tile(d, (len(ts), 1))  # type: ignore[method-assign]  # constant: what the predictor assumes
     start = (0.0, 0.0, 0.3, 2.0, 0.0, 0.0)
     sim = VesselSim(base.plant, env, VesselState(*start), max_substep_s=0.0005)
     pred = Predictor(base.vessel, max_step_s=0.0005, tau_u_lag_s=0.1, tau_r_lag_s=0.05)

@@ -29,7 +29,7 @@ def test_the_prediction_is_the_nominal_model_under_the_commands_in_flight() -> N
     v = load(PAPER).vessel
     d = (1.5, -0.5, 0.3)
     env = Environment(Disturbance(), v)
-    env._evaluate = lambda t, psi: d  # type: ignore[method-assign]  # constant: what the predictor assumes
+    env.time_part = lambda ts: np.tile(d, (len(ts), 1))  # type: ignore[method-assign]  # constant: what the predictor assumes
     start = (3.0, -2.0, 0.4, 1.8, 0.1, 0.05)
     sim = VesselSim(v, env, VesselState(*start), max_substep_s=0.001)
     pred = Predictor(v, max_step_s=0.001)
