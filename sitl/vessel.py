@@ -96,12 +96,13 @@ class VesselSim:
         else:
             current = (0.0, 0.0, 0.0, 0.0)
         self._hull = np.array([float(getattr(vessel, f, 0.0)) for f in HULL_FIELDS] + list(current))
-        # disturbance samples: (dt, the periods' start times, array (periods, 2n + 1, 3)); the row in use
-        self._chunk: tuple[float, list[float], np.ndarray] | None = None
+        # disturbance samples: (dt, n, h, the periods' start times, array (periods, 2n + 1, 3)); the row in use
+        self._chunk: tuple[float, int, float, list[float], np.ndarray] | None = None
         self._row = 0
         self._last: tuple[np.ndarray, int, float] | None = None  # (samples, row, psi) of the last advance()
         self._grow = 1
         self.tau_applied = (0.0, 0.0)
+        self._limits = (vessel.tau_u_max, vessel.tau_r_max)
         # load (or, on a machine's first run, compile) the kernel now, not in the first step of a real-time loop
         rk4_held(self._st.copy(), self._hull, 0.0, 0.0, np.zeros((1, 1, 3)), 0, 0, 0.0)
 
@@ -126,6 +127,7 @@ class VesselSim:
         if self._last is None:
             return (0.0, 0.0, 0.0)
         samples, row, psi = self._last
+        psi = float(psi)
         d = samples[row, 0]
         c11, c22, cn, ce = self._hull[11:]
         c, s = math.cos(psi), math.sin(psi)
@@ -144,16 +146,19 @@ class VesselSim:
         n = max(1, math.ceil(dt / self.max_substep_s - 1e-9))
         return n, dt / n
 
-    def _samples(self, dt: float) -> tuple[np.ndarray, int]:
-        """The time part of d at t + j h / 2, j = 0 .. 2n, for the advance(dt) from the current t: a chunk's
-        row. A chunk covers the next periods while dt stays the same (its start times accumulate as t does,
-        so they are the same numbers); it grows from 1 to CHUNK_TICKS periods while it is used to its end."""
+    def _samples(self, dt: float) -> tuple[np.ndarray, int, int, float]:
+        """(samples, row, n, h): the time part of d at t + j h / 2, j = 0 .. 2n, for the advance(dt) from the
+        current t, as a chunk's row. A chunk covers the next periods while dt stays the same (its start times
+        accumulate as t does, so they are the same numbers); it grows from 1 to CHUNK_TICKS periods while it
+        is used to its end."""
         c, t0 = self._chunk, self.t
         row = self._row + 1
-        if c is not None and c[0] == dt and row < len(c[1]) and c[1][row] == t0:
+        if c is not None and c[0] == dt and row < len(c[3]) and c[3][row] == t0:
             self._row = row
-            return c[2], row
-        used_up = c is not None and c[0] == dt and row == len(c[1])
+            return c[4], row, c[1], c[2]
+        if not dt > 0.0:
+            raise ValueError(f"dt must be > 0, got {dt!r}")
+        used_up = c is not None and c[0] == dt and row == len(c[3])
         self._grow = min(self.CHUNK_TICKS, 2 * self._grow) if used_up else 1
         n, h = self._substeps(dt)
         starts = [t0]
@@ -165,23 +170,23 @@ class VesselSim:
             d = env.time_part(ts.ravel()).reshape(len(starts), 2 * n + 1, 3)
         else:
             d = np.array([[env(t, 0.0) for t in row] for row in ts.tolist()], dtype=float)
-        self._chunk, self._row = (dt, starts, d), 0
-        return d, 0
+        self._chunk, self._row = (dt, n, h, starts, d), 0
+        return d, 0, n, h
 
     def prepare(self, dt: float) -> None:
         """Evaluate the next advance(dt)'s disturbance samples now, off the critical path: a vehicle process
         calls this while it waits for the command. Same numbers as advance() computing them itself."""
-        _, row = self._samples(dt)
+        row = self._samples(dt)[1]
         self._row = row - 1  # advance() takes this row again
 
     def advance(self, tau_u: float, tau_r: float, dt: float) -> None:
         """Integrate over dt [s] with (tau_u, tau_r) held; t becomes t + dt."""
-        if not dt > 0.0:
-            raise ValueError(f"dt must be > 0, got {dt!r}")
-        tau_u, tau_r = self.saturate(float(tau_u), float(tau_r))
+        d, row, n, h = self._samples(dt)  # raises on a dt that is not > 0
+        um, rm = self._limits
+        tau_u = min(max(float(tau_u), -um), um)  # saturate(), inline: this is the SITL's inner loop
+        tau_r = min(max(float(tau_r), -rm), rm)
         self.tau_applied = (tau_u, tau_r)
-        n, h = self._substeps(dt)
-        d, row = self._samples(dt)
-        self._last = (d, row, float(self._st[2]))
-        rk4_held(self._st, self._hull, tau_u, tau_r, d, row, n, h)
-        self.t = self.t + dt
+        st = self._st
+        self._last = (d, row, st[2])
+        rk4_held(st, self._hull, tau_u, tau_r, d, row, n, h)
+        self.t += dt
