@@ -95,7 +95,8 @@ class VesselSim:
             raise TypeError("a heading-dependent disturbance must be an sitl.environment.Environment")
         else:
             current = (0.0, 0.0, 0.0, 0.0)
-        self._hull = np.array([float(getattr(vessel, f, 0.0)) for f in HULL_FIELDS] + list(current))
+        self._current = tuple(float(c) for c in current)
+        self._hull = np.array([float(getattr(vessel, f, 0.0)) for f in HULL_FIELDS] + list(self._current))
         # disturbance samples: (dt, n, h, the periods' start times, array (periods, 2n + 1, 3)); the row in use
         self._chunk: tuple[float, int, float, list[float], np.ndarray] | None = None
         self._row = 0
@@ -127,11 +128,13 @@ class VesselSim:
         if self._last is None:
             return (0.0, 0.0, 0.0)
         samples, row, psi = self._last
-        psi = float(psi)
-        d = samples[row, 0]
-        c11, c22, cn, ce = self._hull[11:]
-        c, s = math.cos(psi), math.sin(psi)
-        return (float(d[0]) + c11 * (c * cn + s * ce), float(d[1]) + c22 * (-s * cn + c * ce), float(d[2]))
+        du, dv, dr = samples[row, 0].tolist()
+        c11, c22, cn, ce = self._current
+        if cn != 0.0 or ce != 0.0:
+            c, s = math.cos(psi), math.sin(psi)
+            du += c11 * (c * cn + s * ce)
+            dv += c22 * (-s * cn + c * ce)
+        return (du, dv, dr)
 
     def disturbance(self) -> tuple[float, float, float]:
         """The true disturbance at the current time and state (for evaluation)."""
@@ -187,6 +190,6 @@ class VesselSim:
         tau_r = min(max(float(tau_r), -rm), rm)
         self.tau_applied = (tau_u, tau_r)
         st = self._st
-        self._last = (d, row, st[2])
+        self._last = (d, row, float(st[2]))
         rk4_held(st, self._hull, tau_u, tau_r, d, row, n, h)
         self.t += dt

@@ -63,7 +63,7 @@ def rk4_batch(st: np.ndarray, hull: np.ndarray, tau_u: np.ndarray, tau_r: np.nda
     without lags (the paper's), so the batch pays only for what the paper's plant needs."""
     m11, m22, m33, d11, d22, d33 = hull[:6]
 
-    def rhs(psi, u, v, r, e):  # noqa: ANN001, ANN202
+    def rhs(psi, u, v, r, e):
         c, s = np.cos(psi), np.sin(psi)
         return (u * c - v * s, u * s + v * c, r, (m22 * v * r - d11 * u + tau_u + e[0]) / m11,
                 (-m11 * u * r - d22 * v + e[1]) / m22, ((m11 - m22) * u * v - d33 * r + tau_r + e[2]) / m33)
@@ -91,7 +91,7 @@ def plant(batches: list[int], periods: int) -> None:
     st0 = np.array([0.0, 0.0, 0.3, 1.5, 0.1, 0.0, 0.0, 0.0])
     clock = time.perf_counter
 
-    def per_period(f, count: int) -> float:  # noqa: ANN001
+    def per_period(f, count: int) -> float:
         best = math.inf
         for _ in range(3):
             st = st0.copy()

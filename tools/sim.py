@@ -125,13 +125,15 @@ def simulate(
             result.wall_time = time.perf_counter() - wall0
             result.ended_by = f"run diverged: {why}"
             raise DivergedError(why, result)
+        sim.advance(tau_u, tau_r, dt)
         if m is not None and (view is not None or record):
             # metrics from truth: the true state at the time the laws' state refers to (the sample time; with
             # the predictor, the time the command acts)
             x, y, psi, u, v, r = m.truth if dg.t == m.t else truth_at.get(round(dg.t / dt), st.as_tuple())
             x_e, y_e, _ = (errors(x, y, dg.theta) if not (sensors.ideal and dg.t == m.t)
                            else (dg.x_e, dg.y_e, 0.0))
-            d = sim.env(dg.t, psi) if dg.t != t else sim.disturbance()  # the truth at the row's time
+            # the true disturbance at the row's time: at t, the one the step just integrated started from
+            d = sim.env(dg.t, psi) if dg.t != t else sim.d_start
             if view is not None:
                 view.autopilot_tick((
                     m.t, m.x, m.y, m.psi, m.u, m.v, m.r, dg.theta, dg.x_e, dg.y_e, dg.psi_d, dg.psi_F, dg.beta1,
@@ -144,7 +146,6 @@ def simulate(
                     dg.t, x, y, psi, u, v, r, dg.theta, x_e, y_e, dg.psi_d, dg.psi_F, dg.alpha, dg.beta1,
                     tau_u, tau_r, d[0], d[1], d[2], dg.d_hat_u, dg.d_hat_v, dg.d_hat_r, dg.y_e,
                 ))
-        sim.advance(tau_u, tau_r, dt)
         if theta_max is not None and ctrl.theta >= theta_max:
             result.ended_by = "end of path"
             if view is not None:
