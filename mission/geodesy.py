@@ -1,46 +1,49 @@
-"""Local NED [m] <-> geodetic (WGS-84 latitude, longitude [deg]) about an origin.
+"""Local NED [m] <-> geodetic (latitude, longitude [deg]) about an origin, as ArduPilot computes it.
 
-A local tangent-plane (equirectangular) map with the WGS-84 radii of
-curvature at the origin's latitude:
+ArduPilot's own location math (``Location::offset`` and ``Location::get_distance_NE`` in its AP_Common),
+which makes the frame of its LOCAL_POSITION_NED, places its simulated GPS about home in SITL, and steers
+its own waypoints: a sphere of radius 6378100 m, longitude scaled by the cosine of the mean latitude ::
 
-    lat = lat0 + x / (M + h0),   lon = lon0 + y / ((N + h0) cos lat0)
+    north = (lat - lat0) * F,   east = (lon - lon0) * F * max(cos((lat + lat0) / 2), 0.01)
 
-M is the meridian radius and N the prime-vertical radius. This is the
-approximation ArduPilot itself uses for location offsets (longitude scaled by
-cos(lat)), so positions agree with a real boat's. Against the exact
-tangent-plane (ENU) projection of the ellipsoid, the difference grows as
-d^2 tan|lat0| / (2 R). Measured by ``tests/test_geodesy.py``: 0.37 m at
-2 km and 9.2 m at 10 km at 46.45 N; 0.75 m and 18.8 m at 65 N; under 1 cm at
-the equator. That is fine for a harbour run of a few hundred metres (under
-2.5 cm at 500 m). Issue 5 may swap in a full geodesy library.
+with F = 0.011131884502145034 m per 1e-7 degree (``LOCATION_SCALING_FACTOR``). The project uses it
+everywhere a latitude meets a metre (the EKF origin's offset, GLOBAL_POSITION_INT, plan files, the
+personality's GPS) so that the mission's frame is the boat's own: a position from LOCAL_POSITION_NED plus
+the origin's offset and the same position from GLOBAL_POSITION_INT agree to the millimetre.
+
+Measured against the real firmware (ArduRover 4.6.2 SITL, this project's hull as its JSON physics): with
+the WGS-84 radii of curvature used before, the EKF origin 25 m east of the mission's origin was placed
+4 cm too far east (N / 6378100 m - 1 = 0.18 % at 46.45 deg N), and the paper's boat ran 24 mm to one side
+of its path all mission long (rms_ye 34.6 mm); with ArduPilot's math, under 1 mm to the side (rms_ye 25.8 mm).
+
+Against the exact tangent-plane projection of the WGS-84 ellipsoid, a sphere is off by the ratio of the
+radii of curvature: 0.67 % of a north-south distance at the equator (3.3 m at 500 m); at 46 deg N 0.14 %
+north-south and 0.18 % east-west; 0.28 % east-west at 65 deg N (``tests/test_geodesy.py``). A real boat's
+ArduPilot makes the same error, so its map and this project's agree; a survey-grade frame would need its
+own geodesy throughout.
 """
 
 from __future__ import annotations
 
 import math
 
-WGS84_A = 6378137.0  # semi-major axis [m]
-WGS84_F = 1.0 / 298.257223563
-WGS84_E2 = WGS84_F * (2.0 - WGS84_F)
+LOCATION_SCALING_FACTOR = 0.011131884502145034  # [m] per 1e-7 degree: ArduPilot's sphere of 6378100 m
 
 
-def radii(lat_deg: float) -> tuple[float, float]:
-    """(M, N): meridian and prime-vertical radii of curvature [m] at a latitude."""
-    s = math.sin(math.radians(lat_deg))
-    w = math.sqrt(1.0 - WGS84_E2 * s * s)
-    return WGS84_A * (1.0 - WGS84_E2) / w**3, WGS84_A / w
+def _longitude_scale(lat_deg: float) -> float:
+    return max(math.cos(math.radians(lat_deg)), 0.01)
 
 
-def ned_to_geodetic(x: float, y: float, lat0: float, lon0: float, h0: float = 0.0) -> tuple[float, float]:
-    """North x, east y [m] from (lat0, lon0) [deg] -> (lat, lon) [deg]."""
-    M, N = radii(lat0)
-    lat = lat0 + math.degrees(x / (M + h0))
-    lon = lon0 + math.degrees(y / ((N + h0) * math.cos(math.radians(lat0))))
-    return lat, lon
+def ned_to_geodetic(x: float, y: float, lat0: float, lon0: float) -> tuple[float, float]:
+    """North x, east y [m] from (lat0, lon0) [deg] -> (lat, lon) [deg] (ArduPilot's ``Location::offset``)."""
+    dlat = x / LOCATION_SCALING_FACTOR * 1e-7
+    dlon = y / LOCATION_SCALING_FACTOR * 1e-7 / _longitude_scale(lat0 + 0.5 * dlat)
+    return lat0 + dlat, (lon0 + dlon + 180.0) % 360.0 - 180.0
 
 
-def geodetic_to_ned(lat: float, lon: float, lat0: float, lon0: float, h0: float = 0.0) -> tuple[float, float]:
-    """(lat, lon) [deg] -> north, east [m] from (lat0, lon0); inverse of :func:`ned_to_geodetic`."""
-    M, N = radii(lat0)
+def geodetic_to_ned(lat: float, lon: float, lat0: float, lon0: float) -> tuple[float, float]:
+    """(lat, lon) [deg] -> north, east [m] from (lat0, lon0) (ArduPilot's ``Location::get_distance_NE``);
+    the inverse of :func:`ned_to_geodetic`."""
     dlon = (lon - lon0 + 180.0) % 360.0 - 180.0
-    return math.radians(lat - lat0) * (M + h0), math.radians(dlon) * (N + h0) * math.cos(math.radians(lat0))
+    return ((lat - lat0) * 1e7 * LOCATION_SCALING_FACTOR,
+            dlon * 1e7 * LOCATION_SCALING_FACTOR * _longitude_scale(0.5 * (lat + lat0)))

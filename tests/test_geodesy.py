@@ -1,4 +1,5 @@
-"""Local NED <-> geodetic: round trip, and the error bound against an exact ellipsoidal solution."""
+"""Local NED <-> geodetic as ArduPilot computes it: round trip, ArduPilot's own numbers, and the error
+against an exact ellipsoidal solution."""
 
 from __future__ import annotations
 
@@ -8,7 +9,10 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from mission.geodesy import WGS84_A, WGS84_E2, geodetic_to_ned, ned_to_geodetic
+from mission.geodesy import geodetic_to_ned, ned_to_geodetic
+
+WGS84_A = 6378137.0  # semi-major axis [m]
+WGS84_E2 = (1.0 / 298.257223563) * (2.0 - 1.0 / 298.257223563)
 
 
 def _ecef(lat: float, lon: float) -> tuple[float, float, float]:
@@ -35,10 +39,22 @@ def test_round_trip(x: float, y: float, lat0: float, lon0: float) -> None:
     assert back == (pytest.approx(x, abs=1e-6), pytest.approx(y, abs=1e-6))
 
 
+def test_ardupilots_own_numbers() -> None:
+    """Location::get_distance_NE: 1e-7 degree of latitude is LOCATION_SCALING_FACTOR metres; longitude is
+    scaled by the cosine of the mean latitude; 1e-7 degree of longitude at 46.45 N is 7.67 mm."""
+    assert geodetic_to_ned(46.45 + 1e-7, 6.55, 46.45, 6.55)[0] == pytest.approx(0.011131884502145034, rel=1e-6)
+    n, e = geodetic_to_ned(46.46, 6.56, 46.45, 6.55)
+    assert n == pytest.approx(1e5 * 0.011131884502145034, rel=1e-9)
+    assert e == pytest.approx(1e5 * 0.011131884502145034 * math.cos(math.radians(46.455)), rel=1e-9)
+    assert geodetic_to_ned(46.45, 6.55 + 1e-7, 46.45, 6.55)[1] == pytest.approx(7.67e-3, abs=1e-5)
+    assert geodetic_to_ned(0.0, 179.9, 0.0, -179.9)[1] == pytest.approx(-0.2e7 * 0.011131884502145034)  # wraps
+
+
 @pytest.mark.parametrize("distance", [500.0, 2000.0, 10000.0])
 @pytest.mark.parametrize("lat0", [0.0, 46.45, 65.0])
-def test_error_bound_against_exact_ellipsoid(distance: float, lat0: float) -> None:
-    """Equirectangular map vs the exact tangent-plane projection: error ~ d^2 tan|lat0| / (2R)."""
+def test_error_against_the_exact_ellipsoid(distance: float, lat0: float) -> None:
+    """ArduPilot's sphere against the exact tangent-plane projection of WGS-84: the radii's ratio (0.67 % of a
+    north-south distance at the equator, 0.18 % of an east-west one at 46 N, 0.28 % at 65 N) plus the map's curvature term d^2 tan|lat0| / (2R)."""
     worst = 0.0
     for k in range(16):
         a = 2 * math.pi * k / 16
@@ -46,7 +62,6 @@ def test_error_bound_against_exact_ellipsoid(distance: float, lat0: float) -> No
         lat, lon = ned_to_geodetic(x, y, lat0, 6.55)
         n, e = _exact_ned(lat, lon, lat0, 6.55)
         worst = max(worst, math.hypot(n - x, e - y))
-    bound = 0.6 * distance**2 * (math.tan(math.radians(abs(lat0))) + 0.1) / 6.37e6 + 1e-3
+    ratio = {0.0: 0.0068, 46.45: 0.0019, 65.0: 0.0029}[lat0]  # |6378100 m / (M or N) - 1|, the larger
+    bound = ratio * distance + 0.6 * distance**2 * (math.tan(math.radians(abs(lat0))) + 0.1) / 6.37e6 + 1e-3
     assert worst < bound
-    if distance == 500.0:
-        assert worst < 0.05  # a harbour run: centimetres

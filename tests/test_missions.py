@@ -118,7 +118,8 @@ def test_plan_import_uses_the_planned_home_and_skips_other_commands() -> None:
     assert (m.origin.lat, m.origin.lon) == pytest.approx(plan.home[:2])
     first = geodetic_to_ned(*plan.waypoints[0][:2], *plan.home[:2])
     assert m.path.path.point(0.0) == (pytest.approx(first[0]), pytest.approx(first[1]))
-    assert first == (pytest.approx(10.0, abs=0.01), pytest.approx(5.0, abs=0.01))  # the file's home is 10 m S, 5 m W
+    # the file's home is 10 m S, 5 m W, as written with the WGS-84 radii; ArduPilot's sphere reads 0.18 % more
+    assert first == (pytest.approx(10.0, abs=0.03), pytest.approx(5.0, abs=0.03))
 
 
 def test_a_given_origin_wins_over_the_plans(tmp_path: Path) -> None:
