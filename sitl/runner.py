@@ -408,7 +408,7 @@ class Vehicle:
         vn, ve = s.u * c - s.v * sn, s.u * sn + s.v * c
         if name == "GLOBAL_POSITION_INT":
             o = self.mission.origin
-            lat, lon = ned_to_geodetic(s.x, s.y, o.lat, o.lon, o.alt)
+            lat, lon = ned_to_geodetic(s.x, s.y, o.lat, o.lon)
             link.send_global_position(ms, lat, lon, o.alt, vn, ve, s.psi)
         elif name == "ATTITUDE":
             link.send_attitude(ms, s.psi, s.r)
@@ -425,7 +425,7 @@ class Vehicle:
             self._send_heartbeat(link)
         elif name == "GPS_RAW_INT":
             o = self.mission.origin
-            lat, lon = ned_to_geodetic(s.x, s.y, o.lat, o.lon, o.alt)
+            lat, lon = ned_to_geodetic(s.x, s.y, o.lat, o.lon)
             link.send_gps_raw(self.time_usec, lat, lon, o.alt, math.hypot(vn, ve), math.atan2(ve, vn))
         elif name == "VFR_HUD":
             tau_u = self._applied(self.clock())[0]
