@@ -51,11 +51,6 @@ class Plant(Vessel):
     tau_u_lag_s: float = 0.0
     tau_r_lag_s: float = 0.0
 
-    @property
-    def nonlinear(self) -> bool:
-        """Quadratic damping or thruster lags: the plain RK4 of eq. (1)-(2) no longer does."""
-        return bool(self.d11_q or self.d22_q or self.d33_q or self.tau_u_lag_s or self.tau_r_lag_s)
-
 
 @dataclass(frozen=True)
 class Sensors:

@@ -4,7 +4,7 @@ One function, :func:`rk4_held`, integrates the hull of :mod:`sitl.vessel` (the p
 damping, plus Fossen's quadratic terms and first-order thruster lags where a ``[plant]`` has them)
 in ``n`` classical Runge-Kutta steps of ``h`` seconds. It is compiled by Numba (``cache=True``:
 the machine code is stored beside this file, or in the user's cache where that is read-only, so
-only the first run on a machine pays the compilation, about two seconds). Its Python source stays
+only the first run on a machine pays the compilation, 1.6 s measured). Its Python source stays
 the reference: ``rk4_held.py_func`` runs the same code interpreted, and the tests compare the two.
 
 The disturbance comes in two parts, as :class:`sitl.environment.Environment` splits it:

@@ -140,11 +140,6 @@ class VesselSim:
         """The true disturbance at the current time and state (for evaluation)."""
         return self.env(self.t, float(self._st[2]))
 
-    def saturate(self, tau_u: float, tau_r: float) -> tuple[float, float]:
-        """Physical actuator limits: |tau_u| <= tau_u_max, |tau_r| <= tau_r_max."""
-        um, rm = self.p.tau_u_max, self.p.tau_r_max
-        return (min(max(tau_u, -um), um), min(max(tau_r, -rm), rm))
-
     def _substeps(self, dt: float) -> tuple[int, float]:
         n = max(1, math.ceil(dt / self.max_substep_s - 1e-9))
         return n, dt / n
@@ -172,7 +167,7 @@ class VesselSim:
         if hasattr(env, "time_part"):
             d = env.time_part(ts.ravel()).reshape(len(starts), 2 * n + 1, 3)
         else:
-            d = np.array([[env(t, 0.0) for t in row] for row in ts.tolist()], dtype=float)
+            d = np.array([[env(t, 0.0) for t in period] for period in ts.tolist()], dtype=float)
         self._chunk, self._row = (dt, n, h, starts, d), 0
         return d, 0, n, h
 
@@ -186,7 +181,7 @@ class VesselSim:
         """Integrate over dt [s] with (tau_u, tau_r) held; t becomes t + dt."""
         d, row, n, h = self._samples(dt)  # raises on a dt that is not > 0
         um, rm = self._limits
-        tau_u = min(max(float(tau_u), -um), um)  # saturate(), inline: this is the SITL's inner loop
+        tau_u = min(max(float(tau_u), -um), um)  # the physical actuator limits, |tau| <= tau_max
         tau_r = min(max(float(tau_r), -rm), rm)
         self.tau_applied = (tau_u, tau_r)
         st = self._st
