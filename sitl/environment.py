@@ -22,7 +22,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.signal import lfilter
 
 from mission.expr import evaluate_array
 from mission.schema import Disturbance, Vessel
@@ -49,6 +48,8 @@ class GaussMarkovGust:
 
     def _extend(self, n_new: int) -> None:
         """Append n_new knots: the AR(1) recursion run as a linear filter, in one go."""
+        from scipy.signal import lfilter  # here, not at the top: importing scipy.signal takes a second or more,
+        # which every vehicle process paid at start-up whether its mission had gusts or not
         noise = self._rng.standard_normal((n_new, 3)) * (self.sigma * math.sqrt(1.0 - self.a * self.a))
         prev = np.asarray(self._list[-1])
         out, _ = lfilter([1.0], [1.0, -self.a], noise, axis=0, zi=(self.a * prev)[None, :])

@@ -7,6 +7,8 @@ python-control's docstrings_test walks its package.
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -77,3 +79,12 @@ def test_the_walker_sees_a_violation(tmp_path: Path) -> None:
     bad = tmp_path / "m.py"
     bad.write_text("def f():\n    from sitl.vessel import VesselSim\n    import pymavlink.mavutil\n")
     assert {"sitl", "pymavlink"} <= _imports(bad)
+
+
+def test_the_vehicle_process_starts_without_scipy_signal() -> None:
+    """scipy.signal takes a second or more to import (measured: 3.8 of the vehicle's 5.9 s start-up on a busy
+    machine); only gusts need it, so a mission without them never imports it."""
+    code = ("import sys, sitl.cli; from mission.load import load; from sitl.environment import Environment; "
+            "m = load('paper'); Environment(m.disturbance, m.plant); print('scipy.signal' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
+    assert out.stdout.strip() == "False", out.stderr
