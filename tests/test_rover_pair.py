@@ -317,13 +317,13 @@ def test_ctrl_c_hands_the_boat_back(spawn, tmp_path: Path) -> None:
 
 def test_manual_control_and_global_position_drive_the_paper_mission(spawn, tmp_path: Path) -> None:
     """MANUAL_CONTROL out; GLOBAL_POSITION_INT (degE7, cm/s) in, projected about HOME_POSITION."""
-    # x2, not x5: at x5 under two CPU hogs a stalled pair held a braking command long enough to stop the boat
-    # (u <= 0 at t = 10 s, the run diverged) in 2 of 9 runs (measured)
+    # real time, not faster: a pair stalled by the machine's load holds a braking command for that many more
+    # seconds of vehicle time, long enough to stop the boat (u <= 0 at t = 10 s, the run diverged): measured
+    # in 2 of 9 runs at x5 under two CPU hogs, and in 1 full CI run under them at x2 (0 of 10 on its own)
     ap, sitl = _rover_pair(spawn, tmp_path, PAPER, free_udp_port(),
                            ap_extra=("--command", "manual-control", "--position", "global", "--origin", "home",
-                                     "--speedup", "2", "--duration", "60", "--record", str(tmp_path / "ap.csv")),
-                           sitl_extra=("--speedup", "2"))
-    assert ap.wait(90) == 0, log_of(ap)
+                                     "--duration", "60", "--record", str(tmp_path / "ap.csv")))
+    assert ap.wait(120) == 0, log_of(ap)
     with (tmp_path / "ap.csv").open() as fh:
         rows = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(fh)]
     # on the path after the paper's 34 s, but by decimetres: GLOBAL_POSITION_INT's 1 cm/s velocity steps
