@@ -53,20 +53,10 @@ class DSCHeading:
             # (28)'s linear inner gain k2 + s2 (exponent 1), pole-matched like the FT law
             self._kin = pole_matched_gain(self.k2 + self.s2, h)
             self._a = math.exp(-h / self.T_f)
-        z1 = wrap(psi - psi_d)
-        alpha = -self.k1 * z1 + psi_d_dot - self.s1 * z1  # (22), exponent 1, no compensation
-        if not self._started:
-            self.beta1 = alpha
-            self._started = True
-        # first-order filter, exact under a held input
-        self.beta1 = alpha + (self.beta1 - alpha) * self._a
-        beta1_dot = (alpha - self.beta1) / self.T_f
-        z2 = r - self.beta1
-        m33 = self.m33
-        tau_r = (
-            model_terms_28(self.m11, self.m22, m33, self.d33, u, v, r, d_hat_r, beta1_dot, z1)
-            - m33 * self._kin * z2
-        )  # (28), exponents 1
+        tau_r, z1, z2, alpha, self.beta1, beta1_dot = dsc_heading_law(
+            (self.m11, self.m22, self.m33, self.d33, self.k1, self.s1, self.T_f), self._kin, self._a, self.beta1,
+            self._started, psi, r, psi_d, psi_d_dot, u, v, d_hat_r)
+        self._started = True
         return tau_r, z1, z2, alpha, self.beta1, beta1_dot
 
 
@@ -84,12 +74,8 @@ class PIDHeading:
         self, psi: float, r: float, psi_d: float, psi_d_dot: float, u: float, v: float, d_hat_r: float, h: float
     ) -> tuple[float, float, float, float, float, float]:
         """One tick: (tau_r, z1, z2, r_cmd, r_cmd, 0) with r_cmd = psi_d_dot."""
-        e = wrap(psi_d - psi)
-        tau_r = self.Kp * e + self.Ki * self.integral - self.Kd * r
-        limit = self.tau_r_max
-        # conditional integration: do not integrate further into a limit
-        if not ((tau_r >= limit and e > 0.0) or (tau_r <= -limit and e < 0.0)):
-            self.integral += h * e
+        tau_r, e, self.integral = pid_heading_law(self.Kp, self.Ki, self.Kd, self.tau_r_max, self.integral, psi, r,
+                                                  psi_d, h)
         return tau_r, -e, r - psi_d_dot, psi_d_dot, psi_d_dot, 0.0
 
 
@@ -107,17 +93,55 @@ class PISurge:
         self, u: float, v: float, r: float, u_d: float, u_d_dot: float, d_hat_u: float, h: float
     ) -> tuple[float, float, float]:
         """One tick: (tau_u saturated, z_u, integral)."""
-        e = u_d - u
-        tau_u = self.Kp * e + self.Ki * self.integral
-        limit = self.tau_u_max
-        if tau_u > limit:
-            tau_u = limit
-            if e < 0.0:
-                self.integral += h * e
-        elif tau_u < -limit:
-            tau_u = -limit
-            if e > 0.0:
-                self.integral += h * e
-        else:
-            self.integral += h * e
+        tau_u, e, self.integral = pi_surge_law(self.Kp, self.Ki, self.tau_u_max, self.integral, u, u_d, h)
         return tau_u, -e, self.integral
+
+
+# The laws on explicit state: pure (the in-process loop compiles them, tools/compiled_loop.py).
+
+
+def dsc_heading_law(
+    g: tuple[float, ...], kin: float, a: float, beta1: float, started: bool, psi: float, r: float, psi_d: float,
+    psi_d_dot: float, u: float, v: float, d_hat_r: float,
+) -> tuple[float, float, float, float, float, float]:
+    """One tick of the DSC law: g = (m11, m22, m33, d33, k1, s1, T_f), kin the pole-matched inner gain, a =
+    exp(-h / T_f); returns (tau_r, z1, z2, alpha, the new beta1, beta1_dot)."""
+    m11, m22, m33, d33, k1, s1, T_f = g
+    z1 = wrap(psi - psi_d)
+    alpha = -k1 * z1 + psi_d_dot - s1 * z1  # (22), exponent 1, no compensation
+    if not started:
+        beta1 = alpha
+    beta1 = alpha + (beta1 - alpha) * a  # first-order filter, exact under a held input
+    beta1_dot = (alpha - beta1) / T_f
+    z2 = r - beta1
+    tau_r = model_terms_28(m11, m22, m33, d33, u, v, r, d_hat_r, beta1_dot, z1) - m33 * kin * z2  # (28), exponents 1
+    return tau_r, z1, z2, alpha, beta1, beta1_dot
+
+
+def pid_heading_law(Kp: float, Ki: float, Kd: float, limit: float, integral: float, psi: float, r: float,
+                    psi_d: float, h: float) -> tuple[float, float, float]:
+    """One tick of the PID: returns (tau_r unsaturated, e = wrap(psi_d - psi), the new integral)."""
+    e = wrap(psi_d - psi)
+    tau_r = Kp * e + Ki * integral - Kd * r
+    # conditional integration: do not integrate further into a limit
+    if not ((tau_r >= limit and e > 0.0) or (tau_r <= -limit and e < 0.0)):
+        integral += h * e
+    return tau_r, e, integral
+
+
+def pi_surge_law(Kp: float, Ki: float, limit: float, integral: float, u: float, u_d: float,
+                 h: float) -> tuple[float, float, float]:
+    """One tick of the PI: returns (tau_u saturated, e = u_d - u, the new integral)."""
+    e = u_d - u
+    tau_u = Kp * e + Ki * integral
+    if tau_u > limit:
+        tau_u = limit
+        if e < 0.0:
+            integral += h * e
+    elif tau_u < -limit:
+        tau_u = -limit
+        if e > 0.0:
+            integral += h * e
+    else:
+        integral += h * e
+    return tau_u, e, integral

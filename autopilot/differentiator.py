@@ -39,6 +39,22 @@ from __future__ import annotations
 from autopilot.discrete import sig, sign, super_twisting_layered
 
 
+def levant_step(beta1: float, beta2: float, started: bool, alpha: float, h: float, l1: float, l2: float,
+                implicit: bool, phi: float) -> tuple[float, float, float]:
+    """One tick of (16) on the state (beta1, beta2) with the input alpha: returns the new (beta1, beta2) and
+    this tick's beta1_dot. Not started: the filter starts on alpha (beta1 = alpha, beta2 = 0, beta1_dot = 0).
+    Pure (the in-process loop compiles it, tools/compiled_loop.py)."""
+    if not started:
+        return alpha, 0.0, 0.0
+    if implicit:
+        e, s = super_twisting_layered(beta1 + h * beta2 - alpha, h, l1, l2, phi)
+        b1 = alpha + e
+        return b1, beta2 - h * l2 * s, (b1 - beta1) / h
+    e = beta1 - alpha
+    z = -l1 * sig(e, 0.5) + beta2
+    return beta1 + h * z, beta2 - h * l2 * sign(e), z
+
+
 class LevantDifferentiator:
     """Eq. (16); owns beta1 (estimate of alpha) and beta2 (of alpha_dot)."""
 
@@ -60,18 +76,7 @@ class LevantDifferentiator:
 
     def step(self, alpha: float, h: float) -> tuple[float, float]:
         """Feed alpha at this tick; returns (beta1, beta1_dot) for this tick."""
-        if not self._started:
-            self.reset(alpha)
-            return alpha, 0.0
-        l1, l2 = self.l1, self.l2
-        if self.implicit:
-            b1 = self.beta1
-            e, s = super_twisting_layered(b1 + h * self.beta2 - alpha, h, l1, l2, self.phi)
-            self.beta2 -= h * l2 * s
-            self.beta1 = alpha + e
-            return self.beta1, (self.beta1 - b1) / h
-        e = self.beta1 - alpha
-        z = -l1 * sig(e, 0.5) + self.beta2
-        self.beta2 -= h * l2 * sign(e)
-        self.beta1 += h * z
-        return self.beta1, z
+        self.beta1, self.beta2, beta1_dot = levant_step(
+            self.beta1, self.beta2, self._started, alpha, h, self.l1, self.l2, self.implicit, self.phi)
+        self._started = True
+        return self.beta1, beta1_dot

@@ -75,30 +75,41 @@ class LOSGuidance:
         """
         theta = self.theta
         xd, yd, dx, dy, ddx, ddy = self.path(theta)
-        speed2 = dx * dx + dy * dy
-        if speed2 == 0.0:
+        if dx * dx + dy * dy == 0.0:
             raise PathError(f"path is degenerate (|p'(theta)| = 0) at theta={theta:g}")
-        speed = math.sqrt(speed2)
-        c, s = dx / speed, dy / speed  # cos(psi_F), sin(psi_F)
-        psi_F = math.atan2(dy, dx)
-        ex, ey = x - xd, y - yd
-        x_e = c * ex + s * ey
-        y_e = -s * ex + c * ey
-        # psi - psi_F without computing it twice
-        cp, sp = math.cos(psi), math.sin(psi)
-        cd = cp * c + sp * s  # cos(psi - psi_F)
-        sd = sp * c - cp * s  # sin(psi - psi_F)
-        u_tar = self.k0 * x_e + u * cd - v * sd  # (13)
-        theta_dot = u_tar / speed
-        uu = u if u > self.u_min else self.u_min
-        Delta = self.Delta
-        q = v / uu + y_e / Delta
-        psi_d = psi_F - math.atan(q)  # (12)
-        psi_F_dot = (dx * ddy - dy * ddx) / speed2 * theta_dot
-        y_e_dot = u * sd + v * cd - psi_F_dot * x_e  # (5)
-        # d/dt (v / max(u, u_min)): u is frozen at u_min below the floor
-        dq_beta = (v_dot * u - v * u_dot) / (u * u) if u > self.u_min else v_dot / uu
-        q_dot = dq_beta + y_e_dot / Delta
-        psi_d_dot = psi_F_dot - q_dot / (1.0 + q * q)
+        psi_d, psi_d_dot, x_e, y_e, psi_F, theta_dot, u_tar = los_law(
+            xd, yd, dx, dy, ddx, ddy, x, y, psi, u, v, u_dot, v_dot, self.Delta, self.k0, self.u_min)
         self.theta = theta + h * theta_dot
         return psi_d, psi_d_dot, x_e, y_e, psi_F, theta, u_tar
+
+
+def los_law(
+    xd: float, yd: float, dx: float, dy: float, ddx: float, ddy: float, x: float, y: float, psi: float, u: float,
+    v: float, u_dot: float, v_dot: float, Delta: float, k0: float, u_min: float,
+) -> tuple[float, float, float, float, float, float, float]:
+    """(4), (12), (13) and (5) at the path point p = (xd, yd), p' = (dx, dy) (not zero), p'' = (ddx, ddy): returns
+    (psi_d, psi_d_dot, x_e, y_e, psi_F, theta_dot, u_tar). Pure (the in-process loop compiles it,
+    tools/compiled_loop.py)."""
+    speed2 = dx * dx + dy * dy
+    speed = math.sqrt(speed2)
+    c, s = dx / speed, dy / speed  # cos(psi_F), sin(psi_F)
+    psi_F = math.atan2(dy, dx)
+    ex, ey = x - xd, y - yd
+    x_e = c * ex + s * ey
+    y_e = -s * ex + c * ey
+    # psi - psi_F without computing it twice
+    cp, sp = math.cos(psi), math.sin(psi)
+    cd = cp * c + sp * s  # cos(psi - psi_F)
+    sd = sp * c - cp * s  # sin(psi - psi_F)
+    u_tar = k0 * x_e + u * cd - v * sd  # (13)
+    theta_dot = u_tar / speed
+    uu = u if u > u_min else u_min
+    q = v / uu + y_e / Delta
+    psi_d = psi_F - math.atan(q)  # (12)
+    psi_F_dot = (dx * ddy - dy * ddx) / speed2 * theta_dot
+    y_e_dot = u * sd + v * cd - psi_F_dot * x_e  # (5)
+    # d/dt (v / max(u, u_min)): u is frozen at u_min below the floor
+    dq_beta = (v_dot * u - v * u_dot) / (u * u) if u > u_min else v_dot / uu
+    q_dot = dq_beta + y_e_dot / Delta
+    psi_d_dot = psi_F_dot - q_dot / (1.0 + q * q)
+    return psi_d, psi_d_dot, x_e, y_e, psi_F, theta_dot, u_tar

@@ -37,7 +37,7 @@ Sampled-data deviations (README, "Sampled-data implementation"):
 from __future__ import annotations
 
 from autopilot.angles import wrap
-from autopilot.differentiator import LevantDifferentiator
+from autopilot.differentiator import LevantDifferentiator, levant_step
 from autopilot.discrete import pole_matched_gain, sig, sign, soft_threshold
 
 
@@ -115,28 +115,45 @@ class FiniteTimeHeading:
         self, psi: float, r: float, psi_d: float, psi_d_dot: float, u: float, v: float, d_hat_r: float, h: float
     ) -> tuple[float, float, float, float, float, float]:
         """One tick: returns (tau_r [N m], z1, z2, alpha, beta1, beta1_dot)."""
-        m33, k1, gamma = self.m33, self.k1, self.gamma
-        z1 = wrap(psi - psi_d)  # (20)
-        varpi1 = z1 - self.zeta1  # (21)
-        alpha = -k1 * z1 + psi_d_dot - self.s1 * sig(varpi1, gamma)  # (22)
-        beta1, beta1_dot = self.filter.step(alpha, h)  # (16)
-        z2 = r - beta1  # (20)
-        varpi2 = z2 - self.zeta2  # (21)
-        k2 = self.k2_effective(h)
-        tau_r = (
-            model_terms_28(self.m11, self.m22, m33, self.d33, u, v, r, d_hat_r, beta1_dot, z1)
-            - m33 * k2 * z2
-            - m33 * self.s2 * sig(varpi2, gamma)
-        )  # (28)
-        filt_err = beta1 - alpha
-        if self.implicit:  # (23)-(24), backward Euler, sign() exact
-            z1n, _ = soft_threshold(self.zeta1 + h * (filt_err + self.zeta2), h * self.rho1)
-            self.zeta1 = z1n / (1.0 + h * k1)
-            z2n, _ = soft_threshold(self.zeta2 - h * self.zeta1, h * self.rho2)
-            self.zeta2 = z2n / (1.0 + h * self.k2)
-        else:  # forward Euler
-            zeta1, zeta2 = self.zeta1, self.zeta2
-            self.zeta1 = zeta1 + h * (-k1 * zeta1 + filt_err + zeta2 - self.rho1 * sign(zeta1))
-            self.zeta2 = zeta2 + h * (-self.k2 * zeta2 - zeta1 - self.rho2 * sign(zeta2))
-        return tau_r, z1, z2, alpha, beta1, beta1_dot
+        f = self.filter
+        tau_r, z1, z2, alpha, beta1_dot, self.zeta1, self.zeta2, f.beta1, f.beta2 = ft_heading_law(
+            (self.m11, self.m22, self.m33, self.d33, self.k1, self.k2, self.s1, self.s2, self.gamma, self.rho1,
+             self.rho2, f.l1, f.l2, f.phi), self.implicit, self.k2_effective(h),
+            self.zeta1, self.zeta2, f.beta1, f.beta2, f._started, psi, r, psi_d, psi_d_dot, u, v, d_hat_r, h)
+        f._started = True
+        return tau_r, z1, z2, alpha, f.beta1, beta1_dot
 
+
+def ft_heading_law(
+    g: tuple[float, ...], implicit: bool, k2h: float, zeta1: float, zeta2: float, beta1: float, beta2: float,
+    started: bool, psi: float, r: float, psi_d: float, psi_d_dot: float, u: float, v: float, d_hat_r: float,
+    h: float,
+) -> tuple[float, float, float, float, float, float, float, float, float]:
+    """One tick of (20)-(28) on explicit state; pure (the in-process loop compiles it, tools/compiled_loop.py).
+
+    g = (m11, m22, m33, d33, k1, k2, s1, s2, gamma, rho1, rho2, l1, l2, phi); k2h the gain k2 of (28) at this
+    step (:meth:`FiniteTimeHeading.k2_effective`); state: the compensators zeta1, zeta2 and the filter (16)'s
+    beta1, beta2, started. Returns (tau_r [N m], z1, z2, alpha, beta1_dot, and the new zeta1, zeta2, beta1,
+    beta2)."""
+    m11, m22, m33, d33, k1, k2, s1, s2, gamma, rho1, rho2, l1, l2, phi = g
+    z1 = wrap(psi - psi_d)  # (20)
+    varpi1 = z1 - zeta1  # (21)
+    alpha = -k1 * z1 + psi_d_dot - s1 * sig(varpi1, gamma)  # (22)
+    beta1, beta2, beta1_dot = levant_step(beta1, beta2, started, alpha, h, l1, l2, implicit, phi)  # (16)
+    z2 = r - beta1  # (20)
+    varpi2 = z2 - zeta2  # (21)
+    tau_r = (
+        model_terms_28(m11, m22, m33, d33, u, v, r, d_hat_r, beta1_dot, z1)
+        - m33 * k2h * z2
+        - m33 * s2 * sig(varpi2, gamma)
+    )  # (28)
+    filt_err = beta1 - alpha
+    if implicit:  # (23)-(24), backward Euler, sign() exact
+        z1n, _ = soft_threshold(zeta1 + h * (filt_err + zeta2), h * rho1)
+        zeta1 = z1n / (1.0 + h * k1)
+        z2n, _ = soft_threshold(zeta2 - h * zeta1, h * rho2)
+        zeta2 = z2n / (1.0 + h * k2)
+    else:  # forward Euler
+        zeta1, zeta2 = (zeta1 + h * (-k1 * zeta1 + filt_err + zeta2 - rho1 * sign(zeta1)),
+                        zeta2 + h * (-k2 * zeta2 - zeta1 - rho2 * sign(zeta2)))
+    return tau_r, z1, z2, alpha, beta1_dot, zeta1, zeta2, beta1, beta2

@@ -76,11 +76,7 @@ class DisturbanceObserver:
 
     def f(self, u: float, v: float, r: float) -> tuple[float, float, float]:
         """f(nu) of (2): the model's Coriolis and damping forces [N, N, N m]."""
-        return (
-            self.m22 * v * r - self.d11 * u,
-            -self.m11 * u * r - self.d22 * v,
-            (self.m11 - self.m22) * u * v - self.d33 * r,
-        )
+        return model_forces(self.m11, self.m22, self.d11, self.d22, self.d33, u, v, r)
 
     def reset(self, u: float, v: float, r: float, d_hat: tuple[float, float, float] | None = None) -> None:
         """Start (or restart after a gap) at Pi = 0, keeping d_hat unless given."""
@@ -105,19 +101,28 @@ class DisturbanceObserver:
         tau = (tau_u, 0.0, tau_r)
         MX, d_hat, Pi = self.MX, self.d_hat, self.Pi
         mu1, mu2 = self.mu1, self.mu2
-        if self.implicit:
-            for i in range(3):
-                f_mean = 0.5 * (f_old[i] + f_new[i])
-                w = P[i] - MX[i] - h * (f_mean + tau[i] + d_hat[i])
-                e, s = super_twisting_layered(w, h, mu1, mu2, self.phi[i])
-                d_hat[i] += h * mu2 * s
-                MX[i] = P[i] - e
-                Pi[i] = e
-        else:
-            for i in range(3):
-                p_old = Pi[i]
-                MX[i] += h * (f_old[i] + tau[i] + mu1 * sig(p_old, 0.5) + d_hat[i])
-                d_hat[i] += h * mu2 * sign(p_old)
-                Pi[i] = P[i] - MX[i]
+        implicit, phi = self.implicit, self.phi
+        for i in range(3):
+            MX[i], d_hat[i], Pi[i] = observer_axis(implicit, P[i], MX[i], d_hat[i], Pi[i], f_old[i], f_new[i],
+                                                   tau[i], h, mu1, mu2, phi[i])
         self._f_prev = f_new
         return d_hat
+
+
+def model_forces(m11: float, m22: float, d11: float, d22: float, d33: float, u: float, v: float,
+                 r: float) -> tuple[float, float, float]:
+    """f(nu) of (2): the model's Coriolis and damping forces [N, N, N m]. Pure."""
+    return (m22 * v * r - d11 * u, -m11 * u * r - d22 * v, (m11 - m22) * u * v - d33 * r)
+
+
+def observer_axis(implicit: bool, P: float, MX: float, d_hat: float, Pi: float, f_old: float, f_new: float,
+                  tau: float, h: float, mu1: float, mu2: float, phi: float) -> tuple[float, float, float]:
+    """One axis of (8)-(10) over an interval of h [s] with tau held: the measured momentum P at its end, the
+    estimate MX, d_hat and Pi at its start, f(nu) at both ends; returns the new (MX, d_hat, Pi). Pure (the
+    in-process loop compiles it, tools/compiled_loop.py)."""
+    if implicit:
+        w = P - MX - h * (0.5 * (f_old + f_new) + tau + d_hat)
+        e, s = super_twisting_layered(w, h, mu1, mu2, phi)
+        return P - e, d_hat + h * mu2 * s, e
+    MX = MX + h * (f_old + tau + mu1 * sig(Pi, 0.5) + d_hat)
+    return MX, d_hat + h * mu2 * sign(Pi), P - MX

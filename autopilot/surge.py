@@ -68,28 +68,38 @@ class ITSMSurge:
         self, u: float, v: float, r: float, u_d: float, u_d_dot: float, d_hat_u: float, h: float
     ) -> tuple[float, float, float]:
         """One tick: (tau_u saturated [N], z_u, S_u); then the integral advances."""
-        z_u = u - u_d  # (36)
-        if not self._started:
-            self.z_u0 = z_u
-            self._started = True
-        g1 = sig(z_u, self.gamma1) if self.gamma1 != 1.0 else z_u
-        S_u = z_u - self.z_u0 + self.c * self.integral  # (37)
-        g2 = sig(S_u, self.gamma2) if self.gamma2 != 1.0 else S_u
-        tau_u = (
-            self.m11 * (-self.eps1 * S_u - self.eps2 * g2 + u_d_dot - self.c * g1)
-            - self.m22 * v * r
-            + self.d11 * u
-            - d_hat_u
-        )  # (40)
-        limit = self.tau_u_max
-        if tau_u > limit:
-            tau_u = limit
-            if g1 >= 0.0:
-                self.integral += h * g1
-        elif tau_u < -limit:
-            tau_u = -limit
-            if g1 <= 0.0:
-                self.integral += h * g1
-        else:
-            self.integral += h * g1
+        tau_u, z_u, S_u, self.integral, self.z_u0 = itsm_surge_law(
+            (self.m11, self.m22, self.d11, self.c, self.gamma1, self.eps1, self.eps2, self.gamma2, self.tau_u_max),
+            self.integral, self.z_u0, self._started, u, v, r, u_d, u_d_dot, d_hat_u, h)
+        self._started = True
         return tau_u, z_u, S_u
+
+
+def itsm_surge_law(
+    g: tuple[float, ...], integral: float, z_u0: float, started: bool, u: float, v: float, r: float, u_d: float,
+    u_d_dot: float, d_hat_u: float, h: float,
+) -> tuple[float, float, float, float, float]:
+    """One tick of (36)-(40) on explicit state; pure (the in-process loop compiles it, tools/compiled_loop.py).
+
+    g = (m11, m22, d11, c, gamma1, eps1, eps2, gamma2, tau_u_max); state: the integral of (37) and z_u(0)
+    (taken on the first tick, ``started`` False). Returns (tau_u saturated [N], z_u, S_u, the new integral,
+    z_u0)."""
+    m11, m22, d11, c, gamma1, eps1, eps2, gamma2, limit = g
+    z_u = u - u_d  # (36)
+    if not started:
+        z_u0 = z_u
+    g1 = sig(z_u, gamma1) if gamma1 != 1.0 else z_u
+    S_u = z_u - z_u0 + c * integral  # (37)
+    g2 = sig(S_u, gamma2) if gamma2 != 1.0 else S_u
+    tau_u = m11 * (-eps1 * S_u - eps2 * g2 + u_d_dot - c * g1) - m22 * v * r + d11 * u - d_hat_u  # (40)
+    if tau_u > limit:
+        tau_u = limit
+        if g1 >= 0.0:
+            integral += h * g1
+    elif tau_u < -limit:
+        tau_u = -limit
+        if g1 <= 0.0:
+            integral += h * g1
+    else:
+        integral += h * g1
+    return tau_u, z_u, S_u, integral, z_u0

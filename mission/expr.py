@@ -667,6 +667,144 @@ def evaluate_array(n: Node, x: np.ndarray) -> np.ndarray:
     return np.power(a, b)
 
 
+# --------------------------------------------------------------------------
+# Compilation to a program (for compiled code: tools/compiled_loop.py)
+# --------------------------------------------------------------------------
+
+# Opcodes of a formula program: rows (opcode, argument) run on a stack by :func:`run_program`.
+OP_NUM, OP_VAR, OP_AFFINE, OP_NEG, OP_ADD, OP_SUB, OP_MUL, OP_DIV, OP_POW, OP_SQUARE, OP_ATAN2 = range(11)
+OP_FUNC = 16  # OP_FUNC + PROGRAM_FUNCTIONS.index(name): a one-argument function
+PROGRAM_FUNCTIONS = ("sin", "cos", "tan", "asin", "acos", "atan", "sinh", "cosh", "tanh", "exp", "log", "sqrt",
+                     "abs", "sign")
+_BIN_OPS = {"+": OP_ADD, "-": OP_SUB, "*": OP_MUL, "/": OP_DIV, "**": OP_POW}
+
+
+def to_program(n: Node, ops: list[tuple[int, int]], consts: list[float]) -> int:
+    """Append the program of ``n`` to ``ops`` (its constants to ``consts``); returns the stack depth it needs.
+
+    The program does the operations of :func:`compile_expr`'s closures in the same order (the same fused
+    forms: ``k*x + b``, ``c*f(k*x + b)``, a square for ``**2``), so it gives the same numbers to the bit. Where
+    a closure raises (``log(-1)``, ``1/0``, overflow) the program, compiled, gives NaN or an infinity instead
+    (its caller treats a value that is not finite as that error)."""
+
+    def num(c: float) -> None:
+        ops.append((OP_NUM, len(consts)))
+        consts.append(c)
+
+    def affine(k: float, b: float) -> None:
+        ops.append((OP_AFFINE, len(consts)))
+        consts.extend((k, b))
+
+    if isinstance(n, Num):
+        num(n.value)
+        return 1
+    if isinstance(n, Var):
+        ops.append((OP_VAR, 0))
+        return 1
+    aff = _affine(n)
+    if aff is not None:
+        affine(*aff)
+        return 1
+    if (isinstance(n, Bin) and n.op == "*" and isinstance(n.a, Num) and isinstance(n.b, Call)
+            and n.b.func != "atan2" and _affine(n.b.args[0]) is not None):
+        num(n.a.value)
+        affine(*_affine(n.b.args[0]))  # type: ignore[misc]
+        ops.extend(((OP_FUNC + PROGRAM_FUNCTIONS.index(n.b.func), 0), (OP_MUL, 0)))
+        return 2
+    if isinstance(n, Neg):
+        depth = to_program(n.a, ops, consts)
+        ops.append((OP_NEG, 0))
+        return depth
+    if isinstance(n, Call):
+        if n.func == "atan2":
+            dy = to_program(n.args[0], ops, consts)
+            dx = to_program(n.args[1], ops, consts)
+            ops.append((OP_ATAN2, 0))
+            return max(dy, dx + 1)
+        depth = to_program(n.args[0], ops, consts)  # a Var or an affine argument is one row, as in the closure
+        ops.append((OP_FUNC + PROGRAM_FUNCTIONS.index(n.func), 0))
+        return depth
+    if isinstance(n.b, Num) and n.op == "**" and n.b.value == 2.0 and not isinstance(n.a, Num):
+        depth = to_program(n.a, ops, consts)
+        ops.append((OP_SQUARE, 0))
+        return depth
+    da = to_program(n.a, ops, consts)
+    db = to_program(n.b, ops, consts)
+    ops.append((_BIN_OPS[n.op], 0))
+    return max(da, db + 1)
+
+
+def run_program(ops: np.ndarray, consts: np.ndarray, start: int, end: int, x: float, stack: np.ndarray) -> float:
+    """The value at x of the program in rows start..end-1 of ``ops`` (an int array (rows, 2)); ``stack`` is
+    scratch space at least as deep as :func:`to_program` said. Plain Python that Numba compiles."""
+    top = -1
+    for i in range(start, end):
+        op, arg = ops[i, 0], ops[i, 1]
+        if op == OP_NUM:
+            top += 1
+            stack[top] = consts[arg]
+        elif op == OP_VAR:
+            top += 1
+            stack[top] = x
+        elif op == OP_AFFINE:
+            top += 1
+            stack[top] = consts[arg] * x + consts[arg + 1]
+        elif op == OP_NEG:
+            stack[top] = -stack[top]
+        elif op == OP_SQUARE:
+            stack[top] = stack[top] * stack[top]
+        elif op < OP_FUNC:
+            b = stack[top]
+            top -= 1
+            a = stack[top]
+            if op == OP_ADD:
+                stack[top] = a + b
+            elif op == OP_SUB:
+                stack[top] = a - b
+            elif op == OP_MUL:
+                stack[top] = a * b
+            elif op == OP_DIV:
+                stack[top] = a / b if b != 0.0 else math.nan
+            elif op == OP_POW:
+                stack[top] = math.pow(a, b) if a > 0.0 or b == math.floor(b) else math.nan
+            else:
+                stack[top] = math.atan2(a, b)
+        else:
+            stack[top] = _program_function(op - OP_FUNC, stack[top])
+    return stack[0]
+
+
+def _program_function(f: int, a: float) -> float:
+    """PROGRAM_FUNCTIONS[f] at a, NaN outside its domain (where ``math`` raises)."""
+    if f == 0:
+        return math.sin(a) if math.isfinite(a) else math.nan
+    if f == 1:
+        return math.cos(a) if math.isfinite(a) else math.nan
+    if f == 2:
+        return math.tan(a) if math.isfinite(a) else math.nan
+    if f == 3:
+        return math.asin(a) if -1.0 <= a <= 1.0 else math.nan
+    if f == 4:
+        return math.acos(a) if -1.0 <= a <= 1.0 else math.nan
+    if f == 5:
+        return math.atan(a)
+    if f == 6:
+        return math.sinh(a)
+    if f == 7:
+        return math.cosh(a)
+    if f == 8:
+        return math.tanh(a)
+    if f == 9:
+        return math.exp(a)
+    if f == 10:
+        return math.log(a) if a > 0.0 else math.nan
+    if f == 11:
+        return math.sqrt(a) if a >= 0.0 else math.nan
+    if f == 12:
+        return abs(a)
+    return 1.0 if a > 0.0 else (-1.0 if a < 0.0 else 0.0)
+
+
 @dataclass(frozen=True)
 class Formula:
     """A parsed formula with its source text, kept for messages."""

@@ -15,7 +15,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from mission.expr import Formula, count_nodes
+import numpy as np
+
+from mission.expr import Formula, count_nodes, to_program
 
 MAX_PATH_NODES = 1500  # terms of x, y and their first two derivatives together (0.1 us each per evaluation)
 
@@ -157,6 +159,18 @@ class FormulaPath(Path):
             raise PathError(f"the path's formulas and their first two derivatives come to {nodes} terms (limit "
                             f"{MAX_PATH_NODES}, about {MAX_PATH_NODES * 0.1e-3:g} ms a tick): simplify the formula")
         object.__setattr__(self, "_fns", (self.x.f, self.y.f, dx.f, dy.f, ddx.f, ddy.f))
+        object.__setattr__(self, "_trees", (self.x.tree, self.y.tree, dx.tree, dy.tree, ddx.tree, ddy.tree))
+
+    def program(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+        """The six formulas of :meth:`eval` as one program for :func:`mission.expr.run_program`: (ops, consts,
+        starts, depth), formula i in rows starts[i] .. starts[i + 1] - 1, depth the stack it needs."""
+        ops: list[tuple[int, int]] = []
+        consts: list[float] = []
+        starts, depth = [0], 1
+        for tree in self._trees:  # type: ignore[attr-defined]
+            depth = max(depth, to_program(tree, ops, consts))
+            starts.append(len(ops))
+        return (np.array(ops, dtype=np.int64).reshape(-1, 2), np.array([*consts, 0.0]), np.array(starts), depth)
 
     @classmethod
     def from_text(cls, x: str, y: str) -> FormulaPath:

@@ -3,7 +3,10 @@
 The vessel (:mod:`sitl.vessel`) is integrated in RK4 sub-steps with the
 command held; the controller (:mod:`autopilot.controller`) runs at the
 fixed rate on the exact state. Prints a metrics table; writes the metrics
-as JSON and the time series as CSV on request.
+as JSON and the time series as CSV on request. A plain mission (ideal
+sensors, a formula path, no live view) runs compiled
+(:mod:`tools.compiled_loop`): the same laws and the same rows, about ten
+times faster.
 
 Exit codes: 0 ran to the end (duration or end of path); 2 bad input
 (mission file or flags); 3 the run diverged (non-finite state, u <= 0
@@ -82,10 +85,25 @@ def simulate(
     discretization: str | None = None,
     record: bool = True,
     view: ViewSink | None = None,
+    compiled: bool = True,
 ) -> RunResult:
-    """Run the closed loop; raises DivergedError with a message when it fails."""
+    """Run the closed loop; raises DivergedError with a message when it fails.
+
+    ``compiled``: a plain mission without a view runs in :mod:`tools.compiled_loop` (the same laws, compiled;
+    the same rows), anything else, or any run that does not stay plain, in the interpreted loop below."""
     rate = rate_hz or mission.run.rate_hz
     duration = duration_s or mission.run.duration_s
+    kind = kind or mission.controller.kind
+    if compiled and view is None:
+        from tools import compiled_loop  # Numba: loaded only where it is used
+
+        if compiled_loop.plain(mission, kind):
+            done = compiled_loop.run(mission, kind, discretization or mission.controller.discretization, rate,
+                                     duration, record)
+            if done is not None:
+                rows, ended_by, wall = done
+                return RunResult(rows=rows, wall_time=wall, ended_by=ended_by,  # type: ignore[arg-type]
+                                 tau_max=(mission.vessel.tau_u_max, mission.vessel.tau_r_max))
     dt = 1.0 / rate
     steps = round(duration * rate)
     s0 = mission.start
@@ -183,6 +201,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--discretization", choices=DISCRETIZATIONS,
         help="how the sign()-based blocks are sampled (default: [controller] discretization, normally implicit)",
     )
+    p.add_argument(
+        "--interpreted", action="store_true",
+        help="run the laws interpreted (the reference loop), not compiled; the rows are the same, about 10x slower",
+    )
     p.add_argument("--metrics-json", type=Path, metavar="PATH", help="write the metrics here as JSON")
     p.add_argument("--csv", type=Path, metavar="PATH", help="write the time series here as CSV")
     add_set_flag(p)
@@ -206,7 +228,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         result = simulate(
             mission, rate_hz=args.rate, duration_s=args.duration, kind=kind, discretization=args.discretization,
-            view=view,
+            view=view, compiled=not args.interpreted,
         )
     except DivergedError as exc:
         print(f"asv-sim: run diverged: {exc}", file=sys.stderr)

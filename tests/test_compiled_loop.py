@@ -1,0 +1,139 @@
+"""The compiled closed loop (tools/compiled_loop.py) against the interpreted one, which is the reference."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numba
+import numpy as np
+import pytest
+
+from mission import expr
+from mission.load import load
+from mission.paths import FormulaPath
+from tools import compiled_loop
+from tools.sim import DivergedError, simulate
+
+ROOT = Path(__file__).resolve().parent.parent
+PAPER = str(ROOT / "mission/examples/paper.toml")
+MOTORBOAT = str(ROOT / "mission/examples/motorboat.toml")
+
+FORMULAS = (
+    ("10*sin(0.1*theta) + theta", "theta"),
+    ("20*cos(theta/20) - 3", "-(20*sin(theta/20 + 1))"),
+    ("theta", "5*atan2(sin(theta), 2 + cos(theta)) - log(theta + 100)**2 + sqrt(abs(theta) + 1)*theta**3"),
+    ("2**(theta/50) + (theta + 30)**1.5", "-(theta - 3)*exp(-theta/100) + tanh(theta/10)/cosh(theta/30) + sinh(theta/90)"),
+    ("asin(theta/100) + acos(theta/200) + tan(theta/70)", "atan(theta) * (theta - 1) / (theta + 30)"),
+)
+
+run_program_compiled = numba.njit(expr.run_program)  # as the loop compiles it (register_jitable'd on import)
+
+
+@pytest.mark.parametrize(("x", "y"), FORMULAS)
+def test_a_path_program_gives_the_closures_numbers_to_the_bit(x: str, y: str) -> None:
+    path = FormulaPath.from_text(x, y)
+    ops, consts, starts, depth = path.program()
+    stack = np.zeros(depth)
+    for theta in np.linspace(-20.0, 80.0, 101).tolist():
+        want = path.eval(theta)
+        for run in (expr.run_program, run_program_compiled):
+            got = tuple(run(ops, consts, starts[i], starts[i + 1], theta, stack) for i in range(6))
+            assert got == want, (x, y, theta, run)
+
+
+@pytest.mark.parametrize(("text", "at"), [("log(theta)", -1.0), ("sqrt(theta)", -4.0), ("1/theta", 0.0),
+                                          ("asin(theta)", 2.0), ("theta**0.5", -1.0), ("exp(theta)", 1000.0),
+                                          ("sin(exp(theta))", 1000.0)])
+def test_where_a_closure_raises_the_compiled_program_is_not_finite(text: str, at: float) -> None:
+    f = expr.Formula.parse(text, "theta")
+    with pytest.raises((ValueError, OverflowError, ZeroDivisionError)):
+        f(at)
+    ops: list[tuple[int, int]] = []
+    consts: list[float] = []
+    depth = expr.to_program(f.tree, ops, consts)
+    value = run_program_compiled(np.array(ops, dtype=np.int64), np.array([*consts, 0.0]), 0, len(ops), at,
+                                 np.zeros(depth))
+    assert not math.isfinite(value)
+
+
+CASES = [
+    (PAPER, [], "ft"),
+    (PAPER, [], "dsc"),
+    (PAPER, [], "pid"),
+    (PAPER, ["controller.ft.phi=0.05", "controller.observer.phi=0.02"], "ft"),  # the boundary layers
+    (PAPER, ["disturbance.current.north=0.3", "disturbance.current.east=-0.2", "disturbance.gust.sigma_u=3",
+             "disturbance.gust.sigma_r=1", "disturbance.gust.seed=7"], "ft"),
+    (MOTORBOAT, [], None),  # a [plant] with quadratic damping and thruster lags
+]
+
+
+@pytest.mark.parametrize(("mission_path", "sets", "kind"), CASES)
+def test_the_compiled_loop_gives_the_interpreted_rows(mission_path: str, sets: list[str], kind: str | None) -> None:
+    mission = load(mission_path, sets)
+    assert compiled_loop.plain(mission, kind or mission.controller.kind)
+    ref = simulate(mission, kind=kind, duration_s=40.0, compiled=False)
+    fast = simulate(mission, kind=kind, duration_s=40.0, compiled=True)
+    assert isinstance(fast.rows, np.ndarray)  # it did run compiled
+    a, b = ref.array(), fast.array()
+    assert a.shape == b.shape == (2000, 23)
+    np.testing.assert_allclose(b, a, rtol=1e-9, atol=1e-12)
+    assert fast.ended_by == ref.ended_by == "duration"
+    m_ref, m_fast = ref.metrics(), fast.metrics()
+    for key in ("rms_ye", "t_conv_ye", "chatter_tau_r", "rms_d_err_r"):
+        assert m_fast[key] == pytest.approx(m_ref[key], rel=1e-9), key
+
+
+def test_a_path_that_ends_ends_the_compiled_run_where_it_ends_the_interpreted_one() -> None:
+    mission = load(PAPER, ["path.theta_max=60"])
+    ref = simulate(mission, compiled=False)
+    fast = simulate(mission)
+    assert isinstance(fast.rows, np.ndarray)
+    assert fast.ended_by == ref.ended_by == "end of path"
+    assert len(fast.rows) == len(ref.rows) < 8000
+    np.testing.assert_allclose(fast.array(), ref.array(), rtol=1e-9, atol=1e-12)
+
+
+def test_a_run_that_does_not_stay_plain_is_told_by_the_interpreted_loop() -> None:
+    """Forward Euler of the sign() laws diverges at 50 Hz (u <= 0 at t = 1.02 s): the compiled loop stops at
+    that tick and the interpreted run gives the message and the rows up to it."""
+    mission = load(PAPER, ["controller.discretization=explicit"])
+    assert compiled_loop.run(mission, "ft", "explicit", 50.0, 160.0) is None
+    with pytest.raises(DivergedError) as ref:
+        simulate(mission, compiled=False)
+    with pytest.raises(DivergedError) as got:
+        simulate(mission)
+    assert str(got.value) == str(ref.value)
+    assert "u=" in str(got.value) and "<= 0" in str(got.value)
+    np.testing.assert_array_equal(got.value.result.array(), ref.value.result.array())
+
+
+@pytest.mark.parametrize("sets", [["sensors.preset=rtk"], ["estimator.output_delay_s=0.02"],
+                                  ["estimator.state_age_s=0.05"]])
+def test_a_mission_that_is_not_plain_runs_interpreted(sets: list[str]) -> None:
+    mission = load(PAPER, sets)
+    assert not compiled_loop.plain(mission, "ft")
+    assert isinstance(simulate(mission, duration_s=2.0).rows, list)
+
+
+def test_a_shape_path_and_a_maneuver_are_not_plain() -> None:
+    assert not compiled_loop.plain(load(str(ROOT / "mission/examples/circle.toml")), "ft")
+    assert not compiled_loop.plain(load(str(ROOT / "mission/examples/maneuvers.toml")), "ft")
+
+
+def test_a_changed_law_module_drops_the_cached_machine_code() -> None:
+    """Numba's cache tracks only compiled_loop.py; the stamp of the law modules' sources makes it drop the cached
+    loop when a law changes."""
+    cache = compiled_loop.run_block._cache
+    stamp = Path(cache._cache_path) / "compiled_loop.laws.sha256"
+    good = stamp.read_text()
+    index = Path(cache._cache_file._index_path)
+    stamp.write_text("a law changed")
+    before = index.read_bytes() if index.exists() else b""
+    try:
+        compiled_loop._invalidate_stale_cache()
+        assert stamp.read_text() == good
+        assert index.read_bytes() != before  # flushed
+    finally:
+        if before:
+            index.write_bytes(before)  # the machine code is still there: the next process need not compile again
