@@ -4,6 +4,7 @@ beside the repository; without it these tests are skipped, and say why. Processe
 
 from __future__ import annotations
 
+import csv
 import itertools
 import json
 import os
@@ -69,6 +70,12 @@ def test_the_blueboat_flies_under_real_ardupilot_and_its_tlog_replays(tmp_path: 
     assert m["steps"] > 1500 and m["rms_ye"] < 1.0, m  # bounded; the figures are the benchmark's (docs/real-boat.md)
     truth = (out / "truth.csv").read_text().splitlines()
     assert len(truth) > 1000  # the physics logged the run
+    # asv-run told the autopilot the delay from an override to ArduPilot SITL's servos (tools/run.py), and the
+    # laws ran for the time their command acts: the state's age plus those 20 ms
+    assert "[estimator]\noutput_delay_s = 0.02" in (out / "mission.toml").read_text()
+    with (out / "autopilot.csv").open() as fh:
+        ages = [float(r["age"]) for r in csv.DictReader(fh)][50:]
+    assert min(ages) >= 0.02 - 1e-9 and max(ages) < 0.2, (min(ages), max(ages))
     assert replay_main([str(out / "autopilot.tlog"), "--mission", str(BLUEBOAT), "-o", str(tmp_path / "r.rrd")]) == 0
 
 

@@ -79,6 +79,7 @@ from tools.ardupilot_sitl import (
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 GRACE_S = 3.0
+ARDUPILOT_OUTPUT_DELAY_S = 0.02  # [s] real ArduPilot SITL, MANUAL: from an RC override to the JSON physics' servos
 HAND_BACK_S = 10.0  # how long the autopilot may take to hand back (zero, HOLD, disarm: a few ACK round trips)
 
 
@@ -312,6 +313,18 @@ def main(argv: list[str] | None = None) -> int:
         print("asv-run: --ardupilot-param sets a parameter of real ArduPilot SITL: give --ardupilot too",
               file=sys.stderr)
         return EXIT_USAGE
+    if (args.ardupilot is not None and args.vehicle == "ardupilot-rover" and args.ardupilot_physics == "json"
+            and not mission.estimator.output_delay_s and not any(x.startswith("estimator.output_delay_s=")
+                                                                 for x in args.set)):
+        # measured (python -m tools.bench_ardupilot, cmd->servo): an override acts on the JSON physics 17.5-27.5 ms
+        # after the time the laws meant it for; told so, the observer integrates the moment that acted (chatter
+        # 1.6 -> 0.6 N m, observer error halved on the paper mission)
+        args.set = [*args.set, f"estimator.output_delay_s={ARDUPILOT_OUTPUT_DELAY_S:g}"]
+        mission = load_for_cli(args.mission, "asv-run", args.set)
+        if mission is None:
+            return EXIT_USAGE
+        print(f"asv-run: [estimator] output_delay_s = {ARDUPILOT_OUTPUT_DELAY_S:g} s, the delay measured from an "
+              "override to ArduPilot SITL's servos (--set estimator.output_delay_s=... to change it)")
     duration = args.duration or mission.run.duration_s
     try:
         if args.out is not None:
