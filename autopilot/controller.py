@@ -30,6 +30,7 @@ and steps the laws with the nominal h. Diagnostics of the last tick are in
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from autopilot.baselines import DSCHeading, PIDHeading, PISurge
@@ -141,6 +142,7 @@ class PathFollowingController:
         est = mission.estimator
         self.state_age_s = est.state_age_s  # None: the caller's measured age
         self.output_delay_s = est.output_delay_s
+        self.position_lag_s, self.velocity_lag_s = est.position_lag_s, est.velocity_lag_s
         # the commands and when each acts: the observer's input and the prediction's
         self.history = Predictor(p, tau_u_lag_s=est.tau_u_lag_s, tau_r_lag_s=est.tau_r_lag_s)
         self.estimator = StateEstimator(est, p)
@@ -181,6 +183,8 @@ class PathFollowingController:
         t_a = t + age + self.output_delay_s
         if self._t_prev is not None and t_a <= self._t_prev:
             return self._tau  # its command would act before the last one's: nothing to add
+        if self.position_lag_s or self.velocity_lag_s:
+            x, y, u, v = self._unlag(x, y, psi, u, v, r)
         meas = (x, y, psi, u, v, r)
         hist, obs = self.history, self.observer
         restart = t_prev is not None and t - t_prev > self.max_gap_s
@@ -206,6 +210,23 @@ class PathFollowingController:
         hist.sent(t_a, *self._tau)
         self.diag.age = t_a - t
         return out
+
+    def _unlag(self, x: float, y: float, psi: float, u: float, v: float, r: float) -> tuple[float, float, float, float]:
+        """The position and the body velocity brought forward to the heading's time ([estimator] position_lag_s,
+        velocity_lag_s): the velocity over ground of velocity_lag_s ago, turned into the body frame by the heading
+        of now, is (u, v); in the body frame its derivative is (u_dot - r v, v_dot + r u), with u_dot, v_dot from
+        (2) on the last command and d_hat; the position then moves on that velocity for position_lag_s."""
+        p, d_hat = self.vessel, self.observer.d_hat
+        lag = self.velocity_lag_s
+        if lag:
+            u_dot = (p.m22 * v * r - p.d11 * u + self._tau[0] + d_hat[0]) / p.m11
+            v_dot = (-p.m11 * u * r - p.d22 * v + d_hat[1]) / p.m22
+            u, v = u + lag * (u_dot - r * v), v + lag * (v_dot + r * u)
+        lag = self.position_lag_s
+        if lag:
+            c, s = math.cos(psi), math.sin(psi)
+            x, y = x + lag * (u * c - v * s), y + lag * (u * s + v * c)
+        return x, y, u, v
 
     def _step(self, t: float, x: float, y: float, psi: float, u: float, v: float, r: float,
               d_hat: list[float], restart: bool) -> tuple[float, float]:

@@ -55,6 +55,7 @@ from mission.schema import (
 
 MAX_MAGNITUDE = 1e12  # no number a boat's mission needs is larger (a position, a mass, a time)
 MAX_MISSION_CHARS = 1_000_000
+MAX_SENSOR_LAG_S = 1.0  # [s] a navigation filter's position a second behind its attitude is a fault, not a lag
 # [estimator] noise levels: past these the number is a typo, not a sensor (10 m, 1 rad, 10 m/s, ...)
 MAX_NOISE = {"position_sigma_m": 10.0, "heading_sigma_rad": 1.0, "velocity_sigma_mps": 10.0,
              "yaw_rate_sigma_radps": 10.0, "accel_sigma_mps2": 100.0, "yaw_accel_sigma_radps2": 100.0,
@@ -294,7 +295,7 @@ def _from_doc(ctx: _Ctx, doc: dict[str, Any], source: str, base_dir: Path | None
     plant = _plant(ctx, _table(ctx, "plant", doc.get("plant", {})), vessel)
     sensors = _sensors(ctx, _table(ctx, "sensors", doc.get("sensors", {})), run)
     estimator = _scalars(ctx, Estimator, "estimator", _table(ctx, "estimator", doc.get("estimator", {})))
-    for key in ("state_age_s", "output_delay_s", "tau_u_lag_s", "tau_r_lag_s"):
+    for key in ("state_age_s", "output_delay_s", "tau_u_lag_s", "tau_r_lag_s", "position_lag_s", "velocity_lag_s"):
         value = getattr(estimator, key)
         if value is not None and not 0.0 <= value <= 1.0:
             raise ctx.fail(_where("estimator", key), f"must be in [0, 1] s, got {value!r}")
@@ -635,9 +636,14 @@ def _sensors(ctx: _Ctx, table: dict[str, Any], run: Run) -> Sensors:
                        else _number(ctx, "sensors", key, table[key]))
     sensors = Sensors(**values)
     _positive(ctx, "sensors", sensors, ("position_sigma_m", "heading_sigma_rad", "velocity_sigma_mps",
-                                        "yaw_rate_sigma_radps", "position_wander_sigma_m", "latency_s"),
+                                        "yaw_rate_sigma_radps", "position_wander_sigma_m", "latency_s",
+                                        "position_lag_s", "velocity_lag_s"),
               allow_zero=True)
     _positive(ctx, "sensors", sensors, ("position_wander_tau_s",))
+    for key in ("position_lag_s", "velocity_lag_s"):
+        if getattr(sensors, key) > MAX_SENSOR_LAG_S:
+            raise ctx.fail(_where("sensors", key),
+                           f"must be at most {MAX_SENSOR_LAG_S:g} s, got {getattr(sensors, key)!r}")
     if sensors.latency_s >= run.duration_s:
         raise ctx.fail(_where("sensors", "latency_s"),
                        f"must be below the run's {run.duration_s:g} s, got {sensors.latency_s!r}")

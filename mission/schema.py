@@ -61,6 +61,10 @@ class Sensors:
     offset of the position (each axis), as a GNSS receiver's error wanders. latency_s: the age of each
     measurement when it leaves the vessel (its stamp stays its sample time). rate_hz: the state output
     rate (None: every physics step). dropout: the fraction of measurements lost. seed: the generator's.
+    position_lag_s, velocity_lag_s: how much older than the rest of a measurement its position and its velocity
+    over ground are (a navigation filter's GNSS-driven states lag its attitude: ArduPilot SITL's EKF3 reports
+    the position 37 ms and the velocity 17 ms older than its heading, docs/real-boat.md); the velocity is the
+    NED velocity of then, in the body frame of now.
     """
 
     preset: str = "ideal"
@@ -74,12 +78,14 @@ class Sensors:
     rate_hz: float | None = None
     dropout: float = 0.0
     seed: int = 0
+    position_lag_s: float = 0.0
+    velocity_lag_s: float = 0.0
 
     @property
     def ideal(self) -> bool:
         return not (self.position_sigma_m or self.heading_sigma_rad or self.velocity_sigma_mps
                     or self.yaw_rate_sigma_radps or self.position_wander_sigma_m or self.latency_s
-                    or self.rate_hz is not None or self.dropout)
+                    or self.rate_hz is not None or self.dropout or self.position_lag_s or self.velocity_lag_s)
 
 
 # [sensors] presets (mission/README.md says where each number comes from); every key may be overridden
@@ -277,6 +283,12 @@ class Estimator:
     Actuators: tau_u_lag_s, tau_r_lag_s [s], the first-order lag the autopilot assumes from a command to
     its force on the hull (measured at bring-up). The observer is given the force that acted and the
     prediction integrates it (0: the force is the command, at once).
+
+    Navigation lags: position_lag_s, velocity_lag_s [s], how much older than the heading and the yaw rate
+    the boat's reported position and velocity over ground are (its navigation filter's GNSS-driven states;
+    ArduPilot SITL's EKF3: 0.037 and 0.017 s, measured). The autopilot brings them to the measurement's
+    stamp first (autopilot/controller.py): the velocity by the model's acceleration over the lag, the
+    position by that velocity.
     """
 
     state_age_s: float | None = None
@@ -293,6 +305,8 @@ class Estimator:
     yaw_drift_sigma_radps: float = 0.01
     tau_u_lag_s: float = 0.0
     tau_r_lag_s: float = 0.0
+    position_lag_s: float = 0.0
+    velocity_lag_s: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -12,6 +12,9 @@ otherwise measured:
   exactly over the time between samples: w <- a w + sigma sqrt(1 - a^2) n, a = exp(-dt / tau);
 - heading, u and v, r: true + white noise (``heading_sigma_rad``, ``velocity_sigma_mps``,
   ``yaw_rate_sigma_radps``); the heading is wrapped to (-pi, pi].
+- ``position_lag_s``, ``velocity_lag_s``: the position, and the velocity over ground (north, east, then
+  turned into the body by the heading of now), are the true ones of that much earlier, interpolated
+  linearly between the states offered, as a navigation filter's GNSS-driven states lag its attitude.
 
 A measurement keeps its sample time t as its stamp and is released ``latency_s`` later
 (:meth:`SensorModel.released`): the state that leaves the vessel at time t is the one sampled at
@@ -76,6 +79,22 @@ class SensorModel:
         self.last_t: float | None = None
         self.queue: deque[tuple[float, Measurement]] = deque()
         self.dropped = 0  # samples lost (dropout), for the view
+        # the true states of the last max(lag) seconds, (t, x, y, v_n, v_e): the lagging position and velocity
+        self.lag = max(sensors.position_lag_s, sensors.velocity_lag_s)
+        self.history: deque[tuple[float, float, float, float, float]] = deque()
+
+    def _lagged(self, t: float, lag: float, i: int) -> tuple[float, float]:
+        """History columns i, i + 1 at t - lag, interpolated linearly (the oldest kept before the history)."""
+        h, want = self.history, t - lag
+        prev = h[0]
+        for row in h:
+            if row[0] >= want - EPS_S:
+                if row is prev or row[0] - prev[0] <= EPS_S:
+                    return row[i], row[i + 1]
+                w = (want - prev[0]) / (row[0] - prev[0])
+                return prev[i] + w * (row[i] - prev[i]), prev[i + 1] + w * (row[i + 1] - prev[i + 1])
+            prev = row
+        return prev[i], prev[i + 1]
 
     def sample(self, t: float, state: tuple[float, float, float, float, float, float]) -> None:
         """Offer the true state (x, y, psi, u, v, r) at vehicle time t [s]."""
@@ -83,6 +102,17 @@ class SensorModel:
         if self.ideal:
             self.queue.append((t, Measurement(t, x, y, psi, u, v, r, state)))
             return
+        if self.lag:
+            c, s = math.cos(psi), math.sin(psi)
+            h = self.history
+            h.append((t, x, y, u * c - v * s, u * s + v * c))
+            while len(h) > 2 and h[1][0] <= t - self.lag - EPS_S:
+                h.popleft()
+            if self.cfg.position_lag_s:
+                x, y = self._lagged(t, self.cfg.position_lag_s, 1)
+            if self.cfg.velocity_lag_s:
+                vn, ve = self._lagged(t, self.cfg.velocity_lag_s, 3)
+                u, v = c * vn + s * ve, -s * vn + c * ve
         if self.period:
             if t < self.next_t - EPS_S:
                 return

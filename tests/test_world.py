@@ -99,6 +99,47 @@ def test_sensor_noise_wander_latency_rate_and_dropout_are_what_they_say() -> Non
     assert lag1 == pytest.approx(math.exp(-0.1 / 5.0), abs=0.01)  # correlated over tau, sample to sample
 
 
+def test_a_lagging_position_and_velocity_are_the_true_ones_of_then() -> None:
+    """A steady turn (u = 2 m/s, r = 0.2 rad/s): the position is the true one 37.5 ms earlier, interpolated between
+    the 20 ms steps; the velocity is the NED velocity of 17.5 ms earlier in the body frame of now, so the turn shows
+    as a sway of -u sin(r lag); the heading and the yaw rate are those of now."""
+    s = SensorModel(Sensors(position_lag_s=0.0375, velocity_lag_s=0.0175))
+    R, u, r = 10.0, 2.0, 0.2
+
+    def state(t: float) -> tuple[float, ...]:
+        psi = r * t
+        return (R * math.sin(psi), R * (1.0 - math.cos(psi)), psi, u, 0.0, r)
+
+    for k in range(60):
+        t = 0.02 * k
+        s.sample(t, state(t))
+        m = s.released(t)
+        assert m is not None and m.t == t and m.psi == pytest.approx(state(t)[2], abs=1e-6) and m.r == pytest.approx(r)
+    t = 0.02 * 59
+    a, b = state(t - 0.04), state(t - 0.02)  # 37.5 ms back lies between these two steps
+    w = (0.0375 - 0.02) / 0.02
+    assert m.x == pytest.approx(b[0] + w * (a[0] - b[0]), abs=1e-5)
+    assert m.y == pytest.approx(b[1] + w * (a[1] - b[1]), abs=1e-5)
+    assert m.v == pytest.approx(-u * math.sin(r * 0.0175), rel=1e-3)  # the interpolated chord: to 1e-3
+    assert m.u == pytest.approx(u * math.cos(r * 0.0175), rel=1e-5)
+    assert not Sensors(position_lag_s=0.03).ideal and not Sensors(velocity_lag_s=0.01).ideal
+
+
+def test_the_autopilot_brings_a_lagging_position_and_velocity_to_the_stamp() -> None:
+    """ArduPilot SITL's EKF3 lags (docs/real-boat.md) in the truthful world: the paper's hull is 12.9 mm off its
+    path instead of 1.6 mm (measured); told the lags ([estimator]), the autopilot gets back to 2.2 mm. Told only
+    the velocity's, it does worse than told neither (24 mm): the two lags partly cancel."""
+    world = ["sensors.latency_s=0.0125", "sensors.position_lag_s=0.0375", "sensors.velocity_lag_s=0.0175"]
+    told = ["estimator.position_lag_s=0.0375", "estimator.velocity_lag_s=0.0175"]
+    plain = simulate(load(PAPER, world)).metrics()["rms_ye"]
+    both = simulate(load(PAPER, world + told)).metrics()["rms_ye"]
+    half = simulate(load(PAPER, [*world, told[1]])).metrics()["rms_ye"]
+    assert both < 0.3 * plain, (both, plain)
+    assert half > plain, (half, plain)
+    fresh = simulate(load(PAPER, [world[0], *told])).metrics()["rms_ye"]  # told of lags that are not there
+    assert fresh > 3 * both
+
+
 def test_the_plant_integrates_quadratic_damping_and_thruster_lags() -> None:
     m = load(PAPER, ["plant.d11_q=2.0", "plant.tau_u_lag_s=0.5"])
     p = m.plant
@@ -118,6 +159,9 @@ def test_the_plant_integrates_quadratic_damping_and_thruster_lags() -> None:
     (["sensors.rate_hz=0"], "[sensors].rate_hz: must be > 0 and at most [run] rate_hz = 50 Hz, got 0"),
     (["sensors.preset=lidar"], "[sensors].preset: must be one of ideal, rtk, gnss, got 'lidar'"),
     (["sensors.dropout=1"], "[sensors].dropout: must be in [0, 1), got 1"),
+    (["sensors.position_lag_s=-0.01"], "[sensors].position_lag_s: must be >= 0, got -0.01"),
+    (["sensors.velocity_lag_s=2"], "[sensors].velocity_lag_s: must be at most 1 s, got 2.0"),
+    (["estimator.position_lag_s=1.5"], "[estimator].position_lag_s: must be in [0, 1] s, got 1.5"),
     (["plant.m11=abc"], "[plant].m11: must be a number, got str 'abc' (with --set plant.m11=abc)"),
     (["plant.mass=3"], "[plant]: unknown key 'mass'"),
     (["controller.ft.k2"], "--set 'controller.ft.k2': expected SECTION.KEY=VALUE"),

@@ -77,7 +77,7 @@ def plain(mission: Mission, kind: str) -> bool:
     return (kind in KINDS and SensorModel(mission.sensors).ideal and isinstance(mission.path.path, FormulaPath)
             and not mission.maneuvers and not est.position_sigma_m and not est.heading_sigma_rad
             and not est.velocity_sigma_mps and not est.state_age_s and not est.output_delay_s
-            and not est.tau_u_lag_s and not est.tau_r_lag_s)
+            and not est.tau_u_lag_s and not est.tau_r_lag_s and not est.position_lag_s and not est.velocity_lag_s)
 
 
 def params(mission: Mission, kind: str, rate_hz: float) -> np.ndarray:
