@@ -38,7 +38,7 @@ from autopilot.estimator import StateEstimator
 from autopilot.guidance import LOSGuidance
 from autopilot.heading import FiniteTimeHeading
 from autopilot.maneuver import ManeuverProgram
-from autopilot.observer import DisturbanceObserver
+from autopilot.observer import DisturbanceObserver, surge_sway_accelerations
 from autopilot.predictor import Predictor
 from autopilot.surge import ITSMSurge
 from mission.schema import CONTROLLER_KINDS, Mission
@@ -219,8 +219,8 @@ class PathFollowingController:
         p, d_hat = self.vessel, self.observer.d_hat
         lag = self.velocity_lag_s
         if lag:
-            u_dot = (p.m22 * v * r - p.d11 * u + self._tau[0] + d_hat[0]) / p.m11
-            v_dot = (-p.m11 * u * r - p.d22 * v + d_hat[1]) / p.m22
+            u_dot, v_dot = surge_sway_accelerations(p.m11, p.m22, p.d11, p.d22, u, v, r, self._tau[0], d_hat[0],
+                                                    d_hat[1])
             u, v = u + lag * (u_dot - r * v), v + lag * (v_dot + r * u)
         lag = self.position_lag_s
         if lag:
@@ -240,8 +240,7 @@ class PathFollowingController:
         u_d = self.u_d
         tau_u, z_u, S_u = self.surge.step(u, v, r, u_d, 0.0, d_hat_u, h)
         tau_u_model = 0.0 if self.vehicle_inner_loops else tau_u  # GUIDED: d_hat_u already holds the thrust
-        u_dot = (p.m22 * v * r - p.d11 * u + tau_u_model + d_hat_u) / p.m11
-        v_dot = (-p.m11 * u * r - p.d22 * v + d_hat_v) / p.m22
+        u_dot, v_dot = surge_sway_accelerations(p.m11, p.m22, p.d11, p.d22, u, v, r, tau_u_model, d_hat_u, d_hat_v)
         psi_d, psi_d_dot, x_e, y_e, psi_F, theta, u_tar = self.guidance.step(x, y, psi, u, v, u_dot, v_dot, h)
         tau_r, z1, z2, alpha, beta1, beta1_dot = self.heading.step(psi, r, psi_d, psi_d_dot, u, v, d_hat_r, h)
         limit = p.tau_r_max

@@ -115,6 +115,12 @@ def model_forces(m11: float, m22: float, d11: float, d22: float, d33: float, u: 
     return (m22 * v * r - d11 * u, -m11 * u * r - d22 * v, (m11 - m22) * u * v - d33 * r)
 
 
+def surge_sway_accelerations(m11: float, m22: float, d11: float, d22: float, u: float, v: float, r: float,
+                             tau_u: float, d_u: float, d_v: float) -> tuple[float, float]:
+    """(u_dot, v_dot) [m/s^2] of (2) under the surge force tau_u [N] and the disturbances d_u, d_v [N]. Pure."""
+    return (m22 * v * r - d11 * u + tau_u + d_u) / m11, (-m11 * u * r - d22 * v + d_v) / m22
+
+
 def observer_axis(implicit: bool, P: float, MX: float, d_hat: float, Pi: float, f_old: float, f_new: float,
                   tau: float, h: float, mu1: float, mu2: float, phi: float) -> tuple[float, float, float]:
     """One axis of (8)-(10) over an interval of h [s] with tau held: the measured momentum P at its end, the

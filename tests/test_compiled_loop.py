@@ -109,7 +109,8 @@ def test_a_run_that_does_not_stay_plain_is_told_by_the_interpreted_loop() -> Non
 
 
 @pytest.mark.parametrize("sets", [["sensors.preset=rtk"], ["estimator.output_delay_s=0.02"],
-                                  ["estimator.state_age_s=0.05"]])
+                                  ["estimator.state_age_s=0.05"], ["estimator.yaw_rate_sigma_radps=0.005"],
+                                  ["sensors.position_lag_s=0.03"], ["estimator.velocity_lag_s=0.01"]])
 def test_a_mission_that_is_not_plain_runs_interpreted(sets: list[str]) -> None:
     mission = load(PAPER, sets)
     assert not compiled_loop.plain(mission, "ft")

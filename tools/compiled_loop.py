@@ -36,6 +36,7 @@ from numba.extending import register_jitable
 
 from autopilot import angles, baselines, differentiator, discrete, guidance, heading, observer, surge
 from autopilot.divergence import U_MOVING
+from autopilot.estimator import StateEstimator
 from mission import expr
 from mission.paths import FormulaPath
 from mission.schema import Mission
@@ -47,8 +48,9 @@ LAW_MODULES = (angles, discrete, differentiator, heading, surge, observer, guida
 for _f in (angles.wrap, discrete.sig, discrete.sign, discrete.super_twisting_implicit,
            discrete.super_twisting_layered, discrete.soft_threshold, discrete.pole_matched_gain,
            differentiator.levant_step, heading.model_terms_28, heading.ft_heading_law, surge.itsm_surge_law,
-           observer.model_forces, observer.observer_axis, guidance.los_law, baselines.dsc_heading_law,
-           baselines.pid_heading_law, baselines.pi_surge_law, expr.run_program, expr._program_function):
+           observer.model_forces, observer.surge_sway_accelerations, observer.observer_axis, guidance.los_law,
+           baselines.dsc_heading_law, baselines.pid_heading_law, baselines.pi_surge_law, expr.run_program,
+           expr._program_function):
     register_jitable(_f)
 
 KINDS = {"ft": 0, "dsc": 1, "pid": 2}
@@ -75,9 +77,9 @@ def plain(mission: Mission, kind: str) -> bool:
     no output delay, no actuator lags in the model), a formula path, no [[maneuver]], a known law."""
     est = mission.estimator
     return (kind in KINDS and SensorModel(mission.sensors).ideal and isinstance(mission.path.path, FormulaPath)
-            and not mission.maneuvers and not est.position_sigma_m and not est.heading_sigma_rad
-            and not est.velocity_sigma_mps and not est.state_age_s and not est.output_delay_s
-            and not est.tau_u_lag_s and not est.tau_r_lag_s and not est.position_lag_s and not est.velocity_lag_s)
+            and not mission.maneuvers and not StateEstimator(est, mission.vessel).active and not est.state_age_s
+            and not est.output_delay_s and not est.tau_u_lag_s and not est.tau_r_lag_s and not est.position_lag_s
+            and not est.velocity_lag_s)
 
 
 def params(mission: Mission, kind: str, rate_hz: float) -> np.ndarray:
@@ -152,8 +154,7 @@ def run_block(st: np.ndarray, hull: np.ndarray, cs: np.ndarray, cp: np.ndarray, 
             tau_u, _, _, cs[S_INT_U], cs[S_ZU0] = surge.itsm_surge_law(
                 g_surge, cs[S_INT_U], cs[S_ZU0], cs[S_SURGE_STARTED] != 0.0, u, v, r, u_d, 0.0, d_hat_u, h)
             cs[S_SURGE_STARTED] = 1.0
-        u_dot = (m22 * v * r - d11 * u + tau_u + d_hat_u) / m11
-        v_dot = (-m11 * u * r - d22 * v + d_hat_v) / m22
+        u_dot, v_dot = observer.surge_sway_accelerations(m11, m22, d11, d22, u, v, r, tau_u, d_hat_u, d_hat_v)
         theta = cs[S_THETA]
         xd = expr.run_program(ops, consts, starts[0], starts[1], theta, stack)
         yd = expr.run_program(ops, consts, starts[1], starts[2], theta, stack)
