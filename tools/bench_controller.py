@@ -85,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
     mission = load(args.mission)
     rate = 50.0
     rec = simulate(mission, rate_hz=rate)
-    states = [row[:7] for row in rec.rows]  # t, x, y, psi, u, v, r
+    states = [tuple(row[:7]) for row in rec.array().tolist()]  # t, x, y, psi, u, v, r, as Python floats
     results: dict[str, list[float]] = {k: [] for k in CONTROLLER_KINDS}
     for _ in range(args.repeats):  # interleave kinds so drift in machine load hits all alike
         for kind in CONTROLLER_KINDS:

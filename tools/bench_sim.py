@@ -3,10 +3,12 @@
     python -m tools.bench_sim [--mission PATH] [--repeats N]
 
 Runs the whole paper mission (160 s simulated, FT controller) and reports
-simulated seconds per wall second (median over repeats), and where the
-time goes: the share spent in the controller step versus the vessel's
-RK4 (sub-steps <= 2 ms, so the vessel's share grows as the rate falls).
-Asserts nothing (target: 160 s at 100 Hz in <= 1 s of wall time).
+simulated seconds per wall second (median over repeats) of the compiled
+loop (tools/compiled_loop.py, what asv-sim runs) and of the interpreted
+one, measured in the same run, and where the interpreted loop's time goes:
+the share spent in the controller step versus the vessel's RK4 (sub-steps
+<= 2 ms, so the vessel's share grows as the rate falls). Asserts nothing
+(target: 160 s at 100 Hz in <= 1 s of wall time).
 
     python -m tools.bench_sim plant [--batches 1,10,100,1000]
 
@@ -144,12 +146,17 @@ def main(argv: list[str] | None = None) -> int:
     T = mission.run.duration_s
     print(f"in-process closed loop, {mission.name}, {T:g} s simulated, median of {args.repeats}")
     print(f"machine: {os.cpu_count()} cores, {platform.machine()}, python {platform.python_version()}")
-    print(f"{'rate Hz':>8}{'wall s':>9}{'sim s / wall s':>16}{'ctrl share':>12}{'vessel share':>14}")
+    print(f"{'rate Hz':>8}{'compiled s':>12}{'sim/wall':>10}{'interpreted s':>15}{'sim/wall':>10}"
+          f"{'ctrl share':>12}{'vessel share':>14}")
+    simulate(mission, duration_s=1.0)  # load (or on a machine's first run, compile) the compiled loop first
     for rate in (50.0, 100.0, 200.0):
-        walls = [simulate(mission, rate_hz=rate, record=False).wall_time for _ in range(args.repeats)]
+        fast, slow = [], []
+        for _ in range(args.repeats):  # interleaved, so machine load hits both alike
+            fast.append(simulate(mission, rate_hz=rate, record=False).wall_time)
+            slow.append(simulate(mission, rate_hz=rate, record=False, compiled=False).wall_time)
         c, s = split(mission, rate)
-        wall = statistics.median(walls)
-        print(f"{rate:>8g}{wall:>9.3f}{T / wall:>16.0f}{c / (c + s):>12.0%}{s / (c + s):>14.0%}")
+        f, w = statistics.median(fast), statistics.median(slow)
+        print(f"{rate:>8g}{f:>12.3f}{T / f:>10.0f}{w:>15.3f}{T / w:>10.0f}{c / (c + s):>12.0%}{s / (c + s):>14.0%}")
     return 0
 
 
