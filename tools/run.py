@@ -79,7 +79,7 @@ from tools.ardupilot_sitl import (
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 GRACE_S = 3.0
-ARDUPILOT_OUTPUT_DELAY_S = 0.02  # [s] real ArduPilot SITL, MANUAL: from an RC override to the JSON physics' servos
+ARDUPILOT_OUTPUT_DELAY_S = 0.02  # [s] ArduPilot Rover, MANUAL: an override waits for its 50 Hz RC read (measured)
 HAND_BACK_S = 10.0  # how long the autopilot may take to hand back (zero, HOLD, disarm: a few ACK round trips)
 
 
