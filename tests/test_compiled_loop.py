@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import types
 from pathlib import Path
 
 import numba
@@ -138,3 +139,28 @@ def test_a_changed_law_module_drops_the_cached_machine_code() -> None:
     finally:
         if before:
             index.write_bytes(before)  # the machine code is still there: the next process need not compile again
+
+
+def test_the_cache_digest_covers_every_module_the_loop_compiles_in() -> None:
+    """Numba's cache knows only compiled_loop.py: every other file whose functions run_block calls, directly or
+    through the laws, must be in the digest that drops the cache (or an edited law would run its old code)."""
+    covered = {m.__name__ for m in compiled_loop.LAW_MODULES} | {"tools.compiled_loop"}
+    seen: set[object] = set()
+    todo: list[object] = [compiled_loop.run_block.py_func, *compiled_loop.COMPILED_IN]
+    while todo:
+        f = todo.pop()
+        if f in seen:
+            continue
+        seen.add(f)
+        code, glob = f.__code__, f.__globals__  # type: ignore[attr-defined]
+        for name in code.co_names:
+            obj = glob.get(name)
+            if isinstance(obj, types.ModuleType):
+                mod = obj.__name__
+            else:
+                mod = getattr(obj, "__module__", None) or ""
+                obj = getattr(obj, "py_func", obj)  # a Numba dispatcher: its Python source
+                if isinstance(obj, types.FunctionType):
+                    todo.append(obj)
+            if mod.split(".")[0] in ("autopilot", "mission", "sitl", "tools"):
+                assert mod in covered, (f.__name__, name, mod)

@@ -19,14 +19,15 @@ past ``[run] max_cross_track_m``, a path that cannot be evaluated) stops this lo
 returns None and the caller runs the mission interpreted, which says what happened in its own words.
 
 Compiled once per machine (``cache=True``). Numba tracks only this file's changes for its cache, not the
-laws' modules it compiles in: :func:`_invalidate_stale_cache` drops the cached machine code when any of
-them changed.
+modules it compiles in (the laws, the vessel's kernel, the divergence rules' constants):
+:func:`_invalidate_stale_cache` drops the cached machine code when any of them changed.
 """
 
 from __future__ import annotations
 
 import hashlib
 import math
+import sys
 import time
 from pathlib import Path
 
@@ -34,24 +35,30 @@ import numba
 import numpy as np
 from numba.extending import register_jitable
 
-from autopilot import angles, baselines, differentiator, discrete, guidance, heading, observer, surge
+from autopilot import angles, baselines, differentiator, discrete, divergence, guidance, heading, observer, surge
 from autopilot.divergence import U_MOVING
 from autopilot.estimator import StateEstimator
 from mission import expr
 from mission.paths import FormulaPath
 from mission.schema import Mission
+from sitl import kernel
 from sitl.environment import Environment
 from sitl.kernel import HULL_FIELDS, rk4_held
 from sitl.sensors import SensorModel
 
-LAW_MODULES = (angles, discrete, differentiator, heading, surge, observer, guidance, baselines, expr)
-for _f in (angles.wrap, discrete.sig, discrete.sign, discrete.super_twisting_implicit,
-           discrete.super_twisting_layered, discrete.soft_threshold, discrete.pole_matched_gain,
-           differentiator.levant_step, heading.model_terms_28, heading.ft_heading_law, surge.itsm_surge_law,
-           observer.model_forces, observer.surge_sway_accelerations, observer.observer_axis, guidance.los_law,
-           baselines.dsc_heading_law, baselines.pid_heading_law, baselines.pi_surge_law, expr.run_program,
-           expr._program_function):
+# the pure functions of other modules that run_block compiles in
+COMPILED_IN = (angles.wrap, discrete.sig, discrete.sign, discrete.super_twisting_implicit,
+               discrete.super_twisting_layered, discrete.soft_threshold, discrete.pole_matched_gain,
+               differentiator.levant_step, heading.model_terms_28, heading.ft_heading_law, surge.itsm_surge_law,
+               observer.model_forces, observer.surge_sway_accelerations, observer.observer_axis, guidance.los_law,
+               baselines.dsc_heading_law, baselines.pid_heading_law, baselines.pi_surge_law, expr.run_program,
+               expr._program_function)
+for _f in COMPILED_IN:
     register_jitable(_f)
+# every file whose code or constants run_block's machine code holds, besides this one: those functions' modules,
+# the vessel's kernel and the divergence rules (U_MOVING)
+LAW_MODULES = tuple(sorted({sys.modules[f.__module__] for f in COMPILED_IN} | {kernel, divergence},
+                           key=lambda m: m.__name__))
 
 KINDS = {"ft": 0, "dsc": 1, "pid": 2}
 BLOCK_TICKS = 1024  # ticks per call: the disturbance samples of one block are evaluated at once
