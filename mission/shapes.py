@@ -24,11 +24,12 @@ from collections.abc import Sequence
 from fractions import Fraction
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 
+from mission.expr import Bin, Call, Neg, Node, Num, Var
 from mission.paths import Path, PathError
 
 Eval = tuple[float, float, float, float, float, float]
+THETA = Var("theta")  # the variable of a shape's formula trees (Path.trees)
 
 
 class LinePath(Path):
@@ -42,6 +43,10 @@ class LinePath(Path):
 
     def eval(self, theta: float) -> Eval:
         return self.x0 + theta * self.c, self.y0 + theta * self.s, self.c, self.s, 0.0, 0.0
+
+    def trees(self) -> tuple[Node, ...]:
+        return (Bin("+", Num(self.x0), Bin("*", THETA, Num(self.c))),
+                Bin("+", Num(self.y0), Bin("*", THETA, Num(self.s))), Num(self.c), Num(self.s), Num(0.0), Num(0.0))
 
 
 class ArcPath(Path):
@@ -69,6 +74,13 @@ class ArcPath(Path):
         c, s = math.cos(phi), math.sin(phi)
         return self.xc + R * c, self.yc + R * s, -sg * s, sg * c, -c / R, -s / R
 
+    def trees(self) -> tuple[Node, ...]:
+        R, sg = self.R, self.sgn
+        phi = Bin("+", Num(self.phi0), Bin("/", Bin("*", Num(sg), THETA), Num(R)))
+        c, s = Call("cos", (phi,)), Call("sin", (phi,))
+        return (Bin("+", Num(self.xc), Bin("*", Num(R), c)), Bin("+", Num(self.yc), Bin("*", Num(R), s)),
+                Bin("*", Num(-sg), s), Bin("*", Num(sg), c), Bin("/", Neg(c), Num(R)), Bin("/", Neg(s), Num(R)))
+
 
 class LemniscatePath(Path):
     """The lemniscate of Gerono: x = xc + a cos t, y = yc + a sin t cos t; |p'| > 0 everywhere."""
@@ -85,6 +97,14 @@ class LemniscatePath(Path):
         c, s = math.cos(t), math.sin(t)
         c2, s2 = math.cos(2 * t), math.sin(2 * t)
         return self.xc + a * c, self.yc + 0.5 * a * s2, -a * s, a * c2, -a * c, -2.0 * a * s2
+
+    def trees(self) -> tuple[Node, ...]:
+        a = self.a
+        c, s = Call("cos", (THETA,)), Call("sin", (THETA,))
+        two_t = Bin("*", Num(2.0), THETA)
+        c2, s2 = Call("cos", (two_t,)), Call("sin", (two_t,))
+        return (Bin("+", Num(self.xc), Bin("*", Num(a), c)), Bin("+", Num(self.yc), Bin("*", Num(0.5 * a), s2)),
+                Bin("*", Num(-a), s), Bin("*", Num(a), c2), Bin("*", Num(-a), c), Bin("*", Num(-2.0 * a), s2))
 
 
 class LissajousPath(Path):
@@ -105,6 +125,14 @@ class LissajousPath(Path):
         return (self.xc + A * math.sin(u), self.yc + B * math.sin(w), A * a * math.cos(u), B * b * math.cos(w),
                 -A * a * a * math.sin(u), -B * b * b * math.sin(w))
 
+    def trees(self) -> tuple[Node, ...]:
+        A, B, a, b = self.A, self.B, self.a, self.b
+        u, w = Bin("+", Bin("*", Num(a), THETA), Num(self.delta)), Bin("*", Num(b), THETA)
+        return (Bin("+", Num(self.xc), Bin("*", Num(A), Call("sin", (u,)))),
+                Bin("+", Num(self.yc), Bin("*", Num(B), Call("sin", (w,)))),
+                Bin("*", Num(A * a), Call("cos", (u,))), Bin("*", Num(B * b), Call("cos", (w,))),
+                Bin("*", Num(-A * a * a), Call("sin", (u,))), Bin("*", Num(-B * b * b), Call("sin", (w,))))
+
 
 class SplinePath(Path):
     """A natural cubic spline (C2) through waypoints, parametrized by chord length [m]."""
@@ -120,6 +148,8 @@ class SplinePath(Path):
             i = int(np.argmin(chords))
             raise PathError(f"waypoints {i} and {i + 1} coincide: a spline through them is degenerate")
         s = np.concatenate([[0.0], np.cumsum(chords)])
+        from scipy.interpolate import CubicSpline  # here: 0.4-0.7 s to import, and every mission loads this module
+
         if len(pts) == 2:  # a straight line, exactly: both end slopes are the chord's
             slope = (pts[1] - pts[0]) / s[1]
             spline = CubicSpline(s, pts, bc_type=((1, slope), (1, slope)))

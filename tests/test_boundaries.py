@@ -81,6 +81,15 @@ def test_the_walker_sees_a_violation(tmp_path: Path) -> None:
     assert {"sitl", "pymavlink"} <= _imports(bad)
 
 
+def test_a_mission_without_a_spline_loads_without_scipy_interpolate() -> None:
+    """Loading any mission imports mission/shapes.py; scipy.interpolate (0.4-0.7 s to import, measured) is for
+    splines only, so the paper's formula path and the circle never import it, and the harbour's plan does."""
+    code = ("import sys; from mission.load import load; load('paper'); load('circle'); "
+            "print('scipy.interpolate' in sys.modules); load('harbour'); print('scipy.interpolate' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
+    assert out.stdout.split() == ["False", "True"], out.stderr
+
+
 def test_the_vehicle_process_starts_without_scipy_signal() -> None:
     """scipy.signal takes a second or more to import (measured: 3.8 of the vehicle's 5.9 s start-up on a busy
     machine); only gusts need it, so a mission without them never imports it."""
