@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mission.expr import Formula, count_nodes, to_program
+from mission.expr import Formula, Node, count_nodes, to_program
 
 MAX_PATH_NODES = 1500  # terms of x, y and their first two derivatives together (0.1 us each per evaluation)
 
@@ -59,6 +59,26 @@ class Path:
     def point(self, theta: float) -> tuple[float, float]:
         x, y, *_ = self.eval(theta)
         return x, y
+
+    def trees(self) -> tuple[Node, ...] | None:
+        """x_d, y_d and their first two derivatives as formula trees, computing what :meth:`eval` computes in the
+        same order, or None for a path that is not six closed formulas (a spline, segments)."""
+        return None
+
+    def program(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, int] | None:
+        """:meth:`trees` as one program for :func:`mission.expr.run_program` (the compiled loop's path): (ops,
+        consts, starts, depth), formula i in rows starts[i] .. starts[i + 1] - 1, depth the stack it needs; None
+        where there are no trees."""
+        trees = self.trees()
+        if trees is None:
+            return None
+        ops: list[tuple[int, int]] = []
+        consts: list[float] = []
+        starts, depth = [0], 1
+        for tree in trees:
+            depth = max(depth, to_program(tree, ops, consts))
+            starts.append(len(ops))
+        return (np.array(ops, dtype=np.int64).reshape(-1, 2), np.array([*consts, 0.0]), np.array(starts), depth)
 
     def psi_F(self, theta: float) -> float:
         """Path angle [rad], eq. (3): atan2(y_d', x_d')."""
@@ -161,16 +181,8 @@ class FormulaPath(Path):
         object.__setattr__(self, "_fns", (self.x.f, self.y.f, dx.f, dy.f, ddx.f, ddy.f))
         object.__setattr__(self, "_trees", (self.x.tree, self.y.tree, dx.tree, dy.tree, ddx.tree, ddy.tree))
 
-    def program(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-        """The six formulas of :meth:`eval` as one program for :func:`mission.expr.run_program`: (ops, consts,
-        starts, depth), formula i in rows starts[i] .. starts[i + 1] - 1, depth the stack it needs."""
-        ops: list[tuple[int, int]] = []
-        consts: list[float] = []
-        starts, depth = [0], 1
-        for tree in self._trees:  # type: ignore[attr-defined]
-            depth = max(depth, to_program(tree, ops, consts))
-            starts.append(len(ops))
-        return (np.array(ops, dtype=np.int64).reshape(-1, 2), np.array([*consts, 0.0]), np.array(starts), depth)
+    def trees(self) -> tuple[Node, ...]:
+        return self._trees  # type: ignore[attr-defined,no-any-return]
 
     @classmethod
     def from_text(cls, x: str, y: str) -> FormulaPath:

@@ -10,9 +10,10 @@ import numba
 import numpy as np
 import pytest
 
-from mission import expr
+from mission import expr, shapes
 from mission.load import load
 from mission.paths import FormulaPath
+from mission.paths import Path as MissionPath
 from tools import compiled_loop
 from tools.sim import DivergedError, simulate
 
@@ -66,6 +67,8 @@ CASES = [
     (PAPER, ["disturbance.current.north=0.3", "disturbance.current.east=-0.2", "disturbance.gust.sigma_u=3",
              "disturbance.gust.sigma_r=1", "disturbance.gust.seed=7"], "ft"),
     (MOTORBOAT, [], None),  # a [plant] with quadratic damping and thruster lags
+    (str(ROOT / "mission/examples/circle.toml"), [], None),  # shapes: their formula trees
+    (str(ROOT / "mission/examples/lemniscate.toml"), [], None),
 ]
 
 
@@ -118,9 +121,22 @@ def test_a_mission_that_is_not_plain_runs_interpreted(sets: list[str]) -> None:
     assert isinstance(simulate(mission, duration_s=2.0).rows, list)
 
 
-def test_a_shape_path_and_a_maneuver_are_not_plain() -> None:
-    assert not compiled_loop.plain(load(str(ROOT / "mission/examples/circle.toml")), "ft")
+def test_a_spline_path_and_a_maneuver_are_not_plain() -> None:
+    harbour = load(str(ROOT / "mission/examples/harbour.toml"))  # a QGC plan: a spline through its waypoints
+    assert harbour.path.path.trees() is None and not compiled_loop.plain(harbour, "ft")
     assert not compiled_loop.plain(load(str(ROOT / "mission/examples/maneuvers.toml")), "ft")
+
+
+@pytest.mark.parametrize("path", [shapes.LinePath(3.0, -2.0, 0.7, 100.0), shapes.ArcPath(1.0, 2.0, 80.0, math.pi, 2 * math.pi),
+                                  shapes.ArcPath(1.0, 2.0, 30.0, 0.3, -1.5), shapes.LemniscatePath(0.5, -1.0, 60.0),
+                                  shapes.LissajousPath(1.0, 2.0, 40.0, 30.0, 1.0, 2.0, 0.3)],
+                         ids=["line", "circle", "arc-ccw", "lemniscate", "lissajous"])
+def test_a_shapes_program_gives_its_eval_to_the_bit(path: MissionPath) -> None:
+    ops, consts, starts, depth = path.program()
+    stack = np.zeros(depth)
+    for theta in np.linspace(-10.0, 300.0, 157).tolist():
+        got = tuple(run_program_compiled(ops, consts, starts[i], starts[i + 1], theta, stack) for i in range(6))
+        assert got == path.eval(theta), theta
 
 
 def test_a_changed_law_module_drops_the_cached_machine_code() -> None:

@@ -39,7 +39,6 @@ from autopilot import angles, baselines, differentiator, discrete, divergence, g
 from autopilot.divergence import U_MOVING
 from autopilot.estimator import StateEstimator
 from mission import expr
-from mission.paths import FormulaPath
 from mission.schema import Mission
 from sitl import kernel
 from sitl.environment import Environment
@@ -83,7 +82,7 @@ def plain(mission: Mission, kind: str) -> bool:
     """Whether this loop can run the mission: ideal sensors, the state used as it is (no estimator, no age,
     no output delay, no actuator lags in the model), a formula path, no [[maneuver]], a known law."""
     est = mission.estimator
-    return (kind in KINDS and SensorModel(mission.sensors).ideal and isinstance(mission.path.path, FormulaPath)
+    return (kind in KINDS and SensorModel(mission.sensors).ideal and mission.path.path.trees() is not None
             and not mission.maneuvers and not StateEstimator(est, mission.vessel).active and not est.state_age_s
             and not est.output_delay_s and not est.tau_u_lag_s and not est.tau_r_lag_s and not est.position_lag_s
             and not est.velocity_lag_s)
@@ -233,7 +232,7 @@ def run(mission: Mission, kind: str, discretization: str, rate_hz: float, durati
     cs[S_THETA] = mission.theta_start()
     cs[S_T_LAWS] = cs[S_T_MEAS] = math.nan
     cp = params(mission, kind, rate_hz)
-    ops, consts, starts, depth = mission.path.path.program()
+    ops, consts, starts, depth = mission.path.path.program()  # type: ignore[misc]  # plain(): there is one
     stack = np.zeros(depth)
     n = max(1, math.ceil(dt / mission.run.max_substep_s - 1e-9))  # VesselSim._substeps
     h_sub = dt / n
