@@ -1,7 +1,8 @@
 """asv-sim's closed loop, compiled: the same laws and the same vessel, at machine speed.
 
-:func:`tools.sim.simulate` runs the plain case here: ideal sensors, no latency compensation, a formula
-path, no ``[[maneuver]]``, no live view. Everything else (and every run this loop cannot finish plainly)
+:func:`tools.sim.simulate` runs the plain case here: ideal sensors, no latency compensation, a path of
+closed formulas (a formula path, a line, an arc or circle, a lemniscate, a Lissajous curve: not a spline),
+no ``[[maneuver]]``, no live view. Everything else (and every run this loop cannot finish plainly)
 goes through the interpreted loop, which stays the reference.
 
 Nothing is written twice. Each law's arithmetic is a pure function in its own module:
@@ -80,7 +81,7 @@ P = {name: i for i, name in enumerate(PARAMS)}
 
 def plain(mission: Mission, kind: str) -> bool:
     """Whether this loop can run the mission: ideal sensors, the state used as it is (no estimator, no age,
-    no output delay, no actuator lags in the model), a formula path, no [[maneuver]], a known law."""
+    no output delay, no actuator lags in the model), a path of formulas (Path.trees), no [[maneuver]], a known law."""
     est = mission.estimator
     return (kind in KINDS and SensorModel(mission.sensors).ideal and mission.path.path.trees() is not None
             and not mission.maneuvers and not StateEstimator(est, mission.vessel).active and not est.state_age_s

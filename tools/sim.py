@@ -4,7 +4,7 @@ The vessel (:mod:`sitl.vessel`) is integrated in RK4 sub-steps with the
 command held; the controller (:mod:`autopilot.controller`) runs at the
 fixed rate on the exact state. Prints a metrics table; writes the metrics
 as JSON and the time series as CSV on request. A plain mission (ideal
-sensors, a formula path, no live view) runs compiled
+sensors, a path of formulas (not a spline), no live view) runs compiled
 (:mod:`tools.compiled_loop`): the same laws and the same rows, about ten
 times faster.
 
