@@ -96,7 +96,7 @@ class VesselSim:
         else:
             current = (0.0, 0.0, 0.0, 0.0)
         self._current = tuple(float(c) for c in current)
-        self._hull = np.array([float(getattr(vessel, f, 0.0)) for f in HULL_FIELDS] + list(self._current))
+        self.hull = np.array([float(getattr(vessel, f, 0.0)) for f in HULL_FIELDS] + list(self._current))
         # disturbance samples: (dt, n, h, the periods' start times, array (periods, 2n + 1, 3)); the row in use
         self._chunk: tuple[float, int, float, list[float], np.ndarray] | None = None
         self._row = 0
@@ -105,7 +105,7 @@ class VesselSim:
         self.tau_applied = (0.0, 0.0)
         self._limits = (vessel.tau_u_max, vessel.tau_r_max)
         # load (or, on a machine's first run, compile) the kernel now, not in the first step of a real-time loop
-        rk4_held(self._st.copy(), self._hull, 0.0, 0.0, np.zeros((1, 1, 3)), 0, 0, 0.0)
+        rk4_held(self._st.copy(), self.hull, 0.0, 0.0, np.zeros((1, 1, 3)), 0, 0, 0.0)
 
     @property
     def state(self) -> VesselState:
@@ -118,7 +118,7 @@ class VesselSim:
     @property
     def tau_act(self) -> tuple[float, float]:
         """The thrusters' actual force [N, N m] (with lags; else the command)."""
-        lag_u, lag_r = self._hull[9], self._hull[10]
+        lag_u, lag_r = self.hull[9], self.hull[10]
         return (float(self._st[6]) if lag_u > 0.0 else self.tau_applied[0],
                 float(self._st[7]) if lag_r > 0.0 else self.tau_applied[1])
 
@@ -158,18 +158,23 @@ class VesselSim:
             raise ValueError(f"dt must be > 0, got {dt!r}")
         used_up = c is not None and c[0] == dt and row == len(c[3])
         self._grow = min(self.CHUNK_TICKS, 2 * self._grow) if used_up else 1
-        n, h = self._substeps(dt)
         starts = [t0]
         for _ in range(self._grow - 1):
             starts.append(starts[-1] + dt)
+        d, n, h = self.time_part(starts, dt)
+        self._chunk, self._row = (dt, n, h, starts, d), 0
+        return d, 0, n, h
+
+    def time_part(self, starts: list[float] | np.ndarray, dt: float) -> tuple[np.ndarray, int, float]:
+        """(samples, n, h) for periods of dt [s] from each start time: the n RK4 sub-steps of h [s] of one period,
+        and the time part of the disturbance at t0 + j h / 2, j = 0 .. 2n, as an array (periods, 2n + 1, 3), the
+        rows :func:`sitl.kernel.rk4_held` takes."""
+        n, h = self._substeps(dt)
         ts = np.asarray(starts)[:, None] + (0.5 * np.arange(2 * n + 1)) * h  # t0 + 0.5 j h, as the RK4 uses it
         env = self.env
         if hasattr(env, "time_part"):
-            d = env.time_part(ts.ravel()).reshape(len(starts), 2 * n + 1, 3)
-        else:
-            d = np.array([[env(t, 0.0) for t in period] for period in ts.tolist()], dtype=float)
-        self._chunk, self._row = (dt, n, h, starts, d), 0
-        return d, 0, n, h
+            return env.time_part(ts.ravel()).reshape(len(starts), 2 * n + 1, 3), n, h
+        return np.array([[env(t, 0.0) for t in period] for period in ts.tolist()], dtype=float), n, h
 
     def prepare(self, dt: float) -> None:
         """Evaluate the next advance(dt)'s disturbance samples now, off the critical path: a vehicle process
@@ -186,5 +191,5 @@ class VesselSim:
         self.tau_applied = (tau_u, tau_r)
         st = self._st
         self._last = (d, row, float(st[2]))
-        rk4_held(st, self._hull, tau_u, tau_r, d, row, n, h)
+        rk4_held(st, self.hull, tau_u, tau_r, d, row, n, h)
         self.t += dt

@@ -88,7 +88,7 @@ def plant(batches: list[int], periods: int) -> None:
     p = mission.plant
     s0 = mission.start
     sim = VesselSim(p, Environment(mission.disturbance, p), VesselState(s0.x, s0.y, s0.psi, s0.u, s0.v, s0.r))
-    hull, n, h = sim._hull, 10, 0.002
+    hull, n, h = sim.hull, 10, 0.002
     d = sim._samples(0.02)[0]  # one period's samples, as advance() uses them
     st0 = np.array([0.0, 0.0, 0.3, 1.5, 0.1, 0.0, 0.0, 0.0])
     clock = time.perf_counter

@@ -43,8 +43,9 @@ from mission import expr
 from mission.schema import Mission
 from sitl import kernel
 from sitl.environment import Environment
-from sitl.kernel import HULL_FIELDS, rk4_held
+from sitl.kernel import rk4_held
 from sitl.sensors import SensorModel
+from sitl.vessel import VesselSim, VesselState
 
 # the pure functions of other modules that run_block compiles in
 COMPILED_IN = (angles.wrap, discrete.sig, discrete.sign, discrete.super_twisting_implicit,
@@ -66,17 +67,17 @@ ROW_WIDTH = 23  # tools.sim.CSV_COLUMNS
 OK, END_OF_PATH, NOT_PLAIN = 0, 1, 2
 
 # The controller's state, one float array (the attributes of the law objects of autopilot/controller.py)
-(S_THETA, S_MX, S_DHAT, S_PI, S_FPREV, S_OBS_STARTED, S_INT_U, S_ZU0, S_SURGE_STARTED, S_ZETA1, S_ZETA2,
- S_BETA1, S_BETA2, S_FILTER_STARTED, S_INT_R, S_TAU_U, S_TAU_R, S_T_LAWS, S_T_MEAS, S_MOVING) = (
-    0, 1, 4, 7, 10, 13, 14, 15, 16, 17, 18, 19, 20, 21, 22, 23, 24, 25, 26, 27)
-STATE_SIZE = 28
+# (MX, d_hat, Pi and f_prev three each; a time that is NaN: no tick yet; a flag: 0.0 or 1.0)
+(S_THETA, S_MX, S_DHAT, S_PI, S_FPREV, S_INT_U, S_ZU0, S_SURGE_STARTED, S_ZETA1, S_ZETA2, S_BETA1, S_BETA2,
+ S_FILTER_STARTED, S_INT_R, S_TAU_U, S_TAU_R, S_T_LAWS, S_T_MEAS, S_MOVING) = (
+    0, 1, 4, 7, 10, 13, 14, 15, 16, 17, 18, 19, 20, 21, 22, 23, 24, 25, 26)
+STATE_SIZE = 27
 
-# The parameters, one float array
+# The parameters, one float array in this order (run_block unpacks it by these names)
 PARAMS = ("m11", "m22", "m33", "d11", "d22", "d33", "tau_u_max", "tau_r_max", "u_d", "Delta", "k0", "u_min",
           "mu1", "mu2", "phi_obs", "k1", "k2", "s1", "s2", "gamma", "rho1", "rho2", "l1", "l2", "phi", "c",
           "gamma1", "eps1", "eps2", "gamma2", "T_f", "Kp", "Ki", "Kd", "Kp_u", "Ki_u", "plant_tau_u_max",
           "plant_tau_r_max", "h_nominal", "theta_max", "bound")
-P = {name: i for i, name in enumerate(PARAMS)}
 
 
 def plain(mission: Mission, kind: str) -> bool:
@@ -116,14 +117,13 @@ def run_block(st: np.ndarray, hull: np.ndarray, cs: np.ndarray, cp: np.ndarray, 
     """``ticks`` controller periods from tick k0: the laws on the exact state at t = k dt, then the vessel over
     dt with the command held (samples[j]: the disturbance's time part over period j). st, cs updated in
     place; rows[j] the metrics row of tick k0 + j. Returns (ticks done, OK | END_OF_PATH | NOT_PLAIN)."""
-    m11, m22, m33, d11, d22, d33 = cp[0], cp[1], cp[2], cp[3], cp[4], cp[5]
-    tau_u_max, tau_r_max, u_d = cp[6], cp[7], cp[8]
-    Delta, k0_gain, u_min, mu1, mu2 = cp[9], cp[10], cp[11], cp[12], cp[13]
-    phi_obs = (m11 * cp[14], m22 * cp[14], m33 * cp[14])
-    g_ft = (m11, m22, m33, d33, cp[15], cp[16], cp[17], cp[18], cp[19], cp[20], cp[21], cp[22], cp[23], cp[24])
-    g_surge = (m11, m22, d11, cp[25], cp[26], cp[27], cp[28], cp[29], tau_u_max)
-    g_dsc = (m11, m22, m33, d33, cp[15], cp[17], cp[30])
-    plant_u_max, plant_r_max, h_nominal, theta_max, bound = cp[36], cp[37], cp[38], cp[39], cp[40]
+    (m11, m22, m33, d11, d22, d33, tau_u_max, tau_r_max, u_d, Delta, k0_gain, u_min, mu1, mu2, phi_obs, k1, k2, s1,
+     s2, gamma, rho1, rho2, l1, l2, phi, c, gamma1, eps1, eps2, gamma2, T_f, Kp, Ki, Kd, Kp_u, Ki_u, plant_u_max,
+     plant_r_max, h_nominal, theta_max, bound) = cp  # PARAMS
+    phi_axes = (m11 * phi_obs, m22 * phi_obs, m33 * phi_obs)  # the observer's boundary layer per axis
+    g_ft = (m11, m22, m33, d33, k1, k2, s1, s2, gamma, rho1, rho2, l1, l2, phi)
+    g_surge = (m11, m22, d11, c, gamma1, eps1, eps2, gamma2, tau_u_max)
+    g_dsc = (m11, m22, m33, d33, k1, s1, T_f)
     c11, c22, cn, ce = hull[11], hull[12], hull[13], hull[14]
     for j in range(ticks):
         t = (k0 + j) * dt
@@ -148,7 +148,7 @@ def run_block(st: np.ndarray, hull: np.ndarray, cs: np.ndarray, cp: np.ndarray, 
             for i in range(3):
                 cs[S_MX + i], cs[S_DHAT + i], cs[S_PI + i] = observer.observer_axis(
                     implicit, mom[i], cs[S_MX + i], cs[S_DHAT + i], cs[S_PI + i], cs[S_FPREV + i], f_new[i],
-                    tau[i], h_m, mu1, mu2, phi_obs[i])
+                    tau[i], h_m, mu1, mu2, phi_axes[i])
         cs[S_FPREV], cs[S_FPREV + 1], cs[S_FPREV + 2] = f_new
         cs[S_T_MEAS] = t
         d_hat_u, d_hat_v, d_hat_r = cs[S_DHAT], cs[S_DHAT + 1], cs[S_DHAT + 2]
@@ -156,7 +156,7 @@ def run_block(st: np.ndarray, hull: np.ndarray, cs: np.ndarray, cp: np.ndarray, 
         h = h_nominal if math.isnan(cs[S_T_LAWS]) else t - cs[S_T_LAWS]
         cs[S_T_LAWS] = t
         if kind == 2:
-            tau_u, _, cs[S_INT_U] = baselines.pi_surge_law(cp[34], cp[35], tau_u_max, cs[S_INT_U], u, u_d, h)
+            tau_u, _, cs[S_INT_U] = baselines.pi_surge_law(Kp_u, Ki_u, tau_u_max, cs[S_INT_U], u, u_d, h)
         else:
             tau_u, _, _, cs[S_INT_U], cs[S_ZU0] = surge.itsm_surge_law(
                 g_surge, cs[S_INT_U], cs[S_ZU0], cs[S_SURGE_STARTED] != 0.0, u, v, r, u_d, 0.0, d_hat_u, h)
@@ -176,18 +176,18 @@ def run_block(st: np.ndarray, hull: np.ndarray, cs: np.ndarray, cp: np.ndarray, 
             xd, yd, dx, dy, ddx, ddy, x, y, psi, u, v, u_dot, v_dot, Delta, k0_gain, u_min)
         cs[S_THETA] = theta + h * theta_dot
         if kind == 0:
-            k2h = discrete.pole_matched_gain(cp[16], h) if implicit else cp[16]
+            k2h = discrete.pole_matched_gain(k2, h) if implicit else k2
             tau_r, _, _, alpha, _, cs[S_ZETA1], cs[S_ZETA2], beta1, cs[S_BETA2] = heading.ft_heading_law(
                 g_ft, implicit, k2h, cs[S_ZETA1], cs[S_ZETA2], cs[S_BETA1], cs[S_BETA2],
                 cs[S_FILTER_STARTED] != 0.0, psi, r, psi_d, psi_d_dot, u, v, d_hat_r, h)
         elif kind == 1:
-            kin = discrete.pole_matched_gain(cp[16] + cp[18], h)
+            kin = discrete.pole_matched_gain(k2 + s2, h)
             tau_r, _, _, alpha, beta1, _ = baselines.dsc_heading_law(
-                g_dsc, kin, math.exp(-h / cp[30]), cs[S_BETA1], cs[S_FILTER_STARTED] != 0.0, psi, r, psi_d,
+                g_dsc, kin, math.exp(-h / T_f), cs[S_BETA1], cs[S_FILTER_STARTED] != 0.0, psi, r, psi_d,
                 psi_d_dot, u, v, d_hat_r)
         else:
-            tau_r, _, cs[S_INT_R] = baselines.pid_heading_law(cp[31], cp[32], cp[33], tau_r_max, cs[S_INT_R], psi,
-                                                              r, psi_d, h)
+            tau_r, _, cs[S_INT_R] = baselines.pid_heading_law(Kp, Ki, Kd, tau_r_max, cs[S_INT_R], psi, r, psi_d,
+                                                              h)
             alpha = beta1 = psi_d_dot
         cs[S_BETA1] = beta1
         cs[S_FILTER_STARTED] = 1.0
@@ -202,9 +202,9 @@ def run_block(st: np.ndarray, hull: np.ndarray, cs: np.ndarray, cp: np.ndarray, 
         # VesselSim.advance: the plant's actuator limits, then RK4 over dt
         d0, d1, d2 = samples[j, 0, 0], samples[j, 0, 1], samples[j, 0, 2]
         if cn != 0.0 or ce != 0.0:
-            c, s = math.cos(psi), math.sin(psi)
-            d0 += c11 * (c * cn + s * ce)
-            d1 += c22 * (-s * cn + c * ce)
+            cos_psi, sin_psi = math.cos(psi), math.sin(psi)
+            d0 += c11 * (cos_psi * cn + sin_psi * ce)
+            d1 += c22 * (-sin_psi * cn + cos_psi * ce)
         rk4_held(st, hull, min(max(tau_u, -plant_u_max), plant_u_max), min(max(tau_r, -plant_r_max), plant_r_max),
                  samples, j, n, h_sub)
         row = rows[j]
@@ -224,20 +224,17 @@ def run(mission: Mission, kind: str, discretization: str, rate_hz: float, durati
     was not plain (the caller runs it interpreted)."""
     dt = 1.0 / rate_hz
     steps = round(duration_s * rate_hz)
-    plant = mission.plant
-    env = Environment(mission.disturbance, plant)
-    hull = np.array([float(getattr(plant, f, 0.0)) for f in HULL_FIELDS] + [float(c) for c in env.current_terms])
     s0 = mission.start
-    st = np.array([s0.x, s0.y, s0.psi, s0.u, s0.v, s0.r, 0.0, 0.0])
+    start = VesselState(s0.x, s0.y, s0.psi, s0.u, s0.v, s0.r)
+    # the vessel of the interpreted loop: its hull array, its sub-steps and its disturbance samples
+    sim = VesselSim(mission.plant, Environment(mission.disturbance, mission.plant), start, mission.run.max_substep_s)
+    st = np.array([*start.as_tuple(), 0.0, 0.0])  # rk4_held's state: and the thrusters' lag states
     cs = np.zeros(STATE_SIZE)
     cs[S_THETA] = mission.theta_start()
     cs[S_T_LAWS] = cs[S_T_MEAS] = math.nan
     cp = params(mission, kind, rate_hz)
     ops, consts, starts, depth = mission.path.path.program()  # type: ignore[misc]  # plain(): there is one
     stack = np.zeros(depth)
-    n = max(1, math.ceil(dt / mission.run.max_substep_s - 1e-9))  # VesselSim._substeps
-    h_sub = dt / n
-    offsets = (0.5 * np.arange(2 * n + 1)) * h_sub
     out = np.empty((steps if record else 0, ROW_WIDTH))
     block_rows = np.empty((min(BLOCK_TICKS, steps), ROW_WIDTH))
     wall0 = time.perf_counter()
@@ -246,8 +243,8 @@ def run(mission: Mission, kind: str, discretization: str, rate_hz: float, durati
         ticks = min(BLOCK_TICKS, steps - k)
         # the periods' start times as VesselSim accumulates them (t += dt), then its RK4 sample times
         t_starts = np.cumsum(np.concatenate(([t_start], np.full(ticks - 1, dt))))
-        samples = env.time_part((t_starts[:, None] + offsets).ravel()).reshape(ticks, 2 * n + 1, 3)
-        done, status = run_block(st, hull, cs, cp, KINDS[kind], discretization == "implicit", ops, consts, starts,
+        samples, n, h_sub = sim.time_part(t_starts, dt)
+        done, status = run_block(st, sim.hull, cs, cp, KINDS[kind], discretization == "implicit", ops, consts, starts,
                                  stack, samples, n, h_sub, k, ticks, dt, block_rows)
         if status == NOT_PLAIN:
             return None
