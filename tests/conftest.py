@@ -10,6 +10,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mission.link import Endpoint
@@ -17,6 +18,11 @@ from mission.link import Endpoint
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "mission" / "examples" / "paper.toml"
 NEAR = ROOT / "tests" / "missions" / "near_path.toml"
+
+# Hypothesis fails an example slower than 200 ms by default: on this shared machine a first example that loads a
+# mission took 250-480 ms under load and failed a correct test. The suite asserts behaviour, never time.
+settings.register_profile("suite", deadline=None)
+settings.load_profile("suite")
 
 
 class Spawner:
