@@ -39,6 +39,7 @@ from mission.wire import (
 )
 
 VEHICLES = ("sitl", "ardupilot-rover", "ardupilot-rover-guided")
+RESIDUAL_MAX = 0.01  # [-1, 1] units: the most of an output carried to the next send (a percent, 4 us)
 ATTITUDE_MAX_AGE_S = 0.5  # a position newer than the last heading by more than this is not a state
 MANUAL, HOLD, GUIDED = ROVER_MANUAL, ROVER_HOLD, ROVER_GUIDED
 
@@ -208,32 +209,51 @@ class ManualOutput(Output):
         self.allocation: Allocation = allocation_for(actuator)
         self.command = command
         self.throttle = 0.0  # the last throttle sent, in [-1, 1]
-        self.residual = 0.0  # the throttle asked for and not sent, carried to the next send (_write)
+        self.residual = 0.0  # the throttle asked for and not put out, carried to the next send (_write)
+        self.residual_steering = 0.0  # and the steering
         self.t_usec: int | None = None  # the state time it was sent on
 
     def _write(self, link: OutputLink, throttle: float, steering: float) -> tuple[float, float]:
-        """Send; returns (throttle, steering) as the boat will read them. Rover reads its throttle in whole
-        percent, truncated toward zero (mission.schema.RcChannel.read): measured against the real firmware,
-        every throttle it was sent then reached the hull 1 N short (paper hull), a bias the observer took for
-        a disturbance. So the nearest whole percent is sent, as the pulse (or MANUAL_CONTROL axis) the firmware
-        reads as exactly that (its rounding error carried to the next send), and the observer is told it."""
+        """Send; returns (throttle, steering) as the boat's servos put them out (Actuator.rover_outputs).
+
+        Rover reads its throttle in whole percent and its steering in centidegrees, both truncated toward
+        zero, and puts each servo pulse out truncated toward trim again (mission.schema.RcChannel.read,
+        servo_pulse). Measured against the real firmware: every throttle it was sent reached the hull 1 N short
+        (paper hull), and 3 steering pulses in 4 went out 1 us short, 0.28 N m of yaw moment lost toward zero;
+        the observer took both for a disturbance. So the pulses whose outputs are nearest to what the laws ask
+        for are sent, their error carried to the next send (first-order sigma-delta: the mean output is the
+        one asked for; the hull filters the ripple of a percent or a microsecond), and the observer is told
+        the outputs."""
         a = self.actuator
-        # error feedback (first-order sigma-delta): the percent left out this time is added to the next, so
-        # the mean throttle is the one asked for; the hull filters the 1 % ripple
-        wanted = max(-1.0, min(1.0, throttle))
-        percent = max(-ROVER_THROTTLE_HIGH, min(ROVER_THROTTLE_HIGH,
-                                                round((wanted + self.residual) * ROVER_THROTTLE_HIGH)))
-        self.residual = max(-0.01, min(0.01, wanted + self.residual - percent / ROVER_THROTTLE_HIGH))
+        target_t = max(-1.0, min(1.0, throttle)) + self.residual
+        target_s = max(-1.0, min(1.0, steering)) + self.residual_steering
+        high_t = ROVER_THROTTLE_HIGH
+        percent0 = max(-high_t, min(high_t, round(target_t * high_t)))
         if self.command == "rc":
-            p_str, p_thr = a.steering.pulse(steering), a.throttle.pulse_read_as(percent, ROVER_THROTTLE_HIGH)
+            p_str0 = a.steering.pulse(target_s)
+            best: tuple[float, int, int, tuple[float, float]] | None = None
+            # the outputs interact only on a skid-steer boat (its mixer); a few pulses either side suffice
+            for percent in sorted({max(-high_t, min(high_t, percent0 + d)) for d in (0, -1, 1)}, key=abs):
+                p_thr = a.throttle.pulse_read_as(percent, high_t)
+                for p_str in (p_str0, p_str0 - 1, p_str0 + 1, p_str0 - 2, p_str0 + 2):
+                    out = a.rover_outputs(p_thr, p_str)
+                    cost = (out[0] - target_t) ** 2 + (out[1] - target_s) ** 2
+                    if best is None or cost < best[0] - 1e-15:
+                        best = (cost, p_thr, p_str, out)
+            assert best is not None
+            _, p_thr, p_str, out = best
             link.send_rc_override(p_str, p_thr)
         else:
-            y = _axis(a.steering, a.steering.read(a.steering.pulse(steering), ROVER_STEERING_HIGH),
+            y = _axis(a.steering, a.steering.read(a.steering.pulse(target_s), ROVER_STEERING_HIGH),
                       ROVER_STEERING_HIGH)
-            z = _axis(a.throttle, percent, ROVER_THROTTLE_HIGH)
+            z = _axis(a.throttle, percent0, high_t)
             link.send_manual_control(y / 1000, z / 1000)
             p_str, p_thr = a.steering.manual_control_pulse(y), a.throttle.manual_control_pulse(z)
-        return a.rover_reads(p_thr, p_str)
+            out = a.rover_outputs(p_thr, p_str)
+        self.residual = max(-RESIDUAL_MAX, min(RESIDUAL_MAX, target_t - out[0]))
+        self.residual_steering = max(-RESIDUAL_MAX, min(RESIDUAL_MAX, target_s - out[1]))
+        self.throttle = a.rover_reads(p_thr, p_str)[0]  # the throttle the firmware slews (before its mixer)
+        return out
 
     def send(self, link: OutputLink, s: StateIn, tau_u: float, tau_r: float, beta1: float,
              overspeed: bool = False) -> tuple[float, float]:
@@ -249,12 +269,10 @@ class ManualOutput(Output):
             room = 1.0 - abs(throttle)
             steering = max(-room, min(room, steering))
         self.t_usec = s.time_usec
-        applied = self._write(link, throttle, steering)
-        self.throttle = applied[0]
-        return self.allocation.forces(*applied)
+        return self.allocation.forces(*self._write(link, throttle, steering))
 
     def zero(self, link: OutputLink, time_usec: int, armed: bool = True) -> None:
-        self.residual = 0.0
+        self.residual = self.residual_steering = 0.0
         self._write(link, 0.0, 0.0)
         self.throttle, self.t_usec = 0.0, None  # the boat slews down on its own; start again from 0
 

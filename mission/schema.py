@@ -395,6 +395,19 @@ class RcChannel:
             p += away
         return self.pulse(value / high)
 
+    def servo_pulse(self, scaled: float, high: int) -> int:
+        """The pulse [us] ArduPilot puts out on a servo of this channel's range (SERVOn_MIN, _TRIM, _MAX,
+        _REVERSED as the RC channel's, which asv-run sets) for an output scaled in [-high, high]
+        (SRV_Channel::pwm_from_angle): about trim, truncated toward it. On the paper's steering (1100-1900 us,
+        high 4500 centidegrees) a pulse read as k us off trim goes out 1 us short unless k is a multiple of 4:
+        measured against ArduRover 4.6.2 (RC_CHANNELS against SERVO_OUTPUT_RAW), a mean 0.28 N m of yaw moment
+        lost toward zero."""
+        x = -scaled if self.reversed else scaled
+        x = max(-high, min(high, x))
+        if x > 0:
+            return self.trim + int(x * (self.max - self.trim) / high)
+        return self.trim - int(-x * (self.trim - self.min) / high)
+
     def manual_control_pulse(self, axis: int) -> int:
         """The pulse ArduPilot makes of a MANUAL_CONTROL axis in [-1000, 1000] (GCS_MAVLINK::manual_override):
         min + (max - min) (axis + 1000) / 2000 in floating point, truncated; min at -1000, max at +1000,
@@ -432,6 +445,36 @@ class Actuator:
         throttle in whole percent, the steering in centidegrees, both truncated toward zero."""
         return (self.throttle.read(throttle_pulse, ROVER_THROTTLE_HIGH) / ROVER_THROTTLE_HIGH,
                 self.steering.read(steering_pulse, ROVER_STEERING_HIGH) / ROVER_STEERING_HIGH)
+
+    def rover_outputs(self, throttle_pulse: int, steering_pulse: int) -> tuple[float, float]:
+        """(throttle, steering) in [-1, 1] as ArduPilot Rover's servos put them out in MANUAL for these RC
+        pulses: :meth:`servo_outputs` of what it reads (:meth:`rover_reads`)."""
+        return self.servo_outputs(*self.rover_reads(throttle_pulse, steering_pulse))
+
+    def servo_outputs(self, throttle: float, steering: float) -> tuple[float, float]:
+        """What Rover's servos put out for its (throttle, steering) in [-1, 1], each output pulse truncated
+        toward trim (:meth:`RcChannel.servo_pulse`). kind "scale": the throttle (SERVO3, in percent) and the
+        steering (SERVO1, in centidegrees). kind "skid-steer": Rover's mixer (:func:`skid_steer_mix`) makes the
+        left and right thrusters' outputs (SERVO1, SERVO3, in the throttle channel's range, in percent), given
+        back as the (throttle, steering) that mix to them: (left + right) / 2, (left - right) / 2."""
+        def out(ch: RcChannel, x: float, high: int) -> float:
+            # x * high is the integer the firmware read (or its own float) to within a rounding error of x's
+            # division by high, which would truncate 58 % to 57.99999999999999: rounded off
+            return ch.command(ch.servo_pulse(round(x * high, 6), high))
+
+        if self.kind == "skid-steer":
+            left, right = (out(self.throttle, c, ROVER_THROTTLE_HIGH) for c in skid_steer_mix(throttle, steering))
+            return 0.5 * (left + right), 0.5 * (left - right)
+        return out(self.throttle, throttle, ROVER_THROTTLE_HIGH), out(self.steering, steering, ROVER_STEERING_HIGH)
+
+
+def skid_steer_mix(throttle: float, steering: float) -> tuple[float, float]:
+    """Rover's skid-steer mixer (MOT_STR_THR_MIX 0.5): (left, right) in [-1, 1], rescaled when saturated."""
+    sat = abs(throttle) + abs(steering)
+    if sat > 1.0:
+        steering /= sat
+        throttle = math.copysign(1.0 - abs(steering), throttle)
+    return throttle + steering, throttle - steering
 
 
 @dataclass(frozen=True)

@@ -41,7 +41,9 @@ What it does (docs/design.md §4; ArduPilot Rover's documentation), and no more:
   left = thr + str, right = thr - str, rescaled when |thr| + |str| > 1
   (MOT_STR_THR_MIX 0.5: proportionally); the thrusters' curves give the
   forces. For a "scale" [actuator], throttle and steering scale to tau_u,
-  tau_r directly.
+  tau_r directly. Every servo pulse goes out truncated toward trim, as the
+  firmware's SRV_Channel::pwm_from_angle puts it out
+  (mission.schema.Actuator.servo_outputs).
 - GCS failsafe: with FS_GCS_ENABLE, once a heartbeat from SYSID_MYGCS has
   been seen, none for FS_GCS_TIMEOUT seconds while armed -> HOLD.
 
@@ -58,7 +60,7 @@ from dataclasses import dataclass
 
 from mission.flags import ViewSink
 from mission.record import Record
-from mission.schema import Actuator, Mission
+from mission.schema import Actuator, Mission, skid_steer_mix
 from mission.wire import (
     RC_IGNORE,
     RC_RELEASE,
@@ -120,15 +122,6 @@ def parse_param(text: str) -> tuple[str, float]:
     if name == "SCHED_LOOP_RATE" and not 1 <= x <= 2000:
         raise ValueError(f"SCHED_LOOP_RATE: must be in 1..2000 Hz, got {value!r}")
     return name, x
-
-
-def skid_steer_mix(throttle: float, steering: float) -> tuple[float, float]:
-    """Rover's skid-steer mixer (MOT_STR_THR_MIX 0.5): (left, right) in [-1, 1], rescaled when saturated."""
-    sat = abs(throttle) + abs(steering)
-    if sat > 1.0:
-        steering /= sat
-        throttle = math.copysign(1.0 - abs(steering), throttle)
-    return throttle + steering, throttle - steering
 
 
 def thrust(actuator: Actuator, c: float) -> float:
@@ -395,6 +388,7 @@ class RoverVehicle(Vehicle):
             step = slew * self.dt
             throttle = max(self.throttle_out - step, min(self.throttle_out + step, throttle))
         self.throttle_out = throttle
-        tau_u, tau_r = forces(self.actuator, throttle, steering)
+        # the servo pulses as the firmware puts them out, truncated toward trim (Actuator.servo_outputs)
+        tau_u, tau_r = forces(self.actuator, *self.actuator.servo_outputs(throttle, steering))
         return tau_u, tau_r, commanded
 

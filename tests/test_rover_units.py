@@ -80,10 +80,44 @@ def test_the_observer_is_told_the_throttle_the_firmware_reads(tau_u: float, tau_
     else:
         _, y, z = link.sent[-1]
         p_str, p_thr = ch.manual_control_pulse(round(y * 1000)), ch.manual_control_pulse(round(z * 1000))
-    thr, strg = ch.read(p_thr, 100) / 100, ch.read(p_str, 4500) / 4500
-    assert applied == pytest.approx(allocation_for(a).forces(thr, strg), abs=1e-9)
-    wanted = allocation_for(a)(tau_u, tau_r)[0]
-    assert abs(thr - wanted) <= 0.005 + 1e-9  # the nearest whole percent, not the one truncated toward zero
+    # the servos' outputs: what the firmware reads (percent, centidegrees), each truncated once more
+    outputs = (ch.command(ch.servo_pulse(ch.read(p_thr, 100), 100)),
+               ch.command(ch.servo_pulse(ch.read(p_str, 4500), 4500)))
+    assert applied == pytest.approx(allocation_for(a).forces(*outputs), abs=1e-9)
+    wanted = [max(-1.0, min(1.0, w)) for w in allocation_for(a)(tau_u, tau_r)]
+    us = 1.0 / min(hi - trim, trim - lo)  # one microsecond of output
+    # the nearest output, not the one truncated toward zero: within half a percent and a microsecond
+    assert abs(outputs[0] - wanted[0]) <= 0.005 + us + 1e-9
+    if command == "rc":  # the steering: within a microsecond
+        assert abs(outputs[1] - wanted[1]) <= us + 1e-9
+
+
+def test_servo_pulses_as_the_firmware_puts_them_out() -> None:
+    """SRV_Channel::pwm_from_angle after RC_Channel::pwm_to_angle_dz_trim: steering pulses k us off trim on a
+    1100-1500-1900 channel, as ArduRover 4.6.2 read them (RC_CHANNELS) and put them out (SERVO_OUTPUT_RAW) in
+    one run of the paper mission: 1 us short unless k is a multiple of 4. The throttle's percent goes out
+    exactly (4 us each)."""
+    ch = RcChannel(1100, 1500, 1900)
+    measured = {-122: -121, -120: -120, -118: -117, -92: -92, -10: -9, -8: -8, -3: -2, -1: 0, 0: 0, 2: 1, 3: 2,
+                4: 4, 5: 4, 9: 8, 22: 21, 43: 42, 64: 64, 67: 66}
+    assert {k: ch.servo_pulse(ch.read(1500 + k, 4500), 4500) - 1500 for k in measured} == measured
+    assert [ch.servo_pulse(ch.read(ch.pulse_read_as(v, 100), 100), 100) for v in (-100, -1, 0, 1, 37, 100)] == [
+        1100, 1496, 1500, 1504, 1648, 1900]
+    assert RcChannel(1100, 1500, 1900, True).servo_pulse(-33, 4500) == 1502  # mirrored out as in
+
+
+def test_the_steering_output_has_the_mean_asked_for() -> None:
+    """1.0 N m on the paper hull is 2.67 us of steering (0.375 N m each): the nearest pulse (1503 us) goes out
+    as 1502 us, 0.75 N m for ever, a bias the observer would count as disturbance; with the output's error
+    carried on, the outputs' mean is 1.0 N m and the observer is told each one."""
+    a = dataclasses.replace(load(PAPER).actuator, slew_per_s=0.0)
+    out, link = ManualOutput(a), Recorder()
+    applied = [out.send(link, StateIn(20_000 * k, 0, 0, 0, 2, 0, 0), 0.0, 1.0, 0.0)[1] for k in range(300)]
+    assert sum(applied) / len(applied) == pytest.approx(1.0, abs=0.01)
+    ch = a.steering
+    sent = [x for x in link.sent if x[0] == "send_rc_override"]
+    for (_, p_str, _), tau_r in zip(sent, applied, strict=True):
+        assert tau_r == pytest.approx(ch.command(ch.servo_pulse(ch.read(p_str, 4500), 4500)) * 150.0)
 
 
 def test_the_throttle_in_whole_percent_has_the_mean_asked_for() -> None:
@@ -180,9 +214,12 @@ def test_manual_output_sends_the_allocated_pwm_and_reports_what_it_delivers() ->
     assert out.send(link, s, 100.0, 0.0, 0.0, overspeed=True) == (0.0, 0.0)
     out.release(link)
     assert link.sent[-1] == ("send_rc_release",)
-    # the observer is told what the boat gets: 1 N m asks for 2.67 us of steering, the boat gets 3 us, which
-    # Rover reads as 33 centidegrees (4500 * 3 / 400 = 33.75, truncated)
-    assert out.send(link, s, 0.0, 1.0, 0.0) == pytest.approx((0.0, 150.0 * 33 / 4500))
+    # the observer is told what the boat gets: 1 N m asks for 2.67 us of steering; 1503 us is read as 33
+    # centidegrees (4500 * 3 / 400 = 33.75, truncated) and goes out as 1502 us (400 * 33 / 4500 = 2.93), the
+    # nearest output (1504 us goes out as itself, 1.5 N m)
+    out = ManualOutput(out.actuator)
+    assert out.send(link, s, 0.0, 1.0, 0.0) == pytest.approx((0.0, 150.0 * 2 / 400))
+    assert link.sent[-1] == ("send_rc_override", 1503, 1500)
     mc, link2 = ManualOutput(out.actuator, "manual-control"), Recorder()
     mc.send(link2, s, 100.0, -75.0, 0.0)
     assert link2.sent[-1] == ("send_manual_control", -0.5, 0.5)

@@ -147,7 +147,7 @@ def commands_of(records: list[tuple[float, dict]], mission: Mission | None) -> d
             if steer in (0, 65535) or thr in (0, 65535):
                 continue  # a release or a channel left alone: no command
             a = mission.actuator
-            out.setdefault(pending, alloc.forces(*a.rover_reads(thr, steer)))
+            out.setdefault(pending, alloc.forces(*a.rover_outputs(thr, steer)))  # as the servos put them out
     return out
 
 
