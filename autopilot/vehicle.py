@@ -214,7 +214,9 @@ class ManualOutput(Output):
         self.t_usec: int | None = None  # the state time it was sent on
 
     def _write(self, link: OutputLink, throttle: float, steering: float) -> tuple[float, float]:
-        """Send; returns (throttle, steering) as the boat's servos put them out (Actuator.rover_outputs).
+        """Send; returns (throttle, steering) as the boat's servos put them out (Actuator.rover_outputs; for a
+        skid-steer boat the thrusters' mean and half difference, which Rover's mixer makes of a steering it turns
+        about at a negative throttle, so that one is sent turned about).
 
         Rover reads its throttle in whole percent and its steering in centidegrees, both truncated toward
         zero, and puts each servo pulse out truncated toward trim again (mission.schema.RcChannel.read,
@@ -229,12 +231,13 @@ class ManualOutput(Output):
         target_s = max(-1.0, min(1.0, steering)) + self.residual_steering
         high_t = ROVER_THROTTLE_HIGH
         percent0 = max(-high_t, min(high_t, round(target_t * high_t)))
+        skid = a.kind == "skid-steer"  # Rover's mixer turns the steering about at a negative throttle
         if self.command == "rc":
-            p_str0 = a.steering.pulse(target_s)
             best: tuple[float, int, int, tuple[float, float]] | None = None
             # the outputs interact only on a skid-steer boat (its mixer); a few pulses either side suffice
             for percent in sorted({max(-high_t, min(high_t, percent0 + d)) for d in (0, -1, 1)}, key=abs):
                 p_thr = a.throttle.pulse_read_as(percent, high_t)
+                p_str0 = a.steering.pulse(-target_s if skid and percent < 0 else target_s)
                 for p_str in (p_str0, p_str0 - 1, p_str0 + 1, p_str0 - 2, p_str0 + 2):
                     out = a.rover_outputs(p_thr, p_str)
                     cost = (out[0] - target_t) ** 2 + (out[1] - target_s) ** 2
@@ -244,7 +247,8 @@ class ManualOutput(Output):
             _, p_thr, p_str, out = best
             link.send_rc_override(p_str, p_thr)
         else:
-            y = _axis(a.steering, a.steering.read(a.steering.pulse(target_s), ROVER_STEERING_HIGH),
+            st_cmd = -target_s if skid and percent0 < 0 else target_s
+            y = _axis(a.steering, a.steering.read(a.steering.pulse(st_cmd), ROVER_STEERING_HIGH),
                       ROVER_STEERING_HIGH)
             z = _axis(a.throttle, percent0, high_t)
             link.send_manual_control(y / 1000, z / 1000)

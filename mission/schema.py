@@ -454,9 +454,10 @@ class Actuator:
     def servo_outputs(self, throttle: float, steering: float) -> tuple[float, float]:
         """What Rover's servos put out for its (throttle, steering) in [-1, 1], each output pulse truncated
         toward trim (:meth:`RcChannel.servo_pulse`). kind "scale": the throttle (SERVO3, in percent) and the
-        steering (SERVO1, in centidegrees). kind "skid-steer": Rover's mixer (:func:`skid_steer_mix`) makes the
-        left and right thrusters' outputs (SERVO1, SERVO3, in the throttle channel's range, in percent), given
-        back as the (throttle, steering) that mix to them: (left + right) / 2, (left - right) / 2."""
+        steering (SERVO1, in centidegrees). kind "skid-steer": Rover's mixer (:func:`skid_steer_mix`, which
+        turns the steering about when the throttle is negative) makes the left and right thrusters' outputs
+        (SERVO1, SERVO3, in the throttle channel's range, in percent), given back as the thrusters' mean and
+        half difference, (left + right) / 2 and (left - right) / 2: what they push and turn."""
         def out(ch: RcChannel, x: float, high: int) -> float:
             # x * high is the integer the firmware read (or its own float) to within a rounding error of x's
             # division by high, which would truncate 58 % to 57.99999999999999: rounded off
@@ -469,11 +470,17 @@ class Actuator:
 
 
 def skid_steer_mix(throttle: float, steering: float) -> tuple[float, float]:
-    """Rover's skid-steer mixer (MOT_STR_THR_MIX 0.5): (left, right) in [-1, 1], rescaled when saturated."""
+    """Rover's skid-steer mixer (MOT_STR_THR_MIX 0.5): (left, right) in [-1, 1], rescaled when saturated, and
+    the steering turned about while the throttle is negative, "to mimic regular rovers" (AP_MotorsUGV::
+    output_skid_steering): measured with ArduRover 4.6.2, a 1720 us steering override (+55 %) at -1 % throttle
+    put the left thruster astern (1276 us) and the right ahead (1716 us), the other way round from a positive
+    throttle. A regular boat's steering is not turned (measured too)."""
     sat = abs(throttle) + abs(steering)
     if sat > 1.0:
         steering /= sat
         throttle = math.copysign(1.0 - abs(steering), throttle)
+    if throttle < 0.0:
+        steering = -steering
     return throttle + steering, throttle - steering
 
 

@@ -39,7 +39,9 @@ What it does (docs/design.md §4; ArduPilot Rover's documentation), and no more:
 - Output: throttle slew-limited (MOT_SLEWRATE, the mission's [actuator]
   slew_per_s); then, for a skid-steer [actuator], Rover's mixer
   left = thr + str, right = thr - str, rescaled when |thr| + |str| > 1
-  (MOT_STR_THR_MIX 0.5: proportionally); the thrusters' curves give the
+  (MOT_STR_THR_MIX 0.5: proportionally), the steering turned about while
+  the throttle is negative, as the firmware's mixer does (in GUIDED the
+  stand-in loops steer through it as they mean); the thrusters' curves give the
   forces. For a "scale" [actuator], throttle and steering scale to tau_u,
   tau_r directly. Every servo pulse goes out truncated toward trim, as the
   firmware's SRV_Channel::pwm_from_angle puts it out
@@ -60,7 +62,7 @@ from dataclasses import dataclass
 
 from mission.flags import ViewSink
 from mission.record import Record
-from mission.schema import Actuator, Mission, skid_steer_mix
+from mission.schema import Actuator, Mission
 from mission.wire import (
     RC_IGNORE,
     RC_RELEASE,
@@ -133,9 +135,11 @@ def thrust(actuator: Actuator, c: float) -> float:
 
 
 def forces(actuator: Actuator, throttle: float, steering: float) -> tuple[float, float]:
-    """What the boat's outputs make of (throttle, steering): (tau_u [N], tau_r [N m])."""
+    """What the boat's outputs make of (throttle, steering) as its servos put them out
+    (mission.schema.Actuator.servo_outputs): (tau_u [N], tau_r [N m]). For a skid-steer boat, the thrusters'
+    mean and half difference: left = throttle + steering, right = throttle - steering."""
     if actuator.kind == "skid-steer":
-        left, right = skid_steer_mix(throttle, steering)
+        left, right = throttle + steering, throttle - steering
         t_l, t_r = thrust(actuator, left), thrust(actuator, right)
         return t_l + t_r, actuator.half_beam_m * (t_l - t_r)
     assert actuator.tau_u_full_N is not None and actuator.tau_r_full_Nm is not None
@@ -388,7 +392,10 @@ class RoverVehicle(Vehicle):
             step = slew * self.dt
             throttle = max(self.throttle_out - step, min(self.throttle_out + step, throttle))
         self.throttle_out = throttle
-        # the servo pulses as the firmware puts them out, truncated toward trim (Actuator.servo_outputs)
+        if self.mode == GUIDED and throttle < 0.0 and self.actuator.kind == "skid-steer":
+            # the mixer turns the steering about astern; the stand-in for Rover's own loops steers as it means
+            steering = -steering
+        # through Rover's mixer, the servo pulses as the firmware puts them out (Actuator.servo_outputs)
         tau_u, tau_r = forces(self.actuator, *self.actuator.servo_outputs(throttle, steering))
         return tau_u, tau_r, commanded
 

@@ -16,8 +16,8 @@ from autopilot.safety import Safety, default_range
 from autopilot.vehicle import GuidedOutput, ManualOutput, StateAssembler
 from mission.geodesy import geodetic_to_ned, ned_to_geodetic
 from mission.load import MissionError, load, loads
-from mission.schema import RcChannel
-from sitl.rover import forces, parse_param, skid_steer_mix
+from mission.schema import RcChannel, skid_steer_mix
+from sitl.rover import forces, parse_param
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "mission" / "examples" / "paper.toml"
@@ -134,6 +134,36 @@ def test_mixer_rescales_only_beyond_the_diamond() -> None:
     left, right = skid_steer_mix(0.8, 0.6)  # |thr| + |str| = 1.4: steering 0.6/1.4, throttle the rest
     assert (left + right) / 2 == pytest.approx(1 - 0.6 / 1.4) and (left - right) / 2 == pytest.approx(0.6 / 1.4)
     assert max(abs(left), abs(right)) <= 1.0 + 1e-12
+
+
+def test_the_skid_steer_mixer_turns_the_steering_about_astern() -> None:
+    """AP_MotorsUGV::output_skid_steering, "to mimic regular rovers": measured with ArduRover 4.6.2 on the
+    blueboat (RC_CHANNELS against SERVO_OUTPUT_RAW), a 1720 us steering override with the throttle read as -1 %
+    went out as 1276 us left and 1716 us right: the left thruster astern. A regular boat's steering is not
+    turned about (measured: 1418 us at -10 % throttle went out as 1419 us)."""
+    assert skid_steer_mix(-0.2, 0.3) == pytest.approx((-0.5, 0.1))
+    a = load(BLUEBOAT).actuator
+    ch = a.throttle
+    thr, strg = a.rover_reads(1496, 1720)
+    assert (thr, strg) == pytest.approx((-0.01, 2475 / 4500))
+    assert [ch.servo_pulse(round(100 * c, 6), 100) for c in skid_steer_mix(thr, strg)] == [1276, 1716]
+    p = load(PAPER).actuator
+    assert p.steering.servo_pulse(p.steering.read(1418, 4500), 4500) == 1419
+    assert p.rover_outputs(1460, 1418)[1] < 0  # astern, the paper's rudder still turns to port
+
+
+def test_astern_a_skid_steer_boat_is_sent_the_steering_turned_about() -> None:
+    """Braking (tau_u < 0) while turning to starboard: the right thruster must push less than the left. Rover's
+    mixer turns the steering about at a negative throttle, so the autopilot sends it turned about, and the
+    thrusters turn the way the laws asked (before: the yaw moment came out reversed whenever the throttle
+    was negative)."""
+    a = dataclasses.replace(load(BLUEBOAT).actuator, slew_per_s=0.0)
+    out, link = ManualOutput(a), Recorder()
+    tau_u, tau_r = out.send(link, StateIn(0, 0, 0, 0, 1.0, 0, 0), -20.0, 5.0, 0.0)
+    _, p_str, p_thr = link.sent[-1]
+    assert a.rover_reads(p_thr, p_str)[0] < 0 and p_str < a.steering.trim  # sent astern, steering turned about
+    assert tau_u == pytest.approx(-20.0, abs=1.0) and tau_r == pytest.approx(5.0, abs=0.5)
+    assert (tau_u, tau_r) == pytest.approx(forces(a, *a.rover_outputs(p_thr, p_str)), abs=1e-9)
 
 
 @given(st.floats(-150, 150), st.floats(-40, 40))
