@@ -25,13 +25,14 @@ libraries/SITL/examples/JSON/readme.md):
   included), ``position`` [m] NED about ``--home``, ``attitude`` [rad]
   (roll, pitch, yaw) and ``velocity`` [m/s] NED.
 
-The boat waits moored at ``[start]`` (x, y, psi), at rest, until the first
-frame whose servos make a force after they have once been neutral:
-ArduPilot boots, calibrates and aligns its EKF for 20-40 s, and a boat at
-the dock does not drift off meanwhile. (Measured with ArduRover 4.6.2: at
-1.86 s of boot, before its parameters apply, it outputs 1000 us on every
-servo for a few frames, then the trims; taken as a force, that cast the
-boat off 20 s before the run.)
+The boat waits moored at ``[start]`` (x, y, psi), at rest, until a force
+from ArduPilot's servos has held for CAST_OFF_S of physics time: ArduPilot
+boots, calibrates and aligns its EKF for 20-40 s, and a boat at the dock
+does not drift off meanwhile. (Measured with ArduRover 4.6.2: it outputs
+its trims from its first frame, then at 1.87 s of boot, as its parameters
+apply, 1000 us on SERVO1 and SERVO3 for 24 frames, 20 ms, then the trims
+again. Taken as a force, that kick cast the boat off 40 s before the run,
+full astern and hard over, and the run started 10.8 m from ``[start]``.)
 It then starts from rest, not at ``[start]``'s speed: a real boat starts
 from rest, and an EKF takes a jump in velocity for a GPS glitch.
 
@@ -63,6 +64,7 @@ HEADER = struct.Struct("<HHI")
 PACKETS = {MAGIC_16: struct.Struct("<HHI16H"), MAGIC_32: struct.Struct("<HHI32H")}
 GRAVITY = 9.80665  # [m/s^2]
 STEERING_OR_LEFT, THROTTLE_OR_RIGHT = 0, 2  # SERVO1, SERVO3 (0-based)
+CAST_OFF_S = 0.1  # [s] a force from the servos this long casts the moored boat off (the boot kick: 20 ms)
 
 
 class ServoPacketError(ValueError):
@@ -143,8 +145,8 @@ class JsonPhysics:
         s0 = self.mission.start
         self.sim = VesselSim(self.mission.plant, Environment(self.mission.disturbance, self.mission.plant),
                              VesselState(s0.x, s0.y, s0.psi, 0.0, 0.0, 0.0), self.mission.run.max_substep_s)
-        self.moored = True  # until the first force after a neutral output
-        self.seen_neutral = False
+        self.moored = True  # until a force has held CAST_OFF_S
+        self.force_since: float | None = None  # when the force now held began [s of physics time]
         self.t = 0.0
         self.last_count: int | None = None
         self.last_reply = state_json(0.0, self.sim.state, 0.0, 0.0)
@@ -175,12 +177,15 @@ class JsonPhysics:
         s0 = self.sim.state
         tau_u, tau_r = servo_forces(self.mission.actuator, frame.pwm)
         self.tau = (tau_u, tau_r)
-        if self.moored and not (tau_u or tau_r) and any(frame.pwm):
-            self.seen_neutral = True
-        if self.moored and self.seen_neutral and (tau_u or tau_r):
-            self.moored = False
-            self.log(f"asv-sitl: first force from ArduPilot at t={self.t:.2f} s (SERVO1 {frame.pwm[0]} us, SERVO3 "
-                     f"{frame.pwm[2]} us): the boat casts off")
+        if self.moored:
+            if not (tau_u or tau_r):
+                self.force_since = None
+            elif self.force_since is None:
+                self.force_since = self.t
+            elif self.t - self.force_since >= CAST_OFF_S - 1e-9:
+                self.moored = False
+                self.log(f"asv-sitl: a force from ArduPilot since t={self.force_since:.2f} s (SERVO1 {frame.pwm[0]} "
+                         f"us, SERVO3 {frame.pwm[2]} us): the boat casts off")
         if self.moored:
             tau_u = tau_r = 0.0  # a moored boat is not driven, whatever the boot outputs
             self.tau = (0.0, 0.0)

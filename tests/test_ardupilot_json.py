@@ -82,15 +82,18 @@ def test_bad_datagrams_are_counted_and_said_once_per_kind() -> None:
 
 
 def test_the_boot_outputs_do_not_cast_the_boat_off() -> None:
-    """ArduRover 4.6.2 outputs 1000 us on its servos for a few frames at boot, before its trims apply (measured):
-    the boat stays moored until a force follows a neutral output."""
+    """ArduRover 4.6.2 at boot (measured, 1200 frames/s): its trims from the first frame, then at 1.87 s, as its
+    parameters apply, 1000 us on SERVO1 and SERVO3 for 24 frames (20 ms), then the trims again. The boat stays
+    moored through that kick (before: the trims counted as the neutral output a force had to follow, and the
+    kick cast the boat off 40 s before the run); a force that holds 0.1 s casts it off."""
     ph = JsonPhysics(load("blueboat"), log=lambda _s: None)
     start = ph.sim.state
-    for k in range(1, 50):
-        ph.handle(_packet(k, [1000, 0, 1000]))  # boot transient: full reverse on both thrusters
+    frames = [[1500, 1500, 1500, 1500]] * 2240 + [[1000, 0, 1000, 0]] * 24 + [[1500, 0, 1500, 0]] * 100
+    for k, pwm in enumerate(frames):
+        ph.handle(_packet(k, pwm, rate=1200))
     assert ph.moored and ph.sim.state == start and ph.tau == (0.0, 0.0)
-    for k in range(50, 100):
-        ph.handle(_packet(k, [1500, 0, 1500]))  # the trims: neutral
-    assert ph.moored
-    ph.handle(_packet(100, [1700, 0, 1700]))  # the autopilot's first command
-    assert not ph.moored
+    k = len(frames)
+    while ph.moored and k < len(frames) + 1200:
+        ph.handle(_packet(k, [1700, 0, 1700], rate=1200))  # the autopilot's first command, held
+        k += 1
+    assert not ph.moored and (k - len(frames)) / 1200 == pytest.approx(0.1, abs=2 / 1200)
