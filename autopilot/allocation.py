@@ -3,7 +3,9 @@
 For boats that take throttle and steering, as ArduPilot Rover does
 (docs/design.md §4). Rover's skid-steer mixer drives left = throttle + steering
 and right = throttle - steering, and rescales both when |throttle| +
-|steering| > 1. Every allocation here hands back commands with
+|steering| > 1 (it also turns the steering about while the throttle is
+negative: the allocation's steering is the thrusters' half difference, and
+autopilot/vehicle.py sends it turned about astern). Every allocation here hands back commands with
 |throttle| + |steering| <= 1, so the mixer never has to rescale, and the
 saturation is shared out on purpose rather than by the mixer:
 
