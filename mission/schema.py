@@ -458,15 +458,19 @@ class Actuator:
         turns the steering about when the throttle is negative) makes the left and right thrusters' outputs
         (SERVO1, SERVO3, in the throttle channel's range, in percent), given back as the thrusters' mean and
         half difference, (left + right) / 2 and (left - right) / 2: what they push and turn."""
-        def out(ch: RcChannel, x: float, high: int) -> float:
-            # x * high is the integer the firmware read (or its own float) to within a rounding error of x's
-            # division by high, which would truncate 58 % to 57.99999999999999: rounded off
-            return ch.command(ch.servo_pulse(round(x * high, 6), high))
-
         if self.kind == "skid-steer":
-            left, right = (out(self.throttle, c, ROVER_THROTTLE_HIGH) for c in skid_steer_mix(throttle, steering))
+            left, right = (_servo_output(self.throttle, c, ROVER_THROTTLE_HIGH)
+                           for c in skid_steer_mix(throttle, steering))
             return 0.5 * (left + right), 0.5 * (left - right)
-        return out(self.throttle, throttle, ROVER_THROTTLE_HIGH), out(self.steering, steering, ROVER_STEERING_HIGH)
+        return (_servo_output(self.throttle, throttle, ROVER_THROTTLE_HIGH),
+                _servo_output(self.steering, steering, ROVER_STEERING_HIGH))
+
+
+def _servo_output(ch: RcChannel, x: float, high: int) -> float:
+    """The command in [-1, 1] a servo of ch's range puts out for x in [-1, 1] (RcChannel.servo_pulse). x * high
+    is the integer the firmware read (or its own float) to within the rounding error of x's division by high,
+    which would truncate 58 % to 57.99999999999999: rounded off."""
+    return ch.command(ch.servo_pulse(round(x * high, 6), high))
 
 
 def skid_steer_mix(throttle: float, steering: float) -> tuple[float, float]:
