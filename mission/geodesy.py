@@ -30,6 +30,20 @@ import math
 LOCATION_SCALING_FACTOR = 0.011131884502145034  # [m] per 1e-7 degree: ArduPilot's sphere of 6378100 m
 
 
+def sitl_home(lat: float, lon: float) -> tuple[int, int]:
+    """The 1e-7 degree grid point ArduPilot SITL takes for home when given :func:`sitl_home_text` (lat, lon)
+    [deg]: the nearest one."""
+    return round(lat * 1e7), round(lon * 1e7)
+
+
+def sitl_home_text(lat: float, lon: float) -> str:
+    """lat, lon [deg] for ArduPilot SITL's ``--home``, which keeps ``int32(strtod(text) * 1e7)``, truncating:
+    given half a step above the nearest grid point, it lands on that point whatever the decimal rounding
+    (``46.4500001`` as such keeps 464500000)."""
+    n_lat, n_lon = sitl_home(lat, lon)
+    return f"{(n_lat + math.copysign(0.5, n_lat)) * 1e-7:.8f},{(n_lon + math.copysign(0.5, n_lon)) * 1e-7:.8f}"
+
+
 def _longitude_scale(lat_deg: float) -> float:
     return max(math.cos(math.radians(lat_deg)), 0.01)
 

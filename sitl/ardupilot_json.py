@@ -52,6 +52,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from mission.flags import ViewSink
+from mission.geodesy import LOCATION_SCALING_FACTOR, sitl_home
 from mission.record import Record
 from mission.schema import Actuator, Mission
 from mission.wire import to_usec
@@ -111,14 +112,64 @@ def servo_forces(actuator: Actuator, pwm: tuple[int, ...]) -> tuple[float, float
     return forces(actuator, throttle, steering)
 
 
-def state_json(t: float, s: VesselState, du: float, dv: float) -> bytes:
-    """ArduPilot's JSON input for the state s at physics time t [s]; du, dv: u_dot, v_dot [m/s^2]."""
+def gps_reported(steps: int) -> int:
+    """The latitude or longitude [1e-7 degree] ArduPilot SITL's GPS reports for its location at ``steps``: the
+    simulator hands the GPS ``steps * 1e-7`` degrees as a double, and the GPS packs ``degrees * 1e7`` as an
+    int32, truncating; ``464500000 * 1e-7 * 1e7`` is 464499999.99999994, so 38-41 % of values come out one
+    step toward zero (measured on the EKF origin, 46.45 deg N given as 464499999)."""
+    return int(steps * 1e-7 * 1e7)
+
+
+class SitlGps:
+    """Where to put the boat in the JSON packet so that ArduPilot SITL's GPS reports the fix nearest to it.
+
+    ArduPilot SITL makes its GPS's latitude and longitude from the JSON position in two truncations, neither
+    of which a receiver has: ``Location::offset`` cuts the offset from home to whole 1e-7 degree steps toward
+    home (1.11 cm of latitude; 1.11 cm times cos(latitude) of longitude), and :func:`gps_reported` cuts
+    another step off 38-41 % of the values. Measured on the paper mission (ArduRover 4.6.2, 46.45 deg N): a
+    fix 0.9 step south and west of the boat on average, 7 mm, that the EKF carries as an offset, which
+    turns into 3-4 mm of error across the path as the course turns. Here the position goes out half a step
+    past the grid point chosen (so the first truncation lands on it), and the point chosen is the one whose
+    reported value is nearest to the boat; where no point reports the nearest value, a neighbour does, one
+    step off either way, so the fix has no bias.
+
+    lat0, lon0 [deg]: the mission's origin, about which the physics' x, y are. Home is the 1e-7 degree grid
+    point nearest it, as :func:`mission.geodesy.sitl_home_text` gives it to ArduPilot.
+    """
+
+    def __init__(self, lat0: float, lon0: float) -> None:
+        self.home_lat, self.home_lon = sitl_home(lat0, lon0)
+        self.lat_off = lat0 * 1e7 - self.home_lat  # the origin from home [1e-7 degree]
+        self.lon_off = lon0 * 1e7 - self.home_lon
+
+    @staticmethod
+    def _nearest(home: int, want: float) -> int:
+        """The step count from home, of the three about want, whose reported value is nearest home + want."""
+        n0 = round(want)
+        return min((n0, n0 - 1, n0 + 1), key=lambda n: abs(gps_reported(home + n) - home - want))
+
+    def position(self, x: float, y: float) -> tuple[float, float]:
+        """North, east [m] about home to send for a boat at north x, east y [m] about the mission's origin."""
+        dlat = self._nearest(self.home_lat, x / LOCATION_SCALING_FACTOR + self.lat_off)
+        # Location::offset scales east by the cosine of home's latitude plus half the north offset (int32 steps)
+        scale = max(math.cos(math.radians((self.home_lat + int(dlat / 2)) * 1e-7)), 0.01)
+        lat_mid = 0.5 * (self.home_lat + self.home_lat + dlat) * 1e-7  # the EKF scales back at the mean latitude
+        want_lon = y / (LOCATION_SCALING_FACTOR * max(math.cos(math.radians(lat_mid)), 0.01)) + self.lon_off
+        dlon = self._nearest(self.home_lon, want_lon)
+        return ((dlat + math.copysign(0.5, dlat)) * LOCATION_SCALING_FACTOR,
+                (dlon + math.copysign(0.5, dlon)) * LOCATION_SCALING_FACTOR * scale)
+
+
+def state_json(t: float, s: VesselState, du: float, dv: float, gps: SitlGps | None = None) -> bytes:
+    """ArduPilot's JSON input for the state s at physics time t [s]; du, dv: u_dot, v_dot [m/s^2]. With gps,
+    the position is the one its GPS reports nearest to s (:class:`SitlGps`); without, s's own."""
     c, sn = math.cos(s.psi), math.sin(s.psi)
+    px, py = (s.x, s.y) if gps is None else gps.position(s.x, s.y)
     vn, ve = s.u * c - s.v * sn, s.u * sn + s.v * c
     doc = {
         "timestamp": t,
         "imu": {"gyro": [0.0, 0.0, s.r], "accel_body": [du - s.v * s.r, dv + s.u * s.r, -GRAVITY]},
-        "position": [s.x, s.y, 0.0],
+        "position": [px, py, 0.0],
         "attitude": [0.0, 0.0, math.atan2(sn, c)],
         "velocity": [vn, ve, 0.0],
     }
@@ -139,6 +190,7 @@ class JsonPhysics:
         self.frames = 0
         self.resets = 0
         self.stop_requested = False
+        self.gps = SitlGps(mission.origin.lat, mission.origin.lon)
         self._start()
 
     def _start(self) -> None:
@@ -149,7 +201,7 @@ class JsonPhysics:
         self.force_since: float | None = None  # when the force now held began [s of physics time]
         self.t = 0.0
         self.last_count: int | None = None
-        self.last_reply = state_json(0.0, self.sim.state, 0.0, 0.0)
+        self.last_reply = state_json(0.0, self.sim.state, 0.0, 0.0, self.gps)
         self.next_record = 0.0
         self.tau = (0.0, 0.0)
         self.pwm: tuple[int, ...] = ()
@@ -199,7 +251,7 @@ class JsonPhysics:
         s1 = self.sim.state
         if not s1.is_finite():
             raise FloatingPointError(f"vessel state is not finite at t={self.t:.3f} s")
-        self.last_reply = state_json(self.t, s1, (s1.u - s0.u) / dt, (s1.v - s0.v) / dt)
+        self.last_reply = state_json(self.t, s1, (s1.u - s0.u) / dt, (s1.v - s0.v) / dt, self.gps)
         return self.last_reply
 
     def _record(self, s: VesselState, tau_u: float, tau_r: float) -> None:

@@ -4,16 +4,22 @@ servo mapping through [actuator], frames resent and restarted, and bad datagrams
 from __future__ import annotations
 
 import json
+import math
+import random
 import struct
 
+import numpy as np
 import pytest
 
+from mission.geodesy import LOCATION_SCALING_FACTOR, geodetic_to_ned, sitl_home, sitl_home_text
 from mission.load import load
 from sitl.ardupilot_json import (
     MAGIC_16,
     MAGIC_32,
     JsonPhysics,
     ServoPacketError,
+    SitlGps,
+    gps_reported,
     parse_servo_packet,
     servo_forces,
 )
@@ -60,7 +66,8 @@ def test_frames_step_resent_ones_do_not_and_a_restart_starts_over() -> None:
     neutral = [1500, 0, 1500]
     reply = json.loads(ph.handle(_packet(1, neutral)))
     assert set(reply) == {"timestamp", "imu", "position", "attitude", "velocity"}
-    assert reply["position"][:2] == pytest.approx([start.x, start.y]) and reply["imu"]["accel_body"][2] < -9.8
+    assert reply["position"][:2] == pytest.approx(ph.gps.position(start.x, start.y))  # the grid point by start
+    assert reply["position"][:2] == pytest.approx([start.x, start.y], abs=0.012) and reply["imu"]["accel_body"][2] < -9.8
     assert ph.moored  # no force yet: the boat stays at the dock
     again = ph.handle(_packet(1, neutral))
     assert json.loads(again)["timestamp"] == reply["timestamp"]  # a resent frame: answered again, not stepped
@@ -97,3 +104,48 @@ def test_the_boot_outputs_do_not_cast_the_boat_off() -> None:
         ph.handle(_packet(k, [1700, 0, 1700], rate=1200))  # the autopilot's first command, held
         k += 1
     assert not ph.moored and (k - len(frames)) / 1200 == pytest.approx(0.1, abs=2 / 1200)
+
+
+def _sitl_fix(home_lat: int, home_lon: int, north: float, east: float) -> tuple[int, int]:
+    """ArduPilot SITL's GPS fix [1e-7 degree] for a JSON position north, east [m] about home: Location::offset
+    (AP_Common/Location.cpp: the offset times the float LOCATION_SCALING_FACTOR_INV, truncated to int32 steps,
+    east scaled by the float cosine of home's latitude plus half the north steps), then the simulator's
+    double degrees packed by the GPS as int32(degrees * 1e7)."""
+    inv = float(np.float32(1.0 / LOCATION_SCALING_FACTOR))
+    dlat = int(north * inv)
+    lat_rad = float(np.float32((home_lat + int(dlat / 2)) * float(np.float32(1e-7 * math.pi / 180.0))))
+    scale = max(float(np.float32(math.cos(lat_rad))), 0.01)
+    return gps_reported(home_lat + dlat), gps_reported(home_lon + int(east * inv / scale))
+
+
+def test_home_text_lands_on_the_grid_point_nearest_the_origin() -> None:
+    # ArduPilot keeps int32(strtod(text) * 1e7) of --home: a plain 46.4500001 keeps 464500000
+    assert int(float(f"{46.4500001:.8f}") * 1e7) == 464500000
+    for lat, lon in ((46.45, 6.55), (46.4500001, -122.0800351), (-35.36326149, 149.16523)):
+        text_lat, text_lon = (float(v) for v in sitl_home_text(lat, lon).split(","))
+        assert (int(text_lat * 1e7), int(text_lon * 1e7)) == sitl_home(lat, lon) == (round(lat * 1e7), round(lon * 1e7))
+
+
+@pytest.mark.parametrize("lat0, lon0", [(46.45, 6.55), (46.4512345678, -122.0800351), (-35.363261, 149.16523)])
+def test_the_sitl_gps_reports_the_boat_without_bias(lat0: float, lon0: float) -> None:
+    """Sent as they are, positions come back from SITL's GPS 4 mm short of the boat on average at 46.45 deg N,
+    up to two steps (22 mm) off; sent through SitlGps, within one step and without bias."""
+    gps = SitlGps(lat0, lon0)
+    home_lat, home_lon = sitl_home(lat0, lon0)
+    home_n, home_e = geodetic_to_ned(home_lat * 1e-7, home_lon * 1e-7, lat0, lon0)  # home about the origin
+    rng = random.Random(7)
+    errors: dict[str, list[tuple[float, float]]] = {"raw": [], "sent": []}
+    for _ in range(4000):
+        x, y = rng.uniform(-300.0, 300.0), rng.uniform(-300.0, 300.0)
+        for kind, (n, e) in (("raw", (x - home_n, y - home_e)), ("sent", gps.position(x, y))):
+            lat, lon = _sitl_fix(home_lat, home_lon, n, e)
+            fn, fe = geodetic_to_ned(lat * 1e-7, lon * 1e-7, lat0, lon0)
+            errors[kind].append((fn - x, fe - y))
+    raw, sent = np.array(errors["raw"]), np.array(errors["sent"])
+    step_n = LOCATION_SCALING_FACTOR
+    assert np.abs(sent.mean(axis=0)).max() < 0.05 * step_n  # no bias
+    assert np.abs(sent).max() <= 1.001 * step_n  # at most a step (where no grid point reports the nearest)
+    assert np.sqrt((sent**2).mean(axis=0)).max() < 0.45 * step_n
+    assert np.abs(raw).max() > 1.5 * step_n  # what the two truncations make of the raw position
+    if lat0 == 46.45:
+        assert raw.mean(axis=0)[0] < -0.3 * step_n

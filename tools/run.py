@@ -63,7 +63,7 @@ from mission.flags import (
     positive_float,
     resolve_mode,
 )
-from mission.geodesy import ned_to_geodetic
+from mission.geodesy import ned_to_geodetic, sitl_home_text
 from mission.load import effective_toml, load_for_cli
 from mission.schema import CONTROLLER_KINDS, Mission
 from mission.status import StatusLine
@@ -377,8 +377,9 @@ def main(argv: list[str] | None = None) -> int:
         lat, lon = o.lat, o.lon  # JSON: the physics puts the boat at [start] about the origin
         if args.ardupilot_physics != "json":  # ArduPilot's own physics starts the boat at home: home is [start]
             lat, lon = ned_to_geodetic(mission.start.x, mission.start.y, o.lat, o.lon)
+        home = f"{sitl_home_text(lat, lon)},{o.alt:g},{math.degrees(mission.start.psi):g}"
         ardu_cmd = [binary, "-S", "-w", "--model", model, "--speedup", f"{args.speedup:g}", "-I",
-                    str(instance), "--home", f"{lat:.8f},{lon:.8f},{o.alt:g},{math.degrees(mission.start.psi):g}",
+                    str(instance), "--home", home,
                     "--defaults", f"{ARDUPILOT_PARAMS},{out / 'ardupilot' / 'run.parm'}",
                     "--serial0", f"udpclient:127.0.0.1:{port}"]
         if args.gcs and args.gcs.startswith("udpout:"):
