@@ -44,14 +44,15 @@ def sitl_home_text(lat: float, lon: float) -> str:
     return f"{(n_lat + math.copysign(0.5, n_lat)) * 1e-7:.8f},{(n_lon + math.copysign(0.5, n_lon)) * 1e-7:.8f}"
 
 
-def _longitude_scale(lat_deg: float) -> float:
+def longitude_scale(lat_deg: float) -> float:
+    """Metres of longitude per metre of latitude at lat_deg [deg] (ArduPilot's ``longitude_scale``)."""
     return max(math.cos(math.radians(lat_deg)), 0.01)
 
 
 def ned_to_geodetic(x: float, y: float, lat0: float, lon0: float) -> tuple[float, float]:
     """North x, east y [m] from (lat0, lon0) [deg] -> (lat, lon) [deg] (ArduPilot's ``Location::offset``)."""
     dlat = x / LOCATION_SCALING_FACTOR * 1e-7
-    dlon = y / LOCATION_SCALING_FACTOR * 1e-7 / _longitude_scale(lat0 + 0.5 * dlat)
+    dlon = y / LOCATION_SCALING_FACTOR * 1e-7 / longitude_scale(lat0 + 0.5 * dlat)
     return lat0 + dlat, (lon0 + dlon + 180.0) % 360.0 - 180.0
 
 
@@ -60,4 +61,4 @@ def geodetic_to_ned(lat: float, lon: float, lat0: float, lon0: float) -> tuple[f
     the inverse of :func:`ned_to_geodetic`."""
     dlon = (lon - lon0 + 180.0) % 360.0 - 180.0
     return ((lat - lat0) * 1e7 * LOCATION_SCALING_FACTOR,
-            dlon * 1e7 * LOCATION_SCALING_FACTOR * _longitude_scale(0.5 * (lat + lat0)))
+            dlon * 1e7 * LOCATION_SCALING_FACTOR * longitude_scale(0.5 * (lat + lat0)))

@@ -52,7 +52,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from mission.flags import ViewSink
-from mission.geodesy import LOCATION_SCALING_FACTOR, sitl_home
+from mission.geodesy import LOCATION_SCALING_FACTOR, longitude_scale, ned_to_geodetic, sitl_home
 from mission.record import Record
 from mission.schema import Actuator, Mission
 from mission.wire import to_usec
@@ -138,9 +138,8 @@ class SitlGps:
     """
 
     def __init__(self, lat0: float, lon0: float) -> None:
+        self.lat0, self.lon0 = lat0, lon0
         self.home_lat, self.home_lon = sitl_home(lat0, lon0)
-        self.lat_off = lat0 * 1e7 - self.home_lat  # the origin from home [1e-7 degree]
-        self.lon_off = lon0 * 1e7 - self.home_lon
 
     @staticmethod
     def _nearest(home: int, want: float) -> int:
@@ -150,12 +149,11 @@ class SitlGps:
 
     def position(self, x: float, y: float) -> tuple[float, float]:
         """North, east [m] about home to send for a boat at north x, east y [m] about the mission's origin."""
-        dlat = self._nearest(self.home_lat, x / LOCATION_SCALING_FACTOR + self.lat_off)
-        # Location::offset scales east by the cosine of home's latitude plus half the north offset (int32 steps)
-        scale = max(math.cos(math.radians((self.home_lat + int(dlat / 2)) * 1e-7)), 0.01)
-        lat_mid = 0.5 * (self.home_lat + self.home_lat + dlat) * 1e-7  # the EKF scales back at the mean latitude
-        want_lon = y / (LOCATION_SCALING_FACTOR * max(math.cos(math.radians(lat_mid)), 0.01)) + self.lon_off
-        dlon = self._nearest(self.home_lon, want_lon)
+        lat, lon = ned_to_geodetic(x, y, self.lat0, self.lon0)  # as the EKF maps it back (mission/geodesy.py)
+        dlat = self._nearest(self.home_lat, lat * 1e7 - self.home_lat)
+        dlon = self._nearest(self.home_lon, (lon * 1e7 - self.home_lon + 1.8e9) % 3.6e9 - 1.8e9)
+        # Location::offset scales east at home's latitude plus half the north offset, in whole steps
+        scale = longitude_scale((self.home_lat + int(dlat / 2)) * 1e-7)
         return ((dlat + math.copysign(0.5, dlat)) * LOCATION_SCALING_FACTOR,
                 (dlon + math.copysign(0.5, dlon)) * LOCATION_SCALING_FACTOR * scale)
 
