@@ -383,7 +383,10 @@ class Vehicle:
             else:
                 # the interval is in vehicle time (as ArduPilot reads it); streams are scheduled in wall time
                 streams.interval[name] = max(interval_us * 1e-6 / self.cfg.speedup, self.min_interval_s)
-            streams.due[name] = now
+            # ArduPilot keeps streams of one interval in one bucket, sent together: a stream joins the bucket of
+            # another at its interval (ArduRover 4.6.2, measured: ATTITUDE then LOCAL_POSITION_NED, one stamp)
+            mates = [n for n, i in streams.interval.items() if n != name and i == streams.interval.get(name)]
+            streams.due[name] = streams.due.get(mates[0], now) if mates else now
             self.next_due = now  # the loops look at the new interval at once
             link.send_ack(c.command, MAV_RESULT_ACCEPTED, c.source_system, c.source_component)
         elif c.command == MAV_CMD_REQUEST_MESSAGE:
@@ -453,7 +456,7 @@ class Vehicle:
         nxt = math.inf
         for link in self.links:
             st = self.streams[id(link)]
-            for name, interval in st.interval.items():
+            for name, interval in sorted(st.interval.items(), key=_by_msg_id):  # a bucket goes out in id order
                 due = st.due.get(name, now)
                 if now + slack >= due:
                     self._send_named(link, name)
@@ -561,6 +564,10 @@ def mission_params(mission: Mission) -> dict[str, float]:
             if isinstance(value, (int, float)) and not isinstance(value, bool):
                 out[f"{prefix}_{f.name.upper()}"[:16]] = float(value)
     return out
+
+
+def _by_msg_id(item: tuple[str, float]) -> int:
+    return MSG_ID.get(item[0], 1 << 24)
 
 
 def _name_of(msg_id: float) -> str | None:

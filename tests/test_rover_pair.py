@@ -76,6 +76,15 @@ def test_mission_converges_against_the_rover_personality(
     assert "answers no TIMESYNC" not in (out / "autopilot.log").read_text()
     ages = np.loadtxt(out / "autopilot.csv", delimiter=",", skiprows=1, usecols=RECORD_COLUMNS.index("age"))
     assert ages.max() > 0.0
+    # as ArduRover 4.6.2 sends them (measured): ATTITUDE, then LOCAL_POSITION_NED with the same time_boot_ms, so
+    # each state's heading is its position's (sent a step apart, every heading was 20 ms old)
+    attitude, gaps = None, []
+    for _, r in read_tlog(str(out / "autopilot.tlog")):
+        if r["src"][0] == 1 and r["type"] == "ATTITUDE":
+            attitude = r["time_boot_ms"]
+        elif r["src"][0] == 1 and r["type"] == "LOCAL_POSITION_NED" and attitude is not None:
+            gaps.append(r["time_boot_ms"] - attitude)
+    assert len(gaps) > 100 and sum(g == 0 for g in gaps) >= 0.99 * len(gaps), sorted(set(gaps))
 
 
 # ------------------------------------------------------------------ who may drive
