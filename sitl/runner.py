@@ -96,7 +96,7 @@ def TruthWriter(path: str | Path) -> Record:
 
 @dataclass
 class _Streams:
-    """Per-link message intervals [s] and next due times (wall clock)."""
+    """Per-link message intervals [s], kept in message-id order, and next due times (wall clock)."""
 
     interval: dict[str, float]
     due: dict[str, float] = field(default_factory=dict)
@@ -147,7 +147,8 @@ class Vehicle:
         self.cmd_armed = False
         self.last_cmd_wall = -math.inf
         self.timed_out = False
-        self.streams = {id(link): _Streams(dict(self._default_intervals(link))) for link in self.links}
+        self.streams = {id(link): _Streams(dict(sorted(self._default_intervals(link).items(), key=_by_msg_id)))
+                        for link in self.links}
         self.next_heartbeat = -math.inf
         self.next_due = -math.inf  # the earliest wall time a heartbeat or stream is due
         self.stop_requested = False
@@ -387,6 +388,7 @@ class Vehicle:
             # another at its interval (ArduRover 4.6.2, measured: ATTITUDE then LOCAL_POSITION_NED, one stamp)
             mates = [n for n, i in streams.interval.items() if n != name and i == streams.interval.get(name)]
             streams.due[name] = streams.due.get(mates[0], now) if mates else now
+            streams.interval = dict(sorted(streams.interval.items(), key=_by_msg_id))  # a bucket goes out in id order
             self.next_due = now  # the loops look at the new interval at once
             link.send_ack(c.command, MAV_RESULT_ACCEPTED, c.source_system, c.source_component)
         elif c.command == MAV_CMD_REQUEST_MESSAGE:
@@ -456,7 +458,7 @@ class Vehicle:
         nxt = math.inf
         for link in self.links:
             st = self.streams[id(link)]
-            for name, interval in sorted(st.interval.items(), key=_by_msg_id):  # a bucket goes out in id order
+            for name, interval in st.interval.items():  # in message-id order
                 due = st.due.get(name, now)
                 if now + slack >= due:
                     self._send_named(link, name)
