@@ -128,10 +128,10 @@ class SitlGps:
     home (1.11 cm of latitude; 1.11 cm times cos(latitude) of longitude), and :func:`gps_reported` cuts
     another step off 38-41 % of the values. Measured on the paper mission (ArduRover 4.6.2, 46.45 deg N): a
     fix 0.9 step south and west of the boat on average, 7 mm, that the EKF carries as an offset, which
-    turns into 3-4 mm of error across the path as the course turns. Here the position goes out half a step
-    past the grid point chosen (so the first truncation lands on it), and the point chosen is the one whose
-    reported value is nearest to the boat; where no point reports the nearest value, a neighbour does, one
-    step off either way, so the fix has no bias.
+    the turning course made 5.7 mm rms of error across the path (2.3-2.6 mm with this). Here the position
+    goes out half a step past the grid point chosen (so the first truncation lands on it), and the point
+    chosen is the one whose reported value is nearest to the boat; where no point reports the nearest value,
+    a neighbour does, one step off either way, so the fix has no bias.
 
     lat0, lon0 [deg]: the mission's origin, about which the physics' x, y are. Home is the 1e-7 degree grid
     point nearest it, as :func:`mission.geodesy.sitl_home_text` gives it to ArduPilot.
@@ -158,11 +158,11 @@ class SitlGps:
                 (dlon + math.copysign(0.5, dlon)) * LOCATION_SCALING_FACTOR * scale)
 
 
-def state_json(t: float, s: VesselState, du: float, dv: float, gps: SitlGps | None = None) -> bytes:
-    """ArduPilot's JSON input for the state s at physics time t [s]; du, dv: u_dot, v_dot [m/s^2]. With gps,
-    the position is the one its GPS reports nearest to s (:class:`SitlGps`); without, s's own."""
+def state_json(t: float, s: VesselState, du: float, dv: float, gps: SitlGps) -> bytes:
+    """ArduPilot's JSON input for the state s at physics time t [s]; du, dv: u_dot, v_dot [m/s^2]; the position
+    is the one gps reports nearest to s (:class:`SitlGps`)."""
     c, sn = math.cos(s.psi), math.sin(s.psi)
-    px, py = (s.x, s.y) if gps is None else gps.position(s.x, s.y)
+    px, py = gps.position(s.x, s.y)
     vn, ve = s.u * c - s.v * sn, s.u * sn + s.v * c
     doc = {
         "timestamp": t,
