@@ -1,6 +1,7 @@
 """Benchmark: the SITL pair over MAVLink/UDP, against the ceiling the wire sets.
 
     python -m tools.bench_wire lockstep [--steps N] [--repeats R]
+    python -m tools.bench_wire budget [--seconds S] [--repeats R]
     python -m tools.bench_wire realtime [--seconds S] [--rates 50 100 200]
 
 lockstep: the paper mission at 50 Hz through ``asv-run --lockstep``
@@ -10,6 +11,15 @@ back, through the same :class:`mission.link.Endpoint`, no physics, no
 control) between two processes, measured in the same run. Each is repeated
 and the medians are compared: their ratio is the share of the wire's
 ceiling the pair reaches.
+
+budget: where a lockstep step's time goes, all on one CPU. Each process's
+CPU per step (user + system, from /proc) and the steps per second, over S
+seconds of a run's steady state (after its start), for: the ping-pong; this
+project's vehicle against the ping-pong's answering side (the vehicle's own
+cost); the pair with only what the loop needs ("core": no records, no
+tlog, no ground station); and the pair as ``asv-run`` runs it. The sum of
+the two processes' CPU per step is the step's cost on one CPU; the last
+line says how far the pair is from 80% of the ping-pong.
 
 realtime: ``asv-run --realtime`` for S seconds at each rate; the
 autopilot's tick periods (from its record) give the period error |period -
@@ -27,6 +37,7 @@ import csv
 import json
 import os
 import platform
+import signal
 import statistics
 import subprocess
 import sys
@@ -135,6 +146,178 @@ def bench_lockstep(steps: int, repeats: int) -> None:
             print(f"{label:<24}{p_med:>14.0f}{r_med:>10.0f}{statistics.median(sw):>9.1f}x{r_med / p_med:>16.1%}")
 
 
+CLK_TCK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+
+
+def cpu_s(pid: int) -> float:
+    """A process's CPU time so far [s], user + system (/proc/PID/stat; 1/CLK_TCK resolution)."""
+    with open(f"/proc/{pid}/stat") as fh:
+        fields = fh.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / CLK_TCK
+
+
+def own_cpu_s() -> float:
+    t = os.times()
+    return t.user + t.system
+
+
+def fresh_ticks(status: Path, last: str | None, timeout: float = 10.0) -> tuple[int, str]:
+    """The autopilot's tick count as soon as its status file (rewritten every 0.5 s) changes from last."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            text = status.read_text()
+            ticks = int(json.loads(text)["ticks"])
+        except (OSError, ValueError, KeyError):
+            text = None
+        if text is not None and text != last:
+            return ticks, text
+        time.sleep(0.002)
+    raise RuntimeError(f"{status} did not change in {timeout:g} s")
+
+
+def pong_budget(seconds: float, cpu: int) -> dict:
+    """This project's vehicle (sitl.cli, no ground station, no truth) against a pong in this process."""
+    port = free_udp_port()
+    ep = Endpoint(f"udpin:127.0.0.1:{port}", 255, 191)
+    before = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {cpu})
+    warm, n = 3000, int(seconds * 20000)  # more than it can step in the window: it is stopped after it
+    cmd = [sys.executable, "-m", "sitl.cli", str(PAPER), "--lockstep", "--rate", "50", "--link",
+           f"udpout:127.0.0.1:{port}", "--gcs", "none", "--rerun", "off", "--duration", repr((warm + n) / 50.0 + 1.0)]
+    veh = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    controls = [0.1, -0.1] + [0.0] * 14
+    marks: list[tuple[int, float, float, float]] = []
+    answered = 0
+    try:
+        os.sched_setaffinity(veh.pid, {cpu})
+        t_end = None
+        while ep.wait(5.0):
+            for msg in ep.receive():
+                if msg.get_type() == "ODOMETRY":
+                    ep.send(ep.mav.hil_actuator_controls_encode(msg.time_usec, controls, 128, 1))
+                    answered += 1
+                    if answered == warm:
+                        marks.append((answered, time.perf_counter(), own_cpu_s(), cpu_s(veh.pid)))
+                        t_end = marks[0][1] + seconds
+            if t_end is not None and time.perf_counter() >= t_end:
+                marks.append((answered, time.perf_counter(), own_cpu_s(), cpu_s(veh.pid)))
+                break
+    finally:
+        os.sched_setaffinity(0, before)
+        ep.close()
+        veh.terminate()
+        veh.wait(10)
+    if len(marks) < 2:
+        raise RuntimeError("the vehicle stopped before the measurement ended")
+    (k0, w0, a0, v0), (k1, w1, a1, v1) = marks
+    k = k1 - k0
+    return {"rate": k / (w1 - w0), "answering": (a1 - a0) / k, "vehicle": (v1 - v0) / k}
+
+
+def pingpong_budget(steps: int, cpu: int) -> dict:
+    """The ping-pong, with each side's CPU per step."""
+    port = free_udp_port()
+    child = subprocess.Popen([sys.executable, "-m", "tools.bench_wire", "_pong", str(port)])
+    before = os.sched_getaffinity(0)
+    try:
+        os.sched_setaffinity(child.pid, {cpu})
+        os.sched_setaffinity(0, {cpu})
+        time.sleep(0.3)
+        ping(port, 500)  # both warm
+        a0, c0 = own_cpu_s(), cpu_s(child.pid)
+        rate = ping(port, steps)
+        a1, c1 = own_cpu_s(), cpu_s(child.pid)
+    finally:
+        os.sched_setaffinity(0, before)
+        try:
+            child.wait(10)
+        except subprocess.TimeoutExpired:
+            child.kill()
+            child.wait()
+    return {"rate": rate, "answering": (c1 - c0) / steps, "vehicle": (a1 - a0) / steps}
+
+
+def pair_budget(seconds: float, cpu: int, out: Path, core: bool) -> dict:
+    """The pair in lockstep, both on cpu: core (the two CLIs with no records, tlog or ground station) or as
+    asv-run runs it; CPU per step of each over seconds of steady state."""
+    out.mkdir(parents=True, exist_ok=True)
+    status = out / "status.json"
+    duration = repr(100.0 * (seconds + 10.0))  # [s] vehicle time: at up to 100x real time it outlasts the window
+    procs: list[subprocess.Popen] = []
+    try:
+        if core:
+            port = free_udp_port()
+            common = [str(PAPER), "--lockstep", "--rate", "50", "--rerun", "off"]
+            procs.append(subprocess.Popen(
+                [sys.executable, "-m", "autopilot.cli", *common, "--link", f"udpin:127.0.0.1:{port}",
+                 "--duration", duration, "--status-file", str(status)],
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+            os.sched_setaffinity(procs[0].pid, {cpu})
+            time.sleep(0.3)
+            procs.append(subprocess.Popen(
+                [sys.executable, "-m", "sitl.cli", *common, "--link", f"udpout:127.0.0.1:{port}", "--gcs", "none",
+                 "--exit-on-disarm"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+            os.sched_setaffinity(procs[1].pid, {cpu})
+            ap_pid, veh_pid = procs[0].pid, procs[1].pid
+        else:
+            run = subprocess.Popen([sys.executable, "-m", "tools.run", str(PAPER), "--lockstep", "--duration", duration,
+                                    "--rate", "50", "--out", str(out), "--cpu", str(cpu), "--rerun", "off"],
+                                   stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+            procs.append(run)
+            line = ""
+            while "autopilot pid" not in line:
+                line = run.stdout.readline()
+                if not line:
+                    raise RuntimeError("asv-run ended before it started the pair")
+            words = line.replace(",", " ").split()
+            ap_pid, veh_pid = int(words[words.index("autopilot") + 2]), int(words[words.index("sitl") + 2])
+        ticks, text = fresh_ticks(status, None, 60.0)
+        time.sleep(1.0)  # past the start
+        ticks, text = fresh_ticks(status, text)
+        k0, w0, a0, v0 = ticks, time.perf_counter(), cpu_s(ap_pid), cpu_s(veh_pid)
+        time.sleep(seconds)
+        ticks, text = fresh_ticks(status, text)
+        k1, w1, a1, v1 = ticks, time.perf_counter(), cpu_s(ap_pid), cpu_s(veh_pid)
+    finally:
+        for p in procs:  # the autopilot (or asv-run) first: it hands back, then the vehicle ends
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+            try:
+                p.communicate(timeout=30)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.communicate()
+    k = k1 - k0
+    return {"rate": k / (w1 - w0), "answering": (a1 - a0) / k, "vehicle": (v1 - v0) / k}
+
+
+def bench_budget(seconds: float, repeats: int) -> None:
+    cpu = max(os.sched_getaffinity(0))
+    print(f"budget of a lockstep step, paper mission at 50 Hz, all on CPU {cpu}, {seconds:g} s of steady state x "
+          f"{repeats} repeats (medians); CPU per step from /proc, user + system")
+    print(f"machine: {os.cpu_count()} cores, {platform.machine()}, python {platform.python_version()}")
+    rows: dict[str, list[dict]] = {"ping-pong": [], "vehicle against the pong": [], "pair, core": [],
+                                   "pair, as asv-run runs it": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(repeats):  # interleaved so machine load hits all alike
+            rows["ping-pong"].append(pingpong_budget(int(seconds * 6000), cpu))
+            rows["vehicle against the pong"].append(pong_budget(seconds, cpu))
+            rows["pair, core"].append(pair_budget(seconds, cpu, Path(tmp) / f"core{i}", True))
+            rows["pair, as asv-run runs it"].append(pair_budget(seconds, cpu, Path(tmp) / f"run{i}", False))
+    print(f"{'':<28}{'steps/s':>9}{'answering us':>14}{'vehicle us':>12}{'sum us':>9}")
+    med = {}
+    for label, rs in rows.items():
+        m = {k: statistics.median(r[k] for r in rs) for k in ("rate", "answering", "vehicle")}
+        med[label] = m
+        print(f"{label:<28}{m['rate']:>9,.0f}{m['answering'] * 1e6:>14.0f}{m['vehicle'] * 1e6:>12.0f}"
+              f"{(m['answering'] + m['vehicle']) * 1e6:>9.0f}")
+    print("(answering: the autopilot, or the ping-pong's answering side; vehicle: the vehicle, or the side that pings)")
+    pp, full = med["ping-pong"]["rate"], med["pair, as asv-run runs it"]["rate"]
+    print(f"80% of the ping-pong is {0.8 * pp:,.0f} steps/s, {1e6 / (0.8 * pp):.0f} us a step; the pair takes "
+          f"{1e6 / full:.0f} us ({full / pp:.0%} of the ping-pong)")
+
+
 def bench_realtime(seconds: float, rates: list[float], view: bool = False) -> None:
     print(f"real time, paper mission, {seconds:g} s per rate, Rerun view {'on (saving .rrd)' if view else 'off'}")
     print(f"machine: {os.cpu_count()} cores, {platform.machine()}, python {platform.python_version()}")
@@ -167,6 +350,9 @@ def main(argv: list[str] | None = None) -> int:
     lk = sub.add_parser("lockstep")
     lk.add_argument("--steps", type=int, default=8000)
     lk.add_argument("--repeats", type=int, default=3)
+    bd = sub.add_parser("budget")
+    bd.add_argument("--seconds", type=float, default=4.0)
+    bd.add_argument("--repeats", type=int, default=3)
     rt = sub.add_parser("realtime")
     rt.add_argument("--seconds", type=float, default=30.0)
     rt.add_argument("--rates", type=float, nargs="+", default=[50.0, 100.0, 200.0])
@@ -174,6 +360,8 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.what == "lockstep":
         bench_lockstep(args.steps, args.repeats)
+    elif args.what == "budget":
+        bench_budget(args.seconds, args.repeats)
     else:
         bench_realtime(args.seconds, args.rates, args.view)
     return 0
