@@ -33,6 +33,7 @@ ping-pong in lockstep; p99 period error <= 1 ms and zero overruns at
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import json
 import os
@@ -43,6 +44,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 from mission.link import Endpoint
@@ -98,8 +100,10 @@ def ping(port: int, steps: int) -> float:
     return rate
 
 
-def pingpong(steps: int, cpu: int | None) -> float:
-    """Ping-pong between this process and a child; both on ``cpu`` when given (as asv-run pins them)."""
+@contextlib.contextmanager
+def pong_child(cpu: int | None) -> Iterator[tuple[int, int]]:
+    """A child process answering pings (``pong``); yields (its port, its pid). This process and the child are
+    on ``cpu`` while it runs, when given (as asv-run pins the pair)."""
     port = free_udp_port()
     child = subprocess.Popen([sys.executable, "-m", "tools.bench_wire", "_pong", str(port)])
     before = os.sched_getaffinity(0)
@@ -108,7 +112,7 @@ def pingpong(steps: int, cpu: int | None) -> float:
             os.sched_setaffinity(child.pid, {cpu})
             os.sched_setaffinity(0, {cpu})
         time.sleep(0.3)
-        return ping(port, steps)
+        yield port, child.pid
     finally:
         os.sched_setaffinity(0, before)
         try:
@@ -116,6 +120,12 @@ def pingpong(steps: int, cpu: int | None) -> float:
         except subprocess.TimeoutExpired:
             child.kill()
             child.wait()
+
+
+def pingpong(steps: int, cpu: int | None) -> float:
+    """Ping-pong between this process and a child; both on ``cpu`` when given."""
+    with pong_child(cpu) as (port, _):
+        return ping(port, steps)
 
 
 def pair(duration: float, rate: float, lockstep: bool, out: Path, cpu: str = "auto", view: bool = False) -> dict:
@@ -217,24 +227,11 @@ def pong_budget(seconds: float, cpu: int) -> dict:
 
 def pingpong_budget(steps: int, cpu: int) -> dict:
     """The ping-pong, with each side's CPU per step."""
-    port = free_udp_port()
-    child = subprocess.Popen([sys.executable, "-m", "tools.bench_wire", "_pong", str(port)])
-    before = os.sched_getaffinity(0)
-    try:
-        os.sched_setaffinity(child.pid, {cpu})
-        os.sched_setaffinity(0, {cpu})
-        time.sleep(0.3)
+    with pong_child(cpu) as (port, pid):
         ping(port, 500)  # both warm
-        a0, c0 = own_cpu_s(), cpu_s(child.pid)
+        a0, c0 = own_cpu_s(), cpu_s(pid)
         rate = ping(port, steps)
-        a1, c1 = own_cpu_s(), cpu_s(child.pid)
-    finally:
-        os.sched_setaffinity(0, before)
-        try:
-            child.wait(10)
-        except subprocess.TimeoutExpired:
-            child.kill()
-            child.wait()
+        a1, c1 = own_cpu_s(), cpu_s(pid)
     return {"rate": rate, "answering": (c1 - c0) / steps, "vehicle": (a1 - a0) / steps}
 
 
