@@ -128,12 +128,17 @@ def pingpong(steps: int, cpu: int | None) -> float:
         return ping(port, steps)
 
 
-def pair(duration: float, rate: float, lockstep: bool, out: Path, cpu: str = "auto", view: bool = False) -> dict:
+def run_cmd(duration: float, rate: float, lockstep: bool, out: Path, cpu: str = "auto",
+            view: bool = False) -> list[str]:
+    """asv-run on the paper mission, its metrics to out/m.json."""
     mode = ["--lockstep"] if lockstep else ["--realtime"]
     rerun = ["--rerun", f"save={out / 'run.rrd'}"] if view else ["--rerun", "off"]
-    cmd = [sys.executable, "-m", "tools.run", str(PAPER), *mode, "--duration", repr(duration),
-           "--rate", repr(rate), "--out", str(out), "--metrics-json", str(out / "m.json"), "--cpu", cpu, *rerun]
-    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+    return [sys.executable, "-m", "tools.run", str(PAPER), *mode, "--duration", repr(duration),
+            "--rate", repr(rate), "--out", str(out), "--metrics-json", str(out / "m.json"), "--cpu", cpu, *rerun]
+
+
+def pair(duration: float, rate: float, lockstep: bool, out: Path, cpu: str = "auto", view: bool = False) -> dict:
+    subprocess.run(run_cmd(duration, rate, lockstep, out, cpu, view), check=True, stdout=subprocess.DEVNULL)
     return json.loads((out / "m.json").read_text())
 
 
@@ -240,7 +245,7 @@ def pair_budget(seconds: float, cpu: int, out: Path, core: bool) -> dict:
     asv-run runs it; CPU per step of each over seconds of steady state."""
     out.mkdir(parents=True, exist_ok=True)
     status = out / "status.json"
-    duration = repr(100.0 * (seconds + 10.0))  # [s] vehicle time: at up to 100x real time it outlasts the window
+    duration = 100.0 * (seconds + 10.0)  # [s] vehicle time: at up to 100x real time it outlasts the window
     procs: list[subprocess.Popen] = []
     try:
         if core:
@@ -248,7 +253,7 @@ def pair_budget(seconds: float, cpu: int, out: Path, core: bool) -> dict:
             common = [str(PAPER), "--lockstep", "--rate", "50", "--rerun", "off"]
             procs.append(subprocess.Popen(
                 [sys.executable, "-m", "autopilot.cli", *common, "--link", f"udpin:127.0.0.1:{port}",
-                 "--duration", duration, "--status-file", str(status)],
+                 "--duration", repr(duration), "--status-file", str(status)],
                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
             os.sched_setaffinity(procs[0].pid, {cpu})
             time.sleep(0.3)
@@ -258,9 +263,8 @@ def pair_budget(seconds: float, cpu: int, out: Path, core: bool) -> dict:
             os.sched_setaffinity(procs[1].pid, {cpu})
             ap_pid, veh_pid = procs[0].pid, procs[1].pid
         else:
-            run = subprocess.Popen([sys.executable, "-m", "tools.run", str(PAPER), "--lockstep", "--duration", duration,
-                                    "--rate", "50", "--out", str(out), "--cpu", str(cpu), "--rerun", "off"],
-                                   stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+            run = subprocess.Popen(run_cmd(duration, 50.0, True, out, str(cpu)), stdout=subprocess.PIPE,
+                                   stderr=subprocess.DEVNULL, text=True)
             procs.append(run)
             line = ""
             while "autopilot pid" not in line:
