@@ -22,13 +22,35 @@ from __future__ import annotations
 
 import json
 import math
+import struct
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+from mission.protocol import (
+    INVALID,
+    INVALID_PARAM2,
+    INVALID_PARAM5_X,
+    INVALID_PARAM6_Y,
+    UNSUPPORTED_FRAME,
+    Item,
+)
+
+if TYPE_CHECKING:
+    from mission.paths import Path as PathShape
 
 MAV_CMD_NAV_WAYPOINT = 16
 MAV_CMD_NAV_SPLINE_WAYPOINT = 82
 MAV_CMD_DO_CHANGE_SPEED = 178
 WAYPOINT_COMMANDS = (MAV_CMD_NAV_WAYPOINT, MAV_CMD_NAV_SPLINE_WAYPOINT)
+# MAV_FRAME: the global frames (latitude, longitude in x, y), the one a DO_ command takes, the one written
+GLOBAL_FRAMES = (0, 3, 5, 6, 10, 11)  # GLOBAL, GLOBAL_RELATIVE_ALT, their _INT forms, GLOBAL_TERRAIN_ALT(_INT)
+MAV_FRAME_MISSION, MAV_FRAME_GLOBAL_RELATIVE_ALT = 2, 3
+# fence items (MAV_MISSION_TYPE_FENCE): polygon vertices (param1 = the polygon's vertex count), circles
+FENCE_POLYGON_INCLUSION, FENCE_POLYGON_EXCLUSION = 5001, 5002
+FENCE_CIRCLE_INCLUSION, FENCE_CIRCLE_EXCLUSION = 5003, 5004
+SAMPLE_TOL_M = 0.1  # [m] a path sent as waypoints: the polyline stays this close to it
 MAX_ITEMS = 10_000
 # names of the commands a plan commonly holds, for the notes (MAVLink common.xml MAV_CMD)
 COMMAND_NAMES = {
@@ -122,6 +144,7 @@ class Plan:
     notes: tuple[str, ...] = ()  # one per skipped or partly used item: where, which command, why
     speed: float | None = None  # [m/s] the first DO_CHANGE_SPEED
     fence: Fence = Fence()
+    seqs: tuple[int, ...] = ()  # uploaded items: the item seq of each waypoint (MISSION_CURRENT, ITEM_REACHED)
 
     def origin(self) -> tuple[float, float, float]:
         return self.home if self.home is not None else self.waypoints[0]
@@ -294,3 +317,124 @@ def read_plan(path: str | Path, min_waypoints: int = 2) -> Plan:
         raise PlanError(f"{name}: {len(plan.waypoints)} waypoint item(s) (NAV_WAYPOINT, NAV_SPLINE_WAYPOINT); "
                         f"a path needs at least {min_waypoints}")
     return plan
+
+
+# --------------------------------------------------------------------- MAVLink mission items
+
+
+class ItemError(PlanError):
+    """An uploaded item that cannot be used; ``result`` is the MAV_MISSION_RESULT that says which field."""
+
+    def __init__(self, message: str, result: int) -> None:
+        super().__init__(message)
+        self.result = result
+
+
+def plan_from_items(items: Sequence[Item], source: str = "the uploaded plan", fence: Sequence[Item] = (),
+                    min_waypoints: int = 2) -> Plan:
+    """A MAVLink mission (MISSION_ITEM_INT items, item 0 the vehicle's home, as ArduPilot keeps it) as a plan, by
+    the rules of the file readers: waypoints and spline waypoints become the path's waypoints, the first
+    DO_CHANGE_SPEED the speed, every other item a note naming it. ``fence``: the vehicle's
+    MAV_MISSION_TYPE_FENCE items (polygons and circles). ItemError names the item and the field."""
+    reader = _Items(source)
+    home: tuple[float, float, float] | None = None
+    seqs: list[int] = []
+    for it in items:
+        where = f"{source}: item {it.seq}"
+        lat, lon = it.x * 1e-7, it.y * 1e-7
+        if it.seq == 0:  # the vehicle's home (all zero until a fix: no home yet)
+            if it.frame in GLOBAL_FRAMES and (it.x or it.y) and abs(lat) <= 90 and abs(lon) <= 180:
+                home = (lat, lon, float(it.z) if math.isfinite(it.z) else 0.0)
+            continue
+        if it.command in WAYPOINT_COMMANDS:
+            if it.frame not in GLOBAL_FRAMES:
+                raise ItemError(f"{where}: {command_name(it.command)} in frame {it.frame}: only global frames "
+                                "(latitude, longitude) are supported", UNSUPPORTED_FRAME)
+            if not -90.0 <= lat <= 90.0 or (it.x == 0 and it.y == 0):
+                raise ItemError(f"{where}: latitude {lat!r} is not a position", INVALID_PARAM5_X)
+            if not -180.0 <= lon <= 180.0:
+                raise ItemError(f"{where}: longitude {lon!r} is not a position", INVALID_PARAM6_Y)
+            seqs.append(it.seq)
+        elif it.command == MAV_CMD_DO_CHANGE_SPEED and not math.isfinite(it.param2):
+            raise ItemError(f"{where}: DO_CHANGE_SPEED with speed {it.param2!r}", INVALID_PARAM2)
+        z = it.z if math.isfinite(it.z) else 0.0
+        reader.item(where, it.command, [it.param1, it.param2, it.param3, it.param4, lat, lon, z])
+    if len(reader.waypoints) < min_waypoints:
+        raise ItemError(f"{source}: {len(reader.waypoints)} waypoint item(s) (NAV_WAYPOINT, NAV_SPLINE_WAYPOINT); a "
+                        f"path needs at least {min_waypoints}", INVALID)
+    return Plan(source, reader.waypoints, home, len(reader.notes), tuple(reader.notes), reader.speed,
+                fence_from_items(fence), tuple(seqs))
+
+
+def fence_from_items(items: Sequence[Item]) -> Fence:
+    """MAV_MISSION_TYPE_FENCE items as a :class:`Fence`: consecutive polygon vertices (param1 = the count) and
+    circles (param1 = the radius [m]); return points and anything else are not fences."""
+    circles: list[tuple[float, float, float, bool]] = []
+    polygons: list[tuple[tuple[tuple[float, float], ...], bool]] = []
+    vertices: list[tuple[float, float]] = []
+    for it in items:
+        lat, lon = it.x * 1e-7, it.y * 1e-7
+        if it.command in (FENCE_CIRCLE_INCLUSION, FENCE_CIRCLE_EXCLUSION):
+            if math.isfinite(it.param1) and it.param1 > 0:
+                circles.append((lat, lon, float(it.param1), it.command == FENCE_CIRCLE_INCLUSION))
+        elif it.command in (FENCE_POLYGON_INCLUSION, FENCE_POLYGON_EXCLUSION):
+            vertices.append((lat, lon))
+            n = int(it.param1) if math.isfinite(it.param1) else 0
+            if n >= 3 and len(vertices) >= n:
+                polygons.append((tuple(vertices[-n:]), it.command == FENCE_POLYGON_INCLUSION))
+                vertices = []
+    return Fence(tuple(circles), tuple(polygons))
+
+
+def _f32(x: float) -> float:
+    """x as MAVLink's float fields carry it, so that an item sent and read back compares equal."""
+    return struct.unpack("<f", struct.pack("<f", x))[0]
+
+
+def sample_path(path: PathShape, lo: float, hi: float, tol_m: float = SAMPLE_TOL_M,
+                max_points: int = 100_000) -> list[float]:
+    """Parameters theta from lo to hi whose polyline stays within tol_m of the path: each chord is split until
+    the path's points between its ends (at 16 parameters) lie within tol_m of it."""
+    def off(a: float, b: float) -> float:
+        (ax, ay), (bx, by) = path.point(a), path.point(b)
+        dx, dy = bx - ax, by - ay
+        length2 = dx * dx + dy * dy
+        worst = 0.0
+        for k in range(1, 16):
+            px, py = path.point(a + (b - a) * k / 16)
+            t = 0.0 if length2 == 0.0 else max(0.0, min(1.0, ((px - ax) * dx + (py - ay) * dy) / length2))
+            worst = max(worst, math.hypot(ax + t * dx - px, ay + t * dy - py))
+        return worst
+
+    out = [lo]
+    stack = [(lo, hi)]
+    while stack:  # depth first from the start: out stays in order
+        a, b = stack.pop()
+        if off(a, b) > tol_m and b - a > 1e-9 and len(out) < max_points:
+            m = 0.5 * (a + b)
+            stack += [(m, b), (a, m)]
+        else:
+            out.append(b)
+    return out
+
+
+def items_from_path(path: PathShape, lo: float, hi: float, origin: tuple[float, float, float], u_d: float,
+                    home: tuple[float, float, float] | None = None, tol_m: float = SAMPLE_TOL_M) -> list[Item]:
+    """A path (theta lo..hi) as MAVLink mission items a ground station draws: item 0 home (default the origin),
+    a DO_CHANGE_SPEED to u_d [m/s], then NAV_WAYPOINTs at :func:`sample_path`'s points, about the origin (lat,
+    lon [deg], alt [m]) of the path's NED frame. Drawn as straight lines between waypoints, it stays within
+    tol_m of the path (the points are rounded to 1e-7 degree, about 1 cm)."""
+    from mission.geodesy import ned_to_geodetic
+
+    lat0, lon0, _ = origin
+    hlat, hlon, halt = home if home is not None else origin
+
+    def item(seq: int, frame: int, command: int, p2: float, lat: float, lon: float, z: float) -> Item:
+        return Item(seq, frame, command, 0, 1, 0.0, _f32(p2), 0.0, 0.0, round(lat * 1e7), round(lon * 1e7), _f32(z))
+
+    items = [item(0, 0, MAV_CMD_NAV_WAYPOINT, 0.0, hlat, hlon, halt),
+             item(1, MAV_FRAME_MISSION, MAV_CMD_DO_CHANGE_SPEED, u_d, 0.0, 0.0, 0.0)._replace(param1=1.0, param3=-1.0)]
+    for theta in sample_path(path, lo, hi, 0.8 * tol_m):  # a margin for the rounding and between the checks
+        lat, lon = ned_to_geodetic(*path.point(theta), lat0, lon0)
+        items.append(item(len(items), MAV_FRAME_GLOBAL_RELATIVE_ALT, MAV_CMD_NAV_WAYPOINT, 0.0, lat, lon, 0.0))
+    return items
