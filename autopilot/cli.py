@@ -11,9 +11,9 @@ from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
 
-from autopilot.controller import PathFollowingController
 from autopilot.link import AutopilotLink
-from autopilot.loop import EXIT_INTERRUPTED, AutopilotLoop, LoopConfig, Recorder
+from autopilot.loop import EXIT_INTERRUPTED, EXIT_OK, Autopilot, LoopConfig
+from autopilot.run import Recorder
 from autopilot.vehicle import PROFILES, VEHICLES
 from mission.flags import (
     add_mode_flags,
@@ -25,10 +25,11 @@ from mission.flags import (
     positive_float,
     resolve_mode,
     signing_key_from_args,
+    sysid,
 )
 from mission.link import LinkError
 from mission.load import load_for_cli
-from mission.schema import CONTROLLER_KINDS
+from mission.schema import CONTROLLER_KINDS, Mission
 from mission.wire import TlogWriter
 
 EXIT_USAGE = 2
@@ -81,7 +82,13 @@ def build_parser() -> argparse.ArgumentParser:
             "--lost-timeout s -> hand back and exit 5. Fence ([safety]) -> hand back and exit 6. Someone "
             "else changes the mode or disarms -> stop commanding at once and exit 7. Exit codes: 0 mission "
             "done, 1 failed, 2 bad mission or flags, 3 the run diverged (as asv-sim), 4 no vehicle, "
-            "5 vehicle lost, 6 fence, 7 taken over, 130 interrupted."
+            "5 vehicle lost, 6 fence, 7 taken over, 130 interrupted. "
+            "--standby: a long-lived service that an operator drives from a stock ground station: it waits, "
+            "follows the vehicle's plan (or the mission's path) on MAV_CMD_MISSION_START (on ArduPilot also "
+            "when the boat is put in AUTO), pauses (DO_PAUSE_CONTINUE 0, or HOLD), resumes, changes speed "
+            "(DO_CHANGE_SPEED), jumps (DO_SET_MISSION_CURRENT), and goes back to standby after each run; each "
+            "run gets a folder of its own under --runs. Ctrl-C or SIGTERM hands the boat back and exits (0 on "
+            "SIGTERM, 130 on Ctrl-C). See docs/operator.md."
         ),
     )
     p.add_argument("mission", type=Path, help="mission file (TOML)")
@@ -99,8 +106,23 @@ def build_parser() -> argparse.ArgumentParser:
                    help="ArduPilot MANUAL: RC_CHANNELS_OVERRIDE ch1/ch3 PWM (default) or MANUAL_CONTROL y/z")
     p.add_argument("--max-yaw-rate", type=positive_float, default=1.0, metavar="RAD_S",
                    help="ArduPilot GUIDED: bound of the yaw-rate target [rad/s] (default 1)")
-    p.add_argument("--sysid", type=int, default=255, metavar="N",
-                   help="our MAVLink system id (default 255; ArduPilot takes overrides only from SYSID_MYGCS)")
+    p.add_argument("--sysid", type=int, metavar="N",
+                   help="our MAVLink system id (default: the vehicle's, learnt from its heartbeat, as a companion "
+                        "computer's is; component 191)")
+    p.add_argument("--rc-sysid", type=sysid, default=255, metavar="N",
+                   help="ArduPilot MANUAL: the system id RC_CHANNELS_OVERRIDE and MANUAL_CONTROL go out under, the "
+                        "boat's SYSID_MYGCS (default 255: ArduPilot takes overrides from that id only)")
+    p.add_argument("--standby", action="store_true",
+                   help="run as a service: wait for the operator's start, follow, pause, resume, and stand by again "
+                        "after each run (real time only)")
+    p.add_argument("--runs", type=Path, metavar="DIR",
+                   help="--standby: the folder that gets a run folder per run (default asv-runs/)")
+    p.add_argument("--gcs-sysid", type=sysid, default=255, metavar="N",
+                   help="the ground station whose commands are obeyed (default 255, MAVProxy's and QGroundControl's "
+                        "own); with signing on, any signed sender")
+    p.add_argument("--gcs-timeout", type=positive_float, default=5.0, metavar="S",
+                   help="no heartbeat from a ground station that was heard for S s while a run goes on -> pause "
+                        "(HOLD on ArduPilot) (default 5, ArduPilot's FS_GCS_TIMEOUT in asv-boat.parm)")
     p.add_argument("--rate", type=positive_float, metavar="HZ", help="controller rate (default: [run] rate_hz)")
     p.add_argument("--controller", choices=CONTROLLER_KINDS, help="control law (default: [controller] kind)")
     add_mode_flags(p)
@@ -138,32 +160,46 @@ def main(argv: list[str] | None = None) -> int:
         print(f"asv-autopilot: --rate must be <= 2000 Hz, got {rate:g}", file=sys.stderr)
         return EXIT_USAGE
     profile = PROFILES[args.vehicle]
-    mode_error = resolve_mode(args, None if profile.lockstep else f"--vehicle {args.vehicle}")
+    mode_error = resolve_mode(args, None if profile.lockstep and not args.standby else
+                              ("--standby" if args.standby else f"--vehicle {args.vehicle}"))
     if mode_error:
         print(f"asv-autopilot: {mode_error}", file=sys.stderr)
         return EXIT_USAGE
-    if not 1 <= args.sysid <= 255:
+    if args.sysid is not None and not 1 <= args.sysid <= 255:
         print(f"asv-autopilot: --sysid must be in 1..255, got {args.sysid}", file=sys.stderr)
         return EXIT_USAGE
     if profile.drive_mode is not None and rate < 10.0:
         print(f"asv-autopilot: --rate: ArduPilot needs commands at >= 10 Hz, got {rate:g}", file=sys.stderr)
+        return EXIT_USAGE
+    if not args.standby and args.runs is not None:
+        print("asv-autopilot: --runs is the folder of a service's run folders: give --standby too", file=sys.stderr)
+        return EXIT_USAGE
+    if args.standby and args.record is not None:
+        print("asv-autopilot: --standby writes each run's record in its run folder (--runs), not to --record",
+              file=sys.stderr)
         return EXIT_USAGE
     try:
         key = signing_key_from_args(args)
     except ValueError as exc:
         print(f"asv-autopilot: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    runs = (args.runs or Path("asv-runs")) if args.standby else None
     cfg = LoopConfig(
         rate_hz=rate, lockstep=args.lockstep, speedup=args.speedup,
-        duration_s=args.duration or mission.run.duration_s, connect_timeout_s=args.connect_timeout,
-        stale_s=args.stale_timeout, lost_s=max(args.lost_timeout, args.stale_timeout),
-        position=args.position, origin=args.origin, command=args.command, max_yaw_rate=args.max_yaw_rate,
+        duration_s=args.duration if args.standby else (args.duration or mission.run.duration_s),
+        connect_timeout_s=args.connect_timeout, stale_s=args.stale_timeout,
+        lost_s=max(args.lost_timeout, args.stale_timeout), position=args.position, origin=args.origin,
+        command=args.command, max_yaw_rate=args.max_yaw_rate, standby=args.standby, runs=runs,
+        gcs_sysid=args.gcs_sysid, gcs_timeout_s=args.gcs_timeout,
     )
     tlog = recorder = link = None
     try:
+        if runs is not None:
+            runs.mkdir(parents=True, exist_ok=True)
         tlog = TlogWriter(args.tlog) if args.tlog else None
         recorder = Recorder(args.record) if args.record else None
-        link = AutopilotLink(args.link, tlog, sysid=args.sysid)
+        link = AutopilotLink(args.link, tlog, sysid=args.sysid, rc_sysid=args.rc_sysid,
+                             vehicle_commands=profile.name == "sitl")
         if key is not None:
             link.enable_signing(key, state=args.signing_state)
     except (LinkError, OSError) as exc:
@@ -183,26 +219,33 @@ def main(argv: list[str] | None = None) -> int:
             except (OSError, AttributeError) as exc:
                 print(f"asv-autopilot: warning: SCHED_FIFO priority {args.rt_priority} refused ({exc}); "
                       "running with normal scheduling", flush=True)
-    ctrl = PathFollowingController(mission, kind=args.controller, rate_hz=rate,
-                                   vehicle_inner_loops=profile.vehicle_inner_loops)
-    view = open_view(args, mission, "autopilot", "-autopilot")
+    view = None if args.standby else open_view(args, mission, "autopilot", "-autopilot")
+    from mission.load import effective_toml
     from mission.status import StatusLine
 
     line = StatusLine(None, enabled=sys.stdout.isatty() and args.status_file is None)  # a person watches
     status = status_writer(args.status_file) if args.status_file else (line.show if line.live else None)
-    loop = AutopilotLoop(mission, ctrl, link, cfg, recorder, log=lambda s: print(s, flush=True), view=view,
-                         profile=profile, status=status)
+    try:
+        mission_text = effective_toml(args.mission, args.set) if args.standby else None
+    except OSError:
+        mission_text = None
+    ap = Autopilot(mission, link, cfg, recorder, log=lambda s: print(s, flush=True), view=view, profile=profile,
+                   status=status, controller_kind=args.controller, tlog=tlog,
+                   view_for_run=run_view(args) if args.standby else None, mission_text=mission_text)
 
     def stop(signum: int, _frame: FrameType | None) -> None:
-        loop.stop_requested = signum
+        ap.stop_requested = signum
 
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
     try:
-        code = loop.run()
+        code = ap.loop()
         line.close()
-        print(f"asv-autopilot: {loop.ticks} ticks, {loop.implausible} implausible states ignored, "
-              f"{loop.resent} resent states answered again, {link.dropped_text()}", flush=True)
+        if not cfg.lockstep and ap.last_run is not None and ap.last_run.periods and not args.standby:
+            print(f"asv-autopilot: {ap.loop_stats_text()}", flush=True)
+        print(f"asv-autopilot: {ap.ticks} ticks in {ap.runs} run{'s' if ap.runs != 1 else ''}, {ap.implausible} "
+              f"implausible states ignored, {ap.resent} resent states answered again, {link.dropped_text()}",
+              flush=True)
     finally:
         line.close()
         link.close()
@@ -210,21 +253,38 @@ def main(argv: list[str] | None = None) -> int:
             from mission.view import cost_text
 
             view.close()
-            print(f"asv-autopilot: {cost_text(view, loop.ticks)}", flush=True)
+            print(f"asv-autopilot: {cost_text(view, ap.ticks)}", flush=True)
         for c in (tlog, recorder):
             if c is not None:
                 c.close()
     if args.stats_json is not None:
-        stats = {"exit_code": code, "ended_by": loop.ended_by, "ticks": loop.ticks, "lockstep": cfg.lockstep,
-                 "vehicle": profile.name, "rejected": link.rejected, "implausible_states": loop.implausible,
-                 "resent_states": loop.resent, "foreign": sum(link.foreign.values()), **loop.loop_stats()}
         try:
-            args.stats_json.write_text(json.dumps(stats, indent=2, allow_nan=False) + "\n")
+            args.stats_json.write_text(json.dumps(ap.stats(code), indent=2, allow_nan=False) + "\n")
         except OSError as exc:
             print(f"asv-autopilot: cannot write {args.stats_json}: {exc}", file=sys.stderr)
-    if code == EXIT_INTERRUPTED and loop.stop_requested == 0:
-        return EXIT_INTERRUPTED
+    if args.standby and code == EXIT_INTERRUPTED and ap.stop_requested == signal.SIGTERM:
+        return EXIT_OK  # a service stopped (systemd's stop): handed back, done
     return code
+
+
+def run_view(args: argparse.Namespace) -> Callable[[Path, Mission], object | None]:
+    """A service's view of each run: saved in its run folder (``run.rrd``), or sent to the viewer that --rerun
+    names, a recording per run."""
+    from mission.flags import ViewSpec, has_display
+
+    spec = args.rerun
+    if spec.mode == "auto":
+        spec = ViewSpec("spawn") if has_display() else ViewSpec("save")
+
+    def open_for(folder: Path, mission: Mission) -> object | None:
+        if spec.mode == "off":
+            return None
+        from mission.view import RunView
+
+        here = ViewSpec("save", str(folder / "run.rrd")) if spec.mode == "save" else spec
+        return RunView(here, mission, "autopilot")
+
+    return open_for
 
 
 if __name__ == "__main__":

@@ -23,15 +23,17 @@ from pymavlink.dialects.v20 import ardupilotmega
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mission.link import Endpoint
+from mission.protocol import Item
 from mission.wire import (
     AUTOPILOT_COMPID,
-    AUTOPILOT_SYSID,
     CONTROL_SURGE,
     CONTROL_YAW,
     FLAG_LOCKSTEP,
     RC_IGNORE,
     RC_RELEASE,
     TYPE_MASK_VELOCITY_YAW_RATE,
+    VEHICLE_COMPID,
+    VEHICLE_SYSID,
     TlogWriter,
     quaternion_to_yaw,
 )
@@ -170,8 +172,52 @@ class NavIn(NamedTuple):
         return ", ".join(words) or "nothing"
 
 
+class GcsHeartbeatIn(NamedTuple):
+    """A ground station's HEARTBEAT (MAV_TYPE_GCS), passed on by the vehicle's router: the operator is there."""
+
+    source_system: int
+    source_component: int
+
+
+class CommandIn(NamedTuple):
+    """COMMAND_LONG or COMMAND_INT to this autopilot (component 0 or ours; with a vehicle that passes on the
+    operator's mission commands, also the vehicle's), from anyone: who may command is the caller's decision.
+    to_us: addressed to our component itself (an unknown one is then answered MAV_RESULT_UNSUPPORTED)."""
+
+    command: int
+    params: tuple[float, float, float, float, float, float, float]
+    source_system: int
+    source_component: int
+    to_us: bool
+
+
+class MissionIn(NamedTuple):
+    """A mission-protocol message from the vehicle to us (mission/protocol.py's client side): kind "count",
+    "item", "request" or "ack"; n the count, seq or result."""
+
+    kind: str
+    n: int
+    mission_type: int
+    item: Item | None = None
+
+
+class MissionCurrentIn(NamedTuple):
+    """The vehicle's MISSION_CURRENT: its current item and the number of items after home."""
+
+    seq: int
+    total: int
+
+
+class SetCurrentIn(NamedTuple):
+    """MISSION_SET_CURRENT to us (or passed on by the vehicle): jump to item seq."""
+
+    seq: int
+    source_system: int
+    source_component: int
+
+
 Inbound = (StateIn | LocalPositionIn | GlobalPositionIn | AttitudeIn | OriginIn | HeartbeatIn | AckIn | TextIn
-           | ReadyIn | TimesyncIn | NavIn)
+           | ReadyIn | TimesyncIn | NavIn | GcsHeartbeatIn | CommandIn | MissionIn | MissionCurrentIn | SetCurrentIn)
 
 
 def _finite(*values: float) -> bool:
@@ -179,15 +225,31 @@ def _finite(*values: float) -> bool:
 
 
 class AutopilotLink(Endpoint):
-    """The autopilot's connection to one vehicle (sysid 255, component 191 by default)."""
+    """The autopilot's connection to one vehicle.
+
+    Its ids follow MAVLink's convention for a companion computer: the vehicle's system id (``sysid`` None: the
+    vehicle's, learnt from its heartbeat; 1 before that) and component 191 (MAV_COMP_ID_ONBOARD_COMPUTER).
+    ArduPilot takes RC_CHANNELS_OVERRIDE and MANUAL_CONTROL only from its SYSID_MYGCS, so those go out under
+    ``rc_sysid`` (default 255, ArduPilot's default SYSID_MYGCS) and nothing else does: this autopilot never
+    heartbeats as a ground station (docs/operator.md, "Whose ids").
+    """
 
     def __init__(
-        self, url: str, tlog: TlogWriter | None = None, sysid: int = AUTOPILOT_SYSID, compid: int = AUTOPILOT_COMPID
+        self, url: str, tlog: TlogWriter | None = None, sysid: int | None = None, compid: int = AUTOPILOT_COMPID,
+        rc_sysid: int = 255, vehicle_commands: bool = False,
     ) -> None:
-        super().__init__(url, sysid, compid, tlog)
+        super().__init__(url, sysid or VEHICLE_SYSID, compid, tlog)
+        self.learn_sysid = sysid is None
+        self.compid = compid
+        self.rc_sysid = rc_sysid
+        self.vehicle_commands = vehicle_commands  # the vehicle passes on commands its operator sent it (SITL)
         self.vehicle: tuple[int, int] | None = None  # (sysid, compid) of the vehicle, from its heartbeat
         self.foreign: dict[tuple[int, int], int] = {}  # state, acks and texts dropped, by (sysid, compid)
         self._chunks: dict[int, list[str]] = {}  # STATUSTEXT chunks by id, until the text is whole
+
+    @property
+    def sysid(self) -> int:
+        return int(self.mav.srcSystem)
 
     @staticmethod
     def _vehicle_heartbeat(msg: mavlink2.MAVLink_message) -> bool:
@@ -207,13 +269,19 @@ class AutopilotLink(Endpoint):
         mtype = msg.get_type()
         src = msg.get_srcSystem()
         if mtype == "HEARTBEAT":
+            if msg.type == mavlink2.MAV_TYPE_GCS:
+                return GcsHeartbeatIn(src, msg.get_srcComponent())
             if not self._vehicle_heartbeat(msg):
                 return None
             hb = HeartbeatIn(src, msg.get_srcComponent(), int(msg.type), int(msg.autopilot),
                              int(msg.base_mode), int(msg.custom_mode))
             if self.vehicle is None:
                 self.vehicle = (hb.source_system, hb.source_component)
+                if self.learn_sysid:
+                    self.mav.srcSystem = hb.source_system  # a companion shares its vehicle's system id
             return hb if (src, hb.source_component) == self.vehicle else None  # not a camera's, not a gimbal's
+        if mtype in ("COMMAND_LONG", "COMMAND_INT", "MISSION_SET_CURRENT"):
+            return self._command(msg, mtype)
         if self.vehicle is None or (src, msg.get_srcComponent()) != self.vehicle:
             # nothing counts before the vehicle is known, nor from anyone else: not another component of its
             # system (a companion, a camera, a spoofer), whose timestamps and positions are not the vehicle's
@@ -259,7 +327,50 @@ class AutopilotLink(Endpoint):
             return self._text(msg)
         if mtype == "TIMESYNC":
             return TimesyncIn(int(msg.tc1), int(msg.ts1)) if msg.tc1 != 0 else None  # an answer, not a request
+        if mtype == "MISSION_CURRENT":
+            return MissionCurrentIn(int(msg.seq), int(msg.total))
+        if mtype in ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"):
+            return self._mission(msg, mtype)
         return None
+
+    def _addressed(self, msg: mavlink2.MAVLink_message) -> tuple[bool, bool]:
+        """(for us, to our component itself): a target of our system (or 0) and component 0 or ours, or the
+        vehicle's where the vehicle passes its operator's commands on."""
+        if int(msg.target_system) not in (0, self.sysid):
+            return False, False
+        comp = int(msg.target_component)
+        vehicle_comp = self.vehicle[1] if self.vehicle is not None else VEHICLE_COMPID
+        return comp in (0, self.compid) or (self.vehicle_commands and comp == vehicle_comp), comp == self.compid
+
+    def _command(self, msg: mavlink2.MAVLink_message, mtype: str) -> CommandIn | SetCurrentIn | None:
+        """An operator's command, from anyone (the caller applies the trust model), if it is addressed to us."""
+        ours, to_us = self._addressed(msg)
+        if not ours:
+            return None
+        src, comp = msg.get_srcSystem(), msg.get_srcComponent()
+        if mtype == "MISSION_SET_CURRENT":
+            return SetCurrentIn(int(msg.seq), src, comp)
+        if mtype == "COMMAND_LONG":
+            p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+        else:
+            p = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
+        return CommandIn(int(msg.command), tuple(float(v) for v in p), src, comp, to_us)  # type: ignore[arg-type]
+
+    def _mission(self, msg: mavlink2.MAVLink_message, mtype: str) -> MissionIn | None:
+        """The vehicle's side of a transfer we started (download or upload), addressed to us."""
+        if (int(msg.target_system), int(msg.target_component)) != (self.sysid, self.compid):
+            return None
+        mission_type = int(getattr(msg, "mission_type", 0))
+        if mtype == "MISSION_COUNT":
+            return MissionIn("count", int(msg.count), mission_type)
+        if mtype == "MISSION_ITEM_INT":
+            item = Item(int(msg.seq), int(msg.frame), int(msg.command), int(msg.current), int(msg.autocontinue),
+                        float(msg.param1), float(msg.param2), float(msg.param3), float(msg.param4), int(msg.x),
+                        int(msg.y), float(msg.z), mission_type)
+            return MissionIn("item", item.seq, mission_type, item)
+        if mtype in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
+            return MissionIn("request", int(msg.seq), mission_type)
+        return MissionIn("ack", int(msg.type), mission_type)
 
     def dropped_text(self) -> str:
         text = super().dropped_text()
@@ -308,10 +419,41 @@ class AutopilotLink(Endpoint):
         """A TIMESYNC request (tc1 = 0): the vehicle answers with its clock (autopilot/clock.py)."""
         self.send(self.mav.timesync_encode(0, ts1_ns))
 
-    def send_heartbeat(self) -> None:
+    def send_heartbeat(self, active: bool = True) -> None:
+        """What this is: an onboard controller, no autopilot of its own; MAV_STATE_ACTIVE while it runs a mission,
+        MAV_STATE_STANDBY while it waits."""
         self.send(self.mav.heartbeat_encode(
-            mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, mavlink2.MAV_STATE_ACTIVE,
+            mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0,
+            mavlink2.MAV_STATE_ACTIVE if active else mavlink2.MAV_STATE_STANDBY,
         ))
+
+    def send_command_ack(self, command: int, result: int, target: tuple[int, int]) -> None:
+        self.send(self.mav.command_ack_encode(command, result, 0, 0, *target))
+
+    def send_mission_current(self, seq: int, total: int, state: int) -> None:
+        """MISSION_CURRENT: the item the boat is heading for, the number after home, MISSION_STATE."""
+        self.send(self.mav.mission_current_encode(max(0, min(65535, seq)), max(0, min(65535, total)), state))
+
+    def send_mission_item_reached(self, seq: int) -> None:
+        self.send(self.mav.mission_item_reached_encode(max(0, min(65535, seq))))
+
+    # the mission protocol's client (mission.protocol.Outbox), to the vehicle
+    def mission_count(self, peer: tuple[int, int], count: int, mission_type: int) -> None:
+        self.send(self.mav.mission_count_encode(*peer, count, mission_type))
+
+    def mission_request(self, peer: tuple[int, int], seq: int, mission_type: int) -> None:
+        self.send(self.mav.mission_request_int_encode(*peer, seq, mission_type))
+
+    def mission_item(self, peer: tuple[int, int], it: Item) -> None:
+        self.send(self.mav.mission_item_int_encode(
+            *peer, it.seq, it.frame, it.command, it.current, it.autocontinue, it.param1, it.param2, it.param3,
+            it.param4, it.x, it.y, it.z, it.mission_type))
+
+    def mission_ack(self, peer: tuple[int, int], result: int, mission_type: int) -> None:
+        self.send(self.mav.mission_ack_encode(*peer, result, mission_type))
+
+    def mission_request_list(self, peer: tuple[int, int], mission_type: int) -> None:
+        self.send(self.mav.mission_request_list_encode(*peer, mission_type))
 
     def send_nav_report(self, psi_d: float, psi_F: float, dist_m: float, y_e: float, speed_error: float,
                         seq: int, total: int) -> None:
@@ -356,23 +498,32 @@ class AutopilotLink(Endpoint):
     def send_request_message(self, name: str) -> None:
         self.send_command(MAV_CMD_REQUEST_MESSAGE, MSG_ID[name])
 
+    def _send_as_rc(self, msg: mavlink2.MAVLink_message) -> None:
+        """Under rc_sysid, the one system ArduPilot takes overrides from (SYSID_MYGCS)."""
+        own = self.mav.srcSystem
+        self.mav.srcSystem = self.rc_sysid
+        try:
+            self.send(msg)
+        finally:
+            self.mav.srcSystem = own
+
     def send_rc_override(self, steering_pwm: int, throttle_pwm: int) -> None:
         """RC_CHANNELS_OVERRIDE: ch1 steering, ch3 throttle [us]; every other channel left alone."""
         i = RC_IGNORE
-        self.send(self.mav.rc_channels_override_encode(
+        self._send_as_rc(self.mav.rc_channels_override_encode(
             *self._target(), steering_pwm, i, throttle_pwm, i, i, i, i, i, *([0] * 10),
         ))
 
     def send_rc_release(self) -> None:
         """Hand ch1 and ch3 back to the boat's RC receiver."""
         i, r = RC_IGNORE, RC_RELEASE
-        self.send(self.mav.rc_channels_override_encode(*self._target(), r, i, r, i, i, i, i, i, *([0] * 10)))
+        self._send_as_rc(self.mav.rc_channels_override_encode(*self._target(), r, i, r, i, i, i, i, i, *([0] * 10)))
 
     def send_manual_control(self, steering: float, throttle: float) -> None:
         """MANUAL_CONTROL as Rover reads it: y steering, z throttle, both in [-1000, 1000]."""
         y = round(max(-1.0, min(1.0, steering)) * 1000)
         z = round(max(-1.0, min(1.0, throttle)) * 1000)
-        self.send(self.mav.manual_control_encode(self._target()[0], 0, y, z, 0, 0))
+        self._send_as_rc(self.mav.manual_control_encode(self._target()[0], 0, y, z, 0, 0))
 
     def send_velocity_yaw_rate(self, time_usec: int, vn: float, ve: float, yaw_rate: float) -> None:
         """SET_POSITION_TARGET_LOCAL_NED, type_mask 1511: velocity north, east [m/s] and yaw rate [rad/s]."""

@@ -1,121 +1,89 @@
-"""The autopilot's run loop: connect, prepare, arm, steer at a fixed rate, fail safe, hand back.
+"""The autopilot process: its loop's schedule, what it knows of the boat, and the mode machine it runs.
 
-Sequence: wait for the vehicle's HEARTBEAT; on an ArduPilot boat (the
-profile, autopilot/vehicle.py) request the telemetry streams
-(MAV_CMD_SET_MESSAGE_INTERVAL, since Rover's default is 1 Hz); wait for a
-first state (nothing is armed that the autopilot cannot see); on ArduPilot
-switch to the profile's mode (MAV_CMD_DO_SET_MODE, checked
-by COMMAND_ACK and then by the heartbeat's custom_mode); arm
-(MAV_CMD_COMPONENT_ARM_DISARM, checked by COMMAND_ACK and, on ArduPilot, by
-the heartbeat's armed bit; retried); then steer:
+The process is a mode machine (autopilot/modes/, a class per mode, as ArduPilot Rover's Rover/mode_*.cpp):
 
-- lockstep: answer every new state (ODOMETRY) with the command computed on
-  it, stamped with that state's time_usec;
-- real time: tick against absolute deadlines 1 / (rate * speedup) apart and
-  run the controller on the latest state; a late tick is counted as an
-  overrun and the schedule moves on rather than catching up.
+    standby -> preparing -> following <-> paused -> handed back -> standby
 
-Failsafe: when no new state has arrived for ``stale_s`` of wall time the
-loop commands zero thrust and says so; when states return it resumes on the
-path (the controller restarts its observer across the gap). If no state
-arrives for ``lost_s``, the vehicle is declared lost: zero command, disarm
-request, exit code EXIT_LINK_LOST.
+:meth:`Autopilot.set_mode` is the one place that calls exit() on the old mode and enter() on the new one; the
+supervisor's failsafes (autopilot/supervisor.py) and the operator's requests (autopilot/operator.py) only ask
+for modes. One-shot (``asv-autopilot MISSION``) starts a run as soon as the vehicle is there and exits when it
+is handed back, with the run's exit code; a service (``--standby``) goes back to standby and waits for the
+next start until it is stopped.
 
-Divergence (autopilot/divergence.py, the same rules as asv-sim): a
-non-finite state or command, u <= 0 once under way, or a path error past
-``[run] max_cross_track_m`` ends the run with EXIT_DIVERGED (3), handing
-back. Safety (autopilot/safety.py): outside the fence, the run ends
-(EXIT_FENCE); above the speed limit, forward thrust is withheld. Operator
-takeover: once steering, a heartbeat with another mode than the profile's,
-or disarmed, means someone else is in charge: the autopilot stops
-commanding at once (it only hands the RC channels back), says so, and
-exits EXIT_TAKEN_OVER without touching mode or arming.
+The schedule (this module's own work):
 
-End: at the end of the path (theta >= [path] theta_max) or of the
-duration (vehicle time), and on a fence breach, a lost link or Ctrl-C, the
-loop hands back: zero command, RC channels released, HOLD (ArduPilot),
-disarm.
+- real time: ticks against absolute deadlines 1 / (rate * speedup) apart; a late tick is counted as an overrun
+  and the schedule moves on rather than catching up; every mode is updated once a tick;
+- lockstep (this project's SITL): a mode that answers the vehicle's states (following, paused) is updated on
+  every new state, whose answer the vehicle waits for; the other modes tick on the wall clock at the rate.
 
-The link is passed in (anything with the :class:`autopilot.link.AutopilotLink`
-methods), and so is the clock, so tests can drive the loop directly.
+What it knows of the boat comes in through :meth:`Autopilot.pump`: the newest believed state (a state is
+believed only if it could be the vehicle's next one: CLOCK_SLACK_S, MAX_SPEED_MPS), its age (TIMESYNC,
+autopilot/clock.py), the vehicle's heartbeat, pre-arm report, navigation filter and texts, the acknowledgements
+the handshakes wait for (autopilot/handshake.py), the mission protocol's answers, and the ground station's
+heartbeat and commands.
+
+The link is passed in (anything with the :class:`autopilot.link.AutopilotLink` methods), and so is the clock,
+so tests can drive the process directly.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
+from typing import Any
 
 from autopilot.clock import MAX_AGE_S, VehicleClock
 from autopilot.controller import PathFollowingController
 from autopilot.divergence import Divergence
 from autopilot.link import (
     MAV_AUTOPILOT_ARDUPILOTMEGA,
-    MAV_CMD_COMPONENT_ARM_DISARM,
-    MAV_CMD_DO_SET_MODE,
-    MAV_CMD_SET_MESSAGE_INTERVAL,
-    MAV_RESULT_ACCEPTED,
-    MAV_RESULT_FAILED,
-    MAV_RESULT_TEMPORARILY_REJECTED,
     AckIn,
+    AttitudeIn,
+    CommandIn,
+    GcsHeartbeatIn,
+    GlobalPositionIn,
     HeartbeatIn,
-    Inbound,
+    LocalPositionIn,
+    MissionCurrentIn,
+    MissionIn,
     NavIn,
+    OriginIn,
     ReadyIn,
+    SetCurrentIn,
     StateIn,
     TextIn,
     TimesyncIn,
 )
+from autopilot.modes import MODES, Mode
+from autopilot.operator import Operator
+from autopilot.plans import RunPlan
+from autopilot.run import Recorder, Run, period_stats, write_run_files
 from autopilot.safety import Safety
-from autopilot.vehicle import PROFILES, Output, Profile, StateAssembler, output_for
+from autopilot.supervisor import Supervisor
+from autopilot.vehicle import PROFILES, Profile, StateAssembler, output_for
 from mission.flags import ViewSink
-from mission.paths import PathError
-from mission.record import Record
+from mission.protocol import Download, Upload
+from mission.record import Record, new_run_folder
 from mission.schema import Mission
-from mission.wire import ROVER_LOOP_HZ, from_usec, rover_mode_name
+from mission.wire import TlogWriter, from_usec, rover_mode_name
 
 EXIT_OK, EXIT_FAILED, EXIT_DIVERGED, EXIT_NO_VEHICLE, EXIT_LINK_LOST, EXIT_FENCE, EXIT_TAKEN_OVER = 0, 1, 3, 4, 5, 6, 7
 EXIT_INTERRUPTED = 130
 STATUS_S = 0.5  # [s] wall time between status reports (asv-run's live status line)
-STREAM_STEPS = (1.0, 0.8, 0.5, 0.4, 0.25, 0.2)  # fractions of the control rate tried for a refused stream
-ARM_RETRY_S = 2.0  # [s] between arming attempts while the boat refuses
-RATE_SAMPLES = 11  # states whose timestamps give the delivered state rate (their mean rate)
 # A state is believed only if it could be the vehicle's next one (issue: a forged ODOMETRY stamped far ahead
 # made every genuine state look old; one 20 m off moved the path error). Against the last state believed:
 CLOCK_SLACK_S = 0.5  # [s] its stamp may run this far ahead of twice the wall time since (times the speedup)
 MAX_SPEED_MPS = 20.0  # [m/s] no boat this autopilot steers moves faster: a farther jump is not a state
 POSITION_SLACK_M = 2.0  # [m] plus this, for position noise and a GNSS fix's jumps
-RESUME_M = 5.0  # [m] a first state farther than this from the mission's [start] resumes at the nearest path point
 TIMESYNC_S = 0.5  # [s] between TIMESYNC requests (wall time; lockstep: vehicle time)
 TIMESYNC_FAST_S, TIMESYNC_FIRST = 0.05, 5  # the first few answers come quicker
-NAV_REPORT_S = 0.25  # [s] vehicle time between navigation reports to this project's SITL (for ground stations)
-RECORD_COLUMNS = (
-    "time_usec", "t", "wall", "x", "y", "psi", "u", "v", "r", "theta", "x_e", "y_e", "psi_d", "psi_F",
-    "alpha", "beta1", "tau_u", "tau_r", "d_hat_u", "d_hat_v", "d_hat_r", "period", "compute", "failsafe",
-    "age",
-)  # age [s]: how far the state was carried forward (its measured age plus the output delay)
-
-
-class Link(Protocol):
-    def wait(self, timeout: float) -> bool: ...
-    def poll(self) -> list[Inbound]: ...
-    def send_heartbeat(self) -> None: ...
-    def send_timesync(self, ts1_ns: int) -> None: ...
-    def send_nav_report(self, psi_d: float, psi_F: float, dist_m: float, y_e: float, speed_error: float,
-                        seq: int, total: int) -> None: ...
-    def send_controls(self, time_usec: int, surge: float, yaw: float, armed: bool, lockstep: bool) -> None: ...
-    def send_arm(self, arm: bool) -> None: ...
-    def send_set_mode(self, custom_mode: int) -> None: ...
-    def send_message_interval(self, name: str, interval_us: float) -> None: ...
-    def send_request_message(self, name: str) -> None: ...
-    def send_rc_override(self, steering_pwm: int, throttle_pwm: int) -> None: ...
-    def send_rc_release(self) -> None: ...
-    def send_manual_control(self, steering: float, throttle: float) -> None: ...
-    def send_velocity_yaw_rate(self, time_usec: int, vn: float, ve: float, yaw_rate: float) -> None: ...
+ACKS_KEPT = 64  # COMMAND_ACKs remembered for the handshakes that wait for one
+ASSEMBLED = (LocalPositionIn, GlobalPositionIn, AttitudeIn, OriginIn)  # ArduPilot's pieces of a state
 
 
 @dataclass
@@ -125,7 +93,7 @@ class LoopConfig:
     rate_hz: float
     lockstep: bool = True
     speedup: float = 1.0
-    duration_s: float | None = None
+    duration_s: float | None = None  # None: each run's mission's [run] duration_s
     connect_timeout_s: float = 30.0
     stale_s: float = 0.25
     lost_s: float = 3.0
@@ -139,10 +107,14 @@ class LoopConfig:
     max_yaw_rate: float = 1.0  # ArduPilot GUIDED: the yaw-rate target's bound [rad/s]
     ready_timeout_s: float = 120.0  # ArduPilot: wait this long for the pre-arm checks, retrying the arm [s]
     min_state_hz: float = 10.0  # ArduPilot: below this state rate (vehicle time) the run does not start [Hz]
+    standby: bool = False  # a service: wait for starts, go back to standby after each run
+    runs: Path | None = None  # a service's folder of run folders
+    gcs_sysid: int = 255  # whose commands are obeyed (unsigned); any sender when the link is signed
+    gcs_timeout_s: float = 5.0  # [s] no ground-station heartbeat this long while running: the GCS failsafe
 
 
 class Stop(Exception):  # noqa: N818 - control flow that ends the run, not always an error
-    """Raised inside the loop to end it with an exit code and a message."""
+    """Raised inside a step to end the run with an exit code and a message."""
 
     def __init__(self, code: int, message: str) -> None:
         super().__init__(message)
@@ -150,17 +122,11 @@ class Stop(Exception):  # noqa: N818 - control flow that ends the run, not alway
         self.message = message
 
 
-def Recorder(path: str | Path) -> Record:
-    """The per-tick diagnostics record (RECORD_COLUMNS), written as CSV at close."""
-    return Record(path, RECORD_COLUMNS)
-
-
-class AutopilotLoop:
+class Autopilot:
     def __init__(
         self,
         mission: Mission,
-        controller: PathFollowingController,
-        link: Link,
+        link: Any,
         cfg: LoopConfig,
         recorder: Record | None = None,
         log: Callable[[str], None] = print,
@@ -168,150 +134,176 @@ class AutopilotLoop:
         view: ViewSink | None = None,
         profile: Profile = PROFILES["sitl"],
         status: Callable[[dict[str, object]], None] | None = None,
+        controller_kind: str | None = None,
+        tlog: TlogWriter | None = None,
+        view_for_run: Callable[[Path, Mission], ViewSink | None] | None = None,
+        mission_text: str | None = None,
     ) -> None:
-        self.mission = mission
+        self.mission = mission  # the mission file's
+        self.link = link
+        self.cfg = cfg
+        self.log = log
+        self.clock = clock
         self.profile = profile
-        self.output: Output = output_for(profile, mission.vessel, mission.actuator, mission.u_d, cfg.lockstep,
-                                         cfg.command, cfg.max_yaw_rate)
+        self.recorder, self.tlog, self.view = recorder, tlog, view  # one-shot: the process's files
+        self.view_for_run = view_for_run  # a service: a view per run folder
+        self.mission_text = mission_text
+        self.controller_kind = controller_kind
+        self.status_hook = status  # called with status() every STATUS_S of wall time
         self.assembler: StateAssembler | None = None
         if profile.telemetry == "ardupilot":
             origin = cfg.origin
             if origin == "auto":
                 origin = "mission" if mission.origin_given else "ekf"
             self.assembler = StateAssembler(cfg.position, origin, (mission.origin.lat, mission.origin.lon))
-        self.safety = Safety(mission, cfg.duration_s)
-        self.divergence = Divergence(mission.run.max_cross_track_m, open_loop=bool(mission.maneuvers))
-        self.ended_by = ""  # why the run ended, in words (loop.json, asv-run's summary)
-        self.steering = False  # True from the first command on: the heartbeat is then watched for takeover
-        self.vehicle_hb: HeartbeatIn | None = None
-        self.view = view  # see mission/view.py
-        self.ctrl = controller
-        self.link = link
-        self.cfg = cfg
-        self.recorder = recorder
-        self.log = log
-        self.clock = clock
-        self.stop_requested = 0  # a signal number, set from a handler
+        # what it knows of the boat
         self.latest: StateIn | None = None
         self.latest_wall = -math.inf
-        self.last_used_usec = -1
+        self.states_seen = 0
         self.implausible = 0  # states ignored as not the vehicle's next one (see CLOCK_SLACK_S)
         self.foreign_said: set[tuple[int, int]] = set()
-        self.resent = 0  # lockstep: states the vehicle sent again (our answer was lost), answered again
-        self._last_out: tuple | None = None  # the last command's Output.send arguments, to answer a resend
-        self.vclock = VehicleClock(cfg.lockstep, cfg.speedup)  # each state's age (TIMESYNC)
-        self.next_timesync = -math.inf  # wall time (real time) or vehicle time (lockstep) of the next request
-        self.timesyncs_sent = 0
-        self.age_said = False
-        self.failsafe = False
-        self.armed = False
-        self.ticks = 0
-        self.overruns = 0
-        self.periods: list[float] = []
-        self.next_heartbeat = -math.inf
-        self.tau = (0.0, 0.0)
-        self.status_hook = status  # called with status() every STATUS_S of wall time while steering
+        self.vehicle_hb: HeartbeatIn | None = None
+        self.vehicle_wall = -math.inf  # wall time of its last heartbeat
+        self.heartbeats = 0
         self.ready: ReadyIn | None = None  # the vehicle's pre-arm report (SYS_STATUS), when it gives one
         self.nav: NavIn | None = None  # the vehicle's navigation filter's report (EKF_STATUS_REPORT), if any
         self.last_text = ""  # the vehicle's last STATUSTEXT (why it refused to arm, say)
-        self.text_repeats = 0  # how many times since it was said (a repeat is counted, not said again)
-        self.states_seen = 0
+        self.text_repeats = 0
+        self.acks: deque[tuple[int, AckIn]] = deque(maxlen=ACKS_KEPT)
+        self.acks_seen = 0
+        self.vclock = VehicleClock(cfg.lockstep, cfg.speedup)  # each state's age (TIMESYNC)
+        self.next_timesync = -math.inf
+        self.timesyncs_sent = 0
+        self.age_said = False
         self.state_hz: float | None = None  # the delivered state rate [Hz of vehicle time], ArduPilot
-        self.t0: float | None = None  # vehicle time of the first command [s]: the run's duration counts from it
-        self.next_status = -math.inf
-        self.next_nav_report = -math.inf  # vehicle time [s]
-        path = mission.path
-        self._path_end = path.path.point(path.theta_max) if path.theta_max is not None else None
-        self._knots: list[float] = list(getattr(path.path, "knots", []))  # a waypoint path's waypoints
+        self.armed = False
+        self.expected_mode: int | None = None  # the ArduPilot mode this autopilot set last (operator.py)
+        self.transfer: Download | Upload | None = None  # the mission protocol's transfer in progress
+        # the machine
+        self.modes: dict[str, Mode] = {cls.name: cls(self) for cls in MODES}
+        self.mode: Mode = self.modes["standby"]
+        self.supervisor = Supervisor(self)
+        self.operator = Operator(self)
+        self.run: Run | None = None
+        self.runs = 0
+        self.last_run: Run | None = None
+        self.failsafe = False  # stale state: zero thrust until states return
+        self.steering = False  # True from the first command of a run: the heartbeat is then watched for takeover
+        self.exit_code: int | None = None
+        self.stop_requested = 0  # a signal number, set from a handler
+        self.ended_by = ""  # why the last run ended, in words (loop.json, asv-run's summary)
+        self.ticks = self.resent = 0  # over all runs
+        self.next_heartbeat = self.next_status = -math.inf
 
     # ------------------------------------------------------------ plumbing
 
-    def _say(self, text: str, level: str = "INFO") -> None:
+    def say(self, text: str, level: str = "INFO", operator: bool = False) -> None:
+        """The log and the view; with operator, a STATUSTEXT for the ground station too (the transitions)."""
         self.log(f"asv-autopilot: {text}")
-        if self.view is not None:
-            t = from_usec(self.latest.time_usec) if self.latest is not None else 0.0
-            self.view.event(t, text, level)
+        view = self.run.view if self.run is not None else self.view
+        if view is not None:
+            view.event(from_usec(self.latest.time_usec) if self.latest is not None else 0.0, text, level)
+        if operator:
+            try:
+                self.link.send_statustext(text, "WARNING" if level == "WARN" else level)
+            except OSError:
+                pass  # a ground station that cannot hear us changes nothing here
 
     def _heartbeat(self, now: float) -> None:
         """1 Hz of vehicle time (a sped-up SITL's GCS failsafe counts vehicle time)."""
         if now >= self.next_heartbeat:
-            self.link.send_heartbeat()
+            self.link.send_heartbeat(self.mode.active)
             self.next_heartbeat = now + self.cfg.heartbeat_s / (1.0 if self.cfg.lockstep else self.cfg.speedup)
 
-    def _pump(self, timeout: float) -> list[Inbound]:
-        """Wait up to timeout for input; keep the newest state; return the other records."""
-        if self.stop_requested:
-            raise Stop(EXIT_INTERRUPTED, "interrupted")
+    def acks_since(self, mark: int) -> list[AckIn]:
+        return [ack for n, ack in self.acks if n > mark]
+
+    def prearm_ok(self) -> bool:
+        return self.ready is None or not self.ready.reports_prearm or self.ready.prearm_ok
+
+    def nav_ok(self) -> bool:
+        return self.nav is None or self.nav.ok
+
+    def not_ready(self) -> str:
+        """What the boat still waits for, in words."""
+        if not self.prearm_ok():
+            return "the vehicle's pre-arm checks"
+        nav = self.nav
+        return "" if nav is None or nav.ok else \
+            f"the vehicle's EKF ({nav.missing()}; EKF_STATUS_REPORT flags {nav.flags:#x})"
+
+    # ------------------------------------------------------------ inbound
+
+    def pump(self, timeout: float) -> None:
+        """Wait up to timeout for input and take in all there is."""
         self.link.wait(timeout)
-        others: list[Inbound] = []
         now = self.clock()
         assembler = self.assembler
         for raw in self.link.poll():
-            rec: Inbound | None = raw
-            if assembler is not None and not isinstance(raw, (HeartbeatIn, AckIn, TextIn, ReadyIn, TimesyncIn,
-                                                                    NavIn)):
+            rec: object = raw
+            if assembler is not None and isinstance(raw, ASSEMBLED):
                 rec = assembler.feed(raw)
                 if rec is None:
                     continue
             if isinstance(rec, StateIn):
-                latest = self.latest
-                if latest is None or rec.time_usec > latest.time_usec:
-                    why = self._implausible(rec, now)
-                    if why is not None:
-                        self.implausible += 1
-                        if self.implausible == 1:
-                            self._say(f"state ignored: {why}; such states are counted, not believed", "WARN")
-                        continue
-                    self.latest = rec
-                    self.latest_wall = now
-                    self.states_seen += 1
-                    if self.states_seen == 1:  # ask for the vehicle's clock before the first command needs it
-                        self._ask_clock(now, rec.time_usec)
-                elif (self.cfg.lockstep and rec.time_usec == latest.time_usec == self.last_used_usec
-                      and rec == latest and self._last_out is not None):
-                    # the vehicle sent this state again: our answer to it was lost; answer it again at once
-                    # rather than stall until the stale-state failsafe
-                    self.resent += 1
-                    self.output.send(self.link, *self._last_out)
+                self._state(rec, now)
+            elif isinstance(rec, HeartbeatIn):
+                self._vehicle_heartbeat(rec, now)
+            elif isinstance(rec, AckIn):
+                self.acks_seen += 1
+                self.acks.append((self.acks_seen, rec))
             elif isinstance(rec, ReadyIn):
                 self.ready = rec
             elif isinstance(rec, NavIn):
-                if self.armed and self.nav is not None and self.nav.ok and not rec.ok:
-                    self._say(f"the vehicle's EKF lost its fix ({rec.missing()}; EKF_STATUS_REPORT flags "
-                              f"{rec.flags:#x}): the state may no longer be the boat's", "WARN")
-                elif self.armed and self.nav is not None and not self.nav.ok and rec.ok:
-                    self._say("the vehicle's EKF has its fix again")
-                self.nav = rec
+                self._nav(rec)
             elif isinstance(rec, TimesyncIn):
                 latest = self.latest
                 self.vclock.reply(rec.tc1, rec.ts1, now, latest.time_usec if latest is not None else None,
                                   self.latest_wall)
             elif isinstance(rec, TextIn):
-                if rec.text == self.last_text:  # ArduPilot repeats some twice a second ("Field Elevation Set")
-                    self.text_repeats += 1
-                    continue
-                if self.text_repeats:
-                    self._say(f"vehicle said that {self.text_repeats} more time"
-                              f"{'s' if self.text_repeats > 1 else ''}")
-                    self.text_repeats = 0
-                self.last_text = rec.text
-                self._say(f"vehicle says: {rec.text}")
-            elif isinstance(rec, HeartbeatIn):
-                self.vehicle_hb = rec
-                if self.steering:
-                    self._watch(rec)
-                others.append(rec)
-            elif rec is not None:
-                others.append(rec)
+                self._text(rec)
+            elif isinstance(rec, GcsHeartbeatIn):
+                self.supervisor.gcs_heard(rec, now)
+            elif isinstance(rec, CommandIn):
+                self.operator.command(rec)
+            elif isinstance(rec, SetCurrentIn):
+                self.operator.set_current(rec)
+            elif isinstance(rec, MissionIn):
+                self._mission(rec, now)
+            elif isinstance(rec, MissionCurrentIn):
+                self.operator.mission_current(rec)
         foreign = getattr(self.link, "foreign", None)
         if foreign and len(foreign) > len(self.foreign_said):
             for who in foreign:
                 if who not in self.foreign_said:
                     self.foreign_said.add(who)
                     vid = getattr(self.link, "vehicle", None) or ("?", "?")
-                    self._say(f"ignoring {who[0]}:{who[1]}: state and acks are believed from the vehicle "
-                              f"({vid[0]}:{vid[1]}) only", "WARN")
-        return others
+                    self.say(f"ignoring {who[0]}:{who[1]}: state and acks are believed from the vehicle "
+                             f"({vid[0]}:{vid[1]}) only", "WARN")
+
+    def _state(self, rec: StateIn, now: float) -> None:
+        latest = self.latest
+        if latest is None or rec.time_usec > latest.time_usec:
+            why = self._implausible(rec, now)
+            if why is not None:
+                self.implausible += 1
+                if self.implausible == 1:
+                    self.say(f"state ignored: {why}; such states are counted, not believed", "WARN")
+                return
+            self.latest = rec
+            self.latest_wall = now
+            self.states_seen += 1
+            if self.states_seen == 1:  # ask for the vehicle's clock before the first command needs it
+                self.ask_clock(now, rec.time_usec)
+            return
+        run = self.run
+        if (self.cfg.lockstep and run is not None and rec.time_usec == latest.time_usec == run.last_used_usec
+                and rec == latest and run.last_out is not None):
+            # the vehicle sent this state again: our answer to it was lost; answer it again at once rather than
+            # stall until the stale-state failsafe
+            run.resent += 1
+            self.resent += 1
+            run.output.send(self.link, *run.last_out)
 
     def _implausible(self, rec: StateIn, now: float) -> str | None:
         """Why rec cannot be the vehicle's next state after the last one believed, or None if it can."""
@@ -329,407 +321,243 @@ class AutopilotLoop:
             return f"{jump:.1f} m from the last state in {dt:.3f} s (faster than {MAX_SPEED_MPS:g} m/s)"
         return None
 
-    def _watch(self, hb: HeartbeatIn) -> None:
-        """Operator takeover: another mode, or disarmed, while the autopilot steers."""
-        mode = self.profile.drive_mode
-        if mode is not None and hb.custom_mode != mode:
-            raise Stop(EXIT_TAKEN_OVER, f"operator took over: the boat is now in {rover_mode_name(hb.custom_mode)}; "
-                                        "stopped commanding, staying out (restart to steer again)")
-        if not hb.armed:
-            raise Stop(EXIT_TAKEN_OVER, "the vehicle was disarmed by someone else; stopped commanding, staying out")
+    def _vehicle_heartbeat(self, hb: HeartbeatIn, now: float) -> None:
+        first = self.vehicle_hb is None
+        if first or now - self.vehicle_wall > self.cfg.lost_s:
+            self.say(f"vehicle {hb.source_system}:{hb.source_component} {'found' if first else 'back'} "
+                     f"(MAV_TYPE {hb.mav_type})")
+            if hb.autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA and self.profile.drive_mode is None:
+                self.say("warning: the vehicle is ArduPilot, which sends no ODOMETRY and takes no "
+                         "HIL_ACTUATOR_CONTROLS: did you mean --vehicle ardupilot-rover?", "WARN")
+        previous = self.vehicle_hb
+        self.vehicle_hb = hb
+        self.vehicle_wall = now
+        self.heartbeats += 1
+        self.operator.vehicle_heartbeat(hb, previous)
 
-    # ------------------------------------------------------------ phases
+    def _nav(self, rec: NavIn) -> None:
+        if self.armed and self.nav is not None and self.nav.ok and not rec.ok:
+            self.say(f"the vehicle's EKF lost its fix ({rec.missing()}; EKF_STATUS_REPORT flags {rec.flags:#x}): "
+                     "the state may no longer be the boat's", "WARN")
+        elif self.armed and self.nav is not None and not self.nav.ok and rec.ok:
+            self.say("the vehicle's EKF has its fix again")
+        self.nav = rec
 
-    def connect(self) -> None:
-        self._say("waiting for the vehicle's heartbeat")
-        deadline = self.clock() + self.cfg.connect_timeout_s
-        while True:
-            now = self.clock()
-            self._heartbeat(now)
-            if now > deadline:
-                raise Stop(EXIT_NO_VEHICLE, f"no vehicle heartbeat within {self.cfg.connect_timeout_s:g} s")
-            for rec in self._pump(min(0.1, deadline - now)):
-                if isinstance(rec, HeartbeatIn):
-                    self._say(f"vehicle {rec.source_system}:{rec.source_component} found (MAV_TYPE {rec.mav_type})")
-                    if rec.autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA and self.profile.drive_mode is None:
-                        self._say("warning: the vehicle is ArduPilot, which sends no ODOMETRY and takes no "
-                                  "HIL_ACTUATOR_CONTROLS: did you mean --vehicle ardupilot-rover?", "WARN")
-                    return
-
-    def _command_ack(self, send: Callable[[], None], command: int, tries: int) -> int | None:
-        """Send (COMMAND_LONG) until its COMMAND_ACK arrives; the MAV_RESULT, or None after tries."""
-        for _attempt in range(tries):
-            send()
-            deadline = self.clock() + self.cfg.arm_timeout_s
-            while self.clock() < deadline:
-                self._heartbeat(self.clock())
-                for rec in self._pump(deadline - self.clock()):
-                    if isinstance(rec, AckIn) and rec.command == command:
-                        return rec.result
-        return None
-
-    def _await_heartbeat(self, ok: Callable[[HeartbeatIn], bool], timeout: float) -> bool:
-        """Wait until a vehicle heartbeat satisfies ok (the boat's own word on its mode and arming)."""
-        deadline = self.clock() + timeout
-        hb = self.vehicle_hb
-        if hb is not None and ok(hb):
-            return True
-        self.vehicle_hb = None  # only a heartbeat that arrives from now on counts
-        while self.clock() < deadline:
-            self._heartbeat(self.clock())
-            self._pump(min(0.1, deadline - self.clock()))
-            hb = self.vehicle_hb
-            if hb is not None and ok(hb):
-                return True
-        return False
-
-    def prepare(self) -> None:
-        """A first state before anything is armed; on ArduPilot, first the telemetry streams at the control
-        rate and the origins the state needs."""
-        assembler = self.assembler
-        if assembler is None:
-            self._await_state(lambda: f"no state (ODOMETRY) from the vehicle within "
-                                      f"{self.cfg.connect_timeout_s:g} s; not arming it")
+    def _text(self, rec: TextIn) -> None:
+        if rec.text == self.last_text:  # ArduPilot repeats some twice a second ("Field Elevation Set")
+            self.text_repeats += 1
             return
-        hb = self.vehicle_hb
-        if hb is not None and hb.autopilot != MAV_AUTOPILOT_ARDUPILOTMEGA:
-            self._say(f"warning: the vehicle's autopilot is MAV_AUTOPILOT {hb.autopilot}, not ArduPilot; "
-                      f"--vehicle {self.profile.name} expects ArduPilot Rover", "WARN")
-        names = ["LOCAL_POSITION_NED" if assembler.position == "local" else "GLOBAL_POSITION_INT", "ATTITUDE"]
-        accepted = {name: self._negotiate(name) for name in names}
+        if self.text_repeats:
+            self.say(f"vehicle said that {self.text_repeats} more time{'s' if self.text_repeats > 1 else ''}")
+            self.text_repeats = 0
+        self.last_text = rec.text
+        self.say(f"vehicle says: {rec.text}")
 
-        def request_origins() -> None:
-            for name in assembler.needs():
-                self.link.send_request_message(name)
-
-        self._await_state(lambda: f"no usable state within {self.cfg.connect_timeout_s:g} s: "
-                                  f"waiting for {', '.join(assembler.needs() or names)}", request_origins)
-        self._say(f"state from the vehicle ({assembler.position} position, path frame origin: {assembler.origin})")
-        self._measure_state_rate(accepted)
-        if self.mission.maneuvers:  # for asv-identify from the tlog alone: the pulses the boat's servos got
-            hz = min(self.cfg.rate_hz, ROVER_LOOP_HZ)
-            self.link.send_message_interval("SERVO_OUTPUT_RAW", 1e6 / hz)
-            self._say(f"maneuvers: SERVO_OUTPUT_RAW asked for at {hz:g} Hz, for the tlog")
-        self._await_ready()
-
-    def _negotiate(self, name: str) -> float | None:
-        """Ask for a stream at the control rate; where the boat refuses, the fastest rate it takes (it does not
-        cap a request, it refuses it: MAV_RESULT_DENIED, "Increase SCHED_LOOP_RATE"). The rate [Hz of vehicle
-        time] accepted, or None."""
-        want = min(self.cfg.rate_hz, ROVER_LOOP_HZ)
-        for hz in [want * k for k in STREAM_STEPS if want * k >= self.cfg.min_state_hz]:
-            def request(n: str = name, h: float = hz) -> None:
-                self.link.send_message_interval(n, 1e6 / h)  # in the vehicle's clock, as ArduPilot reads it
-
-            result = self._command_ack(request, MAV_CMD_SET_MESSAGE_INTERVAL, self.cfg.arm_retries)
-            if result == MAV_RESULT_ACCEPTED:
-                if hz < want:
-                    self._say(f"warning: the vehicle refused {name} at {want:g} Hz and took {hz:g} Hz: for the "
-                              f"full rate raise its SCHED_LOOP_RATE (to {4 * want:g})", "WARN")
-                return hz
-            if result is None:
-                self._say(f"warning: no answer to SET_MESSAGE_INTERVAL for {name}; its default rate "
-                          "(SRn_* parameters) will do or not", "WARN")
-                return None
-        raise Stop(EXIT_FAILED, f"the vehicle refused {name} at every rate down to {self.cfg.min_state_hz:g} Hz "
-                                f"(MAV_RESULT {result}), below which the laws cannot steer: raise its "
-                                "SCHED_LOOP_RATE (e.g. 200); not arming it")
-
-    def _measure_state_rate(self, accepted: dict[str, float | None]) -> None:
-        """The delivered state rate, from the vehicle's own timestamps of RATE_SAMPLES new states (a few state
-        periods: the boat coasts meanwhile, and the paper's hull is sensitive to a late start). A 50 Hz loop
-        must never steer on 1 Hz state: fewer than RATE_SAMPLES states within RATE_SAMPLES periods at
-        min_state_hz, or a slower rate, is a Stop naming the parameter to change. The stale-state timeout
-        follows the measured rate."""
-        window = RATE_SAMPLES / (self.cfg.min_state_hz * self.cfg.speedup)  # [s] wall
-        stamps: list[int] = []
-        seen, t0 = self.states_seen, self.clock()
-        while len(stamps) < RATE_SAMPLES and self.clock() - t0 < window:
-            self._heartbeat(self.clock())
-            self._pump(0.005)
-            if self.states_seen != seen and self.latest is not None:
-                seen = self.states_seen
-                stamps.append(self.latest.time_usec)
-        span = stamps[-1] - stamps[0] if len(stamps) > 1 else 0
-        hz = 1e6 * (len(stamps) - 1) / span if span > 0 else 0.0  # the mean rate: streams skip a step now and then
-        if len(stamps) < RATE_SAMPLES:
-            hz = min(hz, len(stamps) / max(window * self.cfg.speedup, 1e-9))
-        self.state_hz = hz
-        asked = ", ".join(f"{n} {'refused' if a is None else f'{a:g} Hz'}" for n, a in accepted.items())
-        self._say(f"telemetry: state at {hz:.1f} Hz of vehicle time ({asked}); control at {self.cfg.rate_hz:g} Hz")
-        if hz < self.cfg.min_state_hz:
-            raise Stop(EXIT_FAILED, f"the vehicle's state comes at {hz:.1f} Hz, below the {self.cfg.min_state_hz:g} "
-                                    "Hz the laws need: raise its SCHED_LOOP_RATE (e.g. 200) so that it accepts "
-                                    "SET_MESSAGE_INTERVAL at the control rate, or its SRn_POSITION and SRn_EXTRA1 "
-                                    "stream rates; not arming it")
-        stale = 3.0 / (hz * self.cfg.speedup)  # three state periods of wall time
-        if stale > self.cfg.stale_s:
-            self._say(f"stale-state timeout {stale:.2f} s (three state periods), not {self.cfg.stale_s:g} s")
-            self.cfg.stale_s = stale
-            self.cfg.lost_s = max(self.cfg.lost_s, stale)
-
-    def _await_ready(self) -> None:
-        """Wait for the boat to be ready, with progress, up to ready_timeout_s: its pre-arm checks (SYS_STATUS
-        MAV_SYS_STATUS_PREARM_CHECK; ArduPilot's pass some 20-40 s after boot) and, where it reports one, its
-        navigation filter (EKF_STATUS_REPORT: an absolute horizontal position, not constant-position mode).
-        The two are separate: ArduPilot Rover's pre-arm checks pass, and MANUAL arms, while its EKF waits for
-        GPS and the AHRS is DCM (measured: 9 s of a run on that state, then the EKF took over). A vehicle that
-        reports neither is armed at once (arm() still retries a refusal)."""
-        deadline = self.clock() + min(3.0, self.cfg.ready_timeout_s)
-        while self.ready is None and self.clock() < deadline:  # SYS_STATUS comes at 1 Hz
-            self._heartbeat(self.clock())
-            self._pump(0.1)
-
-        def prearm_ok() -> bool:
-            return self.ready is None or not self.ready.reports_prearm or self.ready.prearm_ok
-
-        def nav_ok() -> bool:
-            return self.nav is None or self.nav.ok
-
-        if prearm_ok() and nav_ok():
+    def _mission(self, rec: MissionIn, now: float) -> None:
+        t = self.transfer
+        peer = self.link.vehicle or (1, 1)
+        if t is None:
             return
-        start = self.clock()
-        deadline = start + self.cfg.ready_timeout_s
-        next_say = start
-        while not (prearm_ok() and nav_ok()):
-            now = self.clock()
-            waiting = ("the vehicle's pre-arm checks" if not prearm_ok() else
-                       f"the vehicle's EKF ({self.nav.missing()}; EKF_STATUS_REPORT flags "  # type: ignore[union-attr]
-                       f"{self.nav.flags:#x})")  # type: ignore[union-attr]
-            if now > deadline:
-                raise Stop(EXIT_FAILED, f"waited {self.cfg.ready_timeout_s:g} s for {waiting} "
-                                        f"(last word: {self.last_text or 'none'})")
-            if now >= next_say:
-                self._say(f"waiting for {waiting}: {now - start:.0f} s of {self.cfg.ready_timeout_s:g} s")
-                next_say = now + 5.0
-            self._heartbeat(now)
-            self._pump(0.1)
-        what = "pre-arm checks pass" if self.nav is None else "pre-arm checks pass and its EKF has a fix"
-        self._say(f"the vehicle's {what} (after {self.clock() - start:.1f} s)")
+        if isinstance(t, Download):
+            if rec.kind == "count":
+                t.on_count(peer, rec.n, rec.mission_type, now)
+            elif rec.kind == "item" and rec.item is not None:
+                t.on_item(peer, rec.item, now)
+            elif rec.kind == "ack":
+                t.on_ack(peer, rec.n, rec.mission_type, now)
+        elif rec.kind == "request":
+            t.on_request(peer, rec.n, rec.mission_type, now)
+        elif rec.kind == "ack":
+            t.on_ack(peer, rec.n, rec.mission_type, now)
 
-    def _await_state(self, why_not: Callable[[], str], each_second: Callable[[], None] | None = None) -> None:
-        """Pump until a first state, calling each_second once a second; Stop(EXIT_NO_VEHICLE, why_not())
-        after connect_timeout_s: an armed boat the autopilot cannot see is a boat adrift."""
-        deadline = self.clock() + self.cfg.connect_timeout_s
-        next_call = -math.inf
-        while self.latest is None:
-            now = self.clock()
-            if now > deadline:
-                raise Stop(EXIT_NO_VEHICLE, why_not())
-            if each_second is not None and now >= next_call:
-                each_second()
-                next_call = now + 1.0
-            self._heartbeat(now)
-            self._pump(min(0.1, deadline - now))
+    def forget_vehicle(self) -> None:
+        """The vehicle was silent for the lost timeout: what comes next may be a rebooted one (a new clock, new
+        stream rates, maybe a new EKF origin). Its next state is believed afresh."""
+        self.latest, self.latest_wall = None, -math.inf
+        self.vclock = VehicleClock(self.cfg.lockstep, self.cfg.speedup)
+        self.next_timesync, self.timesyncs_sent, self.age_said = -math.inf, 0, False
+        self.ready, self.nav, self.state_hz = None, None, None
+        if self.assembler is not None:
+            a = self.assembler
+            self.assembler = StateAssembler(a.position, a.origin, a.origins["mission"])
 
-    def set_mode(self, mode: int, tries: int | None = None) -> bool:
-        """MAV_CMD_DO_SET_MODE, then the heartbeat must show the mode."""
-        tries = tries or self.cfg.arm_retries
-        result = self._command_ack(lambda: self.link.send_set_mode(mode), MAV_CMD_DO_SET_MODE, tries)
-        if result != MAV_RESULT_ACCEPTED:
-            self._say(f"the vehicle refused {rover_mode_name(mode)} "
-                      f"({'no answer' if result is None else f'MAV_RESULT {result}'})", "WARN")
-            return False
-        if not self._await_heartbeat(lambda hb: hb.custom_mode == mode, 3.0 * self.cfg.heartbeat_s):
-            self._say(f"the vehicle acknowledged {rover_mode_name(mode)} but its heartbeat does not show it", "WARN")
-            return False
-        self._say(f"mode {rover_mode_name(mode)}")
-        return True
+    # ------------------------------------------------------------ the clock
 
-    def arm(self, arm: bool = True) -> bool:
-        """MAV_CMD_COMPONENT_ARM_DISARM, checked by its ACK and, on ArduPilot, by the heartbeat. A boat that
-        refuses to arm (pre-arm checks still running: "Arm: Gyros inconsistent") is asked again every
-        ARM_RETRY_S until ready_timeout_s; each refusal and the boat's reason are said."""
-        what = "arm" if arm else "disarm"
-        tries = self.cfg.arm_retries if arm else 2
-        deadline = self.clock() + (self.cfg.ready_timeout_s if arm and self.profile.drive_mode is not None else 0.0)
-        while True:
-            result = self._command_ack(lambda: self.link.send_arm(arm), MAV_CMD_COMPONENT_ARM_DISARM, tries)
-            if result is None:
-                if arm:
-                    raise Stop(EXIT_NO_VEHICLE, f"no answer to {what} after {tries} tries")
-                self._say("no answer to disarm")
-                return False
-            if result == MAV_RESULT_ACCEPTED:
-                break
-            if not arm:
-                self._say(f"the vehicle refused to disarm (MAV_RESULT {result})", "WARN")
-                return False
-            retry = result in (MAV_RESULT_TEMPORARILY_REJECTED, MAV_RESULT_FAILED) and self.clock() < deadline
-            reason = f" ({self.last_text})" if self.last_text else ""
-            if not retry:
-                raise Stop(EXIT_FAILED, f"the vehicle refused to arm (MAV_RESULT {result}){reason}")
-            self._say(f"the vehicle refused to arm (MAV_RESULT {result}){reason}; asking again in "
-                      f"{ARM_RETRY_S:g} s, for up to {deadline - self.clock():.0f} s more", "WARN")
-            wait_until = self.clock() + ARM_RETRY_S
-            while self.clock() < wait_until:
-                self._heartbeat(self.clock())
-                self._pump(0.1)
-        if self.profile.drive_mode is not None and not self._await_heartbeat(
-                lambda hb: hb.armed == arm, 3.0 * self.cfg.heartbeat_s):
-            if arm:
-                raise Stop(EXIT_FAILED, "the vehicle acknowledged arming but its heartbeat does not show armed")
-            self._say("the vehicle acknowledged disarming but its heartbeat still shows armed", "WARN")
-            return False
-        self.armed = arm
-        self._say("armed" if arm else "disarmed")
-        return True
-
-    def _end_reason(self, s: StateIn) -> str | None:
-        """The duration counts from the run's first command, not from the vehicle's boot (an ArduPilot boat's
-        clock starts at power-up)."""
-        d = self.cfg.duration_s
-        t = from_usec(s.time_usec)
-        t0 = self.t0 if self.t0 is not None else t
-        if d is not None and t - t0 >= d - 1e-9:
-            since = f", {t - t0:.2f} s after the first command" if t0 > 0.0 else ""
-            return f"duration reached (t = {t:.2f} s{since})"
-        theta_max = self.mission.path.theta_max
-        if theta_max is not None and self.ctrl.theta >= theta_max:
-            return f"end of path (theta = {self.ctrl.theta:.2f})"
-        return None
-
-    def _command(self, s: StateIn, now: float, period: float) -> None:
-        """Run the controller on s and send the command stamped with s.time_usec."""
-        t0 = self.clock()
-        ctrl = self.ctrl
-        t = from_usec(s.time_usec)
-        if self.t0 is None:
-            self.t0 = t
-            self._place_on_path(s)
-        why = self.divergence.state(t, s.x, s.y, s.psi, s.u, s.v, s.r)
-        age = self._age(s, t, now)
-        if why is None:
-            try:
-                tau_u, tau_r = ctrl.step(t, s.x, s.y, s.psi, s.u, s.v, s.r, age)
-            except PathError as exc:
-                why = f"at t={t:.3f} s: {exc}"
-            else:
-                why = self.divergence.step(t, ctrl.diag.x_e, ctrl.diag.y_e, tau_u, tau_r)
-        if why is not None:
-            raise Stop(EXIT_DIVERGED, f"run diverged: {why}")
-        dg = ctrl.diag
-        breach = self.safety.fence(s.x, s.y, dg.y_e)
-        if breach is not None:
-            raise Stop(EXIT_FENCE, f"{breach}: stopping and handing back")
-        was_over = self.safety.overspeed
-        over = self.safety.speed(s.u)
-        if over != was_over:
-            self._say(f"speed limit {self.safety.max_speed_mps:g} m/s exceeded: no forward thrust" if over
-                      else "back under the speed limit", "WARN" if over else "INFO")
-        self.steering = True
-        applied = self.output.send(self.link, s, tau_u, tau_r, dg.beta1, over)
-        self._last_out = (s, tau_u, tau_r, dg.beta1, over)
-        if self.profile.name == "sitl" and t >= self.next_nav_report:
-            self.next_nav_report = t + NAV_REPORT_S
-            self._nav_report(s, dg.theta, dg.psi_d, dg.psi_F, dg.y_e)
-        ctrl.set_applied(*applied)
-        compute = self.clock() - t0
-        self.tau = (tau_u, tau_r)
-        self.last_used_usec = s.time_usec
-        self.ticks += 1
-        if self.view is not None:
-            self.view.autopilot_tick((
-                from_usec(s.time_usec), s.x, s.y, s.psi, s.u, s.v, s.r, dg.theta, dg.x_e, dg.y_e, dg.psi_d,
-                dg.psi_F, dg.beta1, tau_u, tau_r, dg.d_hat_u, dg.d_hat_v, dg.d_hat_r, period, compute,
-            ))
-        if self.recorder is not None:
-            # time_usec: the state's stamp (it joins the vehicle's truth); t: the laws' time, when the command acts
-            # (autopilot/predictor.py), the stamp plus the age column
-            self.recorder.write((
-                s.time_usec, dg.t, now, s.x, s.y, s.psi, s.u, s.v, s.r, dg.theta, dg.x_e, dg.y_e,
-                dg.psi_d, dg.psi_F, dg.alpha, dg.beta1, tau_u, tau_r, dg.d_hat_u, dg.d_hat_v, dg.d_hat_r,
-                period, compute, 0, dg.age,
-            ))
-
-    def _ask_clock(self, now: float, answering_usec: int) -> None:
+    def ask_clock(self, now: float, answering_usec: int) -> None:
         """A TIMESYNC request (autopilot/clock.py), sent while answering the state stamped answering_usec."""
         self.link.send_timesync(self.vclock.request(now, answering_usec))
         self.timesyncs_sent += 1
 
-    def _age(self, s: StateIn, t: float, now: float) -> float:
+    def age(self, s: StateIn, t: float, now: float) -> float:
         """How old s is now [s], by the vehicle's clock (autopilot/clock.py); asks for the clock on the way: in
         lockstep before the answer to s, so the vehicle, frozen until it, answers with the time s waits at.
         Unknown (no answer yet, or a vehicle that gives none): 0, said once after 5 requests."""
         vc = self.vclock
         due_at = t if self.cfg.lockstep else now
         if due_at >= self.next_timesync:
-            self._ask_clock(now, s.time_usec)
+            self.ask_clock(now, s.time_usec)
             fast = vc.answers < TIMESYNC_FIRST  # a few at once first: the shortest round trip wins
             self.next_timesync = due_at + (TIMESYNC_FAST_S if fast and not self.cfg.lockstep else TIMESYNC_S)
         age = vc.age(s.time_usec, self.latest_wall if s is self.latest else now, now)
         if age is None and vc.unbelieved and not self.age_said:
             self.age_said = True
-            self._say(f"the vehicle's clock gives states over {MAX_AGE_S:g} s old (a clock at another rate than "
-                      "ours?): not believed, the age is taken as 0; set [estimator] state_age_s if it is known",
-                      "WARN")
+            self.say(f"the vehicle's clock gives states over {MAX_AGE_S:g} s old (a clock at another rate than "
+                     "ours?): not believed, the age is taken as 0; set [estimator] state_age_s if it is known",
+                     "WARN")
         if age is None:
             unknown = self.mission.estimator.state_age_s is None  # [estimator] state_age_s replaces it
             if self.timesyncs_sent > TIMESYNC_FIRST and not self.age_said and unknown:
                 self.age_said = True
-                self._say(f"the vehicle answers no TIMESYNC ({self.timesyncs_sent} asked): the age of its states is "
-                          "taken as 0; set [estimator] state_age_s if it is known", "WARN")
+                self.say(f"the vehicle answers no TIMESYNC ({self.timesyncs_sent} asked): the age of its states is "
+                         "taken as 0; set [estimator] state_age_s if it is known", "WARN")
             return 0.0
         return age
 
-    def _place_on_path(self, s: StateIn) -> None:
-        """Where on the path the run starts. A boat at the mission's [start] starts where the mission says
-        (theta0, or the point nearest the start). A boat elsewhere (an autopilot restarted mid-run, a real boat
-        that is where it is) resumes at the path point nearest it (Mission.theta_search_range), and the fence's
-        default range is drawn about that part of the path: restarting from the mission's start would put the
-        boat tens of metres off the path and trip the fence on the first tick."""
-        m = self.mission
-        off = math.hypot(s.x - m.start.x, s.y - m.start.y)
-        if off <= RESUME_M:
+    # ------------------------------------------------------------ runs
+
+    def set_mode(self, name: str, why: str, **kw: Any) -> None:
+        """Leave the current mode and enter another: the one place modes change (Rover::set_mode)."""
+        old = self.mode
+        old.exit()
+        self.mode = self.modes[name]
+        self.next_heartbeat = -math.inf  # the ground station sees the new MAV_STATE at once
+        self.mode.enter(why, **kw)
+        if old is not self.mode and self.cfg.standby:
+            self.log(f"asv-autopilot: mode {old.name} -> {self.mode.name}")
+
+    def frame_origin(self) -> tuple[float, float, float]:
+        """lat, lon [deg], alt [m] of the path's NED frame: the mission's origin, or the boat's EKF origin or home
+        (ArduPilot: --origin), once known."""
+        o = self.mission.origin
+        if self.assembler is not None:
+            known = self.assembler.frame_origin()
+            if known is not None:
+                return (known[0], known[1], o.alt)
+        return (o.lat, o.lon, o.alt)
+
+    def new_run(self, plan: RunPlan, items: Any = None) -> Run:
+        """The run's laws, outputs, checks and files; in a service, a run folder of its own."""
+        m, cfg, profile = plan.mission, self.cfg, self.profile
+        self.runs += 1
+        ctrl = PathFollowingController(m, kind=self.controller_kind, rate_hz=cfg.rate_hz,
+                                       vehicle_inner_loops=profile.vehicle_inner_loops)
+        output = output_for(profile, m.vessel, m.actuator, m.u_d, cfg.lockstep, cfg.command, cfg.max_yaw_rate)
+        run = Run(self.runs, plan, ctrl, output, Safety(m, self.duration(m)),
+                  Divergence(m.run.max_cross_track_m, open_loop=bool(m.maneuvers)))
+        if cfg.runs is None:  # one-shot: the process's files
+            run.record, run.tlog, run.view, run.owns_files = self.recorder, self.tlog, self.view, False
+        else:
+            try:
+                run.folder = new_run_folder(cfg.runs, f"{self.runs:03d}-{m.name}")
+                write_run_files(run.folder, self.mission_text, items)
+                run.record = Recorder(run.folder / "autopilot.csv")
+                run.tlog = TlogWriter(run.folder / "autopilot.tlog")
+                self.link.tlog = run.tlog
+                run.view = self.view_for_run(run.folder, m) if self.view_for_run is not None else None
+            except OSError as exc:  # a full disk must not stop the boat from being steered: said, then run on
+                self.say(f"cannot write the run folder under {cfg.runs}: {exc}; running without one", "WARN")
+        self.run = run
+        self.steering = False
+        return run
+
+    def duration(self, mission: Mission) -> float:
+        """A run's length [s of vehicle time]: --duration, or its mission's [run] duration_s."""
+        return self.cfg.duration_s if self.cfg.duration_s is not None else mission.run.duration_s
+
+    def end_run(self, code: int, why: str) -> None:
+        """After the hand-back: the run's files closed; a service goes back to standby, one-shot exits."""
+        self._close_run(code, why)
+        if self.cfg.standby and not self.stop_requested:
+            self.set_mode("standby", why)
+        else:
+            self.exit_code = code
+
+    def _close_run(self, code: int, why: str) -> None:
+        run = self.run
+        self.ended_by = why
+        self.steering = False
+        self.failsafe = False
+        if run is not None:
+            run.code, run.ended_by = code, why
+            self.ticks += run.ticks
+            run.close(self.stats(code), lambda s: self.say(s, "WARN"))
+            self.link.tlog = self.tlog
+            self.last_run = run
+            self.run = None
+
+    def restart(self, why: str, first_item: int | None) -> None:
+        """A start while following: this run ends where it is (zero thrust, the boat stays armed and in its mode)
+        and the next one is prepared at once, on the vehicle's plan as it is now."""
+        self.zero()
+        self.say("started again: reading the plan once more", operator=True)
+        self._close_run(EXIT_OK, f"started again ({why})")
+        self.set_mode("preparing", f"started: {why}", first_item=first_item)
+
+    def hand_back(self, code: int, why: str) -> None:
+        """Stop steering and hand the boat back (autopilot/modes/handed_back.py), once."""
+        if self.mode.name == "handed back":
             return
-        try:
-            theta = m.path.path.closest_theta(s.x, s.y, *m.theta_search_range())
-            px, py = m.path.path.point(theta)
-        except PathError as exc:
-            self._say(f"warning: the boat is {off:.1f} m from the mission's start, and no nearer path point was "
-                      f"found ({exc}); starting from the mission's start", "WARN")
+        self.set_mode("handed back", why, code=code)
+
+    def stats(self, code: int) -> dict[str, object]:
+        run = self.run or self.last_run
+        stats = run.loop_stats() if run is not None else period_stats([], 0)
+        return {"exit_code": code, "ended_by": self.ended_by, "ticks": (run.ticks if run else 0),
+                "lockstep": self.cfg.lockstep, "vehicle": self.profile.name,
+                "rejected": getattr(self.link, "rejected", 0), "implausible_states": self.implausible,
+                "resent_states": self.resent, "foreign": sum(getattr(self.link, "foreign", {}).values()), **stats}
+
+    def zero(self) -> None:
+        """No thrust, no turn (a stale state, a pause, the hand-back)."""
+        run = self.run
+        if run is None:
             return
-        self.ctrl.guidance.theta = theta
-        moved = dataclasses.replace(m, path=dataclasses.replace(m.path, theta0=theta),
-                                    start=dataclasses.replace(m.start, x=s.x, y=s.y, psi=s.psi))
-        self.safety = Safety(moved, self.cfg.duration_s)
-        self._say(f"the boat is {off:.1f} m from the mission's start: resuming at the path point nearest it "
-                  f"(theta = {theta:.2f}, {math.hypot(px - s.x, py - s.y):.1f} m away)")
+        run.last_out = None  # after a zero, a resent state gets no older command again
+        run.output.zero(self.link, self.latest.time_usec if self.latest is not None else 0, self.armed)
 
-    def _nav_report(self, s: StateIn, theta: float, psi_d: float, psi_F: float, y_e: float) -> None:
-        end = self._path_end
-        dist = math.hypot(end[0] - s.x, end[1] - s.y) if end is not None else 0.0
-        knots = self._knots
-        seq = sum(1 for k in knots if k <= theta) if knots else 0
-        self.link.send_nav_report(psi_d, psi_F, dist, y_e, self.mission.u_d - s.u, seq, len(knots))
+    def rejoin(self, near: float | None) -> None:
+        """A fresh start of the laws at the path point nearest the boat: near the parameter ``near`` (a resume:
+        within the boat's distance plus 20 m of arc of where it paused), or anywhere on the run's range."""
+        run, s = self.run, self.latest
+        if run is None or s is None:
+            return
+        m = run.mission
+        path = m.path.path
+        lo, hi = m.theta_search_range()
+        if near is not None:
+            px, py, dx, dy, _, _ = path.eval(near)
+            window = (math.hypot(s.x - px, s.y - py) + 20.0) / max(math.hypot(dx, dy), 1e-9)
+            lo, hi = max(lo, near - window), min(hi, near + window)
+        theta = path.closest_theta(s.x, s.y, lo, hi)
+        run.controller = PathFollowingController(m, kind=self.controller_kind, rate_hz=self.cfg.rate_hz,
+                                                 vehicle_inner_loops=self.profile.vehicle_inner_loops)
+        run.placed(theta)
+        run.divergence = Divergence(m.run.max_cross_track_m, open_loop=bool(m.maneuvers))  # from rest again
+        self.zero()
+        x, y = path.point(theta)
+        self.say(f"rejoining the path at theta = {theta:.2f}, {math.hypot(x - s.x, y - s.y):.1f} m away")
 
-    def _zero(self) -> None:
-        self._last_out = None  # after a zero, a resent state gets no older command again
-        usec = self.latest.time_usec if self.latest is not None else 0
-        self.output.zero(self.link, usec, self.armed)
-
-    def _check_stale(self, now: float) -> None:
-        age = now - self.latest_wall
-        if age > self.cfg.lost_s:
-            raise Stop(EXIT_LINK_LOST, f"vehicle lost: no state for {age:.1f} s")
-        if age > self.cfg.stale_s:
-            if not self.failsafe:
-                self.failsafe = True
-                self._say(f"failsafe: no vehicle state for {self.cfg.stale_s:g} s, commanding zero thrust", "WARN")
-            self._zero()
+    # ------------------------------------------------------------ status
 
     def status(self, now: float) -> dict[str, object]:
         """What a live status line shows: vehicle time [s], y_e [m], u [m/s], phase, state age [s], counts."""
-        s, dg = self.latest, self.ctrl.diag
+        s, run = self.latest, self.run or self.last_run
         mode = self.vehicle_hb.custom_mode if self.vehicle_hb is not None else None
+        dg = run.controller.diag if run is not None else None
+        phase = {"following": "steering", "preparing": "starting", "handed back": "ended"}.get(self.mode.name,
+                                                                                            self.mode.name)
+        if self.exit_code is not None:
+            phase = "ended"
+        elif self.failsafe:
+            phase = "failsafe"
         return {
             "t": from_usec(s.time_usec) if s is not None else None,
-            "y_e": dg.y_e if self.ticks else None, "u": s.u if s is not None else None, "theta": dg.theta,
-            "phase": "ended" if self.ended_by else (
-                "failsafe" if self.failsafe else ("steering" if self.steering else "starting")),
-            "mode": rover_mode_name(mode) if mode is not None and self.profile.drive_mode is not None else None,
-            "state_age": now - self.latest_wall if math.isfinite(self.latest_wall) else None,
-            "ticks": self.ticks, "overruns": self.overruns,
+            "y_e": dg.y_e if dg is not None and run is not None and run.ticks else None,
+            "u": s.u if s is not None else None, "theta": dg.theta if dg is not None else None,
+            "phase": phase, "mode": rover_mode_name(mode) if mode is not None and self.profile.drive_mode is not None
+            else None, "state_age": now - self.latest_wall if math.isfinite(self.latest_wall) else None,
+            "ticks": self.ticks + (self.run.ticks if self.run is not None else 0),
+            "overruns": run.overruns if run is not None else 0, "run": run.number if run is not None else 0,
         }
 
     def _report(self, now: float) -> None:
@@ -737,137 +565,74 @@ class AutopilotLoop:
             self.next_status = now + STATUS_S
             self.status_hook(self.status(now))
 
-    def _resume_if_failsafe(self) -> None:
-        if self.failsafe:
-            self.failsafe = False
-            self._say("vehicle state is back: resuming on the path")
+    # ------------------------------------------------------------ the schedule
 
-    def steer(self) -> str:
-        """Steer until the end; returns the reason it ended."""
-        return self._lockstep() if self.cfg.lockstep else self._realtime()
+    def _periodic(self, now: float) -> None:
+        self._heartbeat(now)
+        self._report(now)
+        if self.transfer is not None and not self.transfer.done:
+            self.transfer.tick(now)
+        self.supervisor.tick(now)
 
-    def _lockstep(self) -> str:
+    def _interrupt(self) -> None:
+        """Ctrl-C or SIGTERM: a run is handed back first; then the process exits."""
+        if self.run is not None and self.mode.name != "handed back":
+            self.hand_back(EXIT_INTERRUPTED, "interrupted: handing back")
+        elif self.mode.name != "handed back":
+            self.exit_code = EXIT_INTERRUPTED
+
+    def loop(self) -> int:
+        """Run the machine until it exits; returns the exit code."""
+        self.set_mode("standby", "started")
         clock = self.clock
-        self.latest_wall = clock()
-        while True:
-            now = clock()
-            timeout = self.cfg.stale_s - (now - self.latest_wall)
-            if timeout <= 0.0:
-                timeout = self.cfg.stale_s
-            self._pump(timeout)
-            now = clock()
-            self._heartbeat(now)
-            self._report(now)
-            s = self.latest
-            if s is not None and s.time_usec > self.last_used_usec:
-                self._resume_if_failsafe()
-                reason = self._end_reason(s)
-                if reason is not None:
-                    return reason
-                self._command(s, now, 0.0)
-            else:
-                self._check_stale(now)
-
-    def _realtime(self) -> str:
-        clock = self.clock
-        period = 1.0 / (self.cfg.rate_hz * self.cfg.speedup)
-        self.latest_wall = clock()
+        period = 1.0 / (self.cfg.rate_hz * (1.0 if self.cfg.lockstep else self.cfg.speedup))
         next_tick = clock()
         last_tick = math.nan
         spin = self.cfg.spin_s
-        while True:
+        while self.exit_code is None:
+            if self.stop_requested:
+                self._interrupt()
+                if self.exit_code is not None:
+                    break
+            if self.cfg.lockstep and self.mode.per_state:  # a tick per new state, which the vehicle waits for
+                now = clock()
+                timeout = self.cfg.stale_s - (now - self.latest_wall)
+                self.pump(timeout if timeout > 0.0 else self.cfg.stale_s)
+                now = clock()
+                self._periodic(now)
+                self.mode.update(now, 0.0)
+                next_tick = now
+                continue
             now = clock()
-            while now < next_tick - spin:  # sleep in select, handling input, until just before the tick
-                self._pump(next_tick - spin - now)
+            while now < next_tick - spin:  # sleep in select, taking input in, until just before the tick
+                self.pump(next_tick - spin - now)
                 now = clock()
             while now < next_tick:  # then spin: select's wake-up is late by up to the timer slack
-                self._pump(0.0)
+                self.pump(0.0)
                 now = clock()
+            run = self.run
             if now > next_tick + period:  # missed at least one whole tick
-                self.overruns += 1
+                if run is not None and self.mode.name == "following":
+                    run.overruns += 1
                 next_tick = now
-            tick = now
-            measured = tick - last_tick
-            if math.isfinite(measured):
-                self.periods.append(measured)
-            last_tick = tick
+            measured = now - last_tick
+            if run is not None and self.mode.name == "following" and math.isfinite(measured):
+                run.periods.append(measured)
+            last_tick = now
             next_tick += period
-            self._heartbeat(tick)
-            self._report(tick)
-            s = self.latest
-            if s is not None and tick - self.latest_wall <= self.cfg.stale_s:
-                self._resume_if_failsafe()
-                reason = self._end_reason(s)
-                if reason is not None:
-                    return reason
-                self._command(s, tick, measured if math.isfinite(measured) else 0.0)
-            else:
-                self._check_stale(tick)
-
-    # ------------------------------------------------------------ all of it
-
-    def run(self) -> int:
-        """Connect, arm, steer, disarm. Returns the exit code."""
-        try:
-            self.connect()
-            self.prepare()
-            mode = self.profile.drive_mode
-            if mode is not None and not self.set_mode(mode):
-                raise Stop(EXIT_FAILED, f"could not switch the vehicle to {rover_mode_name(mode)}")
-            self.arm(True)
-            reason = self.steer()
-            self._say(reason)
-            code = EXIT_OK
-        except Stop as stop:
-            code = stop.code
-            reason = stop.message
-            self._say(stop.message if code != EXIT_INTERRUPTED else "interrupted: handing back",
-                      "INFO" if code == EXIT_OK else "WARN")
-        self.ended_by = reason
-        self.hand_back(code)
+            self._periodic(now)
+            self.mode.update(now, measured if math.isfinite(measured) else 0.0)
         if self.status_hook is not None:  # the last word, whatever the reporting interval
             self.status_hook(self.status(self.clock()))
-        if not self.cfg.lockstep and self.periods:
-            self._say(self.loop_stats_text())
-        return code
-
-    def hand_back(self, code: int) -> None:
-        """Zero, release the RC channels, HOLD, disarm; after a takeover only the release."""
-        self.steering = False
-        self.stop_requested = 0
-        try:
-            if code == EXIT_TAKEN_OVER:
-                self.output.release(self.link)  # the operator is in charge: mode and arming stay theirs
-                return
-            self._zero()
-            self.output.release(self.link)
-            hold = self.profile.hold_mode
-            if code == EXIT_LINK_LOST:  # nobody answers: say it once each, without waiting for an answer
-                if hold is not None:
-                    self.link.send_set_mode(hold)
-                self.link.send_arm(False)
-                self._say("vehicle lost: zero thrust, HOLD and disarm sent once, unanswered")
-                return
-            if hold is not None and self.vehicle_hb is not None:
-                self.set_mode(hold, tries=2)
-            if self.armed:
-                self.arm(False)
-        except (Stop, OSError) as exc:
-            self._say(f"could not hand back cleanly: {exc}")
+        return self.exit_code
 
     def loop_stats(self) -> dict[str, float | int | None]:
-        """Period percentiles [s] (None in lockstep, where there is no period) and the overrun count."""
-        ps = sorted(self.periods)
-        if not ps:
-            return {"period_p50": None, "period_p99": None, "period_max": None, "overruns": self.overruns}
-        return {
-            "period_p50": ps[len(ps) // 2],
-            "period_p99": ps[min(len(ps) - 1, int(0.99 * len(ps)))],
-            "period_max": ps[-1],
-            "overruns": self.overruns,
-        }
+        run = self.run or self.last_run
+        return run.loop_stats() if run is not None else period_stats([], 0)
 
     def loop_stats_text(self) -> str:
         st = self.loop_stats()
+        run = self.run or self.last_run
         return (f"loop: period p50 {st['period_p50'] * 1e3:.3f} ms, p99 {st['period_p99'] * 1e3:.3f} ms, "
-                f"max {st['period_max'] * 1e3:.3f} ms, {st['overruns']} overruns in {self.ticks} ticks")
+                f"max {st['period_max'] * 1e3:.3f} ms, {st['overruns']} overruns in {run.ticks if run else 0} ticks")
+

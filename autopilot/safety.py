@@ -19,19 +19,7 @@ from __future__ import annotations
 
 import math
 
-from mission.schema import Mission
-
-
-def default_range(mission: Mission, duration_s: float | None = None, samples: int = 400) -> float:
-    """The farthest point of the path's used range (in duration_s, default [run] duration_s) from the origin,
-    plus max_cross_track_m [m]."""
-    lo, hi = mission.theta_start(), mission.theta_end(duration_s)
-    far = math.hypot(mission.start.x, mission.start.y)
-    ev = mission.path.path.point
-    for i in range(samples + 1):
-        x, y = ev(lo + (hi - lo) * i / samples)
-        far = max(far, math.hypot(x, y))
-    return far + mission.safety.max_cross_track_m
+from mission.schema import Mission, default_range
 
 
 class Safety:

@@ -61,6 +61,12 @@ RECEIVE_BUDGET_S = 0.002  # [s] parsing work per receive() call; the rest waits 
 UDP_MAX = 65535
 
 
+SEVERITY = {"CRITICAL": mavlink2.MAV_SEVERITY_CRITICAL, "ERROR": mavlink2.MAV_SEVERITY_ERROR,
+            "WARNING": mavlink2.MAV_SEVERITY_WARNING, "NOTICE": mavlink2.MAV_SEVERITY_NOTICE,
+            "INFO": mavlink2.MAV_SEVERITY_INFO}
+STATUSTEXT_CHARS = 50  # STATUSTEXT.text holds 50 characters; a longer text goes in chunks
+
+
 class LinkError(OSError):
     """A link that cannot be opened (bad URL, port in use, no such device)."""
 
@@ -252,6 +258,7 @@ class Endpoint:
         self.rejected = 0  # malformed, truncated, corrupted or non-finite
         self.not_mavlink = 0  # datagrams that do not start as a MAVLink packet (ArduPilot SITL's boot text)
         self.bad_signature = 0  # unsigned or wrongly signed, while signing is on
+        self._text_id = 0  # the id of the last chunked STATUSTEXT
         self.peer_signs = False  # signed packets arrived while this end has no key (so it cannot check them)
 
     def enable_signing(self, key: bytes, link_id: int = 0, allow_unsigned: bool = False,
@@ -270,6 +277,12 @@ class Endpoint:
         s.stream_timestamps = store.streams  # one table for every link of the process
         self.mav.signing_store = store
         s.allow_unsigned_callback = (lambda _mav, _msg_id: True) if allow_unsigned else None
+
+    @property
+    def signed(self) -> bool:
+        """Only correctly signed packets get in (signing is on and unsigned ones are refused)."""
+        s = self.mav.signing
+        return s.secret_key is not None and s.allow_unsigned_callback is None
 
     def fileno(self) -> int:
         """The socket to wait on: a tcpin: link listens until its peer connects (pymavlink's port is None)."""
@@ -391,6 +404,27 @@ class Endpoint:
         if self.peer_signs:
             text += "; the other end signs its packets but this one has no key: give both the same key"
         return text
+
+    def send_statustext(self, text: str, level: str = "INFO") -> None:
+        """level: CRITICAL, ERROR, WARNING, NOTICE or INFO (MAV_SEVERITY). A text of over 50 characters goes in
+        chunks of 50 with one id and chunk_seq 0, 1, ... (MAVLink 2, as ArduPilot sends them)."""
+        severity = SEVERITY.get(level, mavlink2.MAV_SEVERITY_INFO)
+        raw = text.encode("ascii", "replace")[:200]
+        n = STATUSTEXT_CHARS
+        if len(raw) <= n:
+            self.send(self.mav.statustext_encode(severity, raw))
+            return
+        self._text_id = self._text_id % 65535 + 1
+        for seq, i in enumerate(range(0, len(raw), n)):
+            self.send(self.mav.statustext_encode(severity, raw[i:i + n], self._text_id, seq))
+        if len(raw) % n == 0:
+            self.send(self.mav.statustext_encode(severity, b"", self._text_id, seq + 1))  # ends the text
+
+    def send_raw(self, raw: bytes) -> None:
+        """A packet as given (another sender's, passed on as a router does); to the tlog too."""
+        self.conn.write(raw)
+        if self.tlog is not None:
+            self.tlog.write(raw)
 
     def send(self, msg: mavlink2.MAVLink_message) -> None:
         s = self.mav.signing

@@ -438,3 +438,18 @@ def items_from_path(path: PathShape, lo: float, hi: float, origin: tuple[float, 
         lat, lon = ned_to_geodetic(*path.point(theta), lat0, lon0)
         items.append(item(len(items), MAV_FRAME_GLOBAL_RELATIVE_ALT, MAV_CMD_NAV_WAYPOINT, 0.0, lat, lon, 0.0))
     return items
+
+
+def wpl_text(items: Sequence[Item]) -> str:
+    """Mission items as a QGC WPL 110 file (what MAVProxy's ``wp save`` writes; :func:`read_plan` and
+    ``asv-mission convert`` read it): per line seq, current, frame, command, param1-4, x, y, z, autocontinue,
+    tab-separated, latitude and longitude in degrees."""
+    lines = ["QGC WPL 110"]
+    for it in items:
+        glob = it.frame in GLOBAL_FRAMES
+        x, y = (f"{it.x * 1e-7:.8f}", f"{it.y * 1e-7:.8f}") if glob else (f"{it.x * 1e-4:g}", f"{it.y * 1e-4:g}")
+        fields = [str(it.seq), str(it.current), str(it.frame), str(it.command),
+                  *(f"{p:.8g}" for p in (it.param1, it.param2, it.param3, it.param4)), x, y, f"{it.z:.6g}",
+                  str(it.autocontinue)]
+        lines.append("\t".join(fields))
+    return "\n".join(lines) + "\n"

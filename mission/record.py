@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import csv
 import os
+import time
 from array import array
 from collections.abc import Sequence
 from pathlib import Path
@@ -64,3 +65,16 @@ class Record:
         self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
     ) -> None:
         self.close()
+
+
+def new_run_folder(root: Path, name: str) -> Path:
+    """asv-runs/<time>-<mission>[-N]: created here and now, so two runs started in one second never share one."""
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    for n in range(1, 1000):
+        folder = root / (f"{stamp}-{name}" if n == 1 else f"{stamp}-{name}-{n}")
+        try:
+            folder.mkdir(parents=True, exist_ok=False)
+            return folder
+        except FileExistsError:
+            continue
+    raise OSError(f"no free run folder name under {root} for {stamp}-{name}")

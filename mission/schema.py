@@ -586,3 +586,20 @@ class Mission:
             period = self.path.path.period
             hi = self.path.theta_min + (period if period else max(100.0, 4.0 * self.u_d * self.run.duration_s))
         return self.path.theta_min, hi
+
+
+def default_range(mission: Mission, duration_s: float | None = None, samples: int = 400) -> float:
+    """The fence's range when [safety] max_range_m is absent: the farthest point of the path's used range (in
+    duration_s, default [run] duration_s) from the origin, plus max_cross_track_m [m]."""
+    lo, hi = mission.theta_start(), mission.theta_end(duration_s)
+    far = math.hypot(mission.start.x, mission.start.y)
+    ev = mission.path.path.point
+    for i in range(samples + 1):
+        x, y = ev(lo + (hi - lo) * i / samples)
+        far = max(far, math.hypot(x, y))
+    return far + mission.safety.max_cross_track_m
+
+
+def fence_range(mission: Mission) -> float:
+    """How far from the NED origin [m] the boat may go: [safety] max_range_m, or :func:`default_range`."""
+    return mission.safety.max_range_m if mission.safety.max_range_m is not None else default_range(mission)

@@ -37,8 +37,9 @@ CONTROL_YAW = 1  # controls[] index of tau_r / tau_r_max
 FLAG_LOCKSTEP = 1  # HIL_ACTUATOR_CONTROLS.flags bit in lockstep
 VEHICLE_SYSID = 1
 VEHICLE_COMPID = 1
-AUTOPILOT_SYSID = 255
+AUTOPILOT_SYSID = VEHICLE_SYSID  # a companion computer shares its vehicle's system id (MAVLink's convention)
 AUTOPILOT_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
+RC_SYSID = 255  # ArduPilot takes RC overrides from SYSID_MYGCS only; its default
 
 # ArduPilot Rover's interface (docs/design.md §4): what --vehicle ardupilot-rover[-guided] sends and
 # SITL's ardupilot-rover personality reads

@@ -78,8 +78,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--command-timeout", type=positive_float, default=0.5, metavar="S",
                    help="zero thrust when the last command is older than S wall seconds (default 0.5)")
     p.add_argument("--autopilot-sysid", type=sysid, default=AUTOPILOT_SYSID, metavar="N",
-                   help="the system that may arm and drive the boat, on --link only (default 255, asv-autopilot's "
-                        "--sysid); anyone may disarm it, and ground stations on --gcs watch")
+                   help="the system that may arm and drive the boat, on --link only (default 1: asv-autopilot's, "
+                        "a companion computer with the vehicle's own system id); anyone may disarm it, and ground "
+                        "stations on --gcs watch")
     p.add_argument("--duration", type=positive_float, metavar="S", help="stop at this vehicle time [s]")
     p.add_argument("--exit-on-disarm", action="store_true", help="exit when disarmed after having been armed")
     p.add_argument("--truth", type=Path, metavar="PATH",

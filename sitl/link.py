@@ -22,6 +22,7 @@ from pymavlink.dialects.v20 import ardupilotmega
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mission.link import Endpoint
+from mission.protocol import Item
 from mission.wire import (
     CONTROL_SURGE,
     CONTROL_YAW,
@@ -57,9 +58,6 @@ MSG_ID = {
 # EKF_STATUS_REPORT flags (ardupilotmega EKF_STATUS_FLAGS) as ArduPilot Rover reports them (measured, 4.6.2 SITL)
 EKF_FLAGS_FIX = 0x33F  # attitude, velocity, relative and absolute horizontal position, predicted too
 EKF_FLAGS_NO_GPS = 0xA7  # attitude, velocity, vertical position, constant-position mode: no GPS used yet
-SEVERITY = {"CRITICAL": mavlink2.MAV_SEVERITY_CRITICAL, "ERROR": mavlink2.MAV_SEVERITY_ERROR,
-            "WARNING": mavlink2.MAV_SEVERITY_WARNING, "NOTICE": mavlink2.MAV_SEVERITY_NOTICE,
-            "INFO": mavlink2.MAV_SEVERITY_INFO}
 # SYS_STATUS: what this boat has (all healthy); the geofence bit is healthy and not present, so a ground
 # station sees no breach (the fence is the autopilot's, [safety])
 SENSORS_PRESENT = (mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink2.MAV_SYS_STATUS_SENSOR_3D_ACCEL
@@ -87,16 +85,46 @@ class ControlsIn(NamedTuple):
 
 
 class CommandIn(NamedTuple):
+    """COMMAND_LONG or COMMAND_INT (x, y as params 5, 6: 1e-7 degrees) to this system; raw: the packet as it came,
+    for a router to pass on."""
+
     command: int
     params: tuple[float, float, float, float, float, float, float]
     source_system: int
     source_component: int
+    target_component: int = 0
+    raw: bytes = b""
 
 
 class HeartbeatIn(NamedTuple):
     source_system: int
     source_component: int
     mav_type: int
+    raw: bytes = b""
+
+
+class MissionIn(NamedTuple):
+    """A mission-protocol message to this vehicle (mission/protocol.py): kind "count", "item", "request_list",
+    "request", "ack", "clear_all" or "set_current"; n the count, seq or result; item for "item"."""
+
+    kind: str
+    peer: tuple[int, int]
+    n: int
+    mission_type: int
+    item: Item | None = None
+    raw: bytes = b""  # "set_current": the packet, for a vehicle that passes it on
+
+
+class RelayIn(NamedTuple):
+    """A message for someone else that a router passes on: STATUSTEXT, COMMAND_ACK, MISSION_ITEM_REACHED,
+    or a command to another component. target (sysid, compid) when it names one."""
+
+    msg_type: str
+    source: tuple[int, int]
+    target: tuple[int, int] | None
+    command: int | None  # COMMAND_ACK's command and result
+    result: int | None
+    raw: bytes
 
 
 class RcOverrideIn(NamedTuple):
@@ -163,7 +191,23 @@ class ParamRequestIn(NamedTuple):
 
 
 Inbound = (ControlsIn | CommandIn | TimesyncIn | HeartbeatIn | RcOverrideIn | ManualControlIn | VelocityTargetIn
-           | SetModeIn | NavReportIn | ParamRequestIn)
+           | SetModeIn | NavReportIn | ParamRequestIn | MissionIn | RelayIn)
+GLOBAL_FRAMES_FLOAT = (0, 3, 10)  # MISSION_ITEM (float x, y in degrees) in a global frame: made _INT here
+NOT_A_POSITION = 2**31 - 1  # a non-finite MISSION_ITEM latitude or longitude, as an int no position has
+
+
+def _item(msg: mavlink2.MAVLink_message, ints: bool) -> Item:
+    """MISSION_ITEM_INT as it is, or MISSION_ITEM with its float latitude and longitude in 1e-7 degrees."""
+    x, y = msg.x, msg.y
+    if not ints and msg.frame in GLOBAL_FRAMES_FLOAT:
+        x = round(x * 1e7) if math.isfinite(x) and abs(x) < 1e3 else NOT_A_POSITION
+        y = round(y * 1e7) if math.isfinite(y) and abs(y) < 1e3 else NOT_A_POSITION
+    elif not ints:
+        x = round(x * 1e4) if math.isfinite(x) and abs(x) < 1e5 else NOT_A_POSITION
+        y = round(y * 1e4) if math.isfinite(y) and abs(y) < 1e5 else NOT_A_POSITION
+    return Item(int(msg.seq), int(msg.frame), int(msg.command), int(msg.current), int(msg.autocontinue),
+                float(msg.param1), float(msg.param2), float(msg.param3), float(msg.param4), int(x), int(y),
+                float(msg.z), int(getattr(msg, "mission_type", 0)))
 
 
 class VehicleLink(Endpoint):
@@ -174,9 +218,9 @@ class VehicleLink(Endpoint):
     ) -> None:
         super().__init__(url, sysid, compid, tlog)
         self.sysid = sysid
+        self.compid = compid
         self.name = "autopilot link"  # in the vehicle's words; the Vehicle names its GCS link "gcs link"
         self._nav: tuple[int, int, int, float, float] | None = None  # the last NAV_CONTROLLER_OUTPUT heard
-        self._text_id = 0  # the id of the last chunked STATUSTEXT
 
     def _translate(self, msg: mavlink2.MAVLink_message) -> Inbound | None:
         mtype = msg.get_type()
@@ -191,15 +235,27 @@ class VehicleLink(Endpoint):
                 bool(msg.mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED), bool(msg.flags & FLAG_LOCKSTEP),
                 msg.get_srcSystem(), msg.get_srcComponent(),
             )
-        if mtype == "COMMAND_LONG":
+        if mtype in ("COMMAND_LONG", "COMMAND_INT"):
             if msg.target_system not in (0, self.sysid):
                 return None
-            params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
-            return CommandIn(int(msg.command), params, msg.get_srcSystem(), msg.get_srcComponent())
+            if mtype == "COMMAND_LONG":
+                params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+            else:
+                params = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
+            return CommandIn(int(msg.command), params, msg.get_srcSystem(), msg.get_srcComponent(),
+                             int(msg.target_component), bytes(msg.get_msgbuf()))
         if mtype == "TIMESYNC":
             return TimesyncIn(int(msg.tc1), int(msg.ts1))
         if mtype == "HEARTBEAT":
-            return HeartbeatIn(msg.get_srcSystem(), msg.get_srcComponent(), int(msg.type))
+            return HeartbeatIn(msg.get_srcSystem(), msg.get_srcComponent(), int(msg.type), bytes(msg.get_msgbuf()))
+        if mtype.startswith("MISSION_") and mtype != "MISSION_CURRENT":
+            return self._mission(msg, mtype)
+        if mtype in ("STATUSTEXT", "COMMAND_ACK"):
+            target = ((int(msg.target_system), int(msg.target_component)) if mtype == "COMMAND_ACK" else None)
+            ack = mtype == "COMMAND_ACK"
+            return RelayIn(mtype, (msg.get_srcSystem(), msg.get_srcComponent()), target,
+                           int(msg.command) if ack else None, int(msg.result) if ack else None,
+                           bytes(msg.get_msgbuf()))
         if mtype == "RC_CHANNELS_OVERRIDE":
             if msg.target_system != self.sysid:
                 return None
@@ -247,7 +303,55 @@ class VehicleLink(Endpoint):
             return ParamRequestIn(name or None, int(msg.param_index), None, msg.get_srcSystem())
         return None
 
+    def _mission(self, msg: mavlink2.MAVLink_message, mtype: str) -> MissionIn | RelayIn | None:
+        """The mission protocol's messages to this vehicle (target_component 0 or ours); MISSION_ITEM_REACHED
+        (which has no target) to pass on."""
+        peer = (msg.get_srcSystem(), msg.get_srcComponent())
+        if mtype == "MISSION_ITEM_REACHED":
+            return RelayIn(mtype, peer, None, None, None, bytes(msg.get_msgbuf()))
+        if getattr(msg, "target_system", None) not in (0, self.sysid) or msg.target_component not in (0, self.compid):
+            return None
+        mission_type = int(getattr(msg, "mission_type", 0))
+        if mtype == "MISSION_COUNT":
+            return MissionIn("count", peer, int(msg.count), mission_type)
+        if mtype in ("MISSION_ITEM_INT", "MISSION_ITEM"):
+            item = _item(msg, mtype == "MISSION_ITEM_INT")
+            return MissionIn("item", peer, item.seq, item.mission_type, item)
+        if mtype == "MISSION_REQUEST_LIST":
+            return MissionIn("request_list", peer, 0, mission_type)
+        if mtype in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
+            return MissionIn("request", peer, int(msg.seq), mission_type)
+        if mtype == "MISSION_ACK":
+            return MissionIn("ack", peer, int(msg.type), mission_type)
+        if mtype == "MISSION_CLEAR_ALL":
+            return MissionIn("clear_all", peer, 0, mission_type)
+        if mtype == "MISSION_SET_CURRENT":
+            return MissionIn("set_current", peer, int(msg.seq), 0, raw=bytes(msg.get_msgbuf()))
+        return None
+
     # --------------------------------------------------------------- outbound
+
+    def forward(self, raw: bytes) -> None:
+        """A packet from another link, as it came (a router's forwarding: its sender and signature kept)."""
+        self.send_raw(raw)
+
+    def send_mission_count(self, peer: tuple[int, int], count: int, mission_type: int) -> None:
+        self.send(self.mav.mission_count_encode(*peer, count, mission_type))
+
+    def send_mission_request(self, peer: tuple[int, int], seq: int, mission_type: int) -> None:
+        self.send(self.mav.mission_request_int_encode(*peer, seq, mission_type))
+
+    def send_mission_item(self, peer: tuple[int, int], it: Item) -> None:
+        self.send(self.mav.mission_item_int_encode(
+            *peer, it.seq, it.frame, it.command, it.current, it.autocontinue, it.param1, it.param2, it.param3,
+            it.param4, it.x, it.y, it.z, it.mission_type))
+
+    def send_mission_ack(self, peer: tuple[int, int], result: int, mission_type: int) -> None:
+        self.send(self.mav.mission_ack_encode(*peer, result, mission_type))
+
+    def send_mission_current(self, seq: int, total: int, state: int) -> None:
+        """MISSION_CURRENT: the current item, the number of items after home, MISSION_STATE."""
+        self.send(self.mav.mission_current_encode(max(0, min(65535, seq)), max(0, min(65535, total)), state))
 
     def send_heartbeat(self, armed: bool, custom_mode: int = 0, autopilot: int = MAV_AUTOPILOT_GENERIC) -> None:
         base = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink2.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
@@ -301,20 +405,6 @@ class VehicleLink(Endpoint):
     def send_timesync(self, tc1_ns: int, ts1_ns: int) -> None:
         """TIMESYNC: the answer to a request (tc1 = our clock [ns], ts1 = the request's, echoed)."""
         self.send(self.mav.timesync_encode(tc1_ns, ts1_ns))
-
-    def send_statustext(self, text: str, level: str = "INFO") -> None:
-        """level: CRITICAL, ERROR, WARNING, NOTICE or INFO (MAV_SEVERITY). A text of over 50 characters goes in
-        chunks of 50 with one id and chunk_seq 0, 1, ... (MAVLink 2, as ArduPilot sends them)."""
-        severity = SEVERITY.get(level, mavlink2.MAV_SEVERITY_INFO)
-        raw = text.encode("ascii", "replace")[:200]
-        if len(raw) <= 50:
-            self.send(self.mav.statustext_encode(severity, raw))
-            return
-        self._text_id = self._text_id % 65535 + 1
-        for seq, i in enumerate(range(0, len(raw), 50)):
-            self.send(self.mav.statustext_encode(severity, raw[i:i + 50], self._text_id, seq))
-        if len(raw) % 50 == 0:
-            self.send(self.mav.statustext_encode(severity, b"", self._text_id, seq + 1))  # ends the text
 
     def send_gps_raw(self, time_usec: int, lat_deg: float, lon_deg: float, alt_m: float, speed: float,
                      course: float) -> None:

@@ -85,16 +85,20 @@ from sitl.link import (
     ControlsIn,
     HeartbeatIn,
     ManualControlIn,
+    MissionIn,
     RcOverrideIn,
+    RelayIn,
     SetModeIn,
     TimesyncIn,
     VehicleLink,
     VelocityTargetIn,
 )
-from sitl.runner import Vehicle, VehicleConfig
+from sitl.runner import DO_CHANGE_SPEED, DO_SET_MISSION_CURRENT, MISSION_START, Vehicle, VehicleConfig
 
 MANUAL, HOLD, GUIDED = ROVER_MANUAL, ROVER_HOLD, ROVER_GUIDED
-MODES = (MANUAL, HOLD, GUIDED)  # the ones this personality has
+AUTO = 10
+MISSION_STATE_NO_MISSION, MISSION_STATE_NOT_STARTED, MISSION_STATE_ACTIVE = 1, 2, 3
+MODES = (MANUAL, HOLD, AUTO, GUIDED)  # the ones this personality has
 STREAMS_DEFAULT_S = 1.0  # Rover's streams default to 1 Hz
 GUIDED_TIMEOUT_S = 3.0
 PWM_MIN_US, PWM_MAX_US = 800, 2200  # an override outside this is not a pulse width
@@ -231,6 +235,8 @@ class RoverVehicle(Vehicle):
         self.param_names = list(self.param_table)
 
     reports_prearm = True
+    delegates_operator_commands = False  # Rover runs its own: MISSION_START is AUTO, DO_PAUSE_CONTINUE unsupported
+    forwards_broadcast_commands = True  # a command to component 0 is answered here and passed on (measured)
 
     def ekf_flags(self) -> int:
         return EKF_FLAGS_FIX if self.t >= self.ekf_fix_after_s else EKF_FLAGS_NO_GPS
@@ -268,7 +274,17 @@ class RoverVehicle(Vehicle):
     def _default_intervals(self, link: VehicleLink) -> dict[str, float]:
         s = STREAMS_DEFAULT_S / self.cfg.speedup
         return {"LOCAL_POSITION_NED": s, "ATTITUDE": s, "GLOBAL_POSITION_INT": s, "SYS_STATUS": s, "GPS_RAW_INT": s,
-                "VFR_HUD": s, "EKF_STATUS_REPORT": s}
+                "VFR_HUD": s, "EKF_STATUS_REPORT": s, "MISSION_CURRENT": s}
+
+    def _send_named(self, link: VehicleLink, name: str) -> None:
+        """MISSION_CURRENT is Rover's own (its current item; the companion's progress is the companion's)."""
+        if name == "MISSION_CURRENT":
+            total = max(0, len(self.store.items()) - 1)
+            state = MISSION_STATE_NO_MISSION if total == 0 else (
+                MISSION_STATE_ACTIVE if self.mode == AUTO else MISSION_STATE_NOT_STARTED)
+            link.send_mission_current(self.store.current, total, state)
+            return
+        super()._send_named(link, name)
 
     def _send_heartbeat(self, link: VehicleLink) -> None:
         link.send_heartbeat(self.armed, self.mode, MAV_AUTOPILOT_ARDUPILOTMEGA)
@@ -287,6 +303,10 @@ class RoverVehicle(Vehicle):
 
     def _set_mode(self, mode: int, why: str) -> bool:
         if mode not in MODES:
+            return False
+        if mode == AUTO and len(self.store.items()) < 2:  # ArduRover 4.6.2's words, measured
+            self._event("No Mission. Can't set AUTO.", "WARNING")
+            self._event("Flight mode change failed", "WARNING")
             return False
         if mode != self.mode:
             self.mode = mode
@@ -316,23 +336,43 @@ class RoverVehicle(Vehicle):
         elif isinstance(rec, HeartbeatIn):
             if rec.source_system == mygcs:
                 self.gcs_seen_t = self.t
+            return super()._handle(link, rec, now)  # routing: the heartbeat goes on to the other links
         elif isinstance(rec, ControlsIn):
             return False  # HIL_ACTUATOR_CONTROLS means nothing to ArduPilot
         elif isinstance(rec, TimesyncIn):
             return super()._handle(link, rec, now)  # ArduPilot answers TIMESYNC requests with its boot time
         elif isinstance(rec, CommandIn):
+            self.seen[(rec.source_system, rec.source_component)] = link
+            if self._route_command(link, rec):
+                return False  # another component's
+            ok: bool | None = None
             if rec.command == MAV_CMD_DO_SET_MODE:
                 mode = rec.params[1]
                 ok = math.isfinite(mode) and self._set_mode(int(mode), f"command from sysid {rec.source_system}")
+            elif rec.command == MISSION_START:  # Rover: AUTO, which needs a mission
+                ok = self._set_mode(AUTO, f"MISSION_START from sysid {rec.source_system}")
+            elif rec.command == DO_SET_MISSION_CURRENT:
+                ok = math.isfinite(rec.params[0]) and self.store.set_current(int(rec.params[0]))
+            elif rec.command == DO_CHANGE_SPEED:  # measured, ArduRover 4.6.2: refused in MANUAL, GUIDED and HOLD
+                ok = self.mode == AUTO and math.isfinite(rec.params[1]) and rec.params[1] > 0
+            elif rec.command == MAV_CMD_COMPONENT_ARM_DISARM:
+                if rec.params[0] >= 0.5 and self.mode == GUIDED and self.ekf_flags() != EKF_FLAGS_FIX:
+                    self._event("Arm: AHRS: not using configured AHRS type", "CRITICAL")
+                    ok = False
+                self.throttle_out = 0.0
+            if ok is not None:
                 link.send_ack(rec.command, MAV_RESULT_ACCEPTED if ok else MAV_RESULT_FAILED,
                               rec.source_system, rec.source_component)
                 return False
-            if rec.command == MAV_CMD_COMPONENT_ARM_DISARM:
-                if rec.params[0] >= 0.5 and self.mode == GUIDED and self.ekf_flags() != EKF_FLAGS_FIX:
-                    self._event("Arm: AHRS: not using configured AHRS type", "CRITICAL")
-                    link.send_ack(rec.command, MAV_RESULT_FAILED, rec.source_system, rec.source_component)
-                    return False
-                self.throttle_out = 0.0
+            self._command(link, rec, now)  # arming, streams, messages (DO_PAUSE_CONTINUE: unsupported, as Rover)
+            return False
+        elif isinstance(rec, MissionIn):
+            if rec.kind == "set_current":
+                self.seen[rec.peer] = link
+                self.store.set_current(rec.n)
+                return False
+            return super()._handle(link, rec, now)
+        elif isinstance(rec, RelayIn):
             return super()._handle(link, rec, now)
         return False
 

@@ -42,10 +42,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from mission.flags import ViewSink
-from mission.geodesy import ned_to_geodetic
+from mission.geodesy import geodetic_to_ned, ned_to_geodetic
+from mission.plan import MAV_CMD_NAV_WAYPOINT, ItemError, plan_from_items
+from mission.protocol import INVALID, INVALID_PARAM5_X, Item, MissionStore, Refusal
 from mission.record import Record
-from mission.schema import Mission
-from mission.wire import AUTOPILOT_SYSID, denormalize, to_usec
+from mission.schema import Mission, fence_range
+from mission.wire import AUTOPILOT_SYSID, VEHICLE_COMPID, denormalize, to_usec
 from sitl.environment import Environment
 from sitl.link import (
     EKF_FLAGS_FIX,
@@ -58,8 +60,11 @@ from sitl.link import (
     MSG_ID,
     CommandIn,
     ControlsIn,
+    HeartbeatIn,
+    MissionIn,
     NavReportIn,
     ParamRequestIn,
+    RelayIn,
     TimesyncIn,
     VehicleLink,
 )
@@ -73,6 +78,12 @@ TRUTH_COLUMNS = (
 GCS_DEFAULT_INTERVALS = {"GLOBAL_POSITION_INT": 0.1, "ATTITUDE": 0.1, "LOCAL_POSITION_NED": 0.1, "SYS_STATUS": 1.0,
                          "GPS_RAW_INT": 0.2, "VFR_HUD": 0.2, "NAV_CONTROLLER_OUTPUT": 0.2}
 HEARTBEAT_S = 1.0
+# the operator's commands that run a mission (MAV_CMD): this SITL's autopilot runs them, so the vehicle passes
+# them on to it (docs/operator.md); the ardupilot-rover personality answers them as ArduPilot does
+MISSION_START, DO_PAUSE_CONTINUE, DO_CHANGE_SPEED, DO_SET_MISSION_CURRENT = 300, 193, 178, 224
+OPERATOR_COMMANDS = (MISSION_START, DO_PAUSE_CONTINUE, DO_CHANGE_SPEED, DO_SET_MISSION_CURRENT)
+MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER = 6, 18  # heartbeats a router passes on
+MAV_RESULT_TEMPORARILY_REJECTED = 1
 
 
 @dataclass
@@ -100,6 +111,32 @@ class _Streams:
 
     interval: dict[str, float]
     due: dict[str, float] = field(default_factory=dict)
+
+
+class _StoreOutbox:
+    """The mission store's messages (mission/protocol.py), on the link each peer was last heard on."""
+
+    def __init__(self, vehicle: Vehicle) -> None:
+        self.vehicle = vehicle
+
+    def _link(self, peer: tuple[int, int]) -> VehicleLink:
+        v = self.vehicle
+        return v.seen.get(peer) or v.gcs or v.autopilot
+
+    def mission_count(self, peer: tuple[int, int], count: int, mission_type: int) -> None:
+        self._link(peer).send_mission_count(peer, count, mission_type)
+
+    def mission_request(self, peer: tuple[int, int], seq: int, mission_type: int) -> None:
+        self._link(peer).send_mission_request(peer, seq, mission_type)
+
+    def mission_item(self, peer: tuple[int, int], item: Item) -> None:
+        self._link(peer).send_mission_item(peer, item)
+
+    def mission_ack(self, peer: tuple[int, int], result: int, mission_type: int) -> None:
+        self._link(peer).send_mission_ack(peer, result, mission_type)
+
+    def mission_request_list(self, peer: tuple[int, int], mission_type: int) -> None:  # a client's; not the store's
+        raise NotImplementedError
 
 
 class Vehicle:
@@ -155,8 +192,15 @@ class Vehicle:
         self.nav: NavReportIn | None = None  # the autopilot's last navigation report
         self.param_table = mission_params(mission)
         self.param_names = list(self.param_table)
+        # a router's table: the link each (sysid, compid) was last heard on (ArduPilot's MAVLink routing)
+        self.seen: dict[tuple[int, int], VehicleLink] = {}
+        self.store = MissionStore(_StoreOutbox(self), self._home_item, self._event, self._check_plan)
+        self.delegated: dict[int, tuple[VehicleLink, tuple[int, int]]] = {}  # command -> who asked, on which link
 
     # ------------------------------------------------------------ personality hooks
+
+    delegates_operator_commands = True  # the autopilot runs missions (the personality: its own modes)
+    forwards_broadcast_commands = False  # ArduPilot handles a command to component 0 and passes it on too
 
     def _too_fast(self, msg_id: float, interval_us: float) -> bool:
         """A stream request this vehicle refuses for its rate (none here: it caps at min_interval_s)."""
@@ -290,13 +334,137 @@ class Vehicle:
                 link.send_timesync(self._clock_ns(now), rec.ts1)
             return False
         if isinstance(rec, CommandIn):
-            self._command(link, rec, now)
+            self.seen[(rec.source_system, rec.source_component)] = link
+            if not self._route_command(link, rec):
+                self._command(link, rec, now)
+        elif isinstance(rec, MissionIn):
+            self.seen[rec.peer] = link
+            self._mission(link, rec, now)
+        elif isinstance(rec, HeartbeatIn):
+            self._heard(link, rec)
+        elif isinstance(rec, RelayIn):
+            self.seen[rec.source] = link
+            self._relay(link, rec)
         elif isinstance(rec, NavReportIn):
             if link is self.autopilot:
                 self.nav = rec
         elif isinstance(rec, ParamRequestIn):
             self._param(link, rec)
         return False
+
+    # ------------------------------------------------------------ missions and routing
+
+    def _home_item(self) -> Item:
+        """Item 0 of the mission: home, where the boat started (ArduPilot's home is where it booted)."""
+        o, s0 = self.mission.origin, self.mission.start
+        lat, lon = ned_to_geodetic(s0.x, s0.y, o.lat, o.lon)
+        return Item(0, 0, MAV_CMD_NAV_WAYPOINT, 0, 1, 0.0, 0.0, 0.0, 0.0, round(lat * 1e7), round(lon * 1e7), o.alt)
+
+    def _check_plan(self, items: tuple[Item, ...]) -> Refusal | None:
+        """An upload this boat's autopilot could follow, checked as the autopilot checks it when a run starts
+        (mission.plan.plan_from_items; the mission's fence), so that the ground station hears a refusal at once."""
+        try:
+            plan = plan_from_items(items, "upload")
+        except ItemError as exc:
+            return Refusal(exc.result, str(exc))
+        o = self.mission.origin
+        limit = fence_range(self.mission)
+        for seq, (lat, lon, _) in zip(plan.seqs, plan.waypoints, strict=True):
+            dist = math.hypot(*geodetic_to_ned(lat, lon, o.lat, o.lon))
+            if dist > limit:
+                return Refusal(INVALID_PARAM5_X, f"item {seq} is {dist / 1000:.1f} km from the mission's origin, "
+                                                 f"outside its fence ({limit:.0f} m, [safety] max_range_m)")
+        try:
+            from mission.shapes import SplinePath
+
+            SplinePath([geodetic_to_ned(lat, lon, o.lat, o.lon) for lat, lon, _ in plan.waypoints])
+        except ValueError as exc:
+            return Refusal(INVALID, f"no path through its waypoints: {exc}")
+        return None
+
+    def _mission(self, link: VehicleLink, rec: MissionIn, now: float) -> None:
+        st = self.store
+        if rec.kind == "count":
+            st.count(rec.peer, rec.n, rec.mission_type, now)
+        elif rec.kind == "item" and rec.item is not None:
+            st.item(rec.peer, rec.item, now)
+        elif rec.kind == "request_list":
+            st.request_list(rec.peer, rec.mission_type)
+        elif rec.kind == "request":
+            st.request(rec.peer, rec.n, rec.mission_type)
+        elif rec.kind == "ack":
+            st.cancel(rec.peer, rec.mission_type)  # a client's ACK: the end of a download, or an upload given up
+        elif rec.kind == "clear_all":
+            st.clear_all(rec.peer, rec.mission_type)
+        elif rec.kind == "set_current":
+            self._set_current(link, rec)
+
+    def _set_current(self, link: VehicleLink, rec: MissionIn) -> None:
+        """MISSION_SET_CURRENT: where along the path the autopilot is (this SITL's autopilot keeps the current
+        item: passed on to it)."""
+        self.store.set_current(rec.n)
+        if self.delegates_operator_commands and link is not self.autopilot and rec.raw:
+            self.autopilot.forward(rec.raw)
+
+    def _companion(self) -> tuple[int, int] | None:
+        """The autopilot's (sysid, compid) on the autopilot link, once heard."""
+        for who, link in self.seen.items():
+            if link is self.autopilot and who[0] == self.cfg.autopilot_sysid:
+                return who
+        return None
+
+    def _heard(self, link: VehicleLink, hb: HeartbeatIn) -> None:
+        """A heartbeat: learn where its sender is; a ground station's or a companion's goes on to the other links
+        (ArduPilot passes heartbeats on: the companion hears the ground station, which sees the companion)."""
+        self.seen[(hb.source_system, hb.source_component)] = link
+        if hb.mav_type in (MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER) and hb.raw:
+            for other in self.links:
+                if other is not link:
+                    other.forward(hb.raw)
+
+    def _relay(self, link: VehicleLink, rec: RelayIn) -> None:
+        """Pass a message for someone else on: an ACK to whoever was heard where it is going (the autopilot's ACK
+        of a command this vehicle passed on goes out as this vehicle's own, since the ground station asked this
+        vehicle), a STATUSTEXT or MISSION_ITEM_REACHED to every other link."""
+        if rec.msg_type == "COMMAND_ACK" and rec.target is not None:
+            asked = self.delegated.get(rec.command or -1)
+            if asked is not None and asked[1] == rec.target and link is self.autopilot:
+                del self.delegated[rec.command or -1]
+                asked[0].send_ack(rec.command or 0, rec.result or 0, *rec.target)
+                return
+            out = self.seen.get(rec.target)
+            if out is not None and out is not link:
+                out.forward(rec.raw)
+            return
+        for other in self.links:
+            if other is not link:
+                other.forward(rec.raw)
+
+    def _route_command(self, link: VehicleLink, c: CommandIn) -> bool:
+        """True if the command is not this vehicle's to answer: for another component of this system (passed on
+        to where it was heard), or an operator's mission command, which this SITL's autopilot runs (passed on to
+        it; its answer comes back as this vehicle's)."""
+        if c.target_component not in (0, VEHICLE_COMPID):
+            out = self.seen.get((self.autopilot.sysid, c.target_component))
+            if out is not None and out is not link and c.raw:
+                out.forward(c.raw)
+            return True
+        if self.forwards_broadcast_commands and c.target_component == 0 and c.raw:
+            for who, out in self.seen.items():  # ArduPilot: handled here, and passed on to the other components
+                if who[0] == self.autopilot.sysid and who[1] != VEHICLE_COMPID and out is not link:
+                    out.forward(c.raw)
+                    break
+        if not (self.delegates_operator_commands and c.command in OPERATOR_COMMANDS):
+            return False
+        if link is self.autopilot:
+            return False
+        if self._companion() is None or not c.raw:
+            link.send_ack(c.command, MAV_RESULT_TEMPORARILY_REJECTED, c.source_system, c.source_component)
+            self._event("no autopilot is connected to run the mission", "WARNING")
+            return True
+        self.delegated[c.command] = (link, (c.source_system, c.source_component))
+        self.autopilot.forward(c.raw)
+        return True
 
     def _param(self, link: VehicleLink, rec: ParamRequestIn) -> None:
         """PARAM_REQUEST_LIST: every parameter; _READ: one by name or index; _SET: set if settable, then echo."""
@@ -478,6 +646,8 @@ class Vehicle:
         for link in self.links:
             for rec in link.poll():
                 answered |= self._handle(link, rec, now)
+        if self.store.receiving is not None:
+            self.store.tick(now)
         return answered, now
 
     def _done(self) -> bool:

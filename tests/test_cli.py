@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from tools.metrics import METRIC_KEYS
+from mission.metrics import METRIC_KEYS
 from tools.sim import CSV_COLUMNS, main
 
 PAPER = Path(__file__).resolve().parent.parent / "mission" / "examples" / "paper.toml"

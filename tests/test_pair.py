@@ -354,7 +354,7 @@ def test_ctrl_c_hands_back_before_the_vehicle_stops_and_prints_what_ran(tmp_path
 
 
 def test_run_folders_started_in_one_second_are_distinct(tmp_path: Path) -> None:
-    from tools.run import new_run_folder
+    from mission.record import new_run_folder
 
     folders = {new_run_folder(tmp_path, "paper") for _ in range(5)}
     assert len(folders) == 5 and all(f.is_dir() for f in folders)

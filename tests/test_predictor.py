@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from conftest import PAPER
 
-from autopilot.loop import RECORD_COLUMNS
 from autopilot.predictor import Predictor
+from autopilot.run import RECORD_COLUMNS
 from mission.load import MissionError, load
 from mission.schema import Disturbance
 from sitl.environment import Environment

@@ -3,6 +3,7 @@ test can cut, delay and corrupt, with the protocol's timeouts and retries on a c
 
 from __future__ import annotations
 
+import itertools
 import math
 import random
 
@@ -24,7 +25,6 @@ from mission.protocol import (
     MAX_RETRIES,
     MISSION,
     NO_SPACE,
-    OPERATION_CANCELLED,
     RALLY,
     TIMEOUT_S,
     UNSUPPORTED,
@@ -335,7 +335,7 @@ def test_a_path_sent_as_waypoints_stays_within_a_tenth_of_a_metre_of_it(name: st
     for k in range(4001):
         x, y = m.path.path.point(lo + (hi - lo) * k / 4000)
         best = math.inf
-        for (ax, ay), (bx, by) in zip(pts, pts[1:], strict=False):
+        for (ax, ay), (bx, by) in itertools.pairwise(pts):
             dx, dy = bx - ax, by - ay
             t = max(0.0, min(1.0, ((x - ax) * dx + (y - ay) * dy) / (dx * dx + dy * dy)))
             best = min(best, math.hypot(ax + t * dx - x, ay + t * dy - y))
@@ -348,6 +348,6 @@ def test_sampling_adds_points_where_the_path_bends() -> None:
     m = load("paper")
     lo, hi = m.theta_start(), m.theta_end()
     th = sample_path(m.path.path, lo, hi)
-    gaps = [b - a for a, b in zip(th, th[1:], strict=False)]
+    gaps = [b - a for a, b in itertools.pairwise(th)]
     assert th[0] == lo and th[-1] == hi and all(g > 0 for g in gaps)
     assert max(gaps) >= 4 * min(gaps)  # gentle stretches get long chords, the 15.6 m bends short ones

@@ -19,7 +19,7 @@ import pytest
 from conftest import PAPER, ROOT, Station, log_of, malformed
 from pymavlink.dialects.v20 import common as mavlink2
 
-from autopilot.loop import RECORD_COLUMNS
+from autopilot.run import RECORD_COLUMNS
 from mission.link import Endpoint, read_tlog
 from tools.run import free_udp_port
 from tools.run import main as run_main

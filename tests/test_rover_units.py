@@ -12,11 +12,11 @@ from hypothesis import strategies as st
 
 from autopilot.allocation import allocation_for
 from autopilot.link import AttitudeIn, GlobalPositionIn, LocalPositionIn, OriginIn, StateIn
-from autopilot.safety import Safety, default_range
+from autopilot.safety import Safety
 from autopilot.vehicle import GuidedOutput, ManualOutput, StateAssembler
 from mission.geodesy import geodetic_to_ned, ned_to_geodetic
 from mission.load import MissionError, load, loads
-from mission.schema import RcChannel, skid_steer_mix
+from mission.schema import RcChannel, default_range, skid_steer_mix
 from sitl.rover import forces, parse_param
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -37,9 +37,9 @@ import numpy as np
 
 from mission.flags import add_set_flag, positive_int
 from mission.load import MissionError, load
+from mission.metrics import METRIC_KEYS
 from mission.schema import CONTROLLER_KINDS
 from tools import campaign as cp
-from tools.metrics import METRIC_KEYS
 
 EXIT_OK, EXIT_RAY, EXIT_USAGE = 0, 1, 2
 SHOWN = ("t_conv_ye", "rms_ye", "rms_xe", "rms_heading", "chatter_tau_r", "peak_tau_r", "peak_tau_u", "sat_frac",

@@ -37,7 +37,6 @@ process failed or the run timed out; 2 bad input; 130 interrupted.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 import os
@@ -52,6 +51,7 @@ from types import FrameType
 import numpy as np
 
 from autopilot.guidance import path_errors
+from mission import metrics
 from mission.flags import (
     ViewSpec,
     add_mode_flags,
@@ -65,10 +65,10 @@ from mission.flags import (
 )
 from mission.geodesy import ned_to_geodetic, sitl_home_text
 from mission.load import effective_toml, load_for_cli
+from mission.record import new_run_folder
 from mission.schema import CONTROLLER_KINDS, Mission
 from mission.status import StatusLine
 from mission.wire import ARDUPILOT_JSON_PORT
-from tools import metrics
 from tools.ardupilot_sitl import (
     ARDUPILOT_PARAMS,
     ardupilot_binary,
@@ -81,19 +81,6 @@ EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 GRACE_S = 3.0
 ARDUPILOT_OUTPUT_DELAY_S = 0.02  # [s] ArduPilot Rover, MANUAL: an override waits for its 50 Hz RC read (measured)
 HAND_BACK_S = 10.0  # how long the autopilot may take to hand back (zero, HOLD, disarm: a few ACK round trips)
-
-
-def new_run_folder(root: Path, name: str) -> Path:
-    """asv-runs/<time>-<mission>[-N]: created here and now, so two runs started in one second never share one."""
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    for n in range(1, 1000):
-        folder = root / (f"{stamp}-{name}" if n == 1 else f"{stamp}-{name}-{n}")
-        try:
-            folder.mkdir(parents=True, exist_ok=False)
-            return folder
-        except FileExistsError:
-            continue
-    raise OSError(f"no free run folder name under {root} for {stamp}-{name}")
 
 
 def cpu_choice(text: str) -> str | int:
@@ -147,20 +134,12 @@ def free_udp_port(host: str = "127.0.0.1") -> int:
         return int(s.getsockname()[1])
 
 
-def _read_csv(path: Path) -> tuple[list[str], np.ndarray]:
-    with path.open(newline="") as fh:
-        rows = list(csv.reader(fh))
-    if len(rows) < 2:
-        raise ValueError(f"{path}: no data rows (the run ended before its first step)")
-    return rows[0], np.array(rows[1:], dtype=float)
-
-
 def pair_metrics(record: Path, truth: Path, stats: dict | None, nearest_us: int = 0,
                  mission: Mission | None = None) -> dict[str, float | int | None]:
     """Metrics of a pair run: the autopilot's record joined with the vehicle's truth on time_usec (exactly, or,
     with nearest_us, the nearest truth row within that: ArduPilot stamps states in whole ms)."""
-    rh, rec = _read_csv(record)
-    th, tru = _read_csv(truth)
+    rh, rec = metrics.read_csv(record)
+    th, tru = metrics.read_csv(truth)
     r = {name: rec[:, i] for i, name in enumerate(rh)}
     t = {name: tru[:, i] for i, name in enumerate(th)}
     carried = "age" in r and float(np.max(r["age"], initial=0.0)) > 0.0  # states carried forward (predictor)
@@ -205,30 +184,7 @@ def pair_metrics(record: Path, truth: Path, stats: dict | None, nearest_us: int 
     tau_max = (mission.vessel.tau_u_max, mission.vessel.tau_r_max) if mission is not None else None
     out = metrics.compute(r["t"], x_e, y_e, heading_err, r["tau_u"], r["tau_r"], d, d_hat, wall,
                           y_e_measured=r["y_e"], tau_max=tau_max)
-    return _with_loop_stats(out, stats)
-
-
-def _with_loop_stats(out: dict, stats: dict | None) -> dict:
-    """out with the autopilot's loop statistics (real time only: in lockstep the period is the pair's)."""
-    if stats is not None and not stats.get("lockstep", True):
-        for key in ("period_p50", "period_p99", "period_max", "overruns"):
-            out[key] = stats.get(key)
-    return out
-
-
-def record_metrics(record: Path, stats: dict | None, mission: Mission) -> dict[str, float | int | None]:
-    """Metrics of a run with no truth (ArduPilot's own physics): of the state the boat reported, as the autopilot
-    recorded it. The disturbance is unknown: the observer-error metrics are None."""
-    rh, rec = _read_csv(record)
-    r = {name: rec[:, i] for i, name in enumerate(rh)}
-    heading_err = (r["psi"] - r["psi_d"] + math.pi) % (2 * math.pi) - math.pi
-    d_hat = np.column_stack([r["d_hat_u"], r["d_hat_v"], r["d_hat_r"]])
-    wall = float(r["wall"][-1] - r["wall"][0]) if len(r["wall"]) > 1 else 0.0
-    out = metrics.compute(r["t"], r["x_e"], r["y_e"], heading_err, r["tau_u"], r["tau_r"], d_hat, d_hat, wall,
-                          y_e_measured=r["y_e"], tau_max=(mission.vessel.tau_u_max, mission.vessel.tau_r_max))
-    for key in ("rms_d_err_u", "rms_d_err_v", "rms_d_err_r", "t_conv_d"):
-        out[key] = None
-    return _with_loop_stats(out, stats)
+    return metrics.with_loop_stats(out, stats)
 
 
 def _stop(proc: subprocess.Popen, name: str, sig: int = signal.SIGTERM, grace: float = GRACE_S) -> None:
@@ -527,7 +483,8 @@ def main(argv: list[str] | None = None) -> int:
         mode_text += f" ({args.ardupilot_physics}; metrics of ArduPilot's reported state, no truth)"
     try:
         if sitl_cmd is None:
-            m: dict[str, object] = {**record_metrics(out / "autopilot.csv", stats, mission), "ended_by": ended_by}
+            m: dict[str, object] = {**metrics.record_metrics(out / "autopilot.csv", stats, mission),
+                                    "ended_by": ended_by}
         else:
             m = {**pair_metrics(out / "autopilot.csv", out / "truth.csv", stats,
                                 nearest_us=10_000 if ardu_cmd else 0, mission=mission), "ended_by": ended_by}

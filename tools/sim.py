@@ -27,6 +27,7 @@ import numpy as np
 
 from autopilot.controller import PathFollowingController
 from autopilot.divergence import Divergence
+from mission import metrics
 from mission.flags import ViewSink, add_set_flag, add_view_flags, open_view, positive_float
 from mission.load import load_for_cli
 from mission.paths import PathError
@@ -34,7 +35,6 @@ from mission.schema import CONTROLLER_KINDS, DISCRETIZATIONS, Mission
 from sitl.environment import Environment
 from sitl.sensors import SensorModel
 from sitl.vessel import VesselSim, VesselState
-from tools import metrics
 
 EXIT_OK, EXIT_USAGE, EXIT_DIVERGED = 0, 2, 3
 TRUTH_KEEP = 200  # steps of true states kept for the metrics of a predicted tick
@@ -187,7 +187,7 @@ def build_parser() -> argparse.ArgumentParser:
         description=(
             "Run a mission's closed loop in one process (no network): the paper's vessel model "
             "integrated with RK4 sub-steps <= 2 ms, the controller at a fixed rate with the command "
-            "held between samples. Prints the metrics (definitions in tools/metrics.py)."
+            "held between samples. Prints the metrics (definitions in mission/metrics.py)."
         ),
         epilog="Exit codes: 0 done, 2 bad mission or flags, 3 the run diverged.",
     )

@@ -12,7 +12,7 @@ same noise. A trial's score is the worst world's
 
     rms_ye / 0.01 m + chatter_tau_r / (1 % of tau_r_max)
 
-(true rms_ye and chatter over the last half, tools/metrics.py); a world that diverges or does not converge
+(true rms_ye and chatter over the last half, mission/metrics.py); a world that diverges or does not converge
 costs ``PENALTY`` each, so fewer failures always rank first. The search is Ray Tune's, with Optuna's TPE
 sampler (seeded) over log-uniform ranges (:data:`SPACES`, ``--space``); its first trial is the mission's own
 gains. The best gains, rounded to four digits, and the starting gains are then flown again on fresh seeds.

@@ -23,11 +23,17 @@ For a run of duration T (SI units; ``None`` where something never converged):
 
 from __future__ import annotations
 
+import csv
 import json
 import math
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike
+
+if TYPE_CHECKING:
+    from mission.schema import Mission
 
 METRIC_KEYS = (
     "t_conv_ye", "rms_xe", "rms_ye", "rms_heading", "peak_tau_u", "peak_tau_r", "chatter_tau_r",
@@ -178,3 +184,34 @@ def json_safe(value: object) -> object:
 def to_json(metrics: dict[str, object]) -> str:
     """The metrics as strict JSON (null for what never converged or was never measured)."""
     return json.dumps(json_safe(metrics), indent=2, allow_nan=False) + "\n"
+
+
+def read_csv(path: Path) -> tuple[list[str], np.ndarray]:
+    with path.open(newline="") as fh:
+        rows = list(csv.reader(fh))
+    if len(rows) < 2:
+        raise ValueError(f"{path}: no data rows (the run ended before its first step)")
+    return rows[0], np.array(rows[1:], dtype=float)
+
+
+def with_loop_stats(out: dict, stats: dict | None) -> dict:
+    """out with the autopilot's loop statistics (real time only: in lockstep the period is the pair's)."""
+    if stats is not None and not stats.get("lockstep", True):
+        for key in ("period_p50", "period_p99", "period_max", "overruns"):
+            out[key] = stats.get(key)
+    return out
+
+
+def record_metrics(record: Path, stats: dict | None, mission: Mission) -> dict[str, float | int | None]:
+    """Metrics of a run with no truth (ArduPilot's own physics, a real boat): of the state the boat reported, as
+    the autopilot recorded it. The disturbance is unknown: the observer-error metrics are None."""
+    rh, rec = read_csv(record)
+    r = {name: rec[:, i] for i, name in enumerate(rh)}
+    heading_err = (r["psi"] - r["psi_d"] + math.pi) % (2 * math.pi) - math.pi
+    d_hat = np.column_stack([r["d_hat_u"], r["d_hat_v"], r["d_hat_r"]])
+    wall = float(r["wall"][-1] - r["wall"][0]) if len(r["wall"]) > 1 else 0.0
+    out = compute(r["t"], r["x_e"], r["y_e"], heading_err, r["tau_u"], r["tau_r"], d_hat, d_hat, wall,
+                  y_e_measured=r["y_e"], tau_max=(mission.vessel.tau_u_max, mission.vessel.tau_r_max))
+    for key in ("rms_d_err_u", "rms_d_err_v", "rms_d_err_r", "t_conv_d"):
+        out[key] = None
+    return with_loop_stats(out, stats)

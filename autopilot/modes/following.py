@@ -1,0 +1,184 @@
+"""Following: the paper's laws steer the boat along the run's path, once a tick.
+
+Each tick on a fresh state (lockstep: each new state; real time: the newest, if it is younger than
+``--stale-timeout``): the run's end (theta_max, or its duration, counted from its first command), the
+supervisor's checks of the state and of the step (divergence, the fence, the speed limit), the controller's
+step on the state carried to when the command acts (its age: TIMESYNC), the command through the profile's
+output stage, and what the operator watches: NAV_CONTROLLER_OUTPUT and MISSION_CURRENT (4 Hz), and
+MISSION_ITEM_REACHED as the virtual target passes each of the path's waypoints. With no fresh state the
+supervisor commands zero (the stale-state failsafe) until states return, or hands back once the vehicle is
+lost.
+
+The first tick places the boat on the path: at the mission's start if it is within RESUME_M of [start], else
+at the path point nearest it (an autopilot restarted mid-run, a real boat that is where it is); a start from an
+item (MISSION_START's first item) starts there.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+from autopilot.link import StateIn
+from autopilot.modes.base import Mode
+from autopilot.safety import Safety
+from mission.paths import PathError
+from mission.wire import from_usec
+
+RESUME_M = 5.0  # [m] a first state farther than this from the mission's [start] starts at the nearest path point
+NAV_REPORT_S = 0.25  # [s] vehicle time between navigation reports (NAV_CONTROLLER_OUTPUT, MISSION_CURRENT)
+MAV_CMD_DO_SET_MISSION_CURRENT = 224
+
+
+class Following(Mode):
+    name = "following"
+    active = True
+    per_state = True
+
+    def enter(self, why: str, **kw: Any) -> None:
+        ap = self.ap
+        ap.failsafe = False
+        if ap.cfg.standby:
+            ap.say(why, operator=True)
+
+    def update(self, now: float, period: float) -> None:
+        from autopilot.loop import EXIT_OK, Stop
+
+        ap, run = self.ap, self.ap.run
+        assert run is not None
+        s = ap.latest
+        if ap.cfg.lockstep:
+            fresh = s is not None and s.time_usec > run.last_used_usec
+        else:
+            fresh = s is not None and now - ap.latest_wall <= ap.cfg.stale_s
+        if not fresh:
+            ap.supervisor.stale(now)
+            return
+        assert s is not None
+        ap.supervisor.fresh()
+        reason = self._end(s)
+        if reason is not None:
+            ap.say(f"finished: {reason}", operator=True)
+            ap.hand_back(EXIT_OK, reason)
+            return
+        try:
+            self._steer(s, now, period)
+        except Stop as stop:
+            ap.say(stop.message, "WARN", operator=True)
+            ap.hand_back(stop.code, stop.message)
+
+    def _end(self, s: StateIn) -> str | None:
+        """The duration counts from the run's first command, not from the vehicle's boot (an ArduPilot boat's
+        clock starts at power-up)."""
+        ap, run = self.ap, self.ap.run
+        assert run is not None
+        d = ap.duration(run.mission)
+        t = from_usec(s.time_usec)
+        t0 = run.t0 if run.t0 is not None else t
+        if t - t0 >= d - 1e-9:
+            since = f", {t - t0:.2f} s after the first command" if t0 > 0.0 else ""
+            return f"duration reached (t = {t:.2f} s{since})"
+        theta_max = run.mission.path.theta_max
+        if theta_max is not None and run.controller.theta >= theta_max:
+            return f"end of path (theta = {run.controller.theta:.2f})"
+        return None
+
+    def _steer(self, s: StateIn, now: float, period: float) -> None:
+        """Run the controller on s and send the command stamped with s.time_usec."""
+        ap, run = self.ap, self.ap.run
+        assert run is not None
+        t_start = ap.clock()
+        ctrl = run.controller
+        t = from_usec(s.time_usec)
+        if run.t0 is None:
+            run.t0 = t
+            self._place(s)
+        ap.supervisor.check_state(t, s)
+        tau_u, tau_r = ap.supervisor.check_step(t, s, ap.age(s, t, now))
+        dg = ctrl.diag
+        over = ap.supervisor.speed(s.u)
+        ap.steering = True
+        applied = run.output.send(ap.link, s, tau_u, tau_r, dg.beta1, over)
+        run.last_out = (s, tau_u, tau_r, dg.beta1, over)
+        if t >= run.next_nav_report:
+            run.next_nav_report = t + NAV_REPORT_S
+            self._report(s, dg.theta, dg.psi_d, dg.psi_F, dg.y_e)
+        self._waypoints(dg.theta)
+        ctrl.set_applied(*applied)
+        compute = ap.clock() - t_start
+        run.last_used_usec = s.time_usec
+        run.ticks += 1
+        if run.view is not None:
+            run.view.autopilot_tick((
+                t, s.x, s.y, s.psi, s.u, s.v, s.r, dg.theta, dg.x_e, dg.y_e, dg.psi_d, dg.psi_F, dg.beta1, tau_u,
+                tau_r, dg.d_hat_u, dg.d_hat_v, dg.d_hat_r, period, compute,
+            ))
+        if run.record is not None:
+            # time_usec: the state's stamp (it joins the vehicle's truth); t: the laws' time, when the command acts
+            # (autopilot/predictor.py), the stamp plus the age column
+            run.record.write((
+                s.time_usec, dg.t, now, s.x, s.y, s.psi, s.u, s.v, s.r, dg.theta, dg.x_e, dg.y_e, dg.psi_d,
+                dg.psi_F, dg.alpha, dg.beta1, tau_u, tau_r, dg.d_hat_u, dg.d_hat_v, dg.d_hat_r, period, compute,
+                0, dg.age,
+            ))
+
+    def _place(self, s: StateIn) -> None:
+        """Where on the path the run starts (the module docstring); the fence's default range is drawn about
+        that part of the path: restarting from the mission's start would put the boat tens of metres off the
+        path and trip the fence on the first tick."""
+        ap, run = self.ap, self.ap.run
+        assert run is not None
+        m = run.mission
+        if run.start_theta is not None:
+            run.placed(run.start_theta)
+            ap.say(f"starting at theta = {run.start_theta:.2f} (MISSION_START's first item)")
+            return
+        off = math.hypot(s.x - m.start.x, s.y - m.start.y)
+        if off <= RESUME_M:
+            run.placed(run.controller.theta)
+            return
+        try:
+            theta = m.path.path.closest_theta(s.x, s.y, *m.theta_search_range())
+            px, py = m.path.path.point(theta)
+        except PathError as exc:
+            ap.say(f"warning: the boat is {off:.1f} m from the mission's start, and no nearer path point was "
+                   f"found ({exc}); starting from the mission's start", "WARN")
+            return
+        run.placed(theta)
+        moved = dataclasses.replace(m, path=dataclasses.replace(m.path, theta0=theta),
+                                    start=dataclasses.replace(m.start, x=s.x, y=s.y, psi=s.psi))
+        run.safety = Safety(moved, ap.duration(m))
+        ap.say(f"the boat is {off:.1f} m from the mission's start: starting at the path point nearest it "
+               f"(theta = {theta:.2f}, {math.hypot(px - s.x, py - s.y):.1f} m away)")
+
+    def _report(self, s: StateIn, theta: float, psi_d: float, psi_F: float, y_e: float) -> None:
+        """NAV_CONTROLLER_OUTPUT as Rover fills it (bearings, the distance to the path's end, xtrack, the speed
+        error) and MISSION_CURRENT (the item ahead, of the items after home)."""
+        ap, run = self.ap, self.ap.run
+        assert run is not None
+        m = run.mission
+        end = m.path.theta_max
+        dist = 0.0
+        if end is not None:
+            ex, ey = m.path.path.point(end)
+            dist = math.hypot(ex - s.x, ey - s.y)
+        plan = run.plan
+        total = plan.seqs[-1] if plan.seqs else 0
+        ap.link.send_nav_report(psi_d, psi_F, dist, y_e, run.controller.u_d - s.u, plan.seq_at(theta), total)
+
+    def _waypoints(self, theta: float) -> None:
+        """MISSION_ITEM_REACHED for each of the plan's waypoints the virtual target has passed; on ArduPilot the
+        boat's current item follows (DO_SET_MISSION_CURRENT), so its own MISSION_CURRENT shows the progress."""
+        ap, run = self.ap, self.ap.run
+        assert run is not None
+        thetas = run.plan.thetas
+        k = run.reached
+        while k + 1 < len(thetas) and thetas[k + 1] <= theta:
+            k += 1
+            seq = run.plan.seqs[k]
+            ap.link.send_mission_item_reached(seq)
+            if k + 1 < len(thetas) and ap.profile.drive_mode is not None and ap.cfg.standby:
+                ap.operator.current_set = run.plan.seqs[k + 1]
+                ap.link.send_command(MAV_CMD_DO_SET_MISSION_CURRENT, float(run.plan.seqs[k + 1]))
+        run.reached = k

@@ -1,0 +1,119 @@
+"""Preparing: everything between a start (or a resume) and the first command, one step a tick.
+
+A start: on ArduPilot, a boat the operator put in AUTO is put in HOLD first (ArduPilot's own AUTO would steer
+it meanwhile); the telemetry streams, a first state and its rate (autopilot/handshake.py); the run's path (a
+service reads the vehicle's mission now: autopilot/plans.py; one-shot follows the mission file); the pre-arm
+checks and the EKF's fix; the profile's mode (MANUAL or GUIDED); arming. A resume: the profile's mode again
+and, if need be, arming; then the laws start afresh at the path point nearest the boat.
+
+A step that cannot go on ends the run (autopilot.loop.Stop: handed back, with its exit code and reason).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from autopilot import handshake
+from autopilot.modes.base import Mode
+from autopilot.plans import file_plan, is_own, own_items, own_plan, plan_from_vehicle
+from mission.plan import PlanError
+from mission.protocol import FENCE, MISSION, Download, Item
+from mission.wire import ROVER_LOOP_HZ, rover_mode_name
+
+AUTO = 10  # Rover's custom_mode
+
+
+class Preparing(Mode):
+    name = "preparing"
+    active = True
+
+    def enter(self, why: str, **kw: Any) -> None:
+        self.why = why
+        self.resume = kw.get("resume", False)
+        self.steps = self._resume(kw.get("near")) if self.resume else self._start(kw.get("first_item"))
+
+    def update(self, now: float, period: float) -> None:
+        from autopilot.loop import Stop
+
+        ap = self.ap
+        try:
+            done = self.step()
+        except Stop as stop:
+            ap.say(stop.message, "WARN", operator=True)
+            ap.hand_back(stop.code, stop.message)
+            return
+        if done:
+            ap.set_mode("following", self.why)
+
+    def _start(self, first_item: int | None):
+        from autopilot.loop import EXIT_FAILED, Stop
+
+        ap = self.ap
+        hb, hold = ap.vehicle_hb, ap.profile.hold_mode
+        if hold is not None and hb is not None and hb.custom_mode == AUTO:
+            yield from handshake.set_mode(ap, hold, tries=2)
+        if ap.assembler is not None:  # the state's frame first: a plan's waypoints are placed in it
+            yield from handshake.streams(ap)
+            if ap.mission.maneuvers:  # for asv-identify from the tlog alone: the pulses the boat's servos got
+                hz = min(ap.cfg.rate_hz, ROVER_LOOP_HZ)
+                ap.link.send_message_interval("SERVO_OUTPUT_RAW", 1e6 / hz)
+                ap.say(f"maneuvers: SERVO_OUTPUT_RAW asked for at {hz:g} Hz, for the tlog")
+        plan, items = (yield from self._plan()) if ap.cfg.standby else (file_plan(ap.mission), None)
+        run = ap.new_run(plan, items)
+        if ap.cfg.standby:
+            ap.say(f"run {run.number}: {plan.source}, u_d {plan.mission.u_d:g} m/s"
+                   + (f", in {run.folder}" if run.folder is not None else ""), operator=True)
+            for note in plan.notes:
+                ap.say(f"warning: {note}", "WARN", operator=True)
+        if ap.assembler is None:
+            yield from handshake.await_state(ap, lambda: f"no state (ODOMETRY) from the vehicle within "
+                                                         f"{ap.cfg.connect_timeout_s:g} s; not arming it")
+        else:
+            yield from handshake.await_ready(ap)
+        if first_item is not None:
+            theta = plan.theta_of(first_item)
+            if theta is not None:
+                run.start_theta = theta
+        mode = ap.profile.drive_mode
+        if mode is not None and not (yield from handshake.set_mode(ap, mode)):
+            raise Stop(EXIT_FAILED, f"could not switch the vehicle to {rover_mode_name(mode)}")
+        yield from handshake.arm(ap, True)
+
+    def _plan(self):
+        """The run's path: the vehicle's mission, read now (with its fence), or the mission file's."""
+        from autopilot.loop import EXIT_FAILED, Stop
+
+        ap = self.ap
+        peer = ap.link.vehicle or (1, 1)
+        lists: dict[int, list[Item]] = {}
+        for mission_type in (MISSION, FENCE):
+            dl = ap.transfer = Download(ap.link, peer, mission_type, ap.clock())
+            while not dl.done:
+                yield
+            if dl.error is not None:
+                if mission_type == MISSION:
+                    raise Stop(EXIT_FAILED, f"could not read the vehicle's mission: {dl.error}")
+                dl.items = []  # a vehicle without fences (MAV_MISSION_UNSUPPORTED): none
+            lists[mission_type] = dl.items
+        origin = ap.frame_origin()
+        own, _ = own_items(ap.mission, origin)
+        items = lists[MISSION]
+        if len(items) <= 1 or is_own(items, own):
+            return own_plan(ap.mission, origin), None
+        try:
+            return plan_from_vehicle(ap.mission, items, lists[FENCE], origin), items
+        except PlanError as exc:
+            raise Stop(EXIT_FAILED, f"the vehicle's plan cannot be followed: {exc}") from None
+
+    def _resume(self, near: float | None):
+        from autopilot.loop import EXIT_FAILED, Stop
+
+        ap = self.ap
+        mode = ap.profile.drive_mode
+        hb = ap.vehicle_hb
+        if mode is not None and (hb is None or hb.custom_mode != mode) and not (
+                yield from handshake.set_mode(ap, mode)):
+            raise Stop(EXIT_FAILED, f"could not switch the vehicle to {rover_mode_name(mode)}")
+        if ap.vehicle_hb is not None and not ap.vehicle_hb.armed:
+            yield from handshake.arm(ap, True)
+        ap.rejoin(near)

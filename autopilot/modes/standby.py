@@ -1,0 +1,88 @@
+"""Standby: the autopilot commands nothing and arms nothing; it heartbeats MAV_STATE_STANDBY and waits.
+
+One-shot (``asv-autopilot MISSION``), it waits for the vehicle's heartbeat (``--connect-timeout``, then exit 4)
+and starts the run at once. A service (``--standby``) waits for the operator: MAV_CMD_MISSION_START from the
+ground station, or, on ArduPilot, the boat put in AUTO (QGroundControl's Start Mission, MAVProxy's ``mode
+auto``) or, with the GUIDED profile, in GUIDED (autopilot/operator.py). Meanwhile it keeps the vehicle's plan
+in view: a vehicle with no mission gets the mission file's path written to it as waypoints
+(mission.plan.items_from_path), so that a ground station draws the path the boat would follow, and ArduPilot
+takes AUTO (it refuses AUTO without a mission: "No Mission. Can't set AUTO.", measured).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from autopilot.modes.base import Mode
+from autopilot.plans import is_own, own_items
+from mission.protocol import MISSION, Download, Upload
+
+SAY_S = 10.0  # [s] between "still waiting" lines
+
+
+class Standby(Mode):
+    name = "standby"
+
+    def enter(self, why: str, **kw: Any) -> None:
+        ap = self.ap
+        self.since = ap.clock()
+        self.next_say = ap.clock() + SAY_S
+        self.checked_vehicle: int | None = None  # the heartbeat count when the vehicle's plan was last checked
+        if not ap.cfg.standby:
+            ap.say("waiting for the vehicle's heartbeat")
+        elif why != "started":
+            ap.say(f"standby ({why})", operator=True)
+        else:
+            ap.say("standby: waiting for a start (MISSION_START from the ground station"
+                   + (", or the boat put in AUTO" if ap.profile.drive_mode is not None else "") + ")", operator=True)
+
+    def update(self, now: float, period: float) -> None:
+        ap = self.ap
+        if not ap.cfg.standby:
+            if ap.vehicle_hb is not None:
+                ap.operator.start("the vehicle is there", first_item=None)
+            elif now - self.since > ap.cfg.connect_timeout_s:
+                from autopilot.loop import EXIT_NO_VEHICLE
+
+                ap.say(f"no vehicle heartbeat within {ap.cfg.connect_timeout_s:g} s", "WARN")
+                ap.ended_by = f"no vehicle heartbeat within {ap.cfg.connect_timeout_s:g} s"
+                ap.exit_code = EXIT_NO_VEHICLE
+            return
+        if ap.vehicle_hb is None or now - ap.vehicle_wall > ap.cfg.lost_s:
+            if now >= self.next_say:
+                self.next_say = now + SAY_S
+                ap.say(f"standby: no vehicle heard for {now - max(self.since, ap.vehicle_wall):.0f} s; waiting for it")
+            self.checked_vehicle = None
+            return
+        if self.steps is None and self.checked_vehicle is None:
+            self.checked_vehicle = ap.heartbeats
+            self.steps = self._show_path()
+        if self.steps is not None:
+            self.step()
+
+    def _show_path(self):
+        """Read the vehicle's mission; if it has none (home at most), write the mission file's path to it."""
+        ap = self.ap
+        if ap.transfer is not None and not ap.transfer.done:
+            return
+        peer = ap.link.vehicle or (1, 1)
+        dl = ap.transfer = Download(ap.link, peer, MISSION, ap.clock())
+        while not dl.done:
+            yield
+        if dl.error is not None:
+            ap.say(f"could not read the vehicle's mission ({dl.error})", "WARN")
+            return
+        items, _ = own_items(ap.mission, ap.frame_origin())
+        if len(dl.items) > 1:
+            if not is_own(dl.items, items):
+                ap.say(f"the vehicle holds a plan of {len(dl.items) - 1} items: a start follows it")
+            return
+        up = ap.transfer = Upload(ap.link, peer, items, ap.clock())
+        while not up.done:
+            yield
+        if up.error is not None:
+            ap.say(f"could not write the mission's path to the vehicle ({up.error}); ground stations will not "
+                   "draw it", "WARN")
+        else:
+            ap.say(f"the mission's path written to the vehicle as {len(items) - 2} waypoints (within 0.1 m), for "
+                   "ground stations to draw", operator=True)

@@ -1,0 +1,246 @@
+"""The operator's requests: the ground station's commands and the boat's own mode, turned into mode requests.
+
+As in ArduPilot Rover (GCS_MAVLink_Rover.cpp), the messages only ask for modes and targets; the modes decide.
+
+Commands (COMMAND_LONG / COMMAND_INT to this autopilot, component 191 or 0; with this project's SITL, which
+passes the operator's mission commands on, also those sent to the vehicle), each answered with COMMAND_ACK:
+
+- MAV_CMD_MISSION_START (param1: the first item): start a run, from the path's start, from the nearest path
+  point if the boat is elsewhere, or from that item. While following it starts again (a plan uploaded since
+  is read); while paused it resumes.
+- MAV_CMD_DO_PAUSE_CONTINUE: 0 pauses (zero thrust, drifting; HOLD on ArduPilot); 1 resumes, rejoining at the
+  path point nearest the boat. A resume with nothing paused is refused.
+- MAV_CMD_DO_CHANGE_SPEED (param2 [m/s]): u_d now, for this run and the next ones; refused beyond what the
+  hull can do: 90 % of its top speed tau_u_max / d11 ([vessel]), and below the speed limit ([safety]
+  max_speed_mps, default twice the mission's u_d).
+- MAV_CMD_DO_SET_MISSION_CURRENT (param1: an item) and MISSION_SET_CURRENT: jump along the path to that item.
+- Anything else addressed to component 191 itself: MAV_RESULT_UNSUPPORTED (one sent to all components is left
+  to the others).
+
+Whose commands are obeyed: the ground station's system id (``--gcs-sysid``, default 255), or anyone's when the
+link is signed (only signed packets get in). A stranger's is refused (MAV_RESULT_DENIED) and said.
+
+The boat's own mode (ArduPilot, and the ardupilot-rover personality), from its heartbeat: a change this
+autopilot did not ask for is the operator's.
+
+- AUTO (QGroundControl's Start Mission sends MISSION_START, which puts Rover in AUTO; MAVProxy's ``mode auto``):
+  start, or resume when paused; with the GUIDED profile, GUIDED too (the ArduPilot convention for companion
+  computers).
+- HOLD while following (QGroundControl's Pause on a Rover): pause.
+- Any other mode, or disarmed, while a run goes on: taken over. The autopilot stops commanding at once, hands
+  the RC channels back, and goes back to standby (one-shot: exits 7). In the MANUAL profile the boat is driven
+  in MANUAL: selecting MANUAL does not take over (the overrides outrank the sticks); HOLD pauses, another mode
+  or a disarm takes over.
+- The boat's current item changed by the operator (MAVProxy's ``wp set``): a jump to that item.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+from autopilot.link import CommandIn, HeartbeatIn, MissionCurrentIn, SetCurrentIn
+from mission.wire import rover_mode_name
+
+if TYPE_CHECKING:
+    from autopilot.loop import Autopilot
+
+MISSION_START, DO_PAUSE_CONTINUE, DO_CHANGE_SPEED, DO_SET_MISSION_CURRENT = 300, 193, 178, 224
+ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4  # MAV_RESULT
+AUTO = 10
+HULL_SPEED_SHARE = 0.9  # a u_d up to this share of the hull's top speed leaves the surge law room to work
+
+
+class Operator:
+    def __init__(self, ap: Autopilot) -> None:
+        self.ap = ap
+        self.next_speed: float | None = None  # a DO_CHANGE_SPEED for the next run [m/s]
+        self.current_set: int | None = None  # the item this autopilot last set on the boat (its own jumps)
+        self.vehicle_current: int | None = None
+        self.refused_said: set[int] = set()
+
+    # ------------------------------------------------------------ commands
+
+    def _trusted(self, sysid: int) -> bool:
+        return self.ap.link.signed or sysid == self.ap.cfg.gcs_sysid
+
+    def command(self, c: CommandIn) -> None:
+        ap = self.ap
+        who = (c.source_system, c.source_component)
+        known = c.command in (MISSION_START, DO_PAUSE_CONTINUE, DO_CHANGE_SPEED, DO_SET_MISSION_CURRENT)
+        if not known:
+            if c.to_us:
+                ap.link.send_command_ack(c.command, UNSUPPORTED, who)
+            return
+        if not self._trusted(c.source_system):
+            ap.link.send_command_ack(c.command, DENIED, who)
+            if c.source_system not in self.refused_said:
+                self.refused_said.add(c.source_system)
+                ap.say(f"command {c.command} from {who[0]}:{who[1]} refused: commands are taken from the ground "
+                       f"station (sysid {ap.cfg.gcs_sysid}) only, or signed", "WARN", operator=True)
+            return
+        if c.command == MISSION_START:
+            first = c.params[0]
+            result = self.start("started by MISSION_START", int(first) if math.isfinite(first) and first >= 1
+                                else None)
+        elif c.command == DO_PAUSE_CONTINUE:
+            result = self.pause("DO_PAUSE_CONTINUE 0") if c.params[0] == 0 else self.resume("DO_PAUSE_CONTINUE 1")
+        elif c.command == DO_CHANGE_SPEED:
+            result = self.speed(c.params[1])
+        else:
+            result = self.jump(c.params[0])
+        ap.link.send_command_ack(c.command, result, who)
+
+    def set_current(self, rec: SetCurrentIn) -> None:
+        if self._trusted(rec.source_system):
+            self.jump(float(rec.seq))
+
+    # ------------------------------------------------------------ requests
+
+    def start(self, why: str, first_item: int | None) -> int:
+        """A start: refused while the boat cannot be steered (no vehicle, no state, no EKF fix)."""
+        ap = self.ap
+        name = ap.mode.name
+        if name == "paused":
+            return self.resume(why)
+        if name in ("preparing", "handed back"):
+            ap.say(f"start refused: the autopilot is {name}", "WARN", operator=True)
+            return TEMPORARILY_REJECTED
+        if ap.cfg.standby:  # one-shot waits for all of it in preparing, as it always did
+            problem = None
+            if ap.vehicle_hb is None:
+                problem = "no vehicle heard"
+            elif ap.latest is None:
+                problem = "no state from the vehicle"
+            elif not ap.nav_ok():
+                problem = f"no EKF fix yet ({ap.not_ready()})"
+            if problem is not None:
+                ap.say(f"start refused: {problem}", "WARN", operator=True)
+                return TEMPORARILY_REJECTED
+        if name == "following":
+            ap.restart(why, first_item)
+            return ACCEPTED
+        ap.set_mode("preparing", f"started: {why}", first_item=first_item)
+        return ACCEPTED
+
+    def pause(self, why: str) -> int:
+        ap = self.ap
+        if ap.mode.name == "paused":
+            return ACCEPTED
+        if ap.mode.name != "following":
+            ap.say(f"pause refused: nothing is running ({ap.mode.name})", "WARN", operator=True)
+            return TEMPORARILY_REJECTED
+        ap.set_mode("paused", why)
+        return ACCEPTED
+
+    def resume(self, why: str) -> int:
+        ap = self.ap
+        if ap.mode.name == "following":
+            return ACCEPTED
+        if ap.mode.name != "paused":
+            ap.say("resume refused: nothing is paused (MISSION_START starts a run)", "WARN", operator=True)
+            return DENIED
+        near = ap.modes["paused"].theta  # type: ignore[attr-defined]
+        ap.set_mode("preparing", f"resumed ({why})", resume=True, near=near)
+        return ACCEPTED
+
+    def speed(self, u: float) -> int:
+        """u_d [m/s] now (the running laws', the GUIDED speed target's) and for the next runs."""
+        ap = self.ap
+        if u == -1.0:
+            return ACCEPTED  # DO_CHANGE_SPEED's "no change"
+        v = ap.mission.vessel
+        limits = [(HULL_SPEED_SHARE * v.tau_u_max / v.d11, f"{HULL_SPEED_SHARE:.0%} of the hull's top speed "
+                   f"tau_u_max / d11 = {v.tau_u_max / v.d11:.3g} m/s ([vessel])"),
+                  (ap.mission.max_speed(), "the speed limit ([safety] max_speed_mps, default twice the mission's "
+                   "u_d)")]
+        limit, what = min(limits)
+        if not (math.isfinite(u) and 0.0 < u < limit):
+            ap.say(f"speed {u:g} m/s refused: u_d must be above 0 and below {limit:.3g} m/s, {what}", "WARN",
+                   operator=True)
+            return DENIED
+        self.next_speed = u
+        run = ap.run
+        if run is not None:
+            run.controller.u_d = run.controller.diag.u_d = u
+            if hasattr(run.output, "u_d"):
+                run.output.u_d = u  # GUIDED: the speed target
+        ap.say(f"speed changed: u_d {u:g} m/s", operator=True)
+        return ACCEPTED
+
+    def jump(self, seq_value: float) -> int:
+        ap = self.ap
+        run = ap.run
+        if not math.isfinite(seq_value) or seq_value < 0:
+            return DENIED
+        seq = int(seq_value)
+        if run is None or ap.mode.name not in ("following", "paused"):
+            ap.say(f"jump to item {seq} refused: nothing is running", "WARN", operator=True)
+            return TEMPORARILY_REJECTED
+        theta = run.plan.theta_of(seq)
+        if theta is None:
+            ap.say(f"jump refused: the path has no item {seq} or after it", "WARN", operator=True)
+            return DENIED
+        run.placed(theta)
+        if ap.mode.name == "paused":
+            ap.modes["paused"].theta = theta  # type: ignore[attr-defined]
+        ap.say(f"jumped to item {seq} (theta = {theta:.2f})", operator=True)
+        return ACCEPTED
+
+    # ------------------------------------------------------------ the boat's own word
+
+    def vehicle_heartbeat(self, hb: HeartbeatIn, previous: HeartbeatIn | None) -> None:
+        """The boat's mode and arming: the operator's changes (the module docstring)."""
+        ap = self.ap
+        name = ap.mode.name
+        running = name in ("following", "paused") or (name == "preparing" and ap.steering)
+        if ap.profile.drive_mode is None:  # this project's SITL: no modes; a disarm is a stop
+            if running and not hb.armed and ap.steering:
+                self._taken_over("the vehicle was disarmed by someone else")
+            return
+        mode, was = hb.custom_mode, previous.custom_mode if previous is not None else None
+        ours = mode == ap.expected_mode
+        if name == "standby" or name == "handed back":
+            if ap.cfg.standby and name == "standby" and was is not None and mode != was and (
+                    mode == AUTO or (mode == ap.profile.drive_mode == 15)):
+                ap.say(f"the boat was put in {rover_mode_name(mode)}: starting", operator=True)
+                self.start(f"the boat put in {rover_mode_name(mode)}", None)
+            return
+        if not running:
+            return
+        if not hb.armed:
+            self._taken_over("the vehicle was disarmed by someone else")
+            return
+        if ours or mode == was:
+            return
+        if mode == ap.profile.hold_mode:
+            if name == "following":
+                ap.say("the boat was put in HOLD: pausing", operator=True)
+                ap.set_mode("paused", "the boat put in HOLD")
+            return
+        if mode == AUTO or mode == ap.profile.drive_mode:
+            if name == "paused":
+                self.resume(f"the boat put in {rover_mode_name(mode)}")
+            elif mode == AUTO:
+                self.start(f"the boat put in {rover_mode_name(mode)}", None)
+            return
+        self._taken_over(f"operator took over: the boat is now in {rover_mode_name(mode)}")
+
+    def _taken_over(self, why: str) -> None:
+        from autopilot.loop import EXIT_TAKEN_OVER
+
+        ap = self.ap
+        text = why + ("; stopped commanding, standing by" if ap.cfg.standby else
+                      "; stopped commanding, staying out (restart to steer again)")
+        ap.say(text, "WARN", operator=True)
+        ap.hand_back(EXIT_TAKEN_OVER, text)
+
+    def mission_current(self, rec: MissionCurrentIn) -> None:
+        """The boat's own current item (ArduPilot): a change this autopilot did not make is a jump."""
+        ap = self.ap
+        was, self.vehicle_current = self.vehicle_current, rec.seq
+        if was is None or rec.seq == was or rec.seq == self.current_set or ap.profile.drive_mode is None:
+            return
+        if ap.mode.name in ("following", "paused"):
+            self.current_set = rec.seq
+            self.jump(float(rec.seq))

@@ -1,0 +1,122 @@
+"""One run: the path it follows, the laws' state, its outputs and checks, and what it leaves behind.
+
+A run starts when the operator starts one (or, one-shot, when the vehicle is found) and ends when it is handed
+back. Each has its own controller (the laws' memory: observer, filters, guidance's theta), its own output stage
+(a throttle's slew), its own fence, and, in a service, a run folder of its own: ``NNN-<time>-<mission>/`` with
+``autopilot.tlog`` (every packet both ways while it ran), ``autopilot.csv`` (the controller's record),
+``mission.toml`` (the mission file) and, where the path was the vehicle's plan, ``plan.waypoints`` (QGC WPL 110:
+``asv-mission convert`` makes an editable mission of it), and at the end ``loop.json`` (its loop statistics) and
+``metrics.json`` (the metrics of what the autopilot measured: on a boat there is no truth).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from autopilot.controller import PathFollowingController
+from autopilot.divergence import Divergence
+from autopilot.plans import RunPlan
+from autopilot.safety import Safety
+from autopilot.vehicle import Output
+from mission.flags import ViewSink
+from mission.plan import wpl_text
+from mission.protocol import Item
+from mission.record import Record
+from mission.schema import Mission
+from mission.wire import TlogWriter
+
+RECORD_COLUMNS = (
+    "time_usec", "t", "wall", "x", "y", "psi", "u", "v", "r", "theta", "x_e", "y_e", "psi_d", "psi_F",
+    "alpha", "beta1", "tau_u", "tau_r", "d_hat_u", "d_hat_v", "d_hat_r", "period", "compute", "failsafe",
+    "age",
+)  # age [s]: how far the state was carried forward (its measured age plus the output delay)
+
+
+def Recorder(path: str | Path) -> Record:
+    """The per-tick diagnostics record (RECORD_COLUMNS), written as CSV at close."""
+    return Record(path, RECORD_COLUMNS)
+
+
+def period_stats(periods: list[float], overruns: int) -> dict[str, float | int | None]:
+    """Period percentiles [s] (None in lockstep, where there is no period) and the overrun count."""
+    ps = sorted(periods)
+    if not ps:
+        return {"period_p50": None, "period_p99": None, "period_max": None, "overruns": overruns}
+    return {"period_p50": ps[len(ps) // 2], "period_p99": ps[min(len(ps) - 1, int(0.99 * len(ps)))],
+            "period_max": ps[-1], "overruns": overruns}
+
+
+@dataclass
+class Run:
+    """A run's laws, outputs, checks and files. Counters and times are the run's own."""
+
+    number: int
+    plan: RunPlan
+    controller: PathFollowingController
+    output: Output
+    safety: Safety
+    divergence: Divergence
+    folder: Path | None = None
+    record: Record | None = None
+    tlog: TlogWriter | None = None
+    view: ViewSink | None = None
+    owns_files: bool = True  # a service's run closes its files; a one-shot run's are the process's
+    t0: float | None = None  # vehicle time of the first command [s]: the duration counts from it
+    ticks: int = 0
+    last_used_usec: int = -1  # the stamp of the last state steered on
+    last_out: tuple | None = None  # the last command's Output.send arguments, to answer a resent state again
+    resent: int = 0
+    next_nav_report: float = -math.inf  # vehicle time [s]
+    reached: int = -1  # the last of the plan's waypoints passed (an index into plan.thetas)
+    start_theta: float | None = None  # a start from an item (MISSION_START's first item)
+    periods: list[float] = field(default_factory=list)  # real time: the measured tick periods [s]
+    overruns: int = 0
+    code: int | None = None  # how it ended
+    ended_by: str = ""
+
+    @property
+    def mission(self) -> Mission:
+        return self.plan.mission
+
+    def loop_stats(self) -> dict[str, float | int | None]:
+        return period_stats(self.periods, self.overruns)
+
+    def placed(self, theta: float) -> None:
+        """The virtual target put at theta (a start, a rejoin, a jump): the waypoints behind it count as passed
+        without a MISSION_ITEM_REACHED each."""
+        self.controller.guidance.theta = theta
+        self.reached = sum(1 for th in self.plan.thetas if th <= theta) - 1
+
+    def close(self, stats: dict[str, object], log: Callable[[str], None]) -> None:
+        """Close the run's files; in a run folder write loop.json and metrics.json (strict JSON)."""
+        if not self.owns_files:
+            return
+        for c in (self.record, self.tlog, self.view):
+            if c is not None:
+                c.close()  # type: ignore[union-attr]
+        if self.folder is None:
+            return
+        from mission import metrics
+
+        try:
+            (self.folder / "loop.json").write_text(json.dumps(stats, indent=2, allow_nan=False) + "\n")
+            try:
+                m = metrics.record_metrics(self.folder / "autopilot.csv", stats, self.mission)
+            except (OSError, ValueError) as exc:  # no tick recorded (refused before steering)
+                m = {"error": str(exc)}
+            (self.folder / "metrics.json").write_text(metrics.to_json({**m, "ended_by": self.ended_by,
+                                                                       "exit_code": self.code}))
+        except OSError as exc:
+            log(f"cannot write the run's files in {self.folder}: {exc}")
+
+
+def write_run_files(folder: Path, mission_text: str | None, items: list[Item] | tuple[Item, ...] | None) -> None:
+    """What a run folder keeps of where the run went: the mission file, and the vehicle's plan when it was one."""
+    if mission_text is not None:
+        (folder / "mission.toml").write_text(mission_text)
+    if items:
+        (folder / "plan.waypoints").write_text(wpl_text(items))

@@ -1,0 +1,138 @@
+"""The failsafes, over every mode. Each one asks for a mode (as ArduPilot's failsafes ask Rover::set_mode) and
+says why, in the log and in a STATUSTEXT; none acts behind a mode's back.
+
+- Stale state: no new state for ``--stale-timeout`` while following: zero thrust, until states return (the
+  laws restart their observer across the gap).
+- Lost vehicle: no state for ``--lost-timeout`` during a run: hand back (exit 5 one-shot); in standby the
+  vehicle is forgotten, so that a rebooted one is believed afresh (a new clock, new stream rates).
+- Divergence (autopilot/divergence.py, asv-sim's rules): a non-finite state or command, u <= 0 once under
+  way, a path error past ``[run] max_cross_track_m``: hand back (exit 3).
+- Fence and speed limit (autopilot/safety.py): outside the fence, hand back (exit 6); above the speed limit,
+  no forward thrust.
+- Ground station lost: a ground station's heartbeat (MAV_TYPE_GCS) was heard and none for ``--gcs-timeout``
+  while a run goes on: pause (on ArduPilot, HOLD, which is FS_ACTION 2). ArduPilot's own GCS failsafe cannot
+  be relied on here: it watches SYSID_MYGCS, and the MANUAL profile's overrides come from that id, which keeps
+  it quiet (ArduPilot PR 9664; measured, docs/operator.md).
+
+Takeover (the operator's mode change or disarm) is the operator's own request: autopilot/operator.py.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+from autopilot.link import GcsHeartbeatIn, StateIn
+from mission.paths import PathError
+
+if TYPE_CHECKING:
+    from autopilot.loop import Autopilot
+
+RUNNING = ("preparing", "following", "paused")
+
+
+class Supervisor:
+    def __init__(self, ap: Autopilot) -> None:
+        self.ap = ap
+        self.gcs_wall: dict[tuple[int, int], float] = {}  # each ground station's last heartbeat (wall time)
+        self.gcs_lost_said = False
+        self.lost_said = False
+
+    # ------------------------------------------------------------ every tick
+
+    def tick(self, now: float) -> None:
+        ap = self.ap
+        name = ap.mode.name
+        quiet = now - ap.latest_wall
+        if name in RUNNING and ap.run is not None and math.isfinite(ap.latest_wall) and quiet > ap.cfg.lost_s:
+            from autopilot.loop import EXIT_LINK_LOST
+
+            why = f"vehicle lost: no state for {quiet:.1f} s"
+            ap.say(f"failsafe: {why}", "WARN", operator=True)
+            ap.hand_back(EXIT_LINK_LOST, why)
+            return
+        if name == "standby" and ap.latest is not None and quiet > ap.cfg.lost_s:
+            ap.say(f"no state from the vehicle for {quiet:.1f} s: it will be believed afresh when it is back")
+            ap.forget_vehicle()
+        if name in ("following", "paused") and self.gcs_wall:
+            heard = max(self.gcs_wall.values())
+            silent = now - heard
+            if silent > ap.cfg.gcs_timeout_s and not self.gcs_lost_said:
+                self.gcs_lost_said = True
+                if name == "following":
+                    ap.say(f"failsafe: no ground station heard for {silent:.1f} s: pausing", "WARN", operator=True)
+                    ap.set_mode("paused", "failsafe: ground station lost")
+
+    def gcs_heard(self, rec: GcsHeartbeatIn, now: float) -> None:
+        """A ground station's heartbeat; one with this autopilot's RC id is one the boat cannot tell from it."""
+        ap = self.ap
+        who = (rec.source_system, rec.source_component)
+        if who not in self.gcs_wall:
+            ap.say(f"ground station {who[0]}:{who[1]} heard")
+            rc = getattr(ap.link, "rc_sysid", None)
+            if ap.profile.name == "ardupilot-rover" and rec.source_system == rc:
+                ap.say(f"warning: ground station {who[0]}:{who[1]} has the system id this autopilot sends its RC "
+                       "overrides under (SYSID_MYGCS): ArduPilot takes its overrides too, and cannot tell the two "
+                       "apart; give the ground station another id (MAVProxy --source-system 250)", "WARN")
+        if self.gcs_lost_said:
+            ap.say(f"ground station {who[0]}:{who[1]} back")
+            self.gcs_lost_said = False
+        self.gcs_wall[who] = now
+
+    # ------------------------------------------------------------ following
+
+    def stale(self, now: float) -> None:
+        """No fresh state this tick: zero thrust, said once."""
+        ap = self.ap
+        if now - ap.latest_wall > ap.cfg.stale_s:
+            if not ap.failsafe:
+                ap.failsafe = True
+                ap.say(f"failsafe: no vehicle state for {ap.cfg.stale_s:g} s, commanding zero thrust", "WARN",
+                       operator=True)
+            ap.zero()
+
+    def fresh(self) -> None:
+        ap = self.ap
+        if ap.failsafe:
+            ap.failsafe = False
+            ap.say("vehicle state is back: resuming on the path", operator=True)
+
+    def check_state(self, t: float, s: StateIn) -> None:
+        from autopilot.loop import EXIT_DIVERGED, Stop
+
+        run = self.ap.run
+        assert run is not None
+        why = run.divergence.state(t, s.x, s.y, s.psi, s.u, s.v, s.r)
+        if why is not None:
+            raise Stop(EXIT_DIVERGED, f"run diverged: {why}")
+
+    def check_step(self, t: float, s: StateIn, age: float) -> tuple[float, float]:
+        """The controller's step on s, checked: a diverged step or a breach of the fence is a Stop."""
+        from autopilot.loop import EXIT_DIVERGED, EXIT_FENCE, Stop
+
+        run = self.ap.run
+        assert run is not None
+        ctrl = run.controller
+        try:
+            tau_u, tau_r = ctrl.step(t, s.x, s.y, s.psi, s.u, s.v, s.r, age)
+        except PathError as exc:
+            raise Stop(EXIT_DIVERGED, f"run diverged: at t={t:.3f} s: {exc}") from None
+        why = run.divergence.step(t, ctrl.diag.x_e, ctrl.diag.y_e, tau_u, tau_r)
+        if why is not None:
+            raise Stop(EXIT_DIVERGED, f"run diverged: {why}")
+        breach = run.safety.fence(s.x, s.y, ctrl.diag.y_e)
+        if breach is not None:
+            raise Stop(EXIT_FENCE, f"{breach}: stopping and handing back")
+        return tau_u, tau_r
+
+    def speed(self, u: float) -> bool:
+        """True while forward thrust is withheld (above the speed limit); each change said."""
+        ap, run = self.ap, self.ap.run
+        assert run is not None
+        safety = run.safety
+        was = safety.overspeed
+        over = safety.speed(u)
+        if over != was:
+            ap.say(f"speed limit {safety.max_speed_mps:g} m/s exceeded: no forward thrust" if over
+                   else "back under the speed limit", "WARN" if over else "INFO", operator=True)
+        return over
