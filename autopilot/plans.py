@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 from mission.geodesy import geodetic_to_ned
 from mission.paths import PathError
-from mission.plan import ItemError, items_from_path, plan_from_items, sample_path
+from mission.plan import MAV_CMD_DO_CHANGE_SPEED, ItemError, items_from_path, plan_from_items, sample_path
 from mission.protocol import INVALID, INVALID_PARAM5_X, Item
 from mission.schema import Mission, PathSpec, Start, fence_range
 
@@ -81,8 +81,13 @@ def own_plan(mission: Mission, origin: tuple[float, float, float]) -> RunPlan:
 
 
 def is_own(items: list[Item] | tuple[Item, ...], own: list[Item]) -> bool:
-    """Are the vehicle's items the file's path as the service wrote it (item 0, home, aside)?"""
-    return len(items) == len(own) and all(a.same(b) for a, b in zip(items[1:], own[1:], strict=True))
+    """Are the vehicle's items the file's path as the service wrote it (item 0, home, aside)? Compared by what
+    shapes the path (the command, a waypoint's position, the speed): ArduPilot gives the other fields back as it
+    keeps them (measured: a DO_CHANGE_SPEED's throttle -1 comes back 0)."""
+    def key(it: Item) -> tuple:
+        return (it.command, it.x, it.y) if it.command != MAV_CMD_DO_CHANGE_SPEED else (it.command, it.param2)
+
+    return len(items) == len(own) and all(key(a) == key(b) for a, b in zip(items[1:], own[1:], strict=True))
 
 
 def plan_from_vehicle(mission: Mission, items: list[Item] | tuple[Item, ...], fence: list[Item] | tuple[Item, ...],

@@ -125,6 +125,7 @@ class RelayIn(NamedTuple):
     command: int | None  # COMMAND_ACK's command and result
     result: int | None
     raw: bytes
+    text: tuple[int, bytes, int, int] | None = None  # STATUSTEXT's severity, text, id and chunk_seq
 
 
 class RcOverrideIn(NamedTuple):
@@ -253,9 +254,11 @@ class VehicleLink(Endpoint):
         if mtype in ("STATUSTEXT", "COMMAND_ACK"):
             target = ((int(msg.target_system), int(msg.target_component)) if mtype == "COMMAND_ACK" else None)
             ack = mtype == "COMMAND_ACK"
+            text = None if ack else (int(msg.severity), msg.text.encode("ascii", "replace"),
+                                     int(getattr(msg, "id", 0)), int(getattr(msg, "chunk_seq", 0)))
             return RelayIn(mtype, (msg.get_srcSystem(), msg.get_srcComponent()), target,
                            int(msg.command) if ack else None, int(msg.result) if ack else None,
-                           bytes(msg.get_msgbuf()))
+                           bytes(msg.get_msgbuf()), text)
         if mtype == "RC_CHANNELS_OVERRIDE":
             if msg.target_system != self.sysid:
                 return None
@@ -334,6 +337,10 @@ class VehicleLink(Endpoint):
     def forward(self, raw: bytes) -> None:
         """A packet from another link, as it came (a router's forwarding: its sender and signature kept)."""
         self.send_raw(raw)
+
+    def send_statustext_chunk(self, severity: int, text: bytes, text_id: int, chunk_seq: int) -> None:
+        """One STATUSTEXT (or chunk of one) as it came from another component, as this vehicle's own."""
+        self.send(self.mav.statustext_encode(severity, text, text_id, chunk_seq))
 
     def send_mission_count(self, peer: tuple[int, int], count: int, mission_type: int) -> None:
         self.send(self.mav.mission_count_encode(*peer, count, mission_type))

@@ -425,7 +425,8 @@ class Vehicle:
     def _relay(self, link: VehicleLink, rec: RelayIn) -> None:
         """Pass a message for someone else on: an ACK to whoever was heard where it is going (the autopilot's ACK
         of a command this vehicle passed on goes out as this vehicle's own, since the ground station asked this
-        vehicle), a STATUSTEXT or MISSION_ITEM_REACHED to every other link."""
+        vehicle), a STATUSTEXT or MISSION_ITEM_REACHED to every other link (this SITL's autopilot's texts as this
+        vehicle's own: it runs the vehicle's missions)."""
         if rec.msg_type == "COMMAND_ACK" and rec.target is not None:
             asked = self.delegated.get(rec.command or -1)
             if asked is not None and asked[1] == rec.target and link is self.autopilot:
@@ -436,9 +437,13 @@ class Vehicle:
             if out is not None and out is not link:
                 out.forward(rec.raw)
             return
+        own = rec.text is not None and self.delegates_operator_commands and link is self.autopilot
         for other in self.links:
             if other is not link:
-                other.forward(rec.raw)
+                if own and rec.text is not None:  # the autopilot's words as this vehicle's: ground stations show
+                    other.send_statustext_chunk(*rec.text)  # their vehicle's (MAVProxy shows only those, measured)
+                else:
+                    other.forward(rec.raw)
 
     def _route_command(self, link: VehicleLink, c: CommandIn) -> bool:
         """True if the command is not this vehicle's to answer: for another component of this system (passed on

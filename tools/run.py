@@ -251,7 +251,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "run's own (repeatable), e.g. SIM_DRIFT_SPEED=0.05 for ArduPilot's default simulated gyro "
                         "drift")
     p.add_argument("--timeout", type=positive_float, metavar="S",
-                   help="give up after S wall seconds (default: 60 + the run's real-time length)")
+                   help="give up after S wall seconds (default: 60 + the run's real-time length; --standby: none)")
+    p.add_argument("--standby", action="store_true",
+                   help="the autopilot as a service (asv-autopilot --standby), in real time: it waits for a ground "
+                        "station (on --gcs) to upload a plan and start, pause, resume and stop runs, each in a "
+                        "folder of its own under DIR/runs/; Ctrl-C hands back and stops both (docs/operator.md)")
     return p
 
 
@@ -261,7 +265,7 @@ def main(argv: list[str] | None = None) -> int:
     if mission is None:
         return EXIT_USAGE
     rover = args.vehicle != "sitl"
-    mode_error = resolve_mode(args, f"--vehicle {args.vehicle}" if rover else None)
+    mode_error = resolve_mode(args, f"--vehicle {args.vehicle}" if rover else ("--standby" if args.standby else None))
     if mode_error:
         print(f"asv-run: {mode_error}", file=sys.stderr)
         return EXIT_USAGE
@@ -301,8 +305,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.rate:
         common += ["--rate", repr(args.rate)]
     ap_cmd = [sys.executable, "-m", "autopilot.cli", *common, "--link", f"udpin:127.0.0.1:{port}",
-              "--duration", repr(duration), "--record", str(out / "autopilot.csv"),
               "--tlog", str(out / "autopilot.tlog"), "--stats-json", str(out / "loop.json")]
+    if args.standby:  # each run its own folder; the tlog keeps the traffic between runs
+        ap_cmd += ["--standby", "--runs", str(out / "runs")] + (["--duration", repr(args.duration)]
+                                                                 if args.duration else [])
+    else:
+        ap_cmd += ["--duration", repr(duration), "--record", str(out / "autopilot.csv")]
     if args.controller:
         ap_cmd += ["--controller", args.controller]
     if rover:
@@ -310,10 +318,12 @@ def main(argv: list[str] | None = None) -> int:
     if not args.lockstep:
         ap_cmd += ["--rt-priority", "10"]  # refused without CAP_SYS_NICE: the autopilot warns and goes on
     sitl_cmd: list[str] | None = [sys.executable, "-m", "sitl.cli", *common, "--link", f"udpout:127.0.0.1:{port}",
-                "--gcs", args.gcs or "none", "--exit-on-disarm", "--truth", str(out / "truth.csv")]
+                "--gcs", args.gcs or "none", "--truth", str(out / "truth.csv")]
+    if not args.standby:
+        sitl_cmd += ["--exit-on-disarm"]
     if rover:  # set up as mission/ardupilot/asv-boat.parm sets a real boat up
         sitl_cmd += ["--personality", "ardupilot-rover", "--param", "SCHED_LOOP_RATE=200"]
-    timeout = args.timeout or 60.0 + (0.0 if args.lockstep else duration / args.speedup)
+    timeout = args.timeout or (math.inf if args.standby else 60.0 + (0.0 if args.lockstep else duration / args.speedup))
     ardu_cmd: list[str] | None = None
     if args.ardupilot is not None:
         if not rover:
@@ -345,7 +355,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.ardupilot_physics != "json":
             sitl_cmd = None  # ArduPilot simulates the boat itself
         ap_cmd += ["--origin", "mission", "--connect-timeout", "90"]  # the path about --home; ArduPilot boots
-        timeout = args.timeout or 180.0 + duration / args.speedup
+        timeout = args.timeout or (math.inf if args.standby else 180.0 + duration / args.speedup)
     elif args.ardupilot_physics != "json":
         print("asv-run: --ardupilot-physics needs --ardupilot", file=sys.stderr)
         return EXIT_USAGE
@@ -360,6 +370,8 @@ def main(argv: list[str] | None = None) -> int:
     if spec.mode == "save":
         for name in view_args:
             view_args[name] = ["--rerun", f"save={out / (name + '.rrd')}"]
+        if args.standby:  # the service saves each run's recording in its run folder
+            view_args["sitl"] = ["--rerun", "off"]
     elif spec.mode in ("spawn", "connect", "serve"):
         if spec.mode == "spawn":
             from mission.view import spawn_viewer
@@ -459,6 +471,8 @@ def main(argv: list[str] | None = None) -> int:
             fh.close()
         for s, h in old.items():
             signal.signal(s, h)
+    if args.standby:
+        return standby_summary(out, mission, problem, ardu_cmd is not None)
     if spec.mode == "save" and spec.arg:
         target = Path(spec.arg)
         if merge_recordings([out / "autopilot.rrd", out / "sitl.rrd"], target):
@@ -511,6 +525,31 @@ def main(argv: list[str] | None = None) -> int:
               f"its log: {out / 'autopilot.log'}", file=sys.stderr)
         return ap_code if ap_code is not None and ap_code > 0 else EXIT_FAILED
     if not m:
+        return EXIT_FAILED
+    return EXIT_OK
+
+
+def standby_summary(out: Path, mission: Mission, problem: str, ardupilot: bool) -> int:
+    """After a service: each run folder's metrics from the vehicle's truth (the service wrote those of what it
+    measured; with the truth, the observer's errors too), and a line per run."""
+    folders = sorted(p for p in (out / "runs").glob("*") if p.is_dir())
+    truth = out / "truth.csv"
+    print(f"asv-run: the service ran {len(folders)} run{'s' if len(folders) != 1 else ''} (folders in {out / 'runs'})")
+    for folder in folders:
+        stats = _read_stats(folder / "loop.json") or {}
+        ended_by = stats.get("ended_by", "?")
+        try:
+            own_path = not (folder / "plan.waypoints").exists()  # the file's path: its truth-based errors too
+            m = pair_metrics(folder / "autopilot.csv", truth, stats, nearest_us=10_000 if ardupilot else 0,
+                             mission=mission if own_path else None)
+            (folder / "metrics.json").write_text(metrics.to_json({**m, "ended_by": ended_by,
+                                                                  "exit_code": stats.get("exit_code")}))
+            figures = f"rms_ye {m['rms_ye']:.4g} m, t_conv_ye {m['t_conv_ye']} s, {m['steps']} ticks"
+        except (OSError, ValueError, KeyError) as exc:
+            figures = f"no metrics ({exc})"
+        print(f"  {folder.name}: {ended_by}; {figures}")
+    if problem:
+        print(f"asv-run: {problem}", file=sys.stderr)
         return EXIT_FAILED
     return EXIT_OK
 

@@ -18,6 +18,8 @@ from autopilot.plans import is_own, own_items
 from mission.protocol import MISSION, Download, Upload
 
 SAY_S = 10.0  # [s] between "still waiting" lines
+ORIGIN_S = 1.0  # [s] between requests for an origin the state still needs
+RETRY_S = 5.0  # [s] before the vehicle's plan is checked again (ArduPilot's store answers only once it is up)
 
 
 class Standby(Mode):
@@ -27,7 +29,9 @@ class Standby(Mode):
         ap = self.ap
         self.since = ap.clock()
         self.next_say = ap.clock() + SAY_S
-        self.checked_vehicle: int | None = None  # the heartbeat count when the vehicle's plan was last checked
+        self.shown = False  # the vehicle's plan has been checked (and the path written to it, if it had none)
+        self.next_check = -1e300  # when to check it (again, after a vehicle that could not answer yet)
+        self.next_origin = -1e300
         if not ap.cfg.standby:
             ap.say("waiting for the vehicle's heartbeat")
         elif why != "started":
@@ -52,10 +56,16 @@ class Standby(Mode):
             if now >= self.next_say:
                 self.next_say = now + SAY_S
                 ap.say(f"standby: no vehicle heard for {now - max(self.since, ap.vehicle_wall):.0f} s; waiting for it")
-            self.checked_vehicle = None
+            self.shown = False
             return
-        if self.steps is None and self.checked_vehicle is None:
-            self.checked_vehicle = ap.heartbeats
+        a = ap.assembler
+        if a is not None and a.needs() and now >= self.next_origin:  # ArduPilot: the frame's origins, for a state
+            self.next_origin = now + ORIGIN_S
+            for name in a.needs():
+                ap.link.send_request_message(name)
+            return
+        if self.steps is None and not self.shown and now >= self.next_check:
+            self.next_check = now + RETRY_S
             self.steps = self._show_path()
         if self.steps is not None:
             self.step()
@@ -70,10 +80,11 @@ class Standby(Mode):
         while not dl.done:
             yield
         if dl.error is not None:
-            ap.say(f"could not read the vehicle's mission ({dl.error})", "WARN")
+            ap.say(f"could not read the vehicle's mission ({dl.error}); trying again in {RETRY_S:g} s", "WARN")
             return
         items, _ = own_items(ap.mission, ap.frame_origin())
         if len(dl.items) > 1:
+            self.shown = True
             if not is_own(dl.items, items):
                 ap.say(f"the vehicle holds a plan of {len(dl.items) - 1} items: a start follows it")
             return
@@ -81,8 +92,9 @@ class Standby(Mode):
         while not up.done:
             yield
         if up.error is not None:
-            ap.say(f"could not write the mission's path to the vehicle ({up.error}); ground stations will not "
-                   "draw it", "WARN")
+            ap.say(f"could not write the mission's path to the vehicle ({up.error}); trying again in {RETRY_S:g} s",
+                   "WARN")
         else:
+            self.shown = True
             ap.say(f"the mission's path written to the vehicle as {len(items) - 2} waypoints (within 0.1 m), for "
                    "ground stations to draw", operator=True)

@@ -1,0 +1,322 @@
+"""The autopilot's mode machine in process (autopilot/loop.py, modes/, operator.py, supervisor.py): a scripted
+vehicle behind an in-memory link and a clock the test turns, so each mode's behaviour is checked tick by tick."""
+
+from __future__ import annotations
+
+import math
+import random
+
+import pytest
+
+from autopilot.link import AckIn, CommandIn, GcsHeartbeatIn, HeartbeatIn, MissionIn, NavIn, StateIn
+from autopilot.loop import EXIT_OK, Autopilot, LoopConfig
+from autopilot.vehicle import PROFILES
+from mission.load import load
+from mission.protocol import Item, MissionStore
+
+VEHICLE = (1, 1)
+MISSION_START, DO_PAUSE_CONTINUE, DO_CHANGE_SPEED, DO_SET_MISSION_CURRENT = 300, 193, 178, 224
+ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED = 0, 1, 2, 3
+HOLD, AUTO, MANUAL = 4, 10, 0
+
+
+class FakeVehicle:
+    """The link and the boat at once: a state every tick moving at u along its heading, commands acknowledged
+    (arming, modes), a mission store answering the protocol, and every call the autopilot makes kept."""
+
+    def __init__(self, mission, rover: bool = False, nav_ok: bool = True) -> None:
+        self.mission = mission
+        self.rover = rover
+        self.sent: list[tuple] = []
+        self.inbox: list[object] = []
+        self.vehicle = VEHICLE
+        self.signed = False
+        self.rejected = 0
+        self.foreign: dict = {}
+        self.tlog = None
+        self.rc_sysid = 255
+        self.armed = False
+        self.mode = HOLD if rover else 0
+        self.nav_ok = nav_ok
+        s0 = mission.start
+        self.x, self.y, self.psi, self.u = s0.x, s0.y, s0.psi, s0.u
+        self.t_usec = 0
+        self.store = MissionStore(self, lambda: Item(0, 0, 16, 0, 1, 0, 0, 0, 0, 464500000, 65500000, 0.0),
+                                  lambda t, lvl: None)
+        self.heartbeat()
+
+    # the scripted boat
+    def heartbeat(self) -> None:
+        base = 128 if self.armed else 0
+        self.inbox.append(HeartbeatIn(1, 1, 11, 3 if self.rover else 0, base, self.mode))
+
+    def step(self, dt: float) -> None:
+        self.t_usec += round(dt * 1e6)
+        self.x += self.u * math.cos(self.psi) * dt
+        self.y += self.u * math.sin(self.psi) * dt
+        self.inbox.append(StateIn(self.t_usec, self.x, self.y, self.psi, self.u, 0.0, 0.0))
+        if self.rover:
+            self.inbox.append(NavIn(0x33F if self.nav_ok else 0xA7))
+
+    # the link's inbound side
+    def wait(self, timeout: float) -> bool:
+        return bool(self.inbox)
+
+    def poll(self) -> list[object]:
+        out, self.inbox = self.inbox, []
+        return out
+
+    def dropped_text(self) -> str:
+        return ""
+
+    # the link's outbound side: everything kept; commands answered as a boat would
+    def __getattr__(self, name: str):
+        if not name.startswith(("send_", "mission_")):
+            raise AttributeError(name)
+
+        def call(*args):
+            self.sent.append((name, *args))
+        return call
+
+    def send_arm(self, arm: bool) -> None:
+        self.sent.append(("send_arm", arm))
+        self.armed = arm
+        self.inbox.append(AckIn(400, 0))
+        self.heartbeat()
+
+    def send_set_mode(self, mode: int) -> None:
+        self.sent.append(("send_set_mode", mode))
+        self.mode = mode
+        self.inbox.append(AckIn(176, 0))
+        self.heartbeat()
+
+    def send_message_interval(self, name: str, interval_us: float) -> None:
+        self.sent.append(("send_message_interval", name, interval_us))
+        self.inbox.append(AckIn(511, 0))
+
+    # the protocol: the autopilot's client talks to the store; the store answers into the inbox
+    def mission_count(self, peer, count, mission_type):
+        if peer == VEHICLE:
+            self.store.count((1, 191), count, mission_type, 0.0)
+        else:
+            self.inbox.append(MissionIn("count", count, mission_type))
+
+    def mission_request(self, peer, seq, mission_type):
+        if peer == VEHICLE:
+            self.store.request((1, 191), seq, mission_type)
+        else:
+            self.inbox.append(MissionIn("request", seq, mission_type))
+
+    def mission_item(self, peer, item):
+        if peer == VEHICLE:
+            self.store.item((1, 191), item, 0.0)
+        else:
+            self.inbox.append(MissionIn("item", item.seq, item.mission_type, item))
+
+    def mission_ack(self, peer, result, mission_type):
+        if peer != VEHICLE:
+            self.inbox.append(MissionIn("ack", result, mission_type))
+
+    def mission_request_list(self, peer, mission_type):
+        self.store.request_list((1, 191), mission_type)
+
+    def controls(self) -> list[tuple]:
+        return [c for c in self.sent if c[0] in ("send_controls", "send_rc_override", "send_velocity_yaw_rate")]
+
+
+class Harness:
+    def __init__(self, name: str = "paper", standby: bool = True, profile: str = "sitl", nav_ok: bool = True,
+                 lockstep: bool = False, tmp=None) -> None:
+        self.mission = load(name)
+        self.t = 0.0
+        self.v = FakeVehicle(self.mission, rover=profile != "sitl", nav_ok=nav_ok)
+        cfg = LoopConfig(rate_hz=50.0, lockstep=lockstep, standby=standby, runs=tmp,
+                         duration_s=None if standby else 30.0, connect_timeout_s=5.0)
+        self.said: list[str] = []
+        self.ap = Autopilot(self.mission, self.v, cfg, log=self.said.append, clock=lambda: self.t,
+                            profile=PROFILES[profile])
+        self.ap.set_mode("standby", "started")
+
+    def tick(self, n: int = 1) -> None:
+        for _ in range(n):
+            self.t += 0.02
+            self.v.step(0.02)
+            if int(self.t * 50) % 50 == 0:
+                self.v.heartbeat()
+            self.ap.pump(0.0)
+            self.ap._periodic(self.t)
+            self.ap.mode.update(self.t, 0.02)
+
+    def command(self, command: int, *params: float, sysid: int = 255) -> int | None:
+        p = tuple([*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0][:7])
+        mark = len(self.v.sent)
+        self.ap.operator.command(CommandIn(command, p, sysid, 190, True))
+        acks = [c for c in self.v.sent[mark:] if c[0] == "send_command_ack"]
+        return acks[-1][2] if acks else None
+
+    def mode(self) -> str:
+        return self.ap.mode.name
+
+    def close(self) -> None:
+        """A run still open at the end of a test: its files closed."""
+        if self.ap.run is not None:
+            self.ap.run.close(self.ap.stats(0), self.said.append)
+
+
+@pytest.fixture
+def make(tmp_path):
+    made: list[Harness] = []
+
+    def factory(*args, **kw) -> Harness:
+        kw.setdefault("tmp", tmp_path)
+        h = Harness(*args, **kw)
+        made.append(h)
+        return h
+
+    yield factory
+    for h in made:
+        h.close()
+
+
+def test_standby_commands_nothing_arms_nothing_and_heartbeats_standby(make) -> None:
+    h = make()
+    h.tick(200)
+    assert h.mode() == "standby"
+    assert not h.v.controls() and not [c for c in h.v.sent if c[0] == "send_arm"]
+    beats = [c for c in h.v.sent if c[0] == "send_heartbeat"]
+    assert beats and all(c[1] is False for c in beats)  # MAV_STATE_STANDBY
+    assert len(h.v.store.items()) > 2  # the file's path written to the empty vehicle, for ground stations
+
+
+def test_start_follows_a_pause_zeroes_the_next_command_and_a_resume_rejoins_near_the_pause(make) -> None:
+    h = make()
+    h.tick(100)
+    assert h.command(MISSION_START) == ACCEPTED
+    h.tick(50)
+    assert h.mode() == "following" and h.v.controls()
+    assert [c for c in h.v.sent if c[0] == "send_heartbeat"][-1][1] is True  # MAV_STATE_ACTIVE
+    h.tick(200)
+    theta = h.ap.run.controller.theta
+    mark = len(h.v.sent)
+    assert h.command(DO_PAUSE_CONTINUE, 0) == ACCEPTED
+    h.tick(1)  # within one control period
+    after = [c for c in h.v.sent[mark:] if c[0] == "send_controls"]
+    assert after and all(c[2] == 0.0 and c[3] == 0.0 for c in after), after
+    h.tick(50)
+    assert h.mode() == "paused"
+    assert h.command(DO_PAUSE_CONTINUE, 1) == ACCEPTED
+    h.tick(30)
+    assert h.mode() == "following"
+    assert abs(h.ap.run.controller.theta - theta) < 15.0  # rejoined near where it paused
+    assert any("rejoining the path" in s for s in h.said)
+
+
+def test_refusals_strangers_unstarted_resumes_a_speed_beyond_the_hull_and_no_ekf_fix(make) -> None:
+    h = make()
+    h.tick(50)
+    assert h.command(MISSION_START, sysid=77) == DENIED and h.mode() == "standby"
+    assert h.command(DO_PAUSE_CONTINUE, 1) == DENIED
+    assert h.command(DO_PAUSE_CONTINUE, 0) == TEMPORARILY_REJECTED
+    assert h.command(DO_CHANGE_SPEED, 1, 9.0) == DENIED  # the paper's speed limit: twice u_d, 4 m/s
+    assert h.command(DO_CHANGE_SPEED, 1, math.nan) == DENIED
+    assert h.command(DO_CHANGE_SPEED, 1, 1.5) == ACCEPTED and h.ap.operator.next_speed == 1.5
+    assert h.command(DO_SET_MISSION_CURRENT, 3) == TEMPORARILY_REJECTED
+    assert h.command(31000) == UNSUPPORTED
+    r = make(profile="ardupilot-rover", nav_ok=False)
+    r.tick(100)
+    assert r.command(MISSION_START) == TEMPORARILY_REJECTED
+    assert any("no EKF fix yet" in s for s in r.said) and r.mode() == "standby"
+
+
+def test_a_speed_change_while_following_is_the_laws_u_d_at_once(make) -> None:
+    h = make()
+    h.tick(20)
+    h.command(MISSION_START)
+    h.tick(60)
+    assert h.command(DO_CHANGE_SPEED, 1, 1.5) == ACCEPTED
+    assert h.ap.run.controller.u_d == 1.5
+    h.tick(2)
+    assert h.ap.run.controller.diag.u_d == 1.5
+
+
+def test_a_ground_station_that_goes_quiet_pauses_the_run(make) -> None:
+    h = make()
+    h.ap.supervisor.gcs_heard(GcsHeartbeatIn(255, 190), h.t)
+    h.tick(10)
+    h.command(MISSION_START)
+    h.tick(60)
+    assert h.mode() == "following"
+    h.tick(int(5.5 * 50))  # no ground-station heartbeat for more than --gcs-timeout (5 s)
+    assert h.mode() == "paused"
+    assert any("no ground station heard" in s for s in h.said)
+
+
+def test_one_shot_starts_when_the_vehicle_is_there_and_exits_with_the_run(make) -> None:
+    h = make(standby=False, tmp=None)
+    for _ in range(40 * 50):
+        h.tick()
+        if h.ap.exit_code is not None:
+            break
+    assert h.ap.exit_code == EXIT_OK and "duration reached" in h.ap.ended_by
+
+
+def test_rovers_modes_auto_starts_hold_pauses_auto_resumes_another_takes_over(make) -> None:
+    h = make("blueboat", profile="ardupilot-rover")
+    h.tick(100)
+    h.v.mode = AUTO  # the operator's Start Mission: Rover in AUTO
+    h.v.heartbeat()
+    h.tick(250)  # streams, the state's rate, up to 3 s for a pre-arm report (this boat sends none), arming
+    assert h.mode() == "following" and h.v.mode == MANUAL
+    assert ("send_set_mode", HOLD) in h.v.sent  # AUTO left for HOLD at once: Rover would steer itself meanwhile
+    h.v.mode = HOLD
+    h.v.heartbeat()
+    h.tick(5)
+    assert h.mode() == "paused"
+    h.v.mode = AUTO
+    h.v.heartbeat()
+    h.tick(50)
+    assert h.mode() == "following"
+    h.v.mode = 5  # LOITER
+    h.v.heartbeat()
+    h.tick(20)
+    assert h.mode() == "standby"
+    assert any("operator took over: the boat is now in LOITER" in s for s in h.said)
+    assert h.ap.last_run is not None and h.ap.last_run.code == 7
+
+
+def test_a_thousand_random_commands_leave_the_machine_in_one_of_its_modes(make) -> None:
+    h = make()
+    rnd = random.Random(3)
+    h.tick(20)
+    for i in range(1000):
+        c = rnd.choice([MISSION_START, DO_PAUSE_CONTINUE, DO_CHANGE_SPEED, DO_SET_MISSION_CURRENT, 400, 176,
+                        rnd.randrange(65536)])
+        params = [rnd.choice([math.nan, math.inf, -math.inf, -1.0, 0.0, 1.0, 2.5, 1e9, rnd.uniform(-100, 100)])
+                  for _ in range(7)]
+        h.command(c, *params, sysid=rnd.choice([255, 255, 255, 77]))
+        if i % 10 == 0:
+            h.tick(rnd.randrange(1, 20))
+    assert h.mode() in h.ap.modes
+    h.tick(50)
+    assert h.mode() in h.ap.modes
+
+
+@pytest.mark.parametrize("profile", ["sitl", "ardupilot-rover"])
+def test_the_run_folder_holds_the_record_the_tlog_the_plan_and_the_metrics(make, tmp_path, profile: str) -> None:
+    h = make("blueboat" if profile != "sitl" else "paper", profile=profile)
+    h.tick(50)
+    if profile == "sitl":
+        h.command(MISSION_START)
+    else:
+        h.v.mode = AUTO
+        h.v.heartbeat()
+    h.tick(400)
+    h.command(DO_PAUSE_CONTINUE, 0)
+    h.tick(50)
+    h.v.armed = False  # a stop: the operator disarms
+    h.v.heartbeat()
+    h.tick(20)
+    assert h.mode() == "standby"
+    (folder,) = [p for p in tmp_path.iterdir() if p.is_dir()]
+    names = {p.name for p in folder.iterdir()}
+    assert {"autopilot.csv", "autopilot.tlog", "loop.json", "metrics.json"} <= names, names
