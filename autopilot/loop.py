@@ -577,6 +577,7 @@ class Autopilot:
     def _interrupt(self) -> None:
         """Ctrl-C or SIGTERM: a run is handed back first; then the process exits."""
         if self.run is not None and self.mode.name != "handed back":
+            self.say("interrupted: handing back", "WARN", operator=True)
             self.hand_back(EXIT_INTERRUPTED, "interrupted: handing back")
         elif self.mode.name != "handed back":
             self.exit_code = EXIT_INTERRUPTED
@@ -604,6 +605,17 @@ class Autopilot:
                 next_tick = now
                 continue
             now = clock()
+            if self.mode.eager:  # a handshake goes on as soon as the vehicle answers, not at the next tick
+                self.pump(max(0.0, next_tick - now))
+                now = clock()
+                self._periodic(now)
+                mode = self.mode
+                mode.update(now, 0.0)
+                if self.mode is not mode:
+                    next_tick = now  # the next mode's first tick at once (the first command, as soon as armed)
+                elif now >= next_tick:
+                    next_tick = now + period
+                continue
             while now < next_tick - spin:  # sleep in select, taking input in, until just before the tick
                 self.pump(next_tick - spin - now)
                 now = clock()

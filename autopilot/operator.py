@@ -32,6 +32,9 @@ autopilot did not ask for is the operator's.
   in MANUAL: selecting MANUAL does not take over (the overrides outrank the sticks); HOLD pauses, another mode
   or a disarm takes over.
 - The boat's current item changed by the operator (MAVProxy's ``wp set``): a jump to that item.
+
+One-shot (without ``--standby``), any mode the operator picks, HOLD included, is a takeover: the run ends
+(exit 7), as a transmitter's mode switch always ended it.
 """
 
 from __future__ import annotations
@@ -212,6 +215,9 @@ class Operator:
             self._taken_over("the vehicle was disarmed by someone else")
             return
         if ours or mode == was:
+            return
+        if not ap.cfg.standby:  # one-shot: any mode the operator picks is theirs (a transmitter's HOLD stops it)
+            self._taken_over(f"operator took over: the boat is now in {rover_mode_name(mode)}")
             return
         if mode == ap.profile.hold_mode:
             if name == "following":

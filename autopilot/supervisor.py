@@ -3,16 +3,16 @@ says why, in the log and in a STATUSTEXT; none acts behind a mode's back.
 
 - Stale state: no new state for ``--stale-timeout`` while following: zero thrust, until states return (the
   laws restart their observer across the gap).
-- Lost vehicle: no state for ``--lost-timeout`` during a run: hand back (exit 5 one-shot); in standby the
-  vehicle is forgotten, so that a rebooted one is believed afresh (a new clock, new stream rates).
+- Lost vehicle: no state for ``--lost-timeout`` while following or paused: hand back (exit 5 one-shot); in
+  standby the vehicle is forgotten, so that a rebooted one is believed afresh (a new clock, new stream rates).
 - Divergence (autopilot/divergence.py, asv-sim's rules): a non-finite state or command, u <= 0 once under
   way, a path error past ``[run] max_cross_track_m``: hand back (exit 3).
 - Fence and speed limit (autopilot/safety.py): outside the fence, hand back (exit 6); above the speed limit,
   no forward thrust.
-- Ground station lost: a ground station's heartbeat (MAV_TYPE_GCS) was heard and none for ``--gcs-timeout``
-  while a run goes on: pause (on ArduPilot, HOLD, which is FS_ACTION 2). ArduPilot's own GCS failsafe cannot
-  be relied on here: it watches SYSID_MYGCS, and the MANUAL profile's overrides come from that id, which keeps
-  it quiet (ArduPilot PR 9664; measured, docs/operator.md).
+- Ground station lost (a service): the operator's ground station (``--gcs-sysid``: its heartbeat,
+  MAV_TYPE_GCS) was heard, and not for ``--gcs-timeout`` while following: pause (on ArduPilot, HOLD, which is
+  FS_ACTION 2). ArduPilot's own GCS failsafe cannot be relied on here: it watches SYSID_MYGCS, and the MANUAL
+  profile's overrides come from that id, which keeps it quiet (ArduPilot PR 9664; measured, docs/operator.md).
 
 Takeover (the operator's mode change or disarm) is the operator's own request: autopilot/operator.py.
 """
@@ -28,7 +28,8 @@ from mission.paths import PathError
 if TYPE_CHECKING:
     from autopilot.loop import Autopilot
 
-RUNNING = ("preparing", "following", "paused")
+STEERING = ("following", "paused")  # preparing has its handshakes' own timeouts (a lockstep vehicle sends no new
+# state until it is answered)
 
 
 class Supervisor:
@@ -44,7 +45,7 @@ class Supervisor:
         ap = self.ap
         name = ap.mode.name
         quiet = now - ap.latest_wall
-        if name in RUNNING and ap.run is not None and math.isfinite(ap.latest_wall) and quiet > ap.cfg.lost_s:
+        if name in STEERING and ap.run is not None and math.isfinite(ap.latest_wall) and quiet > ap.cfg.lost_s:
             from autopilot.loop import EXIT_LINK_LOST
 
             why = f"vehicle lost: no state for {quiet:.1f} s"
@@ -54,7 +55,7 @@ class Supervisor:
         if name == "standby" and ap.latest is not None and quiet > ap.cfg.lost_s:
             ap.say(f"no state from the vehicle for {quiet:.1f} s: it will be believed afresh when it is back")
             ap.forget_vehicle()
-        if name in ("following", "paused") and self.gcs_wall:
+        if ap.cfg.standby and name in ("following", "paused") and self.gcs_wall:
             heard = max(self.gcs_wall.values())
             silent = now - heard
             if silent > ap.cfg.gcs_timeout_s and not self.gcs_lost_said:
@@ -64,9 +65,12 @@ class Supervisor:
                     ap.set_mode("paused", "failsafe: ground station lost")
 
     def gcs_heard(self, rec: GcsHeartbeatIn, now: float) -> None:
-        """A ground station's heartbeat; one with this autopilot's RC id is one the boat cannot tell from it."""
+        """A ground station's heartbeat: the operator's (--gcs-sysid, or anyone's on a signed link) counts for the
+        failsafe; one with this autopilot's RC id is one the boat cannot tell from it."""
         ap = self.ap
         who = (rec.source_system, rec.source_component)
+        if not (ap.link.signed or rec.source_system == ap.cfg.gcs_sysid):
+            return
         if who not in self.gcs_wall:
             ap.say(f"ground station {who[0]}:{who[1]} heard")
             rc = getattr(ap.link, "rc_sysid", None)

@@ -46,8 +46,9 @@ What it does (docs/design.md §4; ArduPilot Rover's documentation), and no more:
   tau_r directly. Every servo pulse goes out truncated toward trim, as the
   firmware's SRV_Channel::pwm_from_angle puts it out
   (mission.schema.Actuator.servo_outputs).
-- GCS failsafe: with FS_GCS_ENABLE, once a heartbeat from SYSID_MYGCS has
-  been seen, none for FS_GCS_TIMEOUT seconds while armed -> HOLD.
+- GCS failsafe: with FS_GCS_ENABLE, once a heartbeat, RC_CHANNELS_OVERRIDE or
+  MANUAL_CONTROL from SYSID_MYGCS has been seen, none for FS_GCS_TIMEOUT
+  seconds while armed -> HOLD (the overrides count: ArduPilot PR 9664).
 
 Timers (RC_OVERRIDE_TIME, the GUIDED timeout, FS_GCS_TIMEOUT) count in
 vehicle time, so they scale with --speedup. Real time only: ArduPilot has no
@@ -326,6 +327,7 @@ class RoverVehicle(Vehicle):
                     self._event(f"RC override from sysid {rec.source_system} ignored: not {mygcs}", "WARNING")
                 return False
             self._override(rec)
+            self.gcs_seen_t = self.t  # an override from SYSID_MYGCS counts as its ground station (ArduPilot PR 9664)
         elif isinstance(rec, VelocityTargetIn):
             if self.mode == GUIDED and rec.type_mask == TYPE_MASK_VELOCITY_YAW_RATE:
                 c, s = math.cos(self.sim.state.psi), math.sin(self.sim.state.psi)

@@ -23,7 +23,7 @@ ARM = 400
 class Peer:
     """A MAVLink peer listening where asv-sitl sends (udpin), as the autopilot does."""
 
-    def __init__(self, port: int, sysid: int = 255, compid: int = 191) -> None:
+    def __init__(self, port: int, sysid: int = 1, compid: int = 191) -> None:  # the autopilot's: the boat's sysid
         self.ep = Endpoint(f"udpin:127.0.0.1:{port}", sysid, compid)
         self.got: list = []
 
@@ -64,7 +64,7 @@ def test_sitl_obeys_only_the_autopilot_on_its_own_link(spawn, tmp_path: Path) ->
     replay would be), can neither arm the boat nor drive it; the autopilot then can; a stranger may disarm."""
     port, gcs_port = free_udp_port(), free_udp_port()
     ap = Peer(port)
-    replayer = Endpoint(f"udpout:127.0.0.1:{free_udp_port()}", 255, 191)  # the autopilot's own ids
+    replayer = Endpoint(f"udpout:127.0.0.1:{free_udp_port()}", 1, 191)  # the autopilot's own ids
     gcs = Station(gcs_port, sysid=250)
     sitl = spawn("sitl.cli", str(PAPER), "--rerun", "off", "--realtime", "--link", f"udpout:127.0.0.1:{port}",
                  "--gcs", f"udpout:127.0.0.1:{gcs_port}", "--truth", str(tmp_path / "truth.csv"), name="sitl")
@@ -83,8 +83,8 @@ def test_sitl_obeys_only_the_autopilot_on_its_own_link(spawn, tmp_path: Path) ->
         ap.collect(0.3)
         assert ap.acks(ARM) == [2]  # MAV_RESULT_DENIED, sent where the vehicle's link sends
         gcs.wait_text("arming from 42:1 on the autopilot link refused", 3.0)
-        gcs.wait_text("arming from 255:191 on the gcs link refused", 3.0)
-        gcs.wait_text("actuator commands from 255:191 on the gcs link refused", 3.0)
+        gcs.wait_text("arming from 1:191 on the gcs link refused", 3.0)
+        gcs.wait_text("actuator commands from 1:191 on the gcs link refused", 3.0)
         # the autopilot arms and drives; the stranger goes on trying
         ap.command(ARM, 1.0)
         for _ in range(50):

@@ -181,7 +181,7 @@ class FakeAutopilot:
     """Plays the autopilot against a real asv-sitl: listens where the vehicle sends."""
 
     def __init__(self, port: int) -> None:
-        self.ep = Endpoint(f"udpin:127.0.0.1:{port}", 255, 191)
+        self.ep = Endpoint(f"udpin:127.0.0.1:{port}", 1, 191)  # the autopilot's ids: the boat's sysid, 191
 
     def wait_for_vehicle(self, timeout: float = 20.0) -> None:
         """Until the vehicle's first heartbeat: udpin can answer only a peer it has heard from."""

@@ -70,7 +70,7 @@ def test_mission_converges_against_the_rover_personality(
     assert isinstance(m["overruns"], int) and m["overruns"] >= 0, m
     log = (out / "sitl.log").read_text()
     mode = "GUIDED" if vehicle.endswith("guided") else "MANUAL"
-    assert f"mode {mode} (command from sysid 255)" in log and "mode HOLD (command from sysid 255)" in log
+    assert f"mode {mode} (command from sysid 1)" in log and "mode HOLD (command from sysid 1)" in log  # the autopilot: 1:191
     assert "disarmed" in log  # handed back at the end
     # the boat's clock is read (TIMESYNC, through the ArduPilot profile's state assembly) and each state's age with it
     assert "answers no TIMESYNC" not in (out / "autopilot.log").read_text()
@@ -232,7 +232,7 @@ def test_leaving_the_fence_stops_and_hands_back(spawn, tmp_path: Path) -> None:
     sitl.send_signal(signal.SIGTERM)
     sitl.wait(5)
     text = log_of(sitl)
-    assert "mode HOLD (command from sysid 255)" in text and "disarmed" in text
+    assert "mode HOLD (command from sysid 1)" in text and "disarmed" in text
 
 
 # ------------------------------------------------------------------ flags

@@ -149,7 +149,7 @@ class Following(Mode):
         moved = dataclasses.replace(m, path=dataclasses.replace(m.path, theta0=theta),
                                     start=dataclasses.replace(m.start, x=s.x, y=s.y, psi=s.psi))
         run.safety = Safety(moved, ap.duration(m))
-        ap.say(f"the boat is {off:.1f} m from the mission's start: starting at the path point nearest it "
+        ap.say(f"the boat is {off:.1f} m from the mission's start: resuming at the path point nearest it "
                f"(theta = {theta:.2f}, {math.hypot(px - s.x, py - s.y):.1f} m away)")
 
     def _report(self, s: StateIn, theta: float, psi_d: float, psi_F: float, y_e: float) -> None:

@@ -17,6 +17,7 @@ from autopilot.modes.base import Mode
 
 class HandedBack(Mode):
     name = "handed back"
+    eager = True
 
     def enter(self, why: str, **kw: Any) -> None:
         self.code: int = kw["code"]

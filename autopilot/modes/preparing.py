@@ -26,6 +26,7 @@ AUTO = 10  # Rover's custom_mode
 class Preparing(Mode):
     name = "preparing"
     active = True
+    eager = True
 
     def enter(self, why: str, **kw: Any) -> None:
         self.why = why

@@ -24,6 +24,7 @@ RETRY_S = 5.0  # [s] before the vehicle's plan is checked again (ArduPilot's sto
 
 class Standby(Mode):
     name = "standby"
+    eager = True  # one-shot: the run starts as soon as the vehicle's heartbeat is in
 
     def enter(self, why: str, **kw: Any) -> None:
         ap = self.ap
