@@ -157,3 +157,14 @@ def ft_heading_law(
         zeta1, zeta2 = (zeta1 + h * (-k1 * zeta1 + filt_err + zeta2 - rho1 * sign(zeta1)),
                         zeta2 + h * (-k2 * zeta2 - zeta1 - rho2 * sign(zeta2)))
     return tau_r, z1, z2, alpha, beta1_dot, zeta1, zeta2, beta1, beta2
+
+
+def hold_heading(psi: float, r: float, psi_hold: float, m33: float, d33: float, tau_r_max: float,
+                 omega: float = 1.0) -> float:
+    """Not the paper's: a yaw moment [N m] that holds the heading psi_hold [rad] while the boat coasts (the
+    autopilot paused on a SITL boat): the yaw dynamics m33 r_dot = tau_r - d33 r of (2) placed as a critically
+    damped second-order loop of omega [rad/s], saturated. Holding the heading keeps an unstable hull from
+    turning its surge into sway while it coasts, so that it can get going on the path again."""
+    e = wrap(psi_hold - psi)
+    tau_r = m33 * (omega * omega * e - 2.0 * omega * r) + d33 * r
+    return max(-tau_r_max, min(tau_r_max, tau_r))

@@ -583,8 +583,26 @@ class Autopilot:
             self.exit_code = EXIT_INTERRUPTED
 
     def loop(self) -> int:
-        """Run the machine until it exits; returns the exit code."""
+        """Run the machine until it exits; returns the exit code. An error of the autopilot's own (a bug) is
+        logged with its traceback and hands the boat back; a service then stands by again."""
         self.set_mode("standby", "started")
+        while True:
+            try:
+                return self._loop()
+            except Exception as exc:  # the boat is handed back whatever went wrong here
+                import traceback
+
+                self.log(f"asv-autopilot: internal error: {exc!r}\n{traceback.format_exc()}")
+                if self.mode.name == "handed back" or self.run is None:
+                    if self.run is not None:
+                        self._close_run(EXIT_FAILED, f"internal error: {exc!r}")
+                    if not self.cfg.standby:
+                        return EXIT_FAILED
+                    self.set_mode("standby", f"internal error: {exc!r}")
+                else:
+                    self.hand_back(EXIT_FAILED, f"internal error: {exc!r}")
+
+    def _loop(self) -> int:
         clock = self.clock
         period = 1.0 / (self.cfg.rate_hz * (1.0 if self.cfg.lockstep else self.cfg.speedup))
         next_tick = clock()

@@ -113,18 +113,29 @@ class Operator:
             problem = None
             if ap.vehicle_hb is None:
                 problem = "no vehicle heard"
-            elif ap.latest is None:
+            elif ap.latest is None and ap.assembler is None:  # (ArduPilot's state comes with its streams)
                 problem = "no state from the vehicle"
             elif not ap.nav_ok():
                 problem = f"no EKF fix yet ({ap.not_ready()})"
             if problem is not None:
                 ap.say(f"start refused: {problem}", "WARN", operator=True)
+                self._stop_autos_own()
                 return TEMPORARILY_REJECTED
         if name == "following":
             ap.restart(why, first_item)
             return ACCEPTED
         ap.set_mode("preparing", f"started: {why}", first_item=first_item)
         return ACCEPTED
+
+    def _stop_autos_own(self) -> None:
+        """A refused start with the boat in AUTO (Start Mission put it there): ArduPilot would follow its waypoints
+        itself; it is put in HOLD."""
+        ap = self.ap
+        hb, hold = ap.vehicle_hb, ap.profile.hold_mode
+        if hold is not None and hb is not None and hb.custom_mode == AUTO:
+            ap.expected_mode = hold
+            ap.link.send_set_mode(hold)
+            ap.say("the boat is put in HOLD: AUTO would follow its waypoints on its own", "WARN", operator=True)
 
     def pause(self, why: str) -> int:
         ap = self.ap
@@ -240,6 +251,11 @@ class Operator:
                       "; stopped commanding, staying out (restart to steer again)")
         ap.say(text, "WARN", operator=True)
         ap.hand_back(EXIT_TAKEN_OVER, text)
+
+    def baseline(self) -> None:
+        """A run starts (or the plan was written): the boat's next report of its current item is where it is, not
+        a jump (its MISSION_CURRENT comes at 1 Hz, so a report may be older than the change)."""
+        self.vehicle_current = self.current_set = None
 
     def mission_current(self, rec: MissionCurrentIn) -> None:
         """The boat's own current item (ArduPilot): a change this autopilot did not make is a jump."""

@@ -106,7 +106,7 @@ class Run:
             (self.folder / "loop.json").write_text(json.dumps(stats, indent=2, allow_nan=False) + "\n")
             try:
                 m = metrics.record_metrics(self.folder / "autopilot.csv", stats, self.mission)
-            except (OSError, ValueError) as exc:  # no tick recorded (refused before steering)
+            except (OSError, ValueError, ArithmeticError) as exc:  # no tick recorded (refused before steering)
                 m = {"error": str(exc)}
             (self.folder / "metrics.json").write_text(metrics.to_json({**m, "ended_by": self.ended_by,
                                                                        "exit_code": self.code}))

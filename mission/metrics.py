@@ -97,7 +97,9 @@ def compute(
     half = ta >= ta[0] + 0.5 * (T - ta[0])
     xe, ye, he = (np.asarray(a, dtype=float) for a in (x_e, y_e, heading_err))
     tu, tr = np.asarray(tau_u, dtype=float), np.asarray(tau_r, dtype=float)
-    h = float(np.median(np.diff(ta)))
+    steps = np.diff(ta)
+    steps = steps[steps > 0.0]  # (a real-time loop steers on a state twice when no new one came: the same t)
+    h = float(np.median(steps)) if len(steps) else CHATTER_WINDOW_S
     win = max(1, round(CHATTER_WINDOW_S / h))
     if win % 2 == 0:
         win += 1

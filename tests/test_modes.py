@@ -201,7 +201,7 @@ def test_start_follows_a_pause_zeroes_the_next_command_and_a_resume_rejoins_near
     assert h.command(DO_PAUSE_CONTINUE, 0) == ACCEPTED
     h.tick(1)  # within one control period
     after = [c for c in h.v.sent[mark:] if c[0] == "send_controls"]
-    assert after and all(c[2] == 0.0 and c[3] == 0.0 for c in after), after
+    assert after and all(c[2] == 0.0 for c in after), after  # no forward thrust (the moment holds the heading)
     h.tick(50)
     assert h.mode() == "paused"
     assert h.command(DO_PAUSE_CONTINUE, 1) == ACCEPTED

@@ -96,6 +96,9 @@ class MavProxy:
     def close(self) -> None:
         self.proc.kill()  # this pid only: it ignores a terminate while its console waits
         self.proc.wait(10)
+        for pipe in (self.proc.stdin, self.proc.stdout):
+            if pipe is not None:
+                pipe.close()
 
 
 def test_mavproxy_loads_lists_starts_pauses_speeds_and_resumes_a_plan_the_boat_then_follows(tmp_path: Path) -> None:
@@ -139,7 +142,8 @@ def test_mavproxy_loads_lists_starts_pauses_speeds_and_resumes_a_plan_the_boat_t
     assert (run / "plan.waypoints").exists() and (run / "autopilot.tlog").stat().st_size > 0
     plan = read_plan(run / "plan.waypoints")
     want = read_plan(HARBOUR6)
-    assert plan.waypoints == pytest.approx(want.waypoints) and plan.speed == 2.0
+    assert len(plan.waypoints) == len(want.waypoints) == 6 and plan.speed == 2.0
+    assert all(abs(a - b) < 1e-7 for p, q in zip(plan.waypoints, want.waypoints, strict=True) for a, b in zip(p, q, strict=True))
     m = json.loads((run / "metrics.json").read_text())
     assert m["ended_by"].startswith("end of path"), m
     # the boat converges on the uploaded path and stays on it, through the pause and the slower resume
@@ -384,6 +388,7 @@ def test_geodesy_of_the_test_plan() -> None:
     six = read_plan(HARBOUR6)
     m = load("harbour")
     harbour = read_plan(ROOT / "mission" / "examples" / "harbour.plan")
-    assert six.waypoints == pytest.approx(harbour.waypoints[:6]) and six.speed == 2.0
+    assert all(abs(a - b) < 1e-7 for p, q in zip(six.waypoints, harbour.waypoints[:6], strict=True)
+               for a, b in zip(p, q, strict=True)) and six.speed == 2.0
     assert all(math.hypot(*geodetic_to_ned(la, lo, m.origin.lat, m.origin.lon)) < 400 for la, lo, _ in
                six.waypoints)

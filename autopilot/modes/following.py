@@ -39,6 +39,7 @@ class Following(Mode):
     def enter(self, why: str, **kw: Any) -> None:
         ap = self.ap
         ap.failsafe = False
+        ap.operator.baseline()
         if ap.cfg.standby:
             ap.say(why, operator=True)
 

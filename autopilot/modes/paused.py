@@ -1,11 +1,14 @@
-"""Paused: zero thrust, zero moment; the boat drifts (it does not hold station).
+"""Paused: zero forward thrust; the boat coasts and drifts (it does not hold station).
 
-That is what ArduPilot Rover's HOLD does on a boat (its motors stop), and on ArduPilot the boat is put in HOLD,
-unless the operator already did (QGroundControl's Pause is HOLD on a Rover). In the MANUAL profile the
-overrides go on at neutral while paused, so that a boat without a transmitter (SITL) keeps an RC input and no
-radio failsafe trips. The laws do not step: on a resume they start afresh at the path point nearest the boat
-(autopilot/modes/preparing.py), near where it paused. A paused run still ends on a lost vehicle or a takeover
-(the supervisor, the operator).
+On ArduPilot the boat is put in HOLD, unless the operator already did (QGroundControl's Pause is HOLD on a
+Rover): Rover's HOLD stops a boat's motors, and it drifts. In the MANUAL profile the overrides go on at neutral
+while paused, so that a boat without a transmitter (SITL) keeps an RC input and no radio failsafe trips. On
+this project's SITL the thrust is zero and the yaw moment holds the heading the boat paused on
+(autopilot.heading.hold_heading): with no moment at all the paper's hull, directionally unstable, went on
+turning and shed its surge into sway, 2.0 to -0.1 m/s of u and 1.4 m/s of v in 8.5 s (measured), and the laws
+could not get it going again (LOS (12) needs u > 0). The laws do not step: on a resume they start afresh at
+the path point nearest the boat (autopilot/modes/preparing.py), near where it paused. A paused run still ends
+on a lost vehicle or a takeover (the supervisor, the operator).
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ from __future__ import annotations
 from typing import Any
 
 from autopilot import handshake
+from autopilot.heading import hold_heading
 from autopilot.modes.base import Mode
 
 
@@ -26,6 +30,7 @@ class Paused(Mode):
         run = ap.run
         self.theta = run.controller.theta if run is not None else None  # where it paused, to rejoin near
         ap.failsafe = False
+        self.psi = ap.latest.psi if ap.latest is not None else None  # the heading to hold (SITL)
         ap.zero()
         hold, hb = ap.profile.hold_mode, ap.vehicle_hb
         if hold is not None and hb is not None and hb.custom_mode != hold:
@@ -40,4 +45,11 @@ class Paused(Mode):
             if run is None or s is None or s.time_usec <= run.last_used_usec:
                 return
             run.last_used_usec = s.time_usec
+        s = ap.latest
+        if ap.profile.drive_mode is None and run is not None and s is not None and self.psi is not None:
+            v = run.mission.vessel
+            tau_r = hold_heading(s.psi, s.r, self.psi, v.m33, v.d33, v.tau_r_max)
+            run.last_out = None
+            run.output.send(ap.link, s, 0.0, tau_r, 0.0, True)
+            return
         ap.zero()  # real time: every tick, so the vehicle's command timeout and Rover's RC input stay fed
