@@ -252,6 +252,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "drift")
     p.add_argument("--timeout", type=positive_float, metavar="S",
                    help="give up after S wall seconds (default: 60 + the run's real-time length; --standby: none)")
+    p.add_argument("--gcs-timeout", type=positive_float, metavar="S",
+                   help="--standby: the autopilot pauses when its ground station has been silent for S s "
+                        "(asv-autopilot --gcs-timeout; default 5)")
     p.add_argument("--standby", action="store_true",
                    help="the autopilot as a service (asv-autopilot --standby), in real time: it waits for a ground "
                         "station (on --gcs) to upload a plan and start, pause, resume and stop runs, each in a "
@@ -309,6 +312,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.standby:  # each run its own folder; the tlog keeps the traffic between runs
         ap_cmd += ["--standby", "--runs", str(out / "runs")] + (["--duration", repr(args.duration)]
                                                                  if args.duration else [])
+        ap_cmd += ["--gcs-timeout", repr(args.gcs_timeout)] if args.gcs_timeout else []
+    elif args.gcs_timeout:
+        print("asv-run: --gcs-timeout is the service's (--standby)", file=sys.stderr)
+        return EXIT_USAGE
     else:
         ap_cmd += ["--duration", repr(duration), "--record", str(out / "autopilot.csv")]
     if args.controller:

@@ -1,0 +1,103 @@
+"""The operator's service against real ArduPilot Rover SITL (the ardurover binary; this project's vessel as its
+JSON physics): a plan uploaded to ArduPilot with MAVProxy is followed in MANUAL and in GUIDED, MAVProxy's ``mode
+hold`` pauses it and ``mode auto`` resumes it; and ArduPilot's GCS failsafe, which the MANUAL profile's overrides
+keep quiet, is made to fire by the service. Skipped, saying why, without the binary."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import pytest
+from conftest import Service
+from test_ardupilot_sitl import ARDUROVER
+from test_operator import HARBOUR6, STANDBY, MavProxy, wait_until
+
+from tools.run import free_udp_port
+
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(ARDUROVER is None, reason="no ArduPilot SITL binary: set ARDUPILOT_SITL to an ardurover "
+                                                 "built with ./waf configure --board sitl && ./waf rover"),
+]
+HOLD, AUTO = 4, 10
+
+
+@pytest.mark.parametrize("profile", ["ardupilot-rover", "ardupilot-rover-guided"])
+def test_a_plan_mavproxy_uploads_to_ardupilot_is_followed_paused_by_hold_and_resumed_by_auto(
+        tmp_path: Path, profile: str) -> None:
+    gcs_port, fwd_port = free_udp_port(), free_udp_port()
+    svc = Service(tmp_path, "blueboat", "--vehicle", profile, "--ardupilot", str(ARDUROVER), speedup=2.0,
+                  gcs_port=gcs_port, station_port=fwd_port)
+    mp = MavProxy(tmp_path, gcs_port, fwd_port)
+    st = svc.gcs
+    drive = 0 if profile == "ardupilot-rover" else 15
+    try:
+        wait_until(lambda: st.service_state() == STANDBY, 90.0, "the service's heartbeat through ArduPilot")
+        mp.wait("Detected vehicle 1:1", 30.0)
+        svc.wait_log("for ground stations to draw", 60.0)  # ArduPilot's store is up: the service wrote its path
+        mark = mp.type(f"wp load {HARBOUR6}")
+        mp.wait("Got MISSION_ACK: TYPE_MISSION: ACCEPTED", 30.0, mark)
+        # ArduPilot's pre-arm checks and its EKF's fix take 20-40 s after boot: a start before is refused
+        deadline = time.monotonic() + 120.0
+        while True:
+            since = time.monotonic()
+            mp.type("mode auto")
+            try:
+                st.wait_text("started", 15.0, since)
+                break
+            except AssertionError:
+                assert time.monotonic() < deadline, svc.autopilot_log()[-3000:]
+                time.sleep(3.0)
+        assert "the vehicle's mission (6 waypoints)" in svc.autopilot_log()
+        wait_until(lambda: st.vehicle_mode() == drive, 10.0, "ArduPilot in the profile's mode")
+        time.sleep(25.0)  # 50 s of vehicle time: on the path
+        since = time.monotonic()
+        mp.type("mode hold")
+        st.wait_text("paused", 10.0, since)
+        time.sleep(4.0)
+        assert st.vehicle_mode() == HOLD  # the pause holds
+        since = time.monotonic()
+        mp.type("mode auto")
+        st.wait_text("resumed", 20.0, since)
+        rejoined = time.monotonic()
+        wait_until(lambda: st.vehicle_mode() == drive, 10.0, "ArduPilot back in the profile's mode")
+        time.sleep(20.0)
+        after = [abs(x) for t, x in st.navs if t > rejoined + 12.0]  # the service's own NAV_CONTROLLER_OUTPUT
+        assert after and max(after) < 0.5, (max(after) if after else None)
+    finally:
+        mp.close()
+        code = svc.stop()
+    assert code == 0, svc.autopilot_log()[-3000:]
+    (run,) = svc.runs()
+    assert (run / "plan.waypoints").exists()
+
+
+def test_when_the_ground_station_goes_quiet_in_manual_the_service_makes_the_failsafe_fire(tmp_path: Path) -> None:
+    """Measured: in the MANUAL profile the overrides the service sends under SYSID_MYGCS keep ArduPilot's GCS
+    failsafe quiet (ArduPilot PR 9664: no HOLD in 25 s after the station went silent, with the service's own
+    timeout off); the service's own puts the boat in HOLD, --gcs-timeout after the station's last heartbeat."""
+    svc = Service(tmp_path, "blueboat", "--vehicle", "ardupilot-rover", "--ardupilot", str(ARDUROVER),
+                  "--gcs-timeout", "5", speedup=1.0)
+    st = svc.gcs
+    try:
+        wait_until(lambda: st.service_state() == STANDBY, 90.0, "the service's heartbeat through ArduPilot")
+        deadline = time.monotonic() + 120.0
+        while True:
+            since = time.monotonic()
+            st.command(300)  # MISSION_START to ArduPilot: AUTO
+            try:
+                st.wait_text("started", 10.0, since)
+                break
+            except AssertionError:
+                assert time.monotonic() < deadline, svc.autopilot_log()[-3000:]
+                time.sleep(3.0)
+        time.sleep(6.0)
+        st.beating = False
+        quiet = time.monotonic()
+        st.wait_text("failsafe: no ground station heard", 12.0, quiet)
+        wait_until(lambda: st.vehicle_mode() == HOLD, 5.0, "ArduPilot in HOLD")
+        assert time.monotonic() - quiet < 10.0
+    finally:
+        code = svc.stop()
+    assert code == 0
