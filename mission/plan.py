@@ -453,3 +453,27 @@ def wpl_text(items: Sequence[Item]) -> str:
                   str(it.autocontinue)]
         lines.append("\t".join(fields))
     return "\n".join(lines) + "\n"
+
+
+def items_from_wpl(text: str, source: str = "<waypoints>") -> list[Item]:
+    """A QGC WPL 110 file's lines as mission items, as a ground station uploads them (:func:`wpl_text`'s inverse;
+    latitude and longitude of a global frame in 1e-7 degrees). PlanError names a line that is not one."""
+    lines = text.splitlines()
+    if not lines or not lines[0].strip().startswith("QGC WPL 110"):
+        raise PlanError(f"{source}: line 1: expected the header 'QGC WPL 110'")
+    out = []
+    for n, line in enumerate(lines[1:], start=2):
+        if not line.strip():
+            continue
+        f = line.split("\t") if "\t" in line else line.split()
+        if len(f) != 12:
+            raise PlanError(f"{source}: line {n}: expected 12 fields, got {len(f)}")
+        try:
+            frame = int(f[2])
+            x, y = float(f[8]), float(f[9])
+            scale = 1e7 if frame in GLOBAL_FRAMES else 1e4
+            out.append(Item(int(f[0]), frame, int(f[3]), int(f[1]), int(f[11]), *(float(v) for v in f[4:8]),
+                            round(x * scale), round(y * scale), float(f[10])))
+        except ValueError:
+            raise PlanError(f"{source}: line {n}: not numbers: {line[:60]!r}") from None
+    return out

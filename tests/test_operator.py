@@ -19,7 +19,7 @@ from conftest import ROOT, GroundStation, Service, read_or_empty
 
 from mission.geodesy import geodetic_to_ned, ned_to_geodetic
 from mission.load import load
-from mission.plan import read_plan
+from mission.plan import items_from_wpl, read_plan
 from mission.protocol import (
     ACCEPTED,
     INVALID,
@@ -38,14 +38,7 @@ MAV_RESULT_ACCEPTED, MAV_RESULT_TEMPORARILY_REJECTED, MAV_RESULT_DENIED = 0, 1, 
 
 
 def wpl_items(path: Path) -> list[Item]:
-    """A QGC WPL 110 file's lines as mission items (what a ground station uploads)."""
-    out = []
-    for line in path.read_text().splitlines()[1:]:
-        f = line.split("\t")
-        frame = int(f[2])
-        out.append(Item(int(f[0]), frame, int(f[3]), int(f[1]), int(f[11]), *(float(v) for v in f[4:8]),
-                        round(float(f[8]) * 1e7), round(float(f[9]) * 1e7), float(f[10])))
-    return out
+    return items_from_wpl(path.read_text(), path.name)
 
 
 def wait_until(cond, timeout: float, what: str) -> None:
