@@ -159,12 +159,14 @@ def ft_heading_law(
     return tau_r, z1, z2, alpha, beta1_dot, zeta1, zeta2, beta1, beta2
 
 
-def hold_heading(psi: float, r: float, psi_hold: float, m33: float, d33: float, tau_r_max: float,
-                 omega: float = 1.0) -> float:
+def hold_heading(psi: float, r: float, u: float, v: float, psi_hold: float, m11: float, m22: float, m33: float,
+                 d33: float, d_hat_r: float, tau_r_max: float, omega: float = 2.0) -> float:
     """Not the paper's: a yaw moment [N m] that holds the heading psi_hold [rad] while the boat coasts (the
-    autopilot paused on a SITL boat): the yaw dynamics m33 r_dot = tau_r - d33 r of (2) placed as a critically
-    damped second-order loop of omega [rad/s], saturated. Holding the heading keeps an unstable hull from
-    turning its surge into sway while it coasts, so that it can get going on the path again."""
-    e = wrap(psi_hold - psi)
-    tau_r = m33 * (omega * omega * e - 2.0 * omega * r) + d33 * r
+    autopilot paused on a SITL boat). The model part of (28), -(m11 - m22) u v + d33 r - d_hat_r, cancels the
+    Munk moment, the damping and the estimated disturbance (on the paper's hull the Munk moment alone turned a
+    coasting boat 1.3 rad in 2.4 s: 12 N m against the 6 N m of a plain PD), and the rest places the yaw error as
+    a critically damped second-order loop of omega [rad/s]; saturated. Holding the heading keeps an unstable
+    hull from turning its surge into sway while it coasts, so that it can get going on the path again."""
+    e = wrap(psi - psi_hold)
+    tau_r = model_terms_28(m11, m22, m33, d33, u, v, r, d_hat_r, 0.0, 0.0) - m33 * (omega * omega * e + 2.0 * omega * r)
     return max(-tau_r_max, min(tau_r_max, tau_r))

@@ -29,8 +29,11 @@ EDGE = {"pymavlink": {"link.py"}, "rerun": {"view.py"}}
 PURE = {
     "autopilot": {"angles.py", "discrete.py", "guidance.py", "observer.py", "differentiator.py", "heading.py",
                   "surge.py", "baselines.py", "controller.py", "allocation.py", "safety.py", "vehicle.py",
-                  "divergence.py"},
+                  "divergence.py", "plans.py", "operator.py", "supervisor.py", "handshake.py", "modes/base.py",
+                  "modes/standby.py", "modes/preparing.py", "modes/following.py", "modes/paused.py",
+                  "modes/handed_back.py"},
     "sitl": {"vessel.py", "environment.py", "rover.py"},
+    "mission": {"protocol.py"},
 }
 IMPURE = {"socket", "time", "logging", "pymavlink", "rerun", "threading", "asyncio"}
 

@@ -228,6 +228,16 @@ def test_refusals_strangers_unstarted_resumes_a_speed_beyond_the_hull_and_no_ekf
     assert any("no EKF fix yet" in s for s in r.said) and r.mode() == "standby"
 
 
+def test_on_a_signed_link_any_sender_is_the_operator(make) -> None:
+    """Only correctly signed packets get in: the sender's id then says nothing, and nobody is a stranger."""
+    h = make()
+    h.v.signed = True
+    h.tick(50)
+    assert h.command(MISSION_START, sysid=77) == ACCEPTED
+    h.tick(30)
+    assert h.mode() == "following"
+
+
 def test_a_speed_change_while_following_is_the_laws_u_d_at_once(make) -> None:
     h = make()
     h.tick(20)

@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import math
 import random
+import signal
 import subprocess
 import sys
 import threading
@@ -305,6 +306,11 @@ def test_a_vehicle_that_restarts_is_found_again_and_a_start_then_follows(tmp_pat
         wait_until(lambda: "following" in read_or_empty(ap.log_path).split("vehicle 1:1 back")[-1], 30.0,
                    "following after the restart")
         assert ap.poll() is None
+        ap.send_signal(signal.SIGTERM)  # systemd's stop: the boat handed back, exit 0
+        assert ap.wait(20) == 0
+        log = read_or_empty(ap.log_path)
+        assert "interrupted: handing back" in log and log.rstrip().endswith("malformed datagrams dropped")
+        assert "disarmed" in log.split("interrupted: handing back")[-1]
     finally:
         st.close()
         spawn.stop()

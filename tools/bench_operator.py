@@ -3,12 +3,15 @@
     python -m tools.bench_operator [--cycles 100] [--speedup 4] [--skip-ardupilot]
 
 1. follow: the 6-waypoint plan tests/missions/harbour6.waypoints uploaded to the service's vehicle and
-   followed, against asv-sim on the same plan converted to a file (``asv-mission convert``), with the harbour
-   mission's disturbances (its formulas and gusts) added; the service runs on that converted file, so hull,
-   gains and world are the same: rms_ye of both (over the last half, from the truth), and their ratio.
-2. pause: the wall time from the ground station's DO_PAUSE_CONTINUE 0 to the first vehicle step with zero
-   thrust (the vehicle's truth), against one control period.
-3. resume: from DO_PAUSE_CONTINUE 1 to |y_e| < 0.1 m for good, against the first approach's t_conv_ye.
+   followed, against asv-sim and the one-shot pair in real time on the same plan converted to a file
+   (``asv-mission convert``), with the harbour mission's disturbances (its formulas and gusts) added; the
+   service runs on that converted file, so hull, gains and world are the same: rms_ye over the last half,
+   from the truth, and the ratios.
+2. pause (the paper's mission, paused once converged): the wall time from the ground station's
+   DO_PAUSE_CONTINUE 0 to the first vehicle step with zero thrust (the vehicle's truth), against one control
+   period.
+3. resume: from DO_PAUSE_CONTINUE 1 to |y_e| < 0.1 m for good, against the first approach's time into the
+   band (the paper's start, 22 m off the path), after pauses of 10 and 30 s of vehicle time.
 4. cycles: N start / pause / resume / stop (a disarm) cycles in one service: its exit, the autopilot's
    resident memory and open files at the start and the end, and each run folder's files.
 5. ardupilot: real ArduPilot SITL (the blueboat, MANUAL): the plan uploaded to ArduPilot, then MISSION_START;
@@ -21,7 +24,6 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import math
 import os
 import subprocess
 import sys
@@ -60,63 +62,84 @@ def t_band(record: list[dict[str, float]], t_from: float, band: float = 0.1) -> 
     return (last_out if last_out is not None else t_from) - t_from
 
 
-def follow_pause_resume(folder: Path, speedup: float) -> dict[str, object]:
-    """Parts 1-3: a service follows the uploaded plan to its end; a second one follows it again, paused and
-    resumed on the way (each from the plan's start)."""
+def converted(folder: Path) -> Path:
+    """tests/missions/harbour6.waypoints as asv-mission convert makes it, with harbour.toml's disturbances."""
     mission = folder / "harbour6.toml"
     subprocess.run([sys.executable, "-m", "tools.mission_cli", "convert", str(PLAN), "-o", str(mission), "--force"],
                    check=True, capture_output=True, cwd=ROOT)
     harbour = (ROOT / "mission" / "examples" / "harbour.toml").read_text()
     mission.write_text(mission.read_text() + "\n" + harbour[harbour.index("[disturbance]"):harbour.index("[run]")])
-    sim_json = folder / "sim.json"
+    return mission
+
+
+def follow(folder: Path, speedup: float) -> dict[str, object]:
+    """Part 1: the plan uploaded to a service and followed to its end, against asv-sim and the one-shot pair in
+    real time on the same plan converted to a file."""
+    mission = converted(folder)
+    out: dict[str, object] = {}
+    sim_json, pair_json = folder / "sim.json", folder / "pair.json"
     subprocess.run([sys.executable, "-m", "tools.sim", str(mission), "--rerun", "off", "--metrics-json",
                     str(sim_json)], check=True, capture_output=True, cwd=ROOT)
-    sim = json.loads(sim_json.read_text())
-    out: dict[str, object] = {"sim_rms_ye_m": sim["rms_ye"], "sim_t_conv_ye_s": sim["t_conv_ye"]}
-    items = wpl_items(PLAN)
+    subprocess.run([sys.executable, "-m", "tools.run", str(mission), "--speedup", f"{speedup:g}", "--rerun", "off",
+                    "--gcs", "none", "--out", str(folder / "pair"), "--metrics-json", str(pair_json)],
+                   check=True, capture_output=True, cwd=ROOT)
+    sim, pair = json.loads(sim_json.read_text()), json.loads(pair_json.read_text())
+    (folder / "svc").mkdir()
+    svc = Service(folder / "svc", mission, speedup=speedup)
+    g = svc.gcs
+    try:
+        svc.wait(lambda: g.service_state() == STANDBY, 60, "standby")
+        svc.wait(lambda: "for ground stations to draw" in svc.autopilot_log(), 30, "the path")
+        up = g.upload(wpl_items(PLAN))
+        if up.error:
+            raise AssertionError(f"upload: {up.error}")
+        g.command(MISSION_START)
+        svc.wait(lambda: any("finished" in s for _, _, s in g.texts), 600, "the end of the path")
+        svc.wait(lambda: g.service_state() == STANDBY, 30, "standby after the run")
+    finally:
+        svc.stop()
+    (run,) = svc.runs()
+    m = json.loads((run / "metrics.json").read_text())
+    for name, src in (("asv-sim", sim), (f"one-shot pair x{speedup:g}", pair), (f"service x{speedup:g}", m)):
+        out[f"{name}: rms_ye_m"] = src["rms_ye"]
+        out[f"{name}: t_conv_ye_s"] = src["t_conv_ye"]
+    out["service / asv-sim"] = m["rms_ye"] / sim["rms_ye"]
+    out["service / one-shot pair"] = m["rms_ye"] / pair["rms_ye"]
+    return out
 
-    def fly(sub: str, pause: bool) -> tuple[Service, float, float]:
-        (folder / sub).mkdir()
-        svc = Service(folder / sub, mission, speedup=speedup)
+
+def pause_resume(folder: Path, speedup: float, pauses: tuple[float, ...] = (10.0, 30.0)) -> dict[str, object]:
+    """Parts 2-3 on the paper's mission (its start 22 m off the path, as the paper's): converged, paused for
+    each of pauses [s of vehicle time], resumed; zero thrust after the pause, the way back into the band."""
+    out: dict[str, object] = {"control_period_ms": 1e3 / (50.0 * speedup)}
+    for pause_s in pauses:
+        sub = folder / f"p{pause_s:g}"
+        sub.mkdir()
+        svc = Service(sub, "paper", speedup=speedup)
         g = svc.gcs
-        paused = resumed = math.nan
         try:
-            svc.wait(lambda: g.service_state() == STANDBY, 60, "standby")
-            svc.wait(lambda: "for ground stations to draw" in svc.autopilot_log(), 30, "the path")
-            up = g.upload(items)
-            if up.error:
-                raise AssertionError(f"upload: {up.error}")
+            svc.wait(lambda g=g: g.service_state() == STANDBY, 60, "standby")
             g.command(MISSION_START)
-            svc.wait(lambda: g.service_state() == ACTIVE, 30, "following")
-            if pause:
-                time.sleep(90.0 / speedup)  # converged, well before the end
-                paused = time.monotonic()
-                g.command(DO_PAUSE_CONTINUE, 0)
-                time.sleep(8.0 / speedup)
-                resumed = time.monotonic()
-                g.command(DO_PAUSE_CONTINUE, 1)
-            svc.wait(lambda: any("finished" in s for _, _, s in g.texts), 600, "the end of the path")
-            svc.wait(lambda: g.service_state() == STANDBY, 30, "standby after the run")
+            svc.wait(lambda g=g: g.service_state() == ACTIVE, 30, "following")
+            time.sleep(60.0 / speedup)
+            paused = time.monotonic()
+            g.command(DO_PAUSE_CONTINUE, 0)
+            time.sleep(pause_s / speedup)
+            resumed = time.monotonic()
+            g.command(DO_PAUSE_CONTINUE, 1)
+            time.sleep(70.0 / speedup)
         finally:
             svc.stop()
-        return svc, paused, resumed
-
-    svc, _, _ = fly("clean", pause=False)
-    (run,) = svc.runs()
-    m1 = json.loads((run / "metrics.json").read_text())
-    out["service_rms_ye_m"] = m1["rms_ye"]
-    out["service_t_conv_ye_s"] = m1["t_conv_ye"]
-    out["rms_ye_ratio"] = m1["rms_ye"] / sim["rms_ye"] if sim["rms_ye"] else None
-    svc, paused, resumed = fly("paused", pause=True)
-    (run,) = svc.runs()
-    rec = rows(run / "autopilot.csv")
-    truth = rows(svc.out / "truth.csv")
-    out["first_approach_s"] = t_band([r for r in rec if r["wall"] < paused], rec[0]["t"])
-    zero = next((r for r in truth if r["wall"] > paused and r["tau_u"] == 0.0), None)
-    out["pause_to_zero_thrust_ms"] = None if zero is None else (zero["wall"] - paused) * 1e3
-    out["control_period_ms"] = 1e3 / (50.0 * speedup)
-    after = [r for r in rec if r["wall"] >= resumed]
-    out["resume_to_band_s"] = t_band(after, after[0]["t"]) if after else None
+        (run,) = svc.runs()
+        rec = rows(run / "autopilot.csv")
+        truth = rows(svc.out / "truth.csv")
+        zero = next((r for r in truth if r["wall"] > paused and r["tau_u"] == 0.0), None)
+        after = [r for r in rec if r["wall"] >= resumed]
+        out[f"pause {pause_s:g} s: to zero thrust [ms]"] = None if zero is None else (zero["wall"] - paused) * 1e3
+        out[f"pause {pause_s:g} s: first approach [s]"] = t_band([r for r in rec if r["wall"] < paused], rec[0]["t"])
+        out[f"pause {pause_s:g} s: resume to band [s]"] = t_band(after, after[0]["t"]) if after else None
+        out[f"pause {pause_s:g} s: |y_e|, u at resume"] = (round(abs(after[0]["y_e"]), 2), round(after[0]["u"], 2)) \
+            if after else None
     return out
 
 
@@ -192,9 +215,10 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         base = Path(tmp)
-        for d in "abc":
+        for d in "abcd":
             (base / d).mkdir()
-        for name, part in (("follow, pause, resume", lambda: follow_pause_resume(base / "a", args.speedup)),
+        for name, part in (("follow an uploaded plan", lambda: follow(base / "a", args.speedup)),
+                           ("pause and resume", lambda: pause_resume(base / "d", args.speedup)),
                            ("cycles", lambda: cycles(base / "b", args.cycles, max(args.speedup, 5.0))),
                            ("ardupilot", lambda: {"skipped": "--skip-ardupilot"} if args.skip_ardupilot
                             else ardupilot(base / "c"))):

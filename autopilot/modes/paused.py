@@ -48,7 +48,8 @@ class Paused(Mode):
         s = ap.latest
         if ap.profile.drive_mode is None and run is not None and s is not None and self.psi is not None:
             v = run.mission.vessel
-            tau_r = hold_heading(s.psi, s.r, self.psi, v.m33, v.d33, v.tau_r_max)
+            d_hat_r = run.controller.observer.d_hat[2]  # the last estimate: the observer does not step paused
+            tau_r = hold_heading(s.psi, s.r, s.u, s.v, self.psi, v.m11, v.m22, v.m33, v.d33, d_hat_r, v.tau_r_max)
             run.last_out = None
             run.output.send(ap.link, s, 0.0, tau_r, 0.0, True)
             return
