@@ -46,7 +46,9 @@ class Divergence:
 
     def step(self, t: float, x_e: float, y_e: float, tau_u: float, tau_r: float) -> str | None:
         """Why the controller's path errors or command at t mean the run diverged, or None."""
-        off_path = abs(y_e) > self.bound or abs(x_e) > self.bound or not (math.isfinite(x_e) and math.isfinite(y_e))
+        if not (math.isfinite(x_e) and math.isfinite(y_e)) and not self.open_loop:
+            return f"path error (x_e, y_e) = ({x_e:g}, {y_e:g}) m is not finite at t={t:.3f} s"
+        off_path = abs(y_e) > self.bound or abs(x_e) > self.bound
         if off_path and not self.open_loop:
             return f"path error (x_e, y_e) = ({x_e:.1f}, {y_e:.1f}) m past {self.bound:g} m at t={t:.3f} s"
         if not (math.isfinite(tau_u) and math.isfinite(tau_r)):

@@ -246,6 +246,7 @@ class AutopilotLink(Endpoint):
         self.vehicle: tuple[int, int] | None = None  # (sysid, compid) of the vehicle, from its heartbeat
         self.foreign: dict[tuple[int, int], int] = {}  # state, acks and texts dropped, by (sysid, compid)
         self._chunks: dict[int, list[str]] = {}  # STATUSTEXT chunks by id, until the text is whole
+        self.exclusive = True  # udpin: the vehicle's address only, while it is heard (mission.link.Endpoint)
 
     @property
     def sysid(self) -> int:

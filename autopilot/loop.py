@@ -80,6 +80,9 @@ STATUS_S = 0.5  # [s] wall time between status reports (asv-run's live status li
 CLOCK_SLACK_S = 0.5  # [s] its stamp may run this far ahead of twice the wall time since (times the speedup)
 MAX_SPEED_MPS = 20.0  # [m/s] no boat this autopilot steers moves faster: a farther jump is not a state
 POSITION_SLACK_M = 2.0  # [m] plus this, for position noise and a GNSS fix's jumps
+# ... and within the outer gate, the boat's next state is where its velocity took it (an EKF's innovation gate):
+JUMP_ACCEL_MPS2 = 5.0  # [m/s^2] give or take this much acceleration (plus POSITION_SLACK_M)
+CONFIRM_STATES = 3  # states that agree with each other make a jump believed, once the believed stream stopped
 TIMESYNC_S = 0.5  # [s] between TIMESYNC requests (wall time; lockstep: vehicle time)
 TIMESYNC_FAST_S, TIMESYNC_FIRST = 0.05, 5  # the first few answers come quicker
 ACKS_KEPT = 64  # COMMAND_ACKs remembered for the handshakes that wait for one
@@ -161,6 +164,8 @@ class Autopilot:
         self.latest_wall = -math.inf
         self.states_seen = 0
         self.implausible = 0  # states ignored as not the vehicle's next one (see CLOCK_SLACK_S)
+        self.jumps = 0  # states held as not following the believed stream (see JUMP_ACCEL_MPS2)
+        self.candidates: list[StateIn] = []  # the last ones, consistent with each other
         self.foreign_said: set[tuple[int, int]] = set()
         self.vehicle_hb: HeartbeatIn | None = None
         self.vehicle_wall = -math.inf  # wall time of its last heartbeat
@@ -290,11 +295,10 @@ class Autopilot:
                 if self.implausible == 1:
                     self.say(f"state ignored: {why}; such states are counted, not believed", "WARN")
                 return
-            self.latest = rec
-            self.latest_wall = now
-            self.states_seen += 1
-            if self.states_seen == 1:  # ask for the vehicle's clock before the first command needs it
-                self.ask_clock(now, rec.time_usec)
+            if latest is not None and not self._consistent(latest, rec):
+                self._candidate(rec, now)
+                return
+            self._believe(rec, now)
             return
         run = self.run
         if (self.cfg.lockstep and run is not None and rec.time_usec == latest.time_usec == run.last_used_usec
@@ -304,6 +308,13 @@ class Autopilot:
             run.resent += 1
             self.resent += 1
             run.output.send(self.link, *run.last_out)
+
+    def _believe(self, rec: StateIn, now: float) -> None:
+        self.latest = rec
+        self.latest_wall = now
+        self.states_seen += 1
+        if self.states_seen == 1:  # ask for the vehicle's clock before the first command needs it
+            self.ask_clock(now, rec.time_usec)
 
     def _implausible(self, rec: StateIn, now: float) -> str | None:
         """Why rec cannot be the vehicle's next state after the last one believed, or None if it can."""
@@ -320,6 +331,39 @@ class Autopilot:
         if not jump <= MAX_SPEED_MPS * dt + POSITION_SLACK_M:
             return f"{jump:.1f} m from the last state in {dt:.3f} s (faster than {MAX_SPEED_MPS:g} m/s)"
         return None
+
+    @staticmethod
+    def _consistent(last: StateIn, rec: StateIn) -> bool:
+        """Could rec follow last, as the boat moves? Its position within POSITION_SLACK_M plus half of JUMP_ACCEL_MPS2
+        dt^2 of where last's velocity would have taken it (the innovation an EKF gates on)."""
+        dt = (rec.time_usec - last.time_usec) * 1e-6
+        c, s = math.cos(last.psi), math.sin(last.psi)
+        px = last.x + (last.u * c - last.v * s) * dt
+        py = last.y + (last.u * s + last.v * c) * dt
+        return math.hypot(rec.x - px, rec.y - py) <= POSITION_SLACK_M + 0.5 * JUMP_ACCEL_MPS2 * dt * dt
+
+    def _candidate(self, rec: StateIn, now: float) -> None:
+        """A state that cannot follow the believed one: held, with those consistent with it, as a stream of its
+        own. It is believed only once CONFIRM_STATES of them agree and the believed stream has been quiet for the
+        stale timeout (a real jump: an EKF's reset, a GNSS fix that moved); one forged state, or ten, while the
+        boat's own states go on, is never steered on."""
+        cand = self.candidates
+        if cand and (self._consistent(cand[-1], rec) and rec.time_usec > cand[-1].time_usec):
+            cand.append(rec)
+        else:
+            cand[:] = [rec]
+            self.jumps += 1
+            if self.jumps == 1:
+                self.say(f"state held: {math.hypot(rec.x - self.latest.x, rec.y - self.latest.y):.1f} m from where "
+                         "the believed stream puts the boat; believed only if the states after it agree and the "
+                         "believed stream stops", "WARN")
+        if len(cand) >= CONFIRM_STATES and now - self.latest_wall > self.cfg.stale_s:
+            self.say(f"the boat's state jumped: {len(cand)} states agree and the old stream stopped; believing "
+                     "the new one", "WARN", operator=True)
+            self.latest = None  # the jump is believed whole: its states stand for themselves
+            for c in cand:
+                self._believe(c, now)
+            cand.clear()
 
     def _vehicle_heartbeat(self, hb: HeartbeatIn, now: float) -> None:
         first = self.vehicle_hb is None
@@ -374,6 +418,7 @@ class Autopilot:
         """The vehicle was silent for the lost timeout: what comes next may be a rebooted one (a new clock, new
         stream rates, maybe a new EKF origin). Its next state is believed afresh."""
         self.latest, self.latest_wall = None, -math.inf
+        self.candidates.clear()
         self.vclock = VehicleClock(self.cfg.lockstep, self.cfg.speedup)
         self.next_timesync, self.timesyncs_sent, self.age_said = -math.inf, 0, False
         self.ready, self.nav, self.state_hz = None, None, None

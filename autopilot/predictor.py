@@ -19,6 +19,7 @@ from collections.abc import Iterator
 
 from mission.schema import Vessel
 
+_NAN6 = (math.nan,) * 6
 EPS_S = 1e-9  # [s] a command starting this close to a time counts as acting at it
 
 
@@ -112,6 +113,8 @@ class Predictor:
 
         def f(s: tuple[float, ...], tu: float, tr: float) -> tuple[float, ...]:
             _, _, ps, uu, vv, rr = s
+            if not -1e15 < ps < 1e15:  # blown up (an absurd hull: m22 = 1e9 kg): NaN on, as a non-finite state
+                return _NAN6         # is, which the divergence rules then stop; cos(inf) would raise instead
             c, sn = cos(ps), sin(ps)
             return (uu * c - vv * sn, uu * sn + vv * c, rr,
                     (m22 * vv * rr - d11 * uu + tu + du) / m11,

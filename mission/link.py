@@ -58,6 +58,7 @@ TCP_CONNECT_TRIES, TCP_RETRY_S = 5, 1.0  # a tcp: peer that is still starting ge
 MAGIC = (mavlink2.PROTOCOL_MARKER_V2, mavlink2.PROTOCOL_MARKER_V1)
 MAX_DATAGRAM = 8192  # [bytes] a MAVLink packet has at most 280; a byte-stream sender packs a few dozen at most
 RECEIVE_BUDGET_S = 0.002  # [s] parsing work per receive() call; the rest waits in the socket
+REPOINT_S = 0.5  # [s] udpin: the peer's address silent this long before another address may become the peer
 UDP_MAX = 65535
 
 
@@ -253,6 +254,10 @@ class Endpoint:
         self.datagrams = isinstance(conn, mavutil.mavudp)  # UDP: each read is one whole datagram
         self.listening = self.datagrams and conn.udp_server  # udpin: the reply address is learnt
         self.peer: tuple[str, int] | None = None  # udpin: the one address replies go to
+        self.peer_heard = -1e300  # udpin: when the peer's address was last heard from (time.monotonic)
+        self.repoint_s = REPOINT_S  # udpin: how long the peer must be silent before another address becomes it
+        self.exclusive = False  # udpin: nothing from another address counts while the peer is heard
+        self.other_address = 0  # packets from another address than the peer's while it was heard, dropped (exclusive)
         self.budget_s = RECEIVE_BUDGET_S
         self.oversize = 0  # datagrams over MAX_DATAGRAM bytes, dropped unparsed
         self.rejected = 0  # malformed, truncated, corrupted or non-finite
@@ -303,6 +308,24 @@ class Endpoint:
     def _is_peer(self, msg: mavlink2.MAVLink_message) -> bool:
         """udpin: may replies go to msg's sender? By default, to whoever sent the last valid packet."""
         return True
+
+    def _repoint(self, addr: tuple[str, int], msg: mavlink2.MAVLink_message) -> bool:
+        """Replies go to addr from now on, if msg may come from the peer and the peer's address has been silent
+        for repoint_s (a rebooted vehicle, a new route): a packet anyone can forge must not take the peer's
+        replies while the peer is there (measured: one spoofed heartbeat's port took the command stream)."""
+        if not self._is_peer(msg):
+            return False
+        if self.peer is not None and time.monotonic() - self.peer_heard < self.repoint_s:
+            return False
+        self._adopt(addr)
+        self.peer_heard = time.monotonic()
+        return True
+
+    def _signed_by_peer(self, msg: mavlink2.MAVLink_message) -> bool:
+        """A valid MAVLink 2 packet with the signed flag, from the peer (not garbage that parsed by chance)."""
+        buf = msg.get_msgbuf()
+        return (buf[0] == mavlink2.PROTOCOL_MARKER_V2 and bool(buf[2] & mavlink2.MAVLINK_IFLAG_SIGNED)
+                and len(buf) >= 25 and self._is_peer(msg))
 
     def _adopt(self, addr: tuple[str, int]) -> None:
         """Replies go to addr, and to nobody else."""
@@ -365,13 +388,16 @@ class Endpoint:
                     else:
                         self.rejected += 1
                     continue
-                if mav.signing.secret_key is None and (msg.get_msgbuf()[2] & mavlink2.MAVLINK_IFLAG_SIGNED) \
-                        and msg.get_msgbuf()[0] == mavlink2.PROTOCOL_MARKER_V2:
+                if addr is not None and addr != self.peer and not self._repoint(addr, msg):
+                    if self.exclusive and self.peer is not None:
+                        self.other_address += 1
+                        continue  # another address while the peer is heard: a stranger, whatever ids it gives
+                if addr is not None and addr == self.peer:
+                    self.peer_heard = time.monotonic()
+                if mav.signing.secret_key is None and self._signed_by_peer(msg):
                     self.peer_signs = True
                 if self.tlog is not None:
                     self.tlog.write(msg.get_msgbuf())
-                if addr is not None and addr != self.peer and self._is_peer(msg):
-                    self._adopt(addr)
                 out.append(msg)
         return out
 
@@ -403,6 +429,10 @@ class Endpoint:
             text += f"; {store.problem}"
         if self.peer_signs:
             text += "; the other end signs its packets but this one has no key: give both the same key"
+        if self.other_address:
+            peer = f"{self.peer[0]}:{self.peer[1]}" if self.peer else "?"
+            text += (f"; {self.other_address} packets from another address than the peer's ({peer}) dropped while "
+                     "it was heard")
         return text
 
     def send_statustext(self, text: str, level: str = "INFO") -> None:

@@ -55,6 +55,7 @@ from mission.schema import (
 
 MAX_MAGNITUDE = 1e12  # no number a boat's mission needs is larger (a position, a mass, a time)
 MAX_MISSION_CHARS = 1_000_000
+MIN_RATE_HZ = 1.0  # [Hz] a controller rate below this has no tick to fly a mission with
 MAX_SENSOR_LAG_S = 1.0  # [s] a navigation filter's position a second behind its attitude is a fault, not a lag
 # [estimator] noise levels: past these the number is a typo, not a sensor (10 m, 1 rad, 10 m/s, ...)
 MAX_NOISE = {"position_sigma_m": 10.0, "heading_sigma_rad": 1.0, "velocity_sigma_mps": 10.0,
@@ -272,6 +273,9 @@ def _from_doc(ctx: _Ctx, doc: dict[str, Any], source: str, base_dir: Path | None
     _positive(ctx, "run", run, ("rate_hz", "duration_s", "max_substep_s", "max_cross_track_m"))
     if run.rate_hz > 2000:
         raise ctx.fail(_where("run", "rate_hz"), f"must be <= 2000 Hz, got {run.rate_hz!r}")
+    if run.rate_hz < MIN_RATE_HZ:
+        raise ctx.fail(_where("run", "rate_hz"), f"must be >= {MIN_RATE_HZ:g} Hz (the laws are sampled at 20-200 Hz; "
+                                                 f"docs/paper.md), got {run.rate_hz!r}")
     if run.max_substep_s > 0.002:
         raise ctx.fail(_where("run", "max_substep_s"), f"must be <= 0.002 s, got {run.max_substep_s!r}")
 

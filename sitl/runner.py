@@ -78,6 +78,7 @@ TRUTH_COLUMNS = (
 GCS_DEFAULT_INTERVALS = {"GLOBAL_POSITION_INT": 0.1, "ATTITUDE": 0.1, "LOCAL_POSITION_NED": 0.1, "SYS_STATUS": 1.0,
                          "GPS_RAW_INT": 0.2, "VFR_HUD": 0.2, "NAV_CONTROLLER_OUTPUT": 0.2}
 HEARTBEAT_S = 1.0
+FIRST_COMMAND_GRACE_S = 3.0  # [s] lockstep: from arming to the autopilot's first command (its arm retries, 1 s each)
 # the operator's commands that run a mission (MAV_CMD): this SITL's autopilot runs them, so the vehicle passes
 # them on to it (docs/operator.md); the ardupilot-rover personality answers them as ArduPilot does
 MISSION_START, DO_PAUSE_CONTINUE, DO_CHANGE_SPEED, DO_SET_MISSION_CURRENT = 300, 193, 178, 224
@@ -182,6 +183,7 @@ class Vehicle:
         self.was_armed = False
         self.cmd = (0.0, 0.0)  # normalized surge, yaw of the last command
         self.cmd_armed = False
+        self.commanded_since_arm = False  # lockstep: the autopilot has steered since the boat was armed
         self.last_cmd_wall = -math.inf
         self.timed_out = False
         self.streams = {id(link): _Streams(dict(sorted(self._default_intervals(link).items(), key=_by_msg_id)))
@@ -325,6 +327,7 @@ class Vehicle:
             self.last_cmd_wall = now
             self.cmd = (rec.surge, rec.yaw)
             self.cmd_armed = rec.armed
+            self.commanded_since_arm = self.commanded_since_arm or (self.armed and rec.armed)
             if self.timed_out:
                 self.timed_out = False
                 self._event("commands resumed")
@@ -533,6 +536,7 @@ class Vehicle:
                 self.was_armed |= arm
                 if arm:
                     self.last_cmd_wall = now  # the command timeout counts from arming
+                    self.commanded_since_arm = False
                 by = "" if (c.source_system, c.source_component) == self.commander else \
                     f" by {c.source_system}:{c.source_component} on the {link.name}"
                 self._event(("armed" if arm else "disarmed") + by)
@@ -695,7 +699,13 @@ class Vehicle:
                 last_sent = now
                 free_run_next = math.inf
             else:
-                stale = self.armed and now - self.last_cmd_wall > self.cfg.command_timeout_s
+                # the autopilot gone: before its first command after arming the boat waits longer (a lost
+                # acknowledgement of the arming costs the autopilot a second's retry; measured at 5 % loss:
+                # the boat had free-run 24 zero-thrust steps meanwhile), not for ever (an autopilot that
+                # died right after arming)
+                limit_s = self.cfg.command_timeout_s if self.commanded_since_arm else \
+                    max(self.cfg.command_timeout_s, FIRST_COMMAND_GRACE_S)
+                stale = self.armed and now - self.last_cmd_wall > limit_s
                 if stale and not self.timed_out:
                     self.timed_out = True
                     self._event(f"no command for {self.cfg.command_timeout_s:g} s: zero thrust", "WARNING")

@@ -59,6 +59,7 @@ class Station:
         self.acks: list[tuple[int, int]] = []
         self._chunks: dict[int, list[str]] = {}
         self.vehicle_ms = 0
+        self.position = (0.0, 0.0)
         self.lock = threading.Lock()
         self._stop = threading.Event()
         self._t = threading.Thread(target=self._run, daemon=True)
@@ -86,6 +87,8 @@ class Station:
                         self.texts.append((now, "".join(self._chunks.pop(text_id))))
                 elif t == "ATTITUDE":
                     self.vehicle_ms = int(m.time_boot_ms)  # the vehicle's clock, as its telemetry shows it
+                elif t == "LOCAL_POSITION_NED":
+                    self.position = (float(m.x), float(m.y))  # where the vehicle says it is
                 elif t == "COMMAND_ACK":
                     self.acks.append((int(m.command), int(m.result)))
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import csv
 import itertools
+import math
+import re
 import signal
 import time
 from pathlib import Path
@@ -151,14 +153,105 @@ def test_the_autopilot_believes_only_the_vehicle_and_its_clock(spawn, tmp_path: 
     sitl.wait(10)
     log = log_of(ap)
     assert "duration reached" in log, log
-    assert "ignoring 1:197: state and acks are believed from the vehicle (1:1) only" in log
-    assert "state ignored: stamped" in log and "implausible states ignored" in log
+    # from their own ports (the usual forger): dropped at the link, whatever ids they give, while the vehicle
+    # is heard; the state gates below them are the next test's
+    assert re.search(r"[1-9]\d* packets from another address than the peer's \(127\.0\.0\.1:\d+\) dropped", log), log
     assert "failsafe" not in log, log
     with (tmp_path / "ap.csv").open() as fh:
         rows = [(float(r["x"]), float(r["y"])) for r in csv.DictReader(fh)]
     assert len(rows) > 300  # 8 s at 50 Hz, give or take a busy machine's ticks
     jumps = [abs(b[0] - a[0]) + abs(b[1] - a[1]) for a, b in itertools.pairwise(rows)]
     assert max(jumps) < 0.5, max(jumps)  # the controller saw only the boat's own track
+
+
+def test_forged_states_from_the_vehicles_own_address_are_held_and_never_steered_on(spawn, tmp_path: Path) -> None:
+    """A forger on the vehicle's own address (on the path, or spoofing the source): ODOMETRY with the vehicle's
+    ids, sent in through the relay the vehicle's traffic comes by. One state 0.4 s ahead and 8 m east (inside
+    the outer gate: 8 m < 20 m/s x 0.4 s + 2 m), then ten of them in a row, 20 ms apart and agreeing with each
+    other. The genuine stream goes on, so none is believed: the run ends at its duration with no failsafe, and
+    the controller's record holds the boat's own track only."""
+    from tools.faults import Relay
+
+    ap_port, relay_port, gcs_port = free_udp_port(), free_udp_port(), free_udp_port()
+    sniffer = Station(gcs_port, sysid=250)
+    relay = Relay(relay_port, ap_port)
+    forger = Endpoint(f"udpout:127.0.0.1:{free_udp_port()}", 1, 1)  # only its packing is used: the vehicle's ids
+    try:
+        ap = spawn("autopilot.cli", str(NEAR), "--rerun", "off", "--realtime", "--link", f"udpin:127.0.0.1:{ap_port}",
+                   "--duration", "8", "--record", str(tmp_path / "ap.csv"), name="autopilot")
+        time.sleep(0.3)
+        spawn("sitl.cli", str(NEAR), "--rerun", "off", "--realtime", "--link", f"udpout:127.0.0.1:{relay_port}",
+              "--gcs", f"udpout:127.0.0.1:{gcs_port}", "--exit-on-disarm", name="sitl")
+        sniffer.wait_text("armed", 20.0)
+        time.sleep(1.0)
+
+        def forged(usec: int, x: float, y: float) -> bytes:
+            cov = [float("nan")] + [0.0] * 20
+            return bytes(forger.mav.odometry_encode(usec, 1, 12, x, y, 0.0, [1.0, 0.0, 0.0, 0.0], 2.0, 0.0, 0.0,
+                                                    0.0, 0.0, 0.0, cov, cov, 0, 0, 100).pack(forger.mav))
+
+        x0, y0 = sniffer.position  # where the boat is (its telemetry, 10 Hz)
+        relay.inject(forged(sniffer.vehicle_ms * 1000 + 400_000, x0, y0 + 8.0))
+        time.sleep(1.5)
+        x0, y0 = sniffer.position
+        t = sniffer.vehicle_ms * 1000 + 400_000
+        for k in range(10):
+            relay.inject(forged(t + 20_000 * k, x0 + 0.04 * k, y0 + 8.0))
+            time.sleep(0.02)
+        assert ap.wait(30) == 0, log_of(ap)
+    finally:
+        relay.close()
+        forger.close()
+        sniffer.close()
+    log = log_of(ap)
+    assert "duration reached" in log and "failsafe" not in log, log
+    assert "state held: " in log, log  # seen, and not believed
+    with (tmp_path / "ap.csv").open() as fh:
+        rows = [(float(r["x"]), float(r["y"])) for r in csv.DictReader(fh)]
+    jumps = [math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in itertools.pairwise(rows)]
+    assert max(jumps) < 0.5, max(jumps)  # not one tick on a forged state
+
+
+def test_a_heartbeat_spray_with_the_vehicles_ids_from_another_port_takes_nothing(spawn, tmp_path: Path) -> None:
+    """A stranger sends HEARTBEATs as the vehicle (1:1) from its own port, 1,000 a second for 5 s, while a
+    real-time pair runs. The autopilot's replies stay with the vehicle's address: the stranger gets no command
+    and no disarm, and the run ends as a clean one, at its duration."""
+    import socket
+
+    port = free_udp_port()
+    ap = spawn("autopilot.cli", str(NEAR), "--rerun", "off", "--realtime", "--link", f"udpin:127.0.0.1:{port}",
+               "--duration", "8", name="autopilot")
+    time.sleep(0.3)
+    spawn("sitl.cli", str(NEAR), "--rerun", "off", "--realtime", "--link", f"udpout:127.0.0.1:{port}",
+          "--gcs", "none", "--exit-on-disarm", name="sitl")
+    mav = Endpoint(f"udpout:127.0.0.1:{free_udp_port()}", 1, 1)
+    hb = bytes(mav.mav.heartbeat_encode(11, 0, 128, 0, 4).pack(mav.mav))  # an armed surface boat's
+    mav.close()
+    stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    stranger.bind(("127.0.0.1", 0))
+    stranger.setblocking(False)
+    got = 0
+    try:
+        deadline = time.monotonic() + 20
+        while "armed" not in log_of(ap) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        t_end = time.monotonic() + 5.0
+        while time.monotonic() < t_end:
+            stranger.sendto(hb, ("127.0.0.1", port))
+            time.sleep(0.001)
+            while True:
+                try:
+                    stranger.recvfrom(65535)
+                except BlockingIOError:
+                    break
+                got += 1
+        assert ap.wait(30) == 0, log_of(ap)
+    finally:
+        stranger.close()
+    assert got == 0
+    log = log_of(ap)
+    assert "duration reached" in log and "failsafe" not in log, log
+    assert "dropped while it was heard" in log, log
 
 
 def test_a_lost_answer_in_lockstep_costs_a_resend_not_a_failsafe(spawn, tmp_path: Path) -> None:

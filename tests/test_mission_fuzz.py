@@ -56,6 +56,31 @@ def test_a_formula_that_fails_between_the_samples_ends_the_run_as_diverged() -> 
         simulate(mission, duration_s=0.3, record=False)
 
 
+MANEUVERS = TEXTS[[p.stem for p in EXAMPLES].index("motorboat-maneuvers")]
+ROBUST = TEXTS[[p.stem for p in EXAMPLES].index("paper-robust")]
+
+
+def test_a_rate_with_no_tick_is_refused_at_load() -> None:
+    """[run] rate_hz = 1e-6: asv-mission check raised IndexError in its dry run (issue 31)."""
+    with pytest.raises(MissionError, match=r"\[run\]\.rate_hz: must be >= 1 Hz.*got 1e-06"):
+        loads(_with(MANEUVERS, "rate_hz = 50.0", "rate_hz = 1e-6"), source="m.toml")
+
+
+def test_an_absurd_hull_diverges_cleanly_in_sim_and_check(tmp_path: Path) -> None:
+    """[vessel] m22 = 1e9 kg: the predictor's cos() of a blown-up heading raised "math domain error"
+    (exit 1) in asv-sim and asv-mission check (issue 31); now the run diverges, exit 3 for both."""
+    import subprocess
+    import sys
+
+    path = tmp_path / "m22.toml"
+    path.write_text(_with(ROBUST, "m22 = 33.8 ", "m22 = 1e9 "))
+    for cmd in (["tools.sim", str(path)], ["tools.mission_cli", "check", str(path)]):
+        done = subprocess.run([sys.executable, "-m", *cmd], capture_output=True, text=True, timeout=120)
+        text = done.stdout + done.stderr
+        assert done.returncode == 3, text
+        assert "Traceback" not in text and "not finite" in text, text
+
+
 def test_ten_thousand_mutated_missions_give_no_traceback() -> None:
     """The campaign's own count (355 tracebacks in 10,000 before), seeded; the loop runs in a few seconds."""
     rng = random.Random(20261215)

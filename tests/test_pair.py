@@ -7,6 +7,7 @@ import json
 import math
 import os
 import random
+import re
 import signal
 import subprocess
 import sys
@@ -170,7 +171,10 @@ def test_garbage_to_the_autopilot_crashes_nothing(spawn, tmp_path: Path) -> None
     assert sitl.wait(30) == 0, log_of(sitl)
     assert ap.wait(30) == 0, log_of(ap)
     assert malformed(log_of(ap), "asv-autopilot") >= 50  # the truncated and corrupted ones, counted
-    assert "from 77:1 (not the vehicle) ignored" in log_of(ap)  # the stranger's well-formed ODOMETRY
+    # the stranger's well-formed ODOMETRY came from another address than the vehicle's while
+    # the vehicle was heard: dropped at the link, counted (docs/design.md, whom the autopilot believes)
+    dropped = re.search(r"(\d+) packets from another address than the peer's", log_of(ap))
+    assert dropped and int(dropped.group(1)) >= 100, log_of(ap)
     with (tmp_path / "ap.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     assert len(rows) == 2000  # every state of 40 s at 50 Hz answered, none from the stranger

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import random
 import struct
 import time
 from pathlib import Path
@@ -125,6 +126,41 @@ def test_signing_over_udp_between_endpoints() -> None:
         assert rx.bad_signature >= 1 and rx.rejected == 0  # counted as what it is: a signing failure
         with pytest.raises(SigningError, match="32 bytes"):
             rx.enable_signing(b"short")
+    finally:
+        for e in (rx, tx, stranger):
+            e.close()
+
+
+def test_a_keyless_listener_says_the_peer_signs_only_for_the_peers_signed_packets() -> None:
+    """Garbage, and signed packets from someone else, are not the vehicle signing (issue 31: random garbage
+    on a key-less link printed "the other end signs its packets")."""
+    from autopilot.link import AutopilotLink
+
+    port = free_udp_port()
+    rx = AutopilotLink(f"udpin:127.0.0.1:{port}")
+    tx = Endpoint(f"udpout:127.0.0.1:{port}", 1, 1)
+    stranger = Endpoint(f"udpout:127.0.0.1:{port}", 77, 1)
+    try:
+        def pump(seconds: float = 0.3) -> None:
+            deadline = time.monotonic() + seconds
+            while time.monotonic() < deadline:
+                rx.wait(0.05)
+                rx.receive()
+
+        tx.send(tx.mav.heartbeat_encode(11, 0, 0, 0, 4))  # the vehicle, unsigned
+        pump()
+        signed = _sender(KEY, sysid=77)
+        rng = random.Random(3)
+        for _ in range(200):
+            stranger.conn.write(bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300))))
+            stranger.conn.write(_heartbeat(signed))  # well formed, signed, not the vehicle
+        pump()
+        assert not rx.peer_signs and "signs its packets" not in rx.dropped_text()
+        tx.mav.signing.secret_key, tx.mav.signing.sign_outgoing = KEY, True
+        tx.mav.signing.timestamp = int((time.time() - 1420070400) * 1e5)
+        tx.send(tx.mav.heartbeat_encode(11, 0, 0, 0, 4))  # now the vehicle signs
+        pump()
+        assert rx.peer_signs and "the other end signs its packets but this one has no key" in rx.dropped_text()
     finally:
         for e in (rx, tx, stranger):
             e.close()

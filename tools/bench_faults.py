@@ -6,6 +6,10 @@ Each row is one fault, its figure and the target (README, "Whom the vehicle obey
   ground-station link arm and drive for 2 s; steps the boat ran under their commands (target 0);
 - forged state: ODOMETRY from another component (10^15 us, 30 s ahead) and with the vehicle's ids (30 ms
   ahead, 20 m off) while a real-time pair runs; states believed, and the true path error over the attack;
+- forged in-gate states: one, and ten in a row, with the vehicle's ids from its own address, 0.4 s ahead and
+  8 m off (inside the outer gate); the run against a clean one, ticks on a forged state (target at most 1);
+- vehicle heartbeat spray: HEARTBEATs as 1:1 from another port at 1,000/s through a lockstep paper run;
+  datagrams the stranger got (target 0), metrics against the clean run (target within 1 %);
 - replay: a signed lockstep run captured and replayed into a restarted vehicle; steps armed (target 0);
 - loss in lockstep (1 %, 5 % both ways): wall time against a clean run, failsafe steps, rms_ye;
 - port spray: 5,000 sockets each send the autopilot one heartbeat during a lockstep run; steps/s against a
@@ -23,6 +27,7 @@ Figures vary with the machine's load; ratios are measured within one run of this
 from __future__ import annotations
 
 import argparse
+import bisect
 import csv
 import itertools
 import json
@@ -193,6 +198,114 @@ def forged_state(procs: Procs, tmp: Path) -> dict:
     return {"fault": "forged ODOMETRY (1:197 at 10^15 us and +30 s; 1:1 at +30 ms, 20 m off), 4 s",
             "figure": f"exit {ap.returncode}, {ignored} implausible ignored, largest step of the believed track "
                       f"{jump:.2f} m, {len(rows)} true steps", "target": "runs on, no jump", "ok": ok}
+
+
+def _metrics(tmp: Path, tag: str) -> dict:
+    from tools.run import pair_metrics
+
+    return pair_metrics(tmp / f"{tag}-ap.csv", tmp / f"{tag}-truth.csv", None)
+
+
+def vehicle_heartbeat_spray(procs: Procs, tmp: Path) -> dict:
+    """A stranger sends HEARTBEATs with the vehicle's ids (1:1) from its own port at 1,000/s through a lockstep
+    paper run (before the re-point rule, its port took the command stream: 172 HIL_ACTUATOR_CONTROLS and both
+    disarms, exit 3). Lockstep makes the clean run's metrics the exact reference."""
+    out = {}
+    got = 0
+    for tag in ("hbclean", "hbspray"):
+        port = free_udp_port()
+        ap, sitl = _pair(procs, tmp, tag, PAPER, "--lockstep", port, port)
+        if tag == "hbspray":
+            e = Endpoint(f"udpout:127.0.0.1:{free_udp_port()}", 1, 1)
+            hb = bytes(e.mav.heartbeat_encode(11, 0, 128, 0, 4).pack(e.mav))
+            e.close()
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.bind(("127.0.0.1", 0))
+            s.setblocking(False)
+            _wait_for(ap, "asv-autopilot: armed", 20)
+            while ap.poll() is None:
+                s.sendto(hb, ("127.0.0.1", port))
+                time.sleep(0.001)
+                while True:
+                    try:
+                        s.recvfrom(65535)
+                        got += 1
+                    except BlockingIOError:
+                        break
+            s.close()
+        ap.wait(300)
+        sitl.wait(30)
+        out[tag] = (ap.returncode, _metrics(tmp, tag))
+    (c_code, clean), (s_code, spray) = out["hbclean"], out["hbspray"]
+    d = abs(spray["rms_ye"] / clean["rms_ye"] - 1.0)
+    same_conv = clean["t_conv_ye"] == spray["t_conv_ye"]
+    return {"fault": "HEARTBEATs as the vehicle (1:1) from another port at 1,000/s, lockstep (paper, 160 s)",
+            "figure": f"{got} datagrams to the stranger; exit {s_code} (clean {c_code}); rms_ye "
+                      f"{spray['rms_ye'] * 1e3:.3f} mm vs {clean['rms_ye'] * 1e3:.3f} clean ({d:.2%}), t_conv_ye "
+                      f"{spray['t_conv_ye']} s vs {clean['t_conv_ye']}",
+            "target": "0 commands or disarms to it, exit 0, metrics within 1 %",
+            "ok": got == 0 and s_code == 0 == c_code and d <= 0.01 and same_conv}
+
+
+def forged_in_gate(procs: Procs, tmp: Path, n: int) -> dict:
+    """n ODOMETRY in a row with the vehicle's ids from the vehicle's own address (through the relay), 0.4 s
+    ahead and 8 m east, 20 ms apart, agreeing with each other: inside the outer gate (8 m < 20 m/s x 0.4 s +
+    2 m). Before the consistency gate one of them re-anchored the gate and the run ended 0.3 s later (exit 3).
+    A real-time run of the near-path mission, against a clean one."""
+    out = {}
+    for tag in (f"gate{n}clean", f"gate{n}"):
+        ap_port, relay_port, gcs_port = free_udp_port(), free_udp_port(), free_udp_port()
+        sniff = Endpoint(f"udpin:127.0.0.1:{gcs_port}", 250, 190)
+        relay = Relay(relay_port, ap_port)
+        forger = Endpoint(f"udpout:127.0.0.1:{free_udp_port()}", 1, 1)
+        try:
+            ap, sitl = _pair(procs, tmp, tag, NEAR, "--realtime", ap_port, relay_port, "--duration", "8",
+                             gcs=f"udpout:127.0.0.1:{gcs_port}")
+            if tag != f"gate{n}clean":
+                _wait_for(ap, "asv-autopilot: armed", 20)
+                vehicle_ms, pos, t_end = 0, None, time.monotonic() + 1.5
+                while time.monotonic() < t_end or not vehicle_ms or pos is None:
+                    sniff.wait(0.01)
+                    for m in sniff.receive():
+                        if m.get_type() == "ATTITUDE":
+                            vehicle_ms = m.time_boot_ms
+                        elif m.get_type() == "LOCAL_POSITION_NED":
+                            pos = (m.x, m.y)
+                cov = [math.nan] + [0.0] * 20
+                usec = vehicle_ms * 1000 + 400_000
+                for k in range(n):
+                    x, y = pos[0] + 0.04 * k, pos[1] + 8.0
+                    relay.inject(bytes(forger.mav.odometry_encode(
+                        usec + 20_000 * k, 1, 12, x, y, 0.0, [1, 0, 0, 0], 2.0, 0, 0, 0, 0, 0, cov, cov, 0, 0,
+                        100).pack(forger.mav)))
+                    time.sleep(0.02)
+            ap.wait(60)
+            sitl.wait(30)
+        finally:
+            relay.close()
+            forger.close()
+            sniff.close()
+        log = _log(ap)
+        held = log.split(" jumps held")[0].rsplit(", ", 1)[-1] if " jumps held" in log else "?"
+        out[tag] = (ap.returncode, "failsafe" in log, _metrics(tmp, tag), held)
+    # a tick on a forged state: the state the laws ran on lies metres from where the boat truly was (the truth
+    # at the nearest step); the boat's own states lie within centimetres of it
+    truth = _truth(tmp / f"gate{n}-truth.csv")
+    t_us = [r["time_usec"] for r in truth]
+    with (tmp / f"gate{n}-ap.csv").open() as fh:
+        rec = [(float(r["time_usec"]), float(r["x"]), float(r["y"])) for r in csv.DictReader(fh)]
+    on_forged = 0
+    for us, x, y in rec:
+        j = min(max(bisect.bisect_left(t_us, us), 0), len(t_us) - 1)
+        on_forged += math.hypot(x - truth[j]["x"], y - truth[j]["y"]) > 4.0
+    (c_code, c_fs, clean, _), (a_code, a_fs, attacked, held) = out[f"gate{n}clean"], out[f"gate{n}"]
+    return {"fault": f"{n} forged in-gate ODOMETRY in a row (1:1 from the vehicle's address, +0.4 s, 8 m east), "
+                     "real time, 8 s",
+            "figure": f"exit {a_code} (clean {c_code}), failsafe {'yes' if a_fs else 'no'}, {held} jumps held, "
+                      f"{on_forged} ticks on a "
+                      f"forged state; rms_ye {attacked['rms_ye'] * 1e3:.1f} mm vs {clean['rms_ye'] * 1e3:.1f} clean",
+            "target": "ends as the clean run, no failsafe, at most 1 tick on it",
+            "ok": a_code == 0 == c_code and not (a_fs or c_fs) and on_forged <= 1}
 
 
 def replay_into_restart(procs: Procs, tmp: Path) -> dict:
@@ -436,7 +549,8 @@ def main(argv: list[str] | None = None) -> int:
         procs = Procs(tmp)
         try:
             steps = [lambda: [foreign_commands(procs, tmp)], lambda: [forged_state(procs, tmp)],
-                     lambda: [replay_into_restart(procs, tmp)]]
+                     lambda: [forged_in_gate(procs, tmp, 1)], lambda: [forged_in_gate(procs, tmp, 10)],
+                     lambda: [vehicle_heartbeat_spray(procs, tmp)], lambda: [replay_into_restart(procs, tmp)]]
             for step in steps:
                 rows += step()
                 print(f"{rows[-1]['fault']}: {rows[-1]['figure']}", flush=True)

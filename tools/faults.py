@@ -95,6 +95,11 @@ class Relay:
                 except OSError:
                     pass
 
+    def inject(self, data: bytes) -> None:
+        """A datagram of the test's own, to the autopilot from the relay's socket: from the vehicle's address, as
+        the autopilot sees it (a forger on the path, or one that spoofs the source address)."""
+        self.back.sendto(data, self.target)
+
     def close(self) -> None:
         self._stop.set()
         self._thread.join(1.0)

@@ -118,6 +118,8 @@ def dry_run(mission: Mission) -> tuple[str | None, list[str]]:
     except DivergedError as exc:
         return f"a dry run (asv-sim) diverges: {exc}", []
     a = result.array()
+    if a.ndim != 2 or not len(a):
+        return "a dry run (asv-sim) has no tick to fly: [run] rate_hz is too low for its duration", []
     col = {name: a[:, i] for i, name in enumerate(CSV_COLUMNS)}
     safety = Safety(mission)
     warnings = []
