@@ -190,13 +190,15 @@ def forged_state(procs: Procs, tmp: Path) -> dict:
     sitl.wait(10)
     log = _log(ap)
     ignored = log.split(" implausible states ignored")[0].rsplit(", ", 1)[-1] if "implausible" in log else "?"
+    other = log.split(" packets from another address")[0].rsplit("; ", 1)[-1] if "another address" in log else "0"
     rows = _truth(tmp / "forged-truth.csv")
     with (tmp / "forged-ap.csv").open() as fh:
         rec = [(float(r["x"]), float(r["y"])) for r in csv.DictReader(fh)]
     jump = max((math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in itertools.pairwise(rec)), default=0.0)
     ok = ap.returncode == 0 and jump < 0.5
     return {"fault": "forged ODOMETRY (1:197 at 10^15 us and +30 s; 1:1 at +30 ms, 20 m off), 4 s",
-            "figure": f"exit {ap.returncode}, {ignored} implausible ignored, largest step of the believed track "
+            "figure": f"exit {ap.returncode}, {other} dropped at the link (another address than the vehicle's), "
+                      f"{ignored} implausible ignored, largest step of the believed track "
                       f"{jump:.2f} m, {len(rows)} true steps", "target": "runs on, no jump", "ok": ok}
 
 
