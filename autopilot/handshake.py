@@ -36,6 +36,7 @@ Steps = Generator[None, None, object]
 STREAM_STEPS = (1.0, 0.8, 0.5, 0.4, 0.25, 0.2)  # fractions of the control rate tried for a refused stream
 ARM_RETRY_S = 2.0  # [s] between arming attempts while the boat refuses
 RATE_SAMPLES = 11  # states whose timestamps give the delivered state rate (their mean rate)
+STREAM_SWITCH_S = 1.5  # [s] vehicle time: a new stream interval may take this long to apply (the old 1 Hz send)
 
 
 def wait(ap: Autopilot, seconds: float) -> Generator[None, None, None]:
@@ -177,26 +178,39 @@ def negotiate(ap: Autopilot, name: str) -> Generator[None, None, float | None]:
                             "not arming it")
 
 
+def _mean_rate(stamps: list[int]) -> float:
+    """[Hz] the mean rate of stamps [us] (a 40 Hz stream on 50 Hz steps comes 20, 20, 20, 40 ms apart)."""
+    span = stamps[-1] - stamps[0] if len(stamps) > 1 else 0
+    return 1e6 * (len(stamps) - 1) / span if span > 0 else 0.0
+
+
 def measure_state_rate(ap: Autopilot, accepted: dict[str, float | None]) -> Generator[None, None, None]:
-    """The delivered state rate, from the vehicle's own timestamps of RATE_SAMPLES new states (a few state
-    periods: the boat coasts meanwhile, and the paper's hull is sensitive to a late start). A 50 Hz loop must
-    never steer on 1 Hz state: fewer than RATE_SAMPLES states within RATE_SAMPLES periods at min_state_hz, or a
-    slower rate, is a Stop naming the parameter to change. The stale-state timeout follows the measured rate."""
+    """The delivered state rate, from the vehicle's own timestamps of RATE_SAMPLES new states at the new rate.
+    ArduPilot acknowledges a new interval at once and applies it only at the old stream's next send (ArduRover
+    4.6.2, measured: a 1 Hz stream asked for 50 Hz went on at 1 Hz for up to a second after the ACK; timed from
+    the ACK, eight stamps read 6.4 Hz), so a gap longer than a period at min_state_hz starts the count afresh:
+    the states before it were the old stream's. The measurement takes at most STREAM_SWITCH_S of vehicle time
+    plus RATE_SAMPLES periods at min_state_hz. A 50 Hz loop must never steer on 1 Hz state: a slower rate, or
+    too few states in that time, is a Stop naming the parameter to change. The stale-state timeout follows the
+    measured rate."""
     from autopilot.loop import EXIT_FAILED, Stop
 
     cfg = ap.cfg
-    window = RATE_SAMPLES / (cfg.min_state_hz * cfg.speedup)  # [s] wall
-    stamps: list[int] = []
-    seen, t0 = ap.states_seen, ap.clock()
+    window = (STREAM_SWITCH_S + RATE_SAMPLES / cfg.min_state_hz) / cfg.speedup  # [s] wall
+    slowest_us = 1e6 / cfg.min_state_hz
+    stamps: list[int] = []  # since the last gap of more than slowest_us
+    seen, t0, n = ap.states_seen, ap.clock(), 0
     while len(stamps) < RATE_SAMPLES and ap.clock() - t0 < window:
         if ap.states_seen != seen and ap.latest is not None:
-            seen = ap.states_seen
-            stamps.append(ap.latest.time_usec)
+            seen, n = ap.states_seen, n + 1
+            stamp = ap.latest.time_usec
+            if stamps and stamp - stamps[-1] > slowest_us:
+                stamps.clear()
+            stamps.append(stamp)
         yield
-    span = stamps[-1] - stamps[0] if len(stamps) > 1 else 0
-    hz = 1e6 * (len(stamps) - 1) / span if span > 0 else 0.0  # the mean rate: streams skip a step now and then
-    if len(stamps) < RATE_SAMPLES:
-        hz = min(hz, len(stamps) / max(window * cfg.speedup, 1e-9))
+    hz = _mean_rate(stamps)
+    if len(stamps) < RATE_SAMPLES:  # no RATE_SAMPLES at one rate: at most what came in the whole window
+        hz = min(hz, n / max(window * cfg.speedup, 1e-9))
     ap.state_hz = hz
     asked = ", ".join(f"{n} {'refused' if a is None else f'{a:g} Hz'}" for n, a in accepted.items())
     ap.say(f"telemetry: state at {hz:.1f} Hz of vehicle time ({asked}); control at {cfg.rate_hz:g} Hz")

@@ -94,7 +94,7 @@ from sitl.link import (
     VehicleLink,
     VelocityTargetIn,
 )
-from sitl.runner import DO_CHANGE_SPEED, DO_SET_MISSION_CURRENT, MISSION_START, Vehicle, VehicleConfig
+from sitl.runner import DO_CHANGE_SPEED, DO_SET_MISSION_CURRENT, MISSION_START, Vehicle, VehicleConfig, _Streams
 
 MANUAL, HOLD, GUIDED = ROVER_MANUAL, ROVER_HOLD, ROVER_GUIDED
 AUTO = 10
@@ -276,6 +276,13 @@ class RoverVehicle(Vehicle):
         s = STREAMS_DEFAULT_S / self.cfg.speedup
         return {"LOCAL_POSITION_NED": s, "ATTITUDE": s, "GLOBAL_POSITION_INT": s, "SYS_STATUS": s, "GPS_RAW_INT": s,
                 "VFR_HUD": s, "EKF_STATUS_REPORT": s, "MISSION_CURRENT": s}
+
+    def _new_interval_due(self, streams: _Streams, name: str, now: float) -> float:
+        """ArduPilot acknowledges a new interval at once but sends the stream next when its old bucket was due
+        (ArduRover 4.6.2, measured: ATTITUDE and LOCAL_POSITION_NED at 1 Hz, asked for 50 Hz 0.5 s after a
+        send, went on at 50 Hz from the next 1 Hz send, 0.5 s after the ACK); a stream that was off starts at
+        once."""
+        return streams.due.get(name, now)
 
     def _send_named(self, link: VehicleLink, name: str) -> None:
         """MISSION_CURRENT is Rover's own (its current item; the companion's progress is the companion's)."""

@@ -564,7 +564,7 @@ class Vehicle:
             # ArduPilot keeps streams of one interval in one bucket, sent together: a stream joins the bucket of
             # another at its interval (ArduRover 4.6.2, measured: ATTITUDE then LOCAL_POSITION_NED, one stamp)
             mates = [n for n, i in streams.interval.items() if n != name and i == streams.interval.get(name)]
-            streams.due[name] = streams.due.get(mates[0], now) if mates else now
+            streams.due[name] = streams.due.get(mates[0], now) if mates else self._new_interval_due(streams, name, now)
             streams.interval = dict(sorted(streams.interval.items(), key=_by_msg_id))  # a bucket goes out in id order
             self.next_due = now  # the loops look at the new interval at once
             link.send_ack(c.command, MAV_RESULT_ACCEPTED, c.source_system, c.source_component)
@@ -577,6 +577,11 @@ class Vehicle:
             self._send_named(link, name)
         else:
             link.send_ack(c.command, MAV_RESULT_UNSUPPORTED, c.source_system, c.source_component)
+
+    def _new_interval_due(self, streams: _Streams, name: str, now: float) -> float:
+        """When a stream whose interval just changed next goes out: at once (the ardupilot-rover personality: at
+        its old next send, as ArduPilot does)."""
+        return now
 
     def _send_named(self, link: VehicleLink, name: str) -> None:
         """One named message; the state in it is what the vessel reports ([sensors]: the last measurement,

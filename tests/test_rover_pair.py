@@ -265,7 +265,8 @@ def test_bad_rover_flags_are_named(module: str, args: list[str], message: str) -
 
 
 def test_rover_streams_are_1_hz_until_asked_and_too_fast_a_request_is_refused(spawn, tmp_path: Path) -> None:
-    """As ArduRover 4.6.2 does (measured): a rate at or above SCHED_LOOP_RATE is refused, not capped."""
+    """As ArduRover 4.6.2 does (measured): a rate at or above SCHED_LOOP_RATE is refused, not capped; a rate
+    taken is acknowledged at once and applied from the old stream's next send."""
     port = free_udp_port()
     me = Station(port, sysid=255)
     counts: dict[str, list[float]] = {}
@@ -286,9 +287,10 @@ def test_rover_streams_are_1_hz_until_asked_and_too_fast_a_request_is_refused(sp
         time.sleep(3.0)
         default = [t for t in counts.get("LOCAL_POSITION_NED", []) if t > t0]
         assert "ODOMETRY" not in counts  # not ArduPilot's
+        asked = time.monotonic()
         me.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_ATTITUDE, 50_000)  # 20 Hz
         me.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 1_000)
-        time.sleep(0.5)
+        time.sleep(1.2)  # acknowledged at once, applied at the old stream's next send (within its 1 s period)
         t1 = time.monotonic()
         time.sleep(2.0)
         att = [t for t in counts.get("ATTITUDE", []) if t > t1]
@@ -299,6 +301,9 @@ def test_rover_streams_are_1_hz_until_asked_and_too_fast_a_request_is_refused(sp
         me.close()
     assert 2 <= len(default) <= 4  # 1 Hz over 3 s
     assert 36 <= len(att) <= 44  # 20 Hz over 2 s
+    before = [t for t in counts["ATTITUDE"] if t < asked]
+    after = [t for t in counts["ATTITUDE"] if t > asked]
+    assert 0.85 <= after[0] - before[-1] <= 1.15  # the new interval began at the 1 Hz stream's next send
     assert 1 <= len(lpn) <= 3  # asked for 1 kHz: refused, so still 1 Hz
     assert counts.get("GPS_GLOBAL_ORIGIN")
     assert (mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAV_RESULT_ACCEPTED) in me.acks  # the 20 Hz one
