@@ -154,6 +154,9 @@ def test_mavsdk_mission_raw_uploads_and_downloads_a_plan_item_for_item(tmp_path:
     items = wpl_items(HARBOUR6)
     (tmp_path / "items.json").write_text(json.dumps([it._asdict() for it in items]))
     try:
+        # the service writes the file's path to the empty vehicle first; an upload meanwhile is refused
+        # (MAV_MISSION_DENIED, as ArduPilot refuses a second uploader), which MAVSDK does not retry
+        svc.wait_log("for ground stations to draw", 30.0)
         probe = subprocess.run([sys.executable, str(ROOT / "tests" / "mavsdk_mission.py"), str(svc.gcs_port),
                                 str(tmp_path / "items.json")], capture_output=True, text=True, timeout=120)
     finally:
