@@ -65,6 +65,7 @@ from autopilot.plans import RunPlan
 from autopilot.run import Recorder, Run, period_stats, write_run_files
 from autopilot.safety import Safety
 from autopilot.supervisor import Supervisor
+from autopilot.surge import ITSMSurge
 from autopilot.vehicle import PROFILES, Profile, StateAssembler, output_for
 from mission.flags import ViewSink
 from mission.protocol import Download, Upload
@@ -576,6 +577,8 @@ class Autopilot:
         theta = path.closest_theta(s.x, s.y, lo, hi)
         run.controller = PathFollowingController(m, kind=self.controller_kind, rate_hz=self.cfg.rate_hz,
                                                  vehicle_inner_loops=self.profile.vehicle_inner_loops)
+        if near is not None and isinstance(run.controller.surge, ITSMSurge):
+            run.controller.surge.reach()  # back up to speed by (39), not on (37)'s slow surface
         run.placed(theta)
         run.divergence = Divergence(m.run.max_cross_track_m, open_loop=bool(m.maneuvers))  # from rest again
         self.zero()

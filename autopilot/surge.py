@@ -64,6 +64,14 @@ class ITSMSurge:
         self.z_u0 = 0.0
         self._started = False
 
+    def reach(self) -> None:
+        """Take z_u(0) = 0 in (37) instead of the first tick's speed error: S_u starts at z_u, and the reaching
+        law (39) closes it at rate eps1 (the thrust saturating meanwhile) instead of the sliding surface at rate c
+        (0.05/s: the paper's 1.5 m/s of speed error takes about 100 s on the surface). For a resume, whose boat
+        has slowed at zero thrust; a start keeps the paper's z_u(0)."""
+        self.z_u0 = 0.0
+        self._started = True
+
     def step(
         self, u: float, v: float, r: float, u_d: float, u_d_dot: float, d_hat_u: float, h: float
     ) -> tuple[float, float, float]:

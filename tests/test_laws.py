@@ -86,6 +86,25 @@ def test_surge_hand_values_and_integral() -> None:
     )
 
 
+def _surge_from(u: float, law: ITSMSurge, seconds: float, h: float = 0.02) -> float:
+    """The paper hull's surge, m11 u_dot = tau_u - d11 u, under law toward u_d = 2 m/s: u after seconds."""
+    for _ in range(round(seconds / h)):
+        tau_u, _, _ = law.step(u, 0.0, 0.0, 2.0, 0.0, 0.0, h)
+        u += h * (tau_u - 0.72 * u) / 25.8
+    return u
+
+
+def test_surge_reach_closes_a_resumes_speed_error_by_the_reaching_law() -> None:
+    """A resume (reach(): z_u(0) = 0) gets the slowed boat back to u_d in seconds; the paper's z_u(0) keeps S_u on
+    the surface, where the error closes at rate c: still 0.9 of 1.5 m/s after 10 s."""
+    gains = dict(c=0.05, gamma1=0.8, eps1=2.5, eps2=0.01, gamma2=0.8, tau_u_max=200.0)
+    paper = ITSMSurge(25.8, 33.8, 0.72, **gains)
+    resumed = ITSMSurge(25.8, 33.8, 0.72, **gains)
+    resumed.reach()
+    assert abs(_surge_from(0.5, resumed, 5.0) - 2.0) < 0.05
+    assert abs(_surge_from(0.5, paper, 10.0) - 2.0) > 0.5
+
+
 def test_surge_anti_windup_freezes_the_integral_while_saturated() -> None:
     law = ITSMSurge(25.8, 33.8, 0.72, c=0.05, gamma1=0.8, eps1=2.5, eps2=0.01, gamma2=0.8, tau_u_max=5.0)
     law.step(2.0, 0.0, 0.0, 2.0, 0.0, 0.0, 0.02)  # start at z_u = 0
