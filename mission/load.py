@@ -26,8 +26,12 @@ from mission.plan import Plan, PlanError
 from mission.schema import (
     ACTUATOR_KINDS,
     CONTROLLER_KINDS,
+    CONTROLLER_PRESETS,
+    DEFAULT_CONTROLLER_PRESET,
     DISCRETIZATIONS,
+    ESTIMATOR_SENSORS,
     MANEUVER_KINDS,
+    PRESET_SENSORS,
     SENSOR_PRESETS,
     Actuator,
     Controller,
@@ -51,6 +55,7 @@ from mission.schema import (
     Sensors,
     Start,
     Vessel,
+    preset_gains,
 )
 
 MAX_MAGNITUDE = 1e12  # no number a boat's mission needs is larger (a position, a mass, a time)
@@ -267,7 +272,7 @@ def _from_doc(ctx: _Ctx, doc: dict[str, Any], source: str, base_dir: Path | None
         raise ctx.fail(_where("start", "u"), f"must be > 0 (LOS guidance needs forward speed), got {start.u!r}")
 
     disturbance = _disturbance(ctx, _table(ctx, "disturbance", doc.get("disturbance", {})))
-    controller = _controller(ctx, _table(ctx, "controller", doc.get("controller", {})))
+    controller = _controller(ctx, _table(ctx, "controller", doc.get("controller", {})), vessel)
 
     run = _scalars(ctx, Run, "run", _table(ctx, "run", doc.get("run", {})))
     _positive(ctx, "run", run, ("rate_hz", "duration_s", "max_substep_s", "max_cross_track_m"))
@@ -298,7 +303,7 @@ def _from_doc(ctx: _Ctx, doc: dict[str, Any], source: str, base_dir: Path | None
 
     plant = _plant(ctx, _table(ctx, "plant", doc.get("plant", {})), vessel)
     sensors = _sensors(ctx, _table(ctx, "sensors", doc.get("sensors", {})), run)
-    estimator = _scalars(ctx, Estimator, "estimator", _table(ctx, "estimator", doc.get("estimator", {})))
+    estimator = _estimator(ctx, _table(ctx, "estimator", doc.get("estimator", {})), controller)
     for key in ("state_age_s", "output_delay_s", "tau_u_lag_s", "tau_r_lag_s", "position_lag_s", "velocity_lag_s"):
         value = getattr(estimator, key)
         if value is not None and not 0.0 <= value <= 1.0:
@@ -681,11 +686,28 @@ def _disturbance_range(ctx: _Ctx, disturbance: Disturbance, duration_s: float) -
                 break
 
 
-def _controller(ctx: _Ctx, table: dict[str, Any]) -> Controller:
+def _estimator(ctx: _Ctx, table: dict[str, Any], controller: Controller) -> Estimator:
+    """[estimator]: its four noise levels from the sensor class named (``sensors``; default by the controller's
+    preset), each overridable; "custom" where a mission sets any of them itself."""
+    sensors = table.get("sensors", PRESET_SENSORS[controller.preset])
+    if sensors not in ESTIMATOR_SENSORS:
+        raise ctx.fail(_where("estimator", "sensors"),
+                       f"must be one of {', '.join(ESTIMATOR_SENSORS)}, got {_short(sensors)}")
+    given = {k: v for k, v in table.items() if k != "sensors"}
+    estimator = _scalars(ctx, Estimator, "estimator", {**ESTIMATOR_SENSORS[sensors], **given}, skip=("sensors",))
+    own = [k for k in ESTIMATOR_SENSORS[sensors] if k in given]
+    return dataclasses.replace(estimator, sensors="custom" if own and "sensors" not in table else sensors)
+
+
+def _controller(ctx: _Ctx, table: dict[str, Any], vessel: Vessel) -> Controller:
     subtables: dict[str, type[Any]] = {
         "guidance": Guidance, "observer": ObserverGains, "ft": FTGains, "dsc": DSCGains, "pid": PIDGains,
     }
-    _known(ctx, "controller", table, ["kind", "discretization", *subtables])
+    _known(ctx, "controller", table, ["kind", "discretization", "preset", *subtables])
+    preset = table.get("preset", DEFAULT_CONTROLLER_PRESET)
+    if preset not in CONTROLLER_PRESETS:
+        raise ctx.fail(_where("controller", "preset"),
+                       f"must be one of {', '.join(CONTROLLER_PRESETS)}, got {_short(preset)}")
     kind = table.get("kind", "ft")
     if kind not in CONTROLLER_KINDS:
         raise ctx.fail(_where("controller", "kind"), f"must be one of {', '.join(CONTROLLER_KINDS)}, got {kind!r}")
@@ -697,14 +719,15 @@ def _controller(ctx: _Ctx, table: dict[str, Any]) -> Controller:
     built = {}
     for key, cls in subtables.items():
         section = f"controller.{key}"
-        obj = _scalars(ctx, cls, section, _table(ctx, section, table.get(key, {})))
+        given = _table(ctx, section, table.get(key, {}))
+        obj = _scalars(ctx, cls, section, {**preset_gains(preset, vessel).get(key, {}), **given})
         _positive(ctx, section, obj, tuple(f.name for f in dataclasses.fields(cls)
                                            if not f.name.startswith("gamma") and f.name != "phi"))
         if key in ("ft", "observer"):
             _positive(ctx, section, obj, ("phi",), allow_zero=True)
         built[key] = obj
     _exponent(ctx, "controller.ft", built["ft"], ("gamma", "gamma1", "gamma2"))
-    return Controller(kind=kind, discretization=disc, **built)
+    return Controller(kind=kind, discretization=disc, preset=preset, **built)
 
 
 EXAMPLES = Path(__file__).resolve().parent / "examples"  # shipped with the package (pyproject package-data)

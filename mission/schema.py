@@ -244,6 +244,37 @@ class PIDGains:
 
 CONTROLLER_KINDS = ("ft", "dsc", "pid")
 DISCRETIZATIONS = ("implicit", "explicit")
+# [controller] preset: the gains a mission starts from, each key overridable in its table. "paper": the paper's
+# Section 5 gains (the dataclasses' defaults), which need the state's age to within a few ms and have no boundary
+# layers. "real-boat": chosen by measured sweeps on the rtk, realistic and 100 ms worlds (README, "Gains for real
+# boats"): a firmer heading and a softer yaw-rate loop, boundary layers on the command filter and the observer.
+# k1, k2 and the boundary layers are rates and velocities, not forces: the laws (22), (28), (37) cancel the
+# model's inertia and damping, so they carry over to another hull whose [vessel] is right, but for the heading
+# gain of a hull with less yaw authority than the paper's (preset_gains).
+CONTROLLER_PRESETS: dict[str, dict[str, dict[str, float]]] = {
+    "paper": {},
+    "real-boat": {"ft": {"k1": 6.0, "k2": 60.0, "phi": 640.0}, "observer": {"phi": 0.001}},
+}
+DEFAULT_CONTROLLER_PRESET = "real-boat"  # a mission that names none: every mission but the paper's reproduction
+
+
+def preset_gains(preset: str, vessel: Vessel) -> dict[str, dict[str, float]]:
+    """A preset's gains for a hull. The real-boat heading gain k1 [1/s] is the paper hull's scaled by the hull's
+    yaw-acceleration authority tau_r_max / m33 [rad/s^2] against the paper hull's (150 / 2.76), where that is
+    smaller: a heading loop as fast as the paper hull's asks a weaker boat for more moment than it has, and
+    with 0.1 s of thruster lag it limit-cycles at the limit (the blueboat mission, authority 0.145 of the
+    paper's: k1 6 gives 513 mm rms and sat_frac 1.0 in the realistic world, 0.87 gives 14.1 mm, 0 %; README,
+    "Gains for real boats"). k2, the yaw-rate loop's gain, carries over (a sweep on that hull: 60 best)."""
+    gains = CONTROLLER_PRESETS[preset]
+    if preset != "real-boat":
+        return gains
+    paper = Vessel()
+    authority = (vessel.tau_r_max / vessel.m33) / (paper.tau_r_max / paper.m33)
+    if authority >= 1.0:
+        return gains
+    ft = dict(gains["ft"])
+    ft["k1"] = round(ft["k1"] * authority, 3)
+    return {**gains, "ft": ft}
 
 
 @dataclass(frozen=True)
@@ -253,10 +284,13 @@ class Controller:
     kind: "ft" (the paper), "dsc" or "pid" (baselines). discretization of the
     sign()-based blocks: "implicit" (default; README, "Sampled-data") or
     "explicit" (forward Euler, kept to show why it is not the default).
+    preset: the gain set the tables start from (CONTROLLER_PRESETS; a mission
+    file's default is DEFAULT_CONTROLLER_PRESET).
     """
 
     kind: str = "ft"
     discretization: str = "implicit"
+    preset: str = "paper"  # the gains' starting point (CONTROLLER_PRESETS); these defaults are the paper's
     guidance: Guidance = field(default_factory=Guidance)
     observer: ObserverGains = field(default_factory=ObserverGains)
     ft: FTGains = field(default_factory=FTGains)
@@ -291,6 +325,7 @@ class Estimator:
     position by that velocity.
     """
 
+    sensors: str = "none"  # the sensor class its four noise levels came from (ESTIMATOR_SENSORS), or "custom"
     state_age_s: float | None = None
     output_delay_s: float = 0.0
     position_sigma_m: float = 0.0
@@ -307,6 +342,21 @@ class Estimator:
     tau_r_lag_s: float = 0.0
     position_lag_s: float = 0.0
     velocity_lag_s: float = 0.0
+
+
+# [estimator] sensors: the noise levels the autopilot assumes, from the class of the boat's sensors (the [sensors]
+# presets' datasheet figures); each sigma overridable. gnss: the fix's white noise and its slow wander together
+# (to a filter the wander is part of the position's noise). Default: "rtk" under the real-boat preset, "none"
+# (the filter off: the paper's run, bit for bit) under the paper's.
+_NOISE_KEYS = ("position_sigma_m", "heading_sigma_rad", "velocity_sigma_mps", "yaw_rate_sigma_radps")
+ESTIMATOR_SENSORS: dict[str, dict[str, float]] = {
+    "none": dict.fromkeys(_NOISE_KEYS, 0.0),
+    "rtk": {k: SENSOR_PRESETS["rtk"][k] for k in _NOISE_KEYS},
+    "gnss": {**{k: SENSOR_PRESETS["gnss"][k] for k in _NOISE_KEYS},
+             "position_sigma_m": round(math.hypot(SENSOR_PRESETS["gnss"]["position_sigma_m"],
+                                                  SENSOR_PRESETS["gnss"]["position_wander_sigma_m"]), 3)},
+}
+PRESET_SENSORS = {"paper": "none", "real-boat": "rtk"}  # [estimator] sensors when a mission names none
 
 
 @dataclass(frozen=True)

@@ -66,9 +66,10 @@ CASES = [
     (PAPER, ["controller.ft.phi=0.05", "controller.observer.phi=0.02"], "ft"),  # the boundary layers
     (PAPER, ["disturbance.current.north=0.3", "disturbance.current.east=-0.2", "disturbance.gust.sigma_u=3",
              "disturbance.gust.sigma_r=1", "disturbance.gust.seed=7"], "ft"),
-    (MOTORBOAT, [], None),  # a [plant] with quadratic damping and thruster lags
-    (str(ROOT / "mission/examples/circle.toml"), [], None),  # shapes: their formula trees
-    (str(ROOT / "mission/examples/lemniscate.toml"), [], None),
+    # the missions that name no preset get the real-boat gains, and its rtk filter unless told otherwise
+    (MOTORBOAT, ["estimator.sensors=none"], None),  # a [plant] with quadratic damping and thruster lags
+    (str(ROOT / "mission/examples/circle.toml"), ["estimator.sensors=none"], None),  # shapes: their formula trees
+    (str(ROOT / "mission/examples/lemniscate.toml"), ["estimator.sensors=none"], None),
 ]
 
 

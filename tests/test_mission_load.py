@@ -58,6 +58,35 @@ def test_minimal_mission_takes_defaults() -> None:
     assert m.name == "min"
 
 
+def test_a_mission_without_a_preset_gets_the_gains_for_real_boats_and_the_paper_keeps_its_own() -> None:
+    c, e = loads(MINIMAL, "m.toml").controller, loads(MINIMAL, "m.toml").estimator
+    assert (c.preset, c.ft.k1, c.ft.k2, c.ft.phi, c.observer.phi) == ("real-boat", 6.0, 60.0, 640.0, 0.001)
+    assert (c.ft.l1, c.ft.c, c.observer.mu1) == (200.0, 0.05, 20.0)  # the rest: the paper's
+    assert (e.sensors, e.position_sigma_m, e.heading_sigma_rad) == ("rtk", 0.02, 0.0035)
+    paper = load(EXAMPLES / "paper.toml")
+    assert (paper.controller.preset, paper.controller.ft.phi, paper.estimator.sensors) == ("paper", 0.0, "none")
+    assert paper.estimator.position_sigma_m == 0.0
+    # a key given wins over the preset; a sigma given without a class makes the class "custom"
+    m = loads(MINIMAL + "[controller.ft]\nk2 = 90\n[estimator]\nposition_sigma_m = 0.1\n", "m.toml")
+    assert (m.controller.ft.k1, m.controller.ft.k2) == (6.0, 90.0)
+    assert (m.estimator.sensors, m.estimator.position_sigma_m, m.estimator.velocity_sigma_mps) == ("custom", 0.1, 0.02)
+    g = loads(MINIMAL + "[estimator]\nsensors = 'gnss'\n", "m.toml").estimator
+    assert (g.sensors, g.position_sigma_m) == ("gnss", 1.53)
+
+
+def test_the_real_boat_heading_gain_scales_with_the_hulls_yaw_authority() -> None:
+    """k1 times (tau_r_max / m33) / (150 / 2.76) where that is below 1: the blueboat's 31.5 N m on 4 kg m^2."""
+    weak = loads(MINIMAL + "[vessel]\nm33 = 4.0\ntau_r_max = 31.5\n", "m.toml").controller.ft
+    assert weak.k1 == pytest.approx(6.0 * (31.5 / 4.0) / (150.0 / 2.76), abs=1e-3)
+    assert weak.k2 == 60.0
+    strong = loads(MINIMAL + "[vessel]\ntau_r_max = 300.0\n", "m.toml").controller.ft
+    assert strong.k1 == 6.0  # never scaled up
+    given = loads(MINIMAL + "[vessel]\nm33 = 4.0\ntau_r_max = 31.5\n[controller.ft]\nk1 = 2.0\n", "m.toml")
+    assert given.controller.ft.k1 == 2.0
+    paper = loads(MINIMAL + "[vessel]\nm33 = 4.0\ntau_r_max = 31.5\n[controller]\npreset = 'paper'\n", "m.toml")
+    assert paper.controller.ft.k1 == 0.05
+
+
 def test_theta0_given_is_used() -> None:
     m = loads(MINIMAL + "theta0 = 7.5\n", "m.toml")
     assert m.theta_start() == 7.5
@@ -88,6 +117,8 @@ def test_theta0_given_is_used() -> None:
         (MINIMAL + "[controller.ft]\ngamma = 1.5\n", "m.toml: [controller.ft].gamma: must be in (0, 1), got 1.5"),
         (MINIMAL + "[controller.ft]\nk2 = 0\n", "m.toml: [controller.ft].k2: must be > 0"),
         (MINIMAL + "[controller.ft]\nk3 = 1\n", "m.toml: [controller.ft]: unknown key 'k3'"),
+        (MINIMAL + "[controller]\npreset = 'fast'\n", "m.toml: [controller].preset: must be one of paper, real-boat, got 'fast'"),
+        (MINIMAL + "[estimator]\nsensors = 'lidar'\n", "m.toml: [estimator].sensors: must be one of none, rtk, gnss, got 'lidar'"),
         (MINIMAL + "[run]\nrate_hz = 0\n", "m.toml: [run].rate_hz: must be > 0"),
         (MINIMAL + "[run]\nrate_hz = 1e6\n", "m.toml: [run].rate_hz: must be <= 2000 Hz"),
         (MINIMAL + "[run]\nmax_substep_s = 0.01\n", "m.toml: [run].max_substep_s: must be <= 0.002 s"),

@@ -31,14 +31,19 @@ u = 2.0
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["paper", "paper-robust", "circle", "lemniscate", "harbour", "blueboat"])
-def test_every_example_runs_and_converges(name: str) -> None:
+@pytest.mark.parametrize(("name", "rms_max"), [
+    ("paper", 0.01), ("paper-robust", 0.01), ("circle", 0.01), ("lemniscate", 0.01), ("harbour", 0.01),
+    # the gains for real boats, k1 scaled to its yaw authority (0.87), and the rtk filter: 13.2 mm in its gusts,
+    # where the paper's gains give 2.4 mm here but 67.8 mm in its realistic world (README, "Gains for real boats")
+    ("blueboat", 0.02),
+])
+def test_every_example_runs_and_converges(name: str, rms_max: float) -> None:
     assert {p.stem for p in EXAMPLES.glob("*.toml")} == {"paper", "paper-robust", "circle", "lemniscate", "harbour",
                                                           "blueboat", "maneuvers", "motorboat-maneuvers",
                                                           "motorboat"}  # the next tests
     m = simulate(load(EXAMPLES / f"{name}.toml"), rate_hz=50.0).metrics()
     assert m["t_conv_ye"] is not None and m["t_conv_ye"] < 40.0
-    assert m["rms_ye"] < 0.01
+    assert m["rms_ye"] < rms_max
 
 
 @pytest.mark.slow
@@ -184,6 +189,9 @@ def test_convert_writes_a_mission_that_loads_and_runs(tmp_path: Path, capsys) ->
     out = tmp_path / "harbour_run.toml"
     assert mission_main(["convert", str(EXAMPLES / "harbour.plan"), "-o", str(out)]) == 0
     m = load(out)
+    # the gains for real boats and the rtk filter, written out where the user sees them
+    assert 'preset = "real-boat"' in out.read_text() and 'sensors = "rtk"' in out.read_text()
+    assert (m.controller.preset, m.controller.ft.k1, m.estimator.sensors) == ("real-boat", 6.0, "rtk")
     plan = read_plan(EXAMPLES / "harbour.plan")
     for (la, lo, _), k in zip(plan.waypoints, m.path.path.knots, strict=True):
         n, e = geodetic_to_ned(la, lo, *plan.home[:2])

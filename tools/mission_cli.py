@@ -235,6 +235,13 @@ y = {e0:.3f}
 psi = {psi0:.4f}         # [rad]
 u = {speed:g}
 
+[controller]             # the gains for real boats (README, "Gains for real boats"); "paper" gives the paper's,
+preset = "real-boat"     # which need the state's age to within a few ms. Add a [vessel] with the boat's hull
+                         # (asv-identify measures it): the one left out here is the paper's CyberShip II.
+
+[estimator]              # the noise the autopilot filters: "rtk" (2 cm fix), "gnss" (1.5 m), "none" (filter off)
+sensors = "rtk"
+
 [run]
 rate_hz = 50.0
 duration_s = {duration:g}     # 1.1 x the spline's chord length at u_d
