@@ -244,7 +244,8 @@ def main(argv: list[str] | None = None) -> int:
         if not cfg.lockstep and ap.last_run is not None and ap.last_run.periods and not args.standby:
             print(f"asv-autopilot: {ap.loop_stats_text()}", flush=True)
         print(f"asv-autopilot: {ap.ticks} ticks in {ap.runs} run{'s' if ap.runs != 1 else ''}, {ap.implausible} "
-              f"implausible states ignored, {ap.jumps} jumps held, {ap.resent} resent states answered again, "
+              f"implausible states ignored, {ap.jumps} jumps held, {ap.limit_cycles} limit cycles, {ap.resent} resent "
+              "states answered again, "
               f"{link.dropped_text()}",
               flush=True)
     finally:

@@ -29,6 +29,7 @@ so tests can drive the process directly.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections import deque
@@ -70,7 +71,7 @@ from autopilot.vehicle import PROFILES, Profile, StateAssembler, output_for
 from mission.flags import ViewSink
 from mission.protocol import Download, Upload
 from mission.record import Record, new_run_folder
-from mission.schema import Mission
+from mission.schema import Mission, inner_loop_gains
 from mission.wire import TlogWriter, from_usec, rover_mode_name
 
 EXIT_OK, EXIT_FAILED, EXIT_DIVERGED, EXIT_NO_VEHICLE, EXIT_LINK_LOST, EXIT_FENCE, EXIT_TAKEN_OVER = 0, 1, 3, 4, 5, 6, 7
@@ -165,6 +166,7 @@ class Autopilot:
         self.latest_wall = -math.inf
         self.states_seen = 0
         self.implausible = 0  # states ignored as not the vehicle's next one (see CLOCK_SLACK_S)
+        self.limit_cycles = 0  # the limit-cycle guard's alarms, over every run (autopilot/supervisor.py)
         self.jumps = 0  # states held as not following the believed stream (see JUMP_ACCEL_MPS2)
         self.candidates: list[StateIn] = []  # the last ones, consistent with each other
         self.foreign_said: set[tuple[int, int]] = set()
@@ -484,6 +486,11 @@ class Autopilot:
     def new_run(self, plan: RunPlan, items: Any = None) -> Run:
         """The run's laws, outputs, checks and files; in a service, a run folder of its own."""
         m, cfg, profile = plan.mission, self.cfg, self.profile
+        inner = inner_loop_gains(m.controller, m.vessel) if profile.vehicle_inner_loops else None
+        if inner is not None:  # the boat closes the yaw-rate loop: a heading gain for its loop, not ours
+            plan = dataclasses.replace(plan, mission=dataclasses.replace(m, controller=inner[0]))
+            m = plan.mission
+            self.say(f"{profile.name}: the boat's own yaw-rate loop steers: the paper's heading gains ({inner[1]})")
         self.runs += 1
         ctrl = PathFollowingController(m, kind=self.controller_kind, rate_hz=cfg.rate_hz,
                                        vehicle_inner_loops=profile.vehicle_inner_loops)

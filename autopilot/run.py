@@ -23,6 +23,7 @@ from autopilot.plans import RunPlan
 from autopilot.safety import Safety
 from autopilot.vehicle import Output
 from mission.flags import ViewSink
+from mission.oscillation import LimitCycleDetector
 from mission.plan import wpl_text
 from mission.protocol import Item
 from mission.record import Record
@@ -77,13 +78,18 @@ class Run:
     overruns: int = 0
     code: int | None = None  # how it ended
     ended_by: str = ""
+    guard: LimitCycleDetector = field(default_factory=LimitCycleDetector)  # the limit-cycle guard's detector
+    guard_alarms: int = 0  # limit cycles it saw
+    safe_gains_at: float | None = None  # vehicle time [s] the run went over to the safe gains (None: never)
 
     @property
     def mission(self) -> Mission:
         return self.plan.mission
 
     def loop_stats(self) -> dict[str, float | int | None]:
-        return period_stats(self.periods, self.overruns)
+        """Its loop's periods and overruns, and the limit-cycle guard's alarms (loop.json, metrics.json)."""
+        return {**period_stats(self.periods, self.overruns), "guard_alarms": self.guard_alarms,
+                "safe_gains_at": self.safe_gains_at}
 
     def placed(self, theta: float) -> None:
         """The virtual target put at theta (a start, a rejoin, a jump): the waypoints behind it count as passed

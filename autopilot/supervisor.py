@@ -14,20 +14,30 @@ says why, in the log and in a STATUSTEXT; none acts behind a mode's back.
   FS_ACTION 2). ArduPilot's own GCS failsafe cannot be relied on here: it watches SYSID_MYGCS, and the MANUAL
   profile's overrides come from that id, which keeps it quiet (ArduPilot PR 9664; measured, docs/operator.md).
 
+- Limit cycle (mission/oscillation.py), on the steering command (the yaw moment over its limit; GUIDED: the
+  yaw-rate target over ``--max-yaw-rate``): the first one puts the run on the safe gains
+  (mission.schema.safe_gains) and restarts the laws where the boat is; one on the safe gains that lasts
+  PERSIST_S hands back (exit 3). Each said, and counted in the run's metrics.json (guard_alarms, safe_gains_at).
+
 Takeover (the operator's mode change or disarm) is the operator's own request: autopilot/operator.py.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import TYPE_CHECKING
 
 from autopilot.link import GcsHeartbeatIn, StateIn
+from mission.oscillation import REVERSALS, SPAN_S
 from mission.paths import PathError
+from mission.schema import safe_gains
 
 if TYPE_CHECKING:
     from autopilot.loop import Autopilot
 
+PERSIST_S = 15.0  # [s] a limit cycle on the safe gains that lasts this long hands the boat back (the real-boat
+# gains on the paper's mission with a 40 ms old state taken as fresh swing for 8.7 s from the start, then settle)
 STEERING = ("following", "paused")  # preparing has its handshakes' own timeouts (a lockstep vehicle sends no new
 # state until it is answered)
 
@@ -128,6 +138,45 @@ class Supervisor:
         if breach is not None:
             raise Stop(EXIT_FENCE, f"{breach}: stopping and handing back")
         return tau_u, tau_r
+
+    def limit_cycle(self, t: float) -> None:
+        """The limit-cycle guard on the command just computed (the module docstring)."""
+        from autopilot.loop import EXIT_DIVERGED, Stop
+
+        ap, run = self.ap, self.ap.run
+        assert run is not None
+        dg = run.controller.diag
+        inner = ap.profile.vehicle_inner_loops
+        q = dg.beta1 / ap.cfg.max_yaw_rate if inner else dg.tau_r / run.mission.vessel.tau_r_max
+        g = run.guard
+        was = g.episodes
+        g.update(t, q)
+        what = (f"limit cycle: the {'yaw-rate target' if inner else 'yaw moment'} swung between its limits "
+                f"{REVERSALS} times or more over {SPAN_S:g} s (t = {t:.1f} s)")
+        if g.episodes > was:
+            run.guard_alarms += 1
+            ap.limit_cycles += 1
+        if run.safe_gains_at is not None:  # on the safe gains: a fresh law's first swings may take a while
+            if g.episodes > was:
+                ap.say(f"failsafe: {what}, on the safe gains: handing back if it lasts {PERSIST_S:g} s", "WARN",
+                       operator=True)
+            if g.onset is not None and t - g.onset >= PERSIST_S:
+                raise Stop(EXIT_DIVERGED, f"failsafe: a limit cycle on the safe gains for {t - g.onset:.1f} s "
+                                          f"(t = {t:.1f} s): handing back")
+            return
+        if g.episodes == was:
+            return
+        kind = ap.controller_kind or run.mission.controller.kind  # --controller overrides the mission's
+        safe = safe_gains(dataclasses.replace(run.mission.controller, kind=kind), run.mission.vessel, inner)
+        if safe is None:
+            raise Stop(EXIT_DIVERGED, f"failsafe: {what} ({kind} has no safe gains): handing back")
+        controller, said = safe
+        run.plan = dataclasses.replace(run.plan, mission=dataclasses.replace(run.mission, controller=controller))
+        run.safe_gains_at = t
+        ap.say(f"failsafe: {what}: the safe gains ({said}), the laws restarted where the boat is", "WARN",
+               operator=True)
+        ap.rejoin(run.controller.theta)
+        g.reset()
 
     def speed(self, u: float) -> bool:
         """True while forward thrust is withheld (above the speed limit); each change said."""

@@ -18,6 +18,10 @@ For a run of duration T (SI units; ``None`` where something never converged):
   sample time, against the path point at the controller's theta.
 - sat_frac: the fraction of last-half ticks with a command at its limit
   (|tau_u| = tau_u_max or |tau_r| = tau_r_max).
+- limit_cycles, limit_cycle_s: the limit cycles at the moment limit in tau_r
+  over the whole run, and the seconds spent in them (mission/oscillation.py,
+  the autopilot's own detector, run on the record; 0 for a GUIDED run, whose
+  record holds no moment).
 - sim_time [s], wall_time [s], steps.
 """
 
@@ -32,13 +36,15 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import ArrayLike
 
+from mission import oscillation
+
 if TYPE_CHECKING:
     from mission.schema import Mission
 
 METRIC_KEYS = (
     "t_conv_ye", "rms_xe", "rms_ye", "rms_heading", "peak_tau_u", "peak_tau_r", "chatter_tau_r",
     "rms_d_err_u", "rms_d_err_v", "rms_d_err_r", "t_conv_d", "sim_time", "wall_time", "steps",
-    "rms_ye_measured", "sat_frac",
+    "rms_ye_measured", "sat_frac", "limit_cycles", "limit_cycle_s",
 )
 YE_BAND_M = 0.1
 D_BAND = 0.1
@@ -121,6 +127,11 @@ def compute(
                                    | (np.abs(tr[half]) >= tau_max[1] * (1 - 1e-6))))
                      if tau_max is not None else None),
     }
+    if tau_max is not None and tau_max[1] > 0.0:
+        episodes, seconds, _ = oscillation.scan(ta, tr / tau_max[1])
+        out["limit_cycles"], out["limit_cycle_s"] = episodes, seconds
+    else:
+        out["limit_cycles"] = out["limit_cycle_s"] = None
     if d is not None and d_hat is not None:
         err = np.asarray(d, dtype=float) - np.asarray(d_hat, dtype=float)
         out["rms_d_err_u"] = _rms(err[half, 0])
@@ -140,7 +151,7 @@ UNITS = {
     "t_conv_ye": "s", "rms_xe": "m", "rms_ye": "m", "rms_heading": "rad", "peak_tau_u": "N",
     "peak_tau_r": "N m", "chatter_tau_r": "N m", "rms_d_err_u": "N", "rms_d_err_v": "N",
     "rms_d_err_r": "N m", "t_conv_d": "s", "sim_time": "s", "wall_time": "s", "steps": "ticks",
-    "rms_ye_measured": "m", "sat_frac": "",
+    "rms_ye_measured": "m", "sat_frac": "", "limit_cycles": "", "limit_cycle_s": "s",
     "period_p50": "ms", "period_p99": "ms", "period_max": "ms", "overruns": "ticks",
 }
 SHOWN_IN_MS = ("period_p50", "period_p99", "period_max")  # stored in s, like every other time
@@ -197,10 +208,13 @@ def read_csv(path: Path) -> tuple[list[str], np.ndarray]:
 
 
 def with_loop_stats(out: dict, stats: dict | None) -> dict:
-    """out with the autopilot's loop statistics (real time only: in lockstep the period is the pair's)."""
+    """out with the autopilot's loop statistics (real time only: in lockstep the period is the pair's) and its
+    limit-cycle guard's alarms (guard_alarms, safe_gains_at: when the run went over to the safe gains)."""
     if stats is not None and not stats.get("lockstep", True):
         for key in ("period_p50", "period_p99", "period_max", "overruns"):
             out[key] = stats.get(key)
+    if stats is not None and "guard_alarms" in stats:
+        out["guard_alarms"], out["safe_gains_at"] = stats["guard_alarms"], stats.get("safe_gains_at")
     return out
 
 

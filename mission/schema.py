@@ -10,7 +10,7 @@ validates; everything downstream can trust them.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from mission.expr import Formula
 from mission.paths import Path
@@ -342,6 +342,55 @@ class Estimator:
     tau_r_lag_s: float = 0.0
     position_lag_s: float = 0.0
     velocity_lag_s: float = 0.0
+
+
+def inner_loop_gains(controller: Controller, vessel: Vessel) -> tuple[Controller, str] | None:
+    """The heading side of the laws for a boat that closes its own yaw-rate loop (ArduPilot GUIDED: the laws'
+    beta1 is its yaw-rate target): the paper's k1 and no boundary layers, where the mission has the real-boat
+    preset's own. Those are chosen for this autopilot's yaw-rate loop (k2 60, at 50 Hz). Through ArduPilot 4.6.2's
+    rate controller, the blueboat at 2 m/s, 120 s (docs/real-boat.md): the real-boat gains swung +/-2 rad/s of
+    target, 1.8 m off the path, in a 4.8 s cycle, and so did k1 0.05 with the boundary layers (rms_ye 0.93-1.09 m,
+    handed back by the limit-cycle guard); k1 0.05 without them, the rtk filter on, 0.168 m, no cycle (the paper's
+    preset: 0.173 m). None where nothing changes (another preset, or gains the mission set)."""
+    if controller.kind != "ft" or controller.preset != "real-boat":
+        return None
+    rb, paper_ft, paper_obs = preset_gains("real-boat", vessel), FTGains(), ObserverGains()
+    ft, obs = controller.ft, controller.observer
+    changes = {}
+    if ft.k1 == rb["ft"]["k1"]:
+        changes["k1"] = paper_ft.k1
+    if ft.phi == rb["ft"]["phi"]:
+        changes["phi"] = paper_ft.phi
+    new_obs = replace(obs, phi=paper_obs.phi) if obs.phi == rb["observer"]["phi"] else obs
+    if not changes and new_obs is obs:
+        return None
+    said = ", ".join(f"{k} {getattr(ft, k):g} -> {v:g}" for k, v in changes.items())
+    if new_obs is not obs:
+        said += f"{', ' if said else ''}observer phi {obs.phi:g} -> {new_obs.phi:g}"
+    return replace(controller, ft=replace(ft, **changes), observer=new_obs), said
+
+
+def safe_gains(controller: Controller, vessel: Vessel, inner: bool = False) -> tuple[Controller, str] | None:
+    """The gains the autopilot falls back to on a limit cycle (mission/oscillation.py), and what changed, in
+    words; None for a law that has none (the dsc and pid baselines). The real-boat preset's for the hull (delay
+    tolerant: the paper's mission on a 40 ms old state taken as fresh, 513 mm in a cycle on the paper's gains,
+    5.5 mm on them, after 8.7 s of swings from the start), or, where the run already has those, its heading
+    gain k1 halved (the blueboat at k1 6 cycles at its moment limit, 3 too, 0.87 not; measured in its
+    realistic world). ``inner``: the boat closes its own yaw-rate loop (inner_loop_gains): k1 halved only."""
+    if controller.kind != "ft":
+        return None
+    ft, obs = controller.ft, controller.observer
+    rb = preset_gains("real-boat", vessel)
+    want = {"k1": rb["ft"]["k1"], "k2": rb["ft"]["k2"], "phi": rb["ft"]["phi"]}
+    if inner or (ft.k1 <= want["k1"] and ft.k2 <= want["k2"] and ft.phi >= want["phi"]
+                 and obs.phi >= rb["observer"]["phi"]):
+        want = {"k1": round(ft.k1 / 2.0, 4), "k2": ft.k2, "phi": ft.phi}
+    new_ft = replace(ft, **want)
+    new_obs = obs if inner else replace(obs, phi=max(obs.phi, rb["observer"]["phi"]))
+    said = ", ".join(f"{k} {getattr(ft, k):g} -> {v:g}" for k, v in want.items() if getattr(ft, k) != v)
+    if new_obs.phi != obs.phi:
+        said += f", observer phi {obs.phi:g} -> {new_obs.phi:g}"
+    return replace(controller, ft=new_ft, observer=new_obs), said
 
 
 # [estimator] sensors: the noise levels the autopilot assumes, from the class of the boat's sensors (the [sensors]

@@ -123,6 +123,7 @@ class Following(Mode):
                 dg.psi_F, dg.alpha, dg.beta1, tau_u, tau_r, dg.d_hat_u, dg.d_hat_v, dg.d_hat_r, period, compute,
                 0, dg.age,
             ))
+        ap.supervisor.limit_cycle(t)
 
     def _place(self, s: StateIn) -> None:
         """Where on the path the run starts (the module docstring); the fence's default range is drawn about
