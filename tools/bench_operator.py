@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
 import os
 import subprocess
 import sys
@@ -80,10 +81,13 @@ def follow(folder: Path, speedup: float) -> dict[str, object]:
     sim_json, pair_json = folder / "sim.json", folder / "pair.json"
     subprocess.run([sys.executable, "-m", "tools.sim", str(mission), "--rerun", "off", "--metrics-json",
                     str(sim_json)], check=True, capture_output=True, cwd=ROOT)
-    subprocess.run([sys.executable, "-m", "tools.run", str(mission), "--speedup", f"{speedup:g}", "--rerun", "off",
-                    "--gcs", "none", "--out", str(folder / "pair"), "--metrics-json", str(pair_json)],
-                   check=True, capture_output=True, cwd=ROOT)
-    sim, pair = json.loads(sim_json.read_text()), json.loads(pair_json.read_text())
+    done = subprocess.run([sys.executable, "-m", "tools.run", str(mission), "--speedup", f"{speedup:g}", "--rerun",
+                           "off", "--gcs", "none", "--out", str(folder / "pair"), "--metrics-json", str(pair_json)],
+                          capture_output=True, cwd=ROOT, text=True)
+    if done.returncode != 0:  # a figure too: how the one-shot pair ended
+        out["one-shot pair"] = f"exit {done.returncode}: {done.stdout.strip().splitlines()[-1:]}"
+    sim = json.loads(sim_json.read_text())
+    pair = json.loads(pair_json.read_text()) if pair_json.exists() else {"rms_ye": math.nan, "t_conv_ye": None}
     (folder / "svc").mkdir()
     svc = Service(folder / "svc", mission, speedup=speedup)
     g = svc.gcs
