@@ -372,17 +372,20 @@ def inner_loop_gains(controller: Controller, vessel: Vessel) -> tuple[Controller
 
 def safe_gains(controller: Controller, vessel: Vessel, inner: bool = False) -> tuple[Controller, str] | None:
     """The gains the autopilot falls back to on a limit cycle (mission/oscillation.py), and what changed, in
-    words; None for a law that has none (the dsc and pid baselines). The real-boat preset's for the hull (delay
-    tolerant: the paper's mission on a 40 ms old state taken as fresh, 513 mm in a cycle on the paper's gains,
-    5.5 mm on them, after 8.7 s of swings from the start), or, where the run already has those, its heading
-    gain k1 halved (the blueboat at k1 6 cycles at its moment limit, 3 too, 0.87 not; measured in its
-    realistic world). ``inner``: the boat closes its own yaw-rate loop (inner_loop_gains): k1 halved only."""
+    words; None for a law that has none (the dsc and pid baselines). The real-boat preset's k2 and boundary
+    layers with a sixth of its heading gain k1 (the paper's hull: 1.0), or, where the run already has those,
+    its k1 halved. Measured in process against the paper's gains (paper.toml) and the real-boat ones: on a
+    40 ms old state taken as fresh 22.3 mm where the paper's cycled at 513 mm; in the realistic world with its
+    0.1 s thruster lags untold 61.9 mm and no cycle, where the paper's reached 194 mm with 60 N m of chatter and
+    the real-boat k1 6 diverged; on the blueboat (k1 0.145) 17.5 mm, harbour 8.1 mm, paper-robust 40.7 mm,
+    none cycling (tests/test_limit_cycle.py, README "A guard against limit cycles"). ``inner``: the boat closes
+    its own yaw-rate loop (inner_loop_gains): k1 halved only."""
     if controller.kind != "ft":
         return None
     ft, obs = controller.ft, controller.observer
     rb = preset_gains("real-boat", vessel)
-    want = {"k1": rb["ft"]["k1"], "k2": rb["ft"]["k2"], "phi": rb["ft"]["phi"]}
-    if inner or (ft.k1 <= want["k1"] and ft.k2 <= want["k2"] and ft.phi >= want["phi"]
+    want = {"k1": round(rb["ft"]["k1"] / 6.0, 4), "k2": min(ft.k2, rb["ft"]["k2"]), "phi": max(ft.phi, rb["ft"]["phi"])}
+    if inner or (ft.k1 <= want["k1"] and ft.k2 <= rb["ft"]["k2"] and ft.phi >= rb["ft"]["phi"]
                  and obs.phi >= rb["observer"]["phi"]):
         want = {"k1": round(ft.k1 / 2.0, 4), "k2": ft.k2, "phi": ft.phi}
     new_ft = replace(ft, **want)

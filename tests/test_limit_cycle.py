@@ -53,12 +53,17 @@ def test_the_metric_sees_the_papers_gains_cycle_on_a_stale_state_and_not_on_a_fr
     assert stale["limit_cycles"] >= 1 and stale["limit_cycle_s"] > 60.0, stale
 
 
-def test_the_safe_gains_are_the_real_boat_ones_then_a_softer_heading() -> None:
+def test_the_safe_gains_are_the_real_boat_ones_with_a_softer_heading_then_softer_still() -> None:
     m = load(PAPER)
     c, said = safe_gains(m.controller, m.vessel)
-    assert (c.ft.k1, c.ft.k2, c.ft.phi, c.observer.phi) == (6.0, 60.0, 640.0, 0.001) and "k1 0.05 -> 6" in said
+    assert (c.ft.k1, c.ft.k2, c.ft.phi, c.observer.phi) == (1.0, 60.0, 640.0, 0.001) and "k1 0.05 -> 1" in said
     c2, said2 = safe_gains(c, m.vessel)
-    assert (c2.ft.k1, c2.ft.k2) == (3.0, 60.0) and said2 == "k1 6 -> 3"
+    assert (c2.ft.k1, c2.ft.k2) == (0.5, 60.0) and said2 == "k1 1 -> 0.5"
+    harbour = load("harbour")  # the real-boat preset's k1 6
+    assert safe_gains(harbour.controller, harbour.vessel)[0].ft.k1 == 1.0
+    blue = load("blueboat")  # the hull-scaled 0.869
+    assert safe_gains(blue.controller, blue.vessel)[0].ft.k1 == pytest.approx(0.869 / 6, abs=1e-4)
+    assert safe_gains(blue.controller, blue.vessel, inner=True)[1] == "k1 0.869 -> 0.4345"
     assert safe_gains(load(PAPER, ["controller.kind=pid"]).controller, m.vessel) is None
 
 
@@ -71,8 +76,8 @@ def test_the_autopilot_puts_a_cycling_run_on_the_safe_gains_and_it_converges(tmp
     m = json.loads((out / "metrics.json").read_text())
     log = (out / "autopilot.log").read_text()
     assert m["guard_alarms"] >= 1 and 0.0 < m["safe_gains_at"] < 10.0, m
-    assert "failsafe: limit cycle" in log and "the safe gains (k1 0.05 -> 6" in log, log
-    assert m["t_conv_ye"] is not None and m["rms_ye"] < 0.02, m
+    assert "failsafe: limit cycle" in log and "the safe gains (k1 0.05 -> 1" in log, log
+    assert m["t_conv_ye"] is not None and m["rms_ye"] < 0.04, m
     assert m["ended_by"].startswith("duration reached"), m
 
 
