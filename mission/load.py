@@ -14,6 +14,7 @@ The file format (all keys, units and defaults) is documented in
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
 import tomllib
 from pathlib import Path
@@ -743,7 +744,7 @@ def resolve(path: str | Path) -> Path:
     the shipped example of that name, so the examples work from any folder and a non-editable install."""
     p = Path(path)
     if not p.exists() and p.parent == Path("."):
-        shipped = EXAMPLES / (p.name if p.suffix == ".toml" else f"{p.name}.toml")
+        shipped = EXAMPLES / (p.name if p.suffix else f"{p.name}.toml")  # harbour.plan too
         if shipped.is_file():
             return shipped
     return p
@@ -759,7 +760,9 @@ def load(path: str | Path, sets: tuple[str, ...] | list[str] = ()) -> Mission:
     try:
         text = p.read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise MissionError(f"{p}: no such mission file (shipped examples, usable by name: "
+        near = difflib.get_close_matches(p.stem, example_names(), n=1) if p.parent == Path(".") else []
+        hint = f"did you mean {near[0]}? " if near else ""
+        raise MissionError(f"{p}: no such mission file ({hint}shipped examples, usable by name: "
                            f"{', '.join(example_names())})") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise MissionError(f"{p}: cannot read: {exc}") from None

@@ -81,6 +81,7 @@ def test_an_absurd_hull_diverges_cleanly_in_sim_and_check(tmp_path: Path) -> Non
         assert "Traceback" not in text and "not finite" in text, text
 
 
+@pytest.mark.slow
 def test_ten_thousand_mutated_missions_give_no_traceback() -> None:
     """The campaign's own count (355 tracebacks in 10,000 before), seeded; the loop runs in a few seconds."""
     rng = random.Random(20261215)

@@ -320,3 +320,19 @@ def test_check_refuses_a_mission_that_cannot_run(tmp_path: Path, capsys) -> None
     assert mission_main(["check", str(EXAMPLES / "paper.toml")]) == 0
     out = capsys.readouterr().out
     assert "paper: valid" in out and "Path" not in out and "e-1" not in out  # no class names, no float dust
+
+
+def test_convert_finds_a_shipped_plan_by_name_as_check_does(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)  # not the examples' folder: the name alone
+    assert mission_main(["convert", "harbour.plan", "-o", str(tmp_path / "h.toml")]) == 0
+    assert len(load(tmp_path / "h.toml").path.path.knots) == 8  # the plan's 8 waypoints
+
+
+def test_a_misspelled_mission_name_gets_a_suggestion() -> None:
+    from mission.load import MissionError
+
+    with pytest.raises(MissionError, match=r"papr: no such mission file \(did you mean paper\?"):
+        load("papr")
+    with pytest.raises(MissionError) as info:
+        load("zzzz")
+    assert "did you mean" not in str(info.value)

@@ -53,7 +53,7 @@ import numpy as np
 
 from mission.flags import view_spec
 from mission.geodesy import geodetic_to_ned
-from mission.load import load_for_cli
+from mission.load import load_for_cli, resolve
 from mission.plan import PlanError, read_plan
 from mission.schema import Mission, Vessel
 
@@ -184,7 +184,7 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 def cmd_convert(args: argparse.Namespace) -> int:
     try:
-        plan = read_plan(args.file)
+        plan = read_plan(resolve(args.file))  # a shipped plan by name too (harbour.plan), as check finds it
     except PlanError as exc:
         print(f"asv-mission: {exc}", file=sys.stderr)
         return EXIT_USAGE
