@@ -82,3 +82,22 @@ def test_unwritable_output(tmp_path: Path, capsys) -> None:
 def test_console_script_help() -> None:
     out = subprocess.run([sys.executable, "-m", "tools.sim", "--help"], capture_output=True, text=True, check=True)
     assert "--metrics-json" in out.stdout and "Exit codes" in out.stdout
+
+
+@pytest.mark.parametrize("extra", [
+    ["--vehicle", "ardupilot-rover", "--ardupilot", "/nonexistent/ardurover"],
+    ["--vehicle", "ardupilot-rover", "--ardupilot", "README.md"],
+    ["--ardupilot-physics", "motorboat"],
+    ["--ardupilot", "ardurover"],
+    ["--gcs-timeout", "3"],
+])
+def test_a_refused_asv_run_leaves_no_run_folder_and_says_only_why(tmp_path: Path, monkeypatch, capsys,
+                                                                    extra: list[str]) -> None:
+    from tools.run import main as run_main
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "README.md").write_text("not a binary\n")
+    assert run_main(["paper", *extra]) == 2
+    out = capsys.readouterr()
+    assert not (tmp_path / "asv-runs").exists()
+    assert "output_delay_s" not in out.out and out.err.startswith("asv-run: "), out

@@ -276,6 +276,24 @@ def main(argv: list[str] | None = None) -> int:
         print("asv-run: --ardupilot-param sets a parameter of real ArduPilot SITL: give --ardupilot too",
               file=sys.stderr)
         return EXIT_USAGE
+    # every refusal before anything is written or said: a refused command leaves no run folder behind
+    binary, instance = "", 0
+    if args.ardupilot is not None:
+        if not rover:
+            print("asv-run: --ardupilot needs --vehicle ardupilot-rover or ardupilot-rover-guided", file=sys.stderr)
+            return EXIT_USAGE
+        try:
+            binary = ardupilot_binary(args.ardupilot)
+            instance = free_ardupilot_instance()
+        except ValueError as exc:
+            print(f"asv-run: {exc}", file=sys.stderr)
+            return EXIT_USAGE
+    elif args.ardupilot_physics != "json":
+        print("asv-run: --ardupilot-physics needs --ardupilot", file=sys.stderr)
+        return EXIT_USAGE
+    if args.gcs_timeout and not args.standby:
+        print("asv-run: --gcs-timeout is the service's (--standby)", file=sys.stderr)
+        return EXIT_USAGE
     if (args.ardupilot is not None and args.vehicle == "ardupilot-rover" and args.ardupilot_physics == "json"
             and not mission.estimator.output_delay_s and not any(x.startswith("estimator.output_delay_s=")
                                                                  for x in args.set)):
@@ -313,9 +331,6 @@ def main(argv: list[str] | None = None) -> int:
         ap_cmd += ["--standby", "--runs", str(out / "runs")] + (["--duration", repr(args.duration)]
                                                                  if args.duration else [])
         ap_cmd += ["--gcs-timeout", repr(args.gcs_timeout)] if args.gcs_timeout else []
-    elif args.gcs_timeout:
-        print("asv-run: --gcs-timeout is the service's (--standby)", file=sys.stderr)
-        return EXIT_USAGE
     else:
         ap_cmd += ["--duration", repr(duration), "--record", str(out / "autopilot.csv")]
     if args.controller:
@@ -333,15 +348,6 @@ def main(argv: list[str] | None = None) -> int:
     timeout = args.timeout or (math.inf if args.standby else 60.0 + (0.0 if args.lockstep else duration / args.speedup))
     ardu_cmd: list[str] | None = None
     if args.ardupilot is not None:
-        if not rover:
-            print("asv-run: --ardupilot needs --vehicle ardupilot-rover or ardupilot-rover-guided", file=sys.stderr)
-            return EXIT_USAGE
-        try:
-            binary = ardupilot_binary(args.ardupilot)
-            instance = free_ardupilot_instance()
-        except ValueError as exc:
-            print(f"asv-run: {exc}", file=sys.stderr)
-            return EXIT_USAGE
         (out / "ardupilot").mkdir(exist_ok=True)
         extra = "".join(f"{name} {value!r}    # --ardupilot-param\n" for name, value in args.ardupilot_param)
         (out / "ardupilot" / "run.parm").write_text(ardupilot_params(mission, args.ardupilot_physics) + extra)
@@ -363,9 +369,6 @@ def main(argv: list[str] | None = None) -> int:
             sitl_cmd = None  # ArduPilot simulates the boat itself
         ap_cmd += ["--origin", "mission", "--connect-timeout", "90"]  # the path about --home; ArduPilot boots
         timeout = args.timeout or (math.inf if args.standby else 180.0 + duration / args.speedup)
-    elif args.ardupilot_physics != "json":
-        print("asv-run: --ardupilot-physics needs --ardupilot", file=sys.stderr)
-        return EXIT_USAGE
 
     # the live view: one recording, shared by both processes
     spec: ViewSpec = args.rerun
