@@ -535,3 +535,11 @@ def _armed_at(tlog: Path) -> list[float]:
         elif r["type"] == "COMMAND_ACK" and r["command"] == 400 and r["result"] == 0 and t is not None:
             out.append(t)
     return out
+
+
+def test_a_real_time_run_says_how_long_it_will_take_and_why(tmp_path: Path, capsys) -> None:
+    assert run_main([str(PAPER), "--vehicle", "ardupilot-rover", "--duration", "2", "--out", str(tmp_path / "run"),
+                     "--rerun", "off"]) == 0
+    first = capsys.readouterr().out.splitlines()[0]
+    assert first.startswith("asv-run: real time x1: 2 s of vehicle time take about 2 s of wall time"), first
+    assert "runs in real time only" in first and "--speedup 5" in first, first

@@ -307,6 +307,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"asv-run: [estimator] output_delay_s = {ARDUPILOT_OUTPUT_DELAY_S:g} s, the delay measured from an "
               "override to ArduPilot SITL's servos (--set estimator.output_delay_s=... to change it)")
     duration = args.duration or mission.run.duration_s
+    if not args.lockstep and not args.standby:  # a long wait, said before it starts
+        why = (f" ({args.vehicle} runs in real time only, as the firmware does; --speedup 5 runs it faster)"
+               if rover and args.speedup == 1.0 else "")
+        print(f"asv-run: real time x{args.speedup:g}: {duration:g} s of vehicle time take about "
+              f"{duration / args.speedup:.0f} s of wall time{why}", flush=True)
     try:
         if args.out is not None:
             out = args.out
