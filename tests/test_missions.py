@@ -206,6 +206,16 @@ def test_check_reports_and_warns(tmp_path: Path, capsys) -> None:
     assert mission_main(["check", str(EXAMPLES / "paper.toml")]) == 0
     out = capsys.readouterr().out
     assert "valid" in out and "R_min = m11 u_d / d22 = 60.0 m" in out and "0 warnings" in out
+    # the dry run's figures, the delay margin and the noise sensitivity of the paper's gains (docs: README)
+    assert "dry run (asv-sim, 160 s, its own world): converged 33.8 s, rms_ye 1.17 mm" in out, out
+    assert "delay margin: an untold state age of 0 ms (fails at 20 ms)" in out, out
+    assert "noise (rtk sensors): rms_ye 58.6 mm" in out, out
+    # the paper's gains on a boat that says it has rtk sensors: warned
+    rtk = tmp_path / "rtk.toml"
+    rtk.write_text((EXAMPLES / "paper.toml").read_text() + '\n[estimator]\nsensors = "rtk"\n')
+    assert mission_main(["check", str(rtk)]) == 0
+    out = capsys.readouterr().out
+    assert "warning: with the rtk sensors [estimator] names, the gains do not hold" in out, out
     tight = tmp_path / "tight.toml"
     tight.write_text((EXAMPLES / "circle.toml").read_text().replace("radius = 80.0", "radius = 40.0"))
     assert mission_main(["check", str(tight)]) == 3  # the warning came true: its dry run diverges

@@ -106,9 +106,67 @@ def _num(x: float) -> str:
     return "0" if abs(x) < 1e-9 else f"{x:.4g}"
 
 
-def dry_run(mission: Mission) -> tuple[str | None, list[str]]:
-    """Fly the mission in process (asv-sim, up to DRY_RUN_MAX_S): why it cannot run (or None), and warnings
-    for what the autopilot's [safety] fence would do to it."""
+MARGIN_AGES_S = (0.02, 0.04, 0.06, 0.1)  # [s] untold state ages the delay margin is looked for among
+MARGIN_CHATTER_NM = 0.5  # [N m] chatter_tau_r above which a margin run counts as failed (the issue-33 target)
+
+
+def _fly(source: Path, sets: list[str], duration: float) -> dict | str:
+    """The mission file with --set ``sets`` in process: its metrics, or why it diverged."""
+    from mission.load import MissionError, load
+    from tools.sim import DivergedError, simulate
+
+    try:
+        return simulate(load(source, sets), duration_s=duration).metrics()
+    except DivergedError as exc:
+        return f"diverges ({str(exc).split(':')[0]})"
+    except MissionError as exc:
+        return str(exc)
+
+
+def _ok(m: dict | str) -> bool:
+    return (isinstance(m, dict) and m["t_conv_ye"] is not None and not m["limit_cycles"]
+            and m["chatter_tau_r"] <= MARGIN_CHATTER_NM)
+
+
+def margins(mission: Mission, source: Path, duration: float) -> tuple[list[str], list[str]]:
+    """The gains' delay margin and noise sensitivity, from a few in-process runs: lines for the report, and
+    warnings where the mission declares a latency or a sensor class its gains cannot take. A run passes when it
+    converges with no limit cycle (mission/oscillation.py) and chatter_tau_r <= MARGIN_CHATTER_NM."""
+    lines, warnings = [], []
+    margin = 0.0
+    for age in MARGIN_AGES_S:  # the state this much older than the autopilot is told (state_age_s 0)
+        if not _ok(_fly(source, [f"sensors.latency_s={age}", "estimator.state_age_s=0"], duration)):
+            break
+        margin = age
+    lines.append(f"  delay margin: an untold state age of {margin * 1e3:.0f} ms "
+                 + ("or more" if margin == MARGIN_AGES_S[-1] else
+                    f"(fails at {MARGIN_AGES_S[MARGIN_AGES_S.index(margin) + 1 if margin else 0] * 1e3:.0f} ms)"))
+    told = mission.sensors.latency_s - (mission.estimator.state_age_s or mission.sensors.latency_s) \
+        if mission.estimator.state_age_s is not None else 0.0
+    if told > margin:
+        warnings.append(f"[estimator] state_age_s is {told * 1e3:.0f} ms short of [sensors] latency_s, past the "
+                        f"gains' delay margin ({margin * 1e3:.0f} ms)")
+    sensors = mission.estimator.sensors if mission.estimator.sensors in ("rtk", "gnss") else "rtk"
+    noisy = _fly(source, [f"sensors.preset={sensors}"], duration)
+    if isinstance(noisy, str):
+        lines.append(f"  noise ({sensors} sensors): {noisy}")
+    else:
+        lines.append(f"  noise ({sensors} sensors): rms_ye {noisy['rms_ye'] * 1e3:.1f} mm, chatter_tau_r "
+                     f"{noisy['chatter_tau_r']:.3f} N m, {noisy['limit_cycles']} limit cycles")
+    declared = mission.estimator.sensors in ("rtk", "gnss")
+    if declared and not _ok(noisy):  # the class the mission says its boat has
+        what = noisy if isinstance(noisy, str) else "chatter over 0.5 N m, a limit cycle or no convergence"
+        warnings.append(f"with the {sensors} sensors [estimator] names, the gains do not hold ({what}): try "
+                        "[controller] preset = \"real-boat\"")
+    if mission.sensors.position_sigma_m > 0.0 and mission.estimator.sensors == "none":
+        warnings.append("[sensors] are noisy but [estimator] sensors is \"none\": the autopilot filters nothing; "
+                        "name the boat's class (rtk, gnss)")
+    return lines, warnings
+
+
+def dry_run(mission: Mission) -> tuple[str | None, list[str], str]:
+    """Fly the mission in process (asv-sim, up to DRY_RUN_MAX_S): why it cannot run (or None), warnings for
+    what the autopilot's [safety] fence would do to it, and a line with the run's figures."""
     from autopilot.safety import Safety
     from tools.sim import CSV_COLUMNS, DivergedError, simulate
 
@@ -116,10 +174,10 @@ def dry_run(mission: Mission) -> tuple[str | None, list[str]]:
     try:
         result = simulate(mission, duration_s=duration)
     except DivergedError as exc:
-        return f"a dry run (asv-sim) diverges: {exc}", []
+        return f"a dry run (asv-sim) diverges: {exc}", [], ""
     a = result.array()
     if a.ndim != 2 or not len(a):
-        return "a dry run (asv-sim) has no tick to fly: [run] rate_hz is too low for its duration", []
+        return "a dry run (asv-sim) has no tick to fly: [run] rate_hz is too low for its duration", [], ""
     col = {name: a[:, i] for i, name in enumerate(CSV_COLUMNS)}
     safety = Safety(mission)
     warnings = []
@@ -129,7 +187,12 @@ def dry_run(mission: Mission) -> tuple[str | None, list[str]]:
             warnings.append(f"a dry run (asv-sim) leaves the autopilot's [safety] fence at t = {col['t'][k]:.1f} s "
                             f"({breach.removeprefix('fence: ')}): the autopilot would stop there")
             break
-    return None, warnings
+    m = result.metrics()
+    conv = "never" if m["t_conv_ye"] is None else f"{m['t_conv_ye']:.1f} s"
+    line = (f"  dry run (asv-sim, {duration:g} s, its own world): converged {conv}, rms_ye {m['rms_ye'] * 1e3:.2f} mm, "
+            f"chatter_tau_r {m['chatter_tau_r']:.3f} N m, sat_frac {m['sat_frac']:.3f}, "
+            f"{m['limit_cycles']} limit cycles")
+    return None, warnings, line
 
 
 def cmd_check(args: argparse.Namespace) -> int:
@@ -166,10 +229,16 @@ def cmd_check(args: argparse.Namespace) -> int:
         warnings.append(f"the path is {s['length_m'] / mission.u_d:.0f} s long at u_d; the run stops after "
                         f"{mission.run.duration_s:g} s")
     if not errors:
-        why, fence = dry_run(mission)
+        why, fence, figures = dry_run(mission)
         if why is not None:
             errors.append(why)
+        else:
+            lines.append(figures)
         warnings += fence
+    if not errors and args.margins and mission.controller.kind == "ft" and not mission.maneuvers:
+        more, warned = margins(mission, args.file, min(mission.run.duration_s, DRY_RUN_MAX_S))
+        lines += more
+        warnings += warned
     verdict = "valid" if not errors else "cannot run"
     print(f"{mission.source}: {mission.name}: {verdict}")
     print("\n".join(lines))
@@ -323,6 +392,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
     c = sub.add_parser("check", help="validate a mission and report its path")
     c.add_argument("file", type=Path)
+    c.add_argument("--no-margins", dest="margins", action="store_false",
+                   help="skip the delay margin and noise sensitivity (a few more in-process runs, seconds)")
     c.set_defaults(func=cmd_check)
     v = sub.add_parser("convert", help="a QGroundControl .plan or QGC WPL 110 file -> an editable mission")
     v.add_argument("file", type=Path)
