@@ -159,3 +159,38 @@ def test_the_papers_section_5_is_reproduced_as_figures_and_a_report(tmp_path: Pa
     with pytest.raises(SystemExit) as err:
         main(["paper", "--paper", "--out", str(out)])
     assert err.value.code == 2
+
+
+@pytest.mark.slow
+def test_ctrl_c_says_what_is_stored_and_the_same_command_resumes(tmp_path: Path) -> None:
+    out = tmp_path / "mc"
+    cmd = [sys.executable, "-m", "tools.eval", "paper", "--runs", "400", "--out", str(out), "--no-progress",
+           "--workers", "1", "--set", "sensors.preset=rtk"]  # not compiled: slow enough to interrupt
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120.0
+        while not ((out / "runs.jsonl").exists() and len((out / "runs.jsonl").read_text().splitlines()) >= 2):
+            assert time.monotonic() < deadline and p.poll() is None, p.communicate()
+            time.sleep(0.2)
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 130, err
+    assert "Traceback" not in err and "the same command resumes" in err, err
+    stored = int(err.split("interrupted; ")[1].split(" runs")[0])
+    assert stored >= 2
+    again = subprocess.run([*cmd[:5], "3", *cmd[6:]], capture_output=True, text=True, timeout=120)
+    assert again.returncode == 2 and "holds another campaign" in again.stderr  # a different campaign: refused
+    resumed = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        first = resumed.stdout.readline()
+    finally:  # interrupted as a user would, so that it stops its own Ray
+        resumed.send_signal(signal.SIGINT)
+        try:
+            resumed.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            resumed.kill()
+            resumed.communicate()
+    assert first.startswith(f"asv-eval: resuming {out}: ") and "of 400 runs already stored" in first, first

@@ -41,7 +41,7 @@ from mission.metrics import METRIC_KEYS
 from mission.schema import CONTROLLER_KINDS
 from tools import campaign as cp
 
-EXIT_OK, EXIT_RAY, EXIT_USAGE = 0, 1, 2
+EXIT_OK, EXIT_RAY, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 SHOWN = ("t_conv_ye", "rms_ye", "rms_xe", "rms_heading", "chatter_tau_r", "peak_tau_r", "peak_tau_u", "sat_frac",
          "rms_d_err_u", "rms_d_err_v", "rms_d_err_r", "rms_ye_measured")  # the metrics summarised and plotted
 WORST = 5
@@ -83,6 +83,14 @@ def _spec_dict(s: cp.RunSpec) -> dict:
 
 class Store:
     """DIR/campaign.json (what the campaign is) and DIR/runs.jsonl (each finished run, appended at once)."""
+
+    @staticmethod
+    def stored(out: Path) -> list[str]:
+        """The whole lines of DIR/runs.jsonl (none when there is none): the runs a resume will not do again."""
+        try:
+            return [ln for ln in (out / "runs.jsonl").read_text().splitlines() if ln.endswith("}")]
+        except OSError:
+            return []
 
     def __init__(self, out: Path, c: cp.Campaign) -> None:
         self.out = out
@@ -368,7 +376,14 @@ def main(argv: list[str] | None = None) -> int:
         else:
             c = cp.monte_carlo(args.target, args.runs or 20, args.seed, list(args.set), args.controller)
         t0 = time.perf_counter()
+        before = len(Store.stored(args.out))
+        if before:
+            print(f"asv-eval: resuming {args.out}: {before} of {len(c.specs)} runs already stored", flush=True)
         rows = run_campaign(c, args.out, args.address, args.workers, progress=not args.no_progress)
+    except KeyboardInterrupt:  # every finished run is stored as it finishes: nothing is lost
+        print(f"\nasv-eval: interrupted; {len(Store.stored(args.out))} runs are stored in {args.out}, and the same "
+              "command resumes from there", file=sys.stderr)
+        return EXIT_INTERRUPTED
     except (cp.CampaignError, MissionError) as exc:
         print(f"asv-eval: {exc}", file=sys.stderr)
         return EXIT_USAGE
