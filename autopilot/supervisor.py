@@ -151,20 +151,19 @@ class Supervisor:
         g = run.guard
         was = g.episodes
         g.update(t, q)
-        what = (f"limit cycle: the {'yaw-rate target' if inner else 'yaw moment'} swung between its limits "
-                f"{REVERSALS} times or more over {SPAN_S:g} s (t = {t:.1f} s)")
+        if g.episodes == was and (run.safe_gains_at is None or g.onset is None or t - g.onset < PERSIST_S):
+            return  # the every-tick case: nothing new
         if g.episodes > was:
             run.guard_alarms += 1
             ap.limit_cycles += 1
+        what = (f"limit cycle: the {'yaw-rate target' if inner else 'yaw moment'} swung between its limits "
+                f"{REVERSALS} times or more over {SPAN_S:g} s (t = {t:.1f} s)")
         if run.safe_gains_at is not None:  # on the safe gains: a fresh law's first swings may take a while
-            if g.episodes > was:
-                ap.say(f"failsafe: {what}, on the safe gains: handing back if it lasts {PERSIST_S:g} s", "WARN",
-                       operator=True)
             if g.onset is not None and t - g.onset >= PERSIST_S:
                 raise Stop(EXIT_DIVERGED, f"failsafe: a limit cycle on the safe gains for {t - g.onset:.1f} s "
                                           f"(t = {t:.1f} s): handing back")
-            return
-        if g.episodes == was:
+            ap.say(f"failsafe: {what}, on the safe gains: handing back if it lasts {PERSIST_S:g} s", "WARN",
+                   operator=True)
             return
         kind = ap.controller_kind or run.mission.controller.kind  # --controller overrides the mission's
         safe = safe_gains(dataclasses.replace(run.mission.controller, kind=kind), run.mission.vessel, inner)
