@@ -92,9 +92,18 @@ class StateEstimator:
             (c.yaw_drift_sigma_radps, c.yaw_accel_sigma_radps2, c.yaw_jerk_sigma_radps3, c.heading_sigma_rad,
              c.yaw_rate_sigma_radps),
         )
-        K = tuple(channel_gains(h, 1.0 - h * self.d[i] / self.m[i],
-                                ((drift * h) ** 2, (acc * h) ** 2, (jerk * h) ** 2), (sp ** 2, sv ** 2))
-                  for i, (drift, acc, jerk, sp, sv) in enumerate(axes))
+        try:
+            K = tuple(channel_gains(h, 1.0 - h * self.d[i] / self.m[i],
+                                    ((drift * h) ** 2, (acc * h) ** 2, (jerk * h) ** 2), (sp ** 2, sv ** 2))
+                      for i, (drift, acc, jerk, sp, sv) in enumerate(axes))
+        except (np.linalg.LinAlgError, ValueError):
+            # no steady gain for this interval: a gap far longer than the hull's damping time (h d/m >> 1, a
+            # stalled computer); the gains of the nearest interval that had one, never a crash mid-run
+            if not self._cache:
+                rates = ", ".join(f"{d / m:.3g}" for d, m in zip(self.d, self.m, strict=True))
+                raise ValueError(f"[estimator]: no steady Kalman gain at an interval of {h:.3g} s (to the "
+                                 f"microsecond) for this hull (d/m = {rates} 1/s)") from None
+            return self._cache[min(self._cache, key=lambda k: abs(k - key))]
         self._cache[key] = K
         return K
 

@@ -199,3 +199,17 @@ def test_paper_robust_meets_the_rtk_rows_rms_target_and_converges_in_the_realist
     real = simulate(load(robust, [*REALISTIC, "estimator.tau_u_lag_s=0.1", "estimator.tau_r_lag_s=0.1"])).metrics()
     assert real["t_conv_ye"] is not None and real["t_conv_ye"] < 45.0 and real["rms_ye"] < 0.035, real
     assert real["chatter_tau_r"] < 0.8 and real["sat_frac"] == 0.0, real
+
+
+def test_an_interval_with_no_steady_gain_takes_the_nearest_one_instead_of_crashing() -> None:
+    """The Riccati solve can fail (here for an interval of 1e-7 s, 0 to the microsecond); mid-run the filter
+    keeps the gains of the nearest interval it had, and with none it says why."""
+    from mission.schema import ESTIMATOR_SENSORS, Estimator, Vessel
+
+    hull = Vessel(m22=1e-6, d22=1.0)
+    e = StateEstimator(Estimator(**ESTIMATOR_SENSORS["rtk"]), hull)
+    ok = e.gains(0.02)
+    assert e.gains(1e-7) is ok
+    fresh = StateEstimator(Estimator(**ESTIMATOR_SENSORS["rtk"]), hull)
+    with pytest.raises(ValueError, match=r"no steady Kalman gain at an interval of 0 s \(to the microsecond\)"):
+        fresh.gains(1e-7)

@@ -72,6 +72,8 @@ def test_a_mission_without_a_preset_gets_the_gains_for_real_boats_and_the_paper_
     assert (m.estimator.sensors, m.estimator.position_sigma_m, m.estimator.velocity_sigma_mps) == ("custom", 0.1, 0.02)
     g = loads(MINIMAL + "[estimator]\nsensors = 'gnss'\n", "m.toml").estimator
     assert (g.sensors, g.position_sigma_m) == ("gnss", 1.53)
+    # a hull too fast for the filter is refused only where the filter runs (else the run is its judge)
+    assert loads(MINIMAL + "[vessel]\nm22 = 1e-12\n[estimator]\nsensors = 'none'\n", "m.toml").vessel.m22 == 1e-12
 
 
 def test_the_real_boat_heading_gain_scales_with_the_hulls_yaw_authority() -> None:
@@ -119,6 +121,8 @@ def test_theta0_given_is_used() -> None:
         (MINIMAL + "[controller.ft]\nk3 = 1\n", "m.toml: [controller.ft]: unknown key 'k3'"),
         (MINIMAL + "[controller]\npreset = 'fast'\n", "m.toml: [controller].preset: must be one of paper, real-boat, got 'fast'"),
         (MINIMAL + "[estimator]\nsensors = 'lidar'\n", "m.toml: [estimator].sensors: must be one of none, rtk, gnss, got 'lidar'"),
+        (MINIMAL + "[vessel]\nm22 = 1e-12\n", "m.toml: [vessel].m22: the sway time constant m22/d22 = 1.16e-12 s is "
+                                            "under half a control period (0.01 s at [run] rate_hz = 50)"),
         (MINIMAL + "[run]\nrate_hz = 0\n", "m.toml: [run].rate_hz: must be > 0"),
         (MINIMAL + "[run]\nrate_hz = 1e6\n", "m.toml: [run].rate_hz: must be <= 2000 Hz"),
         (MINIMAL + "[run]\nmax_substep_s = 0.01\n", "m.toml: [run].max_substep_s: must be <= 0.002 s"),
