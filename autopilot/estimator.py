@@ -69,8 +69,7 @@ class StateEstimator:
         self.cfg = est
         self.m = (vessel.m11, vessel.m22, vessel.m33)
         self.d = (vessel.d11, vessel.d22, vessel.d33)
-        self.active = bool(est.position_sigma_m or est.heading_sigma_rad or est.velocity_sigma_mps
-                           or est.yaw_rate_sigma_radps)
+        self.active = est.filters
         self.a = [0.0, 0.0, 0.0]  # the filter's own disturbance estimate per axis, as a force [N, N, N m]
         self._cache: dict[float, tuple] = {}
 

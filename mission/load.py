@@ -315,8 +315,7 @@ def _from_doc(ctx: _Ctx, doc: dict[str, Any], source: str, base_dir: Path | None
         value = getattr(estimator, key)
         if not 0.0 <= value <= MAX_NOISE[key]:
             raise ctx.fail(_where("estimator", key), f"must be in [0, {MAX_NOISE[key]:g}], got {value!r}")
-    if any((estimator.position_sigma_m, estimator.heading_sigma_rad, estimator.velocity_sigma_mps,
-            estimator.yaw_rate_sigma_radps)):
+    if estimator.filters:
         # the filter steps each axis's damping as 1 - h d/m (autopilot/estimator.py): a time constant m/d
         # under half the tick makes that model unstable, and its steady Kalman gain does not exist
         h = 1.0 / run.rate_hz

@@ -343,6 +343,21 @@ class Estimator:
     position_lag_s: float = 0.0
     velocity_lag_s: float = 0.0
 
+    @property
+    def filters(self) -> bool:
+        """Whether the Kalman filter runs: any of the four measurement noise levels above 0."""
+        return bool(self.position_sigma_m or self.heading_sigma_rad or self.velocity_sigma_mps
+                    or self.yaw_rate_sigma_radps)
+
+
+def _changes_said(ft: FTGains, new_ft: FTGains, obs: ObserverGains, new_obs: ObserverGains) -> str:
+    """What a gain change did, in words: "k1 6 -> 1, phi 0 -> 640, observer phi 0 -> 0.001"."""
+    said = [f"{k} {getattr(ft, k):g} -> {getattr(new_ft, k):g}" for k in ("k1", "k2", "phi")
+            if getattr(ft, k) != getattr(new_ft, k)]
+    if new_obs.phi != obs.phi:
+        said.append(f"observer phi {obs.phi:g} -> {new_obs.phi:g}")
+    return ", ".join(said)
+
 
 def inner_loop_gains(controller: Controller, vessel: Vessel) -> tuple[Controller, str] | None:
     """The heading side of the laws for a boat that closes its own yaw-rate loop (ArduPilot GUIDED: the laws'
@@ -364,10 +379,8 @@ def inner_loop_gains(controller: Controller, vessel: Vessel) -> tuple[Controller
     new_obs = replace(obs, phi=paper_obs.phi) if obs.phi == rb["observer"]["phi"] else obs
     if not changes and new_obs is obs:
         return None
-    said = ", ".join(f"{k} {getattr(ft, k):g} -> {v:g}" for k, v in changes.items())
-    if new_obs is not obs:
-        said += f"{', ' if said else ''}observer phi {obs.phi:g} -> {new_obs.phi:g}"
-    return replace(controller, ft=replace(ft, **changes), observer=new_obs), said
+    new_ft = replace(ft, **changes)
+    return replace(controller, ft=new_ft, observer=new_obs), _changes_said(ft, new_ft, obs, new_obs)
 
 
 def safe_gains(controller: Controller, vessel: Vessel, inner: bool = False) -> tuple[Controller, str] | None:
@@ -390,10 +403,7 @@ def safe_gains(controller: Controller, vessel: Vessel, inner: bool = False) -> t
         want = {"k1": round(ft.k1 / 2.0, 4), "k2": ft.k2, "phi": ft.phi}
     new_ft = replace(ft, **want)
     new_obs = obs if inner else replace(obs, phi=max(obs.phi, rb["observer"]["phi"]))
-    said = ", ".join(f"{k} {getattr(ft, k):g} -> {v:g}" for k, v in want.items() if getattr(ft, k) != v)
-    if new_obs.phi != obs.phi:
-        said += f", observer phi {obs.phi:g} -> {new_obs.phi:g}"
-    return replace(controller, ft=new_ft, observer=new_obs), said
+    return replace(controller, ft=new_ft, observer=new_obs), _changes_said(ft, new_ft, obs, new_obs)
 
 
 # [estimator] sensors: the noise levels the autopilot assumes, from the class of the boat's sensors (the [sensors]

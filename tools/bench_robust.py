@@ -18,18 +18,13 @@ import math
 import sys
 
 from mission.load import MissionError, load
-from mission.schema import SENSOR_PRESETS
+from mission.schema import ESTIMATOR_SENSORS, SENSOR_PRESETS
 from tools.bench_world import REALISTIC, sim_metrics, wire_metrics
 
 
 def _filter_for(preset: str) -> list[str]:
-    """The autopilot's [estimator] noise levels for a sensor class: its datasheet figures (here the preset's)."""
-    keys = ("position_sigma_m", "heading_sigma_rad", "velocity_sigma_mps", "yaw_rate_sigma_radps")
-    p = SENSOR_PRESETS[preset]
-    out = [f"estimator.{k}={p[k]}" for k in keys]
-    if preset == "gnss":  # the wander is slow: to the filter, part of the position's noise
-        out[0] = f"estimator.position_sigma_m={math.hypot(p['position_sigma_m'], p['position_wander_sigma_m']):.3f}"
-    return out
+    """The autopilot's [estimator] noise levels for a sensor class, as `[estimator] sensors` names them."""
+    return [f"estimator.{k}={v}" for k, v in ESTIMATOR_SENSORS[preset].items()]
 
 
 LAGS = ["estimator.tau_u_lag_s=0.1", "estimator.tau_r_lag_s=0.1"]  # the thrusters' lag, measured at bring-up
