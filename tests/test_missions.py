@@ -216,6 +216,14 @@ def test_check_reports_and_warns(tmp_path: Path, capsys) -> None:
     assert mission_main(["check", str(rtk)]) == 0
     out = capsys.readouterr().out
     assert "warning: with the rtk sensors [estimator] names, the gains do not hold" in out, out
+    # a 60 ms latency the autopilot takes as fresh (state_age_s 0) is past the real-boat gains' 40 ms margin
+    late = tmp_path / "late.toml"
+    late.write_text((EXAMPLES / "harbour.toml").read_text().replace('file = "harbour.plan"', f'file = "{EXAMPLES / "harbour.plan"}"')
+                    + "\n[sensors]\nlatency_s = 0.06\n[estimator]\nstate_age_s = 0.0\n")
+    assert mission_main(["check", str(late)]) == 0
+    out = capsys.readouterr().out
+    assert "warning: [estimator] state_age_s is 60 ms short of [sensors] latency_s, past the gains' delay margin " \
+           "(40 ms)" in out, out
     tight = tmp_path / "tight.toml"
     tight.write_text((EXAMPLES / "circle.toml").read_text().replace("radius = 80.0", "radius = 40.0"))
     assert mission_main(["check", str(tight)]) == 3  # the warning came true: its dry run diverges

@@ -141,10 +141,10 @@ def margins(mission: Mission, source: Path, duration: float) -> tuple[list[str],
     lines.append(f"  delay margin: an untold state age of {margin * 1e3:.0f} ms "
                  + ("or more" if margin == MARGIN_AGES_S[-1] else
                     f"(fails at {MARGIN_AGES_S[MARGIN_AGES_S.index(margin) + 1 if margin else 0] * 1e3:.0f} ms)"))
-    told = mission.sensors.latency_s - (mission.estimator.state_age_s or mission.sensors.latency_s) \
-        if mission.estimator.state_age_s is not None else 0.0
-    if told > margin:
-        warnings.append(f"[estimator] state_age_s is {told * 1e3:.0f} ms short of [sensors] latency_s, past the "
+    age = mission.estimator.state_age_s  # None: measured (TIMESYNC), so none of the latency is untold
+    untold = 0.0 if age is None else max(0.0, mission.sensors.latency_s - age)
+    if untold > margin:
+        warnings.append(f"[estimator] state_age_s is {untold * 1e3:.0f} ms short of [sensors] latency_s, past the "
                         f"gains' delay margin ({margin * 1e3:.0f} ms)")
     sensors = mission.estimator.sensors if mission.estimator.sensors in ("rtk", "gnss") else "rtk"
     noisy = _fly(source, [f"sensors.preset={sensors}"], duration)
