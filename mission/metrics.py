@@ -20,8 +20,9 @@ For a run of duration T (SI units; ``None`` where something never converged):
   (|tau_u| = tau_u_max or |tau_r| = tau_r_max).
 - limit_cycles, limit_cycle_s: the limit cycles at the moment limit in tau_r
   over the whole run, and the seconds spent in them (mission/oscillation.py,
-  the autopilot's own detector, run on the record; 0 for a GUIDED run, whose
-  record holds no moment).
+  the autopilot's own detector, run on the record; for a GUIDED run, of the
+  law's moment, which the boat does not get: its guard watches the yaw-rate
+  target instead).
 - sim_time [s], wall_time [s], steps.
 """
 

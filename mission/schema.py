@@ -360,13 +360,13 @@ def _changes_said(ft: FTGains, new_ft: FTGains, obs: ObserverGains, new_obs: Obs
 
 
 def inner_loop_gains(controller: Controller, vessel: Vessel) -> tuple[Controller, str] | None:
-    """The heading side of the laws for a boat that closes its own yaw-rate loop (ArduPilot GUIDED: the laws'
-    beta1 is its yaw-rate target): the paper's k1 and no boundary layers, where the mission has the real-boat
-    preset's own. Those are chosen for this autopilot's yaw-rate loop (k2 60, at 50 Hz). Through ArduPilot 4.6.2's
-    rate controller, the blueboat at 2 m/s, 120 s (docs/real-boat.md): the real-boat gains swung +/-2 rad/s of
-    target, 1.8 m off the path, in a 4.8 s cycle, and so did k1 0.05 with the boundary layers (rms_ye 0.93-1.09 m,
-    handed back by the limit-cycle guard); k1 0.05 without them, the rtk filter on, 0.168 m, no cycle (the paper's
-    preset: 0.173 m). None where nothing changes (another preset, or gains the mission set)."""
+    """The heading side of the laws for a boat that closes its own yaw-rate loop (ArduPilot GUIDED: the laws' beta1 is
+    its yaw-rate target): the paper's k1 and no boundary layers, where the mission has the real-boat preset's own.
+    Those are chosen for this autopilot's yaw-rate loop (k2 60, at 50 Hz). Through ArduPilot 4.6.2's rate
+    controller, the blueboat at 2 m/s, 120 s (README, "They are the default"): the real-boat gains swung +/-2 rad/s
+    of target, 1.8 m off the path, in a 4.8 s cycle, and so did k1 0.05 with the boundary layers (rms_ye 0.93-1.09
+    m, handed back by the limit-cycle guard); k1 0.05 without them, the rtk filter on, 0.168 m, no cycle (the
+    paper's preset: 0.173 m). None where nothing changes (another preset, or gains the mission set)."""
     if controller.kind != "ft" or controller.preset != "real-boat":
         return None
     rb, paper_ft, paper_obs = preset_gains("real-boat", vessel), FTGains(), ObserverGains()
