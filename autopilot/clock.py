@@ -72,16 +72,16 @@ class VehicleClock:
         return True
 
     def age(self, stamp_usec: int, arrival_s: float, wall_s: float) -> float | None:
-        """How old [s] the state stamped stamp_usec, which arrived at arrival_s, is at wall_s (never below 0); None
-        before any answer, or if that is more than MAX_AGE_S (then counted in ``unbelieved``: carried that far, a
-        state would be a guess; the loop's stale-state failsafe deals with truly old states)."""
+        """How old [s] the state stamped stamp_usec, which arrived at arrival_s (the kernel's receive time), is at
+        wall_s (never below 0); None before any answer, or if the delivery latency itself is more than MAX_AGE_S
+        (then counted in ``unbelieved``: a clock at another rate, or a bad one). A state that is old because it
+        waited (a stalled loop read it late) gets its whole age: the caller holds one over MAX_AGE_S rather than
+        steer on it (carried that far, a state would be a guess), and never takes it as fresh."""
         if self.latency_s is None:
             return None
-        if self.lockstep:
-            age = self.latency_s
-        else:
-            age = self.latency_s + self.speedup * max(0.0, wall_s - arrival_s)
-        if age > MAX_AGE_S:
+        if self.latency_s > MAX_AGE_S:
             self.unbelieved += 1
             return None
-        return age
+        if self.lockstep:
+            return self.latency_s
+        return self.latency_s + self.speedup * max(0.0, wall_s - arrival_s)

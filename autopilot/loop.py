@@ -247,14 +247,20 @@ class Autopilot:
         self.link.wait(timeout)
         now = self.clock()
         assembler = self.assembler
-        for raw in self.link.poll():
+        for raw, waited in self.link.poll_timed():
+            # when it arrived, by the kernel's stamp: a loop the machine stalled reads late, and a state taken as
+            # arrived when read is older than its age says (the state's age and the clock's answers use this)
+            run = self.run
+            if run is not None and waited > run.max_state_wait_s:
+                run.max_state_wait_s = waited
+            arrived = now - waited
             rec: object = raw
             if assembler is not None and isinstance(raw, ASSEMBLED):
                 rec = assembler.feed(raw)
                 if rec is None:
                     continue
             if isinstance(rec, StateIn):
-                self._state(rec, now)
+                self._state(rec, arrived)
             elif isinstance(rec, HeartbeatIn):
                 self._vehicle_heartbeat(rec, now)
             elif isinstance(rec, AckIn):
@@ -266,7 +272,7 @@ class Autopilot:
                 self._nav(rec)
             elif isinstance(rec, TimesyncIn):
                 latest = self.latest
-                self.vclock.reply(rec.tc1, rec.ts1, now, latest.time_usec if latest is not None else None,
+                self.vclock.reply(rec.tc1, rec.ts1, arrived, latest.time_usec if latest is not None else None,
                                   self.latest_wall)
             elif isinstance(rec, TextIn):
                 self._text(rec)
@@ -718,6 +724,15 @@ class Autopilot:
     def loop_stats_text(self) -> str:
         st = self.loop_stats()
         run = self.run or self.last_run
-        return (f"loop: period p50 {st['period_p50'] * 1e3:.3f} ms, p99 {st['period_p99'] * 1e3:.3f} ms, "
-                f"max {st['period_max'] * 1e3:.3f} ms, {st['overruns']} overruns in {run.ticks if run else 0} ticks")
+        def ms(key: str) -> str:
+            v = st[key]
+            return "-" if v is None else f"{v * 1e3:.3f}"
+
+        text = (f"loop: period p50 {ms('period_p50')} ms, p99 {ms('period_p99')} ms, max {ms('period_max')} ms, "
+                f"{st['overruns']} overruns in {run.ticks if run else 0} ticks")
+        if run is not None and not self.cfg.lockstep:
+            text += (f"; {run.held_ticks} ticks found no new state (the last command stood), states waited up to "
+                     f"{run.max_state_wait_s * 1e3:.1f} ms in the socket, {run.late_states} states over "
+                     f"{MAX_AGE_S:g} s old held")
+        return text
 

@@ -76,6 +76,9 @@ class Run:
     start_theta: float | None = None  # a start from an item (MISSION_START's first item)
     periods: list[float] = field(default_factory=list)  # real time: the measured tick periods [s]
     overruns: int = 0
+    held_ticks: int = 0  # real time: ticks that found no new state (the last command stands)
+    late_states: int = 0  # states older than MAX_AGE_S when steered on: held, not steered on (autopilot/clock.py)
+    max_state_wait_s: float = 0.0  # the longest a state waited in the socket before the loop read it [s]
     code: int | None = None  # how it ended
     ended_by: str = ""
     guard: LimitCycleDetector = field(default_factory=LimitCycleDetector)  # the limit-cycle guard's detector
@@ -88,8 +91,9 @@ class Run:
 
     def loop_stats(self) -> dict[str, float | int | None]:
         """Its loop's periods and overruns, and the limit-cycle guard's alarms (loop.json, metrics.json)."""
-        return {**period_stats(self.periods, self.overruns), "guard_alarms": self.guard_alarms,
-                "safe_gains_at": self.safe_gains_at}
+        return {**period_stats(self.periods, self.overruns), "held_ticks": self.held_ticks,
+                "late_states": self.late_states, "max_state_wait_s": self.max_state_wait_s,
+                "guard_alarms": self.guard_alarms, "safe_gains_at": self.safe_gains_at}
 
     def placed(self, theta: float) -> None:
         """The virtual target put at theta (a start, a rejoin, a jump): the waypoints behind it count as passed

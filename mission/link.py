@@ -26,7 +26,11 @@
   by default the sender of the last valid packet, and where a side knows
   whom it talks to (the autopilot: its vehicle), only that one;
 - every packet both ways goes to a .tlog when one is given (mavutil's own
-  logfile misses UDP reception).
+  logfile misses UDP reception);
+- a UDP datagram's arrival is the kernel's receive time (SO_TIMESTAMPNS), not
+  the time it was read: ``receive_timed``/``poll_timed`` say how long each
+  waited in the socket (a process the machine stalled reads late, and a state
+  read 30 ms after it arrived is 30 ms older than it looks).
 
 The sides' own ``link.py`` modules translate messages to and from plain
 records; nothing else imports pymavlink.
@@ -39,6 +43,9 @@ import hmac
 import json
 import os
 import select
+import socket
+import struct
+import sys
 import time
 from pathlib import Path
 from typing import ClassVar
@@ -58,6 +65,9 @@ TCP_CONNECT_TRIES, TCP_RETRY_S = 5, 1.0  # a tcp: peer that is still starting ge
 MAGIC = (mavlink2.PROTOCOL_MARKER_V2, mavlink2.PROTOCOL_MARKER_V1)
 MAX_DATAGRAM = 8192  # [bytes] a MAVLink packet has at most 280; a byte-stream sender packs a few dozen at most
 RECEIVE_BUDGET_S = 0.002  # [s] parsing work per receive() call; the rest waits in the socket
+# Linux: each datagram's kernel receive time (asm-generic/socket.h; Python's socket module does not name it)
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform.startswith("linux") else None)
+TIMESPEC = struct.Struct("@ll")  # struct timespec (tv_sec, tv_nsec), as the kernel hands it in the cmsg
 REPOINT_S = 0.5  # [s] udpin: the peer's address silent this long before another address may become the peer
 UDP_MAX = 65535
 
@@ -218,6 +228,30 @@ class DefendedMAVLink(mavlink2.MAVLink):
         return True
 
 
+TIMESTAMP_SPACE = socket.CMSG_SPACE(TIMESPEC.size) if hasattr(socket, "CMSG_SPACE") else 0
+
+
+def _stamp_arrivals(sock: socket.socket) -> bool:
+    """Ask the kernel to stamp each datagram with its receive time (SO_TIMESTAMPNS); False where it cannot."""
+    if SO_TIMESTAMPNS is None or not TIMESTAMP_SPACE or not hasattr(sock, "recvmsg"):
+        return False
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+    except OSError:
+        return False
+    return True
+
+
+def _waited(ancillary: list[tuple[int, int, bytes]]) -> float:
+    """How long [s] a datagram waited in the socket: the wall clock now minus its kernel receive stamp (both
+    CLOCK_REALTIME); 0 without a stamp, or if the clock stepped back."""
+    for level, kind, data in ancillary:
+        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(data) >= TIMESPEC.size:
+            sec, nsec = TIMESPEC.unpack_from(data)
+            return max(0.0, (time.time_ns() - (sec * 1_000_000_000 + nsec)) * 1e-9)
+    return 0.0
+
+
 def reset_parser(mav: mavlink2.MAVLink) -> None:
     """Drop whatever partial packet the parser holds: the next byte starts a packet."""
     mav.buf = bytearray()
@@ -253,6 +287,7 @@ class Endpoint:
         self.tlog = tlog
         self.datagrams = isinstance(conn, mavutil.mavudp)  # UDP: each read is one whole datagram
         self.listening = self.datagrams and conn.udp_server  # udpin: the reply address is learnt
+        self.stamped = self.datagrams and not conn.broadcast and _stamp_arrivals(conn.port)
         self.peer: tuple[str, int] | None = None  # udpin: the one address replies go to
         self.peer_heard = -1e300  # udpin: when the peer's address was last heard from (time.monotonic)
         self.repoint_s = REPOINT_S  # udpin: how long the peer must be silent before another address becomes it
@@ -333,31 +368,45 @@ class Endpoint:
         self.conn.clients = {addr}
         self.conn.clients_last_alive = {addr: time.time()}
 
-    def _read(self) -> tuple[bytes, tuple[str, int] | None] | None:
-        """One datagram (or stream chunk) and its sender; None when there is nothing more to read."""
+    def _read(self) -> tuple[bytes, tuple[str, int] | None, float] | None:
+        """One datagram (or stream chunk), its sender (udpin) and how long it waited to be read [s] (0 where the
+        kernel does not say: a stream); None when there is nothing more to read."""
+        if self.stamped:  # not mavudp.recv, which adds every sender to the reply list
+            try:
+                data, anc, _, addr = self.conn.port.recvmsg(UDP_MAX, TIMESTAMP_SPACE)
+            except OSError:  # nothing waiting (EAGAIN), or a refused earlier send: nothing to read now
+                return None
+            if not data:
+                return None
+            return data, addr if self.listening else None, _waited(anc)
         if not self.listening:
             try:
                 data = self.conn.recv()
             except OSError:
                 return None
-            return (data, None) if data else None
-        try:  # not mavudp.recv, which adds every sender to the reply list
+            return (data, None, 0.0) if data else None
+        try:
             data, addr = self.conn.port.recvfrom(UDP_MAX)
-        except OSError:  # nothing waiting (EAGAIN), or a refused earlier send: nothing to read now
+        except OSError:
             return None
-        return (data, addr) if data else None
+        return (data, addr, 0.0) if data else None
 
     def receive(self) -> list[mavlink2.MAVLink_message]:
         """Drain the socket for up to budget_s of work: the valid messages, in order (bad data counted and
         dropped); what is left waits in the socket for the next call."""
-        out: list[mavlink2.MAVLink_message] = []
+        return [msg for msg, _ in self.receive_timed()]
+
+    def receive_timed(self) -> list[tuple[mavlink2.MAVLink_message, float]]:
+        """As ``receive``, each message with how long [s] its datagram waited in the socket before this call
+        read it (its arrival is the caller's clock now minus that)."""
+        out: list[tuple[mavlink2.MAVLink_message, float]] = []
         mav = self.mav
         deadline = time.perf_counter() + self.budget_s
         while time.perf_counter() < deadline:
             got = self._read()
             if got is None:
                 break
-            data, addr = got
+            data, addr, waited = got
             if self.datagrams:
                 if len(data) > MAX_DATAGRAM:
                     self.oversize += 1
@@ -398,16 +447,20 @@ class Endpoint:
                     self.peer_signs = True
                 if self.tlog is not None:
                     self.tlog.write(msg.get_msgbuf())
-                out.append(msg)
+                out.append((msg, waited))
         return out
 
     def poll(self) -> list:
         """Drain the socket and translate: the side's records, in order (see ``_translate``)."""
+        return [rec for rec, _ in self.poll_timed()]
+
+    def poll_timed(self) -> list[tuple[object, float]]:
+        """As ``poll``, each record with how long [s] its datagram waited in the socket (``receive_timed``)."""
         out = []
-        for msg in self.receive():
+        for msg, waited in self.receive_timed():
             rec = self._translate(msg)
             if rec is not None:
-                out.append(rec)
+                out.append((rec, waited))
         return out
 
     def _translate(self, msg: mavlink2.MAVLink_message) -> object | None:

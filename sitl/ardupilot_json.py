@@ -259,7 +259,7 @@ class JsonPhysics:
             self.view.vessel_tick(self.t, d[0], d[1], d[2])
         if self.truth is not None:
             self.truth.write((to_usec(self.t), self.t, 0.0, s.x, s.y, s.psi, s.u, s.v, s.r, tau_u, tau_r,
-                              d[0], d[1], d[2], True, bool(tau_u or tau_r)))
+                              d[0], d[1], d[2], True, bool(tau_u or tau_r), 0))
 
     def run(self, sock: socket.socket, duration_s: float | None = None) -> int:
         """Answer ArduPilot's frames until stopped (or duration_s of physics time); returns the frames."""

@@ -73,8 +73,8 @@ from sitl.vessel import VesselSim, VesselState
 
 TRUTH_COLUMNS = (
     "time_usec", "t", "wall", "x", "y", "psi", "u", "v", "r",
-    "tau_u", "tau_r", "d_u", "d_v", "d_r", "armed", "commanded",
-)
+    "tau_u", "tau_r", "d_u", "d_v", "d_r", "armed", "commanded", "cmd_usec",
+)  # cmd_usec: the stamp of the state the command in force answered (HIL_ACTUATOR_CONTROLS time_usec; 0: none)
 GCS_DEFAULT_INTERVALS = {"GLOBAL_POSITION_INT": 0.1, "ATTITUDE": 0.1, "LOCAL_POSITION_NED": 0.1, "SYS_STATUS": 1.0,
                          "GPS_RAW_INT": 0.2, "VFR_HUD": 0.2, "NAV_CONTROLLER_OUTPUT": 0.2}
 HEARTBEAT_S = 1.0
@@ -183,6 +183,7 @@ class Vehicle:
         self.was_armed = False
         self.cmd = (0.0, 0.0)  # normalized surge, yaw of the last command
         self.cmd_armed = False
+        self.cmd_usec = 0  # the state stamp the last command answered (its time_usec)
         self.commanded_since_arm = False  # lockstep: the autopilot has steered since the boat was armed
         self.last_cmd_wall = -math.inf
         self.timed_out = False
@@ -278,7 +279,7 @@ class Vehicle:
         if self.truth is not None:
             self.truth.write((
                 usec, t, now, s.x, s.y, s.psi, s.u, s.v, s.r,
-                tau_u, tau_r, d[0], d[1], d[2], self.armed, commanded,
+                tau_u, tau_r, d[0], d[1], d[2], self.armed, commanded, self.cmd_usec if commanded else 0,
             ))
 
     def _send_state(self) -> None:
@@ -327,6 +328,7 @@ class Vehicle:
             self.last_cmd_wall = now
             self.cmd = (rec.surge, rec.yaw)
             self.cmd_armed = rec.armed
+            self.cmd_usec = rec.time_usec
             self.commanded_since_arm = self.commanded_since_arm or (self.armed and rec.armed)
             if self.timed_out:
                 self.timed_out = False

@@ -79,3 +79,29 @@ def test_a_packet_cut_across_two_datagrams_is_kept_and_a_truncated_one_dropped()
     finally:
         tx.close()
         rx.close()
+
+
+def test_a_datagram_read_late_says_how_long_it_waited_in_the_socket() -> None:
+    """The kernel stamps each UDP datagram on arrival (SO_TIMESTAMPNS): a read 0.3 s after two heartbeats came
+    says they waited about 0.3 and 0.2 s, both ways (udpin and udpout), so a stalled reader does not take an old
+    state for a new one."""
+    port = free_udp_port()
+    rx = Endpoint(f"udpin:127.0.0.1:{port}", 255, 190)
+    tx = Endpoint(f"udpout:127.0.0.1:{port}", 1, 1)
+    try:
+        assert rx.stamped and tx.stamped
+        tx.send(tx.mav.heartbeat_encode(11, 3, 129, 0, 4))
+        time.sleep(0.1)
+        tx.send(tx.mav.heartbeat_encode(11, 3, 129, 0, 4))
+        time.sleep(0.2)
+        got = rx.receive_timed()
+        assert [m.get_type() for m, _ in got] == ["HEARTBEAT", "HEARTBEAT"]
+        (_, first), (_, second) = got
+        assert 0.29 <= first and 0.19 <= second < first  # at least as long as it slept; a busy machine adds
+        rx.send(rx.mav.heartbeat_encode(6, 8, 0, 0, 4))  # to the peer just learnt
+        time.sleep(0.1)
+        back = tx.receive_timed()
+        assert [m.get_type() for m, _ in back] == ["HEARTBEAT"] and back[0][1] >= 0.09
+    finally:
+        rx.close()
+        tx.close()

@@ -8,7 +8,8 @@ import random
 
 import pytest
 
-from autopilot.link import AckIn, CommandIn, GcsHeartbeatIn, HeartbeatIn, MissionIn, NavIn, StateIn
+from autopilot.clock import MAX_AGE_S
+from autopilot.link import AckIn, CommandIn, GcsHeartbeatIn, HeartbeatIn, MissionIn, NavIn, StateIn, TimesyncIn
 from autopilot.loop import EXIT_OK, Autopilot, LoopConfig
 from autopilot.vehicle import PROFILES
 from mission.load import load
@@ -41,11 +42,18 @@ class FakeVehicle:
         s0 = mission.start
         self.x, self.y, self.psi, self.u = s0.x, s0.y, s0.psi, s0.u
         self.t_usec = 0
+        self.wait_next = 0.0  # [s] the next poll's records waited this long to be read (a stalled loop)
+        self.clock_answers = False  # answer TIMESYNC with the vehicle's time (the state's stamp: no latency)
         self.store = MissionStore(self, lambda: Item(0, 0, 16, 0, 1, 0, 0, 0, 0, 464500000, 65500000, 0.0),
                                   lambda t, lvl: None)
         self.heartbeat()
 
     # the scripted boat
+
+    def send_timesync(self, ts1_ns: int) -> None:
+        self.sent.append(("send_timesync", ts1_ns))
+        if self.clock_answers:
+            self.inbox.append(TimesyncIn(self.t_usec * 1000, ts1_ns))
     def heartbeat(self) -> None:
         base = 128 if self.armed else 0
         self.inbox.append(HeartbeatIn(1, 1, 11, 3 if self.rover else 0, base, self.mode))
@@ -65,6 +73,10 @@ class FakeVehicle:
     def poll(self) -> list[object]:
         out, self.inbox = self.inbox, []
         return out
+
+    def poll_timed(self) -> list[tuple[object, float]]:
+        wait, self.wait_next = self.wait_next, 0.0  # how long this poll's records waited in the socket
+        return [(rec, wait) for rec in self.poll()]
 
     def dropped_text(self) -> str:
         return ""
@@ -330,3 +342,52 @@ def test_the_run_folder_holds_the_record_the_tlog_the_plan_and_the_metrics(make,
     (folder,) = [p for p in tmp_path.iterdir() if p.is_dir()]
     names = {p.name for p in folder.iterdir()}
     assert {"autopilot.csv", "autopilot.tlog", "loop.json", "metrics.json"} <= names, names
+
+
+def test_a_state_read_late_is_as_old_as_it_waited_and_one_older_than_the_stale_timeout_is_not_steered_on(make):
+    """Busy computers (issue 33): a loop the machine stalled reads its states late. Their age counts from their
+    arrival (the kernel's stamp), not from the read: a state that waited 0.1 s is carried 0.1 s further forward;
+    after a stall longer than the stale timeout there was no fresh state for that long, and the failsafe's zero
+    goes out instead of a command on it (read as arrived when read, both were taken as fresh)."""
+    h = make()
+    h.v.clock_answers = True
+    h.tick(100)
+    assert h.command(MISSION_START) == ACCEPTED
+    h.tick(100)
+    run, ctrl = h.ap.run, h.ap.run.controller
+    assert h.mode() == "following" and ctrl.diag.age == pytest.approx(0.0, abs=1e-9)
+    h.v.wait_next = 0.1
+    h.tick()
+    assert ctrl.diag.age == pytest.approx(0.1, abs=1e-6)
+    assert run.max_state_wait_s == pytest.approx(0.1)
+    h.tick(10)  # (the next few states' commands would act before the one carried 0.1 s ahead: it stands)
+    assert ctrl.diag.age == pytest.approx(0.0, abs=1e-9)
+    h.v.wait_next = h.ap.cfg.stale_s + 0.1
+    mark = len(h.v.controls())
+    h.tick()
+    assert [c[2:4] for c in h.v.controls()[mark:]] == [(0.0, 0.0)] and h.ap.failsafe
+    h.tick()
+    assert h.v.controls()[-1][2:4] != (0.0, 0.0) and not h.ap.failsafe and h.mode() == "following"
+
+
+def test_a_state_older_than_max_age_when_read_is_held_not_steered_on(make) -> None:
+    """A vehicle whose states are 0.35 s old on arrival (a slow link: steered on, carried forward), read 0.2 s late:
+    0.55 s old, over MAX_AGE_S. Carried that far it would be a guess: it is held (no command on it), said and
+    counted, and steering resumes on the next state."""
+    h = make()
+    answer = h.v.send_timesync  # kept in sent; the answer below says the states are 0.35 s old on arrival
+    h.v.send_timesync = lambda ts1: (answer(ts1), h.v.inbox.append(TimesyncIn(h.v.t_usec * 1000 + 350_000_000, ts1)))
+    h.tick(100)
+    assert h.command(MISSION_START) == ACCEPTED
+    h.tick(100)
+    run, ctrl = h.ap.run, h.ap.run.controller
+    assert h.mode() == "following" and ctrl.diag.age == pytest.approx(0.35, abs=0.025)  # (0.33: the fake answers a tick early)
+    sent = len(h.v.controls())
+    h.v.wait_next = 0.2
+    h.tick()
+    assert len(h.v.controls()) == sent and run.late_states == 1 and not h.ap.failsafe
+    assert any("state held" in line and "old when read" in line for line in h.said)
+    assert MAX_AGE_S < 0.55
+    h.tick()
+    assert len(h.v.controls()) == sent + 1 and h.mode() == "following"
+    assert "states waited up to 200.0 ms in the socket, 1 states over 0.5 s old held" in h.ap.loop_stats_text()

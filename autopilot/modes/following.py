@@ -20,6 +20,7 @@ import dataclasses
 import math
 from typing import Any
 
+from autopilot.clock import MAX_AGE_S
 from autopilot.link import StateIn
 from autopilot.modes.base import Mode
 from autopilot.safety import Safety
@@ -95,8 +96,17 @@ class Following(Mode):
         if run.t0 is None:
             run.t0 = t
             self._place(s)
+        if not ap.cfg.lockstep and s.time_usec == run.last_used_usec:
+            run.held_ticks += 1  # no new state since the last tick: the controller holds its command
+        age = ap.age(s, t, now)
+        if age > MAX_AGE_S:  # it waited too long to be carried forward: hold the last command, do not steer on it
+            run.late_states += 1
+            if run.late_states == 1:
+                ap.say(f"state held: {age:.2f} s old when read (the loop was stalled?); steering waits for a "
+                       "newer one", "WARN")
+            return
         ap.supervisor.check_state(t, s)
-        tau_u, tau_r = ap.supervisor.check_step(t, s, ap.age(s, t, now))
+        tau_u, tau_r = ap.supervisor.check_step(t, s, age)
         dg = ctrl.diag
         over = ap.supervisor.speed(s.u)
         ap.steering = True
