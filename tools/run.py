@@ -83,6 +83,16 @@ ARDUPILOT_OUTPUT_DELAY_S = 0.02  # [s] ArduPilot Rover, MANUAL: an override wait
 HAND_BACK_S = 10.0  # how long the autopilot may take to hand back (zero, HOLD, disarm: a few ACK round trips)
 
 
+def rt_priority(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        n = -1
+    if not 0 <= n <= 99:
+        raise argparse.ArgumentTypeError(f"a SCHED_FIFO priority is 0 (none) to 99, got {text!r}")
+    return n
+
+
 def cpu_choice(text: str) -> str | int:
     """--cpu: 'auto', 'none' or a CPU number this process may run on."""
     if text in ("auto", "none"):
@@ -125,6 +135,10 @@ def merge_recordings(parts: list[Path], target: Path) -> bool:
         return False
     for p in present:
         p.unlink()
+        log = p.with_suffix(".log")  # the process's log names its part: say where it went
+        if log.exists():
+            with log.open("a") as fh:
+                fh.write(f"asv-run: {p.name} merged into {target} (and removed)\n")
     return True
 
 
@@ -235,6 +249,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--metrics-json", type=Path, metavar="PATH", help="also write the metrics here")
     add_set_flag(p)
     add_view_flags(p)
+    p.add_argument("--rt-priority", type=rt_priority, default=10, metavar="N",
+                   help="real time: the autopilot's control loop at SCHED_FIFO priority N (1-99; default 10; 0: "
+                        "the normal scheduler, as a companion computer's other work); refused without "
+                        "CAP_SYS_NICE, which the autopilot says and goes on")
     p.add_argument("--cpu", type=cpu_choice, default="auto", metavar="auto|none|N",
                    help="pin both processes to one CPU (auto: in lockstep only, the last allowed CPU)")
     p.add_argument("--ardupilot", nargs="?", const="", metavar="ARDUROVER",
@@ -342,8 +360,8 @@ def main(argv: list[str] | None = None) -> int:
         ap_cmd += ["--controller", args.controller]
     if rover:
         ap_cmd += ["--vehicle", args.vehicle]
-    if not args.lockstep:
-        ap_cmd += ["--rt-priority", "10"]  # refused without CAP_SYS_NICE: the autopilot warns and goes on
+    if not args.lockstep and args.rt_priority:
+        ap_cmd += ["--rt-priority", str(args.rt_priority)]  # refused without CAP_SYS_NICE: the autopilot warns
     sitl_cmd: list[str] | None = [sys.executable, "-m", "sitl.cli", *common, "--link", f"udpout:127.0.0.1:{port}",
                 "--gcs", args.gcs or "none", "--truth", str(out / "truth.csv")]
     if not args.standby:
