@@ -215,11 +215,14 @@ def has_display() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) or sys.platform == "darwin"
 
 
-def default_view(stem: str = "asv") -> ViewSpec:
-    """Spawn the viewer where there is a display; else save a timestamped .rrd here."""
+def default_view(stem: str | None = None, headless: str = "save") -> ViewSpec:
+    """Spawn the viewer where there is a display; else save stem.rrd (default: asv-<time>.rrd here), or with
+    headless "off" show nothing."""
     if has_display():
         return ViewSpec("spawn")
-    return ViewSpec("save", f"{stem}-{time.strftime('%Y%m%d-%H%M%S')}.rrd")
+    if headless == "off":
+        return ViewSpec("off")
+    return ViewSpec("save", f"{stem or 'asv-' + time.strftime('%Y%m%d-%H%M%S')}.rrd")
 
 
 def view_spec(text: str) -> ViewSpec:
@@ -240,29 +243,31 @@ def new_recording_id() -> str:
     return str(uuid.uuid4())
 
 
-def add_view_flags(p: argparse.ArgumentParser) -> None:
-    """--rerun SPEC and --rerun-recording-id ID, the same on every command."""
+def add_view_flags(p: argparse.ArgumentParser, headless: str = "save") -> None:
+    """--rerun SPEC and --rerun-recording-id ID, the same on every command (headless: what auto does without a
+    display, as open_view is told)."""
+    otherwise = "else save a timestamped .rrd" if headless == "save" else "else none"
     p.add_argument(
         "--rerun", type=view_spec, default=ViewSpec("auto"), metavar="SPEC",
         help="live view in Rerun: spawn (open a viewer), connect[=URL] (a running viewer), serve (gRPC server), "
-             "save=PATH (.rrd), off; default auto: spawn where a display exists, else save a timestamped .rrd",
+             f"save=PATH (.rrd), off; default auto: spawn where a display exists, {otherwise}",
     )
     p.add_argument("--rerun-recording-id", metavar="ID",
                    help="join this recording (processes of one run share it; default: a new one)")
 
 
-def resolve_view(spec: ViewSpec, stem: str) -> ViewSpec:
-    return default_view(stem) if spec.mode == "auto" else spec
+def resolve_view(spec: ViewSpec, stem: str, headless: str = "save") -> ViewSpec:
+    return default_view(stem, headless) if spec.mode == "auto" else spec
 
 
-def open_view(args: argparse.Namespace, mission: Any, role: str, suffix: str = "") -> Any:
+def open_view(args: argparse.Namespace, mission: Any, role: str, suffix: str = "", headless: str = "save") -> Any:
     """The view a command's --rerun flags ask for (a mission.view.RunView), or None for off.
 
-    The default recording goes to asv-runs/<time>-<mission><suffix>.rrd.
-    rerun is imported only when the view is on.
+    The default (auto) without a display: the recording goes to asv-runs/<time>-<mission><suffix>.rrd, or with
+    headless "off" there is none. rerun is imported only when the view is on.
     """
     stem = f"asv-runs/{time.strftime('%Y%m%d-%H%M%S')}-{mission.name}{suffix}"
-    spec = resolve_view(args.rerun, stem)
+    spec = resolve_view(args.rerun, stem, headless)
     if spec.mode == "off":
         return None
     from mission.view import RunView

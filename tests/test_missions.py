@@ -328,6 +328,14 @@ def test_qgc_import_names_every_item_it_skips_and_uses_speed_and_fence(tmp_path:
     assert c.u_d == 1.5 and c.safety.max_range_m == pytest.approx(400.0, abs=0.1)
 
 
+def test_check_names_a_circle_as_one_and_its_laps(capsys) -> None:
+    """Issue 30: check called the circle an "arc", its start "theta 8.429e-08" and the run's 640.1 m its length."""
+    assert mission_main(["check", str(EXAMPLES / "circle.toml"), "--no-margins"]) == 0
+    out = capsys.readouterr().out
+    assert "path: circle, radius 80 m, 502.7 m round, theta 0 to 640" in out, out
+    assert "length followed: 640.1 m, 1.27 times round" in out, out
+
+
 def test_check_refuses_a_mission_that_cannot_run(tmp_path: Path, capsys) -> None:
     far = tmp_path / "far.toml"
     far.write_text('[path]\nkind = "line"\nstart = [0.0, 0.0]\nheading_deg = 0\nlength = 100\n'

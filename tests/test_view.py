@@ -17,6 +17,7 @@ from conftest import NEAR, PAPER
 from mission.flags import ViewSpec, default_view, view_spec
 from mission.load import load
 from mission.view import RunView
+from tools.render import vulkan_driver
 from tools.sim import CSV_COLUMNS
 from tools.sim import main as sim_main
 
@@ -105,6 +106,9 @@ def test_pair_recording_merges_both_processes(tmp_path_factory: pytest.TempPathF
     assert run_main([str(NEAR), "--lockstep", "--out", str(out), "--rerun", f"save={out / 'run.rrd'}",
                      "--duration", "6"]) == 0
     assert not (out / "autopilot.rrd").exists() and not (out / "sitl.rrd").exists()  # merged into run.rrd
+    for name in ("autopilot", "sitl"):  # the logs that named the parts say where they went
+        assert (out / f"{name}.log").read_text().rstrip().endswith(f"{name}.rrd merged into {out / 'run.rrd'} "
+                                                                   "(and removed)")
     data = read_rrd(out / "run.rrd")
     track = _present(data["/map/track:Points2D:positions"])
     true_d = _present(data["/series/disturbance/d_u/true:Scalars:scalars"])  # from the vehicle process
@@ -157,10 +161,11 @@ def test_view_flags() -> None:
     for bad, msg in (("save", "save needs a path"), ("spawn=1", "takes no argument"), ("web", "expected auto")):
         with pytest.raises(Exception, match=msg):
             view_spec(bad)
-    spec = default_view("stem")
+    spec = default_view("asv-runs/20261220-063000-paper")
     assert spec.mode in ("spawn", "save")
-    if spec.mode == "save":
-        assert spec.arg and spec.arg.startswith("stem-") and spec.arg.endswith(".rrd")
+    if spec.mode == "save":  # the stem's one timestamp, not a second (issue 30: ...063000-paper-20261220-063000.rrd)
+        assert spec.arg == "asv-runs/20261220-063000-paper.rrd"
+    assert default_view(None, headless="off").mode in ("spawn", "off")
 
 
 def test_replay_turns_a_tlog_into_the_same_entities(tmp_path: Path) -> None:
@@ -223,13 +228,23 @@ def test_replay_rejects_what_is_not_a_tlog(tmp_path: Path, capsys) -> None:
     assert replay_main([str(tmp_path / "missing.tlog")]) == 2
 
 
-def _vulkan_available() -> bool:
-    import shutil
+def test_render_without_a_vulkan_driver_says_what_to_install_at_once(tmp_path: Path, capsys, monkeypatch) -> None:
+    """Without a driver the headless viewer ran 12 s and ended in a raw 'transport error' traceback (issue 30)."""
+    import tools.render as render
 
-    return Path("/usr/share/vulkan/icd.d/lvp_icd.x86_64.json").exists() or shutil.which("vulkaninfo") is not None
+    rrd = tmp_path / "run.rrd"
+    rrd.write_bytes(b"")
+    monkeypatch.setattr(render, "ICD_DIRS", (str(tmp_path / "none"),))
+    for var in ("VK_ICD_FILENAMES", "VK_DRIVER_FILES"):
+        monkeypatch.delenv(var, raising=False)
+    assert render.main([str(rrd), "-o", str(tmp_path / "x.png")]) == 2
+    err = capsys.readouterr().err
+    assert "no Vulkan driver found" in err and "apt-get install mesa-vulkan-drivers" in err
+    monkeypatch.setenv("VK_ICD_FILENAMES", str(rrd))  # a manifest named by the environment counts
+    assert render.vulkan_driver()
 
 
-@pytest.mark.skipif(not _vulkan_available(), reason="no Vulkan driver (apt-get install mesa-vulkan-drivers)")
+@pytest.mark.skipif(not vulkan_driver(), reason="no Vulkan driver (apt-get install mesa-vulkan-drivers)")
 def test_render_a_saved_run_to_png(tmp_path: Path) -> None:
     import subprocess
     import sys

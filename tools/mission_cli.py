@@ -202,11 +202,21 @@ def cmd_check(args: argparse.Namespace) -> int:
     s = survey(mission)
     k = s["max_curvature"]
     warnings = [f"{n}" for n in mission.notes]
-    shape = PATH_NAMES.get(type(mission.path.path).__name__, type(mission.path.path).__name__)
-    lines = [f"  path: {shape}, theta {_num(s['theta0'])} to {_num(s['theta_end'])}"
+    path = mission.path.path
+    shape = PATH_NAMES.get(type(path).__name__, type(path).__name__)
+    period = getattr(path, "period", None)  # a closed path (a circle) is followed round and round
+    if shape == "arc" and period:
+        shape = f"circle, radius {path.R:g} m, {period:.1f} m round"
+    span = abs(s["theta_end"] - s["theta0"])
+
+    def th(x: float) -> str:  # the nearest point's theta is found numerically: dust below a millionth of the span
+        return _num(0.0 if abs(x) < 1e-6 * span else x)
+
+    laps = f", {s['length_m'] / period:.2f} times round" if period else ""
+    lines = [f"  path: {shape}, theta {th(s['theta0'])} to {th(s['theta_end'])}"
              f"{' (theta_max)' if mission.path.theta_max is not None else ' (what the speed limit reaches in T)'}",
-             f"  length: {s['length_m']:.1f} m; at u_d = {mission.u_d:g} m/s: {s['length_m'] / mission.u_d:.0f} s "
-             f"(duration_s = {mission.run.duration_s:g})"]
+             f"  length followed: {s['length_m']:.1f} m{laps}; at u_d = {mission.u_d:g} m/s: "
+             f"{s['length_m'] / mission.u_d:.0f} s (duration_s = {mission.run.duration_s:g})"]
     radius = "a straight line" if k == 0 else f"radius {1.0 / abs(k):.1f} m"
     lines.append(f"  largest curvature: {_num(abs(k))} 1/m ({radius}) at theta = {_num(s['max_curvature_theta'])}")
     lines.append(f"  turning ability: no steady turn tighter than R_min = m11 u_d / d22 = {s['r_min_m']:.1f} m")

@@ -15,9 +15,23 @@ README.md.
 from __future__ import annotations
 
 import argparse
+import glob
 import os
 import sys
 from pathlib import Path
+
+# where the Vulkan loader looks for drivers (ICD manifests) on Linux, beside $VK_ICD_FILENAMES/$VK_DRIVER_FILES
+ICD_DIRS = ("/usr/share/vulkan/icd.d", "/usr/local/share/vulkan/icd.d", "/etc/vulkan/icd.d")
+NO_DRIVER = ("no Vulkan driver found (no ICD manifest in " + ", ".join(ICD_DIRS) + "); the headless viewer needs "
+             "one: without a GPU, Mesa's lavapipe works (Debian/Ubuntu: apt-get install mesa-vulkan-drivers)")
+
+
+def vulkan_driver() -> bool:
+    """Is there a Vulkan driver for the headless viewer? (A manifest named by the environment, or in ICD_DIRS.)"""
+    for var in ("VK_ICD_FILENAMES", "VK_DRIVER_FILES"):
+        if any(Path(f).exists() for f in os.environ.get(var, "").split(os.pathsep) if f):
+            return True
+    return any(glob.glob(os.path.join(d, "*.json")) for d in ICD_DIRS)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -32,10 +46,18 @@ def main(argv: list[str] | None = None) -> int:
     if not args.rrd.exists():
         print(f"render: no such recording: {args.rrd}", file=sys.stderr)
         return 2
+    if not vulkan_driver():
+        print(f"render: {NO_DRIVER}", file=sys.stderr)
+        return 2
     os.environ.setdefault("WGPU_BACKEND", "vulkan")  # for the viewer process this command starts
     from mission.view import render_png
 
-    t = render_png(args.rrd, args.output, args.time, args.timeout, args.viewer_log)
+    try:
+        t = render_png(args.rrd, args.output, args.time, args.timeout, args.viewer_log)
+    except (RuntimeError, TimeoutError, OSError) as exc:
+        log = f" (its log: {args.viewer_log})" if args.viewer_log else " (--viewer-log PATH keeps its log)"
+        print(f"render: the headless viewer failed: {exc}{log}", file=sys.stderr)
+        return 1
     print(f"render: {args.output} at sim_time {t:.2f} s")
     return 0
 

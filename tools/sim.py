@@ -208,7 +208,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--metrics-json", type=Path, metavar="PATH", help="write the metrics here as JSON")
     p.add_argument("--csv", type=Path, metavar="PATH", help="write the time series here as CSV")
     add_set_flag(p)
-    add_view_flags(p)
+    add_view_flags(p, headless="off")
     return p
 
 
@@ -221,7 +221,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"asv-sim: --rate must be <= 2000 Hz, got {args.rate:g}", file=sys.stderr)
         return EXIT_USAGE
     kind = args.controller or mission.controller.kind
-    view = open_view(args, mission, "sim")
+    # no display: no recording unless asked for (--rerun save=PATH); a run here takes a second and is rerun at will
+    view = open_view(args, mission, "sim", headless="off")
     if view is not None:
         view.event(0.0, f"asv-sim: {mission.name}, {kind} at {args.rate or mission.run.rate_hz:g} Hz")
     code = EXIT_OK
