@@ -18,6 +18,7 @@ from tools.tune import (
     PENALTY,
     TuneError,
     gains_toml,
+    no_better,
     parse_space,
     rounded,
     score,
@@ -111,6 +112,15 @@ def test_the_gains_file_pastes_into_a_mission() -> None:
     assert (m.controller.ft.k1, m.controller.ft.k2, m.controller.guidance.Delta) == (3.142, 88.89, 7.5)
 
 
+def test_a_search_that_finds_nothing_better_says_so_and_names_the_default() -> None:
+    """Issue 30: asv-tune --trials 6 returned the starting gains without a word."""
+    start, other = {"score": 3.0}, {"score": 3.5}
+    assert no_better([start, other], start, start) == ("no trial beat the starting gains in 2 trials (the default is "
+                                                       "48; more trials search further): gains.toml holds the start")
+    assert no_better([other, start], start, {"score": 2.0}) == ""
+    assert "the default is" not in no_better([start] * 48, start, start)
+
+
 def _tune(out: Path, vessel: Path, *extra: str) -> str:
     proc = subprocess.Popen(
         [sys.executable, "-m", "tools.tune", "paper", "--vessel", str(vessel), "--out", str(out), "--trials", "6",
@@ -154,6 +164,7 @@ def test_a_search_on_ray_beats_a_poor_start_and_writes_a_mission_that_flies(tmp_
     with (out / "trials.csv").open() as fh:
         assert [r["score"] for r in csv.DictReader(fh)] == [r["score"] for r in trials], again
     assert "6 trials already flown" in again
+    assert "no trial beat" not in text
 
 
 def test_the_vessel_files_thruster_lags_go_to_the_autopilot_and_every_worlds_hull(tmp_path: Path) -> None:

@@ -60,6 +60,7 @@ MASSES, DAMPINGS = ("m11", "m22", "m33"), ("d11", "d22", "d33")
 VESSEL_TABLES = ("vessel", "actuator", "estimator")  # what asv-identify writes
 LAGS = ("tau_u_lag_s", "tau_r_lag_s")  # [estimator] keys the worlds' hulls take too
 FRESH_SEED = 1000  # the validation's seeds: the search's plus this
+DEFAULT_TRIALS = 48
 # the search's ranges per control law: key -> (low, high), log-uniform; None: half to twice the mission's value
 SPACES: dict[str, dict[str, tuple[float, float] | None]] = {
     "ft": {"controller.ft.k1": (0.02, 20.0), "controller.ft.k2": (10.0, 400.0),
@@ -415,8 +416,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--vessel", type=Path, required=True, metavar="FILE",
                    help="the hull: a [vessel] (and [actuator]) file, as asv-identify -o writes")
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="the run folder (resumed if it exists)")
-    p.add_argument("--trials", type=positive_int, default=48, metavar="N",
-                   help="gain sets to try, the mission's own first (default 48)")
+    p.add_argument("--trials", type=positive_int, default=DEFAULT_TRIALS, metavar="N",
+                   help=f"gain sets to try, the mission's own first (default {DEFAULT_TRIALS})")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="the search's and the worlds' seed (default 0)")
     p.add_argument("--space", action="append", default=[], metavar="KEY=LOW:HIGH",
                    help="search this [controller] key over a log-uniform range, adding to or replacing the "
@@ -427,6 +428,14 @@ def build_parser() -> argparse.ArgumentParser:
     add_ray_flags(p)
     add_set_flag(p)
     return p
+
+
+def no_better(rows: list[dict], start_row: dict | None, best_row: dict) -> str:
+    """What to say when no trial scored below the starting gains (then gains.toml holds the start), else ""."""
+    if start_row is None or best_row["score"] < start_row["score"]:
+        return ""
+    more = f" (the default is {DEFAULT_TRIALS}; more trials search further)" if len(rows) < DEFAULT_TRIALS else ""
+    return f"no trial beat the starting gains in {len(rows)} trials{more}: gains.toml holds the start"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -457,6 +466,9 @@ def main(argv: list[str] | None = None) -> int:
     text = write_report(s, args.vessel, s.start, best, checks, len(rows), wall, args.out)
     write_figure(s, checks, args.out / "report.png")
     print(text)
+    note = no_better(rows, start_row, best_row)
+    if note:
+        print(f"asv-tune: {note}")
     print(f"asv-tune: {args.out}/gains.toml, mission.toml, trials.csv, report.md, report.png")
     return EXIT_OK
 
