@@ -17,6 +17,7 @@ from mission.load import load
 from mission.schema import Actuator, Maneuver, Plant, RcChannel, Vessel
 from sitl.vessel import VesselSim, VesselState
 from tools.identify import (
+    MAX_EVALUATIONS,
     NAMES,
     IdentifyError,
     Record,
@@ -302,3 +303,39 @@ def test_a_lag_the_log_does_not_determine_is_written_as_none() -> None:
     est = tomllib.loads(text)["estimator"]
     assert est == {"tau_u_lag_s": 0.0, "tau_r_lag_s": 0.1}
     assert "T_u NOT IDENTIFIED" in text
+
+
+def test_the_fit_reports_its_passes_progress() -> None:
+    """Issue 30: asv-identify worked 2 min in silence. Each output-error pass opens a progress line (2 s pieces,
+    then 5 s, from each start) and ticks at each evaluation, at most MAX_EVALUATIONS of them."""
+    rec = maneuvers(PAPER_HULL, (0.3, 0.2, 0.1), seconds=150.0)  # the speed steps and the zigzag
+    passes: dict[str, int] = {}
+
+    def progress(label: str, at_most: int):
+        assert at_most == MAX_EVALUATIONS
+        passes[label] = 0
+
+        def tick() -> None:
+            passes[label] += 1
+        return tick
+
+    identify(rec, prior=np.array([25.8, 33.8, 2.76, 0.72, 0.86, 1.9]), progress=progress)
+    assert list(passes) == ["2 s pieces, from the equation error's start", "5 s pieces, from the equation error's start",
+                            "2 s pieces, from the mission's hull", "5 s pieces, from the mission's hull"], passes
+    assert all(0 < n <= MAX_EVALUATIONS for n in passes.values()), passes
+
+
+def test_a_bias_within_two_standard_errors_of_zero_is_said_to_be_so(tmp_path: Path, capsys, monkeypatch) -> None:
+    """Issue 30: biases with 84 %, 1,207 % and 71 % standard errors were printed without a word."""
+    import tools.identify as ident
+
+    theta = np.array([25.8, 33.8, 2.76, 0.72, 0.86, 1.9, 0.01, 0.5, -0.05])
+    stderr = np.array([0.1, 0.2, 0.01, 0.005, 0.005, 0.01, 0.1, 0.02, 0.01])
+    monkeypatch.setattr(ident, "load_log", lambda path, actuator=None: maneuvers(PAPER_HULL, (0, 0, 0), seconds=30))
+    monkeypatch.setattr(ident, "predict", lambda *a, **kw: (np.zeros((10, 3)), np.ones((10, 3))))
+    monkeypatch.setattr(ident, "identify", lambda *a, **kw: ident.Fit(theta, stderr, {"u": 0.1, "v": 0.1, "r": 0.1}))
+    assert ident.main([str(tmp_path), "--no-progress", "--holdout", "0", "-o", str(tmp_path / "v.toml")]) == 0
+    lines = {line.split()[0]: line for line in capsys.readouterr().out.splitlines() if line.strip()}
+    assert lines["b_u"].endswith("not told from 0 (within 2 standard errors)")  # 0.01 +- 0.1
+    assert "not told" not in lines["b_v"] and "poorly" not in lines["b_v"]  # 0.5 +- 0.02: identified
+    assert lines["b_r"].endswith("poorly identified")  # -0.05 +- 0.01: not zero, but 20 % uncertain

@@ -31,6 +31,8 @@ from __future__ import annotations
 import argparse
 import csv
 import sys
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -41,6 +43,7 @@ from scipy.signal import savgol_filter
 from mission.schema import Actuator
 
 NAMES = ("m11", "m22", "m33", "d11", "d22", "d33", "b_u", "b_v", "b_r")
+BIASES = NAMES[6:9]  # constant forces: a current, wind or thrust offset (not written to [vessel])
 UNITS = ("kg", "kg", "kg m^2", "kg/s", "kg/s", "kg m^2/s", "N", "N", "N m")
 # --quadratic: Fossen's quadratic damping too, -d11_q |u| u, -d22_q |v| v, -d33_q |r| r in (2)
 NAMES_Q = (*NAMES, "d11_q", "d22_q", "d33_q")
@@ -496,13 +499,14 @@ def heading_nrmse(theta: np.ndarray, rec: Record, segment_s: float = 20.0) -> fl
 
 
 def output_error(recs: list[Record], start: np.ndarray, segment_s: float = 20.0, fit_starts: bool = True,
-                 hold_lags: bool = False) -> Fit:
+                 hold_lags: bool = False, tick: Callable[[], None] | None = None) -> Fit:
     """theta fitting the simulated u, v, r to the logged ones. Each log is cut into segments of segment_s, each
     integrated from a first state of its own that is fitted too (a nuisance parameter: restarted from the
     noisy logged state instead, the fit's errors were 3-4 times its standard errors' claim, measured); so an
     unstable or drifting mode cannot run away, and the residuals are the sensor noise. All segments, and the
     Jacobian's perturbed parameter sets, are integrated at once (numpy). hold_lags: the lags (if any) stay at
-    their start (their standard errors are nan)."""
+    their start (their standard errors are nan). tick: called at each evaluation of the residuals (a progress
+    bar's step)."""
     batches = [_segments(rec, segment_s) for rec in recs]
     logged = np.concatenate([b.logged.reshape(-1, 3) for b in batches])
     spans = np.ptp(logged, axis=0)
@@ -541,6 +545,8 @@ def output_error(recs: list[Record], start: np.ndarray, segment_s: float = 20.0,
         return res
 
     def residuals(p: np.ndarray) -> np.ndarray:
+        if tick is not None:
+            tick()
         return sims(p[None, :])[0]
 
     def jacobian(p: np.ndarray) -> np.ndarray:
@@ -587,13 +593,15 @@ def output_error(recs: list[Record], start: np.ndarray, segment_s: float = 20.0,
 
 
 def identify(recs: Record | list[Record], segment_s: float = 5.0, prior: np.ndarray | None = None,
-             quadratic: bool = False, lag: bool = False) -> Fit:
+             quadratic: bool = False, lag: bool = False,
+             progress: Callable[[str, int], Callable[[], None]] | None = None) -> Fit:
     """Both stages on one or more records (:class:`IdentifyError` for a log that cannot be fitted). prior: a
     second start for the output error (the hull the mission was flown with: m11..d33, biases 0); the fit with
     the lower cost is kept (noisy derivatives bias equation error toward zero masses, and from there the
     output error can settle in a wrong minimum: measured on weakly excited logs). quadratic: fit NAMES_Q,
     quadratic damping too. lag: the thrusters' first-order lags too (T_u, T_r, from LAG_START_S; see
-    :func:`names`)."""
+    :func:`names`). progress(label, at_most): called as each output-error pass starts, with at most how many
+    evaluations it takes; returns the pass's tick (see :func:`output_error`)."""
     recs = [recs] if isinstance(recs, Record) else list(recs)
     for rec in recs:
         _check(rec)
@@ -601,20 +609,29 @@ def identify(recs: Record | list[Record], segment_s: float = 5.0, prior: np.ndar
     start = (equation_error(recs[0], quadratic=quadratic, lag_s=lag_s) if len(recs) == 1
              else _stacked_start(recs, quadratic, lag_s))
     rest = np.concatenate([np.zeros(6 if quadratic else 3), [lag_s] * (2 if lag else 0)])  # biases (quadratic) 0
-    starts = []
+    starts, labels = [], []
     if np.all(start[:6] > 0) and np.all(np.isfinite(start)):
         starts.append(start)
+        labels.append("the equation error's start")
     if prior is not None:
         starts.append(np.concatenate([np.asarray(prior[:6], float), rest]))
+        labels.append("the mission's hull")
     if not starts:
         starts.append(np.concatenate([np.ones(6), rest]))
+        labels.append("unit masses and damping")
     # short segments first: this hull is directionally unstable (the Munk moment), and over 20 s a start 10 %
     # off already ends 1.7 m/s away, where the long fit got lost (measured); 2 s pieces cannot run away, and
     # their result starts the long fit that pins the slow surge dynamics (m11 / d11 = 36 s here)
     # the lags are held in the short pass: free there, on the paper's linear hull with rtk noise, T_u ran to
     # 2 s and the masses to half (measured); the long pass, with its fitted first states, finds them
-    fits = [output_error(recs, output_error(recs, s0, SHORT_SEGMENT_S, fit_starts=False, hold_lags=True).theta,
-                         segment_s) for s0 in starts]
+    def tick(label: str) -> Callable[[], None] | None:
+        return progress(label, MAX_EVALUATIONS) if progress is not None else None
+
+    fits = []
+    for s0, label in zip(starts, labels, strict=True):
+        short = output_error(recs, s0, SHORT_SEGMENT_S, fit_starts=False, hold_lags=True,
+                             tick=tick(f"{SHORT_SEGMENT_S:g} s pieces, from {label}"))
+        fits.append(output_error(recs, short.theta, segment_s, tick=tick(f"{segment_s:g} s pieces, from {label}")))
     return min(fits, key=lambda f: f.cost)
 
 
@@ -684,11 +701,41 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lag", action="store_true",
                    help="fit the thrusters' first-order lags too (T_u, T_r [s]: a command's force builds up over "
                         "them), written as [estimator] tau_u_lag_s, tau_r_lag_s for the autopilot")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress bar (default: one on stderr, a line per fitting pass)")
     p.add_argument("--mission", type=Path, metavar="MISSION.toml",
                    help="for the thrust limits written with the table, the hull it was flown with as a second "
                         "start and the value kept for a parameter the log does not determine, and, for a tlog or "
                         ".bin, the boat's [actuator] (default: the run folder's mission.toml)")
     return p
+
+
+@contextmanager
+def fit_progress(enabled: bool) -> Iterator[Callable[[str, int], Callable[[], None]] | None]:
+    """A rich progress bar on stderr, a line per output-error pass (its evaluations, at most MAX_EVALUATIONS:
+    Levenberg-Marquardt stops sooner once it converges); None when off."""
+    if not enabled:
+        yield None
+        return
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    with Progress(TextColumn("asv-identify: fitting {task.description}"), BarColumn(), MofNCompleteColumn(),
+                  TextColumn("evaluations"), TimeElapsedColumn(), console=Console(stderr=True)) as bar:
+        last: list = []
+
+        def start(label: str, at_most: int) -> Callable[[], None]:
+            if last:  # the pass before ended: its bar full, at the evaluations it took
+                done = bar.tasks[last[-1]].completed
+                bar.update(last[-1], total=done, completed=done)
+            task = bar.add_task(label, total=at_most)
+            last.append(task)
+            return lambda: bar.advance(task)
+
+        yield start
+        if last:
+            done = bar.tasks[last[-1]].completed
+            bar.update(last[-1], total=done, completed=done)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -713,7 +760,8 @@ def main(argv: list[str] | None = None) -> int:
         if mission is not None:
             v = mission.vessel
             limits, prior = (v.tau_u_max, v.tau_r_max), np.array([v.m11, v.m22, v.m33, v.d11, v.d22, v.d33])
-        fit = identify(recs, prior=prior, quadratic=args.quadratic, lag=args.lag)
+        with fit_progress(not args.no_progress) as progress:
+            fit = identify(recs, prior=prior, quadratic=args.quadratic, lag=args.lag, progress=progress)
     except (IdentifyError, MissionError) as exc:
         print(f"asv-identify: {exc}", file=sys.stderr)
         return 2
@@ -722,6 +770,10 @@ def main(argv: list[str] | None = None) -> int:
     for name, unit, th, se in zip(*names(args.quadratic, args.lag), fit.theta, fit.stderr, strict=True):
         rel = f"{100 * se / abs(th):.1f} %" if th else ""
         note = "  poorly identified" if name in poor else ""
+        if name in BIASES and not abs(th) > 2.0 * se:  # relative to a value near 0 a standard error says little
+            note = "  not told from 0 (within 2 standard errors)"
+        elif name in BIASES and se > POOR * abs(th):
+            note = "  poorly identified"
         print(f"{name:<10} {th:>10.4g} {se:>10.2g} {rel:>8}  [{unit}]{note}")
     print("fit NRMSE: " + ", ".join(f"{k} {v:.3f}" for k, v in fit.nrmse.items()))
     if held is not None:
