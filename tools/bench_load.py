@@ -13,7 +13,9 @@ a companion computer without the capability does. Per case and run it counts:
   any other non-zero exit is named in the row;
 - limit cycles: the episodes of mission/oscillation.py's detector in the record (each a swing at the steering
   limit over at least its SPAN_S, 2 s), and their seconds; the autopilot's own guard acts on the same detector;
-- max |y_e| [m] from the stall to the end, and rms_ye over the last half (from the physics' truth);
+- max |y_e| [m] (as the autopilot measured it) over the 10 s before the stall and from the stall to the end, and
+  rms_ye over the last half (from the physics' truth); the stall comes after the approach (the paper's mission
+  converges at about 51 s under ArduPilot at x1), so the two compare;
 - the stall's marks in the autopilot's exit line: ticks that found no new state (the last command stood), the
   longest a state waited in the socket before the loop read it, states held as too old to carry forward;
 - the age error [ms] (this project's SITL only, where a command carries its state's stamp): the time the
@@ -100,6 +102,18 @@ def age_error(out: Path, window: tuple[float, float]) -> tuple[float | None, flo
     return med, worst
 
 
+def stop(proc: subprocess.Popen) -> None:
+    """asv-run stopped as Ctrl-C stops it (SIGTERM: it hands the boat back and stops its own processes in
+    order), killed only if it does not go within 30 s."""
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(30.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+    proc.wait()
+
+
 def run_once(case: str, binary: str | None, out: Path, args: argparse.Namespace) -> dict[str, object]:
     mission, vehicle, speedup, _ = CASES[case]
     argv = [sys.executable, "-m", "tools.run", mission, "--vehicle", vehicle, "--realtime", "--speedup",
@@ -127,19 +141,13 @@ def run_once(case: str, binary: str | None, out: Path, args: argparse.Namespace)
                 if hogs and hogs[0].poll() is None and time.monotonic() >= hog_end:
                     for h in hogs:
                         h.kill()
-            if proc.poll() is None:
-                proc.kill()
-                row["exit"] = "timeout"
-            else:
-                row["exit"] = proc.returncode
+            row["exit"] = "timeout" if proc.poll() is None else proc.returncode
         finally:
             for h in hogs:
                 if h.poll() is None:
                     h.kill()
                 h.wait()
-            if proc.poll() is None:
-                proc.kill()
-            proc.wait()
+            stop(proc)
     row["stalled"] = bool(hogs)
     try:
         metrics = json.loads((out / "metrics.json").read_text())
@@ -156,14 +164,13 @@ def run_once(case: str, binary: str | None, out: Path, args: argparse.Namespace)
     row["guard"] = text.count("limit cycle")  # the guard's STATUSTEXTs (softened, handed back)
     t0 = 0.0
     try:
-        tru = _columns(out / "truth.csv")
         rec = _columns(out / "autopilot.csv")
         t0 = float(rec["t"][0]) if rec else 0.0
-        after = rec["t"] >= t0 + args.at
+        after, before = rec["t"] >= t0 + args.at, (rec["t"] >= t0 + args.at - 10.0) & (rec["t"] < t0 + args.at)
         row["max_ye_after"] = float(np.max(np.abs(rec["y_e"][after]))) if np.any(after) else None
-        del tru
+        row["max_ye_before"] = float(np.max(np.abs(rec["y_e"][before]))) if np.any(before) else None
     except (OSError, KeyError, ValueError):
-        row["max_ye_after"] = None
+        row["max_ye_after"] = row["max_ye_before"] = None
     row["age_med_ms"], row["age_worst_ms"] = (None if v is None else 1e3 * v for v in
                                               age_error(out, (t0 + args.at, t0 + args.at + args.stall * speedup + 1)))
     return row
@@ -180,12 +187,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--runs", type=int, default=10, help="runs per case (default 10)")
     p.add_argument("--cases", default=",".join(CASES), help=f"comma-separated, of {', '.join(CASES)}")
     p.add_argument("--hogs", type=int, default=2, help="busy loops during the stall (default 2: one per core here)")
-    p.add_argument("--at", type=float, default=30.0, metavar="S",
-                   help="the stall starts this long after arming [s of vehicle time] (default 30)")
+    p.add_argument("--at", type=float, default=60.0, metavar="S",
+                   help="the stall starts this long after arming [s of vehicle time] (default 60: converged)")
     p.add_argument("--for", dest="stall", type=float, default=5.0, metavar="S",
                    help="the stall lasts this long [s of wall time] (default 5)")
-    p.add_argument("--duration", type=float, default=70.0, metavar="S",
-                   help="each run's vehicle time from its first command [s] (default 70)")
+    p.add_argument("--duration", type=float, default=100.0, metavar="S",
+                   help="each run's vehicle time from its first command [s] (default 100)")
     p.add_argument("--ardupilot", metavar="ARDUROVER", help="the ardurover SITL binary (default: $ARDUPILOT_SITL)")
     p.add_argument("--keep", metavar="DIR", help="keep the run folders here (default: a temporary folder)")
     args = p.parse_args(argv)
@@ -206,8 +213,8 @@ def main(argv: list[str] | None = None) -> int:
     base.mkdir(parents=True, exist_ok=True)
     print(f"bench_load: {args.hogs} busy loops for {args.stall:g} s, {args.at:g} s after arming; "
           f"{args.runs} runs per case of {args.duration:g} s; {os.cpu_count()} CPUs; run folders in {base}", flush=True)
-    print("| case | run | exit | limit cycles | in them [s] | max abs(y_e) after [m] | rms_ye [m] | held ticks | "
-          "max wait [ms] | held old | age err median / stall [ms] | why |", flush=True)
+    print("| case | run | exit | limit cycles | in them [s] | max abs(y_e) before / after [m] | rms_ye [m] | "
+          "held ticks | max wait [ms] | held old | age err median / stall [ms] | why |", flush=True)
     print("|---|---|---|---|---|---|---|---|---|---|---|---|", flush=True)
     summary = []
     for case in cases:
@@ -217,7 +224,8 @@ def main(argv: list[str] | None = None) -> int:
             rows.append(r)
             print(f"| {case} | {k} | {r['exit']} | {_fmt(r['limit_cycles'], 'd')} | "
                   f"{_fmt(r['limit_cycle_s'], '.1f')} | "
-                  f"{_fmt(r['max_ye_after'], '.3f')} | {_fmt(r['rms_ye'], '.4f')} | {_fmt(r['held_ticks'], 'd')} | "
+                  f"{_fmt(r['max_ye_before'], '.3f')} / {_fmt(r['max_ye_after'], '.3f')} | "
+                  f"{_fmt(r['rms_ye'], '.4f')} | {_fmt(r['held_ticks'], 'd')} | "
                   f"{_fmt(r['max_wait_ms'], '.1f')} | {_fmt(r['late'], 'd')} | "
                   f"{_fmt(r['age_med_ms'], '.1f')} / {_fmt(r['age_worst_ms'], '.1f')} | {r['why']} |", flush=True)
         cycles = sum(1 for r in rows if (r["limit_cycles"] or 0) > 0)
