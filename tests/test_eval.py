@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+from mission.load import load
 from tools import campaign as cp
 
 HERE = Path(__file__).resolve().parent
@@ -55,6 +56,17 @@ def test_grids_cross_and_draws_repeat_with_the_seed() -> None:
     assert len(set(seeds)) == len(seeds)  # every run its own noise
     assert {s.factors["sensors.latency_s"] for s in a.specs} == {0.0, 0.04}
     assert a.specs[3].replay().startswith("asv-sim ") and "--controller ft" in a.specs[3].replay()
+
+
+def test_a_monte_carlo_whose_runs_cannot_differ_says_so_and_how_to_seed_one() -> None:
+    """Issue 32: asv-eval paper --runs 20 gave 20 equal rows (p50 = p95 = max) without a word."""
+    assert cp.monte_carlo("paper", 20, 0, []).note == (
+        "paper.toml has no random part (ideal sensors, no gusts): 20 identical runs; seed one, e.g. --set "
+        "sensors.preset=rtk or --set disturbance.gust.sigma_r=0.5")
+    for seeded in (["sensors.preset=rtk"], ["disturbance.gust.sigma_r=0.5"], ["sensors.dropout=0.1"]):
+        assert cp.monte_carlo("paper", 20, 0, seeded).note == "", seeded
+    assert cp.monte_carlo("paper", 1, 0, []).note == ""  # one run is not a Monte-Carlo of equal rows
+    assert cp.random_parts(load("harbour")) == ["gusts"]  # its [sensors] are ideal; its gusts are seeded
 
 
 def _eval(out: Path, *extra: str) -> subprocess.Popen:

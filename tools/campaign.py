@@ -45,7 +45,7 @@ from pathlib import Path
 import numpy as np
 
 from mission.load import MissionError, load, resolve
-from mission.schema import CONTROLLER_KINDS
+from mission.schema import CONTROLLER_KINDS, Mission
 
 DISTRIBUTIONS = {"uniform": ("low", "high"), "normal": ("mean", "sd"), "loguniform": ("low", "high"),
                  "choice": ("values",)}
@@ -99,6 +99,7 @@ class Campaign:
     specs: tuple[RunSpec, ...]
     factors: tuple[Factor, ...]
     map_axes: tuple[str, str] | None
+    note: str = ""  # said before it runs and in summary.md (a Monte-Carlo whose runs cannot differ)
 
     def to_dict(self) -> dict:
         return {"name": self.name, "source": self.source, "runs": len(self.specs),
@@ -292,9 +293,25 @@ def monte_carlo(mission: str, runs: int, seed: int, sets: list[str], controller:
         raise CampaignError(f"--runs: must be in [1, {MAX_RUNS:,}], got {runs}")
     try:
         resolve(mission)
-        load(mission, sets)
+        loaded = load(mission, sets)
     except MissionError as exc:
         raise CampaignError(str(exc)) from None
     rng = np.random.default_rng(seed)
     specs = tuple(RunSpec(i, mission, controller, (*sets, *_seeds(rng)), {}) for i in range(runs))
-    return Campaign(f"{Path(mission).stem}-monte-carlo", mission, specs, (), None)
+    note = ""
+    if runs > 1 and not random_parts(loaded):
+        note = (f"{Path(resolve(mission)).name} has no random part (ideal sensors, no gusts): {runs} identical runs; "
+                "seed one, e.g. --set sensors.preset=rtk or --set disturbance.gust.sigma_r=0.5")
+    return Campaign(f"{Path(mission).stem}-monte-carlo", mission, specs, (), None, note)
+
+
+def random_parts(m: Mission) -> list[str]:
+    """What of the mission's world the seeds (SEED_KEYS) draw: sensor noise, wander or dropout, and gusts."""
+    s, g = m.sensors, m.disturbance.gust
+    parts = []
+    if (s.position_sigma_m or s.heading_sigma_rad or s.velocity_sigma_mps or s.yaw_rate_sigma_radps
+            or s.position_wander_sigma_m or s.dropout):
+        parts.append("sensors")
+    if g.sigma_u or g.sigma_v or g.sigma_r:
+        parts.append("gusts")
+    return parts

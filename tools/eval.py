@@ -244,6 +244,8 @@ def _fmt(v: float) -> str:
 def write_summary(c: cp.Campaign, rows: list[dict], out: Path) -> str:
     lines = [f"# {c.name}", "", f"{len(rows)} runs of {c.source}"
              + (f"; factors: {', '.join(f.key for f in c.factors)}" if c.factors else ""), ""]
+    if c.note:
+        lines += [f"**{c.note}.**", ""]
     lines += ["| controller | runs | ok | success |", "|---|---|---|---|"]
     groups = _by_controller(rows)
     for kind, rs in groups.items():
@@ -375,6 +377,8 @@ def main(argv: list[str] | None = None) -> int:
             c = cp.read(args.target)
         else:
             c = cp.monte_carlo(args.target, args.runs or 20, args.seed, list(args.set), args.controller)
+        if c.note:
+            print(f"asv-eval: {c.note}", flush=True)
         t0 = time.perf_counter()
         before = len(Store.stored(args.out))
         if before:
