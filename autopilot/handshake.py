@@ -17,6 +17,7 @@ import math
 from collections.abc import Callable, Generator
 from typing import TYPE_CHECKING
 
+from autopilot.exits import EXIT_FAILED, EXIT_NO_VEHICLE, Stop
 from autopilot.link import (
     MAV_AUTOPILOT_ARDUPILOTMEGA,
     MAV_CMD_COMPONENT_ARM_DISARM,
@@ -97,7 +98,6 @@ def arm(ap: Autopilot, arm: bool = True) -> Generator[None, None, bool]:
     """MAV_CMD_COMPONENT_ARM_DISARM, checked by its ACK and, on ArduPilot, by the heartbeat. A boat that refuses
     to arm (pre-arm checks still running: "Arm: Gyros inconsistent") is asked again every ARM_RETRY_S until
     ready_timeout_s; each refusal and the boat's reason are said."""
-    from autopilot.loop import EXIT_FAILED, EXIT_NO_VEHICLE, Stop
 
     what = "arm" if arm else "disarm"
     tries = ap.cfg.arm_retries if arm else 2
@@ -136,7 +136,6 @@ def await_state(ap: Autopilot, why_not: Callable[[], str],
                 each_second: Callable[[], None] | None = None) -> Generator[None, None, None]:
     """Until a first state, calling each_second once a second; Stop(EXIT_NO_VEHICLE, why_not()) after
     connect_timeout_s: an armed boat the autopilot cannot see is a boat adrift."""
-    from autopilot.loop import EXIT_NO_VEHICLE, Stop
 
     deadline = ap.clock() + ap.cfg.connect_timeout_s
     next_call = -math.inf
@@ -154,7 +153,6 @@ def negotiate(ap: Autopilot, name: str) -> Generator[None, None, float | None]:
     """Ask for a stream at the control rate; where the boat refuses, the fastest rate it takes (it does not cap
     a request, it refuses it: MAV_RESULT_DENIED, "Increase SCHED_LOOP_RATE"). The rate [Hz of vehicle time]
     accepted, or None."""
-    from autopilot.loop import EXIT_FAILED, Stop
 
     cfg = ap.cfg
     want = min(cfg.rate_hz, ROVER_LOOP_HZ)
@@ -193,7 +191,6 @@ def measure_state_rate(ap: Autopilot, accepted: dict[str, float | None]) -> Gene
     plus RATE_SAMPLES periods at min_state_hz. A 50 Hz loop must never steer on 1 Hz state: a slower rate, or
     too few states in that time, is a Stop naming the parameter to change. The stale-state timeout follows the
     measured rate."""
-    from autopilot.loop import EXIT_FAILED, Stop
 
     cfg = ap.cfg
     window = (STREAM_SWITCH_S + RATE_SAMPLES / cfg.min_state_hz) / cfg.speedup  # [s] wall
@@ -233,7 +230,6 @@ def await_ready(ap: Autopilot) -> Generator[None, None, None]:
     are separate: ArduPilot Rover's pre-arm checks pass, and MANUAL arms, while its EKF waits for GPS and the
     AHRS is DCM (measured: 9 s of a run on that state, then the EKF took over). A vehicle that reports neither
     is armed at once (arm() still retries a refusal)."""
-    from autopilot.loop import EXIT_FAILED, Stop
 
     cfg = ap.cfg
     deadline = ap.clock() + min(3.0, cfg.ready_timeout_s)

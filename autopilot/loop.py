@@ -41,6 +41,17 @@ from typing import Any
 from autopilot.clock import MAX_AGE_S, VehicleClock
 from autopilot.controller import PathFollowingController
 from autopilot.divergence import Divergence
+from autopilot.exits import (  # noqa: F401 - the exit codes are the loop's, re-exported for its callers
+    EXIT_DIVERGED,
+    EXIT_FAILED,
+    EXIT_FENCE,
+    EXIT_INTERRUPTED,
+    EXIT_LINK_LOST,
+    EXIT_NO_VEHICLE,
+    EXIT_OK,
+    EXIT_TAKEN_OVER,
+    Stop,
+)
 from autopilot.link import (
     MAV_AUTOPILOT_ARDUPILOTMEGA,
     AckIn,
@@ -74,8 +85,6 @@ from mission.record import Record, new_run_folder
 from mission.schema import Mission, inner_loop_gains
 from mission.wire import TlogWriter, from_usec, rover_mode_name
 
-EXIT_OK, EXIT_FAILED, EXIT_DIVERGED, EXIT_NO_VEHICLE, EXIT_LINK_LOST, EXIT_FENCE, EXIT_TAKEN_OVER = 0, 1, 3, 4, 5, 6, 7
-EXIT_INTERRUPTED = 130
 STATUS_S = 0.5  # [s] wall time between status reports (asv-run's live status line)
 # A state is believed only if it could be the vehicle's next one (issue: a forged ODOMETRY stamped far ahead
 # made every genuine state look old; one 20 m off moved the path error). Against the last state believed:
@@ -116,15 +125,6 @@ class LoopConfig:
     runs: Path | None = None  # a service's folder of run folders
     gcs_sysid: int = 255  # whose commands are obeyed (unsigned); any sender when the link is signed
     gcs_timeout_s: float = 5.0  # [s] no ground-station heartbeat this long while running: the GCS failsafe
-
-
-class Stop(Exception):  # noqa: N818 - control flow that ends the run, not always an error
-    """Raised inside a step to end the run with an exit code and a message."""
-
-    def __init__(self, code: int, message: str) -> None:
-        super().__init__(message)
-        self.code = code
-        self.message = message
 
 
 class Autopilot:

@@ -42,6 +42,7 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING
 
+from autopilot.exits import EXIT_TAKEN_OVER
 from autopilot.link import CommandIn, HeartbeatIn, MissionCurrentIn, SetCurrentIn
 from mission.wire import rover_mode_name
 
@@ -244,7 +245,6 @@ class Operator:
         self._taken_over(f"operator took over: the boat is now in {rover_mode_name(mode)}")
 
     def _taken_over(self, why: str) -> None:
-        from autopilot.loop import EXIT_TAKEN_OVER
 
         ap = self.ap
         text = why + ("; stopped commanding, standing by" if ap.cfg.standby else

@@ -28,6 +28,7 @@ import dataclasses
 import math
 from typing import TYPE_CHECKING
 
+from autopilot.exits import EXIT_DIVERGED, EXIT_FENCE, EXIT_LINK_LOST, Stop
 from autopilot.link import GcsHeartbeatIn, StateIn
 from mission.oscillation import REVERSALS, SPAN_S
 from mission.paths import PathError
@@ -56,7 +57,6 @@ class Supervisor:
         name = ap.mode.name
         quiet = now - ap.latest_wall
         if name in STEERING and ap.run is not None and math.isfinite(ap.latest_wall) and quiet > ap.cfg.lost_s:
-            from autopilot.loop import EXIT_LINK_LOST
 
             why = f"vehicle lost: no state for {quiet:.1f} s"
             ap.say(f"failsafe: {why}", "WARN", operator=True)
@@ -112,7 +112,6 @@ class Supervisor:
             ap.say("vehicle state is back: resuming on the path", operator=True)
 
     def check_state(self, t: float, s: StateIn) -> None:
-        from autopilot.loop import EXIT_DIVERGED, Stop
 
         run = self.ap.run
         assert run is not None
@@ -122,7 +121,6 @@ class Supervisor:
 
     def check_step(self, t: float, s: StateIn, age: float) -> tuple[float, float]:
         """The controller's step on s, checked: a diverged step or a breach of the fence is a Stop."""
-        from autopilot.loop import EXIT_DIVERGED, EXIT_FENCE, Stop
 
         run = self.ap.run
         assert run is not None
@@ -141,7 +139,6 @@ class Supervisor:
 
     def limit_cycle(self, t: float) -> None:
         """The limit-cycle guard on the command just computed (the module docstring)."""
-        from autopilot.loop import EXIT_DIVERGED, Stop
 
         ap, run = self.ap, self.ap.run
         assert run is not None

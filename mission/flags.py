@@ -10,14 +10,14 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import sys
 import time
-import uuid
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
-VIEW_MODES = ("spawn", "connect", "serve", "save", "off")
+from mission.viewspec import VIEW_MODES, ViewSpec, default_view, has_display, new_recording_id, view_spec
+
+__all__ = ["VIEW_MODES", "ViewSpec", "default_view", "has_display", "new_recording_id", "view_spec"]  # (re-exported)
+
 
 
 def link_url(text: str) -> str:
@@ -198,49 +198,6 @@ class ViewSink(Protocol):
     def vessel_tick(self, t: float, d_u: float, d_v: float, d_r: float,
                     truth: tuple[float, float, float, int] | None = None) -> None: ...
     def event(self, t: float, text: str, level: str = "INFO") -> None: ...
-
-
-@dataclass(frozen=True)
-class ViewSpec:
-    """--rerun: a mode and its argument (a URL for connect, a path for save)."""
-
-    mode: str
-    arg: str | None = None
-
-    def __str__(self) -> str:
-        return self.mode if self.arg is None else f"{self.mode}={self.arg}"
-
-
-def has_display() -> bool:
-    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) or sys.platform == "darwin"
-
-
-def default_view(stem: str | None = None, headless: str = "save") -> ViewSpec:
-    """Spawn the viewer where there is a display; else save stem.rrd (default: asv-<time>.rrd here), or with
-    headless "off" show nothing."""
-    if has_display():
-        return ViewSpec("spawn")
-    if headless == "off":
-        return ViewSpec("off")
-    return ViewSpec("save", f"{stem or 'asv-' + time.strftime('%Y%m%d-%H%M%S')}.rrd")
-
-
-def view_spec(text: str) -> ViewSpec:
-    """spawn | connect[=URL] | serve | save=PATH | off | auto."""
-    mode, sep, arg = text.partition("=")
-    if mode == "auto" and not sep:
-        return ViewSpec("auto")
-    if mode not in VIEW_MODES:
-        raise argparse.ArgumentTypeError(f"expected auto, spawn, connect[=URL], serve, save=PATH or off, got {text!r}")
-    if mode == "save" and not arg:
-        raise argparse.ArgumentTypeError(f"save needs a path (save=PATH), got {text!r}")
-    if mode in ("spawn", "serve", "off") and sep:
-        raise argparse.ArgumentTypeError(f"{mode} takes no argument, got {text!r}")
-    return ViewSpec(mode, arg or None)
-
-
-def new_recording_id() -> str:
-    return str(uuid.uuid4())
 
 
 def add_view_flags(p: argparse.ArgumentParser, headless: str = "save") -> None:

@@ -100,3 +100,64 @@ def test_the_vehicle_process_starts_without_scipy_signal() -> None:
             "m = load('paper'); Environment(m.disturbance, m.plant); print('scipy.signal' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
     assert out.stdout.strip() == "False", out.stderr
+
+
+def _module_graph() -> dict[str, set[str]]:
+    """The project's modules and the project modules each imports at run time (inside functions too; a typing-only
+    import under ``if TYPE_CHECKING:`` is not one)."""
+    mods = {}
+    for pkg in PACKAGES:
+        for path in _modules(pkg):
+            name = ".".join(path.relative_to(ROOT).with_suffix("").parts)
+            mods[name.removesuffix(".__init__")] = path
+
+    def typing_only(node: ast.AST) -> bool:
+        return isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test)
+
+    graph: dict[str, set[str]] = {}
+    for name, path in mods.items():
+        deps: set[str] = set()
+        todo = list(ast.parse(path.read_text()).body)
+        while todo:
+            node = todo.pop()
+            if typing_only(node):
+                continue
+            if isinstance(node, ast.Import):
+                deps.update(a.name for a in node.names)
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                deps.update(f"{node.module}.{a.name}" if f"{node.module}.{a.name}" in mods else node.module
+                            for a in node.names)
+            todo.extend(ast.iter_child_nodes(node))
+        graph[name] = {d for d in deps if d in mods and d != name}
+    return graph
+
+
+def _cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """One import cycle, or None (depth-first search, grey and black marks)."""
+    state: dict[str, int] = {}
+    stack: list[str] = []
+
+    def visit(m: str) -> list[str] | None:
+        state[m] = 1
+        stack.append(m)
+        for d in sorted(graph[m]):
+            if state.get(d) == 1:
+                return stack[stack.index(d):] + [d]
+            if d not in state and (found := visit(d)):
+                return found
+        stack.pop()
+        state[m] = 2
+        return None
+
+    for m in sorted(graph):
+        if m not in state and (found := visit(m)):
+            return found
+    return None
+
+
+def test_no_module_imports_itself_round_a_circle() -> None:
+    """Issue 30: mission/flags.py and mission/view.py imported each other (one inside a function); the modes and
+    the supervisor imported the loop for its exit codes. A circle makes the layers unreadable and the order of
+    imports matter."""
+    assert _cycle(_module_graph()) is None, " -> ".join(_cycle(_module_graph()) or [])
+    assert _cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]  # the search sees one

@@ -21,6 +21,7 @@ import math
 from typing import Any
 
 from autopilot.clock import MAX_AGE_S
+from autopilot.exits import EXIT_OK, Stop
 from autopilot.link import StateIn
 from autopilot.modes.base import Mode
 from autopilot.safety import Safety
@@ -45,7 +46,6 @@ class Following(Mode):
             ap.say(why, operator=True)
 
     def update(self, now: float, period: float) -> None:
-        from autopilot.loop import EXIT_OK, Stop
 
         ap, run = self.ap, self.ap.run
         assert run is not None

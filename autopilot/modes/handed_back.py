@@ -12,6 +12,7 @@ from __future__ import annotations
 from typing import Any
 
 from autopilot import handshake
+from autopilot.exits import EXIT_LINK_LOST, EXIT_TAKEN_OVER, Stop
 from autopilot.modes.base import Mode
 
 
@@ -26,7 +27,6 @@ class HandedBack(Mode):
         self.steps = self._hand_back()
 
     def update(self, now: float, period: float) -> None:
-        from autopilot.loop import Stop
 
         try:
             done = self.step()
@@ -37,7 +37,6 @@ class HandedBack(Mode):
             self.ap.end_run(self.code, self.why)
 
     def _hand_back(self):
-        from autopilot.loop import EXIT_LINK_LOST, EXIT_TAKEN_OVER
 
         ap = self.ap
         run = ap.run

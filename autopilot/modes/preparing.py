@@ -14,6 +14,7 @@ from __future__ import annotations
 from typing import Any
 
 from autopilot import handshake
+from autopilot.exits import EXIT_FAILED, Stop
 from autopilot.modes.base import Mode
 from autopilot.plans import file_plan, is_own, own_items, own_plan, plan_from_vehicle
 from mission.plan import PlanError
@@ -34,7 +35,6 @@ class Preparing(Mode):
         self.steps = self._resume(kw.get("near")) if self.resume else self._start(kw.get("first_item"))
 
     def update(self, now: float, period: float) -> None:
-        from autopilot.loop import Stop
 
         ap = self.ap
         try:
@@ -47,7 +47,6 @@ class Preparing(Mode):
             ap.set_mode("following", self.why)
 
     def _start(self, first_item: int | None):
-        from autopilot.loop import EXIT_FAILED, Stop
 
         ap = self.ap
         hb, hold = ap.vehicle_hb, ap.profile.hold_mode
@@ -82,7 +81,6 @@ class Preparing(Mode):
 
     def _plan(self):
         """The run's path: the vehicle's mission, read now (with its fence), or the mission file's."""
-        from autopilot.loop import EXIT_FAILED, Stop
 
         ap = self.ap
         peer = ap.link.vehicle or (1, 1)
@@ -107,7 +105,6 @@ class Preparing(Mode):
             raise Stop(EXIT_FAILED, f"the vehicle's plan cannot be followed: {exc}") from None
 
     def _resume(self, near: float | None):
-        from autopilot.loop import EXIT_FAILED, Stop
 
         ap = self.ap
         mode = ap.profile.drive_mode

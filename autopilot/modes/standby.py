@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from autopilot.exits import EXIT_NO_VEHICLE
 from autopilot.modes.base import Mode
 from autopilot.plans import is_own, own_items
 from mission.protocol import MISSION, Download, Upload
@@ -47,7 +48,6 @@ class Standby(Mode):
             if ap.vehicle_hb is not None:
                 ap.operator.start("the vehicle is there", first_item=None)
             elif now - self.since > ap.cfg.connect_timeout_s:
-                from autopilot.loop import EXIT_NO_VEHICLE
 
                 ap.say(f"no vehicle heartbeat within {ap.cfg.connect_timeout_s:g} s", "WARN")
                 ap.ended_by = f"no vehicle heartbeat within {ap.cfg.connect_timeout_s:g} s"
