@@ -14,7 +14,7 @@ from hypothesis import settings
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mission.link import Endpoint
-from tools.station import GroundStation, Service  # the operator's ground station and service, for the tests
+from tools.bench.station import GroundStation, Service  # the operator's ground station and service, for the tests
 
 __all__ = ["GroundStation", "Service"]
 
@@ -44,7 +44,7 @@ class Spawner:
         return p
 
     def stop(self) -> None:
-        from tools.faults import stop_processes
+        from tools.bench.relay import stop_processes
 
         stop_processes(self.procs)
 

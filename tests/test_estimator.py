@@ -20,7 +20,7 @@ from mission.load import EXAMPLES, MissionError, load
 from mission.schema import Disturbance, Estimator
 from sitl.environment import Environment
 from sitl.vessel import VesselSim, VesselState
-from tools.bench_world import REALISTIC
+from tools.bench.world import REALISTIC
 from tools.sim import simulate
 
 RTK_FILTER = ["estimator.position_sigma_m=0.02", "estimator.heading_sigma_rad=0.0035",
@@ -59,7 +59,7 @@ def test_an_ideal_input_passes_through_and_a_noisy_one_is_smoothed() -> None:
 
 def test_with_rtk_noise_the_filter_lowers_the_true_error_and_the_chatter() -> None:
     """Measured: 58.6 mm / 4.17 N m on the raw measurements, 22.6 mm / 1.20 N m through the filter (paper
-    gains); the run converges in both. Lenient bounds: the targets live in tools/bench_robust.py."""
+    gains); the run converges in both. Lenient bounds: the targets live in tools/bench/robust.py."""
     raw = simulate(load(PAPER, ["sensors.preset=rtk"])).metrics()
     filt = simulate(load(PAPER, ["sensors.preset=rtk", *RTK_FILTER])).metrics()
     assert filt["t_conv_ye"] is not None and filt["t_conv_ye"] < 40.0 and filt["sat_frac"] == 0.0, filt

@@ -250,7 +250,7 @@ def test_a_parameter_the_log_does_not_determine_keeps_the_missions_value() -> No
 
 def test_quadratic_damping_is_recovered_with_quadratic_and_folded_into_the_linear_terms_without() -> None:
     """Fossen's -d|u|u terms (mission [plant] d11_q ...): fitted with quadratic=True (asv-identify --quadratic)."""
-    from tools.bench_identify import fly
+    from tools.bench.identify import fly
 
     hull = Plant(**dataclasses.asdict(PAPER_HULL), d11_q=1.0, d22_q=2.0, d33_q=0.5)
     rec = fly(hull, noise=0.0)
@@ -280,7 +280,7 @@ def test_the_lagged_force_is_the_exact_response_of_a_first_order_lag_to_held_com
 def test_thruster_lags_are_recovered_with_lag_and_bias_the_masses_without() -> None:
     """A hull whose force lags the command (mission [plant] tau_u_lag_s, tau_r_lag_s): T_u and T_r fitted with
     lag=True (asv-identify --lag) and written as the [estimator] the autopilot's predictor uses."""
-    from tools.bench_identify import fly
+    from tools.bench.identify import fly
 
     hull = Plant(**dataclasses.asdict(PAPER_HULL), tau_u_lag_s=0.3, tau_r_lag_s=0.2)
     rec = fly(hull, noise=0.0)

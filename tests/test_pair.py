@@ -69,7 +69,7 @@ def test_short_realtime_run_converges(tmp_path: Path) -> None:
     m = json.loads((out / "metrics.json").read_text())
     assert m["t_conv_ye"] is not None and m["t_conv_ye"] < 11.0
     assert m["rms_ye"] < 0.2
-    # the loop's statistics are there and sane; their size is a benchmark's business (tools/bench_wire.py)
+    # the loop's statistics are there and sane; their size is a benchmark's business (tools/bench/wire.py)
     assert all(isinstance(m[k], float) and m[k] > 0 for k in ("period_p50", "period_p99", "period_max")), m
     assert isinstance(m["overruns"], int) and m["overruns"] >= 0, m
 

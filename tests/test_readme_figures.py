@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from tools.bench_world import WORLDS, sim_metrics
+from tools.bench.world import WORLDS, sim_metrics
 
 ROOT = Path(__file__).resolve().parent.parent
 README = (ROOT / "README.md").read_text()

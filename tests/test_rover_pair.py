@@ -69,7 +69,7 @@ def test_mission_converges_against_the_rover_personality(
     m = json.loads((out / "metrics.json").read_text())
     assert m["t_conv_ye"] is not None and m["t_conv_ye"] < t_conv, m
     assert m["rms_ye"] < 0.05, m
-    # the loop ran and stayed sane; how punctual it was is a benchmark's figure (tools/bench_wire.py), not a test's
+    # the loop ran and stayed sane; how punctual it was is a benchmark's figure (tools/bench/wire.py), not a test's
     assert isinstance(m["overruns"], int) and m["overruns"] >= 0, m
     log = (out / "sitl.log").read_text()
     mode = "GUIDED" if vehicle.endswith("guided") else "MANUAL"

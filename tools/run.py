@@ -19,7 +19,7 @@ alternate (the vehicle waits for the command, the autopilot for the state),
 so by default both are pinned to one CPU. A wake-up on the same core is a
 plain context switch; across cores it costs an inter-processor wake-up.
 Measured on this 2-core machine, a bare ping-pong runs about 1.9x faster
-pinned (tools/bench_wire.py). In real time they run concurrently and are
+pinned (tools/bench/wire.py). In real time they run concurrently and are
 not pinned.
 
 Both processes run in sessions of their own, so a Ctrl-C in the terminal
@@ -315,7 +315,7 @@ def main(argv: list[str] | None = None) -> int:
     if (args.ardupilot is not None and args.vehicle == "ardupilot-rover" and args.ardupilot_physics == "json"
             and not mission.estimator.output_delay_s and not any(x.startswith("estimator.output_delay_s=")
                                                                  for x in args.set)):
-        # measured (python -m tools.bench_ardupilot, cmd->servo): an override acts on the JSON physics 17.5-27.5 ms
+        # measured (python -m tools.bench.ardupilot, cmd->servo): an override acts on the JSON physics 17.5-27.5 ms
         # after the time the laws meant it for; told so, the observer integrates the moment that acted (chatter
         # 1.6 -> 0.6 N m, observer error halved on the paper mission)
         args.set = [*args.set, f"estimator.output_delay_s={ARDUPILOT_OUTPUT_DELAY_S:g}"]

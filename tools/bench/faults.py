@@ -19,7 +19,7 @@ Each row is one fault, its figure and the target (README, "Whom the vehicle obey
 - dead peers: SITL's zero thrust after the autopilot is killed, the autopilot's exit after SITL is killed;
 - missions: tracebacks over 10,000 mutated mission files, and over the accepted ones run for 3 s (target 0).
 
-    python -m tools.bench_faults [--quick]
+    python -m tools.bench.faults [--quick]
 
 Figures vary with the machine's load; ratios are measured within one run of this tool.
 """
@@ -44,10 +44,10 @@ import time
 from pathlib import Path
 
 from mission.link import Endpoint
-from tools.faults import Relay, stop_processes
+from tools.bench.relay import Relay, stop_processes
 from tools.run import free_udp_port
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 NEAR = ROOT / "tests" / "missions" / "near_path.toml"
 PAPER = ROOT / "mission" / "examples" / "paper.toml"
 ROUNDS = 3
@@ -512,7 +512,7 @@ def dead_peers(procs: Procs, tmp: Path) -> list[dict]:
 
 
 def missions(n: int) -> list[dict]:
-    from tools.mission_fuzz import mutate, outcome
+    from tools.bench.mission_fuzz import mutate, outcome
 
     texts = [p.read_text() for p in sorted((ROOT / "mission" / "examples").glob("*.toml"))]
     rng = random.Random(20261215)
@@ -542,7 +542,7 @@ def missions(n: int) -> list[dict]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="bench_faults", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="bench.faults", description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="1,000 ports and 2,000 missions instead of 5,000 and 10,000")
     args = p.parse_args(argv)
     rows: list[dict] = []

@@ -1,6 +1,6 @@
 """Reproduce the comparison table: controllers x rates x discretization on one mission.
 
-    python -m tools.compare [--mission PATH] [--rates 20 50 100 200] [--json PATH]
+    python -m tools.bench.compare [--mission PATH] [--rates 20 50 100 200] [--json PATH]
 
 Each cell is one closed-loop run of :func:`tools.sim.simulate`; a run that
 diverges is reported as such, with the time and reason. This is the source
@@ -16,7 +16,7 @@ from pathlib import Path
 from mission.load import load
 from tools.sim import DivergedError, simulate
 
-PAPER = Path(__file__).resolve().parent.parent / "mission" / "examples" / "paper.toml"
+PAPER = Path(__file__).resolve().parents[2] / "mission" / "examples" / "paper.toml"
 COLUMNS = ("t_conv_ye", "rms_ye", "rms_heading", "chatter_tau_r", "peak_tau_r", "rms_d_err_r", "t_conv_d")
 
 

@@ -2,7 +2,7 @@
 overhead against a plain loop over the same runs, and lockstep steps/s beside the bare ping-pong ceiling,
 each measured in this run (medians where repeated).
 
-    python -m tools.bench_eval [--runs 100] [--workers N] [--lockstep-steps 8000]
+    python -m tools.bench.eval [--runs 100] [--workers N] [--lockstep-steps 8000]
 
 Targets (issue "Campaigns at scale"): 1,000 paper runs in at most 60 s through Ray on this 2-core machine
 (so >= 16.7 runs/s), a single run at least 1,500x real time, lockstep at least 80 % of the ping-pong ceiling.
@@ -24,7 +24,7 @@ from tools.eval import _spec_dict, run_campaign, run_one
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="bench_eval", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="bench.eval", description=__doc__.split("\n\n")[0])
     p.add_argument("--runs", type=int, default=100, help="runs of the paper Monte-Carlo (default 100)")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="Ray workers (default: cores)")
     p.add_argument("--lockstep-steps", type=int, default=8000, help="steps of the lockstep measurement (0: skip)")
@@ -62,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
           f"measured: {ideal / on_ray:.0%} efficiency, {on_ray - ideal:+.1f} s overhead")
 
     if args.lockstep_steps:
-        from tools.bench_wire import pair, pingpong
+        from tools.bench.wire import pair, pingpong
 
         cpu = max(os.sched_getaffinity(0))
         pp, pr = [], []

@@ -7,7 +7,7 @@ comparison stays fair. The state's age is measured (exact in process, TIMESYNC o
 Prints t_conv_ye, rms_ye (from truth), chatter_tau_r and sat_frac per row as a Markdown table, with the
 issue's target beside each figure, in process on every mission and over the wire (lockstep) for the paper.
 
-    python -m tools.bench_robust [--missions paper,paper-robust,circle,lemniscate,harbour] [--controllers ft,dsc,pid]
+    python -m tools.bench.robust [--missions paper,paper-robust,circle,lemniscate,harbour] [--controllers ft,dsc,pid]
                                  [--no-wire]
 """
 
@@ -19,7 +19,7 @@ import sys
 
 from mission.load import MissionError, load
 from mission.schema import ESTIMATOR_SENSORS, SENSOR_PRESETS
-from tools.bench_world import REALISTIC, sim_metrics, wire_metrics
+from tools.bench.world import REALISTIC, sim_metrics, wire_metrics
 
 
 def _filter_for(preset: str) -> list[str]:
@@ -62,7 +62,7 @@ def _cells(m: dict | str, targets: tuple, gnss: bool) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="bench_robust", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="bench.robust", description=__doc__.split("\n\n")[0])
     p.add_argument("--missions", default="paper,paper-robust,circle,lemniscate,harbour", help="comma-separated")
     p.add_argument("--controllers", default="ft,dsc,pid", help="comma-separated (ft, dsc, pid)")
     p.add_argument("--no-wire", action="store_true", help="skip the paper rows over the wire (lockstep)")
@@ -71,13 +71,13 @@ def main(argv: list[str] | None = None) -> int:
     kinds = [k.strip() for k in args.controllers.split(",") if k.strip()]
     bad = [k for k in kinds if k not in ("ft", "dsc", "pid")]
     if bad:
-        print(f"bench_robust: --controllers: unknown {', '.join(bad)} (known: ft, dsc, pid)", file=sys.stderr)
+        print(f"bench.robust: --controllers: unknown {', '.join(bad)} (known: ft, dsc, pid)", file=sys.stderr)
         return 2
     for name in missions:
         try:
             load(name)
         except MissionError as exc:  # a bad name is a usage error, said in one line
-            print(f"bench_robust: --missions: {name}: {exc}", file=sys.stderr)
+            print(f"bench.robust: --missions: {name}: {exc}", file=sys.stderr)
             return 2
     print("✗: misses the issue's target (targets: ideal 35 s / 1.2 mm / 0.01 N m; 40 ms 40 s / 3 mm / 0.1; 100 ms "
           "40 s / 10 mm / 0.3; rtk 40 s / 10 mm / 0.3; realistic 45 s / 20 mm / 0.5; gnss converges / "

@@ -21,7 +21,7 @@ from mission.link import Endpoint
 from mission.protocol import Download, Item, Upload
 from tools.run import free_udp_port
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, MAV_STATE_ACTIVE = 6, 18, 8, 4
 

@@ -1,4 +1,4 @@
-"""Faults on a UDP link, for tests and tools/bench_faults.py: a relay that loses, delays or duplicates datagrams.
+"""Faults on a UDP link, for tests and tools/bench/faults.py: a relay that loses, delays or duplicates datagrams.
 
     vehicle --udpout--> [relay: listen_port] --> autopilot (udpin, target_port)
     vehicle <---------- [relay]              <-- autopilot's replies

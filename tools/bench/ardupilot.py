@@ -1,6 +1,6 @@
 """The autopilot against the Rover personality and against real ArduPilot SITL on this vessel: a table.
 
-    python -m tools.bench_ardupilot [--ardupilot ARDUROVER] [--cases paper-manual,blueboat-manual,...]
+    python -m tools.bench.ardupilot [--ardupilot ARDUROVER] [--cases paper-manual,blueboat-manual,...]
 
 Each case is one ``asv-run`` (real time; the personality at x5, ArduPilot at x2) and prints, beside the
 metrics (t_conv_ye, rms_ye, chatter_tau_r, rms observer error), what the link adds:
@@ -36,7 +36,7 @@ from autopilot.link import NavIn
 from mission.link import read_tlog
 from tools.run import main as run_main
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 CASES = {  # name: (mission, vehicle, duration [s], ArduPilot parameters beyond asv-boat.parm's)
     "paper-manual": ("paper", "ardupilot-rover", 160.0, ()),
     "blueboat-manual": ("blueboat", "ardupilot-rover", 60.0, ()),
@@ -128,7 +128,7 @@ def _fmt(v: object, spec: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m tools.bench_ardupilot", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m tools.bench.ardupilot", description=__doc__.split("\n\n")[0])
     p.add_argument("--ardupilot", metavar="ARDUROVER", default=os.environ.get("ARDUPILOT_SITL"),
                    help="the ardurover SITL binary (default: $ARDUPILOT_SITL)")
     p.add_argument("--cases", default=",".join(CASES), help=f"comma-separated, of {', '.join(CASES)}")
@@ -136,13 +136,13 @@ def main(argv: list[str] | None = None) -> int:
     cases = [c for c in args.cases.split(",") if c]
     unknown = [c for c in cases if c not in CASES]
     if unknown:
-        print(f"bench_ardupilot: unknown case(s) {unknown}; known: {', '.join(CASES)}", file=sys.stderr)
+        print(f"bench.ardupilot: unknown case(s) {unknown}; known: {', '.join(CASES)}", file=sys.stderr)
         return 2
     worlds: list[str | None] = [None]
     if args.ardupilot:
         worlds.append(args.ardupilot)
     else:
-        print("bench_ardupilot: no ArduPilot binary ($ARDUPILOT_SITL or --ardupilot): personality rows only")
+        print("bench.ardupilot: no ArduPilot binary ($ARDUPILOT_SITL or --ardupilot): personality rows only")
     rows = []
     with tempfile.TemporaryDirectory(prefix="bench-ardupilot-") as tmp:
         for binary in worlds:

@@ -1,6 +1,6 @@
 """Benchmark: in-process closed-loop speed at 50, 100 and 200 Hz.
 
-    python -m tools.bench_sim [--mission PATH] [--repeats N]
+    python -m tools.bench.sim [--mission PATH] [--repeats N]
 
 Runs the whole paper mission (160 s simulated, FT controller) and reports
 simulated seconds per wall second (median over repeats) of the compiled
@@ -10,7 +10,7 @@ the share spent in the controller step versus the vessel's RK4 (sub-steps
 <= 2 ms, so the vessel's share grows as the rate falls). Asserts nothing
 (target: 160 s at 100 Hz in <= 1 s of wall time).
 
-    python -m tools.bench_sim plant [--batches 1,10,100,1000]
+    python -m tools.bench.sim plant [--batches 1,10,100,1000]
 
 The vessel's RK4 alone, one 20 ms period of ten 2 ms sub-steps, three ways: interpreted (the kernel's own
 Python source), compiled by Numba (what runs), and as numpy arrays over a batch of B runs at once (the
@@ -36,7 +36,7 @@ from sitl.environment import Environment
 from sitl.vessel import VesselSim, VesselState
 from tools.sim import simulate
 
-PAPER = Path(__file__).resolve().parent.parent / "mission" / "examples" / "paper.toml"
+PAPER = Path(__file__).resolve().parents[2] / "mission" / "examples" / "paper.toml"
 
 
 def split(mission, rate: float) -> tuple[float, float]:
@@ -131,7 +131,7 @@ def plant(batches: list[int], periods: int) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="bench_sim", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="bench.sim", description=__doc__.split("\n\n")[0])
     p.add_argument("what", nargs="?", choices=("loop", "plant"), default="loop",
                    help="loop: the closed loop at 50, 100, 200 Hz (default); plant: the RK4 alone, three ways")
     p.add_argument("--mission", type=Path, default=PAPER)

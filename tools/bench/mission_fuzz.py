@@ -1,4 +1,4 @@
-"""Mutated mission files, for tests/test_mission_fuzz.py and tools/bench_faults.py.
+"""Mutated mission files, for tests/test_mission_fuzz.py and tools/bench/faults.py.
 
 :func:`mutate` makes a hostile variant of a mission's text the way the fault campaign did: extreme
 numbers (1e300, 1.8e308, 5e-324, -1), formulas that divide by zero or chain thousands of operators or

@@ -1,8 +1,8 @@
 """Benchmark: the SITL pair over MAVLink/UDP, against the ceiling the wire sets.
 
-    python -m tools.bench_wire lockstep [--steps N] [--repeats R]
-    python -m tools.bench_wire budget [--seconds S] [--repeats R]
-    python -m tools.bench_wire realtime [--seconds S] [--rates 50 100 200]
+    python -m tools.bench.wire lockstep [--steps N] [--repeats R]
+    python -m tools.bench.wire budget [--seconds S] [--repeats R]
+    python -m tools.bench.wire realtime [--seconds S] [--rates 50 100 200]
 
 lockstep: the paper mission at 50 Hz through ``asv-run --lockstep``
 (steps per wall second, simulated over wall time), beside a bare pymavlink
@@ -50,7 +50,7 @@ from pathlib import Path
 from mission.link import Endpoint
 from tools.run import free_udp_port
 
-PAPER = Path(__file__).resolve().parent.parent / "mission" / "examples" / "paper.toml"
+PAPER = Path(__file__).resolve().parents[2] / "mission" / "examples" / "paper.toml"
 NAN = float("nan")
 COV = [NAN] + [0.0] * 20
 
@@ -105,7 +105,7 @@ def pong_child(cpu: int | None) -> Iterator[tuple[int, int]]:
     """A child process answering pings (``pong``); yields (its port, its pid). This process and the child are
     on ``cpu`` while it runs, when given (as asv-run pins the pair)."""
     port = free_udp_port()
-    child = subprocess.Popen([sys.executable, "-m", "tools.bench_wire", "_pong", str(port)])
+    child = subprocess.Popen([sys.executable, "-m", "tools.bench.wire", "_pong", str(port)])
     before = os.sched_getaffinity(0)
     try:
         if cpu is not None:
@@ -346,7 +346,7 @@ def main(argv: list[str] | None = None) -> int:
     if argv[:1] == ["_pong"]:
         pong(int(argv[1]))
         return 0
-    p = argparse.ArgumentParser(prog="bench_wire", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="bench.wire", description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="what", required=True)
     lk = sub.add_parser("lockstep")
     lk.add_argument("--steps", type=int, default=8000)

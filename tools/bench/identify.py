@@ -1,6 +1,6 @@
 """Benchmark: asv-identify on known hulls, in process, with rtk noise; a table of every parameter's error.
 
-    python -m tools.bench_identify [--hulls paper,blueboat,quadratic-lag] [--noise 0.02] [--seeds 1,2,3]
+    python -m tools.bench.identify [--hulls paper,blueboat,quadratic-lag] [--noise 0.02] [--seeds 1,2,3]
 
 Each hull flies mission/examples/maneuvers.toml's program (five minutes: speed steps, a zigzag, a turning
 circle, a pseudo-random moment) open loop on this project's vessel (sitl/vessel.py), its forces scaled to
@@ -34,7 +34,7 @@ from mission.schema import Plant, Vessel
 from sitl.vessel import VesselSim, VesselState
 from tools.identify import NAMES, Record, heading_nrmse, identify, nrmse, predict
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 MANEUVERS = ROOT / "mission" / "examples" / "maneuvers.toml"
 PAPER = Vessel()
 
@@ -79,7 +79,7 @@ def fly(hull: Plant, noise: float, seed: int = 1, rate_hz: float = 50.0) -> Reco
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m tools.bench_identify", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m tools.bench.identify", description=__doc__.split("\n\n")[0])
     p.add_argument("--hulls", default=",".join(hulls()), help=f"comma-separated, of {', '.join(hulls())}")
     p.add_argument("--noise", type=float, default=0.02, help="white noise on u and v [m/s] (default rtk's 0.02)")
     p.add_argument("--seeds", default="1", help="comma-separated noise seeds, one log and fit each (default 1)")
@@ -87,12 +87,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         seeds = [int(x) for x in args.seeds.split(",") if x]
     except ValueError:
-        print(f"bench_identify: --seeds {args.seeds!r}: expected comma-separated integers", file=sys.stderr)
+        print(f"bench.identify: --seeds {args.seeds!r}: expected comma-separated integers", file=sys.stderr)
         return 2
     known = hulls()
     names = [h for h in args.hulls.split(",") if h]
     if any(h not in known for h in names):
-        print(f"bench_identify: unknown hull(s) {[h for h in names if h not in known]}; known: {', '.join(known)}",
+        print(f"bench.identify: unknown hull(s) {[h for h in names if h not in known]}; known: {', '.join(known)}",
               file=sys.stderr)
         return 2
     print("| hull | seed | " + " | ".join(NAMES[:6]) + " | d11_q / d22_q / d33_q (--quadratic) | T_u / T_r (--lag) "

@@ -1,6 +1,6 @@
 """Benchmark: the cost of one controller step, per controller kind, in microseconds.
 
-    python -m tools.bench_controller [--mission PATH] [--repeats N]
+    python -m tools.bench.controller [--mission PATH] [--repeats N]
 
 The input is the state sequence of a recorded paper run at 50 Hz (so the
 laws take the branches they take in flight), replayed into a fresh
@@ -28,7 +28,7 @@ from mission.load import load
 from mission.schema import CONTROLLER_KINDS
 from tools.sim import simulate
 
-PAPER = Path(__file__).resolve().parent.parent / "mission" / "examples" / "paper.toml"
+PAPER = Path(__file__).resolve().parents[2] / "mission" / "examples" / "paper.toml"
 BLUEBOAT = PAPER.with_name("blueboat.toml")
 
 
@@ -78,7 +78,7 @@ def time_kind(mission, kind: str, states: list[tuple[float, ...]], rate: float) 
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="bench_controller", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="bench.controller", description=__doc__.split("\n\n")[0])
     p.add_argument("--mission", type=Path, default=PAPER)
     p.add_argument("--repeats", type=int, default=15)
     args = p.parse_args(argv)

@@ -1,6 +1,6 @@
 """Benchmark: the operator's service (asv-run --standby) as an operator uses it. Prints figures, asserts nothing.
 
-    python -m tools.bench_operator [--cycles 100] [--speedup 4] [--skip-ardupilot]
+    python -m tools.bench.operator [--cycles 100] [--speedup 4] [--skip-ardupilot]
 
 1. follow: the 6-waypoint plan tests/missions/harbour6.waypoints uploaded to the service's vehicle and
    followed, against asv-sim and the one-shot pair in real time on the same plan converted to a file
@@ -34,9 +34,9 @@ from pathlib import Path
 
 from mission.plan import items_from_wpl
 from mission.protocol import Item
-from tools.station import Service
+from tools.bench.station import Service
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 PLAN = ROOT / "tests" / "missions" / "harbour6.waypoints"
 MISSION_START, DO_PAUSE_CONTINUE, ARM = 300, 193, 400
 STANDBY, ACTIVE = 3, 4
@@ -212,7 +212,7 @@ def ardupilot(folder: Path) -> dict[str, object]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m tools.bench_operator", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m tools.bench.operator", description=__doc__.split("\n\n")[0])
     p.add_argument("--cycles", type=int, default=100)
     p.add_argument("--speedup", type=float, default=4.0)
     p.add_argument("--skip-ardupilot", action="store_true")

@@ -4,7 +4,7 @@ For FT, DSC and PID on the paper, circle and harbour missions, in process (asv-s
 with FT also over the wire in lockstep (asv-run), each world changes only what its --set says. Prints
 t_conv_ye, rms_ye (from truth), chatter_tau_r and sat_frac per row, as a Markdown table.
 
-    python -m tools.bench_world [--missions paper,circle] [--no-wire]
+    python -m tools.bench.world [--missions paper,circle] [--no-wire]
 """
 
 from __future__ import annotations
@@ -98,14 +98,14 @@ def over_the_wire(sets: list[str]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="bench_world", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="bench.world", description=__doc__.split("\n\n")[0])
     p.add_argument("--missions", default="paper,circle,harbour", help="comma-separated (default: all three)")
     p.add_argument("--no-wire", action="store_true", help="skip the paper rows over the wire (lockstep)")
     args = p.parse_args(argv)
     names = [n.strip() for n in args.missions.split(",") if n.strip()]
     bad = [n for n in names if n not in MISSIONS]
     if bad:
-        print(f"bench_world: --missions: unknown {', '.join(bad)} (known: {', '.join(MISSIONS)})", file=sys.stderr)
+        print(f"bench.world: --missions: unknown {', '.join(bad)} (known: {', '.join(MISSIONS)})", file=sys.stderr)
         return 2
     print("| mission | controller | world | t_conv_ye s | rms_ye mm (truth) | chatter_tau_r N m | sat_frac |")
     print("|---|---|---|---|---|---|---|")

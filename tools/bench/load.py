@@ -1,6 +1,6 @@
 """Benchmark: the autopilot on a busy computer. Prints figures, asserts nothing.
 
-    python -m tools.bench_load [--runs 10] [--cases paper-x1,...] [--hogs 2] [--at 30] [--for 5] [--duration 70]
+    python -m tools.bench.load [--runs 10] [--cases paper-x1,...] [--hogs 2] [--at 30] [--for 5] [--duration 70]
 
 A companion computer runs other work. Each run is one ``asv-run`` in real time; ``--at`` seconds of vehicle
 time after the boat is armed, ``--hogs`` busy loops (one process each, ``while True: pass``, at the normal
@@ -25,8 +25,8 @@ a companion computer without the capability does. Per case and run it counts:
   the worst departure from that median in the stall's window (positive: carried too far).
 
 Cases: this project's SITL at x1 and x2, and real ArduPilot SITL at x1 (MANUAL and GUIDED, the paper's mission
-and the blueboat's), where a binary is found ($ARDUPILOT_SITL, --ardupilot, or ../shared/ardupilot/ardurover
-for this project's machine); without one the ArduPilot cases are left out, and it says so.
+and the blueboat's), where a binary is found ($ARDUPILOT_SITL, --ardupilot, or where the test suite finds it);
+without one the ArduPilot cases are left out, and it says so.
 """
 
 from __future__ import annotations
@@ -44,7 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 CASES = {  # name: (mission, vehicle, speedup, needs ArduPilot); the autopilot at asv-run's SCHED_FIFO 10
     "paper-x1": ("paper", "sitl", 1.0, False),
     "paper-x2": ("paper", "sitl", 2.0, False),
@@ -182,7 +182,7 @@ def _fmt(v: object, spec: str) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     doc = __doc__.split("\n\n")
-    p = argparse.ArgumentParser(prog="python -m tools.bench_load", description=doc[0], epilog="\n\n".join(doc[2:]),
+    p = argparse.ArgumentParser(prog="python -m tools.bench.load", description=doc[0], epilog="\n\n".join(doc[2:]),
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--runs", type=int, default=10, help="runs per case (default 10)")
     p.add_argument("--cases", default=",".join(CASES), help=f"comma-separated, of {', '.join(CASES)}")
@@ -199,19 +199,19 @@ def main(argv: list[str] | None = None) -> int:
     cases = [c for c in args.cases.split(",") if c]
     unknown = [c for c in cases if c not in CASES]
     if unknown:
-        print(f"bench_load: unknown case(s) {unknown}; known: {', '.join(CASES)}", file=sys.stderr)
+        print(f"bench.load: unknown case(s) {unknown}; known: {', '.join(CASES)}", file=sys.stderr)
         return 2
     if args.runs < 1 or args.hogs < 0 or args.at < 0 or args.stall < 0 or args.duration <= args.at:
-        print("bench_load: --runs >= 1, --hogs/--at/--for >= 0 and --duration > --at", file=sys.stderr)
+        print("bench.load: --runs >= 1, --hogs/--at/--for >= 0 and --duration > --at", file=sys.stderr)
         return 2
     binary = find_binary(args.ardupilot)
     if binary is None and any(CASES[c][3] for c in cases):
-        print("bench_load: no ArduPilot binary ($ARDUPILOT_SITL or --ardupilot): its cases are left out")
+        print("bench.load: no ArduPilot binary ($ARDUPILOT_SITL or --ardupilot): its cases are left out")
         cases = [c for c in cases if not CASES[c][3]]
     tmp = tempfile.TemporaryDirectory(prefix="bench-load-") if args.keep is None else None
     base = Path(args.keep or tmp.name)  # type: ignore[union-attr]
     base.mkdir(parents=True, exist_ok=True)
-    print(f"bench_load: {args.hogs} busy loops for {args.stall:g} s, {args.at:g} s after arming; "
+    print(f"bench.load: {args.hogs} busy loops for {args.stall:g} s, {args.at:g} s after arming; "
           f"{args.runs} runs per case of {args.duration:g} s; {os.cpu_count()} CPUs; run folders in {base}", flush=True)
     print("| case | run | exit | limit cycles | in them [s] | max abs(y_e) before / after [m] | rms_ye [m] | "
           "held ticks | max wait [ms] | held old | age err median / stall [ms] | why |", flush=True)
