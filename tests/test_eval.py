@@ -206,3 +206,46 @@ def test_ctrl_c_says_what_is_stored_and_the_same_command_resumes(tmp_path: Path)
             resumed.kill()
             resumed.communicate()
     assert first.startswith(f"asv-eval: resuming {out}: ") and "of 400 runs already stored" in first, first
+
+
+def test_the_papers_figures_show_the_converged_part_and_keep_legends_off_the_curves(monkeypatch) -> None:
+    """Issue 30: fig02 and fig04 drew the three controllers on a 0-22 m scale (1.17 mm against 32.4 mm unseen),
+    fig07's range was PID's first-tick -150 N m, fig08's legend covered the curves."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from tools import paper_report as pr
+
+    kept: dict[str, object] = {}
+    monkeypatch.setattr(pr, "_save", lambda fig, path, plt: kept.setdefault(path.name, fig) and path)
+    pr.figures(pr.runs(), Path("."))
+    (inset,) = kept["fig02-path.png"].axes[0].child_axes
+    assert "[mm]" in inset.get_title()  # the inset, in mm about the path
+    assert inset.get_xlim() == (-100.0, 100.0) and len(inset.lines) == 4  # the path and the three tracks
+    ye = kept["fig04-y_e.png"].axes
+    assert len(ye) == 2 and ye[1].get_ylabel() == "y_e [mm]" and ye[1].get_xlim()[0] >= 55.0
+    lo, hi = kept["fig07-tau_r.png"].axes[0].get_ylim()
+    assert -100.0 < lo < -60.0 and hi < 60.0  # set by the commands after the first second, not -150 N m
+    assert any("clipped" in t.get_text() for t in kept["fig07-tau_r.png"].axes[0].texts)
+    for name in ("fig03-x_e.png", "fig08-d_u.png", "fig10-d_r.png"):
+        ax = kept[name].axes[0]
+        legend = ax.get_legend()
+        kept[name].canvas.draw()
+        assert legend.get_window_extent().x0 >= ax.get_window_extent().x1, name  # beside the axes
+
+
+def test_the_campaign_cdfs_name_their_units(tmp_path: Path, monkeypatch) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from tools.eval import SHOWN, write_figures
+
+    labels: dict[str, str] = {}
+    monkeypatch.setattr(plt.Figure, "savefig", lambda fig, path, **kw: labels.__setitem__(
+        Path(path).name, fig.axes[0].get_xlabel()))
+    rows = [{"controller": "ft", "ok": True, **{k: 0.1 * (i + 1) for k in SHOWN}} for i in range(3)]
+    write_figures(cp.Campaign("c", "paper", (), (), None), rows, tmp_path)
+    assert labels["cdf-rms_ye.png"] == "rms_ye [m]" and labels["cdf-t_conv_ye.png"] == "t_conv_ye [s]"
+    assert labels["cdf-chatter_tau_r.png"] == "chatter_tau_r [N m]" and labels["cdf-sat_frac.png"] == "sat_frac"

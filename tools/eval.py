@@ -38,6 +38,7 @@ import numpy as np
 from mission.flags import add_set_flag, positive_int
 from mission.load import MissionError, load
 from mission.metrics import METRIC_KEYS
+from mission.metrics import UNITS as METRIC_UNITS
 from mission.schema import CONTROLLER_KINDS
 from tools import campaign as cp
 
@@ -289,7 +290,8 @@ def write_figures(c: cp.Campaign, rows: list[dict], out: Path) -> list[Path]:
                 ax.step(v, np.arange(1, len(v) + 1) / len(rs), where="post", label=f"{kind} ({len(v)}/{len(rs)})")
                 drawn = True
         if drawn:
-            ax.set_xlabel(key)
+            unit = METRIC_UNITS.get(key, "")
+            ax.set_xlabel(f"{key} [{unit}]" if unit else key)
             ax.set_ylabel("fraction of runs")
             ax.set_title(f"{c.name}: {key}")
             ax.grid(alpha=0.3)

@@ -31,6 +31,9 @@ SERIES = (  # (file, paper's figure, column or a function of the run's array, y 
     ("fig06-tau_u.png", "Figure 6. Longitudinal control", "tau_u", "tau_u [N]"),
     ("fig07-tau_r.png", "Figure 7. Yawing control", "tau_r", "tau_r [N m]"),
 )
+ZOOMED = {"x_e": (1e3, "mm"), "y_e": (1e3, "mm"), "heading": (1e3, "mrad")}  # a second panel, converged
+ZOOM_FROM_S = 60.0  # [s] every controller has converged by then on the paper's mission (FT at 33.8 s)
+ZOOM_AT_S, ZOOM_HALF_M = 120.0, 0.1  # fig02's inset: where, and half its width [m]
 DISTURBANCES = (("fig08-d_u.png", "Figure 8. d_u estimation", "d_u", "d_hat_u", "[N]"),
                 ("fig09-d_v.png", "Figure 9. d_v estimation", "d_v", "d_hat_v", "[N]"),
                 ("fig10-d_r.png", "Figure 10. d_r estimation", "d_r", "d_hat_r", "[N m]"))
@@ -75,18 +78,35 @@ def figures(results: dict[str, tuple[RunResult, dict]], out: Path, mission: str 
     ax.set_title("Figure 2. Path-following curve")
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(alpha=0.3)
-    ax.legend()
+    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8)
+    _zoom_on_path(ax, arrays, m, style, plt)
     paths.append(_save(fig, out / "fig02-path.png", plt))
 
     for name, title, col, ylabel in SERIES:
-        fig, ax = plt.subplots(figsize=(7, 3.6))
+        zoom = col in ZOOMED
+        fig, axes = plt.subplots(2 if zoom else 1, 1, figsize=(7, 6.0 if zoom else 3.6), squeeze=False)
+        ax = axes[0, 0]
         for k, a in arrays.items():
             ax.plot(a[:, COL["t"]], _column(a, col), style[k], label=labels[k], lw=1.2)
         ax.set_xlabel("t [s]")
         ax.set_ylabel(ylabel)
         ax.set_title(title)
         ax.grid(alpha=0.3)
-        ax.legend()
+        ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8)
+        if col == "tau_r":
+            _clip_first_spike(ax, arrays, col)
+        if zoom:  # the converged part, where the paper's claim lies (mm against cm)
+            scale, unit = ZOOMED[col]
+            z = axes[1, 0]
+            for k, a in arrays.items():
+                t = a[:, COL["t"]]
+                after = t >= ZOOM_FROM_S
+                z.plot(t[after], scale * _column(a, col)[after], style[k], label=labels[k], lw=1.2)
+            z.set_xlabel("t [s]")
+            z.set_ylabel(f"{col.replace('heading', 'psi - psi_d')} [{unit}]")
+            z.set_title(f"after t = {ZOOM_FROM_S:g} s, converged (in {unit})", fontsize=9)
+            z.grid(alpha=0.3)
+        fig.tight_layout()
         paths.append(_save(fig, out / name, plt))
 
     for name, title, col, est, unit in DISTURBANCES:
@@ -99,9 +119,57 @@ def figures(results: dict[str, tuple[RunResult, dict]], out: Path, mission: str 
         ax.set_ylabel(f"{col} {unit}")
         ax.set_title(title)
         ax.grid(alpha=0.3)
-        ax.legend()
+        ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8)  # beside the curves, not on them
         paths.append(_save(fig, out / name, plt))
     return paths
+
+
+def _zoom_on_path(ax: object, arrays: dict[str, np.ndarray], m: object, style: dict, plt: object) -> None:
+    """An inset of the path and the tracks ZOOM_HALF_M about the path point the FT run passes at ZOOM_AT_S: the
+    converged tracks, millimetres to centimetres apart, that the whole figure cannot show."""
+    a = arrays.get("ft", next(iter(arrays.values())))
+    i = int(np.searchsorted(a[:, COL["t"]], ZOOM_AT_S))
+    if i >= len(a):
+        return
+    cx, cy = m.path.path.eval(float(a[i, COL["theta"]]))[:2]  # type: ignore[attr-defined]
+    inset = ax.inset_axes([0.56, 0.05, 0.4, 0.4])  # type: ignore[attr-defined]
+    th = a[:, COL["theta"]]
+    thetas = np.linspace(float(th[i]) - 3 * ZOOM_HALF_M, float(th[i]) + 3 * ZOOM_HALF_M, 400)
+    pts = np.array([m.path.path.eval(float(t))[:2] for t in thetas])  # type: ignore[attr-defined]
+    mm = 1e3
+    inset.plot(mm * (pts[:, 0] - cx), mm * (pts[:, 1] - cy), "k-", lw=2.5, alpha=0.35)
+    for k, b in arrays.items():
+        near = (np.abs(b[:, COL["x"]] - cx) < 2 * ZOOM_HALF_M) & (np.abs(b[:, COL["y"]] - cy) < 2 * ZOOM_HALF_M)
+        inset.plot(mm * (b[near, COL["x"]] - cx), mm * (b[near, COL["y"]] - cy), style[k], lw=1.2)
+    half = mm * ZOOM_HALF_M
+    inset.set_xlim(-half, half)
+    inset.set_ylim(-half, half)
+    inset.set_aspect("equal")
+    inset.set_title(f"about the path at t = {ZOOM_AT_S:g} s [mm]", fontsize=8)
+    inset.tick_params(labelsize=6)
+    ax.plot([cx], [cy], "s", mfc="none", mec="0.3", ms=9)  # type: ignore[attr-defined]
+    ax.annotate("", xy=(cx, cy), xytext=(0.56, 0.45), textcoords="axes fraction",  # type: ignore[attr-defined]
+                arrowprops={"arrowstyle": "-", "color": "0.5", "lw": 0.8})
+
+
+def _clip_first_spike(ax: object, arrays: dict[str, np.ndarray], col: str) -> None:
+    """The y range of the commands after the first second: PID's first-tick spike (its derivative kick, to the
+    limit) set it before, and flattened every other curve. The clipped peak is written on the plot."""
+    lo, hi, peak = math.inf, -math.inf, 0.0
+    for a in arrays.values():
+        t, y = a[:, COL["t"]], a[:, COL[col]]
+        later = y[t >= 1.0]
+        if later.size:
+            lo, hi = min(lo, float(later.min())), max(hi, float(later.max()))
+        first = y[t < 1.0]
+        if first.size and abs(first).max() > abs(peak):
+            peak = float(first[np.argmax(np.abs(first))])
+    if not (math.isfinite(lo) and math.isfinite(hi)) or (lo <= peak <= hi):
+        return
+    pad = 0.1 * max(hi - lo, 1e-9)
+    ax.set_ylim(lo - pad, hi + pad)  # type: ignore[attr-defined]
+    ax.text(0.01, 0.02, f"clipped: a first-second peak of {peak:.0f}", transform=ax.transAxes,  # type: ignore
+            fontsize=7, color="0.3")
 
 
 def _save(fig: object, path: Path, plt: object) -> Path:

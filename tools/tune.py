@@ -381,7 +381,7 @@ def write_figure(s: Setup, checks: dict[str, dict], path: Path) -> None:
             ax.bar(x + dx, vals, 0.4, label=label)
         ax.set_xticks(x, names, rotation=20, ha="right")
         ax.set_ylabel(unit)
-        ax.set_yscale("log")
+        ax.set_ylim(bottom=0.0)  # a linear axis from 0: on a log one cut at its minimum, 5 % looked like 5 times
         ax.grid(True, axis="y", alpha=0.3)
     axes[0].legend()
     fig.suptitle("asv-tune: start against tuned gains, fresh seeds (a missing bar: the world failed)")
