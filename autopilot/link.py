@@ -526,9 +526,13 @@ class AutopilotLink(Endpoint):
         z = round(max(-1.0, min(1.0, throttle)) * 1000)
         self._send_as_rc(self.mav.manual_control_encode(self._target()[0], 0, y, z, 0, 0))
 
-    def send_velocity_yaw_rate(self, time_usec: int, vn: float, ve: float, yaw_rate: float) -> None:
-        """SET_POSITION_TARGET_LOCAL_NED, type_mask 1511: velocity north, east [m/s] and yaw rate [rad/s]."""
+    def send_velocity_yaw_rate(self, time_usec: int, speed: float, yaw_rate: float) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED, type_mask 1511, MAV_FRAME_BODY_NED: the forward speed [m/s] as the body
+        frame's vx, and the yaw rate [rad/s]. Not MAV_FRAME_LOCAL_NED's (north, east) velocity: with a yaw rate,
+        Rover takes the sign of vx as the direction in every frame (GCS_MAVLINK_Rover::
+        handle_set_position_target_local_ned, speed_dir), so a boat heading south of west or east was sent
+        astern at full speed (measured: the blueboat diverged at 250 s, u <= 0)."""
         self.send(self.mav.set_position_target_local_ned_encode(
-            (time_usec // 1000) & 0xFFFFFFFF, *self._target(), mavlink2.MAV_FRAME_LOCAL_NED,
-            TYPE_MASK_VELOCITY_YAW_RATE, 0.0, 0.0, 0.0, vn, ve, 0.0, 0.0, 0.0, 0.0, 0.0, yaw_rate,
+            (time_usec // 1000) & 0xFFFFFFFF, *self._target(), mavlink2.MAV_FRAME_BODY_NED,
+            TYPE_MASK_VELOCITY_YAW_RATE, 0.0, 0.0, 0.0, speed, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, yaw_rate,
         ))

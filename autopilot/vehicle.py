@@ -154,7 +154,7 @@ class OutputLink(Protocol):
     def send_rc_override(self, steering_pwm: int, throttle_pwm: int) -> None: ...
     def send_rc_release(self) -> None: ...
     def send_manual_control(self, steering: float, throttle: float) -> None: ...
-    def send_velocity_yaw_rate(self, time_usec: int, vn: float, ve: float, yaw_rate: float) -> None: ...
+    def send_velocity_yaw_rate(self, time_usec: int, speed: float, yaw_rate: float) -> None: ...
 
 
 class Output:
@@ -318,11 +318,11 @@ class GuidedOutput(Output):
              overspeed: bool = False) -> tuple[float, float]:
         speed = 0.0 if overspeed else self.u_d
         rate = max(-self.max_yaw_rate, min(self.max_yaw_rate, beta1))
-        link.send_velocity_yaw_rate(s.time_usec, speed * math.cos(s.psi), speed * math.sin(s.psi), rate)
+        link.send_velocity_yaw_rate(s.time_usec, speed, rate)
         return 0.0, 0.0
 
     def zero(self, link: OutputLink, time_usec: int, armed: bool = True) -> None:
-        link.send_velocity_yaw_rate(time_usec, 0.0, 0.0, 0.0)
+        link.send_velocity_yaw_rate(time_usec, 0.0, 0.0)
 
 
 def output_for(profile: Profile, vessel: Vessel, actuator: Actuator, u_d: float, lockstep: bool,

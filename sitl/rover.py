@@ -31,8 +31,10 @@ What it does (docs/design.md §4; ArduPilot Rover's documentation), and no more:
   becomes the pulse min + (max - min) (axis + 1000) / 2000, as
   GCS_MAVLINK::manual_override makes it.
 - GUIDED: SET_POSITION_TARGET_LOCAL_NED with velocity + yaw rate
-  (type_mask 1511): the target speed is the velocity's component along
-  the heading, as Rover computes it; simple speed and turn-rate loops
+  (type_mask 1511; MAV_FRAME_LOCAL_NED, LOCAL_OFFSET_NED, BODY_NED or
+  BODY_OFFSET_NED, others ignored): the target speed is the velocity's
+  length, driven astern if vx < 0 in any of those frames, as Rover 4.6
+  reads it (so a north-east velocity heading south backs the boat); simple speed and turn-rate loops
   (:class:`InnerLoops`) make throttle and steering. A target older than
   3 s stops the boat, as Rover's guided mode does.
 - HOLD: throttle and steering zero (a boat in Rover's HOLD stops its motors).
@@ -102,6 +104,7 @@ MISSION_STATE_NO_MISSION, MISSION_STATE_NOT_STARTED, MISSION_STATE_ACTIVE = 1, 2
 MODES = (MANUAL, HOLD, AUTO, GUIDED)  # the ones this personality has
 STREAMS_DEFAULT_S = 1.0  # Rover's streams default to 1 Hz
 GUIDED_TIMEOUT_S = 3.0
+GUIDED_FRAMES = (1, 7, 8, 9)  # MAV_FRAME_LOCAL_NED, LOCAL_OFFSET_NED, BODY_NED, BODY_OFFSET_NED: what Rover takes
 PWM_MIN_US, PWM_MAX_US = 800, 2200  # an override outside this is not a pulse width
 PARAM_DEFAULTS = {
     "SYSID_MYGCS": 255.0,
@@ -336,9 +339,12 @@ class RoverVehicle(Vehicle):
             self._override(rec)
             self.gcs_seen_t = self.t  # an override from SYSID_MYGCS counts as its ground station (ArduPilot PR 9664)
         elif isinstance(rec, VelocityTargetIn):
-            if self.mode == GUIDED and rec.type_mask == TYPE_MASK_VELOCITY_YAW_RATE:
-                c, s = math.cos(self.sim.state.psi), math.sin(self.sim.state.psi)
-                self.guided = (c * rec.vx + s * rec.vy, rec.yaw_rate)  # the speed along the heading
+            if self.mode == GUIDED and rec.type_mask == TYPE_MASK_VELOCITY_YAW_RATE and rec.frame in GUIDED_FRAMES:
+                # as GCS_MAVLINK_Rover::handle_set_position_target_local_ned: the speed is the velocity's length,
+                # its direction the sign of vx, in whatever frame (in MAV_FRAME_LOCAL_NED vx is north: a boat
+                # heading south is sent astern), and the yaw rate the turn rate
+                speed = math.hypot(rec.vx, rec.vy)
+                self.guided = (-speed if rec.vx < 0.0 else speed, rec.yaw_rate)
                 self.guided_t = self.t
         elif isinstance(rec, SetModeIn):
             self._set_mode(rec.custom_mode, f"SET_MODE from sysid {rec.source_system}")

@@ -272,15 +272,18 @@ def test_manual_output_slews_the_throttle_as_the_boat_does() -> None:
     assert out.send(link, StateIn(61 * 20_000, 0, 0, 0, 2, 0, 0), 200.0, 0.0, 0.0) == (0.0, 0.0)
 
 
-def test_guided_output_is_velocity_along_the_heading_and_a_bounded_yaw_rate() -> None:
+def test_guided_output_is_the_forward_speed_and_a_bounded_yaw_rate_whatever_the_heading() -> None:
+    """The body frame's forward speed: heading south (psi = pi), a north-east velocity would have had vx < 0,
+    which Rover reads as astern."""
     out, link = GuidedOutput(2.0, max_yaw_rate=1.0), Recorder()
-    s = StateIn(1000, 0, 0, math.pi / 2, 1.9, 0.3, 0)
-    assert out.send(link, s, 50.0, 0.0, 3.0) == (0.0, 0.0)  # nothing of ours is applied
-    name, usec, vn, ve, rate = link.sent[-1]
-    assert name == "send_velocity_yaw_rate" and usec == 1000
-    assert (vn, ve, rate) == pytest.approx((0.0, 2.0, 1.0), abs=1e-12)
+    for psi in (math.pi / 2, math.pi, -2.5):
+        s = StateIn(1000, 0, 0, psi, 1.9, 0.3, 0)
+        assert out.send(link, s, 50.0, 0.0, 3.0) == (0.0, 0.0)  # nothing of ours is applied
+        name, usec, speed, rate = link.sent[-1]
+        assert name == "send_velocity_yaw_rate" and usec == 1000
+        assert (speed, rate) == pytest.approx((2.0, 1.0), abs=1e-12)
     out.send(link, s, 50.0, 0.0, -0.2, overspeed=True)
-    assert link.sent[-1][2:] == pytest.approx((0.0, 0.0, -0.2))
+    assert link.sent[-1][2:] == pytest.approx((0.0, -0.2))
 
 
 def test_fence_and_speed_limit() -> None:
@@ -311,3 +314,30 @@ def test_actuator_and_safety_tables_are_checked() -> None:
             loads(base + extra, "x.toml")
     a = loads(base + '[actuator]\ntau_u_full_N = 120\n', "x.toml").actuator
     assert (a.tau_u_full_N, a.tau_r_full_Nm) == (120.0, 150.0)  # the other from [vessel]
+
+
+class _Quiet:
+    """A link that takes anything and says nothing."""
+
+    def __getattr__(self, name: str):
+        return lambda *args, **kw: None
+
+
+def test_the_personality_reads_a_guided_velocity_as_rover_does_the_sign_of_vx_is_the_direction() -> None:
+    """GCS_MAVLINK_Rover::handle_set_position_target_local_ned (4.6): with velocity and yaw rate, the speed is the
+    velocity's length and vx < 0 means astern, whatever the frame. In MAV_FRAME_LOCAL_NED vx is north, so a boat
+    heading south is backed; the autopilot sends MAV_FRAME_BODY_NED (vx forward). Frames Rover does not take
+    are ignored."""
+    from sitl.link import VelocityTargetIn
+    from sitl.rover import GUIDED, RoverVehicle
+    from sitl.runner import VehicleConfig
+
+    v = RoverVehicle(load(PAPER), VehicleConfig(rate_hz=50.0, lockstep=False), _Quiet())  # type: ignore[arg-type]
+    v.mode = GUIDED
+    local, body, global_ = 1, 8, 0
+    v._handle(v.autopilot, VelocityTargetIn(1511, local, -1.2, -0.9, 0.2, 1), 0.0)  # heading south-west
+    assert v.guided == pytest.approx((-1.5, 0.2))  # astern at 1.5 m/s: what the blueboat got at 250 s
+    v._handle(v.autopilot, VelocityTargetIn(1511, body, 1.5, 0.0, -0.1, 1), 0.0)
+    assert v.guided == pytest.approx((1.5, -0.1))
+    v._handle(v.autopilot, VelocityTargetIn(1511, global_, 1.0, 0.0, 0.0, 1), 0.0)
+    assert v.guided == pytest.approx((1.5, -0.1))  # not a frame of this message for Rover: ignored
