@@ -31,6 +31,7 @@ and steps the laws with the nominal h. Diagnostics of the last tick are in
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from autopilot.baselines import DSCHeading, PIDHeading, PISurge
@@ -88,7 +89,10 @@ class PathFollowingController:
         discretization: str | None = None,
         max_gap_s: float = 0.5,
         vehicle_inner_loops: bool = False,
+        integrate: Callable[..., tuple] | None = None,
     ) -> None:
+        """integrate: the latency predictor's integration (autopilot/predictor.py, integrate_piece), or the same
+        function compiled (asv-sim)."""
         cfg = mission.controller
         self.kind = kind or cfg.kind
         if self.kind not in CONTROLLER_KINDS:
@@ -144,7 +148,7 @@ class PathFollowingController:
         self.output_delay_s = est.output_delay_s
         self.position_lag_s, self.velocity_lag_s = est.position_lag_s, est.velocity_lag_s
         # the commands and when each acts: the observer's input and the prediction's
-        self.history = Predictor(p, tau_u_lag_s=est.tau_u_lag_s, tau_r_lag_s=est.tau_r_lag_s)
+        self.history = Predictor(p, tau_u_lag_s=est.tau_u_lag_s, tau_r_lag_s=est.tau_r_lag_s, integrate=integrate)
         self.estimator = StateEstimator(est, p)
         self.diag = Diagnostics(u_d=self.u_d, theta=self.guidance.theta)
         self._t_prev: float | None = None  # the laws' last time (the time their command acts)

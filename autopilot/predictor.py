@@ -15,12 +15,12 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 from mission.schema import Vessel
 
-_NAN6 = (math.nan,) * 6
 EPS_S = 1e-9  # [s] a command starting this close to a time counts as acting at it
+State = tuple[float, float, float, float, float, float]  # (x, y [m], psi [rad], u, v [m/s], r [rad/s])
 
 
 def _lagged(a: float, c: float, dt: float, T: float) -> float:
@@ -33,6 +33,57 @@ def _lag_mean(a: float, c: float, dt: float, T: float) -> float:
     return c * dt + (a - c) * T * -math.expm1(-dt / T) if T > 0.0 else c * dt
 
 
+def model_rates(s: State, tu: float, tr: float, hull: tuple) -> State:
+    """(1)-(2) of the nominal hull, hull = (m11, m22, m33, d11, d22, d33, d_hat_u, d_hat_v, d_hat_r), under the
+    forces tu [N], tr [N m]: the state's time derivative."""
+    m11, m22, m33, d11, d22, d33, du, dv, dr = hull
+    _, _, ps, uu, vv, rr = s
+    if not -1e15 < ps < 1e15:  # blown up (an absurd hull: m22 = 1e9 kg): NaN on, as a non-finite state
+        nan = math.nan         # is, which the divergence rules then stop; cos(inf) would raise instead
+        return nan, nan, nan, nan, nan, nan
+    c, sn = math.cos(ps), math.sin(ps)
+    return (uu * c - vv * sn, uu * sn + vv * c, rr,
+            (m22 * vv * rr - d11 * uu + tu + du) / m11,
+            (-m11 * uu * rr - d22 * vv + dv) / m22,
+            ((m11 - m22) * uu * vv - d33 * rr + tr + dr) / m33)
+
+
+def integrate_piece(s: State, span: float, cu: float, cr: float, fu: float, fr: float, Tu: float, Tr: float,
+                    lagged: bool, max_step_s: float, hull: tuple) -> State:
+    """The state span [s] on under one command (cu [N], cr [N m]), in RK4 steps of at most max_step_s; lagged:
+    the force starts at (fu, fr) and follows the command through the lags Tu, Tr [s] (else it is the command).
+    Pure arithmetic on floats and tuples, so that asv-sim runs this very function compiled (Numba)."""
+    n = max(1, math.ceil(span / max_step_s - 1e-9))
+    h = span / n
+    x, y, ps, uu, vv, rr = s
+    for j in range(n):
+        if lagged:  # the force at the step's start, middle and end
+            t0 = j * h
+            tu0, tr0 = _lagged(fu, cu, t0, Tu), _lagged(fr, cr, t0, Tr)
+            tu1, tr1 = _lagged(fu, cu, t0 + 0.5 * h, Tu), _lagged(fr, cr, t0 + 0.5 * h, Tr)
+            tu2, tr2 = _lagged(fu, cu, t0 + h, Tu), _lagged(fr, cr, t0 + h, Tr)
+        else:
+            tu0 = tu1 = tu2 = cu
+            tr0 = tr1 = tr2 = cr
+        a1, b1, c1, d1, e1, g1 = model_rates((x, y, ps, uu, vv, rr), tu0, tr0, hull)
+        a2, b2, c2, d2, e2, g2 = model_rates((x + 0.5 * h * a1, y + 0.5 * h * b1, ps + 0.5 * h * c1,
+                                              uu + 0.5 * h * d1, vv + 0.5 * h * e1, rr + 0.5 * h * g1),
+                                             tu1, tr1, hull)
+        a3, b3, c3, d3, e3, g3 = model_rates((x + 0.5 * h * a2, y + 0.5 * h * b2, ps + 0.5 * h * c2,
+                                              uu + 0.5 * h * d2, vv + 0.5 * h * e2, rr + 0.5 * h * g2),
+                                             tu1, tr1, hull)
+        a4, b4, c4, d4, e4, g4 = model_rates((x + h * a3, y + h * b3, ps + h * c3, uu + h * d3, vv + h * e3,
+                                              rr + h * g3), tu2, tr2, hull)
+        w = h / 6.0
+        x = x + w * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        y = y + w * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+        ps = ps + w * (c1 + 2.0 * c2 + 2.0 * c3 + c4)
+        uu = uu + w * (d1 + 2.0 * d2 + 2.0 * d3 + d4)
+        vv = vv + w * (e1 + 2.0 * e2 + 2.0 * e3 + e4)
+        rr = rr + w * (g1 + 2.0 * g2 + 2.0 * g3 + g4)
+    return x, y, ps, uu, vv, rr
+
+
 class Predictor:
     """The commands and when each acts; from them, the force on the hull and the state it leads to.
 
@@ -41,8 +92,10 @@ class Predictor:
     in ``act`` and carried forward as commands are superseded."""
 
     def __init__(self, vessel: Vessel, max_step_s: float = 0.005, tau_u_lag_s: float = 0.0,
-                 tau_r_lag_s: float = 0.0) -> None:
+                 tau_r_lag_s: float = 0.0, integrate: Callable[..., State] | None = None) -> None:
+        """integrate: :func:`integrate_piece`, or the same function compiled (asv-sim: tools/compiled_loop.py)."""
         self.p = vessel
+        self.integrate = integrate or integrate_piece
         self.max_step_s = max_step_s
         self.lag = (tau_u_lag_s, tau_r_lag_s)
         self.lagged = tau_u_lag_s > 0.0 or tau_r_lag_s > 0.0
@@ -107,47 +160,12 @@ class Predictor:
         if not t_a > t_m:
             return state
         p = self.p
-        m11, m22, m33, d11, d22, d33 = p.m11, p.m22, p.m33, p.d11, p.d22, p.d33
-        du, dv, dr = d_hat
-        cos, sin = math.cos, math.sin
-
-        def f(s: tuple[float, ...], tu: float, tr: float) -> tuple[float, ...]:
-            _, _, ps, uu, vv, rr = s
-            if not -1e15 < ps < 1e15:  # blown up (an absurd hull: m22 = 1e9 kg): NaN on, as a non-finite state
-                return _NAN6         # is, which the divergence rules then stop; cos(inf) would raise instead
-            c, sn = cos(ps), sin(ps)
-            return (uu * c - vv * sn, uu * sn + vv * c, rr,
-                    (m22 * vv * rr - d11 * uu + tu + du) / m11,
-                    (-m11 * uu * rr - d22 * vv + dv) / m22,
-                    ((m11 - m22) * uu * vv - d33 * rr + tr + dr) / m33)
-
+        hull = (p.m11, p.m22, p.m33, p.d11, p.d22, p.d33, *d_hat)
         Tu, Tr = self.lag
-
-        def integrate(s: tuple[float, ...], a: float, b: float, cu: float, cr: float,
-                      fu: float, fr: float) -> tuple[float, ...]:
-            n = max(1, math.ceil((b - a) / self.max_step_s - 1e-9))
-            h = (b - a) / n
-            for j in range(n):
-                if self.lagged:  # the force at the step's start, middle and end
-                    t0 = j * h
-                    tu0, tr0 = _lagged(fu, cu, t0, Tu), _lagged(fr, cr, t0, Tr)
-                    tu1, tr1 = _lagged(fu, cu, t0 + 0.5 * h, Tu), _lagged(fr, cr, t0 + 0.5 * h, Tr)
-                    tu2, tr2 = _lagged(fu, cu, t0 + h, Tu), _lagged(fr, cr, t0 + h, Tr)
-                else:
-                    tu0 = tu1 = tu2 = cu
-                    tr0 = tr1 = tr2 = cr
-                k1 = f(s, tu0, tr0)
-                k2 = f(tuple(q + 0.5 * h * k for q, k in zip(s, k1, strict=True)), tu1, tr1)
-                k3 = f(tuple(q + 0.5 * h * k for q, k in zip(s, k2, strict=True)), tu1, tr1)
-                k4 = f(tuple(q + h * k for q, k in zip(s, k3, strict=True)), tu2, tr2)
-                s = tuple(q + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-                          for q, a1, a2, a3, a4 in zip(s, k1, k2, k3, k4, strict=True))
-            return s
-
         # piece by piece, each under the command acting then (zero thrust before the first one)
         s: tuple[float, ...] = state
         fu, fr = self.act
         for a, b, (cu, cr) in self._pieces(t_m, t_a):
-            s = integrate(s, a, b, cu, cr, fu, fr)
+            s = self.integrate(s, b - a, cu, cr, fu, fr, Tu, Tr, self.lagged, self.max_step_s, hull)
             fu, fr = _lagged(fu, cu, b - a, Tu), _lagged(fr, cr, b - a, Tr)
         return s  # type: ignore[return-value]

@@ -171,16 +171,18 @@ def _text(key: str, value: float | int | str | None) -> str:
 
 
 def format_table(metrics: dict[str, float | int | str | None], title: str = "") -> str:
-    """A two-column table for the terminal, every value with its unit; ``ended_by`` (text) last."""
+    """A two-column table for the terminal, every value with its unit; ``ended_by`` and ``loop`` (text) last."""
     lines = [title] if title else []
     for key, value in metrics.items():
-        if key == "ended_by":
+        if key in ("ended_by", "loop"):
             continue
         text = _text(key, value)
         unit = UNITS.get(key, "") if text not in ("never", "n/a") else ""  # "never", not "never s"
         lines.append(f"  {key:<14} {text:>14} {unit}".rstrip())
     if metrics.get("ended_by"):
         lines.append(f"  ended by: {metrics['ended_by']}")
+    if metrics.get("loop"):
+        lines.append(f"  loop: {metrics['loop']}")
     return "\n".join(lines)
 
 

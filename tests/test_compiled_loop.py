@@ -15,6 +15,7 @@ from mission.load import load
 from mission.paths import FormulaPath
 from mission.paths import Path as MissionPath
 from tools import compiled_loop
+from tools.bench.world import REALISTIC
 from tools.sim import DivergedError, simulate
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -181,3 +182,44 @@ def test_the_cache_digest_covers_every_module_the_loop_compiles_in() -> None:
                     todo.append(obj)
             if mod.split(".")[0] in ("autopilot", "mission", "sitl", "tools"):
                 assert mod in covered, (f.__name__, name, mod)
+
+
+@pytest.mark.parametrize("sets", [
+    REALISTIC,  # bench.robust's: rtk, 40 ms, a heavier, quadratically damped hull with 0.1 s thruster lags
+    [*REALISTIC, "estimator.tau_u_lag_s=0.1", "estimator.tau_r_lag_s=0.1"],  # the predictor models the lags
+    ["sensors.latency_s=0.06", "estimator.sensors=none", "estimator.output_delay_s=0.02"],  # the predictor alone
+])
+def test_the_interpreted_loops_compiled_predictor_gives_its_rows_to_the_bit(sets: list[str]) -> None:
+    """Issue 32: a truthful world runs interpreted, and two thirds of its time went to the latency predictor's
+    RK4 (profiled). asv-sim gives the predictor autopilot/predictor.py's integrate_piece compiled; the rows
+    are the pure function's to the bit."""
+    m = load("paper-robust", sets)
+    assert not compiled_loop.plain(m, "ft")
+    fast = simulate(m, duration_s=40.0).array()
+    slow = simulate(m, duration_s=40.0, compiled=False).array()
+    assert fast.shape == slow.shape and np.array_equal(fast, slow)
+    s, hull = (0.0, 0.0, 0.3, 1.5, 0.1, 0.02), (25.8, 33.8, 2.76, 0.72, 0.86, 1.9, 0.1, -0.2, 0.05)
+    from autopilot.predictor import integrate_piece
+    for lagged in (False, True):
+        args = (s, 0.047, 3.0, -1.0, 2.0, 0.5, 0.1, 0.2, lagged, 0.005, hull)
+        assert compiled_loop.integrate_piece(*args) == integrate_piece(*args)
+
+
+def test_each_run_says_which_loop_ran_it(tmp_path: Path) -> None:
+    """Issue 32, item 3: a run says in its metrics which loop ran it; asv-eval's summary counts them."""
+    from tools.eval import run_one, write_summary
+    from tools.sim import main as sim_main
+
+    assert simulate(load("paper")).loop == "compiled"
+    assert simulate(load("paper", ["sensors.preset=rtk"])).loop == "interpreted"
+    assert simulate(load("paper"), compiled=False).loop == "interpreted"
+    assert sim_main(["paper", "--duration", "5", "--metrics-json", str(tmp_path / "m.json")]) == 0
+    assert '"loop": "compiled"' in (tmp_path / "m.json").read_text()
+    spec = {"index": 0, "mission": "paper", "controller": None, "factors": {}, "sets": ["run.duration_s=5"]}
+    rows = [run_one(spec), run_one({**spec, "index": 1, "sets": ["run.duration_s=5", "sensors.preset=rtk"]})]
+    assert [r["loop"] for r in rows] == ["compiled", "interpreted"]
+    from tools import campaign as cp
+
+    specs = tuple(cp.RunSpec(r["run"], "paper", None, (), {}) for r in rows)
+    text = write_summary(cp.Campaign("c", "paper", specs, (), None), rows, tmp_path)
+    assert "Loop: 1 runs compiled, 1 interpreted" in text

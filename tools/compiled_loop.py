@@ -36,7 +36,18 @@ import numba
 import numpy as np
 from numba.extending import register_jitable
 
-from autopilot import angles, baselines, differentiator, discrete, divergence, guidance, heading, observer, surge
+from autopilot import (
+    angles,
+    baselines,
+    differentiator,
+    discrete,
+    divergence,
+    guidance,
+    heading,
+    observer,
+    predictor,
+    surge,
+)
 from autopilot.divergence import U_MOVING
 from autopilot.estimator import StateEstimator
 from mission import expr
@@ -60,6 +71,13 @@ for _f in COMPILED_IN:
 # the vessel's kernel and the divergence rules (U_MOVING)
 LAW_MODULES = tuple(sorted({sys.modules[f.__module__] for f in COMPILED_IN} | {kernel, divergence},
                            key=lambda m: m.__name__))
+
+# The interpreted loop's hot spot in a truthful world (two thirds of a realistic run's time, profiled): the
+# latency predictor's RK4 over each interval. The same pure function, compiled; tools.sim gives it to the
+# controller's predictor. (Numba caches it beside autopilot/predictor.py, and recompiles when that changes.)
+register_jitable(predictor._lagged)
+register_jitable(predictor.model_rates)
+integrate_piece = numba.njit(cache=True)(predictor.integrate_piece)
 
 KINDS = {"ft": 0, "dsc": 1, "pid": 2}
 BLOCK_TICKS = 1024  # ticks per call: the disturbance samples of one block are evaluated at once

@@ -55,11 +55,12 @@ def run_one(spec: dict) -> dict:
     t0 = time.perf_counter()
     row: dict = {"run": spec["index"], "mission": spec["mission"], "controller": spec["controller"] or "",
                  **{f"factor:{k}": v for k, v in spec["factors"].items()}, "sets": " ".join(spec["sets"]),
-                 "ok": False, "error": ""}
+                 "ok": False, "error": "", "loop": "interpreted"}
     metrics: dict = {}
     try:
         mission = load(spec["mission"], list(spec["sets"]))
         res = simulate(mission, kind=spec["controller"] or None, record=True)
+        row["loop"] = res.loop
         metrics = res.metrics()
         row["ok"] = metrics["t_conv_ye"] is not None
         if not row["ok"]:
@@ -247,6 +248,11 @@ def write_summary(c: cp.Campaign, rows: list[dict], out: Path) -> str:
              + (f"; factors: {', '.join(f.key for f in c.factors)}" if c.factors else ""), ""]
     if c.note:
         lines += [f"**{c.note}.**", ""]
+    if rows:
+        compiled = sum(1 for r in rows if r.get("loop") == "compiled")
+        lines += [f"Loop: {compiled} runs compiled, {len(rows) - compiled} interpreted (the truthful parts of a "
+                  "world, a spline path, a maneuver, or a run that stopped being plain: tools/compiled_loop.py)",
+                  ""]
     lines += ["| controller | runs | ok | success |", "|---|---|---|---|"]
     groups = _by_controller(rows)
     for kind, rs in groups.items():

@@ -61,6 +61,7 @@ class RunResult:
     wall_time: float = 0.0
     ended_by: str = "duration"
     tau_max: tuple[float, float] | None = None  # the actuator limits [N, N m], for sat_frac
+    loop: str = "interpreted"  # "compiled": tools/compiled_loop.py ran it whole; "interpreted": the loop below
 
     def array(self) -> np.ndarray:
         return np.asarray(self.rows, dtype=float)
@@ -94,16 +95,19 @@ def simulate(
     rate = rate_hz or mission.run.rate_hz
     duration = duration_s or mission.run.duration_s
     kind = kind or mission.controller.kind
-    if compiled and view is None:
+    integrate = None
+    if compiled:
         from tools import compiled_loop  # Numba: loaded only where it is used
 
+        integrate = compiled_loop.integrate_piece  # the interpreted loop's predictor, compiled (the same rows)
+    if compiled and view is None:
         if compiled_loop.plain(mission, kind):
             done = compiled_loop.run(mission, kind, discretization or mission.controller.discretization, rate,
                                      duration, record)
             if done is not None:
                 rows, ended_by, wall = done
                 return RunResult(rows=rows, wall_time=wall, ended_by=ended_by,  # type: ignore[arg-type]
-                                 tau_max=(mission.vessel.tau_u_max, mission.vessel.tau_r_max))
+                                 tau_max=(mission.vessel.tau_u_max, mission.vessel.tau_r_max), loop="compiled")
     dt = 1.0 / rate
     steps = round(duration * rate)
     s0 = mission.start
@@ -111,7 +115,8 @@ def simulate(
         mission.plant, Environment(mission.disturbance, mission.plant),
         VesselState(s0.x, s0.y, s0.psi, s0.u, s0.v, s0.r), mission.run.max_substep_s,
     )
-    ctrl = PathFollowingController(mission, kind=kind, rate_hz=rate, discretization=discretization)
+    ctrl = PathFollowingController(mission, kind=kind, rate_hz=rate, discretization=discretization,
+                                   integrate=integrate)
     dg = ctrl.diag
     theta_max = mission.path.theta_max
     divergence = Divergence(mission.run.max_cross_track_m, open_loop=bool(mission.maneuvers))
@@ -244,7 +249,7 @@ def main(argv: list[str] | None = None) -> int:
     disc = args.discretization or mission.controller.discretization
     m: dict[str, float | int | str | None] | None = None
     if len(result.rows) >= 2:  # a diverged run is the one a user wants to look at: keep what it has
-        m = {**result.metrics(), "ended_by": result.ended_by}
+        m = {**result.metrics(), "ended_by": result.ended_by, "loop": result.loop}
         print(metrics.format_table(m, f"{mission.name}: {kind} at {rate:g} Hz ({disc})"))
     for path, writer in ((args.metrics_json, "json"), (args.csv, "csv")):
         if path is None or (writer == "json" and m is None):

@@ -6,6 +6,7 @@ each measured in this run (medians where repeated).
 
 Targets (issue "Campaigns at scale"): 1,000 paper runs in at most 60 s through Ray on this 2-core machine
 (so >= 16.7 runs/s), a single run at least 1,500x real time, lockstep at least 80 % of the ping-pong ceiling.
+First, the seconds of one run in each truthful world (issue 32), as asv-sim runs it and wholly interpreted.
 """
 
 from __future__ import annotations
@@ -22,14 +23,53 @@ from pathlib import Path
 from tools import campaign as cp
 from tools.eval import _spec_dict, run_campaign, run_one
 
+TRUTHFUL = (  # (label, mission, --set): issue 32's table of one paper-length run in each world
+    ("paper.toml, ideal", "paper", []),
+    ("lemniscate.toml as shipped (rtk filter)", "lemniscate", []),
+    ("harbour.toml as shipped (a spline path, rtk filter)", "harbour", []),
+    ("paper.toml, sensors.preset=rtk", "paper", ["sensors.preset=rtk"]),
+    ("paper-robust.toml, rtk", "paper-robust", ["sensors.preset=rtk"]),
+    ("paper-robust.toml, bench.robust's realistic world", "paper-robust", None),
+)
+
+
+def truthful_table(repeats: int = 3) -> None:
+    """Seconds per run in each world (median of repeats), as asv-sim runs it (the compiled loop where the mission
+    is plain, else the interpreted loop with its predictor compiled) and wholly interpreted, in this process."""
+    from mission.load import load
+    from tools.bench.world import REALISTIC
+    from tools.sim import simulate
+
+    print("\n| world | loop | s per run | interpreted, s per run | vs the compiled ideal run |")
+    print("|---|---|---|---|---|")
+    base = None
+    for label, name, sets in TRUTHFUL:
+        m = load(name, REALISTIC if sets is None else sets)
+        simulate(m)  # compiled and cached before the timing
+        fast, slow, loop = [], [], ""
+        for _ in range(repeats):  # alternated, so that the machine's load falls on both alike
+            t0 = time.perf_counter()
+            loop = simulate(m).loop
+            fast.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            simulate(m, compiled=False)
+            slow.append(time.perf_counter() - t0)
+        f, sl = statistics.median(fast), statistics.median(slow)
+        base = base or f
+        print(f"| {label} | {loop} | {f:.3f} | {sl:.3f} | {f / base:.1f}x |")
+
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="bench.eval", description=__doc__.split("\n\n")[0])
     p.add_argument("--runs", type=int, default=100, help="runs of the paper Monte-Carlo (default 100)")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="Ray workers (default: cores)")
     p.add_argument("--lockstep-steps", type=int, default=8000, help="steps of the lockstep measurement (0: skip)")
+    p.add_argument("--worlds-only", action="store_true", help="only the table of truthful worlds (issue 32)")
     args = p.parse_args(argv)
     print(f"machine: {os.cpu_count()} cores, {platform.machine()}, python {platform.python_version()}")
+    truthful_table()
+    if args.worlds_only:
+        return 0
     c = cp.monte_carlo("paper", args.runs, 1, [])
     specs = [_spec_dict(s) for s in c.specs]
 
