@@ -175,3 +175,31 @@ def test_the_vessel_files_thruster_lags_go_to_the_autopilot_and_every_worlds_hul
     assert all((m.estimator.tau_u_lag_s, m.estimator.tau_r_lag_s) == (0.3, 0.12) for m in worlds)
     plain = setup("paper", _vessel(tmp_path), [], [], [], seed=0)  # no lags: none in the worlds either
     assert all(load(plain.mission, [*plain.sets, *w]).plant.tau_r_lag_s == 0.0 for _, w in plain.worlds)
+
+
+def test_a_resumed_searchs_progress_bar_moves() -> None:
+    """Issue 30: a resumed search's bar read "0/6 best score -" and stood: Ray Tune restores its callbacks from a
+    pickle, which cannot hold the bar. The callback left out of the pickle takes the bar of the process it is
+    unpickled in."""
+    import pickle
+
+    from tools import tune as tu
+
+    class FakeBar:
+        def __init__(self) -> None:
+            self.calls: list[tuple] = []
+
+        def update(self, task, **kw) -> None:
+            self.calls.append((task, kw))
+
+    first = tu.TrialBar(FakeBar(), 0)
+    blob = pickle.dumps(first)
+    assert b"FakeBar" not in blob  # the bar never goes into Ray Tune's experiment state
+    live = FakeBar()
+    tu.LIVE_BAR.update(bar=live, task=7)
+    try:
+        again = pickle.loads(blob)
+        again.on_trial_result(0, [], None, {"score": 2.5})
+        assert live.calls == [(7, {"advance": 1, "best": "2.5"})]
+    finally:
+        tu.LIVE_BAR.clear()

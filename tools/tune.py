@@ -43,7 +43,7 @@ from mission.flags import add_set_flag, positive_int
 from mission.load import MissionError, effective_toml, load, resolve
 from tools.eval import add_ray_flags, start_ray
 
-EXIT_OK, EXIT_RAY, EXIT_USAGE = 0, 1, 2
+EXIT_OK, EXIT_RAY, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 YE_REF_M = 0.01  # [m] rms_ye worth one unit of score
 CHATTER_REF = 0.01  # chatter_tau_r worth one unit of score, as a fraction of tau_r_max
 PENALTY = 1000.0  # per world that diverges or does not converge
@@ -236,6 +236,31 @@ def _trainable(config: dict, setup: Setup) -> None:
 
 # ------------------------------------------------------------------------------------------------ the search
 
+LIVE_BAR: dict[str, object] = {}  # this process's progress bar and task, for a callback Ray Tune unpickles
+
+
+class TrialBar:
+    """The progress bar, advanced per finished trial. Ray Tune pickles its run config with the callbacks, and a
+    restored search unpickles them: the bar itself stays out of the pickle, and an unpickled callback takes the
+    bar of the process it is in (LIVE_BAR), so a resumed search's bar moves too (it read "0/6" and stood)."""
+
+    def __init__(self, bar: object, task: int) -> None:
+        self.bar, self.task, self.best = bar, task, math.inf
+
+    def __getstate__(self) -> dict:
+        return {"bar": None, "task": self.task, "best": self.best}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self.bar = LIVE_BAR.get("bar")
+        self.task = LIVE_BAR.get("task", self.task)  # type: ignore[assignment]
+
+    def on_trial_result(self, iteration, trials, trial, result, **info):
+        self.best = min(self.best, result.get("score", math.inf))
+        if self.bar is not None:
+            self.bar.update(self.task, advance=1, best=f"{self.best:.3g}")  # type: ignore[attr-defined]
+
+
 def search(s: Setup, trials: int, out: Path, address: str | None, workers: int | None,
            progress: bool) -> list[dict]:
     """Ray Tune over s.space; returns one dict per finished trial: its gains and fly()'s figures."""
@@ -252,19 +277,8 @@ def search(s: Setup, trials: int, out: Path, address: str | None, workers: int |
     storage = (out / "tune").resolve()
     trainable = tune.with_resources(tune.with_parameters(_trainable, setup=s), {"cpu": 1})
 
-    class Bar(tune.Callback):
-        """The progress bar, advanced per finished trial (Ray Tune pickles its run config: the bar stays here)."""
-
-        def __init__(self, bar: Progress, task: int) -> None:
-            self.bar, self.task, self.best = bar, task, math.inf
-
-        def __getstate__(self) -> dict:
-            return {"bar": None, "task": self.task, "best": self.best}
-
-        def on_trial_result(self, iteration, trials, trial, result, **info):
-            self.best = min(self.best, result.get("score", math.inf))
-            if self.bar is not None:
-                self.bar.update(self.task, advance=1, best=f"{self.best:.3g}")
+    class Bar(TrialBar, tune.Callback):
+        pass
 
     with Progress(TextColumn("[bold]asv-tune[/]"), BarColumn(), MofNCompleteColumn(),
                   TextColumn("best score {task.fields[best]}"), TimeElapsedColumn(),
@@ -273,10 +287,12 @@ def search(s: Setup, trials: int, out: Path, address: str | None, workers: int |
         run_config = tune.RunConfig(name="search", storage_path=str(storage), verbose=0,
                                     callbacks=[Bar(bar, task)])
         path = storage / "search"
+        LIVE_BAR.update(bar=bar, task=task)  # a restored search's callback finds the bar here (TrialBar)
         if tune.Tuner.can_restore(str(path)):
             tuner = tune.Tuner.restore(str(path), trainable, resume_errored=True)
-            done = sum(1 for r in tuner.get_results() if r.metrics and "score" in r.metrics)
-            print(f"asv-tune: resuming the search in {path}: {done} trials already flown")
+            scores = [r.metrics["score"] for r in tuner.get_results() if r.metrics and "score" in r.metrics]
+            print(f"asv-tune: resuming the search in {path}: {len(scores)} trials already flown")
+            bar.update(task, completed=len(scores), best=f"{min(scores):.3g}" if scores else "-")
         else:
             searcher = OptunaSearch(points_to_evaluate=[s.start], seed=s.seed)
             space = {k: tune.loguniform(lo, hi) for k, (lo, hi) in s.space.items()}
@@ -449,9 +465,17 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     try:
         rows = search(s, args.trials, args.out, args.address, args.workers, progress=not args.no_progress)
+    except KeyboardInterrupt:
+        print(f"\nasv-tune: interrupted; the trials flown are stored in {args.out / 'tune'}, and the same command "
+              "resumes the search from there", file=sys.stderr)
+        return EXIT_INTERRUPTED
     except (ConnectionError, RuntimeError) as exc:
         print(f"asv-tune: Ray did not start or no trial finished: {exc}", file=sys.stderr)
         return EXIT_RAY
+    if len(rows) < args.trials:  # Ray Tune takes Ctrl-C itself: it ends the search early, and fit() returns
+        print(f"asv-tune: the search stopped after {len(rows)} of {args.trials} trials (interrupted?): no gains "
+              f"written; the same command resumes it from {args.out / 'tune'}", file=sys.stderr)
+        return EXIT_INTERRUPTED
     wall = time.perf_counter() - t0
     write_trials(rows, s, args.out / "trials.csv")
     best_row = min(rows, key=lambda r: r["score"])
