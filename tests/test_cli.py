@@ -21,8 +21,8 @@ def test_metrics_json_has_exactly_the_keys_and_csv_the_series(tmp_path: Path, ca
     code = main([str(PAPER), "--rerun", "off", "--rate", "20", "--duration", "10", "--metrics-json", str(js), "--csv", str(cs)])
     assert code == 0
     m = json.loads(js.read_text())
-    assert tuple(m) == (*METRIC_KEYS, "ended_by")
-    assert m["ended_by"] == "duration"
+    assert tuple(m) == (*METRIC_KEYS, "ended_by", "loop")
+    assert m["ended_by"] == "duration" and m["loop"] == "compiled"
     assert m["steps"] == 200 and m["sim_time"] == pytest.approx(10.0)
     with cs.open() as fh:
         rows = list(csv.reader(fh))
