@@ -185,10 +185,13 @@ def test_ctrl_c_says_what_is_stored_and_the_same_command_resumes(tmp_path: Path)
             assert time.monotonic() < deadline and p.poll() is None, p.communicate()
             time.sleep(0.2)
         p.send_signal(signal.SIGINT)
-        _, err = p.communicate(timeout=60)
+        # Ray's shutdown after the interrupt took over 60 s once in a full run beside two benchmarks (12.7 s
+        # alone): a bound for a hang, not a measure of time
+        _, err = p.communicate(timeout=300)
     finally:
         if p.poll() is None:
             p.kill()
+            p.communicate()  # its pipes closed here, not left to a later test's garbage collection
     assert p.returncode == 130, err
     assert "Traceback" not in err and "the same command resumes" in err, err
     stored = int(err.split("interrupted; ")[1].split(" runs")[0])
@@ -232,6 +235,9 @@ def test_the_papers_figures_show_the_converged_part_and_keep_legends_off_the_cur
         legend = ax.get_legend()
         kept[name].canvas.draw()
         assert legend.get_window_extent().x0 >= ax.get_window_extent().x1, name  # beside the axes
+    import matplotlib.pyplot as plt
+
+    plt.close("all")
 
 
 def test_the_campaign_cdfs_name_their_units(tmp_path: Path, monkeypatch) -> None:

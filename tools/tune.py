@@ -252,8 +252,12 @@ class TrialBar:
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
-        self.bar = LIVE_BAR.get("bar")
-        self.task = LIVE_BAR.get("task", self.task)  # type: ignore[assignment]
+        # LIVE_BAR looked up through sys.modules, not named: run as ``python -m tools.tune`` this class is
+        # __main__'s, which cloudpickle pickles by value with the globals its methods name (the bar's lock
+        # cannot be pickled)
+        live = getattr(sys.modules.get(type(self).__module__), "LIVE_BAR", None) or {}
+        self.bar = live.get("bar")
+        self.task = live.get("task", self.task)
 
     def on_trial_result(self, iteration, trials, trial, result, **info):
         self.best = min(self.best, result.get("score", math.inf))
