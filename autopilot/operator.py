@@ -245,7 +245,6 @@ class Operator:
         self._taken_over(f"operator took over: the boat is now in {rover_mode_name(mode)}")
 
     def _taken_over(self, why: str) -> None:
-
         ap = self.ap
         text = why + ("; stopped commanding, standing by" if ap.cfg.standby else
                       "; stopped commanding, staying out (restart to steer again)")

@@ -57,7 +57,6 @@ class Supervisor:
         name = ap.mode.name
         quiet = now - ap.latest_wall
         if name in STEERING and ap.run is not None and math.isfinite(ap.latest_wall) and quiet > ap.cfg.lost_s:
-
             why = f"vehicle lost: no state for {quiet:.1f} s"
             ap.say(f"failsafe: {why}", "WARN", operator=True)
             ap.hand_back(EXIT_LINK_LOST, why)
@@ -112,7 +111,6 @@ class Supervisor:
             ap.say("vehicle state is back: resuming on the path", operator=True)
 
     def check_state(self, t: float, s: StateIn) -> None:
-
         run = self.ap.run
         assert run is not None
         why = run.divergence.state(t, s.x, s.y, s.psi, s.u, s.v, s.r)

@@ -46,7 +46,6 @@ class Following(Mode):
             ap.say(why, operator=True)
 
     def update(self, now: float, period: float) -> None:
-
         ap, run = self.ap, self.ap.run
         assert run is not None
         s = ap.latest

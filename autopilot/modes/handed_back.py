@@ -27,7 +27,6 @@ class HandedBack(Mode):
         self.steps = self._hand_back()
 
     def update(self, now: float, period: float) -> None:
-
         try:
             done = self.step()
         except (Stop, OSError) as exc:
@@ -37,7 +36,6 @@ class HandedBack(Mode):
             self.ap.end_run(self.code, self.why)
 
     def _hand_back(self):
-
         ap = self.ap
         run = ap.run
         if run is None:

@@ -35,7 +35,6 @@ class Preparing(Mode):
         self.steps = self._resume(kw.get("near")) if self.resume else self._start(kw.get("first_item"))
 
     def update(self, now: float, period: float) -> None:
-
         ap = self.ap
         try:
             done = self.step()
@@ -47,7 +46,6 @@ class Preparing(Mode):
             ap.set_mode("following", self.why)
 
     def _start(self, first_item: int | None):
-
         ap = self.ap
         hb, hold = ap.vehicle_hb, ap.profile.hold_mode
         if hold is not None and hb is not None and hb.custom_mode == AUTO:
@@ -105,7 +103,6 @@ class Preparing(Mode):
             raise Stop(EXIT_FAILED, f"the vehicle's plan cannot be followed: {exc}") from None
 
     def _resume(self, near: float | None):
-
         ap = self.ap
         mode = ap.profile.drive_mode
         hb = ap.vehicle_hb

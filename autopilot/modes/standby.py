@@ -48,7 +48,6 @@ class Standby(Mode):
             if ap.vehicle_hb is not None:
                 ap.operator.start("the vehicle is there", first_item=None)
             elif now - self.since > ap.cfg.connect_timeout_s:
-
                 ap.say(f"no vehicle heartbeat within {ap.cfg.connect_timeout_s:g} s", "WARN")
                 ap.ended_by = f"no vehicle heartbeat within {ap.cfg.connect_timeout_s:g} s"
                 ap.exit_code = EXIT_NO_VEHICLE

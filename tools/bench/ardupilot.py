@@ -34,6 +34,7 @@ import numpy as np
 
 from autopilot.link import NavIn
 from mission.link import read_tlog
+from tools.bench import case_list
 from tools.run import main as run_main
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -133,10 +134,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="the ardurover SITL binary (default: $ARDUPILOT_SITL)")
     p.add_argument("--cases", default=",".join(CASES), help=f"comma-separated, of {', '.join(CASES)}")
     args = p.parse_args(argv)
-    cases = [c for c in args.cases.split(",") if c]
-    unknown = [c for c in cases if c not in CASES]
-    if unknown:
-        print(f"bench.ardupilot: unknown case(s) {unknown}; known: {', '.join(CASES)}", file=sys.stderr)
+    cases = case_list(args.cases, CASES, "bench.ardupilot")
+    if cases is None:
         return 2
     worlds: list[str | None] = [None]
     if args.ardupilot:

@@ -44,6 +44,9 @@ from pathlib import Path
 
 import numpy as np
 
+from tools.bench import case_list
+from tools.bench.relay import stop_processes
+
 ROOT = Path(__file__).resolve().parents[2]
 CASES = {  # name: (mission, vehicle, speedup, needs ArduPilot); the autopilot at asv-run's SCHED_FIFO 10
     "paper-x1": ("paper", "sitl", 1.0, False),
@@ -102,18 +105,6 @@ def age_error(out: Path, window: tuple[float, float]) -> tuple[float | None, flo
     return med, worst
 
 
-def stop(proc: subprocess.Popen) -> None:
-    """asv-run stopped as Ctrl-C stops it (SIGTERM: it hands the boat back and stops its own processes in
-    order), killed only if it does not go within 30 s."""
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(30.0)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-    proc.wait()
-
-
 def run_once(case: str, binary: str | None, out: Path, args: argparse.Namespace) -> dict[str, object]:
     mission, vehicle, speedup, _ = CASES[case]
     argv = [sys.executable, "-m", "tools.run", mission, "--vehicle", vehicle, "--realtime", "--speedup",
@@ -147,7 +138,8 @@ def run_once(case: str, binary: str | None, out: Path, args: argparse.Namespace)
                 if h.poll() is None:
                     h.kill()
                 h.wait()
-            stop(proc)
+            # as Ctrl-C stops it (SIGTERM: it hands the boat back and stops its own processes in order)
+            stop_processes([proc], grace_s=30.0)
     row["stalled"] = bool(hogs)
     try:
         metrics = json.loads((out / "metrics.json").read_text())
@@ -196,10 +188,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--ardupilot", metavar="ARDUROVER", help="the ardurover SITL binary (default: $ARDUPILOT_SITL)")
     p.add_argument("--keep", metavar="DIR", help="keep the run folders here (default: a temporary folder)")
     args = p.parse_args(argv)
-    cases = [c for c in args.cases.split(",") if c]
-    unknown = [c for c in cases if c not in CASES]
-    if unknown:
-        print(f"bench.load: unknown case(s) {unknown}; known: {', '.join(CASES)}", file=sys.stderr)
+    cases = case_list(args.cases, CASES, "bench.load")
+    if cases is None:
         return 2
     if args.runs < 1 or args.hogs < 0 or args.at < 0 or args.stall < 0 or args.duration <= args.at:
         print("bench.load: --runs >= 1, --hogs/--at/--for >= 0 and --duration > --at", file=sys.stderr)
