@@ -34,9 +34,9 @@ import numpy as np
 from scipy.linalg import solve_discrete_are
 
 from autopilot.angles import wrap
+from autopilot.predictor import State
 from mission.schema import Estimator, Vessel
 
-State = tuple[float, float, float, float, float, float]  # (x, y [m], psi [rad], u, v [m/s], r [rad/s])
 GAIN_CACHE = 64  # interval lengths whose gains are kept
 
 

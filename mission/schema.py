@@ -82,10 +82,16 @@ class Sensors:
     velocity_lag_s: float = 0.0
 
     @property
+    def random(self) -> bool:
+        """Whether its seed draws anything: white noise, the position's wander or dropout (latency, rate and lags
+        are the same in every run)."""
+        return bool(self.position_sigma_m or self.heading_sigma_rad or self.velocity_sigma_mps
+                    or self.yaw_rate_sigma_radps or self.position_wander_sigma_m or self.dropout)
+
+    @property
     def ideal(self) -> bool:
-        return not (self.position_sigma_m or self.heading_sigma_rad or self.velocity_sigma_mps
-                    or self.yaw_rate_sigma_radps or self.position_wander_sigma_m or self.latency_s
-                    or self.rate_hz is not None or self.dropout or self.position_lag_s or self.velocity_lag_s)
+        return not (self.random or self.latency_s or self.rate_hz is not None or self.position_lag_s
+                    or self.velocity_lag_s)
 
 
 # [sensors] presets (mission/README.md says where each number comes from); every key may be overridden

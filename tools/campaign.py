@@ -292,7 +292,7 @@ def monte_carlo(mission: str, runs: int, seed: int, sets: list[str], controller:
     if not 1 <= runs <= MAX_RUNS:
         raise CampaignError(f"--runs: must be in [1, {MAX_RUNS:,}], got {runs}")
     try:
-        resolve(mission)
+        path = resolve(mission)
         loaded = load(mission, sets)
     except MissionError as exc:
         raise CampaignError(str(exc)) from None
@@ -300,17 +300,16 @@ def monte_carlo(mission: str, runs: int, seed: int, sets: list[str], controller:
     specs = tuple(RunSpec(i, mission, controller, (*sets, *_seeds(rng)), {}) for i in range(runs))
     note = ""
     if runs > 1 and not random_parts(loaded):
-        note = (f"{Path(resolve(mission)).name} has no random part (ideal sensors, no gusts): {runs} identical runs; "
+        note = (f"{Path(path).name} has no random part (ideal sensors, no gusts): {runs} identical runs; "
                 "seed one, e.g. --set sensors.preset=rtk or --set disturbance.gust.sigma_r=0.5")
     return Campaign(f"{Path(mission).stem}-monte-carlo", mission, specs, (), None, note)
 
 
 def random_parts(m: Mission) -> list[str]:
     """What of the mission's world the seeds (SEED_KEYS) draw: sensor noise, wander or dropout, and gusts."""
-    s, g = m.sensors, m.disturbance.gust
+    g = m.disturbance.gust
     parts = []
-    if (s.position_sigma_m or s.heading_sigma_rad or s.velocity_sigma_mps or s.yaw_rate_sigma_radps
-            or s.position_wander_sigma_m or s.dropout):
+    if m.sensors.random:
         parts.append("sensors")
     if g.sigma_u or g.sigma_v or g.sigma_r:
         parts.append("gusts")

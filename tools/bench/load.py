@@ -76,10 +76,11 @@ def _columns(path: Path) -> dict[str, np.ndarray]:
     return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
 
 
-def age_error(out: Path, window: tuple[float, float]) -> tuple[float | None, float | None]:
-    """(median, worst in window) of believed minus true act time [s]; None without commands that carry stamps."""
+def age_error(rec: dict[str, np.ndarray], out: Path, window: tuple[float, float]) -> tuple[float | None, float | None]:
+    """(median, worst in window) of believed minus true act time [s], from the record rec and the run's truth;
+    None without commands that carry stamps."""
     try:
-        rec, tru = _columns(out / "autopilot.csv"), _columns(out / "truth.csv")
+        tru = _columns(out / "truth.csv")
     except OSError:
         return None, None
     if "cmd_usec" not in tru or not rec:
@@ -153,8 +154,7 @@ def run_once(case: str, binary: str | None, out: Path, args: argparse.Namespace)
         if m else (None, None, None)
     diverged = re.search(r"run diverged: (.*)", text)
     row["why"] = diverged.group(1)[:90] if diverged else ""
-    row["guard"] = text.count("limit cycle")  # the guard's STATUSTEXTs (softened, handed back)
-    t0 = 0.0
+    t0, rec = 0.0, {}
     try:
         rec = _columns(out / "autopilot.csv")
         t0 = float(rec["t"][0]) if rec else 0.0
@@ -164,7 +164,8 @@ def run_once(case: str, binary: str | None, out: Path, args: argparse.Namespace)
     except (OSError, KeyError, ValueError):
         row["max_ye_after"] = row["max_ye_before"] = None
     row["age_med_ms"], row["age_worst_ms"] = (None if v is None else 1e3 * v for v in
-                                              age_error(out, (t0 + args.at, t0 + args.at + args.stall * speedup + 1)))
+                                              age_error(rec, out, (t0 + args.at,
+                                                                   t0 + args.at + args.stall * speedup + 1)))
     return row
 
 
