@@ -110,7 +110,12 @@ def test_a_dead_autopilot_leaves_real_ardupilot_to_its_failsafe_and_mavproxy_see
     forwards to a listener here. SIGKILL the autopilot: the override lapses (RC_OVERRIDE_TIME 3 s) and ArduPilot
     itself fails safe to HOLD."""
     from mission.load import load
-    from tools.ardupilot_sitl import ARDUPILOT_PARAMS, ardupilot_params, free_ardupilot_instance
+    from tools.ardupilot_sitl import (
+        ARDUPILOT_PARAMS,
+        ardupilot_params,
+        free_ardupilot_instance,
+        release_ardupilot_instance,
+    )
 
     mission = load(BLUEBOAT)
     instance = free_ardupilot_instance()
@@ -161,6 +166,7 @@ def test_a_dead_autopilot_leaves_real_ardupilot_to_its_failsafe_and_mavproxy_see
                     p.wait()
         ardu_log.close()
         mp_log.close()
+        release_ardupilot_instance(instance)
     # RC_OVERRIDE_TIME 3 s, then the failsafe: a few seconds after the kill, with room for a busy machine
     assert 2.0 < held - killed < 20.0, (held - killed, fwd.texts[-5:])
     # measured: ArduPilot says "Radio Failsafe" (SITL has no transmitter: once the override lapses there is no RC

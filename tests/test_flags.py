@@ -86,3 +86,23 @@ def test_a_bad_ardupilot_param_is_named_and_nothing_starts(tmp_path, capsys) -> 
     assert "--ardupilot-param sets a parameter of real ArduPilot SITL: give --ardupilot too" in capsys.readouterr().err
     assert not (tmp_path / "run").exists()  # refused before anything was made
     assert ardupilot_param(" SIM_DRIFT_SPEED=0.05") == ("SIM_DRIFT_SPEED", 0.05)
+
+
+def test_two_processes_never_claim_the_same_ardupilot_instance() -> None:
+    """Two asv-runs started together (two terminals, two test workers) each get an instance of their own: the
+    ports alone are free for both until ardurover binds them; the claim holds until given back."""
+    import subprocess
+    import sys
+
+    from tools.ardupilot_sitl import free_ardupilot_instance, release_ardupilot_instance
+
+    mine = free_ardupilot_instance()
+    try:
+        assert free_ardupilot_instance() != mine  # nor twice in one process
+        release_ardupilot_instance()
+        mine = free_ardupilot_instance()
+        other = subprocess.run([sys.executable, "-c", "from tools.ardupilot_sitl import free_ardupilot_instance as f;"
+                                "print(f())"], capture_output=True, text=True, timeout=60, check=True)
+        assert int(other.stdout) != mine, (mine, other.stdout)
+    finally:
+        release_ardupilot_instance()

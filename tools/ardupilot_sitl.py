@@ -9,10 +9,12 @@ parameters a boat needs (docs/real-boat.md says why each); the run adds the serv
 from __future__ import annotations
 
 import argparse
+import fcntl
 import math
 import os
 import re
 import socket
+import tempfile
 from pathlib import Path
 
 from mission.schema import Mission
@@ -34,10 +36,29 @@ def ardupilot_binary(given: str) -> str:
     return str(Path(path).resolve())
 
 
+_HELD: dict[int, int] = {}  # instance -> the open lock file that claims it for this process
+
+
+def _lock_path(n: int) -> Path:
+    return Path(tempfile.gettempdir()) / f"asv-ardupilot-instance-{n}.lock"
+
+
 def free_ardupilot_instance(max_instance: int = 100) -> int:
-    """An ardurover -I instance whose ports are free here: UDP 9002 + 10 N (JSON physics), TCP 5762/5763 + 10 N
-    (its SERIAL1/2)."""
+    """An ardurover -I instance whose ports are free here: UDP 9002 + 10 N (JSON physics), TCP 5760/5762/5763 +
+    10 N (its SERIAL0-2), claimed for this process until ``release_ardupilot_instance`` (or its exit).
+
+    The claim is an flock on a file in the temporary folder: the ports are free from the check until ardurover
+    binds them a second later, and two asv-runs started together (two terminals, or the test suite's workers)
+    would otherwise both pick the lowest free N."""
     for n in range(max_instance):
+        if n in _HELD:
+            continue
+        fd = os.open(_lock_path(n), os.O_CREAT | os.O_RDWR, 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            continue
         try:
             with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as u:
                 u.bind(("127.0.0.1", ARDUPILOT_JSON_PORT + 10 * n))
@@ -45,9 +66,19 @@ def free_ardupilot_instance(max_instance: int = 100) -> int:
                 with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as t:
                     t.bind(("0.0.0.0", port + 10 * n))
         except OSError:
+            os.close(fd)  # closing drops the lock
             continue
+        _HELD[n] = fd
         return n
     raise ValueError(f"--ardupilot: no free ArduPilot SITL instance (ports 9002/5760 + 10 N, N < {max_instance})")
+
+
+def release_ardupilot_instance(n: int | None = None) -> None:
+    """Give back instance n (None: every instance this process claimed) once its ardurover has stopped."""
+    for k in ([n] if n is not None else list(_HELD)):
+        fd = _HELD.pop(k, None)
+        if fd is not None:
+            os.close(fd)
 
 
 # ArduPilot's own motorboat defaults (its Tools/autotest/default_params/motorboat.parm): wind and waves

@@ -75,6 +75,7 @@ from tools.ardupilot_sitl import (
     ardupilot_param,
     ardupilot_params,
     free_ardupilot_instance,
+    release_ardupilot_instance,
 )
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
@@ -281,6 +282,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    try:
+        return _main(argv)
+    finally:
+        release_ardupilot_instance()  # the ardurover it claimed has stopped (or never started)
+
+
+def _main(argv: list[str] | None) -> int:
     args = build_parser().parse_args(argv)
     mission = load_for_cli(args.mission, "asv-run", args.set)
     if mission is None:

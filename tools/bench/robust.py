@@ -9,17 +9,30 @@ issue's target beside each figure, in process on every mission and over the wire
 
     python -m tools.bench.robust [--missions paper,paper-robust,circle,lemniscate,harbour] [--controllers ft,dsc,pid]
                                  [--no-wire]
+    python -m tools.bench.robust --defaults
+
+``--defaults`` prints the README's table of the defaults instead ("They are the default"): FT on each mission as
+a user gets it (a QGroundControl plan converted by asv-mission convert, and four shipped missions without a
+``[controller]``) in its hull's realistic world, with the defaults and with the paper's gains and no filter.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import subprocess
 import sys
+import tempfile
+from pathlib import Path
 
 from mission.load import MissionError, load
 from mission.schema import ESTIMATOR_SENSORS, SENSOR_PRESETS
-from tools.bench.world import REALISTIC, sim_metrics, wire_metrics
+from tools.bench.world import REALISTIC, realistic, sim_metrics, wire_metrics
+
+ROOT = Path(__file__).resolve().parent.parent.parent
+PLAN = ROOT / "tests" / "missions" / "harbour6.waypoints"  # the first six waypoints of mission/examples/harbour.plan
+DEFAULT_MISSIONS = ["harbour6.waypoints converted", "harbour", "circle", "lemniscate", "blueboat"]
+PAPERS_GAINS = ["controller.preset=paper", "estimator.sensors=none"]  # what every mission got before the presets
 
 
 def _filter_for(preset: str) -> list[str]:
@@ -61,12 +74,43 @@ def _cells(m: dict | str, targets: tuple, gnss: bool) -> str:
             f"{m['sat_frac']:.3f}{mark(ok_s)} |")
 
 
+def defaults_metrics(name: str, folder: Path) -> tuple[dict | str, dict | str]:
+    """A mission of DEFAULT_MISSIONS in its hull's realistic world: FT's metrics with the defaults, and with the
+    paper's gains and no filter. The plan is converted into folder as a user converts it."""
+    mission = name
+    if name.endswith(" converted"):
+        mission = str(folder / "harbour6.toml")
+        subprocess.run([sys.executable, "-m", "tools.mission_cli", "convert", str(PLAN), "-o", mission, "--force"],
+                       check=True, capture_output=True, cwd=ROOT)
+    world = realistic(load(mission).vessel)
+    return sim_metrics(mission, "ft", world), sim_metrics(mission, "ft", world + PAPERS_GAINS)
+
+
+def _brief(m: dict | str) -> str:
+    if isinstance(m, str):
+        return m
+    return f"{m['rms_ye'] * 1e3:.3g} mm, {m['chatter_tau_r']:.3g} N m, sat_frac {m['sat_frac']:.2g}"
+
+
+def defaults_table() -> None:
+    print("| mission | before: paper's gains, no filter | the defaults now |")
+    print("|---|---|---|")
+    with tempfile.TemporaryDirectory(prefix="bench-robust-") as d:
+        for name in DEFAULT_MISSIONS:
+            now, before = defaults_metrics(name, Path(d))
+            print(f"| {name} | {_brief(before)} | {_brief(now)} |", flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="bench.robust", description=__doc__.split("\n\n")[0])
     p.add_argument("--missions", default="paper,paper-robust,circle,lemniscate,harbour", help="comma-separated")
     p.add_argument("--controllers", default="ft,dsc,pid", help="comma-separated (ft, dsc, pid)")
     p.add_argument("--no-wire", action="store_true", help="skip the paper rows over the wire (lockstep)")
+    p.add_argument("--defaults", action="store_true", help="print the README's table of the defaults instead")
     args = p.parse_args(argv)
+    if args.defaults:
+        defaults_table()
+        return 0
     missions = [n.strip() for n in args.missions.split(",") if n.strip()]
     kinds = [k.strip() for k in args.controllers.split(",") if k.strip()]
     bad = [k for k in kinds if k not in ("ft", "dsc", "pid")]
