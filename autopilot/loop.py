@@ -562,7 +562,7 @@ class Autopilot:
         run = self.run or self.last_run
         stats = run.loop_stats() if run is not None else period_stats([], 0)
         return {"exit_code": code, "ended_by": self.ended_by, "ticks": (run.ticks if run else 0),
-                "lockstep": self.cfg.lockstep, "vehicle": self.profile.name,
+                "lockstep": self.cfg.lockstep, "vehicle": self.profile.name, "max_yaw_rate": self.cfg.max_yaw_rate,
                 "rejected": getattr(self.link, "rejected", 0), "implausible_states": self.implausible,
                 "resent_states": self.resent, "foreign": sum(getattr(self.link, "foreign", {}).values()), **stats}
 

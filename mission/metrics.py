@@ -18,11 +18,16 @@ For a run of duration T (SI units; ``None`` where something never converged):
   sample time, against the path point at the controller's theta.
 - sat_frac: the fraction of last-half ticks with a command at its limit
   (|tau_u| = tau_u_max or |tau_r| = tau_r_max).
-- limit_cycles, limit_cycle_s: the limit cycles at the moment limit in tau_r
-  over the whole run, and the seconds spent in them (mission/oscillation.py,
-  the autopilot's own detector, run on the record; for a GUIDED run, of the
-  law's moment, which the boat does not get: its guard watches the yaw-rate
-  target instead).
+- limit_cycles, limit_cycle_s: the limit cycles at the steering limit over
+  the whole run, and the seconds spent in them (mission/oscillation.py, the
+  autopilot's own detector, run on the record): of tau_r at its moment
+  limit, or of the steering command given (``steering``: for a GUIDED run,
+  the yaw-rate target over its bound, which its guard watches too).
+
+For a GUIDED run (ArduPilot closes the speed and yaw-rate loops) the laws'
+tau_u and tau_r are not what the boat gets: the pair's metrics give the
+moments the physics applied (its truth) to peak_tau_*, chatter_tau_r and
+sat_frac instead (tools/run.py, pair_metrics).
 - sim_time [s], wall_time [s], steps.
 """
 
@@ -92,10 +97,12 @@ def compute(
     wall_time: float,
     y_e_measured: ArrayLike | None = None,
     tau_max: tuple[float, float] | None = None,
+    steering: ArrayLike | None = None,
 ) -> dict[str, float | int | None]:
     """Metrics of one run. x_e, y_e, heading_err: from the true state; y_e_measured: what the autopilot
     believed (default: y_e); d and d_hat are (n, 3) arrays (or None without truth); tau_max: the actuator
-    limits (tau_u_max, tau_r_max) for sat_frac (None: not computed)."""
+    limits (tau_u_max, tau_r_max) for sat_frac (None: not computed); steering: the steering command over its
+    limit, for the limit-cycle scan (default: tau_r / tau_r_max)."""
     ta = np.asarray(t, dtype=float)
     n = len(ta)
     if n < 2:
@@ -128,8 +135,9 @@ def compute(
                                    | (np.abs(tr[half]) >= tau_max[1] * (1 - 1e-6))))
                      if tau_max is not None else None),
     }
-    if tau_max is not None and tau_max[1] > 0.0:
-        episodes, seconds, _ = oscillation.scan(ta, tr / tau_max[1])
+    if steering is not None or (tau_max is not None and tau_max[1] > 0.0):
+        q = np.asarray(steering, dtype=float) if steering is not None else tr / tau_max[1]  # type: ignore[index]
+        episodes, seconds, _ = oscillation.scan(ta, q)
         out["limit_cycles"], out["limit_cycle_s"] = episodes, seconds
     else:
         out["limit_cycles"] = out["limit_cycle_s"] = None

@@ -365,21 +365,30 @@ def _changes_said(ft: FTGains, new_ft: FTGains, obs: ObserverGains, new_obs: Obs
     return ", ".join(said)
 
 
+# [1/s] the heading gain k1 of (22) where the boat closes its own yaw-rate loop (ArduPilot GUIDED). Measured on
+# the blueboat through ArduPilot 4.6.2 SITL at x2, the harbour plan, 300 s, one run each (docs/real-boat.md,
+# "GUIDED"): k1 0.05 (the paper's) rms_ye 75 mm, converged 291 s after the first command; 0.5: 52 mm, 290 s;
+# 1: 39 mm, 112 s; 2: 27.6 mm, 19 s; 3: a 25 s swing of the yaw-rate target at its bound, the guard twice.
+GUIDED_K1 = 2.0
+
+
 def inner_loop_gains(controller: Controller, vessel: Vessel) -> tuple[Controller, str] | None:
     """The heading side of the laws for a boat that closes its own yaw-rate loop (ArduPilot GUIDED: the laws' beta1 is
-    its yaw-rate target): the paper's k1 and no boundary layers, where the mission has the real-boat preset's own.
+    its yaw-rate target): k1 GUIDED_K1 and no boundary layers, where the mission has the real-boat preset's own.
     Those are chosen for this autopilot's yaw-rate loop (k2 60, at 50 Hz). Through ArduPilot 4.6.2's rate
     controller, the blueboat at 2 m/s, 120 s (README, "They are the default"): the real-boat gains swung +/-2 rad/s
     of target, 1.8 m off the path, in a 4.8 s cycle, and so did k1 0.05 with the boundary layers (rms_ye 0.93-1.09
-    m, handed back by the limit-cycle guard); k1 0.05 without them, the rtk filter on, 0.168 m, no cycle (the
-    paper's preset: 0.173 m). None where nothing changes (another preset, or gains the mission set)."""
+    m, handed back by the limit-cycle guard): the boundary layers' linear zone is what cycles there. Without them
+    the rate loop's slow rejection of the yaw disturbance (its gain 0.68, its lag 0.5 s, measured) is what is
+    left, and a firmer heading takes it up: GUIDED_K1 above. None where nothing changes (another preset, or gains
+    the mission set)."""
     if controller.kind != "ft" or controller.preset != "real-boat":
         return None
     rb, paper_ft, paper_obs = preset_gains("real-boat", vessel), FTGains(), ObserverGains()
     ft, obs = controller.ft, controller.observer
     changes = {}
     if ft.k1 == rb["ft"]["k1"]:
-        changes["k1"] = paper_ft.k1
+        changes["k1"] = GUIDED_K1
     if ft.phi == rb["ft"]["phi"]:
         changes["phi"] = paper_ft.phi
     new_obs = replace(obs, phi=paper_obs.phi) if obs.phi == rb["observer"]["phi"] else obs

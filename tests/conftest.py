@@ -165,3 +165,16 @@ def spawn(tmp_path: Path) -> Iterator[Spawner]:
     s = Spawner(tmp_path)
     yield s
     s.stop()
+
+
+# The suite's longest tests (real firmware in real time, the identify fits, Ray campaigns: minutes each, measured
+# with --durations), started first: under pytest-xdist the last long test to start sets the suite's wall time.
+LONG_FIRST = ("test_ardupilot_sitl.py", "test_operator_ardupilot.py", "test_eval.py", "test_identify.py",
+              "test_rover_pair.py", "test_operator.py", "test_tune.py")
+LONGEST = ("test_maneuvers_on_ardupilots_own_motorboat",)  # 4 minutes of ArduPilot at x2, then two fits
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    rank = {name: i for i, name in enumerate(LONG_FIRST)}
+    items.sort(key=lambda item: (not item.name.startswith(LONGEST), rank.get(item.path.name, len(LONG_FIRST))))
+    # (sorted is stable: the rest keep their order)

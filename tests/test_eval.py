@@ -16,6 +16,10 @@ import pytest
 from mission.load import load
 from tools import campaign as cp
 
+# one local Ray at a time (under pytest-xdist, these run on one worker): two would each take every core
+pytestmark = pytest.mark.xdist_group("ray")
+
+
 HERE = Path(__file__).resolve().parent
 SMALL = HERE / "campaigns" / "small.toml"
 VOLATILE = ("wall_time", "run_wall_s")  # the only columns allowed to differ between two runs of a campaign

@@ -27,6 +27,9 @@ from tools.tune import (
     world_score,
 )
 
+# one local Ray at a time (under pytest-xdist, these run on one worker): two would each take every core
+pytestmark = pytest.mark.xdist_group("ray")
+
 VESSEL = """# identified by asv-identify from runs/maneuvers
 [vessel]
 m11 = 25.58

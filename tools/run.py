@@ -197,8 +197,14 @@ def pair_metrics(record: Path, truth: Path, stats: dict | None, nearest_us: int 
         x_e, y_e = errs[:, 0], errs[:, 1]
         heading_err = (t["psi"][rows] - r["psi_d"] + math.pi) % (2 * math.pi) - math.pi
     tau_max = (mission.vessel.tau_u_max, mission.vessel.tau_r_max) if mission is not None else None
-    out = metrics.compute(r["t"], x_e, y_e, heading_err, r["tau_u"], r["tau_r"], d, d_hat, wall,
-                          y_e_measured=r["y_e"], tau_max=tau_max)
+    tau_u, tau_r, steering = r["tau_u"], r["tau_r"], None
+    if (stats or {}).get("vehicle") == "ardupilot-rover-guided":
+        # GUIDED: the boat's own loops turn the targets into thrust; the laws' moments are not sent. What the
+        # physics applied (the truth) is what the boat got, and the guard watches the yaw-rate target
+        tau_u, tau_r = t["tau_u"][rows], t["tau_r"][rows]
+        steering = r["beta1"] / float(stats.get("max_yaw_rate") or 1.0)  # type: ignore[union-attr]
+    out = metrics.compute(r["t"], x_e, y_e, heading_err, tau_u, tau_r, d, d_hat, wall,
+                          y_e_measured=r["y_e"], tau_max=tau_max, steering=steering)
     return metrics.with_loop_stats(out, stats)
 
 
