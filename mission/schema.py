@@ -34,6 +34,15 @@ class Vessel:
     tau_u_max: float = 200.0
     tau_r_max: float = 150.0
 
+    def straight_line_stability(self, u: float) -> float:
+        """The determinant's sign term of (2)'s sway-yaw pair linearized about a straight run at surge speed u
+        [m/s] (m22 v' = -m11 u r - d22 v, m33 r' = (m11 - m22) u v - d33 r): d22 d33 + m11 (m11 - m22) u^2
+        [kg^2 m^2 / s^2]. Negative: the hull is directionally unstable (the Munk moment wins over the damping;
+        a yaw rate left alone grows): the paper's, -824 at 2 m/s, against the blueboat's +314 at 1.5 m/s. Such
+        a hull needs the laws' model terms (22)-(28) to go straight; a boat's own yaw-rate loop (ArduPilot
+        GUIDED) does not have them (docs/real-boat.md, "GUIDED and the paper's hull")."""
+        return self.d22 * self.d33 + self.m11 * (self.m11 - self.m22) * u * u
+
 
 @dataclass(frozen=True)
 class Plant(Vessel):

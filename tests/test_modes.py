@@ -14,6 +14,7 @@ from autopilot.loop import EXIT_OK, Autopilot, LoopConfig
 from autopilot.vehicle import PROFILES
 from mission.load import load
 from mission.protocol import Item, MissionStore
+from mission.schema import Vessel
 
 VEHICLE = (1, 1)
 MISSION_START, DO_PAUSE_CONTINUE, DO_CHANGE_SPEED, DO_SET_MISSION_CURRENT = 300, 193, 178, 224
@@ -391,3 +392,24 @@ def test_a_state_older_than_max_age_when_read_is_held_not_steered_on(make) -> No
     h.tick()
     assert len(h.v.controls()) == sent + 1 and h.mode() == "following"
     assert "states waited up to 200.0 ms in the socket, 1 states over 0.5 s old held" in h.ap.loop_stats_text()
+
+
+@pytest.mark.parametrize(("name", "warned"), [("harbour", True), ("blueboat", False)])
+def test_guided_on_a_directionally_unstable_hull_is_warned_and_gets_the_guided_heading_gain(make, name, warned) -> None:
+    """The paper's hull (harbour.toml's: d22 d33 + m11 (m11 - m22) u_d^2 = -824) never converged in GUIDED, where the boat's own
+    yaw-rate loop steers without the laws' model terms; the blueboat (+314) does. Either way the real-boat
+    heading side gives way to mission.schema.GUIDED_K1, without boundary layers."""
+    from autopilot.plans import RunPlan
+    from mission.schema import GUIDED_K1
+
+    assert round(Vessel().straight_line_stability(2.0)) == -824
+    h = make(name, profile="ardupilot-rover-guided")
+    mission = h.mission
+    run = h.ap.new_run(RunPlan(mission, "test", (), ()))
+    try:
+        assert bool([s for s in h.said if "directionally unstable" in s and "Fly MANUAL" in s]) is warned, h.said
+        ft = run.plan.mission.controller.ft
+        assert ft.k1 == GUIDED_K1 and ft.phi == 0.0, ft
+        assert any(f"k1 {mission.controller.ft.k1:g} -> {GUIDED_K1:g}" in s for s in h.said), h.said
+    finally:
+        run.close(h.ap.stats(0), h.said.append)
