@@ -492,7 +492,7 @@ class Autopilot:
     def new_run(self, plan: RunPlan, items: Any = None) -> Run:
         """The run's laws, outputs, checks and files; in a service, a run folder of its own."""
         m, cfg, profile = plan.mission, self.cfg, self.profile
-        inner = inner_loop_gains(m.controller, m.vessel) if profile.vehicle_inner_loops else None
+        inner = inner_loop_gains(m.controller, m.vessel, m.u_d) if profile.vehicle_inner_loops else None
         if inner is not None:  # the boat closes the yaw-rate loop: a heading gain for its loop, not ours
             plan = dataclasses.replace(plan, mission=dataclasses.replace(m, controller=inner[0]))
             m = plan.mission

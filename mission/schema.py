@@ -378,12 +378,17 @@ def _changes_said(ft: FTGains, new_ft: FTGains, obs: ObserverGains, new_obs: Obs
 # the blueboat through ArduPilot 4.6.2 SITL at x2, the harbour plan, 300 s, one run each (docs/real-boat.md,
 # "GUIDED"): k1 0.05 (the paper's) rms_ye 75 mm, converged 291 s after the first command; 0.5: 52 mm, 290 s;
 # 1: 39 mm, 112 s; 2: 27.6 mm, 19 s; 3: a 25 s swing of the yaw-rate target at its bound, the guard twice.
+# At 2 m/s, where the blueboat is directionally unstable (Vessel.straight_line_stability -64), k1 2 swung at the
+# bound 14 s after the first command and was handed back, and the 6-waypoint plan from 22 m off cycled at k1 1
+# and 0.5 too; the paper's 0.05 followed it. So GUIDED_K1 only on a hull that is stable at the run's u_d.
 GUIDED_K1 = 2.0
 
 
-def inner_loop_gains(controller: Controller, vessel: Vessel) -> tuple[Controller, str] | None:
+def inner_loop_gains(controller: Controller, vessel: Vessel, u_d: float) -> tuple[Controller, str] | None:
     """The heading side of the laws for a boat that closes its own yaw-rate loop (ArduPilot GUIDED: the laws' beta1 is
-    its yaw-rate target): k1 GUIDED_K1 and no boundary layers, where the mission has the real-boat preset's own.
+    its yaw-rate target) at surge speed u_d [m/s]: no boundary layers, and k1 GUIDED_K1 on a hull directionally
+    stable at u_d (Vessel.straight_line_stability), else the paper's, where the mission has the real-boat
+    preset's own.
     Those are chosen for this autopilot's yaw-rate loop (k2 60, at 50 Hz). Through ArduPilot 4.6.2's rate
     controller, the blueboat at 2 m/s, 120 s (README, "They are the default"): the real-boat gains swung +/-2 rad/s
     of target, 1.8 m off the path, in a 4.8 s cycle, and so did k1 0.05 with the boundary layers (rms_ye 0.93-1.09
@@ -397,7 +402,7 @@ def inner_loop_gains(controller: Controller, vessel: Vessel) -> tuple[Controller
     ft, obs = controller.ft, controller.observer
     changes = {}
     if ft.k1 == rb["ft"]["k1"]:
-        changes["k1"] = GUIDED_K1
+        changes["k1"] = GUIDED_K1 if vessel.straight_line_stability(u_d) > 0.0 else paper_ft.k1
     if ft.phi == rb["ft"]["phi"]:
         changes["phi"] = paper_ft.phi
     new_obs = replace(obs, phi=paper_obs.phi) if obs.phi == rb["observer"]["phi"] else obs

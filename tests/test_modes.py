@@ -394,22 +394,26 @@ def test_a_state_older_than_max_age_when_read_is_held_not_steered_on(make) -> No
     assert "states waited up to 200.0 ms in the socket, 1 states over 0.5 s old held" in h.ap.loop_stats_text()
 
 
-@pytest.mark.parametrize(("name", "warned"), [("harbour", True), ("blueboat", False)])
-def test_guided_on_a_directionally_unstable_hull_is_warned_and_gets_the_guided_heading_gain(make, name, warned) -> None:
-    """The paper's hull (harbour.toml's: d22 d33 + m11 (m11 - m22) u_d^2 = -824) never converged in GUIDED, where the boat's own
-    yaw-rate loop steers without the laws' model terms; the blueboat (+314) does. Either way the real-boat
-    heading side gives way to mission.schema.GUIDED_K1, without boundary layers."""
+@pytest.mark.parametrize(("name", "sets", "unstable"), [("harbour", [], True), ("blueboat", [], False),
+                                                     ("blueboat", ["speed.u_d=2"], True)])
+def test_guided_on_a_directionally_unstable_hull_is_warned_and_keeps_a_soft_heading(make, name, sets,
+                                                                                     unstable) -> None:
+    """The paper's hull (harbour.toml's: d22 d33 + m11 (m11 - m22) u_d^2 = -824) never converged in GUIDED, where
+    the boat's own yaw-rate loop steers without the laws' model terms; the blueboat at 1.5 m/s (+314) does, on
+    mission.schema.GUIDED_K1; at 2 m/s (-64) that gain swung at the target's bound (measured), the paper's did
+    not. Either way the real-boat heading side gives way, without boundary layers."""
     from autopilot.plans import RunPlan
-    from mission.schema import GUIDED_K1
+    from mission.schema import GUIDED_K1, FTGains
 
     assert round(Vessel().straight_line_stability(2.0)) == -824
     h = make(name, profile="ardupilot-rover-guided")
-    mission = h.mission
+    mission = load(name, sets)
     run = h.ap.new_run(RunPlan(mission, "test", (), ()))
     try:
-        assert bool([s for s in h.said if "directionally unstable" in s and "Fly MANUAL" in s]) is warned, h.said
+        assert bool([s for s in h.said if "directionally unstable" in s and "Fly MANUAL" in s]) is unstable, h.said
         ft = run.plan.mission.controller.ft
-        assert ft.k1 == GUIDED_K1 and ft.phi == 0.0, ft
-        assert any(f"k1 {mission.controller.ft.k1:g} -> {GUIDED_K1:g}" in s for s in h.said), h.said
+        k1 = FTGains().k1 if unstable else GUIDED_K1
+        assert ft.k1 == k1 and ft.phi == 0.0, ft
+        assert any(f"k1 {mission.controller.ft.k1:g} -> {k1:g}" in s for s in h.said), h.said
     finally:
         run.close(h.ap.stats(0), h.said.append)

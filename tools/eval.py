@@ -28,6 +28,7 @@ import argparse
 import csv
 import json
 import math
+import signal
 import sys
 import time
 import tomllib
@@ -146,6 +147,14 @@ def run_campaign(c: cp.Campaign, out: Path, address: str | None = None, workers:
     finally:
         store.close()
     return [store.done[i] for i in sorted(store.done)]
+
+
+def ctrl_c_interrupts() -> None:
+    """Ctrl-C (SIGINT) raises KeyboardInterrupt here, as the command's stop-and-say-what-is-stored expects, even
+    where this process was started with SIGINT ignored: Python installs its handler only when it finds the
+    default, and a shell's background job (``asv-eval ... &``) or a test runner's worker hands down SIG_IGN, so
+    ``kill -INT`` did nothing and the campaign ran to its end (measured under pytest-xdist)."""
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def start_ray(address: str | None, workers: int | None) -> None:
@@ -366,6 +375,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    ctrl_c_interrupts()
     if args.paper:
         if args.target or args.runs is not None or args.set or args.controller:
             parser.error("--paper runs the paper's own scenario: give it --out only")

@@ -41,7 +41,7 @@ from pathlib import Path
 
 from mission.flags import add_set_flag, positive_int
 from mission.load import MissionError, effective_toml, load, resolve
-from tools.eval import add_ray_flags, start_ray
+from tools.eval import add_ray_flags, ctrl_c_interrupts, start_ray
 
 EXIT_OK, EXIT_RAY, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 YE_REF_M = 0.01  # [m] rms_ye worth one unit of score
@@ -460,6 +460,7 @@ def no_better(rows: list[dict], start_row: dict | None, best_row: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    ctrl_c_interrupts()
     try:
         s = setup(args.mission, args.vessel, list(args.set), list(args.world), list(args.space), args.seed)
     except (MissionError, TuneError) as exc:
