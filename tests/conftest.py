@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import threading
@@ -178,3 +179,10 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     rank = {name: i for i, name in enumerate(LONG_FIRST)}
     items.sort(key=lambda item: (not item.name.startswith(LONGEST), rank.get(item.path.name, len(LONG_FIRST))))
     # (sorted is stable: the rest keep their order)
+
+
+def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
+    """``-n auto`` (pyproject's addopts): one worker more than the cores. Half the suite's time is real-time runs
+    waiting on a clock, so a third worker on this 2-core machine took the suite from 14:11 to 10:29 (measured,
+    quiet), every test passing."""
+    return (os.cpu_count() or 1) + 1

@@ -186,7 +186,7 @@ def test_maneuvers_on_ardupilots_own_motorboat_identify_a_hull_that_predicts_a_h
 
     out = tmp_path / "run"
     code = run_main(["motorboat-maneuvers", "--vehicle", "ardupilot-rover", "--ardupilot", str(ARDUROVER),
-                     "--ardupilot-physics", "motorboat", "--speedup", "2", "--out", str(out), "--rerun", "off",
+                     "--ardupilot-physics", "motorboat", "--speedup", "4", "--out", str(out), "--rerun", "off",
                      "--gcs", "none"])
     log = (out / "autopilot.log").read_text()
     assert code == 0, log[-3000:]
