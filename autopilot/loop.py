@@ -497,9 +497,10 @@ class Autopilot:
             plan = dataclasses.replace(plan, mission=dataclasses.replace(m, controller=inner[0]))
             m = plan.mission
             self.say(f"{profile.name}: the boat's own yaw-rate loop steers: a heading gain for its loop ({inner[1]})")
-        if profile.vehicle_inner_loops and m.vessel.straight_line_stability(m.u_d) < 0.0:
+        stability = m.vessel.straight_line_stability(m.u_d)
+        if profile.vehicle_inner_loops and stability < 0.0:
             self.say(f"warning: {profile.name}: this hull is directionally unstable at u_d {m.u_d:g} m/s "
-                     f"(d22 d33 + m11 (m11 - m22) u_d^2 = {m.vessel.straight_line_stability(m.u_d):.3g} < 0): the "
+                     f"(d22 d33 + m11 (m11 - m22) u_d^2 = {stability:.3g} < 0): the "
                      "boat's own yaw-rate loop has not the laws' model terms to hold it straight; measured on the "
                      "paper's hull, GUIDED never converged. Fly MANUAL (--vehicle ardupilot-rover)")
         self.runs += 1

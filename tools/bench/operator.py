@@ -63,11 +63,14 @@ def t_band(record: list[dict[str, float]], t_from: float, band: float = 0.1) -> 
     return (last_out if last_out is not None else t_from) - t_from
 
 
-def converted(folder: Path) -> Path:
-    """tests/missions/harbour6.waypoints as asv-mission convert makes it, with harbour.toml's disturbances."""
+def converted(folder: Path, disturbances: bool = True) -> Path:
+    """tests/missions/harbour6.waypoints as asv-mission convert makes it, with harbour.toml's disturbances (or as
+    converted, disturbances=False)."""
     mission = folder / "harbour6.toml"
     subprocess.run([sys.executable, "-m", "tools.mission_cli", "convert", str(PLAN), "-o", str(mission), "--force"],
                    check=True, capture_output=True, cwd=ROOT)
+    if not disturbances:
+        return mission
     harbour = (ROOT / "mission" / "examples" / "harbour.toml").read_text()
     mission.write_text(mission.read_text() + "\n" + harbour[harbour.index("[disturbance]"):harbour.index("[run]")])
     return mission

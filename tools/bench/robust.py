@@ -20,17 +20,15 @@ from __future__ import annotations
 
 import argparse
 import math
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
 from mission.load import MissionError, load
 from mission.schema import ESTIMATOR_SENSORS, SENSOR_PRESETS
+from tools.bench.operator import converted
 from tools.bench.world import REALISTIC, realistic, sim_metrics, wire_metrics
 
-ROOT = Path(__file__).resolve().parent.parent.parent
-PLAN = ROOT / "tests" / "missions" / "harbour6.waypoints"  # the first six waypoints of mission/examples/harbour.plan
 DEFAULT_MISSIONS = ["harbour6.waypoints converted", "harbour", "circle", "lemniscate", "blueboat"]
 PAPERS_GAINS = ["controller.preset=paper", "estimator.sensors=none"]  # what every mission got before the presets
 
@@ -77,11 +75,7 @@ def _cells(m: dict | str, targets: tuple, gnss: bool) -> str:
 def defaults_metrics(name: str, folder: Path) -> tuple[dict | str, dict | str]:
     """A mission of DEFAULT_MISSIONS in its hull's realistic world: FT's metrics with the defaults, and with the
     paper's gains and no filter. The plan is converted into folder as a user converts it."""
-    mission = name
-    if name.endswith(" converted"):
-        mission = str(folder / "harbour6.toml")
-        subprocess.run([sys.executable, "-m", "tools.mission_cli", "convert", str(PLAN), "-o", mission, "--force"],
-                       check=True, capture_output=True, cwd=ROOT)
+    mission = str(converted(folder, disturbances=False)) if name.endswith(" converted") else name
     world = realistic(load(mission).vessel)
     return sim_metrics(mission, "ft", world), sim_metrics(mission, "ft", world + PAPERS_GAINS)
 
