@@ -172,7 +172,7 @@ def spawn(tmp_path: Path) -> Iterator[Spawner]:
 # with --durations), started first: under pytest-xdist the last long test to start sets the suite's wall time.
 LONG_FIRST = ("test_ardupilot_sitl.py", "test_operator_ardupilot.py", "test_eval.py", "test_identify.py",
               "test_rover_pair.py", "test_operator.py", "test_tune.py")
-LONGEST = ("test_maneuvers_on_ardupilots_own_motorboat",)  # 4 minutes of ArduPilot at x2, then two fits
+LONGEST = ("test_maneuvers_on_ardupilots_own_motorboat",)  # 4 minutes of ArduPilot at x4, then two fits
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
@@ -183,6 +183,6 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 
 def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
     """``-n auto`` (pyproject's addopts): one worker more than the cores. Half the suite's time is real-time runs
-    waiting on a clock, so a third worker on this 2-core machine took the suite from 14:11 to 10:29 (measured,
-    quiet), every test passing."""
+    waiting on a clock, so a third worker on this 2-core machine took the suite from 14:11 to 10:29-10:58
+    (measured, quiet), every test passing."""
     return (os.cpu_count() or 1) + 1

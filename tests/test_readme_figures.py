@@ -1,6 +1,7 @@
 """The README's tables of in-process figures are what the commands give, run again, within 2 % (or half a unit
 of the last digit printed, for the small ones): the world table ("How real the simulated boat is", bench.world),
-the robust autopilot's (bench.robust) and the defaults' (bench.robust --defaults). Figures of runs too long for
+the robust autopilot's (bench.robust), the delay-margin table (its ages given by estimator.state_age_s), the
+defaults' (bench.robust --defaults), and docs/paper.md's comparison (bench.compare). Figures of runs too long for
 the suite (ArduPilot, the load, campaigns) are the benchmarks' to print again: docs/performance.md names each."""
 
 from __future__ import annotations
