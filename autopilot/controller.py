@@ -44,6 +44,8 @@ from autopilot.predictor import Predictor
 from autopilot.surge import ITSMSurge
 from mission.schema import CONTROLLER_KINDS, Mission
 
+WARM_INTERVALS = 4  # nominal periods whose filter gains a real-time run computes before it steers
+
 
 @dataclass(slots=True)
 class Diagnostics:
@@ -155,6 +157,11 @@ class PathFollowingController:
         self._t_meas: float | None = None  # the last measurement's stamp
         self._estimate: tuple[float, float, float, float, float, float] | None = None
         self._tau = (0.0, 0.0)
+
+    def warm(self, intervals: int = WARM_INTERVALS) -> None:
+        """Before the first tick of a real-time run: the filter's gains for 1 to ``intervals`` nominal periods
+        (a state every tick, or one or more missed), so that no early tick stalls on a Riccati solve."""
+        self.estimator.warm(tuple(k * self.h_nominal for k in range(1, intervals + 1)))
 
     @property
     def theta(self) -> float:

@@ -73,6 +73,15 @@ class StateEstimator:
         self.a = [0.0, 0.0, 0.0]  # the filter's own disturbance estimate per axis, as a force [N, N, N m]
         self._cache: dict[float, tuple] = {}
 
+    def warm(self, intervals: tuple[float, ...]) -> None:
+        """Compute the gains of these intervals now [s], before the run steers: a new interval costs three
+        Riccati solves (about 5 ms here, quiet; 80-190 ms beside two busy loops), and the first tick that met
+        one took that long while the boat held the run's first, saturated yaw moment (docs/performance.md,
+        "The first ticks")."""
+        if self.active:
+            for h in intervals:
+                self.gains(h)
+
     def gains(self, h: float) -> tuple:
         """The gains of the three axes (surge, sway, yaw) for an interval of h [s], each as
         :func:`channel_gains` gives them; computed once per interval to the microsecond (a jittery link

@@ -506,6 +506,7 @@ class Autopilot:
         self.runs += 1
         ctrl = PathFollowingController(m, kind=self.controller_kind, rate_hz=cfg.rate_hz,
                                        vehicle_inner_loops=profile.vehicle_inner_loops)
+        ctrl.warm()  # before arming: no early tick stalls on the filter's gains
         output = output_for(profile, m.vessel, m.actuator, m.u_d, cfg.lockstep, cfg.command, cfg.max_yaw_rate)
         run = Run(self.runs, plan, ctrl, output, Safety(m, self.duration(m)),
                   Divergence(m.run.max_cross_track_m, open_loop=bool(m.maneuvers)))
@@ -596,6 +597,7 @@ class Autopilot:
         theta = path.closest_theta(s.x, s.y, lo, hi)
         run.controller = PathFollowingController(m, kind=self.controller_kind, rate_hz=self.cfg.rate_hz,
                                                  vehicle_inner_loops=self.profile.vehicle_inner_loops)
+        run.controller.warm()
         if near is not None and isinstance(run.controller.surge, ITSMSurge):
             run.controller.surge.reach()  # back up to speed by (39), not on (37)'s slow surface
         run.placed(theta)
