@@ -417,3 +417,31 @@ def test_guided_on_a_directionally_unstable_hull_is_warned_and_keeps_a_soft_head
         assert any(f"k1 {mission.controller.ft.k1:g} -> {k1:g}" in s for s in h.said), h.said
     finally:
         run.close(h.ap.stats(0), h.said.append)
+
+
+def test_a_real_time_run_has_its_filters_gains_before_it_steers(make, monkeypatch) -> None:
+    """Measured (CI, then beside two busy loops): a new interval's gains are three Riccati solves, and the tick
+    that first met the nominal one took 90 ms while the SITL held the run's first yaw moment (-138 N m, the
+    boat 20 m off the path); the paper's hull spun and u fell to -1.86 m/s. A run's controller now has the gains
+    of 1-4 periods when it is made (so do a resume's and the safe gains' laws), and its first ticks solve none."""
+    import autopilot.estimator as estimator
+    from autopilot.plans import RunPlan
+
+    h = make("harbour")  # an [estimator] for rtk (the real-boat default)
+    run = h.ap.new_run(RunPlan(load("harbour"), "test", (), ()))
+    try:
+        ctrl = run.controller
+        assert ctrl.estimator.active
+        period = ctrl.h_nominal
+        assert sorted(ctrl.estimator._cache) == [round(k * period, 6) for k in (1, 2, 3, 4)]
+        solves: list[float] = []
+        monkeypatch.setattr(estimator, "channel_gains", lambda hh, *a: solves.append(hh) or (_ for _ in ()).throw(
+            AssertionError(f"a Riccati solve in a tick, for {hh} s")))
+        s = load("harbour").start
+        t = 1.0
+        for gap in (1, 2, 1, 3, 1, 4, 1):  # states every period, or after missed ones
+            t += gap * period
+            ctrl.step(t, s.x + 2.0 * (t - 1.0), s.y, s.psi, 2.0, 0.0, 0.0)
+        assert not solves
+    finally:
+        run.close(h.ap.stats(0), h.said.append)
