@@ -95,7 +95,11 @@ def test_when_the_ground_station_goes_quiet_in_manual_the_service_makes_the_fail
         time.sleep(6.0)
         st.beating = False
         quiet = time.monotonic()
-        st.wait_text("failsafe: no ground station heard", 12.0, quiet)
+        try:
+            st.wait_text("failsafe: no ground station heard", 12.0, quiet)
+        except AssertionError as exc:  # CI once saw the run lose the vehicle's state first: keep what it said
+            said = [line for line in svc.autopilot_log().splitlines() if "Field Elevation" not in line]
+            raise AssertionError(f"{exc}\nthe autopilot's log:\n" + "\n".join(said[-40:])) from None
         wait_until(lambda: st.vehicle_mode() == HOLD, 5.0, "ArduPilot in HOLD")
         assert time.monotonic() - quiet < 10.0
     finally:
