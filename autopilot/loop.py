@@ -597,12 +597,12 @@ class Autopilot:
         theta = path.closest_theta(s.x, s.y, lo, hi)
         run.controller = PathFollowingController(m, kind=self.controller_kind, rate_hz=self.cfg.rate_hz,
                                                  vehicle_inner_loops=self.profile.vehicle_inner_loops)
-        run.controller.warm()
         if near is not None and isinstance(run.controller.surge, ITSMSurge):
             run.controller.surge.reach()  # back up to speed by (39), not on (37)'s slow surface
         run.placed(theta)
         run.divergence = Divergence(m.run.max_cross_track_m, open_loop=bool(m.maneuvers))  # from rest again
         self.zero()
+        run.controller.warm()  # after the zero: the safe gains' restart comes mid-run, on a swinging boat
         x, y = path.point(theta)
         self.say(f"rejoining the path at theta = {theta:.2f}, {math.hypot(x - s.x, y - s.y):.1f} m away")
 

@@ -443,5 +443,10 @@ def test_a_real_time_run_has_its_filters_gains_before_it_steers(make, monkeypatc
             t += gap * period
             ctrl.step(t, s.x + 2.0 * (t - 1.0), s.y, s.psi, 2.0, 0.0, 0.0)
         assert not solves
+        monkeypatch.undo()
+        h.ap.latest = StateIn(round(t * 1e6), s.x + 2.0 * (t - 1.0), s.y, s.psi, 2.0, 0.0, 0.0)
+        h.ap.rejoin(ctrl.theta)  # a resume's (and the safe gains') fresh laws
+        assert run.controller is not ctrl
+        assert sorted(run.controller.estimator._cache) == [round(k * period, 6) for k in (1, 2, 3, 4)]
     finally:
         run.close(h.ap.stats(0), h.said.append)
