@@ -435,8 +435,12 @@ def test_a_real_time_run_has_its_filters_gains_before_it_steers(make, monkeypatc
         period = ctrl.h_nominal
         assert sorted(ctrl.estimator._cache) == [round(k * period, 6) for k in (1, 2, 3, 4)]
         solves: list[float] = []
-        monkeypatch.setattr(estimator, "channel_gains", lambda hh, *a: solves.append(hh) or (_ for _ in ()).throw(
-            AssertionError(f"a Riccati solve in a tick, for {hh} s")))
+
+        def no_solve(hh: float, *_args: object) -> None:
+            solves.append(hh)
+            raise AssertionError(f"a Riccati solve in a tick, for an interval of {hh} s")
+
+        monkeypatch.setattr(estimator, "channel_gains", no_solve)
         s = load("harbour").start
         t = 1.0
         for gap in (1, 2, 1, 3, 1, 4, 1):  # states every period, or after missed ones
