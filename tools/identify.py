@@ -421,6 +421,10 @@ def simulate_batch(thetas: np.ndarray, b: _Batch, s0: np.ndarray | None = None) 
 
     def f(u: np.ndarray, v: np.ndarray, r: np.ndarray, tu: np.ndarray, tr: np.ndarray
           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if not quadratic:  # d + 0 |x| is d to the bit for a finite x (a lane gone non-finite ends as 1e3 either way)
+            return ((m22 * v * r - d11 * u + tu + bu) / m11,
+                    (-m11 * u * r - d22 * v + bv) / m22,
+                    a_ * u * v + (tr + br - d33 * r) / m33)
         return ((m22 * v * r - (d11 + q11 * np.abs(u)) * u + tu + bu) / m11,
                 (-m11 * u * r - (d22 + q22 * np.abs(v)) * v + bv) / m22,
                 a_ * u * v + (tr + br - (d33 + q33 * np.abs(r)) * r) / m33)
@@ -434,13 +438,14 @@ def simulate_batch(thetas: np.ndarray, b: _Batch, s0: np.ndarray | None = None) 
             else:
                 tu = tu_mid = tu_end = b.tau_u[:, k]
                 tr = tr_mid = tr_end = b.tau_r[:, k]
+            hh, h6 = 0.5 * h, h / 6.0  # (0.5 * h * k is (0.5 * h) * k: the same products, computed once a step)
             k1 = f(u, v, r, tu, tr)
-            k2 = f(u + 0.5 * h * k1[0], v + 0.5 * h * k1[1], r + 0.5 * h * k1[2], tu_mid, tr_mid)
-            k3 = f(u + 0.5 * h * k2[0], v + 0.5 * h * k2[1], r + 0.5 * h * k2[2], tu_mid, tr_mid)
+            k2 = f(u + hh * k1[0], v + hh * k1[1], r + hh * k1[2], tu_mid, tr_mid)
+            k3 = f(u + hh * k2[0], v + hh * k2[1], r + hh * k2[2], tu_mid, tr_mid)
             k4 = f(u + h * k3[0], v + h * k3[1], r + h * k3[2], tu_end, tr_end)
-            u = u + h / 6.0 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
-            v = v + h / 6.0 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
-            r = r + h / 6.0 * (k1[2] + 2 * k2[2] + 2 * k3[2] + k4[2])
+            u = u + h6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
+            v = v + h6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+            r = r + h6 * (k1[2] + 2 * k2[2] + 2 * k3[2] + k4[2])
             out[:, :, k + 1, 0], out[:, :, k + 1, 1], out[:, :, k + 1, 2] = u, v, r
     return np.where(np.isfinite(out), np.clip(out, -1e3, 1e3), 1e3)
 
