@@ -38,6 +38,8 @@ from autopilot.predictor import State
 from mission.schema import Estimator, Vessel
 
 GAIN_CACHE = 64  # interval lengths whose gains are kept
+SHARED_GAINS = 256  # (interval, noise levels, hull) entries kept for every estimator of the process
+_SHARED: dict[tuple, tuple] = {}  # a resume's or the safe gains' fresh filter, or a campaign's next run: no solve
 
 
 def channel_gains(h: float, f: float, q: tuple[float, float, float], R: tuple[float, float],
@@ -85,7 +87,7 @@ class StateEstimator:
     def gains(self, h: float) -> tuple:
         """The gains of the three axes (surge, sway, yaw) for an interval of h [s], each as
         :func:`channel_gains` gives them; computed once per interval to the microsecond (a jittery link
-        gives a few dozen)."""
+        gives a few dozen) and kept for the process's other filters of the same noise levels and hull."""
         key = round(h, 6)
         got = self._cache.get(key)
         if got is not None:
@@ -100,6 +102,11 @@ class StateEstimator:
             (c.yaw_drift_sigma_radps, c.yaw_accel_sigma_radps2, c.yaw_jerk_sigma_radps3, c.heading_sigma_rad,
              c.yaw_rate_sigma_radps),
         )
+        shared = (key, axes, self.d, self.m)  # all the gains depend on
+        got = _SHARED.get(shared)
+        if got is not None:
+            self._cache[key] = got
+            return got
         try:
             K = tuple(channel_gains(h, 1.0 - h * self.d[i] / self.m[i],
                                     ((drift * h) ** 2, (acc * h) ** 2, (jerk * h) ** 2), (sp ** 2, sv ** 2))
@@ -113,6 +120,9 @@ class StateEstimator:
                                  f"microsecond) for this hull (d/m = {rates} 1/s)") from None
             return self._cache[min(self._cache, key=lambda k: abs(k - key))]
         self._cache[key] = K
+        if len(_SHARED) >= SHARED_GAINS:
+            _SHARED.pop(next(iter(_SHARED)))
+        _SHARED[shared] = K
         return K
 
     def correct(self, predicted: State, measured: State, h: float) -> State:
