@@ -213,3 +213,19 @@ def test_an_interval_with_no_steady_gain_takes_the_nearest_one_instead_of_crashi
     fresh = StateEstimator(Estimator(**ESTIMATOR_SENSORS["rtk"]), hull)
     with pytest.raises(ValueError, match=r"no steady Kalman gain at an interval of 0 s \(to the microsecond\)"):
         fresh.gains(1e-7)
+
+
+def test_a_second_filter_of_the_same_noise_and_hull_solves_nothing(monkeypatch) -> None:
+    """A resume's (or the safe gains') fresh filter took its tick 68 ms with the gains solved again, beside two
+    busy loops; the gains are the process's, per interval, noise levels and hull."""
+    import autopilot.estimator as estimator
+
+    v = load(PAPER).vessel
+    cfg = Estimator(position_sigma_m=0.021, velocity_sigma_mps=0.02)  # a noise level no other test uses
+    first = StateEstimator(cfg, v).gains(0.02)
+    solved: list[float] = []
+    real = estimator.channel_gains
+    monkeypatch.setattr(estimator, "channel_gains", lambda h, *a: solved.append(h) or real(h, *a))
+    assert StateEstimator(cfg, v).gains(0.02) == first and not solved
+    StateEstimator(Estimator(position_sigma_m=0.022, velocity_sigma_mps=0.02), v).gains(0.02)  # other noise
+    assert len(solved) == 3  # one solve per axis
