@@ -157,6 +157,7 @@ class PathFollowingController:
         self._t_meas: float | None = None  # the last measurement's stamp
         self._estimate: tuple[float, float, float, float, float, float] | None = None
         self._tau = (0.0, 0.0)
+        self.rewinds = 0  # states whose command would have acted before the last one's (the vehicle's clock behind)
 
     def warm(self, intervals: int = WARM_INTERVALS) -> None:
         """Before the first tick of a real-time run: the filter's gains for 1 to ``intervals`` nominal periods
@@ -193,7 +194,15 @@ class PathFollowingController:
         age = self.state_age_s if self.state_age_s is not None else max(0.0, age_s)
         t_a = t + age + self.output_delay_s
         if self._t_prev is not None and t_a <= self._t_prev:
-            return self._tau  # its command would act before the last one's: nothing to add
+            # Its command would act before the last one's. A command sent later cannot act earlier: the vehicle's
+            # clock is behind the one the last command's time came from (a sped-up SITL the machine stalled, which
+            # does not catch up; a shorter TIMESYNC round trip). Holding the last command until the stamps pass
+            # its time held a saturated yaw moment 0.18 s at x4 and spun the paper's hull (docs/performance.md,
+            # "The first ticks"). The vehicle's time is this state's: the commands recorded as acting from t_a on
+            # acted earlier, and the laws step one nominal period on it.
+            self.history.rewind(t_a, self.h_nominal)
+            self._t_prev = t_a - self.h_nominal
+            self.rewinds += 1
         if self.position_lag_s or self.velocity_lag_s:
             x, y, u, v = self._unlag(x, y, psi, u, v, r)
         meas = (x, y, psi, u, v, r)

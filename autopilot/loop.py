@@ -595,6 +595,7 @@ class Autopilot:
             window = (math.hypot(s.x - px, s.y - py) + 20.0) / max(math.hypot(dx, dy), 1e-9)
             lo, hi = max(lo, near - window), min(hi, near + window)
         theta = path.closest_theta(s.x, s.y, lo, hi)
+        run.rewinds_before = run.rewinds
         run.controller = PathFollowingController(m, kind=self.controller_kind, rate_hz=self.cfg.rate_hz,
                                                  vehicle_inner_loops=self.profile.vehicle_inner_loops)
         if near is not None and isinstance(run.controller.surge, ITSMSurge):
@@ -741,6 +742,7 @@ class Autopilot:
         if run is not None and not self.cfg.lockstep:
             text += (f"; {run.held_ticks} ticks found no new state (the last command stood), states waited up to "
                      f"{run.max_state_wait_s * 1e3:.1f} ms in the socket, {run.late_states} states over "
-                     f"{MAX_AGE_S:g} s old held")
+                     f"{MAX_AGE_S:g} s old held, {run.rewinds} found the vehicle's clock behind the last "
+                     "command's time (its time retaken)")
         return text
 

@@ -107,6 +107,23 @@ class Predictor:
         """A command that acts from t_act [s] (vehicle time) until the next one."""
         self.commands.append((t_act, tau_u, tau_r))
 
+    def rewind(self, t: float, h: float) -> None:
+        """The vehicle's clock is behind the time the commands were taken to act at: a fresh state's command acts
+        at t [s], and the last command was recorded as acting at or after it. The commands recorded from t on
+        acted earlier than thought (each when it arrived): the last is taken to act from t - h (one period, h [s],
+        before the next one), or from the latest command before t if that is later, which it then replaces; the
+        ones between, superseded within the stall, drop out."""
+        cmds = self.commands
+        if not cmds or cmds[-1][0] < t:
+            return
+        _, tu, tr = cmds.pop()
+        while cmds and cmds[-1][0] >= t:
+            cmds.pop()
+        start = t - h
+        if cmds and cmds[-1][0] >= start:
+            start = cmds.pop()[0]
+        cmds.append((start, tu, tr))
+
     def _pieces(self, a: float, b: float) -> Iterator[tuple[float, float, tuple[float, float]]]:
         """(start, end, command) of the commands acting over [a, b], in order (zero before the first)."""
         start, tau = a, (0.0, 0.0)

@@ -79,6 +79,7 @@ class Run:
     held_ticks: int = 0  # real time: ticks that found no new state (the last command stands)
     late_states: int = 0  # states older than MAX_AGE_S when steered on: held, not steered on (autopilot/clock.py)
     max_state_wait_s: float = 0.0  # the longest a state waited in the socket before the loop read it [s]
+    rewinds_before: int = 0  # the rewinds of the controllers this run replaced (a rejoin makes a new one)
     code: int | None = None  # how it ended
     ended_by: str = ""
     guard: LimitCycleDetector = field(default_factory=LimitCycleDetector)  # the limit-cycle guard's detector
@@ -93,7 +94,12 @@ class Run:
         """Its loop's periods and overruns, and the limit-cycle guard's alarms (loop.json, metrics.json)."""
         return {**period_stats(self.periods, self.overruns), "held_ticks": self.held_ticks,
                 "late_states": self.late_states, "max_state_wait_s": self.max_state_wait_s,
-                "guard_alarms": self.guard_alarms, "safe_gains_at": self.safe_gains_at}
+                "guard_alarms": self.guard_alarms, "safe_gains_at": self.safe_gains_at, "rewinds": self.rewinds}
+
+    @property
+    def rewinds(self) -> int:
+        """States that found the vehicle's clock behind the last command's time (PathFollowingController.step)."""
+        return self.rewinds_before + self.controller.rewinds
 
     def placed(self, theta: float) -> None:
         """The virtual target put at theta (a start, a rejoin, a jump): the waypoints behind it count as passed

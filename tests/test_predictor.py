@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from conftest import PAPER
 
+from autopilot.controller import PathFollowingController
 from autopilot.predictor import Predictor
 from autopilot.run import RECORD_COLUMNS
 from mission.load import MissionError, load
@@ -93,3 +94,41 @@ def test_the_pair_compensates_as_asv_sim_does(tmp_path: Path) -> None:
     ages = np.loadtxt(out / "autopilot.csv", delimiter=",", skiprows=1,
                       usecols=RECORD_COLUMNS.index("age"))
     assert np.all(ages == pytest.approx(0.04, abs=1e-6))  # TIMESYNC, asked on the first state: known at once
+
+
+def test_a_stalled_vehicles_clock_retakes_the_commands_times_and_does_not_hold_the_last_one() -> None:
+    """Issue 33, busy computers: a resume's first state, read 68 ms late at x4, was taken as 0.28 s old, but the
+    SITL had stalled too, so the next states came stamped 20 ms apart with their commands due before the first one's.
+    Holding that saturated first command until the stamps passed its time spun the paper's hull (surge u fell from
+    1.9 to -1.4 m/s here, as in the failed suite's run). The vehicle's time is the fresh state's: the first command
+    is taken to have acted from one period before it, and the laws steer on."""
+    m = load(PAPER, ['controller.preset="real-boat"', 'estimator.sensors="rtk"'])
+    assert m.estimator.state_age_s is None  # the measured age
+    sim = VesselSim(m.vessel, Environment(Disturbance(), m.vessel), VesselState(0.0, 20.0, 1.5, 1.9, 0.0, 0.0))
+    c = PathFollowingController(m, rate_hz=50.0)
+    c.warm()
+    taus, u = [], []
+    for k in range(300):
+        t = 0.02 * k
+        s = sim.state.as_tuple()
+        taus.append(c.step(t, *s, age_s=0.28 if k == 0 else 0.0))
+        if k == 1:
+            assert c.diag.t == pytest.approx(0.02) and c.diag.h == pytest.approx(0.02)
+            assert [t0 for t0, _, _ in c.history.commands] == pytest.approx([0.0, 0.02])
+        u.append(s[3])
+        sim.advance(*taus[-1], 0.02)
+    assert taus[0][1] < -100.0 and taus[1] != taus[0] and abs(taus[1][1]) < 50.0, taus[:3]
+    assert c.rewinds == 1
+    assert min(u) > 1.8, min(u)
+
+
+def test_a_rewind_moves_the_last_command_to_one_period_before_the_fresh_state_and_drops_the_superseded() -> None:
+    pred = Predictor(load(PAPER).vessel)
+    for cmd in [(1.00, 1.0, -1.0), (1.02, 2.0, -2.0), (1.30, 3.0, -3.0), (1.32, 4.0, -4.0)]:
+        pred.sent(*cmd)
+    pred.rewind(1.06, 0.02)  # the vehicle is at 1.06: the command sent last acted from 1.04; the one before it never
+    assert list(pred.commands) == [(1.00, 1.0, -1.0), (1.02, 2.0, -2.0), pytest.approx((1.04, 4.0, -4.0))]
+    pred.rewind(1.03, 0.02)  # not before the command ahead of it
+    assert list(pred.commands) == [(1.00, 1.0, -1.0), (1.02, 4.0, -4.0)]
+    pred.rewind(1.5, 0.02)  # the clock is not behind: nothing moves
+    assert list(pred.commands) == [(1.00, 1.0, -1.0), (1.02, 4.0, -4.0)]
