@@ -14,16 +14,130 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
-from mission.expr import Formula, Node, count_nodes, to_program
+from mission.expr import Formula, Node, count_nodes, run_program, to_program
 
 MAX_PATH_NODES = 1500  # terms of x, y and their first two derivatives together (0.1 us each per evaluation)
 
 
 class PathError(ValueError):
     """A path that cannot be evaluated where it is used."""
+
+
+PIECE_FORMULAS, PIECE_SPLINE = 0, 1  # PathTable.kind: six formula programs; a cubic spline's pieces
+
+
+class PathTable(NamedTuple):
+    """A path as arrays, for the compiled loop (tools/compiled_loop.py), which evaluates it with
+    :func:`eval_table`: one part (a path of formulas, a spline), or the parts of a SegmentsPath, each starting at
+    ``start[k]`` in theta with its own theta ``offset[k]`` there.
+
+    A part of kind PIECE_FORMULAS is the six programs starts[a] .. starts[a + 6] of (ops, consts) (see
+    :meth:`Path.program`); one of kind PIECE_SPLINE is the knots knots[a:b], with the coefficients of the piece
+    from knot i in coef[i] (a3x, a3y, a2x, a2y, a1x, a1y, a0x, a0y; the last knot's row unused)."""
+
+    segmented: bool
+    start: np.ndarray  # [float] theta where each part starts (SegmentsPath.starts)
+    offset: np.ndarray  # [float] the part's own theta there (SegmentsPath.offsets)
+    kind: np.ndarray  # [int]
+    a: np.ndarray  # [int]
+    b: np.ndarray  # [int]
+    ops: np.ndarray
+    consts: np.ndarray
+    starts: np.ndarray
+    depth: int
+    knots: np.ndarray
+    coef: np.ndarray
+
+
+class TableBuilder:
+    """Collects the parts of a :class:`PathTable` (Path.add_parts)."""
+
+    def __init__(self) -> None:
+        self.kind: list[int] = []
+        self.a: list[int] = []
+        self.b: list[int] = []
+        self.ops: list[tuple[int, int]] = []
+        self.consts: list[float] = []
+        self.starts, self.depth = [0], 1
+        self.knots: list[float] = []
+        self.coef: list[list[float]] = []
+
+    def formulas(self, trees: tuple[Node, ...]) -> None:
+        first = len(self.starts) - 1
+        for tree in trees:
+            self.depth = max(self.depth, to_program(tree, self.ops, self.consts))
+            self.starts.append(len(self.ops))
+        self.kind.append(PIECE_FORMULAS)
+        self.a.append(first)
+        self.b.append(first + len(trees))
+
+    def spline(self, knots: list[float], coef: list[list[list[float]]]) -> None:
+        first = len(self.knots)
+        self.knots.extend(knots)
+        for (a3x, a3y), (a2x, a2y), (a1x, a1y), (a0x, a0y) in coef:
+            self.coef.append([a3x, a3y, a2x, a2y, a1x, a1y, a0x, a0y])
+        self.coef.append([0.0] * 8)  # the last knot's: no piece starts there
+        self.kind.append(PIECE_SPLINE)
+        self.a.append(first)
+        self.b.append(len(self.knots))
+
+    def table(self, segmented: bool, start: list[float], offset: list[float]) -> PathTable:
+        ints = np.int64
+        return PathTable(segmented, np.array(start, dtype=float), np.array(offset, dtype=float),
+                         np.array(self.kind, dtype=ints), np.array(self.a, dtype=ints), np.array(self.b, dtype=ints),
+                         np.array(self.ops, dtype=ints).reshape(-1, 2), np.array([*self.consts, 0.0]),
+                         np.array(self.starts, dtype=ints), self.depth, np.array(self.knots, dtype=float),
+                         np.array(self.coef, dtype=float).reshape(-1, 8))
+
+
+def cubic_piece(a3x: float, a3y: float, a2x: float, a2y: float, a1x: float, a1y: float, a0x: float, a0y: float,
+                d: float) -> tuple[float, float, float, float, float, float]:
+    """One cubic piece of a spline, d [m] past its knot (Horner): (x, y, x', y', x'', y''). SplinePath.eval and
+    the compiled loop (:func:`eval_table`) both call it, so their numbers are the same to the bit."""
+    return (((a3x * d + a2x) * d + a1x) * d + a0x, ((a3y * d + a2y) * d + a1y) * d + a0y,
+            (3 * a3x * d + 2 * a2x) * d + a1x, (3 * a3y * d + 2 * a2y) * d + a1y,
+            6 * a3x * d + 2 * a2x, 6 * a3y * d + 2 * a2y)
+
+
+def bisect_right(a: np.ndarray, x: float, lo: int, hi: int) -> int:
+    """Python's bisect.bisect_right(a, x, lo, hi), for Numba."""
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if x < a[mid]:
+            hi = mid
+        else:
+            lo = mid + 1
+    return lo
+
+
+def eval_table(theta: float, segmented: bool, start: np.ndarray, offset: np.ndarray, kind: np.ndarray,
+               a: np.ndarray, b: np.ndarray, ops: np.ndarray, consts: np.ndarray, starts: np.ndarray,
+               stack: np.ndarray, knots: np.ndarray,
+               coef: np.ndarray) -> tuple[float, float, float, float, float, float]:
+    """:meth:`Path.eval` of the path a :class:`PathTable` holds, in the same operations (SegmentsPath's and
+    SplinePath's look-ups, :func:`mission.expr.run_program`, :func:`cubic_piece`); stack: scratch space at least
+    ``depth`` deep. Plain Python that Numba compiles; NaN where the interpreted eval raises."""
+    k, local = 0, theta
+    if segmented:
+        n = len(start)
+        k = min(max(bisect_right(start, theta, 0, n) - 1, 0), n - 1)
+        local = theta - start[k] + offset[k]
+    first = a[k]
+    if kind[k] == PIECE_FORMULAS:
+        return (run_program(ops, consts, starts[first], starts[first + 1], local, stack),
+                run_program(ops, consts, starts[first + 1], starts[first + 2], local, stack),
+                run_program(ops, consts, starts[first + 2], starts[first + 3], local, stack),
+                run_program(ops, consts, starts[first + 3], starts[first + 4], local, stack),
+                run_program(ops, consts, starts[first + 4], starts[first + 5], local, stack),
+                run_program(ops, consts, starts[first + 5], starts[first + 6], local, stack))
+    last = b[k]
+    i = min(max(bisect_right(knots, local, first, last) - 1, first), last - 2)
+    c = coef[i]
+    return cubic_piece(c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], local - knots[i])
 
 
 class Path:
@@ -79,6 +193,19 @@ class Path:
             depth = max(depth, to_program(tree, ops, consts))
             starts.append(len(ops))
         return (np.array(ops, dtype=np.int64).reshape(-1, 2), np.array([*consts, 0.0]), np.array(starts), depth)
+
+    def add_parts(self, builder: TableBuilder) -> bool:
+        """Adds this path to a :class:`PathTable` being built; False where it cannot be one (no formula trees)."""
+        trees = self.trees()
+        if trees is None:
+            return False
+        builder.formulas(trees)
+        return True
+
+    def table(self) -> PathTable | None:
+        """This path as a :class:`PathTable` (the compiled loop's path), or None where it cannot be one."""
+        builder = TableBuilder()
+        return builder.table(False, [0.0], [0.0]) if self.add_parts(builder) else None
 
     def psi_F(self, theta: float) -> float:
         """Path angle [rad], eq. (3): atan2(y_d', x_d')."""

@@ -26,7 +26,7 @@ from fractions import Fraction
 import numpy as np
 
 from mission.expr import Bin, Call, Neg, Node, Num, Var
-from mission.paths import Path, PathError
+from mission.paths import Path, PathError, PathTable, TableBuilder, cubic_piece
 
 Eval = tuple[float, float, float, float, float, float]
 THETA = Var("theta")  # the variable of a shape's formula trees (Path.trees)
@@ -164,16 +164,12 @@ class SplinePath(Path):
     def eval(self, theta: float) -> Eval:
         knots = self.knots
         i = min(max(bisect.bisect_right(knots, theta) - 1, 0), len(knots) - 2)
-        d = theta - knots[i]
         (a3x, a3y), (a2x, a2y), (a1x, a1y), (a0x, a0y) = self.coef[i]
-        return (
-            ((a3x * d + a2x) * d + a1x) * d + a0x,
-            ((a3y * d + a2y) * d + a1y) * d + a0y,
-            (3 * a3x * d + 2 * a2x) * d + a1x,
-            (3 * a3y * d + 2 * a2y) * d + a1y,
-            6 * a3x * d + 2 * a2x,
-            6 * a3y * d + 2 * a2y,
-        )
+        return cubic_piece(a3x, a3y, a2x, a2y, a1x, a1y, a0x, a0y, theta - knots[i])
+
+    def add_parts(self, builder: TableBuilder) -> bool:
+        builder.spline(self.knots, self.coef)
+        return True
 
 
 class SegmentsPath(Path):
@@ -210,6 +206,13 @@ class SegmentsPath(Path):
                                     f"with segment {k} (it must be continuous)")
             total += hi - lo
         self.theta_range = (0.0, total)
+
+    def table(self) -> PathTable | None:
+        """Its segments' parts, each from its start; None if one cannot be a part (a segment of segments)."""
+        builder = TableBuilder()
+        if not all(seg.add_parts(builder) for seg in self.segments):
+            return None
+        return builder.table(True, self.starts, self.offsets)
 
     def eval(self, theta: float) -> Eval:
         k = min(max(bisect.bisect_right(self.starts, theta) - 1, 0), len(self.segments) - 1)

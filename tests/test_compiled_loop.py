@@ -10,7 +10,7 @@ import numba
 import numpy as np
 import pytest
 
-from mission import expr, shapes
+from mission import expr, paths, shapes
 from mission.load import load
 from mission.paths import FormulaPath
 from mission.paths import Path as MissionPath
@@ -71,6 +71,9 @@ CASES = [
     (MOTORBOAT, ["estimator.sensors=none"], None),  # a [plant] with quadratic damping and thruster lags
     (str(ROOT / "mission/examples/circle.toml"), ["estimator.sensors=none"], None),  # shapes: their formula trees
     (str(ROOT / "mission/examples/lemniscate.toml"), ["estimator.sensors=none"], None),
+    # issue 32: a QGroundControl plan's spline, with harbour.toml's gusts; the blueboat's plan and skid-steer plant
+    (str(ROOT / "mission/examples/harbour.toml"), ["estimator.sensors=none"], None),
+    (str(ROOT / "mission/examples/blueboat.toml"), ["estimator.sensors=none"], None),
 ]
 
 
@@ -88,6 +91,39 @@ def test_the_compiled_loop_gives_the_interpreted_rows(mission_path: str, sets: l
     m_ref, m_fast = ref.metrics(), fast.metrics()
     for key in ("rms_ye", "t_conv_ye", "chatter_tau_r", "rms_d_err_r"):
         assert m_fast[key] == pytest.approx(m_ref[key], rel=1e-9), key
+
+
+def test_a_segments_path_runs_compiled_with_the_interpreted_rows(tmp_path: Path) -> None:
+    """A line, an arc and a spline joined (the paper's mission otherwise; a spline of two waypoints is straight, so
+    that its tangent meets the arc's), through to the end of the path."""
+    text = (ROOT / "mission/examples/paper.toml").read_text()
+    at, end = text.index("[path]"), text.index("[speed]")
+    path = """[path]
+kind = "segments"
+[[path.segments]]
+kind = "line"
+start = [0, 0]
+heading_deg = 45
+length = 60
+[[path.segments]]
+kind = "arc"
+center = [14.142135623730951, 70.71067811865476]
+radius = 40
+start_deg = -45
+sweep_deg = 90
+[[path.segments]]
+kind = "spline"
+waypoints = [[42.42640687119285, 98.99494936611666], [14.142135623730951, 127.27922061357856]]
+
+"""
+    file = tmp_path / "segments.toml"
+    file.write_text(text[:at] + path + text[end:])
+    mission = load(str(file))
+    assert compiled_loop.plain(mission, "ft")
+    ref = simulate(mission, compiled=False)
+    fast = simulate(mission)
+    assert isinstance(fast.rows, np.ndarray) and fast.ended_by == ref.ended_by == "end of path"
+    np.testing.assert_array_equal(fast.array(), ref.array())
 
 
 def test_a_path_that_ends_ends_the_compiled_run_where_it_ends_the_interpreted_one() -> None:
@@ -123,10 +159,31 @@ def test_a_mission_that_is_not_plain_runs_interpreted(sets: list[str]) -> None:
     assert isinstance(simulate(mission, duration_s=2.0).rows, list)
 
 
-def test_a_spline_path_and_a_maneuver_are_not_plain() -> None:
-    harbour = load(str(ROOT / "mission/examples/harbour.toml"))  # a QGC plan: a spline through its waypoints
-    assert harbour.path.path.trees() is None and not compiled_loop.plain(harbour, "ft")
+def test_a_maneuver_and_segments_of_segments_are_not_plain() -> None:
     assert not compiled_loop.plain(load(str(ROOT / "mission/examples/maneuvers.toml")), "ft")
+    line = shapes.LinePath(0.0, 0.0, 0.0, 10.0)
+    assert shapes.SegmentsPath([shapes.SegmentsPath([line])]).table() is None
+
+
+SEGMENTS = shapes.SegmentsPath([shapes.LinePath(0.0, 0.0, 0.0, 50.0), shapes.ArcPath(50.0, 20.0, 20.0, -math.pi / 2, math.pi / 2),
+                                shapes.SplinePath([(70.0, 20.0), (70.0, 40.0), (60.0, 70.0), (65.0, 90.0)])], tol_rad=1.0)
+eval_table_compiled = numba.njit(paths.eval_table)
+
+
+@pytest.mark.parametrize("path", [shapes.SplinePath([(0.0, 0.0), (30.0, 5.0), (40.0, 40.0), (10.0, 60.0)]),
+                                  shapes.SplinePath([(1.0, 2.0), (4.0, -2.0)]), SEGMENTS],
+                         ids=["spline", "two-waypoint spline", "line-arc-spline segments"])
+def test_a_path_tables_evaluation_gives_the_paths_eval_to_the_bit(path: MissionPath) -> None:
+    """Issue 32: a spline's pieces and a SegmentsPath's look-up, compiled, are its eval's numbers, in and past its
+    range (a spline extrapolates its end pieces, segments their end segments)."""
+    tab = path.table()
+    assert tab is not None
+    stack = np.zeros(tab.depth)
+    lo, hi = path.theta_range
+    for theta in np.linspace(lo - 10.0, hi + 10.0, 1001).tolist():
+        got = eval_table_compiled(theta, tab.segmented, tab.start, tab.offset, tab.kind, tab.a, tab.b, tab.ops,
+                                  tab.consts, tab.starts, stack, tab.knots, tab.coef)
+        assert got == path.eval(theta), theta
 
 
 @pytest.mark.parametrize("path", [shapes.LinePath(3.0, -2.0, 0.7, 100.0), shapes.ArcPath(1.0, 2.0, 80.0, math.pi, 2 * math.pi),

@@ -1,9 +1,9 @@
 """asv-sim's closed loop, compiled: the same laws and the same vessel, at machine speed.
 
 :func:`tools.sim.simulate` runs the plain case here: ideal sensors, no latency compensation, a path of
-closed formulas (a formula path, a line, an arc or circle, a lemniscate, a Lissajous curve: not a spline),
-no ``[[maneuver]]``, no live view. Everything else (and every run this loop cannot finish plainly)
-goes through the interpreted loop, which stays the reference.
+closed formulas (a formula path, a line, an arc or circle, a lemniscate, a Lissajous curve), a spline (a
+QGroundControl plan's) or segments of these, no ``[[maneuver]]``, no live view. Everything else (and every
+run this loop cannot finish plainly) goes through the interpreted loop, which stays the reference.
 
 Nothing is written twice. Each law's arithmetic is a pure function in its own module:
 :func:`autopilot.guidance.los_law`, :func:`autopilot.observer.observer_axis`,
@@ -11,9 +11,11 @@ Nothing is written twice. Each law's arithmetic is a pure function in its own mo
 :func:`autopilot.differentiator.levant_step`, the baselines' laws in :mod:`autopilot.baselines`. The
 controller's classes call them interpreted; here Numba compiles the same functions
 (``register_jitable``), composed as :meth:`autopilot.controller.PathFollowingController.step` composes
-them, with the vessel's :func:`sitl.kernel.rk4_held` and the path's formulas as a program
-(:func:`mission.expr.run_program`). tests/test_compiled_loop.py checks that both loops give the same
-rows; on the shipped missions they agree to the bit.
+them, with the vessel's :func:`sitl.kernel.rk4_held` and the path as arrays
+(:class:`mission.paths.PathTable`, evaluated by :func:`mission.paths.eval_table`: formulas as programs for
+:func:`mission.expr.run_program`, a spline's polynomial pieces through :func:`mission.paths.cubic_piece`,
+which SplinePath.eval calls too). tests/test_compiled_loop.py checks that both loops give the same rows;
+on the shipped missions they agree to the bit.
 
 A tick that is not plain (a state or command that is not finite, u <= 0 once under way, a path error
 past ``[run] max_cross_track_m``, a path that cannot be evaluated) stops this loop; :func:`run` then
@@ -50,7 +52,7 @@ from autopilot import (
 )
 from autopilot.divergence import U_MOVING
 from autopilot.estimator import StateEstimator
-from mission import expr
+from mission import expr, paths
 from mission.schema import Mission
 from sitl import kernel
 from sitl.environment import Environment
@@ -64,7 +66,7 @@ COMPILED_IN = (angles.wrap, discrete.sig, discrete.sign, discrete.super_twisting
                differentiator.levant_step, heading.model_terms_28, heading.ft_heading_law, surge.itsm_surge_law,
                observer.model_forces, observer.surge_sway_accelerations, observer.observer_axis, guidance.los_law,
                baselines.dsc_heading_law, baselines.pid_heading_law, baselines.pi_surge_law, expr.run_program,
-               expr._program_function)
+               expr._program_function, paths.cubic_piece, paths.bisect_right, paths.eval_table)
 for _f in COMPILED_IN:
     register_jitable(_f)
 # every file whose code or constants run_block's machine code holds, besides this one: those functions' modules,
@@ -100,9 +102,10 @@ PARAMS = ("m11", "m22", "m33", "d11", "d22", "d33", "tau_u_max", "tau_r_max", "u
 
 def plain(mission: Mission, kind: str) -> bool:
     """Whether this loop can run the mission: ideal sensors, the state used as it is (no estimator, no age,
-    no output delay, no actuator lags in the model), a path of formulas (Path.trees), no [[maneuver]], a known law."""
+    no output delay, no actuator lags in the model), a path that is a table (Path.table: formulas, splines and
+    segments of them), no [[maneuver]], a known law."""
     est = mission.estimator
-    return (kind in KINDS and SensorModel(mission.sensors).ideal and mission.path.path.trees() is not None
+    return (kind in KINDS and SensorModel(mission.sensors).ideal and mission.path.path.table() is not None
             and not mission.maneuvers and not StateEstimator(est, mission.vessel).active and not est.state_age_s
             and not est.output_delay_s and not est.tau_u_lag_s and not est.tau_r_lag_s and not est.position_lag_s
             and not est.velocity_lag_s)
@@ -130,7 +133,9 @@ def params(mission: Mission, kind: str, rate_hz: float) -> np.ndarray:
 
 @numba.njit(cache=True)
 def run_block(st: np.ndarray, hull: np.ndarray, cs: np.ndarray, cp: np.ndarray, kind: int, implicit: bool,
-              ops: np.ndarray, consts: np.ndarray, starts: np.ndarray, stack: np.ndarray, samples: np.ndarray,
+              segmented: bool, p_start: np.ndarray, p_offset: np.ndarray, p_kind: np.ndarray, p_a: np.ndarray,
+              p_b: np.ndarray, ops: np.ndarray, consts: np.ndarray, starts: np.ndarray, stack: np.ndarray,
+              knots: np.ndarray, coef: np.ndarray, samples: np.ndarray,
               n: int, h_sub: float, k0: int, ticks: int, dt: float, rows: np.ndarray) -> tuple:
     """``ticks`` controller periods from tick k0: the laws on the exact state at t = k dt, then the vessel over
     dt with the command held (samples[j]: the disturbance's time part over period j). st, cs updated in
@@ -181,12 +186,8 @@ def run_block(st: np.ndarray, hull: np.ndarray, cs: np.ndarray, cp: np.ndarray, 
             cs[S_SURGE_STARTED] = 1.0
         u_dot, v_dot = observer.surge_sway_accelerations(m11, m22, d11, d22, u, v, r, tau_u, d_hat_u, d_hat_v)
         theta = cs[S_THETA]
-        xd = expr.run_program(ops, consts, starts[0], starts[1], theta, stack)
-        yd = expr.run_program(ops, consts, starts[1], starts[2], theta, stack)
-        dx = expr.run_program(ops, consts, starts[2], starts[3], theta, stack)
-        dy = expr.run_program(ops, consts, starts[3], starts[4], theta, stack)
-        ddx = expr.run_program(ops, consts, starts[4], starts[5], theta, stack)
-        ddy = expr.run_program(ops, consts, starts[5], starts[6], theta, stack)
+        xd, yd, dx, dy, ddx, ddy = paths.eval_table(theta, segmented, p_start, p_offset, p_kind, p_a, p_b, ops,
+                                                    consts, starts, stack, knots, coef)
         if not (math.isfinite(xd) and math.isfinite(yd) and math.isfinite(dx) and math.isfinite(dy)
                 and math.isfinite(ddx) and math.isfinite(ddy)) or dx * dx + dy * dy == 0.0:
             return j, NOT_PLAIN
@@ -251,8 +252,9 @@ def run(mission: Mission, kind: str, discretization: str, rate_hz: float, durati
     cs[S_THETA] = mission.theta_start()
     cs[S_T_LAWS] = cs[S_T_MEAS] = math.nan
     cp = params(mission, kind, rate_hz)
-    ops, consts, starts, depth = mission.path.path.program()  # type: ignore[misc]  # plain(): there is one
-    stack = np.zeros(depth)
+    tab = mission.path.path.table()
+    assert tab is not None  # plain()
+    stack = np.zeros(tab.depth)
     out = np.empty((steps if record else 0, ROW_WIDTH))
     block_rows = np.empty((min(BLOCK_TICKS, steps), ROW_WIDTH))
     wall0 = time.perf_counter()
@@ -262,8 +264,9 @@ def run(mission: Mission, kind: str, discretization: str, rate_hz: float, durati
         # the periods' start times as VesselSim accumulates them (t += dt), then its RK4 sample times
         t_starts = np.cumsum(np.concatenate(([t_start], np.full(ticks - 1, dt))))
         samples, n, h_sub = sim.time_part(t_starts, dt)
-        done, status = run_block(st, sim.hull, cs, cp, KINDS[kind], discretization == "implicit", ops, consts, starts,
-                                 stack, samples, n, h_sub, k, ticks, dt, block_rows)
+        done, status = run_block(st, sim.hull, cs, cp, KINDS[kind], discretization == "implicit", tab.segmented,
+                                 tab.start, tab.offset, tab.kind, tab.a, tab.b, tab.ops, tab.consts, tab.starts,
+                                 stack, tab.knots, tab.coef, samples, n, h_sub, k, ticks, dt, block_rows)
         if status == NOT_PLAIN:
             return None
         if record:

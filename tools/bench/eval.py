@@ -23,10 +23,17 @@ from pathlib import Path
 from tools import campaign as cp
 from tools.eval import _spec_dict, run_campaign, run_one
 
+# issue 32's target: a spline path's run within 1.5x of a formula path's of the same length (harbour's ideal run
+# ends at its last waypoint at 201.42 s; the paper's mission is given its gusts and that length)
+SPLINE = "harbour.toml, ideal (a spline path; estimator.sensors=none)"
+FORMULA = "paper.toml, ideal, with harbour's gusts, 201.42 s (a formula path)"
 TRUTHFUL = (  # (label, mission, --set): issue 32's table of one paper-length run in each world
     ("paper.toml, ideal", "paper", []),
     ("lemniscate.toml as shipped (rtk filter)", "lemniscate", []),
     ("harbour.toml as shipped (a spline path, rtk filter)", "harbour", []),
+    (SPLINE, "harbour", ["estimator.sensors=none"]),
+    (FORMULA, "paper", ["disturbance.gust.sigma_u=0.5", "disturbance.gust.sigma_v=0.5", "disturbance.gust.sigma_r=0.2",
+                        "disturbance.gust.tau_s=5", "disturbance.gust.seed=1", "run.duration_s=201.42"]),
     ("paper.toml, sensors.preset=rtk", "paper", ["sensors.preset=rtk"]),
     ("paper-robust.toml, rtk", "paper-robust", ["sensors.preset=rtk"]),
     ("paper-robust.toml, bench.robust's realistic world", "paper-robust", None),
@@ -42,7 +49,7 @@ def truthful_table(repeats: int = 3) -> None:
 
     print("\n| world | loop | s per run | interpreted, s per run | vs the compiled ideal run |")
     print("|---|---|---|---|---|")
-    base = None
+    base, took = None, {}
     for label, name, sets in TRUTHFUL:
         m = load(name, REALISTIC if sets is None else sets)
         simulate(m)  # compiled and cached before the timing
@@ -56,7 +63,10 @@ def truthful_table(repeats: int = 3) -> None:
             slow.append(time.perf_counter() - t0)
         f, sl = statistics.median(fast), statistics.median(slow)
         base = base or f
+        took[label] = f
         print(f"| {label} | {loop} | {f:.3f} | {sl:.3f} | {f / base:.1f}x |")
+    print(f"\na spline path against a formula path of the same length: {took[SPLINE] / took[FORMULA]:.2f}x "
+          "(target 1.5x)")
 
 
 def main(argv: list[str] | None = None) -> int:
