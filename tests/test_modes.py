@@ -361,7 +361,8 @@ def test_a_state_read_late_is_as_old_as_it_waited_and_one_older_than_the_stale_t
     h.tick()
     assert ctrl.diag.age == pytest.approx(0.1, abs=1e-6)
     assert run.max_state_wait_s == pytest.approx(0.1)
-    h.tick(10)  # (the next few states' commands would act before the one carried 0.1 s ahead: it stands)
+    h.tick(10)  # (the fake's clock did not move on: the next state finds it behind, and its time is retaken)
+    assert ctrl.rewinds == 1
     assert ctrl.diag.age == pytest.approx(0.0, abs=1e-9)
     h.v.wait_next = h.ap.cfg.stale_s + 0.1
     mark = len(h.v.controls())
