@@ -126,22 +126,31 @@ class StateEstimator:
         return K
 
     def correct(self, predicted: State, measured: State, h: float) -> State:
-        """The estimate at the measurement's time: the prediction corrected towards the measurement. The
-        position's innovation is taken in the hull's axes (along, across), so that it corrects u and v; the
-        heading's corrects r; the filter's disturbance estimate moves with both."""
+        """The estimate at the measurement's time: the prediction corrected towards the measurement
+        (:func:`kalman_correct`, on the gains of an interval of h [s]); the filter's disturbance estimate moves."""
         Ku, Kv, Kr = self.gains(h)
-        px, py, ppsi, pu, pv, pr = predicted
-        ex, ey = measured[0] - px, measured[1] - py
-        c, s = math.cos(ppsi), math.sin(ppsi)
-        e_al, e_ac = c * ex + s * ey, -s * ex + c * ey  # along and across the hull
-        e_u, e_v, e_r = measured[3] - pu, measured[4] - pv, measured[5] - pr
-        e_psi = wrap(measured[2] - ppsi)
-        d_al = Ku[0][0] * e_al + Ku[0][1] * e_u
-        d_ac = Kv[0][0] * e_ac + Kv[0][1] * e_v
         a, m = self.a, self.m
-        a[0] += m[0] * (Ku[2][0] * e_al + Ku[2][1] * e_u)
-        a[1] += m[1] * (Kv[2][0] * e_ac + Kv[2][1] * e_v)
-        a[2] += m[2] * (Kr[2][0] * e_psi + Kr[2][1] * e_r)
-        return (px + c * d_al - s * d_ac, py + s * d_al + c * d_ac, wrap(ppsi + Kr[0][0] * e_psi + Kr[0][1] * e_r),
-                pu + Ku[1][0] * e_al + Ku[1][1] * e_u, pv + Kv[1][0] * e_ac + Kv[1][1] * e_v,
-                pr + Kr[1][0] * e_psi + Kr[1][1] * e_r)
+        s, a[0], a[1], a[2] = kalman_correct(Ku, Kv, Kr, a[0], a[1], a[2], m[0], m[1], m[2], predicted, measured)
+        return s
+
+
+def kalman_correct(Ku: tuple, Kv: tuple, Kr: tuple, a_u: float, a_v: float, a_r: float, m11: float, m22: float,
+                   m33: float, predicted: State, measured: State) -> tuple[State, float, float, float]:
+    """The correction of one measurement, axis by axis, on the gains (Ku, Kv, Kr) of :func:`channel_gains`: the
+    position's innovation is taken in the hull's axes (along, across), so that it corrects u and v; the heading's
+    corrects r. Returns the estimate and the filter's disturbance estimate (a_u, a_v [N], a_r [N m]) moved with
+    both. Pure arithmetic on floats and tuples: asv-sim's compiled loop runs this very function (Numba)."""
+    px, py, ppsi, pu, pv, pr = predicted
+    ex, ey = measured[0] - px, measured[1] - py
+    c, s = math.cos(ppsi), math.sin(ppsi)
+    e_al, e_ac = c * ex + s * ey, -s * ex + c * ey  # along and across the hull
+    e_u, e_v, e_r = measured[3] - pu, measured[4] - pv, measured[5] - pr
+    e_psi = wrap(measured[2] - ppsi)
+    d_al = Ku[0][0] * e_al + Ku[0][1] * e_u
+    d_ac = Kv[0][0] * e_ac + Kv[0][1] * e_v
+    a_u += m11 * (Ku[2][0] * e_al + Ku[2][1] * e_u)
+    a_v += m22 * (Kv[2][0] * e_ac + Kv[2][1] * e_v)
+    a_r += m33 * (Kr[2][0] * e_psi + Kr[2][1] * e_r)
+    return ((px + c * d_al - s * d_ac, py + s * d_al + c * d_ac, wrap(ppsi + Kr[0][0] * e_psi + Kr[0][1] * e_r),
+             pu + Ku[1][0] * e_al + Ku[1][1] * e_u, pv + Kv[1][0] * e_ac + Kv[1][1] * e_v,
+             pr + Kr[1][0] * e_psi + Kr[1][1] * e_r), a_u, a_v, a_r)

@@ -40,6 +40,11 @@ PathEval = Callable[[float], tuple[float, float, float, float, float, float]]
 def path_errors(path: PathEval, x: float, y: float, theta: float) -> tuple[float, float, float]:
     """(x_e, y_e, psi_F) of the position (x, y) against the path point at theta, eq. (3)-(4)."""
     xd, yd, dx, dy, _, _ = path(theta)
+    return errors_at(xd, yd, dx, dy, x, y)
+
+
+def errors_at(xd: float, yd: float, dx: float, dy: float, x: float, y: float) -> tuple[float, float, float]:
+    """(x_e, y_e, psi_F) of (x, y) against the path point (xd, yd) with tangent (dx, dy), eq. (3)-(4). Pure."""
     psi_F = math.atan2(dy, dx)
     c, s = math.cos(psi_F), math.sin(psi_F)
     ex, ey = x - xd, y - yd

@@ -150,13 +150,18 @@ def test_a_run_that_does_not_stay_plain_is_told_by_the_interpreted_loop() -> Non
     np.testing.assert_array_equal(got.value.result.array(), ref.value.result.array())
 
 
-@pytest.mark.parametrize("sets", [["sensors.preset=rtk"], ["estimator.output_delay_s=0.02"],
-                                  ["estimator.state_age_s=0.05"], ["estimator.yaw_rate_sigma_radps=0.005"],
-                                  ["sensors.position_lag_s=0.03"], ["estimator.velocity_lag_s=0.01"]])
-def test_a_mission_that_is_not_plain_runs_interpreted(sets: list[str]) -> None:
+@pytest.mark.parametrize(("sets", "loop"), [(["sensors.preset=rtk"], "world"), (["estimator.output_delay_s=0.02"], "world"),
+                                           (["estimator.state_age_s=0.05"], "world"),
+                                           (["estimator.yaw_rate_sigma_radps=0.005"], "world"),
+                                           (["sensors.position_lag_s=0.03"], "interpreted"),
+                                           (["estimator.velocity_lag_s=0.01"], "interpreted")])
+def test_a_mission_that_is_not_plain_runs_in_the_world_loop_or_interpreted(sets: list[str], loop: str) -> None:
     mission = load(PAPER, sets)
     assert not compiled_loop.plain(mission, "ft")
-    assert isinstance(simulate(mission, duration_s=2.0).rows, list)
+    assert compiled_loop.world(mission, "ft") is (loop == "world")
+    res = simulate(mission, duration_s=2.0)
+    assert isinstance(res.rows, np.ndarray if loop == "world" else list)
+    assert res.loop == ("compiled" if loop == "world" else "interpreted")
 
 
 def test_a_maneuver_and_segments_of_segments_are_not_plain() -> None:
@@ -198,11 +203,12 @@ def test_a_shapes_program_gives_its_eval_to_the_bit(path: MissionPath) -> None:
         assert got == path.eval(theta), theta
 
 
-def test_a_changed_law_module_drops_the_cached_machine_code() -> None:
+@pytest.mark.parametrize("loop", ["run_block", "run_world_block"])
+def test_a_changed_law_module_drops_the_cached_machine_code(loop: str) -> None:
     """Numba's cache tracks only compiled_loop.py; the stamp of the law modules' sources makes it drop the cached
     loop when a law changes."""
-    cache = compiled_loop.run_block._cache
-    stamp = Path(cache._cache_path) / "compiled_loop.laws.sha256"
+    cache = getattr(compiled_loop, loop)._cache
+    stamp = Path(cache._cache_path) / f"compiled_loop.{loop}.laws.sha256"
     good = stamp.read_text()
     index = Path(cache._cache_file._index_path)
     stamp.write_text("a law changed")
@@ -221,7 +227,8 @@ def test_the_cache_digest_covers_every_module_the_loop_compiles_in() -> None:
     through the laws, must be in the digest that drops the cache (or an edited law would run its old code)."""
     covered = {m.__name__ for m in compiled_loop.LAW_MODULES} | {"tools.compiled_loop"}
     seen: set[object] = set()
-    todo: list[object] = [compiled_loop.run_block.py_func, *compiled_loop.COMPILED_IN]
+    todo: list[object] = [compiled_loop.run_block.py_func, compiled_loop.run_world_block.py_func,
+                          *compiled_loop.COMPILED_IN]
     while todo:
         f = todo.pop()
         if f in seen:
@@ -268,15 +275,75 @@ def test_each_run_says_which_loop_ran_it(tmp_path: Path) -> None:
     from tools.sim import main as sim_main
 
     assert simulate(load("paper")).loop == "compiled"
-    assert simulate(load("paper", ["sensors.preset=rtk"])).loop == "interpreted"
+    assert simulate(load("paper", ["sensors.preset=rtk"])).loop == "compiled"  # the truthful world's loop
+    assert simulate(load("paper", ["sensors.position_lag_s=0.03"])).loop == "interpreted"
     assert simulate(load("paper"), compiled=False).loop == "interpreted"
     assert sim_main(["paper", "--duration", "5", "--metrics-json", str(tmp_path / "m.json")]) == 0
     assert '"loop": "compiled"' in (tmp_path / "m.json").read_text()
     spec = {"index": 0, "mission": "paper", "controller": None, "factors": {}, "sets": ["run.duration_s=5"]}
-    rows = [run_one(spec), run_one({**spec, "index": 1, "sets": ["run.duration_s=5", "sensors.preset=rtk"]})]
+    rows = [run_one(spec), run_one({**spec, "index": 1, "sets": ["run.duration_s=5", "sensors.velocity_lag_s=0.01"]})]
     assert [r["loop"] for r in rows] == ["compiled", "interpreted"]
     from tools import campaign as cp
 
     specs = tuple(cp.RunSpec(r["run"], "paper", None, (), {}) for r in rows)
     text = write_summary(cp.Campaign("c", "paper", specs, (), None), rows, tmp_path)
     assert "Loop: 1 runs compiled, 1 interpreted" in text
+
+
+@numba.njit
+def _draws(mt: np.ndarray, ws: np.ndarray, n: int) -> np.ndarray:
+    out = np.empty(n)
+    for i in range(n):
+        out[i] = compiled_loop._random(mt) if i % 7 == 3 else compiled_loop._gauss(mt, ws)
+    return out
+
+
+@pytest.mark.parametrize("seed", [0, 7, 2**40 + 3])
+def test_the_compiled_generator_goes_on_with_cpythons_random_to_the_bit(seed: int) -> None:
+    """Issue 32: the sensor model's noise, drawn in the compiled loop, is random.Random's: MT19937 and gauss()
+    continued from its state (here mid-stream, with a gauss pair half used), past several regenerations."""
+    import random
+
+    rng = random.Random(seed)
+    for _ in range(1001):
+        rng.gauss(0.0, 1.0)
+    _, words, gauss_next = rng.getstate()
+    mt = np.array(words, dtype=np.int64)
+    ws = np.zeros(compiled_loop.WORLD_STATE)
+    if gauss_next is not None:
+        ws[compiled_loop.W_GAUSS], ws[compiled_loop.W_HAS_GAUSS] = gauss_next, 1.0
+    want = [rng.random() if i % 7 == 3 else rng.gauss(0.0, 1.0) for i in range(5000)]
+    assert _draws(mt, ws, 5000).tolist() == want
+
+
+WORLDS = [
+    (PAPER, ["sensors.preset=rtk"]),
+    ("paper-robust", REALISTIC),  # bench.robust's: rtk, 40 ms, a heavier, quadratically damped hull, 0.1 s lags
+    ("paper-robust", [*REALISTIC, "estimator.tau_u_lag_s=0.1", "estimator.tau_r_lag_s=0.1"]),  # the model's lags
+    (PAPER, ["sensors.preset=gnss", "estimator.sensors=gnss", "controller.preset=real-boat"]),  # the wander
+    (PAPER, ["sensors.preset=rtk", "sensors.rate_hz=10", "sensors.dropout=0.2", "sensors.seed=5",
+             "estimator.sensors=rtk"]),  # a slow, lossy link: the filter on several intervals, restarts
+    (PAPER, ["sensors.latency_s=0.04", "estimator.state_age_s=0"]),  # told the states are fresh
+    (PAPER, ["sensors.latency_s=0.06", "estimator.output_delay_s=0.02"]),  # the predictor alone
+    (str(ROOT / "mission/examples/harbour.toml"), []),  # as shipped: ideal sensors, its rtk filter, a spline
+]
+
+
+@pytest.mark.parametrize(("name", "sets"), WORLDS)
+def test_a_truthful_world_runs_compiled_with_the_interpreted_rows(name: str, sets: list[str]) -> None:
+    """Issue 32: sensors, the filter and the latency predictor compiled (tools/compiled_loop.py, run_world):
+    the rows are the interpreted loop's, to the bit."""
+    m = load(name, sets)
+    assert not compiled_loop.plain(m, m.controller.kind) and compiled_loop.world(m, m.controller.kind)
+    fast = simulate(m, duration_s=60.0)
+    slow = simulate(m, duration_s=60.0, compiled=False)
+    assert fast.loop == "compiled" and slow.loop == "interpreted"
+    a, b = slow.array(), fast.array()
+    assert a.shape == b.shape and fast.ended_by == slow.ended_by
+    np.testing.assert_array_equal(b, a)
+
+
+def test_a_world_with_a_sensor_lag_runs_interpreted() -> None:
+    m = load(PAPER, ["sensors.position_lag_s=0.03"])
+    assert not compiled_loop.world(m, "ft")
+    assert simulate(m, duration_s=2.0).loop == "interpreted"

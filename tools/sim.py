@@ -4,9 +4,9 @@ The vessel (:mod:`sitl.vessel`) is integrated in RK4 sub-steps with the
 command held; the controller (:mod:`autopilot.controller`) runs at the
 fixed rate on the exact state. Prints a metrics table; writes the metrics
 as JSON and the time series as CSV on request. A plain mission (ideal
-sensors, a path of formulas (not a spline), no live view) runs compiled
-(:mod:`tools.compiled_loop`): the same laws and the same rows, about ten
-times faster.
+sensors, no estimator, a path of formulas, a spline or segments of these,
+no live view) runs compiled (:mod:`tools.compiled_loop`): the same laws and
+the same rows, about ten times faster.
 
 Exit codes: 0 ran to the end (duration or end of path); 2 bad input
 (mission file or flags); 3 the run diverged (non-finite state, u <= 0
@@ -101,9 +101,10 @@ def simulate(
 
         integrate = compiled_loop.integrate_piece  # the interpreted loop's predictor, compiled (the same rows)
     if compiled and view is None:
-        if compiled_loop.plain(mission, kind):
-            done = compiled_loop.run(mission, kind, discretization or mission.controller.discretization, rate,
-                                     duration, record)
+        method = (compiled_loop.run if compiled_loop.plain(mission, kind)
+                  else compiled_loop.run_world if compiled_loop.world(mission, kind) else None)
+        if method is not None:
+            done = method(mission, kind, discretization or mission.controller.discretization, rate, duration, record)
             if done is not None:
                 rows, ended_by, wall = done
                 return RunResult(rows=rows, wall_time=wall, ended_by=ended_by,  # type: ignore[arg-type]
