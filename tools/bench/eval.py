@@ -4,9 +4,10 @@ each measured in this run (medians where repeated).
 
     python -m tools.bench.eval [--runs 100] [--workers N] [--lockstep-steps 8000]
 
-Targets (issue "Campaigns at scale"): 1,000 paper runs in at most 60 s through Ray on this 2-core machine
-(so >= 16.7 runs/s), a single run at least 1,500x real time, lockstep at least 80 % of the ping-pong ceiling.
-First, the seconds of one run in each truthful world (issue 32), as asv-sim runs it and wholly interpreted.
+Targets (issues "Campaigns at scale" and 32): 1,000 runs of the realistic world (paper-robust.toml in
+bench.robust's world, with gusts, every run's sensor and gust seeds its own) in at most 60 s through Ray on
+this 2-core machine, Ray's start included; lockstep at least 80 % of the ping-pong ceiling. First, the seconds
+of one run in each truthful world, as asv-sim runs it and wholly interpreted.
 """
 
 from __future__ import annotations
@@ -27,6 +28,8 @@ from tools.eval import _spec_dict, run_campaign, run_one
 # ends at its last waypoint at 201.42 s; the paper's mission is given its gusts and that length)
 SPLINE = "harbour.toml, ideal (a spline path; estimator.sensors=none)"
 FORMULA = "paper.toml, ideal, with harbour's gusts, 201.42 s (a formula path)"
+MC_GUSTS = ["disturbance.gust.sigma_u=0.5", "disturbance.gust.sigma_v=0.5", "disturbance.gust.sigma_r=0.2",
+            "disturbance.gust.tau_s=5"]  # harbour.toml's gusts, for the campaign's Monte-Carlo
 TRUTHFUL = (  # (label, mission, --set): issue 32's table of one paper-length run in each world
     ("paper.toml, ideal", "paper", []),
     ("lemniscate.toml as shipped (rtk filter)", "lemniscate", []),
@@ -40,7 +43,7 @@ TRUTHFUL = (  # (label, mission, --set): issue 32's table of one paper-length ru
 )
 
 
-def truthful_table(repeats: int = 3) -> None:
+def truthful_table(repeats: int = 5) -> None:
     """Seconds per run in each world (median of repeats), as asv-sim runs it (the compiled loop where the mission
     is plain, else the interpreted loop with its predictor compiled) and wholly interpreted, in this process."""
     from mission.load import load
@@ -71,7 +74,7 @@ def truthful_table(repeats: int = 3) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="bench.eval", description=__doc__.split("\n\n")[0])
-    p.add_argument("--runs", type=int, default=100, help="runs of the paper Monte-Carlo (default 100)")
+    p.add_argument("--runs", type=int, default=100, help="runs of the realistic-world Monte-Carlo (default 100)")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="Ray workers (default: cores)")
     p.add_argument("--lockstep-steps", type=int, default=8000, help="steps of the lockstep measurement (0: skip)")
     p.add_argument("--worlds-only", action="store_true", help="only the table of truthful worlds (issue 32)")
@@ -80,13 +83,16 @@ def main(argv: list[str] | None = None) -> int:
     truthful_table()
     if args.worlds_only:
         return 0
-    c = cp.monte_carlo("paper", args.runs, 1, [])
+    from tools.bench.world import REALISTIC
+
+    # the case users run (issue 32): the realistic world, every run's sensor noise and gusts seeded anew
+    c = cp.monte_carlo("paper-robust", args.runs, 1, [*REALISTIC, *MC_GUSTS])
     specs = [_spec_dict(s) for s in c.specs]
 
     serial = [run_one(specs[i % len(specs)])["run_wall_s"] for i in range(5)]
     one = statistics.median(serial)
-    print(f"one run (paper, 160 s at 50 Hz, FT, in process): median {one:.3f} s of 5 = "
-          f"{160.0 / one:,.0f}x real time (target 1,500x)")
+    print(f"one run (paper-robust, the realistic world with gusts, 160 s at 50 Hz, FT, in process): median "
+          f"{one:.3f} s of 5 = {160.0 / one:,.0f}x real time")
 
     t0 = time.perf_counter()
     for s in specs:
@@ -106,8 +112,10 @@ def main(argv: list[str] | None = None) -> int:
         on_ray = time.perf_counter() - t0
     ray.shutdown()
     ideal = plain / args.workers
-    print(f"Ray, {args.workers} workers, {len(rows)} runs: {on_ray:.1f} s = {len(rows) / on_ray:.2f} runs/s "
-          f"(+ {start:.1f} s to start Ray); 1,000 runs would take {1000 / (len(rows) / on_ray):.0f} s (target 60 s)")
+    distinct = len({r["rms_ye"] for r in rows})
+    print(f"Ray, {args.workers} workers, {len(rows)} runs ({distinct} distinct rms_ye): {on_ray:.1f} s = "
+          f"{len(rows) / on_ray:.2f} runs/s, {start + on_ray:.1f} s with Ray's start ({start:.1f} s); 1,000 runs "
+          f"would take {start + 1000 / (len(rows) / on_ray):.0f} s with it (target 60 s)")
     print(f"Ray against a plain loop split over {args.workers} workers: {ideal:.1f} s ideal, {on_ray:.1f} s "
           f"measured: {ideal / on_ray:.0%} efficiency, {on_ray - ideal:+.1f} s overhead")
 
