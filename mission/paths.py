@@ -12,6 +12,7 @@ range (lo, hi), or None where the path goes on (formulas, closed curves).
 
 from __future__ import annotations
 
+import hashlib
 import math
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -140,6 +141,10 @@ def eval_table(theta: float, segmented: bool, start: np.ndarray, offset: np.ndar
     return cubic_piece(c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], local - knots[i])
 
 
+SURVEYS_KEPT = 512  # results of the searches and surveys below, kept for the same path's next load
+_SURVEYS: dict[tuple, object] = {}  # a campaign loads its mission once a run: the same numbers each time
+
+
 class Path:
     """What every path gives; subclasses define ``eval`` and ``theta_range``."""
 
@@ -207,6 +212,31 @@ class Path:
         builder = TableBuilder()
         return builder.table(False, [0.0], [0.0]) if self.add_parts(builder) else None
 
+    def _kept(self, *args: object) -> tuple | None:
+        """The key of a search's or survey's result: the numbers of this path's table (which give its eval to the
+        bit, so that the same path loaded again, a campaign's next run, gets the same result) and the
+        arguments; None for a path that is not a table."""
+        key = self.__dict__.get("_table_digest")
+        if key is None:
+            tab = self.table()
+            if tab is None:
+                key = ""
+            else:
+                h = hashlib.sha256(repr((type(self).__name__, tab.segmented, tab.depth)).encode())
+                for a in tab:
+                    if isinstance(a, np.ndarray):
+                        h.update(np.ascontiguousarray(a).tobytes())
+                key = h.hexdigest()
+            self.__dict__["_table_digest"] = key  # (a frozen dataclass's __dict__ too: not one of its fields)
+        return (key, *args) if key else None
+
+    @staticmethod
+    def _keep(key: tuple | None, value: object) -> None:
+        if key is not None:
+            if len(_SURVEYS) >= SURVEYS_KEPT:
+                _SURVEYS.pop(next(iter(_SURVEYS)))
+            _SURVEYS[key] = value
+
     def psi_F(self, theta: float) -> float:
         """Path angle [rad], eq. (3): atan2(y_d', x_d')."""
         _, _, dx, dy, _, _ = self.eval(theta)
@@ -219,6 +249,23 @@ class Path:
         if speed == 0.0:
             raise PathError(f"path is degenerate (|p'(theta)| = 0) at theta={theta:g}")
         return (dx * ddy - dy * ddx) / (speed * speed * speed)
+
+    def arc_end(self, lo: float, want: float, step: float) -> float:
+        """The theta reached from lo after want [m] of arc, walked in steps of step [m] (at most 1e7 of theta;
+        stopped where |p'| vanishes, which survey() then names)."""
+        key = self._kept("arc", lo, want, step)
+        if key is not None and key in _SURVEYS:
+            return _SURVEYS[key]  # type: ignore[return-value]
+        th, length = lo, 0.0
+        while length < want and th - lo < 1e7:
+            _, _, dx, dy, _, _ = self.eval(th)
+            speed = math.hypot(dx, dy)
+            if speed < 1e-9:
+                break
+            th += step / speed
+            length += step
+        self._keep(key, th)
+        return th
 
     def length(self, lo: float, hi: float, samples: int = 4001) -> float:
         """Arc length [m] from lo to hi (Simpson's rule on |p'|)."""
@@ -237,6 +284,9 @@ class Path:
         Raises PathError where |p'| vanishes (a degenerate path) or the path
         cannot be evaluated.
         """
+        key = self._kept("survey", lo, hi, samples)
+        if key is not None and key in _SURVEYS:
+            return _SURVEYS[key]  # type: ignore[return-value]
         min_speed, worst_theta, worst_k = math.inf, lo, 0.0
         prev: tuple[float, float] | None = None
         for k in range(samples):
@@ -253,6 +303,7 @@ class Path:
             kappa = (dx * ddy - dy * ddx) / (speed * speed * speed)  # not **3: OverflowError
             if abs(kappa) > abs(worst_k):
                 worst_theta, worst_k = th, kappa
+        self._keep(key, (min_speed, worst_theta, worst_k))
         return min_speed, worst_theta, worst_k
 
     def closest_theta(self, x: float, y: float, lo: float, hi: float, samples: int = 2001) -> float:
@@ -263,6 +314,9 @@ class Path:
         """
         if not hi > lo:
             raise PathError(f"search range is empty: [{lo:g}, {hi:g}]")
+        key = self._kept("closest", x, y, lo, hi, samples)
+        if key is not None and key in _SURVEYS:
+            return _SURVEYS[key]  # type: ignore[return-value]
         step = (hi - lo) / (samples - 1)
         best_k, best_d = 0, math.inf
         for k in range(samples):
@@ -287,6 +341,7 @@ class Path:
             else:
                 a = c
             c, d_ = b - g * (b - a), a + g * (b - a)
+        self._keep(key, 0.5 * (a + b))
         return 0.5 * (a + b)
 
 

@@ -42,8 +42,8 @@ class GaussMarkovGust:
         self.a = math.exp(-GUST_KNOT_S / tau_s)
         self._rng = np.random.default_rng(seed)
         first = self.sigma * self._rng.standard_normal(3)
-        self._list: list[list[float]] = [first.tolist()]
-        self._knots = first[None, :]  # the same knots as an array, for at()
+        self._knots = first[None, :]  # the knots, for at()
+        self._list: list[list[float]] = []  # the same as Python floats, for a call (made as calls need them)
         self._extend(4096)
 
     def _extend(self, n_new: int) -> None:
@@ -51,16 +51,17 @@ class GaussMarkovGust:
         from scipy.signal import lfilter  # here, not at the top: importing scipy.signal takes a second or more,
         # which every vehicle process paid at start-up whether its mission had gusts or not
         noise = self._rng.standard_normal((n_new, 3)) * (self.sigma * math.sqrt(1.0 - self.a * self.a))
-        prev = np.asarray(self._list[-1])
+        prev = self._knots[-1]
         out, _ = lfilter([1.0], [1.0, -self.a], noise, axis=0, zi=(self.a * prev)[None, :])
-        self._list.extend(out.tolist())
         self._knots = np.concatenate([self._knots, out])
 
     def __call__(self, t: float) -> tuple[float, float, float]:
         s = t / GUST_KNOT_S
         k = int(s)
-        if k + 1 >= len(self._list):
-            self._extend(max(len(self._list), k + 2 - len(self._list)))
+        if k + 1 >= len(self._knots):
+            self._extend(max(len(self._knots), k + 2 - len(self._knots)))
+        if k + 1 >= len(self._list):  # a compiled run's campaign never calls: it need not pay for the lists
+            self._list.extend(self._knots[len(self._list):].tolist())
         f = s - k
         a, b = self._list[k], self._list[k + 1]
         return (a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1]), a[2] + f * (b[2] - a[2]))
@@ -70,8 +71,8 @@ class GaussMarkovGust:
         s = ts / GUST_KNOT_S
         k = s.astype(np.int64)
         top = int(k.max(initial=0)) + 2
-        if top > len(self._list):
-            self._extend(max(len(self._list), top - len(self._list)))
+        if top > len(self._knots):
+            self._extend(max(len(self._knots), top - len(self._knots)))
         f = (s - k)[:, None]
         a, b = self._knots[k], self._knots[k + 1]
         return a + f * (b - a)

@@ -70,6 +70,40 @@ def truthful_table(repeats: int = 5) -> None:
         print(f"| {label} | {loop} | {f:.3f} | {sl:.3f} | {f / base:.1f}x |")
     print(f"\na spline path against a formula path of the same length: {took[SPLINE] / took[FORMULA]:.2f}x "
           "(target 1.5x)")
+    tick_share(load("paper-robust", REALISTIC), repeats)
+
+
+def tick_share(mission: object, repeats: int) -> None:
+    """The physical limit a run chases: the compiled ticks themselves (laws, filter, predictor, sensors, RK4
+    sub-steps: tools.compiled_loop.run_world_block), timed inside the run, against the whole run; the rest is
+    the run's set-up in Python (the mission's objects, the disturbance's samples, the filter's gains)."""
+    from tools import compiled_loop
+    from tools.sim import simulate
+
+    block = compiled_loop.run_world_block
+    inside = [0.0]
+
+    def timed(*args: object) -> tuple:
+        t0 = time.perf_counter()
+        out = block(*args)
+        inside[0] += time.perf_counter() - t0
+        return out  # type: ignore[no-any-return]
+
+    compiled_loop.run_world_block = timed  # type: ignore[assignment]
+    try:
+        whole, ticks_s, ticks = [], [], 0
+        for _ in range(repeats):
+            inside[0] = 0.0
+            t0 = time.perf_counter()
+            res = simulate(mission)  # type: ignore[arg-type]
+            whole.append(time.perf_counter() - t0)
+            ticks_s.append(inside[0])
+            ticks = len(res.rows)
+    finally:
+        compiled_loop.run_world_block = block  # type: ignore[assignment]
+    w, k = statistics.median(whole), statistics.median(ticks_s)
+    print(f"the realistic world's run, {ticks} ticks: {w:.3f} s, of which {k:.3f} s in the compiled ticks "
+          f"({k / ticks * 1e6:.1f} us a tick, {k / w:.0%} of the run); the rest is its set-up in Python")
 
 
 def main(argv: list[str] | None = None) -> int:
