@@ -236,6 +236,9 @@ def _trainable(config: dict, setup: Setup) -> None:
 
 # ------------------------------------------------------------------------------------------------ the search
 
+# A trial in a fresh actor paid the process's start, its imports and the compiled loops' load (about 0.65 s of
+# its 1 s, and a second more outside it): the same actor flies the next trial (docs/performance.md)
+REUSE_ACTORS = True
 LIVE_BAR: dict[str, object] = {}  # this process's progress bar and task, for a callback Ray Tune unpickles
 
 
@@ -302,7 +305,7 @@ def search(s: Setup, trials: int, out: Path, address: str | None, workers: int |
             space = {k: tune.loguniform(lo, hi) for k, (lo, hi) in s.space.items()}
             tuner = tune.Tuner(trainable, param_space=space, run_config=run_config,
                                tune_config=tune.TuneConfig(metric="score", mode="min", num_samples=trials,
-                                                           search_alg=searcher))
+                                                           search_alg=searcher, reuse_actors=REUSE_ACTORS))
         results = tuner.fit()
     rows = []
     for r in results:
