@@ -55,6 +55,21 @@ def wire_yaw(psi: float) -> float:
     return quaternion_to_yaw([f32(c) for c in yaw_to_quaternion(psi)])
 
 
+def noisy(x: float, y: float, psi: float, u: float, v: float, r: float, nx: float, ny: float, npsi: float,
+          nu: float, nv: float, nr: float, wx: float, wy: float, sp: float, sh: float, sv: float,
+          sr: float) -> tuple[float, float, float, float, float, float]:
+    """The measured state before its rounding to what ODOMETRY carries: the true one plus each axis's white
+    noise (unit draws n, sigmas sp [m], sh [rad], sv [m/s], sr [rad/s]) and the position's wander (wx, wy [m]).
+    Pure: asv-sim's compiled loop calls this very function."""
+    return x + sp * nx + wx, y + sp * ny + wy, psi + sh * npsi, u + sv * nu, v + sv * nv, r + sr * nr
+
+
+def wander_step(w: float, a: float, k: float, n: float) -> float:
+    """One Gauss-Markov step of the wander, exact over the interval: a w + k n (a = exp(-dt / tau),
+    k = sigma sqrt(1 - a^2), n a unit draw). Pure."""
+    return a * w + k * n
+
+
 class Measurement(NamedTuple):
     """A measured state, stamped with its sample time t [s]; ``truth`` is the true state then (evaluation)."""
 
@@ -122,7 +137,7 @@ class SensorModel:
             dt = t - self.last_t if self.last_t is not None else math.inf
             a = math.exp(-dt / c.position_wander_tau_s) if math.isfinite(dt) else 0.0
             k = c.position_wander_sigma_m * math.sqrt(max(0.0, 1.0 - a * a))
-            self.wander = [a * w + k * g(0.0, 1.0) for w in self.wander]
+            self.wander = [wander_step(w, a, k, g(0.0, 1.0)) for w in self.wander]
         self.last_t = t
         nx, ny = g(0.0, 1.0), g(0.0, 1.0)
         npsi, nu, nv, nr = g(0.0, 1.0), g(0.0, 1.0), g(0.0, 1.0), g(0.0, 1.0)
@@ -130,11 +145,11 @@ class SensorModel:
         if lost:
             self.dropped += 1
             return
-        sp, sv = c.position_sigma_m, c.velocity_sigma_mps
-        psi_m = psi + c.heading_sigma_rad * npsi
+        mx, my, mpsi, mu, mv, mr = noisy(x, y, psi, u, v, r, nx, ny, npsi, nu, nv, nr, self.wander[0],
+                                         self.wander[1], c.position_sigma_m, c.heading_sigma_rad,
+                                         c.velocity_sigma_mps, c.yaw_rate_sigma_radps)
         f = f32  # what leaves the vessel is float32 (ODOMETRY's fields): both harnesses use the same numbers
-        m = Measurement(t, f(x + sp * nx + self.wander[0]), f(y + sp * ny + self.wander[1]), wire_yaw(psi_m),
-                        f(u + sv * nu), f(v + sv * nv), f(r + c.yaw_rate_sigma_radps * nr), state)
+        m = Measurement(t, f(mx), f(my), wire_yaw(mpsi), f(mu), f(mv), f(mr), state)
         self.queue.append((t + c.latency_s, m))
 
     def released(self, t: float) -> Measurement | None:

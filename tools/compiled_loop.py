@@ -55,7 +55,7 @@ from autopilot.divergence import U_MOVING
 from autopilot.estimator import StateEstimator
 from mission import expr, paths, wire
 from mission.schema import Mission
-from sitl import kernel
+from sitl import kernel, sensors
 from sitl.environment import Environment
 from sitl.kernel import rk4_held
 from sitl.sensors import SensorModel
@@ -69,7 +69,8 @@ COMPILED_IN = (angles.wrap, discrete.sig, discrete.sign, discrete.super_twisting
                baselines.dsc_heading_law, baselines.pid_heading_law, baselines.pi_surge_law, expr.run_program,
                expr._program_function, paths.cubic_piece, paths.bisect_right, paths.eval_table,
                estimator.kalman_correct, guidance.errors_at, wire.yaw_to_quaternion, wire.quaternion_to_yaw,
-               predictor._lagged, predictor._lag_mean, predictor.model_rates, predictor.integrate_piece)
+               predictor._lagged, predictor._lag_mean, predictor.model_rates, predictor.integrate_piece,
+               sensors.noisy, sensors.wander_step)
 for _f in COMPILED_IN:
     register_jitable(_f)
 # every file whose code or constants run_block's machine code holds, besides this one: those functions' modules,
@@ -425,8 +426,8 @@ def _sample(t: float, x: float, y: float, psi: float, u: float, v: float, r: flo
         dt = t - ws[W_LAST_T] if not math.isnan(ws[W_LAST_T]) else math.inf
         a = math.exp(-dt / wp[8]) if math.isfinite(dt) else 0.0
         k = wander_sigma * math.sqrt(max(0.0, 1.0 - a * a))
-        ws[W_WANDER] = a * ws[W_WANDER] + k * _gauss(mt, ws)
-        ws[W_WANDER + 1] = a * ws[W_WANDER + 1] + k * _gauss(mt, ws)
+        ws[W_WANDER] = sensors.wander_step(ws[W_WANDER], a, k, _gauss(mt, ws))
+        ws[W_WANDER + 1] = sensors.wander_step(ws[W_WANDER + 1], a, k, _gauss(mt, ws))
     ws[W_LAST_T] = t
     nx = _gauss(mt, ws)
     ny = _gauss(mt, ws)
@@ -438,13 +439,13 @@ def _sample(t: float, x: float, y: float, psi: float, u: float, v: float, r: flo
     if dropout != 0.0 and _random(mt) < dropout:
         ws[W_DROPPED] += 1.0
         return
-    sp, sv = wp[3], wp[5]
-    psi_m = psi + wp[4] * npsi
-    w, _, _, z = wire.yaw_to_quaternion(psi_m)
+    mx, my, mpsi, mu, mv, mr = sensors.noisy(x, y, psi, u, v, r, nx, ny, npsi, nu, nv, nr, ws[W_WANDER],
+                                             ws[W_WANDER + 1], wp[3], wp[4], wp[5], wp[6])
+    w, _, _, z = wire.yaw_to_quaternion(mpsi)
     row[0], row[1] = t + wp[1], t
-    row[2], row[3] = _f32(x + sp * nx + ws[W_WANDER]), _f32(y + sp * ny + ws[W_WANDER + 1])
-    row[4] = wire.quaternion_to_yaw((_f32(w), 0.0, 0.0, _f32(z)))
-    row[5], row[6], row[7] = _f32(u + sv * nu), _f32(v + sv * nv), _f32(r + wp[6] * nr)
+    row[2], row[3] = _f32(mx), _f32(my)
+    row[4] = wire.quaternion_to_yaw((_f32(w), 0.0, 0.0, _f32(z)))  # sitl.sensors.wire_yaw
+    row[5], row[6], row[7] = _f32(mu), _f32(mv), _f32(mr)
     row[8], row[9], row[10], row[11], row[12], row[13] = x, y, psi, u, v, r
     ii[I_Q1] = q + 1
 
@@ -739,9 +740,9 @@ def run_world(mission: Mission, kind: str, discretization: str, rate_hz: float, 
     cp = params(mission, kind, rate_hz)
     # what the controller derives from the mission: its gap, its predictor's settings, its filter (the gains)
     ctrl = PathFollowingController(mission, kind=kind, rate_hz=rate_hz, discretization=discretization)
-    est, sensors = mission.estimator, SensorModel(mission.sensors)
+    est, model = mission.estimator, SensorModel(mission.sensors)
     c = mission.sensors
-    values = {"period": sensors.period, "latency_s": c.latency_s, "dropout": c.dropout,
+    values = {"period": model.period, "latency_s": c.latency_s, "dropout": c.dropout,
               "position_sigma_m": c.position_sigma_m, "heading_sigma_rad": c.heading_sigma_rad,
               "velocity_sigma_mps": c.velocity_sigma_mps, "yaw_rate_sigma_radps": c.yaw_rate_sigma_radps,
               "wander_sigma_m": c.position_wander_sigma_m, "wander_tau_s": c.position_wander_tau_s,
@@ -749,13 +750,13 @@ def run_world(mission: Mission, kind: str, discretization: str, rate_hz: float, 
               "output_delay_s": est.output_delay_s, "max_gap_s": ctrl.max_gap_s,
               "estimator": float(ctrl.estimator.active), "max_step_s": ctrl.history.max_step_s,
               "tau_u_lag_s": ctrl.history.lag[0], "tau_r_lag_s": ctrl.history.lag[1], "dt": dt,
-              "ideal": float(sensors.ideal)}
+              "ideal": float(model.ideal)}
     wp = np.array([float(values[name]) for name in WORLD_PARAMS])
     if c.latency_s / dt + 2 >= QUEUE_CAP:
         return None
     ws = np.zeros(WORLD_STATE)
     ws[W_LAST_T] = ws[W_T_REF] = math.nan
-    _, words, gauss_next = sensors.rng.getstate()
+    _, words, gauss_next = model.rng.getstate()
     mt = np.array(words, dtype=np.int64)  # the 624 words and the index: the generator goes on where it is
     if gauss_next is not None:
         ws[W_GAUSS], ws[W_HAS_GAUSS] = gauss_next, 1.0
