@@ -47,3 +47,29 @@ def test_degenerate_and_domain_errors() -> None:
         FormulaPath.from_text("sqrt(theta)", "theta").eval(-1.0)
     with pytest.raises(PathError, match="search range is empty"):
         PAPER.closest_theta(0.0, 0.0, 5.0, 5.0)
+
+
+def test_a_paths_searches_are_kept_for_the_same_paths_next_load(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Issue 32: a campaign loads its mission once a run, and each load searched the start's closest point four
+    times and surveyed the path again (78 ms of a 0.1 s run). The results are kept per path table, whose numbers
+    give its eval to the bit: the same path loaded again evaluates it almost never; another path, afresh."""
+    from mission import paths
+    from mission.load import load
+
+    calls = [0]
+    raw = FormulaPath.eval
+
+    def counted(self: FormulaPath, theta: float) -> tuple:
+        calls[0] += 1
+        return raw(self, theta)
+
+    monkeypatch.setattr(FormulaPath, "eval", counted)
+    monkeypatch.setattr(paths, "_SURVEYS", {})
+    first = load("paper")
+    n_first, calls[0] = calls[0], 0
+    again = load("paper", ["sensors.preset=rtk", "sensors.seed=9"])  # a campaign's next run: other seeds
+    n_again, calls[0] = calls[0], 0
+    other = load("paper", ['path.x="10*sin(0.1*theta) + 1.01*theta"'])
+    assert n_first > 10_000 and n_again < 10 and calls[0] > 10_000, (n_first, n_again, calls[0])
+    assert again.theta_start() == first.theta_start() and again.theta_end() == first.theta_end()
+    assert other.theta_end() != first.theta_end()
