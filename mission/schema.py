@@ -382,13 +382,19 @@ def _changes_said(ft: FTGains, new_ft: FTGains, obs: ObserverGains, new_obs: Obs
 # bound 14 s after the first command and was handed back, and the 6-waypoint plan from 22 m off cycled at k1 1
 # and 0.5 too; the paper's 0.05 followed it. So GUIDED_K1 only on a hull that is stable at the run's u_d.
 GUIDED_K1 = 2.0
+# [m] the LOS look-ahead Delta of (12) with GUIDED_K1, where the mission has the paper's 10 m. With 10 m the
+# harbour's sway gust at t = 151 s (the same in every run: its seed is the mission's) took the blueboat to
+# 0.1007-0.1009 m, just past the 0.1 m band, in 2 of 5 runs, so those converged only at 110 s; with 7 m one run
+# of 3 swung at the target's bound. With 8.5 m (5 runs, x2, 2026-12-24): converged 15.1-17.1 s after the first
+# command in 5 of 5, the gust's peak 95.0-96.7 mm (truth), rms_ye 26.7-27.4 mm, no guard alarm, the path finished.
+GUIDED_DELTA = 8.5
 
 
 def inner_loop_gains(controller: Controller, vessel: Vessel, u_d: float) -> tuple[Controller, str] | None:
     """The heading side of the laws for a boat that closes its own yaw-rate loop (ArduPilot GUIDED: the laws' beta1 is
-    its yaw-rate target) at surge speed u_d [m/s]: no boundary layers, and k1 GUIDED_K1 on a hull directionally
-    stable at u_d (Vessel.straight_line_stability), else the paper's, where the mission has the real-boat
-    preset's own.
+    its yaw-rate target) at surge speed u_d [m/s]: no boundary layers, and k1 GUIDED_K1 with the look-ahead
+    GUIDED_DELTA on a hull directionally stable at u_d (Vessel.straight_line_stability), else the paper's, where
+    the mission has the real-boat preset's own (and the paper's Delta).
     Those are chosen for this autopilot's yaw-rate loop (k2 60, at 50 Hz). Through ArduPilot 4.6.2's rate
     controller, the blueboat at 2 m/s, 120 s (README, "They are the default"): the real-boat gains swung +/-2 rad/s
     of target, 1.8 m off the path, in a 4.8 s cycle, and so did k1 0.05 with the boundary layers (rms_ye 0.93-1.09
@@ -399,17 +405,23 @@ def inner_loop_gains(controller: Controller, vessel: Vessel, u_d: float) -> tupl
     if controller.kind != "ft" or controller.preset != "real-boat":
         return None
     rb, paper_ft, paper_obs = preset_gains("real-boat", vessel), FTGains(), ObserverGains()
-    ft, obs = controller.ft, controller.observer
+    ft, obs, guidance = controller.ft, controller.observer, controller.guidance
     changes = {}
+    stable = vessel.straight_line_stability(u_d) > 0.0
     if ft.k1 == rb["ft"]["k1"]:
-        changes["k1"] = GUIDED_K1 if vessel.straight_line_stability(u_d) > 0.0 else paper_ft.k1
+        changes["k1"] = GUIDED_K1 if stable else paper_ft.k1
     if ft.phi == rb["ft"]["phi"]:
         changes["phi"] = paper_ft.phi
     new_obs = replace(obs, phi=paper_obs.phi) if obs.phi == rb["observer"]["phi"] else obs
+    new_guidance = (replace(guidance, Delta=GUIDED_DELTA)
+                    if changes.get("k1") == GUIDED_K1 and guidance.Delta == Guidance().Delta else guidance)
     if not changes and new_obs is obs:
         return None
     new_ft = replace(ft, **changes)
-    return replace(controller, ft=new_ft, observer=new_obs), _changes_said(ft, new_ft, obs, new_obs)
+    said = _changes_said(ft, new_ft, obs, new_obs)
+    if new_guidance is not guidance:
+        said += f", Delta {guidance.Delta:g} -> {new_guidance.Delta:g}"
+    return replace(controller, ft=new_ft, observer=new_obs, guidance=new_guidance), said
 
 
 def safe_gains(controller: Controller, vessel: Vessel, inner: bool = False) -> tuple[Controller, str] | None:

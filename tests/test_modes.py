@@ -404,7 +404,7 @@ def test_guided_on_a_directionally_unstable_hull_is_warned_and_keeps_a_soft_head
     mission.schema.GUIDED_K1; at 2 m/s (-64) that gain swung at the target's bound (measured), the paper's did
     not. Either way the real-boat heading side gives way, without boundary layers."""
     from autopilot.plans import RunPlan
-    from mission.schema import GUIDED_K1, FTGains
+    from mission.schema import GUIDED_DELTA, GUIDED_K1, FTGains, Guidance
 
     assert round(Vessel().straight_line_stability(2.0)) == -824
     h = make(name, profile="ardupilot-rover-guided")
@@ -416,6 +416,10 @@ def test_guided_on_a_directionally_unstable_hull_is_warned_and_keeps_a_soft_head
         k1 = FTGains().k1 if unstable else GUIDED_K1
         assert ft.k1 == k1 and ft.phi == 0.0, ft
         assert any(f"k1 {mission.controller.ft.k1:g} -> {k1:g}" in s for s in h.said), h.said
+        # with k1 2 the look-ahead shortens, so that the harbour's gust stays inside the 0.1 m band
+        delta = Guidance().Delta if unstable else GUIDED_DELTA
+        assert run.plan.mission.controller.guidance.Delta == delta
+        assert any(f"Delta 10 -> {GUIDED_DELTA:g}" in s for s in h.said) is (not unstable), h.said
     finally:
         run.close(h.ap.stats(0), h.said.append)
 
