@@ -233,6 +233,24 @@ def effective_toml(path: str | Path, sets: tuple[str, ...] | list[str] = ()) -> 
         apply_sets(tomllib.loads(text), sets))
 
 
+def keep_mission(path: str | Path, sets: tuple[str, ...] | list[str], folder: Path) -> Path:
+    """Write the effective mission (effective_toml) to folder/mission.toml, with the waypoint file its [path]
+    names beside it where that is a relative path, so that the folder's mission loads on its own (a plan
+    mission's run folder named harbour.plan and had none). Returns the mission file written; OSError as
+    writing raises it."""
+    text = effective_toml(path, sets)
+    out = folder / "mission.toml"
+    out.write_text(text)
+    table = tomllib.loads(text).get("path")
+    f = table.get("file") if isinstance(table, dict) else None
+    if isinstance(f, str) and f and not Path(f).is_absolute():
+        src, dst = resolve(path).parent / f, folder / f
+        if src.is_file() and src.resolve() != dst.resolve():
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            dst.write_bytes(src.read_bytes())
+    return out
+
+
 def _from_doc(ctx: _Ctx, doc: dict[str, Any], source: str, base_dir: Path | None) -> Mission:
     for key in doc:
         if key not in SECTIONS:

@@ -362,3 +362,19 @@ def test_a_misspelled_mission_name_gets_a_suggestion() -> None:
     with pytest.raises(MissionError) as info:
         load("zzzz")
     assert "did you mean" not in str(info.value)
+
+
+def test_a_run_folders_mission_loads_on_its_own_with_its_waypoint_file(tmp_path: Path) -> None:
+    """asv-run keeps the effective mission in its run folder; a plan mission's named harbour.plan beside it, and
+    there was none there, so the folder's mission.toml did not load ("no such waypoint file")."""
+    from mission.load import keep_mission
+
+    written = keep_mission("harbour", ["speed.u_d=1.5"], tmp_path)
+    assert (tmp_path / "harbour.plan").read_bytes() == (EXAMPLES / "harbour.plan").read_bytes()
+    kept, want = load(written), load(EXAMPLES / "harbour.toml", ["speed.u_d=1.5"])
+    assert kept.u_d == 1.5 and kept.path.path.knots == want.path.path.knots
+    assert kept.path.path.coef == want.path.path.coef
+    paper = tmp_path / "paper"
+    paper.mkdir()
+    keep_mission("paper", [], paper)  # no waypoint file: the mission alone
+    assert [p.name for p in paper.iterdir()] == ["mission.toml"]

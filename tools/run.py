@@ -64,7 +64,7 @@ from mission.flags import (
     resolve_mode,
 )
 from mission.geodesy import ned_to_geodetic, sitl_home_text
-from mission.load import effective_toml, load_for_cli
+from mission.load import keep_mission, load_for_cli
 from mission.record import new_run_folder
 from mission.schema import CONTROLLER_KINDS, Mission
 from mission.status import StatusLine
@@ -354,7 +354,7 @@ def _main(argv: list[str] | None) -> int:
         print(f"asv-run: cannot create {out}: {exc}", file=sys.stderr)
         return EXIT_USAGE
     try:  # the effective mission (the file, with --set applied), kept with the run
-        (out / "mission.toml").write_text(effective_toml(args.mission, args.set))
+        keep_mission(args.mission, args.set, out)
     except OSError as exc:
         print(f"asv-run: cannot write {out / 'mission.toml'}: {exc}", file=sys.stderr)
     port = free_udp_port()
