@@ -1,9 +1,16 @@
 """asv-sim's closed loop, compiled: the same laws and the same vessel, at machine speed.
 
-:func:`tools.sim.simulate` runs the plain case here: ideal sensors, no latency compensation, a path of
-closed formulas (a formula path, a line, an arc or circle, a lemniscate, a Lissajous curve), a spline (a
-QGroundControl plan's) or segments of these, no ``[[maneuver]]``, no live view. Everything else (and every
-run this loop cannot finish plainly) goes through the interpreted loop, which stays the reference.
+:func:`tools.sim.simulate` runs two cases here, on a path of closed formulas (a formula path, a line, an arc
+or circle, a lemniscate, a Lissajous curve), a spline (a QGroundControl plan's) or segments of these, with no
+``[[maneuver]]`` and no live view:
+
+- the plain case (:func:`run`, :func:`run_block`): ideal sensors, no filter, no latency compensation; the
+  laws on the exact state;
+- the truthful world (:func:`run_world`, :func:`run_world_block`, below): ``[sensors]``, the ``[estimator]``'s
+  filter and the latency predictor, tick for tick as the interpreted loop runs them.
+
+Everything else (a sensor or estimator lag, and every run these loops cannot finish) goes through the
+interpreted loop, which stays the reference.
 
 Nothing is written twice. Each law's arithmetic is a pure function in its own module:
 :func:`autopilot.guidance.los_law`, :func:`autopilot.observer.observer_axis`,
