@@ -386,7 +386,8 @@ GUIDED_K1 = 2.0
 # harbour's sway gust at t = 151 s (the same in every run: its seed is the mission's) took the blueboat to
 # 0.1007-0.1009 m, just past the 0.1 m band, in 2 of 5 runs, so those converged only at 110 s; with 7 m one run
 # of 3 swung at the target's bound. With 8.5 m (5 runs, x2, 2026-12-24): converged 15.1-17.1 s after the first
-# command in 5 of 5, the gust's peak 95.0-96.7 mm (truth), rms_ye 26.7-27.4 mm, no guard alarm, the path finished.
+# command in 5 of 5, the gust's peak 95.0-96.7 mm (truth), rms_ye 26.7-27.4 mm, no guard alarm, the path finished;
+# as the default in real time (x1), 5 of 5 again: converged 15.1 s after the first command, the gust 94.6-96.4 mm.
 GUIDED_DELTA = 8.5
 
 
