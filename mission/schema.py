@@ -713,25 +713,15 @@ class Mission:
         T is duration_s (a run's --duration) or [run] duration_s."""
         if self.path.theta_max is not None:
             return self.path.theta_max
-        memo = self.__dict__.setdefault("_memo", {})  # the mission is frozen: computed once per duration
-        key = ("theta_end", duration_s)
-        if key in memo:
-            return memo[key]  # type: ignore[no-any-return]
-        lo = self.theta_start()
         want = self.max_speed() * (duration_s if duration_s is not None else self.run.duration_s)
-        memo[key] = th = self.path.path.arc_end(lo, want, max(want / 4000.0, 1e-3))
-        return th
+        return self.path.path.arc_end(self.theta_start(), want, max(want / 4000.0, 1e-3))  # kept per path
 
     def theta_start(self) -> float:
-        """theta(0): given, or the path point closest to the start position (searched once: a campaign's run
-        asked four times, 11 ms each)."""
+        """theta(0): given, or the path point closest to the start position (a search the path keeps: a
+        campaign's run asked for it four times, 11 ms each, and each run's load again)."""
         if self.path.theta0 is not None:
             return self.path.theta0
-        memo = self.__dict__.setdefault("_memo", {})
-        if "theta_start" not in memo:
-            memo["theta_start"] = self.path.path.closest_theta(self.start.x, self.start.y,
-                                                               *self.theta_search_range())
-        return memo["theta_start"]  # type: ignore[no-any-return]
+        return self.path.path.closest_theta(self.start.x, self.start.y, *self.theta_search_range())
 
     def theta_search_range(self) -> tuple[float, float]:
         """Where the path point nearest a position is looked for: theta_min to theta_max, one lap of a closed

@@ -121,29 +121,25 @@ class Environment:
     def at(self, ts: np.ndarray, psis: np.ndarray) -> np.ndarray:
         """d at every (t, psi) of ts and psis, shape (len(ts), 3): the same numbers as calling it at each (the
         formulas, then the current, then the gust, summed in __call__'s order)."""
-        with np.errstate(all="ignore"):
-            out = np.empty((len(ts), 3))
-            for i, f in enumerate((self._fu, self._fv, self._fr)):
-                out[:, i] = evaluate_array(f.tree, ts)
-            if self._has_current:
-                cs = [(math.cos(p), math.sin(p)) for p in np.asarray(psis, dtype=float).tolist()]
-                out[:, 0] += self._d11 * np.array([c * self._cn + s * self._ce for c, s in cs])
-                out[:, 1] += self._d22 * np.array([-s * self._cn + c * self._ce for c, s in cs])
-            if self._gust is not None:
-                out += self._gust.at(ts)
-            bad = ~np.isfinite(out).all(axis=1)
-        if bad.any():
-            out[bad] = math.nan
-        return out
+        return self._summed(ts, psis)
 
     def time_part(self, ts: np.ndarray) -> np.ndarray:
         """formulas(t) + gust(t) at every time of ts, shape (len(ts), 3): d without the current, which
         :func:`current_terms` gives for the integrator to add at each stage's heading. A time where a formula
         cannot be evaluated is a row of NaN, as in __call__."""
+        return self._summed(ts, None)
+
+    def _summed(self, ts: np.ndarray, psis: np.ndarray | None) -> np.ndarray:
+        """The formulas at ts, the current at psis (none if None), then the gust; a row of NaN where a formula
+        cannot be evaluated."""
         with np.errstate(all="ignore"):
             out = np.empty((len(ts), 3))
             for i, f in enumerate((self._fu, self._fv, self._fr)):
                 out[:, i] = evaluate_array(f.tree, ts)
+            if psis is not None and self._has_current:
+                cs = [(math.cos(p), math.sin(p)) for p in np.asarray(psis, dtype=float).tolist()]
+                out[:, 0] += self._d11 * np.array([c * self._cn + s * self._ce for c, s in cs])
+                out[:, 1] += self._d22 * np.array([-s * self._cn + c * self._ce for c, s in cs])
             if self._gust is not None:
                 out += self._gust.at(ts)
             bad = ~np.isfinite(out).all(axis=1)
