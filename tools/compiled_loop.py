@@ -146,6 +146,46 @@ def params(mission: Mission, kind: str, rate_hz: float) -> np.ndarray:
 
 
 @register_jitable
+def _observer_reset(cs: np.ndarray, m11: float, m22: float, m33: float, d11: float, d22: float, d33: float,
+                    u: float, v: float, r: float) -> None:
+    """FiniteTimeObserver.reset: start (again) at Pi = 0 on the measured velocity, keeping d_hat."""
+    cs[S_MX], cs[S_MX + 1], cs[S_MX + 2] = m11 * u, m22 * v, m33 * r
+    cs[S_PI], cs[S_PI + 1], cs[S_PI + 2] = 0.0, 0.0, 0.0
+    cs[S_FPREV], cs[S_FPREV + 1], cs[S_FPREV + 2] = observer.model_forces(m11, m22, d11, d22, d33, u, v, r)
+
+
+@register_jitable
+def _observer_step(cs: np.ndarray, implicit: bool, m11: float, m22: float, m33: float, d11: float, d22: float,
+                   d33: float, u: float, v: float, r: float, tau_u: float, tau_r: float, h: float, mu1: float,
+                   mu2: float, phi_axes: tuple) -> None:
+    """FiniteTimeObserver.step: (8)-(10) over h [s] with (tau_u, 0, tau_r) held, to the velocity (u, v, r)."""
+    f_new = observer.model_forces(m11, m22, d11, d22, d33, u, v, r)
+    mom = (m11 * u, m22 * v, m33 * r)
+    tau = (tau_u, 0.0, tau_r)
+    for i in range(3):
+        cs[S_MX + i], cs[S_DHAT + i], cs[S_PI + i] = observer.observer_axis(
+            implicit, mom[i], cs[S_MX + i], cs[S_DHAT + i], cs[S_PI + i], cs[S_FPREV + i], f_new[i], tau[i], h,
+            mu1, mu2, phi_axes[i])
+    cs[S_FPREV], cs[S_FPREV + 1], cs[S_FPREV + 2] = f_new
+
+
+@register_jitable
+def _advance(st: np.ndarray, hull: np.ndarray, samples: np.ndarray, j: int, n: int, h_sub: float, tau_u: float,
+             tau_r: float, psi: float, plant_u_max: float, plant_r_max: float) -> tuple:
+    """VesselSim.advance over period j: the plant's actuator limits, then RK4 over dt; returns the true
+    disturbance at its start (the time part, and the current at the heading psi), as VesselSim.d_start."""
+    c11, c22, cn, ce = hull[11], hull[12], hull[13], hull[14]
+    d0, d1, d2 = samples[j, 0, 0], samples[j, 0, 1], samples[j, 0, 2]
+    if cn != 0.0 or ce != 0.0:
+        cos_psi, sin_psi = math.cos(psi), math.sin(psi)
+        d0 += c11 * (cos_psi * cn + sin_psi * ce)
+        d1 += c22 * (-sin_psi * cn + cos_psi * ce)
+    rk4_held(st, hull, min(max(tau_u, -plant_u_max), plant_u_max), min(max(tau_r, -plant_r_max), plant_r_max),
+             samples, j, n, h_sub)
+    return d0, d1, d2
+
+
+@register_jitable
 def _laws(cs: np.ndarray, cp: np.ndarray, kind: int, implicit: bool, segmented: bool, p_start: np.ndarray,
           p_offset: np.ndarray, p_kind: np.ndarray, p_a: np.ndarray, p_b: np.ndarray, ops: np.ndarray,
           consts: np.ndarray, starts: np.ndarray, stack: np.ndarray, knots: np.ndarray, coef: np.ndarray, t: float,
@@ -214,7 +254,6 @@ def run_block(st: np.ndarray, hull: np.ndarray, cs: np.ndarray, cp: np.ndarray, 
     mu1, mu2, phi_obs, plant_u_max, plant_r_max = cp[I_MU1], cp[I_MU2], cp[I_PHI_OBS], cp[I_PLANT_U], cp[I_PLANT_R]
     theta_max, bound = cp[I_THETA_MAX], cp[I_BOUND]
     phi_axes = (m11 * phi_obs, m22 * phi_obs, m33 * phi_obs)  # the observer's boundary layer per axis
-    c11, c22, cn, ce = hull[11], hull[12], hull[13], hull[14]
     for j in range(ticks):
         t = (k0 + j) * dt
         x, y, psi, u, v, r = st[0], st[1], st[2], st[3], st[4], st[5]
@@ -227,19 +266,11 @@ def run_block(st: np.ndarray, hull: np.ndarray, cs: np.ndarray, cp: np.ndarray, 
         elif u <= 0.0 and cs[S_MOVING] != 0.0:
             return j, NOT_PLAIN
         # PathFollowingController.step: the observer (8)-(10) to t, with the command held since the last tick
-        f_new = observer.model_forces(m11, m22, d11, d22, d33, u, v, r)
         if math.isnan(cs[S_T_MEAS]):
-            cs[S_MX], cs[S_MX + 1], cs[S_MX + 2] = m11 * u, m22 * v, m33 * r
-            cs[S_PI], cs[S_PI + 1], cs[S_PI + 2] = 0.0, 0.0, 0.0
+            _observer_reset(cs, m11, m22, m33, d11, d22, d33, u, v, r)
         else:
-            h_m = t - cs[S_T_MEAS]
-            mom = (m11 * u, m22 * v, m33 * r)
-            tau = (cs[S_TAU_U], 0.0, cs[S_TAU_R])
-            for i in range(3):
-                cs[S_MX + i], cs[S_DHAT + i], cs[S_PI + i] = observer.observer_axis(
-                    implicit, mom[i], cs[S_MX + i], cs[S_DHAT + i], cs[S_PI + i], cs[S_FPREV + i], f_new[i],
-                    tau[i], h_m, mu1, mu2, phi_axes[i])
-        cs[S_FPREV], cs[S_FPREV + 1], cs[S_FPREV + 2] = f_new
+            _observer_step(cs, implicit, m11, m22, m33, d11, d22, d33, u, v, r, cs[S_TAU_U], cs[S_TAU_R],
+                           t - cs[S_T_MEAS], mu1, mu2, phi_axes)
         cs[S_T_MEAS] = t
         d_hat_u, d_hat_v, d_hat_r = cs[S_DHAT], cs[S_DHAT + 1], cs[S_DHAT + 2]
         # PathFollowingController._step: the laws at t
@@ -252,14 +283,7 @@ def run_block(st: np.ndarray, hull: np.ndarray, cs: np.ndarray, cp: np.ndarray, 
         # Divergence.step
         if not (abs(y_e) <= bound and abs(x_e) <= bound and math.isfinite(tau_u) and math.isfinite(tau_r)):
             return j, NOT_PLAIN
-        # VesselSim.advance: the plant's actuator limits, then RK4 over dt
-        d0, d1, d2 = samples[j, 0, 0], samples[j, 0, 1], samples[j, 0, 2]
-        if cn != 0.0 or ce != 0.0:
-            cos_psi, sin_psi = math.cos(psi), math.sin(psi)
-            d0 += c11 * (cos_psi * cn + sin_psi * ce)
-            d1 += c22 * (-sin_psi * cn + cos_psi * ce)
-        rk4_held(st, hull, min(max(tau_u, -plant_u_max), plant_u_max), min(max(tau_r, -plant_r_max), plant_r_max),
-                 samples, j, n, h_sub)
+        d0, d1, d2 = _advance(st, hull, samples, j, n, h_sub, tau_u, tau_r, psi, plant_u_max, plant_r_max)
         row = rows[j]
         row[0], row[1], row[2], row[3], row[4], row[5], row[6] = t, x, y, psi, u, v, r
         row[7], row[8], row[9], row[10], row[11], row[12], row[13] = theta, x_e, y_e, psi_d, psi_F, alpha, beta1
@@ -584,7 +608,6 @@ def run_world_block(st: np.ndarray, hull: np.ndarray, cs: np.ndarray, cp: np.nda
     mu1, mu2, phi_obs, plant_u_max, plant_r_max = cp[I_MU1], cp[I_MU2], cp[I_PHI_OBS], cp[I_PLANT_U], cp[I_PLANT_R]
     theta_max, bound = cp[I_THETA_MAX], cp[I_BOUND]
     phi_axes = (m11 * phi_obs, m22 * phi_obs, m33 * phi_obs)
-    c11, c22, cn, ce = hull[11], hull[12], hull[13], hull[14]
     state_age, delay, max_gap, filters, dt = wp[9], wp[10], wp[11], wp[12] != 0.0, wp[16]
     Tu, Tr = wp[14], wp[15]
     lagged = Tu > 0.0 or Tr > 0.0
@@ -628,10 +651,7 @@ def run_world_block(st: np.ndarray, hull: np.ndarray, cs: np.ndarray, cp: np.nda
             restart = not math.isnan(t_prev) and t_m - t_prev > max_gap
             if math.isnan(t_prev) or restart:
                 s = meas
-                cs[S_MX], cs[S_MX + 1], cs[S_MX + 2] = m11 * meas[3], m22 * meas[4], m33 * meas[5]
-                cs[S_PI], cs[S_PI + 1], cs[S_PI + 2] = 0.0, 0.0, 0.0
-                cs[S_FPREV], cs[S_FPREV + 1], cs[S_FPREV + 2] = observer.model_forces(
-                    m11, m22, d11, d22, d33, meas[3], meas[4], meas[5])
+                _observer_reset(cs, m11, m22, m33, d11, d22, d33, meas[3], meas[4], meas[5])
                 _mean_command(t_m, t_m, cmd, ii, ws, Tu, Tr, lagged)  # forget the commands before
             else:
                 h_m = t_m - t_prev
@@ -654,15 +674,9 @@ def run_world_block(st: np.ndarray, hull: np.ndarray, cs: np.ndarray, cp: np.nda
                 else:
                     s = meas
                 tau_u_prev, tau_r_prev = _mean_command(t_prev, t_m, cmd, ii, ws, Tu, Tr, lagged)
-                # FiniteTimeObserver.step (8)-(10) over h_m with the mean command
-                f_new = observer.model_forces(m11, m22, d11, d22, d33, s[3], s[4], s[5])
-                mom = (m11 * s[3], m22 * s[4], m33 * s[5])
-                tau = (tau_u_prev, 0.0, tau_r_prev)
-                for i in range(3):
-                    cs[S_MX + i], cs[S_DHAT + i], cs[S_PI + i] = observer.observer_axis(
-                        implicit, mom[i], cs[S_MX + i], cs[S_DHAT + i], cs[S_PI + i], cs[S_FPREV + i], f_new[i],
-                        tau[i], h_m, mu1, mu2, phi_axes[i])
-                cs[S_FPREV], cs[S_FPREV + 1], cs[S_FPREV + 2] = f_new
+                # the observer over h_m, with the mean command
+                _observer_step(cs, implicit, m11, m22, m33, d11, d22, d33, s[3], s[4], s[5], tau_u_prev, tau_r_prev,
+                               h_m, mu1, mu2, phi_axes)
             cs[S_T_MEAS] = t_m
             ws[W_EST], ws[W_EST + 1], ws[W_EST + 2], ws[W_EST + 3], ws[W_EST + 4], ws[W_EST + 5] = s
             d_hat_u, d_hat_v, d_hat_r = cs[S_DHAT], cs[S_DHAT + 1], cs[S_DHAT + 2]
@@ -679,14 +693,7 @@ def run_world_block(st: np.ndarray, hull: np.ndarray, cs: np.ndarray, cp: np.nda
             if not (abs(y_e) <= bound and abs(x_e) <= bound and math.isfinite(tau_u) and math.isfinite(tau_r)):
                 return j, r_out - r0, NOT_PLAIN
         tau_u, tau_r = cs[S_TAU_U], cs[S_TAU_R]  # held between measurements
-        # VesselSim.advance
-        d0, d1, d2 = samples[j, 0, 0], samples[j, 0, 1], samples[j, 0, 2]
-        if cn != 0.0 or ce != 0.0:
-            cos_psi, sin_psi = math.cos(psi), math.sin(psi)
-            d0 += c11 * (cos_psi * cn + sin_psi * ce)
-            d1 += c22 * (-sin_psi * cn + cos_psi * ce)
-        rk4_held(st, hull, min(max(tau_u, -plant_u_max), plant_u_max), min(max(tau_r, -plant_r_max), plant_r_max),
-                 samples, j, n, h_sub)
+        d0, d1, d2 = _advance(st, hull, samples, j, n, h_sub, tau_u, tau_r, psi, plant_u_max, plant_r_max)
         if q != -1 and len(rows):
             # the row: the truth at the time the laws' state refers to (tools.sim.simulate)
             if t_a == t_m:
