@@ -67,6 +67,8 @@ from sitl.environment import Environment
 from sitl.kernel import rk4_held
 from sitl.sensors import SensorModel
 from sitl.vessel import VesselSim, VesselState
+from tools import sim
+from tools.sim import TRUTH_KEEP  # steps of true states kept for a predicted row's truth
 
 # the pure functions of other modules that run_block compiles in
 COMPILED_IN = (angles.wrap, discrete.sig, discrete.sign, discrete.super_twisting_implicit,
@@ -81,8 +83,8 @@ COMPILED_IN = (angles.wrap, discrete.sig, discrete.sign, discrete.super_twisting
 for _f in COMPILED_IN:
     register_jitable(_f)
 # every file whose code or constants run_block's machine code holds, besides this one: those functions' modules,
-# the vessel's kernel and the divergence rules (U_MOVING)
-LAW_MODULES = tuple(sorted({sys.modules[f.__module__] for f in COMPILED_IN} | {kernel, divergence},
+# the vessel's kernel, the divergence rules (U_MOVING) and tools.sim (TRUTH_KEEP)
+LAW_MODULES = tuple(sorted({sys.modules[f.__module__] for f in COMPILED_IN} | {kernel, divergence, sim},
                            key=lambda m: m.__name__))
 
 # The interpreted loop's hot spot in a truthful world (two thirds of a realistic run's time, profiled): the
@@ -109,9 +111,9 @@ PARAMS = ("m11", "m22", "m33", "d11", "d22", "d33", "tau_u_max", "tau_r_max", "u
           "plant_tau_r_max", "h_nominal", "theta_max", "bound")
 
 
-I_MU1, I_MU2, I_PHI_OBS, I_PLANT_U, I_PLANT_R, I_H, I_THETA_MAX, I_BOUND = (
-    PARAMS.index(name) for name in ("mu1", "mu2", "phi_obs", "plant_tau_u_max", "plant_tau_r_max", "h_nominal",
-                                    "theta_max", "bound"))
+I_MU1, I_MU2, I_PHI_OBS, I_PLANT_U, I_PLANT_R, I_THETA_MAX, I_BOUND = (
+    PARAMS.index(name) for name in ("mu1", "mu2", "phi_obs", "plant_tau_u_max", "plant_tau_r_max", "theta_max",
+                                    "bound"))
 
 
 def plain(mission: Mission, kind: str) -> bool:
@@ -373,8 +375,7 @@ NEED_GAIN = 3  # run_world_block's status: the filter needs the gains of an inte
 QUEUE_CAP = 512  # measurements in flight (latency_s / dt + 1 must fit)
 COMMANDS_CAP = 256  # commands the predictor keeps
 GAINS_MAX = 256  # intervals between measurements, in periods, that the gains table holds
-TRUTH_KEEP = 200  # tools.sim.TRUTH_KEEP: steps of true states kept for a predicted row's truth
-EPS_S = 1e-9  # sitl.sensors.EPS_S and autopilot.predictor.EPS_S
+SENSOR_EPS_S, COMMAND_EPS_S = sensors.EPS_S, predictor.EPS_S  # the two models' own time tolerances
 
 # the world's parameters, one float array (WORLD_PARAMS order)
 WORLD_PARAMS = ("period", "latency_s", "dropout", "position_sigma_m", "heading_sigma_rad", "velocity_sigma_mps",
@@ -449,9 +450,9 @@ def _sample(t: float, x: float, y: float, psi: float, u: float, v: float, r: flo
         return
     period = wp[0]
     if period:
-        if t < ws[W_NEXT_T] - EPS_S:
+        if t < ws[W_NEXT_T] - SENSOR_EPS_S:
             return
-        ws[W_NEXT_T] += period * max(1, math.floor((t - ws[W_NEXT_T]) / period + EPS_S) + 1)
+        ws[W_NEXT_T] += period * max(1, math.floor((t - ws[W_NEXT_T]) / period + SENSOR_EPS_S) + 1)
     wander_sigma = wp[7]
     if wander_sigma:
         dt = t - ws[W_LAST_T] if not math.isnan(ws[W_LAST_T]) else math.inf
@@ -486,7 +487,7 @@ def _released(t: float, queue: np.ndarray, ii: np.ndarray) -> int:
     """SensorModel.released: the row of the newest measurement released by t (older ones with it superseded), or
     -1 (its row stays valid until the next sample)."""
     out = -1
-    while ii[I_Q0] < ii[I_Q1] and queue[ii[I_Q0], 0] <= t + EPS_S:
+    while ii[I_Q0] < ii[I_Q1] and queue[ii[I_Q0], 0] <= t + SENSOR_EPS_S:
         out = ii[I_Q0]
         ii[I_Q0] += 1
     return out
@@ -501,16 +502,16 @@ def _prune(t: float, cmd: np.ndarray, ii: np.ndarray, ws: np.ndarray, Tu: float,
         start, cu, cr = t_ref, 0.0, 0.0
         for i in range(ii[I_C0], ii[I_C1]):
             t0 = cmd[i, 0]
-            if t0 >= t - EPS_S:
+            if t0 >= t - COMMAND_EPS_S:
                 break
-            if t0 > start + EPS_S:
+            if t0 > start + COMMAND_EPS_S:
                 fu, fr = predictor._lagged(fu, cu, t0 - start, Tu), predictor._lagged(fr, cr, t0 - start, Tr)
                 start = t0
             cu, cr = cmd[i, 1], cmd[i, 2]
         ws[W_ACT], ws[W_ACT + 1] = predictor._lagged(fu, cu, t - start, Tu), predictor._lagged(fr, cr, t - start, Tr)
     if math.isnan(t_ref) or t > t_ref:
         ws[W_T_REF] = t
-    while ii[I_C1] - ii[I_C0] > 1 and cmd[ii[I_C0] + 1, 0] <= t + EPS_S:
+    while ii[I_C1] - ii[I_C0] > 1 and cmd[ii[I_C0] + 1, 0] <= t + COMMAND_EPS_S:
         ii[I_C0] += 1
 
 
@@ -525,7 +526,7 @@ def _mean_command(a: float, b: float, cmd: np.ndarray, ii: np.ndarray, ws: np.nd
             return ws[W_ACT], ws[W_ACT + 1]
         cu, cr = 0.0, 0.0
         for i in range(c0, c1):
-            if cmd[i, 0] >= a - EPS_S:
+            if cmd[i, 0] >= a - COMMAND_EPS_S:
                 break
             cu, cr = cmd[i, 1], cmd[i, 2]
         return cu, cr
@@ -533,9 +534,9 @@ def _mean_command(a: float, b: float, cmd: np.ndarray, ii: np.ndarray, ws: np.nd
     fu, fr = ws[W_ACT], ws[W_ACT + 1]
     start, cu, cr = a, 0.0, 0.0
     for i in range(c0, c1 + 1):
-        last = i == c1 or cmd[i, 0] >= b - EPS_S
+        last = i == c1 or cmd[i, 0] >= b - COMMAND_EPS_S
         end = b if last else cmd[i, 0]
-        if last or end > start + EPS_S:
+        if last or end > start + COMMAND_EPS_S:
             pieces += 1
             if lagged:
                 su += predictor._lag_mean(fu, cu, end - start, Tu)
@@ -565,9 +566,9 @@ def _predict(t_m: float, s: tuple, t_a: float, d_u: float, d_v: float, d_r: floa
     fu, fr = ws[W_ACT], ws[W_ACT + 1]
     start, cu, cr = t_m, 0.0, 0.0
     for i in range(ii[I_C0], ii[I_C1] + 1):
-        last = i == ii[I_C1] or cmd[i, 0] >= t_a - EPS_S
+        last = i == ii[I_C1] or cmd[i, 0] >= t_a - COMMAND_EPS_S
         end = t_a if last else cmd[i, 0]
-        if last or end > start + EPS_S:
+        if last or end > start + COMMAND_EPS_S:
             s = predictor.integrate_piece(s, end - start, cu, cr, fu, fr, Tu, Tr, lagged, wp[13], hull)
             fu, fr = predictor._lagged(fu, cu, end - start, Tu), predictor._lagged(fr, cr, end - start, Tr)
             start = end
