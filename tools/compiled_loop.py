@@ -67,8 +67,6 @@ from sitl.environment import Environment
 from sitl.kernel import rk4_held
 from sitl.sensors import SensorModel
 from sitl.vessel import VesselSim, VesselState
-from tools import sim
-from tools.sim import TRUTH_KEEP  # steps of true states kept for a predicted row's truth
 
 # the pure functions of other modules that run_block compiles in
 COMPILED_IN = (angles.wrap, discrete.sig, discrete.sign, discrete.super_twisting_implicit,
@@ -83,8 +81,8 @@ COMPILED_IN = (angles.wrap, discrete.sig, discrete.sign, discrete.super_twisting
 for _f in COMPILED_IN:
     register_jitable(_f)
 # every file whose code or constants run_block's machine code holds, besides this one: those functions' modules,
-# the vessel's kernel, the divergence rules (U_MOVING) and tools.sim (TRUTH_KEEP)
-LAW_MODULES = tuple(sorted({sys.modules[f.__module__] for f in COMPILED_IN} | {kernel, divergence, sim},
+# the vessel's kernel and the divergence rules (U_MOVING)
+LAW_MODULES = tuple(sorted({sys.modules[f.__module__] for f in COMPILED_IN} | {kernel, divergence},
                            key=lambda m: m.__name__))
 
 # The interpreted loop's hot spot in a truthful world (two thirds of a realistic run's time, profiled): the
@@ -612,6 +610,7 @@ def run_world_block(st: np.ndarray, hull: np.ndarray, cs: np.ndarray, cp: np.nda
     state_age, delay, max_gap, filters, dt = wp[9], wp[10], wp[11], wp[12] != 0.0, wp[16]
     Tu, Tr = wp[14], wp[15]
     lagged = Tu > 0.0 or Tr > 0.0
+    keep = truth.shape[0]  # steps of true states kept (tools.sim.TRUTH_KEEP)
     r_out = r0
     ideal = wp[17] != 0.0
     t_a = t_m = theta = x_e = y_e = psi_d = psi_F = alpha = beta1 = d_hat_u = d_hat_v = d_hat_r = 0.0
@@ -631,7 +630,7 @@ def run_world_block(st: np.ndarray, hull: np.ndarray, cs: np.ndarray, cp: np.nda
                 cs[S_MOVING] = 1.0
             elif u <= 0.0 and cs[S_MOVING] != 0.0:
                 return j, r_out - r0, NOT_PLAIN
-            tr = truth[k % TRUTH_KEEP]
+            tr = truth[k % keep]
             tr[0], tr[1], tr[2], tr[3], tr[4], tr[5] = x, y, psi, u, v, r
             _sample(t, x, y, psi, u, v, r, wp, ws, mt, queue, ii)
             q = _released(t, queue, ii)
@@ -702,8 +701,8 @@ def run_world_block(st: np.ndarray, hull: np.ndarray, cs: np.ndarray, cp: np.nda
                     ws[W_M + 12]
             else:
                 key = round(t_a / dt)
-                if k - TRUTH_KEEP < key <= k:
-                    tx, ty, tpsi, tu, tv, tr_ = truth[key % TRUTH_KEEP]
+                if k - keep < key <= k:
+                    tx, ty, tpsi, tu, tv, tr_ = truth[key % keep]
                 else:
                     tx, ty, tpsi, tu, tv, tr_ = x, y, psi, u, v, r
             if ideal and t_a == t_m:
@@ -737,9 +736,10 @@ def world(mission: Mission, kind: str) -> bool:
 
 
 def run_world(mission: Mission, kind: str, discretization: str, rate_hz: float, duration_s: float,
-              record: bool = True) -> tuple[np.ndarray, str, float] | None:
+              record: bool = True, truth_keep: int = 200) -> tuple[np.ndarray, str, float] | None:
     """The interpreted loop of :func:`tools.sim.simulate` for a :func:`world` mission, compiled: (rows, ended_by,
-    wall time [s]) as :func:`run` gives them, the same numbers; None where a tick left what this loop runs."""
+    wall time [s]) as :func:`run` gives them, the same numbers; None where a tick left what this loop runs.
+    truth_keep: the steps of true states a predicted row's truth is looked up in (tools.sim.TRUTH_KEEP)."""
     from autopilot.controller import PathFollowingController
 
     dt = 1.0 / rate_hz
@@ -780,7 +780,7 @@ def run_world(mission: Mission, kind: str, discretization: str, rate_hz: float, 
     ii = np.zeros(4, dtype=np.int64)
     gains = np.zeros((GAINS_MAX, 3, 3, 2))
     have = np.zeros(GAINS_MAX, dtype=np.bool_)
-    truth = np.zeros((TRUTH_KEEP, 6))
+    truth = np.zeros((truth_keep, 6))
     tab = mission.path.path.table()
     assert tab is not None  # world()
     stack = np.zeros(tab.depth)

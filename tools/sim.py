@@ -101,14 +101,14 @@ def simulate(
 
         integrate = compiled_loop.integrate_piece  # the interpreted loop's predictor, compiled (the same rows)
     if compiled and view is None:
-        method = (compiled_loop.run if compiled_loop.plain(mission, kind)
-                  else compiled_loop.run_world if compiled_loop.world(mission, kind) else None)
-        if method is not None:
-            done = method(mission, kind, discretization or mission.controller.discretization, rate, duration, record)
-            if done is not None:
-                rows, ended_by, wall = done
-                return RunResult(rows=rows, wall_time=wall, ended_by=ended_by,  # type: ignore[arg-type]
-                                 tau_max=(mission.vessel.tau_u_max, mission.vessel.tau_r_max), loop="compiled")
+        loop_args = (mission, kind, discretization or mission.controller.discretization, rate, duration, record)
+        done = (compiled_loop.run(*loop_args) if compiled_loop.plain(mission, kind)
+                else compiled_loop.run_world(*loop_args, truth_keep=TRUTH_KEEP) if compiled_loop.world(mission, kind)
+                else None)
+        if done is not None:
+            rows, ended_by, wall = done
+            return RunResult(rows=rows, wall_time=wall, ended_by=ended_by,  # type: ignore[arg-type]
+                             tau_max=(mission.vessel.tau_u_max, mission.vessel.tau_r_max), loop="compiled")
     dt = 1.0 / rate
     steps = round(duration * rate)
     s0 = mission.start
