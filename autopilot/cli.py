@@ -29,7 +29,7 @@ from mission.flags import (
 )
 from mission.link import LinkError
 from mission.load import load_for_cli
-from mission.schema import CONTROLLER_KINDS, Mission
+from mission.schema import CONTROLLER_KINDS, Mission, guided_refusal
 from mission.wire import TlogWriter
 
 EXIT_USAGE = 2
@@ -106,6 +106,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="ArduPilot MANUAL: RC_CHANNELS_OVERRIDE ch1/ch3 PWM (default) or MANUAL_CONTROL y/z")
     p.add_argument("--max-yaw-rate", type=positive_float, default=1.0, metavar="RAD_S",
                    help="ArduPilot GUIDED: bound of the yaw-rate target [rad/s] (default 1)")
+    p.add_argument("--allow-unstable-hull", action="store_true",
+                   help="ArduPilot GUIDED: fly a hull that, at its u_d, departs from a straight run faster than "
+                        "the boat's own yaw-rate loop can hold (over 0.15 1/s, mission.schema.guided_refusal; the "
+                        "paper's hull at 2 m/s: 2.64 1/s, diverged in 5 of 5 runs). Refused by default, and so is "
+                        "a DO_CHANGE_SPEED that would make it so (docs/real-boat.md)")
     p.add_argument("--sysid", type=int, metavar="N",
                    help="our MAVLink system id (default: the vehicle's, learnt from its heartbeat, as a companion "
                         "computer's is; component 191)")
@@ -171,6 +176,14 @@ def main(argv: list[str] | None = None) -> int:
     if profile.drive_mode is not None and rate < 10.0:
         print(f"asv-autopilot: --rate: ArduPilot needs commands at >= 10 Hz, got {rate:g}", file=sys.stderr)
         return EXIT_USAGE
+    unstable = guided_refusal(mission.vessel, mission.u_d) if profile.vehicle_inner_loops else None
+    if unstable is not None and not args.allow_unstable_hull:
+        if not args.standby:  # the run is the file's: refused before a link is opened
+            print(f"asv-autopilot: --vehicle {args.vehicle}: {unstable}; --allow-unstable-hull flies it anyway",
+                  file=sys.stderr)
+            return EXIT_USAGE
+        print(f"asv-autopilot: warning: --vehicle {args.vehicle}: a start at the mission's u_d will be refused: "
+              f"{unstable}", file=sys.stderr)  # an uploaded plan or a DO_CHANGE_SPEED may be slower
     if not args.standby and args.runs is not None:
         print("asv-autopilot: --runs is the folder of a service's run folders: give --standby too", file=sys.stderr)
         return EXIT_USAGE
@@ -189,7 +202,8 @@ def main(argv: list[str] | None = None) -> int:
         duration_s=args.duration if args.standby else (args.duration or mission.run.duration_s),
         connect_timeout_s=args.connect_timeout, stale_s=args.stale_timeout,
         lost_s=max(args.lost_timeout, args.stale_timeout), position=args.position, origin=args.origin,
-        command=args.command, max_yaw_rate=args.max_yaw_rate, standby=args.standby, runs=runs,
+        command=args.command, max_yaw_rate=args.max_yaw_rate, allow_unstable_hull=args.allow_unstable_hull,
+        standby=args.standby, runs=runs,
         gcs_sysid=args.gcs_sysid, gcs_timeout_s=args.gcs_timeout,
     )
     tlog = recorder = link = None

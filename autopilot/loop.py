@@ -82,7 +82,7 @@ from autopilot.vehicle import PROFILES, Profile, StateAssembler, output_for
 from mission.flags import ViewSink
 from mission.protocol import Download, Upload
 from mission.record import Record, new_run_folder
-from mission.schema import Mission, inner_loop_gains
+from mission.schema import Mission, guided_refusal, inner_loop_gains
 from mission.wire import TlogWriter, from_usec, rover_mode_name
 
 STATUS_S = 0.5  # [s] wall time between status reports (asv-run's live status line)
@@ -119,6 +119,7 @@ class LoopConfig:
     origin: str = "auto"  # ArduPilot: the path frame's origin, "auto", "mission", "ekf" or "home"
     command: str = "rc"  # ArduPilot MANUAL: "rc" (RC_CHANNELS_OVERRIDE) or "manual-control" (MANUAL_CONTROL)
     max_yaw_rate: float = 1.0  # ArduPilot GUIDED: the yaw-rate target's bound [rad/s]
+    allow_unstable_hull: bool = False  # ArduPilot GUIDED: fly a hull mission.schema.guided_refusal refuses
     ready_timeout_s: float = 120.0  # ArduPilot: wait this long for the pre-arm checks, retrying the arm [s]
     min_state_hz: float = 10.0  # ArduPilot: below this state rate (vehicle time) the run does not start [Hz]
     standby: bool = False  # a service: wait for starts, go back to standby after each run
@@ -498,11 +499,14 @@ class Autopilot:
             m = plan.mission
             self.say(f"{profile.name}: the boat's own yaw-rate loop steers: a heading gain for its loop ({inner[1]})")
         stability = m.vessel.straight_line_stability(m.u_d)
-        if profile.vehicle_inner_loops and stability < 0.0:
+        unstable = guided_refusal(m.vessel, m.u_d) if profile.vehicle_inner_loops else None
+        if unstable is not None:  # not refused (self.refusal): --allow-unstable-hull
+            self.say(f"warning: {profile.name}: flown as told (--allow-unstable-hull), though {unstable}")
+        elif profile.vehicle_inner_loops and stability < 0.0:
             self.say(f"warning: {profile.name}: this hull is directionally unstable at u_d {m.u_d:g} m/s "
-                     f"(d22 d33 + m11 (m11 - m22) u_d^2 = {stability:.3g} < 0): the "
-                     "boat's own yaw-rate loop has not the laws' model terms to hold it straight; measured on the "
-                     "paper's hull, GUIDED never converged. Fly MANUAL (--vehicle ardupilot-rover)")
+                     f"(d22 d33 + m11 (m11 - m22) u_d^2 = {stability:.3g} < 0), slowly (a straight run departs "
+                     f"at {m.vessel.divergence_rate(m.u_d):.2f} 1/s): the boat's own yaw-rate loop holds it on "
+                     "the laws' soft heading gain; where it may, fly MANUAL (--vehicle ardupilot-rover)")
         self.runs += 1
         ctrl = PathFollowingController(m, kind=self.controller_kind, rate_hz=cfg.rate_hz,
                                        vehicle_inner_loops=profile.vehicle_inner_loops)
@@ -525,6 +529,14 @@ class Autopilot:
         self.run = run
         self.steering = False
         return run
+
+    def refusal(self, mission: Mission) -> str | None:
+        """Why this profile does not start a run of ``mission`` (GUIDED on a hull its own yaw-rate loop cannot
+        hold: mission.schema.guided_refusal, unless --allow-unstable-hull); None where it may."""
+        if not self.profile.vehicle_inner_loops or self.cfg.allow_unstable_hull:
+            return None
+        why = guided_refusal(mission.vessel, mission.u_d)
+        return None if why is None else f"{self.profile.name}: {why}; --allow-unstable-hull flies it anyway"
 
     def duration(self, mission: Mission) -> float:
         """A run's length [s of vehicle time]: --duration, or its mission's [run] duration_s."""

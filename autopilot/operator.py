@@ -12,7 +12,9 @@ passes the operator's mission commands on, also those sent to the vehicle), each
   path point nearest the boat. A resume with nothing paused is refused.
 - MAV_CMD_DO_CHANGE_SPEED (param2 [m/s]): u_d now, for this run and the next ones; refused beyond what the
   hull can do: 90 % of its top speed tau_u_max / d11 ([vessel]), and below the speed limit ([safety]
-  max_speed_mps, default twice the mission's u_d).
+  max_speed_mps, default twice the mission's u_d); in GUIDED also below the speed where a straight run of the
+  hull departs faster than the boat's own yaw-rate loop holds (mission.schema.guided_refusal), unless
+  --allow-unstable-hull.
 - MAV_CMD_DO_SET_MISSION_CURRENT (param1: an item) and MISSION_SET_CURRENT: jump along the path to that item.
 - Anything else addressed to component 191 itself: MAV_RESULT_UNSUPPORTED (one sent to all components is left
   to the others).
@@ -44,6 +46,7 @@ from typing import TYPE_CHECKING
 
 from autopilot.exits import EXIT_TAKEN_OVER
 from autopilot.link import CommandIn, HeartbeatIn, MissionCurrentIn, SetCurrentIn
+from mission.schema import GUIDED_MAX_DIVERGENCE_RATE
 from mission.wire import rover_mode_name
 
 if TYPE_CHECKING:
@@ -169,6 +172,11 @@ class Operator:
                    f"tau_u_max / d11 = {v.tau_u_max / v.d11:.3g} m/s ([vessel])"),
                   (ap.mission.max_speed(), "the speed limit ([safety] max_speed_mps, default twice the mission's "
                    "u_d)")]
+        if ap.profile.vehicle_inner_loops and not ap.cfg.allow_unstable_hull:
+            limits.append((v.speed_for_divergence_rate(GUIDED_MAX_DIVERGENCE_RATE),
+                           f"GUIDED's on this hull: faster, a straight run departs at over "
+                           f"{GUIDED_MAX_DIVERGENCE_RATE:g} 1/s, more than the boat's own yaw-rate loop holds "
+                           "(mission.schema.guided_refusal)"))
         limit, what = min(limits)
         if not (math.isfinite(u) and 0.0 < u < limit):
             ap.say(f"speed {u:g} m/s refused: u_d must be above 0 and below {limit:.3g} m/s, {what}", "WARN",

@@ -43,6 +43,26 @@ class Vessel:
         GUIDED) does not have them (docs/real-boat.md, "GUIDED and the paper's hull")."""
         return self.d22 * self.d33 + self.m11 * (self.m11 - self.m22) * u * u
 
+    def divergence_rate(self, u: float) -> float:
+        """[1/s] How fast a straight run at surge speed u [m/s] departs when nothing steers: the positive root s of
+        the sway-yaw pair's characteristic polynomial m22 m33 s^2 + (m22 d33 + m33 d22) s +
+        straight_line_stability(u), 0 on a directionally stable hull. The paper's 2.64 at 2 m/s (it e-folds in
+        0.38 s), the blueboat's 0.10 at 2 m/s and 0 at 1.5 m/s."""
+        c = self.straight_line_stability(u)
+        if c >= 0.0:
+            return 0.0
+        a, b = self.m22 * self.m33, self.m22 * self.d33 + self.m33 * self.d22
+        return (-b + math.sqrt(b * b - 4.0 * a * c)) / (2.0 * a)
+
+    def speed_for_divergence_rate(self, rate: float) -> float:
+        """[m/s] The surge speed at which divergence_rate is ``rate`` [1/s]; inf on a hull that is stable at any
+        speed (m11 >= m22: the Munk moment turns it back to straight)."""
+        if self.m11 >= self.m22:
+            return math.inf
+        a, b = self.m22 * self.m33, self.m22 * self.d33 + self.m33 * self.d22  # as in divergence_rate
+        need = self.d22 * self.d33 + a * rate * rate + b * rate
+        return math.sqrt(need / (self.m11 * (self.m22 - self.m11)))
+
 
 @dataclass(frozen=True)
 class Plant(Vessel):
@@ -389,6 +409,30 @@ GUIDED_K1 = 2.0
 # command in 5 of 5, the gust's peak 95.0-96.7 mm (truth), rms_ye 26.7-27.4 mm, no guard alarm, the path finished;
 # as the default in real time (x1), 5 of 5 again: converged 15.1 s after the first command, the gust 94.6-96.4 mm.
 GUIDED_DELTA = 8.5
+# [1/s] the fastest Vessel.divergence_rate at u_d that GUIDED flies (the autopilot refuses faster unless told
+# --allow-unstable-hull). A boat's own yaw-rate loop (ArduPilot's ATC_STR_RAT_*) has none of the laws' model terms
+# (22)-(28), the Munk moment (m11 - m22) u v above all, so the hull's own departure from straight is what that
+# loop must outrun. Measured through ArduPilot 4.6.2 SITL (docs/real-boat.md, "GUIDED and the paper's hull"): the
+# blueboat followed at 2 m/s (0.10 1/s) and converged in 5 of 5 at 1.5 m/s (0); the paper's mission, x2, diverged
+# at u_d 2 m/s (2.64 1/s; 5 of 5), 0.8 (0.88) and 0.5 (0.46), and at 0.3 m/s (0.20) swung until the guard handed
+# it back; with the rate loop tuned to that hull, 0.8 m/s weaved 1.29 m rms. In process, on this project's Rover
+# personality's rate loop, the same loop with the Munk moment added to its output converged at 2 m/s (0.28 mm),
+# so that term is what is missing.
+GUIDED_MAX_DIVERGENCE_RATE = 0.15
+
+
+def guided_refusal(vessel: Vessel, u_d: float) -> str | None:
+    """Why a boat that closes its own yaw-rate loop (ArduPilot GUIDED) should not fly this hull at u_d [m/s]; None
+    where it may (GUIDED_MAX_DIVERGENCE_RATE)."""
+    rate = vessel.divergence_rate(u_d)
+    if rate <= GUIDED_MAX_DIVERGENCE_RATE:
+        return None
+    return (f"this hull is directionally unstable at u_d {u_d:g} m/s: left alone a straight run departs at "
+            f"{rate:.2f} 1/s (e-folds in {1.0 / rate:.2f} s; d22 d33 + m11 (m11 - m22) u_d^2 = "
+            f"{vessel.straight_line_stability(u_d):.3g}), faster than GUIDED's {GUIDED_MAX_DIVERGENCE_RATE:g} 1/s: "
+            "the boat's own yaw-rate loop has not the laws' model terms to hold it (measured on the paper's hull: it "
+            "diverged or swung at every speed tried, 0.3-2 m/s). Fly MANUAL (--vehicle ardupilot-rover); GUIDED "
+            f"refuses this hull down to {vessel.speed_for_divergence_rate(GUIDED_MAX_DIVERGENCE_RATE):.2f} m/s")
 
 
 def inner_loop_gains(controller: Controller, vessel: Vessel, u_d: float) -> tuple[Controller, str] | None:

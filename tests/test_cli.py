@@ -90,6 +90,7 @@ def test_console_script_help() -> None:
     ["--ardupilot-physics", "motorboat"],
     ["--ardupilot", "ardurover"],
     ["--gcs-timeout", "3"],
+    ["--vehicle", "ardupilot-rover-guided"],  # the paper's hull: mission.schema.guided_refusal
 ])
 def test_a_refused_asv_run_leaves_no_run_folder_and_says_only_why(tmp_path: Path, monkeypatch, capsys,
                                                                     extra: list[str]) -> None:
@@ -101,3 +102,25 @@ def test_a_refused_asv_run_leaves_no_run_folder_and_says_only_why(tmp_path: Path
     out = capsys.readouterr()
     assert not (tmp_path / "asv-runs").exists()
     assert "output_delay_s" not in out.out and out.err.startswith("asv-run: "), out
+
+
+def test_guided_on_the_papers_hull_is_refused_before_a_link_opens_and_flown_when_told(capsys) -> None:
+    """asv-autopilot one-shot in GUIDED on the paper's hull (2.64 1/s at its 2 m/s, over GUIDED's 0.15): exit 2
+    before any link, naming the rate and MANUAL; --allow-unstable-hull gets past the check (and, with no vehicle
+    on the link, fails later for that reason instead)."""
+    from autopilot.cli import main as ap_main
+    from autopilot.exits import EXIT_NO_VEHICLE
+    from tools.run import free_udp_port
+
+    assert ap_main([str(PAPER), "--vehicle", "ardupilot-rover-guided"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("asv-autopilot: --vehicle ardupilot-rover-guided: this hull is directionally unstable at "
+                          "u_d 2 m/s: left alone a straight run departs at 2.64 1/s"), err
+    assert "Fly MANUAL (--vehicle ardupilot-rover)" in err and "--allow-unstable-hull flies it anyway" in err
+    # the blueboat at its 1.5 m/s is stable, and a slow enough paper's hull is not refused: both get past the check
+    for argv in (["--allow-unstable-hull"], ["--set", "speed.u_d=0.25"]):
+        code = ap_main([str(PAPER), "--vehicle", "ardupilot-rover-guided", "--connect-timeout", "0.2",
+                        "--link", f"udpin:127.0.0.1:{free_udp_port()}", *argv])
+        out = capsys.readouterr()
+        assert code == EXIT_NO_VEHICLE, out
+        assert "refus" not in out.err and "not starting" not in out.out + out.err, out

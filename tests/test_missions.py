@@ -206,6 +206,9 @@ def test_check_reports_and_warns(tmp_path: Path, capsys) -> None:
     assert mission_main(["check", str(EXAMPLES / "paper.toml")]) == 0
     out = capsys.readouterr().out
     assert "valid" in out and "R_min = m11 u_d / d22 = 60.0 m" in out and "0 warnings" in out
+    assert ("straight-line stability at u_d: unstable, a straight run departs at 2.64 1/s (d22 d33 + m11 (m11 - m22) "
+            "u_d^2 = -824); over GUIDED's 0.15 1/s: --vehicle ardupilot-rover-guided refuses it (below 0.26 m/s it "
+            "would not), MANUAL flies it") in out, out
     # the dry run's figures, the delay margin and the noise sensitivity of the paper's gains (docs: README)
     assert "dry run (asv-sim, 160 s, its own world): converged 33.8 s, rms_ye 1.17 mm" in out, out
     assert "delay margin: an untold state age of 0 ms (fails at 20 ms)" in out, out

@@ -139,12 +139,13 @@ class FakeVehicle:
 
 class Harness:
     def __init__(self, name: str = "paper", standby: bool = True, profile: str = "sitl", nav_ok: bool = True,
-                 lockstep: bool = False, tmp=None) -> None:
+                 lockstep: bool = False, tmp=None, allow_unstable_hull: bool = False) -> None:
         self.mission = load(name)
         self.t = 0.0
         self.v = FakeVehicle(self.mission, rover=profile != "sitl", nav_ok=nav_ok)
         cfg = LoopConfig(rate_hz=50.0, lockstep=lockstep, standby=standby, runs=tmp,
-                         duration_s=None if standby else 30.0, connect_timeout_s=5.0)
+                         duration_s=None if standby else 30.0, connect_timeout_s=5.0,
+                         allow_unstable_hull=allow_unstable_hull)
         self.said: list[str] = []
         self.ap = Autopilot(self.mission, self.v, cfg, log=self.said.append, clock=lambda: self.t,
                             profile=PROFILES[profile])
@@ -400,18 +401,21 @@ def test_a_state_older_than_max_age_when_read_is_held_not_steered_on(make) -> No
 def test_guided_on_a_directionally_unstable_hull_is_warned_and_keeps_a_soft_heading(make, name, sets,
                                                                                      unstable) -> None:
     """The paper's hull (harbour.toml's: d22 d33 + m11 (m11 - m22) u_d^2 = -824) never converged in GUIDED, where
-    the boat's own yaw-rate loop steers without the laws' model terms; the blueboat at 1.5 m/s (+314) does, on
-    mission.schema.GUIDED_K1; at 2 m/s (-64) that gain swung at the target's bound (measured), the paper's did
-    not. Either way the real-boat heading side gives way, without boundary layers."""
+    the boat's own yaw-rate loop steers without the laws' model terms: a start is refused (below), and flown only
+    when told (--allow-unstable-hull), warned. The blueboat at 1.5 m/s (+314) converges on mission.schema.GUIDED_K1;
+    at 2 m/s (-64, departing at 0.10 1/s) that gain swung at the target's bound (measured), the paper's did not:
+    warned, not refused. Either way the real-boat heading side gives way, without boundary layers."""
     from autopilot.plans import RunPlan
     from mission.schema import GUIDED_DELTA, GUIDED_K1, FTGains, Guidance
 
     assert round(Vessel().straight_line_stability(2.0)) == -824
-    h = make(name, profile="ardupilot-rover-guided")
+    h = make(name, profile="ardupilot-rover-guided", allow_unstable_hull=True)
     mission = load(name, sets)
     run = h.ap.new_run(RunPlan(mission, "test", (), ()))
     try:
-        assert bool([s for s in h.said if "directionally unstable" in s and "Fly MANUAL" in s]) is unstable, h.said
+        assert bool([s for s in h.said if "directionally unstable" in s and "fly MANUAL" in s.replace("Fly", "fly")
+                     ]) is unstable, h.said
+        assert any("flown as told (--allow-unstable-hull)" in s for s in h.said) is (name == "harbour"), h.said
         ft = run.plan.mission.controller.ft
         k1 = FTGains().k1 if unstable else GUIDED_K1
         assert ft.k1 == k1 and ft.phi == 0.0, ft
@@ -422,6 +426,63 @@ def test_guided_on_a_directionally_unstable_hull_is_warned_and_keeps_a_soft_head
         assert any(f"Delta 10 -> {GUIDED_DELTA:g}" in s for s in h.said) is (not unstable), h.said
     finally:
         run.close(h.ap.stats(0), h.said.append)
+
+
+def test_the_divergence_rate_is_the_sway_yaw_pairs_unstable_root() -> None:
+    """Vessel.divergence_rate is the positive root of m22 m33 s^2 + (m22 d33 + m33 d22) s + (d22 d33 + m11 (m11 -
+    m22) u^2): a straight run of the linearized pair, left alone, grows as exp(s t); speed_for_divergence_rate
+    inverts it."""
+    import numpy as np
+    from scipy.linalg import expm
+
+    v = Vessel()
+    for u in (0.5, 0.885, 2.0):
+        a = np.array([[-v.d22 / v.m22, -v.m11 * u / v.m22], [(v.m11 - v.m22) * u / v.m33, -v.d33 / v.m33]])
+        assert max(np.linalg.eigvals(a).real) == pytest.approx(v.divergence_rate(u), rel=1e-9)
+        x10, x20 = (expm(a * t) @ np.array([0.0, 1e-3]) for t in (10.0, 20.0))  # a small yaw rate, later
+        assert np.log(np.hypot(*x20) / np.hypot(*x10)) / 10.0 == pytest.approx(v.divergence_rate(u), rel=1e-3)
+    assert v.divergence_rate(2.0) == pytest.approx(2.636, abs=1e-3)
+    assert v.divergence_rate(v.speed_for_divergence_rate(1.0)) == pytest.approx(1.0, rel=1e-9)
+    blueboat = load("blueboat").vessel
+    assert blueboat.divergence_rate(1.5) == 0.0 and blueboat.divergence_rate(2.0) == pytest.approx(0.101, abs=1e-3)
+    assert load("motorboat").vessel.speed_for_divergence_rate(1.0) == math.inf  # m11 >= m22: stable at any speed
+
+
+def test_guided_refuses_a_start_and_a_speed_the_hulls_yaw_rate_loop_cannot_hold(make) -> None:
+    """The paper's hull at its 2 m/s departs from straight at 2.64 1/s; through ArduPilot's own yaw-rate loop it
+    diverged in 5 of 5 runs. A GUIDED start there is refused before arming, with the reason, and the service
+    stands by; a DO_CHANGE_SPEED above GUIDED's speed for the hull is refused, and one below it is the next run's
+    u_d, which then starts."""
+    h = make("harbour", profile="ardupilot-rover-guided")
+    h.tick(100)
+    assert h.command(MISSION_START) == ACCEPTED
+    h.tick(300)
+    assert h.mode() == "standby" and h.ap.run is None
+    assert any("not starting: ardupilot-rover-guided: this hull is directionally unstable at u_d 2 m/s" in s
+               and "2.64 1/s" in s and "Fly MANUAL" in s and "--allow-unstable-hull" in s for s in h.said), h.said
+    assert not h.v.controls() and not [c for c in h.v.sent if c[0] == "send_arm" and c[1]]
+    assert h.command(DO_CHANGE_SPEED, 1, 0.3) == DENIED  # 0.20 1/s
+    assert any("speed 0.3 m/s refused: u_d must be above 0 and below 0.258 m/s, GUIDED's on this hull" in s
+               for s in h.said), h.said
+    assert h.command(DO_CHANGE_SPEED, 1, 0.25) == ACCEPTED  # 0.14 1/s
+    h.tick(50)
+    assert h.command(MISSION_START) == ACCEPTED
+    h.tick(400)
+    assert h.mode() == "following", h.said
+    assert h.ap.run.controller.u_d == 0.25 and h.ap.run.plan.mission.u_d == 0.25
+    assert any("u_d 0.25 m/s, the operator's DO_CHANGE_SPEED (the plan's: 2 m/s)" in s for s in h.said), h.said
+    # the duration grows with the slower speed: the path is still finished
+    assert h.ap.run.plan.mission.run.duration_s == pytest.approx(load("harbour").run.duration_s * 2.0 / 0.25)
+
+
+def test_a_speed_changed_in_standby_is_the_next_runs(make) -> None:
+    """DO_CHANGE_SPEED: u_d now, for this run and the next ones (autopilot/operator.py); in standby, the next."""
+    h = make()
+    h.tick(50)
+    assert h.command(DO_CHANGE_SPEED, 1, 1.5) == ACCEPTED
+    assert h.command(MISSION_START) == ACCEPTED
+    h.tick(60)
+    assert h.mode() == "following" and h.ap.run.controller.u_d == 1.5
 
 
 def test_a_real_time_run_has_its_filters_gains_before_it_steers(make, monkeypatch) -> None:

@@ -55,7 +55,7 @@ from mission.flags import view_spec
 from mission.geodesy import geodetic_to_ned
 from mission.load import load_for_cli, resolve
 from mission.plan import PlanError, read_plan
-from mission.schema import Mission, Vessel
+from mission.schema import GUIDED_MAX_DIVERGENCE_RATE, Mission, Vessel, guided_refusal
 
 EXIT_OK, EXIT_USAGE, EXIT_CANNOT_RUN = 0, 2, 3
 SUSTAINED_TURN_DEG = 360.0  # measured: 246 deg lobes are followed, 40 m circles are not
@@ -220,6 +220,15 @@ def cmd_check(args: argparse.Namespace) -> int:
     radius = "a straight line" if k == 0 else f"radius {1.0 / abs(k):.1f} m"
     lines.append(f"  largest curvature: {_num(abs(k))} 1/m ({radius}) at theta = {_num(s['max_curvature_theta'])}")
     lines.append(f"  turning ability: no steady turn tighter than R_min = m11 u_d / d22 = {s['r_min_m']:.1f} m")
+    v = mission.vessel
+    rate = v.divergence_rate(mission.u_d)
+    guided = ("" if guided_refusal(v, mission.u_d) is None else
+              f"; over GUIDED's {GUIDED_MAX_DIVERGENCE_RATE:g} 1/s: --vehicle ardupilot-rover-guided refuses it "
+              f"(below {v.speed_for_divergence_rate(GUIDED_MAX_DIVERGENCE_RATE):.2f} m/s it would not), MANUAL "
+              "flies it")
+    lines.append("  straight-line stability at u_d: " + (
+        "stable" if rate == 0.0 else f"unstable, a straight run departs at {rate:.2f} 1/s") +
+        f" (d22 d33 + m11 (m11 - m22) u_d^2 = {v.straight_line_stability(mission.u_d):.3g}){guided}")
     x0, y0 = mission.path.path.point(s["theta0"])
     off = math.hypot(mission.start.x - x0, mission.start.y - y0)
     lines.append(f"  start: {off:.1f} m from the path")

@@ -66,7 +66,7 @@ from mission.flags import (
 from mission.geodesy import ned_to_geodetic, sitl_home_text
 from mission.load import keep_mission, load_for_cli
 from mission.record import new_run_folder
-from mission.schema import CONTROLLER_KINDS, Mission
+from mission.schema import CONTROLLER_KINDS, Mission, guided_refusal
 from mission.status import StatusLine
 from mission.wire import ARDUPILOT_JSON_PORT
 from tools.ardupilot_sitl import (
@@ -280,6 +280,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gcs-timeout", type=positive_float, metavar="S",
                    help="--standby: the autopilot pauses when its ground station has been silent for S s "
                         "(asv-autopilot --gcs-timeout; default 5)")
+    p.add_argument("--allow-unstable-hull", action="store_true",
+                   help="--vehicle ardupilot-rover-guided: fly a hull that departs from a straight run faster than "
+                        "the boat's own yaw-rate loop can hold (asv-autopilot --allow-unstable-hull; refused by "
+                        "default)")
     p.add_argument("--standby", action="store_true",
                    help="the autopilot as a service (asv-autopilot --standby), in real time: it waits for a ground "
                         "station (on --gcs) to upload a plan and start, pause, resume and stop runs, each in a "
@@ -323,6 +327,12 @@ def _main(argv: list[str] | None) -> int:
     elif args.ardupilot_physics != "json":
         print("asv-run: --ardupilot-physics needs --ardupilot", file=sys.stderr)
         return EXIT_USAGE
+    if args.vehicle == "ardupilot-rover-guided" and not (args.allow_unstable_hull or args.standby):
+        unstable = guided_refusal(mission.vessel, mission.u_d)
+        if unstable is not None:
+            print(f"asv-run: --vehicle {args.vehicle}: {unstable}; --allow-unstable-hull flies it anyway",
+                  file=sys.stderr)
+            return EXIT_USAGE
     if args.gcs_timeout and not args.standby:
         print("asv-run: --gcs-timeout is the service's (--standby)", file=sys.stderr)
         return EXIT_USAGE
@@ -374,6 +384,8 @@ def _main(argv: list[str] | None) -> int:
         ap_cmd += ["--controller", args.controller]
     if rover:
         ap_cmd += ["--vehicle", args.vehicle]
+    if args.allow_unstable_hull:
+        ap_cmd += ["--allow-unstable-hull"]
     if not args.lockstep and args.rt_priority:
         ap_cmd += ["--rt-priority", str(args.rt_priority)]  # refused without CAP_SYS_NICE: the autopilot warns
     sitl_cmd: list[str] | None = [sys.executable, "-m", "sitl.cli", *common, "--link", f"udpout:127.0.0.1:{port}",

@@ -2,7 +2,8 @@
 
 A start: on ArduPilot, a boat the operator put in AUTO is put in HOLD first (ArduPilot's own AUTO would steer
 it meanwhile); the telemetry streams, a first state and its rate (autopilot/handshake.py); the run's path (a
-service reads the vehicle's mission now: autopilot/plans.py; one-shot follows the mission file); the pre-arm
+service reads the vehicle's mission now: autopilot/plans.py; one-shot follows the mission file), refused where the
+profile cannot fly its hull (Autopilot.refusal: GUIDED on a hull that departs from straight too fast); the pre-arm
 checks and the EKF's fix; the profile's mode (MANUAL or GUIDED); arming. A resume: the profile's mode again
 and, if need be, arming; then the laws start afresh at the path point nearest the boat.
 
@@ -11,12 +12,13 @@ A step that cannot go on ends the run (autopilot.loop.Stop: handed back, with it
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 from autopilot import handshake
 from autopilot.exits import EXIT_FAILED, Stop
 from autopilot.modes.base import Mode
-from autopilot.plans import file_plan, is_own, own_items, own_plan, plan_from_vehicle
+from autopilot.plans import RunPlan, file_plan, is_own, own_items, own_plan, plan_from_vehicle
 from mission.plan import PlanError
 from mission.protocol import FENCE, MISSION, Download, Item
 from mission.wire import ROVER_LOOP_HZ, rover_mode_name
@@ -57,6 +59,10 @@ class Preparing(Mode):
                 ap.link.send_message_interval("SERVO_OUTPUT_RAW", 1e6 / hz)
                 ap.say(f"maneuvers: SERVO_OUTPUT_RAW asked for at {hz:g} Hz, for the tlog")
         plan, items = (yield from self._plan()) if ap.cfg.standby else (file_plan(ap.mission), None)
+        plan = self._operators_speed(plan)
+        refusal = ap.refusal(plan.mission)
+        if refusal is not None:  # before arming: the boat stays as the operator left it
+            raise Stop(EXIT_FAILED, f"not starting: {refusal}")
         run = ap.new_run(plan, items)
         if ap.cfg.standby:
             ap.say(f"run {run.number}: {plan.source}, u_d {plan.mission.u_d:g} m/s"
@@ -76,6 +82,17 @@ class Preparing(Mode):
         if mode is not None and not (yield from handshake.set_mode(ap, mode)):
             raise Stop(EXIT_FAILED, f"could not switch the vehicle to {rover_mode_name(mode)}")
         yield from handshake.arm(ap, True)
+
+    def _operators_speed(self, plan: RunPlan) -> RunPlan:
+        """The plan at the operator's last DO_CHANGE_SPEED (autopilot/operator.py: for this run and the next
+        ones), if any; a slower one gets a duration as much longer, so that the path is still finished."""
+        u = self.ap.operator.next_speed
+        m = plan.mission
+        if u is None or u == m.u_d:
+            return plan
+        run = dataclasses.replace(m.run, duration_s=m.run.duration_s * max(1.0, m.u_d / u))
+        self.ap.say(f"u_d {u:g} m/s, the operator's DO_CHANGE_SPEED (the plan's: {m.u_d:g} m/s)", operator=True)
+        return dataclasses.replace(plan, mission=dataclasses.replace(m, u_d=u, run=run))
 
     def _plan(self):
         """The run's path: the vehicle's mission, read now (with its fence), or the mission file's."""

@@ -26,7 +26,9 @@ a companion computer without the capability does. Per case and run it counts:
 
 Cases: this project's SITL at x1 and x2, and real ArduPilot SITL at x1 (MANUAL and GUIDED, the paper's mission
 and the blueboat's), where a binary is found ($ARDUPILOT_SITL, --ardupilot, or where the test suite finds it);
-without one the ArduPilot cases are left out, and it says so.
+without one the ArduPilot cases are left out, and it says so. The paper's hull in GUIDED is refused as a user
+runs it (``ardupilot-paper-guided``: mission.schema.guided_refusal, counted as refused before the start), and
+flown with --allow-unstable-hull in ``ardupilot-paper-guided-allowed``.
 """
 
 from __future__ import annotations
@@ -54,7 +56,8 @@ CASES = {  # name: (mission, vehicle, speedup, needs ArduPilot); the autopilot a
     "paper-x1-normal": ("paper", "sitl", 1.0, False),  # the autopilot at the normal scheduler's priority, as hogs
     "ardupilot-paper-manual-normal": ("paper", "ardupilot-rover", 1.0, True),
     "ardupilot-paper-manual": ("paper", "ardupilot-rover", 1.0, True),
-    "ardupilot-paper-guided": ("paper", "ardupilot-rover-guided", 1.0, True),
+    "ardupilot-paper-guided": ("paper", "ardupilot-rover-guided", 1.0, True),  # refused: mission.schema.guided_refusal
+    "ardupilot-paper-guided-allowed": ("paper", "ardupilot-rover-guided", 1.0, True),  # flown: --allow-unstable-hull
     "ardupilot-blueboat-manual": ("blueboat", "ardupilot-rover", 1.0, True),
     "ardupilot-blueboat-guided": ("blueboat", "ardupilot-rover-guided", 1.0, True),
 }
@@ -114,6 +117,8 @@ def run_once(case: str, binary: str | None, out: Path, args: argparse.Namespace)
         argv += ["--ardupilot", binary]
     if case.endswith("-normal"):
         argv += ["--rt-priority", "0"]
+    if case.endswith("-allowed"):
+        argv += ["--allow-unstable-hull"]
     log_path = out.parent / f"{out.name}.out"
     hogs: list[subprocess.Popen] = []
     row: dict[str, object] = {"case": case}
@@ -153,7 +158,9 @@ def run_once(case: str, binary: str | None, out: Path, args: argparse.Namespace)
     row["held_ticks"], row["max_wait_ms"], row["late"] = (int(m.group(1)), float(m.group(2)), int(m.group(3))) \
         if m else (None, None, None)
     diverged = re.search(r"run diverged: (.*)", text)
-    row["why"] = diverged.group(1)[:90] if diverged else ""
+    refused = re.search(r"asv-run: --vehicle \S+: (.*)", log_path.read_text()) if row["exit"] == 2 else None
+    row["refused"] = refused is not None  # before anything started: the case as a user runs it is not flown
+    row["why"] = diverged.group(1)[:90] if diverged else f"refused: {refused.group(1)[:90]}" if refused else ""
     t0, rec = 0.0, {}
     try:
         rec = _columns(out / "autopilot.csv")
@@ -220,12 +227,15 @@ def main(argv: list[str] | None = None) -> int:
                   f"{_fmt(r['max_wait_ms'], '.1f')} | {_fmt(r['late'], 'd')} | "
                   f"{_fmt(r['age_med_ms'], '.1f')} / {_fmt(r['age_worst_ms'], '.1f')} | {r['why']} |", flush=True)
         cycles = sum(1 for r in rows if (r["limit_cycles"] or 0) > 0)
-        summary.append((case, len(rows), sum(1 for r in rows if r["exit"] == 3), cycles,
-                        sum(1 for r in rows if r["exit"] not in (0, 3)), sum(1 for r in rows if not r["stalled"])))
-    print("\n| case | runs | diverged (exit 3) | with a limit cycle (>= 2 s) | other failures | not stalled |")
-    print("|---|---|---|---|---|---|")
-    for case, n, div, cyc, other, missed in summary:
-        print(f"| {case} | {n} | {div} | {cyc} | {other} | {missed} |")
+        refused = sum(1 for r in rows if r["refused"])
+        summary.append((case, len(rows), refused, sum(1 for r in rows if r["exit"] == 3), cycles,
+                        sum(1 for r in rows if r["exit"] not in (0, 3) and not r["refused"]),
+                        sum(1 for r in rows if not r["stalled"] and not r["refused"])))
+    print("\n| case | runs | refused before the start | diverged (exit 3) | with a limit cycle (>= 2 s) | "
+          "other failures | not stalled |")
+    print("|---|---|---|---|---|---|---|")
+    for case, n, ref, div, cyc, other, missed in summary:
+        print(f"| {case} | {n} | {ref} | {div} | {cyc} | {other} | {missed} |")
     if tmp is not None:
         tmp.cleanup()
     return 0
