@@ -385,6 +385,34 @@ def test_a_start_without_an_ekf_fix_is_refused_and_the_service_stands_by(spawn, 
         st.close()
 
 
+def test_guided_on_the_papers_hull_is_not_started_and_the_service_stands_by(tmp_path: Path) -> None:
+    """The paper's hull (harbour.toml) leaves a straight run at 2.64 1/s at 2 m/s, and through ArduPilot's own
+    yaw-rate loop it diverged or swung at every speed tried: with Rover's interface, a Start Mission (AUTO) in the
+    GUIDED profile is not started, the reason goes out as a STATUSTEXT, nothing is armed, and the service stands
+    by; a DO_CHANGE_SPEED to 1 m/s is refused."""
+    svc = Service(tmp_path, "harbour", "--vehicle", "ardupilot-rover-guided", speedup=2.0)
+    st = svc.gcs
+    try:
+        wait_until(lambda: st.service_state() == STANDBY, 40.0, "the service in standby")
+        svc.wait_log("for ground stations to draw", 30.0)
+        assert "a start at the mission's u_d will be refused" in svc.autopilot_log()
+        since = time.monotonic()
+        st.command(MISSION_START)  # Rover answers with AUTO; the service reads the plan, then refuses
+        st.wait_text("not starting: ardupilot-rover-guided: this hull is directionally unstable", 30.0, since)
+        wait_until(lambda: st.service_state() == STANDBY, 10.0, "standing by after the refusal")
+        since = time.monotonic()
+        st.command(DO_CHANGE_SPEED, 1, 1.0, target=(1, 191))
+        assert st.wait_ack(DO_CHANGE_SPEED, 10.0, since) == MAV_RESULT_DENIED
+        st.wait_text("speed 1 m/s refused", 10.0, since)
+        assert svc.proc.poll() is None
+        log = svc.autopilot_log()
+        assert "asv-autopilot: armed" not in log and "send_arm" not in log, log[-2000:]
+    finally:
+        code = svc.stop()
+    assert code == 0
+    assert svc.runs() == []  # no run was made
+
+
 def test_geodesy_of_the_test_plan() -> None:
     """tests/missions/harbour6.waypoints is the first six waypoints of mission/examples/harbour.plan."""
     six = read_plan(HARBOUR6)
