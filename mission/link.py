@@ -232,14 +232,49 @@ TIMESTAMP_SPACE = socket.CMSG_SPACE(TIMESPEC.size) if hasattr(socket, "CMSG_SPAC
 
 
 def _stamp_arrivals(sock: socket.socket) -> bool:
-    """Ask the kernel to stamp each datagram with its receive time (SO_TIMESTAMPNS); False where it cannot."""
+    """Ask the kernel to stamp each datagram with its receive time (SO_TIMESTAMPNS); False where it cannot.
+
+    Linux turns the receive stamps on for the whole machine when the first socket asks (net_enable_timestamp),
+    and, where no socket had them, only from a deferred work item: a datagram that arrives before it runs has no
+    stamp, and recvmsg then gives it the time it is read, so it looks as if it had not waited at all. Measured
+    on this project's box, fresh processes opening an udpin and an udpout Endpoint and sending at once: the first
+    datagram read 0.1 ms old instead of 300 ms in 3 of 30 (0 of 30 while another process held a stamped socket
+    open), and tests/test_link_streams.py failed so in 5 of 8 runs of its file under xdist. So this returns only
+    once the stamps are on (:func:`_stamps_live`)."""
     if SO_TIMESTAMPNS is None or not TIMESTAMP_SPACE or not hasattr(sock, "recvmsg"):
         return False
     try:
         sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
     except OSError:
         return False
+    _stamps_live()
     return True
+
+
+def _stamps_live(timeout_s: float = 0.5, gap_s: float = 0.002) -> bool:
+    """Wait until the kernel stamps datagrams on arrival: a probe socket of its own, stamped, sends itself a
+    byte, reads it ``gap_s`` later, and is done when the stamp says it waited (where the stamps were on already,
+    the first probe: about 2 ms). False if they are not on within timeout_s (the link then works as before)."""
+    try:
+        probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    except OSError:
+        return False
+    try:
+        probe.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+        probe.bind(("127.0.0.1", 0))
+        probe.settimeout(timeout_s)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            probe.sendto(b"\0", probe.getsockname())
+            time.sleep(gap_s)
+            _, anc, _, _ = probe.recvmsg(1, TIMESTAMP_SPACE)
+            if _waited(anc) >= 0.5 * gap_s:
+                return True
+    except OSError:
+        return False
+    finally:
+        probe.close()
+    return False
 
 
 def _waited(ancillary: list[tuple[int, int, bytes]]) -> float:
