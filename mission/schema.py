@@ -51,15 +51,19 @@ class Vessel:
         c = self.straight_line_stability(u)
         if c >= 0.0:
             return 0.0
-        a, b = self.m22 * self.m33, self.m22 * self.d33 + self.m33 * self.d22
+        a, b = self._sway_yaw_ab()
         return (-b + math.sqrt(b * b - 4.0 * a * c)) / (2.0 * a)
+
+    def _sway_yaw_ab(self) -> tuple[float, float]:
+        """The speed-free coefficients of divergence_rate's polynomial: m22 m33 (of s^2), m22 d33 + m33 d22 (of s)."""
+        return self.m22 * self.m33, self.m22 * self.d33 + self.m33 * self.d22
 
     def speed_for_divergence_rate(self, rate: float) -> float:
         """[m/s] The surge speed at which divergence_rate is ``rate`` [1/s]; inf on a hull that is stable at any
         speed (m11 >= m22: the Munk moment turns it back to straight)."""
         if self.m11 >= self.m22:
             return math.inf
-        a, b = self.m22 * self.m33, self.m22 * self.d33 + self.m33 * self.d22  # as in divergence_rate
+        a, b = self._sway_yaw_ab()
         need = self.d22 * self.d33 + a * rate * rate + b * rate
         return math.sqrt(need / (self.m11 * (self.m22 - self.m11)))
 
