@@ -11,11 +11,15 @@ from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
 
-from autopilot.link import AutopilotLink
+from autopilot.gain_policy import guided_refusal
 from autopilot.loop import EXIT_INTERRUPTED, EXIT_OK, Autopilot, LoopConfig
-from autopilot.run import Recorder
+from autopilot.mavlink_io import AutopilotLink
+from autopilot.run import open_tick_record
 from autopilot.vehicle import PROFILES, VEHICLES
-from mission.flags import (
+from mission.load import load_for_cli
+from mission.mavlink.endpoint import LinkError
+from mission.mavlink.logs import TlogWriter
+from mission.runs.flags import (
     add_mode_flags,
     add_set_flag,
     add_signing_flags,
@@ -27,10 +31,7 @@ from mission.flags import (
     signing_key_from_args,
     sysid,
 )
-from mission.link import LinkError
-from mission.load import load_for_cli
-from mission.schema import CONTROLLER_KINDS, Mission, guided_refusal
-from mission.wire import TlogWriter
+from mission.schema import CONTROLLER_KINDS, Mission
 
 EXIT_USAGE = 2
 PR_SET_TIMERSLACK = 29
@@ -108,7 +109,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="ArduPilot GUIDED: bound of the yaw-rate target [rad/s] (default 1)")
     p.add_argument("--allow-unstable-hull", action="store_true",
                    help="ArduPilot GUIDED: fly a hull that, at its u_d, departs from a straight run faster than "
-                        "the boat's own yaw-rate loop can hold (over 0.15 1/s, mission.schema.guided_refusal; the "
+                        "the boat's own yaw-rate loop can hold (over 0.15 1/s; the "
                         "paper's hull at 2 m/s: 2.64 1/s, diverged in 5 of 5 runs). Refused by default, and so is "
                         "a DO_CHANGE_SPEED that would make it so (docs/real-boat.md)")
     p.add_argument("--sysid", type=int, metavar="N",
@@ -211,7 +212,7 @@ def main(argv: list[str] | None = None) -> int:
         if runs is not None:
             runs.mkdir(parents=True, exist_ok=True)
         tlog = TlogWriter(args.tlog) if args.tlog else None
-        recorder = Recorder(args.record) if args.record else None
+        recorder = open_tick_record(args.record) if args.record else None
         link = AutopilotLink(args.link, tlog, sysid=args.sysid, rc_sysid=args.rc_sysid,
                              vehicle_commands=profile.name == "sitl")
         if key is not None:
@@ -235,7 +236,7 @@ def main(argv: list[str] | None = None) -> int:
                       "running with normal scheduling", flush=True)
     view = None if args.standby else open_view(args, mission, "autopilot", "-autopilot")
     from mission.load import effective_toml
-    from mission.status import StatusLine
+    from mission.runs.status import StatusLine
 
     line = StatusLine(None, enabled=sys.stdout.isatty() and args.status_file is None)  # a person watches
     status = status_writer(args.status_file) if args.status_file else (line.show if line.live else None)
@@ -266,7 +267,7 @@ def main(argv: list[str] | None = None) -> int:
         line.close()
         link.close()
         if view is not None:
-            from mission.view import cost_text
+            from mission.runs.view import cost_text
 
             view.close()
             print(f"asv-autopilot: {cost_text(view, ap.ticks)}", flush=True)
@@ -286,7 +287,7 @@ def main(argv: list[str] | None = None) -> int:
 def run_view(args: argparse.Namespace) -> Callable[[Path, Mission], object | None]:
     """A service's view of each run: saved in its run folder (``run.rrd``), or sent to the viewer that --rerun
     names, a recording per run."""
-    from mission.flags import ViewSpec, has_display
+    from mission.runs.flags import ViewSpec, has_display
 
     spec = args.rerun
     if spec.mode == "auto":
@@ -295,7 +296,7 @@ def run_view(args: argparse.Namespace) -> Callable[[Path, Mission], object | Non
     def open_for(folder: Path, mission: Mission) -> object | None:
         if spec.mode == "off":
             return None
-        from mission.view import RunView
+        from mission.runs.view import RunView
 
         here = ViewSpec("save", str(folder / "run.rrd")) if spec.mode == "save" else spec
         return RunView(here, mission, "autopilot")

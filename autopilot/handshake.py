@@ -18,7 +18,7 @@ from collections.abc import Callable, Generator
 from typing import TYPE_CHECKING
 
 from autopilot.exits import EXIT_FAILED, EXIT_NO_VEHICLE, Stop
-from autopilot.link import (
+from autopilot.mavlink_io import (
     MAV_AUTOPILOT_ARDUPILOTMEGA,
     MAV_CMD_COMPONENT_ARM_DISARM,
     MAV_CMD_DO_SET_MODE,
@@ -28,7 +28,7 @@ from autopilot.link import (
     MAV_RESULT_TEMPORARILY_REJECTED,
     HeartbeatIn,
 )
-from mission.wire import ROVER_LOOP_HZ, rover_mode_name
+from mission.mavlink.ardupilot import ROVER_LOOP_HZ, rover_mode_name
 
 if TYPE_CHECKING:
     from autopilot.loop import Autopilot

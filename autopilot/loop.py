@@ -23,7 +23,7 @@ autopilot/clock.py), the vehicle's heartbeat, pre-arm report, navigation filter 
 the handshakes wait for (autopilot/handshake.py), the mission protocol's answers, and the ground station's
 heartbeat and commands.
 
-The link is passed in (anything with the :class:`autopilot.link.AutopilotLink` methods), and so is the clock,
+The link is passed in (anything with the :class:`autopilot.mavlink_io.AutopilotLink` methods), and so is the clock,
 so tests can drive the process directly.
 """
 
@@ -52,7 +52,8 @@ from autopilot.exits import (  # noqa: F401 - the exit codes are the loop's, re-
     EXIT_TAKEN_OVER,
     Stop,
 )
-from autopilot.link import (
+from autopilot.gain_policy import guided_refusal, inner_loop_gains
+from autopilot.mavlink_io import (
     MAV_AUTOPILOT_ARDUPILOTMEGA,
     AckIn,
     AttitudeIn,
@@ -74,16 +75,18 @@ from autopilot.link import (
 from autopilot.modes import MODES, Mode
 from autopilot.operator import Operator
 from autopilot.plans import RunPlan
-from autopilot.run import Recorder, Run, period_stats, write_run_files
+from autopilot.run import Run, open_tick_record, period_stats, write_run_files
 from autopilot.safety import Safety
 from autopilot.supervisor import Supervisor
 from autopilot.surge import ITSMSurge
 from autopilot.vehicle import PROFILES, Profile, StateAssembler, output_for
-from mission.flags import ViewSink
-from mission.protocol import Download, Upload
-from mission.record import Record, new_run_folder
-from mission.schema import Mission, guided_refusal, inner_loop_gains
-from mission.wire import TlogWriter, from_usec, rover_mode_name
+from mission.mavlink.ardupilot import rover_mode_name
+from mission.mavlink.logs import TlogWriter
+from mission.mavlink.protocol import Download, Upload
+from mission.mavlink.wire import from_usec
+from mission.runs.flags import ViewSink
+from mission.runs.record import CsvRecord, new_run_folder
+from mission.schema import Mission
 
 STATUS_S = 0.5  # [s] wall time between status reports (asv-run's live status line)
 # A state is believed only if it could be the vehicle's next one (issue: a forged ODOMETRY stamped far ahead
@@ -119,7 +122,7 @@ class LoopConfig:
     origin: str = "auto"  # ArduPilot: the path frame's origin, "auto", "mission", "ekf" or "home"
     command: str = "rc"  # ArduPilot MANUAL: "rc" (RC_CHANNELS_OVERRIDE) or "manual-control" (MANUAL_CONTROL)
     max_yaw_rate: float = 1.0  # ArduPilot GUIDED: the yaw-rate target's bound [rad/s]
-    allow_unstable_hull: bool = False  # ArduPilot GUIDED: fly a hull mission.schema.guided_refusal refuses
+    allow_unstable_hull: bool = False  # ArduPilot GUIDED: fly a hull autopilot.gain_policy.guided_refusal refuses
     ready_timeout_s: float = 120.0  # ArduPilot: wait this long for the pre-arm checks, retrying the arm [s]
     min_state_hz: float = 10.0  # ArduPilot: below this state rate (vehicle time) the run does not start [Hz]
     standby: bool = False  # a service: wait for starts, go back to standby after each run
@@ -134,7 +137,7 @@ class Autopilot:
         mission: Mission,
         link: Any,
         cfg: LoopConfig,
-        recorder: Record | None = None,
+        recorder: CsvRecord | None = None,
         log: Callable[[str], None] = print,
         clock: Callable[[], float] = time.monotonic,
         view: ViewSink | None = None,
@@ -520,7 +523,7 @@ class Autopilot:
             try:
                 run.folder = new_run_folder(cfg.runs, f"{self.runs:03d}-{m.name}")
                 write_run_files(run.folder, self.mission_text, items)
-                run.record = Recorder(run.folder / "autopilot.csv")
+                run.record = open_tick_record(run.folder / "autopilot.csv")
                 run.tlog = TlogWriter(run.folder / "autopilot.tlog")
                 self.link.tlog = run.tlog
                 run.view = self.view_for_run(run.folder, m) if self.view_for_run is not None else None
@@ -532,7 +535,7 @@ class Autopilot:
 
     def refusal(self, mission: Mission) -> str | None:
         """Why this profile does not start a run of ``mission`` (GUIDED on a hull its own yaw-rate loop cannot
-        hold: mission.schema.guided_refusal, unless --allow-unstable-hull); None where it may."""
+        hold: autopilot.gain_policy.guided_refusal, unless --allow-unstable-hull); None where it may."""
         if not self.profile.vehicle_inner_loops or self.cfg.allow_unstable_hull:
             return None
         why = guided_refusal(mission.vessel, mission.u_d)
@@ -695,7 +698,7 @@ class Autopilot:
                 self._interrupt()
                 if self.exit_code is not None:
                     break
-            if self.cfg.lockstep and self.mode.per_state:  # a tick per new state, which the vehicle waits for
+            if self.cfg.lockstep and self.mode.answers_states:  # a tick per new state, which the vehicle waits for
                 now = clock()
                 timeout = self.cfg.stale_s - (now - self.latest_wall)
                 self.pump(timeout if timeout > 0.0 else self.cfg.stale_s)
@@ -705,7 +708,7 @@ class Autopilot:
                 next_tick = now
                 continue
             now = clock()
-            if self.mode.eager:  # a handshake goes on as soon as the vehicle answers, not at the next tick
+            if self.mode.updates_on_input:  # a handshake goes on as soon as the vehicle answers, not at the next tick
                 self.pump(max(0.0, next_tick - now))
                 now = clock()
                 self._periodic(now)

@@ -13,7 +13,7 @@ passes the operator's mission commands on, also those sent to the vehicle), each
 - MAV_CMD_DO_CHANGE_SPEED (param2 [m/s]): u_d now, for this run and the next ones; refused beyond what the
   hull can do: 90 % of its top speed tau_u_max / d11 ([vessel]), and below the speed limit ([safety]
   max_speed_mps, default twice the mission's u_d); in GUIDED also below the speed where a straight run of the
-  hull departs faster than the boat's own yaw-rate loop holds (mission.schema.guided_refusal), unless
+  hull departs faster than the boat's own yaw-rate loop holds (autopilot.gain_policy.guided_refusal), unless
   --allow-unstable-hull.
 - MAV_CMD_DO_SET_MISSION_CURRENT (param1: an item) and MISSION_SET_CURRENT: jump along the path to that item.
 - Anything else addressed to component 191 itself: MAV_RESULT_UNSUPPORTED (one sent to all components is left
@@ -45,9 +45,9 @@ import math
 from typing import TYPE_CHECKING
 
 from autopilot.exits import EXIT_TAKEN_OVER
-from autopilot.link import CommandIn, HeartbeatIn, MissionCurrentIn, SetCurrentIn
-from mission.schema import GUIDED_MAX_DIVERGENCE_RATE
-from mission.wire import rover_mode_name
+from autopilot.gain_policy import GUIDED_MAX_DIVERGENCE_RATE
+from autopilot.mavlink_io import CommandIn, HeartbeatIn, MissionCurrentIn, SetCurrentIn
+from mission.mavlink.ardupilot import rover_mode_name
 
 if TYPE_CHECKING:
     from autopilot.loop import Autopilot
@@ -176,7 +176,7 @@ class Operator:
             limits.append((v.speed_for_divergence_rate(GUIDED_MAX_DIVERGENCE_RATE),
                            f"GUIDED's on this hull: faster, a straight run departs at over "
                            f"{GUIDED_MAX_DIVERGENCE_RATE:g} 1/s, more than the boat's own yaw-rate loop holds "
-                           "(mission.schema.guided_refusal)"))
+                           "(autopilot.gain_policy.guided_refusal)"))
         limit, what = min(limits)
         if not (math.isfinite(u) and 0.0 < u < limit):
             ap.say(f"speed {u:g} m/s refused: u_d must be above 0 and below {limit:.3g} m/s, {what}", "WARN",

@@ -1,7 +1,7 @@
 """The path a run follows: the mission file's own, or a plan an operator uploaded to the vehicle.
 
 When a run starts, the service reads the vehicle's mission (MAV_MISSION_TYPE_MISSION and _FENCE; the vehicle
-keeps it, this project's SITL as ArduPilot does: mission/protocol.py). What it finds:
+keeps it, this project's SITL as ArduPilot does: mission/mavlink/protocol.py). What it finds:
 
 - nothing but home: the mission file's path. The service has written that path to the vehicle as waypoints
   (sampled within 0.1 m, mission.plan.items_from_path) so that ground stations draw it;
@@ -23,12 +23,12 @@ import math
 from dataclasses import dataclass
 
 from mission.geodesy import geodetic_to_ned
+from mission.mavlink.protocol import INVALID, INVALID_PARAM5_X, Item
 from mission.paths import PathError
 from mission.plan import MAV_CMD_DO_CHANGE_SPEED, ItemError, items_from_path, plan_from_items, sample_path
-from mission.protocol import INVALID, INVALID_PARAM5_X, Item
 from mission.schema import Mission, PathSpec, Start, fence_range
 
-OWN = "the mission file's path"
+FILE_PATH = "the mission file's path"
 
 
 @dataclass(frozen=True)
@@ -57,7 +57,7 @@ class RunPlan:
         return None
 
 
-def own_items(mission: Mission, origin: tuple[float, float, float]) -> tuple[list[Item], list[float]]:
+def file_path_items(mission: Mission, origin: tuple[float, float, float]) -> tuple[list[Item], list[float]]:
     """The mission file's path as mission items about origin (lat, lon, alt of the path frame), and the theta of
     each waypoint (items 2.. after home and the speed)."""
     path = mission.path.path
@@ -65,22 +65,22 @@ def own_items(mission: Mission, origin: tuple[float, float, float]) -> tuple[lis
     items = items_from_path(path, lo, hi, origin, mission.u_d)
     thetas = sample_path(path, lo, hi, 0.8 * 0.1)
     if len(thetas) != len(items) - 2:  # the same sampling as items_from_path's, by construction
-        raise AssertionError("own_items: the sampling changed between two calls")
+        raise AssertionError("file_path_items: the sampling changed between two calls")
     return items, thetas
 
 
 def file_plan(mission: Mission) -> RunPlan:
     """One-shot: the mission file's path, its waypoints (a spline's, numbered 1..N after home) the items."""
     knots = tuple(float(k) for k in getattr(mission.path.path, "knots", ()))
-    return RunPlan(mission, OWN, knots, tuple(range(1, len(knots) + 1)))
+    return RunPlan(mission, FILE_PATH, knots, tuple(range(1, len(knots) + 1)))
 
 
-def own_plan(mission: Mission, origin: tuple[float, float, float]) -> RunPlan:
-    items, thetas = own_items(mission, origin)
-    return RunPlan(mission, OWN, tuple(thetas), tuple(it.seq for it in items[2:]))
+def file_path_plan(mission: Mission, origin: tuple[float, float, float]) -> RunPlan:
+    items, thetas = file_path_items(mission, origin)
+    return RunPlan(mission, FILE_PATH, tuple(thetas), tuple(it.seq for it in items[2:]))
 
 
-def is_own(items: list[Item] | tuple[Item, ...], own: list[Item]) -> bool:
+def holds_file_path(items: list[Item] | tuple[Item, ...], own: list[Item]) -> bool:
     """Are the vehicle's items the file's path as the service wrote it (item 0, home, aside)? Compared by what
     shapes the path (the command, a waypoint's position, the speed): ArduPilot gives the other fields back as it
     keeps them (measured: a DO_CHANGE_SPEED's throttle -1 comes back 0)."""

@@ -22,13 +22,13 @@ from autopilot.divergence import Divergence
 from autopilot.plans import RunPlan
 from autopilot.safety import Safety
 from autopilot.vehicle import Output
-from mission.flags import ViewSink
-from mission.oscillation import LimitCycleDetector
+from mission.analysis.oscillation import LimitCycleDetector
+from mission.mavlink.logs import TlogWriter
+from mission.mavlink.protocol import Item
 from mission.plan import wpl_text
-from mission.protocol import Item
-from mission.record import Record
+from mission.runs.flags import ViewSink
+from mission.runs.record import CsvRecord
 from mission.schema import Mission
-from mission.wire import TlogWriter
 
 RECORD_COLUMNS = (
     "time_usec", "t", "wall", "x", "y", "psi", "u", "v", "r", "theta", "x_e", "y_e", "psi_d", "psi_F",
@@ -37,9 +37,9 @@ RECORD_COLUMNS = (
 )  # age [s]: how far the state was carried forward (its measured age plus the output delay)
 
 
-def Recorder(path: str | Path) -> Record:
+def open_tick_record(path: str | Path) -> CsvRecord:
     """The per-tick diagnostics record (RECORD_COLUMNS), written as CSV at close."""
-    return Record(path, RECORD_COLUMNS)
+    return CsvRecord(path, RECORD_COLUMNS)
 
 
 def period_stats(periods: list[float], overruns: int) -> dict[str, float | int | None]:
@@ -62,7 +62,7 @@ class Run:
     safety: Safety
     divergence: Divergence
     folder: Path | None = None
-    record: Record | None = None
+    record: CsvRecord | None = None
     tlog: TlogWriter | None = None
     view: ViewSink | None = None
     owns_files: bool = True  # a service's run closes its files; a one-shot run's are the process's
@@ -116,7 +116,7 @@ class Run:
                 c.close()  # type: ignore[union-attr]
         if self.folder is None:
             return
-        from mission import metrics
+        from mission.analysis import metrics
 
         try:
             (self.folder / "loop.json").write_text(json.dumps(stats, indent=2, allow_nan=False) + "\n")

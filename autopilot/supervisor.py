@@ -14,9 +14,9 @@ says why, in the log and in a STATUSTEXT; none acts behind a mode's back.
   FS_ACTION 2). ArduPilot's own GCS failsafe cannot be relied on here: it watches SYSID_MYGCS, and the MANUAL
   profile's overrides come from that id, which keeps it quiet (ArduPilot PR 9664; measured, docs/operator.md).
 
-- Limit cycle (mission/oscillation.py), on the steering command (the yaw moment over its limit; GUIDED: the
+- Limit cycle (mission/analysis/oscillation.py), on the steering command (the yaw moment over its limit; GUIDED: the
   yaw-rate target over ``--max-yaw-rate``): the first one puts the run on the safe gains
-  (mission.schema.safe_gains) and restarts the laws where the boat is; one on the safe gains that lasts
+  (autopilot.gain_policy.safe_gains) and restarts the laws where the boat is; one on the safe gains that lasts
   PERSIST_S hands back (exit 3). Each said, and counted in the run's metrics.json (guard_alarms, safe_gains_at).
 
 Takeover (the operator's mode change or disarm) is the operator's own request: autopilot/operator.py.
@@ -29,10 +29,10 @@ import math
 from typing import TYPE_CHECKING
 
 from autopilot.exits import EXIT_DIVERGED, EXIT_FENCE, EXIT_LINK_LOST, Stop
-from autopilot.link import GcsHeartbeatIn, StateIn
-from mission.oscillation import REVERSALS, SPAN_S
+from autopilot.gain_policy import safe_gains
+from autopilot.mavlink_io import GcsHeartbeatIn, StateIn
+from mission.analysis.oscillation import REVERSALS, SPAN_S
 from mission.paths import PathError
-from mission.schema import safe_gains
 
 if TYPE_CHECKING:
     from autopilot.loop import Autopilot

@@ -16,7 +16,7 @@
   (type_mask 1511); the speed and turn-rate loops are the boat's.
 
 This module is pure: the :class:`Output` classes call the link's
-``send_*`` methods (autopilot/link.py) and nothing else.
+``send_*`` methods (autopilot/mavlink_io.py) and nothing else.
 """
 
 from __future__ import annotations
@@ -26,17 +26,20 @@ from dataclasses import dataclass
 from typing import Protocol
 
 from autopilot.allocation import Allocation, allocation_for
-from autopilot.link import AttitudeIn, GlobalPositionIn, LocalPositionIn, OriginIn, StateIn
+from autopilot.mavlink_io import AttitudeIn, GlobalPositionIn, LocalPositionIn, OriginIn, StateIn
 from mission.geodesy import geodetic_to_ned
-from mission.schema import Actuator, RcChannel, Vessel
-from mission.wire import (
+from mission.mavlink.ardupilot import (
     ROVER_GUIDED,
     ROVER_HOLD,
     ROVER_MANUAL,
     ROVER_STEERING_HIGH,
     ROVER_THROTTLE_HIGH,
-    normalize,
+    RcChannel,
+    rover_outputs,
+    rover_reads,
 )
+from mission.mavlink.wire import normalize
+from mission.schema import Actuator, Vessel
 
 VEHICLES = ("sitl", "ardupilot-rover", "ardupilot-rover-guided")
 RESIDUAL_MAX = 0.01  # [-1, 1] units: the most of an output carried to the next send (a percent, 4 us)
@@ -214,12 +217,12 @@ class ManualOutput(Output):
         self.t_usec: int | None = None  # the state time it was sent on
 
     def _write(self, link: OutputLink, throttle: float, steering: float) -> tuple[float, float]:
-        """Send; returns (throttle, steering) as the boat's servos put them out (Actuator.rover_outputs; for a
+        """Send; returns (throttle, steering) as the boat's servos put them out (ardupilot.rover_outputs; for a
         skid-steer boat the thrusters' mean and half difference, which Rover's mixer makes of a steering it turns
         about at a negative throttle, so that one is sent turned about).
 
         Rover reads its throttle in whole percent and its steering in centidegrees, both truncated toward
-        zero, and puts each servo pulse out truncated toward trim again (mission.schema.RcChannel.read,
+        zero, and puts each servo pulse out truncated toward trim again (mission.mavlink.ardupilot.RcChannel.read,
         servo_pulse). Measured against the real firmware: every throttle it was sent reached the hull 1 N short
         (paper hull), and 3 steering pulses in 4 went out 1 us short, 0.28 N m of yaw moment lost toward zero;
         the observer took both for a disturbance. So the pulses whose outputs are nearest to what the laws ask
@@ -239,7 +242,7 @@ class ManualOutput(Output):
                 p_thr = a.throttle.pulse_read_as(percent, high_t)
                 p_str0 = a.steering.pulse(-target_s if skid and percent < 0 else target_s)
                 for p_str in (p_str0, p_str0 - 1, p_str0 + 1, p_str0 - 2, p_str0 + 2):
-                    out = a.rover_outputs(p_thr, p_str)
+                    out = rover_outputs(a, p_thr, p_str)
                     cost = (out[0] - target_t) ** 2 + (out[1] - target_s) ** 2
                     if best is None or cost < best[0] - 1e-15:
                         best = (cost, p_thr, p_str, out)
@@ -253,10 +256,10 @@ class ManualOutput(Output):
             z = _axis(a.throttle, percent0, high_t)
             link.send_manual_control(y / 1000, z / 1000)
             p_str, p_thr = a.steering.manual_control_pulse(y), a.throttle.manual_control_pulse(z)
-            out = a.rover_outputs(p_thr, p_str)
+            out = rover_outputs(a, p_thr, p_str)
         self.residual = max(-RESIDUAL_MAX, min(RESIDUAL_MAX, target_t - out[0]))
         self.residual_steering = max(-RESIDUAL_MAX, min(RESIDUAL_MAX, target_s - out[1]))
-        self.throttle = a.rover_reads(p_thr, p_str)[0]  # the throttle the firmware slews (before its mixer)
+        self.throttle = rover_reads(a, p_thr, p_str)[0]  # the throttle the firmware slews (before its mixer)
         return out
 
     def send(self, link: OutputLink, s: StateIn, tau_u: float, tau_r: float, beta1: float,

@@ -22,6 +22,7 @@ from typing import Any
 
 from mission import paths
 from mission.expr import Formula, FormulaError
+from mission.mavlink.ardupilot import RcChannel
 from mission.paths import FormulaPath, PathError
 from mission.plan import Plan, PlanError
 from mission.schema import (
@@ -50,9 +51,8 @@ from mission.schema import (
     PathSpec,
     PIDGains,
     Plant,
-    RcChannel,
-    Run,
-    Safety,
+    RunSettings,
+    SafetyLimits,
     Sensors,
     Start,
     Vessel,
@@ -293,7 +293,7 @@ def _from_doc(ctx: _Ctx, doc: dict[str, Any], source: str, base_dir: Path | None
     disturbance = _disturbance(ctx, _table(ctx, "disturbance", doc.get("disturbance", {})))
     controller = _controller(ctx, _table(ctx, "controller", doc.get("controller", {})), vessel)
 
-    run = _scalars(ctx, Run, "run", _table(ctx, "run", doc.get("run", {})))
+    run = _scalars(ctx, RunSettings, "run", _table(ctx, "run", doc.get("run", {})))
     _positive(ctx, "run", run, ("rate_hz", "duration_s", "max_substep_s", "max_cross_track_m"))
     if run.rate_hz > 2000:
         raise ctx.fail(_where("run", "rate_hz"), f"must be <= 2000 Hz, got {run.rate_hz!r}")
@@ -304,7 +304,7 @@ def _from_doc(ctx: _Ctx, doc: dict[str, Any], source: str, base_dir: Path | None
         raise ctx.fail(_where("run", "max_substep_s"), f"must be <= 0.002 s, got {run.max_substep_s!r}")
 
     actuator = _actuator(ctx, _table(ctx, "actuator", doc.get("actuator", {})), vessel)
-    safety = _scalars(ctx, Safety, "safety", _table(ctx, "safety", doc.get("safety", {})))
+    safety = _scalars(ctx, SafetyLimits, "safety", _table(ctx, "safety", doc.get("safety", {})))
     _positive(ctx, "safety", safety, ("max_cross_track_m",))
     for key in ("max_range_m", "max_speed_mps"):
         value = getattr(safety, key)
@@ -660,7 +660,7 @@ def _plant(ctx: _Ctx, table: dict[str, Any], vessel: Vessel) -> Plant:
     return plant
 
 
-def _sensors(ctx: _Ctx, table: dict[str, Any], run: Run) -> Sensors:
+def _sensors(ctx: _Ctx, table: dict[str, Any], run: RunSettings) -> Sensors:
     """[sensors]: a preset, each key overridable."""
     keys = [f.name for f in dataclasses.fields(Sensors)]
     _known(ctx, "sensors", table, keys)

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from mission.protocol import (
+from mission.mavlink.protocol import (
     INVALID,
     INVALID_PARAM2,
     INVALID_PARAM5_X,

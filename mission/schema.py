@@ -10,11 +10,11 @@ validates; everything downstream can trust them.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 from mission.expr import Formula
+from mission.mavlink.ardupilot import RcChannel
 from mission.paths import Path
-from mission.wire import ROVER_STEERING_HIGH, ROVER_THROTTLE_HIGH
 
 
 @dataclass(frozen=True)
@@ -389,113 +389,6 @@ class Estimator:
                     or self.yaw_rate_sigma_radps)
 
 
-def _changes_said(ft: FTGains, new_ft: FTGains, obs: ObserverGains, new_obs: ObserverGains) -> str:
-    """What a gain change did, in words: "k1 6 -> 1, phi 0 -> 640, observer phi 0 -> 0.001"."""
-    said = [f"{k} {getattr(ft, k):g} -> {getattr(new_ft, k):g}" for k in ("k1", "k2", "phi")
-            if getattr(ft, k) != getattr(new_ft, k)]
-    if new_obs.phi != obs.phi:
-        said.append(f"observer phi {obs.phi:g} -> {new_obs.phi:g}")
-    return ", ".join(said)
-
-
-# [1/s] the heading gain k1 of (22) where the boat closes its own yaw-rate loop (ArduPilot GUIDED). Measured on
-# the blueboat through ArduPilot 4.6.2 SITL at x2, the harbour plan, 300 s, one run each (docs/real-boat.md,
-# "GUIDED"): k1 0.05 (the paper's) rms_ye 75 mm, converged 291 s after the first command; 0.5: 52 mm, 290 s;
-# 1: 39 mm, 112 s; 2: 27.6 mm, 19 s; 3: a 25 s swing of the yaw-rate target at its bound, the guard twice.
-# At 2 m/s, where the blueboat is directionally unstable (Vessel.straight_line_stability -64), k1 2 swung at the
-# bound 14 s after the first command and was handed back, and the 6-waypoint plan from 22 m off cycled at k1 1
-# and 0.5 too; the paper's 0.05 followed it. So GUIDED_K1 only on a hull that is stable at the run's u_d.
-GUIDED_K1 = 2.0
-# [m] the LOS look-ahead Delta of (12) with GUIDED_K1, where the mission has the paper's 10 m. With 10 m the
-# harbour's sway gust at t = 151 s (the same in every run: its seed is the mission's) took the blueboat to
-# 0.1007-0.1009 m, just past the 0.1 m band, in 2 of 5 runs, so those converged only at 110 s; with 7 m one run
-# of 3 swung at the target's bound. With 8.5 m (5 runs, x2, 2026-12-24): converged 15.1-17.1 s after the first
-# command in 5 of 5, the gust's peak 95.0-96.7 mm (truth), rms_ye 26.7-27.4 mm, no guard alarm, the path finished;
-# as the default in real time (x1), 5 of 5 again: converged 15.1 s after the first command, the gust 94.6-96.4 mm.
-GUIDED_DELTA = 8.5
-# [1/s] the fastest Vessel.divergence_rate at u_d that GUIDED flies (the autopilot refuses faster unless told
-# --allow-unstable-hull). A boat's own yaw-rate loop (ArduPilot's ATC_STR_RAT_*) has none of the laws' model terms
-# (22)-(28), the Munk moment (m11 - m22) u v above all, so the hull's own departure from straight is what that
-# loop must outrun. Measured through ArduPilot 4.6.2 SITL (docs/real-boat.md, "GUIDED and the paper's hull"): the
-# blueboat followed at 2 m/s (0.10 1/s) and converged in 5 of 5 at 1.5 m/s (0); the paper's mission, x2, diverged
-# at u_d 2 m/s (2.64 1/s; 5 of 5), 0.8 (0.88) and 0.5 (0.46), and at 0.3 m/s (0.20) swung until the guard handed
-# it back; with the rate loop tuned to that hull, 0.8 m/s weaved 1.29 m rms. In process, on this project's Rover
-# personality's rate loop, the same loop with the Munk moment added to its output converged at 2 m/s (0.28 mm),
-# so that term is what is missing.
-GUIDED_MAX_DIVERGENCE_RATE = 0.15
-
-
-def guided_refusal(vessel: Vessel, u_d: float) -> str | None:
-    """Why a boat that closes its own yaw-rate loop (ArduPilot GUIDED) should not fly this hull at u_d [m/s]; None
-    where it may (GUIDED_MAX_DIVERGENCE_RATE)."""
-    rate = vessel.divergence_rate(u_d)
-    if rate <= GUIDED_MAX_DIVERGENCE_RATE:
-        return None
-    return (f"this hull is directionally unstable at u_d {u_d:g} m/s: left alone a straight run departs at "
-            f"{rate:.2f} 1/s (e-folds in {1.0 / rate:.2f} s; d22 d33 + m11 (m11 - m22) u_d^2 = "
-            f"{vessel.straight_line_stability(u_d):.3g}), faster than GUIDED's {GUIDED_MAX_DIVERGENCE_RATE:g} 1/s: "
-            "the boat's own yaw-rate loop has not the laws' model terms to hold it (measured on the paper's hull: it "
-            "diverged or swung at every speed tried, 0.3-2 m/s). Fly MANUAL (--vehicle ardupilot-rover); GUIDED "
-            f"refuses this hull down to {vessel.speed_for_divergence_rate(GUIDED_MAX_DIVERGENCE_RATE):.2f} m/s")
-
-
-def inner_loop_gains(controller: Controller, vessel: Vessel, u_d: float) -> tuple[Controller, str] | None:
-    """The heading side of the laws for a boat that closes its own yaw-rate loop (ArduPilot GUIDED: the laws' beta1 is
-    its yaw-rate target) at surge speed u_d [m/s]: no boundary layers, and k1 GUIDED_K1 with the look-ahead
-    GUIDED_DELTA on a hull directionally stable at u_d (Vessel.straight_line_stability), else the paper's, where
-    the mission has the real-boat preset's own (and the paper's Delta).
-    Those are chosen for this autopilot's yaw-rate loop (k2 60, at 50 Hz). Through ArduPilot 4.6.2's rate
-    controller, the blueboat at 2 m/s, 120 s (README, "They are the default"): the real-boat gains swung +/-2 rad/s
-    of target, 1.8 m off the path, in a 4.8 s cycle, and so did k1 0.05 with the boundary layers (rms_ye 0.93-1.09
-    m, handed back by the limit-cycle guard): the boundary layers' linear zone is what cycles there. Without them
-    the rate loop's slow rejection of the yaw disturbance (its gain 0.68, its lag 0.5 s, measured) is what is
-    left, and a firmer heading takes it up: GUIDED_K1 above. None where nothing changes (another preset, or gains
-    the mission set)."""
-    if controller.kind != "ft" or controller.preset != "real-boat":
-        return None
-    rb, paper_ft, paper_obs = preset_gains("real-boat", vessel), FTGains(), ObserverGains()
-    ft, obs, guidance = controller.ft, controller.observer, controller.guidance
-    changes = {}
-    stable = vessel.straight_line_stability(u_d) > 0.0
-    if ft.k1 == rb["ft"]["k1"]:
-        changes["k1"] = GUIDED_K1 if stable else paper_ft.k1
-    if ft.phi == rb["ft"]["phi"]:
-        changes["phi"] = paper_ft.phi
-    new_obs = replace(obs, phi=paper_obs.phi) if obs.phi == rb["observer"]["phi"] else obs
-    new_guidance = (replace(guidance, Delta=GUIDED_DELTA)
-                    if changes.get("k1") == GUIDED_K1 and guidance.Delta == Guidance().Delta else guidance)
-    if not changes and new_obs is obs:
-        return None
-    new_ft = replace(ft, **changes)
-    said = _changes_said(ft, new_ft, obs, new_obs)
-    if new_guidance is not guidance:
-        said += f", Delta {guidance.Delta:g} -> {new_guidance.Delta:g}"
-    return replace(controller, ft=new_ft, observer=new_obs, guidance=new_guidance), said
-
-
-def safe_gains(controller: Controller, vessel: Vessel, inner: bool = False) -> tuple[Controller, str] | None:
-    """The gains the autopilot falls back to on a limit cycle (mission/oscillation.py), and what changed, in
-    words; None for a law that has none (the dsc and pid baselines). The real-boat preset's k2 and boundary
-    layers with a sixth of its heading gain k1 (the paper's hull: 1.0), or, where the run already has those,
-    its k1 halved. Measured in process against the paper's gains (paper.toml) and the real-boat ones: on a
-    40 ms old state taken as fresh 22.3 mm where the paper's cycled at 513 mm; in the realistic world with its
-    0.1 s thruster lags untold 61.9 mm and no cycle, where the paper's reached 194 mm with 60 N m of chatter and
-    the real-boat k1 6 diverged; on the blueboat (k1 0.145) 17.5 mm, harbour 8.1 mm, paper-robust 40.7 mm,
-    none cycling (tests/test_limit_cycle.py, README "A guard against limit cycles"). ``inner``: the boat closes
-    its own yaw-rate loop (inner_loop_gains): k1 halved only."""
-    if controller.kind != "ft":
-        return None
-    ft, obs = controller.ft, controller.observer
-    rb = preset_gains("real-boat", vessel)
-    want = {"k1": round(rb["ft"]["k1"] / 6.0, 4), "k2": min(ft.k2, rb["ft"]["k2"]), "phi": max(ft.phi, rb["ft"]["phi"])}
-    if inner or (ft.k1 <= want["k1"] and ft.k2 <= rb["ft"]["k2"] and ft.phi >= rb["ft"]["phi"]
-                 and obs.phi >= rb["observer"]["phi"]):
-        want = {"k1": round(ft.k1 / 2.0, 4), "k2": ft.k2, "phi": ft.phi}
-    new_ft = replace(ft, **want)
-    new_obs = obs if inner else replace(obs, phi=max(obs.phi, rb["observer"]["phi"]))
-    return replace(controller, ft=new_ft, observer=new_obs), _changes_said(ft, new_ft, obs, new_obs)
-
-
 # [estimator] sensors: the noise levels the autopilot assumes, from the class of the boat's sensors (the [sensors]
 # presets' datasheet figures); each sigma overridable. gnss: the fix's white noise and its slow wander together
 # (to a filter the wander is part of the position's noise). Default: "rtk" under the real-boat preset, "none"
@@ -512,7 +405,7 @@ PRESET_SENSORS = {"paper": "none", "real-boat": "rtk"}  # [estimator] sensors wh
 
 
 @dataclass(frozen=True)
-class Run:
+class RunSettings:
     """rate_hz [Hz] controller rate; duration_s [s]; max_substep_s [s] RK4 step
     bound (<= 0.002); max_cross_track_m [m]: a run is declared diverged past it."""
 
@@ -541,83 +434,6 @@ ACTUATOR_KINDS = ("scale", "skid-steer")
 
 
 @dataclass(frozen=True)
-class RcChannel:
-    """One RC channel's PWM [us], as ArduPilot's RCn_MIN, RCn_TRIM, RCn_MAX, RCn_REVERSED.
-
-    The one mapping between a command in [-1, 1] and a pulse width that the
-    autopilot (which writes overrides) and SITL's Rover personality (which
-    reads them) share: trim at 0, max at +1, min at -1, mirrored if reversed.
-    """
-
-    min: int = 1100
-    trim: int = 1500
-    max: int = 1900
-    reversed: bool = False
-
-    def pulse(self, x: float) -> int:
-        """A command x in [-1, 1] -> PWM [us]; clipped, and trim for a non-finite x."""
-        x = 0.0 if not math.isfinite(x) else max(-1.0, min(1.0, x))
-        if self.reversed:
-            x = -x
-        span = (self.max - self.trim) if x >= 0.0 else (self.trim - self.min)
-        return round(self.trim + x * span)
-
-    def command(self, pulse: int) -> float:
-        """A PWM [us] -> the command in [-1, 1] it stands for (the inverse of :meth:`pulse`), clipped."""
-        if pulse >= self.trim:
-            x = (pulse - self.trim) / (self.max - self.trim)
-        else:
-            x = (pulse - self.trim) / (self.trim - self.min)
-        x = max(-1.0, min(1.0, x))
-        return -x if self.reversed else x
-
-    def read(self, pulse: int, high: int) -> int:
-        """The integer in [-high, high] ArduPilot reads from this pulse (RC_Channel::pwm_to_angle_dz_trim with
-        RCn_DZ 0): clipped to [min, max], scaled about trim, truncated toward zero, mirrored if reversed. Rover
-        reads its throttle channel with high = 100 (whole percent: on the paper's 200 N hull a 2 N step, which
-        the firmware truncates toward zero) and its steering with 4500 (centidegrees)."""
-        r = max(self.min, min(self.max, pulse))
-        if r > self.trim:
-            num, den = high * (r - self.trim), self.max - self.trim
-        elif r < self.trim:
-            num, den = high * (r - self.trim), self.trim - self.min
-        else:
-            return 0
-        q = abs(num) // den  # C's integer division truncates toward zero
-        q = q if num > 0 else -q
-        return -q if self.reversed else q
-
-    def pulse_read_as(self, value: int, high: int) -> int:
-        """The pulse nearest trim that ArduPilot reads (:meth:`read`) as value, or the nearest one if none does."""
-        p = self.pulse(value / high)
-        away = 1 if (value > 0) != self.reversed else -1
-        for _ in range(max(self.max - self.trim, self.trim - self.min) // high + 2):
-            if value == 0 or self.read(p, high) == value:
-                return p
-            p += away
-        return self.pulse(value / high)
-
-    def servo_pulse(self, scaled: float, high: int) -> int:
-        """The pulse [us] ArduPilot puts out on a servo of this channel's range (SERVOn_MIN, _TRIM, _MAX,
-        _REVERSED as the RC channel's, which asv-run sets) for an output scaled in [-high, high]
-        (SRV_Channel::pwm_from_angle): about trim, truncated toward it. On the paper's steering (1100-1900 us,
-        high 4500 centidegrees) a pulse read as k us off trim goes out 1 us short unless k is a multiple of 4:
-        measured against ArduRover 4.6.2 (RC_CHANNELS against SERVO_OUTPUT_RAW), a mean 0.28 N m of yaw moment
-        lost toward zero."""
-        x = -scaled if self.reversed else scaled
-        x = max(-high, min(high, x))
-        if x > 0:
-            return self.trim + int(x * (self.max - self.trim) / high)
-        return self.trim - int(-x * (self.trim - self.min) / high)
-
-    def manual_control_pulse(self, axis: int) -> int:
-        """The pulse ArduPilot makes of a MANUAL_CONTROL axis in [-1000, 1000] (GCS_MAVLINK::manual_override):
-        min + (max - min) (axis + 1000) / 2000 in floating point, truncated; min at -1000, max at +1000,
-        whatever the trim."""
-        return int(self.min + (self.max - self.min) * (axis + 1000) / 2000.0)
-
-
-@dataclass(frozen=True)
 class Actuator:
     """How (tau_u, tau_r) become a boat's throttle and steering (autopilot/allocation.py).
 
@@ -642,56 +458,9 @@ class Actuator:
     steering: RcChannel = field(default_factory=RcChannel)
     throttle: RcChannel = field(default_factory=RcChannel)
 
-    def rover_reads(self, throttle_pulse: int, steering_pulse: int) -> tuple[float, float]:
-        """(throttle, steering) in [-1, 1] as ArduPilot Rover reads these RC pulses (RcChannel.read): the
-        throttle in whole percent, the steering in centidegrees, both truncated toward zero."""
-        return (self.throttle.read(throttle_pulse, ROVER_THROTTLE_HIGH) / ROVER_THROTTLE_HIGH,
-                self.steering.read(steering_pulse, ROVER_STEERING_HIGH) / ROVER_STEERING_HIGH)
-
-    def rover_outputs(self, throttle_pulse: int, steering_pulse: int) -> tuple[float, float]:
-        """(throttle, steering) in [-1, 1] as ArduPilot Rover's servos put them out in MANUAL for these RC
-        pulses: :meth:`servo_outputs` of what it reads (:meth:`rover_reads`)."""
-        return self.servo_outputs(*self.rover_reads(throttle_pulse, steering_pulse))
-
-    def servo_outputs(self, throttle: float, steering: float) -> tuple[float, float]:
-        """What Rover's servos put out for its (throttle, steering) in [-1, 1], each output pulse truncated
-        toward trim (:meth:`RcChannel.servo_pulse`). kind "scale": the throttle (SERVO3, in percent) and the
-        steering (SERVO1, in centidegrees). kind "skid-steer": Rover's mixer (:func:`skid_steer_mix`, which
-        turns the steering about when the throttle is negative) makes the left and right thrusters' outputs
-        (SERVO1, SERVO3, in the throttle channel's range, in percent), given back as the thrusters' mean and
-        half difference, (left + right) / 2 and (left - right) / 2: what they push and turn."""
-        if self.kind == "skid-steer":
-            left, right = (_servo_output(self.throttle, c, ROVER_THROTTLE_HIGH)
-                           for c in skid_steer_mix(throttle, steering))
-            return 0.5 * (left + right), 0.5 * (left - right)
-        return (_servo_output(self.throttle, throttle, ROVER_THROTTLE_HIGH),
-                _servo_output(self.steering, steering, ROVER_STEERING_HIGH))
-
-
-def _servo_output(ch: RcChannel, x: float, high: int) -> float:
-    """The command in [-1, 1] a servo of ch's range puts out for x in [-1, 1] (RcChannel.servo_pulse). x * high
-    is the integer the firmware read (or its own float) to within the rounding error of x's division by high,
-    which would truncate 58 % to 57.99999999999999: rounded off."""
-    return ch.command(ch.servo_pulse(round(x * high, 6), high))
-
-
-def skid_steer_mix(throttle: float, steering: float) -> tuple[float, float]:
-    """Rover's skid-steer mixer (MOT_STR_THR_MIX 0.5): (left, right) in [-1, 1], rescaled when saturated, and
-    the steering turned about while the throttle is negative, "to mimic regular rovers" (AP_MotorsUGV::
-    output_skid_steering): measured with ArduRover 4.6.2, a 1720 us steering override (+55 %) at -1 % throttle
-    put the left thruster astern (1276 us) and the right ahead (1716 us), the other way round from a positive
-    throttle. A regular boat's steering is not turned (measured too)."""
-    sat = abs(throttle) + abs(steering)
-    if sat > 1.0:
-        steering /= sat
-        throttle = math.copysign(1.0 - abs(steering), throttle)
-    if throttle < 0.0:
-        steering = -steering
-    return throttle + steering, throttle - steering
-
 
 @dataclass(frozen=True)
-class Safety:
+class SafetyLimits:
     """What the autopilot enforces on any vehicle (autopilot/safety.py).
 
     max_cross_track_m [m]: |y_e| beyond it -> stop and hand back.
@@ -739,11 +508,11 @@ class Mission:
     start: Start
     disturbance: Disturbance
     controller: Controller
-    run: Run
+    run: RunSettings
     origin: Origin = field(default_factory=Origin)
     origin_given: bool = False  # an [origin] table (or a plan's home) set it, rather than the default
     actuator: Actuator = field(default_factory=Actuator)
-    safety: Safety = field(default_factory=Safety)
+    safety: SafetyLimits = field(default_factory=SafetyLimits)
     notes: tuple[str, ...] = ()  # what loading left out of a plan file (warnings: asv-mission check shows them)
     taken: tuple[str, ...] = ()  # what loading took from a plan file besides the path (u_d, the fence's range)
     plant: Plant = field(default_factory=Plant)  # the true hull ([plant]; default [vessel]'s). Vessel side only

@@ -51,11 +51,11 @@ import struct
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from mission.flags import ViewSink
 from mission.geodesy import LOCATION_SCALING_FACTOR, longitude_scale, ned_to_geodetic, sitl_home
-from mission.record import Record
+from mission.mavlink.wire import to_usec
+from mission.runs.flags import ViewSink
+from mission.runs.record import CsvRecord
 from mission.schema import Actuator, Mission
-from mission.wire import to_usec
 from sitl.environment import Environment
 from sitl.rover import forces
 from sitl.vessel import VesselSim, VesselState
@@ -177,7 +177,7 @@ def state_json(t: float, s: VesselState, du: float, dv: float, gps: SitlGps) -> 
 class JsonPhysics:
     """The vessel stepped frame by frame for ArduPilot; ``handle`` is pure (no socket), ``run`` is the loop."""
 
-    def __init__(self, mission: Mission, truth: Record | None = None, view: ViewSink | None = None,
+    def __init__(self, mission: Mission, truth: CsvRecord | None = None, view: ViewSink | None = None,
                  log: Callable[[str], None] = print) -> None:
         self.mission = mission
         self.truth = truth

@@ -8,7 +8,12 @@ import sys
 from pathlib import Path
 from types import FrameType
 
-from mission.flags import (
+from mission.load import load_for_cli
+from mission.mavlink.ardupilot import ARDUPILOT_JSON_PORT, ROVER_LOOP_HZ
+from mission.mavlink.endpoint import LinkError
+from mission.mavlink.logs import TlogWriter
+from mission.mavlink.wire import AUTOPILOT_SYSID
+from mission.runs.flags import (
     add_mode_flags,
     add_set_flag,
     add_signing_flags,
@@ -22,13 +27,10 @@ from mission.flags import (
     signing_key_from_args,
     sysid,
 )
-from mission.link import LinkError
-from mission.load import load_for_cli
 from mission.schema import Mission
-from mission.wire import ARDUPILOT_JSON_PORT, AUTOPILOT_SYSID, ROVER_LOOP_HZ, TlogWriter
-from sitl.link import VehicleLink
+from sitl.mavlink_io import VehicleLink
 from sitl.rover import PARAM_DEFAULTS, RoverVehicle, parse_param
-from sitl.runner import TruthWriter, Vehicle, VehicleConfig
+from sitl.runner import Vehicle, VehicleConfig, open_truth_record
 
 PERSONALITIES = ("sitl", "ardupilot-rover", "ardupilot-json")
 
@@ -136,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
     links: list[VehicleLink] = []
     try:
         tlog = TlogWriter(args.tlog) if args.tlog else None
-        truth = TruthWriter(args.truth) if args.truth else None
+        truth = open_truth_record(args.truth) if args.truth else None
         ap = VehicleLink(args.link, tlog)
         links.append(ap)
         gcs = VehicleLink(args.gcs) if args.gcs else None
@@ -206,7 +208,7 @@ def run_json_physics(args: argparse.Namespace, mission: Mission) -> int:
               file=sys.stderr)
         sock.close()
         return EXIT_USAGE
-    truth = TruthWriter(args.truth) if args.truth else None
+    truth = open_truth_record(args.truth) if args.truth else None
     view = open_view(args, mission, "vehicle", "-sitl")
     physics = JsonPhysics(mission, truth, view, log=lambda s: print(s, flush=True))
 

@@ -47,7 +47,7 @@ What it does (docs/design.md §4; ArduPilot Rover's documentation), and no more:
   forces. For a "scale" [actuator], throttle and steering scale to tau_u,
   tau_r directly. Every servo pulse goes out truncated toward trim, as the
   firmware's SRV_Channel::pwm_from_angle puts it out
-  (mission.schema.Actuator.servo_outputs).
+  (mission.mavlink.ardupilot.servo_outputs).
 - GCS failsafe: with FS_GCS_ENABLE, once a heartbeat, RC_CHANNELS_OVERRIDE or
   MANUAL_CONTROL from SYSID_MYGCS has been seen, none for FS_GCS_TIMEOUT
   seconds while armed -> HOLD (the overrides count: ArduPilot PR 9664).
@@ -63,10 +63,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from mission.flags import ViewSink
-from mission.record import Record
-from mission.schema import Actuator, Mission
-from mission.wire import (
+from mission.mavlink.ardupilot import (
     RC_IGNORE,
     RC_RELEASE,
     ROVER_GUIDED,
@@ -75,8 +72,13 @@ from mission.wire import (
     ROVER_MANUAL,
     TYPE_MASK_VELOCITY_YAW_RATE,
     rover_mode_name,
+    rover_reads,
+    servo_outputs,
 )
-from sitl.link import (
+from mission.runs.flags import ViewSink
+from mission.runs.record import CsvRecord
+from mission.schema import Actuator, Mission
+from sitl.mavlink_io import (
     EKF_FLAGS_FIX,
     EKF_FLAGS_NO_GPS,
     MAV_AUTOPILOT_ARDUPILOTMEGA,
@@ -144,7 +146,7 @@ def thrust(actuator: Actuator, c: float) -> float:
 
 def forces(actuator: Actuator, throttle: float, steering: float) -> tuple[float, float]:
     """What the boat's outputs make of (throttle, steering) as its servos put them out
-    (mission.schema.Actuator.servo_outputs): (tau_u [N], tau_r [N m]). For a skid-steer boat, the thrusters'
+    (mission.mavlink.ardupilot.servo_outputs): (tau_u [N], tau_r [N m]). For a skid-steer boat, the thrusters'
     mean and half difference: left = throttle + steering, right = throttle - steering."""
     if actuator.kind == "skid-steer":
         left, right = throttle + steering, throttle - steering
@@ -206,7 +208,7 @@ class RoverVehicle(Vehicle):
         cfg: VehicleConfig,
         autopilot: VehicleLink,
         gcs: VehicleLink | None = None,
-        truth: Record | None = None,
+        truth: CsvRecord | None = None,
         log: Callable[[str], None] = print,
         clock: Callable[[], float] | None = None,
         view: ViewSink | None = None,
@@ -435,7 +437,7 @@ class RoverVehicle(Vehicle):
             if self.mode == MANUAL:
                 a = self.actuator
                 # as the firmware reads them (a channel not overridden is at its trim: 0)
-                throttle, steering = a.rover_reads(self.rc[3] or a.throttle.trim, self.rc[1] or a.steering.trim)
+                throttle, steering = rover_reads(a, self.rc[3] or a.throttle.trim, self.rc[1] or a.steering.trim)
                 commanded = bool(self.rc[1] or self.rc[3])
             elif self.mode == GUIDED:
                 s = self.sim.state
@@ -450,7 +452,7 @@ class RoverVehicle(Vehicle):
         if self.mode == GUIDED and throttle < 0.0 and self.actuator.kind == "skid-steer":
             # the mixer turns the steering about astern; the stand-in for Rover's own loops steers as it means
             steering = -steering
-        # through Rover's mixer, the servo pulses as the firmware puts them out (Actuator.servo_outputs)
-        tau_u, tau_r = forces(self.actuator, *self.actuator.servo_outputs(throttle, steering))
+        # through Rover's mixer, the servo pulses as the firmware puts them out (ardupilot.servo_outputs)
+        tau_u, tau_r = forces(self.actuator, *servo_outputs(self.actuator, throttle, steering))
         return tau_u, tau_r, commanded
 

@@ -41,15 +41,15 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from mission.flags import ViewSink
 from mission.geodesy import geodetic_to_ned, ned_to_geodetic
+from mission.mavlink.protocol import INVALID, INVALID_PARAM5_X, Item, MissionStore, Refusal
+from mission.mavlink.wire import AUTOPILOT_SYSID, VEHICLE_COMPID, denormalize, to_usec
 from mission.plan import MAV_CMD_NAV_WAYPOINT, ItemError, plan_from_items
-from mission.protocol import INVALID, INVALID_PARAM5_X, Item, MissionStore, Refusal
-from mission.record import Record
+from mission.runs.flags import ViewSink
+from mission.runs.record import CsvRecord
 from mission.schema import Mission, fence_range
-from mission.wire import AUTOPILOT_SYSID, VEHICLE_COMPID, denormalize, to_usec
 from sitl.environment import Environment
-from sitl.link import (
+from sitl.mavlink_io import (
     EKF_FLAGS_FIX,
     MAV_CMD_COMPONENT_ARM_DISARM,
     MAV_CMD_REQUEST_MESSAGE,
@@ -101,9 +101,9 @@ class VehicleConfig:
     autopilot_sysid: int = AUTOPILOT_SYSID  # the only system that may arm and drive (on the autopilot link)
 
 
-def TruthWriter(path: str | Path) -> Record:
+def open_truth_record(path: str | Path) -> CsvRecord:
     """The per-step truth record (TRUTH_COLUMNS), written as CSV at close."""
-    return Record(path, TRUTH_COLUMNS)
+    return CsvRecord(path, TRUTH_COLUMNS)
 
 
 @dataclass
@@ -115,7 +115,7 @@ class _Streams:
 
 
 class _StoreOutbox:
-    """The mission store's messages (mission/protocol.py), on the link each peer was last heard on."""
+    """The mission store's messages (mission/mavlink/protocol.py), on the link each peer was last heard on."""
 
     def __init__(self, vehicle: Vehicle) -> None:
         self.vehicle = vehicle
@@ -149,13 +149,13 @@ class Vehicle:
         cfg: VehicleConfig,
         autopilot: VehicleLink,
         gcs: VehicleLink | None = None,
-        truth: Record | None = None,
+        truth: CsvRecord | None = None,
         log: Callable[[str], None] = print,
         clock: Callable[[], float] = time.monotonic,
         view: ViewSink | None = None,
     ) -> None:
         self.mission = mission
-        self.view = view  # see mission/view.py
+        self.view = view  # see mission/runs/view.py
         self.cfg = cfg
         self.links = [autopilot] + ([gcs] if gcs is not None else [])
         self.autopilot = autopilot

@@ -35,8 +35,8 @@ import struct
 from collections import deque
 from typing import NamedTuple
 
+from mission.mavlink.wire import quaternion_to_yaw, yaw_to_quaternion
 from mission.schema import Sensors
-from mission.wire import quaternion_to_yaw, yaw_to_quaternion
 
 EPS_S = 1e-9
 _F32 = struct.Struct("<f")

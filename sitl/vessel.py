@@ -27,7 +27,7 @@ import numpy as np
 
 from mission.schema import Vessel
 from sitl.environment import Environment
-from sitl.kernel import HULL_FIELDS, rk4_held
+from sitl.rk4 import HULL_FIELDS, rk4_held
 
 
 @dataclass(slots=True)
@@ -68,7 +68,7 @@ class VesselSim:
     ``vessel`` is the hull integrated: a :class:`mission.schema.Plant` (the mission's ``[plant]``, the true
     hull; a Vessel with more) or a :class:`mission.schema.Vessel`. Quadratic damping (Fossen's -d_q |u| u
     terms added to (2)) and thruster lags (tau_dot = (tau_cmd - tau) / T, states of their own) are integrated
-    by the same RK4 over the extended state: :func:`sitl.kernel.rk4_held`, compiled.
+    by the same RK4 over the extended state: :func:`sitl.rk4.rk4_held`, compiled.
 
     ``environment`` is an :class:`sitl.environment.Environment`, or any callable ``d(t, psi)`` with a
     ``depends_on_heading`` attribute that is False (a test's constant disturbance). An Environment's time part
@@ -168,7 +168,7 @@ class VesselSim:
     def time_part(self, starts: list[float] | np.ndarray, dt: float) -> tuple[np.ndarray, int, float]:
         """(samples, n, h) for periods of dt [s] from each start time: the n RK4 sub-steps of h [s] of one period,
         and the time part of the disturbance at t0 + j h / 2, j = 0 .. 2n, as an array (periods, 2n + 1, 3), the
-        rows :func:`sitl.kernel.rk4_held` takes."""
+        rows :func:`sitl.rk4.rk4_held` takes."""
         n, h = self._substeps(dt)
         ts = np.asarray(starts)[:, None] + (0.5 * np.arange(2 * n + 1)) * h  # t0 + 0.5 j h, as the RK4 uses it
         env = self.env

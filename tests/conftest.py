@@ -14,7 +14,7 @@ import pytest
 from hypothesis import settings
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mission.link import Endpoint
+from mission.mavlink.endpoint import Endpoint
 from tools.bench.station import GroundStation, Service  # the operator's ground station and service, for the tests
 
 __all__ = ["GroundStation", "Service"]
@@ -149,7 +149,7 @@ def log_of(p: subprocess.Popen) -> str:
 
 @pytest.fixture(autouse=True, scope="session")
 def _signing_state_home(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
-    """Signing timestamps (mission.link.SigningStore) go to a folder of the test session, not the user's."""
+    """Signing timestamps (mission.mavlink.endpoint.SigningStore) go to a folder of the test session, not the user's."""
     import os
 
     old = os.environ.get("XDG_STATE_HOME")

@@ -18,7 +18,7 @@ import pytest
 from conftest import ROOT, Station, read_or_empty
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mission.link import read_tlog
+from mission.mavlink.logs import read_tlog
 from tools.run import free_udp_port
 from tools.run import main as run_main
 

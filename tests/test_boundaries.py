@@ -23,8 +23,11 @@ FORBIDDEN = {
     "mission": {"autopilot", "sitl", "tools"},
     "tools": set(),
 }
-# the only modules that may import pymavlink or rerun
-EDGE = {"pymavlink": {"link.py"}, "rerun": {"view.py"}}
+# the only modules that may import pymavlink or rerun, by their path (a file's name alone proves nothing: any
+# module could be called mavlink_io.py)
+EDGE = {"pymavlink": {"mission/mavlink/endpoint.py", "mission/mavlink/signing.py", "mission/mavlink/logs.py",
+                      "autopilot/mavlink_io.py", "sitl/mavlink_io.py"},
+        "rerun": {"mission/runs/view.py"}}
 # pure math must not touch the world
 PURE = {
     "autopilot": {"angles.py", "discrete.py", "guidance.py", "observer.py", "differentiator.py", "heading.py",
@@ -33,7 +36,7 @@ PURE = {
                   "modes/standby.py", "modes/preparing.py", "modes/following.py", "modes/paused.py",
                   "modes/handed_back.py"},
     "sitl": {"vessel.py", "environment.py", "rover.py"},
-    "mission": {"protocol.py"},
+    "mission": {"mavlink/protocol.py", "mavlink/wire.py"},
 }
 IMPURE = {"socket", "time", "logging", "pymavlink", "rerun", "threading", "asyncio"}
 
@@ -66,7 +69,7 @@ def test_pymavlink_and_rerun_only_in_edge_modules() -> None:
         for path in _modules(pkg):
             for lib, allowed in EDGE.items():
                 if lib in _imports(path):
-                    assert path.name in allowed, f"{path.relative_to(ROOT)} imports {lib}"
+                    assert path.relative_to(ROOT).as_posix() in allowed, f"{path.relative_to(ROOT)} imports {lib}"
 
 
 def test_math_modules_are_pure() -> None:
@@ -156,7 +159,7 @@ def _cycle(graph: dict[str, set[str]]) -> list[str] | None:
 
 
 def test_no_module_imports_itself_round_a_circle() -> None:
-    """Issue 30: mission/flags.py and mission/view.py imported each other (one inside a function); the modes and
+    """Issue 30: mission/runs/flags.py and mission/runs/view.py imported each other (one inside a function); the modes and
     the supervisor imported the loop for its exit codes. A circle makes the layers unreadable and the order of
     imports matter."""
     assert _cycle(_module_graph()) is None, " -> ".join(_cycle(_module_graph()) or [])

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from mission.metrics import METRIC_KEYS
+from mission.analysis.metrics import METRIC_KEYS
 from tools.sim import CSV_COLUMNS, main
 
 PAPER = Path(__file__).resolve().parent.parent / "mission" / "examples" / "paper.toml"
@@ -90,7 +90,7 @@ def test_console_script_help() -> None:
     ["--ardupilot-physics", "motorboat"],
     ["--ardupilot", "ardurover"],
     ["--gcs-timeout", "3"],
-    ["--vehicle", "ardupilot-rover-guided"],  # the paper's hull: mission.schema.guided_refusal
+    ["--vehicle", "ardupilot-rover-guided"],  # the paper's hull: autopilot.gain_policy.guided_refusal
 ])
 def test_a_refused_asv_run_leaves_no_run_folder_and_says_only_why(tmp_path: Path, monkeypatch, capsys,
                                                                     extra: list[str]) -> None:

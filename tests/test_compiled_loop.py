@@ -80,7 +80,7 @@ CASES = [
 @pytest.mark.parametrize(("mission_path", "sets", "kind"), CASES)
 def test_the_compiled_loop_gives_the_interpreted_rows(mission_path: str, sets: list[str], kind: str | None) -> None:
     mission = load(mission_path, sets)
-    assert compiled_loop.plain(mission, kind or mission.controller.kind)
+    assert compiled_loop.can_run(mission, kind or mission.controller.kind)
     ref = simulate(mission, kind=kind, duration_s=40.0, compiled=False)
     fast = simulate(mission, kind=kind, duration_s=40.0, compiled=True)
     assert isinstance(fast.rows, np.ndarray)  # it did run compiled
@@ -119,7 +119,7 @@ waypoints = [[42.42640687119285, 98.99494936611666], [14.142135623730951, 127.27
     file = tmp_path / "segments.toml"
     file.write_text(text[:at] + path + text[end:])
     mission = load(str(file))
-    assert compiled_loop.plain(mission, "ft")
+    assert compiled_loop.can_run(mission, "ft")
     ref = simulate(mission, compiled=False)
     fast = simulate(mission)
     assert isinstance(fast.rows, np.ndarray) and fast.ended_by == ref.ended_by == "end of path"
@@ -157,15 +157,15 @@ def test_a_run_that_does_not_stay_plain_is_told_by_the_interpreted_loop() -> Non
                                            (["estimator.velocity_lag_s=0.01"], "interpreted")])
 def test_a_mission_that_is_not_plain_runs_in_the_world_loop_or_interpreted(sets: list[str], loop: str) -> None:
     mission = load(PAPER, sets)
-    assert not compiled_loop.plain(mission, "ft")
-    assert compiled_loop.world(mission, "ft") is (loop == "world")
+    assert not compiled_loop.can_run(mission, "ft")
+    assert compiled_loop.can_run_world(mission, "ft") is (loop == "world")
     res = simulate(mission, duration_s=2.0)
     assert isinstance(res.rows, np.ndarray if loop == "world" else list)
     assert res.loop == ("compiled" if loop == "world" else "interpreted")
 
 
 def test_a_maneuver_and_segments_of_segments_are_not_plain() -> None:
-    assert not compiled_loop.plain(load(str(ROOT / "mission/examples/maneuvers.toml")), "ft")
+    assert not compiled_loop.can_run(load(str(ROOT / "mission/examples/maneuvers.toml")), "ft")
     line = shapes.LinePath(0.0, 0.0, 0.0, 10.0)
     assert shapes.SegmentsPath([shapes.SegmentsPath([line])]).table() is None
 
@@ -204,22 +204,21 @@ def test_a_shapes_program_gives_its_eval_to_the_bit(path: MissionPath) -> None:
 
 
 @pytest.mark.parametrize("loop", ["run_block", "run_world_block"])
-def test_a_changed_law_module_drops_the_cached_machine_code(loop: str) -> None:
+def test_a_changed_law_module_drops_the_cached_machine_code(loop: str, monkeypatch: pytest.MonkeyPatch) -> None:
     """Numba's cache tracks only compiled_loop.py; the stamp of the law modules' sources makes it drop the cached
-    loop when a law changes."""
+    loop when a law changes, and leaves it alone when none did. The flush is watched as a call: the index file
+    alone cannot show it where nothing was cached yet (a fresh checkout, before the loop's first compile)."""
     cache = getattr(compiled_loop, loop)._cache
     stamp = Path(cache._cache_path) / f"compiled_loop.{loop}.laws.sha256"
+    compiled_loop._invalidate_stale_cache()
     good = stamp.read_text()
-    index = Path(cache._cache_file._index_path)
+    flushed: list[bool] = []
+    monkeypatch.setattr(cache, "flush", lambda: flushed.append(True))
+    compiled_loop._invalidate_stale_cache()
+    assert flushed == []  # the laws as cached: kept
     stamp.write_text("a law changed")
-    before = index.read_bytes() if index.exists() else b""
-    try:
-        compiled_loop._invalidate_stale_cache()
-        assert stamp.read_text() == good
-        assert index.read_bytes() != before  # flushed
-    finally:
-        if before:
-            index.write_bytes(before)  # the machine code is still there: the next process need not compile again
+    compiled_loop._invalidate_stale_cache()
+    assert flushed == [True] and stamp.read_text() == good
 
 
 def test_the_cache_digest_covers_every_module_the_loop_compiles_in() -> None:
@@ -258,7 +257,7 @@ def test_the_interpreted_loops_compiled_predictor_gives_its_rows_to_the_bit(sets
     RK4 (profiled). asv-sim gives the predictor autopilot/predictor.py's integrate_piece compiled; the rows
     are the pure function's to the bit."""
     m = load("paper-robust", sets)
-    assert not compiled_loop.plain(m, "ft")
+    assert not compiled_loop.can_run(m, "ft")
     fast = simulate(m, duration_s=40.0).array()
     slow = simulate(m, duration_s=40.0, compiled=False).array()
     assert fast.shape == slow.shape and np.array_equal(fast, slow)
@@ -334,7 +333,7 @@ def test_a_truthful_world_runs_compiled_with_the_interpreted_rows(name: str, set
     """Issue 32: sensors, the filter and the latency predictor compiled (tools/compiled_loop.py, run_world):
     the rows are the interpreted loop's, to the bit."""
     m = load(name, sets)
-    assert not compiled_loop.plain(m, m.controller.kind) and compiled_loop.world(m, m.controller.kind)
+    assert not compiled_loop.can_run(m, m.controller.kind) and compiled_loop.can_run_world(m, m.controller.kind)
     fast = simulate(m, duration_s=60.0)
     slow = simulate(m, duration_s=60.0, compiled=False)
     assert fast.loop == "compiled" and slow.loop == "interpreted"
@@ -345,5 +344,5 @@ def test_a_truthful_world_runs_compiled_with_the_interpreted_rows(name: str, set
 
 def test_a_world_with_a_sensor_lag_runs_interpreted() -> None:
     m = load(PAPER, ["sensors.position_lag_s=0.03"])
-    assert not compiled_loop.world(m, "ft")
+    assert not compiled_loop.can_run_world(m, "ft")
     assert simulate(m, duration_s=2.0).loop == "interpreted"

@@ -6,8 +6,8 @@ import argparse
 
 import pytest
 
-from mission.flags import add_mode_flags, link_url, resolve_mode
-from mission.link import Endpoint, LinkError
+from mission.mavlink.endpoint import Endpoint, LinkError
+from mission.runs.flags import add_mode_flags, link_url, resolve_mode
 from tools.run import free_tcp_port
 
 

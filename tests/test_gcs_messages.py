@@ -10,8 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from autopilot.link import AutopilotLink
-from sitl.link import VehicleLink
+from autopilot.mavlink_io import AutopilotLink
+from sitl.mavlink_io import VehicleLink
 from tools.run import free_udp_port
 
 finite = st.floats(min_value=-1e6, max_value=1e6, allow_nan=False)

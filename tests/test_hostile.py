@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from conftest import NEAR, PAPER, Station, log_of
 
-from mission.link import Endpoint
+from mission.mavlink.endpoint import Endpoint
 from tools.run import free_udp_port
 
 pytestmark = pytest.mark.slow

@@ -14,13 +14,14 @@ import pytest
 
 from autopilot.maneuver import ManeuverProgram
 from mission.load import load
-from mission.schema import Actuator, Maneuver, Plant, RcChannel, Vessel
+from mission.mavlink.ardupilot import RcChannel
+from mission.schema import Actuator, Maneuver, Plant, Vessel
 from sitl.vessel import VesselSim, VesselState
 from tools.identify import (
     MAX_EVALUATIONS,
     NAMES,
     IdentifyError,
-    Record,
+    Samples,
     heading_nrmse,
     identify,
     lagged,
@@ -46,7 +47,7 @@ class _Constant:
 
 
 def maneuvers(hull: Vessel, bias: tuple[float, float, float], seconds: float | None = None, rate_hz: float = 50.0,
-              noise: float = 0.0, seed: int = 1) -> Record:
+              noise: float = 0.0, seed: int = 1) -> Samples:
     """mission/examples/maneuvers.toml's program flown open loop on hull (the commands held between samples);
     u, v, r logged with white noise of noise (m/s, and noise/4 rad/s)."""
     program = ManeuverProgram(load(MANEUVERS).maneuvers)
@@ -64,7 +65,7 @@ def maneuvers(hull: Vessel, bias: tuple[float, float, float], seconds: float | N
     if noise:
         out[:, 0:2] += rng.normal(0.0, noise, (n, 2))
         out[:, 2] += rng.normal(0.0, noise / 4, n)
-    return Record(t, out[:, 0], out[:, 1], out[:, 2], out[:, 3], out[:, 4], "maneuvers")
+    return Samples(t, out[:, 0], out[:, 1], out[:, 2], out[:, 3], out[:, 4], "maneuvers")
 
 
 @pytest.mark.parametrize(("noise", "bias"), [
@@ -151,7 +152,7 @@ def test_a_weakly_excited_log_is_reported_poorly_identified_not_fitted_silently(
         rows.append((s.u + rng.normal(0, 0.02), s.v + rng.normal(0, 0.02), s.r + rng.normal(0, 0.005), tau_u, tau_r))
         sim.advance(tau_u, tau_r, 0.02)
     a = np.array(rows)
-    fit = identify(Record(np.arange(9000) * 0.02, *a.T))
+    fit = identify(Samples(np.arange(9000) * 0.02, *a.T))
     assert {"m22", "m33", "d22", "d33"} <= set(fit.poor()), (fit.theta, fit.stderr)
 
 
@@ -161,13 +162,13 @@ FINE = Actuator(kind="scale", tau_u_full_N=5.0, tau_r_full_Nm=2.0,  # 1 us of pu
                 steering=RcChannel(1100, 1500, 1900), throttle=RcChannel(1100, 1500, 1900))
 
 
-def _boat_tlog(path: Path, rec: Record, commands: str = "servo", skip: tuple[str, ...] = ()) -> None:
+def _boat_tlog(path: Path, rec: Samples, commands: str = "servo", skip: tuple[str, ...] = ()) -> None:
     """rec as an ArduPilot boat's tlog at 50 Hz: LOCAL_POSITION_NED and ATTITUDE from system 1, the commands
     as SERVO_OUTPUT_RAW from the boat or as RC_CHANNELS_OVERRIDE from a ground station (system 255). The log's
     wall clock runs 1000 s ahead of the boat's."""
     from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-    from mission.wire import TlogWriter
+    from mission.mavlink.logs import TlogWriter
 
     boat, gcs = mavlink2.MAVLink(None, 1, 1), mavlink2.MAVLink(None, 255, 190)
     h = np.diff(rec.t, prepend=rec.t[0])

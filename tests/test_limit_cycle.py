@@ -10,9 +10,9 @@ from pathlib import Path
 import pytest
 from conftest import PAPER
 
+from autopilot.gain_policy import safe_gains
+from mission.analysis.oscillation import MAX_GAP_S, SPAN_S, LimitCycleDetector, scan
 from mission.load import load
-from mission.oscillation import MAX_GAP_S, SPAN_S, LimitCycleDetector, scan
-from mission.schema import safe_gains
 from tools.run import main as run_main
 from tools.sim import simulate
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 import socket
 import time
 
-from mission.link import Endpoint
+from mission.mavlink.endpoint import Endpoint
 from tools.run import free_tcp_port, free_udp_port
 
 

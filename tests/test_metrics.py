@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from mission.metrics import METRIC_KEYS, centred_moving_average, compute
+from mission.analysis.metrics import METRIC_KEYS, centred_moving_average, compute
 
 
 def _run(n: int = 1001, h: float = 0.01, **over: np.ndarray) -> dict:
@@ -74,7 +74,7 @@ def test_the_terminal_table_has_units_and_the_reason_and_json_has_no_nan() -> No
     import json
     import math
 
-    from mission.metrics import format_table, to_json
+    from mission.analysis.metrics import format_table, to_json
 
     m = {"t_conv_ye": None, "rms_ye": 0.0012, "steps": 8000, "period_p50": 0.02, "overruns": 0,
          "ended_by": "duration reached (t = 160.00 s)"}

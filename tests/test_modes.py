@@ -9,11 +9,11 @@ import random
 import pytest
 
 from autopilot.clock import MAX_AGE_S
-from autopilot.link import AckIn, CommandIn, GcsHeartbeatIn, HeartbeatIn, MissionIn, NavIn, StateIn, TimesyncIn
 from autopilot.loop import EXIT_OK, Autopilot, LoopConfig
+from autopilot.mavlink_io import AckIn, CommandIn, GcsHeartbeatIn, HeartbeatIn, MissionIn, NavIn, StateIn, TimesyncIn
 from autopilot.vehicle import PROFILES
 from mission.load import load
-from mission.protocol import Item, MissionStore
+from mission.mavlink.protocol import Item, MissionStore
 from mission.schema import Vessel
 
 VEHICLE = (1, 1)
@@ -402,11 +402,12 @@ def test_guided_on_a_directionally_unstable_hull_is_warned_and_keeps_a_soft_head
                                                                                      unstable) -> None:
     """The paper's hull (harbour.toml's: d22 d33 + m11 (m11 - m22) u_d^2 = -824) never converged in GUIDED, where
     the boat's own yaw-rate loop steers without the laws' model terms: a start is refused (below), and flown only
-    when told (--allow-unstable-hull), warned. The blueboat at 1.5 m/s (+314) converges on mission.schema.GUIDED_K1;
+    when told (--allow-unstable-hull), warned. The blueboat at 1.5 m/s (+314) converges on autopilot.gain_policy.GUIDED_K1;
     at 2 m/s (-64, departing at 0.10 1/s) that gain swung at the target's bound (measured), the paper's did not:
     warned, not refused. Either way the real-boat heading side gives way, without boundary layers."""
+    from autopilot.gain_policy import GUIDED_DELTA, GUIDED_K1
     from autopilot.plans import RunPlan
-    from mission.schema import GUIDED_DELTA, GUIDED_K1, FTGains, Guidance
+    from mission.schema import FTGains, Guidance
 
     assert round(Vessel().straight_line_stability(2.0)) == -824
     h = make(name, profile="ardupilot-rover-guided", allow_unstable_hull=True)

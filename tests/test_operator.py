@@ -20,8 +20,7 @@ from conftest import ROOT, GroundStation, Service, read_or_empty
 
 from mission.geodesy import geodetic_to_ned, ned_to_geodetic
 from mission.load import load
-from mission.plan import items_from_wpl, read_plan
-from mission.protocol import (
+from mission.mavlink.protocol import (
     ACCEPTED,
     INVALID,
     INVALID_PARAM2,
@@ -29,6 +28,7 @@ from mission.protocol import (
     NO_SPACE,
     Item,
 )
+from mission.plan import items_from_wpl, read_plan
 from tools.run import free_udp_port
 
 pytestmark = pytest.mark.slow

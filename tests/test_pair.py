@@ -17,8 +17,8 @@ from pathlib import Path
 import pytest
 from conftest import NEAR, PAPER, Station, log_of, malformed, read_or_empty
 
-from mission.link import Endpoint
 from mission.load import load
+from mission.mavlink.endpoint import Endpoint
 from tools.run import free_udp_port
 from tools.run import main as run_main
 from tools.sim import simulate
@@ -358,7 +358,7 @@ def test_ctrl_c_hands_back_before_the_vehicle_stops_and_prints_what_ran(tmp_path
 
 
 def test_run_folders_started_in_one_second_are_distinct(tmp_path: Path) -> None:
-    from mission.record import new_run_folder
+    from mission.runs.record import new_run_folder
 
     folders = {new_run_folder(tmp_path, "paper") for _ in range(5)}
     assert len(folders) == 5 and all(f.is_dir() for f in folders)

@@ -13,8 +13,8 @@ import pytest
 from conftest import PAPER, ROOT, log_of, read_or_empty
 
 from mission.geodesy import ned_to_geodetic
-from mission.link import Endpoint
 from mission.load import load
+from mission.mavlink.endpoint import Endpoint
 from sitl.runner import mission_params
 from tools.run import free_udp_port
 

@@ -1,4 +1,4 @@
-"""The mission protocol's state machines (mission/protocol.py) in memory: a store and its clients over a wire that a
+"""The mission protocol's state machines (mission/mavlink/protocol.py) in memory: a store and its clients over a wire that a
 test can cut, delay and corrupt, with the protocol's timeouts and retries on a clock the test turns."""
 
 from __future__ import annotations
@@ -12,8 +12,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from mission.load import load
-from mission.plan import ItemError, items_from_path, plan_from_items, sample_path
-from mission.protocol import (
+from mission.mavlink.protocol import (
     ACCEPTED,
     DENIED,
     FENCE,
@@ -35,6 +34,7 @@ from mission.protocol import (
     Refusal,
     Upload,
 )
+from mission.plan import ItemError, items_from_path, plan_from_items, sample_path
 
 VEHICLE, GCS, OTHER = (1, 1), (255, 190), (250, 190)
 HOME = Item(0, 0, 16, 0, 1, 0.0, 0.0, 0.0, 0.0, 464500000, 65500000, 372.0)

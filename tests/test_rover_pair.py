@@ -20,7 +20,8 @@ from conftest import PAPER, ROOT, Station, log_of, malformed
 from pymavlink.dialects.v20 import common as mavlink2
 
 from autopilot.run import RECORD_COLUMNS
-from mission.link import Endpoint, read_tlog
+from mission.mavlink.endpoint import Endpoint
+from mission.mavlink.logs import read_tlog
 from tools.run import free_udp_port
 from tools.run import main as run_main
 

@@ -11,12 +11,13 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from autopilot.allocation import allocation_for
-from autopilot.link import AttitudeIn, GlobalPositionIn, LocalPositionIn, OriginIn, StateIn
+from autopilot.mavlink_io import AttitudeIn, GlobalPositionIn, LocalPositionIn, OriginIn, StateIn
 from autopilot.safety import Safety
 from autopilot.vehicle import GuidedOutput, ManualOutput, StateAssembler
 from mission.geodesy import geodetic_to_ned, ned_to_geodetic
 from mission.load import MissionError, load, loads
-from mission.schema import RcChannel, default_range, skid_steer_mix
+from mission.mavlink.ardupilot import RcChannel, rover_outputs, rover_reads, skid_steer_mix
+from mission.schema import default_range
 from sitl.rover import forces, parse_param
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -24,7 +25,7 @@ PAPER = ROOT / "mission" / "examples" / "paper.toml"
 BLUEBOAT = ROOT / "mission" / "examples" / "blueboat.toml"
 
 
-class Recorder:
+class LinkRecorder:
     """A link that keeps what was sent."""
 
     def __init__(self) -> None:
@@ -73,7 +74,7 @@ def test_the_observer_is_told_the_throttle_the_firmware_reads(tau_u: float, tau_
     value, up to 1 % of full thrust more than the firmware applies: measured 1 N on the paper hull)."""
     ch = RcChannel(lo, trim, hi, reversed_)
     a = dataclasses.replace(load(PAPER).actuator, slew_per_s=0.0, throttle=ch, steering=ch)
-    out, link = ManualOutput(a, command), Recorder()
+    out, link = ManualOutput(a, command), LinkRecorder()
     applied = out.send(link, StateIn(0, 0, 0, 0, 2, 0, 0), tau_u, tau_r, 0.0)
     if command == "rc":
         _, p_str, p_thr = link.sent[-1]
@@ -111,7 +112,7 @@ def test_the_steering_output_has_the_mean_asked_for() -> None:
     as 1502 us, 0.75 N m for ever, a bias the observer would count as disturbance; with the output's error
     carried on, the outputs' mean is 1.0 N m and the observer is told each one."""
     a = dataclasses.replace(load(PAPER).actuator, slew_per_s=0.0)
-    out, link = ManualOutput(a), Recorder()
+    out, link = ManualOutput(a), LinkRecorder()
     applied = [out.send(link, StateIn(20_000 * k, 0, 0, 0, 2, 0, 0), 0.0, 1.0, 0.0)[1] for k in range(300)]
     assert sum(applied) / len(applied) == pytest.approx(1.0, abs=0.01)
     ch = a.steering
@@ -124,7 +125,7 @@ def test_the_throttle_in_whole_percent_has_the_mean_asked_for() -> None:
     """2.7 N on the paper hull is 1.35 % throttle: sent as 1 % and 2 % in turn (the error carried on), the mean
     is 2.7 N (nearest-only, it would be 2 N for ever)."""
     a = dataclasses.replace(load(PAPER).actuator, slew_per_s=0.0)
-    out, link = ManualOutput(a), Recorder()
+    out, link = ManualOutput(a), LinkRecorder()
     applied = [out.send(link, StateIn(20_000 * k, 0, 0, 0, 2, 0, 0), 2.7, 0.0, 0.0)[0] for k in range(200)]
     assert set(applied) == {2.0, 4.0} and sum(applied) / len(applied) == pytest.approx(2.7, abs=0.02)
 
@@ -144,12 +145,12 @@ def test_the_skid_steer_mixer_turns_the_steering_about_astern() -> None:
     assert skid_steer_mix(-0.2, 0.3) == pytest.approx((-0.5, 0.1))
     a = load(BLUEBOAT).actuator
     ch = a.throttle
-    thr, strg = a.rover_reads(1496, 1720)
+    thr, strg = rover_reads(a, 1496, 1720)
     assert (thr, strg) == pytest.approx((-0.01, 2475 / 4500))
     assert [ch.servo_pulse(round(100 * c, 6), 100) for c in skid_steer_mix(thr, strg)] == [1276, 1716]
     p = load(PAPER).actuator
     assert p.steering.servo_pulse(p.steering.read(1418, 4500), 4500) == 1419
-    assert p.rover_outputs(1460, 1418)[1] < 0  # astern, the paper's rudder still turns to port
+    assert rover_outputs(p, 1460, 1418)[1] < 0  # astern, the paper's rudder still turns to port
 
 
 def test_astern_a_skid_steer_boat_is_sent_the_steering_turned_about() -> None:
@@ -158,12 +159,12 @@ def test_astern_a_skid_steer_boat_is_sent_the_steering_turned_about() -> None:
     thrusters turn the way the laws asked (before: the yaw moment came out reversed whenever the throttle
     was negative)."""
     a = dataclasses.replace(load(BLUEBOAT).actuator, slew_per_s=0.0)
-    out, link = ManualOutput(a), Recorder()
+    out, link = ManualOutput(a), LinkRecorder()
     tau_u, tau_r = out.send(link, StateIn(0, 0, 0, 0, 1.0, 0, 0), -20.0, 5.0, 0.0)
     _, p_str, p_thr = link.sent[-1]
-    assert a.rover_reads(p_thr, p_str)[0] < 0 and p_str < a.steering.trim  # sent astern, steering turned about
+    assert rover_reads(a, p_thr, p_str)[0] < 0 and p_str < a.steering.trim  # sent astern, steering turned about
     assert tau_u == pytest.approx(-20.0, abs=1.0) and tau_r == pytest.approx(5.0, abs=0.5)
-    assert (tau_u, tau_r) == pytest.approx(forces(a, *a.rover_outputs(p_thr, p_str)), abs=1e-9)
+    assert (tau_u, tau_r) == pytest.approx(forces(a, *rover_outputs(a, p_thr, p_str)), abs=1e-9)
 
 
 @given(st.floats(-150, 150), st.floats(-40, 40))
@@ -234,7 +235,7 @@ def test_global_position_about_home() -> None:
 
 def test_manual_output_sends_the_allocated_pwm_and_reports_what_it_delivers() -> None:
     m = load(PAPER)  # scale actuator: 200 N, 150 N m at full; no slew limit here (the next test)
-    out, link = ManualOutput(dataclasses.replace(m.actuator, slew_per_s=0.0)), Recorder()
+    out, link = ManualOutput(dataclasses.replace(m.actuator, slew_per_s=0.0)), LinkRecorder()
     s = StateIn(0, 0, 0, 0, 2, 0, 0)
     applied = out.send(link, s, 100.0, 75.0, 0.0)
     assert link.sent[-1] == ("send_rc_override", 1700, 1700)  # ch1 steering 0.5, ch3 throttle 0.5
@@ -250,7 +251,7 @@ def test_manual_output_sends_the_allocated_pwm_and_reports_what_it_delivers() ->
     out = ManualOutput(out.actuator)
     assert out.send(link, s, 0.0, 1.0, 0.0) == pytest.approx((0.0, 150.0 * 2 / 400))
     assert link.sent[-1] == ("send_rc_override", 1503, 1500)
-    mc, link2 = ManualOutput(out.actuator, "manual-control"), Recorder()
+    mc, link2 = ManualOutput(out.actuator, "manual-control"), LinkRecorder()
     mc.send(link2, s, 100.0, -75.0, 0.0)
     assert link2.sent[-1] == ("send_manual_control", -0.5, 0.5)
 
@@ -258,7 +259,7 @@ def test_manual_output_sends_the_allocated_pwm_and_reports_what_it_delivers() ->
 def test_manual_output_slews_the_throttle_as_the_boat_does() -> None:
     """At the boat's 1 per s, throttle moves 0.02 per 20 ms state; steering gets what that leaves."""
     m = load(PAPER)
-    out, link = ManualOutput(m.actuator), Recorder()
+    out, link = ManualOutput(m.actuator), LinkRecorder()
     assert out.send(link, StateIn(0, 0, 0, 0, 2, 0, 0), 200.0, 0.0, 0.0) == (0.0, 0.0)  # from the boat's 0
     assert out.send(link, StateIn(20_000, 0, 0, 0, 2, 0, 0), 200.0, 0.0, 0.0) == pytest.approx((4.0, 0.0))
     assert link.sent[-1] == ("send_rc_override", 1500, 1508)  # throttle 0.02
@@ -275,7 +276,7 @@ def test_manual_output_slews_the_throttle_as_the_boat_does() -> None:
 def test_guided_output_is_the_forward_speed_and_a_bounded_yaw_rate_whatever_the_heading() -> None:
     """The body frame's forward speed: heading south (psi = pi), a north-east velocity would have had vx < 0,
     which Rover reads as astern."""
-    out, link = GuidedOutput(2.0, max_yaw_rate=1.0), Recorder()
+    out, link = GuidedOutput(2.0, max_yaw_rate=1.0), LinkRecorder()
     for psi in (math.pi / 2, math.pi, -2.5):
         s = StateIn(1000, 0, 0, psi, 1.9, 0.3, 0)
         assert out.send(link, s, 50.0, 0.0, 3.0) == (0.0, 0.0)  # nothing of ours is applied
@@ -328,7 +329,7 @@ def test_the_personality_reads_a_guided_velocity_as_rover_does_the_sign_of_vx_is
     velocity's length and vx < 0 means astern, whatever the frame. In MAV_FRAME_LOCAL_NED vx is north, so a boat
     heading south is backed; the autopilot sends MAV_FRAME_BODY_NED (vx forward). Frames Rover does not take
     are ignored."""
-    from sitl.link import VelocityTargetIn
+    from sitl.mavlink_io import VelocityTargetIn
     from sitl.rover import GUIDED, RoverVehicle
     from sitl.runner import VehicleConfig
 

@@ -12,7 +12,8 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mission.link import DefendedMAVLink, Endpoint, SigningError, signing_key
+from mission.mavlink.endpoint import Endpoint
+from mission.mavlink.signing import DefendedMAVLink, SigningError, signing_key
 from tools.run import free_udp_port
 
 KEY = signing_key(passphrase="harbour boat")
@@ -134,7 +135,7 @@ def test_signing_over_udp_between_endpoints() -> None:
 def test_a_keyless_listener_says_the_peer_signs_only_for_the_peers_signed_packets() -> None:
     """Garbage, and signed packets from someone else, are not the vehicle signing (issue 31: random garbage
     on a key-less link printed "the other end signs its packets")."""
-    from autopilot.link import AutopilotLink
+    from autopilot.mavlink_io import AutopilotLink
 
     port = free_udp_port()
     rx = AutopilotLink(f"udpin:127.0.0.1:{port}")
@@ -275,7 +276,7 @@ def test_signing_timestamps_follow_the_wall_clock() -> None:
 def test_a_packet_accepted_on_one_link_is_a_replay_on_another(tmp_path: Path) -> None:
     """Signing state is the process's, not the link's: the autopilot's packets to the vehicle, replayed into
     the vehicle's ground-station link, are refused there."""
-    from mission.link import SigningStore
+    from mission.mavlink.signing import SigningStore
 
     SigningStore._by_key.pop(KEY, None)
     a, b = (Endpoint(f"udpin:127.0.0.1:{free_udp_port()}", 1, 1) for _ in range(2))
@@ -340,7 +341,7 @@ def test_a_capture_replayed_into_a_restarted_vehicle_is_refused(spawn, tmp_path:
 
 
 def _save_often(path: str, sysid: int, n: int) -> None:
-    from mission.link import SigningStore
+    from mission.mavlink.signing import SigningStore
 
     store = SigningStore(Path(path))
     for k in range(1, n + 1):

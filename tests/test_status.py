@@ -7,7 +7,7 @@ from pathlib import Path
 
 from conftest import NEAR
 
-from mission.status import status_text
+from mission.runs.status import status_text
 from tools.run import main as run_main
 
 

@@ -12,7 +12,7 @@ import sitl.vessel as vessel_module
 from mission.expr import Formula
 from mission.schema import Current, Disturbance, Gust, Plant, Vessel
 from sitl.environment import Environment, GaussMarkovGust
-from sitl.kernel import _rhs, rk4_held
+from sitl.rk4 import _rhs, rk4_held
 from sitl.vessel import VesselSim, VesselState, derivatives
 
 P = Vessel()

@@ -14,9 +14,9 @@ import pytest
 import rerun as rr
 from conftest import NEAR, PAPER
 
-from mission.flags import ViewSpec, default_view, view_spec
 from mission.load import load
-from mission.view import RunView
+from mission.runs.flags import ViewSpec, default_view, view_spec
+from mission.runs.view import RunView
 from tools.render import vulkan_driver
 from tools.sim import CSV_COLUMNS
 from tools.sim import main as sim_main
@@ -276,7 +276,7 @@ def test_render_a_saved_run_to_png(tmp_path: Path) -> None:
 
 
 def test_the_default_layout_fits_the_run_and_shows_it_whole() -> None:
-    from mission.view import SERIES_PANELS, blueprint, map_bounds, nice_step
+    from mission.runs.view import SERIES_PANELS, blueprint, map_bounds, nice_step
 
     m = load(PAPER)
     x0, x1, y0, y1 = map_bounds(m)

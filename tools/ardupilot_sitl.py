@@ -17,8 +17,8 @@ import socket
 import tempfile
 from pathlib import Path
 
+from mission.mavlink.ardupilot import ARDUPILOT_JSON_PORT
 from mission.schema import Mission
-from mission.wire import ARDUPILOT_JSON_PORT
 
 ARDUPILOT_PARAMS = Path(__file__).resolve().parent.parent / "mission" / "ardupilot" / "asv-boat.parm"
 

@@ -18,7 +18,7 @@ Nothing is written twice. Each law's arithmetic is a pure function in its own mo
 :func:`autopilot.differentiator.levant_step`, the baselines' laws in :mod:`autopilot.baselines`. The
 controller's classes call them interpreted; here Numba compiles the same functions
 (``register_jitable``), composed as :meth:`autopilot.controller.PathFollowingController.step` composes
-them, with the vessel's :func:`sitl.kernel.rk4_held` and the path as arrays
+them, with the vessel's :func:`sitl.rk4.rk4_held` and the path as arrays
 (:class:`mission.paths.PathTable`, evaluated by :func:`mission.paths.eval_table`: formulas as programs for
 :func:`mission.expr.run_program`, a spline's polynomial pieces through :func:`mission.paths.cubic_piece`,
 which SplinePath.eval calls too). tests/test_compiled_loop.py checks that both loops give the same rows;
@@ -60,11 +60,13 @@ from autopilot import (
 )
 from autopilot.divergence import U_MOVING
 from autopilot.estimator import StateEstimator
-from mission import expr, paths, wire
+from mission import expr, paths
+from mission.mavlink import wire
 from mission.schema import Mission
-from sitl import kernel, sensors
+from sitl import rk4 as kernel
+from sitl import sensors
 from sitl.environment import Environment
-from sitl.kernel import rk4_held
+from sitl.rk4 import rk4_held
 from sitl.sensors import SensorModel
 from sitl.vessel import VesselSim, VesselState
 
@@ -114,7 +116,7 @@ I_MU1, I_MU2, I_PHI_OBS, I_PLANT_U, I_PLANT_R, I_THETA_MAX, I_BOUND = (
                                     "bound"))
 
 
-def plain(mission: Mission, kind: str) -> bool:
+def can_run(mission: Mission, kind: str) -> bool:
     """Whether this loop can run the mission: ideal sensors, the state used as it is (no estimator, no age,
     no output delay, no actuator lags in the model), a path that is a table (Path.table: formulas, splines and
     segments of them), no [[maneuver]], a known law."""
@@ -296,7 +298,7 @@ def run_block(st: np.ndarray, hull: np.ndarray, cs: np.ndarray, cp: np.ndarray, 
 
 def run(mission: Mission, kind: str, discretization: str, rate_hz: float, duration_s: float,
         record: bool = True) -> tuple[np.ndarray, str, float] | None:
-    """The closed loop of :func:`tools.sim.simulate` for a :func:`plain` mission: (rows, ended_by, wall time
+    """The closed loop of :func:`tools.sim.simulate` for a :func:`can_run` mission: (rows, ended_by, wall time
     [s]), rows an array (ticks, 23) in tools.sim.CSV_COLUMNS order (empty unless ``record``); None where a tick
     was not plain (the caller runs it interpreted)."""
     dt = 1.0 / rate_hz
@@ -311,7 +313,7 @@ def run(mission: Mission, kind: str, discretization: str, rate_hz: float, durati
     cs[S_T_LAWS] = cs[S_T_MEAS] = math.nan
     cp = params(mission, kind, rate_hz)
     tab = mission.path.path.table()
-    assert tab is not None  # plain()
+    assert tab is not None  # can_run()
     stack = np.zeros(tab.depth)
     out = np.empty((steps if record else 0, ROW_WIDTH))
     block_rows = np.empty((min(BLOCK_TICKS, steps), ROW_WIDTH))
@@ -726,7 +728,7 @@ def run_world_block(st: np.ndarray, hull: np.ndarray, cs: np.ndarray, cp: np.nda
     return ticks, r_out - r0, OK
 
 
-def world(mission: Mission, kind: str) -> bool:
+def can_run_world(mission: Mission, kind: str) -> bool:
     """Whether :func:`run_world` can run the mission: a known law, a path that is a table, no [[maneuver]], and
     no sensor or estimator lag (the rest of the truthful world, sensors, filter and latency, it runs)."""
     est, sen = mission.estimator, mission.sensors
@@ -737,8 +739,8 @@ def world(mission: Mission, kind: str) -> bool:
 
 def run_world(mission: Mission, kind: str, discretization: str, rate_hz: float, duration_s: float,
               record: bool = True, truth_keep: int = 200) -> tuple[np.ndarray, str, float] | None:
-    """The interpreted loop of :func:`tools.sim.simulate` for a :func:`world` mission, compiled: (rows, ended_by,
-    wall time [s]) as :func:`run` gives them, the same numbers; None where a tick left what this loop runs.
+    """The interpreted loop of :func:`tools.sim.simulate` for a :func:`can_run_world` mission, compiled: (rows,
+    ended_by, wall time [s]) as :func:`run` gives them, the same numbers; None where a tick left what this loop runs.
     truth_keep: the steps of true states a predicted row's truth is looked up in (tools.sim.TRUTH_KEEP)."""
     from autopilot.controller import PathFollowingController
 
@@ -782,7 +784,7 @@ def run_world(mission: Mission, kind: str, discretization: str, rate_hz: float, 
     have = np.zeros(GAINS_MAX, dtype=np.bool_)
     truth = np.zeros((truth_keep, 6))
     tab = mission.path.path.table()
-    assert tab is not None  # world()
+    assert tab is not None  # can_run_world()
     stack = np.zeros(tab.depth)
     out = np.empty((steps if record else 0, ROW_WIDTH))
     wall0 = time.perf_counter()

@@ -36,10 +36,10 @@ from pathlib import Path
 
 import numpy as np
 
-from mission.flags import add_set_flag, positive_int
+from mission.analysis.metrics import METRIC_KEYS
+from mission.analysis.metrics import UNITS as METRIC_UNITS
 from mission.load import MissionError, load
-from mission.metrics import METRIC_KEYS
-from mission.metrics import UNITS as METRIC_UNITS
+from mission.runs.flags import add_set_flag, positive_int
 from mission.schema import CONTROLLER_KINDS
 from tools import campaign as cp
 

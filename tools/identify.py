@@ -101,7 +101,7 @@ def lagged(cmd: np.ndarray, h: np.ndarray, lag_s: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class Record:
+class Samples:
     """Samples of one run, on the vehicle's clock: t [s], u, v [m/s], r [rad/s], tau_u [N], tau_r [N m]
     (the command in force from each sample to the next)."""
 
@@ -114,8 +114,8 @@ class Record:
     source: str = ""
     psi: np.ndarray | None = None  # [rad] the heading, where the log has it (for the held-out prediction)
 
-    def slice(self, start: int, stop: int) -> Record:
-        return Record(self.t[start:stop], self.u[start:stop], self.v[start:stop], self.r[start:stop],
+    def slice(self, start: int, stop: int) -> Samples:
+        return Samples(self.t[start:stop], self.u[start:stop], self.v[start:stop], self.r[start:stop],
                       self.tau_u[start:stop], self.tau_r[start:stop], self.source,
                       None if self.psi is None else self.psi[start:stop])
 
@@ -135,7 +135,7 @@ class Fit:
                 if not (np.isfinite(se) and se <= POOR * abs(th))]
 
 
-def load_log(path: Path, actuator: Actuator | None = None) -> Record:
+def load_log(path: Path, actuator: Actuator | None = None) -> Samples:
     """A run folder (its autopilot.csv), an autopilot record (.csv), a MAVLink telemetry log (.tlog) or an
     ArduPilot DataFlash log (.bin); the boat's logs need the mission's [actuator] to turn pulses into forces."""
     suffix = path.suffix.lower()
@@ -147,7 +147,7 @@ def load_log(path: Path, actuator: Actuator | None = None) -> Record:
     return load_record(path)
 
 
-def load_record(path: Path) -> Record:
+def load_record(path: Path) -> Samples:
     """The autopilot's record (autopilot.csv of a run folder, or the folder itself)."""
     if path.is_dir():
         path = path / "autopilot.csv"
@@ -178,7 +178,7 @@ def load_record(path: Path) -> Record:
     else:
         tau_u, tau_r = tau_u[first], tau_r[first]
     psi = a["psi"][first] if "psi" in a else None
-    return Record(t, a["u"][first], a["v"][first], a["r"][first], tau_u, tau_r, str(path), psi)
+    return Samples(t, a["u"][first], a["v"][first], a["r"][first], tau_u, tau_r, str(path), psi)
 
 
 def _in_force(cmd_t: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -205,7 +205,7 @@ def _pulses_to_forces(actuator: Actuator, servo1: np.ndarray, servo3: np.ndarray
 
 
 def _boat_record(source: str, t: np.ndarray, vn: np.ndarray, ve: np.ndarray, yaw_t: np.ndarray, yaw: np.ndarray,
-                 rate: np.ndarray, cmd_t: np.ndarray, tau_u: np.ndarray, tau_r: np.ndarray) -> Record:
+                 rate: np.ndarray, cmd_t: np.ndarray, tau_u: np.ndarray, tau_r: np.ndarray) -> Samples:
     """A record at the velocity samples t [s]: u, v from the NED velocity turned by the heading, r and psi
     interpolated from the attitude samples, the commands held from each command sample to the next; cut to
     the span where the boat was driven (first to last command that is not neutral). Velocities logged at
@@ -227,7 +227,7 @@ def _boat_record(source: str, t: np.ndarray, vn: np.ndarray, ve: np.ndarray, yaw
     lo, hi = cmd_t[driven[0]], cmd_t[driven[-1]]
     keep = (t >= lo) & (t <= hi)
     k = _in_force(cmd_t, t[keep])
-    return Record(t[keep], u[keep], v[keep], r[keep], tau_u[k], tau_r[k], source, psi[keep])
+    return Samples(t[keep], u[keep], v[keep], r[keep], tau_u[k], tau_r[k], source, psi[keep])
 
 
 def _need(source: str, have: dict[str, list], names: tuple[str, ...], what: str) -> None:
@@ -237,12 +237,12 @@ def _need(source: str, have: dict[str, list], names: tuple[str, ...], what: str)
                             f"{', '.join(sorted(k for k, v in have.items() if v)) or 'none of the needed'}")
 
 
-def load_tlog(path: Path, actuator: Actuator) -> Record:
+def load_tlog(path: Path, actuator: Actuator) -> Samples:
     """A boat's MAVLink telemetry log: LOCAL_POSITION_NED (velocity) and ATTITUDE (heading, yaw rate), and
     the commands as the servos got them (SERVO_OUTPUT_RAW; asv-autopilot asks for it while it flies
     maneuvers), or else as the RC overrides sent (RC_CHANNELS_OVERRIDE, stamped on the boat's clock through
     the log's arrival times; they reach the servos some 20-40 ms later on ArduPilot Rover)."""
-    from mission.link import TlogError, read_tlog
+    from mission.mavlink.logs import TlogError, read_tlog
 
     try:
         packets = read_tlog(str(path))
@@ -287,11 +287,11 @@ def load_tlog(path: Path, actuator: Actuator) -> Record:
     return _boat_record(src, t, vn, ve, at, yaw, rate, ct, tau_u, tau_r)
 
 
-def load_dataflash(path: Path, actuator: Actuator) -> Record:
+def load_dataflash(path: Path, actuator: Actuator) -> Samples:
     """An ArduPilot DataFlash log (.bin, read with pymavlink's DFReader): the EKF's velocity (XKF1 VN, VE of
     the primary core), the attitude's yaw (ATT), the yaw rate (the primary gyro, IMU GyrZ) and the servo
     outputs (RCOU C1, C3), all on the boat's clock (TimeUS)."""
-    from mission.link import TlogError, read_dataflash
+    from mission.mavlink.logs import TlogError, read_dataflash
 
     try:
         msgs = read_dataflash(str(path), ("XKF1", "ATT", "IMU", "RCOU"))
@@ -319,7 +319,7 @@ def load_dataflash(path: Path, actuator: Actuator) -> Record:
     return _boat_record(src, t, vn, ve, at, yaw, rate, ct, tau_u, tau_r)
 
 
-def _check(rec: Record) -> None:
+def _check(rec: Samples) -> None:
     n = len(rec.t)
     if n < MIN_SAMPLES:
         raise IdentifyError(f"{rec.source or 'the log'}: {n} samples, at least {MIN_SAMPLES} are needed")
@@ -333,7 +333,7 @@ def _check(rec: Record) -> None:
                             "speed steps before identifying")
 
 
-def equation_error(rec: Record, window_s: float = 2.0, quadratic: bool = False, lag_s: float = 0.0) -> np.ndarray:
+def equation_error(rec: Samples, window_s: float = 2.0, quadratic: bool = False, lag_s: float = 0.0) -> np.ndarray:
     """theta from linear least squares, equation by equation: surge (m11, m22, d11, b_u), then sway with that
     m11 (m22, d22, b_v), then yaw (m33, d33, b_r, and m22 - m11 through the Munk term). (Solved together,
     each weighted by its spread, the sway equation, which has no input, pulled every mass toward 0.)
@@ -377,8 +377,8 @@ class _Batch:
     full: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     @staticmethod
-    def of(segs: list[Record], starts: list[tuple[float, float, float]] | None = None,
-           idx: np.ndarray | None = None, full: Record | None = None) -> _Batch:
+    def of(segs: list[Samples], starts: list[tuple[float, float, float]] | None = None,
+           idx: np.ndarray | None = None, full: Samples | None = None) -> _Batch:
         """starts: each segment's first state (default: its first sample); idx and full: see the fields."""
         s0 = np.array(starts if starts is not None else [[seg.u[0], seg.v[0], seg.r[0]] for seg in segs])
         return _Batch(s0, np.array([seg.tau_u[:-1] for seg in segs]), np.array([seg.tau_r[:-1] for seg in segs]),
@@ -459,7 +459,7 @@ def nrmse(sim: np.ndarray, logged: np.ndarray) -> dict[str, float]:
     return out
 
 
-def _segments(rec: Record, segment_s: float) -> _Batch:
+def _segments(rec: Samples, segment_s: float) -> _Batch:
     """rec cut into pieces of segment_s [s] (equal sample counts; a shorter tail is left out), each started
     from the smoothed logged state: a noisy first sample would bias all that follows it."""
     h = float(np.median(np.diff(rec.t)))
@@ -474,14 +474,14 @@ def _segments(rec: Record, segment_s: float) -> _Batch:
                      np.array(firsts)[:, None] + np.arange(per + 1), rec)
 
 
-def predict(theta: np.ndarray, rec: Record, segment_s: float = 20.0) -> tuple[np.ndarray, np.ndarray]:
+def predict(theta: np.ndarray, rec: Samples, segment_s: float = 20.0) -> tuple[np.ndarray, np.ndarray]:
     """The model's u, v, r over rec, restarted from the smoothed logged state every segment_s seconds, and the
     logged u, v, r at the same samples (a tail shorter than a segment is left out)."""
     b = _segments(rec, segment_s)
     return simulate_batch(theta[None, :], b)[0].reshape(-1, 3), b.logged.reshape(-1, 3)
 
 
-def heading_nrmse(theta: np.ndarray, rec: Record, segment_s: float = 20.0) -> float | None:
+def heading_nrmse(theta: np.ndarray, rec: Samples, segment_s: float = 20.0) -> float | None:
     """The NRMSE of the heading the model predicts over rec (its yaw rate integrated from the logged heading at
     each segment's start, as :func:`predict` restarts), against the logged heading; None without one."""
     if rec.psi is None:
@@ -503,7 +503,7 @@ def heading_nrmse(theta: np.ndarray, rec: Record, segment_s: float = 20.0) -> fl
     return float(np.sqrt(np.mean(e**2)) / span)
 
 
-def output_error(recs: list[Record], start: np.ndarray, segment_s: float = 20.0, fit_starts: bool = True,
+def output_error(recs: list[Samples], start: np.ndarray, segment_s: float = 20.0, fit_starts: bool = True,
                  hold_lags: bool = False, tick: Callable[[], None] | None = None) -> Fit:
     """theta fitting the simulated u, v, r to the logged ones. Each log is cut into segments of segment_s, each
     integrated from a first state of its own that is fitted too (a nuisance parameter: restarted from the
@@ -597,7 +597,7 @@ def output_error(recs: list[Record], start: np.ndarray, segment_s: float = 20.0,
                float(sol.fun @ sol.fun))
 
 
-def identify(recs: Record | list[Record], segment_s: float = 5.0, prior: np.ndarray | None = None,
+def identify(recs: Samples | list[Samples], segment_s: float = 5.0, prior: np.ndarray | None = None,
              quadratic: bool = False, lag: bool = False,
              progress: Callable[[str, int], Callable[[], None]] | None = None) -> Fit:
     """Both stages on one or more records (:class:`IdentifyError` for a log that cannot be fitted). prior: a
@@ -607,7 +607,7 @@ def identify(recs: Record | list[Record], segment_s: float = 5.0, prior: np.ndar
     quadratic damping too. lag: the thrusters' first-order lags too (T_u, T_r, from LAG_START_S; see
     :func:`names`). progress(label, at_most): called as each output-error pass starts, with at most how many
     evaluations it takes; returns the pass's tick (see :func:`output_error`)."""
-    recs = [recs] if isinstance(recs, Record) else list(recs)
+    recs = [recs] if isinstance(recs, Samples) else list(recs)
     for rec in recs:
         _check(rec)
     lag_s = LAG_START_S if lag else 0.0
@@ -640,7 +640,7 @@ def identify(recs: Record | list[Record], segment_s: float = 5.0, prior: np.ndar
     return min(fits, key=lambda f: f.cost)
 
 
-def _stacked_start(recs: list[Record], quadratic: bool = False, lag_s: float = 0.0) -> np.ndarray:
+def _stacked_start(recs: list[Samples], quadratic: bool = False, lag_s: float = 0.0) -> np.ndarray:
     """The equation-error start over several records: their estimates' median."""
     return np.median(np.array([equation_error(rec, quadratic=quadratic, lag_s=lag_s) for rec in recs]), axis=0)
 
@@ -753,7 +753,7 @@ def main(argv: list[str] | None = None) -> int:
         if mission_path is not None and (args.mission is not None or mission_path.exists()):
             mission = load(mission_path)
         recs = [load_log(path, mission.actuator if mission is not None else None) for path in args.logs]
-        held: Record | None = None
+        held: Samples | None = None
         if args.holdout > 0:
             last = recs[-1]
             cut = int(np.searchsorted(last.t, last.t[-1] - args.holdout))

@@ -51,11 +51,12 @@ from pathlib import Path
 
 import numpy as np
 
-from mission.flags import view_spec
+from autopilot.gain_policy import GUIDED_MAX_DIVERGENCE_RATE, guided_refusal
 from mission.geodesy import geodetic_to_ned
 from mission.load import load_for_cli, resolve
 from mission.plan import PlanError, read_plan
-from mission.schema import GUIDED_MAX_DIVERGENCE_RATE, Mission, Vessel, guided_refusal
+from mission.runs.flags import view_spec
+from mission.schema import Mission, Vessel
 
 EXIT_OK, EXIT_USAGE, EXIT_CANNOT_RUN = 0, 2, 3
 SUSTAINED_TURN_DEG = 360.0  # measured: 246 deg lobes are followed, 40 m circles are not
@@ -131,7 +132,7 @@ def _ok(m: dict | str) -> bool:
 def margins(mission: Mission, source: Path, duration: float) -> tuple[list[str], list[str]]:
     """The gains' delay margin and noise sensitivity, from a few in-process runs: lines for the report, and
     warnings where the mission declares a latency or a sensor class its gains cannot take. A run passes when it
-    converges with no limit cycle (mission/oscillation.py) and chatter_tau_r <= MARGIN_CHATTER_NM."""
+    converges with no limit cycle (mission/analysis/oscillation.py) and chatter_tau_r <= MARGIN_CHATTER_NM."""
     lines, warnings = [], []
     margin = 0.0
     for age in MARGIN_AGES_S:  # the state this much older than the autopilot is told (state_age_s 0)
@@ -388,7 +389,7 @@ def cmd_show(args: argparse.Namespace) -> int:
     if mission is None:
         return EXIT_USAGE
     if args.rerun is not None:
-        from mission.view import RunView
+        from mission.runs.view import RunView
 
         view = RunView(args.rerun, mission, "replay")
         view.event(0.0, f"mission {mission.name}: the path")

@@ -9,7 +9,7 @@ rate (the paper's gains, disturbances and start):
 - report.md: the metrics of the three runs and each claim of the paper's Section 5 and conclusion, measured
   here, with a verdict and why.
 
-The metrics are mission/metrics.py's (docs/design.md §7): errors from the truth, RMS over the last half.
+The metrics are mission/analysis/metrics.py's (docs/design.md §7): errors from the truth, RMS over the last half.
 """
 
 from __future__ import annotations
@@ -237,7 +237,7 @@ def report(results: dict[str, tuple[RunResult, dict]], out: Path, figure_paths: 
     lines = ["# The paper's Section 5, reproduced", "",
              "Jin, Yu, Shi & Wang (Automatika 2024): mission/examples/paper.toml at 50 Hz, 160 s, the paper's gains "
              "and disturbances; FT is the paper's controller, DSC and PID the baselines with the same observer "
-             "and guidance. Metrics: mission/metrics.py (errors from the truth, RMS over the last half).", "",
+             "and guidance. Metrics: mission/analysis/metrics.py (errors from the truth, RMS over the last half).", "",
              "| metric | " + " | ".join(label for _, label in KINDS) + " |",
              "|---|" + "---|" * len(KINDS)]
     for key in keys:

@@ -50,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"render: {NO_DRIVER}", file=sys.stderr)
         return 2
     os.environ.setdefault("WGPU_BACKEND", "vulkan")  # for the viewer process this command starts
-    from mission.view import render_png
+    from mission.runs.view import render_png
 
     try:
         t = render_png(args.rrd, args.output, args.time, args.timeout, args.viewer_log)

@@ -24,11 +24,12 @@ import sys
 from pathlib import Path
 
 from autopilot.allocation import allocation_for
-from mission.flags import ViewSink, ViewSpec, view_spec
-from mission.link import TlogError, read_tlog
 from mission.load import MissionError, load
+from mission.mavlink.ardupilot import rover_mode_name, rover_outputs
+from mission.mavlink.logs import TlogError, read_tlog
+from mission.mavlink.wire import quaternion_to_yaw
+from mission.runs.flags import ViewSink, ViewSpec, view_spec
 from mission.schema import Mission
-from mission.wire import quaternion_to_yaw, rover_mode_name
 
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3  # HEARTBEAT.autopilot
 
@@ -147,7 +148,7 @@ def commands_of(records: list[tuple[float, dict]], mission: Mission | None) -> d
             if steer in (0, 65535) or thr in (0, 65535):
                 continue  # a release or a channel left alone: no command
             a = mission.actuator
-            out.setdefault(pending, alloc.forces(*a.rover_outputs(thr, steer)))  # as the servos put them out
+            out.setdefault(pending, alloc.forces(*rover_outputs(a, thr, steer)))  # as the servos put them out
     return out
 
 
@@ -176,7 +177,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"asv-replay: {exc}", file=sys.stderr)
         return 2
     spec = args.rerun or ViewSpec("save", str(args.output or args.tlog.with_suffix(".rrd")))
-    from mission.view import RunView
+    from mission.runs.view import RunView
 
     view = RunView(spec, mission, "replay")
     n = replay(records, mission, view)

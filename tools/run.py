@@ -50,9 +50,13 @@ from types import FrameType
 
 import numpy as np
 
+from autopilot.gain_policy import guided_refusal
 from autopilot.guidance import path_errors
-from mission import metrics
-from mission.flags import (
+from mission.analysis import metrics
+from mission.geodesy import ned_to_geodetic, sitl_home_text
+from mission.load import keep_mission, load_for_cli
+from mission.mavlink.ardupilot import ARDUPILOT_JSON_PORT
+from mission.runs.flags import (
     ViewSpec,
     add_mode_flags,
     add_set_flag,
@@ -63,12 +67,9 @@ from mission.flags import (
     positive_float,
     resolve_mode,
 )
-from mission.geodesy import ned_to_geodetic, sitl_home_text
-from mission.load import keep_mission, load_for_cli
-from mission.record import new_run_folder
-from mission.schema import CONTROLLER_KINDS, Mission, guided_refusal
-from mission.status import StatusLine
-from mission.wire import ARDUPILOT_JSON_PORT
+from mission.runs.record import new_run_folder
+from mission.runs.status import StatusLine
+from mission.schema import CONTROLLER_KINDS, Mission
 from tools.ardupilot_sitl import (
     ARDUPILOT_PARAMS,
     ardupilot_binary,
@@ -433,7 +434,7 @@ def _main(argv: list[str] | None) -> int:
             view_args["sitl"] = ["--rerun", "off"]
     elif spec.mode in ("spawn", "connect", "serve"):
         if spec.mode == "spawn":
-            from mission.view import spawn_viewer
+            from mission.runs.view import spawn_viewer
 
             url = spawn_viewer()
         elif spec.mode == "serve":

@@ -27,10 +27,10 @@ import numpy as np
 
 from autopilot.controller import PathFollowingController
 from autopilot.divergence import Divergence
-from mission import metrics
-from mission.flags import ViewSink, add_set_flag, add_view_flags, open_view, positive_float
+from mission.analysis import metrics
 from mission.load import load_for_cli
 from mission.paths import PathError
+from mission.runs.flags import ViewSink, add_set_flag, add_view_flags, open_view, positive_float
 from mission.schema import CONTROLLER_KINDS, DISCRETIZATIONS, Mission
 from sitl.environment import Environment
 from sitl.sensors import SensorModel
@@ -102,9 +102,12 @@ def simulate(
         integrate = compiled_loop.integrate_piece  # the interpreted loop's predictor, compiled (the same rows)
     if compiled and view is None:
         loop_args = (mission, kind, discretization or mission.controller.discretization, rate, duration, record)
-        done = (compiled_loop.run(*loop_args) if compiled_loop.plain(mission, kind)
-                else compiled_loop.run_world(*loop_args, truth_keep=TRUTH_KEEP) if compiled_loop.world(mission, kind)
-                else None)
+        if compiled_loop.can_run(mission, kind):
+            done = compiled_loop.run(*loop_args)
+        elif compiled_loop.can_run_world(mission, kind):
+            done = compiled_loop.run_world(*loop_args, truth_keep=TRUTH_KEEP)
+        else:
+            done = None
         if done is not None:
             rows, ended_by, wall = done
             return RunResult(rows=rows, wall_time=wall, ended_by=ended_by,  # type: ignore[arg-type]
@@ -193,7 +196,7 @@ def build_parser() -> argparse.ArgumentParser:
         description=(
             "Run a mission's closed loop in one process (no network): the paper's vessel model "
             "integrated with RK4 sub-steps <= 2 ms, the controller at a fixed rate with the command "
-            "held between samples. Prints the metrics (definitions in mission/metrics.py)."
+            "held between samples. Prints the metrics (definitions in mission/analysis/metrics.py)."
         ),
         epilog="Exit codes: 0 done, 2 bad mission or flags, 3 the run diverged.",
     )

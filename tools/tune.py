@@ -12,7 +12,7 @@ same noise. A trial's score is the worst world's
 
     rms_ye / 0.01 m + chatter_tau_r / (1 % of tau_r_max)
 
-(true rms_ye and chatter over the last half, mission/metrics.py); a world that diverges or does not converge
+(true rms_ye and chatter over the last half, mission/analysis/metrics.py); a world that diverges or does not converge
 costs ``PENALTY`` each, so fewer failures always rank first. The search is Ray Tune's, with Optuna's TPE
 sampler (seeded) over log-uniform ranges (:data:`SPACES`, ``--space``); its first trial is the mission's own
 gains. The best gains, rounded to four digits, and the starting gains are then flown again on fresh seeds.
@@ -39,8 +39,8 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from mission.flags import add_set_flag, positive_int
 from mission.load import MissionError, effective_toml, load, resolve
+from mission.runs.flags import add_set_flag, positive_int
 from tools.eval import add_ray_flags, ctrl_c_interrupts, start_ray
 
 EXIT_OK, EXIT_RAY, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130

@@ -13,13 +13,14 @@ class Mode:
     """One mode of the autopilot.
 
     name: in the log, STATUSTEXT and the status file; active: heartbeat MAV_STATE_ACTIVE (else STANDBY);
-    per_state: in lockstep, updated on each new state (a mode that answers the vehicle, which waits for it);
-    eager: updated whenever input arrives, so that a sequence of requests and answers goes at the link's pace."""
+    answers_states: in lockstep, updated on each new state (a mode that answers the vehicle, which waits for it);
+    updates_on_input: updated whenever input arrives, so that a sequence of requests and answers goes at the
+    link's pace."""
 
     name: ClassVar[str] = "?"
     active: ClassVar[bool] = False
-    per_state: ClassVar[bool] = False
-    eager: ClassVar[bool] = False  # updated as soon as input arrives (a handshake), and at least once a tick
+    answers_states: ClassVar[bool] = False
+    updates_on_input: ClassVar[bool] = False  # updated as soon as input arrives (a handshake), and at least once a tick
 
     def __init__(self, ap: Autopilot) -> None:
         self.ap = ap

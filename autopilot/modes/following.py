@@ -22,11 +22,11 @@ from typing import Any
 
 from autopilot.clock import MAX_AGE_S
 from autopilot.exits import EXIT_OK, Stop
-from autopilot.link import StateIn
+from autopilot.mavlink_io import StateIn
 from autopilot.modes.base import Mode
 from autopilot.safety import Safety
+from mission.mavlink.wire import from_usec
 from mission.paths import PathError
-from mission.wire import from_usec
 
 RESUME_M = 5.0  # [m] a first state farther than this from the mission's [start] starts at the nearest path point
 NAV_REPORT_S = 0.25  # [s] vehicle time between navigation reports (NAV_CONTROLLER_OUTPUT, MISSION_CURRENT)
@@ -36,7 +36,7 @@ MAV_CMD_DO_SET_MISSION_CURRENT = 224
 class Following(Mode):
     name = "following"
     active = True
-    per_state = True
+    answers_states = True
 
     def enter(self, why: str, **kw: Any) -> None:
         ap = self.ap

@@ -18,7 +18,7 @@ from autopilot.modes.base import Mode
 
 class HandedBack(Mode):
     name = "handed back"
-    eager = True
+    updates_on_input = True
 
     def enter(self, why: str, **kw: Any) -> None:
         self.code: int = kw["code"]

@@ -23,7 +23,7 @@ from autopilot.modes.base import Mode
 class Paused(Mode):
     name = "paused"
     active = True
-    per_state = True  # lockstep: each state is answered, with zero, so the vehicle goes on (drifting)
+    answers_states = True  # lockstep: each state is answered, with zero, so the vehicle goes on (drifting)
 
     def enter(self, why: str, **kw: Any) -> None:
         ap = self.ap

@@ -18,10 +18,10 @@ from typing import Any
 from autopilot import handshake
 from autopilot.exits import EXIT_FAILED, Stop
 from autopilot.modes.base import Mode
-from autopilot.plans import RunPlan, file_plan, is_own, own_items, own_plan, plan_from_vehicle
+from autopilot.plans import RunPlan, file_path_items, file_path_plan, file_plan, holds_file_path, plan_from_vehicle
+from mission.mavlink.ardupilot import ROVER_LOOP_HZ, rover_mode_name
+from mission.mavlink.protocol import FENCE, MISSION, Download, Item
 from mission.plan import PlanError
-from mission.protocol import FENCE, MISSION, Download, Item
-from mission.wire import ROVER_LOOP_HZ, rover_mode_name
 
 AUTO = 10  # Rover's custom_mode
 
@@ -29,7 +29,7 @@ AUTO = 10  # Rover's custom_mode
 class Preparing(Mode):
     name = "preparing"
     active = True
-    eager = True
+    updates_on_input = True
 
     def enter(self, why: str, **kw: Any) -> None:
         self.why = why
@@ -110,10 +110,10 @@ class Preparing(Mode):
                 dl.items = []  # a vehicle without fences (MAV_MISSION_UNSUPPORTED): none
             lists[mission_type] = dl.items
         origin = ap.frame_origin()
-        own, _ = own_items(ap.mission, origin)
+        own, _ = file_path_items(ap.mission, origin)
         items = lists[MISSION]
-        if len(items) <= 1 or is_own(items, own):
-            return own_plan(ap.mission, origin), None
+        if len(items) <= 1 or holds_file_path(items, own):
+            return file_path_plan(ap.mission, origin), None
         try:
             return plan_from_vehicle(ap.mission, items, lists[FENCE], origin), items
         except PlanError as exc:

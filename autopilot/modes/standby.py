@@ -15,8 +15,8 @@ from typing import Any
 
 from autopilot.exits import EXIT_NO_VEHICLE
 from autopilot.modes.base import Mode
-from autopilot.plans import is_own, own_items
-from mission.protocol import MISSION, Download, Upload
+from autopilot.plans import file_path_items, holds_file_path
+from mission.mavlink.protocol import MISSION, Download, Upload
 
 SAY_S = 10.0  # [s] between "still waiting" lines
 ORIGIN_S = 1.0  # [s] between requests for an origin the state still needs
@@ -25,7 +25,7 @@ RETRY_S = 5.0  # [s] before the vehicle's plan is checked again (ArduPilot's sto
 
 class Standby(Mode):
     name = "standby"
-    eager = True  # one-shot: the run starts as soon as the vehicle's heartbeat is in
+    updates_on_input = True  # one-shot: the run starts as soon as the vehicle's heartbeat is in
 
     def enter(self, why: str, **kw: Any) -> None:
         ap = self.ap
@@ -82,10 +82,10 @@ class Standby(Mode):
         if dl.error is not None:
             ap.say(f"could not read the vehicle's mission ({dl.error}); trying again in {RETRY_S:g} s", "WARN")
             return
-        items, _ = own_items(ap.mission, ap.frame_origin())
+        items, _ = file_path_items(ap.mission, ap.frame_origin())
         if len(dl.items) > 1:
             self.shown = True
-            if not is_own(dl.items, items):
+            if not holds_file_path(dl.items, items):
                 ap.say(f"the vehicle holds a plan of {len(dl.items) - 1} items: a start follows it")
             return
         up = ap.transfer = Upload(ap.link, peer, items, ap.clock())

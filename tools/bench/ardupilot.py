@@ -32,8 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
-from autopilot.link import NavIn
-from mission.link import read_tlog
+from autopilot.mavlink_io import NavIn
+from mission.mavlink.logs import read_tlog
 from tools.bench import case_list
 from tools.run import main as run_main
 

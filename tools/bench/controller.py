@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 
 from autopilot.controller import PathFollowingController
-from autopilot.link import AttitudeIn, LocalPositionIn, StateIn
+from autopilot.mavlink_io import AttitudeIn, LocalPositionIn, StateIn
 from autopilot.vehicle import ManualOutput, StateAssembler
 from mission.load import load
 from mission.schema import CONTROLLER_KINDS

@@ -43,7 +43,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from mission.link import Endpoint
+from mission.mavlink.endpoint import Endpoint
 from tools.bench.relay import Relay, stop_processes
 from tools.run import free_udp_port
 

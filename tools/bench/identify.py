@@ -32,7 +32,7 @@ from autopilot.maneuver import ManeuverProgram
 from mission.load import load
 from mission.schema import Plant, Vessel
 from sitl.vessel import VesselSim, VesselState
-from tools.identify import NAMES, Record, heading_nrmse, identify, nrmse, predict
+from tools.identify import NAMES, Samples, heading_nrmse, identify, nrmse, predict
 
 ROOT = Path(__file__).resolve().parents[2]
 MANEUVERS = ROOT / "mission" / "examples" / "maneuvers.toml"
@@ -57,7 +57,7 @@ class _Calm:
         return (0.0, 0.0, 0.0)
 
 
-def fly(hull: Plant, noise: float, seed: int = 1, rate_hz: float = 50.0) -> Record:
+def fly(hull: Plant, noise: float, seed: int = 1, rate_hz: float = 50.0) -> Samples:
     """The maneuvers' program on hull, its forces scaled to it; the record as a noisy log would give it."""
     ku, kr = hull.d11 / PAPER.d11, hull.d33 / PAPER.d33
     program = ManeuverProgram(tuple(
@@ -75,7 +75,7 @@ def fly(hull: Plant, noise: float, seed: int = 1, rate_hz: float = 50.0) -> Reco
     rng = np.random.default_rng(seed)
     out[:, 0:2] += rng.normal(0.0, noise, (n, 2))
     out[:, 2] += rng.normal(0.0, noise / 4, n)
-    return Record(np.arange(n) * h, out[:, 0], out[:, 1], out[:, 2], out[:, 4], out[:, 5], "bench", out[:, 3])
+    return Samples(np.arange(n) * h, out[:, 0], out[:, 1], out[:, 2], out[:, 4], out[:, 5], "bench", out[:, 3])
 
 
 def main(argv: list[str] | None = None) -> int:

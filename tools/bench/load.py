@@ -11,7 +11,7 @@ a companion computer without the capability does. Per case and run it counts:
 
 - divergences: runs that ended with exit 3 (the divergence check: a non-finite or runaway path error, u <= 0);
   any other non-zero exit is named in the row;
-- limit cycles: the episodes of mission/oscillation.py's detector in the record (each a swing at the steering
+- limit cycles: the episodes of mission/analysis/oscillation.py's detector in the record (each a swing at the steering
   limit over at least its SPAN_S, 2 s), and their seconds; the autopilot's own guard acts on the same detector;
 - max |y_e| [m] (as the autopilot measured it) over the 10 s before the stall and from the stall to the end, and
   rms_ye over the last half (from the physics' truth); the stall comes after the approach (the paper's mission
@@ -27,7 +27,7 @@ a companion computer without the capability does. Per case and run it counts:
 Cases: this project's SITL at x1 and x2, and real ArduPilot SITL at x1 (MANUAL and GUIDED, the paper's mission
 and the blueboat's), where a binary is found ($ARDUPILOT_SITL, --ardupilot, or where the test suite finds it);
 without one the ArduPilot cases are left out, and it says so. The paper's hull in GUIDED is refused as a user
-runs it (``ardupilot-paper-guided``: mission.schema.guided_refusal, counted as refused before the start), and
+runs it (``ardupilot-paper-guided``: autopilot.gain_policy.guided_refusal, counted as refused before the start), and
 flown with --allow-unstable-hull in ``ardupilot-paper-guided-allowed``.
 """
 
@@ -56,7 +56,7 @@ CASES = {  # name: (mission, vehicle, speedup, needs ArduPilot); the autopilot a
     "paper-x1-normal": ("paper", "sitl", 1.0, False),  # the autopilot at the normal scheduler's priority, as hogs
     "ardupilot-paper-manual-normal": ("paper", "ardupilot-rover", 1.0, True),
     "ardupilot-paper-manual": ("paper", "ardupilot-rover", 1.0, True),
-    "ardupilot-paper-guided": ("paper", "ardupilot-rover-guided", 1.0, True),  # refused: mission.schema.guided_refusal
+    "ardupilot-paper-guided": ("paper", "ardupilot-rover-guided", 1.0, True),  # refused: gain_policy.guided_refusal
     "ardupilot-paper-guided-allowed": ("paper", "ardupilot-rover-guided", 1.0, True),  # flown: --allow-unstable-hull
     "ardupilot-blueboat-manual": ("blueboat", "ardupilot-rover", 1.0, True),
     "ardupilot-blueboat-guided": ("blueboat", "ardupilot-rover-guided", 1.0, True),

@@ -32,8 +32,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from mission.mavlink.protocol import Item
 from mission.plan import items_from_wpl
-from mission.protocol import Item
 from tools.bench.station import Service
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-import sitl.kernel as kernel
+import sitl.rk4 as kernel
 from autopilot.controller import PathFollowingController
 from mission.load import load
 from sitl.environment import Environment

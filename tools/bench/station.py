@@ -2,7 +2,7 @@
 
 It listens where a vehicle streams (udpin), heartbeats as a ground station (MAV_TYPE_GCS, 1 Hz), keeps what it
 hears (texts, acknowledgements, heartbeats, MISSION_CURRENT, MISSION_ITEM_REACHED, NAV_CONTROLLER_OUTPUT),
-sends commands, and uploads and downloads plans with the protocol's own state machines (mission/protocol.py),
+sends commands, and uploads and downloads plans with the protocol's own state machines (mission/mavlink/protocol.py),
 as a stock station does. Not a product: the operator's stations are QGroundControl, MAVProxy, MAVSDK.
 """
 
@@ -17,8 +17,8 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from mission.link import Endpoint
-from mission.protocol import Download, Item, Upload
+from mission.mavlink.endpoint import Endpoint
+from mission.mavlink.protocol import Download, Item, Upload
 from tools.run import free_udp_port
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -29,7 +29,7 @@ MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, MAV_STATE_ACTI
 class GroundStation:
     """An operator's ground station on a port (udpin) where a vehicle streams: it heartbeats as MAV_TYPE_GCS
     (1 Hz, sysid 255 unless told), keeps what it hears, sends commands, and uploads and downloads plans with the
-    protocol's state machines (mission/protocol.py), as a stock station does."""
+    protocol's state machines (mission/mavlink/protocol.py), as a stock station does."""
 
     def __init__(self, port: int, sysid: int = 255, compid: int = 190) -> None:
         self.ep = Endpoint(f"udpin:127.0.0.1:{port}", sysid, compid)
@@ -108,7 +108,7 @@ class GroundStation:
                 tr.on_item(src, Item(int(m.seq), int(m.frame), int(m.command), int(m.current), int(m.autocontinue),
                                      m.param1, m.param2, m.param3, m.param4, int(m.x), int(m.y), m.z, mt), now)
 
-    # the protocol's Outbox, for mission.protocol's clients
+    # the protocol's Outbox, for mission.mavlink.protocol's clients
     def mission_count(self, peer, count, mission_type):
         self.send(self.ep.mav.mission_count_encode(*peer, count, mission_type))
 

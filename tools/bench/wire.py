@@ -7,7 +7,7 @@
 lockstep: the paper mission at 50 Hz through ``asv-run --lockstep``
 (steps per wall second, simulated over wall time), beside a bare pymavlink
 ping-pong of the same two messages (ODOMETRY out, HIL_ACTUATOR_CONTROLS
-back, through the same :class:`mission.link.Endpoint`, no physics, no
+back, through the same :class:`mission.mavlink.endpoint.Endpoint`, no physics, no
 control) between two processes, measured in the same run. Each is repeated
 and the medians are compared: their ratio is the share of the wire's
 ceiling the pair reaches.
@@ -47,7 +47,7 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
-from mission.link import Endpoint
+from mission.mavlink.endpoint import Endpoint
 from tools.run import free_udp_port
 
 PAPER = Path(__file__).resolve().parents[2] / "mission" / "examples" / "paper.toml"

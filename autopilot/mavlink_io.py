@@ -11,7 +11,7 @@ system is counted and dropped: a stray datagram cannot reach the
 controller.
 
 The plumbing (MAVLink 2, per-datagram parsing, tlog) is
-:class:`mission.link.Endpoint`.
+:class:`mission.mavlink.endpoint.Endpoint`.
 """
 
 from __future__ import annotations
@@ -22,19 +22,17 @@ from typing import NamedTuple
 from pymavlink.dialects.v20 import ardupilotmega
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mission.link import Endpoint
-from mission.protocol import Item
-from mission.wire import (
+from mission.mavlink.ardupilot import RC_IGNORE, RC_RELEASE, TYPE_MASK_VELOCITY_YAW_RATE
+from mission.mavlink.endpoint import Endpoint
+from mission.mavlink.logs import TlogWriter
+from mission.mavlink.protocol import Item
+from mission.mavlink.wire import (
     AUTOPILOT_COMPID,
     CONTROL_SURGE,
     CONTROL_YAW,
     FLAG_LOCKSTEP,
-    RC_IGNORE,
-    RC_RELEASE,
-    TYPE_MASK_VELOCITY_YAW_RATE,
     VEHICLE_COMPID,
     VEHICLE_SYSID,
-    TlogWriter,
     quaternion_to_yaw,
 )
 
@@ -192,7 +190,7 @@ class CommandIn(NamedTuple):
 
 
 class MissionIn(NamedTuple):
-    """A mission-protocol message from the vehicle to us (mission/protocol.py's client side): kind "count",
+    """A mission-protocol message from the vehicle to us (mission/mavlink/protocol.py's client side): kind "count",
     "item", "request" or "ack"; n the count, seq or result."""
 
     kind: str
@@ -246,7 +244,7 @@ class AutopilotLink(Endpoint):
         self.vehicle: tuple[int, int] | None = None  # (sysid, compid) of the vehicle, from its heartbeat
         self.foreign: dict[tuple[int, int], int] = {}  # state, acks and texts dropped, by (sysid, compid)
         self._chunks: dict[int, list[str]] = {}  # STATUSTEXT chunks by id, until the text is whole
-        self.exclusive = True  # udpin: the vehicle's address only, while it is heard (mission.link.Endpoint)
+        self.exclusive = True  # udpin: the vehicle's address only, while it is heard (Endpoint)
 
     @property
     def sysid(self) -> int:
@@ -438,7 +436,7 @@ class AutopilotLink(Endpoint):
     def send_mission_item_reached(self, seq: int) -> None:
         self.send(self.mav.mission_item_reached_encode(max(0, min(65535, seq))))
 
-    # the mission protocol's client (mission.protocol.Outbox), to the vehicle
+    # the mission protocol's client (mission.mavlink.protocol.Outbox), to the vehicle
     def mission_count(self, peer: tuple[int, int], count: int, mission_type: int) -> None:
         self.send(self.mav.mission_count_encode(*peer, count, mission_type))
 

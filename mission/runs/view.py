@@ -52,8 +52,8 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from mission.runs.viewspec import ViewSpec, new_recording_id
 from mission.schema import Mission
-from mission.viewspec import ViewSpec, new_recording_id
 
 APPLICATION_ID = "asv-autopilot"
 TIMELINE = "sim_time"

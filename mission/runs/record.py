@@ -1,7 +1,7 @@
 """Per-tick records (CSV) that cost next to nothing on the tick.
 
 A CSV row of 24 floats costs about 11 us to format, too much for a loop
-that has 200 us a step. A :class:`Record` appends each row to a C double
+that has 200 us a step. A :class:`CsvRecord` appends each row to a C double
 array (about 0.3 us). Every ``spool_rows`` rows it moves the block to a raw
 ``PATH.part`` file in one C call (array.tofile, about 100 us per 2,000
 rows), so a process that is killed still leaves its data on disk. At close
@@ -20,7 +20,7 @@ from pathlib import Path
 from types import TracebackType
 
 
-class Record:
+class CsvRecord:
     def __init__(self, path: str | Path, columns: Sequence[str], spool_rows: int = 2000) -> None:
         self.path = Path(path)
         self.columns = tuple(columns)
@@ -58,7 +58,7 @@ class Record:
                 w.writerow([f"{v:.9g}" for v in data[i : i + n]])
         os.unlink(self.spool_path)
 
-    def __enter__(self) -> Record:
+    def __enter__(self) -> CsvRecord:
         return self
 
     def __exit__(

@@ -32,23 +32,20 @@
   waited in the socket (a process the machine stalled reads late, and a state
   read 30 ms after it arrived is 30 ms older than it looks).
 
-The sides' own ``link.py`` modules translate messages to and from plain
-records; nothing else imports pymavlink.
+The sides' own modules (autopilot/mavlink_io.py, sitl/mavlink_io.py)
+translate messages to and from plain records; signing is
+mission/mavlink/signing.py, the logs mission/mavlink/logs.py. Nothing else
+imports pymavlink.
 """
 
 from __future__ import annotations
 
-import hashlib
-import hmac
-import json
-import os
 import select
 import socket
 import struct
 import sys
 import time
 from pathlib import Path
-from typing import ClassVar
 
 try:  # POSIX; elsewhere saves are not locked
     import fcntl
@@ -58,7 +55,8 @@ except ImportError:  # pragma: no cover
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from mission.wire import TlogWriter
+from mission.mavlink.logs import TlogWriter, reset_parser
+from mission.mavlink.signing import DefendedMAVLink, SigningError, SigningStore, signing_now
 
 URL_PREFIXES = ("udpin:", "udpout:", "udp:", "tcp:", "tcpin:", "/dev/")
 TCP_CONNECT_TRIES, TCP_RETRY_S = 5, 1.0  # a tcp: peer that is still starting gets this long
@@ -80,152 +78,6 @@ STATUSTEXT_CHARS = 50  # STATUSTEXT.text holds 50 characters; a longer text goes
 
 class LinkError(OSError):
     """A link that cannot be opened (bad URL, port in use, no such device)."""
-
-
-class SigningError(ValueError):
-    """A signing key that cannot be used; the message names the file."""
-
-
-SIGNING_EPOCH_S = 1420070400  # 2015-01-01T00:00:00Z: MAVLink 2 signing timestamps count 10 us from here
-NEW_STREAM_SLACK = 6000 * 1000  # a new stream may start up to a minute behind our time (10 us units)
-SIGNING_SAVE_S = 1.0  # [s] wall time between saves of the newest accepted timestamps
-
-
-def signing_now() -> int:
-    """The wall clock as a MAVLink 2 signing timestamp: 10 us units since 2015-01-01."""
-    return int((time.time() - SIGNING_EPOCH_S) * 1e5)
-
-
-def signing_state_path(key: bytes) -> Path:
-    """Where the newest accepted timestamps of a key are kept between runs: $XDG_STATE_HOME (default
-    ~/.local/state)/asv/signing-<first 16 hex digits of SHA-256 of the key>.json (the key itself is not in it)."""
-    base = os.environ.get("XDG_STATE_HOME") or str(Path.home() / ".local" / "state")
-    return Path(base) / "asv" / f"signing-{hashlib.sha256(key).hexdigest()[:16]}.json"
-
-
-class SigningStore:
-    """The newest accepted timestamp of every signed stream (link id, sysid, compid), per key and per process:
-    shared by every link of the process, so a packet accepted on one link is a replay on any other, and kept
-    in a file (:func:`signing_state_path`) so that it survives a restart, as ArduPilot keeps its signing
-    timestamp beside the key. A capture replayed into a freshly started process is then as old as it is.
-    Saves merge with the file (the newest of each stream wins), so processes sharing a key may share it."""
-
-    _by_key: ClassVar[dict[bytes, SigningStore]] = {}
-
-    def __init__(self, path: Path | None) -> None:
-        self.path = path
-        self.streams: dict[tuple[int, int, int], int] = {}
-        self.problem = ""  # why the file could not be read or written, once
-        self.next_save = 0.0
-        if path is not None:
-            self.streams.update(self._read())
-
-    @classmethod
-    def for_key(cls, key: bytes, path: Path | None = None) -> SigningStore:
-        store = cls._by_key.get(key)
-        if store is None:
-            store = cls._by_key[key] = cls(path if path is not None else signing_state_path(key))
-        return store
-
-    def _read(self) -> dict[tuple[int, int, int], int]:
-        assert self.path is not None
-        try:
-            raw = json.loads(self.path.read_text())
-            return {tuple(int(p) for p in k.split(":")): int(v)  # type: ignore[misc]
-                    for k, v in raw.get("streams", {}).items() if len(k.split(":")) == 3}
-        except FileNotFoundError:
-            return {}
-        except (OSError, ValueError, TypeError, AttributeError) as exc:
-            self.problem = f"{self.path}: cannot read the signing timestamps ({exc}); starting without them"
-            return {}
-
-    def accepted(self, stream: tuple[int, int, int], timestamp: int) -> None:
-        self.streams[stream] = timestamp
-        now = time.monotonic()
-        if now >= self.next_save:
-            self.next_save = now + SIGNING_SAVE_S
-            self.save()
-
-    def save(self) -> None:
-        """Merge into the file under an exclusive lock: two processes of one key (the autopilot and its SITL)
-        saving at once read the same file and the second write dropped the first one's streams (measured: 5
-        of 5 trials of 300 saves each lost some), so a capture of the lost stretch armed a restarted vehicle."""
-        if self.path is None:
-            return
-        try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            with self.path.with_name(f"{self.path.name}.lock").open("a") as lock:
-                if fcntl is not None:
-                    fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
-                merged = self._read() if self.path.exists() else {}
-                for k, v in self.streams.items():
-                    merged[k] = max(v, merged.get(k, v))
-                tmp = self.path.with_name(f"{self.path.name}.{os.getpid()}.tmp")
-                tmp.write_text(json.dumps({"streams": {f"{a}:{b}:{c}": v
-                                                       for (a, b, c), v in sorted(merged.items())}}, indent=1) + "\n")
-                os.replace(tmp, self.path)
-        except OSError as exc:
-            self.problem = f"{self.path}: cannot keep the signing timestamps ({exc})"
-
-
-def signing_key(passphrase: str | None = None, key_file: str | Path | None = None) -> bytes:
-    """The 32-byte MAVLink 2 signing key: from a file (32 raw bytes, or 64 hex digits), or
-    from a passphrase hashed with SHA-256, as MAVProxy's ``signing setup PASSPHRASE`` does."""
-    if (passphrase is None) == (key_file is None):
-        raise SigningError("give either a passphrase or a key file")
-    if passphrase is not None:
-        if not passphrase:
-            raise SigningError("the passphrase is empty")
-        return hashlib.sha256(passphrase.encode("utf-8")).digest()
-    p = Path(key_file)  # type: ignore[arg-type]
-    try:
-        raw = p.read_bytes()
-    except OSError as exc:
-        raise SigningError(f"{p}: cannot read the key: {exc}") from None
-    if len(raw) == 32:
-        return raw
-    text = raw.decode("ascii", errors="replace").strip()
-    if len(text) == 64 and all(c in "0123456789abcdefABCDEF" for c in text):
-        return bytes.fromhex(text)
-    raise SigningError(f"{p}: a key file holds 32 raw bytes or 64 hex digits, got {len(raw)} bytes")
-
-
-class DefendedMAVLink(mavlink2.MAVLink):
-    """pymavlink's MAVLink 2, with the signature checked before any timestamp is taken, and the streams'
-    timestamps kept per key for the whole process and across restarts (:class:`SigningStore`).
-
-    pymavlink 2.4.50's check_signature stores a stream's timestamp *before* it
-    checks the HMAC (docs/design.md §5), so one forged packet with a far-future
-    timestamp makes every genuine packet after it look old: the real sender
-    is locked out for good. Here the HMAC is verified first; only a genuine
-    packet can move a stream's timestamp. The replay rules are the
-    protocol's: a stream's timestamps must increase, and a new stream may
-    start at most a minute behind our time.
-    """
-
-    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
-        key = self.signing.secret_key
-        if key is None:
-            return False
-        h = hashlib.new("sha256")
-        h.update(key)
-        h.update(msgbuf[:-6])
-        if not hmac.compare_digest(h.digest()[:6], bytes(msgbuf[-6:])):
-            return False  # forged or corrupted: it changes nothing
-        tlow, thigh = self.mav_sign_unpacker.unpack(msgbuf[-12:-6])
-        timestamp = tlow + (thigh << 32)
-        stream_key = (msgbuf[-13], srcSystem, srcComponent)
-        last = self.signing.stream_timestamps.get(stream_key)
-        if last is not None and timestamp <= last:
-            return False  # a replay
-        if last is None and timestamp + NEW_STREAM_SLACK < self.signing.timestamp:
-            return False  # a new stream from the past
-        self.signing.stream_timestamps[stream_key] = timestamp
-        self.signing.timestamp = max(self.signing.timestamp, timestamp)
-        store = getattr(self, "signing_store", None)
-        if store is not None:
-            store.accepted(stream_key, timestamp)
-        return True
 
 
 TIMESTAMP_SPACE = socket.CMSG_SPACE(TIMESPEC.size) if hasattr(socket, "CMSG_SPACE") else 0
@@ -286,12 +138,6 @@ def _waited(ancillary: list[tuple[int, int, bytes]]) -> float:
             return max(0.0, (time.time_ns() - (sec * 1_000_000_000 + nsec)) * 1e-9)
     return 0.0
 
-
-def reset_parser(mav: mavlink2.MAVLink) -> None:
-    """Drop whatever partial packet the parser holds: the next byte starts a packet."""
-    mav.buf = bytearray()
-    mav.buf_index = 0
-    mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
 
 
 class Endpoint:
@@ -551,94 +397,3 @@ class Endpoint:
         self.mav.send(msg)
         if self.tlog is not None:
             self.tlog.write(msg.get_msgbuf())
-
-
-class TlogError(ValueError):
-    """A .tlog that cannot be read (missing, or not a tlog)."""
-
-
-def read_tlog(path: str) -> list[tuple[float, dict]]:
-    """The packets of a .tlog as (wall time [s since the epoch], record), in file order.
-
-    A record is the message's fields as a plain dict, plus ``type`` (the
-    message name) and ``src`` ((system, component)), so readers need no
-    pymavlink.
-
-    Framing is done here (8-byte big-endian microseconds, then one MAVLink 1
-    or 2 packet whose length its header gives), and each packet is decoded
-    on its own with the MAVLink 2 ardupilotmega dialect: mavutil's tlog reader
-    would switch protocol versions by writing os.environ. Undecodable
-    packets are skipped; a file that is not a tlog at all is an error.
-    """
-    try:
-        with open(path, "rb") as fh:
-            data = fh.read()
-    except OSError as exc:
-        raise TlogError(f"{path}: cannot read: {exc}") from None
-    mav = mavlink2.MAVLink(None)
-    mav.robust_parsing = True
-    out: list[tuple[float, dict]] = []
-    i, n, bad = 0, len(data), 0
-    while i + 8 + 8 <= n:
-        stamp = int.from_bytes(data[i : i + 8], "big") * 1e-6
-        j = i + 8
-        magic = data[j]
-        if magic == mavlink2.PROTOCOL_MARKER_V2:
-            length = 10 + data[j + 1] + 2 + (13 if data[j + 2] & mavlink2.MAVLINK_IFLAG_SIGNED else 0)
-        elif magic == mavlink2.PROTOCOL_MARKER_V1:
-            length = 6 + data[j + 1] + 2
-        else:
-            bad += 1
-            if bad > 100 and not out:
-                raise TlogError(f"{path}: not a MAVLink telemetry log (no packet found)")
-            i += 1  # resynchronise
-            continue
-        packet = data[j : j + length]
-        i = j + length
-        try:
-            msgs = mav.parse_buffer(packet) or []
-        except (mavlink2.MAVError, ValueError, TypeError, IndexError):
-            msgs = []
-        reset_parser(mav)
-        for m in msgs:
-            if m.get_type() != "BAD_DATA":
-                rec = m.to_dict()
-                rec["type"] = rec.pop("mavpackettype")
-                rec["src"] = (m.get_srcSystem(), m.get_srcComponent())
-                out.append((stamp, rec))
-    if not out and n:
-        raise TlogError(f"{path}: not a MAVLink telemetry log (no packet found)")
-    return out
-
-
-def read_dataflash(path: str, types: tuple[str, ...]) -> dict[str, list[dict]]:
-    """The messages of these types in an ArduPilot DataFlash log (.bin), as plain dicts by type, in file order
-    (pymavlink's DFReader; its field names: TimeUS, VN, C1, ...). TlogError for a file that is not one."""
-    from pymavlink import DFReader
-
-    try:
-        with open(path, "rb") as fh:
-            head = fh.read(3)
-    except OSError as exc:
-        raise TlogError(f"{path}: cannot read: {exc}") from None
-    if head[:2] != bytes([0xA3, 0x95]):  # every DataFlash message starts with these two bytes
-        raise TlogError(f"{path}: not an ArduPilot DataFlash log (it does not start with 0xA3 0x95)")
-    try:
-        log = DFReader.DFReader_binary(path, zero_time_base=True)
-    except Exception as exc:  # DFReader raises what it meets: a clear message instead
-        raise TlogError(f"{path}: not a readable DataFlash log: {exc}") from None
-    out: dict[str, list[dict]] = {t: [] for t in types}
-    try:
-        while True:
-            try:
-                m = log.recv_match(type=list(types))
-            except Exception:  # a log cut short (power lost mid-write): what was read so far
-                break
-            if m is None:
-                break
-            d = m.to_dict()
-            d.pop("mavpackettype", None)
-            out[m.get_type()].append(d)
-    finally:
-        log.close()
-    return out

@@ -1,7 +1,7 @@
-"""What a command's --rerun flag asks for (mission/flags.py parses it; mission/view.py opens it), without rerun.
+"""What a command's --rerun flag asks for (mission/runs/flags.py parses it; view.py opens it), without rerun.
 
 Apart from both so that neither imports the other at load: flags.py opens a view only when asked (it imports
-mission.view then), and view.py needs only these.
+mission.runs.view then), and view.py needs only these.
 """
 
 from __future__ import annotations

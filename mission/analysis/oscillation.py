@@ -10,7 +10,7 @@ lag; README, "Gains for real boats"). A path's own turns saturate the command on
 limit) of the other sign than the previous tick at the limit. A chain of reversals each within MAX_GAP_S of
 the one before (a swing of up to twice that period), at least REVERSALS of them spanning at least SPAN_S, is a
 limit cycle; it ends when MAX_GAP_S passes without one. Used online by the autopilot (autopilot/supervisor.py:
-the safe gains, then a hand-back) and offline on a record's tau_r (mission/metrics.py: limit_cycles,
+the safe gains, then a hand-back) and offline on a record's tau_r (mission/analysis/metrics.py: limit_cycles,
 limit_cycle_s).
 """
 

@@ -10,7 +10,7 @@ one. Malformed, truncated or non-finite input is counted and dropped, never
 raised: a stray datagram must not stop the boat.
 
 The MAVLink plumbing (MAVLink 2, per-datagram parsing, tlog) is
-:class:`mission.link.Endpoint`.
+:class:`mission.mavlink.endpoint.Endpoint`.
 """
 
 from __future__ import annotations
@@ -21,15 +21,15 @@ from typing import NamedTuple
 from pymavlink.dialects.v20 import ardupilotmega
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mission.link import Endpoint
-from mission.protocol import Item
-from mission.wire import (
+from mission.mavlink.endpoint import Endpoint
+from mission.mavlink.logs import TlogWriter
+from mission.mavlink.protocol import Item
+from mission.mavlink.wire import (
     CONTROL_SURGE,
     CONTROL_YAW,
     FLAG_LOCKSTEP,
     VEHICLE_COMPID,
     VEHICLE_SYSID,
-    TlogWriter,
     yaw_to_quaternion,
 )
 
@@ -104,7 +104,7 @@ class HeartbeatIn(NamedTuple):
 
 
 class MissionIn(NamedTuple):
-    """A mission-protocol message to this vehicle (mission/protocol.py): kind "count", "item", "request_list",
+    """A mission-protocol message to this vehicle (mission/mavlink/protocol.py): kind "count", "item", "request_list",
     "request", "ack", "clear_all" or "set_current"; n the count, seq or result; item for "item"."""
 
     kind: str

@@ -19,7 +19,7 @@ For a run of duration T (SI units; ``None`` where something never converged):
 - sat_frac: the fraction of last-half ticks with a command at its limit
   (|tau_u| = tau_u_max or |tau_r| = tau_r_max).
 - limit_cycles, limit_cycle_s: the limit cycles at the steering limit over
-  the whole run, and the seconds spent in them (mission/oscillation.py, the
+  the whole run, and the seconds spent in them (mission/analysis/oscillation.py, the
   autopilot's own detector, run on the record): of tau_r at its moment
   limit, or of the steering command given (``steering``: for a GUIDED run,
   the yaw-rate target over its bound, which its guard watches too).
@@ -42,7 +42,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import ArrayLike
 
-from mission import oscillation
+from mission.analysis import oscillation
 
 if TYPE_CHECKING:
     from mission.schema import Mission

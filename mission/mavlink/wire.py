@@ -17,20 +17,12 @@ That is the contract with this project's SITL. With an ArduPilot Rover boat
 (or ``asv-sitl --personality ardupilot-rover``) the autopilot speaks
 ArduPilot's own interface instead: autopilot/vehicle.py and sitl/rover.py.
 
-Also here: the .tlog format (what pymavlink's mavlogdump reads: for each
-packet an 8-byte big-endian timestamp in microseconds since the epoch, then
-the raw packet) and its writer, because mavutil's own logfile misses UDP
-reception (docs/design.md §5).
+The .tlog format and its writer are in mission/mavlink/logs.py.
 """
 
 from __future__ import annotations
 
 import math
-import struct
-import time
-from pathlib import Path
-from types import TracebackType
-from typing import BinaryIO
 
 CONTROL_SURGE = 0  # controls[] index of tau_u / tau_u_max
 CONTROL_YAW = 1  # controls[] index of tau_r / tau_r_max
@@ -40,26 +32,6 @@ VEHICLE_COMPID = 1
 AUTOPILOT_SYSID = VEHICLE_SYSID  # a companion computer shares its vehicle's system id (MAVLink's convention)
 AUTOPILOT_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 RC_SYSID = 255  # ArduPilot takes RC overrides from SYSID_MYGCS only; its default
-
-# ArduPilot Rover's interface (docs/design.md §4): what --vehicle ardupilot-rover[-guided] sends and
-# SITL's ardupilot-rover personality reads
-ROVER_MODES = {  # HEARTBEAT.custom_mode, MAV_CMD_DO_SET_MODE param2
-    0: "MANUAL", 1: "ACRO", 3: "STEERING", 4: "HOLD", 5: "LOITER", 6: "FOLLOW", 7: "SIMPLE", 8: "DOCK",
-    9: "CIRCLE", 10: "AUTO", 11: "RTL", 12: "SMART_RTL", 15: "GUIDED",
-}
-ROVER_MANUAL, ROVER_HOLD, ROVER_GUIDED = 0, 4, 15
-ROVER_LOOP_HZ = 50.0  # Rover's main loop rate, which caps its streams
-ROVER_THROTTLE_HIGH = 100  # Rover reads its throttle RC channel in whole percent, truncated toward zero
-ROVER_STEERING_HIGH = 4500  # and its steering channel in centidegrees (SERVO_MAX)
-ARDUPILOT_JSON_PORT = 9002  # ArduPilot SITL sends its servo packets here (JSON physics), + 10 per -I instance
-RC_IGNORE = 65535  # RC_CHANNELS_OVERRIDE chan1..8: leave this channel as it is
-RC_RELEASE = 0  # chan1..8: hand the channel back to the RC receiver
-TYPE_MASK_VELOCITY_YAW_RATE = 1511  # SET_POSITION_TARGET_LOCAL_NED: use vx, vy and yaw_rate only
-
-
-def rover_mode_name(custom_mode: int) -> str:
-    return ROVER_MODES.get(custom_mode, f"mode {custom_mode}")
-
 
 def to_usec(t: float) -> int:
     """Seconds -> integer microseconds (vehicle time on the wire)."""
@@ -92,35 +64,3 @@ def quaternion_to_yaw(q: tuple[float, float, float, float] | list[float]) -> flo
     """Quaternion (w, x, y, z) -> yaw [rad] in (-pi, pi] (ZYX Euler angles)."""
     w, x, y, z = q
     return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-
-
-class TlogWriter:
-    """Writes a .tlog: per packet, 8 bytes big-endian microseconds since the epoch, then the packet.
-
-    ``clock`` gives seconds since the epoch (time.time by default; a test may
-    pass its own). Both directions go to the same file in the order seen.
-    """
-
-    def __init__(self, path: str | Path, clock: object = time.time) -> None:
-        self.path = Path(path)
-        self._fh: BinaryIO = self.path.open("wb")
-        self._clock = clock
-        self.packets = 0
-
-    def write(self, packet: bytes | bytearray) -> None:
-        stamp = int(self._clock() * 1e6)  # type: ignore[operator]
-        self._fh.write(struct.pack(">Q", stamp))
-        self._fh.write(packet)
-        self.packets += 1
-
-    def close(self) -> None:
-        if not self._fh.closed:
-            self._fh.close()
-
-    def __enter__(self) -> TlogWriter:
-        return self
-
-    def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        self.close()

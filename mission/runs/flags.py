@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 from typing import Any, Protocol
 
-from mission.viewspec import VIEW_MODES, ViewSpec, default_view, has_display, new_recording_id, view_spec
+from mission.runs.viewspec import VIEW_MODES, ViewSpec, default_view, has_display, new_recording_id, view_spec
 
 __all__ = ["VIEW_MODES", "ViewSpec", "default_view", "has_display", "new_recording_id", "view_spec"]  # (re-exported)
 
@@ -169,8 +169,8 @@ def add_signing_flags(p: argparse.ArgumentParser) -> None:
 def signing_key_from_args(args: argparse.Namespace) -> bytes | None:
     """The 32-byte key the signing flags name, or None when signing is off.
 
-    Raises ValueError (mission.link.SigningError for a bad key file) naming the flag or file."""
-    from mission.link import signing_key
+    Raises ValueError (mission.mavlink.endpoint.SigningError for a bad key file) naming the flag or file."""
+    from mission.mavlink.signing import signing_key
 
     passphrase, key_file = signing_args(args)
     return signing_key(passphrase, key_file) if (passphrase or key_file) else None
@@ -192,7 +192,7 @@ def signing_args(args: argparse.Namespace) -> tuple[str | None, str | None]:
 
 
 class ViewSink(Protocol):
-    """What the loops call on a view (mission.view.RunView), so they need not import rerun."""
+    """What the loops call on a view (mission.runs.view.RunView), so they need not import rerun."""
 
     def autopilot_tick(self, row: tuple[float, ...]) -> None: ...
     def vessel_tick(self, t: float, d_u: float, d_v: float, d_r: float,
@@ -218,7 +218,7 @@ def resolve_view(spec: ViewSpec, stem: str, headless: str = "save") -> ViewSpec:
 
 
 def open_view(args: argparse.Namespace, mission: Any, role: str, suffix: str = "", headless: str = "save") -> Any:
-    """The view a command's --rerun flags ask for (a mission.view.RunView), or None for off.
+    """The view a command's --rerun flags ask for (a mission.runs.view.RunView), or None for off.
 
     The default (auto) without a display: the recording goes to asv-runs/<time>-<mission><suffix>.rrd, or with
     headless "off" there is none. rerun is imported only when the view is on.
@@ -227,6 +227,6 @@ def open_view(args: argparse.Namespace, mission: Any, role: str, suffix: str = "
     spec = resolve_view(args.rerun, stem, headless)
     if spec.mode == "off":
         return None
-    from mission.view import RunView
+    from mission.runs.view import RunView
 
     return RunView(spec, mission, role, args.rerun_recording_id)
