@@ -174,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.sysid is not None and not 1 <= args.sysid <= 255:
         print(f"asv-autopilot: --sysid must be in 1..255, got {args.sysid}", file=sys.stderr)
         return EXIT_USAGE
-    if profile.drive_mode is not None and rate < 10.0:
+    if profile.speaks_ardupilot and rate < 10.0:
         print(f"asv-autopilot: --rate: ArduPilot needs commands at >= 10 Hz, got {rate:g}", file=sys.stderr)
         return EXIT_USAGE
     unstable = guided_refusal(mission.vessel, mission.u_d) if profile.vehicle_inner_loops else None
@@ -256,11 +256,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         code = ap.loop()
         line.close()
-        if not cfg.lockstep and ap.last_run is not None and ap.last_run.periods and not args.standby:
+        if not cfg.lockstep and ap.life.last_run is not None and ap.life.last_run.periods and not args.standby:
             print(f"asv-autopilot: {ap.loop_stats_text()}", flush=True)
-        print(f"asv-autopilot: {ap.ticks} ticks in {ap.runs} run{'s' if ap.runs != 1 else ''}, {ap.implausible} "
-              f"implausible states ignored, {ap.jumps} jumps held, {ap.limit_cycles} limit cycles, {ap.resent} resent "
-              "states answered again, "
+        life, gate = ap.life, ap.gate
+        print(f"asv-autopilot: {life.ticks} ticks in {life.runs} run{'s' if life.runs != 1 else ''}, "
+              f"{gate.implausible} implausible states ignored, {gate.jumps} jumps held, "
+              f"{ap.supervisor.limit_cycles} limit cycles, {ap.inbound.resent} resent states answered again, "
               f"{link.dropped_text()}",
               flush=True)
     finally:
@@ -270,7 +271,7 @@ def main(argv: list[str] | None = None) -> int:
             from mission.runs.view import cost_text
 
             view.close()
-            print(f"asv-autopilot: {cost_text(view, ap.ticks)}", flush=True)
+            print(f"asv-autopilot: {cost_text(view, ap.life.ticks)}", flush=True)
         for c in (tlog, recorder):
             if c is not None:
                 c.close()

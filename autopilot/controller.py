@@ -168,6 +168,12 @@ class PathFollowingController:
     def theta(self) -> float:
         return self.guidance.theta
 
+    @property
+    def d_hat(self) -> tuple[float, float, float]:
+        """The observer's disturbance estimate (d_u [N], d_v [N], d_r [N m]) as it stands: (8)-(10) last stepped."""
+        d = self.observer.d_hat
+        return (float(d[0]), float(d[1]), float(d[2]))
+
     def set_applied(self, tau_u: float, tau_r: float) -> None:
         """What the boat was actually given after the last step [N, N m]; the observer's next input."""
         if not self.vehicle_inner_loops:

@@ -115,18 +115,18 @@ class Operator:
             return TEMPORARILY_REJECTED
         if ap.cfg.standby:  # one-shot waits for all of it in preparing, as it always did
             problem = None
-            if ap.vehicle_hb is None:
+            if ap.gate.vehicle_hb is None:
                 problem = "no vehicle heard"
-            elif ap.latest is None and ap.assembler is None:  # (ArduPilot's state comes with its streams)
+            elif ap.gate.latest is None and ap.gate.assembler is None:  # (ArduPilot's state comes with its streams)
                 problem = "no state from the vehicle"
-            elif not ap.nav_ok():
-                problem = f"no EKF fix yet ({ap.not_ready()})"
+            elif not ap.gate.nav_ok():
+                problem = f"no EKF fix yet ({ap.gate.not_ready()})"
             if problem is not None:
                 ap.say(f"start refused: {problem}", "WARN", operator=True)
                 self._stop_autos_own()
                 return TEMPORARILY_REJECTED
         if name == "following":
-            ap.restart(why, first_item)
+            ap.life.restart(why, first_item)
             return ACCEPTED
         ap.set_mode("preparing", f"started: {why}", first_item=first_item)
         return ACCEPTED
@@ -135,9 +135,9 @@ class Operator:
         """A refused start with the boat in AUTO (Start Mission put it there): ArduPilot would follow its waypoints
         itself; it is put in HOLD."""
         ap = self.ap
-        hb, hold = ap.vehicle_hb, ap.profile.hold_mode
+        hb, hold = ap.gate.vehicle_hb, ap.profile.hold_mode
         if hold is not None and hb is not None and hb.custom_mode == AUTO:
-            ap.expected_mode = hold
+            ap.gate.expected_mode = hold
             ap.link.send_set_mode(hold)
             ap.say("the boat is put in HOLD: AUTO would follow its waypoints on its own", "WARN", operator=True)
 
@@ -206,7 +206,7 @@ class Operator:
             return DENIED
         run.placed(theta)
         if ap.mode.name == "paused":
-            ap.modes["paused"].theta = theta  # type: ignore[attr-defined]
+            ap.modes["paused"].rejoin_at(theta)  # type: ignore[attr-defined]
         ap.say(f"jumped to item {seq} (theta = {theta:.2f})", operator=True)
         return ACCEPTED
 
@@ -216,13 +216,13 @@ class Operator:
         """The boat's mode and arming: the operator's changes (the module docstring)."""
         ap = self.ap
         name = ap.mode.name
-        running = name in ("following", "paused") or (name == "preparing" and ap.steering)
-        if ap.profile.drive_mode is None:  # this project's SITL: no modes; a disarm is a stop
-            if running and not hb.armed and ap.steering:
+        running = name in ("following", "paused") or (name == "preparing" and ap.life.steering)
+        if not ap.profile.speaks_ardupilot:  # this project's SITL: no modes; a disarm is a stop
+            if running and not hb.armed and ap.life.steering:
                 self._taken_over("the vehicle was disarmed by someone else")
             return
         mode, was = hb.custom_mode, previous.custom_mode if previous is not None else None
-        ours = mode == ap.expected_mode
+        ours = mode == ap.gate.expected_mode
         if name == "standby" or name == "handed back":
             if ap.cfg.standby and name == "standby" and was is not None and mode != was and (
                     mode == AUTO or (mode == ap.profile.drive_mode == 15)):
@@ -257,7 +257,13 @@ class Operator:
         text = why + ("; stopped commanding, standing by" if ap.cfg.standby else
                       "; stopped commanding, staying out (restart to steer again)")
         ap.say(text, "WARN", operator=True)
-        ap.hand_back(EXIT_TAKEN_OVER, text)
+        ap.life.hand_back(EXIT_TAKEN_OVER, text)
+
+    def boat_current(self, seq: int) -> None:
+        """This autopilot moves the boat's current item (ArduPilot: DO_SET_MISSION_CURRENT), so that its own
+        MISSION_CURRENT shows the progress; the boat's report of it is then no jump."""
+        self.current_set = seq
+        self.ap.link.send_command(DO_SET_MISSION_CURRENT, float(seq))
 
     def baseline(self) -> None:
         """A run starts (or the plan was written): the boat's next report of its current item is where it is, not
@@ -268,7 +274,7 @@ class Operator:
         """The boat's own current item (ArduPilot): a change this autopilot did not make is a jump."""
         ap = self.ap
         was, self.vehicle_current = self.vehicle_current, rec.seq
-        if was is None or rec.seq == was or rec.seq == self.current_set or ap.profile.drive_mode is None:
+        if was is None or rec.seq == was or rec.seq == self.current_set or not ap.profile.speaks_ardupilot:
             return
         if ap.mode.name in ("following", "paused"):
             self.current_set = rec.seq

@@ -49,19 +49,25 @@ class Supervisor:
         self.gcs_wall: dict[tuple[int, int], float] = {}  # each ground station's last heartbeat (wall time)
         self.gcs_lost_said = False
         self.lost_said = False
+        self.failsafe = False  # stale state: zero thrust until states return
+        self.limit_cycles = 0  # the limit-cycle guard's alarms, over every run
+
+    def clear_failsafe(self) -> None:
+        """A mode that steers again, or a run's end: the stale-state failsafe is over, unsaid."""
+        self.failsafe = False
 
     # ------------------------------------------------------------ every tick
 
     def tick(self, now: float) -> None:
         ap = self.ap
         name = ap.mode.name
-        quiet = now - ap.latest_wall
-        if name in STEERING and ap.run is not None and math.isfinite(ap.latest_wall) and quiet > ap.cfg.lost_s:
+        quiet = now - ap.gate.latest_wall
+        if name in STEERING and ap.run is not None and math.isfinite(ap.gate.latest_wall) and quiet > ap.cfg.lost_s:
             why = f"vehicle lost: no state for {quiet:.1f} s"
             ap.say(f"failsafe: {why}", "WARN", operator=True)
-            ap.hand_back(EXIT_LINK_LOST, why)
+            ap.life.hand_back(EXIT_LINK_LOST, why)
             return
-        if name == "standby" and ap.latest is not None and quiet > ap.cfg.lost_s:
+        if name == "standby" and ap.gate.latest is not None and quiet > ap.cfg.lost_s:
             ap.say(f"no state from the vehicle for {quiet:.1f} s: it will be believed afresh when it is back")
             ap.forget_vehicle()
         if ap.cfg.standby and name in ("following", "paused") and self.gcs_wall:
@@ -97,17 +103,17 @@ class Supervisor:
     def stale(self, now: float) -> None:
         """No fresh state this tick: zero thrust, said once."""
         ap = self.ap
-        if now - ap.latest_wall > ap.cfg.stale_s:
-            if not ap.failsafe:
-                ap.failsafe = True
+        if now - ap.gate.latest_wall > ap.cfg.stale_s:
+            if not self.failsafe:
+                self.failsafe = True
                 ap.say(f"failsafe: no vehicle state for {ap.cfg.stale_s:g} s, commanding zero thrust", "WARN",
                        operator=True)
-            ap.zero()
+            ap.life.zero()
 
     def fresh(self) -> None:
         ap = self.ap
-        if ap.failsafe:
-            ap.failsafe = False
+        if self.failsafe:
+            self.failsafe = False
             ap.say("vehicle state is back: resuming on the path", operator=True)
 
     def check_state(self, t: float, s: StateIn) -> None:
@@ -150,7 +156,7 @@ class Supervisor:
             return  # the every-tick case: nothing new
         if g.episodes > was:
             run.guard_alarms += 1
-            ap.limit_cycles += 1
+            self.limit_cycles += 1
         what = (f"limit cycle: the {'yaw-rate target' if inner else 'yaw moment'} swung between its limits "
                 f"{REVERSALS} times or more over {SPAN_S:g} s (t = {t:.1f} s)")
         if run.safe_gains_at is not None:  # on the safe gains: a fresh law's first swings may take a while
@@ -169,7 +175,7 @@ class Supervisor:
         run.safe_gains_at = t
         ap.say(f"failsafe: {what}: the safe gains ({said}), the laws restarted where the boat is", "WARN",
                operator=True)
-        ap.rejoin(run.controller.theta)
+        ap.life.rejoin(run.controller.theta)
         g.reset()
 
     def speed(self, u: float) -> bool:

@@ -60,7 +60,14 @@ class Profile:
 
     @property
     def vehicle_inner_loops(self) -> bool:
+        """The boat closes its own yaw-rate loop (GUIDED: the laws' beta1 is its target)."""
         return self.drive_mode == GUIDED
+
+    @property
+    def speaks_ardupilot(self) -> bool:
+        """An ArduPilot Rover boat (or SITL's Rover personality): it has modes, HOLD, RC channels and a mission
+        store of its own; this project's SITL has none of these."""
+        return self.telemetry == "ardupilot"
 
 
 PROFILES = {
@@ -330,7 +337,7 @@ class GuidedOutput(Output):
 
 def output_for(profile: Profile, vessel: Vessel, actuator: Actuator, u_d: float, lockstep: bool,
                command: str = "rc", max_yaw_rate: float = 1.0) -> Output:
-    if profile.drive_mode is None:
+    if not profile.speaks_ardupilot:
         return HilOutput(vessel, lockstep)
     if profile.drive_mode == GUIDED:
         return GuidedOutput(u_d, max_yaw_rate)

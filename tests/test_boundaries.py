@@ -164,3 +164,56 @@ def test_no_module_imports_itself_round_a_circle() -> None:
     imports matter."""
     assert _cycle(_module_graph()) is None, " -> ".join(_cycle(_module_graph()) or [])
     assert _cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]  # the search sees one
+
+
+def _mode_context_members() -> set[str]:
+    tree = ast.parse((ROOT / "autopilot/modes/base.py").read_text())
+    cls = next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "ModeContext")
+    names = {n.target.id for n in cls.body if isinstance(n, ast.AnnAssign) and isinstance(n.target, ast.Name)}
+    return names | {n.name for n in cls.body if isinstance(n, ast.FunctionDef)}
+
+
+def _ap_uses(path: Path) -> tuple[set[str], list[str]]:
+    """The ModeContext names a mode's file reads through ``ap`` / ``self.ap``, and what it assigns through them."""
+    used: set[str] = set()
+    assigned: list[str] = []
+
+    def root(node: ast.AST) -> str | None:
+        """The first attribute after ap (ap.X... or self.ap.X...), or None."""
+        chain = []
+        while isinstance(node, ast.Attribute):
+            chain.append(node.attr)
+            node = node.value
+        if isinstance(node, ast.Name) and node.id == "ap" and chain:
+            return chain[-1]
+        if isinstance(node, ast.Name) and node.id == "self" and len(chain) >= 2 and chain[-1] == "ap":
+            return chain[-2]
+        return None
+
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Attribute) and (r := root(node)) is not None:
+            used.add(r)
+        targets = node.targets if isinstance(node, ast.Assign) else [node.target] if isinstance(
+            node, (ast.AugAssign, ast.AnnAssign)) else []
+        for tg in targets:
+            for t in (tg.elts if isinstance(tg, ast.Tuple) else [tg]):
+                if isinstance(t, (ast.Attribute, ast.Subscript)) and root(t.value if isinstance(t, ast.Subscript)
+                                                                          else t) is not None:
+                    assigned.append(f"line {t.lineno}: {ast.unparse(t)}")
+    return used, assigned
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "autopilot/modes").glob("*.py")), ids=lambda p: p.name)
+def test_a_mode_goes_through_its_one_door_and_assigns_nothing_of_the_autopilots(path: Path) -> None:
+    """A mode sees the autopilot through ModeContext (autopilot/modes/base.py), as a Rover mode sees rover's
+    set_mode, wp_nav and little else; it asks for changes and makes none behind the parts' doors."""
+    used, assigned = _ap_uses(path)
+    assert used <= _mode_context_members(), f"{path.name} reaches past its context: {sorted(used - _mode_context_members())}"
+    assert assigned == [], f"{path.name} assigns autopilot state: {assigned}"
+
+
+def test_the_mode_walker_sees_an_assignment_and_a_reach(tmp_path: Path) -> None:
+    bad = tmp_path / "m.py"
+    bad.write_text("def f(ap, self):\n    ap.gate.armed = False\n    self.ap.exit_code = 3\n    ap.latest.x\n")
+    used, assigned = _ap_uses(bad)
+    assert "latest" in used and len(assigned) == 2, (used, assigned)

@@ -23,6 +23,10 @@ class _Ap:
     state_hz: float | None = None
     said: list[str] = field(default_factory=list)
 
+    @property
+    def gate(self) -> _Ap:  # the loop keeps these in its state gate (autopilot/state_gate.py)
+        return self
+
     def clock(self) -> float:
         return self.t
 

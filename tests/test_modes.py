@@ -281,7 +281,7 @@ def test_one_shot_starts_when_the_vehicle_is_there_and_exits_with_the_run(make) 
         h.tick()
         if h.ap.exit_code is not None:
             break
-    assert h.ap.exit_code == EXIT_OK and "duration reached" in h.ap.ended_by
+    assert h.ap.exit_code == EXIT_OK and "duration reached" in h.ap.life.ended_by
 
 
 def test_rovers_modes_auto_starts_hold_pauses_auto_resumes_another_takes_over(make) -> None:
@@ -305,7 +305,7 @@ def test_rovers_modes_auto_starts_hold_pauses_auto_resumes_another_takes_over(ma
     h.tick(20)
     assert h.mode() == "standby"
     assert any("operator took over: the boat is now in LOITER" in s for s in h.said)
-    assert h.ap.last_run is not None and h.ap.last_run.code == 7
+    assert h.ap.life.last_run is not None and h.ap.life.last_run.code == 7
 
 
 def test_a_thousand_random_commands_leave_the_machine_in_one_of_its_modes(make) -> None:
@@ -368,9 +368,9 @@ def test_a_state_read_late_is_as_old_as_it_waited_and_one_older_than_the_stale_t
     h.v.wait_next = h.ap.cfg.stale_s + 0.1
     mark = len(h.v.controls())
     h.tick()
-    assert [c[2:4] for c in h.v.controls()[mark:]] == [(0.0, 0.0)] and h.ap.failsafe
+    assert [c[2:4] for c in h.v.controls()[mark:]] == [(0.0, 0.0)] and h.ap.supervisor.failsafe
     h.tick()
-    assert h.v.controls()[-1][2:4] != (0.0, 0.0) and not h.ap.failsafe and h.mode() == "following"
+    assert h.v.controls()[-1][2:4] != (0.0, 0.0) and not h.ap.supervisor.failsafe and h.mode() == "following"
 
 
 def test_a_state_older_than_max_age_when_read_is_held_not_steered_on(make) -> None:
@@ -388,7 +388,7 @@ def test_a_state_older_than_max_age_when_read_is_held_not_steered_on(make) -> No
     sent = len(h.v.controls())
     h.v.wait_next = 0.2
     h.tick()
-    assert len(h.v.controls()) == sent and run.late_states == 1 and not h.ap.failsafe
+    assert len(h.v.controls()) == sent and run.late_states == 1 and not h.ap.supervisor.failsafe
     assert any("state held" in line and "old when read" in line for line in h.said)
     assert MAX_AGE_S < 0.55
     h.tick()
@@ -412,7 +412,7 @@ def test_guided_on_a_directionally_unstable_hull_is_warned_and_keeps_a_soft_head
     assert round(Vessel().straight_line_stability(2.0)) == -824
     h = make(name, profile="ardupilot-rover-guided", allow_unstable_hull=True)
     mission = load(name, sets)
-    run = h.ap.new_run(RunPlan(mission, "test", (), ()))
+    run = h.ap.life.new_run(RunPlan(mission, "test", (), ()))
     try:
         assert bool([s for s in h.said if "directionally unstable" in s and "fly MANUAL" in s.replace("Fly", "fly")
                      ]) is unstable, h.said
@@ -495,7 +495,7 @@ def test_a_real_time_run_has_its_filters_gains_before_it_steers(make, monkeypatc
     from autopilot.plans import RunPlan
 
     h = make("harbour")  # an [estimator] for rtk (the real-boat default)
-    run = h.ap.new_run(RunPlan(load("harbour"), "test", (), ()))
+    run = h.ap.life.new_run(RunPlan(load("harbour"), "test", (), ()))
     try:
         ctrl = run.controller
         assert ctrl.estimator.active
@@ -515,8 +515,8 @@ def test_a_real_time_run_has_its_filters_gains_before_it_steers(make, monkeypatc
             ctrl.step(t, s.x + 2.0 * (t - 1.0), s.y, s.psi, 2.0, 0.0, 0.0)
         assert not solves
         monkeypatch.undo()
-        h.ap.latest = StateIn(round(t * 1e6), s.x + 2.0 * (t - 1.0), s.y, s.psi, 2.0, 0.0, 0.0)
-        h.ap.rejoin(ctrl.theta)  # a resume's (and the safe gains') fresh laws
+        h.ap.gate.latest = StateIn(round(t * 1e6), s.x + 2.0 * (t - 1.0), s.y, s.psi, 2.0, 0.0, 0.0)
+        h.ap.life.rejoin(ctrl.theta)  # a resume's (and the safe gains') fresh laws
         assert run.controller is not ctrl
         assert sorted(run.controller.estimator._cache) == [round(k * period, 6) for k in (1, 2, 3, 4)]
     finally:

@@ -3,10 +3,51 @@
 from __future__ import annotations
 
 from collections.abc import Generator
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol
 
 if TYPE_CHECKING:
-    from autopilot.loop import Autopilot
+    from autopilot.inbound import Inbound
+    from autopilot.lifecycle import Lifecycle
+    from autopilot.loop import LoopConfig
+    from autopilot.operator import Operator
+    from autopilot.run import Run
+    from autopilot.state_age import StateAge
+    from autopilot.state_gate import StateGate
+    from autopilot.supervisor import Supervisor
+    from autopilot.vehicle import Profile
+    from mission.schema import Mission
+
+
+class ModeContext(Protocol):
+    """What a mode may read and ask for: the one door a mode has (the autopilot, autopilot/loop.py, is one).
+
+    Read: the process's settings (cfg, profile, the mission file's mission), what is believed of the vehicle
+    (gate), the run in progress (run), the clock. Ask: a mode (set_mode), the run's requests (life: zero,
+    rejoin, hand_back, new_run, end_run), a mission transfer (inbound.begin), the failsafes' and the
+    operator's (supervisor, operator), a command or message on the link, a word (say), the process's end
+    (finish). A mode assigns nothing of the autopilot's (tests/test_modes.py walks them for it)."""
+
+    cfg: LoopConfig
+    profile: Profile
+    mission: Mission
+    link: Any
+    gate: StateGate
+    life: Lifecycle
+    inbound: Inbound
+    supervisor: Supervisor
+    operator: Operator
+    state_age: StateAge
+
+    @property
+    def run(self) -> Run | None: ...
+
+    def clock(self) -> float: ...
+
+    def say(self, text: str, level: str = "INFO", operator: bool = False) -> None: ...
+
+    def set_mode(self, name: str, why: str, **kw: Any) -> bool: ...
+
+    def finish(self, code: int, why: str | None = None) -> None: ...
 
 
 class Mode:
@@ -22,9 +63,14 @@ class Mode:
     answers_states: ClassVar[bool] = False
     updates_on_input: ClassVar[bool] = False  # updated as soon as input arrives (a handshake), and at least once a tick
 
-    def __init__(self, ap: Autopilot) -> None:
+    def __init__(self, ap: ModeContext) -> None:
         self.ap = ap
         self.steps: Generator[None, None, Any] | None = None  # a sequence stepped once a tick
+
+    def refusal(self, why: str, **kw: Any) -> str | None:
+        """Why this mode will not be entered now, or None where it may (Rover's Mode::_enter() returning false:
+        the old mode stays). Asked before the old mode's exit; it must change nothing."""
+        return None
 
     def enter(self, why: str, **kw: Any) -> None:
         """Switched to, for the reason given."""

@@ -30,7 +30,6 @@ from mission.paths import PathError
 
 RESUME_M = 5.0  # [m] a first state farther than this from the mission's [start] starts at the nearest path point
 NAV_REPORT_S = 0.25  # [s] vehicle time between navigation reports (NAV_CONTROLLER_OUTPUT, MISSION_CURRENT)
-MAV_CMD_DO_SET_MISSION_CURRENT = 224
 
 
 class Following(Mode):
@@ -40,7 +39,7 @@ class Following(Mode):
 
     def enter(self, why: str, **kw: Any) -> None:
         ap = self.ap
-        ap.failsafe = False
+        ap.supervisor.clear_failsafe()
         ap.operator.baseline()
         if ap.cfg.standby:
             ap.say(why, operator=True)
@@ -48,11 +47,11 @@ class Following(Mode):
     def update(self, now: float, period: float) -> None:
         ap, run = self.ap, self.ap.run
         assert run is not None
-        s = ap.latest
+        s = ap.gate.latest
         if ap.cfg.lockstep:
             fresh = s is not None and s.time_usec > run.last_used_usec
         else:
-            fresh = s is not None and now - ap.latest_wall <= ap.cfg.stale_s
+            fresh = s is not None and now - ap.gate.latest_wall <= ap.cfg.stale_s
         if not fresh:
             ap.supervisor.stale(now)
             return
@@ -61,20 +60,20 @@ class Following(Mode):
         reason = self._end(s)
         if reason is not None:
             ap.say(f"finished: {reason}", operator=True)
-            ap.hand_back(EXIT_OK, reason)
+            ap.life.hand_back(EXIT_OK, reason)
             return
         try:
             self._steer(s, now, period)
         except Stop as stop:
             ap.say(stop.message, "WARN", operator=True)
-            ap.hand_back(stop.code, stop.message)
+            ap.life.hand_back(stop.code, stop.message)
 
     def _end(self, s: StateIn) -> str | None:
         """The duration counts from the run's first command, not from the vehicle's boot (an ArduPilot boat's
         clock starts at power-up)."""
         ap, run = self.ap, self.ap.run
         assert run is not None
-        d = ap.duration(run.mission)
+        d = ap.life.duration(run.mission)
         t = from_usec(s.time_usec)
         t0 = run.t0 if run.t0 is not None else t
         if t - t0 >= d - 1e-9:
@@ -97,7 +96,7 @@ class Following(Mode):
             self._place(s)
         if not ap.cfg.lockstep and s.time_usec == run.last_used_usec:
             run.held_ticks += 1  # no new state since the last tick: the controller holds its command
-        age = ap.age(s, t, now)
+        age = ap.state_age.age(s, t, now, ap.gate.latest_wall if s is ap.gate.latest else now)
         if age > MAX_AGE_S:  # it waited too long to be carried forward: hold the last command, do not steer on it
             run.late_states += 1
             if run.late_states == 1:
@@ -108,7 +107,7 @@ class Following(Mode):
         tau_u, tau_r = ap.supervisor.check_step(t, s, age)
         dg = ctrl.diag
         over = ap.supervisor.speed(s.u)
-        ap.steering = True
+        ap.life.mark_steering()
         applied = run.output.send(ap.link, s, tau_u, tau_r, dg.beta1, over)
         run.last_out = (s, tau_u, tau_r, dg.beta1, over)
         if t >= run.next_nav_report:
@@ -159,7 +158,7 @@ class Following(Mode):
         run.placed(theta)
         moved = dataclasses.replace(m, path=dataclasses.replace(m.path, theta0=theta),
                                     start=dataclasses.replace(m.start, x=s.x, y=s.y, psi=s.psi))
-        run.safety = Safety(moved, ap.duration(m))
+        run.safety = Safety(moved, ap.life.duration(m))
         ap.say(f"the boat is {off:.1f} m from the mission's start: resuming at the path point nearest it "
                f"(theta = {theta:.2f}, {math.hypot(px - s.x, py - s.y):.1f} m away)")
 
@@ -189,7 +188,6 @@ class Following(Mode):
             k += 1
             seq = run.plan.seqs[k]
             ap.link.send_mission_item_reached(seq)
-            if k + 1 < len(thetas) and ap.profile.drive_mode is not None and ap.cfg.standby:
-                ap.operator.current_set = run.plan.seqs[k + 1]
-                ap.link.send_command(MAV_CMD_DO_SET_MISSION_CURRENT, float(run.plan.seqs[k + 1]))
+            if k + 1 < len(thetas) and ap.profile.speaks_ardupilot and ap.cfg.standby:
+                ap.operator.boat_current(run.plan.seqs[k + 1])
         run.reached = k

@@ -23,7 +23,7 @@ class HandedBack(Mode):
     def enter(self, why: str, **kw: Any) -> None:
         self.code: int = kw["code"]
         self.why = why
-        self.ap.steering = False
+        self.ap.life.stop_steering()
         self.steps = self._hand_back()
 
     def update(self, now: float, period: float) -> None:
@@ -33,7 +33,7 @@ class HandedBack(Mode):
             self.ap.say(f"could not hand back cleanly: {exc}", "WARN")
             done = True
         if done:
-            self.ap.end_run(self.code, self.why)
+            self.ap.life.end_run(self.code, self.why)
 
     def _hand_back(self):
         ap = self.ap
@@ -43,17 +43,17 @@ class HandedBack(Mode):
         if self.code == EXIT_TAKEN_OVER:
             run.output.release(ap.link)  # the operator is in charge: mode and arming stay theirs
             return
-        ap.zero()
+        ap.life.zero()
         run.output.release(ap.link)
         hold = ap.profile.hold_mode
         if self.code == EXIT_LINK_LOST:  # nobody answers: say it once each, without waiting for an answer
             if hold is not None:
                 ap.link.send_set_mode(hold)
             ap.link.send_arm(False)
-            ap.armed = False
+            ap.gate.disarmed()
             ap.say("vehicle lost: zero thrust, HOLD and disarm sent once, unanswered")
             return
-        if hold is not None and ap.vehicle_hb is not None:
+        if hold is not None and ap.gate.vehicle_hb is not None:
             yield from handshake.set_mode(ap, hold, tries=2)
-        if ap.armed or (ap.vehicle_hb is not None and ap.vehicle_hb.armed):
+        if ap.gate.armed or (ap.gate.vehicle_hb is not None and ap.gate.vehicle_hb.armed):
             yield from handshake.arm(ap, False)

@@ -29,28 +29,32 @@ class Paused(Mode):
         ap = self.ap
         run = ap.run
         self.theta = run.controller.theta if run is not None else None  # where it paused, to rejoin near
-        ap.failsafe = False
-        self.psi = ap.latest.psi if ap.latest is not None else None  # the heading to hold (SITL)
-        ap.zero()
-        hold, hb = ap.profile.hold_mode, ap.vehicle_hb
+        ap.supervisor.clear_failsafe()
+        self.psi = ap.gate.latest.psi if ap.gate.latest is not None else None  # the heading to hold (SITL)
+        ap.life.zero()
+        hold, hb = ap.profile.hold_mode, ap.gate.vehicle_hb
         if hold is not None and hb is not None and hb.custom_mode != hold:
             self.steps = handshake.set_mode(ap, hold, tries=2)
         ap.say(f"paused ({why}): zero thrust, drifting", operator=True)
+
+    def rejoin_at(self, theta: float) -> None:
+        """A jump while paused (autopilot/operator.py): the resume rejoins the path near theta."""
+        self.theta = theta
 
     def update(self, now: float, period: float) -> None:
         ap, run = self.ap, self.ap.run
         self.step()
         if ap.cfg.lockstep:  # answer each new state once
-            s = ap.latest
+            s = ap.gate.latest
             if run is None or s is None or s.time_usec <= run.last_used_usec:
                 return
             run.last_used_usec = s.time_usec
-        s = ap.latest
-        if ap.profile.drive_mode is None and run is not None and s is not None and self.psi is not None:
+        s = ap.gate.latest
+        if not ap.profile.speaks_ardupilot and run is not None and s is not None and self.psi is not None:
             v = run.mission.vessel
-            d_hat_r = run.controller.observer.d_hat[2]  # the last estimate: the observer does not step paused
+            d_hat_r = run.controller.d_hat[2]  # the last estimate: the observer does not step paused
             tau_r = hold_heading(s.psi, s.r, s.u, s.v, self.psi, v.m11, v.m22, v.m33, v.d33, d_hat_r, v.tau_r_max)
             run.last_out = None
             run.output.send(ap.link, s, 0.0, tau_r, 0.0, True)
             return
-        ap.zero()  # real time: every tick, so the vehicle's command timeout and Rover's RC input stay fed
+        ap.life.zero()  # real time: every tick, so the vehicle's command timeout and Rover's RC input stay fed

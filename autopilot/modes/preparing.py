@@ -3,7 +3,7 @@
 A start: on ArduPilot, a boat the operator put in AUTO is put in HOLD first (ArduPilot's own AUTO would steer
 it meanwhile); the telemetry streams, a first state and its rate (autopilot/handshake.py); the run's path (a
 service reads the vehicle's mission now: autopilot/plans.py; one-shot follows the mission file), refused where the
-profile cannot fly its hull (Autopilot.refusal: GUIDED on a hull that departs from straight too fast); the pre-arm
+profile cannot fly its hull (autopilot/lifecycle.py: GUIDED on a hull that departs from straight too fast); the pre-arm
 checks and the EKF's fix; the profile's mode (MANUAL or GUIDED); arming. A resume: the profile's mode again
 and, if need be, arming; then the laws start afresh at the path point nearest the boat.
 
@@ -42,17 +42,17 @@ class Preparing(Mode):
             done = self.step()
         except Stop as stop:
             ap.say(stop.message, "WARN", operator=True)
-            ap.hand_back(stop.code, stop.message)
+            ap.life.hand_back(stop.code, stop.message)
             return
         if done:
             ap.set_mode("following", self.why)
 
     def _start(self, first_item: int | None):
         ap = self.ap
-        hb, hold = ap.vehicle_hb, ap.profile.hold_mode
+        hb, hold = ap.gate.vehicle_hb, ap.profile.hold_mode
         if hold is not None and hb is not None and hb.custom_mode == AUTO:
             yield from handshake.set_mode(ap, hold, tries=2)
-        if ap.assembler is not None:  # the state's frame first: a plan's waypoints are placed in it
+        if ap.gate.assembler is not None:  # the state's frame first: a plan's waypoints are placed in it
             yield from handshake.streams(ap)
             if ap.mission.maneuvers:  # for asv-identify from the tlog alone: the pulses the boat's servos got
                 hz = min(ap.cfg.rate_hz, ROVER_LOOP_HZ)
@@ -60,16 +60,16 @@ class Preparing(Mode):
                 ap.say(f"maneuvers: SERVO_OUTPUT_RAW asked for at {hz:g} Hz, for the tlog")
         plan, items = (yield from self._plan()) if ap.cfg.standby else (file_plan(ap.mission), None)
         plan = self._operators_speed(plan)
-        refusal = ap.refusal(plan.mission)
+        refusal = ap.life.refusal(plan.mission)
         if refusal is not None:  # before arming: the boat stays as the operator left it
             raise Stop(EXIT_FAILED, f"not starting: {refusal}")
-        run = ap.new_run(plan, items)
+        run = ap.life.new_run(plan, items)
         if ap.cfg.standby:
             ap.say(f"run {run.number}: {plan.source}, u_d {plan.mission.u_d:g} m/s"
                    + (f", in {run.folder}" if run.folder is not None else ""), operator=True)
             for note in plan.notes:
                 ap.say(f"warning: {note}", "WARN", operator=True)
-        if ap.assembler is None:
+        if ap.gate.assembler is None:
             yield from handshake.await_state(ap, lambda: f"no state (ODOMETRY) from the vehicle within "
                                                          f"{ap.cfg.connect_timeout_s:g} s; not arming it")
         else:
@@ -101,7 +101,7 @@ class Preparing(Mode):
         peer = ap.link.vehicle or (1, 1)
         lists: dict[int, list[Item]] = {}
         for mission_type in (MISSION, FENCE):
-            dl = ap.transfer = Download(ap.link, peer, mission_type, ap.clock())
+            dl = ap.inbound.begin(Download(ap.link, peer, mission_type, ap.clock()))
             while not dl.done:
                 yield
             if dl.error is not None:
@@ -109,7 +109,7 @@ class Preparing(Mode):
                     raise Stop(EXIT_FAILED, f"could not read the vehicle's mission: {dl.error}")
                 dl.items = []  # a vehicle without fences (MAV_MISSION_UNSUPPORTED): none
             lists[mission_type] = dl.items
-        origin = ap.frame_origin()
+        origin = ap.gate.frame_origin(ap.mission.origin)
         own, _ = file_path_items(ap.mission, origin)
         items = lists[MISSION]
         if len(items) <= 1 or holds_file_path(items, own):
@@ -122,10 +122,10 @@ class Preparing(Mode):
     def _resume(self, near: float | None):
         ap = self.ap
         mode = ap.profile.drive_mode
-        hb = ap.vehicle_hb
+        hb = ap.gate.vehicle_hb
         if mode is not None and (hb is None or hb.custom_mode != mode) and not (
                 yield from handshake.set_mode(ap, mode)):
             raise Stop(EXIT_FAILED, f"could not switch the vehicle to {rover_mode_name(mode)}")
-        if ap.vehicle_hb is not None and not ap.vehicle_hb.armed:
+        if ap.gate.vehicle_hb is not None and not ap.gate.vehicle_hb.armed:
             yield from handshake.arm(ap, True)
-        ap.rejoin(near)
+        ap.life.rejoin(near)

@@ -40,25 +40,26 @@ class Standby(Mode):
             ap.say(f"standby ({why})", operator=True)
         else:
             ap.say("standby: waiting for a start (MISSION_START from the ground station"
-                   + (", or the boat put in AUTO" if ap.profile.drive_mode is not None else "") + ")", operator=True)
+                   + (", or the boat put in AUTO" if ap.profile.speaks_ardupilot else "") + ")", operator=True)
 
     def update(self, now: float, period: float) -> None:
         ap = self.ap
         if not ap.cfg.standby:
-            if ap.vehicle_hb is not None:
+            if ap.gate.vehicle_hb is not None:
                 ap.operator.start("the vehicle is there", first_item=None)
             elif now - self.since > ap.cfg.connect_timeout_s:
-                ap.say(f"no vehicle heartbeat within {ap.cfg.connect_timeout_s:g} s", "WARN")
-                ap.ended_by = f"no vehicle heartbeat within {ap.cfg.connect_timeout_s:g} s"
-                ap.exit_code = EXIT_NO_VEHICLE
+                why = f"no vehicle heartbeat within {ap.cfg.connect_timeout_s:g} s"
+                ap.say(why, "WARN")
+                ap.finish(EXIT_NO_VEHICLE, why)
             return
-        if ap.vehicle_hb is None or now - ap.vehicle_wall > ap.cfg.lost_s:
+        if ap.gate.vehicle_hb is None or now - ap.gate.vehicle_wall > ap.cfg.lost_s:
             if now >= self.next_say:
                 self.next_say = now + SAY_S
-                ap.say(f"standby: no vehicle heard for {now - max(self.since, ap.vehicle_wall):.0f} s; waiting for it")
+                quiet = now - max(self.since, ap.gate.vehicle_wall)
+                ap.say(f"standby: no vehicle heard for {quiet:.0f} s; waiting for it")
             self.shown = False
             return
-        a = ap.assembler
+        a = ap.gate.assembler
         if a is not None and a.needs() and now >= self.next_origin:  # ArduPilot: the frame's origins, for a state
             self.next_origin = now + ORIGIN_S
             for name in a.needs():
@@ -73,22 +74,22 @@ class Standby(Mode):
     def _show_path(self):
         """Read the vehicle's mission; if it has none (home at most), write the mission file's path to it."""
         ap = self.ap
-        if ap.transfer is not None and not ap.transfer.done:
+        if ap.inbound.transfer is not None and not ap.inbound.transfer.done:
             return
         peer = ap.link.vehicle or (1, 1)
-        dl = ap.transfer = Download(ap.link, peer, MISSION, ap.clock())
+        dl = ap.inbound.begin(Download(ap.link, peer, MISSION, ap.clock()))
         while not dl.done:
             yield
         if dl.error is not None:
             ap.say(f"could not read the vehicle's mission ({dl.error}); trying again in {RETRY_S:g} s", "WARN")
             return
-        items, _ = file_path_items(ap.mission, ap.frame_origin())
+        items, _ = file_path_items(ap.mission, ap.gate.frame_origin(ap.mission.origin))
         if len(dl.items) > 1:
             self.shown = True
             if not holds_file_path(dl.items, items):
                 ap.say(f"the vehicle holds a plan of {len(dl.items) - 1} items: a start follows it")
             return
-        up = ap.transfer = Upload(ap.link, peer, items, ap.clock())
+        up = ap.inbound.begin(Upload(ap.link, peer, items, ap.clock()))
         while not up.done:
             yield
         if up.error is not None:
