@@ -21,7 +21,7 @@ Sampled implementation, input alpha_k at each tick, step h:
 - explicit: forward Euler, z from the current error; shown to chatter
   (tens of rad/s^2 at 1 kHz, divergence at 50 Hz; docs/design.md §3).
 
-Boundary layer (``phi`` > 0; a deviation from (16) for noisy states, README
+Boundary layer (``phi`` > 0; a deviation from (16) for noisy states, docs/performance.md,
 "The robust autopilot"). Implicit (16) sits on its sliding set, beta1 =
 alpha exactly, whenever alpha moves less than h^2 l2 per step: beta1_dot is
 then the finite difference of alpha, and any noise in alpha reaches tau_r

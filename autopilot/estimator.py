@@ -3,14 +3,14 @@
 The paper's laws assume the exact state. A real boat measures it with noise, and the laws amplify that
 noise: the Levant differentiator (16) differentiates alpha, which holds y_e / Delta through psi_d, and the
 yaw law (28) multiplies r by m33 k2; with RTK-grade noise and the paper's gains the yaw moment chatters
-by several N m (README, "How real the simulated boat is"). So the laws, the differentiator and every
+by several N m (docs/performance.md, "The truthful world"). So the laws, the differentiator and every
 sign() term run on this filter's estimate, never on a raw measurement.
 
 The filter is a Kalman filter on the nominal model (1)-(2) of ``[vessel]``, with the commands that acted
 (through the actuator lags, :class:`autopilot.predictor.Predictor`, which also makes the prediction) and a
 disturbance estimate of its own per axis as its input. It is not fed the observer's d_hat: that put the
 observer's sign() behind a second integrator (its loop through the filter has relative degree two) and
-d_hat chattered at 0.5 N (README, "The robust autopilot"). Per axis (along the hull: x_al, u, a_u;
+d_hat chattered at 0.5 N (docs/performance.md, "The robust autopilot"). Per axis (along the hull: x_al, u, a_u;
 across it: x_ac, v, a_v; yaw: psi, r, a_r), with the position's innovation turned into the hull's axes:
 
     prediction  s- = the nominal model from the last estimate over the interval h (a held)

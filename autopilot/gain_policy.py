@@ -68,12 +68,12 @@ def inner_loop_gains(controller: Controller, vessel: Vessel, u_d: float) -> tupl
     GUIDED_DELTA on a hull directionally stable at u_d (Vessel.straight_line_stability), else the paper's, where
     the mission has the real-boat preset's own (and the paper's Delta).
     Those are chosen for this autopilot's yaw-rate loop (k2 60, at 50 Hz). Through ArduPilot 4.6.2's rate
-    controller, the blueboat at 2 m/s, 120 s (README, "They are the default"): the real-boat gains swung +/-2 rad/s
-    of target, 1.8 m off the path, in a 4.8 s cycle, and so did k1 0.05 with the boundary layers (rms_ye 0.93-1.09
-    m, handed back by the limit-cycle guard): the boundary layers' linear zone is what cycles there. Without them
-    the rate loop's slow rejection of the yaw disturbance (its gain 0.68, its lag 0.5 s, measured) is what is
-    left, and a firmer heading takes it up: GUIDED_K1 above. None where nothing changes (another preset, or gains
-    the mission set)."""
+    controller, the blueboat at 2 m/s, 120 s (docs/performance.md, "They are the default"): the real-boat gains
+    swung +/-2 rad/s of target, 1.8 m off the path, in a 4.8 s cycle, and so did k1 0.05 with the boundary
+    layers (rms_ye 0.93-1.09 m, handed back by the limit-cycle guard): the boundary layers' linear zone is what
+    cycles there. Without them the rate loop's slow rejection of the yaw disturbance (its gain 0.68, its lag
+    0.5 s, measured) is what is left, and a firmer heading takes it up: GUIDED_K1 above. None where nothing
+    changes (another preset, or gains the mission set)."""
     if controller.kind != "ft" or controller.preset != "real-boat":
         return None
     rb, paper_ft, paper_obs = preset_gains("real-boat", vessel), FTGains(), ObserverGains()
@@ -104,8 +104,8 @@ def safe_gains(controller: Controller, vessel: Vessel, inner: bool = False) -> t
     40 ms old state taken as fresh 22.3 mm where the paper's cycled at 513 mm; in the realistic world with its
     0.1 s thruster lags untold 61.9 mm and no cycle, where the paper's reached 194 mm with 60 N m of chatter and
     the real-boat k1 6 diverged; on the blueboat (k1 0.145) 17.5 mm, harbour 8.1 mm, paper-robust 40.7 mm,
-    none cycling (tests/test_limit_cycle.py, README "A guard against limit cycles"). ``inner``: the boat closes
-    its own yaw-rate loop (inner_loop_gains): k1 halved only."""
+    none cycling (tests/test_limit_cycle.py, docs/performance.md, "A guard against limit cycles"). ``inner``: the
+    boat closes its own yaw-rate loop (inner_loop_gains): k1 halved only."""
     if controller.kind != "ft":
         return None
     ft, obs = controller.ft, controller.observer

@@ -21,7 +21,7 @@ d_r (docs/design.md §2.2):
     tau_r = -(m11 - m22) u v + d33 r - d_hat_r + m33 beta1_dot
             - m33 z1 - m33 k2 z2 - m33 s2 sig^gamma(varpi2)             (28)
 
-Sampled-data deviations (README, "Sampled-data implementation"):
+Sampled-data deviations (docs/paper.md, "Sampled-data implementation"):
 
 - The inner loop gain k2 in (28) is replaced by its pole-matched value
   (1 - exp(-k2 h)) / h: with the command held, z2 then decays by exp(-k2 h)

@@ -2,7 +2,7 @@
 
 A state stamped t_m reaches the laws late; the command computed on it acts from t_a = t_m + age + the
 output delay. Run on the stale state, the paper's laws fall into a limit cycle at their torque limit from
-40 ms on (README, "How real the simulated boat is"). Here the state is carried forward from t_m to t_a
+40 ms on (docs/performance.md, "The truthful world"). Here the state is carried forward from t_m to t_a
 through the nominal model (1)-(2) of ``[vessel]``, with the observer's d_hat held and the commands
 already sent in that interval, in their order (zero-order hold), in RK4 steps of at most ``max_step_s``.
 The laws then run at t_a on the predicted state, so their time base is the time the command acts.

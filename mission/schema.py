@@ -2,7 +2,7 @@
 
 Every field carries its unit in the docs below; defaults are the paper's
 Section 5 values where the paper gives them, and documented choices where it
-does not (README, "Values the paper leaves out"). The loader
+does not (docs/paper.md, "Values the paper leaves out"). The loader
 (:mod:`mission.load`) builds these from TOML and is the only place that
 validates; everything downstream can trust them.
 """
@@ -230,7 +230,7 @@ class FTGains:
     autopilot/differentiator.py). k1 [1/s], k2 [1/s], s1, s2, gamma:
     backstepping (22), (28). rho1, rho2 [rad/s, rad/s^2]: compensators
     (23)-(24). c, gamma1, eps1 [1/s], eps2, gamma2: surge (37)-(40).
-    s1, s2, gamma, gamma1, gamma2 are not given by the paper (README).
+    s1, s2, gamma, gamma1, gamma2 are not given by the paper (docs/paper.md, "Values the paper leaves out").
     """
 
     l1: float = 200.0
@@ -285,8 +285,9 @@ CONTROLLER_KINDS = ("ft", "dsc", "pid")
 DISCRETIZATIONS = ("implicit", "explicit")
 # [controller] preset: the gains a mission starts from, each key overridable in its table. "paper": the paper's
 # Section 5 gains (the dataclasses' defaults), which need the state's age to within a few ms and have no boundary
-# layers. "real-boat": chosen by measured sweeps on the rtk, realistic and 100 ms worlds (README, "Gains for real
-# boats"): a firmer heading and a softer yaw-rate loop, boundary layers on the command filter and the observer.
+# layers. "real-boat": chosen by measured sweeps on the rtk, realistic and 100 ms worlds (docs/performance.md,
+# "Gains for real boats"): a firmer heading and a softer yaw-rate loop, boundary layers on the command filter
+# and the observer.
 # k1, k2 and the boundary layers are rates and velocities, not forces: the laws (22), (28), (37) cancel the
 # model's inertia and damping, so they carry over to another hull whose [vessel] is right, but for the heading
 # gain of a hull with less yaw authority than the paper's (preset_gains).
@@ -302,8 +303,9 @@ def preset_gains(preset: str, vessel: Vessel) -> dict[str, dict[str, float]]:
     yaw-acceleration authority tau_r_max / m33 [rad/s^2] against the paper hull's (150 / 2.76), where that is
     smaller: a heading loop as fast as the paper hull's asks a weaker boat for more moment than it has, and
     with 0.1 s of thruster lag it limit-cycles at the limit (the blueboat mission, authority 0.145 of the
-    paper's: k1 6 gives 513 mm rms and sat_frac 1.0 in the realistic world, 0.87 gives 14.1 mm, 0 %; README,
-    "Gains for real boats"). k2, the yaw-rate loop's gain, carries over (a sweep on that hull: 60 best)."""
+    paper's: k1 6 gives 513 mm rms and sat_frac 1.0 in the realistic world, 0.87 gives 14.1 mm, 0 %;
+    docs/performance.md, "Gains for real boats"). k2, the yaw-rate loop's gain, carries over (a sweep on that
+    hull: 60 best)."""
     gains = CONTROLLER_PRESETS[preset]
     if preset != "real-boat":
         return gains
@@ -321,7 +323,7 @@ class Controller:
     """Which law steers, and the gains of all of them.
 
     kind: "ft" (the paper), "dsc" or "pid" (baselines). discretization of the
-    sign()-based blocks: "implicit" (default; README, "Sampled-data") or
+    sign()-based blocks: "implicit" (default; docs/paper.md, "Sampled-data implementation") or
     "explicit" (forward Euler, kept to show why it is not the default).
     preset: the gain set the tables start from (CONTROLLER_PRESETS; a mission
     file's default is DEFAULT_CONTROLLER_PRESET).

@@ -23,7 +23,7 @@ mission's hull and gains, read-only (the mission file sets them), and a
 personality's own parameters. Arming follows
 MAV_CMD_COMPONENT_ARM_DISARM, answered with COMMAND_ACK.
 
-Whom it obeys (README, "Whom the vehicle obeys"): only the autopilot's
+Whom it obeys (docs/operator.md, "Whom the boat obeys"): only the autopilot's
 system (``autopilot_sysid``) on the autopilot link arms it, and once armed
 only the (sysid, compid) that armed it drives it; anyone may disarm it.
 Every refusal is counted and said once. Events go out as
@@ -517,7 +517,7 @@ class Vehicle:
                          for (what, name, sysid, compid), n in self.refused.items())
 
     def _may_arm(self, link: VehicleLink, c: CommandIn) -> bool:
-        """The trust model (README, "Whom the vehicle obeys"): only the autopilot's system, on the autopilot
+        """The trust model (docs/operator.md, "Whom the boat obeys"): only the autopilot's system, on the autopilot
         link, arms; once armed, only the (sysid, compid) that armed it. Anyone may disarm."""
         who = (c.source_system, c.source_component)
         if link is not self.autopilot or c.source_system != self.cfg.autopilot_sysid or (

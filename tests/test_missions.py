@@ -34,7 +34,7 @@ u = 2.0
 @pytest.mark.parametrize(("name", "rms_max"), [
     ("paper", 0.01), ("paper-robust", 0.01), ("circle", 0.01), ("lemniscate", 0.01), ("harbour", 0.01),
     # the gains for real boats, k1 scaled to its yaw authority (0.87), and the rtk filter: 13.2 mm in its gusts,
-    # where the paper's gains give 2.4 mm here but 67.8 mm in its realistic world (README, "Gains for real boats")
+    # where the paper's gains give 2.4 mm here but 67.8 mm in its realistic world (docs/performance.md, "Gains for real boats")
     ("blueboat", 0.02),
 ])
 def test_every_example_runs_and_converges(name: str, rms_max: float) -> None:
@@ -209,7 +209,7 @@ def test_check_reports_and_warns(tmp_path: Path, capsys) -> None:
     assert ("straight-line stability at u_d: unstable, a straight run departs at 2.64 1/s (d22 d33 + m11 (m11 - m22) "
             "u_d^2 = -824); over GUIDED's 0.15 1/s: --vehicle ardupilot-rover-guided refuses it (below 0.26 m/s it "
             "would not), MANUAL flies it") in out, out
-    # the dry run's figures, the delay margin and the noise sensitivity of the paper's gains (docs: README)
+    # the dry run's figures, the delay margin and the noise sensitivity of the paper's gains (docs/performance.md, "The robust autopilot")
     assert "dry run (asv-sim, 160 s, its own world): converged 33.8 s, rms_ye 1.17 mm" in out, out
     assert "delay margin: an untold state age of 0 ms (fails at 20 ms)" in out, out
     assert "noise (rtk sensors): rms_ye 58.6 mm" in out, out

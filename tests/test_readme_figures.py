@@ -1,5 +1,5 @@
-"""The README's tables of in-process figures are what the commands give, run again, within 2 % (or half a unit
-of the last digit printed, for the small ones): the world table ("How real the simulated boat is", bench.world),
+"""docs/performance.md's tables of in-process figures are what the commands give, run again, within 2 % (or half
+a unit of the last digit printed, for the small ones): the world table ("The truthful world", bench.world),
 the robust autopilot's (bench.robust), the delay-margin table (its ages given by estimator.state_age_s), the
 defaults' (bench.robust --defaults), and docs/paper.md's comparison (bench.compare). Figures of runs too long for
 the suite (ArduPilot, the load, campaigns) are the benchmarks' to print again: docs/performance.md names each."""
@@ -16,12 +16,12 @@ from tools.bench import robust
 from tools.bench.world import WORLDS, sim_metrics
 
 ROOT = Path(__file__).resolve().parent.parent
-README = (ROOT / "README.md").read_text()
+PERF = (ROOT / "docs" / "performance.md").read_text()
 
 pytestmark = pytest.mark.slow
 
 
-def _table(after: str, header: bool = True, text: str = README) -> list[list[str]]:
+def _table(after: str, header: bool = True, text: str = PERF) -> list[list[str]]:
     """The rows (cells) of the first Markdown table of text after the line that starts with ``after``, its
     header left out (header=False: ``after`` is the header)."""
     start = text.index(after)
@@ -65,7 +65,7 @@ def test_the_world_table_is_what_bench_world_measures() -> None:
         assert not math.isnan(got[1])
 
 
-# the robust table's rows in README order: (its mission cell, bench.robust's mission and world)
+# the robust table's rows in docs/performance.md's order: (its mission cell, bench.robust's mission and world)
 ROBUST_ROWS = [("paper.toml", "paper", "ideal"), ("paper.toml (age measured)", "paper", "latency 40 ms"),
                ("paper.toml (age measured)", "paper", "latency 100 ms"), ("paper-robust.toml", "paper-robust", "rtk noise"),
                ("paper-robust.toml + lags", "paper-robust", "realistic"),

@@ -324,7 +324,7 @@ y = {e0:.3f}
 psi = {psi0:.4f}         # [rad]
 u = {speed:g}
 
-[controller]             # the gains for real boats (README, "Gains for real boats"); "paper" gives the paper's,
+[controller]             # the gains for real boats (docs/performance.md, "Gains for real boats"); "paper": the paper's,
 preset = "real-boat"     # which need the state's age to within a few ms. Add a [vessel] with the boat's hull
                          # (asv-identify measures it): the one left out here is the paper's CyberShip II.
 

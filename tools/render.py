@@ -9,7 +9,7 @@ default blueprint, the time cursor goes to --time (default: the end of the
 run), and the whole window is saved once the picture stops changing
 (--timeout bounds the wait). The viewer listens on 127.0.0.1 only; its own
 log goes to --viewer-log (default: discarded). This made the screenshot in
-README.md.
+README.md (docs/paper-run.png).
 """
 
 from __future__ import annotations

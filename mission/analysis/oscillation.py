@@ -4,7 +4,8 @@ A sampled sliding-mode law that is too firm for its loop's delay (a state older 
 thruster, a CPU stall) settles into a bang-bang oscillation: the steering command swings from one limit to
 the other, from several times a second to once every few seconds (measured: the paper's gains on a 40 ms old
 state taken as fresh, the real-boat k1 on a hull with 0.145 of the paper hull's yaw authority, 0.1 s thruster
-lag; README, "Gains for real boats"). A path's own turns saturate the command once, in one direction, and come off it.
+lag; docs/performance.md, "Gains for real boats"). A path's own turns saturate the command once, in one
+direction, and come off it.
 
 :class:`LimitCycleDetector` counts *reversals*: a tick at the limit (|q| >= AT_LIMIT, q the command over its
 limit) of the other sign than the previous tick at the limit. A chain of reversals each within MAX_GAP_S of

@@ -4,7 +4,7 @@
 
 Each cell is one closed-loop run of :func:`tools.sim.simulate`; a run that
 diverges is reported as such, with the time and reason. This is the source
-of the figures in README.md.
+of the table in docs/paper.md, "Results on the paper's scenario".
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Benchmark: the fault and attack campaign of hostile links, in a few minutes, as real processes on 127.0.0.1.
 
-Each row is one fault, its figure and the target (README, "Whom the vehicle obeys"):
+Each row is one fault, its figure and the target (docs/operator.md, "Whom the boat obeys"):
 
 - foreign commands: a stranger (sysid 42) on the autopilot link and the autopilot's own ids replayed on the
   ground-station link arm and drive for 2 s; steps the boat ran under their commands (target 0);

@@ -11,8 +11,8 @@ issue's target beside each figure, in process on every mission and over the wire
                                  [--no-wire]
     python -m tools.bench.robust --defaults
 
-``--defaults`` prints the README's table of the defaults instead ("They are the default"): FT on each mission as
-a user gets it (a QGroundControl plan converted by asv-mission convert, and four shipped missions without a
+``--defaults`` prints docs/performance.md's table of the defaults instead ("They are the default"): FT on each
+mission as a user gets it (a QGroundControl plan converted by asv-mission convert, and four shipped missions without a
 ``[controller]``) in its hull's realistic world, with the defaults and with the paper's gains and no filter.
 """
 
@@ -100,7 +100,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--missions", default="paper,paper-robust,circle,lemniscate,harbour", help="comma-separated")
     p.add_argument("--controllers", default="ft,dsc,pid", help="comma-separated (ft, dsc, pid)")
     p.add_argument("--no-wire", action="store_true", help="skip the paper rows over the wire (lockstep)")
-    p.add_argument("--defaults", action="store_true", help="print the README's table of the defaults instead")
+    p.add_argument("--defaults", action="store_true",
+                   help="print the table of the defaults (docs/performance.md) instead")
     args = p.parse_args(argv)
     if args.defaults:
         defaults_table()
