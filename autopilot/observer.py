@@ -80,11 +80,11 @@ class DisturbanceObserver:
 
     def reset(self, u: float, v: float, r: float, d_hat: tuple[float, float, float] | None = None) -> None:
         """Start (or restart after a gap) at Pi = 0, keeping d_hat unless given."""
-        self.MX = [self.m11 * u, self.m22 * v, self.m33 * r]
+        MX, self._f_prev = observer_start(self.m11, self.m22, self.m33, self.d11, self.d22, self.d33, u, v, r)
+        self.MX = list(MX)
         if d_hat is not None:
             self.d_hat = list(d_hat)
         self.Pi = [0.0, 0.0, 0.0]
-        self._f_prev = self.f(u, v, r)
         self._started = True
 
     def step(self, u: float, v: float, r: float, tau_u: float, tau_r: float, h: float) -> list[float]:
@@ -95,18 +95,11 @@ class DisturbanceObserver:
         if not self._started:
             self.reset(u, v, r)
             return self.d_hat
-        f_new = self.f(u, v, r)
-        f_old = self._f_prev
-        P = (self.m11 * u, self.m22 * v, self.m33 * r)
-        tau = (tau_u, 0.0, tau_r)
-        MX, d_hat, Pi = self.MX, self.d_hat, self.Pi
-        mu1, mu2 = self.mu1, self.mu2
-        implicit, phi = self.implicit, self.phi
-        for i in range(3):
-            MX[i], d_hat[i], Pi[i] = observer_axis(implicit, P[i], MX[i], d_hat[i], Pi[i], f_old[i], f_new[i],
-                                                   tau[i], h, mu1, mu2, phi[i])
-        self._f_prev = f_new
-        return d_hat
+        MX, d_hat, Pi, self._f_prev = observer_step(
+            self.implicit, self.m11, self.m22, self.m33, self.d11, self.d22, self.d33, tuple(self.MX),
+            tuple(self.d_hat), tuple(self.Pi), self._f_prev, u, v, r, tau_u, tau_r, h, self.mu1, self.mu2, self.phi)
+        self.MX, self.d_hat, self.Pi = list(MX), list(d_hat), list(Pi)
+        return self.d_hat
 
 
 def model_forces(m11: float, m22: float, d11: float, d22: float, d33: float, u: float, v: float,
@@ -119,6 +112,29 @@ def surge_sway_accelerations(m11: float, m22: float, d11: float, d22: float, u: 
                              tau_u: float, d_u: float, d_v: float) -> tuple[float, float]:
     """(u_dot, v_dot) [m/s^2] of (2) under the surge force tau_u [N] and the disturbances d_u, d_v [N]. Pure."""
     return (m22 * v * r - d11 * u + tau_u + d_u) / m11, (-m11 * u * r - d22 * v + d_v) / m22
+
+
+def observer_start(m11: float, m22: float, m33: float, d11: float, d22: float, d33: float, u: float, v: float,
+                   r: float) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """The observer's start (or restart after a gap) on the measured velocity: (MX, f(nu)), with Pi = 0 and
+    d_hat kept by the caller. Pure: :class:`DisturbanceObserver` and the compiled loop both call it."""
+    return (m11 * u, m22 * v, m33 * r), model_forces(m11, m22, d11, d22, d33, u, v, r)
+
+
+def observer_step(implicit: bool, m11: float, m22: float, m33: float, d11: float, d22: float, d33: float,
+                  MX: tuple, d_hat: tuple, Pi: tuple, f_old: tuple, u: float, v: float, r: float, tau_u: float,
+                  tau_r: float, h: float, mu1: float, mu2: float, phi: tuple) -> tuple:
+    """(8)-(10) on all three axes over an interval of h [s] with (tau_u, 0, tau_r) held, to the velocity (u, v, r)
+    measured at its end: returns the new (MX, d_hat, Pi, f(nu)). phi: the boundary layer per axis [N s, N m s].
+    Pure: :class:`DisturbanceObserver` and the compiled loop both call it."""
+    f_new = model_forces(m11, m22, d11, d22, d33, u, v, r)
+    mx0, dh0, pi0 = observer_axis(implicit, m11 * u, MX[0], d_hat[0], Pi[0], f_old[0], f_new[0], tau_u, h, mu1,
+                                  mu2, phi[0])
+    mx1, dh1, pi1 = observer_axis(implicit, m22 * v, MX[1], d_hat[1], Pi[1], f_old[1], f_new[1], 0.0, h, mu1,
+                                  mu2, phi[1])
+    mx2, dh2, pi2 = observer_axis(implicit, m33 * r, MX[2], d_hat[2], Pi[2], f_old[2], f_new[2], tau_r, h, mu1,
+                                  mu2, phi[2])
+    return (mx0, mx1, mx2), (dh0, dh1, dh2), (pi0, pi1, pi2), f_new
 
 
 def observer_axis(implicit: bool, P: float, MX: float, d_hat: float, Pi: float, f_old: float, f_new: float,

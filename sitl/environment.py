@@ -25,6 +25,7 @@ import numpy as np
 
 from mission.expr import evaluate_array
 from mission.schema import Disturbance, Vessel
+from sitl.rk4 import current_force
 
 GUST_KNOT_S = 0.01  # gust knot spacing [s]; independent of the controller rate
 
@@ -108,9 +109,9 @@ class Environment:
     def _evaluate(self, t: float, psi: float) -> tuple[float, float, float]:
         du, dv, dr = self._fu.f(t), self._fv.f(t), self._fr.f(t)
         if self._has_current:
-            c, s = math.cos(psi), math.sin(psi)
-            du += self._d11 * (c * self._cn + s * self._ce)
-            dv += self._d22 * (-s * self._cn + c * self._ce)
+            c_u, c_v = current_force(self._d11, self._d22, self._cn, self._ce, math.cos(psi), math.sin(psi))
+            du += c_u
+            dv += c_v
         if self._gust is not None:
             gu, gv, gr = self._gust(t)
             du += gu
@@ -137,9 +138,9 @@ class Environment:
             for i, f in enumerate((self._fu, self._fv, self._fr)):
                 out[:, i] = evaluate_array(f.tree, ts)
             if psis is not None and self._has_current:
-                cs = [(math.cos(p), math.sin(p)) for p in np.asarray(psis, dtype=float).tolist()]
-                out[:, 0] += self._d11 * np.array([c * self._cn + s * self._ce for c, s in cs])
-                out[:, 1] += self._d22 * np.array([-s * self._cn + c * self._ce for c, s in cs])
+                forces = np.array([current_force(self._d11, self._d22, self._cn, self._ce, math.cos(p), math.sin(p))
+                                   for p in np.asarray(psis, dtype=float).tolist()])
+                out[:, :2] += forces
             if self._gust is not None:
                 out += self._gust.at(ts)
             bad = ~np.isfinite(out).all(axis=1)

@@ -25,8 +25,18 @@ import math
 
 import numba
 import numpy as np
+from numba.extending import register_jitable
 
 HULL_FIELDS = ("m11", "m22", "m33", "d11", "d22", "d33", "d11_q", "d22_q", "d33_q", "tau_u_lag_s", "tau_r_lag_s")
+
+
+@register_jitable
+def current_force(c11: float, c22: float, v_n: float, v_e: float, cos_psi: float, sin_psi: float) -> tuple:
+    """The constant current's part of d [N, N] in surge and sway at a heading psi (given as cos psi, sin psi):
+    [c11 (cos psi V_n + sin psi V_e), c22 (-sin psi V_n + cos psi V_e)], the yaw part 0
+    (:mod:`sitl.environment` says why). The one source of this formula: the RK4 stages here, the environment's
+    evaluation, the vessel's record of the disturbance and the compiled loop all call it."""
+    return c11 * (cos_psi * v_n + sin_psi * v_e), c22 * (-sin_psi * v_n + cos_psi * v_e)
 
 
 @numba.njit(cache=True)
@@ -38,8 +48,9 @@ def _rhs(psi: float, u: float, v: float, r: float, a_u: float, a_r: float, tau_u
     lag_u, lag_r = hull[9], hull[10]
     c, s = math.cos(psi), math.sin(psi)
     if hull[13] != 0.0 or hull[14] != 0.0:
-        e0 = e0 + hull[11] * (c * hull[13] + s * hull[14])
-        e1 = e1 + hull[12] * (-s * hull[13] + c * hull[14])
+        c_u, c_v = current_force(hull[11], hull[12], hull[13], hull[14], c, s)
+        e0 = e0 + c_u
+        e1 = e1 + c_v
     force_u = a_u if lag_u > 0.0 else tau_u
     force_r = a_r if lag_r > 0.0 else tau_r
     return (u * c - v * s, u * s + v * c, r,

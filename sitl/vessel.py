@@ -27,7 +27,7 @@ import numpy as np
 
 from mission.schema import Vessel
 from sitl.environment import Environment
-from sitl.rk4 import HULL_FIELDS, rk4_held
+from sitl.rk4 import HULL_FIELDS, current_force, rk4_held
 
 
 @dataclass(slots=True)
@@ -131,9 +131,9 @@ class VesselSim:
         du, dv, dr = samples[row, 0].tolist()
         c11, c22, cn, ce = self._current
         if cn != 0.0 or ce != 0.0:
-            c, s = math.cos(psi), math.sin(psi)
-            du += c11 * (c * cn + s * ce)
-            dv += c22 * (-s * cn + c * ce)
+            c_u, c_v = current_force(c11, c22, cn, ce, math.cos(psi), math.sin(psi))
+            du += c_u
+            dv += c_v
         return (du, dv, dr)
 
     def disturbance(self) -> tuple[float, float, float]:

@@ -30,7 +30,8 @@ FORMULAS = (
     ("asin(theta/100) + acos(theta/200) + tan(theta/70)", "atan(theta) * (theta - 1) / (theta + 30)"),
 )
 
-run_program_compiled = numba.njit(expr.run_program)  # as the loop compiles it (register_jitable'd on import)
+compiled_loop.prepare()  # the compile step: the laws' functions registered, a stale cache dropped
+run_program_compiled = numba.njit(expr.run_program)  # as the loop compiles it
 
 
 @pytest.mark.parametrize(("x", "y"), FORMULAS)
@@ -71,7 +72,7 @@ CASES = [
     (MOTORBOAT, ["estimator.sensors=none"], None),  # a [plant] with quadratic damping and thruster lags
     (str(ROOT / "mission/examples/circle.toml"), ["estimator.sensors=none"], None),  # shapes: their formula trees
     (str(ROOT / "mission/examples/lemniscate.toml"), ["estimator.sensors=none"], None),
-    # issue 32: a QGroundControl plan's spline, with harbour.toml's gusts; the blueboat's plan and skid-steer plant
+    # a QGroundControl plan's spline, with harbour.toml's gusts; the blueboat's plan and skid-steer plant
     (str(ROOT / "mission/examples/harbour.toml"), ["estimator.sensors=none"], None),
     (str(ROOT / "mission/examples/blueboat.toml"), ["estimator.sensors=none"], None),
 ]
@@ -179,7 +180,7 @@ eval_table_compiled = numba.njit(paths.eval_table)
                                   shapes.SplinePath([(1.0, 2.0), (4.0, -2.0)]), SEGMENTS],
                          ids=["spline", "two-waypoint spline", "line-arc-spline segments"])
 def test_a_path_tables_evaluation_gives_the_paths_eval_to_the_bit(path: MissionPath) -> None:
-    """Issue 32: a spline's pieces and a SegmentsPath's look-up, compiled, are its eval's numbers, in and past its
+    """A spline's pieces and a SegmentsPath's look-up, compiled, are its eval's numbers, in and past its
     range (a spline extrapolates its end pieces, segments their end segments)."""
     tab = path.table()
     assert tab is not None
@@ -253,7 +254,7 @@ def test_the_cache_digest_covers_every_module_the_loop_compiles_in() -> None:
     ["sensors.latency_s=0.06", "estimator.sensors=none", "estimator.output_delay_s=0.02"],  # the predictor alone
 ])
 def test_the_interpreted_loops_compiled_predictor_gives_its_rows_to_the_bit(sets: list[str]) -> None:
-    """Issue 32: a truthful world runs interpreted, and two thirds of its time went to the latency predictor's
+    """A truthful world runs interpreted, and two thirds of its time went to the latency predictor's
     RK4 (profiled). asv-sim gives the predictor autopilot/predictor.py's integrate_piece compiled; the rows
     are the pure function's to the bit."""
     m = load("paper-robust", sets)
@@ -269,7 +270,7 @@ def test_the_interpreted_loops_compiled_predictor_gives_its_rows_to_the_bit(sets
 
 
 def test_each_run_says_which_loop_ran_it(tmp_path: Path) -> None:
-    """Issue 32, item 3: a run says in its metrics which loop ran it; asv-eval's summary counts them."""
+    """a run says in its metrics which loop ran it; asv-eval's summary counts them."""
     from tools.eval import run_one, write_summary
     from tools.sim import main as sim_main
 
@@ -299,7 +300,7 @@ def _draws(mt: np.ndarray, ws: np.ndarray, n: int) -> np.ndarray:
 
 @pytest.mark.parametrize("seed", [0, 7, 2**40 + 3])
 def test_the_compiled_generator_goes_on_with_cpythons_random_to_the_bit(seed: int) -> None:
-    """Issue 32: the sensor model's noise, drawn in the compiled loop, is random.Random's: MT19937 and gauss()
+    """The sensor model's noise, drawn in the compiled loop, is random.Random's: MT19937 and gauss()
     continued from its state (here mid-stream, with a gauss pair half used), past several regenerations."""
     import random
 
@@ -330,7 +331,7 @@ WORLDS = [
 
 @pytest.mark.parametrize(("name", "sets"), WORLDS)
 def test_a_truthful_world_runs_compiled_with_the_interpreted_rows(name: str, sets: list[str]) -> None:
-    """Issue 32: sensors, the filter and the latency predictor compiled (tools/compiled_loop.py, run_world):
+    """Sensors, the filter and the latency predictor compiled (tools/compiled_loop.py, run_world):
     the rows are the interpreted loop's, to the bit."""
     m = load(name, sets)
     assert not compiled_loop.can_run(m, m.controller.kind) and compiled_loop.can_run_world(m, m.controller.kind)

@@ -28,9 +28,10 @@ A tick that is not plain (a state or command that is not finite, u <= 0 once und
 past ``[run] max_cross_track_m``, a path that cannot be evaluated) stops this loop; :func:`run` then
 returns None and the caller runs the mission interpreted, which says what happened in its own words.
 
-Compiled once per machine (``cache=True``). Numba tracks only this file's changes for its cache, not the
-modules it compiles in (the laws, the vessel's kernel, the divergence rules' constants):
-:func:`_invalidate_stale_cache` drops the cached machine code when any of them changed.
+Compiled once per machine (``cache=True``), in an explicit step, :func:`prepare`, that the loops call first.
+Numba tracks only this file's changes for its cache, not the modules it compiles in (the laws, the vessel's
+kernel, the divergence rules' constants): :func:`_invalidate_stale_cache` drops the cached machine code when
+any of them changed.
 """
 
 from __future__ import annotations
@@ -66,7 +67,7 @@ from mission.schema import Mission
 from sitl import rk4 as kernel
 from sitl import sensors
 from sitl.environment import Environment
-from sitl.rk4 import rk4_held
+from sitl.rk4 import current_force, rk4_held
 from sitl.sensors import SensorModel
 from sitl.vessel import VesselSim, VesselState
 
@@ -74,14 +75,13 @@ from sitl.vessel import VesselSim, VesselState
 COMPILED_IN = (angles.wrap, discrete.sig, discrete.sign, discrete.super_twisting_implicit,
                discrete.super_twisting_layered, discrete.soft_threshold, discrete.pole_matched_gain,
                differentiator.levant_step, heading.model_terms_28, heading.ft_heading_law, surge.itsm_surge_law,
-               observer.model_forces, observer.surge_sway_accelerations, observer.observer_axis, guidance.los_law,
+               observer.model_forces, observer.surge_sway_accelerations, observer.observer_axis,
+               observer.observer_start, observer.observer_step, guidance.los_law,
                baselines.dsc_heading_law, baselines.pid_heading_law, baselines.pi_surge_law, expr.run_program,
                expr._program_function, paths.cubic_piece, paths.bisect_right, paths.eval_table,
                estimator.kalman_correct, guidance.errors_at, wire.yaw_to_quaternion, wire.quaternion_to_yaw,
                predictor._lagged, predictor._lag_mean, predictor.model_rates, predictor.integrate_piece,
                sensors.noisy, sensors.wander_step)
-for _f in COMPILED_IN:
-    register_jitable(_f)
 # every file whose code or constants run_block's machine code holds, besides this one: those functions' modules,
 # the vessel's kernel and the divergence rules (U_MOVING)
 LAW_MODULES = tuple(sorted({sys.modules[f.__module__] for f in COMPILED_IN} | {kernel, divergence},
@@ -90,7 +90,24 @@ LAW_MODULES = tuple(sorted({sys.modules[f.__module__] for f in COMPILED_IN} | {k
 # The interpreted loop's hot spot in a truthful world (two thirds of a realistic run's time, profiled): the
 # latency predictor's RK4 over each interval. The same pure function, compiled; tools.sim gives it to the
 # controller's predictor. (Numba caches it beside autopilot/predictor.py, and recompiles when that changes.)
+# Compiled on its first call, after prepare().
 integrate_piece = numba.njit(cache=True)(predictor.integrate_piece)
+
+_prepared = False
+
+
+def prepare() -> None:
+    """The compile step, explicit: let Numba compile the laws' pure functions (COMPILED_IN) where the loops call
+    them, and drop cached machine code that a changed law module made stale (:func:`_invalidate_stale_cache`).
+    Importing this module does neither; :func:`run`, :func:`run_world` and tools.sim call this first (once per
+    process; calling it again does nothing)."""
+    global _prepared
+    if _prepared:
+        return
+    for f in COMPILED_IN:
+        register_jitable(f)
+    _invalidate_stale_cache()
+    _prepared = True
 
 KINDS = {"ft": 0, "dsc": 1, "pid": 2}
 BLOCK_TICKS = 1024  # ticks per call: the disturbance samples of one block are evaluated at once
@@ -150,25 +167,26 @@ def params(mission: Mission, kind: str, rate_hz: float) -> np.ndarray:
 @register_jitable
 def _observer_reset(cs: np.ndarray, m11: float, m22: float, m33: float, d11: float, d22: float, d33: float,
                     u: float, v: float, r: float) -> None:
-    """FiniteTimeObserver.reset: start (again) at Pi = 0 on the measured velocity, keeping d_hat."""
-    cs[S_MX], cs[S_MX + 1], cs[S_MX + 2] = m11 * u, m22 * v, m33 * r
+    """DisturbanceObserver.reset on the state array: observer.observer_start, Pi = 0, d_hat kept."""
+    mx, f = observer.observer_start(m11, m22, m33, d11, d22, d33, u, v, r)
+    cs[S_MX], cs[S_MX + 1], cs[S_MX + 2] = mx
     cs[S_PI], cs[S_PI + 1], cs[S_PI + 2] = 0.0, 0.0, 0.0
-    cs[S_FPREV], cs[S_FPREV + 1], cs[S_FPREV + 2] = observer.model_forces(m11, m22, d11, d22, d33, u, v, r)
+    cs[S_FPREV], cs[S_FPREV + 1], cs[S_FPREV + 2] = f
 
 
 @register_jitable
 def _observer_step(cs: np.ndarray, implicit: bool, m11: float, m22: float, m33: float, d11: float, d22: float,
                    d33: float, u: float, v: float, r: float, tau_u: float, tau_r: float, h: float, mu1: float,
                    mu2: float, phi_axes: tuple) -> None:
-    """FiniteTimeObserver.step: (8)-(10) over h [s] with (tau_u, 0, tau_r) held, to the velocity (u, v, r)."""
-    f_new = observer.model_forces(m11, m22, d11, d22, d33, u, v, r)
-    mom = (m11 * u, m22 * v, m33 * r)
-    tau = (tau_u, 0.0, tau_r)
-    for i in range(3):
-        cs[S_MX + i], cs[S_DHAT + i], cs[S_PI + i] = observer.observer_axis(
-            implicit, mom[i], cs[S_MX + i], cs[S_DHAT + i], cs[S_PI + i], cs[S_FPREV + i], f_new[i], tau[i], h,
-            mu1, mu2, phi_axes[i])
-    cs[S_FPREV], cs[S_FPREV + 1], cs[S_FPREV + 2] = f_new
+    """DisturbanceObserver.step on the state array: observer.observer_step, (8)-(10) over h [s]."""
+    mx, d_hat, pi, f = observer.observer_step(
+        implicit, m11, m22, m33, d11, d22, d33, (cs[S_MX], cs[S_MX + 1], cs[S_MX + 2]),
+        (cs[S_DHAT], cs[S_DHAT + 1], cs[S_DHAT + 2]), (cs[S_PI], cs[S_PI + 1], cs[S_PI + 2]),
+        (cs[S_FPREV], cs[S_FPREV + 1], cs[S_FPREV + 2]), u, v, r, tau_u, tau_r, h, mu1, mu2, phi_axes)
+    cs[S_MX], cs[S_MX + 1], cs[S_MX + 2] = mx
+    cs[S_DHAT], cs[S_DHAT + 1], cs[S_DHAT + 2] = d_hat
+    cs[S_PI], cs[S_PI + 1], cs[S_PI + 2] = pi
+    cs[S_FPREV], cs[S_FPREV + 1], cs[S_FPREV + 2] = f
 
 
 @register_jitable
@@ -179,9 +197,9 @@ def _advance(st: np.ndarray, hull: np.ndarray, samples: np.ndarray, j: int, n: i
     c11, c22, cn, ce = hull[11], hull[12], hull[13], hull[14]
     d0, d1, d2 = samples[j, 0, 0], samples[j, 0, 1], samples[j, 0, 2]
     if cn != 0.0 or ce != 0.0:
-        cos_psi, sin_psi = math.cos(psi), math.sin(psi)
-        d0 += c11 * (cos_psi * cn + sin_psi * ce)
-        d1 += c22 * (-sin_psi * cn + cos_psi * ce)
+        c_u, c_v = current_force(c11, c22, cn, ce, math.cos(psi), math.sin(psi))
+        d0 += c_u
+        d1 += c_v
     rk4_held(st, hull, min(max(tau_u, -plant_u_max), plant_u_max), min(max(tau_r, -plant_r_max), plant_r_max),
              samples, j, n, h_sub)
     return d0, d1, d2
@@ -301,6 +319,7 @@ def run(mission: Mission, kind: str, discretization: str, rate_hz: float, durati
     """The closed loop of :func:`tools.sim.simulate` for a :func:`can_run` mission: (rows, ended_by, wall time
     [s]), rows an array (ticks, 23) in tools.sim.CSV_COLUMNS order (empty unless ``record``); None where a tick
     was not plain (the caller runs it interpreted)."""
+    prepare()
     dt = 1.0 / rate_hz
     steps = round(duration_s * rate_hz)
     s0 = mission.start
@@ -361,7 +380,7 @@ def _invalidate_stale_cache() -> None:
 
 
 # ----------------------------------------------------------------------------------------------------------------
-# The truthful world (issue 32): [sensors], the [estimator]'s filter and the latency predictor, compiled too.
+# The truthful world: [sensors], the [estimator]'s filter and the latency predictor, compiled too.
 #
 # tools.sim.simulate's interpreted loop, tick for tick: the vessel's states sampled by sitl/sensors.py's model
 # (white noise, Gauss-Markov wander, rate, dropout, latency, float32 as ODOMETRY carries it), the measurement
@@ -370,6 +389,17 @@ def _invalidate_stale_cache() -> None:
 # the commands in flight, through the actuator lags), then the laws. The noise is CPython's own generator
 # (random.Random: MT19937 and its gauss()), continued from the sensor model's seeded state, so the draws are the
 # interpreted loop's to the bit. A sensor or estimator lag (position_lag_s, velocity_lag_s) is not compiled.
+
+# Written twice, and why. The arithmetic of the world is shared: sensors.noisy and sensors.wander_step, the
+# filter's kalman_correct, the predictor's integrate_piece, _lagged, _lag_mean and model_rates are the processes'
+# own functions, compiled. What this section writes again is the bookkeeping around them: the sensor model's
+# queue of measurements in flight (_sample, _released: a deque in sitl/sensors.py), the predictor's command
+# history (_prune, _mean_command, _predict, _sent: a list in autopilot/predictor.py) and CPython's random
+# generator (_genrand, _random, _gauss: random.Random, C code Numba cannot call). Numba compiles neither deques
+# nor Python objects, so here they are fixed-size arrays; written over arrays in the processes too, they would
+# slow the per-tick path (numpy scalars cost about 10x a float) and change no number. The tests hold the two to
+# the bit: test_a_truthful_world_runs_compiled_with_the_interpreted_rows (every row of every world) and
+# test_the_compiled_generator_goes_on_with_cpythons_random_to_the_bit (tests/test_compiled_loop.py).
 
 NEED_GAIN = 3  # run_world_block's status: the filter needs the gains of an interval Python has not given yet
 QUEUE_CAP = 512  # measurements in flight (latency_s / dt + 1 must fit)
@@ -738,12 +768,16 @@ def can_run_world(mission: Mission, kind: str) -> bool:
 
 
 def run_world(mission: Mission, kind: str, discretization: str, rate_hz: float, duration_s: float,
-              record: bool = True, truth_keep: int = 200) -> tuple[np.ndarray, str, float] | None:
+              record: bool = True, truth_keep: int = 200,
+              ticks_time: list[float] | None = None) -> tuple[np.ndarray, str, float] | None:
     """The interpreted loop of :func:`tools.sim.simulate` for a :func:`can_run_world` mission, compiled: (rows,
     ended_by, wall time [s]) as :func:`run` gives them, the same numbers; None where a tick left what this loop runs.
-    truth_keep: the steps of true states a predicted row's truth is looked up in (tools.sim.TRUTH_KEEP)."""
+    truth_keep: the steps of true states a predicted row's truth is looked up in (tools.sim.TRUTH_KEEP).
+    ticks_time: where given, the wall time [s] spent inside the compiled ticks (run_world_block) is appended to
+    it, call by call (the rest of a run is its set-up in Python; tools/bench/eval.py reports the share)."""
     from autopilot.controller import PathFollowingController
 
+    prepare()
     dt = 1.0 / rate_hz
     steps = round(duration_s * rate_hz)
     s0 = mission.start
@@ -795,10 +829,13 @@ def run_world(mission: Mission, kind: str, discretization: str, rate_hz: float, 
         samples, n, h_sub = sim.time_part(t_starts, dt)
         j = 0
         while True:
+            t_block = time.perf_counter()
             done, wrote, status = run_world_block(
                 st, sim.hull, cs, cp, KINDS[kind], discretization == "implicit", tab.segmented, tab.start,
                 tab.offset, tab.kind, tab.a, tab.b, tab.ops, tab.consts, tab.starts, stack, tab.knots, tab.coef,
                 samples, n, h_sub, k, j, ticks, wp, ws, mt, queue, cmd, ii, gains, have, truth, out, r)
+            if ticks_time is not None:
+                ticks_time.append(time.perf_counter() - t_block)
             r += wrote
             if status != NEED_GAIN:
                 break
@@ -819,6 +856,3 @@ def run_world(mission: Mission, kind: str, discretization: str, rate_hz: float, 
         rows[late, 16:19] = env.at(rows[late, 0], rows[late, 3])
     wall = time.perf_counter() - wall0
     return rows, ended_by, wall
-
-
-_invalidate_stale_cache()

@@ -99,6 +99,7 @@ def simulate(
     if compiled:
         from tools import compiled_loop  # Numba: loaded only where it is used
 
+        compiled_loop.prepare()
         integrate = compiled_loop.integrate_piece  # the interpreted loop's predictor, compiled (the same rows)
     if compiled and view is None:
         loop_args = (mission, kind, discretization or mission.controller.discretization, rate, duration, record)

@@ -4,7 +4,7 @@ each measured in this run (medians where repeated).
 
     python -m tools.bench.eval [--runs 100] [--workers N] [--lockstep-steps 8000]
 
-Targets (issues "Campaigns at scale" and 32): 1,000 runs of the realistic world (paper-robust.toml in
+Targets: 1,000 runs of the realistic world (paper-robust.toml in
 bench.robust's world, with gusts, every run's sensor and gust seeds its own) in at most 60 s through Ray on
 this 2-core machine, Ray's start included; lockstep at least 80 % of the ping-pong ceiling. First, the seconds
 of one run in each truthful world, as asv-sim runs it and wholly interpreted.
@@ -24,13 +24,13 @@ from pathlib import Path
 from tools import campaign as cp
 from tools.eval import _spec_dict, run_campaign, run_one
 
-# issue 32's target: a spline path's run within 1.5x of a formula path's of the same length (harbour's ideal run
+# the target: a spline path's run within 1.5x of a formula path's of the same length (harbour's ideal run
 # ends at its last waypoint at 201.42 s; the paper's mission is given its gusts and that length)
 SPLINE = "harbour.toml, ideal (a spline path; estimator.sensors=none)"
 FORMULA = "paper.toml, ideal, with harbour's gusts, 201.42 s (a formula path)"
 MC_GUSTS = ["disturbance.gust.sigma_u=0.5", "disturbance.gust.sigma_v=0.5", "disturbance.gust.sigma_r=0.2",
             "disturbance.gust.tau_s=5"]  # harbour.toml's gusts, for the campaign's Monte-Carlo
-TRUTHFUL = (  # (label, mission, --set): issue 32's table of one paper-length run in each world
+TRUTHFUL = (  # (label, mission, --set): the table of one paper-length run in each world
     ("paper.toml, ideal", "paper", []),
     ("lemniscate.toml as shipped (rtk filter)", "lemniscate", []),
     ("harbour.toml as shipped (a spline path, rtk filter)", "harbour", []),
@@ -75,32 +75,23 @@ def truthful_table(repeats: int = 5) -> None:
 
 def tick_share(mission: object, repeats: int) -> None:
     """The physical limit a run chases: the compiled ticks themselves (laws, filter, predictor, sensors, RK4
-    sub-steps: tools.compiled_loop.run_world_block), timed inside the run, against the whole run; the rest is
-    the run's set-up in Python (the mission's objects, the disturbance's samples, the filter's gains)."""
+    sub-steps: tools.compiled_loop.run_world_block), timed inside the run by run_world's ``ticks_time``, against
+    the whole run as asv-sim runs it (tools.sim.simulate); the rest is the run's set-up in Python (the mission's
+    objects, the disturbance's samples, the filter's gains)."""
     from tools import compiled_loop
     from tools.sim import simulate
 
-    block = compiled_loop.run_world_block
-    inside = [0.0]
-
-    def timed(*args: object) -> tuple:
+    m = mission
+    whole, ticks_s, ticks = [], [], 0
+    for _ in range(repeats):
         t0 = time.perf_counter()
-        out = block(*args)
-        inside[0] += time.perf_counter() - t0
-        return out  # type: ignore[no-any-return]
-
-    compiled_loop.run_world_block = timed  # type: ignore[assignment]
-    try:
-        whole, ticks_s, ticks = [], [], 0
-        for _ in range(repeats):
-            inside[0] = 0.0
-            t0 = time.perf_counter()
-            res = simulate(mission)  # type: ignore[arg-type]
-            whole.append(time.perf_counter() - t0)
-            ticks_s.append(inside[0])
-            ticks = len(res.rows)
-    finally:
-        compiled_loop.run_world_block = block  # type: ignore[assignment]
+        res = simulate(m)  # type: ignore[arg-type]
+        whole.append(time.perf_counter() - t0)
+        ticks = len(res.rows)
+        inside: list[float] = []
+        compiled_loop.run_world(m, m.controller.kind, m.controller.discretization,  # type: ignore[attr-defined]
+                                m.run.rate_hz, m.run.duration_s, ticks_time=inside)  # type: ignore[attr-defined]
+        ticks_s.append(sum(inside))
     w, k = statistics.median(whole), statistics.median(ticks_s)
     print(f"the realistic world's run, {ticks} ticks: {w:.3f} s, of which {k:.3f} s in the compiled ticks "
           f"({k / ticks * 1e6:.1f} us a tick, {k / w:.0%} of the run); the rest is its set-up in Python")
@@ -111,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--runs", type=int, default=100, help="runs of the realistic-world Monte-Carlo (default 100)")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="Ray workers (default: cores)")
     p.add_argument("--lockstep-steps", type=int, default=8000, help="steps of the lockstep measurement (0: skip)")
-    p.add_argument("--worlds-only", action="store_true", help="only the table of truthful worlds (issue 32)")
+    p.add_argument("--worlds-only", action="store_true", help="only the table of truthful worlds")
     args = p.parse_args(argv)
     print(f"machine: {os.cpu_count()} cores, {platform.machine()}, python {platform.python_version()}")
     truthful_table()
@@ -119,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     from tools.bench.world import REALISTIC
 
-    # the case users run (issue 32): the realistic world, every run's sensor noise and gusts seeded anew
+    # the case users run: the realistic world, every run's sensor noise and gusts seeded anew
     c = cp.monte_carlo("paper-robust", args.runs, 1, [*REALISTIC, *MC_GUSTS])
     specs = [_spec_dict(s) for s in c.specs]
 
