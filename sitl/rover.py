@@ -98,7 +98,9 @@ from sitl.mavlink_io import (
     VehicleLink,
     VelocityTargetIn,
 )
-from sitl.runner import DO_CHANGE_SPEED, DO_SET_MISSION_CURRENT, MISSION_START, Vehicle, VehicleConfig, _Streams
+from sitl.routing import DO_CHANGE_SPEED, DO_SET_MISSION_CURRENT, MISSION_START
+from sitl.runner import Vehicle, VehicleConfig
+from sitl.streams import LinkStreams
 
 MANUAL, HOLD, GUIDED = ROVER_MANUAL, ROVER_HOLD, ROVER_GUIDED
 AUTO = 10
@@ -282,7 +284,7 @@ class RoverVehicle(Vehicle):
         return {"LOCAL_POSITION_NED": s, "ATTITUDE": s, "GLOBAL_POSITION_INT": s, "SYS_STATUS": s, "GPS_RAW_INT": s,
                 "VFR_HUD": s, "EKF_STATUS_REPORT": s, "MISSION_CURRENT": s}
 
-    def _new_interval_due(self, streams: _Streams, name: str, now: float) -> float:
+    def _new_interval_due(self, streams: LinkStreams, name: str, now: float) -> float:
         """ArduPilot acknowledges a new interval at once but sends the stream next when its old bucket was due
         (ArduRover 4.6.2, measured: ATTITUDE and LOCAL_POSITION_NED at 1 Hz, asked for 50 Hz 0.5 s after a
         send, went on at 50 Hz from the next 1 Hz send, 0.5 s after the ACK); a stream that was off starts at
@@ -360,7 +362,7 @@ class RoverVehicle(Vehicle):
             return super()._handle(link, rec, now)  # ArduPilot answers TIMESYNC requests with its boot time
         elif isinstance(rec, CommandIn):
             self.seen[(rec.source_system, rec.source_component)] = link
-            if self._route_command(link, rec):
+            if self.router.route_command(link, rec):
                 return False  # another component's
             ok: bool | None = None
             if rec.command == MAV_CMD_DO_SET_MODE:

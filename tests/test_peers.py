@@ -15,7 +15,7 @@ from conftest import PAPER, ROOT, log_of, read_or_empty
 from mission.geodesy import ned_to_geodetic
 from mission.load import load
 from mission.mavlink.endpoint import Endpoint
-from sitl.runner import mission_params
+from sitl.parameters import mission_params
 from tools.run import free_udp_port
 
 pytestmark = pytest.mark.slow
