@@ -30,11 +30,8 @@ def _changes_said(ft: FTGains, new_ft: FTGains, obs: ObserverGains, new_obs: Obs
 # and 0.5 too; the paper's 0.05 followed it. So GUIDED_K1 only on a hull that is stable at the run's u_d.
 GUIDED_K1 = 2.0
 # [m] the LOS look-ahead Delta of (12) with GUIDED_K1, where the mission has the paper's 10 m. With 10 m the
-# harbour's sway gust at t = 151 s (the same in every run: its seed is the mission's) took the blueboat to
-# 0.1007-0.1009 m, just past the 0.1 m band, in 2 of 5 runs, so those converged only at 110 s; with 7 m one run
-# of 3 swung at the target's bound. With 8.5 m (5 runs, x2, 2026-12-24): converged 15.1-17.1 s after the first
-# command in 5 of 5, the gust's peak 95.0-96.7 mm (truth), rms_ye 26.7-27.4 mm, no guard alarm, the path finished;
-# as the default in real time (x1), 5 of 5 again: converged 15.1 s after the first command, the gust 94.6-96.4 mm.
+# harbour's sway gust took the blueboat just past the 0.1 m band in some runs, and 7 m swung at the target's
+# bound; 8.5 m converged in every run, in real time too (the runs: docs/real-boat.md, "GUIDED").
 GUIDED_DELTA = 8.5
 # [1/s] the fastest Vessel.divergence_rate at u_d that GUIDED flies (the autopilot refuses faster unless told
 # --allow-unstable-hull). A boat's own yaw-rate loop (ArduPilot's ATC_STR_RAT_*) has none of the laws' model terms

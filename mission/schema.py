@@ -131,7 +131,7 @@ class Sensors:
 SENSOR_PRESETS: dict[str, dict[str, float]] = {
     "ideal": {},
     # RTK fix (u-blox ZED-F9P: 0.01 m + 1 ppm CEP horizontal; 0.05 m/s velocity, 0.2-0.4 deg dual-antenna
-    # heading), an IMU's yaw rate (0.005 rad/s rms at 50 Hz): the "RTK-grade" white noise
+    # heading), an IMU's yaw rate (0.005 rad/s rms at 50 Hz): RTK-grade white noise
     "rtk": {"position_sigma_m": 0.02, "heading_sigma_rad": 0.0035, "velocity_sigma_mps": 0.02,
             "yaw_rate_sigma_radps": 0.005},
     # a plain GNSS fix (u-blox M8N: 2.5 m CEP, 0.05 m/s velocity) through a compass heading (1 deg): the fix

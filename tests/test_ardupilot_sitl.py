@@ -176,7 +176,7 @@ def test_a_dead_autopilot_leaves_real_ardupilot_to_its_failsafe_and_mavproxy_see
 
 
 def test_maneuvers_on_ardupilots_own_motorboat_identify_a_hull_that_predicts_a_held_out_zigzag(tmp_path: Path) -> None:
-    """Issue 13's bring-up on a hull that is not this project's: motorboat-maneuvers.toml flown open loop in
+    """The bring-up on a hull that is not this project's: motorboat-maneuvers.toml flown open loop in
     MANUAL on ArduPilot's motorboat model, the hull fitted from the tlog alone (the servo outputs the boat
     logged), and its last minute, a zigzag the fit never saw, predicted in heading and yaw rate."""
     import numpy as np

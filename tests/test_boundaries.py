@@ -159,7 +159,7 @@ def _cycle(graph: dict[str, set[str]]) -> list[str] | None:
 
 
 def test_no_module_imports_itself_round_a_circle() -> None:
-    """Issue 30: mission/runs/flags.py and mission/runs/view.py imported each other (one inside a function); the modes and
+    """Mission/runs/flags.py and mission/runs/view.py imported each other (one inside a function); the modes and
     the supervisor imported the loop for its exit codes. A circle makes the layers unreadable and the order of
     imports matter."""
     assert _cycle(_module_graph()) is None, " -> ".join(_cycle(_module_graph()) or [])

@@ -63,7 +63,7 @@ def test_grids_cross_and_draws_repeat_with_the_seed() -> None:
 
 
 def test_a_monte_carlo_whose_runs_cannot_differ_says_so_and_how_to_seed_one() -> None:
-    """Issue 32: asv-eval paper --runs 20 gave 20 equal rows (p50 = p95 = max) without a word."""
+    """Asv-eval paper --runs 20 gave 20 equal rows (p50 = p95 = max) without a word."""
     assert cp.monte_carlo("paper", 20, 0, []).note == (
         "paper.toml has no random part (ideal sensors, no gusts): 20 identical runs; seed one, e.g. --set "
         "sensors.preset=rtk or --set disturbance.gust.sigma_r=0.5")
@@ -216,7 +216,7 @@ def test_ctrl_c_says_what_is_stored_and_the_same_command_resumes(tmp_path: Path)
 
 
 def test_the_papers_figures_show_the_converged_part_and_keep_legends_off_the_curves(monkeypatch) -> None:
-    """Issue 30: fig02 and fig04 drew the three controllers on a 0-22 m scale (1.17 mm against 32.4 mm unseen),
+    """Fig02 and fig04 drew the three controllers on a 0-22 m scale (1.17 mm against 32.4 mm unseen),
     fig07's range was PID's first-tick -150 N m, fig08's legend covered the curves."""
     import matplotlib
 

@@ -49,7 +49,7 @@ def _measure(ap: _Ap) -> None:
 
 
 def _switch_at(old_ms: int, new_from_ms: int, n: int) -> list[int | None]:
-    """The tlog of issue 33: one state of the old 1 Hz stream, then the new 50 Hz stream from the old stream's
+    """A tlog from a busy computer: one state of the old 1 Hz stream, then the new 50 Hz stream from the old stream's
     next send (one per 20 ms: every other 10 ms tick)."""
     out: list[int | None] = [old_ms] + [None] * 99  # the 1 s wait for the old stream's next send
     for k in range(n):

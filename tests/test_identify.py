@@ -307,7 +307,7 @@ def test_a_lag_the_log_does_not_determine_is_written_as_none() -> None:
 
 
 def test_the_fit_reports_its_passes_progress() -> None:
-    """Issue 30: asv-identify worked 2 min in silence. Each output-error pass opens a progress line (2 s pieces,
+    """Asv-identify worked 2 min in silence. Each output-error pass opens a progress line (2 s pieces,
     then 5 s, from each start) and ticks at each evaluation, at most MAX_EVALUATIONS of them."""
     rec = maneuvers(PAPER_HULL, (0.3, 0.2, 0.1), seconds=150.0)  # the speed steps and the zigzag
     passes: dict[str, int] = {}
@@ -327,7 +327,7 @@ def test_the_fit_reports_its_passes_progress() -> None:
 
 
 def test_a_bias_within_two_standard_errors_of_zero_is_said_to_be_so(tmp_path: Path, capsys, monkeypatch) -> None:
-    """Issue 30: biases with 84 %, 1,207 % and 71 % standard errors were printed without a word."""
+    """Biases with 84 %, 1,207 % and 71 % standard errors were printed without a word."""
     import tools.identify as ident
 
     theta = np.array([25.8, 33.8, 2.76, 0.72, 0.86, 1.9, 0.01, 0.5, -0.05])

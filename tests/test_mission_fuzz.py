@@ -61,14 +61,14 @@ ROBUST = TEXTS[[p.stem for p in EXAMPLES].index("paper-robust")]
 
 
 def test_a_rate_with_no_tick_is_refused_at_load() -> None:
-    """[run] rate_hz = 1e-6: asv-mission check raised IndexError in its dry run (issue 31)."""
+    """[run] rate_hz = 1e-6: asv-mission check raised IndexError in its dry run."""
     with pytest.raises(MissionError, match=r"\[run\]\.rate_hz: must be >= 1 Hz.*got 1e-06"):
         loads(_with(MANEUVERS, "rate_hz = 50.0", "rate_hz = 1e-6"), source="m.toml")
 
 
 def test_an_absurd_hull_diverges_cleanly_in_sim_and_check(tmp_path: Path) -> None:
     """[vessel] m22 = 1e9 kg: the predictor's cos() of a blown-up heading raised "math domain error"
-    (exit 1) in asv-sim and asv-mission check (issue 31); now the run diverges, exit 3 for both."""
+    (exit 1) in asv-sim and asv-mission check; now the run diverges, exit 3 for both."""
     import subprocess
     import sys
 

@@ -332,7 +332,7 @@ def test_qgc_import_names_every_item_it_skips_and_uses_speed_and_fence(tmp_path:
 
 
 def test_check_names_a_circle_as_one_and_its_laps(capsys) -> None:
-    """Issue 30: check called the circle an "arc", its start "theta 8.429e-08" and the run's 640.1 m its length."""
+    """Check called the circle an "arc", its start "theta 8.429e-08" and the run's 640.1 m its length."""
     assert mission_main(["check", str(EXAMPLES / "circle.toml"), "--no-margins"]) == 0
     out = capsys.readouterr().out
     assert "path: circle, radius 80 m, 502.7 m round, theta 0 to 640" in out, out

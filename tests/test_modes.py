@@ -347,7 +347,7 @@ def test_the_run_folder_holds_the_record_the_tlog_the_plan_and_the_metrics(make,
 
 
 def test_a_state_read_late_is_as_old_as_it_waited_and_one_older_than_the_stale_timeout_is_not_steered_on(make):
-    """Busy computers (issue 33): a loop the machine stalled reads its states late. Their age counts from their
+    """Busy computers: a loop the machine stalled reads its states late. Their age counts from their
     arrival (the kernel's stamp), not from the read: a state that waited 0.1 s is carried 0.1 s further forward;
     after a stall longer than the stale timeout there was no fresh state for that long, and the failsafe's zero
     goes out instead of a command on it (read as arrived when read, both were taken as fresh)."""

@@ -50,7 +50,7 @@ def test_degenerate_and_domain_errors() -> None:
 
 
 def test_a_paths_searches_are_kept_for_the_same_paths_next_load(monkeypatch: pytest.MonkeyPatch) -> None:
-    """Issue 32: a campaign loads its mission once a run, and each load searched the start's closest point four
+    """A campaign loads its mission once a run, and each load searched the start's closest point four
     times and surveyed the path again (78 ms of a 0.1 s run). The results are kept per path table, whose numbers
     give its eval to the bit: the same path loaded again evaluates it almost never; another path, afresh."""
     from mission import paths

@@ -97,7 +97,7 @@ def test_the_pair_compensates_as_asv_sim_does(tmp_path: Path) -> None:
 
 
 def test_a_stalled_vehicles_clock_retakes_the_commands_times_and_does_not_hold_the_last_one() -> None:
-    """Issue 33, busy computers: a resume's first state, read 68 ms late at x4, was taken as 0.28 s old, but the
+    """Busy computers: a resume's first state, read 68 ms late at x4, was taken as 0.28 s old, but the
     SITL had stalled too, so the next states came stamped 20 ms apart with their commands due before the first one's.
     Holding that saturated first command until the stamps passed its time spun the paper's hull (surge u fell from
     1.9 to -1.4 m/s here, as in the failed suite's run). The vehicle's time is the fresh state's: the first command

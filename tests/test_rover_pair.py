@@ -56,9 +56,9 @@ def _rover_pair(spawn, tmp_path: Path, mission: Path, gcs_port: int, ap_extra=()
         (PAPER, "ardupilot-rover", 80.0, 40.0),  # the paper's controller through RC override
         # skid-steer allocation, mixer, slew. The boat coasts from [start] u = 1.5 m/s until the first command,
         # 0.3 s or 1.3 s after arming by the phase of the 1 Hz heartbeat that confirms the mode (measured), and
-        # (37) starts S_u at 0, so the speed then sets the approach: t_conv 23.5 s or 31.8 s (4 runs, 2026-12-23).
+        # (37) starts S_u at 0, so the speed then sets the approach: t_conv 23.5 s or 31.8 s (4 runs).
         # rms_ye is the last half's: over 60 s that held the late approach's tail (42.8 mm quiet, 50.8 mm beside
-        # the suite, against 50 mm: a failure in the suite of 2026-12-24, after a faster mission load moved the
+        # the suite, against 50 mm: a failure in the suite once, after a faster mission load moved the
         # vehicle's start earlier against the autopilot's); over 80 s the last half is tracking (9-13 mm, 40-60 s)
         (BLUEBOAT, "ardupilot-rover", 80.0, 35.0),
         (BLUEBOAT, "ardupilot-rover-guided", 60.0, 25.0),  # the boat's own inner loops

@@ -133,7 +133,7 @@ def test_signing_over_udp_between_endpoints() -> None:
 
 
 def test_a_keyless_listener_says_the_peer_signs_only_for_the_peers_signed_packets() -> None:
-    """Garbage, and signed packets from someone else, are not the vehicle signing (issue 31: random garbage
+    """Garbage, and signed packets from someone else, are not the vehicle signing (random garbage
     on a key-less link printed "the other end signs its packets")."""
     from autopilot.mavlink_io import AutopilotLink
 

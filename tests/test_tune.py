@@ -116,7 +116,7 @@ def test_the_gains_file_pastes_into_a_mission() -> None:
 
 
 def test_a_search_that_finds_nothing_better_says_so_and_names_the_default() -> None:
-    """Issue 30: asv-tune --trials 6 returned the starting gains without a word."""
+    """Asv-tune --trials 6 returned the starting gains without a word."""
     start, other = {"score": 3.0}, {"score": 3.5}
     assert no_better([start, other], start, start) == ("no trial beat the starting gains in 2 trials (the default is "
                                                        "48; more trials search further): gains.toml holds the start")
@@ -181,7 +181,7 @@ def test_the_vessel_files_thruster_lags_go_to_the_autopilot_and_every_worlds_hul
 
 
 def test_a_resumed_searchs_progress_bar_moves() -> None:
-    """Issue 30: a resumed search's bar read "0/6 best score -" and stood: Ray Tune restores its callbacks from a
+    """A resumed search's bar read "0/6 best score -" and stood: Ray Tune restores its callbacks from a
     pickle, which cannot hold the bar. The callback left out of the pickle takes the bar of the process it is
     unpickled in."""
     import pickle

@@ -163,7 +163,7 @@ def test_view_flags() -> None:
             view_spec(bad)
     spec = default_view("asv-runs/20261220-063000-paper")
     assert spec.mode in ("spawn", "save")
-    if spec.mode == "save":  # the stem's one timestamp, not a second (issue 30: ...063000-paper-20261220-063000.rrd)
+    if spec.mode == "save":  # the stem's one timestamp, not a second (once: ...063000-paper-20261220-063000.rrd)
         assert spec.arg == "asv-runs/20261220-063000-paper.rrd"
     assert default_view(None, headless="off").mode in ("spawn", "off")
 
@@ -229,7 +229,7 @@ def test_replay_rejects_what_is_not_a_tlog(tmp_path: Path, capsys) -> None:
 
 
 def test_render_without_a_vulkan_driver_says_what_to_install_at_once(tmp_path: Path, capsys, monkeypatch) -> None:
-    """Without a driver the headless viewer ran 12 s and ended in a raw 'transport error' traceback (issue 30)."""
+    """Without a driver the headless viewer ran 12 s and ended in a raw 'transport error' traceback."""
     import tools.render as render
 
     rrd = tmp_path / "run.rrd"

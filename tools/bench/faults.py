@@ -455,7 +455,7 @@ def flood(procs: Procs, tmp: Path) -> dict:
 
 def latency(procs: Procs, tmp: Path, delay_s: float, duration_s: float) -> dict:
     """The paper's mission in real time through a relay that delays each datagram delay_s each way (the
-    robust-autopilot issue's gap, measured here, not a target of this tool)."""
+    robust autopilot's gap, measured here, not a target of this tool)."""
     from tools.run import pair_metrics
 
     ap_port, relay_port = free_udp_port(), free_udp_port()

@@ -14,7 +14,7 @@ turn rates), u and v logged with white noise of --noise [m/s] and r of a quarter
   0.1 s thruster lags, fitted with ``--quadratic --lag``;
 - lag: the paper's hull with a 0.3 s thrust lag and a 0.2 s moment lag, fitted with ``--lag``.
 
-The 5 % / 10 % targets (issue 13: every parameter within 5 %, m22 and d22 within 10 %) are marked beside each
+The 5 % / 10 % targets (every parameter within 5 %, m22 and d22 within 10 %) are marked beside each
 error. It prints figures and asserts nothing.
 """
 

@@ -1,11 +1,11 @@
-"""Benchmark: the robust autopilot (measured state age, [estimator] filter, actuator lags) in the issue's worlds.
+"""Benchmark: the robust autopilot (measured state age, [estimator] filter, actuator lags) in its worlds.
 
 Each world changes only the vessel's side (``--set sensors.*`` / ``plant.*``); the autopilot is configured as
 its user would configure it for that boat (the ``[estimator]`` lines of AUTOPILOT: the noise levels of the
 sensor class and, for the realistic hull, the thrusters' measured lag), the same for FT, DSC and PID so the
 comparison stays fair. The state's age is measured (exact in process, TIMESYNC over the wire), never told.
 Prints t_conv_ye, rms_ye (from truth), chatter_tau_r and sat_frac per row as a Markdown table, with the
-issue's target beside each figure, in process on every mission and over the wire (lockstep) for the paper.
+target beside each figure, in process on every mission and over the wire (lockstep) for the paper.
 
     python -m tools.bench.robust [--missions paper,paper-robust,circle,lemniscate,harbour] [--controllers ft,dsc,pid]
                                  [--no-wire]
@@ -118,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
         except MissionError as exc:  # a bad name is a usage error, said in one line
             print(f"bench.robust: --missions: {name}: {exc}", file=sys.stderr)
             return 2
-    print("✗: misses the issue's target (targets: ideal 35 s / 1.2 mm / 0.01 N m; 40 ms 40 s / 3 mm / 0.1; 100 ms "
+    print("✗: misses its target (targets: ideal 35 s / 1.2 mm / 0.01 N m; 40 ms 40 s / 3 mm / 0.1; 100 ms "
           "40 s / 10 mm / 0.3; rtk 40 s / 10 mm / 0.3; realistic 45 s / 20 mm / 0.5; gnss converges / "
           f"{0.25 * GNSS_RMS_M * 1e3:.0f} mm / 1 N m; sat_frac 0)\n")
     print("| mission | controller | world | t_conv_ye s | rms_ye mm (truth) | chatter_tau_r N m | sat_frac |")
