@@ -222,6 +222,28 @@ def _finite(*values: float) -> bool:
     return all(math.isfinite(v) for v in values)
 
 
+def odometry_state(msg: mavlink2.MAVLink_message) -> StateIn | None:
+    """ODOMETRY as a state: the heading from its quaternion, the velocity in the body frame (FRD as sent, or
+    turned from LOCAL_NED); None where a value is not finite, the quaternion is not one, or the frame is
+    neither."""
+    q = msg.q
+    values = (msg.x, msg.y, msg.vx, msg.vy, msg.yawspeed, *q)
+    if not all(math.isfinite(v) for v in values):
+        return None
+    norm = math.sqrt(sum(c * c for c in q))
+    if not 0.5 < norm < 1.5:
+        return None
+    psi = quaternion_to_yaw(q)
+    if msg.child_frame_id == mavlink2.MAV_FRAME_BODY_FRD:
+        u, v = msg.vx, msg.vy
+    elif msg.child_frame_id == mavlink2.MAV_FRAME_LOCAL_NED:
+        c, s = math.cos(psi), math.sin(psi)
+        u, v = c * msg.vx + s * msg.vy, -s * msg.vx + c * msg.vy
+    else:
+        return None
+    return StateIn(int(msg.time_usec), msg.x, msg.y, psi, u, v, msg.yawspeed)
+
+
 class AutopilotLink(Endpoint):
     """The autopilot's connection to one vehicle.
 
@@ -289,7 +311,10 @@ class AutopilotLink(Endpoint):
                 self.foreign[who] = self.foreign.get(who, 0) + 1
             return None
         if mtype == "ODOMETRY":
-            return self._state(msg)
+            state = odometry_state(msg)
+            if state is None:
+                self.rejected += 1
+            return state
         if mtype == "LOCAL_POSITION_NED":
             if not _finite(msg.x, msg.y, msg.vx, msg.vy):
                 self.rejected += 1
@@ -390,27 +415,6 @@ class AutopilotLink(Endpoint):
             return None
         del self._chunks[text_id]
         return TextIn(int(msg.severity), "".join(parts))
-
-    def _state(self, msg: mavlink2.MAVLink_message) -> StateIn | None:
-        q = msg.q
-        values = (msg.x, msg.y, msg.vx, msg.vy, msg.yawspeed, *q)
-        if not all(math.isfinite(v) for v in values):
-            self.rejected += 1
-            return None
-        norm = math.sqrt(sum(c * c for c in q))
-        if not 0.5 < norm < 1.5:
-            self.rejected += 1
-            return None
-        psi = quaternion_to_yaw(q)
-        if msg.child_frame_id == mavlink2.MAV_FRAME_BODY_FRD:
-            u, v = msg.vx, msg.vy
-        elif msg.child_frame_id == mavlink2.MAV_FRAME_LOCAL_NED:
-            c, s = math.cos(psi), math.sin(psi)
-            u, v = c * msg.vx + s * msg.vy, -s * msg.vx + c * msg.vy
-        else:
-            self.rejected += 1
-            return None
-        return StateIn(int(msg.time_usec), msg.x, msg.y, psi, u, v, msg.yawspeed)
 
     # --------------------------------------------------------------- outbound
 

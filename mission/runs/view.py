@@ -157,6 +157,62 @@ AUTOPILOT_ROW = (
 VESSEL_ROW = ("t", "d_u", "d_v", "d_r")
 
 
+def log_static(rec: rr.RecordingStream, mission: Mission) -> float:
+    """The map's static parts (the path, the grid, the moving parts' colours and drawing order) and the series'
+    styles; returns the size [m] of the boat's marker (the hull at its true size is too small to see on a map
+        of the whole path)."""
+    pts = _path_points(mission)
+    rec.log("map/path", rr.LineStrips2D([_ne(pts[:, 0], pts[:, 1])], colors=[[120, 120, 120]],
+                                        radii=[rr.components.Radius.ui_points(1.5)], draw_order=0.0),
+            static=True)
+    marker = log_grid(rec, map_bounds(mission))
+    # colours and drawing order of the moving parts (static components beside the temporal geometry):
+    # the path underneath, the track above it, the boat on top
+    rec.log("map/hull", rr.LineStrips2D.from_fields(colors=[[30, 110, 220]], draw_order=30.0), static=True)
+    rec.log("map/los", rr.LineStrips2D.from_fields(colors=[[240, 160, 0]], draw_order=20.0), static=True)
+    rec.log("map/target", rr.Points2D.from_fields(colors=[[240, 160, 0]], radii=[0.8], draw_order=20.0),
+            static=True)
+    rec.log("map/psi_d", rr.Arrows2D.from_fields(colors=[[40, 180, 80]], draw_order=25.0), static=True)
+    rec.log("map/track", rr.Points2D.from_fields(colors=[[255, 255, 255]], draw_order=30.0), static=True)
+    rec.log("map/track_line", rr.LineStrips2D.from_fields(radii=[rr.components.Radius.ui_points(1.5)],
+                                                          draw_order=10.0), static=True)
+    rec.log("map/boat", rr.LineStrips2D.from_fields(colors=[[255, 220, 0]], draw_order=35.0,
+                                                    radii=[rr.components.Radius.ui_points(1.5)]),
+            static=True)
+    for name in ("tau_u", "tau_r"):
+        rec.log(f"series/{name}/max", rr.SeriesLines(colors=[[200, 60, 60]], names=["limit"]), static=True)
+        rec.log(f"series/{name}/min", rr.SeriesLines(colors=[[200, 60, 60]], names=["-limit"]), static=True)
+        rec.log(f"series/{name}/{name}", rr.SeriesLines(names=[name]), static=True)
+    for axis in ("d_u", "d_v", "d_r"):
+        rec.log(f"series/disturbance/{axis}/true", rr.SeriesLines(names=[f"{axis} true"]), static=True)
+        rec.log(f"series/disturbance/{axis}/estimate", rr.SeriesLines(names=[f"{axis} estimate"]), static=True)
+    return marker
+
+
+def log_grid(rec: rr.RecordingStream, bounds: tuple[float, float, float, float]) -> float:
+    """A metre grid (round spacing, labelled north and east) and a scale bar, static, under everything; returns
+    the boat marker's size [m]."""
+    x0, x1, y0, y1 = bounds
+    step = nice_step(max(x1 - x0, y1 - y0))
+    xs = np.arange(math.floor(x0 / step) * step, x1 + step, step)
+    ys = np.arange(math.floor(y0 / step) * step, y1 + step, step)
+    lines = [[[x, ys[0]], [x, ys[-1]]] for x in xs] + [[[xs[0], y], [xs[-1], y]] for y in ys]
+    rec.log("map/grid", rr.LineStrips2D(lines, colors=[[60, 60, 60]], radii=[rr.components.Radius.ui_points(
+            0.5)], draw_order=-10.0), static=True)
+    labels = [f"E {x + 0.0:g} m" for x in xs] + [f"N {0.0 - y:g} m" for y in ys]  # (+ 0.0: no "-0")
+    top, left = y0 + 0.03 * (y1 - y0), x0 + 0.03 * (x1 - x0)  # inside the default view: top edge, left edge
+    where = [[x, top] for x in xs] + [[left, y] for y in ys]
+    rec.log("map/grid_labels", rr.Points2D(where, labels=labels, radii=[rr.components.Radius.ui_points(1.0)],
+                                           colors=[[140, 140, 140]], show_labels=True, draw_order=-9.0),
+            static=True)
+    bar_x, bar_y = x0 + 0.05 * (x1 - x0), y1 - 0.04 * (y1 - y0)  # bottom left (the view's y points down)
+    rec.log("map/scale", rr.LineStrips2D([[[bar_x, bar_y], [bar_x + step, bar_y]]], colors=[[255, 255, 255]],
+                                         radii=[rr.components.Radius.ui_points(3.0)],
+                                         labels=[f"{step:g} m"], show_labels=True, draw_order=40.0),
+            static=True)
+    return max(HULL_LENGTH_M, (x1 - x0) / 40.0)
+
+
 class RunView:
     """A process's view of the run.
 
@@ -241,58 +297,9 @@ class RunView:
     # ------------------------------------------------------------- static
 
     def _static(self) -> None:
-        """The path and the series' styles; called only with a mission."""
-        mission = self.mission
-        if mission is None:
-            return
-        pts = _path_points(mission)
-        self.rec.log("map/path", rr.LineStrips2D([_ne(pts[:, 0], pts[:, 1])], colors=[[120, 120, 120]],
-                                                 radii=[rr.components.Radius.ui_points(1.5)], draw_order=0.0),
-                     static=True)
-        self._grid(map_bounds(mission))
-        # colours of the moving parts: static components beside their temporal geometry
-        # colours and drawing order of the moving parts (static components beside the temporal geometry):
-        # the path underneath, the track above it, the boat on top
-        self.rec.log("map/hull", rr.LineStrips2D.from_fields(colors=[[30, 110, 220]], draw_order=30.0), static=True)
-        self.rec.log("map/los", rr.LineStrips2D.from_fields(colors=[[240, 160, 0]], draw_order=20.0), static=True)
-        self.rec.log("map/target", rr.Points2D.from_fields(colors=[[240, 160, 0]], radii=[0.8], draw_order=20.0),
-                     static=True)
-        self.rec.log("map/psi_d", rr.Arrows2D.from_fields(colors=[[40, 180, 80]], draw_order=25.0), static=True)
-        self.rec.log("map/track", rr.Points2D.from_fields(colors=[[255, 255, 255]], draw_order=30.0), static=True)
-        self.rec.log("map/track_line", rr.LineStrips2D.from_fields(radii=[rr.components.Radius.ui_points(1.5)],
-                                                                   draw_order=10.0), static=True)
-        self.rec.log("map/boat", rr.LineStrips2D.from_fields(colors=[[255, 220, 0]], draw_order=35.0,
-                                                             radii=[rr.components.Radius.ui_points(1.5)]),
-                     static=True)
-        for name in ("tau_u", "tau_r"):
-            self.rec.log(f"series/{name}/max", rr.SeriesLines(colors=[[200, 60, 60]], names=["limit"]), static=True)
-            self.rec.log(f"series/{name}/min", rr.SeriesLines(colors=[[200, 60, 60]], names=["-limit"]), static=True)
-            self.rec.log(f"series/{name}/{name}", rr.SeriesLines(names=[name]), static=True)
-        for axis in ("d_u", "d_v", "d_r"):
-            self.rec.log(f"series/disturbance/{axis}/true", rr.SeriesLines(names=[f"{axis} true"]), static=True)
-            self.rec.log(f"series/disturbance/{axis}/estimate", rr.SeriesLines(names=[f"{axis} estimate"]), static=True)
-
-    def _grid(self, bounds: tuple[float, float, float, float]) -> None:
-        """A metre grid (round spacing, labelled north and east) and a scale bar, static, under everything."""
-        x0, x1, y0, y1 = bounds
-        step = nice_step(max(x1 - x0, y1 - y0))
-        xs = np.arange(math.floor(x0 / step) * step, x1 + step, step)
-        ys = np.arange(math.floor(y0 / step) * step, y1 + step, step)
-        lines = [[[x, ys[0]], [x, ys[-1]]] for x in xs] + [[[xs[0], y], [xs[-1], y]] for y in ys]
-        self.rec.log("map/grid", rr.LineStrips2D(lines, colors=[[60, 60, 60]], radii=[rr.components.Radius.ui_points(
-            0.5)], draw_order=-10.0), static=True)
-        labels = [f"E {x + 0.0:g} m" for x in xs] + [f"N {0.0 - y:g} m" for y in ys]  # (+ 0.0: no "-0")
-        top, left = y0 + 0.03 * (y1 - y0), x0 + 0.03 * (x1 - x0)  # inside the default view: top edge, left edge
-        where = [[x, top] for x in xs] + [[left, y] for y in ys]
-        self.rec.log("map/grid_labels", rr.Points2D(where, labels=labels, radii=[rr.components.Radius.ui_points(1.0)],
-                                                    colors=[[140, 140, 140]], show_labels=True, draw_order=-9.0),
-                     static=True)
-        bar_x, bar_y = x0 + 0.05 * (x1 - x0), y1 - 0.04 * (y1 - y0)  # bottom left (the view's y points down)
-        self.rec.log("map/scale", rr.LineStrips2D([[[bar_x, bar_y], [bar_x + step, bar_y]]], colors=[[255, 255, 255]],
-                                                  radii=[rr.components.Radius.ui_points(3.0)],
-                                                  labels=[f"{step:g} m"], show_labels=True, draw_order=40.0),
-                     static=True)
-        self.boat_marker_m = max(HULL_LENGTH_M, (x1 - x0) / 40.0)
+        """The path, the grid and the series' styles; called only with a mission."""
+        if self.mission is not None:
+            self.boat_marker_m = log_static(self.rec, self.mission)
 
     # ------------------------------------------------------------- ticks (cheap)
 
