@@ -15,7 +15,7 @@ from hypothesis import settings
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mission.mavlink.endpoint import Endpoint
-from tools.bench.station import GroundStation, Service  # the operator's ground station and service, for the tests
+from tools.harness.station import GroundStation, Service  # the operator's ground station and service, for the tests
 
 __all__ = ["GroundStation", "Service"]
 
@@ -45,7 +45,7 @@ class Spawner:
         return p
 
     def stop(self) -> None:
-        from tools.bench.relay import stop_processes
+        from tools.harness.relay import stop_processes
 
         stop_processes(self.procs)
 

@@ -15,7 +15,7 @@ from mission.load import load
 from mission.paths import FormulaPath
 from mission.paths import Path as MissionPath
 from tools import compiled_loop
-from tools.bench.world import REALISTIC
+from tools.harness.worlds import REALISTIC
 from tools.sim import DivergedError, simulate
 
 ROOT = Path(__file__).resolve().parent.parent

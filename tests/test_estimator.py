@@ -20,7 +20,7 @@ from mission.load import EXAMPLES, MissionError, load
 from mission.schema import Disturbance, Estimator
 from sitl.environment import Environment
 from sitl.vessel import VesselSim, VesselState
-from tools.bench.world import REALISTIC
+from tools.harness.worlds import REALISTIC
 from tools.sim import simulate
 
 RTK_FILTER = ["estimator.position_sigma_m=0.02", "estimator.heading_sigma_rad=0.0035",

@@ -170,7 +170,7 @@ def test_forged_states_from_the_vehicles_own_address_are_held_and_never_steered_
     the outer gate: 8 m < 20 m/s x 0.4 s + 2 m), then ten of them in a row, 20 ms apart and agreeing with each
     other. The genuine stream goes on, so none is believed: the run ends at its duration with no failsafe, and
     the controller's record holds the boat's own track only."""
-    from tools.bench.relay import Relay
+    from tools.harness.relay import Relay
 
     ap_port, relay_port, gcs_port = free_udp_port(), free_udp_port(), free_udp_port()
     sniffer = Station(gcs_port, sysid=250)
@@ -258,7 +258,7 @@ def test_a_lost_answer_in_lockstep_costs_a_resend_not_a_failsafe(spawn, tmp_path
     """3 % of datagrams lost both ways in lockstep: the vehicle resends an unanswered state after 50 ms, and the
     autopilot answers a resent state again with the same command (the state it answered is the same), so no
     step runs on the zero-thrust failsafe."""
-    from tools.bench.relay import Relay
+    from tools.harness.relay import Relay
 
     ap_port, relay_port = free_udp_port(), free_udp_port()
     relay = Relay(relay_port, ap_port, loss=0.03, seed=7)

@@ -12,7 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from mission.load import MissionError, loads
-from tools.bench.mission_fuzz import mutate, outcome
+from tools.harness.mission_fuzz import mutate, outcome
 from tools.sim import DivergedError, simulate
 
 EXAMPLES = sorted((Path(__file__).resolve().parent.parent / "mission" / "examples").glob("*.toml"))

@@ -299,7 +299,7 @@ def test_a_capture_replayed_into_a_restarted_vehicle_is_refused(spawn, tmp_path:
     (a new stream may start a minute behind); the newest accepted timestamps now survive the restart."""
     from conftest import NEAR, log_of
 
-    from tools.bench.relay import Relay
+    from tools.harness.relay import Relay
 
     monkeypatch.setenv("ASV_TEST_KEY", "harbour boat")
     signed = ["--signing-passphrase-env", "ASV_TEST_KEY"]

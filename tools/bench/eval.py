@@ -47,7 +47,7 @@ def truthful_table(repeats: int = 5) -> None:
     """Seconds per run in each world (median of repeats), as asv-sim runs it (the compiled loop where the mission
     is plain, else the interpreted loop with its predictor compiled) and wholly interpreted, in this process."""
     from mission.load import load
-    from tools.bench.world import REALISTIC
+    from tools.harness.worlds import REALISTIC
     from tools.sim import simulate
 
     print("\n| world | loop | s per run | interpreted, s per run | vs the compiled ideal run |")
@@ -108,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
     truthful_table()
     if args.worlds_only:
         return 0
-    from tools.bench.world import REALISTIC
+    from tools.harness.worlds import REALISTIC
 
     # the case users run: the realistic world, every run's sensor noise and gusts seeded anew
     c = cp.monte_carlo("paper-robust", args.runs, 1, [*REALISTIC, *MC_GUSTS])

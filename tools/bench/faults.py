@@ -44,7 +44,7 @@ import time
 from pathlib import Path
 
 from mission.mavlink.endpoint import Endpoint
-from tools.bench.relay import Relay, stop_processes
+from tools.harness.relay import Relay, stop_processes
 from tools.run import free_udp_port
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -512,7 +512,7 @@ def dead_peers(procs: Procs, tmp: Path) -> list[dict]:
 
 
 def missions(n: int) -> list[dict]:
-    from tools.bench.mission_fuzz import mutate, outcome
+    from tools.harness.mission_fuzz import mutate, outcome
 
     texts = [p.read_text() for p in sorted((ROOT / "mission" / "examples").glob("*.toml"))]
     rng = random.Random(20261215)

@@ -47,7 +47,7 @@ from pathlib import Path
 import numpy as np
 
 from tools.bench import case_list
-from tools.bench.relay import stop_processes
+from tools.harness.relay import stop_processes
 
 ROOT = Path(__file__).resolve().parents[2]
 CASES = {  # name: (mission, vehicle, speedup, needs ArduPilot); the autopilot at asv-run's SCHED_FIFO 10

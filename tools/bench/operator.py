@@ -34,7 +34,7 @@ from pathlib import Path
 
 from mission.mavlink.protocol import Item
 from mission.plan import items_from_wpl
-from tools.bench.station import Service
+from tools.harness.station import Service
 
 ROOT = Path(__file__).resolve().parents[2]
 PLAN = ROOT / "tests" / "missions" / "harbour6.waypoints"

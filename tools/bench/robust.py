@@ -27,7 +27,8 @@ from pathlib import Path
 from mission.load import MissionError, load
 from mission.schema import ESTIMATOR_SENSORS, SENSOR_PRESETS
 from tools.bench.operator import converted
-from tools.bench.world import REALISTIC, realistic, sim_metrics, wire_metrics
+from tools.bench.world import sim_metrics, wire_metrics
+from tools.harness.worlds import REALISTIC, realistic
 
 DEFAULT_MISSIONS = ["harbour6.waypoints converted", "harbour", "circle", "lemniscate", "blueboat"]
 PAPERS_GAINS = ["controller.preset=paper", "estimator.sensors=none"]  # what every mission got before the presets
