@@ -36,6 +36,8 @@ from mission.mavlink.wire import (
     quaternion_to_yaw,
 )
 
+# pymavlink's numbers this side uses, named here so that nothing else of the side imports pymavlink (the
+# other side names its own: the two share no code but mission/)
 MAV_CMD_COMPONENT_ARM_DISARM = mavlink2.MAV_CMD_COMPONENT_ARM_DISARM
 MAV_CMD_DO_SET_MODE = mavlink2.MAV_CMD_DO_SET_MODE
 MAV_CMD_SET_MESSAGE_INTERVAL = mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL
@@ -61,7 +63,9 @@ STATUSTEXT_CHUNK, MAX_CHUNKS = 50, 8  # STATUSTEXT.text holds 50 characters; a t
 
 
 class StateIn(NamedTuple):
-    """The vehicle's state from ODOMETRY: NED [m], heading [rad], body velocities [m/s], yaw rate [rad/s]."""
+    """The vehicle's state from ODOMETRY: NED [m], heading [rad], body velocities [m/s], yaw rate [rad/s]. (The
+    vessel side's VesselState and Measurement have the same fields: the two sides share no code but mission/,
+    and the wire's contract, mission/mavlink/wire.py, is what keeps them in step.)"""
 
     time_usec: int
     x: float
@@ -440,23 +444,7 @@ class AutopilotLink(Endpoint):
     def send_mission_item_reached(self, seq: int) -> None:
         self.send(self.mav.mission_item_reached_encode(max(0, min(65535, seq))))
 
-    # the mission protocol's client (mission.mavlink.protocol.Outbox), to the vehicle
-    def mission_count(self, peer: tuple[int, int], count: int, mission_type: int) -> None:
-        self.send(self.mav.mission_count_encode(*peer, count, mission_type))
-
-    def mission_request(self, peer: tuple[int, int], seq: int, mission_type: int) -> None:
-        self.send(self.mav.mission_request_int_encode(*peer, seq, mission_type))
-
-    def mission_item(self, peer: tuple[int, int], it: Item) -> None:
-        self.send(self.mav.mission_item_int_encode(
-            *peer, it.seq, it.frame, it.command, it.current, it.autocontinue, it.param1, it.param2, it.param3,
-            it.param4, it.x, it.y, it.z, it.mission_type))
-
-    def mission_ack(self, peer: tuple[int, int], result: int, mission_type: int) -> None:
-        self.send(self.mav.mission_ack_encode(*peer, result, mission_type))
-
-    def mission_request_list(self, peer: tuple[int, int], mission_type: int) -> None:
-        self.send(self.mav.mission_request_list_encode(*peer, mission_type))
+    # the mission protocol's client (mission.mavlink.protocol.Outbox): Endpoint's mission_* methods
 
     def send_nav_report(self, psi_d: float, psi_F: float, dist_m: float, y_e: float, speed_error: float,
                         seq: int, total: int) -> None:

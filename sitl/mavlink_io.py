@@ -35,6 +35,8 @@ from mission.mavlink.wire import (
 
 NAN = float("nan")
 _UNKNOWN_COVARIANCE = [NAN] + [0.0] * 20  # ODOMETRY: NaN first element = unknown
+# pymavlink's numbers this side uses, named here so that nothing else of the side imports pymavlink (the
+# other side names its own: the two share no code but mission/)
 MAV_RESULT_ACCEPTED = mavlink2.MAV_RESULT_ACCEPTED
 MAV_RESULT_DENIED = mavlink2.MAV_RESULT_DENIED
 MAV_RESULT_UNSUPPORTED = mavlink2.MAV_RESULT_UNSUPPORTED
@@ -341,20 +343,6 @@ class VehicleLink(Endpoint):
     def send_statustext_chunk(self, severity: int, text: bytes, text_id: int, chunk_seq: int) -> None:
         """One STATUSTEXT (or chunk of one) as it came from another component, as this vehicle's own."""
         self.send(self.mav.statustext_encode(severity, text, text_id, chunk_seq))
-
-    def send_mission_count(self, peer: tuple[int, int], count: int, mission_type: int) -> None:
-        self.send(self.mav.mission_count_encode(*peer, count, mission_type))
-
-    def send_mission_request(self, peer: tuple[int, int], seq: int, mission_type: int) -> None:
-        self.send(self.mav.mission_request_int_encode(*peer, seq, mission_type))
-
-    def send_mission_item(self, peer: tuple[int, int], it: Item) -> None:
-        self.send(self.mav.mission_item_int_encode(
-            *peer, it.seq, it.frame, it.command, it.current, it.autocontinue, it.param1, it.param2, it.param3,
-            it.param4, it.x, it.y, it.z, it.mission_type))
-
-    def send_mission_ack(self, peer: tuple[int, int], result: int, mission_type: int) -> None:
-        self.send(self.mav.mission_ack_encode(*peer, result, mission_type))
 
     def send_mission_current(self, seq: int, total: int, state: int) -> None:
         """MISSION_CURRENT: the current item, the number of items after home, MISSION_STATE."""

@@ -28,16 +28,16 @@ class StoreOutbox:
         return v.seen.get(peer) or v.gcs or v.autopilot
 
     def mission_count(self, peer: tuple[int, int], count: int, mission_type: int) -> None:
-        self._link(peer).send_mission_count(peer, count, mission_type)
+        self._link(peer).mission_count(peer, count, mission_type)
 
     def mission_request(self, peer: tuple[int, int], seq: int, mission_type: int) -> None:
-        self._link(peer).send_mission_request(peer, seq, mission_type)
+        self._link(peer).mission_request(peer, seq, mission_type)
 
     def mission_item(self, peer: tuple[int, int], item: Item) -> None:
-        self._link(peer).send_mission_item(peer, item)
+        self._link(peer).mission_item(peer, item)
 
     def mission_ack(self, peer: tuple[int, int], result: int, mission_type: int) -> None:
-        self._link(peer).send_mission_ack(peer, result, mission_type)
+        self._link(peer).mission_ack(peer, result, mission_type)
 
     def mission_request_list(self, peer: tuple[int, int], mission_type: int) -> None:  # a client's; not the store's
         raise NotImplementedError

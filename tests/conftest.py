@@ -15,9 +15,11 @@ from hypothesis import settings
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mission.mavlink.endpoint import Endpoint
-from tools.harness.station import GroundStation, Service  # the operator's ground station and service, for the tests
 
-__all__ = ["GroundStation", "Service"]
+# the operator's ground station and service, and reading a file a process is still writing, for the tests
+from tools.harness.station import GroundStation, Service, read_or_empty
+
+__all__ = ["GroundStation", "Service", "read_or_empty"]
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "mission" / "examples" / "paper.toml"
@@ -125,12 +127,6 @@ class Station:
         self.ep.close()
 
 
-def read_or_empty(path: Path) -> str:
-    """A file a process is still writing, or "" before it exists."""
-    try:
-        return path.read_text()
-    except OSError:
-        return ""
 
 
 def malformed(log: str, prog: str) -> int:

@@ -56,6 +56,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from mission.mavlink.logs import TlogWriter, reset_parser
+from mission.mavlink.protocol import Item
 from mission.mavlink.signing import DefendedMAVLink, SigningError, SigningStore, signing_now
 
 URL_PREFIXES = ("udpin:", "udpout:", "udp:", "tcp:", "tcpin:", "/dev/")
@@ -383,6 +384,25 @@ class Endpoint:
             self.send(self.mav.statustext_encode(severity, raw[i:i + n], self._text_id, seq))
         if len(raw) % n == 0:
             self.send(self.mav.statustext_encode(severity, b"", self._text_id, seq + 1))  # ends the text
+
+    # the mission protocol's messages (mission.mavlink.protocol.Outbox), for the vehicle's store, the
+    # autopilot's client and a ground station alike: peer is the (sysid, compid) they go to
+    def mission_count(self, peer: tuple[int, int], count: int, mission_type: int) -> None:
+        self.send(self.mav.mission_count_encode(*peer, count, mission_type))
+
+    def mission_request(self, peer: tuple[int, int], seq: int, mission_type: int) -> None:
+        self.send(self.mav.mission_request_int_encode(*peer, seq, mission_type))
+
+    def mission_item(self, peer: tuple[int, int], it: Item) -> None:
+        self.send(self.mav.mission_item_int_encode(
+            *peer, it.seq, it.frame, it.command, it.current, it.autocontinue, it.param1, it.param2, it.param3,
+            it.param4, it.x, it.y, it.z, it.mission_type))
+
+    def mission_ack(self, peer: tuple[int, int], result: int, mission_type: int) -> None:
+        self.send(self.mav.mission_ack_encode(*peer, result, mission_type))
+
+    def mission_request_list(self, peer: tuple[int, int], mission_type: int) -> None:
+        self.send(self.mav.mission_request_list_encode(*peer, mission_type))
 
     def send_raw(self, raw: bytes) -> None:
         """A packet as given (another sender's, passed on as a router does); to the tlog too."""

@@ -108,23 +108,26 @@ class GroundStation:
                 tr.on_item(src, Item(int(m.seq), int(m.frame), int(m.command), int(m.current), int(m.autocontinue),
                                      m.param1, m.param2, m.param3, m.param4, int(m.x), int(m.y), m.z, mt), now)
 
-    # the protocol's Outbox, for mission.mavlink.protocol's clients
+    # the protocol's Outbox, for mission.mavlink.protocol's clients: the endpoint's, under the station's lock
     def mission_count(self, peer, count, mission_type):
-        self.send(self.ep.mav.mission_count_encode(*peer, count, mission_type))
+        with self.lock:
+            self.ep.mission_count(peer, count, mission_type)
 
     def mission_request(self, peer, seq, mission_type):
-        self.send(self.ep.mav.mission_request_int_encode(*peer, seq, mission_type))
+        with self.lock:
+            self.ep.mission_request(peer, seq, mission_type)
 
     def mission_item(self, peer, it):
-        self.send(self.ep.mav.mission_item_int_encode(*peer, it.seq, it.frame, it.command, it.current,
-                                                      it.autocontinue, it.param1, it.param2, it.param3, it.param4,
-                                                      it.x, it.y, it.z, it.mission_type))
+        with self.lock:
+            self.ep.mission_item(peer, it)
 
     def mission_ack(self, peer, result, mission_type):
-        self.send(self.ep.mav.mission_ack_encode(*peer, result, mission_type))
+        with self.lock:
+            self.ep.mission_ack(peer, result, mission_type)
 
     def mission_request_list(self, peer, mission_type):
-        self.send(self.ep.mav.mission_request_list_encode(*peer, mission_type))
+        with self.lock:
+            self.ep.mission_request_list(peer, mission_type)
 
     def send(self, msg) -> None:
         with self.lock:
@@ -185,7 +188,8 @@ class GroundStation:
         self.ep.close()
 
 
-def _read(path: Path) -> str:
+def read_or_empty(path: Path) -> str:
+    """A file a process is still writing, or "" before it exists."""
     try:
         return path.read_text()
     except OSError:
@@ -211,13 +215,14 @@ class Service:
         self.gcs = GroundStation(station_port or self.gcs_port) if station else None  # type: ignore[assignment]
 
     def autopilot_log(self) -> str:
-        return _read(self.out / "autopilot.log")
+        return read_or_empty(self.out / "autopilot.log")
 
     def wait_log(self, text: str, timeout: float) -> None:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
-                raise AssertionError(f"the service exited ({self.proc.returncode}): {_read(Path(self.log.name))}")
+                log = read_or_empty(Path(self.log.name))
+                raise AssertionError(f"the service exited ({self.proc.returncode}): {log}")
             if text in self.autopilot_log():
                 return
             time.sleep(0.1)
@@ -248,7 +253,7 @@ class Service:
 
     def autopilot_pid(self) -> int | None:
         """The autopilot process's pid, as asv-run printed it."""
-        for word in _read(Path(self.log.name)).split(","):
+        for word in read_or_empty(Path(self.log.name)).split(","):
             if "autopilot pid" in word:
                 return int(word.split()[-1])
         return None
