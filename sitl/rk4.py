@@ -87,3 +87,28 @@ def rk4_held(st: np.ndarray, hull: np.ndarray, tau_u: float, tau_r: float, sampl
         a_u += h6 * (k1[6] + 2.0 * k2[6] + 2.0 * k3[6] + k4[6])
         a_r += h6 * (k1[7] + 2.0 * k2[7] + 2.0 * k3[7] + k4[7])
     st[0], st[1], st[2], st[3], st[4], st[5], st[6], st[7] = x, y, psi, u, v, r, a_u, a_r
+
+
+@register_jitable
+def start_disturbance(samples: np.ndarray, row: int, psi: float, hull: np.ndarray) -> tuple:
+    """The true disturbance [N, N, N m] at the start of the period ``samples[row]`` integrates: its time part
+    there and the current at the heading psi [rad] the period starts on (VesselSim.d_start and the compiled
+    loop's rows both take it from here)."""
+    d0, d1, d2 = samples[row, 0, 0], samples[row, 0, 1], samples[row, 0, 2]
+    if hull[13] != 0.0 or hull[14] != 0.0:
+        c_u, c_v = current_force(hull[11], hull[12], hull[13], hull[14], math.cos(psi), math.sin(psi))
+        d0 += c_u
+        d1 += c_v
+    return d0, d1, d2
+
+
+@register_jitable
+def advance_held(st: np.ndarray, hull: np.ndarray, tau_u: float, tau_r: float, u_max: float, r_max: float,
+                 samples: np.ndarray, row: int, n: int, h: float) -> tuple:
+    """One period: the command clamped to the thrusters' physical limits |tau| <= tau_max, then n RK4 steps of
+    h [s] with it held (rk4_held). Returns the force applied (tau_u, tau_r). VesselSim.advance and the compiled
+    loop both step the vessel through it."""
+    tau_u = min(max(tau_u, -u_max), u_max)
+    tau_r = min(max(tau_r, -r_max), r_max)
+    rk4_held(st, hull, tau_u, tau_r, samples, row, n, h)
+    return tau_u, tau_r

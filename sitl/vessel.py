@@ -27,7 +27,7 @@ import numpy as np
 
 from mission.schema import Vessel
 from sitl.environment import Environment
-from sitl.rk4 import HULL_FIELDS, current_force, rk4_held
+from sitl.rk4 import HULL_FIELDS, advance_held, rk4_held, start_disturbance
 
 
 @dataclass(slots=True)
@@ -128,13 +128,8 @@ class VesselSim:
         if self._last is None:
             return (0.0, 0.0, 0.0)
         samples, row, psi = self._last
-        du, dv, dr = samples[row, 0].tolist()
-        c11, c22, cn, ce = self._current
-        if cn != 0.0 or ce != 0.0:
-            c_u, c_v = current_force(c11, c22, cn, ce, math.cos(psi), math.sin(psi))
-            du += c_u
-            dv += c_v
-        return (du, dv, dr)
+        du, dv, dr = start_disturbance(samples, row, psi, self.hull)
+        return (float(du), float(dv), float(dr))
 
     def disturbance(self) -> tuple[float, float, float]:
         """The true disturbance at the current time and state (for evaluation)."""
@@ -185,11 +180,7 @@ class VesselSim:
     def advance(self, tau_u: float, tau_r: float, dt: float) -> None:
         """Integrate over dt [s] with (tau_u, tau_r) held; t becomes t + dt."""
         d, row, n, h = self._samples(dt)  # raises on a dt that is not > 0
-        um, rm = self._limits
-        tau_u = min(max(float(tau_u), -um), um)  # the physical actuator limits, |tau| <= tau_max
-        tau_r = min(max(float(tau_r), -rm), rm)
-        self.tau_applied = (tau_u, tau_r)
         st = self._st
         self._last = (d, row, float(st[2]))
-        rk4_held(st, self.hull, tau_u, tau_r, d, row, n, h)
+        self.tau_applied = advance_held(st, self.hull, float(tau_u), float(tau_r), *self._limits, d, row, n, h)
         self.t += dt

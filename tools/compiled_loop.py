@@ -67,7 +67,7 @@ from mission.schema import Mission
 from sitl import rk4 as kernel
 from sitl import sensors
 from sitl.environment import Environment
-from sitl.rk4 import current_force, rk4_held
+from sitl.rk4 import advance_held, start_disturbance
 from sitl.sensors import SensorModel
 from sitl.vessel import VesselSim, VesselState
 
@@ -192,17 +192,11 @@ def _observer_step(cs: np.ndarray, implicit: bool, m11: float, m22: float, m33: 
 @register_jitable
 def _advance(st: np.ndarray, hull: np.ndarray, samples: np.ndarray, j: int, n: int, h_sub: float, tau_u: float,
              tau_r: float, psi: float, plant_u_max: float, plant_r_max: float) -> tuple:
-    """VesselSim.advance over period j: the plant's actuator limits, then RK4 over dt; returns the true
-    disturbance at its start (the time part, and the current at the heading psi), as VesselSim.d_start."""
-    c11, c22, cn, ce = hull[11], hull[12], hull[13], hull[14]
-    d0, d1, d2 = samples[j, 0, 0], samples[j, 0, 1], samples[j, 0, 2]
-    if cn != 0.0 or ce != 0.0:
-        c_u, c_v = current_force(c11, c22, cn, ce, math.cos(psi), math.sin(psi))
-        d0 += c_u
-        d1 += c_v
-    rk4_held(st, hull, min(max(tau_u, -plant_u_max), plant_u_max), min(max(tau_r, -plant_r_max), plant_r_max),
-             samples, j, n, h_sub)
-    return d0, d1, d2
+    """VesselSim.advance over period j (sitl.rk4.advance_held); returns the true disturbance at its start
+    (sitl.rk4.start_disturbance at the heading psi), as VesselSim.d_start."""
+    d = start_disturbance(samples, j, psi, hull)
+    advance_held(st, hull, tau_u, tau_r, plant_u_max, plant_r_max, samples, j, n, h_sub)
+    return d
 
 
 @register_jitable
@@ -213,7 +207,13 @@ def _laws(cs: np.ndarray, cp: np.ndarray, kind: int, implicit: bool, segmented: 
           d_hat_r: float, restart: bool) -> tuple:
     """PathFollowingController._step: the laws at time t [s] on the state given, with the observer's d_hat (cs
     updated in place). Returns (ok, tau_u, tau_r saturated at [vessel] tau_r_max, theta, x_e, y_e, psi_d, psi_F,
-    alpha, beta1); not ok where the path cannot be evaluated (the interpreted loop then says why)."""
+    alpha, beta1); not ok where the path cannot be evaluated (the interpreted loop then says why).
+
+    Its order of calls is written twice, here and in the controller, and why: every law is the same function
+    (surge.itsm_surge_law, guidance.los_law, heading.ft_heading_law, ...), but the controller keeps each law's
+    state in its own object and its per-tick path in plain floats, where this loop keeps them in the array cs;
+    one composition over an array would slow the processes' tick (numpy scalars cost about 10x a float). The
+    tests hold the two to the bit (tests/test_compiled_loop.py, every shipped mission and law)."""
     (m11, m22, m33, d11, d22, d33, tau_u_max, tau_r_max, u_d, Delta, k0_gain, u_min, _, _, _, k1, k2, s1,
      s2, gamma, rho1, rho2, l1, l2, phi, c, gamma1, eps1, eps2, gamma2, T_f, Kp, Ki, Kd, Kp_u, Ki_u, _,
      _, h_nominal, _, _) = cp  # PARAMS
