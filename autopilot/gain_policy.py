@@ -21,13 +21,11 @@ def _changes_said(ft: FTGains, new_ft: FTGains, obs: ObserverGains, new_obs: Obs
     return ", ".join(said)
 
 
-# [1/s] the heading gain k1 of (22) where the boat closes its own yaw-rate loop (ArduPilot GUIDED). Measured on
-# the blueboat through ArduPilot 4.6.2 SITL at x2, the harbour plan, 300 s, one run each (docs/real-boat.md,
-# "GUIDED"): k1 0.05 (the paper's) rms_ye 75 mm, converged 291 s after the first command; 0.5: 52 mm, 290 s;
-# 1: 39 mm, 112 s; 2: 27.6 mm, 19 s; 3: a 25 s swing of the yaw-rate target at its bound, the guard twice.
-# At 2 m/s, where the blueboat is directionally unstable (Vessel.straight_line_stability -64), k1 2 swung at the
-# bound 14 s after the first command and was handed back, and the 6-waypoint plan from 22 m off cycled at k1 1
-# and 0.5 too; the paper's 0.05 followed it. So GUIDED_K1 only on a hull that is stable at the run's u_d.
+# [1/s] the heading gain k1 of (22) where the boat closes its own yaw-rate loop (ArduPilot GUIDED). Rover's rate
+# loop rejects the yaw disturbance slowly, and a firmer heading takes that up: on the blueboat through ArduPilot
+# 2 converged fastest, 3 swung the yaw-rate target at its bound. On a hull directionally unstable at the run's u_d
+# the firmer gain swings too, and the paper's 0.05 follows, so GUIDED_K1 only on a hull that is stable there
+# (Vessel.straight_line_stability). The runs: docs/real-boat.md, "GUIDED".
 GUIDED_K1 = 2.0
 # [m] the LOS look-ahead Delta of (12) with GUIDED_K1, where the mission has the paper's 10 m. With 10 m the
 # harbour's sway gust took the blueboat just past the 0.1 m band in some runs, and 7 m swung at the target's
@@ -36,12 +34,9 @@ GUIDED_DELTA = 8.5
 # [1/s] the fastest Vessel.divergence_rate at u_d that GUIDED flies (the autopilot refuses faster unless told
 # --allow-unstable-hull). A boat's own yaw-rate loop (ArduPilot's ATC_STR_RAT_*) has none of the laws' model terms
 # (22)-(28), the Munk moment (m11 - m22) u v above all, so the hull's own departure from straight is what that
-# loop must outrun. Measured through ArduPilot 4.6.2 SITL (docs/real-boat.md, "GUIDED and the paper's hull"): the
-# blueboat followed at 2 m/s (0.10 1/s) and converged in 5 of 5 at 1.5 m/s (0); the paper's mission, x2, diverged
-# at u_d 2 m/s (2.64 1/s; 5 of 5), 0.8 (0.88) and 0.5 (0.46), and at 0.3 m/s (0.20) swung until the guard handed
-# it back; with the rate loop tuned to that hull, 0.8 m/s weaved 1.29 m rms. In process, on this project's Rover
-# personality's rate loop, the same loop with the Munk moment added to its output converged at 2 m/s (0.28 mm),
-# so that term is what is missing.
+# loop must outrun: the blueboat (0.10 1/s at 2 m/s) follows through ArduPilot, the paper's hull (2.64 1/s)
+# diverges, and even at 0.20 1/s it swung until the guard handed it back. The runs: docs/real-boat.md, "GUIDED
+# and the paper's hull".
 GUIDED_MAX_DIVERGENCE_RATE = 0.15
 
 

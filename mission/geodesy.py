@@ -11,10 +11,10 @@ everywhere a latitude meets a metre (the EKF origin's offset, GLOBAL_POSITION_IN
 personality's GPS) so that the mission's frame is the boat's own: a position from LOCAL_POSITION_NED plus
 the origin's offset and the same position from GLOBAL_POSITION_INT agree to the millimetre.
 
-Measured against the real firmware (ArduRover 4.6.2 SITL, this project's hull as its JSON physics): with
-the WGS-84 radii of curvature used before, the EKF origin 25 m east of the mission's origin was placed
-4 cm too far east (N / 6378100 m - 1 = 0.18 % at 46.45 deg N), and the paper's boat ran 24 mm to one side
-of its path all mission long (rms_ye 34.6 mm); with ArduPilot's math, under 1 mm to the side (rms_ye 25.8 mm).
+Why ArduPilot's sphere and not the ellipsoid: the EKF origin's offset from the mission's origin is turned
+into metres by both sides, and any other radius places it elsewhere than the firmware does (by N / 6378100 m
+- 1 = 0.18 % at 46.45 deg N with the WGS-84 radii), which puts the boat to one side of its path all mission
+long (measured against the real firmware: docs/real-boat.md).
 
 Against the exact tangent-plane projection of the WGS-84 ellipsoid, a sphere is off by the ratio of the
 radii of curvature: 0.67 % of a north-south distance at the equator (3.3 m at 500 m); at 46 deg N 0.14 %
