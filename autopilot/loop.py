@@ -62,8 +62,8 @@ from autopilot.supervisor import Supervisor
 from autopilot.vehicle import PROFILES, Profile, StateAssembler
 from mission.mavlink.logs import TlogWriter
 from mission.mavlink.wire import from_usec
-from mission.runs.flags import ViewSink
 from mission.runs.record import CsvRecord
+from mission.runs.sink import ViewSink
 from mission.schema import Mission
 
 

@@ -26,8 +26,8 @@ from mission.analysis.oscillation import LimitCycleDetector
 from mission.mavlink.logs import TlogWriter
 from mission.mavlink.protocol import Item
 from mission.plan import wpl_text
-from mission.runs.flags import ViewSink
 from mission.runs.record import CsvRecord
+from mission.runs.sink import ViewSink
 from mission.schema import Mission
 
 RECORD_COLUMNS = (

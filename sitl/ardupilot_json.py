@@ -53,8 +53,8 @@ from dataclasses import dataclass
 
 from mission.geodesy import LOCATION_SCALING_FACTOR, longitude_scale, ned_to_geodetic, sitl_home
 from mission.mavlink.wire import to_usec
-from mission.runs.flags import ViewSink
 from mission.runs.record import CsvRecord
+from mission.runs.sink import ViewSink
 from mission.schema import Actuator, Mission
 from sitl.environment import Environment
 from sitl.rover import forces

@@ -9,8 +9,8 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 from mission.mavlink.wire import denormalize, to_usec
-from mission.runs.flags import ViewSink
 from mission.runs.record import CsvRecord
+from mission.runs.sink import ViewSink
 from mission.schema import Mission
 from sitl.environment import Environment
 from sitl.sensors import Measurement, SensorModel

@@ -75,8 +75,8 @@ from mission.mavlink.ardupilot import (
     rover_reads,
     servo_outputs,
 )
-from mission.runs.flags import ViewSink
 from mission.runs.record import CsvRecord
+from mission.runs.sink import ViewSink
 from mission.schema import Actuator, Mission
 from sitl.mavlink_io import (
     EKF_FLAGS_FIX,

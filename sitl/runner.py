@@ -40,8 +40,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mission.mavlink.wire import AUTOPILOT_SYSID, to_usec
-from mission.runs.flags import ViewSink
 from mission.runs.record import CsvRecord
+from mission.runs.sink import ViewSink
 from mission.schema import Mission
 from sitl import plans, schedule
 from sitl.boat import Boat

@@ -28,7 +28,8 @@ from mission.load import MissionError, load
 from mission.mavlink.ardupilot import rover_mode_name, rover_outputs
 from mission.mavlink.logs import TlogError, read_tlog
 from mission.mavlink.wire import quaternion_to_yaw
-from mission.runs.flags import ViewSink, ViewSpec, view_spec
+from mission.runs.flags import ViewSpec, view_spec
+from mission.runs.sink import ViewSink
 from mission.schema import Mission
 
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3  # HEARTBEAT.autopilot

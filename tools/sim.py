@@ -30,7 +30,8 @@ from autopilot.divergence import Divergence
 from mission.analysis import metrics
 from mission.load import load_for_cli
 from mission.paths import PathError
-from mission.runs.flags import ViewSink, add_set_flag, add_view_flags, open_view, positive_float
+from mission.runs.flags import add_set_flag, add_view_flags, open_view, positive_float
+from mission.runs.sink import ViewSink
 from mission.schema import CONTROLLER_KINDS, DISCRETIZATIONS, Mission
 from sitl.environment import Environment
 from sitl.sensors import SensorModel

@@ -12,7 +12,7 @@ import math
 import os
 import time
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 from mission.runs.viewspec import VIEW_MODES, ViewSpec, default_view, has_display, new_recording_id, view_spec
 
@@ -189,15 +189,6 @@ def signing_args(args: argparse.Namespace) -> tuple[str | None, str | None]:
     if args.signing_passphrase is not None:
         return args.signing_passphrase, None
     return None, args.signing_key
-
-
-class ViewSink(Protocol):
-    """What the loops call on a view (mission.runs.view.RunView), so they need not import rerun."""
-
-    def autopilot_tick(self, row: tuple[float, ...]) -> None: ...
-    def vessel_tick(self, t: float, d_u: float, d_v: float, d_r: float,
-                    truth: tuple[float, float, float, int] | None = None) -> None: ...
-    def event(self, t: float, text: str, level: str = "INFO") -> None: ...
 
 
 def add_view_flags(p: argparse.ArgumentParser, headless: str = "save") -> None:
