@@ -124,3 +124,58 @@ def test_guided_on_the_papers_hull_is_refused_before_a_link_opens_and_flown_when
         out = capsys.readouterr()
         assert code == EXIT_NO_VEHICLE, out
         assert "refus" not in out.err and "not starting" not in out.out + out.err, out
+
+
+# ArduPilot SITL as a boot sees it: it loads every --defaults file from its own folder (the run folder's
+# ardupilot/), and where one cannot be read it prints PANIC and hangs (4.6.2, measured); this one then exits 7
+FAKE_ARDUROVER = """#!/bin/sh
+while [ $# -gt 0 ]; do
+  if [ "$1" = "--defaults" ]; then
+    for f in $(echo "$2" | tr ',' ' '); do
+      if [ ! -r "$f" ]; then echo "PANIC: Failed to load defaults from $2"; exec sleep 60; fi
+    done
+  fi
+  shift
+done
+echo "booted"
+exit 7
+"""
+
+
+def _fake_ardurover(tmp_path: Path, text: str = FAKE_ARDUROVER) -> Path:
+    fake = tmp_path / "bin" / "ardurover"
+    fake.parent.mkdir()
+    fake.write_text(text)
+    fake.chmod(0o755)
+    return fake
+
+
+@pytest.mark.parametrize("out", [None, "runs/mb-maneuvers"], ids=["default run folder", "relative --out"])
+def test_the_firmware_finds_its_run_parm_from_a_users_folder(tmp_path: Path, out: str | None) -> None:
+    """asv-run --ardupilot from a user's folder, with the default run folder and with a relative --out: the run
+    folder's run.parm is given to ArduPilot by an absolute path (it runs in the run folder's ardupilot/, where a
+    relative one is not found: it panicked, and asv-run waited out its 90 s connect timeout). Its exit is then
+    said at once, with how long after the start and where its log is."""
+    fake = _fake_ardurover(tmp_path)
+    user = tmp_path / "user"
+    user.mkdir()
+    argv = [sys.executable, "-m", "tools.run", "paper", "--vehicle", "ardupilot-rover", "--ardupilot", str(fake),
+            "--rerun", "off", *(["--out", out] if out else [])]
+    done = subprocess.run(argv, cwd=user, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 1, done
+    assert "ArduPilot SITL exited (code 7) after" in done.stderr and "PANIC" not in done.stderr, done.stderr
+    logs = list(user.glob("runs/mb-maneuvers/ardupilot.log" if out else "asv-runs/*-paper/ardupilot.log"))
+    assert len(logs) == 1 and "booted" in logs[0].read_text(), logs
+    assert f"its log: {logs[0].resolve()}" in done.stderr, done.stderr
+
+
+def test_a_firmware_that_panics_is_said_at_once(tmp_path: Path) -> None:
+    """ArduPilot SITL that panics does not exit (it hangs, dumping its stack): asv-run says so at once, with the
+    PANIC line and the log, instead of waiting 90 s for a heartbeat."""
+    fake = _fake_ardurover(tmp_path, "#!/bin/sh\necho 'PANIC: Failed to load defaults from x.parm'\nexec sleep 60\n")
+    done = subprocess.run([sys.executable, "-m", "tools.run", "paper", "--vehicle", "ardupilot-rover", "--ardupilot",
+                           str(fake), "--rerun", "off", "--out", str(tmp_path / "run")], capture_output=True, text=True,
+                          timeout=60)
+    assert done.returncode == 1, done
+    assert "ArduPilot SITL stopped after" in done.stderr, done.stderr
+    assert "PANIC: Failed to load defaults from x.parm; its log: " in done.stderr, done.stderr

@@ -31,6 +31,8 @@ from mission.mavlink.protocol import (
 from mission.plan import items_from_wpl, read_plan
 from tools.run import free_udp_port
 
+INTERRUPTED = 130  # the service stopped by Ctrl-C (Service.stop): asv-run's exit for an interrupted run
+
 pytestmark = pytest.mark.slow
 HARBOUR6 = ROOT / "tests" / "missions" / "harbour6.waypoints"
 MISSION_START, DO_PAUSE_CONTINUE, DO_CHANGE_SPEED, DO_SET_MISSION_CURRENT = 300, 193, 178, 224
@@ -131,7 +133,7 @@ def test_mavproxy_loads_lists_starts_pauses_speeds_and_resumes_a_plan_the_boat_t
     finally:
         mp.close()
         code = svc.stop()
-    assert code == 0, read_or_empty(svc.out / "autopilot.log")[-3000:]
+    assert code == INTERRUPTED, read_or_empty(svc.out / "autopilot.log")[-3000:]
     (run,) = svc.runs()
     assert (run / "plan.waypoints").exists() and (run / "autopilot.tlog").stat().st_size > 0
     plan = read_plan(run / "plan.waypoints")
@@ -214,7 +216,7 @@ def test_bad_uploads_are_refused_with_the_old_plan_kept_and_the_service_up(tmp_p
         assert svc.proc.poll() is None
     finally:
         code = svc.stop()
-    assert code == 0
+    assert code == INTERRUPTED
 
 
 def test_strangers_unstarted_resumes_and_a_fuzzing_ground_station_are_refused_and_the_service_runs_on(
@@ -278,7 +280,7 @@ def test_strangers_unstarted_resumes_and_a_fuzzing_ground_station_are_refused_an
         wait_until(lambda: st.service_state() == ACTIVE, 30.0, "a run after the fuzz")
     finally:
         code = svc.stop()
-    assert code == 0, svc.autopilot_log()[-2000:]
+    assert code == INTERRUPTED, svc.autopilot_log()[-2000:]
 
 
 def test_a_vehicle_that_restarts_is_found_again_and_a_start_then_follows(tmp_path: Path) -> None:
@@ -353,7 +355,7 @@ def test_with_rovers_interface_auto_starts_hold_pauses_auto_resumes_and_another_
         assert svc.proc.poll() is None
     finally:
         code = svc.stop()
-    assert code == 0
+    assert code == INTERRUPTED
     (run,) = svc.runs()
     m = json.loads((run / "metrics.json").read_text())
     assert "operator took over" in m["ended_by"] and m["exit_code"] == 7
@@ -409,7 +411,7 @@ def test_guided_on_the_papers_hull_is_not_started_and_the_service_stands_by(tmp_
         assert "asv-autopilot: armed" not in log and "send_arm" not in log, log[-2000:]
     finally:
         code = svc.stop()
-    assert code == 0
+    assert code == INTERRUPTED
     assert svc.runs() == []  # no run was made
 
 

@@ -15,6 +15,8 @@ from test_operator import HARBOUR6, STANDBY, MavProxy, wait_until
 
 from tools.run import free_udp_port
 
+INTERRUPTED = 130  # the service stopped by Ctrl-C (Service.stop): asv-run's exit for an interrupted run
+
 pytestmark = [
     pytest.mark.slow,
     pytest.mark.skipif(ARDUROVER is None, reason="no ArduPilot SITL binary: set ARDUPILOT_SITL to an ardurover "
@@ -68,7 +70,7 @@ def test_a_plan_mavproxy_uploads_to_ardupilot_is_followed_paused_by_hold_and_res
     finally:
         mp.close()
         code = svc.stop()
-    assert code == 0, svc.autopilot_log()[-3000:]
+    assert code == INTERRUPTED, svc.autopilot_log()[-3000:]
     (run,) = svc.runs()
     assert (run / "plan.waypoints").exists()
 
@@ -104,4 +106,4 @@ def test_when_the_ground_station_goes_quiet_in_manual_the_service_makes_the_fail
         assert time.monotonic() - quiet < 10.0
     finally:
         code = svc.stop()
-    assert code == 0
+    assert code == INTERRUPTED

@@ -355,14 +355,16 @@ def _main(argv: list[str] | None) -> int:
                if rover and args.speedup == 1.0 else "")
         print(f"asv-run: real time x{args.speedup:g}: {duration:g} s of vehicle time take about "
               f"{duration / args.speedup:.0f} s of wall time{why}", flush=True)
+    # the run folder as an absolute path: ArduPilot runs in a folder of it and reads run.parm from there, and a
+    # path relative to the user's folder would not be found from that one
+    out = (args.out if args.out is not None else Path("asv-runs")).resolve()
     try:
         if args.out is not None:
-            out = args.out
             out.mkdir(parents=True, exist_ok=True)
         else:
-            out = new_run_folder(Path("asv-runs"), mission.name)
+            out = new_run_folder(out, mission.name)
     except OSError as exc:
-        print(f"asv-run: cannot create {out}: {exc}", file=sys.stderr)
+        print(f"asv-run: cannot create the run folder {out}: {exc}", file=sys.stderr)
         return EXIT_USAGE
     try:  # the effective mission (the file, with --set applied), kept with the run
         keep_mission(args.mission, args.set, out)
@@ -487,7 +489,8 @@ def _main(argv: list[str] | None) -> int:
         sitl_pid = f"sitl pid {procs['sitl'].pid}" if "sitl" in procs else "ArduPilot's own physics"
         print(f"asv-run: autopilot pid {procs['autopilot'].pid}, {sitl_pid}, "
               f"udp 127.0.0.1:{port}{where}, run folder {out}", flush=True)
-        deadline = time.monotonic() + timeout
+        started = time.monotonic()
+        deadline = started + timeout
         ap, sitl = procs["autopilot"], procs.get("sitl")
         while ap.poll() is None:
             if interrupted["sig"]:
@@ -499,9 +502,10 @@ def _main(argv: list[str] | None) -> int:
             if code is not None and code != 0:
                 problem = f"sitl failed (exit {code})"
                 break
-            if "ardupilot" in procs and procs["ardupilot"].poll() is not None:
-                problem = f"ArduPilot SITL exited (code {procs['ardupilot'].returncode}) before the autopilot"
-                break
+            if "ardupilot" in procs:
+                problem = ardupilot_stopped(procs["ardupilot"], out / "ardupilot.log", started)
+                if problem:
+                    break
             status.update()
             time.sleep(0.05)
         status.close()
@@ -532,7 +536,12 @@ def _main(argv: list[str] | None) -> int:
         for s, h in old.items():
             signal.signal(s, h)
     if args.standby:
-        return standby_summary(out, mission, problem, ardu_cmd is not None)
+        code = standby_summary(out, mission, problem, ardu_cmd is not None)
+        if interrupted["sig"]:
+            print("asv-run: interrupted (Ctrl-C): the service handed the boat back and stopped; its runs are kept "
+                  f"in {out / 'runs'}", file=sys.stderr)
+            return EXIT_INTERRUPTED
+        return code
     if spec.mode == "save" and spec.arg:
         target = Path(spec.arg)
         if merge_recordings([out / "autopilot.rrd", out / "sitl.rrd"], target):
@@ -587,6 +596,24 @@ def _main(argv: list[str] | None) -> int:
     if not m:
         return EXIT_FAILED
     return EXIT_OK
+
+
+def ardupilot_stopped(proc: subprocess.Popen, log: Path, started: float) -> str:
+    """Why the firmware stopped, at once, or "" while it runs: it exited, or it panicked (ArduPilot SITL prints
+    "PANIC: ..." and then hangs, trying to dump its stack: measured with 4.6.2 and a defaults file it cannot
+    read), with how long after the start and where its log is."""
+    after = f"after {time.monotonic() - started:.1f} s"
+    if proc.poll() is not None:
+        return f"ArduPilot SITL exited (code {proc.returncode}) {after}; its log: {log}"
+    try:
+        with log.open("rb") as fh:
+            text = fh.read(65536).decode(errors="replace")
+    except OSError:
+        return ""
+    for line in text.splitlines():
+        if line.startswith("PANIC:"):
+            return f"ArduPilot SITL stopped {after}: {line.strip()}; its log: {log}"
+    return ""
 
 
 def standby_summary(out: Path, mission: Mission, problem: str, ardupilot: bool) -> int:
