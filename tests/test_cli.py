@@ -179,3 +179,50 @@ def test_a_firmware_that_panics_is_said_at_once(tmp_path: Path) -> None:
     assert done.returncode == 1, done
     assert "ArduPilot SITL stopped after" in done.stderr, done.stderr
     assert "PANIC: Failed to load defaults from x.parm; its log: " in done.stderr, done.stderr
+
+
+def _identify_folder(tmp_path: Path) -> Path:
+    """A run folder with five minutes of the maneuvers on the paper's hull (a record asv-identify fits)."""
+    import dataclasses
+
+    from mission.schema import Plant, Vessel
+    from tools.bench.identify import fly
+
+    rec = fly(Plant(**dataclasses.asdict(Vessel())), noise=0.01)
+    folder = tmp_path / "maneuvers"
+    folder.mkdir()
+    lines = ["time_usec,u,v,r,psi,tau_u,tau_r,age"]
+    columns = (rec.t, rec.u, rec.v, rec.r, rec.psi, rec.tau_u, rec.tau_r)
+    lines += [f"{round(t * 1e6)},{u!r},{v!r},{r!r},{p!r},{a!r},{b!r},0.0"
+              for t, u, v, r, p, a, b in zip(*(c.tolist() for c in columns), strict=True)]
+    (folder / "autopilot.csv").write_text("\n".join(lines) + "\n")
+    return folder
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("command", ["asv-sim", "asv-identify", "asv-mission check"])
+def test_ctrl_c_ends_a_command_with_130_and_says_what_was_kept(tmp_path: Path, command: str) -> None:
+    """Ctrl-C (SIGINT) in the middle of a command's work: exit 130 (not death by the signal), no traceback, and a
+    line saying what was kept, as asv-run, asv-eval and asv-tune already did."""
+    import signal
+    import time
+
+    argv = {"asv-sim": ["tools.sim", "paper", "--interpreted", "--duration", "20000"],
+            "asv-identify": ["tools.identify", "--no-progress", "--lag", "--quadratic"],
+            "asv-mission check": ["tools.mission_cli", "check", "paper"]}[command]
+    if command == "asv-identify":
+        argv.insert(1, str(_identify_folder(tmp_path)))
+    if command == "asv-mission check":  # at 500 Hz with a position lag (the interpreted loop) check takes 15 s
+        argv[2] = str(tmp_path / "slow.toml")
+        text = PAPER.read_text()
+        assert "rate_hz = 50.0" in text and "[sensors]" not in text
+        (tmp_path / "slow.toml").write_text(text.replace("rate_hz = 50.0", "rate_hz = 500.0")
+                                            + "\n[sensors]\nposition_lag_s = 0.03\n")
+    proc = subprocess.Popen([sys.executable, "-m", *argv], cwd=tmp_path, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    time.sleep(6.0)  # past the imports, in the command's work (each takes 15 s or more)
+    assert proc.poll() is None, proc.communicate()
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, (proc.returncode, out, err)
+    assert "Traceback" not in err and f"{command.split()[0]}: interrupted (Ctrl-C); " in err, err

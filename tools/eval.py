@@ -28,7 +28,6 @@ import argparse
 import csv
 import json
 import math
-import signal
 import sys
 import time
 import tomllib
@@ -39,7 +38,7 @@ import numpy as np
 from mission.analysis.metrics import METRIC_KEYS
 from mission.analysis.metrics import UNITS as METRIC_UNITS
 from mission.load import MissionError, load
-from mission.runs.flags import add_set_flag, positive_int
+from mission.runs.flags import add_set_flag, ctrl_c_interrupts, positive_int
 from mission.schema import CONTROLLER_KINDS
 from tools import campaign as cp
 
@@ -147,14 +146,6 @@ def run_campaign(c: cp.Campaign, out: Path, address: str | None = None, workers:
     finally:
         store.close()
     return [store.done[i] for i in sorted(store.done)]
-
-
-def ctrl_c_interrupts() -> None:
-    """Ctrl-C (SIGINT) raises KeyboardInterrupt here, as the command's stop-and-say-what-is-stored expects, even
-    where this process was started with SIGINT ignored: Python installs its handler only when it finds the
-    default, and a shell's background job (``asv-eval ... &``) or a test runner's worker hands down SIG_IGN, so
-    ``kill -INT`` did nothing and the campaign ran to its end (measured under pytest-xdist)."""
-    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def start_ray(address: str | None, workers: int | None) -> None:

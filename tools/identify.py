@@ -40,6 +40,7 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.signal import savgol_filter
 
+from mission.runs.flags import interruptible
 from mission.schema import Actuator
 
 NAMES = ("m11", "m22", "m33", "d11", "d22", "d33", "b_u", "b_v", "b_r")
@@ -743,6 +744,7 @@ def fit_progress(enabled: bool) -> Iterator[Callable[[str, int], Callable[[], No
             bar.update(last[-1], total=done, completed=done)
 
 
+@interruptible("asv-identify", "no vessel table was written")
 def main(argv: list[str] | None = None) -> int:
     from mission.load import MissionError, load
 

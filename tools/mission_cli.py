@@ -55,7 +55,7 @@ from autopilot.gain_policy import GUIDED_MAX_DIVERGENCE_RATE, guided_refusal
 from mission.geodesy import geodetic_to_ned
 from mission.load import load_for_cli, resolve
 from mission.plan import PlanError, read_plan
-from mission.runs.flags import view_spec
+from mission.runs.flags import interruptible, view_spec
 from mission.schema import Mission, Vessel
 
 EXIT_OK, EXIT_USAGE, EXIT_CANNOT_RUN = 0, 2, 3
@@ -432,6 +432,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+@interruptible("asv-mission", "nothing was written")
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.command == "convert" and args.speed is not None and not (math.isfinite(args.speed) and args.speed > 0):

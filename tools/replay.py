@@ -28,7 +28,7 @@ from mission.load import MissionError, load
 from mission.mavlink.ardupilot import rover_mode_name, rover_outputs
 from mission.mavlink.logs import TlogError, read_tlog
 from mission.mavlink.wire import quaternion_to_yaw
-from mission.runs.flags import ViewSpec, view_spec
+from mission.runs.flags import ViewSpec, interruptible, view_spec
 from mission.runs.sink import ViewSink
 from mission.schema import Mission
 
@@ -163,6 +163,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+@interruptible("asv-replay", "the recording holds what was replayed until then")
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     mission = None

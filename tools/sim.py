@@ -30,7 +30,7 @@ from autopilot.divergence import Divergence
 from mission.analysis import metrics
 from mission.load import load_for_cli
 from mission.paths import PathError
-from mission.runs.flags import add_set_flag, add_view_flags, open_view, positive_float
+from mission.runs.flags import add_set_flag, add_view_flags, interruptible, open_view, positive_float
 from mission.runs.sink import ViewSink
 from mission.schema import CONTROLLER_KINDS, DISCRETIZATIONS, Mission
 from sitl.environment import Environment
@@ -223,6 +223,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+@interruptible("asv-sim", "nothing was written (the metrics and --csv are written at a run's end)")
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     mission = load_for_cli(args.mission, "asv-sim", args.set)

@@ -40,8 +40,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mission.load import MissionError, effective_toml, load, resolve
-from mission.runs.flags import add_set_flag, positive_int
-from tools.eval import add_ray_flags, ctrl_c_interrupts, start_ray
+from mission.runs.flags import add_set_flag, ctrl_c_interrupts, positive_int
+from tools.eval import add_ray_flags, start_ray
 
 EXIT_OK, EXIT_RAY, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 YE_REF_M = 0.01  # [m] rms_ye worth one unit of score

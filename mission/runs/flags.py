@@ -8,9 +8,13 @@ same thing about the same mistake, e.g.
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import os
+import signal
+import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -221,3 +225,29 @@ def open_view(args: argparse.Namespace, mission: Any, role: str, suffix: str = "
     from mission.runs.view import RunView
 
     return RunView(spec, mission, role, args.rerun_recording_id)
+
+
+EXIT_INTERRUPTED = 130  # every command's exit on Ctrl-C (SIGINT), as a shell's 128 + 2
+
+
+def ctrl_c_interrupts() -> None:
+    """Ctrl-C (SIGINT) raises KeyboardInterrupt here, as the command's stop-and-say-what-is-stored expects, even
+    where this process was started with SIGINT ignored: Python installs its handler only when it finds the
+    default, and a shell's background job (``asv-eval ... &``) or a test runner's worker hands down SIG_IGN, so
+    ``kill -INT`` did nothing and the campaign ran to its end (measured under pytest-xdist)."""
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+def interruptible(command: str, kept: str) -> Callable[[Callable[..., int]], Callable[..., int]]:
+    """A command's main that Ctrl-C ends with exit 130 and a line saying what was kept (no traceback)."""
+    def wrap(main: Callable[..., int]) -> Callable[..., int]:
+        @functools.wraps(main)
+        def run(*args: object, **kwargs: object) -> int:
+            ctrl_c_interrupts()
+            try:
+                return main(*args, **kwargs)
+            except KeyboardInterrupt:
+                print(f"\n{command}: interrupted (Ctrl-C); {kept}", file=sys.stderr)
+                return EXIT_INTERRUPTED
+        return run
+    return wrap
