@@ -226,3 +226,23 @@ def test_ctrl_c_ends_a_command_with_130_and_says_what_was_kept(tmp_path: Path, c
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, (proc.returncode, out, err)
     assert "Traceback" not in err and f"{command.split()[0]}: interrupted (Ctrl-C); " in err, err
+
+
+def test_a_metric_reads_as_the_terminal_shows_it() -> None:
+    """The standby summary printed "t_conv_ye 33.09997100000001 s": every summary goes through value_text."""
+    from mission.analysis.metrics import value_text
+
+    assert value_text("t_conv_ye", 33.09997100000001) == "33.1"
+    assert value_text("t_conv_ye", None) == "never" and value_text("rms_ye", float("nan")) == "n/a"
+    assert value_text("steps", 8000) == "8,000"
+
+
+@pytest.mark.slow
+def test_a_maneuvers_run_says_its_path_errors_are_no_tracking(tmp_path: Path) -> None:
+    """asv-run maneuvers ended with "rms_ye 27.06 m, t_conv never", which reads as a failure: it says the program
+    was flown open loop and what the log is for."""
+    done = subprocess.run([sys.executable, "-m", "tools.run", "maneuvers", "--rerun", "off", "--duration", "20",
+                           "--out", str(tmp_path / "m")], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done
+    assert "(maneuvers: flown open loop in thrust and moment" in done.stdout, done.stdout
+    assert f"asv-identify {tmp_path / 'm'}" in done.stdout, done.stdout

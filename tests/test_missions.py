@@ -339,6 +339,21 @@ def test_check_names_a_circle_as_one_and_its_laps(capsys) -> None:
     assert "length followed: 640.1 m, 1.27 times round" in out, out
 
 
+def test_check_counts_a_lemniscates_laps_in_its_own_theta(capsys) -> None:
+    """A lemniscate's theta is an angle, its period 2 pi: the laps are the theta span over it (2.21 for the shipped
+    one's 800 m), not the metres over 2 pi (it said "127.35 times round")."""
+    import math
+
+    from mission.load import load as load_mission
+
+    m = load_mission(EXAMPLES / "lemniscate.toml")
+    assert mission_main(["check", str(EXAMPLES / "lemniscate.toml"), "--no-margins"]) == 0
+    out = capsys.readouterr().out
+    line = next(x for x in out.splitlines() if "times round" in x)
+    laps = float(line.split(", ")[1].split()[0])
+    assert m.path.path.period == pytest.approx(2 * math.pi) and 1.5 < laps < 3.0, line
+
+
 def test_check_refuses_a_mission_that_cannot_run(tmp_path: Path, capsys) -> None:
     far = tmp_path / "far.toml"
     far.write_text('[path]\nkind = "line"\nstart = [0.0, 0.0]\nheading_deg = 0\nlength = 100\n'

@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import math
 import random
+import re
 import signal
 import subprocess
 import sys
@@ -135,6 +136,9 @@ def test_mavproxy_loads_lists_starts_pauses_speeds_and_resumes_a_plan_the_boat_t
         code = svc.stop()
     assert code == INTERRUPTED, read_or_empty(svc.out / "autopilot.log")[-3000:]
     (run,) = svc.runs()
+    summary = read_or_empty(Path(svc.log.name))  # each run's line, its figures as the terminal shows them
+    assert re.search(rf"{run.name}: .*; rms_ye [0-9.e-]+ m, t_conv_ye (never|[0-9.]{{1,6}} s), [0-9,]+ ticks",
+                     summary), summary
     assert (run / "plan.waypoints").exists() and (run / "autopilot.tlog").stat().st_size > 0
     plan = read_plan(run / "plan.waypoints")
     want = read_plan(HARBOUR6)

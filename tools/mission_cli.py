@@ -213,7 +213,7 @@ def cmd_check(args: argparse.Namespace) -> int:
     def th(x: float) -> str:  # the nearest point's theta is found numerically: dust below a millionth of the span
         return _num(0.0 if abs(x) < 1e-6 * span else x)
 
-    laps = f", {s['length_m'] / period:.2f} times round" if period else ""
+    laps = f", {span / period:.2f} times round" if period else ""  # the period is in theta, as the span is
     lines = [f"  path: {shape}, theta {th(s['theta0'])} to {th(s['theta_end'])}"
              f"{' (theta_max)' if mission.path.theta_max is not None else ' (what the speed limit reaches in T)'}",
              f"  length followed: {s['length_m']:.1f} m{laps}; at u_d = {mission.u_d:g} m/s: "

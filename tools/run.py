@@ -576,6 +576,10 @@ def _main(argv: list[str] | None) -> int:
         print(f"asv-run: no metrics: {exc}", file=sys.stderr)
     if m:
         print(metrics.format_table(m, f"{mission.name}: pair over MAVLink/UDP, {mode_text}"))  # type: ignore[arg-type]
+        if mission.maneuvers:
+            print("  (maneuvers: flown open loop in thrust and moment, the laws beside them for the record only; "
+                  "the path errors say nothing of tracking. The log is asv-identify's: asv-identify "
+                  f"{out})")
         text = metrics.to_json(m)
         (out / "metrics.json").write_text(text)
         if args.metrics_json:
@@ -631,7 +635,9 @@ def standby_summary(out: Path, mission: Mission, problem: str, ardupilot: bool) 
                              mission=mission if own_path else None)
             (folder / "metrics.json").write_text(metrics.to_json({**m, "ended_by": ended_by,
                                                                   "exit_code": stats.get("exit_code")}))
-            figures = f"rms_ye {m['rms_ye']:.4g} m, t_conv_ye {m['t_conv_ye']} s, {m['steps']} ticks"
+            conv = metrics.value_text("t_conv_ye", m["t_conv_ye"])
+            figures = (f"rms_ye {metrics.value_text('rms_ye', m['rms_ye'])} m, t_conv_ye {conv}"
+                       f"{' s' if conv != 'never' else ''}, {m['steps']} ticks")
         except (OSError, ValueError, KeyError) as exc:
             figures = f"no metrics ({exc})"
         print(f"  {folder.name}: {ended_by}; {figures}")

@@ -166,7 +166,9 @@ UNITS = {
 SHOWN_IN_MS = ("period_p50", "period_p99", "period_max")  # stored in s, like every other time
 
 
-def _text(key: str, value: float | int | str | None) -> str:
+def value_text(key: str, value: float | int | str | None) -> str:
+    """A metric's value as the terminal shows it: 4 significant digits, "never" for a convergence that did not
+    come, "n/a" for none."""
     if value is None or (isinstance(value, float) and not math.isfinite(value)):
         return "never" if key.startswith("t_conv") else "n/a"
     if isinstance(value, str):
@@ -184,7 +186,7 @@ def format_table(metrics: dict[str, float | int | str | None], title: str = "") 
     for key, value in metrics.items():
         if key in ("ended_by", "loop"):
             continue
-        text = _text(key, value)
+        text = value_text(key, value)
         unit = UNITS.get(key, "") if text not in ("never", "n/a") else ""  # "never", not "never s"
         lines.append(f"  {key:<14} {text:>14} {unit}".rstrip())
     if metrics.get("ended_by"):
