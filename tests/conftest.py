@@ -182,3 +182,35 @@ def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
     waiting on a clock, so a third worker on this 2-core machine took the suite from 14:11 to 10:29-10:58
     (measured, quiet), every test passing."""
     return (os.cpu_count() or 1) + 1
+
+
+# The suite leaves nothing in the checkout: what it writes goes to its temporary folders. The controller (not an
+# xdist worker) lists the files git ignores outside the caches before and after, and fails the session on any new
+# one (a command run with its default --rerun auto saved asv-runs/<time>-paper-autopilot.rrd here, one a run).
+CACHES = ("__pycache__/", ".pytest_cache/", ".hypothesis/", ".ruff_cache/", ".venv/", ".egg-info/")
+_LEFT = pytest.StashKey[set[str]]()  # what was there before the session
+
+
+def _left_in_checkout() -> set[str]:
+    try:
+        listed = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--ignored", "--untracked-files=all"],
+                                capture_output=True, text=True, timeout=30, check=True).stdout
+    except (OSError, subprocess.SubprocessError):
+        return set()  # not a git checkout (an unpacked release): nothing to compare
+    return {line[3:] for line in listed.splitlines()
+            if line[:2] in ("!!", "??") and not any(c in line for c in CACHES)}
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    if not hasattr(session.config, "workerinput"):
+        session.config.stash[_LEFT] = _left_in_checkout()
+
+
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
+    if hasattr(session.config, "workerinput") or _LEFT not in session.config.stash:
+        return
+    new = sorted(_left_in_checkout() - session.config.stash[_LEFT])
+    if new:
+        print(f"\nthe suite left {len(new)} file(s) in the checkout: {', '.join(new[:10])}", file=sys.stderr)
+        session.exitstatus = pytest.ExitCode.TESTS_FAILED
+

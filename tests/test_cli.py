@@ -119,7 +119,7 @@ def test_guided_on_the_papers_hull_is_refused_before_a_link_opens_and_flown_when
     assert "Fly MANUAL (--vehicle ardupilot-rover)" in err and "--allow-unstable-hull flies it anyway" in err
     # the blueboat at its 1.5 m/s is stable, and a slow enough paper's hull is not refused: both get past the check
     for argv in (["--allow-unstable-hull"], ["--set", "speed.u_d=0.25"]):
-        code = ap_main([str(PAPER), "--vehicle", "ardupilot-rover-guided", "--connect-timeout", "0.2",
+        code = ap_main([str(PAPER), "--vehicle", "ardupilot-rover-guided", "--connect-timeout", "0.2", "--rerun", "off",
                         "--link", f"udpin:127.0.0.1:{free_udp_port()}", *argv])
         out = capsys.readouterr()
         assert code == EXIT_NO_VEHICLE, out
