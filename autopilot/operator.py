@@ -42,6 +42,7 @@ One-shot (without ``--standby``), any mode the operator picks, HOLD included, is
 from __future__ import annotations
 
 import math
+import re
 from typing import TYPE_CHECKING
 
 from autopilot.exits import EXIT_TAKEN_OVER
@@ -56,6 +57,8 @@ MISSION_START, DO_PAUSE_CONTINUE, DO_CHANGE_SPEED, DO_SET_MISSION_CURRENT = 300,
 ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4  # MAV_RESULT
 AUTO = 10
 HULL_SPEED_SHARE = 0.9  # a u_d up to this share of the hull's top speed leaves the surge law room to work
+
+DISARMED_BY = re.compile(r"\bdisarmed by (\d+:\d+)")  # the vehicle's event text (sitl/runner.py)
 
 
 class Operator:
@@ -219,7 +222,7 @@ class Operator:
         running = name in ("following", "paused") or (name == "preparing" and ap.life.steering)
         if not ap.profile.speaks_ardupilot:  # this project's SITL: no modes; a disarm is a stop
             if running and not hb.armed and ap.life.steering:
-                self._taken_over("the vehicle was disarmed by someone else")
+                self._taken_over(self._disarmed_by())
             return
         mode, was = hb.custom_mode, previous.custom_mode if previous is not None else None
         ours = mode == ap.gate.expected_mode
@@ -232,7 +235,7 @@ class Operator:
         if not running:
             return
         if not hb.armed:
-            self._taken_over("the vehicle was disarmed by someone else")
+            self._taken_over(self._disarmed_by())
             return
         if ours or mode == was:
             return
@@ -251,6 +254,12 @@ class Operator:
                 self.start(f"the boat put in {rover_mode_name(mode)}", None)
             return
         self._taken_over(f"operator took over: the boat is now in {rover_mode_name(mode)}")
+
+    def _disarmed_by(self) -> str:
+        """Who disarmed the boat, where its own text says ("disarmed by 255:190 on the gcs link", this project's
+        SITL), else someone else (ArduPilot names nobody)."""
+        said = DISARMED_BY.search(self.ap.gate.last_text or "")
+        return f"stopped: disarmed by {said[1]}" if said else "stopped: the vehicle was disarmed by someone else"
 
     def _taken_over(self, why: str) -> None:
         ap = self.ap

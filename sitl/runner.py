@@ -295,7 +295,8 @@ class Vehicle(Boat):
                     f" by {c.source_system}:{c.source_component} on the {link.name}"
                 self._event(("armed" if arm else "disarmed") + by)
             link.send_ack(c.command, MAV_RESULT_ACCEPTED, c.source_system, c.source_component)
-            self._send_heartbeat(link)
+            for out in self.links:  # every link hears the arming at once: the autopilot stops on a disarm that is
+                self._send_heartbeat(out)  # not its own, before the boat coasts into a divergence or is gone
         elif c.command == MAV_CMD_SET_MESSAGE_INTERVAL:
             ok = self.streams.set_interval(link, c.params[0], c.params[1], now)
             link.send_ack(c.command, MAV_RESULT_ACCEPTED if ok else MAV_RESULT_DENIED, c.source_system,

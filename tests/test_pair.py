@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 from conftest import NEAR, PAPER, Station, log_of, malformed, read_or_empty
+from pymavlink.dialects.v20 import common as mavlink2
 
 from mission.load import load
 from mission.mavlink.endpoint import Endpoint
@@ -355,6 +356,32 @@ def test_ctrl_c_hands_back_before_the_vehicle_stops_and_prints_what_ran(tmp_path
     assert "interrupted: handing back" in ap_log and "asv-autopilot: disarmed" in ap_log, ap_log
     assert "could not hand back" not in ap_log
     assert "ended by: interrupted" in stdout and "rms_ye" in stdout, stdout  # the partial metrics
+
+
+@pytest.mark.parametrize("mode", [["--lockstep"], ["--realtime", "--speedup", "2"]], ids=["lockstep", "real time"])
+def test_a_ground_stations_disarm_mid_run_stops_it_as_taken_over(tmp_path: Path, mode: list[str]) -> None:
+    """A ground station disarms the boat mid-run: the run ends "stopped: disarmed by 255:190", exit 7, as the
+    exit table says. It was recorded as a divergence (u <= 0 while the boat coasted, exit 3) or a lost vehicle (it
+    had exited on the disarm, exit 5): the vehicle now tells every link of the arming at once."""
+    gcs_port = free_udp_port()
+    op = Station(gcs_port, sysid=255)
+    out = tmp_path / "run"
+    run = subprocess.Popen([sys.executable, "-m", "tools.run", str(PAPER), *mode, "--duration", "600", "--out",
+                            str(out), "--rerun", "off", "--gcs", f"udpout:127.0.0.1:{gcs_port}"],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        op.wait_heartbeat(0, True, 30.0)
+        time.sleep(1.0)  # the autopilot steers
+        op.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0)
+        stdout, stderr = run.communicate(timeout=60)
+    finally:
+        op.close()
+        if run.poll() is None:
+            os.killpg(run.pid, signal.SIGKILL)
+            run.wait()
+    assert run.returncode == 7, (stdout, stderr)
+    assert "ended by: stopped: disarmed by 255:190" in stdout, stdout
+    assert "diverged" not in stdout + stderr and "vehicle lost" not in stdout + stderr, (stdout, stderr)
 
 
 def test_run_folders_started_in_one_second_are_distinct(tmp_path: Path) -> None:
