@@ -32,8 +32,11 @@ from mission.mavlink.ardupilot import (
     ROVER_GUIDED,
     ROVER_HOLD,
     ROVER_MANUAL,
+    ROVER_RUDDER_DISARM_STEERING,
+    ROVER_RUDDER_TRIM_ZONE_US,
     ROVER_STEERING_HIGH,
     ROVER_THROTTLE_HIGH,
+    RUDDER_SAFE_STEERING,
     RcChannel,
     rover_outputs,
     rover_reads,
@@ -255,12 +258,18 @@ class ManualOutput(Output):
                         best = (cost, p_thr, p_str, out)
             assert best is not None
             _, p_thr, p_str, out = best
+            if _rudder_disarm(a, p_thr, p_str):  # never Rover's disarm gesture (ardupilot.py, ARMING_RUDDER)
+                p_str = a.steering.pulse(-RUDDER_SAFE_STEERING)
+                out = rover_outputs(a, p_thr, p_str)
             link.send_rc_override(p_str, p_thr)
         else:
             st_cmd = -target_s if skid and percent0 < 0 else target_s
             y = _axis(a.steering, a.steering.read(a.steering.pulse(st_cmd), ROVER_STEERING_HIGH),
                       ROVER_STEERING_HIGH)
             z = _axis(a.throttle, percent0, high_t)
+            if _rudder_disarm(a, a.throttle.manual_control_pulse(z), a.steering.manual_control_pulse(y)):
+                y = _axis(a.steering, a.steering.read(a.steering.pulse(-RUDDER_SAFE_STEERING), ROVER_STEERING_HIGH),
+                          ROVER_STEERING_HIGH)
             link.send_manual_control(y / 1000, z / 1000)
             p_str, p_thr = a.steering.manual_control_pulse(y), a.throttle.manual_control_pulse(z)
             out = rover_outputs(a, p_thr, p_str)
@@ -293,6 +302,13 @@ class ManualOutput(Output):
     def release(self, link: OutputLink) -> None:
         if self.command == "rc":
             link.send_rc_release()
+
+
+def _rudder_disarm(a: Actuator, throttle_pulse: int, steering_pulse: int) -> bool:
+    """Whether these pulses are Rover's rudder-disarm gesture: the throttle within ArduPilot's default dead zone
+    of its trim, the steering read past full left (mission.mavlink.ardupilot.ROVER_RUDDER_DISARM_STEERING)."""
+    return (abs(throttle_pulse - a.throttle.trim) <= ROVER_RUDDER_TRIM_ZONE_US
+            and a.steering.read(steering_pulse, ROVER_STEERING_HIGH) < ROVER_RUDDER_DISARM_STEERING)
 
 
 def _axis(ch: RcChannel, value: int, high: int) -> int:

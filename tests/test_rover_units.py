@@ -342,3 +342,29 @@ def test_the_personality_reads_a_guided_velocity_as_rover_does_the_sign_of_vx_is
     assert v.guided == pytest.approx((1.5, -0.1))
     v._handle(v.autopilot, VelocityTargetIn(1511, global_, 1.0, 0.0, 0.0, 1), 0.0)
     assert v.guided == pytest.approx((1.5, -0.1))  # not a frame of this message for Rover: ignored
+
+
+@pytest.mark.parametrize("mission", [PAPER, BLUEBOAT, ROOT / "mission" / "examples" / "motorboat.toml"],
+                         ids=["paper", "blueboat (skid-steer)", "motorboat"])
+@pytest.mark.parametrize("command", ["rc", "manual-control"])
+@pytest.mark.parametrize("tau_u", [0.0, -0.5, 0.5])
+def test_the_output_never_holds_rovers_rudder_disarm(mission: Path, command: str, tau_u: float) -> None:
+    """Full yaw moment at (nearly) zero thrust, as the laws ask at rest: the pulses stay out of Rover's rudder
+    disarm (ARMING_RUDDER 2: the throttle within 30 us of trim and the steering read below -4000 of 4500 for 3 s;
+    it disarmed the motorboat's bring-up). Either turn, and on a skid-steer boat the steering turned about at a
+    negative throttle too; the moment still goes out, up to 85 % of full."""
+    from mission.mavlink.ardupilot import ROVER_RUDDER_DISARM_STEERING, RUDDER_SAFE_STEERING
+
+    a = dataclasses.replace(load(mission).actuator, slew_per_s=0.0)
+    vessel = load(mission).vessel
+    for tau_r in (-vessel.tau_r_max, vessel.tau_r_max):
+        out, link = ManualOutput(a, command), LinkRecorder()
+        applied = [out.send(link, StateIn(20_000 * k, 0, 0, 0, 0.0, 0, 0), tau_u, tau_r, 0.0)[1]
+                   for k in range(200)]  # 4 s at 50 Hz
+        for name, *args in link.sent:
+            p_str, p_thr = ((args[0], args[1]) if name == "send_rc_override" else
+                            (a.steering.manual_control_pulse(round(args[0] * 1000)),
+                             a.throttle.manual_control_pulse(round(args[1] * 1000))))
+            at_trim = abs(p_thr - a.throttle.trim) <= 30
+            assert not (at_trim and a.steering.read(p_str, 4500) < ROVER_RUDDER_DISARM_STEERING), (name, args)
+        assert abs(applied[-1]) >= 0.8 * RUDDER_SAFE_STEERING * vessel.tau_r_max * 0.5, applied[-1]

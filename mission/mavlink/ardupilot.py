@@ -23,6 +23,13 @@ ROVER_MANUAL, ROVER_HOLD, ROVER_GUIDED = 0, 4, 15
 ROVER_LOOP_HZ = 50.0  # Rover's main loop rate, which caps its streams
 ROVER_THROTTLE_HIGH = 100  # Rover reads its throttle RC channel in whole percent, truncated toward zero
 ROVER_STEERING_HIGH = 4500  # and its steering channel in centidegrees (SERVO_MAX)
+# Rover's rudder disarm (ARMING_RUDDER 2, its default): armed, the throttle in its trim dead zone (RC3_DZ, default
+# 30 us) and the steering read below -4000 of 4500 (full left) for 3 s disarms the boat ("Throttle disarmed",
+# measured with 4.6.2 on the motorboat's bring-up, where the laws held full steering at rest). An autopilot must
+# never hold that gesture: steering sent with the throttle that near trim stays inside RUDDER_SAFE_STEERING.
+ROVER_RUDDER_DISARM_STEERING = -4000  # [centidegrees] read below this, with the throttle at trim: the gesture
+ROVER_RUDDER_TRIM_ZONE_US = 30  # [us] ArduPilot's default RCn_DZ: the throttle pulses that count as at trim
+RUDDER_SAFE_STEERING = 0.85  # the largest left steering sent with the throttle in that zone (-4000 / 4500 = 0.89)
 ARDUPILOT_JSON_PORT = 9002  # ArduPilot SITL sends its servo packets here (JSON physics), + 10 per -I instance
 RC_IGNORE = 65535  # RC_CHANNELS_OVERRIDE chan1..8: leave this channel as it is
 RC_RELEASE = 0  # chan1..8: hand the channel back to the RC receiver
