@@ -191,3 +191,18 @@ def test_the_table_reader_fails_on_a_wrong_figure() -> None:
     assert re.match(r"\d", _table("The paper's FT controller at 50 Hz on `paper.toml`")[0][1])
     assert _figures("80.9 mm, 119 N m, sat_frac 0.16") == ["80.9", "119", "0.16"]
     assert _close("6.4e-3", 0.00645) and not _close("6.4e-3", 0.0068) and _close("150", 150.0)
+
+
+def test_the_drawn_paths_waypoints_in_docs_are_what_the_service_writes() -> None:
+    """docs/operator.md's count of the waypoints a vehicle with no mission is given (it said 148 and 57; the
+    sampling gives 175 and 60): the mission file's path sampled within 0.1 m, home and the speed aside."""
+    from autopilot.plans import file_path_items
+    from mission.load import load
+
+    doc = (ROOT / "docs" / "operator.md").read_text()
+    said = re.search(r"(\d+) waypoints for the paper's path, (\d+) for the harbour's", " ".join(doc.split()))
+    assert said, "docs/operator.md no longer states the counts"
+    for name, stated in (("paper", said[1]), ("harbour", said[2])):
+        m = load(name)
+        items, thetas = file_path_items(m, (m.origin.lat, m.origin.lon, m.origin.alt))
+        assert len(items) - 2 == len(thetas) == int(stated), (name, len(thetas), stated)
