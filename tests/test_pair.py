@@ -51,6 +51,15 @@ def test_lockstep_pair_matches_the_in_process_simulation(lockstep_run: Path) -> 
         assert _close(pair[key], value), f"{key}: pair {pair[key]} vs asv-sim {value}"
 
 
+def test_a_run_folder_holds_a_plain_picture_of_the_run(lockstep_run: Path) -> None:
+    """run.png (matplotlib, no Vulkan): the track over the path and y_e, u, tau_r; a real PNG of a real size."""
+    png = lockstep_run / "run.png"
+    data = png.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000, len(data)
+    width, height = int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+    assert (width, height) == (1170, 630), (width, height)
+
+
 def test_tlog_is_readable_by_mavlogdump_both_directions(lockstep_run: Path) -> None:
     tlog = lockstep_run / "autopilot.tlog"
     counts = {}

@@ -376,10 +376,13 @@ def figure(mission: Mission, png: Path) -> None:
         ax.set_title(f"{mission.name}: {PATH_NAMES.get(type(path).__name__, 'path')}, "
                      f"{survey(mission)['length_m']:.0f} m at u_d = {mission.u_d:g} m/s")
         ax.legend(loc="best", framealpha=0.9)
-        ax.annotate("N", xy=(0.96, 0.97), xytext=(0.96, 0.87), xycoords="axes fraction", ha="center", va="center",
-                    fontsize=12, fontweight="bold", arrowprops={"arrowstyle": "-|>", "color": "k"})
+        # the north arrow in the margin right of the plot: inside, it covered the path's end marker (the
+        # paper's path ends top right)
+        ax.annotate("N", xy=(1.04, 0.99), xytext=(1.04, 0.89), xycoords="axes fraction", ha="center", va="center",
+                    fontsize=12, fontweight="bold", arrowprops={"arrowstyle": "-|>", "color": "k"},
+                    annotation_clip=False)
         fig.tight_layout()
-        fig.savefig(png)
+        fig.savefig(png, bbox_inches="tight")
     finally:
         plt.close(fig)
 

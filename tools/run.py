@@ -576,6 +576,7 @@ def _main(argv: list[str] | None) -> int:
         print(f"asv-run: no metrics: {exc}", file=sys.stderr)
     if m:
         print(metrics.format_table(m, f"{mission.name}: pair over MAVLink/UDP, {mode_text}"))  # type: ignore[arg-type]
+        _picture(out, mission)
         if mission.maneuvers:
             print("  (maneuvers: flown open loop in thrust and moment, the laws beside them for the record only; "
                   "the path errors say nothing of tracking. The log is asv-identify's: asv-identify "
@@ -600,6 +601,16 @@ def _main(argv: list[str] | None) -> int:
     if not m:
         return EXIT_FAILED
     return EXIT_OK
+
+
+def _picture(folder: Path, mission: Mission) -> None:
+    """run.png in the run folder (mission.runs.picture); a picture that cannot be drawn is said, not fatal."""
+    from mission.runs.picture import run_picture
+
+    try:
+        run_picture(folder, mission)
+    except (OSError, ValueError) as exc:
+        print(f"asv-run: no picture of {folder}: {exc}", file=sys.stderr)
 
 
 def ardupilot_stopped(proc: subprocess.Popen, log: Path, started: float) -> str:
@@ -641,6 +652,7 @@ def standby_summary(out: Path, mission: Mission, problem: str, ardupilot: bool) 
         except (OSError, ValueError, KeyError) as exc:
             figures = f"no metrics ({exc})"
         print(f"  {folder.name}: {ended_by}; {figures}")
+        _picture(folder, mission)
     if problem:
         print(f"asv-run: {problem}", file=sys.stderr)
         return EXIT_FAILED
