@@ -381,8 +381,8 @@ def figure(mission: Mission, png: Path) -> None:
         ax.annotate("N", xy=(1.04, 0.99), xytext=(1.04, 0.89), xycoords="axes fraction", ha="center", va="center",
                     fontsize=12, fontweight="bold", arrowprops={"arrowstyle": "-|>", "color": "k"},
                     annotation_clip=False)
-        fig.tight_layout()
-        fig.savefig(png, bbox_inches="tight")
+        fig.tight_layout(rect=(0.0, 0.0, 0.95, 1.0))  # the margin the arrow stands in
+        fig.savefig(png)
     finally:
         plt.close(fig)
 
