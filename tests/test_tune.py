@@ -206,3 +206,24 @@ def test_a_resumed_searchs_progress_bar_moves() -> None:
         assert live.calls == [(7, {"advance": 1, "best": "2.5"})]
     finally:
         tu.LIVE_BAR.clear()
+
+
+def test_an_interrupted_search_writes_the_best_so_far_marked_as_such(tmp_path: Path, monkeypatch, capsys) -> None:
+    """Ray Tune takes Ctrl-C itself and ends the search early (65 of 200 trials): the best so far goes to
+    gains.toml and mission.toml, its header saying it is that, with trials.csv; exit 130 (it wrote nothing)."""
+    import tools.tune as tune_cli
+
+    s = setup("paper", _vessel(tmp_path), [], [], [], seed=3)
+    rows = [{**s.start, "score": 9.0}, {**{k: v * 1.1 for k, v in s.start.items()}, "score": 4.5}]
+    for r in rows:
+        r["failed"] = 0
+    monkeypatch.setattr(tune_cli, "search", lambda *a, **kw: rows)
+    out = tmp_path / "tune"
+    code = tune_cli.main(["paper", "--vessel", str(_vessel(tmp_path)), "--out", str(out), "--trials", "200",
+                          "--no-progress"])
+    assert code == 130
+    gains = (out / "gains.toml").read_text()
+    assert "INTERRUPTED after 2 of 200 trials: the best so far, score 4.5" in gains, gains
+    assert (out / "mission.toml").exists() and len((out / "trials.csv").read_text().splitlines()) == 3
+    assert not (out / "report.md").exists()
+    assert "the best so far (score 4.5) is in" in capsys.readouterr().err

@@ -481,8 +481,22 @@ def main(argv: list[str] | None = None) -> int:
         print(f"asv-tune: Ray did not start or no trial finished: {exc}", file=sys.stderr)
         return EXIT_RAY
     if len(rows) < args.trials:  # Ray Tune takes Ctrl-C itself: it ends the search early, and fit() returns
-        print(f"asv-tune: the search stopped after {len(rows)} of {args.trials} trials (interrupted?): no gains "
-              f"written; the same command resumes it from {args.out / 'tune'}", file=sys.stderr)
+        if not rows:
+            print(f"asv-tune: the search stopped before a trial finished (interrupted?): no gains written; the "
+                  f"same command resumes it from {args.out / 'tune'}", file=sys.stderr)
+            return EXIT_INTERRUPTED
+        write_trials(rows, s, args.out / "trials.csv")
+        best_row = min(rows, key=lambda r: r["score"])
+        best = rounded({k: best_row[k] for k in s.space})
+        header = (f"# asv-tune {Path(s.mission).name} --vessel {args.vessel}: INTERRUPTED after {len(rows)} of "
+                  f"{args.trials} trials: the best so far, score {best_row['score']:.3g} on the search's seeds, not "
+                  "checked on fresh ones; the same command resumes the search")
+        (args.out / "gains.toml").write_text(gains_toml(best, header))
+        (args.out / "mission.toml").write_text(tuned_mission(s, best))
+        print(f"asv-tune: the search stopped after {len(rows)} of {args.trials} trials (interrupted?): the best so "
+              f"far (score {best_row['score']:.3g}) is in {args.out}/gains.toml and mission.toml, marked as such, "
+              f"with trials.csv; no report (it flies fresh seeds). The same command resumes the search from "
+              f"{args.out / 'tune'}", file=sys.stderr)
         return EXIT_INTERRUPTED
     wall = time.perf_counter() - t0
     write_trials(rows, s, args.out / "trials.csv")
