@@ -340,3 +340,21 @@ def test_a_bias_within_two_standard_errors_of_zero_is_said_to_be_so(tmp_path: Pa
     assert lines["b_u"].endswith("not told from 0 (within 2 standard errors)")  # 0.01 +- 0.1
     assert "not told" not in lines["b_v"] and "poorly" not in lines["b_v"]  # 0.5 +- 0.02: identified
     assert lines["b_r"].endswith("poorly identified")  # -0.05 +- 0.01: not zero, but 20 % uncertain
+
+
+def test_each_pass_says_how_long_it_may_take_at_most(capsys, monkeypatch) -> None:
+    """The passes were named with no time to go: each line now has the time left at most (its remaining
+    evaluations at its pace so far; Levenberg-Marquardt stops sooner once it converges)."""
+    import time
+
+    from tools.identify import fit_progress
+
+    monkeypatch.setenv("COLUMNS", "200")  # a terminal wide enough for the whole line
+    with fit_progress(True) as start:
+        assert start is not None
+        tick = start("2 s pieces, from the mission's hull", MAX_EVALUATIONS)
+        for _ in range(3):
+            time.sleep(0.02)
+            tick()
+    err = capsys.readouterr().err
+    assert "fitting 2 s pieces" in err and "at most" in err and "left" in err, err

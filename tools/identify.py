@@ -724,10 +724,19 @@ def fit_progress(enabled: bool) -> Iterator[Callable[[str, int], Callable[[], No
         yield None
         return
     from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
 
+    # the time left is at most the pass's remaining evaluations at its pace so far (it stops sooner on converging)
     with Progress(TextColumn("asv-identify: fitting {task.description}"), BarColumn(), MofNCompleteColumn(),
-                  TextColumn("evaluations"), TimeElapsedColumn(), console=Console(stderr=True)) as bar:
+                  TextColumn("evaluations"), TimeElapsedColumn(), TextColumn("at most"), TimeRemainingColumn(),
+                  TextColumn("left"), console=Console(stderr=True)) as bar:
         last: list = []
 
         def start(label: str, at_most: int) -> Callable[[], None]:
