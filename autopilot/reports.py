@@ -49,6 +49,8 @@ class Reports:
             phase = "ended"
         elif ap.supervisor.failsafe:
             phase = "failsafe"
+        elif ap.mode.name == "preparing" and not (gate.prearm_ok() and gate.nav_ok()):
+            phase = f"waiting for {gate.not_ready()}"  # ArduPilot's pre-arm checks and EKF: 20-40 s after boot
         mode = rover_mode_name(hb.custom_mode) if hb is not None and ap.profile.speaks_ardupilot else None
         return {
             "t": from_usec(s.time_usec) if s is not None else None,

@@ -521,3 +521,16 @@ def test_a_real_time_run_has_its_filters_gains_before_it_steers(make, monkeypatc
         assert sorted(run.controller.estimator._cache) == [round(k * period, 6) for k in (1, 2, 3, 4)]
     finally:
         run.close(h.ap.stats(0), h.said.append)
+
+
+def test_the_live_line_says_what_a_start_waits_for(make) -> None:
+    """A real-time ArduPilot run waits some 40 s for the pre-arm checks and the EKF's fix: said only in the log
+    before; the live status line (asv-run's) now shows the phase as that wait."""
+    from mission.runs.status import status_text
+
+    r = make(profile="ardupilot-rover", nav_ok=False, standby=False)
+    r.tick(300)
+    assert r.mode() == "preparing"
+    st = r.ap.reports.status(r.t)
+    assert st["phase"] == f"waiting for {r.ap.gate.not_ready()}" and "EKF" in str(st["phase"]), st
+    assert f"| waiting for {r.ap.gate.not_ready()}" in status_text(st)
