@@ -212,3 +212,24 @@ def test_maneuvers_on_ardupilots_own_motorboat_identify_a_hull_that_predicts_a_h
     # none worth the name (measured 0.3 ms, flagged undetermined)
     lagged = identify(rec.slice(0, cut), prior=np.array([v.m11, v.m22, v.m33, v.d11, v.d22, v.d33]), lag=True)
     assert np.all(lagged.theta[-2:] < 0.05), lagged
+
+
+def test_the_readmes_real_firmware_command_as_printed_from_a_users_folder(tmp_path: Path) -> None:
+    """The README's command for the real firmware, exactly as printed, run by a shell from a user's folder (the
+    default run folder, relative to it): it failed as printed, ArduPilot not finding its run.parm, and asv-run
+    waited 90 s for a heartbeat (exit 4)."""
+    import re
+    import shutil
+
+    readme = (ROOT / "README.md").read_text()
+    (line,) = [c.split("#")[0].strip() for c in re.findall(r"^asv-run .+$", readme, re.M) if '"$ARDUPILOT_SITL"' in c]
+    user = tmp_path / "user"
+    user.mkdir()
+    bin_dir = Path(sys.executable).parent
+    assert shutil.which("asv-run", path=str(bin_dir)), bin_dir
+    env = {**os.environ, "ARDUPILOT_SITL": str(ARDUROVER), "PATH": f"{bin_dir}:{os.environ.get('PATH', '')}"}
+    done = subprocess.run(["sh", "-c", line], cwd=user, env=env, capture_output=True, text=True, timeout=400)
+    assert done.returncode == 0, (line, done.stdout[-3000:], done.stderr[-3000:])
+    assert "rms_ye" in done.stdout and "real ArduPilot SITL" in done.stdout, done.stdout
+    (folder,) = (user / "asv-runs").glob("*-paper")
+    assert (folder / "ardupilot" / "run.parm").exists() and (folder / "run.png").exists()
