@@ -246,3 +246,24 @@ def test_a_maneuvers_run_says_its_path_errors_are_no_tracking(tmp_path: Path) ->
     assert done.returncode == 0, done
     assert "(maneuvers: flown open loop in thrust and moment" in done.stdout, done.stdout
     assert f"asv-identify {tmp_path / 'm'}" in done.stdout, done.stdout
+
+
+@pytest.mark.parametrize("module", ["autopilot.cli", "sitl.cli"])
+def test_ctrl_c_on_the_two_processes_exits_130_without_a_traceback(module: str) -> None:
+    """asv-autopilot waiting for its vehicle and asv-sitl waiting for its autopilot: Ctrl-C ends each with 130 and
+    its exit line (what it ran), no traceback."""
+    import signal
+    import time
+
+    from tools.run import free_udp_port
+
+    link = f"udp{'in' if module == 'autopilot.cli' else 'out'}:127.0.0.1:{free_udp_port()}"
+    proc = subprocess.Popen([sys.executable, "-m", module, str(PAPER), "--rerun", "off", "--link", link,
+                             *(["--gcs", "none"] if module == "sitl.cli" else [])],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    time.sleep(4.0)
+    assert proc.poll() is None, proc.communicate()
+    proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=30)
+    assert proc.returncode == 130, out
+    assert "Traceback" not in out and ("0 ticks in 0 runs" in out or "stopped after" in out), out

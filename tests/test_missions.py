@@ -396,3 +396,15 @@ def test_a_run_folders_mission_loads_on_its_own_with_its_waypoint_file(tmp_path:
     paper.mkdir()
     keep_mission("paper", [], paper)  # no waypoint file: the mission alone
     assert [p.name for p in paper.iterdir()] == ["mission.toml"]
+
+
+def test_shows_north_arrow_stands_in_the_margin_off_the_path(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The north arrow covered the paper path's end marker (top right): it stands right of the plot now."""
+    import matplotlib.pyplot as plt
+
+    kept: list = []
+    monkeypatch.setattr(plt, "close", kept.append)
+    assert mission_main(["show", str(EXAMPLES / "paper.toml"), "-o", str(tmp_path / "p.png")]) == 0
+    (fig,) = kept
+    (north,) = [t for t in fig.axes[0].texts if t.get_text() == "N"]
+    assert north.xy[0] > 1.0 and north.xyann[0] > 1.0  # axes fraction: past the right edge, where no path is
