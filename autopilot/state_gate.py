@@ -13,6 +13,12 @@ The gate. A state is believed only if it could be the vehicle's next one, agains
   quiet for the stale timeout (an EKF's reset, a GNSS fix that moved). One forged state, or ten, while the
   boat's own states go on, is never steered on.
 
+A gate never locks out a steady, self-consistent stream: a vehicle whose clock runs faster than the wall (a SITL
+with --speedup the autopilot was not told of) stamps every state too far ahead of the last believed one, which
+then never changes. FAST_CLOCK_STATES such states, each consistent with the one before, once the believed stream
+is quiet for the stale timeout, give the clock's rate (vehicle seconds per wall second): the gate takes it as
+the speed-up from then on, says so once, naming the cause, and believes the stream.
+
 Also here: the vehicle's heartbeat (found, back, and its mode and arming as the operator's word,
 autopilot/operator.py), its pre-arm report (SYS_STATUS), its navigation filter (EKF_STATUS_REPORT), its
 STATUSTEXTs, and, on ArduPilot, the assembly of its state from its pieces (autopilot/vehicle.py) and the
@@ -33,6 +39,7 @@ MAX_SPEED_MPS = 20.0  # [m/s] no boat this autopilot steers moves faster: a fart
 POSITION_SLACK_M = 2.0  # [m] plus this, for position noise and a GNSS fix's jumps
 JUMP_ACCEL_MPS2 = 5.0  # [m/s^2] give or take this much acceleration (plus POSITION_SLACK_M)
 CONFIRM_STATES = 3  # states that agree with each other make a jump believed, once the believed stream stopped
+FAST_CLOCK_STATES = 5  # stamped too far ahead, yet a steady stream of them: the vehicle's clock runs fast
 
 Say = Callable[..., None]
 
@@ -53,6 +60,8 @@ class StateGate:
         self.implausible = 0  # states ignored as not the vehicle's next one (CLOCK_SLACK_S, MAX_SPEED_MPS)
         self.jumps = 0  # states held as not following the believed stream (JUMP_ACCEL_MPS2)
         self.candidates: list[StateIn] = []  # the last ones, consistent with each other
+        self.fast: list[tuple[StateIn, float]] = []  # states stamped too far ahead, consistent, and their arrival
+        self.clock_rate = 1.0  # the vehicle's clock in wall seconds' worth, measured when it runs fast
         self.state_hz: float | None = None  # the delivered state rate [Hz of vehicle time], ArduPilot
         # the vehicle's own word
         self.vehicle_hb: HeartbeatIn | None = None
@@ -74,7 +83,9 @@ class StateGate:
         if latest is not None and rec.time_usec <= latest.time_usec:
             return False
         why = self._implausible(rec, now)
-        if why is not None:
+        if why is not None and why.startswith("stamped") and self._fast_clock(rec, now):
+            self._believe(rec, now)
+        elif why is not None:
             self.implausible += 1
             if self.implausible == 1:
                 self.say(f"state ignored: {why}; such states are counted, not believed", "WARN")
@@ -98,7 +109,7 @@ class StateGate:
             return None
         dt = (rec.time_usec - last.time_usec) * 1e-6
         wall = max(0.0, now - self.latest_wall)
-        ahead = 2.0 * wall * max(1.0, self.cfg.speedup) + CLOCK_SLACK_S
+        ahead = 2.0 * wall * max(1.0, self.cfg.speedup, self.clock_rate) + CLOCK_SLACK_S
         if dt > ahead:
             return (f"stamped {dt:.3f} s after the last state, {wall:.3f} s of wall time later (more than "
                     f"{ahead:.3f} s: not the vehicle's clock)")
@@ -106,6 +117,30 @@ class StateGate:
         if not jump <= MAX_SPEED_MPS * dt + POSITION_SLACK_M:
             return f"{jump:.1f} m from the last state in {dt:.3f} s (faster than {MAX_SPEED_MPS:g} m/s)"
         return None
+
+    def _fast_clock(self, rec: StateIn, now: float) -> bool:
+        """rec, stamped too far ahead of the last state believed: True once FAST_CLOCK_STATES of them, each
+        consistent with the one before, come while the believed stream is quiet (the module docstring); the clock's
+        rate is then measured and said."""
+        fast = self.fast
+        if fast and not (rec.time_usec > fast[-1][0].time_usec and self._consistent(fast[-1][0], rec)):
+            fast.clear()
+        fast.append((rec, now))
+        if len(fast) < FAST_CLOCK_STATES or now - self.latest_wall <= self.cfg.stale_s:
+            return False
+        (first, w0), (last, w1) = fast[0], fast[-1]
+        if w1 <= w0:
+            return False
+        rate = (last.time_usec - first.time_usec) * 1e-6 / (w1 - w0)
+        if not 1.0 < rate < 1000.0:
+            return False
+        told = max(1.0, self.cfg.speedup)
+        self.clock_rate = rate
+        fast.clear()
+        self.say(f"the vehicle's clock runs {rate:.1f}x wall time, not the {told:g}x this autopilot was told: is it a "
+                 f"SITL with --speedup {rate:.0f}? pass --speedup {rate:.0f}. Believing its states at that rate",
+                 "WARN", operator=True)
+        return True
 
     @staticmethod
     def _consistent(last: StateIn, rec: StateIn) -> bool:
@@ -144,6 +179,7 @@ class StateGate:
         stream rates, maybe a new EKF origin). Its next state is believed afresh."""
         self.latest, self.latest_wall = None, -math.inf
         self.candidates.clear()
+        self.fast.clear()
         self.ready, self.nav, self.state_hz = None, None, None
         if self.assembler is not None:
             a = self.assembler
