@@ -56,7 +56,6 @@ if TYPE_CHECKING:
 MISSION_START, DO_PAUSE_CONTINUE, DO_CHANGE_SPEED, DO_SET_MISSION_CURRENT = 300, 193, 178, 224
 ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4  # MAV_RESULT
 AUTO = 10
-HULL_SPEED_SHARE = 0.9  # a u_d up to this share of the hull's top speed leaves the surge law room to work
 
 DISARMED_BY = re.compile(r"\bdisarmed by (\d+:\d+)")  # the vehicle's event text (sitl/runner.py)
 
@@ -171,9 +170,11 @@ class Operator:
         if u == -1.0:
             return ACCEPTED  # DO_CHANGE_SPEED's "no change"
         v = ap.mission.vessel
-        limits = [(HULL_SPEED_SHARE * v.tau_u_max / v.d11, f"{HULL_SPEED_SHARE:.0%} of the hull's top speed "
-                   f"tau_u_max / d11 = {v.tau_u_max / v.d11:.3g} m/s ([vessel])"),
-                  (ap.mission.max_speed(), "the speed limit ([safety] max_speed_mps, default twice the mission's "
+        refusal = ap.mission.speed_refusal(u)  # a number, at least MIN_SPEED_MPS, within the hull's reach
+        if refusal is not None:
+            ap.say(f"speed {u:g} m/s refused: {refusal}", "WARN", operator=True)
+            return DENIED
+        limits = [(ap.mission.max_speed(), "the speed limit ([safety] max_speed_mps, default twice the mission's "
                    "u_d)")]
         if ap.profile.vehicle_inner_loops and not ap.cfg.allow_unstable_hull:
             limits.append((v.speed_for_divergence_rate(GUIDED_MAX_DIVERGENCE_RATE),
@@ -181,9 +182,8 @@ class Operator:
                            f"{GUIDED_MAX_DIVERGENCE_RATE:g} 1/s, more than the boat's own yaw-rate loop holds "
                            "(autopilot.gain_policy.guided_refusal)"))
         limit, what = min(limits)
-        if not (math.isfinite(u) and 0.0 < u < limit):
-            ap.say(f"speed {u:g} m/s refused: u_d must be above 0 and below {limit:.3g} m/s, {what}", "WARN",
-                   operator=True)
+        if not u < limit:
+            ap.say(f"speed {u:g} m/s refused: u_d must be below {limit:.3g} m/s, {what}", "WARN", operator=True)
             return DENIED
         self.next_speed = u
         run = ap.run

@@ -23,7 +23,7 @@ import math
 from dataclasses import dataclass
 
 from mission.geodesy import geodetic_to_ned
-from mission.mavlink.protocol import INVALID, INVALID_PARAM5_X, Item
+from mission.mavlink.protocol import INVALID, INVALID_PARAM2, INVALID_PARAM5_X, Item
 from mission.paths import PathError
 from mission.plan import MAV_CMD_DO_CHANGE_SPEED, ItemError, items_from_path, plan_from_items, sample_path
 from mission.schema import Mission, PathSpec, Start, fence_range
@@ -110,6 +110,9 @@ def plan_from_vehicle(mission: Mission, items: list[Item] | tuple[Item, ...], fe
     except PathError as exc:
         raise ItemError(f"the vehicle's mission: no path through its waypoints: {exc}", INVALID) from None
     u_d = plan.speed if plan.speed is not None else mission.u_d
+    refusal = mission.speed_refusal(u_d)
+    if refusal is not None:
+        raise ItemError(f"the vehicle's mission: DO_CHANGE_SPEED {u_d:g} m/s: {refusal}", INVALID_PARAM2)
     (n0, e0), (n1, e1) = pts[0], pts[1]
     length = sum(math.dist(a, b) for a, b in itertools.pairwise(pts))
     safety = mission.safety

@@ -500,6 +500,10 @@ class Maneuver:
     seed: int = 0
 
 
+MIN_SPEED_MPS = 0.05  # [m/s] the slowest u_d a boat is given: below it LOS (12) has no speed to steer by
+HULL_SPEED_SHARE = 0.9  # a u_d up to this share of the hull's top speed leaves the surge law room to work
+
+
 @dataclass(frozen=True)
 class Mission:
     name: str
@@ -525,6 +529,18 @@ class Mission:
     def max_speed(self) -> float:
         """[safety] max_speed_mps, or 2 u_d [m/s]."""
         return self.safety.max_speed_mps if self.safety.max_speed_mps is not None else 2.0 * self.u_d
+
+    def speed_refusal(self, u: float) -> str | None:
+        """Why u [m/s] cannot be this hull's desired speed u_d (from an operator's DO_CHANGE_SPEED or a plan's),
+        or None: it must be a number, at least MIN_SPEED_MPS (slower, LOS (12) has no u to steer by: a run
+        steered 90 s at u ~ 0 and drifted 9.7 m off its path), and below HULL_SPEED_SHARE of the hull's top speed
+        tau_u_max / d11 (the surge law's room to work). The speed limit and GUIDED's are the autopilot's."""
+        v = self.vessel
+        top = HULL_SPEED_SHARE * v.tau_u_max / v.d11
+        if not (math.isfinite(u) and MIN_SPEED_MPS <= u < top):
+            return (f"u_d must be at least {MIN_SPEED_MPS:g} m/s and below {top:.3g} m/s, {HULL_SPEED_SHARE:.0%} of "
+                    f"the hull's top speed tau_u_max / d11 = {v.tau_u_max / v.d11:.3g} m/s ([vessel])")
+        return None
 
     def theta_end(self, duration_s: float | None = None) -> float:
         """The last theta the run can reach: theta_max, or where max_speed() T of arc length from theta(0) ends

@@ -8,7 +8,7 @@ import math
 from typing import TYPE_CHECKING
 
 from mission.geodesy import geodetic_to_ned, ned_to_geodetic
-from mission.mavlink.protocol import INVALID, INVALID_PARAM5_X, Item, MissionStore, Refusal
+from mission.mavlink.protocol import INVALID, INVALID_PARAM2, INVALID_PARAM5_X, Item, MissionStore, Refusal
 from mission.plan import MAV_CMD_NAV_WAYPOINT, ItemError, plan_from_items
 from mission.schema import Mission, fence_range
 from sitl.mavlink_io import MissionIn, VehicleLink
@@ -63,6 +63,10 @@ def check_plan(mission: Mission, items: tuple[Item, ...]) -> Refusal | None:
         plan = plan_from_items(items, "upload")
     except ItemError as exc:
         return Refusal(exc.result, str(exc))
+    if plan.speed is not None:
+        refusal = mission.speed_refusal(plan.speed)
+        if refusal is not None:
+            return Refusal(INVALID_PARAM2, f"DO_CHANGE_SPEED {plan.speed:g} m/s: {refusal}")
     o = mission.origin
     limit = fence_range(mission)
     for seq, (lat, lon, _) in zip(plan.seqs, plan.waypoints, strict=True):

@@ -463,7 +463,7 @@ def test_guided_refuses_a_start_and_a_speed_the_hulls_yaw_rate_loop_cannot_hold(
                and "2.64 1/s" in s and "Fly MANUAL" in s and "--allow-unstable-hull" in s for s in h.said), h.said
     assert not h.v.controls() and not [c for c in h.v.sent if c[0] == "send_arm" and c[1]]
     assert h.command(DO_CHANGE_SPEED, 1, 0.3) == DENIED  # 0.20 1/s
-    assert any("speed 0.3 m/s refused: u_d must be above 0 and below 0.258 m/s, GUIDED's on this hull" in s
+    assert any("speed 0.3 m/s refused: u_d must be below 0.258 m/s, GUIDED's on this hull" in s
                for s in h.said), h.said
     assert h.command(DO_CHANGE_SPEED, 1, 0.25) == ACCEPTED  # 0.14 1/s
     h.tick(50)
@@ -534,3 +534,37 @@ def test_the_live_line_says_what_a_start_waits_for(make) -> None:
     st = r.ap.reports.status(r.t)
     assert st["phase"] == f"waiting for {r.ap.gate.not_ready()}" and "EKF" in str(st["phase"]), st
     assert f"| waiting for {r.ap.gate.not_ready()}" in status_text(st)
+
+
+@pytest.mark.parametrize("speed", [1.4e-45, 1e-30, 0.001, 0.049, 3.4e38, math.inf, -0.5])
+def test_a_speed_no_boat_can_be_given_is_refused_from_anyone(make, speed: float) -> None:
+    """DO_CHANGE_SPEED 1.4e-45 m/s was ACCEPTED (a run then steered 90 s at u ~ 0, y_e drifting to -9.7 m, and
+    said 1,219 speed-limit lines); so were 1e-30 and 0.001. u_d must be at least 0.05 m/s and below 90 % of the
+    hull's top speed, for every sender (the operator too) and in plans (below)."""
+    h = make()
+    h.tick(20)
+    assert h.command(DO_CHANGE_SPEED, 1, speed) == DENIED
+    assert any("u_d must be at least 0.05 m/s" in s or "u_d must be below" in s for s in h.said), h.said[-3:]
+    assert h.command(DO_CHANGE_SPEED, 1, 0.05) == ACCEPTED  # the slowest a boat is given
+
+
+@pytest.mark.parametrize("speed", [3.4e38, 1e-45, 0.01])
+def test_a_plan_with_a_speed_no_boat_can_be_given_is_refused_by_the_vehicle_and_the_service(speed: float) -> None:
+    """A plan whose DO_CHANGE_SPEED is 3.4e38 m/s (or 1e-45) was accepted by the vehicle and the service, and the
+    run ended within a second. The SITL vehicle refuses the upload and the service the run, naming the speed."""
+    from autopilot.plans import plan_from_vehicle
+    from mission.mavlink.protocol import INVALID_PARAM2
+    from mission.plan import ItemError, items_from_wpl
+    from sitl.plans import check_plan
+
+    m = load("harbour")
+    path = __import__("pathlib").Path(__file__).parent / "missions" / "harbour6.waypoints"
+    items = items_from_wpl(path.read_text(), path.name)
+    items = [it._replace(param2=speed) if it.command == 178 else it for it in items]
+    assert any(it.command == 178 for it in items)
+    refusal = check_plan(m, tuple(items))
+    assert refusal is not None and refusal.result == INVALID_PARAM2 and "u_d must be" in refusal.why, refusal
+    o = m.origin
+    with pytest.raises(ItemError, match=r"DO_CHANGE_SPEED .* m/s: u_d must be at least 0\.05 m/s") as raised:
+        plan_from_vehicle(m, items, [], (o.lat, o.lon, o.alt))
+    assert raised.value.result == INVALID_PARAM2
