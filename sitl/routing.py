@@ -30,6 +30,16 @@ class Router:
         self.seen: dict[tuple[int, int], VehicleLink] = {}
         self.delegated: dict[int, tuple[VehicleLink, tuple[int, int]]] = {}
 
+    def learn(self, who: tuple[int, int], link: VehicleLink) -> bool:
+        """Where who was heard. False, and nothing learned, for a sender claiming this boat's own system (the
+        autopilot's, 1:191, or the vehicle's) on another link than the autopilot's: a stranger posing as the
+        service would take the operator's commands to it, and the vehicle's "no autopilot is connected"."""
+        v = self.vehicle
+        if who[0] == v.cfg.autopilot_sysid and link is not v.autopilot:
+            return False
+        self.seen[who] = link
+        return True
+
     def companion(self) -> tuple[int, int] | None:
         """The autopilot's (sysid, compid) on the autopilot link, once heard."""
         v = self.vehicle
@@ -41,7 +51,6 @@ class Router:
     def heard(self, link: VehicleLink, hb: HeartbeatIn) -> None:
         """A heartbeat: learn where its sender is; a ground station's or a companion's goes on to the other links
         (ArduPilot passes heartbeats on: the companion hears the ground station, which sees the companion)."""
-        self.seen[(hb.source_system, hb.source_component)] = link
         if hb.mav_type in (MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER) and hb.raw:
             for other in self.vehicle.links:
                 if other is not link:

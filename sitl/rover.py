@@ -245,6 +245,7 @@ class RoverVehicle(Vehicle):
     reports_prearm = True
     delegates_operator_commands = False  # Rover runs its own: MISSION_START is AUTO, DO_PAUSE_CONTINUE unsupported
     forwards_broadcast_commands = True  # a command to component 0 is answered here and passed on (measured)
+    obeys_anyone = True  # ArduPilot's default SYSID_ENFORCE 0: any ground station's commands and uploads
 
     def ekf_flags(self) -> int:
         return EKF_FLAGS_FIX if self.t >= self.ekf_fix_after_s else EKF_FLAGS_NO_GPS

@@ -39,6 +39,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from mission.mavlink.protocol import DENIED as MAV_MISSION_DENIED
 from mission.mavlink.wire import AUTOPILOT_SYSID, to_usec
 from mission.runs.record import CsvRecord
 from mission.runs.sink import ViewSink
@@ -85,6 +86,7 @@ class VehicleConfig:
     exit_on_disarm: bool = False
     duration_s: float | None = None  # stop at this vehicle time; None: run until stopped
     autopilot_sysid: int = AUTOPILOT_SYSID  # the only system that may arm and drive (on the autopilot link)
+    operator_sysid: int = 255  # the ground station obeyed besides it (as ArduPilot's SYSID_MYGCS with SYSID_ENFORCE)
 
 
 def open_truth_record(path: str | Path) -> CsvRecord:
@@ -146,6 +148,8 @@ class Vehicle(Boat):
     # ------------------------------------------------------------ personality hooks
 
     delegates_operator_commands = True  # the autopilot runs missions (the personality: its own modes)
+    obeys_anyone = False  # uploads, clears, arming, streams: the operator's and the autopilot's system only
+    # (the personality: ArduPilot's default, SYSID_ENFORCE 0, obeys any ground station)
     forwards_broadcast_commands = False  # ArduPilot handles a command to component 0 and passes it on too
 
     def _too_fast(self, msg_id: float, interval_us: float) -> bool:
@@ -231,17 +235,33 @@ class Vehicle(Boat):
                 link.send_timesync(self._clock_ns(now), rec.ts1)
             return False
         if isinstance(rec, CommandIn):
-            self.seen[(rec.source_system, rec.source_component)] = link
-            if not self.router.route_command(link, rec):
-                self._command(link, rec, now)
+            who = (rec.source_system, rec.source_component)
+            if not self.router.learn(who, link):
+                self._refuse("a command", link, who, posing=True)
+                link.send_ack(rec.command, MAV_RESULT_DENIED, *who)
+            elif not self.router.route_command(link, rec):
+                if self._obeys(link, who):
+                    self._command(link, rec, now)
+                else:
+                    self._refuse(f"MAV_CMD {rec.command}", link, who, operator=True)
+                    link.send_ack(rec.command, MAV_RESULT_DENIED, *who)
         elif isinstance(rec, MissionIn):
-            self.seen[rec.peer] = link
-            plans.handle_mission(self, link, rec, now)
+            if not self.router.learn(rec.peer, link):
+                self._refuse("a mission message", link, rec.peer, posing=True)
+            elif rec.kind in ("count", "item", "clear_all", "set_current") and not self._obeys(link, rec.peer):
+                self._refuse("mission changes", link, rec.peer, operator=True)  # reading it stays anyone's
+                if rec.kind != "set_current":
+                    link.mission_ack(rec.peer, MAV_MISSION_DENIED, rec.mission_type)
+            else:
+                plans.handle_mission(self, link, rec, now)
         elif isinstance(rec, HeartbeatIn):
-            self.router.heard(link, rec)
+            if not self.router.learn((rec.source_system, rec.source_component), link):
+                self._refuse("heartbeats", link, (rec.source_system, rec.source_component), posing=True)
+            else:
+                self.router.heard(link, rec)
         elif isinstance(rec, RelayIn):
-            self.seen[rec.source] = link
-            self.router.relay(link, rec)
+            if self.router.learn(rec.source, link):
+                self.router.relay(link, rec)
         elif isinstance(rec, NavReportIn):
             if link is self.autopilot:
                 self.nav = rec
@@ -251,15 +271,28 @@ class Vehicle(Boat):
 
     # ------------------------------------------------------------ whom it obeys
 
-    def _refuse(self, what: str, link: VehicleLink, who: tuple[int, int]) -> None:
-        """Count a refused input; say it once per (what, link, sender) in the event log."""
+    def _obeys(self, link: VehicleLink, who: tuple[int, int]) -> bool:
+        """Whether this sender may change what the boat does (uploads, clears, arming, streams): the operator's
+        ground station and the autopilot's system, or anyone on a signed link (only signed packets get in)."""
+        return (self.obeys_anyone or link.signed
+                or who[0] in (self.cfg.operator_sysid, self.cfg.autopilot_sysid))
+
+    def _refuse(self, what: str, link: VehicleLink, who: tuple[int, int], operator: bool = False,
+                posing: bool = False) -> None:
+        """Count a refused input; say it once per (what, link, sender) in the event log, with the rule broken."""
         key = (what, link.name, *who)
         n = self.refused.get(key, 0)
         self.refused[key] = n + 1
         if n == 0:
             armer = f"{self.commander[0]}:{self.commander[1]}" if self.commander else f"{self.cfg.autopilot_sysid}:*"
-            self._event(f"{what} from {who[0]}:{who[1]} on the {link.name} refused: only the autopilot "
-                        f"({armer} on the autopilot link) drives this boat", "WARNING")
+            if posing:
+                rule = f"system {who[0]} is this boat's, heard on the autopilot link only"
+            elif operator:
+                rule = (f"only the ground station (sysid {self.cfg.operator_sysid}) and the autopilot (sysid "
+                        f"{self.cfg.autopilot_sysid}) change what this boat does")
+            else:
+                rule = f"only the autopilot ({armer} on the autopilot link) drives this boat"
+            self._event(f"{what} from {who[0]}:{who[1]} on the {link.name} refused: {rule}", "WARNING")
 
     def refused_text(self) -> str:
         """The refusals, in words, for the exit line."""

@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import sys
 
-from mavsdk import ComponentType, Configuration, Mavsdk
+from mavsdk import Configuration, Mavsdk
 from mavsdk.plugins.mission_raw import MissionItem, MissionRaw, MissionRawError
 
 FIELDS = ("seq", "frame", "command", "current", "autocontinue", "param1", "param2", "param3", "param4", "x", "y",
@@ -21,7 +21,9 @@ FIELDS = ("seq", "frame", "command", "current", "autocontinue", "param1", "param
 def main() -> int:
     port, path = int(sys.argv[1]), sys.argv[2]
     items = [MissionItem(**d) for d in json.loads(open(path).read())]
-    cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    # the boat's operator: its ground station's system id, 255 (MAVSDK's own default, 245, is a stranger to this
+    # vehicle, as to an ArduPilot with SYSID_ENFORCE: uploads and clears refused)
+    cfg = Configuration.create_manual(255, 190, True)
     with Mavsdk(cfg) as m:
         m.add_any_connection(f"udpin://127.0.0.1:{port}")
         system = m.first_autopilot(timeout_s=15.0)

@@ -63,7 +63,8 @@ def _truth(path: Path) -> list[dict[str, float]]:
 
 def test_sitl_obeys_only_the_autopilot_on_its_own_link(spawn, tmp_path: Path) -> None:
     """A stranger (sysid 42) on the autopilot link, and the autopilot's own sysid:compid on the GCS link (as a
-    replay would be), can neither arm the boat nor drive it; the autopilot then can; a stranger may disarm."""
+    replay would be), can neither arm the boat nor drive it; the autopilot then can; nor can the stranger
+    disarm it (only the operator's ground station and the autopilot's system change what the boat does)."""
     port, gcs_port = free_udp_port(), free_udp_port()
     ap = Peer(port)
     replayer = Endpoint(f"udpout:127.0.0.1:{free_udp_port()}", 1, 191)  # the autopilot's own ids
@@ -84,8 +85,10 @@ def test_sitl_obeys_only_the_autopilot_on_its_own_link(spawn, tmp_path: Path) ->
             time.sleep(0.02)
         ap.collect(0.3)
         assert ap.acks(ARM) == [2]  # MAV_RESULT_DENIED, sent where the vehicle's link sends
-        gcs.wait_text("arming from 42:1 on the autopilot link refused", 3.0)
-        gcs.wait_text("arming from 1:191 on the gcs link refused", 3.0)
+        gcs.wait_text("MAV_CMD 400 from 42:1 on the autopilot link refused: only the ground station (sysid 255) "
+                      "and the autopilot (sysid 1) change what this boat does", 3.0)
+        gcs.wait_text("a command from 1:191 on the gcs link refused: system 1 is this boat's, heard on the "
+                      "autopilot link only", 3.0)
         gcs.wait_text("actuator commands from 1:191 on the gcs link refused", 3.0)
         # the autopilot arms and drives; the stranger goes on trying
         ap.command(ARM, 1.0)
@@ -95,8 +98,13 @@ def test_sitl_obeys_only_the_autopilot_on_its_own_link(spawn, tmp_path: Path) ->
             time.sleep(0.02)
         ap.collect(0.1)
         assert ap.acks(ARM) == [2, 0]
-        stranger.command(ARM, 0.0)  # a disarm is anyone's to give: it is the safe state
-        gcs.wait_text("disarmed by 42:1 on the autopilot link", 3.0)
+        stranger.command(ARM, 0.0)  # a stranger's disarm would end the operator's run: refused too
+        ap.collect(0.3)
+        assert ap.acks(ARM) == [2, 0, 2], ap.acks(ARM)  # DENIED, sent where the vehicle's link sends
+        time.sleep(0.3)
+        assert not any("disarmed" in t for _, t in gcs.texts), gcs.texts
+        ap.command(ARM, 0.0)  # the autopilot's own disarm
+        gcs.wait_text("disarmed", 3.0)
     finally:
         sitl.send_signal(signal.SIGTERM)
         assert sitl.wait(5) == 0, log_of(sitl)
@@ -108,7 +116,7 @@ def test_sitl_obeys_only_the_autopilot_on_its_own_link(spawn, tmp_path: Path) ->
     assert applied == {(100.0, 0.0)}, applied  # only the autopilot's 0.5 of 200 N, never a stranger's
     log = log_of(sitl)
     assert "actuator commands from 42:1 on the autopilot link refused" in log
-    assert "arming from 42:1 on the autopilot link refused" in log.split("stopped after")[1]  # counted at exit
+    assert "2 MAV_CMD 400 from 42:1 on the autopilot link refused" in log.split("stopped after")[1]  # at exit
 
 
 def _odometry(ep: Endpoint, time_usec: int, x: float, y: float) -> None:

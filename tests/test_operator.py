@@ -236,7 +236,7 @@ def test_strangers_unstarted_resumes_and_a_fuzzing_ground_station_are_refused_an
         since = time.monotonic()
         st.command(DO_CHANGE_SPEED, 1, 50.0, -1)  # beyond the hull's
         assert st.wait_ack(DO_CHANGE_SPEED, 10.0, since) == MAV_RESULT_DENIED
-        st.wait_text("speed 50 m/s refused: u_d must be above 0 and below 4 m/s", 10.0, since)
+        st.wait_text("speed 50 m/s refused: u_d must be below 4 m/s", 10.0, since)
         # a stranger's start, through the vehicle: it reaches the autopilot, which refuses it
         since = time.monotonic()
         with st.lock:
@@ -428,3 +428,62 @@ def test_geodesy_of_the_test_plan() -> None:
                for a, b in zip(p, q, strict=True)) and six.speed == 2.0
     assert all(math.hypot(*geodetic_to_ned(la, lo, m.origin.lat, m.origin.lon)) < 400 for la, lo, _ in
                six.waypoints)
+
+
+def _as(st: GroundStation, sysid: int, compid: int, msg) -> None:
+    """Send msg from the ground station's socket as another (sysid, compid): a stranger on the same port."""
+    with st.lock:
+        mav = st.ep.mav
+        mav.srcSystem, mav.srcComponent = sysid, compid
+        try:
+            st.ep.send(msg)
+        finally:
+            mav.srcSystem, mav.srcComponent = st.me
+
+
+def test_a_stranger_on_the_unsigned_link_neither_uploads_disarms_nor_poses_as_the_service(tmp_path: Path) -> None:
+    """A stranger (sysid 42) on the ground station's port: its plan is never flown (MISSION_COUNT and CLEAR_ALL
+    DENIED, each said once) and never holds the operator's upload off; its disarm is DENIED and the run goes on;
+    its heartbeats as the service (1:191) do not take the operator's commands away. The operator (255) is
+    answered throughout."""
+    svc = Service(tmp_path, "harbour", speedup=4.0)
+    st = svc.gcs
+    mav = st.ep.mav
+    stop = threading.Event()
+
+    def lockout() -> None:  # a MISSION_COUNT every 0.3 s, never an item
+        while not stop.is_set():
+            _as(st, 42, 190, mav.mission_count_encode(1, 1, 4, 0))
+            time.sleep(0.3)
+
+    attacker = threading.Thread(target=lockout, daemon=True)
+    try:
+        wait_until(lambda: st.service_state() == STANDBY, 30.0, "the service in standby")
+        attacker.start()
+        st.wait_text("mission changes from 42:190 on the gcs link refused: only the ground station (sysid 255)", 10.0)
+        _as(st, 42, 190, mav.mission_clear_all_encode(1, 1, 0))
+        assert st.upload(wpl_items(HARBOUR6)).result == ACCEPTED  # not DENIED behind the stranger's count
+        since = time.monotonic()
+        st.command(MISSION_START)
+        assert st.wait_ack(MISSION_START, 10.0, since) == MAV_RESULT_ACCEPTED
+        wait_until(lambda: st.service_state() == ACTIVE, 30.0, "a run on the operator's plan")
+        svc.wait_log("run 1: the vehicle's mission (6 waypoints)", 10.0)  # the operator's plan, not the stranger's
+        since = time.monotonic()
+        _as(st, 42, 190, mav.command_long_encode(1, 1, 400, 0, 0, 0, 0, 0, 0, 0, 0))  # disarm
+        assert st.wait_ack(400, 10.0, since) == MAV_RESULT_DENIED
+        time.sleep(1.0)
+        assert st.service_state() == ACTIVE and "disarmed" not in svc.autopilot_log()
+        for _ in range(40):  # 2 s of heartbeats as the service, at 20 Hz
+            _as(st, 1, 191, mav.heartbeat_encode(18, 8, 0, 0, 4))
+            time.sleep(0.05)
+        since = time.monotonic()
+        st.command(DO_PAUSE_CONTINUE, 0)
+        assert st.wait_ack(DO_PAUSE_CONTINUE, 10.0, since) == MAV_RESULT_ACCEPTED  # still the service's to answer
+        st.wait_text("heartbeats from 1:191 on the gcs link refused: system 1 is this boat's", 10.0)
+    finally:
+        stop.set()
+        code = svc.stop()
+    assert code == INTERRUPTED
+    said = read_or_empty(svc.out / "sitl.log")
+    assert said.count("asv-sitl: mission changes from 42:190 on the gcs link refused") == 1, said[-3000:]  # once
+    assert " mission changes from 42:190 on the gcs link refused" in said.splitlines()[-1], said[-500:]  # counted
