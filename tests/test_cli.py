@@ -267,3 +267,26 @@ def test_ctrl_c_on_the_two_processes_exits_130_without_a_traceback(module: str) 
     out, _ = proc.communicate(timeout=30)
     assert proc.returncode == 130, out
     assert "Traceback" not in out and ("0 ticks in 0 runs" in out or "stopped after" in out), out
+
+
+def test_a_second_autopilot_on_a_taken_port_refuses_to_start(tmp_path: Path) -> None:
+    """Two asv-autopilot ... --link udpin:127.0.0.1:PORT both started (pymavlink binds with SO_REUSEADDR), and one
+    SITL was armed and flown by each in turn: the second now exits 2, naming the port."""
+    import signal
+    import time
+
+    from tools.run import free_udp_port
+
+    link = f"udpin:127.0.0.1:{free_udp_port()}"
+    first = subprocess.Popen([sys.executable, "-m", "autopilot.cli", str(PAPER), "--rerun", "off", "--link", link],
+                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        time.sleep(2.0)
+        assert first.poll() is None
+        second = subprocess.run([sys.executable, "-m", "autopilot.cli", str(PAPER), "--rerun", "off", "--link", link],
+                                capture_output=True, text=True, timeout=30)
+        assert second.returncode == 2, second
+        assert f"UDP port {link.rsplit(':', 1)[1]} is in use" in second.stderr, second.stderr
+    finally:
+        first.send_signal(signal.SIGINT)
+        first.communicate(timeout=30)

@@ -141,12 +141,31 @@ def _waited(ancillary: list[tuple[int, int, bytes]]) -> float:
 
 
 
+def _refuse_a_taken_port(url: str) -> None:
+    """udpin: LinkError where another socket already listens on the port. pymavlink binds with SO_REUSEADDR, so a
+    second asv-autopilot on the same port started too, and one SITL was armed and flown by each in turn; a bind
+    without it fails on a port that is taken (by a socket with it or without)."""
+    host, _, port = url.removeprefix("udpin:").rpartition(":")
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        probe.bind((host or "0.0.0.0", int(port)))
+    except OSError as exc:
+        raise LinkError(f"cannot open link {url!r}: UDP port {port} is in use (another asv-autopilot or ground "
+                        f"station listens there?): {exc.strerror or exc}") from None
+    except ValueError:
+        return  # pymavlink names a malformed URL itself
+    finally:
+        probe.close()
+
+
 class Endpoint:
     """One MAVLink 2 connection with per-datagram parsing and optional tlog."""
 
     def __init__(self, url: str, sysid: int, compid: int, tlog: TlogWriter | None = None) -> None:
         if not url.startswith(URL_PREFIXES):
             raise LinkError(f"unsupported link URL {url!r} (expected e.g. udpin:127.0.0.1:14540)")
+        if url.startswith("udpin:"):
+            _refuse_a_taken_port(url)
         conn = None
         tries = TCP_CONNECT_TRIES if url.startswith("tcp:") else 1
         for attempt in range(tries):
