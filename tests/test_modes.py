@@ -568,3 +568,21 @@ def test_a_plan_with_a_speed_no_boat_can_be_given_is_refused_by_the_vehicle_and_
     with pytest.raises(ItemError, match=r"DO_CHANGE_SPEED .* m/s: u_d must be at least 0\.05 m/s") as raised:
         plan_from_vehicle(m, items, [], (o.lat, o.lon, o.alt))
     assert raised.value.result == INVALID_PARAM2
+
+
+def test_a_start_at_an_item_far_from_the_boat_is_refused_before_arming(make) -> None:
+    """MISSION_START param1 57 with the boat at the start armed it and handed it back at once ("path error ...
+    past 200 m"): now the start stops before arming, naming the item and the distance, and the service stands
+    by; a start at a near item goes on."""
+    h = make()
+    h.tick(300)  # the service writes the file's path to the vehicle, for ground stations to draw
+    last = max(it.seq for it in h.v.store.items())
+    assert h.command(MISSION_START, float(last)) == ACCEPTED
+    h.tick(400)  # the plan read back, then the check before arming
+    assert h.mode() == "standby", h.said[-5:]
+    said = next(s for s in h.said if "not starting: item" in s)
+    assert f"item {last} is" in said and "m from the boat, past the 50 m a run may be off its path" in said, said
+    assert not [c for c in h.v.sent if c[0] == "send_arm" and c[1]]
+    assert h.command(MISSION_START, 2.0) == ACCEPTED  # the path's first waypoint, 22 m off: near enough
+    h.tick(400)
+    assert h.mode() == "following", h.said[-5:]

@@ -13,6 +13,7 @@ A step that cannot go on ends the run (autopilot.loop.Stop: handed back, with it
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
 
 from autopilot import handshake
@@ -77,11 +78,29 @@ class Preparing(Mode):
         if first_item is not None:
             theta = plan.theta_of(first_item)
             if theta is not None:
+                self._near_enough(plan, first_item, theta)  # before arming: a start there would end at once
                 run.start_theta = theta
         mode = ap.profile.drive_mode
         if mode is not None and not (yield from handshake.set_mode(ap, mode)):
             raise Stop(EXIT_FAILED, f"could not switch the vehicle to {rover_mode_name(mode)}")
         yield from handshake.arm(ap, True)
+
+    def _near_enough(self, plan: RunPlan, item: int, theta: float) -> None:
+        """Stop (before arming) where the boat is farther from the path point at item than a run may be off its
+        path: the fence ([safety] max_cross_track_m) or the divergence bound ([run] max_cross_track_m) would end
+        the run at its first tick (MISSION_START param1 57 with the boat at the start armed it, then handed it
+        back: "path error past 200 m")."""
+        s = self.ap.gate.latest
+        if s is None:
+            return
+        m = plan.mission
+        x, y = m.path.path.point(theta)
+        off = math.hypot(s.x - x, s.y - y)
+        bound = min(m.safety.max_cross_track_m, m.run.max_cross_track_m)
+        if off > bound:
+            raise Stop(EXIT_FAILED, f"not starting: item {item} is {off:.0f} m from the boat, past the "
+                                    f"{bound:g} m a run may be off its path ([safety] and [run] "
+                                    "max_cross_track_m): start from an item nearer the boat, or none")
 
     def _operators_speed(self, plan: RunPlan) -> RunPlan:
         """The plan at the operator's last DO_CHANGE_SPEED (autopilot/operator.py: for this run and the next
