@@ -161,6 +161,10 @@ def test_a_keyless_listener_says_the_peer_signs_only_for_the_peers_signed_packet
         tx.mav.signing.timestamp = int((time.time() - 1420070400) * 1e5)
         tx.send(tx.mav.heartbeat_encode(11, 0, 0, 0, 4))  # now the vehicle signs
         pump()
+        assert not rx.peer_signs  # one could be random bytes that passed a CRC: three from one sender say it
+        for _ in range(2):
+            tx.send(tx.mav.heartbeat_encode(11, 0, 0, 0, 4))
+        pump()
         assert rx.peer_signs and "the other end signs its packets but this one has no key" in rx.dropped_text()
     finally:
         for e in (rx, tx, stranger):
@@ -364,3 +368,29 @@ def test_two_processes_saving_one_keys_timestamps_lose_none(tmp_path: Path) -> N
         w.join(60)
     assert [w.exitcode for w in workers] == [0, 0]
     assert json.loads(path.read_text())["streams"] == {"0:1:1": 300, "0:2:1": 300}
+
+
+def test_random_bytes_never_make_a_keyless_vehicle_say_the_other_end_signs() -> None:
+    """After random-bytes datagrams the SITL's exit line said "the other end signs its packets but this one has
+    no key": now and then random bytes pass a packet's CRC, flag and all. A keyless listener that takes anyone
+    as its peer (the vehicle's ground-station side) says it only for three signed packets from one sender."""
+    port = free_udp_port()
+    rx = Endpoint(f"udpin:127.0.0.1:{port}", 1, 1)
+    tx = Endpoint(f"udpout:127.0.0.1:{port}", 42, 190)
+    try:
+        rng = random.Random(7)
+        for k in range(3000):
+            flagged = bytes([0xFD, rng.randrange(256), 0x01]) + bytes(rng.randrange(256) for _ in range(60))
+            tx.conn.write(flagged if k % 2 else bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300))))
+            if k % 100 == 0:
+                rx.wait(0.01)
+                rx.receive()
+        deadline = time.monotonic() + 0.5
+        while time.monotonic() < deadline:
+            rx.wait(0.05)
+            rx.receive()
+        assert not rx.peer_signs and "signs its packets" not in rx.dropped_text(), rx.dropped_text()
+    finally:
+        for e in (rx, tx):
+            e.close()
+

@@ -67,6 +67,7 @@ RECEIVE_BUDGET_S = 0.002  # [s] parsing work per receive() call; the rest waits 
 # Linux: each datagram's kernel receive time (asm-generic/socket.h; Python's socket module does not name it)
 SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform.startswith("linux") else None)
 TIMESPEC = struct.Struct("@ll")  # struct timespec (tv_sec, tv_nsec), as the kernel hands it in the cmsg
+SIGNED_TO_SAY = 3  # signed packets from one sender, to this end without a key, before it says the peer signs
 REPOINT_S = 0.5  # [s] udpin: the peer's address silent this long before another address may become the peer
 UDP_MAX = 65535
 
@@ -201,6 +202,7 @@ class Endpoint:
         self.bad_signature = 0  # unsigned or wrongly signed, while signing is on
         self._text_id = 0  # the id of the last chunked STATUSTEXT
         self.peer_signs = False  # signed packets arrived while this end has no key (so it cannot check them)
+        self._signed_from: dict[tuple[int, int], int] = {}  # signed packets seen, by (sysid, compid)
 
     def enable_signing(self, key: bytes, link_id: int = 0, allow_unsigned: bool = False,
                        state: Path | None = None) -> None:
@@ -261,7 +263,8 @@ class Endpoint:
         """A valid MAVLink 2 packet with the signed flag, from the peer (not garbage that parsed by chance)."""
         buf = msg.get_msgbuf()
         return (buf[0] == mavlink2.PROTOCOL_MARKER_V2 and bool(buf[2] & mavlink2.MAVLINK_IFLAG_SIGNED)
-                and len(buf) >= 25 and self._is_peer(msg))
+                and len(buf) >= 25 and not msg.get_type().startswith("UNKNOWN")  # an unknown id has no CRC check
+                and self._is_peer(msg))
 
     def _adopt(self, addr: tuple[str, int]) -> None:
         """Replies go to addr, and to nobody else."""
@@ -345,7 +348,11 @@ class Endpoint:
                 if addr is not None and addr == self.peer:
                     self.peer_heard = time.monotonic()
                 if mav.signing.secret_key is None and self._signed_by_peer(msg):
-                    self.peer_signs = True
+                    # SIGNED_TO_SAY from one sender: random bytes pass a packet's CRC now and then (1 in 65,536
+                    # candidates), with random ids, and said "the other end signs" where nothing was signed
+                    who = (msg.get_srcSystem(), msg.get_srcComponent())
+                    self._signed_from[who] = n = self._signed_from.get(who, 0) + 1
+                    self.peer_signs = self.peer_signs or n >= SIGNED_TO_SAY
                 if self.tlog is not None:
                     self.tlog.write(msg.get_msgbuf())
                 out.append((msg, waited))
