@@ -290,3 +290,16 @@ def test_a_second_autopilot_on_a_taken_port_refuses_to_start(tmp_path: Path) -> 
     finally:
         first.send_signal(signal.SIGINT)
         first.communicate(timeout=30)
+
+
+def test_a_second_run_on_one_ground_station_port_is_warned(tmp_path: Path) -> None:
+    """Two asv-runs both streamed to the ground-station port as system 1, and a ground station mixed the two boats
+    into one without a word: the second is warned, naming the port and how to give it its own."""
+    from tools.run import claim_gcs_target
+    from tools.run import free_udp_port as port_
+
+    gcs = f"udpout:127.0.0.1:{port_()}"
+    assert claim_gcs_target(gcs) is None  # this run's now
+    said = claim_gcs_target(gcs)  # another run's claim of the same port
+    assert said is not None and f"another asv-run already streams to {gcs} as system 1" in said
+    assert "--gcs udpout:127.0.0.1:14560" in said and claim_gcs_target("none") is None

@@ -37,6 +37,7 @@ process failed or the run timed out; 2 bad input; 130 interrupted.
 from __future__ import annotations
 
 import argparse
+import fcntl
 import json
 import math
 import os
@@ -44,6 +45,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 from types import FrameType
@@ -455,6 +457,9 @@ def _main(argv: list[str] | None) -> int:
     if sitl_cmd is not None:
         sitl_cmd += view_args["sitl"]
 
+    clash = claim_gcs_target(args.gcs)
+    if clash is not None:
+        print(f"asv-run: warning: {clash}", file=sys.stderr, flush=True)
     interrupted = {"sig": 0}
 
     def on_signal(signum: int, _frame: FrameType | None) -> None:
@@ -601,6 +606,27 @@ def _main(argv: list[str] | None) -> int:
     if not m:
         return EXIT_FAILED
     return EXIT_OK
+
+
+_GCS_CLAIMS: list[int] = []  # the flocks this process holds on its ground-station targets (until it exits)
+
+
+def claim_gcs_target(gcs: str | None) -> str | None:
+    """A warning where another asv-run already streams to this ground-station target, else None (the target
+    claimed for this run: an flock on a file in the temporary folder, held until the process exits). Two
+    asv-runs on one port both speak as system 1, and a ground station mixes the two boats into one."""
+    if not gcs or not gcs.startswith("udpout:"):
+        return None
+    name = gcs.removeprefix("udpout:").replace(":", "-").replace("/", "-")
+    fd = os.open(Path(tempfile.gettempdir()) / f"asv-gcs-{name}.lock", os.O_CREAT | os.O_RDWR, 0o666)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        return (f"another asv-run already streams to {gcs} as system 1: a ground station there would mix the two "
+                "boats into one. Give this run a port of its own (--gcs udpout:127.0.0.1:14560) or --gcs none")
+    _GCS_CLAIMS.append(fd)
+    return None
 
 
 def _picture(folder: Path, mission: Mission) -> None:
