@@ -89,8 +89,12 @@ def test_the_observer_is_told_the_throttle_the_firmware_reads(tau_u: float, tau_
     us = 1.0 / min(hi - trim, trim - lo)  # one microsecond of output
     # the nearest output, not the one truncated toward zero: within half a percent and a microsecond
     assert abs(outputs[0] - wanted[0]) <= 0.005 + us + 1e-9
-    if command == "rc":  # the steering: within a microsecond
+    from mission.mavlink.ardupilot import ROVER_RUDDER_DISARM_STEERING, ROVER_RUDDER_TRIM_ZONE_US, RUDDER_SAFE_STEERING
+
+    at_trim = abs(p_thr - trim) <= ROVER_RUDDER_TRIM_ZONE_US
+    if command == "rc" and not (at_trim and wanted[1] < -RUDDER_SAFE_STEERING):  # the steering: within a us
         assert abs(outputs[1] - wanted[1]) <= us + 1e-9
+    assert not (at_trim and ch.read(p_str, 4500) < ROVER_RUDDER_DISARM_STEERING)  # never the rudder disarm
 
 
 def test_servo_pulses_as_the_firmware_puts_them_out() -> None:
