@@ -17,7 +17,10 @@ Each row is one fault, its figure and the target (docs/operator.md, "Whom the bo
 - flood: 65 kB random datagrams at 400/s (26 MB/s) during a real-time run; loop period p99 against a clean
   run (target within 1 ms), and whether it ran to the end;
 - dead peers: SITL's zero thrust after the autopilot is killed, the autopilot's exit after SITL is killed;
-- missions: tracebacks over 10,000 mutated mission files, and over the accepted ones run for 3 s (target 0).
+- missions: tracebacks over 10,000 mutated mission files, and over the accepted ones run for 3 s (target 0);
+- a stranger on the ground station's port: uploads, a clear, disarms, stream requests; what got through
+  (target 0) and the operator's upload beside it;
+- a vehicle sped up without the autopilot told: starts flown of 10 (target 10).
 
     python -m tools.bench.faults [--quick]
 
@@ -541,6 +544,108 @@ def missions(n: int) -> list[dict]:
              "ok": bad_runs == 0}]
 
 
+def stranger_on_the_gcs_port(procs: Procs, tmp: Path) -> dict:
+    """A stranger (sysid 42) on the ground station's port of a SITL vehicle the autopilot's system armed: 10
+    MISSION_COUNTs, a CLEAR_ALL, 5 disarms, 12 stream requests at 1 us and a REQUEST_MESSAGE; what it got through
+    (target 0), and the operator's upload beside it (the vehicle asks for its first item)."""
+    from mission.mavlink.protocol import ACCEPTED as MISSION_ACCEPTED
+    from mission.mavlink.protocol import DENIED as MISSION_DENIED
+    from mission.mavlink.protocol import Item
+
+    port, gcs_port = free_udp_port(), free_udp_port()
+    ap = Endpoint(f"udpin:127.0.0.1:{port}", 1, 191)  # the autopilot's system, which may arm
+    gcs = Endpoint(f"udpin:127.0.0.1:{gcs_port}", 255, 190)  # the operator's socket, the stranger's too
+    sitl = procs("stranger-sitl", "sitl.cli", str(PAPER), "--rerun", "off", "--realtime", "--link",
+                 f"udpout:127.0.0.1:{port}", "--gcs", f"udpout:127.0.0.1:{gcs_port}", "--truth",
+                 str(tmp / "stranger-truth.csv"))
+    got: list = []
+
+    def pump(seconds: float) -> None:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            for e in (ap, gcs):
+                e.wait(0.01)
+                got.extend(m for m in e.receive() if e is gcs)
+
+    def as_stranger(msg) -> None:
+        gcs.mav.srcSystem = 42
+        try:
+            gcs.send(msg)
+        finally:
+            gcs.mav.srcSystem = 255
+
+    try:
+        deadline = time.monotonic() + 20
+        while (ap.peer is None or gcs.peer is None) and time.monotonic() < deadline:
+            pump(0.05)
+        ap.send(ap.mav.command_long_encode(1, 1, 400, 0, 1.0, 0, 0, 0, 0, 0, 0))  # armed by the autopilot's system
+        pump(0.5)
+        start = len(got)
+        for _ in range(10):
+            as_stranger(gcs.mav.mission_count_encode(1, 1, 4, 0))
+            pump(0.1)
+        as_stranger(gcs.mav.mission_clear_all_encode(1, 1, 0))
+        for _ in range(5):
+            as_stranger(gcs.mav.command_long_encode(1, 1, 400, 0, 0.0, 0, 0, 0, 0, 0, 0))
+        for msg_id in (24, 30, 31, 32, 33, 1, 74, 62, 42, 147, 241, 0):
+            as_stranger(gcs.mav.command_long_encode(1, 1, 511, 0, msg_id, 1.0, 0, 0, 0, 0, 0))
+        as_stranger(gcs.mav.command_long_encode(1, 1, 512, 0, 33, 0, 0, 0, 0, 0, 0))
+        pump(1.0)
+        rate0 = len(got)
+        pump(2.0)
+        per_s = (len(got) - rate0) / 2.0
+        gcs.mission_count((1, 1), 2, 0)  # the operator's upload, beside it: the vehicle asks for item 0
+        home = Item(0, 0, 16, 0, 1, 0.0, 0.0, 0.0, 0.0, 464500000, 65500000, 0.0)
+        pump(0.5)
+        asked = [m for m in got[start:] if m.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST")]
+        if asked:
+            gcs.mission_item((1, 1), home)
+        pump(0.5)
+    finally:
+        sitl.send_signal(signal.SIGTERM)
+        sitl.wait(10)
+        for e in (ap, gcs):
+            e.close()
+    after = got[start:]
+    mission_acks = [int(m.type) for m in after if m.get_type() == "MISSION_ACK"]
+    cmd_acks = [(int(m.command), int(m.result)) for m in after if m.get_type() == "COMMAND_ACK"]
+    accepted = [a for a in cmd_acks if a[1] == 0]
+    rows = _truth(tmp / "stranger-truth.csv")
+    disarmed = any(r["armed"] == 0.0 for r in rows[len(rows) // 2:])
+    taken = len(accepted) + mission_acks.count(MISSION_ACCEPTED) + int(disarmed)
+    return {"fault": "a stranger (42) on the GCS port: 10 uploads begun, a clear, 5 disarms, 12 stream requests at "
+                     "1 us, a request",
+            "figure": f"{len(cmd_acks) - len(accepted)} commands DENIED, {len(accepted)} accepted; "
+                      f"{mission_acks.count(MISSION_DENIED)} uploads DENIED; armed to the end: {not disarmed}; "
+                      f"GCS link {per_s:.0f} messages/s after; the operator's upload asked for its items: "
+                      f"{bool(asked)}",
+            "target": "0 taken, the operator's upload served", "ok": taken <= 0 and bool(asked)}
+
+
+def unannounced_speedup(procs: Procs, tmp: Path, starts: int) -> dict:
+    """The Rover personality at --speedup 8, the autopilot not told: starts flown (exit 0, ticks run) of starts."""
+    flown = 0
+    for k in range(starts):
+        port = free_udp_port()
+        ap = procs(f"fast{k}-ap", "autopilot.cli", str(PAPER), "--vehicle", "ardupilot-rover", "--rerun", "off",
+                   "--link", f"udpin:127.0.0.1:{port}", "--duration", "10")
+        _wait_for(ap, "waiting for the vehicle's heartbeat", 20)
+        sitl = procs(f"fast{k}-sitl", "sitl.cli", str(PAPER), "--personality", "ardupilot-rover", "--rerun", "off",
+                     "--link", f"udpout:127.0.0.1:{port}", "--gcs", "none", "--speedup", "8", "--param",
+                     "SCHED_LOOP_RATE=200")
+        try:
+            code = ap.wait(60)
+        except subprocess.TimeoutExpired:
+            code = None
+        sitl.send_signal(signal.SIGINT)
+        sitl.wait(10)
+        log = _log(ap)
+        flown += code == 0 and " 0 ticks in" not in log and "clock runs" in log
+    return {"fault": f"a vehicle at --speedup 8, the autopilot not told, {starts} starts",
+            "figure": f"{flown} of {starts} flown, the cause said", "target": f"{starts} of {starts}",
+            "ok": flown == starts}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="bench.faults", description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="1,000 ports and 2,000 missions instead of 5,000 and 10,000")
@@ -552,7 +657,8 @@ def main(argv: list[str] | None = None) -> int:
         try:
             steps = [lambda: [foreign_commands(procs, tmp)], lambda: [forged_state(procs, tmp)],
                      lambda: [forged_in_gate(procs, tmp, 1)], lambda: [forged_in_gate(procs, tmp, 10)],
-                     lambda: [vehicle_heartbeat_spray(procs, tmp)], lambda: [replay_into_restart(procs, tmp)]]
+                     lambda: [vehicle_heartbeat_spray(procs, tmp)], lambda: [replay_into_restart(procs, tmp)],
+                     lambda: [stranger_on_the_gcs_port(procs, tmp)], lambda: [unannounced_speedup(procs, tmp, 10)]]
             for step in steps:
                 rows += step()
                 print(f"{rows[-1]['fault']}: {rows[-1]['figure']}", flush=True)
