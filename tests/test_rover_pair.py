@@ -559,6 +559,7 @@ def test_a_vehicle_sped_up_without_the_autopilot_told_is_flown_and_the_cause_sai
     assert ap.wait(90) == 0, log_of(ap)
     log = log_of(ap)
     # (at x4 its 1 Hz first stream lands on the gate's edge, believed or not by a millisecond: x8 is past it)
-    assert "the vehicle's clock runs 8.0x wall time" in log and "pass --speedup 8" in log, log
+    said = re.search(r"the vehicle's clock runs (\d+\.\d)x wall time", log)  # measured from arrivals: 7.9 loaded
+    assert said and 7.0 <= float(said[1]) <= 9.0 and "pass --speedup 8" in log, log
     ticks = int(log.split(" ticks in 1 run")[0].rsplit("\n", 1)[-1].split(": ")[-1])
     assert ticks > 100, log  # 20 s of vehicle time at 50 Hz of wall time: an eighth of it
