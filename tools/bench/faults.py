@@ -19,7 +19,8 @@ Each row is one fault, its figure and the target (docs/operator.md, "Whom the bo
 - dead peers: SITL's zero thrust after the autopilot is killed, the autopilot's exit after SITL is killed;
 - missions: tracebacks over 10,000 mutated mission files, and over the accepted ones run for 3 s (target 0);
 - a stranger on the ground station's port: uploads, a clear, disarms, stream requests; what got through
-  (target 0) and the operator's upload beside it;
+  (target 0) and the operator's upload beside it; heartbeats as the service from there (the operator's
+  starts still reach it: target 10 of 10); the repros' absurd speeds, in commands and plans (target 0 taken);
 - a vehicle sped up without the autopilot told: starts flown of 10 (target 10).
 
     python -m tools.bench.faults [--quick]
@@ -646,6 +647,72 @@ def unannounced_speedup(procs: Procs, tmp: Path, starts: int) -> dict:
             "ok": flown == starts}
 
 
+def posing_as_the_service(procs: Procs, tmp: Path) -> dict:
+    """Heartbeats as the service (1:191) from the ground station's port at 20 Hz while the operator (255) sends 10
+    MISSION_STARTs to the vehicle: how many the vehicle passed on to the real service on its autopilot link
+    (target 10), and its "no autopilot is connected" answers (target 0)."""
+    port, gcs_port = free_udp_port(), free_udp_port()
+    service = Endpoint(f"udpin:127.0.0.1:{port}", 1, 191)
+    gcs = Endpoint(f"udpin:127.0.0.1:{gcs_port}", 255, 190)
+    sitl = procs("posing-sitl", "sitl.cli", str(PAPER), "--rerun", "off", "--realtime", "--link",
+                 f"udpout:127.0.0.1:{port}", "--gcs", f"udpout:127.0.0.1:{gcs_port}")
+    passed, rejected = 0, 0
+
+    def pump(seconds: float) -> None:
+        nonlocal passed, rejected
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            for e in (service, gcs):
+                e.wait(0.005)
+                for m in e.receive():
+                    if e is service and m.get_type() == "COMMAND_LONG" and int(m.command) == 300:
+                        passed += 1
+                    if e is gcs and m.get_type() == "COMMAND_ACK" and int(m.command) == 300 and int(m.result) == 1:
+                        rejected += 1
+
+    try:
+        deadline = time.monotonic() + 20
+        while (service.peer is None or gcs.peer is None) and time.monotonic() < deadline:
+            pump(0.05)
+        service.send(service.mav.heartbeat_encode(18, 8, 0, 0, 3))  # the real service, heard on its link
+        pump(0.3)
+        for k in range(40):  # 2 s of the spoof; a start every 0.2 s
+            gcs.mav.srcSystem, gcs.mav.srcComponent = 1, 191
+            gcs.send(gcs.mav.heartbeat_encode(18, 8, 0, 0, 4))
+            gcs.mav.srcSystem, gcs.mav.srcComponent = 255, 190
+            if k % 4 == 0:
+                gcs.send(gcs.mav.command_long_encode(1, 1, 300, 0, 0, 0, 0, 0, 0, 0, 0))
+            pump(0.05)
+        pump(0.5)
+    finally:
+        sitl.send_signal(signal.SIGTERM)
+        sitl.wait(10)
+        for e in (service, gcs):
+            e.close()
+    return {"fault": "heartbeats as the service (1:191) from the GCS port at 20 Hz, 10 starts from the operator",
+            "figure": f"{passed} of 10 passed on to the service, {rejected} 'no autopilot is connected'",
+            "target": "10 of 10, 0", "ok": passed == 10 and rejected == 0}
+
+
+def absurd_speeds() -> dict:
+    """The repros' speeds, in DO_CHANGE_SPEED (Mission.speed_refusal, the operator's first check) and in a plan
+    the SITL vehicle is given (sitl.plans.check_plan): how many are taken (target 0)."""
+    from mission.load import load
+    from mission.plan import items_from_wpl
+    from sitl.plans import check_plan
+
+    m = load("harbour")
+    wpl = ROOT / "tests" / "missions" / "harbour6.waypoints"
+    items = items_from_wpl(wpl.read_text(), wpl.name)
+    commands = (1.4e-45, 1e-30, 0.001, 3.4e38, math.inf, math.nan)
+    plans = (3.4e38, 1e-45)
+    taken = sum(m.speed_refusal(u) is None for u in commands)
+    taken += sum(check_plan(m, tuple(it._replace(param2=u) if it.command == 178 else it for it in items)) is None
+                 for u in plans)
+    return {"fault": "absurd speeds: DO_CHANGE_SPEED 1.4e-45, 1e-30, 0.001, 3.4e38, inf, nan; plans at 3.4e38, 1e-45",
+            "figure": f"{taken} of {len(commands) + len(plans)} taken", "target": "0", "ok": taken == 0}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="bench.faults", description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="1,000 ports and 2,000 missions instead of 5,000 and 10,000")
@@ -658,7 +725,8 @@ def main(argv: list[str] | None = None) -> int:
             steps = [lambda: [foreign_commands(procs, tmp)], lambda: [forged_state(procs, tmp)],
                      lambda: [forged_in_gate(procs, tmp, 1)], lambda: [forged_in_gate(procs, tmp, 10)],
                      lambda: [vehicle_heartbeat_spray(procs, tmp)], lambda: [replay_into_restart(procs, tmp)],
-                     lambda: [stranger_on_the_gcs_port(procs, tmp)], lambda: [unannounced_speedup(procs, tmp, 10)]]
+                     lambda: [stranger_on_the_gcs_port(procs, tmp)], lambda: [posing_as_the_service(procs, tmp)],
+                     lambda: [absurd_speeds()], lambda: [unannounced_speedup(procs, tmp, 10)]]
             for step in steps:
                 rows += step()
                 print(f"{rows[-1]['fault']}: {rows[-1]['figure']}", flush=True)
