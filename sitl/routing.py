@@ -11,7 +11,7 @@ from mission.mavlink.wire import VEHICLE_COMPID
 from sitl.mavlink_io import CommandIn, HeartbeatIn, RelayIn, VehicleLink
 
 if TYPE_CHECKING:
-    from sitl.runner import Vehicle
+    from sitl.runner import Vehicle, VehicleConfig
 
 # the operator's commands that run a mission (MAV_CMD): this SITL's autopilot runs them, so the vehicle passes
 # them on to it (docs/operator.md); the ardupilot-rover personality answers them as ArduPilot does
@@ -106,3 +106,24 @@ class Router:
         self.delegated[c.command] = (link, (c.source_system, c.source_component))
         v.autopilot.forward(c.raw)
         return True
+
+
+def refusal_rule(cfg: VehicleConfig, commander: tuple[int, int] | None, who: tuple[int, int], operator: bool,
+                 posing: bool) -> str:
+    """The rule a refused input broke, in words (the vehicle says it once per kind, link and sender)."""
+    if posing:
+        return f"system {who[0]} is this boat's, heard on the autopilot link only"
+    if operator:
+        return (f"only the ground station (sysid {cfg.operator_sysid}) and the autopilot (sysid "
+                f"{cfg.autopilot_sysid}) change what this boat does")
+    armer = f"{commander[0]}:{commander[1]}" if commander else f"{cfg.autopilot_sysid}:*"
+    return f"only the autopilot ({armer} on the autopilot link) drives this boat"
+
+
+def refusals_text(refused: dict[tuple[str, str, int, int], int]) -> str:
+    """The refusals counted by (what, link, sysid, compid), in words, for the vehicle's exit line."""
+    if not refused:
+        return "no input refused"
+    return ", ".join(f"{n} {what} from {sysid}:{compid} on the {name} refused"
+                     for (what, name, sysid, compid), n in refused.items())
+

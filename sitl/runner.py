@@ -65,7 +65,7 @@ from sitl.mavlink_io import (
     VehicleLink,
 )
 from sitl.parameters import answer_param, mission_params
-from sitl.routing import Router
+from sitl.routing import Router, refusal_rule, refusals_text
 from sitl.streams import GCS_DEFAULT_INTERVALS, LinkStreams, Streams, name_of, send_message
 
 TRUTH_COLUMNS = (
@@ -284,22 +284,12 @@ class Vehicle(Boat):
         n = self.refused.get(key, 0)
         self.refused[key] = n + 1
         if n == 0:
-            armer = f"{self.commander[0]}:{self.commander[1]}" if self.commander else f"{self.cfg.autopilot_sysid}:*"
-            if posing:
-                rule = f"system {who[0]} is this boat's, heard on the autopilot link only"
-            elif operator:
-                rule = (f"only the ground station (sysid {self.cfg.operator_sysid}) and the autopilot (sysid "
-                        f"{self.cfg.autopilot_sysid}) change what this boat does")
-            else:
-                rule = f"only the autopilot ({armer} on the autopilot link) drives this boat"
+            rule = refusal_rule(self.cfg, self.commander, who, operator, posing)
             self._event(f"{what} from {who[0]}:{who[1]} on the {link.name} refused: {rule}", "WARNING")
 
     def refused_text(self) -> str:
         """The refusals, in words, for the exit line."""
-        if not self.refused:
-            return "no input refused"
-        return ", ".join(f"{n} {what} from {sysid}:{compid} on the {name} refused"
-                         for (what, name, sysid, compid), n in self.refused.items())
+        return refusals_text(self.refused)
 
     def _may_arm(self, link: VehicleLink, c: CommandIn) -> bool:
         """The trust model (docs/operator.md, "Whom the boat obeys"): only the autopilot's system, on the autopilot

@@ -217,3 +217,29 @@ def test_the_mode_walker_sees_an_assignment_and_a_reach(tmp_path: Path) -> None:
     bad.write_text("def f(ap, self):\n    ap.gate.armed = False\n    self.ap.exit_code = 3\n    ap.latest.x\n")
     used, assigned = _ap_uses(bad)
     assert "latest" in used and len(assigned) == 2, (used, assigned)
+
+
+def test_the_house_keeps_its_shape() -> None:
+    """The checks that catch a relapse of the house: no class in the product over 300 lines, no process plumbing
+    at mission/'s top level (the format only), a README of at most 450 lines, and no dates or issue numbers in
+    code (they belong to docs/)."""
+    import ast
+    import re
+
+    root = Path(__file__).resolve().parent.parent
+    product = [p for pkg in ("autopilot", "sitl", "mission", "tools") for p in (root / pkg).rglob("*.py")]
+    big = []
+    for path in product:
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ClassDef) and node.end_lineno - node.lineno + 1 > 300:  # type: ignore[operator]
+                big.append(f"{path.relative_to(root)}:{node.name}")
+    assert not big, big
+    top = {p.name for p in (root / "mission").glob("*.py")}
+    assert top == {"__init__.py", "expr.py", "geodesy.py", "load.py", "paths.py", "plan.py", "schema.py",
+                   "shapes.py"}, top
+    assert len((root / "README.md").read_text().splitlines()) <= 450
+    dated = re.compile(r"\bissues? \d+\b|\(issue\b|\b20\d\d-[01]\d-[0-3]\d\b", re.I)
+    found = [f"{p.relative_to(root)}:{k + 1}" for p in [*product, *(root / "tests").glob("*.py")]
+             for k, line in enumerate(p.read_text().splitlines())
+             if dated.search(line) and "2015-01-01" not in line and p.name != "test_boundaries.py"]
+    assert not found, found
