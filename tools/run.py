@@ -560,7 +560,7 @@ def _main(argv: list[str] | None) -> int:
     if sitl_code not in (0, None, -signal.SIGTERM) and not problem and ardu_cmd is None:
         problem = f"sitl failed (exit {sitl_code})"
     if problem:
-        log = out / ("sitl.log" if sitl_cmd is not None else "ardupilot.log")
+        log = out / ("sitl.log" if sitl_cmd is not None and not problem.startswith("ArduPilot") else "ardupilot.log")
         print(f"asv-run: {problem}; last lines of {log}:", file=sys.stderr)
         print(_tail(log), file=sys.stderr)
     mode_text = "lockstep" if args.lockstep else f"real time x{args.speedup:g}"
