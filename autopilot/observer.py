@@ -28,6 +28,8 @@ is what the controller sent at the previous tick, after saturation).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 from autopilot.discrete import sig, sign, super_twisting_layered
 
 
@@ -96,8 +98,8 @@ class DisturbanceObserver:
             self.reset(u, v, r)
             return self.d_hat
         MX, d_hat, Pi, self._f_prev = observer_step(
-            self.implicit, self.m11, self.m22, self.m33, self.d11, self.d22, self.d33, tuple(self.MX),
-            tuple(self.d_hat), tuple(self.Pi), self._f_prev, u, v, r, tau_u, tau_r, h, self.mu1, self.mu2, self.phi)
+            self.implicit, self.m11, self.m22, self.m33, self.d11, self.d22, self.d33, self.MX, self.d_hat,
+            self.Pi, self._f_prev, u, v, r, tau_u, tau_r, h, self.mu1, self.mu2, self.phi)
         self.MX, self.d_hat, self.Pi = list(MX), list(d_hat), list(Pi)
         return self.d_hat
 
@@ -122,7 +124,8 @@ def observer_start(m11: float, m22: float, m33: float, d11: float, d22: float, d
 
 
 def observer_step(implicit: bool, m11: float, m22: float, m33: float, d11: float, d22: float, d33: float,
-                  MX: tuple, d_hat: tuple, Pi: tuple, f_old: tuple, u: float, v: float, r: float, tau_u: float,
+                  MX: Sequence[float], d_hat: Sequence[float], Pi: Sequence[float], f_old: Sequence[float],
+                  u: float, v: float, r: float, tau_u: float,
                   tau_r: float, h: float, mu1: float, mu2: float, phi: tuple) -> tuple:
     """(8)-(10) on all three axes over an interval of h [s] with (tau_u, 0, tau_r) held, to the velocity (u, v, r)
     measured at its end: returns the new (MX, d_hat, Pi, f(nu)). phi: the boundary layer per axis [N s, N m s].
