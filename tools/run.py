@@ -496,6 +496,7 @@ def _main(argv: list[str] | None) -> int:
               f"udp 127.0.0.1:{port}{where}, run folder {out}", flush=True)
         started = time.monotonic()
         deadline = started + timeout
+        firmware = FirmwareWatch(procs["ardupilot"], out / "ardupilot.log", started) if "ardupilot" in procs else None
         ap, sitl = procs["autopilot"], procs.get("sitl")
         while ap.poll() is None:
             if interrupted["sig"]:
@@ -507,8 +508,8 @@ def _main(argv: list[str] | None) -> int:
             if code is not None and code != 0:
                 problem = f"sitl failed (exit {code})"
                 break
-            if "ardupilot" in procs:
-                problem = ardupilot_stopped(procs["ardupilot"], out / "ardupilot.log", started)
+            if firmware is not None:
+                problem = firmware.stopped()
                 if problem:
                     break
             status.update()
@@ -639,22 +640,38 @@ def _picture(folder: Path, mission: Mission) -> None:
         print(f"asv-run: no picture of {folder}: {exc}", file=sys.stderr)
 
 
-def ardupilot_stopped(proc: subprocess.Popen, log: Path, started: float) -> str:
-    """Why the firmware stopped, at once, or "" while it runs: it exited, or it panicked (ArduPilot SITL prints
-    "PANIC: ..." and then hangs, trying to dump its stack: measured with 4.6.2 and a defaults file it cannot
-    read), with how long after the start and where its log is."""
-    after = f"after {time.monotonic() - started:.1f} s"
-    if proc.poll() is not None:
-        return f"ArduPilot SITL exited (code {proc.returncode}) {after}; its log: {log}"
-    try:
-        with log.open("rb") as fh:
-            text = fh.read(65536).decode(errors="replace")
-    except OSError:
+class FirmwareWatch:
+    """Why the firmware stopped, at once: it exited, or it panicked (ArduPilot SITL prints "PANIC: ..." and then
+    hangs, trying to dump its stack: measured with 4.6.2 and a defaults file it cannot read). Its log is read as
+    it grows, each byte once, up to its first BOOT_LOG_BYTES (a panic comes at boot)."""
+
+    BOOT_LOG_BYTES = 65536
+
+    def __init__(self, proc: subprocess.Popen, log: Path, started: float) -> None:
+        self.proc, self.log, self.started = proc, log, started
+        self.read = 0  # bytes of the log read so far
+        self.partial = b""  # the last line read, not yet ended
+
+    def stopped(self) -> str:
+        """"" while it runs, else why, with how long after the start and where its log is."""
+        after = f"after {time.monotonic() - self.started:.1f} s"
+        if self.proc.poll() is not None:
+            return f"ArduPilot SITL exited (code {self.proc.returncode}) {after}; its log: {self.log}"
+        if self.read >= self.BOOT_LOG_BYTES:
+            return ""
+        try:
+            with self.log.open("rb") as fh:
+                fh.seek(self.read)
+                new = fh.read(self.BOOT_LOG_BYTES - self.read)
+        except OSError:
+            return ""
+        self.read += len(new)
+        *lines, self.partial = (self.partial + new).split(b"\n")
+        for line in lines:
+            text = line.decode(errors="replace").strip()
+            if text.startswith("PANIC:"):
+                return f"ArduPilot SITL stopped {after}: {text}; its log: {self.log}"
         return ""
-    for line in text.splitlines():
-        if line.startswith("PANIC:"):
-            return f"ArduPilot SITL stopped {after}: {line.strip()}; its log: {log}"
-    return ""
 
 
 def standby_summary(out: Path, mission: Mission, problem: str, ardupilot: bool) -> int:
