@@ -82,8 +82,8 @@ class StateGate:
         latest = self.latest
         if latest is not None and rec.time_usec <= latest.time_usec:
             return False
-        why = self._implausible(rec, now)
-        if why is not None and why.startswith("stamped") and self._fast_clock(rec, now):
+        why, ahead = self._implausible(rec, now)
+        if ahead and self._fast_clock(rec, now):
             self._believe(rec, now)
         elif why is not None:
             self.implausible += 1
@@ -102,21 +102,22 @@ class StateGate:
         if self.states_seen == 1:  # ask for the vehicle's clock before the first command needs it
             self.first_state(now, rec.time_usec)
 
-    def _implausible(self, rec: StateIn, now: float) -> str | None:
-        """Why rec cannot be the vehicle's next state after the last one believed, or None if it can."""
+    def _implausible(self, rec: StateIn, now: float) -> tuple[str | None, bool]:
+        """Why rec cannot be the vehicle's next state after the last one believed (None if it can), and whether
+        that is its stamp, too far ahead (what a fast clock does: _fast_clock)."""
         last = self.latest
         if last is None:
-            return None
+            return None, False
         dt = (rec.time_usec - last.time_usec) * 1e-6
         wall = max(0.0, now - self.latest_wall)
         ahead = 2.0 * wall * max(1.0, self.cfg.speedup, self.clock_rate) + CLOCK_SLACK_S
         if dt > ahead:
             return (f"stamped {dt:.3f} s after the last state, {wall:.3f} s of wall time later (more than "
-                    f"{ahead:.3f} s: not the vehicle's clock)")
+                    f"{ahead:.3f} s: not the vehicle's clock)"), True
         jump = math.hypot(rec.x - last.x, rec.y - last.y)
         if not jump <= MAX_SPEED_MPS * dt + POSITION_SLACK_M:
-            return f"{jump:.1f} m from the last state in {dt:.3f} s (faster than {MAX_SPEED_MPS:g} m/s)"
-        return None
+            return f"{jump:.1f} m from the last state in {dt:.3f} s (faster than {MAX_SPEED_MPS:g} m/s)", False
+        return None, False
 
     def _fast_clock(self, rec: StateIn, now: float) -> bool:
         """rec, stamped too far ahead of the last state believed: True once FAST_CLOCK_STATES of them, each
