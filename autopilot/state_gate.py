@@ -17,7 +17,11 @@ A gate never locks out a steady, self-consistent stream: a vehicle whose clock r
 with --speedup the autopilot was not told of) stamps every state too far ahead of the last believed one, which
 then never changes. FAST_CLOCK_STATES such states, each consistent with the one before, once the believed stream
 is quiet for the stale timeout, give the clock's rate (vehicle seconds per wall second): the gate takes it as
-the speed-up from then on, says so once, naming the cause, and believes the stream.
+the speed-up from then on, says so once, naming the cause, and believes the stream. A fast clock whose stream
+is dense enough to pass the gate anyway (a state every few wall milliseconds) is measured from the believed
+stream itself, over windows of CLOCK_MEASURE_S of wall time: two windows in a row that agree, each past
+CLOCK_FAST_SHARE times the speed-up told, are said the same way (a process stalled once bunches its arrivals and
+inflates one window, not two; not in lockstep, where the vehicle's clock is the autopilot's pace).
 
 Also here: the vehicle's heartbeat (found, back, and its mode and arming as the operator's word,
 autopilot/operator.py), its pre-arm report (SYS_STATUS), its navigation filter (EKF_STATUS_REPORT), its
@@ -40,6 +44,8 @@ POSITION_SLACK_M = 2.0  # [m] plus this, for position noise and a GNSS fix's jum
 JUMP_ACCEL_MPS2 = 5.0  # [m/s^2] give or take this much acceleration (plus POSITION_SLACK_M)
 CONFIRM_STATES = 3  # states that agree with each other make a jump believed, once the believed stream stopped
 FAST_CLOCK_STATES = 5  # stamped too far ahead, yet a steady stream of them: the vehicle's clock runs fast
+CLOCK_MEASURE_S = 1.0  # [s] of wall time: the believed stream's clock is measured over windows this long
+CLOCK_FAST_SHARE = 2.0  # a clock this many times the speed-up told, in two windows in a row that agree, is said
 
 Say = Callable[..., None]
 
@@ -62,6 +68,9 @@ class StateGate:
         self.candidates: list[StateIn] = []  # the last ones, consistent with each other
         self.fast: list[tuple[StateIn, float]] = []  # states stamped too far ahead, consistent, and their arrival
         self.clock_rate = 1.0  # the vehicle's clock in wall seconds' worth, measured when it runs fast
+        self.clock_said = False  # the fast clock named to the operator (once)
+        self.measure_from: tuple[int, float] | None = None  # the believed window's first state: stamp, arrival
+        self.window_rate: float | None = None  # the clock's rate over the last window (CLOCK_MEASURE_S)
         self.state_hz: float | None = None  # the delivered state rate [Hz of vehicle time], ArduPilot
         # the vehicle's own word
         self.vehicle_hb: HeartbeatIn | None = None
@@ -101,6 +110,18 @@ class StateGate:
         self.states_seen += 1
         if self.states_seen == 1:  # ask for the vehicle's clock before the first command needs it
             self.first_state(now, rec.time_usec)
+        if self.cfg.lockstep or self.clock_said:
+            return
+        if self.measure_from is None:
+            self.measure_from = (rec.time_usec, now)
+        elif now - self.measure_from[1] >= CLOCK_MEASURE_S:
+            rate = (rec.time_usec - self.measure_from[0]) * 1e-6 / (now - self.measure_from[1])
+            self.measure_from = (rec.time_usec, now)
+            last, self.window_rate = self.window_rate, rate
+            fast = CLOCK_FAST_SHARE * max(1.0, self.cfg.speedup)
+            if last is not None and min(last, rate) > fast and abs(rate - last) <= 0.2 * last:
+                self.clock_rate = max(self.clock_rate, rate)
+                self._say_clock(rate)
 
     def _implausible(self, rec: StateIn, now: float) -> tuple[str | None, bool]:
         """Why rec cannot be the vehicle's next state after the last one believed (None if it can), and whether
@@ -135,13 +156,19 @@ class StateGate:
         rate = (last.time_usec - first.time_usec) * 1e-6 / (w1 - w0)
         if not 1.0 < rate < 1000.0:
             return False
-        told = max(1.0, self.cfg.speedup)
         self.clock_rate = rate
         fast.clear()
+        self._say_clock(rate)
+        return True
+
+    def _say_clock(self, rate: float) -> None:
+        if self.clock_said:
+            return
+        self.clock_said = True
+        told = max(1.0, self.cfg.speedup)
         self.say(f"the vehicle's clock runs {rate:.1f}x wall time, not the {told:g}x this autopilot was told: is it a "
                  f"SITL with --speedup {rate:.0f}? pass --speedup {rate:.0f}. Believing its states at that rate",
                  "WARN", operator=True)
-        return True
 
     @staticmethod
     def _consistent(last: StateIn, rec: StateIn) -> bool:
@@ -181,6 +208,7 @@ class StateGate:
         self.latest, self.latest_wall = None, -math.inf
         self.candidates.clear()
         self.fast.clear()
+        self.measure_from, self.window_rate = None, None
         self.ready, self.nav, self.state_hz = None, None, None
         if self.assembler is not None:
             a = self.assembler

@@ -553,13 +553,16 @@ def test_a_vehicle_sped_up_without_the_autopilot_told_is_flown_and_the_cause_sai
     """The Rover personality sped up, the autopilot not told: its gate ignored every state (each stamped too far
     ahead of the one believed, which then never changed), ran 0 ticks and refused to arm naming the wrong
     cause. It now measures the clock from the stream, says "runs 8.0x wall time ... pass --speedup 8", and
-    flies."""
-    ap, _sitl = _rover_pair(spawn, tmp_path, PAPER, free_udp_port(), ap_extra=("--duration", "20"),
+    flies. Whether its 1 Hz first stream trips the gate or its 50 Hz one is asked for first (loaded: every state
+    believed, 125 ticks, the cause unsaid, a failure once in CI), the words are said: 40 s of vehicle time leave
+    the believed stream's measurement its two windows."""
+    ap, _sitl = _rover_pair(spawn, tmp_path, PAPER, free_udp_port(), ap_extra=("--duration", "40"),
                             sitl_extra=("--speedup", "8", "--param", "SCHED_LOOP_RATE=200"))
     assert ap.wait(90) == 0, log_of(ap)
     log = log_of(ap)
     # (at x4 its 1 Hz first stream lands on the gate's edge, believed or not by a millisecond: x8 is past it)
     said = re.search(r"the vehicle's clock runs (\d+\.\d)x wall time", log)  # measured from arrivals: 7.9 loaded
-    assert said and 7.0 <= float(said[1]) <= 9.0 and "pass --speedup 8" in log, log
+    # (a vehicle slowed by a loaded machine runs slower than x8, and says so: 7.1x, "pass --speedup 7")
+    assert said and 6.0 <= float(said[1]) <= 9.0 and f"pass --speedup {float(said[1]):.0f}" in log, log
     ticks = int(log.split(" ticks in 1 run")[0].rsplit("\n", 1)[-1].split(": ")[-1])
-    assert ticks > 100, log  # 20 s of vehicle time at 50 Hz of wall time: an eighth of it
+    assert ticks > 200, log  # 40 s of vehicle time at 50 Hz of wall time: an eighth of it
