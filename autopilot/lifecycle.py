@@ -112,8 +112,11 @@ class Lifecycle:
             ap.say(f"cannot write the run folder under {runs}: {exc}; running without one", "WARN")
 
     def mark_steering(self) -> None:
-        """The run's first command went out: from now on a disarm or a mode change is a takeover."""
-        self.steering = True
+        """The run's first command went out: from now on a disarm or a mode change is a takeover; the first run's
+        sets home where the boat is, if nothing else did (autopilot/operator.py)."""
+        if not self.steering:
+            self.steering = True
+            self.ap.home.here_if_unset()
 
     def stop_steering(self) -> None:
         """The hand-back began: no command goes out any more."""
@@ -131,6 +134,8 @@ class Lifecycle:
     def close_run(self, code: int, why: str) -> None:
         ap = self.ap
         run = self.run
+        if run is not None and run.finished:
+            why = f"{run.finished}; then {why}"
         self.ended_by = why
         self.steering = False
         ap.supervisor.clear_failsafe()

@@ -50,6 +50,7 @@ from autopilot.exits import (  # noqa: F401 - the exit codes are the loop's, re-
     EXIT_TAKEN_OVER,
     Stop,
 )
+from autopilot.home import Home
 from autopilot.inbound import Inbound
 from autopilot.lifecycle import Lifecycle
 from autopilot.modes import MODES, Mode
@@ -138,6 +139,7 @@ class Autopilot:
         self.reports = Reports(self)
         self.supervisor = Supervisor(self)
         self.operator = Operator(self)
+        self.home = Home(self)
         self.modes: dict[str, Mode] = {cls.name: cls(self) for cls in MODES}
         self.mode: Mode = self.modes["standby"]
         self.exit_code: int | None = None

@@ -191,6 +191,12 @@ class CommandIn(NamedTuple):
     source_system: int
     source_component: int
     to_us: bool
+    degE7: bool = False  # COMMAND_INT: params 5 and 6 are x, y as integers (lat, lon in 1e-7 deg)
+
+    def lat_lon(self) -> tuple[float, float]:
+        """Params 5 and 6 as latitude and longitude [deg], as the message carries them."""
+        lat, lon = self.params[4], self.params[5]
+        return (lat * 1e-7, lon * 1e-7) if self.degE7 else (lat, lon)
 
 
 class MissionIn(NamedTuple):
@@ -382,7 +388,8 @@ class AutopilotLink(Endpoint):
             p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
         else:
             p = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
-        return CommandIn(int(msg.command), tuple(float(v) for v in p), src, comp, to_us)  # type: ignore[arg-type]
+        return CommandIn(int(msg.command), tuple(float(v) for v in p), src, comp, to_us,  # type: ignore[arg-type]
+                         mtype == "COMMAND_INT")
 
     def _mission(self, msg: mavlink2.MAVLink_message, mtype: str) -> MissionIn | None:
         """The vehicle's side of a transfer we started (download or upload), addressed to us."""
@@ -440,6 +447,11 @@ class AutopilotLink(Endpoint):
     def send_mission_current(self, seq: int, total: int, state: int) -> None:
         """MISSION_CURRENT: the item the boat is heading for, the number after home, MISSION_STATE."""
         self.send(self.mav.mission_current_encode(max(0, min(65535, seq)), max(0, min(65535, total)), state))
+
+    def send_home_position(self, lat: float, lon: float, alt: float, x: float, y: float) -> None:
+        """HOME_POSITION: home at lat, lon [deg], alt [m], and x, y [m] in the path frame (NED, z 0)."""
+        self.send(self.mav.home_position_encode(round(lat * 1e7), round(lon * 1e7), round(alt * 1000), x, y, 0.0,
+                                                [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0))
 
     def send_mission_item_reached(self, seq: int) -> None:
         self.send(self.mav.mission_item_reached_encode(max(0, min(65535, seq))))

@@ -16,6 +16,14 @@ passes the operator's mission commands on, also those sent to the vehicle), each
   hull departs faster than the boat's own yaw-rate loop holds (autopilot.gain_policy.guided_refusal), unless
   --allow-unstable-hull.
 - MAV_CMD_DO_SET_MISSION_CURRENT (param1: an item) and MISSION_SET_CURRENT: jump along the path to that item.
+- MAV_CMD_NAV_LOITER_UNLIM (params 5, 6: lat, lon; both 0: here): hold station there (autopilot/modes/holding.py);
+  a resume (DO_PAUSE_CONTINUE 1, MISSION_START) goes back to the path. Refused for a point that is not one, or
+  outside the fence.
+- MAV_CMD_NAV_RETURN_TO_LAUNCH: return home and hold there (autopilot/modes/returning.py).
+- MAV_CMD_DO_SET_HOME (param1 1: here; else params 5, 6, 7: lat, lon, alt): home, refused outside the fence or
+  not a position. Home is otherwise where the boat was when the first run began steering (ArduPilot sets it on
+  arming). MAV_CMD_REQUEST_MESSAGE (param1 242) is answered with HOME_POSITION; with nothing known of home it
+  is refused (MAV_RESULT_FAILED) and said.
 - Anything else addressed to component 191 itself: MAV_RESULT_UNSUPPORTED (one sent to all components is left
   to the others).
 
@@ -28,7 +36,10 @@ autopilot did not ask for is the operator's.
 - AUTO (QGroundControl's Start Mission sends MISSION_START, which puts Rover in AUTO; MAVProxy's ``mode auto``):
   start, or resume when paused; with the GUIDED profile, GUIDED too (the ArduPilot convention for companion
   computers).
-- HOLD while following (QGroundControl's Pause on a Rover): pause.
+- HOLD while following (QGroundControl's Pause on a Rover): pause, drifting (the operator's HOLD stops Rover's
+  motors).
+- LOITER while running (MAVProxy's ``mode loiter``): hold station where the boat is, with this autopilot's laws
+  (the boat is put back in its driving mode); RTL or SMART_RTL: return home (both a straight line home here).
 - Any other mode, or disarmed, while a run goes on: taken over. The autopilot stops commanding at once, hands
   the RC channels back, and goes back to standby (one-shot: exits 7). In the MANUAL profile the boat is driven
   in MANUAL: selecting MANUAL does not take over (the overrides outrank the sticks); HOLD pauses, another mode
@@ -47,13 +58,18 @@ from typing import TYPE_CHECKING
 
 from autopilot.exits import EXIT_TAKEN_OVER
 from autopilot.gain_policy import GUIDED_MAX_DIVERGENCE_RATE
+from autopilot.home import HOME_POSITION_ID
 from autopilot.mavlink_io import CommandIn, HeartbeatIn, MissionCurrentIn, SetCurrentIn
-from mission.mavlink.ardupilot import rover_mode_name
+from mission.mavlink.ardupilot import ROVER_LOITER, ROVER_RTL, ROVER_SMART_RTL, rover_mode_name
 
 if TYPE_CHECKING:
     from autopilot.loop import Autopilot
 
 MISSION_START, DO_PAUSE_CONTINUE, DO_CHANGE_SPEED, DO_SET_MISSION_CURRENT = 300, 193, 178, 224
+NAV_LOITER_UNLIM, NAV_RETURN_TO_LAUNCH, DO_SET_HOME, REQUEST_MESSAGE = 17, 20, 179, 512
+KNOWN = (MISSION_START, DO_PAUSE_CONTINUE, DO_CHANGE_SPEED, DO_SET_MISSION_CURRENT, NAV_LOITER_UNLIM,
+         NAV_RETURN_TO_LAUNCH, DO_SET_HOME, REQUEST_MESSAGE)
+RUNNING = ("following", "paused", "holding", "returning")  # the modes a run is steered (or held) in
 ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4  # MAV_RESULT
 AUTO = 10
 
@@ -76,7 +92,7 @@ class Operator:
     def command(self, c: CommandIn) -> None:
         ap = self.ap
         who = (c.source_system, c.source_component)
-        known = c.command in (MISSION_START, DO_PAUSE_CONTINUE, DO_CHANGE_SPEED, DO_SET_MISSION_CURRENT)
+        known = c.command in KNOWN and (c.command != REQUEST_MESSAGE or c.params[0] == HOME_POSITION_ID)
         if not known:
             if c.to_us:
                 ap.link.send_command_ack(c.command, UNSUPPORTED, who)
@@ -96,8 +112,16 @@ class Operator:
             result = self.pause("DO_PAUSE_CONTINUE 0") if c.params[0] == 0 else self.resume("DO_PAUSE_CONTINUE 1")
         elif c.command == DO_CHANGE_SPEED:
             result = self.speed(c.params[1])
-        else:
+        elif c.command == DO_SET_MISSION_CURRENT:
             result = self.jump(c.params[0])
+        elif c.command == NAV_LOITER_UNLIM:
+            result = self.loiter(c)
+        elif c.command == NAV_RETURN_TO_LAUNCH:
+            result = self.go_home("NAV_RETURN_TO_LAUNCH")
+        elif c.command == DO_SET_HOME:
+            result = ap.home.set_from(c)
+        else:
+            result = ap.home.report()
         ap.link.send_command_ack(c.command, result, who)
 
     def set_current(self, rec: SetCurrentIn) -> None:
@@ -110,7 +134,7 @@ class Operator:
         """A start: refused while the boat cannot be steered (no vehicle, no state, no EKF fix)."""
         ap = self.ap
         name = ap.mode.name
-        if name == "paused":
+        if name == "paused" or (name == "holding" and ap.modes["holding"].resumable):  # type: ignore[attr-defined]
             return self.resume(why)
         if name in ("preparing", "handed back"):
             ap.say(f"start refused: the autopilot is {name}", "WARN", operator=True)
@@ -127,7 +151,7 @@ class Operator:
                 ap.say(f"start refused: {problem}", "WARN", operator=True)
                 self._stop_autos_own()
                 return TEMPORARILY_REJECTED
-        if name == "following":
+        if name in ("following", "holding", "returning"):
             ap.life.restart(why, first_item)
             return ACCEPTED
         ap.set_mode("preparing", f"started: {why}", first_item=first_item)
@@ -145,22 +169,33 @@ class Operator:
 
     def pause(self, why: str) -> int:
         ap = self.ap
-        if ap.mode.name == "paused":
+        if ap.mode.name == "paused" or self._paused_holding():
             return ACCEPTED
         if ap.mode.name != "following":
             ap.say(f"pause refused: nothing is running ({ap.mode.name})", "WARN", operator=True)
             return TEMPORARILY_REJECTED
-        ap.set_mode("paused", why)
+        self.halt(why, ap.mission.failsafe.pause)
         return ACCEPTED
+
+    def halt(self, why: str, action: str) -> None:
+        """Stop following, resumably: hold station where the boat is (action "hold"; the paused mode where
+        holding is refused, as on GUIDED) or drift ("drift")."""
+        ap = self.ap
+        if action == "hold" and ap.set_mode("holding", why, resumable=True):
+            return
+        ap.set_mode("paused", why)
+
+    def _paused_holding(self) -> bool:
+        return self.ap.mode.name == "holding" and self.ap.modes["holding"].resumable  # type: ignore[attr-defined]
 
     def resume(self, why: str) -> int:
         ap = self.ap
         if ap.mode.name == "following":
             return ACCEPTED
-        if ap.mode.name != "paused":
+        if ap.mode.name != "paused" and not self._paused_holding():
             ap.say("resume refused: nothing is paused (MISSION_START starts a run)", "WARN", operator=True)
             return DENIED
-        near = ap.modes["paused"].theta  # type: ignore[attr-defined]
+        near = ap.mode.theta  # type: ignore[attr-defined]
         ap.set_mode("preparing", f"resumed ({why})", resume=True, near=near)
         return ACCEPTED
 
@@ -200,7 +235,7 @@ class Operator:
         if not math.isfinite(seq_value) or seq_value < 0:
             return DENIED
         seq = int(seq_value)
-        if run is None or ap.mode.name not in ("following", "paused"):
+        if run is None or not (ap.mode.name in ("following", "paused") or self._paused_holding()):
             ap.say(f"jump to item {seq} refused: nothing is running", "WARN", operator=True)
             return TEMPORARILY_REJECTED
         theta = run.plan.theta_of(seq)
@@ -208,10 +243,38 @@ class Operator:
             ap.say(f"jump refused: the path has no item {seq} or after it", "WARN", operator=True)
             return DENIED
         run.placed(theta)
-        if ap.mode.name == "paused":
-            ap.modes["paused"].rejoin_at(theta)  # type: ignore[attr-defined]
+        if ap.mode.name in ("paused", "holding"):
+            ap.mode.rejoin_at(theta)  # type: ignore[attr-defined]
         ap.say(f"jumped to item {seq} (theta = {theta:.2f})", operator=True)
         return ACCEPTED
+
+    # ------------------------------------------------------------ holding station, home
+
+    def loiter(self, c: CommandIn) -> int:
+        """NAV_LOITER_UNLIM: hold station at its position (params 5, 6), or here (both 0)."""
+        ap = self.ap
+        if ap.mode.name not in RUNNING:
+            ap.say(f"loiter refused: nothing is running ({ap.mode.name})", "WARN", operator=True)
+            return TEMPORARILY_REJECTED
+        lat, lon = c.lat_lon()
+        point = None
+        if not (lat == 0.0 and lon == 0.0):
+            point = self.ap.home.position_of(lat, lon)
+            if point is None:
+                ap.say(f"loiter refused: ({c.params[4]:g}, {c.params[5]:g}) is not a position", "WARN",
+                       operator=True)
+                return DENIED
+        resumable = ap.mode.name == "following" or self._paused_holding() or ap.mode.name == "paused"
+        return ACCEPTED if ap.set_mode("holding", "NAV_LOITER_UNLIM", point=point, resumable=resumable) else DENIED
+
+    def go_home(self, why: str) -> int:
+        ap = self.ap
+        if ap.mode.name == "returning":
+            return ACCEPTED
+        if ap.mode.name not in RUNNING:
+            ap.say(f"return refused: nothing is running ({ap.mode.name})", "WARN", operator=True)
+            return TEMPORARILY_REJECTED
+        return ACCEPTED if ap.set_mode("returning", why) else DENIED
 
     # ------------------------------------------------------------ the boat's own word
 
@@ -219,7 +282,7 @@ class Operator:
         """The boat's mode and arming: the operator's changes (the module docstring)."""
         ap = self.ap
         name = ap.mode.name
-        running = name in ("following", "paused") or (name == "preparing" and ap.life.steering)
+        running = name in RUNNING or (name == "preparing" and ap.life.steering)
         if not ap.profile.speaks_ardupilot:  # this project's SITL: no modes; a disarm is a stop
             if running and not hb.armed and ap.life.steering:
                 self._taken_over(self._disarmed_by())
@@ -243,12 +306,23 @@ class Operator:
             self._taken_over(f"operator took over: the boat is now in {rover_mode_name(mode)}")
             return
         if mode == ap.profile.hold_mode:
-            if name == "following":
-                ap.say("the boat was put in HOLD: pausing", operator=True)
+            if name in ("following", "holding", "returning"):
+                ap.say("the boat was put in HOLD: pausing, drifting", operator=True)
                 ap.set_mode("paused", "the boat put in HOLD")
             return
+        if mode == ROVER_LOITER and name in RUNNING:
+            ap.say("the boat was put in LOITER: holding station with this autopilot's laws", operator=True)
+            if not ap.set_mode("holding", "the boat put in LOITER", resumable=name == "following"):
+                self._taken_over("operator took over: the boat is now in LOITER")
+            return
+        if mode in (ROVER_RTL, ROVER_SMART_RTL) and name in RUNNING:
+            ap.say(f"the boat was put in {rover_mode_name(mode)}: returning home with this autopilot's laws",
+                   operator=True)
+            if not ap.set_mode("returning", f"the boat put in {rover_mode_name(mode)}"):
+                self._taken_over(f"operator took over: the boat is now in {rover_mode_name(mode)}")
+            return
         if mode == AUTO or mode == ap.profile.drive_mode:
-            if name == "paused":
+            if name == "paused" or self._paused_holding():
                 self.resume(f"the boat put in {rover_mode_name(mode)}")
             elif mode == AUTO:
                 self.start(f"the boat put in {rover_mode_name(mode)}", None)
@@ -285,6 +359,6 @@ class Operator:
         was, self.vehicle_current = self.vehicle_current, rec.seq
         if was is None or rec.seq == was or rec.seq == self.current_set or not ap.profile.speaks_ardupilot:
             return
-        if ap.mode.name in ("following", "paused"):
+        if ap.mode.name in ("following", "paused") or self._paused_holding():
             self.current_set = rec.seq
             self.jump(float(rec.seq))

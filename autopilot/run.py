@@ -82,6 +82,7 @@ class Run:
     rewinds_before: int = 0  # the rewinds of the controllers this run replaced (a rejoin makes a new one)
     code: int | None = None  # how it ended
     ended_by: str = ""
+    finished: str = ""  # why it stopped following while it stays open (the path's end, then holding station)
     guard: LimitCycleDetector = field(default_factory=LimitCycleDetector)  # the limit-cycle guard's detector
     guard_alarms: int = 0  # limit cycles it saw
     safe_gains_at: float | None = None  # vehicle time [s] the run went over to the safe gains (None: never)

@@ -7,12 +7,19 @@ says why, in the log and in a STATUSTEXT; none acts behind a mode's back.
   standby the vehicle is forgotten, so that a rebooted one is believed afresh (a new clock, new stream rates).
 - Divergence (autopilot/divergence.py, asv-sim's rules): a non-finite state or command, u <= 0 once under
   way, a path error past ``[run] max_cross_track_m``: hand back (exit 3).
-- Fence and speed limit (autopilot/safety.py): outside the fence, hand back (exit 6); above the speed limit,
-  no forward thrust.
+- Fence and speed limit (autopilot/safety.py): outside the fence, in a service, the mission's ``[failsafe]
+  fence`` action (as ArduPilot's FENCE_ACTION; one-shot hands back, exit 6, its scripted contract): "return"
+  home (the default; where home is unknown or outside the fence, hold), "hold" station where the boat is, or
+  "hand_back" (exit 6); a return that breaches its own fence holds, a hold that does hands back. Above the
+  speed limit, no forward thrust.
 - Ground station lost (a service): the operator's ground station (``--gcs-sysid``: its heartbeat,
-  MAV_TYPE_GCS) was heard, and not for ``--gcs-timeout`` while following: pause (on ArduPilot, HOLD, which is
-  FS_ACTION 2). ArduPilot's own GCS failsafe cannot be relied on here: it watches SYSID_MYGCS, and the MANUAL
-  profile's overrides come from that id, which keeps it quiet (ArduPilot PR 9664; measured, docs/operator.md).
+  MAV_TYPE_GCS) was heard, and not for ``--gcs-timeout`` while following: ``[failsafe] gcs_lost``, "hold"
+  station (the default; a resume goes back to the path), "return" home, "drift" (paused: on ArduPilot, HOLD,
+  FS_ACTION 2), or "continue". ArduPilot's own GCS
+  failsafe cannot be relied on here: it watches SYSID_MYGCS, and the MANUAL profile's overrides come from that
+  id, which keeps it quiet (ArduPilot PR 9664; measured, docs/operator.md).
+- The path's end (a service): ``[failsafe] path_end``, "hold" station (the default, as an ArduPilot boat
+  loiters at its mission's end), "return" home, or "drift" / "hand_back" (handed back in HOLD: exit 0).
 
 - Limit cycle (mission/analysis/oscillation.py), on the steering command (the yaw moment over its limit; GUIDED: the
   yaw-rate target over ``--max-yaw-rate``): the first one puts the run on the safe gains
@@ -39,8 +46,8 @@ if TYPE_CHECKING:
 
 PERSIST_S = 15.0  # [s] a limit cycle on the safe gains that lasts this long hands the boat back (the real-boat
 # gains on the paper's mission with a 40 ms old state taken as fresh swing for 8.7 s from the start, then settle)
-STEERING = ("following", "paused")  # preparing has its handshakes' own timeouts (a lockstep vehicle sends no new
-# state until it is answered)
+# preparing has its handshakes' own timeouts (a lockstep vehicle sends no new state until it is answered)
+STEERING = ("following", "paused", "holding", "returning")
 
 
 class Supervisor:
@@ -75,9 +82,43 @@ class Supervisor:
             silent = now - heard
             if silent > ap.cfg.gcs_timeout_s and not self.gcs_lost_said:
                 self.gcs_lost_said = True
-                if name == "following":
-                    ap.say(f"failsafe: no ground station heard for {silent:.1f} s: pausing", "WARN", operator=True)
-                    ap.set_mode("paused", "failsafe: ground station lost")
+                action = ap.mission.failsafe.gcs_lost
+                if name == "following" and action != "continue":
+                    doing = {"return": "returning home", "drift": "pausing, drifting"}.get(action, "holding station")
+                    ap.say(f"failsafe: no ground station heard for {silent:.1f} s: {doing}", "WARN", operator=True)
+                    if action != "return" or not ap.set_mode("returning", "failsafe: ground station lost"):
+                        ap.operator.halt("failsafe: ground station lost", "drift" if action == "drift" else "hold")
+                elif name == "following":
+                    ap.say(f"failsafe: no ground station heard for {silent:.1f} s: going on ([failsafe] gcs_lost "
+                           "= \"continue\")", "WARN", operator=True)
+
+    def fence_breached(self, why: str) -> None:
+        """Outside the fence: the mission's [failsafe] fence action (the module docstring), said."""
+        ap = self.ap
+        name, action = ap.mode.name, ap.mission.failsafe.fence if ap.cfg.standby else "hand_back"
+        if action == "return" and name != "returning":
+            ap.say(f"failsafe: {why}: returning home", "WARN", operator=True)
+            if ap.set_mode("returning", f"failsafe: {why}"):
+                return
+            action = "hold"
+        if action == "hold" and name != "holding":
+            ap.say(f"failsafe: {why}: holding station", "WARN", operator=True)
+            if ap.set_mode("holding", f"failsafe: {why}"):
+                return
+        ap.say(f"{why}: stopping and handing back", "WARN", operator=True)
+        ap.life.hand_back(EXIT_FENCE, f"{why}: stopping and handing back")
+
+    def path_end(self, reason: str) -> bool:
+        """A service's path ended: the mission's [failsafe] path_end action; False where the run is to be handed
+        back (one-shot, "drift", "hand_back", or what was asked refused)."""
+        ap = self.ap
+        action = ap.mission.failsafe.path_end if ap.cfg.standby else "hand_back"
+        if action == "return":
+            return ap.set_mode("returning", "the path's end", then=reason) or ap.set_mode(
+                "holding", "the path's end", then=reason)
+        if action == "hold":
+            return ap.set_mode("holding", "the path's end", then=reason)
+        return False
 
     def gcs_heard(self, rec: GcsHeartbeatIn, now: float) -> None:
         """A ground station's heartbeat: the operator's (--gcs-sysid, or anyone's on a signed link) counts for the
@@ -138,7 +179,7 @@ class Supervisor:
             raise Stop(EXIT_DIVERGED, f"run diverged: {why}")
         breach = run.safety.fence(s.x, s.y, ctrl.diag.y_e)
         if breach is not None:
-            raise Stop(EXIT_FENCE, f"{breach}: stopping and handing back")
+            raise Stop(EXIT_FENCE, breach)
         return tau_u, tau_r
 
     def limit_cycle(self, t: float) -> None:

@@ -32,6 +32,7 @@ from mission.schema import (
     DEFAULT_CONTROLLER_PRESET,
     DISCRETIZATIONS,
     ESTIMATOR_SENSORS,
+    FAILSAFE_ACTIONS,
     MANEUVER_KINDS,
     PRESET_SENSORS,
     SENSOR_PRESETS,
@@ -41,6 +42,7 @@ from mission.schema import (
     Disturbance,
     DSCGains,
     Estimator,
+    FailsafeActions,
     FTGains,
     Guidance,
     Gust,
@@ -170,7 +172,7 @@ def _exponent(ctx: _Ctx, section: str, obj: Any, names: tuple[str, ...]) -> None
 
 SECTIONS = [
     "name", "path", "speed", "vessel", "start", "disturbance", "controller", "run", "origin", "actuator", "safety",
-    "plant", "sensors", "estimator", "maneuver",
+    "plant", "sensors", "estimator", "maneuver", "failsafe",
 ]
 
 
@@ -346,8 +348,9 @@ def _from_doc(ctx: _Ctx, doc: dict[str, Any], source: str, base_dir: Path | None
                                f"autopilot's filter ([estimator] sensors = \"{estimator.sensors}\") cannot "
                                "sample it; check the hull, or set [estimator] sensors = \"none\"")
     maneuvers = _maneuvers(ctx, doc.get("maneuver", []), vessel)
+    failsafe = _failsafe(ctx, _table(ctx, "failsafe", doc.get("failsafe", {})))
     mission = Mission(name, source, path, u_d, vessel, start, disturbance, controller, run, origin, origin_given,
-                      actuator, safety, tuple(notes), tuple(taken), plant, sensors, estimator, maneuvers)
+                      actuator, safety, tuple(notes), tuple(taken), plant, sensors, estimator, maneuvers, failsafe)
     _disturbance_range(ctx, disturbance, run.duration_s)
     try:
         theta0 = mission.theta_start()
@@ -363,6 +366,17 @@ def _from_doc(ctx: _Ctx, doc: dict[str, Any], source: str, base_dir: Path | None
     except PathError as exc:
         raise ctx.fail("[path]", f"{exc} (on the range the run uses, theta {theta0:g} to {theta_end:g})") from None
     return mission
+
+
+def _failsafe(ctx: _Ctx, table: dict[str, Any]) -> FailsafeActions:
+    """[failsafe]: each key one of its actions (mission.schema.FAILSAFE_ACTIONS), refused by name otherwise."""
+    _known(ctx, "failsafe", table, list(FAILSAFE_ACTIONS))
+    for key, value in table.items():
+        choices = FAILSAFE_ACTIONS[key]
+        if value not in choices:
+            raise ctx.fail(_where("failsafe", key), f"must be one of {', '.join(repr(c) for c in choices)}, got "
+                                                    f"{_short(value)}")
+    return FailsafeActions(**table)
 
 
 _MANEUVER_KEYS = {

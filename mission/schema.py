@@ -477,6 +477,30 @@ class SafetyLimits:
     max_speed_mps: float | None = None
 
 
+FAILSAFE_ACTIONS = {  # [failsafe] key: the actions it may name, the default first (autopilot/supervisor.py)
+    "pause": ("hold", "drift"),
+    "path_end": ("hold", "return", "drift", "hand_back"),
+    "gcs_lost": ("hold", "return", "drift", "continue"),
+    "fence": ("return", "hold", "hand_back"),
+}
+
+
+@dataclass(frozen=True)
+class FailsafeActions:
+    """What the autopilot does when it stops following, as ArduPilot's FS_ACTION, FENCE_ACTION and MIS_DONE_BEHAVE
+    choose (autopilot/supervisor.py): "hold" station where the boat is (autopilot/modes/holding.py), "return"
+    home and hold there (autopilot/modes/returning.py), "drift" (zero thrust; at the path's end, handed back in
+    HOLD, which leaves a boat drifting), "hand_back" (the boat's own HOLD, disarmed), "continue" (the run goes
+    on). pause: DO_PAUSE_CONTINUE 0; path_end: a service at its path's end; gcs_lost: no ground station for
+    --gcs-timeout; fence: outside [safety]'s fence. A lost vehicle always hands back: nothing can be steered
+    without a state."""
+
+    pause: str = "hold"
+    path_end: str = "hold"
+    gcs_lost: str = "hold"
+    fence: str = "return"
+
+
 MANEUVER_KINDS = ("zigzag", "turning_circle", "speed_steps", "prbs")
 
 
@@ -525,6 +549,7 @@ class Mission:
     sensors: Sensors = field(default_factory=Sensors)  # what the vessel reports ([sensors]). Vessel side only
     estimator: Estimator = field(default_factory=Estimator)  # the autopilot's own ([estimator])
     maneuvers: tuple[Maneuver, ...] = ()  # [[maneuver]]: flown open loop instead of the laws' commands
+    failsafe: FailsafeActions = field(default_factory=FailsafeActions)  # [failsafe]: what stopping does
 
     def max_speed(self) -> float:
         """[safety] max_speed_mps, or 2 u_d [m/s]."""

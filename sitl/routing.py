@@ -16,7 +16,9 @@ if TYPE_CHECKING:
 # the operator's commands that run a mission (MAV_CMD): this SITL's autopilot runs them, so the vehicle passes
 # them on to it (docs/operator.md); the ardupilot-rover personality answers them as ArduPilot does
 MISSION_START, DO_PAUSE_CONTINUE, DO_CHANGE_SPEED, DO_SET_MISSION_CURRENT = 300, 193, 178, 224
-OPERATOR_COMMANDS = (MISSION_START, DO_PAUSE_CONTINUE, DO_CHANGE_SPEED, DO_SET_MISSION_CURRENT)
+NAV_LOITER_UNLIM, NAV_RETURN_TO_LAUNCH, DO_SET_HOME = 17, 20, 179  # holding station and going home
+OPERATOR_COMMANDS = (MISSION_START, DO_PAUSE_CONTINUE, DO_CHANGE_SPEED, DO_SET_MISSION_CURRENT, NAV_LOITER_UNLIM,
+                     NAV_RETURN_TO_LAUNCH, DO_SET_HOME)
 MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER = 6, 18  # heartbeats a router passes on
 MAV_RESULT_TEMPORARILY_REJECTED = 1
 

@@ -3,6 +3,7 @@ vehicle behind an in-memory link and a clock the test turns, so each mode's beha
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import random
 
@@ -139,8 +140,8 @@ class FakeVehicle:
 
 class Harness:
     def __init__(self, name: str = "paper", standby: bool = True, profile: str = "sitl", nav_ok: bool = True,
-                 lockstep: bool = False, tmp=None, allow_unstable_hull: bool = False) -> None:
-        self.mission = load(name)
+                 lockstep: bool = False, tmp=None, allow_unstable_hull: bool = False, sets=()) -> None:
+        self.mission = load(name, sets)
         self.t = 0.0
         self.v = FakeVehicle(self.mission, rover=profile != "sitl", nav_ok=nav_ok)
         cfg = LoopConfig(rate_hz=50.0, lockstep=lockstep, standby=standby, runs=tmp,
@@ -203,7 +204,8 @@ def test_standby_commands_nothing_arms_nothing_and_heartbeats_standby(make) -> N
 
 
 def test_start_follows_a_pause_zeroes_the_next_command_and_a_resume_rejoins_near_the_pause(make) -> None:
-    h = make()
+    """[failsafe] pause = "drift": the pause as it was (zero thrust, the heading held)."""
+    h = make(sets=["failsafe.pause=drift"])
     h.tick(100)
     assert h.command(MISSION_START) == ACCEPTED
     h.tick(50)
@@ -263,16 +265,24 @@ def test_a_speed_change_while_following_is_the_laws_u_d_at_once(make) -> None:
     assert h.ap.run.controller.diag.u_d == 1.5
 
 
-def test_a_ground_station_that_goes_quiet_pauses_the_run(make) -> None:
-    h = make()
+@pytest.mark.parametrize(("action", "mode"), [("hold", "holding"), ("return", "returning"), ("drift", "paused"),
+                                              ("continue", "following")])
+def test_a_ground_station_that_goes_quiet_fires_the_missions_action(make, action: str, mode: str) -> None:
+    """[failsafe] gcs_lost: hold station (the default: a resume goes back to the path), return home, drift (the
+    pause as it was), or go on."""
+    h = make(sets=[f"failsafe.gcs_lost={action}"])
     h.ap.supervisor.gcs_heard(GcsHeartbeatIn(255, 190), h.t)
     h.tick(10)
     h.command(MISSION_START)
     h.tick(60)
     assert h.mode() == "following"
     h.tick(int(5.5 * 50))  # no ground-station heartbeat for more than --gcs-timeout (5 s)
-    assert h.mode() == "paused"
+    assert h.mode() == mode
     assert any("no ground station heard" in s for s in h.said)
+    if action == "hold":
+        assert h.command(DO_PAUSE_CONTINUE, 1) == ACCEPTED
+        h.tick(30)
+        assert h.mode() == "following"
 
 
 def test_one_shot_starts_when_the_vehicle_is_there_and_exits_with_the_run(make) -> None:
@@ -300,12 +310,90 @@ def test_rovers_modes_auto_starts_hold_pauses_auto_resumes_another_takes_over(ma
     h.v.heartbeat()
     h.tick(50)
     assert h.mode() == "following"
-    h.v.mode = 5  # LOITER
+    h.v.mode = 5  # LOITER: held with this autopilot's laws, the boat put back in MANUAL
+    h.v.heartbeat()
+    h.tick(20)
+    assert h.mode() == "holding" and h.v.mode == MANUAL
+    assert ("send_set_mode", MANUAL) in h.v.sent
+    h.v.mode = 1  # ACRO: the operator's
     h.v.heartbeat()
     h.tick(20)
     assert h.mode() == "standby"
-    assert any("operator took over: the boat is now in LOITER" in s for s in h.said)
+    assert any("operator took over: the boat is now in ACRO" in s for s in h.said)
     assert h.ap.life.last_run is not None and h.ap.life.last_run.code == 7
+
+
+def test_a_pause_holds_station_and_a_resume_rejoins_the_path(make) -> None:
+    """The default pause: holding, the law's thrust both ways (the fake boat runs on at 2 m/s: it brakes), then
+    a resume back to the path near where it paused."""
+    h = make()
+    h.tick(100)
+    h.command(MISSION_START)
+    h.tick(250)
+    theta = h.ap.run.controller.theta
+    assert h.command(DO_PAUSE_CONTINUE, 0) == ACCEPTED and h.mode() == "holding"
+    assert any(s.startswith("asv-autopilot: paused (DO_PAUSE_CONTINUE 0): holding station at") for s in h.said)
+    mark = len(h.v.sent)
+    h.tick(20)
+    surge = [c[2] for c in h.v.sent[mark:] if c[0] == "send_controls"]
+    assert surge and min(surge) < 0.0, surge  # astern, against the boat running on past its point
+    assert h.command(DO_PAUSE_CONTINUE, 0) == ACCEPTED and h.mode() == "holding"  # a pause again: as it is
+    assert h.command(DO_PAUSE_CONTINUE, 1) == ACCEPTED
+    h.tick(30)
+    assert h.mode() == "following" and abs(h.ap.run.controller.theta - theta) < 25.0
+
+
+def test_loiter_home_and_return_are_commanded_and_bad_ones_refused(make) -> None:
+    """NAV_LOITER_UNLIM here or at a position, DO_SET_HOME, REQUEST_MESSAGE for HOME_POSITION and
+    NAV_RETURN_TO_LAUNCH; refused with a reason: a NaN loiter, a home 50 km away, a return with nothing running,
+    HOME_POSITION while nothing is known of home."""
+    h = make()
+    h.tick(50)
+    assert h.command(20) == TEMPORARILY_REJECTED  # nothing is running
+    assert h.command(512, 242) == 4  # MAV_RESULT_FAILED: nothing known of home
+    assert any("nothing is known of home yet" in s for s in h.said)
+    assert h.command(17) == TEMPORARILY_REJECTED
+    h.command(MISSION_START)
+    h.tick(100)
+    home = h.ap.home.point
+    assert home is not None and math.hypot(home[0] - 0.0, home[1] - 25.0) < 5.0  # where the first run steered
+    assert h.command(512, 242) == ACCEPTED
+    sent = [c for c in h.v.sent if c[0] == "send_home_position"]
+    assert sent and abs(sent[-1][4] - home[0]) < 1e-9 and abs(sent[-1][5] - home[1]) < 1e-9
+    assert h.command(17, 0, 0, 0, 0, math.nan, math.nan) == DENIED and h.mode() == "following"
+    o = h.mission.origin
+    assert h.command(179, 0, 0, 0, 0, o.lat + 0.45, o.lon) == DENIED  # 50 km north
+    assert any("home refused: 50" in s and "outside the fence" in s for s in h.said), h.said[-3:]
+    assert h.command(179, 0, 0, 0, 0, o.lat + 10.0 / 111_111.0, o.lon) == ACCEPTED  # 10 m north of the origin
+    assert abs(h.ap.home.point[0] - 10.0) < 0.1 and abs(h.ap.home.point[1]) < 0.1
+    assert h.command(17, 0, 0, 0, 0, o.lat, o.lon + 20.0 / 76_000.0) == ACCEPTED and h.mode() == "holding"
+    assert abs(h.ap.mode.point[0]) < 0.5 and 10.0 < h.ap.mode.point[1] < 30.0
+    assert h.command(20) == ACCEPTED and h.mode() == "returning"
+    assert any("returning home (NAV_RETURN_TO_LAUNCH)" in s for s in h.said)
+    run = h.ap.run
+    assert run.mission.path.theta_max == pytest.approx(math.hypot(h.v.x - 10.0, h.v.y), abs=1.0)
+    assert h.ap.life.last_run.ended_by.startswith("NAV_RETURN_TO_LAUNCH: returning home")
+
+
+def test_the_paths_end_holds_station_in_a_service_and_a_start_then_begins_where_the_boat_is(make) -> None:
+    """[failsafe] path_end = "hold" (the default): the run stays open, held; the next MISSION_START ends it
+    ("end of path ..., then held station; then started again") and starts the next one."""
+    h = make()
+    h.tick(50)
+    h.command(MISSION_START)
+    h.tick(100)
+    run = h.ap.run  # the paper's path has no end: one is put half a metre ahead of the virtual target
+    m = dataclasses.replace(run.mission, path=dataclasses.replace(run.mission.path,
+                                                                  theta_max=run.controller.theta + 0.5))
+    run.plan = dataclasses.replace(run.plan, mission=m)
+    h.tick(50)
+    assert h.mode() == "holding"
+    assert any("holding station (the path's end)" in s for s in h.said)
+    assert h.command(MISSION_START) == ACCEPTED
+    assert h.ap.life.last_run.ended_by.startswith("end of path (theta = ")
+    assert "then held station; then started again" in h.ap.life.last_run.ended_by
+    h.tick(50)
+    assert h.mode() == "following"
 
 
 def test_a_thousand_random_commands_leave_the_machine_in_one_of_its_modes(make) -> None:
@@ -314,7 +402,7 @@ def test_a_thousand_random_commands_leave_the_machine_in_one_of_its_modes(make) 
     h.tick(20)
     for i in range(1000):
         c = rnd.choice([MISSION_START, DO_PAUSE_CONTINUE, DO_CHANGE_SPEED, DO_SET_MISSION_CURRENT, 400, 176,
-                        rnd.randrange(65536)])
+                        17, 20, 179, 512, rnd.randrange(65536)])
         params = [rnd.choice([math.nan, math.inf, -math.inf, -1.0, 0.0, 1.0, 2.5, 1e9, rnd.uniform(-100, 100)])
                   for _ in range(7)]
         h.command(c, *params, sysid=rnd.choice([255, 255, 255, 77]))

@@ -129,7 +129,9 @@ def test_mavproxy_loads_lists_starts_pauses_speeds_and_resumes_a_plan_the_boat_t
         mp.wait("Got COMMAND_ACK: DO_PAUSE_CONTINUE: ACCEPTED", 10.0, mark)
         mp.wait("AP: resumed", 10.0, mark)
         mp.wait("AP: finished: end of path", 120.0, mark)
-        wait_until(lambda: st.service_state() == STANDBY, 20.0, "back in standby after the run")
+        mp.wait("AP: holding station (the path's end)", 10.0, mark)  # [failsafe] path_end = "hold", the default
+        time.sleep(1.0)
+        assert st.service_state() == ACTIVE
         assert any("waypoint" in line for line in mp.lines)  # MAVProxy follows MISSION_CURRENT
     finally:
         mp.close()

@@ -78,7 +78,9 @@ def test_a_plan_mavproxy_uploads_to_ardupilot_is_followed_paused_by_hold_and_res
 def test_when_the_ground_station_goes_quiet_in_manual_the_service_makes_the_failsafe_fire(tmp_path: Path) -> None:
     """Measured: in the MANUAL profile the overrides the service sends under SYSID_MYGCS keep ArduPilot's GCS
     failsafe quiet (ArduPilot PR 9664: no HOLD in 25 s after the station went silent, with the service's own
-    timeout off); the service's own puts the boat in HOLD, --gcs-timeout after the station's last heartbeat."""
+    timeout off); the service's own fires --gcs-timeout after the station's last heartbeat: by default it holds
+    station with its own laws, the boat left in MANUAL ([failsafe] gcs_lost = "hold"), and with "drift" it puts
+    the boat in HOLD (ArduPilot's FS_ACTION 2)."""
     svc = Service(tmp_path, "blueboat", "--vehicle", "ardupilot-rover", "--ardupilot", str(ARDUROVER),
                   "--gcs-timeout", "5", speedup=1.0)
     st = svc.gcs
@@ -102,8 +104,10 @@ def test_when_the_ground_station_goes_quiet_in_manual_the_service_makes_the_fail
         except AssertionError as exc:  # CI once saw the run lose the vehicle's state first: keep what it said
             said = [line for line in svc.autopilot_log().splitlines() if "Field Elevation" not in line]
             raise AssertionError(f"{exc}\nthe autopilot's log:\n" + "\n".join(said[-40:])) from None
-        wait_until(lambda: st.vehicle_mode() == HOLD, 5.0, "ArduPilot in HOLD")
-        assert time.monotonic() - quiet < 10.0
+        st.wait_text("holding station", 5.0, quiet)
+        time.sleep(3.0)
+        assert st.vehicle_mode() == 0 and st.service_state() == 4, (st.vehicle_mode(), st.service_state())
+        assert time.monotonic() - quiet < 15.0
     finally:
         code = svc.stop()
     assert code == INTERRUPTED

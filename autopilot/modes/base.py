@@ -6,6 +6,7 @@ from collections.abc import Generator
 from typing import TYPE_CHECKING, Any, ClassVar, Protocol
 
 if TYPE_CHECKING:
+    from autopilot.home import Home
     from autopilot.inbound import Inbound
     from autopilot.lifecycle import Lifecycle
     from autopilot.loop import LoopConfig
@@ -24,8 +25,8 @@ class ModeContext(Protocol):
     Read: the process's settings (cfg, profile, the mission file's mission), what is believed of the vehicle
     (gate), the run in progress (run), the clock. Ask: a mode (set_mode), the run's requests (life: zero,
     rejoin, hand_back, new_run, end_run), a mission transfer (inbound.begin), the failsafes' and the
-    operator's (supervisor, operator), a command or message on the link, a word (say), the process's end
-    (finish). A mode assigns nothing of the autopilot's (tests/test_modes.py walks them for it)."""
+    operator's (supervisor, operator), home (home), a command or message on the link, a word (say), the
+    process's end (finish). A mode assigns nothing of the autopilot's (tests/test_modes.py walks them for it)."""
 
     cfg: LoopConfig
     profile: Profile
@@ -37,6 +38,7 @@ class ModeContext(Protocol):
     supervisor: Supervisor
     operator: Operator
     state_age: StateAge
+    home: Home
 
     @property
     def run(self) -> Run | None: ...

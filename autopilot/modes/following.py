@@ -21,7 +21,7 @@ import math
 from typing import Any
 
 from autopilot.clock import MAX_AGE_S
-from autopilot.exits import EXIT_OK, Stop
+from autopilot.exits import EXIT_FENCE, EXIT_OK, Stop
 from autopilot.mavlink_io import StateIn
 from autopilot.modes.base import Mode
 from autopilot.safety import Safety
@@ -60,13 +60,21 @@ class Following(Mode):
         reason = self._end(s)
         if reason is not None:
             ap.say(f"finished: {reason}", operator=True)
-            ap.life.hand_back(EXIT_OK, reason)
+            if not (reason.startswith("end of path") and self.path_end(reason)):
+                ap.life.hand_back(EXIT_OK, reason)
             return
         try:
             self._steer(s, now, period)
         except Stop as stop:
+            if stop.code == EXIT_FENCE:
+                ap.supervisor.fence_breached(stop.message)  # the mission's [failsafe] fence action
+                return
             ap.say(stop.message, "WARN", operator=True)
             ap.life.hand_back(stop.code, stop.message)
+
+    def path_end(self, reason: str) -> bool:
+        """The path ended (reason): True where a mode took the boat over (the mission's [failsafe] path_end)."""
+        return self.ap.supervisor.path_end(reason)
 
     def _end(self, s: StateIn) -> str | None:
         """The duration counts from the run's first command, not from the vehicle's boot (an ArduPilot boat's

@@ -20,6 +20,7 @@ ROVER_MODES = {  # HEARTBEAT.custom_mode, MAV_CMD_DO_SET_MODE param2
     9: "CIRCLE", 10: "AUTO", 11: "RTL", 12: "SMART_RTL", 15: "GUIDED",
 }
 ROVER_MANUAL, ROVER_HOLD, ROVER_GUIDED = 0, 4, 15
+ROVER_LOITER, ROVER_RTL, ROVER_SMART_RTL = 5, 11, 12
 ROVER_LOOP_HZ = 50.0  # Rover's main loop rate, which caps its streams
 ROVER_THROTTLE_HIGH = 100  # Rover reads its throttle RC channel in whole percent, truncated toward zero
 ROVER_STEERING_HIGH = 4500  # and its steering channel in centidegrees (SERVO_MAX)

@@ -1,0 +1,109 @@
+"""Holding station and returning home (autopilot/station.py, autopilot/modes/holding.py, returning.py): the law on
+its own against this project's vessel model, and the service on the SITL pair in a 0.3 m/s current, judged by
+the vehicle's truth."""
+
+from __future__ import annotations
+
+import csv
+import math
+import re
+import time
+from pathlib import Path
+
+import pytest
+from conftest import Service
+
+from autopilot.observer import DisturbanceObserver
+from autopilot.station import StationKeeper
+from mission.load import load
+from sitl.environment import Environment
+from sitl.vessel import VesselSim, VesselState
+
+MISSION_START, DO_PAUSE_CONTINUE, NAV_RETURN_TO_LAUNCH = 300, 193, 20
+STANDBY = 3  # MAV_STATE
+
+
+def hold(name: str, current: float, u0: float, seconds: float = 180.0) -> tuple[list[float], int, StationKeeper]:
+    """The law holding the origin on the mission's hull and disturbance (its gusts, its formulas) plus a current
+    north [m/s], from u0 [m/s] at a heading of 0.3 rad, with the observer (8)-(10) stepped as the mode steps it:
+    the distances [m] after the first 60 s, the ahead/astern reversals after them, and the keeper."""
+    m = load(name, [f"disturbance.current.north={current}"])
+    v, p, ob = m.vessel, m.plant, m.controller.observer
+    sim = VesselSim(p, Environment(m.disturbance, p), VesselState(0.0, 0.0, 0.3, u0, 0.0, 0.0), m.run.max_substep_s)
+    obs = DisturbanceObserver((v.m11, v.m22, v.m33), (v.d11, v.d22, v.d33), ob.mu1, ob.mu2, True, ob.phi)
+    keeper = StationKeeper(v.m11, v.m22, v.m33, v.d33, v.tau_u_max, v.tau_r_max, 0.0, 0.0, 0.3)
+    h, tau, out, before = 1.0 / m.run.rate_hz, (0.0, 0.0), [], 0
+    for k in range(int(seconds / h)):
+        s = sim.state
+        d_hat = obs.step(s.u, s.v, s.r, tau[0], tau[1], h)
+        sim.advance(*keeper.step(s.x, s.y, s.psi, s.u, s.v, s.r, d_hat, h), h)
+        tau = sim.tau_applied
+        if k * h < 60.0:
+            before = keeper.reversals
+        else:
+            out.append(math.hypot(s.x, s.y))
+    return out, keeper.reversals - before, keeper
+
+
+def p95(xs: list[float]) -> float:
+    return sorted(xs)[int(0.95 * (len(xs) - 1))]
+
+
+@pytest.mark.parametrize(("name", "u0"), [("paper", 0.0), ("paper", 2.0), ("blueboat", 0.0), ("blueboat", 1.5)])
+def test_the_law_holds_both_hulls_within_half_a_metre_in_a_current_without_chattering(name: str, u0: float) -> None:
+    """In 0.3 m/s of current, at rest or arriving at speed (a pause): p95 within 0.5 m, four times closer than
+    ArduPilot's LOITER measured in docs/performance.md (1.91 m), and far fewer ahead/astern reversals than its
+    17 a minute: the paper's hull about 10 (its own body-fixed d_u = 2 sin(0.5 t + 0.3 pi) N pushes it ahead and
+    astern every 12.6 s), the blueboat, weathervaned into the current, none."""
+    dist, reversals, keeper = hold(name, 0.3, u0)
+    assert p95(dist) <= 0.5, (p95(dist), max(dist))
+    assert reversals / 2.0 < 17.0 / 1.5, reversals  # a minute, over the last two
+    if name == "blueboat":
+        assert reversals == 0 and keeper.ahead
+        assert abs(math.atan2(keeper.D_e, keeper.D_n)) < 0.3  # the water flows north, and pushes the boat so
+        assert abs(abs(keeper.psi_d) - math.pi) < 0.3  # the bow into it, south
+
+
+def test_a_service_in_a_current_holds_where_it_paused_then_returns_home_and_holds_there(tmp_path: Path) -> None:
+    """The operator's pause (the default [failsafe] pause = "hold") and NAV_RETURN_TO_LAUNCH, on the SITL pair,
+    in a 0.3 m/s current with the harbour mission's gusts: held within 1 m of where it paused (p95, from 15 s
+    after the pause: the boat, paused at 2 m/s, brakes first), back within 3 m of home, and held there.
+    Measured in the vehicle's truth."""
+    svc = Service(tmp_path, "harbour", "--set", "disturbance.current.north=0.3", speedup=4.0)
+    st = svc.gcs
+    try:
+        svc.wait(lambda: st.service_state() == STANDBY, 60.0, "the service in standby")
+        since = time.monotonic()
+        st.command(MISSION_START)
+        assert st.wait_ack(MISSION_START, 20.0, since) == 0
+        st.wait_text("started", 20.0, since)
+        time.sleep(6.0)  # 24 s of vehicle time, under way on the path
+        since = time.monotonic()
+        st.command(DO_PAUSE_CONTINUE, 0)
+        assert st.wait_ack(DO_PAUSE_CONTINUE, 10.0, since) == 0
+        st.wait_text("holding station", 10.0, since)
+        time.sleep(12.0)  # 48 s of vehicle time held
+        since = time.monotonic()
+        st.command(NAV_RETURN_TO_LAUNCH)
+        assert st.wait_ack(NAV_RETURN_TO_LAUNCH, 10.0, since) == 0
+        st.wait_text("returning home", 10.0, since)
+        st.wait_text("home reached", 60.0, since)
+        time.sleep(8.0)  # 32 s of vehicle time held at home
+    finally:
+        svc.stop()
+    log = svc.autopilot_log()
+    (paused,) = re.findall(r"paused \(DO_PAUSE_CONTINUE 0\): holding station at (-?[\d.]+) m N, (-?[\d.]+) m E", log)
+    (home,) = re.findall(r"home set where the boat is: (-?[\d.]+) m N, (-?[\d.]+) m E", log)
+    (at_home,) = re.findall(r"holding station \(home reached\): at (-?[\d.]+) m N, (-?[\d.]+) m E", log)
+    assert at_home == home, (at_home, home)
+    with (svc.out / "truth.csv").open() as f:
+        truth = [(int(r["time_usec"]) * 1e-6, float(r["x"]), float(r["y"]), r["armed"]) for r in csv.DictReader(f)]
+    px, py = map(float, paused)
+    t_pause = next(t for t, x, y, _ in truth if t > 5.0 and math.hypot(x - px, y - py) < 0.3)
+    held = [math.hypot(x - px, y - py) for t, x, y, _ in truth if t_pause + 15.0 < t < t_pause + 45.0]
+    assert len(held) > 1000 and p95(held) <= 1.0, (p95(held), max(held))
+    hx, hy = map(float, home)
+    t_back = next(t for t, x, y, _ in truth if t > t_pause + 45.0 and math.hypot(x - hx, y - hy) < 3.0)
+    armed = [row for row in truth if row[0] > t_back and row[3] == "1"]
+    at = [math.hypot(x - hx, y - hy) for t, x, y, _ in armed if t > t_back + 12.0]
+    assert len(at) > 500 and max(at) <= 3.0 and p95(at) <= 1.0, (p95(at), max(at))
