@@ -24,11 +24,12 @@ With p = (x, y) north, east [m], psi [rad], (u, v, r) the body velocities, the p
 
 Unsaturated, (H4)-(H5) are a critically damped (zeta = 1) position loop of omega [rad/s] on the surge mass with
 the estimated disturbance fed forward: at rest on the point F = -D, so the bow turns into the steady push and
-the thrust equals it (weathervaning). The bow follows only the steady part (H6): a body-fixed oscillation (the
-paper's d = 2 sin(0.5 t)) would otherwise turn with the boat and the bow chase it round (measured: the paper's
-hull spun 9 times in 300 s on D unfiltered). (H8)'s hysteresis keeps the thrust from chattering between ahead
-and astern: in a steady current it stays ahead; ArduPilot's LOITER reversed 17 times a minute
-(docs/performance.md). (H9) is (28)'s model part with a second-order heading loop of w = HEADING_OMEGA.
+the thrust equals it (weathervaning). The bow follows the low-passed push (H6), so that gusts do not swing it.
+(H8)'s hysteresis keeps the thrust from chattering between ahead and astern: in a steady current it stays
+ahead; ArduPilot's LOITER reversed 17 times a minute (docs/performance.md). A disturbance fixed to the body (the
+paper's d = 2 sin(0.5 t + ...) on every axis) turns with the boat, and the bow goes round after it: held within
+0.3 m, the paper's hull turns about 45 rad a minute (docs/performance.md, "Holding station"). (H9) is (28)'s
+model part with a second-order heading loop of w = HEADING_OMEGA.
 F_MIN_N, D_MIN_N and F_HYST_N are forces of the size of a small boat's (the paper's hull, a BlueBoat).
 """
 
@@ -43,7 +44,7 @@ from autopilot.heading import hold_heading
 OMEGA = 0.5  # [rad/s] omega of (H4)-(H6): the position loop, below the heading loop's HEADING_OMEGA
 ZETA = 1.0  # zeta of (H4)-(H6)
 APPROACH_MPS = 0.5  # [m/s] V of (H4): the fastest the boat is asked to close on its point
-T_D_S = 20.0  # [s] T_D of (H2)
+T_D_S = 5.0  # [s] T_D of (H2)
 F_MIN_N = 0.1  # [N] (H7): below this steady force the bow is held
 D_MIN_N = 0.3  # [N] (H7): below this steady push there is nothing to weathervane into
 PSI_RATE = 2.0  # [rad/s] (H7): how fast psi_d may turn

@@ -1,0 +1,191 @@
+"""Holding station and returning home, measured: a table (docs/performance.md, "Holding station").
+
+    python -m tools.bench.station [--seconds 180] [--png held.png] [--pair] [--ardupilot ARDUROVER]
+
+- law: the station-keeping law (autopilot/station.py) with the observer (8)-(10) on this project's vessel model,
+  in process, holding the origin on the paper's hull (its own disturbance and the harbour's gusts), the harbour
+  mission (the paper's hull, the real-boat gains) and the blueboat (its gusts), in currents of 0, 0.3 and
+  0.5 m/s north, from rest and from speed (a pause): p95, max and rms distance [m] after the first 60 s,
+  ahead/astern reversals a minute, the mean thrust |tau_u| [N] and how much the boat turned [rad/min];
+- pair (--pair): the service on the SITL pair (``asv-run MISSION --standby``, x4) in a 0.3 m/s current, driven
+  by a scripted ground station: MISSION_START, DO_PAUSE_CONTINUE 0 after 24 s, NAV_RETURN_TO_LAUNCH 48 s
+  later; from the vehicle's truth, the pause's p95 and max from 15 s after it, the return's time and p95
+  distance from its line, and the p95 at home from 12 s after arriving;
+- ardupilot (--ardupilot, or $ARDUPILOT_SITL): the same hold on real ArduPilot Rover 4.6.2 (the MANUAL profile,
+  this project's physics through ArduPilot's JSON interface), beside ArduPilot's own LOITER on the same hull,
+  physics and current (the boat armed and put in LOITER by the ground station, the service standing by).
+
+It prints figures and asserts nothing; --png draws the held tracks (matplotlib).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import os
+import re
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from autopilot.observer import DisturbanceObserver
+from autopilot.station import StationKeeper
+from mission.load import load
+from sitl.environment import Environment
+from sitl.vessel import VesselSim, VesselState
+
+GUSTS = ["disturbance.gust.sigma_u=0.5", "disturbance.gust.sigma_v=0.5", "disturbance.gust.sigma_r=0.2",
+         "disturbance.gust.tau_s=5.0", "disturbance.gust.seed=1"]  # the harbour mission's
+CASES = [("paper", GUSTS, 2.0), ("harbour", [], 2.0), ("blueboat", [], 1.5)]  # mission, sets, its u_d
+
+
+def law_case(name: str, sets: list[str], current: float, u0: float, seconds: float) -> dict:
+    m = load(name, [*sets, f"disturbance.current.north={current}"])
+    v, p, ob = m.vessel, m.plant, m.controller.observer
+    sim = VesselSim(p, Environment(m.disturbance, p), VesselState(0.0, 0.0, 0.3, u0, 0.0, 0.0), m.run.max_substep_s)
+    obs = DisturbanceObserver((v.m11, v.m22, v.m33), (v.d11, v.d22, v.d33), ob.mu1, ob.mu2, True, ob.phi)
+    keeper = StationKeeper(v.m11, v.m22, v.m33, v.d33, v.tau_u_max, v.tau_r_max, 0.0, 0.0, 0.3)
+    h, tau = 1.0 / m.run.rate_hz, (0.0, 0.0)
+    dist, thrust, turned, track, before = [], [], 0.0, [], 0
+    for k in range(int(seconds / h)):
+        s = sim.state
+        d_hat = obs.step(s.u, s.v, s.r, tau[0], tau[1], h)
+        tau_u, tau_r = keeper.step(s.x, s.y, s.psi, s.u, s.v, s.r, d_hat, h)
+        sim.advance(tau_u, tau_r, h)
+        tau = sim.tau_applied
+        track.append((s.x, s.y))
+        if k * h < 60.0:
+            before = keeper.reversals
+            continue
+        dist.append(math.hypot(s.x, s.y))
+        thrust.append(abs(tau_u))
+        turned += abs(s.r) * h
+    minutes = (seconds - 60.0) / 60.0
+    d = np.array(dist)
+    return {"p95": float(np.percentile(d, 95)), "max": float(d.max()), "rms": float(np.sqrt(np.mean(d * d))),
+            "reversals": (keeper.reversals - before) / minutes, "thrust": float(np.mean(thrust)),
+            "turned": turned / minutes, "track": np.array(track)}
+
+
+def law_table(seconds: float) -> dict:
+    print(f"law, in process: the origin held for {seconds:g} s, figures after the first 60 s")
+    print(f"{'mission':9s} {'current':>7s} {'from':>8s} {'p95 m':>7s} {'max m':>7s} {'rms m':>7s} {'rev/min':>7s} "
+          f"{'|tau_u| N':>9s} {'turn rad/min':>12s}")
+    out = {}
+    for name, sets, u_d in CASES:
+        for current in (0.0, 0.3, 0.5):
+            for u0 in (0.0, u_d):
+                r = law_case(name, sets, current, u0, seconds)
+                out[(name, current, u0)] = r
+                print(f"{name:9s} {current:5.1f} m/s {'rest' if u0 == 0 else f'{u0:g} m/s':>8s} {r['p95']:7.3f} "
+                      f"{r['max']:7.3f} {r['rms']:7.3f} {r['reversals']:7.1f} {r['thrust']:9.2f} {r['turned']:12.1f}")
+    return out
+
+
+def draw(rows: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(CASES), figsize=(12, 4.2))
+    for ax, (name, _sets, _u) in zip(axes, CASES, strict=True):
+        for current, colour in ((0.0, "tab:blue"), (0.3, "tab:orange"), (0.5, "tab:red")):
+            tr = rows[(name, current, 0.0)]["track"]
+            ax.plot(tr[3000:, 1], tr[3000:, 0], color=colour, lw=0.7, label=f"{current:g} m/s")
+        ax.add_patch(plt.Circle((0.0, 0.0), 0.5, fill=False, ls="--", color="k", lw=0.8))
+        ax.set_aspect("equal")
+        ax.set_xlim(-0.8, 0.8)
+        ax.set_ylim(-0.8, 0.8)
+        ax.set_title(f"{name}: held, after 60 s")
+        ax.set_xlabel("east [m]")
+        ax.set_ylabel("north [m]")
+    axes[0].legend(title="current (north)", fontsize=8)
+    fig.suptitle("Station keeping (autopilot/station.py) in process; dashed: 0.5 m")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    print(f"the held tracks drawn in {path}")
+
+
+# ------------------------------------------------------------------ the service
+
+
+def pair_case(mission: str, extra: tuple[str, ...], speedup: float, label: str) -> None:
+    """The service driven as tests/test_holding.py drives it; the figures from the vehicle's truth."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tests"))
+    from tools.harness.station import Service
+
+    with tempfile.TemporaryDirectory() as tmp:
+        svc = Service(Path(tmp), mission, "--set", "disturbance.current.north=0.3", *extra, speedup=speedup)
+        st = svc.gcs
+        scale = 4.0 / speedup
+        try:
+            svc.wait(lambda: st.service_state() == 3, 120.0, "the service in standby")
+            for _ in range(20):
+                since = time.monotonic()
+                st.command(300)
+                try:
+                    st.wait_text("started", 10.0, since)
+                    break
+                except AssertionError:
+                    time.sleep(3.0)
+            time.sleep(6.0 * scale)
+            st.command(193, 0)
+            time.sleep(12.0 * scale)
+            since = time.monotonic()
+            st.command(20)
+            st.wait_text("home reached", 120.0, since)
+            time.sleep(8.0 * scale)
+        finally:
+            svc.stop()
+        log = svc.autopilot_log()
+        with (svc.out / "truth.csv").open() as f:
+            tr = [(int(r["time_usec"]) * 1e-6, float(r["x"]), float(r["y"]), r["armed"]) for r in csv.DictReader(f)]
+    paused = re.findall(r"holding station at (-?[\d.]+) m N, (-?[\d.]+) m E", log)
+    home = re.findall(r"home set where the boat is: (-?[\d.]+) m N, (-?[\d.]+) m E", log)
+    back = re.findall(r"returning home \(NAV_RETURN_TO_LAUNCH\): ([\d.]+) m", log)
+    if not (paused and home and back):
+        print(f"{label}: the run did not get through pause and return; the autopilot's log ends:\n{log[-1500:]}")
+        return
+    px, py = map(float, paused[0])
+    hx, hy = map(float, home[0])
+    t_p = next(t for t, x, y, _ in tr if t > 5.0 and math.hypot(x - px, y - py) < 0.3)
+    held = np.array([math.hypot(x - px, y - py) for t, x, y, _ in tr if t_p + 15.0 < t < t_p + 45.0])
+    t_r = next(t for t, x, y, _ in tr if t > t_p + 45.0 and math.hypot(x - px, y - py) > 1.5)
+    t_h = next(t for t, x, y, _ in tr if t > t_r and math.hypot(x - hx, y - hy) < 3.0)
+    ux, uy = hx - px, hy - py
+    n = math.hypot(ux, uy)
+    xtrack = np.array([abs((x - px) * uy - (y - py) * ux) / n for t, x, y, _ in tr if t_r < t < t_h])
+    at = np.array([math.hypot(x - hx, y - hy) for t, x, y, a in tr if t > t_h + 12.0 and a == "1"])
+    print(f"{label}: pause held p95 {np.percentile(held, 95):.3f} m, max {held.max():.3f} m; return "
+          f"{float(back[0]):.0f} m in {t_h - t_r:.1f} s, off its line p95 {np.percentile(xtrack, 95):.2f} m; "
+          f"at home p95 {np.percentile(at, 95):.3f} m, max {at.max():.3f} m")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m tools.bench.station", description=__doc__.split("\n\n")[0])
+    p.add_argument("--seconds", type=float, default=180.0, help="each in-process hold's length [s] (default 180)")
+    p.add_argument("--png", type=Path, help="draw the held tracks here (matplotlib)")
+    p.add_argument("--pair", action="store_true", help="also the service on the SITL pair (about a minute each)")
+    p.add_argument("--ardupilot", default=os.environ.get("ARDUPILOT_SITL"), help="an ardurover SITL binary")
+    args = p.parse_args(argv)
+    if not args.seconds > 60.0:
+        p.error(f"--seconds must be over 60 (the figures start after 60 s), got {args.seconds:g}")
+    rows = law_table(args.seconds)
+    if args.png:
+        draw(rows, args.png)
+    if args.pair:
+        pair_case("harbour", (), 4.0, "pair, harbour (paper hull), x4")
+        pair_case("blueboat", (), 4.0, "pair, blueboat, x4")
+    if args.ardupilot:
+        pair_case("blueboat", ("--vehicle", "ardupilot-rover", "--ardupilot", args.ardupilot), 2.0,
+                  "ArduPilot 4.6.2 MANUAL, blueboat, x2")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
