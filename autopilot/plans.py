@@ -7,8 +7,10 @@ keeps it, this project's SITL as ArduPilot does: mission/mavlink/protocol.py). W
   (sampled within 0.1 m, mission.plan.items_from_path) so that ground stations draw it;
 - those same waypoints: the mission file's path, exactly (the formula, not the polyline);
 - anything else, an operator's plan: converted as ``asv-mission convert`` converts a .plan file
-  (mission.plan.plan_from_items): waypoints and spline waypoints become a C2 spline about the path frame's
-  origin, the first DO_CHANGE_SPEED becomes u_d, every other item is named in a note; the hull, gains,
+  (mission.plan.plan_from_items): waypoints, spline waypoints and loiters become a C2 spline about the path
+  frame's origin, the first DO_CHANGE_SPEED becomes u_d, a loiter (NAV_LOITER_UNLIM, NAV_LOITER_TIME), a
+  waypoint's hold time and NAV_RETURN_TO_LAUNCH the run's stops (autopilot/modes/following.py), every other
+  item is named in a note; the hull, gains,
   estimator and [safety] stay the mission file's. A plan that leaves the mission's fence ([safety]
   max_range_m, or the range drawn about the file's own path) is refused.
 
@@ -32,15 +34,30 @@ FILE_PATH = "the mission file's path"
 
 
 @dataclass(frozen=True)
+class RunStop:
+    """A plan's stop (mission.plan.Stop) on the run's path: at theta, the item seq, its point (north, east [m]):
+    "hold" station for seconds (inf: until resumed), or "return" home."""
+
+    theta: float
+    kind: str
+    seconds: float
+    seq: int
+    point: tuple[float, float]
+
+
+@dataclass(frozen=True)
 class RunPlan:
     """A run's path. thetas: the path parameter of each of its waypoints, seqs: the mission item of each (for
-    MISSION_CURRENT, MISSION_ITEM_REACHED and jumps); notes: what of an uploaded plan was not used."""
+    MISSION_CURRENT, MISSION_ITEM_REACHED and jumps); notes: what of an uploaded plan was not used; stops: where
+    the boat holds station or goes home (NAV_LOITER_UNLIM, NAV_LOITER_TIME, a waypoint's hold time,
+    NAV_RETURN_TO_LAUNCH)."""
 
     mission: Mission
     source: str
     thetas: tuple[float, ...]
     seqs: tuple[int, ...]
     notes: tuple[str, ...] = ()
+    stops: tuple[RunStop, ...] = ()
 
     def seq_at(self, theta: float) -> int:
         """The item the boat is heading for at theta: the first waypoint ahead (the last one at the end)."""
@@ -128,5 +145,7 @@ def plan_from_vehicle(mission: Mission, items: list[Item] | tuple[Item, ...], fe
         mission, path=PathSpec(shape, None, 0.0, shape.theta_range[1]), u_d=u_d, run=run, safety=safety,
         start=Start(x=n0, y=e0, psi=math.atan2(e1 - e0, n1 - n0), u=u_d), notes=plan.notes,
     )
+    stops = tuple(RunStop(float(shape.knots[st.index]), st.kind, st.seconds, st.seq, pts[st.index])
+                  for st in plan.stops)
     return RunPlan(planned, f"the vehicle's mission ({len(pts)} waypoints)", tuple(shape.knots), plan.seqs,
-                   plan.notes)
+                   plan.notes, stops)

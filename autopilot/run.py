@@ -83,6 +83,7 @@ class Run:
     code: int | None = None  # how it ended
     ended_by: str = ""
     finished: str = ""  # why it stopped following while it stays open (the path's end, then holding station)
+    stops_done: set[int] = field(default_factory=set)  # the plan's stops (their item seqs) already made
     guard: LimitCycleDetector = field(default_factory=LimitCycleDetector)  # the limit-cycle guard's detector
     guard_alarms: int = 0  # limit cycles it saw
     safe_gains_at: float | None = None  # vehicle time [s] the run went over to the safe gains (None: never)

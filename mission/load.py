@@ -24,7 +24,7 @@ from mission import paths
 from mission.expr import Formula, FormulaError
 from mission.mavlink.ardupilot import RcChannel
 from mission.paths import FormulaPath, PathError
-from mission.plan import Plan, PlanError
+from mission.plan import Plan, PlanError, stop_note
 from mission.schema import (
     ACTUATOR_KINDS,
     CONTROLLER_KINDS,
@@ -277,6 +277,7 @@ def _from_doc(ctx: _Ctx, doc: dict[str, Any], source: str, base_dir: Path | None
     speed = _table(ctx, "speed", doc.get("speed", {}))
     _known(ctx, "speed", speed, ["u_d"])
     notes: list[str] = list(plan.notes) if plan is not None else []
+    notes += [stop_note(stop) for stop in (plan.stops if plan is not None else ())]
     taken: list[str] = []
     plan_speed = plan.speed if plan is not None and "u_d" not in speed else None
     if plan_speed is not None:

@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING
 
 from mission.mavlink.protocol import (
     INVALID,
+    INVALID_PARAM1,
     INVALID_PARAM2,
     INVALID_PARAM5_X,
     INVALID_PARAM6_Y,
@@ -43,7 +44,11 @@ if TYPE_CHECKING:
 MAV_CMD_NAV_WAYPOINT = 16
 MAV_CMD_NAV_SPLINE_WAYPOINT = 82
 MAV_CMD_DO_CHANGE_SPEED = 178
-WAYPOINT_COMMANDS = (MAV_CMD_NAV_WAYPOINT, MAV_CMD_NAV_SPLINE_WAYPOINT)
+MAV_CMD_NAV_LOITER_UNLIM, MAV_CMD_NAV_LOITER_TIME, MAV_CMD_NAV_RETURN_TO_LAUNCH = 17, 19, 20
+# the items whose position is a point of the path (a loiter's too: the boat holds station there)
+WAYPOINT_COMMANDS = (MAV_CMD_NAV_WAYPOINT, MAV_CMD_NAV_SPLINE_WAYPOINT, MAV_CMD_NAV_LOITER_UNLIM,
+                     MAV_CMD_NAV_LOITER_TIME)
+MAX_HOLD_S = 86_400.0  # [s] the longest a timed hold may be (a day)
 # MAV_FRAME: the global frames (latitude, longitude in x, y), the one a DO_ command takes, the one written
 GLOBAL_FRAMES = (0, 3, 5, 6, 10, 11)  # GLOBAL, GLOBAL_RELATIVE_ALT, their _INT forms, GLOBAL_TERRAIN_ALT(_INT)
 MAV_FRAME_MISSION, MAV_FRAME_GLOBAL_RELATIVE_ALT = 2, 3
@@ -134,6 +139,26 @@ class PlanError(ValueError):
 
 
 @dataclass(frozen=True)
+class Stop:
+    """What the boat does at waypoint ``index`` (of Plan.waypoints): "hold" station there for ``seconds`` (inf:
+    until the operator resumes: NAV_LOITER_UNLIM; NAV_LOITER_TIME's param1; NAV_WAYPOINT's hold time, param1),
+    or "return" home (NAV_RETURN_TO_LAUNCH, after the waypoint before it). ``where``: the item, for messages."""
+
+    index: int
+    kind: str
+    seconds: float
+    where: str
+    seq: int = -1  # an uploaded item's seq (-1: a file's)
+
+
+def stop_note(stop: Stop) -> str:
+    """What a mission file's path makes of a plan's stop: nothing; a service's run of the uploaded plan makes it."""
+    what = "return home" if stop.kind == "return" else "hold"
+    return (f"{stop.where}: its {what} is made when a service runs the plan uploaded to the boat "
+            "(asv-autopilot --standby), not on a mission file's path")
+
+
+@dataclass(frozen=True)
 class Plan:
     """Waypoints as (lat, lon, alt) [deg, deg, m]; home when the file has one."""
 
@@ -145,6 +170,7 @@ class Plan:
     speed: float | None = None  # [m/s] the first DO_CHANGE_SPEED
     fence: Fence = Fence()
     seqs: tuple[int, ...] = ()  # uploaded items: the item seq of each waypoint (MISSION_CURRENT, ITEM_REACHED)
+    stops: tuple[Stop, ...] = ()  # where the boat holds station or goes home, in the order of the items
 
     def origin(self) -> tuple[float, float, float]:
         return self.home if self.home is not None else self.waypoints[0]
@@ -205,7 +231,8 @@ def _from_plan_json(text: str, name: str) -> Plan:
             continue
         reader.item(where, item.get("command"), item.get("params"))
     fence = _fence(name, doc.get("geoFence"))
-    return Plan(name, reader.waypoints, home, len(reader.notes), tuple(reader.notes), reader.speed, fence)
+    return Plan(name, reader.waypoints, home, len(reader.notes), tuple(reader.notes), reader.speed, fence,
+                stops=tuple(reader.stops))
 
 
 class _Items:
@@ -216,18 +243,51 @@ class _Items:
         self.waypoints: list[tuple[float, float, float]] = []
         self.speed: float | None = None
         self.notes: list[str] = []
+        self.stops: list[Stop] = []
+        self.returned = False  # a NAV_RETURN_TO_LAUNCH ends what is followed
 
-    def item(self, where: str, command: object, params: object) -> None:
+    def item(self, where: str, command: object, params: object, seq: int = -1) -> None:
         if command in WAYPOINT_COMMANDS or command == MAV_CMD_DO_CHANGE_SPEED:
             if not (isinstance(params, list) and len(params) == 7):
                 raise PlanError(f"{where}.params: expected 7 numbers, got {params!r}")
-        if command in WAYPOINT_COMMANDS:
-            self.waypoints.append(_coord(where, params[4], params[5], params[6]))  # type: ignore[index]
+        if self.returned:
+            self.notes.append(f"{where}: {command_name(command)} skipped: it comes after the return home")
+        elif command in WAYPOINT_COMMANDS:
+            point = _coord(where, params[4], params[5], params[6])  # type: ignore[index]
+            same = bool(self.waypoints) and all(abs(a - b) < 1e-7 for a, b in zip(point[:2], self.waypoints[-1][:2],
+                                                                                  strict=True))
+            if not (same and command in (MAV_CMD_NAV_LOITER_UNLIM, MAV_CMD_NAV_LOITER_TIME)):
+                self.waypoints.append(point)  # (a loiter on the waypoint before it holds there: no second point)
+            self._hold(where, command, params[0], seq)  # type: ignore[index]
+        elif command == MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            if self.waypoints:
+                self.stops.append(Stop(len(self.waypoints) - 1, "return", 0.0, where, seq))
+                self.returned = True
+            else:
+                self.notes.append(f"{where}: {command_name(command)} skipped: no waypoint before it")
         elif command == MAV_CMD_DO_CHANGE_SPEED:
             self.change_speed(where, params[1])  # type: ignore[index]
         else:
             self.notes.append(f"{where}: {command_name(command)} skipped: only waypoints and speed changes "
                               "shape a path to follow")
+
+    def _hold(self, where: str, command: object, param1: object, seq: int) -> None:
+        """A loiter's (or a waypoint's hold time's) stop at the waypoint just added."""
+        if command == MAV_CMD_NAV_LOITER_UNLIM:
+            self.stops.append(Stop(len(self.waypoints) - 1, "hold", math.inf, where, seq))
+            return
+        if command not in (MAV_CMD_NAV_LOITER_TIME, MAV_CMD_NAV_WAYPOINT):
+            return
+        try:
+            seconds = float(param1)  # type: ignore[arg-type]
+        except (TypeError, ValueError):
+            raise PlanError(f"{where}: {command_name(command)} hold time (param1) must be a number, got "
+                            f"{param1!r}") from None
+        if not (math.isfinite(seconds) and 0.0 <= seconds <= MAX_HOLD_S):
+            raise PlanError(f"{where}: {command_name(command)} hold time (param1) must be 0 to {MAX_HOLD_S:g} s, "
+                            f"got {seconds!r}")
+        if seconds > 0.0:
+            self.stops.append(Stop(len(self.waypoints) - 1, "hold", seconds, where, seq))
 
     def change_speed(self, where: str, value: object) -> None:
         try:
@@ -299,7 +359,8 @@ def _from_wpl(text: str, name: str) -> Plan:
             home = _coord(f"{name}: line {n} (home)", fields[8], fields[9], fields[10])
             continue
         reader.item(f"{name}: line {n}", command, fields[4:11])
-    return Plan(name, reader.waypoints, home, len(reader.notes), tuple(reader.notes), reader.speed)
+    return Plan(name, reader.waypoints, home, len(reader.notes), tuple(reader.notes), reader.speed,
+                stops=tuple(reader.stops))
 
 
 def read_plan(path: str | Path, min_waypoints: int = 2) -> Plan:
@@ -354,16 +415,23 @@ def plan_from_items(items: Sequence[Item], source: str = "the uploaded plan", fe
                 raise ItemError(f"{where}: latitude {lat!r} is not a position", INVALID_PARAM5_X)
             if not -180.0 <= lon <= 180.0:
                 raise ItemError(f"{where}: longitude {lon!r} is not a position", INVALID_PARAM6_Y)
-            seqs.append(it.seq)
+            hold = it.param1
+            if it.command in (MAV_CMD_NAV_WAYPOINT, MAV_CMD_NAV_LOITER_TIME) and not (
+                    math.isfinite(hold) and 0.0 <= hold <= MAX_HOLD_S):
+                raise ItemError(f"{where}: {command_name(it.command)} hold time (param1) must be 0 to "
+                                f"{MAX_HOLD_S:g} s, got {hold!r}", INVALID_PARAM1)
         elif it.command == MAV_CMD_DO_CHANGE_SPEED and not math.isfinite(it.param2):
             raise ItemError(f"{where}: DO_CHANGE_SPEED with speed {it.param2!r}", INVALID_PARAM2)
         z = it.z if math.isfinite(it.z) else 0.0
-        reader.item(where, it.command, [it.param1, it.param2, it.param3, it.param4, lat, lon, z])
+        before = len(reader.waypoints)
+        reader.item(where, it.command, [it.param1, it.param2, it.param3, it.param4, lat, lon, z], it.seq)
+        if len(reader.waypoints) > before:
+            seqs.append(it.seq)
     if len(reader.waypoints) < min_waypoints:
         raise ItemError(f"{source}: {len(reader.waypoints)} waypoint item(s) (NAV_WAYPOINT, NAV_SPLINE_WAYPOINT); a "
                         f"path needs at least {min_waypoints}", INVALID)
     return Plan(source, reader.waypoints, home, len(reader.notes), tuple(reader.notes), reader.speed,
-                fence_from_items(fence), tuple(seqs))
+                fence_from_items(fence), tuple(seqs), tuple(reader.stops))
 
 
 def fence_from_items(items: Sequence[Item]) -> Fence:

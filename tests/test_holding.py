@@ -107,3 +107,35 @@ def test_a_service_in_a_current_holds_where_it_paused_then_returns_home_and_hold
     armed = [row for row in truth if row[0] > t_back and row[3] == "1"]
     at = [math.hypot(x - hx, y - hy) for t, x, y, _ in armed if t > t_back + 12.0]
     assert len(at) > 500 and max(at) <= 3.0 and p95(at) <= 1.0, (p95(at), max(at))
+
+
+def test_a_plans_loiters_and_return_are_stops_and_a_bad_hold_time_is_refused_by_the_vehicle() -> None:
+    """Uploads: NAV_LOITER_TIME, NAV_LOITER_UNLIM, a waypoint's hold time and NAV_RETURN_TO_LAUNCH become the
+    run's stops (autopilot/plans.py); a hold time that is NaN, negative or over a day is refused by the SITL
+    vehicle's upload check and the service alike, naming the item and param1."""
+    from autopilot.plans import plan_from_vehicle
+    from mission.geodesy import ned_to_geodetic
+    from mission.mavlink.protocol import INVALID_PARAM1, Item
+    from mission.plan import ItemError
+    from sitl.plans import check_plan
+
+    m = load("harbour")
+    o = m.origin
+
+    def item(seq: int, command: int, north: float, p1: float = 0.0) -> Item:
+        lat, lon = ned_to_geodetic(north, 5.0, o.lat, o.lon)
+        return Item(seq, 3, command, 0, 1, p1, 0.0, 0.0, 0.0, round(lat * 1e7), round(lon * 1e7), 0.0)
+
+    items = [item(0, 16, 0.0), item(1, 16, 10.0, 3.0), item(2, 19, 30.0, 20.0), item(3, 17, 50.0), item(4, 16, 70.0),
+             item(5, 20, 0.0)]
+    assert check_plan(m, tuple(items)) is None
+    plan = plan_from_vehicle(m, items, [], (o.lat, o.lon, o.alt))
+    assert [(s.seq, s.kind, s.seconds) for s in plan.stops] == [(1, "hold", 3.0), (2, "hold", 20.0),
+                                                                (3, "hold", math.inf), (5, "return", 0.0)]
+    assert plan.stops[1].point == pytest.approx((30.0, 5.0), abs=0.05)
+    for bad in (math.nan, -1.0, 1e9):
+        broken = [*items[:2], item(2, 19, 30.0, bad), *items[3:]]
+        refusal = check_plan(m, tuple(broken))
+        assert refusal is not None and refusal.result == INVALID_PARAM1 and "item 2" in refusal.why, refusal
+        with pytest.raises(ItemError, match=r"item 2: MAV_CMD 19 \(NAV_LOITER_TIME\) hold time \(param1\)"):
+            plan_from_vehicle(m, broken, [], (o.lat, o.lon, o.alt))

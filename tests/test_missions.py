@@ -311,7 +311,11 @@ def test_qgc_import_names_every_item_it_skips_and_uses_speed_and_fence(tmp_path:
     assert len(plan.waypoints) == 4  # NAV_WAYPOINT, NAV_SPLINE_WAYPOINT, and the survey's two generated ones
     assert plan.speed == 1.5
     text = "\n".join(plan.notes)
-    assert "q.plan: mission.items[3]: MAV_CMD 19 (NAV_LOITER_TIME) skipped" in text
+    # the loiter on the waypoint before it: a hold there, no point of its own (and each NAV_WAYPOINT's param1,
+    # 1 here, is its hold time, as ArduPilot reads it)
+    (stop,) = [st for st in plan.stops if st.where == "q.plan: mission.items[3]"]
+    assert stop.kind == "hold" and stop.index == 1 and stop.seconds == 1.0, stop
+    assert [st.index for st in plan.stops] == [0, 1, 2, 3], plan.stops
     assert "mission.items[4] (survey).TransectStyleComplexItem.Items[1]: MAV_CMD 206 (DO_SET_CAM_TRIGG_DIST)" in text
     assert "mission.items[5]: MAV_CMD 178 (DO_CHANGE_SPEED) to 3 m/s skipped: a mission has one desired speed" in text
     # a mission on the plan takes its speed and its fence
@@ -321,12 +325,12 @@ def test_qgc_import_names_every_item_it_skips_and_uses_speed_and_fence(tmp_path:
     assert any("exclusion circle not enforced" in n for n in m.notes)
     assert mission_main(["check", str(tmp_path / "m.toml")]) in (0, 3)
     out = capsys.readouterr().out
-    assert "warning: q.plan: mission.items[3]: MAV_CMD 19 (NAV_LOITER_TIME) skipped" in out
+    assert "warning: q.plan: mission.items[3]: its hold is made when a service runs the plan uploaded" in out
     assert "from the plan: q.plan: u_d = 1.5 m/s from its DO_CHANGE_SPEED" in out
     # convert says the same and writes the speed and the fence's range
     assert mission_main(["convert", str(tmp_path / "q.plan"), "-o", str(tmp_path / "c.toml")]) == 0
     err = capsys.readouterr().err
-    assert "warning: q.plan: mission.items[3]: MAV_CMD 19 (NAV_LOITER_TIME) skipped" in err
+    assert "warning: q.plan: mission.items[3]: its hold is made when a service runs the plan uploaded" in err
     c = load(tmp_path / "c.toml")
     assert c.u_d == 1.5 and c.safety.max_range_m == pytest.approx(400.0, abs=0.1)
 

@@ -396,6 +396,38 @@ def test_the_paths_end_holds_station_in_a_service_and_a_start_then_begins_where_
     assert h.mode() == "following"
 
 
+def test_a_plans_loiter_holds_for_its_time_then_goes_on_and_its_return_goes_home(make) -> None:
+    """An uploaded plan's NAV_LOITER_TIME (2 s) holds station at its point, then the run resumes on its own; its
+    NAV_RETURN_TO_LAUNCH returns home; the waypoint after it is skipped, and said."""
+    from mission.geodesy import ned_to_geodetic
+
+    h = make()
+    o = h.mission.origin
+
+    def item(seq: int, command: int, north: float, p1: float = 0.0) -> Item:
+        lat, lon = ned_to_geodetic(north, 25.0, o.lat, o.lon)
+        return Item(seq, 3, command, 0, 1, p1, 0.0, 0.0, 0.0, round(lat * 1e7), round(lon * 1e7), 0.0)
+
+    h.v.store.plans[0] = (item(0, 16, 0.0), item(1, 16, 10.0), item(2, 16, 40.0), item(3, 19, 70.0, 2.0),
+                          item(4, 16, 100.0), item(5, 16, 130.0), item(6, 20, 0.0), item(7, 16, 160.0))
+    h.tick(50)
+    assert h.command(MISSION_START) == ACCEPTED
+    for _ in range(60 * 50):
+        h.tick()
+        if h.mode() == "holding":
+            break
+    assert h.mode() == "holding" and any("item 3: holding for 2 s" in s for s in h.said), h.said[-5:]
+    assert abs(h.ap.mode.point[0] - 70.0) < 0.5 and abs(h.ap.mode.point[1] - 25.0) < 0.5
+    assert any("item 7: MAV_CMD 16 (NAV_WAYPOINT) skipped: it comes after the return home" in s for s in h.said)
+    h.tick(2 * 50 + 60)  # its 2 s, then the resume's handshakes
+    assert h.mode() == "following", h.said[-5:]
+    for _ in range(60 * 50):
+        h.tick()
+        if h.mode() == "returning":
+            break
+    assert h.mode() == "returning" and any("returning home (item 6: NAV_RETURN_TO_LAUNCH)" in s for s in h.said)
+
+
 def test_a_thousand_random_commands_leave_the_machine_in_one_of_its_modes(make) -> None:
     h = make()
     rnd = random.Random(3)

@@ -54,7 +54,7 @@ import numpy as np
 from autopilot.gain_policy import GUIDED_MAX_DIVERGENCE_RATE, guided_refusal
 from mission.geodesy import geodetic_to_ned
 from mission.load import load_for_cli, resolve
-from mission.plan import PlanError, read_plan
+from mission.plan import PlanError, read_plan, stop_note
 from mission.runs.flags import interruptible, view_spec
 from mission.schema import Mission, Vessel
 
@@ -285,7 +285,8 @@ def cmd_convert(args: argparse.Namespace) -> int:
     speed_note = ("from --speed" if args.speed is not None else
                   "from the plan's DO_CHANGE_SPEED" if plan.speed is not None else "the default")
     fence_range, fence_notes = plan.fence.range_about(lat0, lon0)
-    notes = [*plan.notes, *(f"{plan.source}: {n}" for n in fence_notes)]
+    notes = [*plan.notes, *(f"{plan.source}: {n}" for n in fence_notes),
+             *(stop_note(st) for st in plan.stops)]
     for n in notes:
         print(f"asv-mission: warning: {n}", file=sys.stderr)
     safety = ""

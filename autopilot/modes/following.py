@@ -5,7 +5,9 @@ Each tick on a fresh state (lockstep: each new state; real time: the newest, if 
 supervisor's checks of the state and of the step (divergence, the fence, the speed limit), the controller's
 step on the state carried to when the command acts (its age: TIMESYNC), the command through the profile's
 output stage, and what the operator watches: NAV_CONTROLLER_OUTPUT and MISSION_CURRENT (4 Hz), and
-MISSION_ITEM_REACHED as the virtual target passes each of the path's waypoints. With no fresh state the
+MISSION_ITEM_REACHED as the virtual target passes each of the path's waypoints, and the plan's stops there: a
+loiter or a waypoint's hold time holds station at its point (autopilot/modes/holding.py) for its time, then
+resumes; NAV_RETURN_TO_LAUNCH returns home. With no fresh state the
 supervisor commands zero (the stale-state failsafe) until states return, or hands back once the vehicle is
 lost.
 
@@ -73,7 +75,14 @@ class Following(Mode):
             ap.life.hand_back(stop.code, stop.message)
 
     def path_end(self, reason: str) -> bool:
-        """The path ended (reason): True where a mode took the boat over (the mission's [failsafe] path_end)."""
+        """The path ended (reason): True where a mode took the boat over: a plan's return at its last waypoint,
+        else the mission's [failsafe] path_end."""
+        run = self.ap.run
+        assert run is not None
+        for stop in run.plan.stops:
+            if stop.kind == "return" and stop.seq not in run.stops_done:
+                run.stops_done.add(stop.seq)
+                return self.ap.set_mode("returning", f"item {stop.seq}: NAV_RETURN_TO_LAUNCH")
         return self.ap.supervisor.path_end(reason)
 
     def _end(self, s: StateIn) -> str | None:
@@ -199,3 +208,13 @@ class Following(Mode):
             if k + 1 < len(thetas) and ap.profile.speaks_ardupilot and ap.cfg.standby:
                 ap.operator.boat_current(run.plan.seqs[k + 1])
         run.reached = k
+        for stop in run.plan.stops:  # a loiter, a hold time, a return: once each, as the target passes it
+            if stop.theta <= theta + 1e-9 and stop.seq not in run.stops_done:
+                run.stops_done.add(stop.seq)
+                if stop.kind == "return":
+                    ap.set_mode("returning", f"item {stop.seq}: NAV_RETURN_TO_LAUNCH")
+                else:
+                    held = "until resumed" if math.isinf(stop.seconds) else f"for {stop.seconds:g} s"
+                    ap.set_mode("holding", f"item {stop.seq}: holding {held}", point=stop.point, resumable=True,
+                                seconds=stop.seconds)
+                return

@@ -9,6 +9,8 @@ Entered, each with the point it holds:
 - on MAV_CMD_NAV_LOITER_UNLIM from the ground station: at its position (params 5, 6: lat, lon), or here (both 0);
 - on ArduPilot, the boat put in LOITER by the operator (the autopilot holds in MANUAL with its own laws);
 - at home, at the end of a return (autopilot/modes/returning.py);
+- at a plan's loiter (NAV_LOITER_UNLIM: until resumed; NAV_LOITER_TIME, a waypoint's hold time: for its time,
+  then the run resumes on its own);
 - on the ground station's loss (``[failsafe] gcs_lost = "hold"``, the default) or a breach of the fence
   (``[failsafe] fence = "hold"``).
 
@@ -67,6 +69,8 @@ class Holding(Mode):
         if kw.get("then"):  # how the run got here (the path's end): its ended_by begins with it
             run.finished = f"{kw['then']}, then held station"
         self.theta = run.controller.theta  # where it left the path, to rejoin near
+        seconds = kw.get("seconds", math.inf)  # a plan's timed hold: then a resume of its own
+        self.until = from_usec(s.time_usec) + seconds if math.isfinite(seconds) else math.inf
         x_t, y_t = kw.get("point") or (s.x, s.y)
         m = run.mission
         v, ob = m.vessel, m.controller.observer
@@ -114,6 +118,9 @@ class Holding(Mode):
             ap.supervisor.stale(now)
             return
         ap.supervisor.fresh()
+        if from_usec(s.time_usec) >= self.until:
+            ap.operator.resume(f"{self.why}: done")
+            return
         h = from_usec(s.time_usec) - from_usec(self.last_usec)
         if s.time_usec > self.last_usec:
             if h > GAP_S:

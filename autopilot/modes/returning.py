@@ -68,7 +68,8 @@ class Returning(Following):
             start=Start(x=s.x, y=s.y, psi=s.psi, u=max(s.u, 0.0)), maneuvers=())
         plan = RunPlan(home_mission, f"the return home ({dist:.0f} m)", (length,), (0,))
         ap.life.new_run(plan)
-        super().enter(why, **kw)
+        ap.supervisor.clear_failsafe()  # (Following.enter's, without its words: said below)
+        ap.operator.baseline()
         ap.say(f"returning home ({why}): {dist:.1f} m to {hx:.1f} m N, {hy:.1f} m E", operator=True)
         mode, hb = ap.profile.drive_mode, ap.gate.vehicle_hb
         if mode is not None and hb is not None and hb.custom_mode != mode:  # from HOLD or the operator's RTL

@@ -11,9 +11,10 @@
   by a scripted ground station: MISSION_START, DO_PAUSE_CONTINUE 0 after 24 s, NAV_RETURN_TO_LAUNCH 48 s
   later; from the vehicle's truth, the pause's p95 and max from 15 s after it, the return's time and p95
   distance from its line, and the p95 at home from 12 s after arriving;
-- ardupilot (--ardupilot, or $ARDUPILOT_SITL): the same hold on real ArduPilot Rover 4.6.2 (the MANUAL profile,
-  this project's physics through ArduPilot's JSON interface), beside ArduPilot's own LOITER on the same hull,
-  physics and current (the boat armed and put in LOITER by the ground station, the service standing by).
+- ardupilot (--ardupilot): the same pause and return on real ArduPilot Rover 4.6.2 (the MANUAL profile, this
+  project's physics through ArduPilot's JSON interface), beside ArduPilot's own LOITER (defaults) on the same
+  hull, physics and current: the boat armed and put in LOITER by the ground station, the service standing by;
+  p95 and max from where its thrust began, from 20 s after, for 120 s, and its ahead/astern reversals.
 
 It prints figures and asserts nothing; --png draws the held tracks (matplotlib).
 """
@@ -22,8 +23,8 @@ from __future__ import annotations
 
 import argparse
 import csv
+import itertools
 import math
-import os
 import re
 import sys
 import tempfile
@@ -144,7 +145,10 @@ def pair_case(mission: str, extra: tuple[str, ...], speedup: float, label: str) 
             svc.stop()
         log = svc.autopilot_log()
         with (svc.out / "truth.csv").open() as f:
-            tr = [(int(r["time_usec"]) * 1e-6, float(r["x"]), float(r["y"]), r["armed"]) for r in csv.DictReader(f)]
+            rows = list(csv.DictReader(f))
+        tr = [(int(r["time_usec"]) * 1e-6, float(r["x"]), float(r["y"]), r["armed"]) for r in rows]
+        tau_u = [(int(r["time_usec"]) * 1e-6, float(r["tau_u"])) for r in rows]
+        tau_max = load(mission).vessel.tau_u_max
     paused = re.findall(r"holding station at (-?[\d.]+) m N, (-?[\d.]+) m E", log)
     home = re.findall(r"home set where the boat is: (-?[\d.]+) m N, (-?[\d.]+) m E", log)
     back = re.findall(r"returning home \(NAV_RETURN_TO_LAUNCH\): ([\d.]+) m", log)
@@ -161,9 +165,60 @@ def pair_case(mission: str, extra: tuple[str, ...], speedup: float, label: str) 
     n = math.hypot(ux, uy)
     xtrack = np.array([abs((x - px) * uy - (y - py) * ux) / n for t, x, y, _ in tr if t_r < t < t_h])
     at = np.array([math.hypot(x - hx, y - hy) for t, x, y, a in tr if t > t_h + 12.0 and a == "1"])
-    print(f"{label}: pause held p95 {np.percentile(held, 95):.3f} m, max {held.max():.3f} m; return "
+    rev = reversals_per_minute([r for r in tau_u if t_p + 15.0 < r[0] < t_p + 45.0], tau_max)
+    print(f"{label}: pause held p95 {np.percentile(held, 95):.3f} m, max {held.max():.3f} m, {rev:.1f} "
+          f"reversals a minute; return "
           f"{float(back[0]):.0f} m in {t_h - t_r:.1f} s, off its line p95 {np.percentile(xtrack, 95):.2f} m; "
           f"at home p95 {np.percentile(at, 95):.3f} m, max {at.max():.3f} m")
+
+
+def reversals_per_minute(rows: list[tuple[float, float]], tau_max: float) -> float:
+    """Ahead/astern changes a minute of the applied surge force (t [s], tau_u [N]), ignoring |tau_u| under 1 %
+    of tau_max (a thruster at rest)."""
+    signs = [1 if tau > 0 else -1 for _t, tau in rows if abs(tau) > 0.01 * tau_max]
+    span = (rows[-1][0] - rows[0][0]) / 60.0 if len(rows) > 1 else 0.0
+    return sum(1 for a, b in itertools.pairwise(signs) if a != b) / span if span > 0 else math.nan
+
+
+def ardupilot_loiter(binary: str, seconds: float) -> None:
+    """ArduPilot's own LOITER on the blueboat, this project's physics, a 0.3 m/s current: the service stands by
+    (it does not steer a boat it was not started on); the ground station arms the boat and puts it in LOITER;
+    the figures from the truth, from 20 s after."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tests"))
+    from tools.harness.station import Service
+
+    with tempfile.TemporaryDirectory() as tmp:
+        svc = Service(Path(tmp), "blueboat", "--set", "disturbance.current.north=0.3", "--vehicle", "ardupilot-rover",
+                      "--ardupilot", binary, speedup=2.0)
+        st = svc.gcs
+        try:
+            svc.wait(lambda: st.service_state() == 3, 120.0, "the service in standby")
+            for _ in range(40):
+                since = time.monotonic()
+                st.command(400, 1)  # arm
+                if st.wait_ack(400, 5.0, since) == 0:
+                    break
+                time.sleep(2.0)
+            since = time.monotonic()
+            st.command(176, 1, 5)  # DO_SET_MODE: custom, LOITER
+            st.wait_ack(176, 5.0, since)
+            time.sleep(seconds / 2.0 + 10.0)
+        finally:
+            svc.stop()
+        with (svc.out / "truth.csv").open() as f:
+            tr = [(int(r["time_usec"]) * 1e-6, float(r["x"]), float(r["y"]), float(r["tau_u"]))
+                  for r in csv.DictReader(f)]
+    moving = [r for r in tr if abs(r[3]) > 0.0]
+    if not moving:
+        print("ArduPilot LOITER: the boat never pushed (not armed, or not in LOITER)")
+        return
+    t0 = moving[0][0]
+    x0, y0 = next((x, y) for t, x, y, _ in tr if t >= t0)
+    held = [(t, math.hypot(x - x0, y - y0), tau) for t, x, y, tau in tr if t0 + 20.0 < t < t0 + 20.0 + seconds]
+    d = np.array([h[1] for h in held])
+    print(f"ArduPilot 4.6.2 LOITER (defaults), blueboat, x2: {len(d) / 50.0:.0f} s from 20 s after: p95 "
+          f"{np.percentile(d, 95):.2f} m, max {d.max():.2f} m from where its thrust began, "
+          f"{reversals_per_minute([(h[0], h[2]) for h in held], 100.0):.1f} ahead/astern reversals a minute")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -171,7 +226,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seconds", type=float, default=180.0, help="each in-process hold's length [s] (default 180)")
     p.add_argument("--png", type=Path, help="draw the held tracks here (matplotlib)")
     p.add_argument("--pair", action="store_true", help="also the service on the SITL pair (about a minute each)")
-    p.add_argument("--ardupilot", default=os.environ.get("ARDUPILOT_SITL"), help="an ardurover SITL binary")
+    p.add_argument("--ardupilot", help="an ardurover SITL binary: also real ArduPilot (several minutes)")
     args = p.parse_args(argv)
     if not args.seconds > 60.0:
         p.error(f"--seconds must be over 60 (the figures start after 60 s), got {args.seconds:g}")
@@ -183,7 +238,8 @@ def main(argv: list[str] | None = None) -> int:
         pair_case("blueboat", (), 4.0, "pair, blueboat, x4")
     if args.ardupilot:
         pair_case("blueboat", ("--vehicle", "ardupilot-rover", "--ardupilot", args.ardupilot), 2.0,
-                  "ArduPilot 4.6.2 MANUAL, blueboat, x2")
+                  "this autopilot on ArduPilot 4.6.2 MANUAL, blueboat, x2")
+        ardupilot_loiter(args.ardupilot, 120.0)
     return 0
 
 
