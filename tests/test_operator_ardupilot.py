@@ -1,6 +1,6 @@
 """The operator's service against real ArduPilot Rover SITL (the ardurover binary; this project's vessel as its
 JSON physics): a plan uploaded to ArduPilot with MAVProxy is followed in MANUAL and in GUIDED, MAVProxy's ``mode
-hold`` pauses it and ``mode auto`` resumes it; and ArduPilot's GCS failsafe, which the MANUAL profile's overrides
+hold`` pauses it, ``mode auto`` resumes it, ``mode loiter`` holds station and ``rtl`` returns home; and ArduPilot's GCS failsafe, which the MANUAL profile's overrides
 keep quiet, is made to fire by the service. Skipped, saying why, without the binary."""
 
 from __future__ import annotations
@@ -67,12 +67,24 @@ def test_a_plan_mavproxy_uploads_to_ardupilot_is_followed_paused_by_hold_and_res
         time.sleep(20.0)
         after = [abs(x) for t, x in st.navs if t > rejoined + 12.0]  # the service's own NAV_CONTROLLER_OUTPUT
         assert after and max(after) < 0.5, (max(after) if after else None)
+        since = time.monotonic()
+        mp.type("mode loiter")
+        if profile == "ardupilot-rover":  # held with this autopilot's laws, ArduPilot put back in MANUAL
+            st.wait_text("holding station", 10.0, since)
+            wait_until(lambda: st.vehicle_mode() == drive, 10.0, "ArduPilot back in MANUAL, holding")
+            time.sleep(3.0)
+            since = time.monotonic()
+            mp.type("rtl")
+            st.wait_text("returning home", 10.0, since)
+            wait_until(lambda: st.vehicle_mode() == drive, 10.0, "ArduPilot back in MANUAL, returning")
+        else:  # GUIDED cannot hold: ArduPilot's own LOITER has the boat
+            st.wait_text("operator took over: the boat is now in LOITER", 10.0, since)
     finally:
         mp.close()
         code = svc.stop()
     assert code == INTERRUPTED, svc.autopilot_log()[-3000:]
-    (run,) = svc.runs()
-    assert (run / "plan.waypoints").exists()
+    runs = svc.runs()  # the plan's, and in MANUAL the return home's
+    assert len(runs) == (2 if profile == "ardupilot-rover" else 1) and (runs[0] / "plan.waypoints").exists()
 
 
 def test_when_the_ground_station_goes_quiet_in_manual_the_service_makes_the_failsafe_fire(tmp_path: Path) -> None:
