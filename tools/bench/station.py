@@ -13,8 +13,9 @@
   distance from its line, and the p95 at home from 12 s after arriving;
 - ardupilot (--ardupilot): the same pause and return on real ArduPilot Rover 4.6.2 (the MANUAL profile, this
   project's physics through ArduPilot's JSON interface), beside ArduPilot's own LOITER (defaults) on the same
-  hull, physics and current: the boat armed and put in LOITER by the ground station, the service standing by;
-  p95 and max from where its thrust began, from 20 s after, for 120 s, and its ahead/astern reversals.
+  hull, physics and current: under way in the GUIDED profile, then put in LOITER by the ground station (which
+  that profile leaves to ArduPilot); p95 and max from where it was put in LOITER, from 20 s after, for 120 s,
+  and its ahead/astern reversals.
 
 It prints figures and asserts nothing; --png draws the held tracks (matplotlib).
 """
@@ -115,7 +116,8 @@ def draw(rows: dict, path: Path) -> None:
 # ------------------------------------------------------------------ the service
 
 
-def pair_case(mission: str, extra: tuple[str, ...], speedup: float, label: str) -> None:
+def pair_case(mission: str, extra: tuple[str, ...], speedup: float, label: str,
+              target: tuple[int, int] = (1, 1)) -> None:
     """The service driven as tests/test_holding.py drives it; the figures from the vehicle's truth."""
     sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tests"))
     from tools.harness.station import Service
@@ -128,17 +130,17 @@ def pair_case(mission: str, extra: tuple[str, ...], speedup: float, label: str) 
             svc.wait(lambda: st.service_state() == 3, 120.0, "the service in standby")
             for _ in range(20):
                 since = time.monotonic()
-                st.command(300)
+                st.command(300, target=target)
                 try:
                     st.wait_text("started", 10.0, since)
                     break
                 except AssertionError:
                     time.sleep(3.0)
             time.sleep(6.0 * scale)
-            st.command(193, 0)
+            st.command(193, 0, target=target)
             time.sleep(12.0 * scale)
             since = time.monotonic()
-            st.command(20)
+            st.command(20, target=target)
             st.wait_text("home reached", 120.0, since)
             time.sleep(8.0 * scale)
         finally:
@@ -181,43 +183,58 @@ def reversals_per_minute(rows: list[tuple[float, float]], tau_max: float) -> flo
 
 
 def ardupilot_loiter(binary: str, seconds: float) -> None:
-    """ArduPilot's own LOITER on the blueboat, this project's physics, a 0.3 m/s current: the service stands by
-    (it does not steer a boat it was not started on); the ground station arms the boat and puts it in LOITER;
-    the figures from the truth, from 20 s after."""
+    """ArduPilot's own LOITER (defaults) on the blueboat, this project's physics, a 0.3 m/s current: the service
+    in the GUIDED profile starts a run (the JSON physics keeps the boat moored until something pushes it), and
+    after 20 s the ground station puts the boat in LOITER, which that profile leaves to ArduPilot (taken over);
+    the figures from the truth, from where it was put in LOITER (the autopilot's tlog: the heartbeat's mode and
+    the state's stamp), from 20 s after, for ``seconds``."""
     sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tests"))
+    from mission.mavlink.logs import read_tlog
     from tools.harness.station import Service
 
     with tempfile.TemporaryDirectory() as tmp:
-        svc = Service(Path(tmp), "blueboat", "--set", "disturbance.current.north=0.3", "--vehicle", "ardupilot-rover",
-                      "--ardupilot", binary, speedup=2.0)
+        svc = Service(Path(tmp), "blueboat", "--set", "disturbance.current.north=0.3", "--vehicle",
+                      "ardupilot-rover-guided", "--ardupilot", binary, speedup=2.0)
         st = svc.gcs
         try:
             svc.wait(lambda: st.service_state() == 3, 120.0, "the service in standby")
             for _ in range(40):
                 since = time.monotonic()
-                st.command(400, 1)  # arm
-                if st.wait_ack(400, 5.0, since) == 0:
+                st.command(300, target=(1, 191))
+                try:
+                    st.wait_text("started", 10.0, since)
                     break
-                time.sleep(2.0)
-            since = time.monotonic()
-            st.command(176, 1, 5)  # DO_SET_MODE: custom, LOITER
-            st.wait_ack(176, 5.0, since)
-            time.sleep(seconds / 2.0 + 10.0)
+                except AssertionError:
+                    time.sleep(3.0)
+            time.sleep(10.0)  # 20 s of vehicle time under way
+            for _ in range(10):
+                since = time.monotonic()
+                st.command(176, 1, 5)  # DO_SET_MODE: custom, LOITER
+                if st.wait_ack(176, 5.0, since) == 0:
+                    break
+                time.sleep(1.0)
+            time.sleep(seconds / 2.0 + 12.0)
         finally:
             svc.stop()
+        t_loiter, last_ms = None, None
+        for _, r in read_tlog(str(svc.out / "autopilot.tlog")):
+            if r["type"] == "LOCAL_POSITION_NED":
+                last_ms = r["time_boot_ms"]
+            elif r["type"] == "HEARTBEAT" and r.get("autopilot") == 3 and r.get("custom_mode") == 5 and last_ms:
+                t_loiter = last_ms * 1e-3
+                break
         with (svc.out / "truth.csv").open() as f:
             tr = [(int(r["time_usec"]) * 1e-6, float(r["x"]), float(r["y"]), float(r["tau_u"]))
                   for r in csv.DictReader(f)]
-    moving = [r for r in tr if abs(r[3]) > 0.0]
-    if not moving:
-        print("ArduPilot LOITER: the boat never pushed (not armed, or not in LOITER)")
+    if t_loiter is None:
+        print("ArduPilot LOITER: the boat was never seen in LOITER")
         return
-    t0 = moving[0][0]
-    x0, y0 = next((x, y) for t, x, y, _ in tr if t >= t0)
-    held = [(t, math.hypot(x - x0, y - y0), tau) for t, x, y, tau in tr if t0 + 20.0 < t < t0 + 20.0 + seconds]
+    x0, y0 = next((x, y) for t, x, y, _ in tr if t >= t_loiter)
+    held = [(t, math.hypot(x - x0, y - y0), tau) for t, x, y, tau in tr
+            if t_loiter + 20.0 < t < t_loiter + 20.0 + seconds]
     d = np.array([h[1] for h in held])
-    print(f"ArduPilot 4.6.2 LOITER (defaults), blueboat, x2: {len(d) / 50.0:.0f} s from 20 s after: p95 "
-          f"{np.percentile(d, 95):.2f} m, max {d.max():.2f} m from where its thrust began, "
+    print(f"ArduPilot 4.6.2's own LOITER (defaults), blueboat, x2: {held[-1][0] - held[0][0]:.0f} s from 20 s after: "
+          f"p95 {np.percentile(d, 95):.2f} m, max {d.max():.2f} m from where it was put in LOITER, "
           f"{reversals_per_minute([(h[0], h[2]) for h in held], 100.0):.1f} ahead/astern reversals a minute")
 
 
@@ -238,7 +255,7 @@ def main(argv: list[str] | None = None) -> int:
         pair_case("blueboat", (), 4.0, "pair, blueboat, x4")
     if args.ardupilot:
         pair_case("blueboat", ("--vehicle", "ardupilot-rover", "--ardupilot", args.ardupilot), 2.0,
-                  "this autopilot on ArduPilot 4.6.2 MANUAL, blueboat, x2")
+                  "this autopilot on ArduPilot 4.6.2 MANUAL, blueboat, x2", target=(1, 191))
         ardupilot_loiter(args.ardupilot, 120.0)
     return 0
 
