@@ -233,8 +233,11 @@ def ardupilot_loiter(binary: str, seconds: float) -> None:
     held = [(t, math.hypot(x - x0, y - y0), tau) for t, x, y, tau in tr
             if t_loiter + 20.0 < t < t_loiter + 20.0 + seconds]
     d = np.array([h[1] for h in held])
+    xy = np.array([(x, y) for t, x, y, _ in tr if t_loiter + 20.0 < t < t_loiter + 20.0 + seconds])
+    spread = np.hypot(*(xy - xy.mean(axis=0)).T)  # ArduPilot's own target is not told: about where it sat, too
     print(f"ArduPilot 4.6.2's own LOITER (defaults), blueboat, x2: {held[-1][0] - held[0][0]:.0f} s from 20 s after: "
-          f"p95 {np.percentile(d, 95):.2f} m, max {d.max():.2f} m from where it was put in LOITER, "
+          f"p95 {np.percentile(d, 95):.2f} m, max {d.max():.2f} m from where it was put in LOITER "
+          f"(p95 {np.percentile(spread, 95):.2f} m about where it sat), "
           f"{reversals_per_minute([(h[0], h[2]) for h in held], 100.0):.1f} ahead/astern reversals a minute")
 
 
@@ -244,6 +247,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--png", type=Path, help="draw the held tracks here (matplotlib)")
     p.add_argument("--pair", action="store_true", help="also the service on the SITL pair (about a minute each)")
     p.add_argument("--ardupilot", help="an ardurover SITL binary: also real ArduPilot (several minutes)")
+    p.add_argument("--loiter-seconds", type=float, default=120.0, help="ArduPilot's LOITER measured this long [s]")
     args = p.parse_args(argv)
     if not args.seconds > 60.0:
         p.error(f"--seconds must be over 60 (the figures start after 60 s), got {args.seconds:g}")
@@ -256,7 +260,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.ardupilot:
         pair_case("blueboat", ("--vehicle", "ardupilot-rover", "--ardupilot", args.ardupilot), 2.0,
                   "this autopilot on ArduPilot 4.6.2 MANUAL, blueboat, x2", target=(1, 191))
-        ardupilot_loiter(args.ardupilot, 120.0)
+        ardupilot_loiter(args.ardupilot, args.loiter_seconds)
     return 0
 
 
