@@ -153,3 +153,23 @@ def test_binary_file(tmp_path: Path) -> None:
     p.write_bytes(b"\xff\xfe\x00garbage")
     with pytest.raises(MissionError, match=r"b\.toml: cannot read"):
         load(p)
+
+
+@pytest.mark.parametrize(("text", "said"), [
+    ('[failsafe]\npause = "loiter"\n', "[failsafe].pause: must be one of 'hold', 'drift', got 'loiter'"),
+    ('[failsafe]\nrtl = "hold"\n', "[failsafe]: unknown key 'rtl' (known: pause, path_end, gcs_lost, fence)"),
+    ('[failsafe]\nfence = 3\n', "[failsafe].fence: must be one of 'return', 'hold', 'hand_back', got 3"),
+    ('[failsafe]\ngcs_lost = "return"\npath_end = "hand_back"\n', None),
+])
+def test_failsafe_actions_are_the_known_ones_and_an_unknown_name_is_refused_at_load(text: str, said) -> None:
+    """[failsafe]: each key one of its actions (the defaults: hold on a pause, at the path's end and on a lost
+    ground station; return on the fence); an unknown key or action is refused, naming it and the choices."""
+    assert load("paper").failsafe == type(load("paper").failsafe)("hold", "hold", "hold", "return")
+    text = '[path]\nx = "theta"\ny = "0"\n' + text
+    if said is None:
+        m = loads(text, "m.toml")
+        assert (m.failsafe.gcs_lost, m.failsafe.path_end, m.failsafe.pause) == ("return", "hand_back", "hold")
+        return
+    with pytest.raises(MissionError) as raised:
+        loads(text, "m.toml")
+    assert str(raised.value) == f"m.toml: {said}", raised.value
