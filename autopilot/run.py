@@ -105,9 +105,11 @@ class Run:
 
     def placed(self, theta: float) -> None:
         """The virtual target put at theta (a start, a rejoin, a jump): the waypoints behind it count as passed
-        without a MISSION_ITEM_REACHED each."""
+        without a MISSION_ITEM_REACHED each, and the plan's stops behind it as made (a jump back makes none
+        again)."""
         self.controller.guidance.theta = theta
         self.reached = sum(1 for th in self.plan.thetas if th <= theta) - 1
+        self.stops_done |= {st.seq for st in self.plan.stops if st.theta < theta - 1e-9}  # behind: not made
 
     def close(self, stats: dict[str, object], log: Callable[[str], None]) -> None:
         """Close the run's files; in a run folder write loop.json and metrics.json (strict JSON)."""

@@ -245,6 +245,7 @@ class _Items:
         self.notes: list[str] = []
         self.stops: list[Stop] = []
         self.returned = False  # a NAV_RETURN_TO_LAUNCH ends what is followed
+        self.loitered = False  # the last point was a loiter's
 
     def item(self, where: str, command: object, params: object, seq: int = -1) -> None:
         if command in WAYPOINT_COMMANDS or command == MAV_CMD_DO_CHANGE_SPEED:
@@ -256,8 +257,10 @@ class _Items:
             point = _coord(where, params[4], params[5], params[6])  # type: ignore[index]
             same = bool(self.waypoints) and all(abs(a - b) < 1e-7 for a, b in zip(point[:2], self.waypoints[-1][:2],
                                                                                   strict=True))
-            if not (same and command in (MAV_CMD_NAV_LOITER_UNLIM, MAV_CMD_NAV_LOITER_TIME)):
-                self.waypoints.append(point)  # (a loiter on the waypoint before it holds there: no second point)
+            loiter = command in (MAV_CMD_NAV_LOITER_UNLIM, MAV_CMD_NAV_LOITER_TIME)
+            if not (same and (loiter or self.loitered)):  # a loiter on the waypoint before or after it holds
+                self.waypoints.append(point)  # there: one point of the path
+            self.loitered = loiter
             self._hold(where, command, params[0], seq)  # type: ignore[index]
         elif command == MAV_CMD_NAV_RETURN_TO_LAUNCH:
             if self.waypoints:

@@ -208,7 +208,8 @@ def test_bad_uploads_are_refused_with_the_old_plan_kept_and_the_service_up(tmp_p
         st.wait_text("cut off after 0 of 20 items; the old mission is kept", 15.0)
         dl = st.download()
         assert dl.error is None and all(a.same(b) for a, b in zip(dl.items[1:], good[1:], strict=True))
-        # DO_JUMP and NAV_LOITER_TIME: taken, and named as not followed when a run starts
+        # DO_JUMP: taken, and named as not followed when a run starts; NAV_LOITER_TIME, on the waypoint after it:
+        # a stop there (one point of the path)
         extra = [*good[:3], Item(3, 2, 177, 0, 1, 2.0, 1.0, 0, 0, 0, 0, 0.0),
                  Item(4, 3, 19, 0, 1, 10.0, 0, 0, 0, good[3].x, good[3].y, 0.0),
                  *[it._replace(seq=it.seq + 2) for it in good[3:]]]
@@ -217,8 +218,8 @@ def test_bad_uploads_are_refused_with_the_old_plan_kept_and_the_service_up(tmp_p
         st.command(MISSION_START)
         assert st.wait_ack(MISSION_START, 10.0, since) == MAV_RESULT_ACCEPTED
         st.wait_text("item 3: MAV_CMD 177 (DO_JUMP) skipped", 20.0, since)
-        st.wait_text("item 4: MAV_CMD 19 (NAV_LOITER_TIME) skipped", 20.0, since)
         st.wait_text("started", 20.0, since)
+        assert "NAV_LOITER_TIME) skipped" not in svc.autopilot_log()
         assert svc.proc.poll() is None
     finally:
         code = svc.stop()
