@@ -10,8 +10,8 @@ says why, in the log and in a STATUSTEXT; none acts behind a mode's back.
 - Fence and speed limit (autopilot/safety.py): outside the fence, in a service, the mission's ``[failsafe]
   fence`` action (as ArduPilot's FENCE_ACTION; one-shot hands back, exit 6, its scripted contract): "return"
   home (the default; where home is unknown or outside the fence, hold), "hold" station where the boat is, or
-  "hand_back" (exit 6); a return that breaches its own fence holds, a hold that does hands back. Above the
-  speed limit, no forward thrust.
+  "hand_back" (exit 6); a return that breaches its own fence holds, a hold that does (outside, 20 m from its
+  point: autopilot/modes/holding.py) hands back. Above the speed limit, no forward thrust.
 - Ground station lost (a service): the operator's ground station (``--gcs-sysid``: its heartbeat,
   MAV_TYPE_GCS) was heard, and not for ``--gcs-timeout`` while following: ``[failsafe] gcs_lost``, "hold"
   station (the default; a resume goes back to the path), "return" home, "drift" (paused: on ArduPilot, HOLD,

@@ -428,6 +428,32 @@ def test_a_plans_loiter_holds_for_its_time_then_goes_on_and_its_return_goes_home
     assert h.mode() == "returning" and any("returning home (item 6: NAV_RETURN_TO_LAUNCH)" in s for s in h.said)
 
 
+@pytest.mark.parametrize(("action", "mode"), [("return", "returning"), ("hold", "holding"), ("hand_back", "standby")])
+def test_a_fence_breach_in_a_service_fires_the_missions_action(make, action: str, mode: str) -> None:
+    """[failsafe] fence: return home (the default), hold station where the breach was, or hand back (exit 6, as
+    one-shot always does); a hold outside the fence hands back once the boat is 20 m from its point."""
+    h = make(sets=[f"failsafe.fence={action}"])
+    h.tick(50)
+    h.command(MISSION_START)
+    h.tick(100)
+    assert h.mode() == "following"
+    h.ap.run.safety.max_range_m = 1.0  # the boat is 25 m from the origin: outside
+    h.tick(5)
+    assert h.mode() == mode, h.said[-5:]
+    assert any("fence: " in s and "m from the origin" in s for s in h.said)
+    if action == "hand_back":
+        assert h.ap.life.last_run.code == 6
+    if action == "return":  # its own fence (the boat's distance and the cross-track bound) is not breached
+        h.tick(50)
+        assert h.mode() == "returning"
+    if action == "hold":  # held where the breach was, outside: the fence acts again only 20 m from there
+        h.tick(100)
+        assert h.mode() == "holding" and any("holding station" in s for s in h.said)
+        h.ap.mode.keeper.x_t += 30.0  # the point 30 m off, as a boat 30 m adrift of it
+        h.tick(5)
+        assert h.mode() == "standby" and h.ap.life.last_run.code == 6, h.said[-3:]
+
+
 def test_a_thousand_random_commands_leave_the_machine_in_one_of_its_modes(make) -> None:
     h = make()
     rnd = random.Random(3)

@@ -16,7 +16,9 @@ Entered, each with the point it holds:
 
 The run stays open while holding: a resume after a pause (DO_PAUSE_CONTINUE 1, MISSION_START) rejoins the
 path near where it paused; a MISSION_START after the path's end starts the next run from where the boat is.
-The observer (8)-(10) steps on with the command applied, so d_hat follows the water, and the fence still holds.
+The observer (8)-(10) steps on with the command applied, so d_hat follows the water, and the fence still holds
+for a boat that is outside it and more than LEASH_M from its point (a hold the fence's own action began, outside,
+is held).
 Refused where nothing can hold the boat: no run, no state, a point that is not one or is outside the fence,
 and ArduPilot GUIDED, whose speed and yaw-rate loops take no thrust of ours (the pause then drifts, as before).
 """
@@ -34,6 +36,7 @@ from autopilot.station import StationKeeper
 from mission.mavlink.wire import from_usec
 
 GAP_S = 1.0  # [s] a longer gap between two states restarts the observer's momentum (keeping d_hat)
+LEASH_M = 20.0  # [m] outside the fence, a boat farther than this from its point is not held: the fence's action
 
 
 class Holding(Mode):
@@ -135,8 +138,8 @@ class Holding(Mode):
         if not (math.isfinite(tau_u) and math.isfinite(tau_r)):
             tau_u, tau_r = 0.0, 0.0
         breach = run.safety.fence(s.x, s.y, 0.0)
-        if breach is not None:
-            ap.supervisor.fence_breached(breach)
+        if breach is not None and self.keeper.diag.distance > LEASH_M:  # outside, and not held where it was put
+            ap.supervisor.fence_breached(f"{breach}, {self.keeper.diag.distance:.0f} m from the point held")
             return
         self.applied = run.output.send(ap.link, s, tau_u, tau_r, 0.0, False)
         run.last_out = (s, tau_u, tau_r, 0.0, False)
