@@ -146,6 +146,11 @@ class Holding(Mode):
         run.last_used_usec = s.time_usec
         self.ticks += 1
         self.farthest = max(self.farthest, self.keeper.diag.distance)
+        if run.view is not None:  # the boat watched while it holds; no path: its quantities NaN
+            nan = math.nan
+            run.view.autopilot_tick((from_usec(s.time_usec), s.x, s.y, s.psi, s.u, s.v, s.r, self.theta, nan, nan,
+                                     self.keeper.psi_d, nan, nan, tau_u, tau_r, d_hat[0], d_hat[1], d_hat[2], period,
+                                     0.0))
 
     def exit(self) -> None:
         super().exit()
