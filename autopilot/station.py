@@ -52,6 +52,12 @@ F_HYST_N = 0.5  # [N] (H8): the hysteresis between ahead and astern
 HEADING_OMEGA = 2.5  # [rad/s] w of (H9)
 
 
+def ned(c: float, s: float, f_u: float, f_v: float) -> tuple[float, float]:
+    """(H1): a body-frame force (surge f_u, sway f_v [N]) at a heading psi given as c = cos psi, s = sin psi,
+    north and east [N]."""
+    return c * f_u - s * f_v, s * f_u + c * f_v
+
+
 @dataclass(frozen=True)
 class StationDiag:
     """One tick's figures: the distance to the point [m], psi_d [rad], D_bar NED [N], the thrust's sense."""
@@ -67,12 +73,13 @@ class StationKeeper:
     """(H1)-(H9) for one hull and one point (x_t, y_t) [m]: ``step`` a state, get (tau_u [N], tau_r [N m])."""
 
     def __init__(self, m11: float, m22: float, m33: float, d33: float, tau_u_max: float, tau_r_max: float,
-                 x_t: float, y_t: float, psi0: float, D0: tuple[float, float] = (0.0, 0.0)) -> None:
+                 x_t: float, y_t: float, psi0: float, d_hat0: tuple[float, ...] = (0.0, 0.0)) -> None:
+        """psi0 [rad] the heading held first; d_hat0 the observer's estimate then (body frame [N]): D_bar's start."""
         self.m11, self.m22, self.m33, self.d33 = m11, m22, m33, d33
         self.tau_u_max, self.tau_r_max = tau_u_max, tau_r_max
         self.x_t, self.y_t = x_t, y_t
         self.psi_d = psi0
-        self.D_n, self.D_e = D0
+        self.D_n, self.D_e = D0 = ned(math.cos(psi0), math.sin(psi0), d_hat0[0], d_hat0[1])
         self.ahead = True
         self.reversals = 0  # ahead/astern changes of (H8)
         self.diag = StationDiag(0.0, psi0, D0[0], D0[1], True)
@@ -83,7 +90,7 @@ class StationKeeper:
         last one (0: the same state again)."""
         h = max(h, 0.0)
         c, s = math.cos(psi), math.sin(psi)
-        D_n, D_e = c * d_hat[0] - s * d_hat[1], s * d_hat[0] + c * d_hat[1]  # (H1)
+        D_n, D_e = ned(c, s, d_hat[0], d_hat[1])  # (H1)
         a = 1.0 - math.exp(-h / T_D_S)  # (H2)
         self.D_n += a * (D_n - self.D_n)
         self.D_e += a * (D_e - self.D_e)

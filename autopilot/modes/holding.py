@@ -31,7 +31,6 @@ from typing import Any
 from autopilot import handshake
 from autopilot.exits import Stop
 from autopilot.modes.base import Mode
-from autopilot.observer import DisturbanceObserver
 from autopilot.station import StationKeeper
 from mission.mavlink.wire import from_usec
 
@@ -75,15 +74,11 @@ class Holding(Mode):
         seconds = kw.get("seconds", math.inf)  # a plan's timed hold: then a resume of its own
         self.until = from_usec(s.time_usec) + seconds if math.isfinite(seconds) else math.inf
         x_t, y_t = kw.get("point") or (s.x, s.y)
-        m = run.mission
-        v, ob = m.vessel, m.controller.observer
-        d0 = run.controller.d_hat
-        self.observer = DisturbanceObserver((v.m11, v.m22, v.m33), (v.d11, v.d22, v.d33), ob.mu1, ob.mu2,
-                                            m.controller.discretization == "implicit", ob.phi)
-        self.observer.reset(s.u, s.v, s.r, d_hat=d0)
-        c, sn = math.cos(s.psi), math.sin(s.psi)
+        v = run.mission.vessel
+        self.observer = run.controller.observer  # the run's own (its gains, its discretization), d_hat kept;
+        self.observer.reset(s.u, s.v, s.r)  # a resume or the next run starts laws of their own
         self.keeper = StationKeeper(v.m11, v.m22, v.m33, v.d33, v.tau_u_max, v.tau_r_max, x_t, y_t, s.psi,
-                                    (c * d0[0] - sn * d0[1], sn * d0[0] + c * d0[1]))
+                                    self.observer.d_hat)
         self.applied = (0.0, 0.0)
         self.last_usec = s.time_usec
         self.ticks = 0
