@@ -26,6 +26,7 @@ from autopilot.clock import MAX_AGE_S
 from autopilot.exits import EXIT_FENCE, EXIT_OK, Stop
 from autopilot.mavlink_io import StateIn
 from autopilot.modes.base import Mode
+from autopilot.plans import RunStop
 from autopilot.safety import Safety
 from mission.mavlink.wire import from_usec
 from mission.paths import PathError
@@ -81,9 +82,19 @@ class Following(Mode):
         assert run is not None
         for stop in run.plan.stops:
             if stop.kind == "return" and stop.seq not in run.stops_done:
-                run.stops_done.add(stop.seq)
-                return self.ap.set_mode("returning", f"item {stop.seq}: NAV_RETURN_TO_LAUNCH")
+                return self._make(stop)
         return self.ap.supervisor.path_end(reason)
+
+    def _make(self, stop: RunStop) -> bool:
+        """A plan's stop, once: hold station at its point for its time (then resume), or return home."""
+        ap, run = self.ap, self.ap.run
+        assert run is not None
+        run.stops_done.add(stop.seq)
+        if stop.kind == "return":
+            return ap.set_mode("returning", f"item {stop.seq}: NAV_RETURN_TO_LAUNCH")
+        held = "until resumed" if math.isinf(stop.seconds) else f"for {stop.seconds:g} s"
+        return ap.set_mode("holding", f"item {stop.seq}: holding {held}", point=stop.point, resumable=True,
+                           seconds=stop.seconds)
 
     def _end(self, s: StateIn) -> str | None:
         """The duration counts from the run's first command, not from the vehicle's boot (an ArduPilot boat's
@@ -210,11 +221,5 @@ class Following(Mode):
         run.reached = k
         for stop in run.plan.stops:  # a loiter, a hold time, a return: once each, as the target passes it
             if stop.theta <= theta + 1e-9 and stop.seq not in run.stops_done:
-                run.stops_done.add(stop.seq)
-                if stop.kind == "return":
-                    ap.set_mode("returning", f"item {stop.seq}: NAV_RETURN_TO_LAUNCH")
-                else:
-                    held = "until resumed" if math.isinf(stop.seconds) else f"for {stop.seconds:g} s"
-                    ap.set_mode("holding", f"item {stop.seq}: holding {held}", point=stop.point, resumable=True,
-                                seconds=stop.seconds)
+                self._make(stop)
                 return
