@@ -134,7 +134,7 @@ class Operator:
         """A start: refused while the boat cannot be steered (no vehicle, no state, no EKF fix)."""
         ap = self.ap
         name = ap.mode.name
-        if name == "paused" or (name == "holding" and ap.modes["holding"].resumable):  # type: ignore[attr-defined]
+        if name == "paused" or self._paused_holding():
             return self.resume(why)
         if name in ("preparing", "handed back"):
             ap.say(f"start refused: the autopilot is {name}", "WARN", operator=True)
