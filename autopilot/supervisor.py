@@ -15,9 +15,9 @@ says why, in the log and in a STATUSTEXT; none acts behind a mode's back.
 - Ground station lost (a service): the operator's ground station (``--gcs-sysid``: its heartbeat,
   MAV_TYPE_GCS) was heard, and not for ``--gcs-timeout`` while following: ``[failsafe] gcs_lost``, "hold"
   station (the default; a resume goes back to the path), "return" home, "drift" (paused: on ArduPilot, HOLD,
-  FS_ACTION 2), or "continue". ArduPilot's own GCS
-  failsafe cannot be relied on here: it watches SYSID_MYGCS, and the MANUAL profile's overrides come from that
-  id, which keeps it quiet (ArduPilot PR 9664; measured, docs/operator.md).
+  FS_ACTION 2), or "continue". ArduPilot's own GCS failsafe cannot be relied on here: it watches SYSID_MYGCS,
+  and the MANUAL profile's overrides come from that id, which keeps it quiet (ArduPilot PR 9664; measured,
+  docs/operator.md).
 - The path's end (a service): ``[failsafe] path_end``, "hold" station (the default, as an ArduPilot boat
   loiters at its mission's end), "return" home, or "drift" / "hand_back" (handed back in HOLD: exit 0).
 
@@ -114,8 +114,7 @@ class Supervisor:
         ap = self.ap
         action = ap.mission.failsafe.path_end if ap.cfg.standby else "hand_back"
         if action == "return":
-            return ap.set_mode("returning", "the path's end", then=reason) or ap.set_mode(
-                "holding", "the path's end", then=reason)
+            return ap.set_mode("returning", "the path's end") or ap.set_mode("holding", "the path's end", then=reason)
         if action == "hold":
             return ap.set_mode("holding", "the path's end", then=reason)
         return False
