@@ -13,36 +13,11 @@ from pathlib import Path
 import pytest
 from conftest import Service
 
-from autopilot.observer import DisturbanceObserver
-from autopilot.station import StationKeeper
 from mission.load import load
-from sitl.environment import Environment
-from sitl.vessel import VesselSim, VesselState
+from tools.harness.holds import hold
 
 MISSION_START, DO_PAUSE_CONTINUE, NAV_RETURN_TO_LAUNCH = 300, 193, 20
 STANDBY = 3  # MAV_STATE
-
-
-def hold(name: str, current: float, u0: float, seconds: float = 180.0) -> tuple[list[float], int, StationKeeper]:
-    """The law holding the origin on the mission's hull and disturbance (its gusts, its formulas) plus a current
-    north [m/s], from u0 [m/s] at a heading of 0.3 rad, with the observer (8)-(10) stepped as the mode steps it:
-    the distances [m] after the first 60 s, the ahead/astern reversals after them, and the keeper."""
-    m = load(name, [f"disturbance.current.north={current}"])
-    v, p, ob = m.vessel, m.plant, m.controller.observer
-    sim = VesselSim(p, Environment(m.disturbance, p), VesselState(0.0, 0.0, 0.3, u0, 0.0, 0.0), m.run.max_substep_s)
-    obs = DisturbanceObserver((v.m11, v.m22, v.m33), (v.d11, v.d22, v.d33), ob.mu1, ob.mu2, True, ob.phi)
-    keeper = StationKeeper(v.m11, v.m22, v.m33, v.d33, v.tau_u_max, v.tau_r_max, 0.0, 0.0, 0.3)
-    h, tau, out, before = 1.0 / m.run.rate_hz, (0.0, 0.0), [], 0
-    for k in range(int(seconds / h)):
-        s = sim.state
-        d_hat = obs.step(s.u, s.v, s.r, tau[0], tau[1], h)
-        sim.advance(*keeper.step(s.x, s.y, s.psi, s.u, s.v, s.r, d_hat, h), h)
-        tau = sim.tau_applied
-        if k * h < 60.0:
-            before = keeper.reversals
-        else:
-            out.append(math.hypot(s.x, s.y))
-    return out, keeper.reversals - before, keeper
 
 
 def p95(xs: list[float]) -> float:
@@ -55,7 +30,8 @@ def test_the_law_holds_both_hulls_within_half_a_metre_in_a_current_without_chatt
     ArduPilot's LOITER measured in docs/performance.md (1.91 m), and far fewer ahead/astern reversals than its
     17 a minute: the paper's hull about 10 (its own body-fixed d_u = 2 sin(0.5 t + 0.3 pi) N pushes it ahead and
     astern every 12.6 s), the blueboat, weathervaned into the current, none."""
-    dist, reversals, keeper = hold(name, 0.3, u0)
+    held = hold(name, [], 0.3, u0, 180.0)
+    dist, reversals, keeper = held.distances, held.reversals, held.keeper
     assert p95(dist) <= 0.5, (p95(dist), max(dist))
     assert reversals / 2.0 < 17.0 / 1.5, reversals  # a minute, over the last two
     if name == "blueboat":

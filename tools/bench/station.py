@@ -34,11 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
-from autopilot.observer import DisturbanceObserver
-from autopilot.station import StationKeeper
 from mission.load import load
-from sitl.environment import Environment
-from sitl.vessel import VesselSim, VesselState
+from tools.harness.holds import SETTLE_S, hold
 
 GUSTS = ["disturbance.gust.sigma_u=0.5", "disturbance.gust.sigma_v=0.5", "disturbance.gust.sigma_r=0.2",
          "disturbance.gust.tau_s=5.0", "disturbance.gust.seed=1"]  # the harbour mission's
@@ -46,31 +43,12 @@ CASES = [("paper", GUSTS, 2.0), ("harbour", [], 2.0), ("blueboat", [], 1.5)]  # 
 
 
 def law_case(name: str, sets: list[str], current: float, u0: float, seconds: float) -> dict:
-    m = load(name, [*sets, f"disturbance.current.north={current}"])
-    v, p, ob = m.vessel, m.plant, m.controller.observer
-    sim = VesselSim(p, Environment(m.disturbance, p), VesselState(0.0, 0.0, 0.3, u0, 0.0, 0.0), m.run.max_substep_s)
-    obs = DisturbanceObserver((v.m11, v.m22, v.m33), (v.d11, v.d22, v.d33), ob.mu1, ob.mu2, True, ob.phi)
-    keeper = StationKeeper(v.m11, v.m22, v.m33, v.d33, v.tau_u_max, v.tau_r_max, 0.0, 0.0, 0.3)
-    h, tau = 1.0 / m.run.rate_hz, (0.0, 0.0)
-    dist, thrust, turned, track, before = [], [], 0.0, [], 0
-    for k in range(int(seconds / h)):
-        s = sim.state
-        d_hat = obs.step(s.u, s.v, s.r, tau[0], tau[1], h)
-        tau_u, tau_r = keeper.step(s.x, s.y, s.psi, s.u, s.v, s.r, d_hat, h)
-        sim.advance(tau_u, tau_r, h)
-        tau = sim.tau_applied
-        track.append((s.x, s.y))
-        if k * h < 60.0:
-            before = keeper.reversals
-            continue
-        dist.append(math.hypot(s.x, s.y))
-        thrust.append(abs(tau_u))
-        turned += abs(s.r) * h
-    minutes = (seconds - 60.0) / 60.0
-    d = np.array(dist)
+    held = hold(name, sets, current, u0, seconds)
+    minutes = (seconds - SETTLE_S) / 60.0
+    d = np.array(held.distances)
     return {"p95": float(np.percentile(d, 95)), "max": float(d.max()), "rms": float(np.sqrt(np.mean(d * d))),
-            "reversals": (keeper.reversals - before) / minutes, "thrust": float(np.mean(thrust)),
-            "turned": turned / minutes, "track": np.array(track)}
+            "reversals": held.reversals / minutes, "thrust": float(np.mean(held.thrust)),
+            "turned": held.turned / minutes, "track": held.track}
 
 
 def law_table(seconds: float) -> dict:

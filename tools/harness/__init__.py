@@ -5,7 +5,8 @@ the worlds they run in, so that the figures the docs state and the tests' assert
   started (by pid);
 - station.py: a scripted ground station and the operator's service (the SITL pair in --standby);
 - mission_fuzz.py: hostile mutations of mission files, and what loading and running make of them;
-- worlds.py: the realistic world of a hull, as --set keys.
+- worlds.py: the realistic world of a hull, as --set keys;
+- holds.py: the station-keeping law holding a point in process, on the vessel model.
 
 Not the product (no command imports it), and not in tests/: the benchmarks need it too, and they run from
 ``python -m tools.bench.NAME``.
