@@ -94,6 +94,15 @@ def _wait_for(p: subprocess.Popen, text: str, timeout: float = 30.0) -> bool:
     return False
 
 
+def _stop(vehicle, *endpoints) -> None:
+    """The end of a row: the vehicle process told to stop (SIGTERM, which writes its truth) and waited for, then
+    the row's endpoints closed."""
+    vehicle.send_signal(signal.SIGTERM)
+    vehicle.wait(10)
+    for e in endpoints:
+        e.close()
+
+
 def _truth(path: Path) -> list[dict[str, float]]:
     try:
         with path.open() as fh:
@@ -150,10 +159,7 @@ def foreign_commands(procs: Procs, tmp: Path) -> dict:
             replayer.send(replayer.mav.hil_actuator_controls_encode(0, [1.0, -1.0] + [0.0] * 14, 128, 0))
             time.sleep(0.02)
     finally:
-        sitl.send_signal(signal.SIGTERM)
-        sitl.wait(10)
-        for e in (ap, gcs, stranger, replayer):
-            e.close()
+        _stop(sitl, ap, gcs, stranger, replayer)
     rows = _truth(tmp / "foreign-truth.csv")
     steps = sum(1 for r in rows if r["commanded"] == 1.0)
     return {"fault": "foreign commands (sysid 42 on the autopilot link, 255:191 replayed on the GCS link), 2 s",
@@ -345,9 +351,7 @@ def replay_into_restart(procs: Procs, tmp: Path) -> dict:
             time.sleep(0.0005)
         time.sleep(0.5)
     finally:
-        again.send_signal(signal.SIGTERM)
-        again.wait(10)
-        listener.close()
+        _stop(again, listener)
     armed = sum(1 for r in _truth(tmp / "replay-truth.csv") if r["armed"] == 1.0)
     return {"fault": f"signed capture ({len(capture)} packets) replayed into a restarted vehicle",
             "figure": f"{armed} steps armed", "target": "0", "ok": armed == 0 and len(capture) > 100}
@@ -496,9 +500,7 @@ def dead_peers(procs: Procs, tmp: Path) -> list[dict]:
                 if m.get_type() == "STATUSTEXT" and "zero thrust" in m.text:
                     said = time.monotonic() - killed
     finally:
-        sitl.send_signal(signal.SIGTERM)
-        sitl.wait(10)
-        gcs.close()
+        _stop(sitl, gcs)
     out.append({"fault": "the autopilot killed (SIGKILL) while steering", "figure": f"SITL zero thrust after "
                 f"{said:.2f} s", "target": "0.5 s command timeout", "ok": said <= 1.0})
     port = free_udp_port()
@@ -603,10 +605,7 @@ def stranger_on_the_gcs_port(procs: Procs, tmp: Path) -> dict:
             gcs.mission_item((1, 1), home)
         pump(0.5)
     finally:
-        sitl.send_signal(signal.SIGTERM)
-        sitl.wait(10)
-        for e in (ap, gcs):
-            e.close()
+        _stop(sitl, ap, gcs)
     after = got[start:]
     mission_acks = [int(m.type) for m in after if m.get_type() == "MISSION_ACK"]
     cmd_acks = [(int(m.command), int(m.result)) for m in after if m.get_type() == "COMMAND_ACK"]
@@ -685,10 +684,7 @@ def posing_as_the_service(procs: Procs, tmp: Path) -> dict:
             pump(0.05)
         pump(0.5)
     finally:
-        sitl.send_signal(signal.SIGTERM)
-        sitl.wait(10)
-        for e in (service, gcs):
-            e.close()
+        _stop(sitl, service, gcs)
     return {"fault": "heartbeats as the service (1:191) from the GCS port at 20 Hz, 10 starts from the operator",
             "figure": f"{passed} of 10 passed on to the service, {rejected} 'no autopilot is connected'",
             "target": "10 of 10, 0", "ok": passed == 10 and rejected == 0}
