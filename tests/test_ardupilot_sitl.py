@@ -209,10 +209,9 @@ def test_maneuvers_on_ardupilots_own_motorboat_identify_a_hull_that_predicts_a_h
     assert psi is not None and psi <= 0.2 and score["r"] <= 0.2, (psi, score, fit)
     assert "d33" not in fit.poor() and "m11" not in fit.poor(), fit
     # ArduPilot's motorboat turns the servo outputs into force at once: asked for lags (--lag), the fit finds
-    # none worth the name (measured 0.3 ms, flagged undetermined, over the 3 minutes; 0.1 and 10 ms over the
-    # first 90 s, which this fits: 7 s of fitting where the 3 minutes took 85 s, the suite's longest test)
-    first = int(np.searchsorted(rec.t, rec.t[0] + 90.0))
-    lagged = identify(rec.slice(0, first), prior=np.array([v.m11, v.m22, v.m33, v.d11, v.d22, v.d33]), lag=True)
+    # none worth the name (measured 0.3 ms, flagged undetermined). Fitted on the first 90 s only (7 s of
+    # fitting against 85 s) it once found T_r = 53 ms in a full suite: the whole record it is
+    lagged = identify(rec.slice(0, cut), prior=np.array([v.m11, v.m22, v.m33, v.d11, v.d22, v.d33]), lag=True)
     assert np.all(lagged.theta[-2:] < 0.05), lagged
 
 
