@@ -61,6 +61,7 @@ from autopilot.gain_policy import GUIDED_MAX_DIVERGENCE_RATE
 from autopilot.home import HOME_POSITION_ID
 from autopilot.mavlink_io import CommandIn, HeartbeatIn, MissionCurrentIn, SetCurrentIn
 from mission.mavlink.ardupilot import ROVER_LOITER, ROVER_RTL, ROVER_SMART_RTL, rover_mode_name
+from mission.mavlink.wire import from_usec
 
 if TYPE_CHECKING:
     from autopilot.loop import Autopilot
@@ -196,6 +197,9 @@ class Operator:
             ap.say("resume refused: nothing is paused (MISSION_START starts a run)", "WARN", operator=True)
             return DENIED
         near = ap.mode.theta  # type: ignore[attr-defined]
+        since, s = getattr(ap.mode, "since_usec", None), ap.gate.latest
+        if ap.run is not None and since is not None and s is not None:  # the run's duration goes on from here
+            ap.run.stopped_s += max(0.0, from_usec(s.time_usec) - from_usec(since))
         ap.set_mode("preparing", f"resumed ({why})", resume=True, near=near)
         return ACCEPTED
 

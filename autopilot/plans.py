@@ -86,15 +86,28 @@ def file_path_items(mission: Mission, origin: tuple[float, float, float]) -> tup
     return items, thetas
 
 
+def file_stops(mission: Mission, thetas: tuple[float, ...], seqs: tuple[int, ...]) -> tuple[RunStop, ...]:
+    """The mission file's stops ([[stop]], a plan file's loiters and return) on a run's path: each the item of
+    the first waypoint at or after its theta (the items are the spline's own or the service's dense ones)."""
+    out = []
+    for st in mission.stops:
+        k = next((i for i, th in enumerate(thetas) if th >= st.theta - 1e-6), len(thetas) - 1)
+        out.append(RunStop(st.theta, st.action, st.hold_s, seqs[k] if seqs else st.waypoint + 1,
+                           mission.path.path.point(st.theta)))
+    return tuple(out)
+
+
 def file_plan(mission: Mission) -> RunPlan:
     """One-shot: the mission file's path, its waypoints (a spline's, numbered 1..N after home) the items."""
     knots = tuple(float(k) for k in getattr(mission.path.path, "knots", ()))
-    return RunPlan(mission, FILE_PATH, knots, tuple(range(1, len(knots) + 1)))
+    seqs = tuple(range(1, len(knots) + 1))
+    return RunPlan(mission, FILE_PATH, knots, seqs, stops=file_stops(mission, knots, seqs))
 
 
 def file_path_plan(mission: Mission, origin: tuple[float, float, float]) -> RunPlan:
     items, thetas = file_path_items(mission, origin)
-    return RunPlan(mission, FILE_PATH, tuple(thetas), tuple(it.seq for it in items[2:]))
+    seqs = tuple(it.seq for it in items[2:])
+    return RunPlan(mission, FILE_PATH, tuple(thetas), seqs, stops=file_stops(mission, tuple(thetas), seqs))
 
 
 def holds_file_path(items: list[Item] | tuple[Item, ...], own: list[Item]) -> bool:
@@ -143,7 +156,7 @@ def plan_from_vehicle(mission: Mission, items: list[Item] | tuple[Item, ...], fe
                                                            math.ceil(1.1 * length / u_d / 10.0) * 10.0))
     planned = dataclasses.replace(
         mission, path=PathSpec(shape, None, 0.0, shape.theta_range[1]), u_d=u_d, run=run, safety=safety,
-        start=Start(x=n0, y=e0, psi=math.atan2(e1 - e0, n1 - n0), u=u_d), notes=plan.notes,
+        start=Start(x=n0, y=e0, psi=math.atan2(e1 - e0, n1 - n0), u=u_d), notes=plan.notes, stops=(),
     )
     stops = tuple(RunStop(float(shape.knots[st.index]), st.kind, st.seconds, st.seq, pts[st.index])
                   for st in plan.stops)

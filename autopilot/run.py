@@ -19,7 +19,7 @@ from pathlib import Path
 
 from autopilot.controller import PathFollowingController
 from autopilot.divergence import Divergence
-from autopilot.plans import RunPlan
+from autopilot.plans import RunPlan, RunStop
 from autopilot.safety import Safety
 from autopilot.vehicle import Output
 from mission.analysis.oscillation import LimitCycleDetector
@@ -67,6 +67,7 @@ class Run:
     view: ViewSink | None = None
     owns_files: bool = True  # a service's run closes its files; a one-shot run's are the process's
     t0: float | None = None  # vehicle time of the first command [s]: the duration counts from it
+    stopped_s: float = 0.0  # [s of vehicle time] paused or holding before a resume: the duration does not count it
     ticks: int = 0
     last_used_usec: int = -1  # the stamp of the last state steered on
     last_out: tuple | None = None  # the last command's Output.send arguments, to answer a resent state again
@@ -83,7 +84,7 @@ class Run:
     code: int | None = None  # how it ended
     ended_by: str = ""
     finished: str = ""  # why it stopped following while it stays open (the path's end, then holding station)
-    stops_done: set[int] = field(default_factory=set)  # the plan's stops (their item seqs) already made
+    stops_done: set[RunStop] = field(default_factory=set)  # the plan's stops already made (two may share an item)
     guard: LimitCycleDetector = field(default_factory=LimitCycleDetector)  # the limit-cycle guard's detector
     guard_alarms: int = 0  # limit cycles it saw
     safe_gains_at: float | None = None  # vehicle time [s] the run went over to the safe gains (None: never)
@@ -109,7 +110,7 @@ class Run:
         again)."""
         self.controller.guidance.theta = theta
         self.reached = sum(1 for th in self.plan.thetas if th <= theta) - 1
-        self.stops_done |= {st.seq for st in self.plan.stops if st.theta < theta - 1e-9}  # behind: not made
+        self.stops_done |= {st for st in self.plan.stops if st.theta < theta - 1e-9}  # behind: not made
 
     def close(self, stats: dict[str, object], log: Callable[[str], None]) -> None:
         """Close the run's files; in a run folder write loop.json and metrics.json (strict JSON)."""

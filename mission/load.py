@@ -24,7 +24,7 @@ from mission import paths
 from mission.expr import Formula, FormulaError
 from mission.mavlink.ardupilot import RcChannel
 from mission.paths import FormulaPath, PathError
-from mission.plan import Plan, PlanError, stop_note
+from mission.plan import MAX_HOLD_S, Plan, PlanError
 from mission.schema import (
     ACTUATOR_KINDS,
     CONTROLLER_KINDS,
@@ -36,6 +36,7 @@ from mission.schema import (
     MANEUVER_KINDS,
     PRESET_SENSORS,
     SENSOR_PRESETS,
+    STOP_ACTIONS,
     Actuator,
     Controller,
     Current,
@@ -51,6 +52,7 @@ from mission.schema import (
     ObserverGains,
     Origin,
     PathSpec,
+    PathStop,
     PIDGains,
     Plant,
     RunSettings,
@@ -172,7 +174,7 @@ def _exponent(ctx: _Ctx, section: str, obj: Any, names: tuple[str, ...]) -> None
 
 SECTIONS = [
     "name", "path", "speed", "vessel", "start", "disturbance", "controller", "run", "origin", "actuator", "safety",
-    "plant", "sensors", "estimator", "maneuver", "failsafe",
+    "plant", "sensors", "estimator", "maneuver", "failsafe", "stop",
 ]
 
 
@@ -277,7 +279,7 @@ def _from_doc(ctx: _Ctx, doc: dict[str, Any], source: str, base_dir: Path | None
     speed = _table(ctx, "speed", doc.get("speed", {}))
     _known(ctx, "speed", speed, ["u_d"])
     notes: list[str] = list(plan.notes) if plan is not None else []
-    notes += [stop_note(stop) for stop in (plan.stops if plan is not None else ())]
+    stops = _stops(ctx, doc.get("stop", []), path, plan)
     taken: list[str] = []
     plan_speed = plan.speed if plan is not None and "u_d" not in speed else None
     if plan_speed is not None:
@@ -351,7 +353,8 @@ def _from_doc(ctx: _Ctx, doc: dict[str, Any], source: str, base_dir: Path | None
     maneuvers = _maneuvers(ctx, doc.get("maneuver", []), vessel)
     failsafe = _failsafe(ctx, _table(ctx, "failsafe", doc.get("failsafe", {})))
     mission = Mission(name, source, path, u_d, vessel, start, disturbance, controller, run, origin, origin_given,
-                      actuator, safety, tuple(notes), tuple(taken), plant, sensors, estimator, maneuvers, failsafe)
+                      actuator, safety, tuple(notes), tuple(taken), plant, sensors, estimator, maneuvers, failsafe,
+                      stops)
     _disturbance_range(ctx, disturbance, run.duration_s)
     try:
         theta0 = mission.theta_start()
@@ -378,6 +381,56 @@ def _failsafe(ctx: _Ctx, table: dict[str, Any]) -> FailsafeActions:
             raise ctx.fail(_where("failsafe", key), f"must be one of {', '.join(repr(c) for c in choices)}, got "
                                                     f"{_short(value)}")
     return FailsafeActions(**table)
+
+
+def _stops(ctx: _Ctx, value: Any, path: PathSpec, plan: Plan | None) -> tuple[PathStop, ...]:
+    """[[stop]] and a plan file's loiters, hold times and return (mission.schema.PathStop), in waypoint order:
+    each at a waypoint of a waypoint path; one return at most, and nothing after it."""
+    if isinstance(value, dict):
+        value = [value]  # a single [stop] table
+    if not isinstance(value, list):
+        raise ctx.fail("[[stop]]", f"must be an array of tables, got {type(value).__name__} {_short(value)}")
+    knots = getattr(path.path, "knots", None)
+    out = [PathStop(st.index, float(knots[st.index]), st.kind, st.seconds, st.where)
+           for st in (plan.stops if plan is not None and knots is not None else ())]
+    for i, table in enumerate(value):
+        section = f"stop.{i}"
+        table = _table(ctx, section, table)
+        _known(ctx, section, table, ["waypoint", "action", "hold_s"])
+        if knots is None:
+            raise ctx.fail(_where(section), "a stop is made at a waypoint: the path must be kind = \"spline\" or a "
+                                            "plan file")
+        if "waypoint" not in table:
+            raise ctx.fail(_where(section, "waypoint"), "missing: the index of the [path] waypoint it is made at, "
+                                                        "from 0")
+        wp = _integer(ctx, section, "waypoint", table["waypoint"])
+        if wp >= len(knots):
+            raise ctx.fail(_where(section, "waypoint"), f"must be a waypoint of [path], 0 to {len(knots) - 1}, "
+                                                        f"got {wp}")
+        action = table.get("action", STOP_ACTIONS[0])
+        if action not in STOP_ACTIONS:
+            raise ctx.fail(_where(section, "action"), f"must be one of {', '.join(repr(a) for a in STOP_ACTIONS)}, "
+                                                      f"got {_short(action)}")
+        hold_s = math.inf  # absent: until the operator resumes (NAV_LOITER_UNLIM)
+        if action == "return" and "hold_s" in table:
+            raise ctx.fail(_where(section, "hold_s"), "a return holds station at home until the next start: "
+                                                      "it takes no hold time")
+        if "hold_s" in table:
+            hold_s = _number(ctx, section, "hold_s", table["hold_s"])
+            if not 0.0 < hold_s <= MAX_HOLD_S:
+                raise ctx.fail(_where(section, "hold_s"), f"must be in (0, {MAX_HOLD_S:g}] s (absent: until "
+                                                          f"resumed), got {hold_s!r}")
+        out.append(PathStop(wp, float(knots[wp]), action, hold_s if action == "hold" else 0.0,
+                            f"[[stop]] {i + 1}"))
+    out.sort(key=lambda st: st.waypoint)  # stable: a plan's own order kept at one waypoint
+    back = [st for st in out if st.action == "return"]
+    if len(back) > 1:
+        raise ctx.fail("[[stop]]", f"one return at most: {back[0].where} and {back[1].where} both return home")
+    later = [st for st in out if back and st.waypoint > back[0].waypoint]
+    if later:
+        raise ctx.fail("[[stop]]", f"{later[0].where} at waypoint {later[0].waypoint} comes after "
+                                   f"{back[0].where}'s return home at waypoint {back[0].waypoint}: it is never made")
+    return tuple(out)
 
 
 _MANEUVER_KEYS = {

@@ -151,13 +151,6 @@ class Stop:
     seq: int = -1  # an uploaded item's seq (-1: a file's)
 
 
-def stop_note(stop: Stop) -> str:
-    """What a mission file's path makes of a plan's stop: nothing; a service's run of the uploaded plan makes it."""
-    what = "return home" if stop.kind == "return" else "hold"
-    return (f"{stop.where}: its {what} is made when a service runs the plan uploaded to the boat "
-            "(asv-autopilot --standby), not on a mission file's path")
-
-
 @dataclass(frozen=True)
 class Plan:
     """Waypoints as (lat, lon, alt) [deg, deg, m]; home when the file has one."""

@@ -501,6 +501,23 @@ class FailsafeActions:
     fence: str = "return"
 
 
+STOP_ACTIONS = ("hold", "return")  # [[stop]] action: the default first
+
+
+@dataclass(frozen=True)
+class PathStop:
+    """A ``[[stop]]`` on a waypoint path (kind = "spline", or a plan file's): at waypoint ``waypoint`` (an
+    index into its waypoints, from 0; theta: that waypoint's path parameter), "hold" station for ``hold_s``
+    [s] (inf: until the operator resumes), then go on; or "return" home (autopilot/modes/returning.py), which
+    ends the path there. where: the table or plan item it came from, for messages."""
+
+    waypoint: int
+    theta: float
+    action: str = "hold"
+    hold_s: float = math.inf
+    where: str = ""
+
+
 MANEUVER_KINDS = ("zigzag", "turning_circle", "speed_steps", "prbs")
 
 
@@ -550,6 +567,7 @@ class Mission:
     estimator: Estimator = field(default_factory=Estimator)  # the autopilot's own ([estimator])
     maneuvers: tuple[Maneuver, ...] = ()  # [[maneuver]]: flown open loop instead of the laws' commands
     failsafe: FailsafeActions = field(default_factory=FailsafeActions)  # [failsafe]: what stopping does
+    stops: tuple[PathStop, ...] = ()  # [[stop]] and a plan file's loiters and return, in waypoint order
 
     def max_speed(self) -> float:
         """[safety] max_speed_mps, or 2 u_d [m/s]."""

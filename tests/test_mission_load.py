@@ -155,6 +155,43 @@ def test_binary_file(tmp_path: Path) -> None:
         load(p)
 
 
+SPLINE = '[path]\nkind = "spline"\nwaypoints = [[0.0, 25.0], [40.0, 25.0], [80.0, 25.0], [120.0, 25.0]]\n'
+
+
+@pytest.mark.parametrize(("text", "said"), [
+    ('[[stop]]\nwaypoint = 1\nhold_s = 30\n[[stop]]\nwaypoint = 2\naction = "return"\n', None),
+    ('[[stop]]\nwaypoint = 4\n', "[stop.0].waypoint: must be a waypoint of [path], 0 to 3, got 4"),
+    ('[[stop]]\nwaypoint = -1\n', "[stop.0].waypoint: must be an integer in 0..4294967295, got -1"),
+    ('[[stop]]\nhold_s = 3\n', "[stop.0].waypoint: missing: the index of the [path] waypoint it is made at, from 0"),
+    ('[[stop]]\nwaypoint = 1\nhold_s = nan\n', "[stop.0].hold_s: must be finite, got nan"),
+    ('[[stop]]\nwaypoint = 1\nhold_s = 0\n', "[stop.0].hold_s: must be in (0, 86400] s (absent: until resumed), "
+                                               "got 0.0"),
+    ('[[stop]]\nwaypoint = 1\naction = "loiter"\n', "[stop.0].action: must be one of 'hold', 'return', got "
+                                                      "'loiter'"),
+    ('[[stop]]\nwaypoint = 1\naction = "return"\nhold_s = 5\n', "[stop.0].hold_s: a return holds station at "
+                                                                   "home until the next start: it takes no hold time"),
+    ('[[stop]]\nwaypoint = 1\naction = "return"\n[[stop]]\nwaypoint = 2\n',
+     "[[stop]]: [[stop]] 2 at waypoint 2 comes after [[stop]] 1's return home at waypoint 1: it is never made"),
+    ('[[stop]]\nwaypoint = 1\nwhere = 2\n', "[stop.0]: unknown key 'where' (known: waypoint, action, hold_s)"),
+    ('[stop]\nwaypoint = 1\n', None),
+])
+def test_stops_are_made_at_a_paths_waypoints_and_bad_ones_refused_at_load(text: str, said) -> None:
+    """[[stop]]: hold station at a waypoint for hold_s (absent: until resumed), or return home there; refused,
+    naming the key and value: a waypoint the path has not, a bad time or action, anything after the return, a
+    stop on a path without waypoints."""
+    if said is None:
+        m = loads(SPLINE + text, "m.toml")
+        knots = m.path.path.knots
+        assert (m.stops[0].waypoint, m.stops[0].action, m.stops[0].theta) == (1, "hold", knots[1])
+        assert m.stops[0].hold_s == (30.0 if "hold_s" in text else math.inf)
+        return
+    with pytest.raises(MissionError) as raised:
+        loads(SPLINE + text, "m.toml")
+    assert str(raised.value) == f"m.toml: {said}", raised.value
+    with pytest.raises(MissionError, match=r"m\.toml: \[stop\.0\]: a stop is made at a waypoint: the path must be "):
+        loads('[path]\nx = "theta"\ny = "0"\n[[stop]]\nwaypoint = 0\n', "m.toml")
+
+
 @pytest.mark.parametrize(("text", "said"), [
     ('[failsafe]\npause = "loiter"\n', "[failsafe].pause: must be one of 'hold', 'drift', got 'loiter'"),
     ('[failsafe]\nrtl = "hold"\n', "[failsafe]: unknown key 'rtl' (known: pause, path_end, gcs_lost, fence)"),

@@ -323,16 +323,25 @@ def test_qgc_import_names_every_item_it_skips_and_uses_speed_and_fence(tmp_path:
     m = load(tmp_path / "m.toml")
     assert m.u_d == 1.5 and m.safety.max_range_m == pytest.approx(400.0, abs=0.01)
     assert any("exclusion circle not enforced" in n for n in m.notes)
+    # its stops are the mission's, made on the file's path as on an upload (each waypoint's 1 s, the loiter's)
+    assert [(st.waypoint, st.action, st.hold_s) for st in m.stops] == [(0, "hold", 1.0), (1, "hold", 1.0),
+                                                                         (2, "hold", 1.0), (3, "hold", 1.0)]
     assert mission_main(["check", str(tmp_path / "m.toml")]) in (0, 3)
     out = capsys.readouterr().out
-    assert "warning: q.plan: mission.items[3]: its hold is made when a service runs the plan uploaded" in out
+    assert "stops: waypoint 0: hold 1 s (q.plan: mission.items[0]); " in out, out
+    assert "waypoint 1: hold 1 s (q.plan: mission.items[3])" in out, out
+    assert "its hold is made" not in out
     assert "from the plan: q.plan: u_d = 1.5 m/s from its DO_CHANGE_SPEED" in out
-    # convert says the same and writes the speed and the fence's range
+    # convert writes the speed, the fence's range and the stops, as [[stop]] tables at their waypoints
     assert mission_main(["convert", str(tmp_path / "q.plan"), "-o", str(tmp_path / "c.toml")]) == 0
     err = capsys.readouterr().err
-    assert "warning: q.plan: mission.items[3]: its hold is made when a service runs the plan uploaded" in err
+    assert "mission.items[3]" not in err, err  # made, not warned
     c = load(tmp_path / "c.toml")
     assert c.u_d == 1.5 and c.safety.max_range_m == pytest.approx(400.0, abs=0.1)
+    assert [(st.waypoint, st.action, st.hold_s, st.theta) for st in c.stops] == [
+        (st.waypoint, st.action, st.hold_s, pytest.approx(st.theta, abs=1e-3)) for st in m.stops]
+    assert "[[stop]]                 # q.plan: mission.items[3]\nwaypoint = 1\nhold_s = 1\n" in (
+        tmp_path / "c.toml").read_text()
 
 
 def test_check_names_a_circle_as_one_and_its_laps(capsys) -> None:

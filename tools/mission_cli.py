@@ -54,7 +54,7 @@ import numpy as np
 from autopilot.gain_policy import GUIDED_MAX_DIVERGENCE_RATE, guided_refusal
 from mission.geodesy import geodetic_to_ned
 from mission.load import load_for_cli, resolve
-from mission.plan import PlanError, read_plan, stop_note
+from mission.plan import PlanError, Stop, read_plan
 from mission.runs.flags import interruptible, view_spec
 from mission.schema import Mission, Vessel
 
@@ -233,6 +233,11 @@ def cmd_check(args: argparse.Namespace) -> int:
     x0, y0 = mission.path.path.point(s["theta0"])
     off = math.hypot(mission.start.x - x0, mission.start.y - y0)
     lines.append(f"  start: {off:.1f} m from the path")
+    if mission.stops:
+        lines.append("  stops: " + "; ".join(
+            f"waypoint {st.waypoint}: " + ("return home" if st.action == "return" else
+                                           "hold until resumed" if math.isinf(st.hold_s) else f"hold {st.hold_s:g} s")
+            + f" ({st.where})" for st in mission.stops))
     lines += [f"  from the plan: {t}" for t in mission.taken]
     errors = []
     if s["length_m"] < 1e-6:
@@ -285,8 +290,7 @@ def cmd_convert(args: argparse.Namespace) -> int:
     speed_note = ("from --speed" if args.speed is not None else
                   "from the plan's DO_CHANGE_SPEED" if plan.speed is not None else "the default")
     fence_range, fence_notes = plan.fence.range_about(lat0, lon0)
-    notes = [*plan.notes, *(f"{plan.source}: {n}" for n in fence_notes),
-             *(stop_note(st) for st in plan.stops)]
+    notes = [*plan.notes, *(f"{plan.source}: {n}" for n in fence_notes)]
     for n in notes:
         print(f"asv-mission: warning: {n}", file=sys.stderr)
     safety = ""
@@ -299,6 +303,7 @@ def cmd_convert(args: argparse.Namespace) -> int:
     psi0 = math.atan2(e1 - e0, n1 - n0)
     duration = math.ceil(1.1 * length / speed / 10.0) * 10.0
     wps = ",\n".join(f"    [{n:.3f}, {e:.3f}]" for n, e in pts)
+    stops = "".join(_stop_table(st) for st in plan.stops)
     skipped = "".join(f"#   {n}\n" for n in notes)
     used = f"{len(notes)} items not used{':' if notes else '.'}"
     text = f'''# Converted by asv-mission from {plan.source}: {len(pts)} waypoints ({used})
@@ -334,8 +339,8 @@ sensors = "rtk"
 
 [run]
 rate_hz = 50.0
-duration_s = {duration:g}     # 1.1 x the spline's chord length at u_d
-{safety}'''
+duration_s = {duration:g}     # 1.1 x the spline's chord length at u_d (holds not counted)
+{safety}{stops}'''
     try:
         args.output.write_text(text)
     except OSError as exc:
@@ -347,6 +352,17 @@ duration_s = {duration:g}     # 1.1 x the spline's chord length at u_d
     print(f"asv-mission: wrote {args.output}: {len(pts)} waypoints, {length:.0f} m of chords, "
           f"origin {lat0:.6f}, {lon0:.6f}")
     return EXIT_OK
+
+
+def _stop_table(stop: Stop) -> str:
+    """A plan's loiter, hold time or return as a [[stop]] table at its waypoint (an index into [path].waypoints)."""
+    if stop.kind == "return":
+        what = 'action = "return"       # home, then hold station there'
+    elif math.isinf(stop.seconds):
+        what = "# hold_s absent: holding until the operator resumes"
+    else:
+        what = f"hold_s = {stop.seconds:g}"
+    return f"\n[[stop]]                 # {stop.where}\nwaypoint = {stop.index}\n{what}\n"
 
 
 def figure(mission: Mission, png: Path) -> None:

@@ -233,6 +233,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"asv-sim: --rate must be <= 2000 Hz, got {args.rate:g}", file=sys.stderr)
         return EXIT_USAGE
     kind = args.controller or mission.controller.kind
+    if mission.stops:  # the laws alone run here; the modes that make a stop are the autopilot process's
+        print(f"asv-sim: warning: the path's {len(mission.stops)} stop(s) ([[stop]], or the plan's loiters and "
+              "return) are not made here: asv-sim follows the path through them, as the laws alone do; asv-run "
+              "makes them", file=sys.stderr)
     # no display: no recording unless asked for (--rerun save=PATH); a run here takes a second and is rerun at will
     view = open_view(args, mission, "sim", headless="off")
     if view is not None:

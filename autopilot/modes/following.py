@@ -81,7 +81,7 @@ class Following(Mode):
         run = self.ap.run
         assert run is not None
         for stop in run.plan.stops:
-            if stop.kind == "return" and stop.seq not in run.stops_done:
+            if stop.kind == "return" and stop not in run.stops_done:
                 return self._make(stop)
         return self.ap.supervisor.path_end(reason)
 
@@ -89,7 +89,7 @@ class Following(Mode):
         """A plan's stop, once: hold station at its point for its time (then resume), or return home."""
         ap, run = self.ap, self.ap.run
         assert run is not None
-        run.stops_done.add(stop.seq)
+        run.stops_done.add(stop)
         if stop.kind == "return":
             return ap.set_mode("returning", f"item {stop.seq}: NAV_RETURN_TO_LAUNCH")
         held = "until resumed" if math.isinf(stop.seconds) else f"for {stop.seconds:g} s"
@@ -98,14 +98,16 @@ class Following(Mode):
 
     def _end(self, s: StateIn) -> str | None:
         """The duration counts from the run's first command, not from the vehicle's boot (an ArduPilot boat's
-        clock starts at power-up)."""
+        clock starts at power-up), and not the time paused or holding before a resume (a plan's loiter)."""
         ap, run = self.ap, self.ap.run
         assert run is not None
         d = ap.life.duration(run.mission)
         t = from_usec(s.time_usec)
         t0 = run.t0 if run.t0 is not None else t
-        if t - t0 >= d - 1e-9:
+        if t - t0 - run.stopped_s >= d - 1e-9:
             since = f", {t - t0:.2f} s after the first command" if t0 > 0.0 else ""
+            if run.stopped_s > 0.0:
+                since += f", {run.stopped_s:.2f} s of it stopped"
             return f"duration reached (t = {t:.2f} s{since})"
         theta_max = run.mission.path.theta_max
         if theta_max is not None and run.controller.theta >= theta_max:
@@ -220,6 +222,6 @@ class Following(Mode):
                 ap.operator.boat_current(run.plan.seqs[k + 1])
         run.reached = k
         for stop in run.plan.stops:  # a loiter, a hold time, a return: once each, as the target passes it
-            if stop.theta <= theta + 1e-9 and stop.seq not in run.stops_done:
+            if stop.theta <= theta + 1e-9 and stop not in run.stops_done:
                 self._make(stop)
                 return

@@ -80,7 +80,7 @@ class Holding(Mode):
         self.keeper = StationKeeper(v.m11, v.m22, v.m33, v.d33, v.tau_u_max, v.tau_r_max, x_t, y_t, s.psi,
                                     self.observer.d_hat)
         self.applied = (0.0, 0.0)
-        self.last_usec = s.time_usec
+        self.last_usec = self.since_usec = s.time_usec  # since: a resume does not count the hold in the duration
         self.ticks = 0
         self.farthest = 0.0  # [m] from the point, since entered
         ap.supervisor.clear_failsafe()

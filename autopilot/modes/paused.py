@@ -31,6 +31,7 @@ class Paused(Mode):
         self.theta = run.controller.theta if run is not None else None  # where it paused, to rejoin near
         ap.supervisor.clear_failsafe()
         self.psi = ap.gate.latest.psi if ap.gate.latest is not None else None  # the heading to hold (SITL)
+        self.since_usec = ap.gate.latest.time_usec if ap.gate.latest is not None else None  # a resume: not counted
         ap.life.zero()
         hold, hb = ap.profile.hold_mode, ap.gate.vehicle_hb
         if hold is not None and hb is not None and hb.custom_mode != hold:
