@@ -38,6 +38,10 @@ What it does (docs/design.md §4; ArduPilot Rover's documentation), and no more:
   (:class:`InnerLoops`) make throttle and steering. A target older than
   3 s stops the boat, as Rover's guided mode does.
 - HOLD: throttle and steering zero (a boat in Rover's HOLD stops its motors).
+- LOITER, RTL, SMART_RTL (and MAV_CMD_NAV_RETURN_TO_LAUNCH, which is RTL):
+  taken as modes, with no navigation of their own: the motors stop, as in
+  HOLD. The firmware drives its own loiter and return; the autopilot, seeing
+  the boat put in them, puts it back in MANUAL and does them with its laws.
 - Output: throttle slew-limited (MOT_SLEWRATE, the mission's [actuator]
   slew_per_s); then, for a skid-steer [actuator], Rover's mixer
   left = thr + str, right = thr - str, rescaled when |thr| + |str| > 1
@@ -68,8 +72,11 @@ from mission.mavlink.ardupilot import (
     RC_RELEASE,
     ROVER_GUIDED,
     ROVER_HOLD,
+    ROVER_LOITER,
     ROVER_LOOP_HZ,
     ROVER_MANUAL,
+    ROVER_RTL,
+    ROVER_SMART_RTL,
     TYPE_MASK_VELOCITY_YAW_RATE,
     rover_mode_name,
     rover_reads,
@@ -98,14 +105,14 @@ from sitl.mavlink_io import (
     VehicleLink,
     VelocityTargetIn,
 )
-from sitl.routing import DO_CHANGE_SPEED, DO_SET_MISSION_CURRENT, MISSION_START
+from sitl.routing import DO_CHANGE_SPEED, DO_SET_MISSION_CURRENT, MISSION_START, NAV_RETURN_TO_LAUNCH
 from sitl.runner import Vehicle, VehicleConfig
 from sitl.streams import LinkStreams
 
 MANUAL, HOLD, GUIDED = ROVER_MANUAL, ROVER_HOLD, ROVER_GUIDED
 AUTO = 10
 MISSION_STATE_NO_MISSION, MISSION_STATE_NOT_STARTED, MISSION_STATE_ACTIVE = 1, 2, 3
-MODES = (MANUAL, HOLD, AUTO, GUIDED)  # the ones this personality has
+MODES = (MANUAL, HOLD, AUTO, GUIDED, ROVER_LOITER, ROVER_RTL, ROVER_SMART_RTL)  # the ones this personality has
 STREAMS_DEFAULT_S = 1.0  # Rover's streams default to 1 Hz
 GUIDED_TIMEOUT_S = 3.0
 GUIDED_FRAMES = (1, 7, 8, 9)  # MAV_FRAME_LOCAL_NED, LOCAL_OFFSET_NED, BODY_NED, BODY_OFFSET_NED: what Rover takes
@@ -369,6 +376,8 @@ class RoverVehicle(Vehicle):
             if rec.command == MAV_CMD_DO_SET_MODE:
                 mode = rec.params[1]
                 ok = math.isfinite(mode) and self._set_mode(int(mode), f"command from sysid {rec.source_system}")
+            elif rec.command == NAV_RETURN_TO_LAUNCH:  # Rover: RTL (GCS_MAVLINK_Rover), as MAVSDK's
+                ok = self._set_mode(ROVER_RTL, f"NAV_RETURN_TO_LAUNCH from sysid {rec.source_system}")
             elif rec.command == MISSION_START:  # Rover: AUTO, which needs a mission
                 ok = self._set_mode(AUTO, f"MISSION_START from sysid {rec.source_system}")
             elif rec.command == DO_SET_MISSION_CURRENT:

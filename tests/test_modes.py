@@ -138,12 +138,36 @@ class FakeVehicle:
         return [c for c in self.sent if c[0] in ("send_controls", "send_rc_override", "send_velocity_yaw_rate")]
 
 
+class ModelVehicle(FakeVehicle):
+    """The boat as the mission's vessel model (sitl.vessel.VesselSim, its disturbances) under the autopilot's last
+    HIL_ACTUATOR_CONTROLS."""
+
+    def __init__(self, mission, **kw) -> None:
+        super().__init__(mission, **kw)
+        from sitl.environment import Environment
+        from sitl.vessel import VesselSim, VesselState
+
+        s0, p = mission.start, mission.plant
+        self.sim = VesselSim(p, Environment(mission.disturbance, p), VesselState(s0.x, s0.y, s0.psi, s0.u, 0.0, 0.0),
+                             mission.run.max_substep_s)
+
+    def step(self, dt: float) -> None:
+        sent = [c for c in self.sent[-20:] if c[0] == "send_controls"]
+        p = self.mission.plant
+        self.sim.advance(sent[-1][2] * p.tau_u_max if sent else 0.0, sent[-1][3] * p.tau_r_max if sent else 0.0, dt)
+        s = self.sim.state
+        self.t_usec += round(dt * 1e6)
+        self.x, self.y, self.psi, self.u = s.x, s.y, s.psi, s.u
+        self.inbox.append(StateIn(self.t_usec, s.x, s.y, s.psi, s.u, s.v, s.r))
+
+
 class Harness:
     def __init__(self, name: str = "paper", standby: bool = True, profile: str = "sitl", nav_ok: bool = True,
-                 lockstep: bool = False, tmp=None, allow_unstable_hull: bool = False, sets=()) -> None:
+                 lockstep: bool = False, tmp=None, allow_unstable_hull: bool = False, sets=(),
+                 model: bool = False) -> None:
         self.mission = load(name, sets)
         self.t = 0.0
-        self.v = FakeVehicle(self.mission, rover=profile != "sitl", nav_ok=nav_ok)
+        self.v = (ModelVehicle if model else FakeVehicle)(self.mission, rover=profile != "sitl", nav_ok=nav_ok)
         cfg = LoopConfig(rate_hz=50.0, lockstep=lockstep, standby=standby, runs=tmp,
                          duration_s=None if standby else 30.0, connect_timeout_s=5.0,
                          allow_unstable_hull=allow_unstable_hull)
@@ -375,6 +399,31 @@ def test_loiter_home_and_return_are_commanded_and_bad_ones_refused(make) -> None
     assert h.ap.life.last_run.ended_by.startswith("NAV_RETURN_TO_LAUNCH: returning home")
 
 
+def test_a_return_facing_away_from_home_at_speed_brakes_and_turns_first_then_goes_home(make) -> None:
+    """On the paper's hull at 2 m/s, home 60 m astern: the boat is braked and turned before the line's laws
+    start (started at once, they spun this hull until u < 0 within 0.3 s: diverged); then home, and held."""
+    h = make(model=True)
+    h.tick(50)
+    h.command(MISSION_START)
+    h.tick(30 * 50)  # 30 s on the paper's path, home where it began
+    assert h.mode() == "following" and h.v.sim.state.u > 1.5
+    assert h.command(20) == ACCEPTED and h.mode() == "returning"
+    assert any(s.startswith("asv-autopilot: turning for home first: ") for s in h.said), h.said[-5:]
+    for _ in range(120 * 50):
+        h.tick()
+        if h.mode() != "returning":
+            break
+    said = "\n".join(h.said)
+    assert "diverged" not in said and "turned for home in " in said, h.said[-8:]
+    assert h.mode() == "holding" and "holding station (home reached)" in said, h.said[-8:]
+    turned = float(said.split("turned for home in ")[1].split(" s")[0])
+    assert turned < 15.0, turned
+    hx, hy = h.ap.home.point
+    h.tick(20 * 50)
+    s = h.v.sim.state
+    assert math.hypot(s.x - hx, s.y - hy) < 3.0, (s.x, s.y, hx, hy)
+
+
 def test_the_paths_end_holds_station_in_a_service_and_a_start_then_begins_where_the_boat_is(make) -> None:
     """[failsafe] path_end = "hold" (the default): the run stays open, held; the next MISSION_START ends it
     ("end of path ..., then held station; then started again") and starts the next one."""
@@ -426,6 +475,69 @@ def test_a_plans_loiter_holds_for_its_time_then_goes_on_and_its_return_goes_home
         if h.mode() == "returning":
             break
     assert h.mode() == "returning" and any("returning home (item 6: NAV_RETURN_TO_LAUNCH)" in s for s in h.said)
+
+
+STOPS_MISSION = """[path]
+kind = "spline"
+waypoints = [[0.0, 25.0], [20.0, 25.0], [60.0, 25.0], [100.0, 25.0]]
+[start]
+x = 0.0
+y = 25.0
+[[stop]]
+waypoint = 1
+hold_s = 2.0
+[[stop]]
+waypoint = 2
+action = "return"
+"""
+
+
+def test_a_mission_files_stops_are_made_one_shot_and_the_duration_counts_the_time_following(make, tmp_path) -> None:
+    """A one-shot run of a mission file with [[stop]]s (as asv-mission convert writes a plan's loiters): it holds
+    2 s at waypoint 1, resumes on its own, and its 30 s duration does not count the hold."""
+    f = tmp_path / "stops.toml"
+    f.write_text(STOPS_MISSION.replace('[[stop]]\nwaypoint = 2\naction = "return"\n', ""))
+    h = make(str(f), standby=False, tmp=None)
+    for _ in range(60 * 50):
+        h.tick()
+        if h.mode() == "holding":
+            break
+    assert any("item 2: holding for 2 s" in s for s in h.said), h.said[-5:]
+    assert abs(h.ap.mode.point[0] - 20.0) < 1e-6 and abs(h.ap.mode.point[1] - 25.0) < 1e-6
+    for _ in range(60 * 50):
+        h.tick()
+        if h.ap.exit_code is not None:
+            break
+    ended = h.ap.life.ended_by
+    assert h.ap.exit_code == EXIT_OK and "duration reached" in ended, ended
+    stopped = float(ended.split(" s of it stopped")[0].rsplit(", ", 1)[1])
+    assert 2.0 <= stopped < 4.0, ended  # the hold, and the resume's handshakes
+    after = float(ended.split(" s after the first command")[0].rsplit("(t = ", 1)[1].split(" s, ")[1])
+    assert after == pytest.approx(30.0 + stopped, abs=0.05), ended
+
+
+def test_a_mission_files_stops_are_made_on_the_path_a_service_writes_to_the_vehicle(make, tmp_path) -> None:
+    """In a service the file's path goes to the vehicle as dense waypoints: its stops are made at the items
+    there, the hold for its time, then the return home."""
+    f = tmp_path / "stops.toml"
+    f.write_text(STOPS_MISSION)
+    h = make(str(f))
+    h.tick(50)
+    assert h.command(MISSION_START) == ACCEPTED
+    for _ in range(60 * 50):
+        h.tick()
+        if h.mode() == "holding":
+            break
+    held = [s for s in h.said if ": holding for 2 s" in s]
+    assert held and h.mode() == "holding", h.said[-5:]
+    seq = int(held[0].split("item ")[1].split(":")[0])
+    assert h.ap.run.plan.thetas[h.ap.run.plan.seqs.index(seq)] >= h.ap.run.mission.stops[0].theta - 1e-6
+    for _ in range(60 * 50):
+        h.tick()
+        if h.mode() == "returning":
+            break
+    assert h.mode() == "returning" and any(": NAV_RETURN_TO_LAUNCH)" in s and "returning home (item " in s
+                                           for s in h.said), h.said[-5:]
 
 
 @pytest.mark.parametrize(("action", "mode"), [("return", "returning"), ("hold", "holding"), ("hand_back", "standby")])

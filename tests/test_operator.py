@@ -179,6 +179,36 @@ def test_mavsdk_mission_raw_uploads_and_downloads_a_plan_item_for_item(tmp_path:
         assert Item(**back).same(sent), (sent, back)
 
 
+def test_mavsdk_starts_holds_and_returns_an_ardupilot_boat_home(tmp_path: Path) -> None:
+    """MAVSDK's start_mission, hold and return_to_launch against the service on an ArduPilot Rover (this SITL's
+    personality): AUTO starts the run, HOLD pauses it drifting (Rover's HOLD stops the motors), RTL returns home
+    with this autopilot's laws, the boat put back in MANUAL, and holds station there. (Against MAV_AUTOPILOT_GENERIC
+    MAVSDK maps no flight mode: it refuses hold and return_to_launch itself.)"""
+    svc = Service(tmp_path, "harbour", "--vehicle", "ardupilot-rover", speedup=4.0, station=False)
+    try:
+        svc.wait_log("for ground stations to draw", 30.0)
+        probe = subprocess.run([sys.executable, str(ROOT / "tests" / "mavsdk_action.py"), str(svc.gcs_port),
+                                "wait2", "start", "wait10", "hold", "wait3", "rtl"],
+                               capture_output=True, text=True, timeout=120)
+        assert probe.returncode == 0, probe.stderr[-2000:]
+        results = [json.loads(line) for line in probe.stdout.splitlines() if line.startswith("{")]
+        assert results == [{"step": s, "result": "SUCCESS"} for s in ("start", "hold", "rtl")], (
+            results, svc.autopilot_log()[-3000:])
+        svc.wait_log("holding station (home reached)", 60.0)
+    finally:
+        code = svc.stop()
+    log = svc.autopilot_log()
+    assert code == INTERRUPTED, log[-3000:]
+    for said in ("the boat was put in AUTO: starting", "paused (the boat put in HOLD): zero thrust, drifting",
+                 "vehicle says: mode RTL (command from sysid 250)", "returning home (the boat put in RTL)"):
+        assert said in log, (said, log[-3000:])
+    home = log.split("home set where the boat is: ")[1].split("\n")[0]
+    held = log.split("holding station (home reached): at ")[1].split("\n")[0]
+    assert held.startswith(home.split(" (")[0]), (home, held)  # held at home
+    assert float(held.split(", ")[2].split(" m from the boat")[0]) < 3.0, held
+    assert len(svc.runs()) == 2  # the plan's, and the return home's
+
+
 def test_bad_uploads_are_refused_with_the_old_plan_kept_and_the_service_up(tmp_path: Path) -> None:
     svc = Service(tmp_path, "harbour", speedup=2.0)
     st = svc.gcs

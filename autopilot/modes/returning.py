@@ -11,6 +11,16 @@ surge (36)-(40) laws, at the mission's u_d); at the line's end the boat holds st
 (autopilot/modes/holding.py). Its fence is the mission's, widened to the boat's distance where a breach is what
 sent it home. Refused, and said: with nothing known of home, a home outside the fence, or with nothing running
 (a home nearer than MIN_RETURN_M is reached along a line that long).
+
+Turning for home first. A boat under way and facing away from home is braked and turned before the line's laws
+start: the surge thrust brakes it (a time constant BRAKE_S), the heading is held (autopilot.heading.hold_heading)
+and, once slower than SLOW_MPS, turned to home's bearing; the line then starts from where the boat is, the laws
+afresh. Measured in process on the paper's hull (its 150 N m of yaw moment on m33 = 2.76 kg m^2, and almost no
+sway damping): started on the line at 0.5-2 m/s and 0.8 rad or more off its bearing, the laws spun the boat until
+u < 0 within 0.3 s (LOS (12) needs u > 0: diverged, 13 of 18 starts); from rest they start at any heading, and
+braked and turned first, 40 starts of 40 (0 to 2 m/s, 0.5 to 3 rad off) followed their line, turning in 1 to 8 s,
+on the paper's hull and the blueboat, in still water and in a 0.3 m/s current. On the SITL pair, a return from a
+drifting pause (Rover's HOLD) 1.8 rad off its bearing diverged so before this turn.
 """
 
 from __future__ import annotations
@@ -20,13 +30,22 @@ import math
 from typing import Any
 
 from autopilot import handshake
+from autopilot.angles import wrap
 from autopilot.exits import EXIT_OK, Stop
+from autopilot.heading import hold_heading
 from autopilot.modes.following import Following
 from autopilot.plans import RunPlan
-from mission.schema import PathSpec, Start, fence_range
+from autopilot.safety import Safety
+from mission.mavlink.wire import from_usec
+from mission.schema import Mission, PathSpec, Start, fence_range
 from mission.shapes import LinePath
 
 MIN_RETURN_M = 1.0  # [m] the shortest line home
+TURN_RAD = 0.4  # [rad] a boat more than this off home's bearing is braked and turned before its line starts
+SLOW_MPS = 0.5  # [m/s] the surge speed below which it turns
+BRAKE_S = 2.0  # [s] the braking surge's time constant
+TURN_OMEGA = 1.0  # [rad/s] the turn's critically damped heading loop
+TURN_MAX_S = 30.0  # [s] the longest the turn goes on before the line starts all the same
 
 
 class Returning(Following):
@@ -54,33 +73,82 @@ class Returning(Following):
         assert s is not None and old is not None and ap.home.point is not None
         hx, hy = ap.home.point
         dist = math.hypot(hx - s.x, hy - s.y)
-        m = old.mission
         ap.life.close_run(EXIT_OK, f"{why}: returning home")
-        u_d = m.u_d
-        length = max(dist, MIN_RETURN_M)
-        heading = math.atan2(hy - s.y, hx - s.x)
-        path = LinePath(s.x, s.y, heading, length)
-        safety = dataclasses.replace(m.safety, max_range_m=max(fence_range(m), math.hypot(s.x, s.y)
-                                                               + m.safety.max_cross_track_m))
-        run_cfg = dataclasses.replace(m.run, duration_s=max(60.0, math.ceil(3.0 * length / u_d / 10.0) * 10.0))
-        home_mission = dataclasses.replace(
-            m, name=f"{m.name}-return", path=PathSpec(path, 0.0, 0.0, length), u_d=u_d, run=run_cfg, safety=safety,
-            start=Start(x=s.x, y=s.y, psi=s.psi, u=max(s.u, 0.0)), maneuvers=())
-        plan = RunPlan(home_mission, f"the return home ({dist:.0f} m)", (length,), (0,))
-        ap.life.new_run(plan)
+        line = self._line_home(old.mission, s)
+        ap.life.new_run(RunPlan(line, f"the return home ({dist:.0f} m)", (line.path.theta_max,), (0,)))
         ap.supervisor.clear_failsafe()  # (Following.enter's, without its words: said below)
         ap.operator.baseline()
         ap.say(f"returning home ({why}): {dist:.1f} m to {hx:.1f} m N, {hy:.1f} m E", operator=True)
+        bearing = math.atan2(hy - s.y, hx - s.x)
+        self.turning = dist > MIN_RETURN_M and abs(wrap(s.psi - bearing)) > TURN_RAD
+        self.turn_since, self.psi0 = from_usec(s.time_usec), s.psi
+        if self.turning:
+            ap.say(f"turning for home first: {abs(wrap(s.psi - bearing)):.1f} rad off its bearing at "
+                   f"u = {s.u:.1f} m/s")
         mode, hb = ap.profile.drive_mode, ap.gate.vehicle_hb
         if mode is not None and hb is not None and hb.custom_mode != mode:  # from HOLD or the operator's RTL
             self.steps = handshake.set_mode(ap, mode, tries=2)
+
+    def _line_home(self, m: Mission, s: Any) -> Mission:
+        """The return's mission: the line from the boat (state s) to home, at the mission's u_d."""
+        hx, hy = self.ap.home.point  # type: ignore[misc]
+        length = max(math.hypot(hx - s.x, hy - s.y), MIN_RETURN_M)
+        path = LinePath(s.x, s.y, math.atan2(hy - s.y, hx - s.x), length)
+        safety = dataclasses.replace(m.safety, max_range_m=max(fence_range(m), math.hypot(s.x, s.y)
+                                                               + m.safety.max_cross_track_m))
+        run_cfg = dataclasses.replace(m.run, duration_s=max(60.0, math.ceil(3.0 * length / m.u_d / 10.0) * 10.0))
+        name = m.name if m.name.endswith("-return") else f"{m.name}-return"
+        return dataclasses.replace(
+            m, name=name, path=PathSpec(path, 0.0, 0.0, length), run=run_cfg, safety=safety,
+            start=Start(x=s.x, y=s.y, psi=s.psi, u=max(s.u, 0.0)), maneuvers=(), stops=())
 
     def update(self, now: float, period: float) -> None:
         try:
             self.step()
         except Stop as stop:  # the boat stayed in the operator's mode: ArduPilot's own RTL or HOLD has it
             self.ap.say(f"returning: {stop.message}", "WARN")
+        if self.turning:
+            self._turn(now)
+            return
         super().update(now, period)
+
+    def _turn(self, now: float) -> None:
+        """Brake, then turn to home's bearing (the module docstring); then the line from here, the laws afresh."""
+        ap, run, s = self.ap, self.ap.run, self.ap.gate.latest
+        assert run is not None and ap.home.point is not None
+        if s is None:
+            return
+        if ap.cfg.lockstep:
+            if s.time_usec <= run.last_used_usec:
+                return
+        elif now - ap.gate.latest_wall > ap.cfg.stale_s:
+            ap.supervisor.stale(now)
+            return
+        ap.supervisor.fresh()
+        hx, hy = ap.home.point
+        bearing = math.atan2(hy - s.y, hx - s.x)
+        slow = abs(s.u) < SLOW_MPS
+        waited = from_usec(s.time_usec) - self.turn_since
+        if (slow and abs(wrap(s.psi - bearing)) < TURN_RAD) or waited > TURN_MAX_S:
+            self.turning = False
+            line = self._line_home(run.mission, s)
+            run.plan = dataclasses.replace(run.plan, mission=line, thetas=(line.path.theta_max,))
+            run.safety = Safety(line, ap.life.duration(line))
+            ap.say(f"turned for home in {waited:.1f} s: on the line home, "
+                   f"{math.hypot(hx - s.x, hy - s.y):.1f} m")
+            ap.life.rejoin(None)
+            return
+        breach = run.safety.fence(s.x, s.y, 0.0)
+        if breach is not None:
+            ap.supervisor.fence_breached(breach)
+            return
+        v = run.mission.vessel
+        tau_r = hold_heading(s.psi, s.r, s.u, s.v, bearing if slow else self.psi0, v.m11, v.m22, v.m33, v.d33, 0.0,
+                             v.tau_r_max, TURN_OMEGA)
+        tau_u = max(-v.tau_u_max, min(v.tau_u_max, -(v.m11 / BRAKE_S - v.d11) * s.u))
+        run.output.send(ap.link, s, tau_u, tau_r, 0.0, False)
+        run.last_out = (s, tau_u, tau_r, 0.0, False)
+        run.last_used_usec = s.time_usec
 
     def path_end(self, reason: str) -> bool:
         """Home: holding station there."""
