@@ -13,6 +13,7 @@ import math
 from typing import TYPE_CHECKING
 
 from autopilot.mavlink_io import CommandIn
+from autopilot.trail import Trail
 from mission.geodesy import geodetic_to_ned, ned_to_geodetic
 from mission.schema import fence_range
 
@@ -27,6 +28,7 @@ class Home:
     def __init__(self, ap: Autopilot) -> None:
         self.ap = ap
         self.point: tuple[float, float] | None = None  # [m] north, east in the path frame
+        self.trail = Trail()  # where the boat has been since home, for SmartRTL (started with home)
 
     def position_of(self, lat: float, lon: float) -> tuple[float, float] | None:
         """lat, lon [deg] as north, east [m] in the path frame; None for what is not a position."""
@@ -40,6 +42,7 @@ class Home:
         s = self.ap.gate.latest
         if self.point is None and s is not None:
             self.point = (s.x, s.y)
+            self.trail.start(s.x, s.y)
             self.ap.say(f"home set where the boat is: {s.x:.1f} m N, {s.y:.1f} m E")
 
     def set_from(self, c: CommandIn) -> int:
@@ -63,6 +66,7 @@ class Home:
                    "WARN", operator=True)
             return DENIED
         self.point = point
+        self.trail.start(*point)  # the way back: along the boat's trail from here on, then straight to this home
         ap.say(f"home set: {point[0]:.1f} m N, {point[1]:.1f} m E", operator=True)
         self.report()
         return ACCEPTED

@@ -39,7 +39,8 @@ autopilot did not ask for is the operator's.
 - HOLD while following (QGroundControl's Pause on a Rover): pause, drifting (the operator's HOLD stops Rover's
   motors).
 - LOITER while running (MAVProxy's ``mode loiter``): hold station where the boat is, with this autopilot's laws
-  (the boat is put back in its driving mode); RTL or SMART_RTL: return home (both a straight line home here).
+  (the boat is put back in its driving mode); RTL: return home in a straight line; SMART_RTL: back along the
+  boat's trail (autopilot/trail.py).
 - Any other mode, or disarmed, while a run goes on: taken over. The autopilot stops commanding at once, hands
   the RC channels back, and goes back to standby (one-shot: exits 7). In the MANUAL profile the boat is driven
   in MANUAL: selecting MANUAL does not take over (the overrides outrank the sticks); HOLD pauses, another mode
@@ -322,7 +323,8 @@ class Operator:
         if mode in (ROVER_RTL, ROVER_SMART_RTL) and name in RUNNING:
             ap.say(f"the boat was put in {rover_mode_name(mode)}: returning home with this autopilot's laws",
                    operator=True)
-            if not ap.set_mode("returning", f"the boat put in {rover_mode_name(mode)}"):
+            if not ap.set_mode("returning", f"the boat put in {rover_mode_name(mode)}",
+                               along_trail=mode == ROVER_SMART_RTL):
                 self._taken_over(f"operator took over: the boat is now in {rover_mode_name(mode)}")
             return
         if mode == AUTO or mode == ap.profile.drive_mode:

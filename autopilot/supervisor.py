@@ -12,12 +12,12 @@ says why, in the log and in a STATUSTEXT; none acts behind a mode's back.
   home (the default; where home is unknown or outside the fence, hold), "hold" station where the boat is, or
   "hand_back" (exit 6); a return that breaches its own fence holds, a hold that does (outside, 20 m from its
   point: autopilot/modes/holding.py) hands back. Above the speed limit, no forward thrust.
-- Ground station lost (a service): the operator's ground station (``--gcs-sysid``: its heartbeat,
-  MAV_TYPE_GCS) was heard, and not for ``--gcs-timeout`` while following: ``[failsafe] gcs_lost``, "hold"
-  station (the default; a resume goes back to the path), "return" home, "drift" (paused: on ArduPilot, HOLD,
-  FS_ACTION 2), or "continue". ArduPilot's own GCS failsafe cannot be relied on here: it watches SYSID_MYGCS,
-  and the MANUAL profile's overrides come from that id, which keeps it quiet (ArduPilot PR 9664; measured,
-  docs/operator.md).
+- Ground station lost (a service): the operator's ground station (``--gcs-sysid``: its heartbeat, MAV_TYPE_GCS) was
+  heard, and not for ``--gcs-timeout`` while following: ``[failsafe] gcs_lost``, "hold" station (the default; a resume
+  goes back to the path), "return" home, "smart_return" (home back along the boat's trail, FS_ACTION 3), "drift"
+  (paused: on ArduPilot, HOLD, FS_ACTION 2), or "continue". ArduPilot's own GCS failsafe cannot be relied on here: it
+  watches SYSID_MYGCS, and the MANUAL profile's overrides come from that id, which keeps it quiet (ArduPilot PR 9664;
+  measured, docs/operator.md).
 - The path's end (a service): ``[failsafe] path_end``, "hold" station (the default, as an ArduPilot boat
   loiters at its mission's end), "return" home, or "drift" / "hand_back" (handed back in HOLD: exit 0).
 
@@ -84,9 +84,10 @@ class Supervisor:
                 self.gcs_lost_said = True
                 action = ap.mission.failsafe.gcs_lost
                 if name == "following" and action != "continue":
-                    doing = {"return": "returning home", "drift": "pausing, drifting"}.get(action, "holding station")
+                    doing = {"return": "returning home", "smart_return": "returning home along its trail",
+                             "drift": "pausing, drifting"}.get(action, "holding station")
                     ap.say(f"failsafe: no ground station heard for {silent:.1f} s: {doing}", "WARN", operator=True)
-                    if action != "return" or not ap.set_mode("returning", "failsafe: ground station lost"):
+                    if not self._return(action, "failsafe: ground station lost"):
                         ap.operator.halt("failsafe: ground station lost", "drift" if action == "drift" else "hold")
                 elif name == "following":
                     ap.say(f"failsafe: no ground station heard for {silent:.1f} s: going on ([failsafe] gcs_lost "
@@ -96,9 +97,10 @@ class Supervisor:
         """Outside the fence: the mission's [failsafe] fence action (the module docstring), said."""
         ap = self.ap
         name, action = ap.mode.name, ap.mission.failsafe.fence if ap.cfg.standby else "hand_back"
-        if action == "return" and name != "returning":
-            ap.say(f"failsafe: {why}: returning home", "WARN", operator=True)
-            if ap.set_mode("returning", f"failsafe: {why}"):
+        if action in ("return", "smart_return") and name != "returning":
+            ap.say(f"failsafe: {why}: returning home" + (" along its trail" if action == "smart_return" else ""),
+                   "WARN", operator=True)
+            if self._return(action, f"failsafe: {why}"):
                 return
             action = "hold"
         if action == "hold" and name != "holding":
@@ -113,11 +115,18 @@ class Supervisor:
         back (one-shot, "drift", "hand_back", or what was asked refused)."""
         ap = self.ap
         action = ap.mission.failsafe.path_end if ap.cfg.standby else "hand_back"
-        if action == "return":
-            return ap.set_mode("returning", "the path's end") or ap.set_mode("holding", "the path's end", then=reason)
+        if action in ("return", "smart_return"):
+            return self._return(action, "the path's end") or ap.set_mode("holding", "the path's end", then=reason)
         if action == "hold":
             return ap.set_mode("holding", "the path's end", then=reason)
         return False
+
+    def _return(self, action: str, why: str) -> bool:
+        """A failsafe's "return" (a straight line home) or "smart_return" (back along the trail); False where the
+        action is neither, or the return was refused."""
+        if action not in ("return", "smart_return"):
+            return False
+        return self.ap.set_mode("returning", why, along_trail=action == "smart_return")
 
     def gcs_heard(self, rec: GcsHeartbeatIn, now: float) -> None:
         """A ground station's heartbeat: the operator's (--gcs-sysid, or anyone's on a signed link) counts for the

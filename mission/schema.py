@@ -479,21 +479,21 @@ class SafetyLimits:
 
 FAILSAFE_ACTIONS = {  # [failsafe] key: the actions it may name, the default first (autopilot/supervisor.py)
     "pause": ("hold", "drift"),
-    "path_end": ("hold", "return", "drift", "hand_back"),
-    "gcs_lost": ("hold", "return", "drift", "continue"),
-    "fence": ("return", "hold", "hand_back"),
+    "path_end": ("hold", "return", "smart_return", "drift", "hand_back"),
+    "gcs_lost": ("hold", "return", "smart_return", "drift", "continue"),
+    "fence": ("return", "smart_return", "hold", "hand_back"),
 }
 
 
 @dataclass(frozen=True)
 class FailsafeActions:
     """What the autopilot does when it stops following, as ArduPilot's FS_ACTION, FENCE_ACTION and MIS_DONE_BEHAVE
-    choose (autopilot/supervisor.py): "hold" station where the boat is (autopilot/modes/holding.py), "return"
-    home and hold there (autopilot/modes/returning.py), "drift" (zero thrust; at the path's end, handed back in
-    HOLD, which leaves a boat drifting), "hand_back" (the boat's own HOLD, disarmed), "continue" (the run goes
-    on). pause: DO_PAUSE_CONTINUE 0; path_end: a service at its path's end; gcs_lost: no ground station for
-    --gcs-timeout; fence: outside [safety]'s fence. A lost vehicle always hands back: nothing can be steered
-    without a state."""
+    choose (autopilot/supervisor.py): "hold" station where the boat is (autopilot/modes/holding.py), "return" home and
+    hold there (autopilot/modes/returning.py), "smart_return" home back along the boat's own trail (as SmartRTL;
+    autopilot/trail.py; without one, a straight line), "drift" (zero thrust; at the path's end, handed back in HOLD,
+    which leaves a boat drifting), "hand_back" (the boat's own HOLD, disarmed), "continue" (the run goes on). pause:
+    DO_PAUSE_CONTINUE 0; path_end: a service at its path's end; gcs_lost: no ground station for --gcs-timeout; fence:
+    outside [safety]'s fence. A lost vehicle always hands back: nothing can be steered without a state."""
 
     pause: str = "hold"
     path_end: str = "hold"

@@ -195,7 +195,7 @@ def test_stops_are_made_at_a_paths_waypoints_and_bad_ones_refused_at_load(text: 
 @pytest.mark.parametrize(("text", "said"), [
     ('[failsafe]\npause = "loiter"\n', "[failsafe].pause: must be one of 'hold', 'drift', got 'loiter'"),
     ('[failsafe]\nrtl = "hold"\n', "[failsafe]: unknown key 'rtl' (known: pause, path_end, gcs_lost, fence)"),
-    ('[failsafe]\nfence = 3\n', "[failsafe].fence: must be one of 'return', 'hold', 'hand_back', got 3"),
+    ('[failsafe]\nfence = 3\n', "[failsafe].fence: must be one of 'return', 'smart_return', 'hold', 'hand_back', got 3"),
     ('[failsafe]\ngcs_lost = "return"\npath_end = "hand_back"\n', None),
 ])
 def test_failsafe_actions_are_the_known_ones_and_an_unknown_name_is_refused_at_load(text: str, said) -> None:

@@ -4,6 +4,7 @@ vehicle behind an in-memory link and a clock the test turns, so each mode's beha
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import random
 
@@ -290,7 +291,7 @@ def test_a_speed_change_while_following_is_the_laws_u_d_at_once(make) -> None:
 
 
 @pytest.mark.parametrize(("action", "mode"), [("hold", "holding"), ("return", "returning"), ("drift", "paused"),
-                                              ("continue", "following")])
+                                              ("continue", "following"), ("smart_return", "returning")])
 def test_a_ground_station_that_goes_quiet_fires_the_missions_action(make, action: str, mode: str) -> None:
     """[failsafe] gcs_lost: hold station (the default: a resume goes back to the path), return home, drift (the
     pause as it was), or go on."""
@@ -422,6 +423,42 @@ def test_a_return_facing_away_from_home_at_speed_brakes_and_turns_first_then_goe
     h.tick(20 * 50)
     s = h.v.sim.state
     assert math.hypot(s.x - hx, s.y - hy) < 3.0, (s.x, s.y, hx, hy)
+
+
+def test_a_smart_return_goes_home_back_along_the_boats_own_trail(make) -> None:
+    """[failsafe] gcs_lost = "smart_return" on the paper's hull: after 50 s on the paper's curving path, home back
+    along the trail the boat left (autopilot/trail.py), within a metre of it, then held at home."""
+    from autopilot.trail import ACCURACY_M
+    from mission.shapes import SplinePath
+
+    h = make(sets=["failsafe.gcs_lost=smart_return"], model=True)
+    h.ap.supervisor.gcs_heard(GcsHeartbeatIn(255, 190), h.t)
+    h.tick(10)
+    h.command(MISSION_START)
+    for _ in range(50 * 50):  # the station keeps beating for 50 s, then goes quiet
+        h.tick()
+        if int(h.t * 50) % 50 == 0:
+            h.ap.supervisor.gcs_heard(GcsHeartbeatIn(255, 190), h.t)
+    h.tick(int(5.5 * 50))
+    assert h.mode() == "returning" and isinstance(h.ap.run.mission.path.path, SplinePath), h.said[-5:]
+    assert any("back along its trail" in s for s in h.said), h.said[-5:]
+    trail = list(h.ap.home.trail.points)  # a point each 2 m, from home; a return adds none
+    assert len(trail) > 40 and all(math.dist(a, b) >= ACCURACY_M - 1e-9 for a, b in itertools.pairwise(trail))
+    assert trail[0] == h.ap.home.point
+    off, joined = [], False
+    for _ in range(150 * 50):
+        h.tick()
+        if h.mode() != "returning":
+            break
+        s = h.v.sim.state
+        near = min(math.dist((s.x, s.y), p) for p in trail)
+        joined = joined or near < 1.0  # (it coasts on past the trail's end while it brakes and turns)
+        if joined:
+            off.append(near)
+    assert h.mode() == "holding" and any("holding station (home reached)" in s for s in h.said), h.said[-6:]
+    assert len(off) > 40 * 50 and max(off) < ACCURACY_M, max(off)  # along the trail's points all the way home
+    assert h.ap.home.trail.points == trail
+    assert math.dist((h.v.sim.state.x, h.v.sim.state.y), h.ap.home.point) < 3.0
 
 
 def test_the_paths_end_holds_station_in_a_service_and_a_start_then_begins_where_the_boat_is(make) -> None:

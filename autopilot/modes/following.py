@@ -138,6 +138,8 @@ class Following(Mode):
         dg = ctrl.diag
         over = ap.supervisor.speed(s.u)
         ap.life.mark_steering()
+        if self.name == "following":  # the way a SmartRTL goes back (a return adds nothing to it)
+            ap.home.trail.add(s.x, s.y)
         applied = run.output.send(ap.link, s, tau_u, tau_r, dg.beta1, over)
         run.last_out = (s, tau_u, tau_r, dg.beta1, over)
         if t >= run.next_nav_report:

@@ -1,26 +1,30 @@
-"""Returning: the boat goes home along a straight line with the paper's laws, then holds station there.
+"""Returning: the boat goes home with the paper's laws, in a straight line or back along its trail, then holds
+station there.
 
-Started by MAV_CMD_NAV_RETURN_TO_LAUNCH from the ground station, on ArduPilot by the operator's RTL or SmartRTL,
-and by the failsafes the mission points at it (``[failsafe] fence = "return"``, the default, and
-``gcs_lost = "return"``). Home (autopilot/home.py) is where the boat was when the first run began steering,
-or where the operator's MAV_CMD_DO_SET_HOME put it; HOME_POSITION answers MAV_CMD_REQUEST_MESSAGE for it.
+Started by MAV_CMD_NAV_RETURN_TO_LAUNCH from the ground station and on ArduPilot by the operator's RTL (a straight
+line), by the operator's SMART_RTL (back along the boat's trail, autopilot/trail.py, as Rover's SmartRTL; a boat without
+one, a straight line, said), and by the failsafes the mission points at it (``[failsafe] fence = "return"``, the
+default, ``gcs_lost = "return"``; "smart_return": along the trail). Home (autopilot/home.py) is where the boat was when
+the first run began steering, or where the operator's MAV_CMD_DO_SET_HOME put it; HOME_POSITION answers
+MAV_CMD_REQUEST_MESSAGE for it.
 
 A return is a run of its own: the run in progress ends ("returning home"), and the next one follows the line
-from the boat to home (mission.shapes.LinePath, the same LOS (12)-(13), observer (8)-(10), heading (20)-(28) and
+from the boat to home (mission.shapes.LinePath; along the trail, a C2 spline through its points,
+mission.shapes.SplinePath; the same LOS (12)-(13), observer (8)-(10), heading (20)-(28) and
 surge (36)-(40) laws, at the mission's u_d); at the line's end the boat holds station at home
 (autopilot/modes/holding.py). Its fence is the mission's, widened to the boat's distance where a breach is what
 sent it home. Refused, and said: with nothing known of home, a home outside the fence, or with nothing running
 (a home nearer than MIN_RETURN_M is reached along a line that long).
 
-Turning for home first. A boat under way and facing away from home is braked and turned before the line's laws
-start: the surge thrust brakes it (a time constant BRAKE_S), the heading is held (autopilot.heading.hold_heading)
-and, once slower than SLOW_MPS, turned to home's bearing; the line then starts from where the boat is, the laws
-afresh. Measured in process on the paper's hull (its 150 N m of yaw moment on m33 = 2.76 kg m^2, and almost no
-sway damping): started on the line at 0.5-2 m/s and 0.8 rad or more off its bearing, the laws spun the boat until
-u < 0 within 0.3 s (LOS (12) needs u > 0: diverged, 13 of 18 starts); from rest they start at any heading, and
-braked and turned first, 40 starts of 40 (0 to 2 m/s, 0.5 to 3 rad off) followed their line, turning in 1 to 8 s,
-on the paper's hull and the blueboat, in still water and in a 0.3 m/s current. On the SITL pair, a return from a
-drifting pause (Rover's HOLD) 1.8 rad off its bearing diverged so before this turn.
+Turning for home first. A boat under way and facing away from home is braked and turned before the line's laws start:
+the surge thrust brakes it (a time constant BRAKE_S), the heading is held (autopilot.heading.hold_heading) and, once
+slower than SLOW_MPS, turned to the way home's first bearing; the way then starts from where the boat is, the laws
+afresh. Measured in process on the paper's hull (its 150 N m of yaw moment on m33 = 2.76 kg m^2, and almost no sway
+damping): started on the line at 0.5-2 m/s and 0.8 rad or more off its bearing, the laws spun the boat until u < 0
+within 0.3 s (LOS (12) needs u > 0: diverged, 13 of 18 starts); from rest they start at any heading, and braked and
+turned first, 40 starts of 40 (0 to 2 m/s, 0.5 to 3 rad off) followed their line, turning in 1 to 8 s, on the paper's
+hull and the blueboat, in still water and in a 0.3 m/s current. On the SITL pair, a return from a drifting pause
+(Rover's HOLD) 1.8 rad off its bearing diverged so before this turn.
 """
 
 from __future__ import annotations
@@ -38,7 +42,7 @@ from autopilot.plans import RunPlan
 from autopilot.safety import Safety
 from mission.mavlink.wire import from_usec
 from mission.schema import Mission, PathSpec, Start, fence_range
-from mission.shapes import LinePath
+from mission.shapes import LinePath, SplinePath
 
 MIN_RETURN_M = 1.0  # [m] the shortest line home
 TURN_RAD = 0.4  # [rad] a boat more than this off home's bearing is braked and turned before its line starts
@@ -74,12 +78,19 @@ class Returning(Following):
         hx, hy = ap.home.point
         dist = math.hypot(hx - s.x, hy - s.y)
         ap.life.close_run(EXIT_OK, f"{why}: returning home")
-        line = self._line_home(old.mission, s)
-        ap.life.new_run(RunPlan(line, f"the return home ({dist:.0f} m)", (line.path.theta_max,), (0,)))
+        self.along_trail: bool = kw.get("along_trail", False)
+        if self.along_trail and ap.home.trail.way_home(s.x, s.y) is None:
+            ap.say(f"no trail to go back along ({ap.home.trail.lost or 'none kept'}): a straight line home", "WARN",
+                   operator=True)
+            self.along_trail = False
+        way = self._way_home(old.mission, s)
+        ap.life.new_run(RunPlan(way, f"the return home ({dist:.0f} m)", (way.path.theta_max,), (0,)))
         ap.supervisor.clear_failsafe()  # (Following.enter's, without its words: said below)
         ap.operator.baseline()
-        ap.say(f"returning home ({why}): {dist:.1f} m to {hx:.1f} m N, {hy:.1f} m E", operator=True)
-        bearing = math.atan2(hy - s.y, hx - s.x)
+        along = (f", back along its trail ({way.path.theta_max:.0f} m)" if isinstance(way.path.path, SplinePath)
+                 else "")
+        ap.say(f"returning home ({why}): {dist:.1f} m to {hx:.1f} m N, {hy:.1f} m E{along}", operator=True)
+        bearing = self._bearing(way)
         self.turning = dist > MIN_RETURN_M and abs(wrap(s.psi - bearing)) > TURN_RAD
         self.turn_since, self.psi0 = from_usec(s.time_usec), s.psi
         if self.turning:
@@ -89,11 +100,23 @@ class Returning(Following):
         if mode is not None and hb is not None and hb.custom_mode != mode:  # from HOLD or the operator's RTL
             self.steps = handshake.set_mode(ap, mode, tries=2)
 
-    def _line_home(self, m: Mission, s: Any) -> Mission:
-        """The return's mission: the line from the boat (state s) to home, at the mission's u_d."""
+    @staticmethod
+    def _bearing(way: Mission) -> float:
+        """The way home's first bearing [rad]: its tangent where it starts."""
+        _, _, dx, dy, _, _ = way.path.path.eval(0.0)
+        return math.atan2(dy, dx)
+
+    def _way_home(self, m: Mission, s: Any) -> Mission:
+        """The return's mission, at the mission's u_d: the line from the boat (state s) to home, or back along the
+        trail (a spline through its points, where it has three or more)."""
         hx, hy = self.ap.home.point  # type: ignore[misc]
-        length = max(math.hypot(hx - s.x, hy - s.y), MIN_RETURN_M)
-        path = LinePath(s.x, s.y, math.atan2(hy - s.y, hx - s.x), length)
+        points = self.ap.home.trail.way_home(s.x, s.y) if self.along_trail else None
+        if points is not None and len(points) >= 3:
+            path: LinePath | SplinePath = SplinePath(points)
+            length = path.theta_range[1]  # type: ignore[index]
+        else:
+            length = max(math.hypot(hx - s.x, hy - s.y), MIN_RETURN_M)
+            path = LinePath(s.x, s.y, math.atan2(hy - s.y, hx - s.x), length)
         safety = dataclasses.replace(m.safety, max_range_m=max(fence_range(m), math.hypot(s.x, s.y)
                                                                + m.safety.max_cross_track_m))
         run_cfg = dataclasses.replace(m.run, duration_s=max(60.0, math.ceil(3.0 * length / m.u_d / 10.0) * 10.0))
@@ -125,17 +148,15 @@ class Returning(Following):
             ap.supervisor.stale(now)
             return
         ap.supervisor.fresh()
-        hx, hy = ap.home.point
-        bearing = math.atan2(hy - s.y, hx - s.x)
+        way = self._way_home(run.mission, s)
+        bearing = self._bearing(way)
         slow = abs(s.u) < SLOW_MPS
         waited = from_usec(s.time_usec) - self.turn_since
         if (slow and abs(wrap(s.psi - bearing)) < TURN_RAD) or waited > TURN_MAX_S:
             self.turning = False
-            line = self._line_home(run.mission, s)
-            run.plan = dataclasses.replace(run.plan, mission=line, thetas=(line.path.theta_max,))
-            run.safety = Safety(line, ap.life.duration(line))
-            ap.say(f"turned for home in {waited:.1f} s: on the line home, "
-                   f"{math.hypot(hx - s.x, hy - s.y):.1f} m")
+            run.plan = dataclasses.replace(run.plan, mission=way, thetas=(way.path.theta_max,))
+            run.safety = Safety(way, ap.life.duration(way))
+            ap.say(f"turned for home in {waited:.1f} s: on its way home, {way.path.theta_max:.1f} m")
             ap.life.rejoin(None)
             return
         breach = run.safety.fence(s.x, s.y, 0.0)
