@@ -12,10 +12,11 @@
   later; from the vehicle's truth, the pause's p95 and max from 15 s after it, the return's time and p95
   distance from its line, and the p95 at home from 12 s after arriving;
 - ardupilot (--ardupilot): the same pause and return on real ArduPilot Rover 4.6.2 (the MANUAL profile, this
-  project's physics through ArduPilot's JSON interface), beside ArduPilot's own LOITER (defaults) on the same
-  hull, physics and current: under way in the GUIDED profile, then put in LOITER by the ground station (which
-  that profile leaves to ArduPilot); p95 and max from where it was put in LOITER, from 20 s after, for 120 s,
-  and its ahead/astern reversals.
+  project's physics through ArduPilot's JSON interface), beside ArduPilot's own LOITER and RTL on the same
+  hull, physics and current, twice: its defaults, and LOIT_RADIUS at --loiter-radius. Under way in the GUIDED
+  profile, then put in LOITER by the ground station (which that profile leaves to ArduPilot): p95 and max from
+  where it was put in LOITER, from 20 s after, for 120 s, and its ahead/astern reversals; then in RTL: the time
+  to within 3 m of its home and the p95 distance from the line there.
 
 It prints figures and asserts nothing; --png draws the held tracks (matplotlib).
 """
@@ -160,19 +161,23 @@ def reversals_per_minute(rows: list[tuple[float, float]], tau_max: float) -> flo
     return sum(1 for a, b in itertools.pairwise(signs) if a != b) / span if span > 0 else math.nan
 
 
-def ardupilot_loiter(binary: str, seconds: float) -> None:
-    """ArduPilot's own LOITER (defaults) on the blueboat, this project's physics, a 0.3 m/s current: the service
-    in the GUIDED profile starts a run (the JSON physics keeps the boat moored until something pushes it), and
-    after 20 s the ground station puts the boat in LOITER, which that profile leaves to ArduPilot (taken over);
-    the figures from the truth, from where it was put in LOITER (the autopilot's tlog: the heartbeat's mode and
-    the state's stamp), from 20 s after, for ``seconds``."""
+def ardupilot_own(binary: str, seconds: float, radius: float | None) -> None:
+    """ArduPilot's own LOITER and RTL on the blueboat, this project's physics, a 0.3 m/s current: the service in
+    the GUIDED profile starts a run (the JSON physics keeps the boat moored until something pushes it), and after
+    20 s the ground station puts the boat in LOITER, which that profile leaves to ArduPilot (taken over); after
+    ``seconds`` more, in RTL. LOITER's figures from the truth, from where it was put in LOITER (the autopilot's
+    tlog: the heartbeat's mode and the state's stamp), from 20 s after, for ``seconds``; RTL's: the time from the
+    mode change to within 3 m of its home (where it armed), and the p95 distance from the straight line there.
+    radius: LOIT_RADIUS [m] (None: its default, 2 m)."""
     sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tests"))
     from mission.mavlink.logs import read_tlog
     from tools.harness.station import Service
 
+    extra = ("--ardupilot-param", f"LOIT_RADIUS={radius:g}") if radius is not None else ()
+    label = f"LOIT_RADIUS {radius:g} m" if radius is not None else "defaults"
     with tempfile.TemporaryDirectory() as tmp:
         svc = Service(Path(tmp), "blueboat", "--set", "disturbance.current.north=0.3", "--vehicle",
-                      "ardupilot-rover-guided", "--ardupilot", binary, speedup=2.0)
+                      "ardupilot-rover-guided", "--ardupilot", binary, *extra, speedup=2.0)
         st = svc.gcs
         try:
             svc.wait(lambda: st.service_state() == 3, 120.0, "the service in standby")
@@ -185,38 +190,57 @@ def ardupilot_loiter(binary: str, seconds: float) -> None:
                 except AssertionError:
                     time.sleep(3.0)
             time.sleep(10.0)  # 20 s of vehicle time under way
-            for _ in range(10):
-                since = time.monotonic()
-                st.command(176, 1, 5)  # DO_SET_MODE: custom, LOITER
-                if st.wait_ack(176, 5.0, since) == 0:
-                    break
-                time.sleep(1.0)
-            time.sleep(seconds / 2.0 + 12.0)
+            for mode, wait in ((5, seconds / 2.0 + 12.0), (11, 45.0)):  # LOITER, then RTL
+                for _ in range(10):
+                    since = time.monotonic()
+                    st.command(176, 1, mode)  # DO_SET_MODE: custom
+                    if st.wait_ack(176, 5.0, since) == 0:
+                        break
+                    time.sleep(1.0)
+                time.sleep(wait)
         finally:
             svc.stop()
-        t_loiter, last_ms = None, None
+        t_mode: dict[int, float] = {}
+        last_ms = None
         for _, r in read_tlog(str(svc.out / "autopilot.tlog")):
             if r["type"] == "LOCAL_POSITION_NED":
                 last_ms = r["time_boot_ms"]
-            elif r["type"] == "HEARTBEAT" and r.get("autopilot") == 3 and r.get("custom_mode") == 5 and last_ms:
-                t_loiter = last_ms * 1e-3
-                break
+            elif (r["type"] == "HEARTBEAT" and r.get("autopilot") == 3 and r.get("custom_mode") in (5, 11)
+                  and last_ms and r["custom_mode"] not in t_mode):
+                t_mode[r["custom_mode"]] = last_ms * 1e-3
         with (svc.out / "truth.csv").open() as f:
-            tr = [(int(r["time_usec"]) * 1e-6, float(r["x"]), float(r["y"]), float(r["tau_u"]))
+            tr = [(int(r["time_usec"]) * 1e-6, float(r["x"]), float(r["y"]), float(r["tau_u"]), r["armed"])
                   for r in csv.DictReader(f)]
-    if t_loiter is None:
-        print("ArduPilot LOITER: the boat was never seen in LOITER")
+    if 5 not in t_mode:
+        print(f"ArduPilot LOITER ({label}): the boat was never seen in LOITER")
         return
-    x0, y0 = next((x, y) for t, x, y, _ in tr if t >= t_loiter)
-    held = [(t, math.hypot(x - x0, y - y0), tau) for t, x, y, tau in tr
+    t_loiter = t_mode[5]
+    x0, y0 = next((x, y) for t, x, y, _, _ in tr if t >= t_loiter)
+    held = [(t, math.hypot(x - x0, y - y0), tau) for t, x, y, tau, _ in tr
             if t_loiter + 20.0 < t < t_loiter + 20.0 + seconds]
     d = np.array([h[1] for h in held])
-    xy = np.array([(x, y) for t, x, y, _ in tr if t_loiter + 20.0 < t < t_loiter + 20.0 + seconds])
+    xy = np.array([(x, y) for t, x, y, _, _ in tr if t_loiter + 20.0 < t < t_loiter + 20.0 + seconds])
     spread = np.hypot(*(xy - xy.mean(axis=0)).T)  # ArduPilot's own target is not told: about where it sat, too
-    print(f"ArduPilot 4.6.2's own LOITER (defaults), blueboat, x2: {held[-1][0] - held[0][0]:.0f} s from 20 s after: "
-          f"p95 {np.percentile(d, 95):.2f} m, max {d.max():.2f} m from where it was put in LOITER "
+    print(f"ArduPilot 4.6.2's own LOITER ({label}), blueboat, x2: {held[-1][0] - held[0][0]:.0f} s from 20 s "
+          f"after: p95 {np.percentile(d, 95):.2f} m, max {d.max():.2f} m from where it was put in LOITER "
           f"(p95 {np.percentile(spread, 95):.2f} m about where it sat), "
           f"{reversals_per_minute([(h[0], h[2]) for h in held], 100.0):.1f} ahead/astern reversals a minute")
+    if 11 not in t_mode:
+        print(f"ArduPilot RTL ({label}): the boat was never seen in RTL")
+        return
+    armed_at = next(((x, y) for t, x, y, _, a in tr if a == "1"), None)
+    t_rtl = t_mode[11]
+    px, py = next((x, y) for t, x, y, _, _ in tr if t >= t_rtl)
+    hx, hy = armed_at if armed_at is not None else (tr[0][1], tr[0][2])
+    back = next((t for t, x, y, _, _ in tr if t > t_rtl and math.hypot(x - hx, y - hy) < 3.0), None)
+    if back is None:
+        print(f"ArduPilot RTL ({label}): not within 3 m of home {math.hypot(px - hx, py - hy):.0f} m away in 90 s")
+        return
+    ux, uy = hx - px, hy - py
+    n = max(math.hypot(ux, uy), 1e-9)
+    xtrack = np.array([abs((x - px) * uy - (y - py) * ux) / n for t, x, y, _, _ in tr if t_rtl < t < back])
+    print(f"ArduPilot 4.6.2's own RTL ({label}): {n:.0f} m in {back - t_rtl:.1f} s, off its line p95 "
+          f"{np.percentile(xtrack, 95):.2f} m")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -226,6 +250,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--pair", action="store_true", help="also the service on the SITL pair (about a minute each)")
     p.add_argument("--ardupilot", help="an ardurover SITL binary: also real ArduPilot (several minutes)")
     p.add_argument("--loiter-seconds", type=float, default=120.0, help="ArduPilot's LOITER measured this long [s]")
+    p.add_argument("--loiter-radius", type=float, default=0.5,
+                   help="ArduPilot's LOITER again with this LOIT_RADIUS [m] (default 0.5, its smallest useful)")
     args = p.parse_args(argv)
     if not args.seconds > 60.0:
         p.error(f"--seconds must be over 60 (the figures start after 60 s), got {args.seconds:g}")
@@ -238,7 +264,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.ardupilot:
         pair_case("blueboat", ("--vehicle", "ardupilot-rover", "--ardupilot", args.ardupilot), 2.0,
                   "this autopilot on ArduPilot 4.6.2 MANUAL, blueboat, x2", target=(1, 191))
-        ardupilot_loiter(args.ardupilot, args.loiter_seconds)
+        ardupilot_own(args.ardupilot, args.loiter_seconds, None)
+        ardupilot_own(args.ardupilot, args.loiter_seconds, args.loiter_radius)
     return 0
 
 
