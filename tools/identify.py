@@ -10,11 +10,12 @@ they are not taken for damping. As in Fossen's handbook (ch. 14), in stages:
 1. Equation error, for a start: u_dot, v_dot, r_dot from the logged speeds by a Savitzky-Golay filter, and
    each equation of (2) solved by linear least squares (surge, then sway with that m11, then yaw).
 2. Output error: (2) integrated with the logged commands held between samples, and theta fitted by
-   scipy.optimize.least_squares (Levenberg-Marquardt) so that it reproduces the logged u, v, r, first over
-   2 s pieces started from the smoothed logged states, then over 5 s pieces whose first states are fitted
-   too. The paper's hull is directionally unstable (the Munk moment): over longer pieces a start 10 % off
-   ends far from the log and the fit gets lost. The standard errors come from the Jacobian at the optimum,
-   sigma^2 (J^T J)^-1.
+   MINPACK's Levenberg-Marquardt (:func:`block_lm`: scipy's least_squares method "lm", its linear algebra
+   by the Schur complement of the fitted first states, 10 times faster) so that it reproduces the logged
+   u, v, r, first over 2 s pieces started from the smoothed logged states, then over 5 s pieces whose first
+   states are fitted too. The paper's hull is directionally unstable (the Munk moment): over longer pieces a
+   start 10 % off ends far from the log and the fit gets lost. The standard errors come from the Jacobian at
+   the optimum, sigma^2 (J^T J)^-1.
 
 Options: Fossen's quadratic damping (``quadratic``), and first-order thruster lags T_u, T_r (``lag``: the
 force (2) feels is the command through T tau_act' = tau - tau_act, exact for commands held between samples;
@@ -30,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import math
 import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -37,7 +39,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.optimize import least_squares
 from scipy.signal import savgol_filter
 
 from mission.runs.flags import interruptible
@@ -555,9 +556,10 @@ def output_error(recs: list[Samples], start: np.ndarray, segment_s: float = 20.0
             tick()
         return sims(p[None, :])[0]
 
-    def jacobian(p: np.ndarray) -> np.ndarray:
-        """theta's columns one perturbation each; the first states' three (u, v, r of every segment at once:
-        a segment's residuals depend on its own first state only)."""
+    def jacobian(p: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """theta's columns one perturbation each, (N, n_th); the first states' three, (N, 3), u, v, r of every
+        segment at once (a segment's residuals depend on its own first state only: row k's column is its
+        segment's, first_col[k] + c)."""
         step = 1e-6 * np.maximum(1.0, np.abs(p))
         ps = [p]
         for j in range(n_th):
@@ -569,33 +571,230 @@ def output_error(recs: list[Samples], start: np.ndarray, segment_s: float = 20.0
             q[n_th + c::3] += step[n_th + c::3]
             ps.append(q)
         res = sims(np.array(ps))
-        jac = np.zeros((res.shape[1], len(p)))
-        jac[:, :n_th] = ((res[1:n_th + 1] - res[0]) / step[:n_th, None]).T
+        j_th = ((res[1:n_th + 1] - res[0]) / step[:n_th, None]).T
         if not fit_starts:
-            return jac
-        rows = np.arange(res.shape[1])
-        for c in range(3):  # block-diagonal: each residual's column is its own segment's first-state column
-            cols = first_col[rows] + c
-            jac[rows, cols] = (res[n_th + 1 + c] - res[0]) / step[cols]
-        return jac
+            return j_th, None
+        j_s = np.stack([(res[n_th + 1 + c] - res[0]) / step[first_col + c] for c in range(3)], axis=1)
+        return j_th, j_s
 
     x0 = np.concatenate([start[free] / scale[free], *[(b.s0 / spans).ravel() for b in batches if fit_starts]])
     # Levenberg-Marquardt: from an equation-error start 10 % off, the bounded trust-region method stepped
     # into a hull whose segments blew up and settled there (cost 1e3 against 1e-14; measured)
-    sol = least_squares(residuals, x0, jac=jacobian, x_scale="jac", method="lm", max_nfev=MAX_EVALUATIONS)
+    segment = (first_col - n_th) // 3  # each residual's segment
+    x, fun, cov_th = block_lm(residuals, jacobian, x0, n_th, segment if fit_starts else None, MAX_EVALUATIONS)
     theta = start.copy()
-    theta[free] = sol.x[:n_th] * scale[free]
-    dof = max(1, len(sol.fun) - len(sol.x))
-    sigma2 = float(sol.fun @ sol.fun) / dof
+    theta[free] = x[:n_th] * scale[free]
+    dof = max(1, len(fun) - len(x))
+    sigma2 = float(fun @ fun) / dof
     stderr = np.full(len(start), np.nan)
-    try:
-        cov = np.linalg.inv(sol.jac.T @ sol.jac) * sigma2
-        stderr[free] = np.sqrt(np.clip(np.diag(cov)[:n_th], 0.0, None)) * np.abs(scale[free])
-    except np.linalg.LinAlgError:
+    if cov_th is None:
         stderr[free] = np.inf
+    else:
+        stderr[free] = np.sqrt(np.clip(np.diag(cov_th) * sigma2, 0.0, None)) * np.abs(scale[free])
     pred = [predict(theta, rec, segment_s) for rec in recs]
     return Fit(theta, stderr, nrmse(np.vstack([q for q, _ in pred]), np.vstack([lg for _, lg in pred])),
-               float(sol.fun @ sol.fun))
+               float(fun @ fun))
+
+
+def _normal(j_th: np.ndarray, j_s: np.ndarray | None, r: np.ndarray, segment: np.ndarray | None
+            ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray, np.ndarray | None]:
+    """J^T J and J^T r in blocks, for J = [j_th | the segments' first-state columns]: A = j_th^T j_th, B (n_th, S,
+    3), D (S, 3, 3) block-diagonal, g_th and g_s (S, 3). j_s's row k is the derivative of residual k by its own
+    segment's three first-state entries (segment[k])."""
+    a = j_th.T @ j_th
+    g_th = j_th.T @ r
+    if j_s is None or segment is None:
+        return a, None, None, g_th, None
+    n_seg = int(segment[-1]) + 1
+    b = np.stack([np.stack([np.bincount(segment, j_th[:, i] * j_s[:, c], n_seg) for c in range(3)], axis=1)
+                  for i in range(j_th.shape[1])])
+    d = np.empty((n_seg, 3, 3))
+    for c in range(3):
+        for e in range(c, 3):
+            d[:, c, e] = d[:, e, c] = np.bincount(segment, j_s[:, c] * j_s[:, e], n_seg)
+    g_s = np.stack([np.bincount(segment, j_s[:, c] * r, n_seg) for c in range(3)], axis=1)
+    return a, b, d, g_th, g_s
+
+
+def _solve(a: np.ndarray, b: np.ndarray | None, d: np.ndarray | None, rhs_th: np.ndarray, rhs_s: np.ndarray | None,
+           par: float, diag_th: np.ndarray, diag_s: np.ndarray | None) -> np.ndarray | None:
+    """(J^T J + par D^2) x = rhs by the Schur complement of the block-diagonal first states (each segment's
+    3 x 3); D the scaling (diag_th, diag_s); None where it is singular."""
+    try:
+        a_l = a + par * np.diag(diag_th**2)
+        if b is None or d is None or rhs_s is None or diag_s is None:
+            return np.linalg.solve(a_l, rhs_th)
+        d_l = d + par * np.einsum("sc,cd->scd", diag_s**2, np.eye(3))
+        d_inv = np.linalg.inv(d_l)
+        bd = np.einsum("isc,scd->isd", b, d_inv)
+        x_th = np.linalg.solve(a_l - np.einsum("isd,jsd->ij", bd, b), rhs_th - np.einsum("isd,sd->i", bd, rhs_s))
+        x_s = np.einsum("scd,sd->sc", d_inv, rhs_s - np.einsum("isc,i->sc", b, x_th))
+        if not (np.all(np.isfinite(x_th)) and np.all(np.isfinite(x_s))):
+            return None
+        return np.concatenate([x_th, x_s.ravel()])
+    except np.linalg.LinAlgError:
+        return None
+
+
+def block_lm(fun: Callable[[np.ndarray], np.ndarray],
+             jac: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray | None]], x0: np.ndarray, n_th: int,
+             segment: np.ndarray | None, max_nfev: int, tol: float = 1e-8, factor: float = 100.0
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """MINPACK's Levenberg-Marquardt (lmder: Moré, "The Levenberg-Marquardt algorithm: implementation and theory",
+    1978; scipy's least_squares method "lm", x_scale "jac") on a problem whose Jacobian is [dense theta columns |
+    a block-diagonal of 3 columns a segment] (the output error's: :func:`output_error`). The same trust region,
+    scaling (the column norms, their largest so far), step (lmpar: the LM parameter that puts the scaled step
+    on the region's edge, within 10 %), radius updates and stops (ftol = xtol = gtol = tol, max_nfev
+    evaluations of fun); only the linear algebra differs: the normal equations by the Schur complement of the
+    first states, O(N n_th^2) a step, where lmder's dense QR is O(N (n_th + 3 S)^2) (54 of a fit's 65 s,
+    measured). Returns (x, fun(x), the theta block of (J^T J)^-1 at x: the covariance over sigma^2; None where
+    singular)."""
+    x = np.array(x0, float)
+    r = fun(x)
+    nfev = 1
+    fnorm = float(np.linalg.norm(r))
+    diag_th = diag_s = None
+    delta = xnorm = 0.0
+    par = 0.0
+    first = True
+    blocks = None
+    while True:
+        j_th, j_s = jac(x)
+        blocks = _normal(j_th, j_s, r, segment)
+        a, _, d, g_th, g_s = blocks
+        cn_th = np.sqrt(np.diag(a))
+        cn_s = None if d is None else np.sqrt(np.diagonal(d, axis1=1, axis2=2))
+        if first:
+            diag_th = np.where(cn_th > 0, cn_th, 1.0)
+            diag_s = None if cn_s is None else np.where(cn_s > 0, cn_s, 1.0)
+        else:
+            diag_th = np.maximum(diag_th, cn_th)
+            diag_s = None if cn_s is None or diag_s is None else np.maximum(diag_s, cn_s)
+        dg = np.concatenate([diag_th, diag_s.ravel() if diag_s is not None else []])
+        if first:
+            xnorm = float(np.linalg.norm(dg * x))
+            delta = factor * xnorm if xnorm > 0 else factor
+        grad = np.concatenate([g_th, g_s.ravel() if g_s is not None else []])
+        cn = np.concatenate([cn_th, cn_s.ravel() if cn_s is not None else []])
+        gnorm = float(np.max(np.abs(grad[cn > 0]) / (cn[cn > 0] * fnorm))) if fnorm > 0 and np.any(cn > 0) else 0.0
+        if gnorm <= tol:
+            break
+        while True:
+            par, p = _lmpar(blocks, diag_th, diag_s, delta, par)
+            if p is None:
+                return x, r, _covariance(blocks)
+            pnorm = float(np.linalg.norm(dg * p))
+            if first:
+                delta = min(delta, pnorm)
+            x_new = x + p
+            r_new = fun(x_new)
+            nfev += 1
+            fnorm1 = float(np.linalg.norm(r_new))
+            actred = 1.0 - (fnorm1 / fnorm) ** 2 if 0.1 * fnorm1 < fnorm else -1.0
+            jp = j_th @ p[:n_th]
+            if j_s is not None and segment is not None:
+                jp = jp + np.einsum("kc,kc->k", j_s, p[n_th:].reshape(-1, 3)[segment])
+            temp1 = float(np.linalg.norm(jp)) / fnorm
+            temp2 = math.sqrt(par) * pnorm / fnorm
+            prered = temp1**2 + temp2**2 / 0.5
+            dirder = -(temp1**2 + temp2**2)
+            ratio = actred / prered if prered != 0.0 else 0.0
+            if ratio <= 0.25:
+                temp = 0.5 if actred >= 0.0 else 0.5 * dirder / (dirder + 0.5 * actred)
+                if 0.1 * fnorm1 >= fnorm or temp < 0.1:
+                    temp = 0.1
+                delta = temp * min(delta, pnorm / 0.1)
+                par = par / temp
+            elif par == 0.0 or ratio >= 0.75:
+                delta = pnorm / 0.5
+                par = 0.5 * par
+            accepted = ratio >= 1e-4
+            if accepted:
+                x, r, fnorm = x_new, r_new, fnorm1
+                xnorm = float(np.linalg.norm(dg * x))
+                first = False
+            converged = ((abs(actred) <= tol and prered <= tol and 0.5 * ratio <= 1.0)
+                         or delta <= tol * xnorm or nfev >= max_nfev)
+            if converged:
+                if accepted:
+                    blocks = _normal(*jac(x), r, segment)
+                return x, r, _covariance(blocks)
+            if accepted:
+                break
+    return x, r, _covariance(blocks)
+
+
+def _lmpar(blocks: tuple, diag_th: np.ndarray, diag_s: np.ndarray | None, delta: float, par: float
+           ) -> tuple[float, np.ndarray | None]:
+    """MINPACK's lmpar: the LM parameter par >= 0 whose step p = -(J^T J + par D^2)^-1 J^T r has ||D p|| within
+    10 % of delta (or par 0, the Gauss-Newton step, where that is inside); at most 10 iterations of Moré's
+    safeguarded Newton on phi(par) = ||D p|| - delta."""
+    a, b, d, g_th, g_s = blocks
+    dg = np.concatenate([diag_th, diag_s.ravel() if diag_s is not None else []])
+    grad = np.concatenate([g_th, g_s.ravel() if g_s is not None else []])
+
+    def step(q: float) -> np.ndarray | None:
+        out = _solve(a, b, d, -g_th, None if g_s is None else -g_s, q, diag_th, diag_s)
+        return out
+
+    def dphi(q: float, p: np.ndarray, dxnorm: float) -> float | None:
+        """||R^-T D^2 p / ||D p||||^2 of lmpar: w^T (J^T J + q D^2)^-1 w, w = D^2 p / ||D p||."""
+        w = dg * (dg * p) / dxnorm
+        n_th = len(g_th)
+        z = _solve(a, b, d, w[:n_th], None if g_s is None else w[n_th:].reshape(-1, 3), q, diag_th, diag_s)
+        return None if z is None else float(w @ z)
+
+    p0 = step(0.0)
+    if p0 is not None:
+        dxnorm = float(np.linalg.norm(dg * p0))
+        fp = dxnorm - delta
+        if fp <= 0.1 * delta:
+            return 0.0, p0
+        t = dphi(0.0, p0, dxnorm)
+        parl = fp / (delta * t) if t else 0.0
+    else:
+        parl = 0.0
+    gnorm = float(np.linalg.norm(grad / dg))
+    paru = gnorm / delta
+    if paru == 0.0:
+        paru = np.finfo(float).tiny / min(delta, 0.1)
+    par = min(max(par, parl), paru)
+    if par == 0.0:
+        par = gnorm / dxnorm if p0 is not None and dxnorm > 0 else 0.001 * paru
+    p = p0
+    for _ in range(10):
+        if par == 0.0:
+            par = max(np.finfo(float).tiny, 0.001 * paru)
+        p = step(par)
+        if p is None:
+            par = 10.0 * max(par, np.finfo(float).tiny)
+            continue
+        dxnorm = float(np.linalg.norm(dg * p))
+        fp = dxnorm - delta
+        if abs(fp) <= 0.1 * delta or (parl == 0.0 and fp <= 0.0 and dxnorm < delta and par == paru):
+            break
+        t = dphi(par, p, dxnorm)
+        if not t:
+            break
+        parc = fp / (delta * t)
+        if fp > 0.0:
+            parl = max(parl, par)
+        elif fp < 0.0:
+            paru = min(paru, par)
+        par = max(parl, par + parc)
+    return par, p
+
+
+def _covariance(blocks: tuple) -> np.ndarray | None:
+    """The theta block of (J^T J)^-1 (the Schur complement's inverse); None where singular."""
+    a, b, d, _, _ = blocks
+    try:
+        if b is None or d is None:
+            return np.linalg.inv(a)
+        bd = np.einsum("isc,scd->isd", b, np.linalg.inv(d))
+        return np.linalg.inv(a - np.einsum("isd,jsd->ij", bd, b))
+    except np.linalg.LinAlgError:
+        return None
 
 
 def identify(recs: Samples | list[Samples], segment_s: float = 5.0, prior: np.ndarray | None = None,
