@@ -234,8 +234,11 @@ def test_garbage_to_sitl_crashes_nothing_and_it_still_steers(spawn, tmp_path: Pa
         ap.ep.send(mav.hil_actuator_controls_encode(0, [math.nan, math.inf] + [0.0] * 14, 128, 0))
         ap.command(511, math.nan, 1000.0)
         ap.command(31999, 1.0)
-        acks = [m for m in ap.collect(0.5) if m.get_type() == "COMMAND_ACK"]
-        assert {(a.command, a.result) for a in acks} >= {(511, 2), (31999, 3)}  # DENIED, UNSUPPORTED
+        want, acks = {(511, 2), (31999, 3)}, set()  # DENIED, UNSUPPORTED
+        deadline = time.monotonic() + 10.0  # under load the vehicle reads the spray's backlog first (0.5 s failed)
+        while not acks >= want and time.monotonic() < deadline:
+            acks |= {(m.command, m.result) for m in ap.collect(0.2) if m.get_type() == "COMMAND_ACK"}
+        assert acks >= want, acks
         assert sitl.poll() is None
         # and it still arms and steers
         ap.command(400, 1.0)
