@@ -15,8 +15,8 @@ from autopilot.gain_policy import guided_refusal
 from autopilot.loop import EXIT_INTERRUPTED, EXIT_OK, Autopilot, LoopConfig
 from autopilot.mavlink_io import AutopilotLink
 from autopilot.run import open_tick_record
-from autopilot.vehicle import PROFILES, VEHICLES
-from mission.load import load_for_cli
+from autopilot.vehicle import PROFILES, VEHICLES, Profile
+from mission.load import load_for_cli, names_key
 from mission.mavlink.endpoint import LinkError
 from mission.mavlink.logs import TlogWriter
 from mission.runs.flags import (
@@ -31,7 +31,7 @@ from mission.runs.flags import (
     signing_key_from_args,
     sysid,
 )
-from mission.schema import CONTROLLER_KINDS, Mission
+from mission.schema import CONTROLLER_KINDS, FUSED_STATE_PRESET, Mission
 
 EXIT_USAGE = 2
 PR_SET_TIMERSLACK = 29
@@ -156,11 +156,25 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def fused_state_defaults(profile: Profile, mission: str, sets: list[str]) -> list[str]:
+    """The vehicle's defaults for the mission: on ArduPilot in MANUAL (its EKF's fused state, this autopilot's
+    laws on it), the controller preset FUSED_STATE_PRESET where the mission and its --set name none. GUIDED
+    keeps the mission's: its yaw-rate target goes to ArduPilot's own loops, and it was not measured so."""
+    if not profile.speaks_ardupilot or profile.vehicle_inner_loops or names_key(mission, sets, "controller", "preset"):
+        return []
+    return [f"controller.preset={FUSED_STATE_PRESET}"]
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    mission = load_for_cli(args.mission, "asv-autopilot", args.set)
+    fused = fused_state_defaults(PROFILES[args.vehicle], args.mission, args.set)
+    mission = load_for_cli(args.mission, "asv-autopilot", args.set, fused)
     if mission is None:
         return EXIT_USAGE
+    if fused:
+        print(f"asv-autopilot: {args.vehicle}: the boat's state is its navigation filter's (ArduPilot's EKF), and "
+              f"the mission names no [controller] preset: \"{FUSED_STATE_PRESET}\" (docs/real-boat.md)",
+              file=sys.stderr)
     rate = args.rate or mission.run.rate_hz
     if rate > 2000:
         print(f"asv-autopilot: --rate must be <= 2000 Hz, got {rate:g}", file=sys.stderr)

@@ -204,9 +204,10 @@ def apply_sets(doc: dict[str, Any], sets: tuple[str, ...] | list[str]) -> dict[s
 
 
 def loads(text: str, source: str = "<mission>", base_dir: Path | None = None,
-          sets: tuple[str, ...] | list[str] = ()) -> Mission:
+          sets: tuple[str, ...] | list[str] = (), defaults: tuple[str, ...] | list[str] = ()) -> Mission:
     """Parse mission text; ``source`` names it in messages; ``base_dir`` resolves relative plan files; ``sets``
-    are ``--set SECTION.KEY=VALUE`` overrides, validated with the file's own rules."""
+    are ``--set SECTION.KEY=VALUE`` overrides, validated with the file's own rules; ``defaults`` the same form,
+    applied first (the vehicle's own defaults, which the file and its --set override)."""
     ctx = _Ctx(source)
     if len(text) > MAX_MISSION_CHARS:
         raise ctx.fail("", f"{len(text)} characters: a mission file has at most {MAX_MISSION_CHARS}")
@@ -216,6 +217,8 @@ def loads(text: str, source: str = "<mission>", base_dir: Path | None = None,
         raise ctx.fail("", f"not valid TOML: {exc}") from None
     except RecursionError:  # tomllib recurses once per level of nested arrays or inline tables
         raise ctx.fail("", "not valid TOML for a mission: arrays or tables nested too deeply") from None
+    if defaults:
+        doc = apply_sets(doc, defaults)
     if sets:
         doc = apply_sets(doc, sets)
     try:
@@ -848,8 +851,10 @@ def resolve(path: str | Path) -> Path:
     return p
 
 
-def load(path: str | Path, sets: tuple[str, ...] | list[str] = ()) -> Mission:
-    """Load a mission file (with --set overrides); MissionError names the file on any problem."""
+def load(path: str | Path, sets: tuple[str, ...] | list[str] = (), defaults: tuple[str, ...] | list[str] = ()
+         ) -> Mission:
+    """Load a mission file (with --set overrides, over the vehicle's ``defaults``); MissionError names the file
+    on any problem."""
     p = resolve(path)
     if p.suffix.lower() in WAYPOINT_SUFFIXES:
         raise MissionError(
@@ -864,13 +869,27 @@ def load(path: str | Path, sets: tuple[str, ...] | list[str] = ()) -> Mission:
                            f"{', '.join(example_names())})") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise MissionError(f"{p}: cannot read: {exc}") from None
-    return loads(text, source=p.name, base_dir=p.parent, sets=sets)
+    return loads(text, source=p.name, base_dir=p.parent, sets=sets, defaults=defaults)
 
 
-def load_for_cli(path: str | Path, prog: str, sets: tuple[str, ...] | list[str] = ()) -> Mission | None:
+def names_key(path: str | Path, sets: tuple[str, ...] | list[str], section: str, key: str) -> bool:
+    """Whether the mission file, or one of its --set, names [section] key (False for a file that cannot be read:
+    load() says why)."""
+    if any(s.split("=", 1)[0].strip() == f"{section}.{key}" for s in sets):
+        return True
+    try:
+        doc = tomllib.loads(resolve(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError, RecursionError):
+        return False
+    table = doc.get(section)
+    return isinstance(table, dict) and key in table
+
+
+def load_for_cli(path: str | Path, prog: str, sets: tuple[str, ...] | list[str] = (),
+                 defaults: tuple[str, ...] | list[str] = ()) -> Mission | None:
     """load(), or None after printing ``PROG: file: [key]: what`` to stderr (the caller exits 2)."""
     try:
-        return load(path, sets)
+        return load(path, sets, defaults)
     except MissionError as exc:
         import sys
 

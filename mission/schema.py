@@ -294,6 +294,11 @@ DISCRETIZATIONS = ("implicit", "explicit")
 CONTROLLER_PRESETS: dict[str, dict[str, dict[str, float]]] = {
     "paper": {},
     "real-boat": {"ft": {"k1": 6.0, "k2": 60.0, "phi": 640.0}, "observer": {"phi": 0.001}},
+    # a state its boat's navigation filter has already fused (ArduPilot's EKF3): smooth, a few ms of noise, tens
+    # of ms of known lag. The paper's faster heading gains track it closer than the real-boat's, which were
+    # chosen against raw RTK noise; the real-boat's Levant boundary keeps the moment smooth
+    # (docs/performance.md, "The state the vehicle sends")
+    "ekf": {"ft": {"phi": 640.0}},
 }
 DEFAULT_CONTROLLER_PRESET = "real-boat"  # a mission that names none: every mission but the paper's reproduction
 
@@ -402,8 +407,12 @@ ESTIMATOR_SENSORS: dict[str, dict[str, float]] = {
     "gnss": {**{k: SENSOR_PRESETS["gnss"][k] for k in _NOISE_KEYS},
              "position_sigma_m": round(math.hypot(SENSOR_PRESETS["gnss"]["position_sigma_m"],
                                                   SENSOR_PRESETS["gnss"]["position_wander_sigma_m"]), 3)},
+    # a navigation filter's fused state: the filter on it with rtk's levels (off, the moment chattered 5 times
+    # more for 0.4 mm less of y_e on ArduPilot; in an EKF-like world in process y_e doubled: measured)
+    "ekf": {k: SENSOR_PRESETS["rtk"][k] for k in _NOISE_KEYS},
 }
-PRESET_SENSORS = {"paper": "none", "real-boat": "rtk"}  # [estimator] sensors when a mission names none
+PRESET_SENSORS = {"paper": "none", "real-boat": "rtk", "ekf": "ekf"}  # [estimator] sensors when a mission names none
+FUSED_STATE_PRESET = "ekf"  # the preset of a vehicle whose state is fused upstream, where the mission names none
 
 
 @dataclass(frozen=True)

@@ -119,8 +119,8 @@ def test_theta0_given_is_used() -> None:
         (MINIMAL + "[controller.ft]\ngamma = 1.5\n", "m.toml: [controller.ft].gamma: must be in (0, 1), got 1.5"),
         (MINIMAL + "[controller.ft]\nk2 = 0\n", "m.toml: [controller.ft].k2: must be > 0"),
         (MINIMAL + "[controller.ft]\nk3 = 1\n", "m.toml: [controller.ft]: unknown key 'k3'"),
-        (MINIMAL + "[controller]\npreset = 'fast'\n", "m.toml: [controller].preset: must be one of paper, real-boat, got 'fast'"),
-        (MINIMAL + "[estimator]\nsensors = 'lidar'\n", "m.toml: [estimator].sensors: must be one of none, rtk, gnss, got 'lidar'"),
+        (MINIMAL + "[controller]\npreset = 'fast'\n", "m.toml: [controller].preset: must be one of paper, real-boat, ekf, got 'fast'"),
+        (MINIMAL + "[estimator]\nsensors = 'lidar'\n", "m.toml: [estimator].sensors: must be one of none, rtk, gnss, ekf, got 'lidar'"),
         (MINIMAL + "[vessel]\nm22 = 1e-12\n", "m.toml: [vessel].m22: the sway time constant m22/d22 = 1.16e-12 s is "
                                             "under half a control period (0.01 s at [run] rate_hz = 50)"),
         (MINIMAL + "[run]\nrate_hz = 0\n", "m.toml: [run].rate_hz: must be > 0"),
@@ -210,3 +210,27 @@ def test_failsafe_actions_are_the_known_ones_and_an_unknown_name_is_refused_at_l
     with pytest.raises(MissionError) as raised:
         loads(text, "m.toml")
     assert str(raised.value) == f"m.toml: {said}", raised.value
+
+
+def test_a_boat_whose_state_is_fused_upstream_gets_the_ekf_preset_where_the_mission_names_none() -> None:
+    """On ArduPilot in MANUAL (its EKF's state, this autopilot's laws) the controller preset is "ekf", the paper's
+    heading gains with the real-boat's Levant boundary and the filter at rtk's levels, unless the mission or a
+    --set names one; GUIDED and this project's SITL keep the mission's."""
+    from autopilot.cli import fused_state_defaults
+    from autopilot.vehicle import PROFILES
+    from mission.load import names_key
+
+    manual = PROFILES["ardupilot-rover"]
+    assert fused_state_defaults(manual, "blueboat", []) == ["controller.preset=ekf"]
+    assert fused_state_defaults(manual, "blueboat", ["controller.preset=real-boat"]) == []
+    assert fused_state_defaults(manual, "paper", []) == []  # paper.toml names the paper's
+    assert fused_state_defaults(PROFILES["ardupilot-rover-guided"], "blueboat", []) == []
+    assert fused_state_defaults(PROFILES["sitl"], "blueboat", []) == []
+    assert names_key("paper", [], "controller", "preset") and not names_key("blueboat", [], "controller", "preset")
+    m = load("blueboat", defaults=fused_state_defaults(manual, "blueboat", []))
+    paper = load("paper")
+    assert m.controller.preset == "ekf" and m.estimator.sensors == "ekf" and m.estimator.filters
+    assert (m.controller.ft.k1, m.controller.ft.k2, m.controller.ft.phi) == (paper.controller.ft.k1,
+                                                                            paper.controller.ft.k2, 640.0)
+    assert m.controller.observer.phi == 0.0
+    assert load("blueboat", ["controller.preset=real-boat"], ["controller.preset=ekf"]).controller.preset == "real-boat"
