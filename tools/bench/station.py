@@ -264,6 +264,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.ardupilot:
         pair_case("blueboat", ("--vehicle", "ardupilot-rover", "--ardupilot", args.ardupilot), 2.0,
                   "this autopilot on ArduPilot 4.6.2 MANUAL, blueboat, x2", target=(1, 191))
+        pair_case("harbour", ("--vehicle", "ardupilot-rover", "--ardupilot", args.ardupilot), 2.0,
+                  "this autopilot on ArduPilot 4.6.2 MANUAL, harbour (the paper's hull), x2", target=(1, 191))
         ardupilot_own(args.ardupilot, args.loiter_seconds, None)
         ardupilot_own(args.ardupilot, args.loiter_seconds, args.loiter_radius)
     return 0
