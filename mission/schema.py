@@ -138,6 +138,11 @@ SENSOR_PRESETS: dict[str, dict[str, float]] = {
     # wanders (Gauss-Markov, 1.5 m over a minute) on top of 0.3 m of white noise
     "gnss": {"position_sigma_m": 0.3, "heading_sigma_rad": 0.0175, "velocity_sigma_mps": 0.05,
              "yaw_rate_sigma_radps": 0.005, "position_wander_sigma_m": 1.5, "position_wander_tau_s": 60.0},
+    # a navigation filter's fused state, as ArduPilot's EKF3 sends it: a few mm of noise (assumed), and the
+    # position and velocity over ground behind the heading by the lags measured on ArduPilot SITL
+    # (docs/real-boat.md): what `asv-mission check` measures the "ekf" preset's noise sensitivity on
+    "ekf": {"position_sigma_m": 0.003, "heading_sigma_rad": 0.001, "velocity_sigma_mps": 0.005,
+            "yaw_rate_sigma_radps": 0.002, "position_lag_s": 0.0375, "velocity_lag_s": 0.0175},
 }
 
 

@@ -421,3 +421,17 @@ def test_shows_north_arrow_stands_in_the_margin_off_the_path(tmp_path: Path, mon
     (fig,) = kept
     (north,) = [t for t in fig.axes[0].texts if t.get_text() == "N"]
     assert north.xy[0] > 1.0 and north.xyann[0] > 1.0  # axes fraction: past the right edge, where no path is
+
+
+def test_check_says_which_preset_ardupilot_takes_and_measures_it_on_an_ekfs_state(capsys) -> None:
+    """A mission that names no [controller] preset flies "real-boat" here and "ekf" on ArduPilot in MANUAL
+    (autopilot/cli.py): check says both, and measures the second on an EKF-like state (sensors preset "ekf")."""
+    assert mission_main(["check", "blueboat"]) == 0
+    out = capsys.readouterr().out
+    assert 'controller: ft, preset "real-boat", [estimator] sensors "rtk"; on ArduPilot in MANUAL, preset "ekf"' in out
+    line = next(s for s in out.splitlines() if "an EKF's state): " in s)
+    assert "rms_ye" in line and "delay margin" in line and "limit cycles" in line, line
+    assert float(line.split("rms_ye ")[1].split(" mm")[0]) < 10.0, line
+    assert mission_main(["check", "paper", "--no-margins"]) == 0
+    out = capsys.readouterr().out
+    assert 'preset "paper", [estimator] sensors "none"\n' in out and "on ArduPilot in MANUAL" not in out

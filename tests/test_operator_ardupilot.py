@@ -53,7 +53,9 @@ def test_a_plan_mavproxy_uploads_to_ardupilot_is_followed_paused_by_hold_and_res
                 time.sleep(3.0)
         assert "the vehicle's mission (6 waypoints)" in svc.autopilot_log()
         wait_until(lambda: st.vehicle_mode() == drive, 10.0, "ArduPilot in the profile's mode")
-        time.sleep(25.0)  # 50 s of vehicle time: on the path
+        started = time.monotonic()  # then on the path: its cross-track under 0.3 m for 4 s (was a fixed 25 s)
+        wait_until(lambda: time.monotonic() > started + 8.0 and len(st.navs) > 8
+                   and max(abs(x) for _, x in st.navs[-8:]) < 0.3, 40.0, "the boat on the path")
         since = time.monotonic()
         mp.type("mode hold")
         st.wait_text("paused", 10.0, since)
@@ -64,7 +66,7 @@ def test_a_plan_mavproxy_uploads_to_ardupilot_is_followed_paused_by_hold_and_res
         st.wait_text("resumed", 20.0, since)
         rejoined = time.monotonic()
         wait_until(lambda: st.vehicle_mode() == drive, 10.0, "ArduPilot back in the profile's mode")
-        time.sleep(20.0)
+        time.sleep(16.0)
         after = [abs(x) for t, x in st.navs if t > rejoined + 12.0]  # the service's own NAV_CONTROLLER_OUTPUT
         assert after and max(after) < 0.5, (max(after) if after else None)
         since = time.monotonic()

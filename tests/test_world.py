@@ -157,7 +157,7 @@ def test_the_plant_integrates_quadratic_damping_and_thruster_lags() -> None:
     (["sensors.position_sigma_m=-0.1"], "[sensors].position_sigma_m: must be >= 0, got -0.1"),
     (["sensors.latency_s=200"], "[sensors].latency_s: must be below the run's 160 s, got 200.0"),
     (["sensors.rate_hz=0"], "[sensors].rate_hz: must be > 0 and at most [run] rate_hz = 50 Hz, got 0"),
-    (["sensors.preset=lidar"], "[sensors].preset: must be one of ideal, rtk, gnss, got 'lidar'"),
+    (["sensors.preset=lidar"], "[sensors].preset: must be one of ideal, rtk, gnss, ekf, got 'lidar'"),
     (["sensors.dropout=1"], "[sensors].dropout: must be in [0, 1), got 1"),
     (["sensors.position_lag_s=-0.01"], "[sensors].position_lag_s: must be >= 0, got -0.01"),
     (["sensors.velocity_lag_s=2"], "[sensors].velocity_lag_s: must be at most 1 s, got 2.0"),

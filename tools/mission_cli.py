@@ -53,10 +53,10 @@ import numpy as np
 
 from autopilot.gain_policy import GUIDED_MAX_DIVERGENCE_RATE, guided_refusal
 from mission.geodesy import geodetic_to_ned
-from mission.load import load_for_cli, resolve
+from mission.load import load_for_cli, names_key, resolve
 from mission.plan import PlanError, Stop, read_plan
 from mission.runs.flags import interruptible, view_spec
-from mission.schema import Mission, Vessel
+from mission.schema import FUSED_STATE_PRESET, Mission, Vessel
 
 EXIT_OK, EXIT_USAGE, EXIT_CANNOT_RUN = 0, 2, 3
 SUSTAINED_TURN_DEG = 360.0  # measured: 246 deg lobes are followed, 40 m circles are not
@@ -134,27 +134,21 @@ def margins(mission: Mission, source: Path, duration: float) -> tuple[list[str],
     warnings where the mission declares a latency or a sensor class its gains cannot take. A run passes when it
     converges with no limit cycle (mission/analysis/oscillation.py) and chatter_tau_r <= MARGIN_CHATTER_NM."""
     lines, warnings = [], []
-    margin = 0.0
-    for age in MARGIN_AGES_S:  # the state this much older than the autopilot is told (state_age_s 0)
-        if not _ok(_fly(source, [f"sensors.latency_s={age}", "estimator.state_age_s=0"], duration)):
-            break
-        margin = age
-    lines.append(f"  delay margin: an untold state age of {margin * 1e3:.0f} ms "
-                 + ("or more" if margin == MARGIN_AGES_S[-1] else
-                    f"(fails at {MARGIN_AGES_S[MARGIN_AGES_S.index(margin) + 1 if margin else 0] * 1e3:.0f} ms)"))
+    margin = _delay_margin(source, [], duration)
+    lines.append(f"  delay margin: an untold state age of {_margin_words(margin)}")
     age = mission.estimator.state_age_s  # None: measured (TIMESYNC), so none of the latency is untold
     untold = 0.0 if age is None else max(0.0, mission.sensors.latency_s - age)
     if untold > margin:
         warnings.append(f"[estimator] state_age_s is {untold * 1e3:.0f} ms short of [sensors] latency_s, past the "
                         f"gains' delay margin ({margin * 1e3:.0f} ms)")
-    sensors = mission.estimator.sensors if mission.estimator.sensors in ("rtk", "gnss") else "rtk"
+    sensors = mission.estimator.sensors if mission.estimator.sensors in ("rtk", "gnss", "ekf") else "rtk"
     noisy = _fly(source, [f"sensors.preset={sensors}"], duration)
     if isinstance(noisy, str):
         lines.append(f"  noise ({sensors} sensors): {noisy}")
     else:
         lines.append(f"  noise ({sensors} sensors): rms_ye {noisy['rms_ye'] * 1e3:.1f} mm, chatter_tau_r "
                      f"{noisy['chatter_tau_r']:.3f} N m, {noisy['limit_cycles']} limit cycles")
-    declared = mission.estimator.sensors in ("rtk", "gnss")
+    declared = mission.estimator.sensors in ("rtk", "gnss", "ekf")
     if declared and not _ok(noisy):  # the class the mission says its boat has
         what = noisy if isinstance(noisy, str) else "chatter over 0.5 N m, a limit cycle or no convergence"
         warnings.append(f"with the {sensors} sensors [estimator] names, the gains do not hold ({what}): try "
@@ -162,7 +156,33 @@ def margins(mission: Mission, source: Path, duration: float) -> tuple[list[str],
     if mission.sensors.position_sigma_m > 0.0 and mission.estimator.sensors == "none":
         warnings.append("[sensors] are noisy but [estimator] sensors is \"none\": the autopilot filters nothing; "
                         "name the boat's class (rtk, gnss)")
+    if not names_key(source, [], "controller", "preset") and mission.controller.preset != FUSED_STATE_PRESET:
+        fused = _fly(source, [f"controller.preset={FUSED_STATE_PRESET}", f"sensors.preset={FUSED_STATE_PRESET}"],
+                     duration)  # what ArduPilot in MANUAL flies: its EKF's state, the preset it takes for it
+        ekf = [f"controller.preset={FUSED_STATE_PRESET}", f"sensors.preset={FUSED_STATE_PRESET}"]
+        lines.append(f"  on ArduPilot in MANUAL (--vehicle ardupilot-rover: preset \"{FUSED_STATE_PRESET}\", an "
+                     "EKF's state): " + (fused if isinstance(fused, str) else
+                                         f"rms_ye {fused['rms_ye'] * 1e3:.1f} mm, chatter_tau_r "
+                                         f"{fused['chatter_tau_r']:.3f} N m, {fused['limit_cycles']} limit cycles")
+                     + f"; delay margin {_margin_words(_delay_margin(source, ekf, duration))}")
     return lines, warnings
+
+
+def _delay_margin(source: Path, sets: list[str], duration: float) -> float:
+    """The largest of MARGIN_AGES_S [s] an untold state age (state_age_s 0) the gains hold (with sets)."""
+    margin = 0.0
+    for age in MARGIN_AGES_S:  # the state this much older than the autopilot is told (state_age_s 0)
+        if not _ok(_fly(source, [*sets, f"sensors.latency_s={age}", "estimator.state_age_s=0"], duration)):
+            break
+        margin = age
+    return margin
+
+
+def _margin_words(margin: float) -> str:
+    if margin == MARGIN_AGES_S[-1]:
+        return f"{margin * 1e3:.0f} ms or more"
+    fails = MARGIN_AGES_S[MARGIN_AGES_S.index(margin) + 1 if margin else 0]
+    return f"{margin * 1e3:.0f} ms (fails at {fails * 1e3:.0f} ms)"
 
 
 def dry_run(mission: Mission) -> tuple[str | None, list[str], str]:
@@ -233,6 +253,11 @@ def cmd_check(args: argparse.Namespace) -> int:
     x0, y0 = mission.path.path.point(s["theta0"])
     off = math.hypot(mission.start.x - x0, mission.start.y - y0)
     lines.append(f"  start: {off:.1f} m from the path")
+    c, est = mission.controller, mission.estimator
+    lines.append(f"  controller: {c.kind}, preset \"{c.preset}\", [estimator] sensors \"{est.sensors}\""
+                 + ("" if names_key(args.file, [], "controller", "preset") else
+                    f"; on ArduPilot in MANUAL, preset \"{FUSED_STATE_PRESET}\" (its EKF's state; the file names "
+                    "none)"))
     if mission.stops:
         lines.append("  stops: " + "; ".join(
             f"waypoint {st.waypoint}: " + ("return home" if st.action == "return" else
