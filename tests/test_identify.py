@@ -22,6 +22,7 @@ from tools.identify import (
     NAMES,
     IdentifyError,
     Samples,
+    disagreements,
     heading_nrmse,
     identify,
     lagged,
@@ -358,3 +359,40 @@ def test_each_pass_says_how_long_it_may_take_at_most(capsys, monkeypatch) -> Non
             tick()
     err = capsys.readouterr().err
     assert "fitting 2 s pieces" in err and "at most" in err and "left" in err, err
+
+
+def test_two_logs_of_one_boat_agree_and_of_two_boats_are_said_to_disagree() -> None:
+    """Each log fitted alone: two logs of the paper's hull (other noise) agree within their standard errors; a
+    log of a hull whose sway damping is 1.3 times larger disagrees on d22, and is said to."""
+    one = identify(maneuvers(PAPER_HULL, (0.3, 0.2, 0.1), noise=0.02, seed=1))
+    same = identify(maneuvers(PAPER_HULL, (0.0, 0.1, 0.0), noise=0.02, seed=2))  # a current of its own
+    other = identify(maneuvers(dataclasses.replace(PAPER_HULL, d22=1.3 * PAPER_HULL.d22), (0.3, 0.2, 0.1),
+                               noise=0.02, seed=3))
+    assert disagreements([one, same], ["a", "b"]) == []
+    said = disagreements([one, other], ["a", "c"])
+    assert any(line.startswith("d22: ") and "from a against" in line and "from c (" in line for line in said), said
+
+
+def test_asv_identify_warns_when_the_logs_it_is_given_disagree(tmp_path: Path, capsys) -> None:
+    """asv-identify with two logs: each is also fitted alone, and a disagreement beyond their standard errors
+    is warned of, naming the parameter and both logs."""
+    from tools.identify import main
+
+    def write(rec: Samples, name: str) -> Path:
+        path = tmp_path / f"{name}.csv"
+        cols = np.column_stack([rec.u, rec.v, rec.r, rec.tau_u, rec.tau_r])
+        lines = ["time_usec,u,v,r,tau_u,tau_r"] + [f"{round(t * 1e6)}," + ",".join(repr(float(x)) for x in row)
+                                                   for t, row in zip(rec.t, cols, strict=True)]
+        path.write_text("\n".join(lines) + "\n")
+        return path
+
+    a = write(maneuvers(PAPER_HULL, (0.3, 0.2, 0.1), noise=0.02, seed=1), "a")
+    c = write(maneuvers(dataclasses.replace(PAPER_HULL, d22=1.3 * PAPER_HULL.d22), (0.3, 0.2, 0.1), noise=0.02,
+                        seed=3), "c")
+    assert main([str(a), str(c), "--holdout", "0", "--no-progress"]) == 0
+    err = capsys.readouterr().err
+    assert "warning: the logs disagree on d22: 0.86" in err and f"from {a} against" in err and f"from {c} (" in err
+
+    (tmp_path / "bad.csv").write_text(a.read_text().replace("\n1000000,", "\n1000000,x", 1))
+    assert main([str(tmp_path / "bad.csv"), "--no-progress"]) == 2
+    assert "bad.csv: row 52, column u: not a number: 'x" in capsys.readouterr().err

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import itertools
 import math
 import sys
 from collections.abc import Callable, Iterator
@@ -162,11 +163,18 @@ def load_record(path: Path) -> Samples:
     if not rows or any(k not in rows[0] for k in need):
         have = ", ".join(rows[0]) if rows else "no rows"
         raise IdentifyError(f"{path}: a record needs the columns {', '.join(need)} (has {have})")
-    a = {k: np.array([float(r[k]) for r in rows]) for k in need}
+    def column(key: str, empty: str | None = None) -> np.ndarray:
+        try:
+            return np.array([float(r[key] or empty if empty is not None else r[key]) for r in rows])
+        except (TypeError, ValueError):
+            bad = next(i for i, r in enumerate(rows) if not _is_number(r[key] or empty))
+            raise IdentifyError(f"{path}: row {bad + 2}, column {key}: not a number: {rows[bad][key]!r}") from None
+
+    a = {k: column(k) for k in need}
     if "age" in rows[0]:
-        a["age"] = np.array([float(r["age"] or 0.0) for r in rows])
+        a["age"] = column("age", "0")
     if "psi" in rows[0]:
-        a["psi"] = np.array([float(r["psi"]) for r in rows])
+        a["psi"] = column("psi")
     t_all = a["time_usec"] * 1e-6
     tau_u, tau_r = a["tau_u"], a["tau_r"]
     # over the wire a tick can run on the state of the tick before (it came late): each state once
@@ -181,6 +189,14 @@ def load_record(path: Path) -> Samples:
         tau_u, tau_r = tau_u[first], tau_r[first]
     psi = a["psi"][first] if "psi" in a else None
     return Samples(t, a["u"][first], a["v"][first], a["r"][first], tau_u, tau_r, str(path), psi)
+
+
+def _is_number(text: str | None) -> bool:
+    try:
+        float(text)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return False
+    return True
 
 
 def _in_force(cmd_t: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -840,6 +856,26 @@ def identify(recs: Samples | list[Samples], segment_s: float = 5.0, prior: np.nd
     return min(fits, key=lambda f: f.cost)
 
 
+def disagreements(fits: list[Fit], sources: list[str], k: float = 2.0) -> list[str]:
+    """Where fits of the same boat from different logs disagree: a mass or damping term (or a lag) whose values
+    differ by more than k times their combined standard error, sqrt(se_a^2 + se_b^2), for each pair of logs.
+    Such logs do not describe one boat that the model fits (its trim or load changed, a current changed, or
+    the model misses what they saw), and their stacked fit is not to be trusted as it stands."""
+    out = []
+    labels = names(*layout(len(fits[0].theta)))[0]
+    keep = [i for i, n in enumerate(labels) if n not in BIASES]  # a current may change between logs
+    for a, b in itertools.combinations(range(len(fits)), 2):
+        fa, fb = fits[a], fits[b]
+        for i in keep:
+            se = math.hypot(fa.stderr[i], fb.stderr[i])
+            gap = abs(fa.theta[i] - fb.theta[i])
+            if np.isfinite(se) and gap > k * se:
+                out.append(f"{labels[i]}: {fa.theta[i]:.4g} +- {fa.stderr[i]:.2g} from {sources[a]} against "
+                           f"{fb.theta[i]:.4g} +- {fb.stderr[i]:.2g} from {sources[b]} ({gap / se:.1f} combined "
+                           "standard errors apart)")
+    return out
+
+
 def _stacked_start(recs: list[Samples], quadratic: bool = False, lag_s: float = 0.0) -> np.ndarray:
     """The equation-error start over several records: their estimates' median."""
     return np.median(np.array([equation_error(rec, quadratic=quadratic, lag_s=lag_s) for rec in recs]), axis=0)
@@ -977,9 +1013,15 @@ def main(argv: list[str] | None = None) -> int:
             limits, prior = (v.tau_u_max, v.tau_r_max), np.array([v.m11, v.m22, v.m33, v.d11, v.d22, v.d33])
         with fit_progress(not args.no_progress) as progress:
             fit = identify(recs, prior=prior, quadratic=args.quadratic, lag=args.lag, progress=progress)
+            alone = ([identify(rec, prior=prior, quadratic=args.quadratic, lag=args.lag, progress=progress)
+                      for rec in recs] if len(recs) > 1 else [])  # each log's own, to see whether they agree
     except (IdentifyError, MissionError) as exc:
         print(f"asv-identify: {exc}", file=sys.stderr)
         return 2
+    for line in disagreements(alone, [str(p) for p in args.logs]) if alone else []:
+        print(f"asv-identify: warning: the logs disagree on {line}: they do not describe one boat the model fits "
+              "(its trim or load changed, or the model misses what they saw); the fit of them together is not "
+              "to be trusted as it stands", file=sys.stderr)
     poor = fit.poor()
     print(f"{'parameter':<10} {'value':>10} {'std err':>10} {'':>8}")
     for name, unit, th, se in zip(*names(args.quadratic, args.lag), fit.theta, fit.stderr, strict=True):
