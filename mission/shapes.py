@@ -156,8 +156,8 @@ class SplinePath(Path):
         else:
             spline = CubicSpline(s, pts, bc_type="natural")
         self.knots = s.tolist()
-        # coefficients per piece, highest power first: c[k, i, axis]
-        self.coef = [[spline.c[k, i].tolist() for k in range(4)] for i in range(len(s) - 1)]
+        # coefficients per piece, highest power first: c[k, i, axis] (read once: each read of spline.c copies it)
+        self.coef = np.transpose(spline.c, (1, 0, 2)).tolist()
         self.theta_range = (0.0, float(s[-1]))
         self.waypoints = pts
 
