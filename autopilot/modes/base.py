@@ -10,6 +10,7 @@ if TYPE_CHECKING:
     from autopilot.inbound import Inbound
     from autopilot.lifecycle import Lifecycle
     from autopilot.loop import LoopConfig
+    from autopilot.mavlink_io import StateIn
     from autopilot.operator import Operator
     from autopilot.run import Run
     from autopilot.state_age import StateAge
@@ -85,6 +86,21 @@ class Mode:
         if self.steps is not None:
             self.steps.close()
             self.steps = None
+
+    def new_state(self, now: float) -> StateIn | None:
+        """The state to answer this tick, or None: lockstep, one not answered yet; real time, one no older than
+        --stale-timeout (an older one: the supervisor's stale failsafe). A fresh one clears that failsafe."""
+        ap, run, s = self.ap, self.ap.run, self.ap.gate.latest
+        if s is None or run is None:
+            return None
+        if ap.cfg.lockstep:
+            if s.time_usec <= run.last_used_usec:
+                return None
+        elif now - ap.gate.latest_wall > ap.cfg.stale_s:
+            ap.supervisor.stale(now)
+            return None
+        ap.supervisor.fresh()
+        return s
 
     def step(self) -> bool:
         """Step the mode's sequence once; True when it has finished (StopIteration), False while it goes on.

@@ -106,16 +106,9 @@ class Holding(Mode):
             self.step()
         except Stop as exc:  # the boat did not go back to its driving mode: it is held all the same
             ap.say(f"holding: could not put the boat back in its driving mode: {exc}", "WARN")
-        s = ap.gate.latest
+        s = self.new_state(now)
         if s is None:
             return
-        if ap.cfg.lockstep:
-            if s.time_usec <= run.last_used_usec:
-                return
-        elif now - ap.gate.latest_wall > ap.cfg.stale_s:
-            ap.supervisor.stale(now)
-            return
-        ap.supervisor.fresh()
         if from_usec(s.time_usec) >= self.until:
             ap.operator.resume(f"{self.why}: done")
             return

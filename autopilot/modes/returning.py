@@ -137,17 +137,11 @@ class Returning(Following):
 
     def _turn(self, now: float) -> None:
         """Brake, then turn to home's bearing (the module docstring); then the line from here, the laws afresh."""
-        ap, run, s = self.ap, self.ap.run, self.ap.gate.latest
+        ap, run = self.ap, self.ap.run
         assert run is not None and ap.home.point is not None
+        s = self.new_state(now)
         if s is None:
             return
-        if ap.cfg.lockstep:
-            if s.time_usec <= run.last_used_usec:
-                return
-        elif now - ap.gate.latest_wall > ap.cfg.stale_s:
-            ap.supervisor.stale(now)
-            return
-        ap.supervisor.fresh()
         way = self._way_home(run.mission, s)
         bearing = self._bearing(way)
         slow = abs(s.u) < SLOW_MPS
