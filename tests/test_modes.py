@@ -187,6 +187,13 @@ class Harness:
             self.ap._periodic(self.t)
             self.ap.mode.update(self.t, 0.02)
 
+    def tick_until(self, done, seconds: float) -> None:
+        """Ticks until done() holds, for at most seconds [s] of vehicle time."""
+        for _ in range(round(seconds * 50)):
+            self.tick()
+            if done():
+                return
+
     def command(self, command: int, *params: float, sysid: int = 255) -> int | None:
         p = tuple([*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0][:7])
         mark = len(self.v.sent)
@@ -312,10 +319,7 @@ def test_a_ground_station_that_goes_quiet_fires_the_missions_action(make, action
 
 def test_one_shot_starts_when_the_vehicle_is_there_and_exits_with_the_run(make) -> None:
     h = make(standby=False, tmp=None)
-    for _ in range(40 * 50):
-        h.tick()
-        if h.ap.exit_code is not None:
-            break
+    h.tick_until(lambda: h.ap.exit_code is not None, 40)
     assert h.ap.exit_code == EXIT_OK and "duration reached" in h.ap.life.ended_by
 
 
@@ -410,10 +414,7 @@ def test_a_return_facing_away_from_home_at_speed_brakes_and_turns_first_then_goe
     assert h.mode() == "following" and h.v.sim.state.u > 1.5
     assert h.command(20) == ACCEPTED and h.mode() == "returning"
     assert any(s.startswith("asv-autopilot: turning for home first: ") for s in h.said), h.said[-5:]
-    for _ in range(120 * 50):
-        h.tick()
-        if h.mode() != "returning":
-            break
+    h.tick_until(lambda: h.mode() != "returning", 120)
     said = "\n".join(h.said)
     assert "diverged" not in said and "turned for home in " in said, h.said[-8:]
     assert h.mode() == "holding" and "holding station (home reached)" in said, h.said[-8:]
@@ -498,19 +499,13 @@ def test_a_plans_loiter_holds_for_its_time_then_goes_on_and_its_return_goes_home
                           item(4, 16, 100.0), item(5, 16, 130.0), item(6, 20, 0.0), item(7, 16, 160.0))
     h.tick(50)
     assert h.command(MISSION_START) == ACCEPTED
-    for _ in range(60 * 50):
-        h.tick()
-        if h.mode() == "holding":
-            break
+    h.tick_until(lambda: h.mode() == "holding", 60)
     assert h.mode() == "holding" and any("item 3: holding for 2 s" in s for s in h.said), h.said[-5:]
     assert abs(h.ap.mode.point[0] - 70.0) < 0.5 and abs(h.ap.mode.point[1] - 25.0) < 0.5
     assert any("item 7: MAV_CMD 16 (NAV_WAYPOINT) skipped: it comes after the return home" in s for s in h.said)
     h.tick(2 * 50 + 60)  # its 2 s, then the resume's handshakes
     assert h.mode() == "following", h.said[-5:]
-    for _ in range(60 * 50):
-        h.tick()
-        if h.mode() == "returning":
-            break
+    h.tick_until(lambda: h.mode() == "returning", 60)
     assert h.mode() == "returning" and any("returning home (item 6: NAV_RETURN_TO_LAUNCH)" in s for s in h.said)
 
 
@@ -535,16 +530,10 @@ def test_a_mission_files_stops_are_made_one_shot_and_the_duration_counts_the_tim
     f = tmp_path / "stops.toml"
     f.write_text(STOPS_MISSION.replace('[[stop]]\nwaypoint = 2\naction = "return"\n', ""))
     h = make(str(f), standby=False, tmp=None)
-    for _ in range(60 * 50):
-        h.tick()
-        if h.mode() == "holding":
-            break
+    h.tick_until(lambda: h.mode() == "holding", 60)
     assert any("item 2: holding for 2 s" in s for s in h.said), h.said[-5:]
     assert abs(h.ap.mode.point[0] - 20.0) < 1e-6 and abs(h.ap.mode.point[1] - 25.0) < 1e-6
-    for _ in range(60 * 50):
-        h.tick()
-        if h.ap.exit_code is not None:
-            break
+    h.tick_until(lambda: h.ap.exit_code is not None, 60)
     ended = h.ap.life.ended_by
     assert h.ap.exit_code == EXIT_OK and "duration reached" in ended, ended
     stopped = float(ended.split(" s of it stopped")[0].rsplit(", ", 1)[1])
@@ -561,18 +550,12 @@ def test_a_mission_files_stops_are_made_on_the_path_a_service_writes_to_the_vehi
     h = make(str(f))
     h.tick(50)
     assert h.command(MISSION_START) == ACCEPTED
-    for _ in range(60 * 50):
-        h.tick()
-        if h.mode() == "holding":
-            break
+    h.tick_until(lambda: h.mode() == "holding", 60)
     held = [s for s in h.said if ": holding for 2 s" in s]
     assert held and h.mode() == "holding", h.said[-5:]
     seq = int(held[0].split("item ")[1].split(":")[0])
     assert h.ap.run.plan.thetas[h.ap.run.plan.seqs.index(seq)] >= h.ap.run.mission.stops[0].theta - 1e-6
-    for _ in range(60 * 50):
-        h.tick()
-        if h.mode() == "returning":
-            break
+    h.tick_until(lambda: h.mode() == "returning", 60)
     assert h.mode() == "returning" and any(": NAV_RETURN_TO_LAUNCH)" in s and "returning home (item " in s
                                            for s in h.said), h.said[-5:]
 
